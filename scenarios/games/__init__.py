@@ -1,0 +1,1 @@
+"""Problem files of the paper's games (shipped as package data)."""

@@ -1,0 +1,52 @@
+"""synth: STL with robust semantics, linear systems, Lipschitz bounds, Z3 oracles, and the
+synthesizers of "Tunable Reactive Synthesis for Lipschitz-Bounded Systems with Temporal Logic
+Specifications" (Vazquez-Chanlatte et al.).
+
+This layer never imports gymnasium, highway_env or matplotlib.
+"""
+
+from .errors import (
+    BoundsError,
+    ProblemError,
+    ShapeError,
+    SolverTimeout,
+    SpecSyntaxError,
+    SynthError,
+    TraceError,
+)
+from .stl import (
+    FALSE,
+    TRUE,
+    Always,
+    And,
+    BoolConst,
+    Eventually,
+    F,
+    Formula,
+    G,
+    Implies,
+    Not,
+    Or,
+    Pred,
+    U,
+    Until,
+    conj,
+    disj,
+    horizon,
+    neg,
+    nnf,
+    pred,
+    predicates,
+    read_times,
+    signals,
+    var,
+)
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "FALSE", "TRUE", "Always", "And", "BoolConst", "BoundsError", "Eventually", "F", "Formula",
+    "G", "Implies", "Not", "Or", "Pred", "ProblemError", "ShapeError", "SolverTimeout",
+    "SpecSyntaxError", "SynthError", "TraceError", "U", "Until", "conj", "disj", "horizon", "neg",
+    "nnf", "pred", "predicates", "read_times", "signals", "var",
+]

@@ -1,0 +1,48 @@
+"""Typed errors of rhsim.
+
+Every user-facing error is a :class:`SynthError`; those caused by bad input also inherit
+:class:`ValueError`, so callers that only know the standard library can still catch them.
+"""
+
+from __future__ import annotations
+
+
+class SynthError(Exception):
+    """Base class of every error rhsim raises on purpose."""
+
+
+class SpecSyntaxError(SynthError, ValueError):
+    """A formula's text does not parse. The message shows the text with a caret at the fault."""
+
+    def __init__(self, message: str, text: str, pos: int):
+        self.text = text
+        self.pos = pos
+        self.reason = message
+        caret = " " * pos + "^"
+        super().__init__(f"{message} at position {pos}:\n  {text}\n  {caret}")
+
+
+class TraceError(SynthError, ValueError):
+    """A trace cannot be evaluated: a missing signal, ragged lengths, NaN, or too short."""
+
+
+class ShapeError(SynthError, ValueError):
+    """A matrix or vector has the wrong shape, or names do not match dimensions."""
+
+
+class BoundsError(SynthError, ValueError):
+    """An input or disturbance set is empty, unbounded or malformed."""
+
+
+class ProblemError(SynthError, ValueError):
+    """A problem (file or object) is invalid. ``source`` names the file, ``key`` the entry."""
+
+    def __init__(self, message: str, source: str | None = None, key: str | None = None):
+        self.source = source
+        self.key = key
+        where = ": ".join(p for p in (source, f"[{key}]" if key else None) if p)
+        super().__init__(f"{where}: {message}" if where else message)
+
+
+class SolverTimeout(SynthError):
+    """An SMT call ran out of its time budget (turned into verdict "unknown" by the solvers)."""

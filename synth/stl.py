@@ -1,0 +1,455 @@
+"""The STL formula AST (paper Sec. 2.2, grammar of Eq. robust_STL, extended with Until).
+
+Formulas are frozen, slotted dataclasses. The core is small:
+
+* :class:`Pred` -- a linear predicate ``sum_i c_i * s_i  OP  k`` over named signals,
+  ``OP`` one of ``>= > <= <``; coefficients and constant are exact :class:`~fractions.Fraction`.
+* :data:`TRUE`, :data:`FALSE`, :class:`Not`, :class:`And`, :class:`Or`, :class:`Implies`.
+* :class:`Always` ``G[a,b]``, :class:`Eventually` ``F[a,b]``, :class:`Until` ``U[a,b]`` with
+  integer step bounds ``0 <= a <= b``. Temporal nodes are never unrolled in the AST, so the
+  robustness, SMT and Lipschitz code all see the structure.
+
+Build formulas with the operators ``&``, ``|``, ``~`` and ``>>`` (implication), or with the smart
+constructors :func:`conj`, :func:`disj`, :func:`neg`, which flatten nested ``And``/``Or`` and absorb
+``true``/``false``. The dataclass constructors themselves never simplify.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from fractions import Fraction
+from numbers import Rational, Real
+
+from .errors import SynthError
+
+Number = int | float | Fraction | str
+
+OPS = (">=", ">", "<=", "<")
+_FLIP = {">=": "<", ">": "<=", "<=": ">", "<": ">="}
+_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
+
+
+def to_fraction(x: Number) -> Fraction:
+    """An exact rational for ``x``.
+
+    Floats go through their shortest ``repr`` so that ``0.1`` becomes ``1/10`` (the number the
+    user wrote), not the binary float 3602879701896397/2**55. NaN and infinities are rejected.
+    """
+    if isinstance(x, Fraction):
+        return x
+    if isinstance(x, bool):
+        raise SynthError(f"expected a number, got the bool {x!r}")
+    if isinstance(x, Rational):
+        return Fraction(int(x.numerator), int(x.denominator))
+    if isinstance(x, Real):
+        xf = float(x)
+        if xf != xf or xf in (float("inf"), float("-inf")):
+            raise SynthError(f"expected a finite number, got {x!r}")
+        return Fraction(repr(xf))
+    if isinstance(x, str):
+        try:
+            return Fraction(x)
+        except (ValueError, ZeroDivisionError) as exc:
+            raise SynthError(f"expected a number, got {x!r}") from exc
+    # numpy scalars and the like
+    try:
+        return to_fraction(float(x))
+    except (TypeError, ValueError) as exc:
+        raise SynthError(f"expected a number, got {x!r}") from exc
+
+
+class Formula:
+    """Base class of every STL node. Supports ``&``, ``|``, ``~`` and ``>>`` (implies)."""
+
+    __slots__ = ()
+
+    def __and__(self, other: Formula) -> Formula:
+        return conj(self, other)
+
+    def __or__(self, other: Formula) -> Formula:
+        return disj(self, other)
+
+    def __invert__(self) -> Formula:
+        return neg(self)
+
+    def __rshift__(self, other: Formula) -> Formula:
+        return Implies(self, other)
+
+    def __str__(self) -> str:
+        from .printer import to_text
+
+        return to_text(self)
+
+    def children(self) -> tuple[Formula, ...]:
+        return ()
+
+
+@dataclass(frozen=True, slots=True)
+class BoolConst(Formula):
+    value: bool
+
+    def __repr__(self) -> str:
+        return "TRUE" if self.value else "FALSE"
+
+
+TRUE = BoolConst(True)
+FALSE = BoolConst(False)
+
+
+@dataclass(frozen=True, slots=True)
+class Pred(Formula):
+    """``sum(c * s for s, c in terms)  op  const``; robustness ``lhs - const`` for ``>=``/``>``
+    and ``const - lhs`` for ``<=``/``<`` (Eq. robust_STL, with mu linear)."""
+
+    terms: tuple[tuple[str, Fraction], ...]
+    op: str
+    const: Fraction = Fraction(0)
+
+    def __post_init__(self) -> None:
+        if self.op not in OPS:
+            raise SynthError(f"unknown comparison {self.op!r}; expected one of {', '.join(OPS)}")
+        for name, c in self.terms:
+            if not isinstance(name, str) or not _NAME.match(name):
+                raise SynthError(f"bad signal name {name!r}; expected [A-Za-z_][A-Za-z0-9_]*")
+            if not isinstance(c, Fraction):
+                raise SynthError(f"coefficient of {name!r} must be a Fraction; use pred()")
+        if not isinstance(self.const, Fraction):
+            raise SynthError("constant must be a Fraction; use pred()")
+
+    @property
+    def signals(self) -> tuple[str, ...]:
+        return tuple(n for n, _ in self.terms)
+
+    @property
+    def sign(self) -> int:
+        """+1 when robustness is ``lhs - const`` (``>=``, ``>``), -1 otherwise."""
+        return 1 if self.op in (">=", ">") else -1
+
+    @property
+    def strict(self) -> bool:
+        return self.op in (">", "<")
+
+    def negated(self) -> Pred:
+        """The complementary predicate (``!(x >= 3)`` is ``x < 3``), same robustness up to sign."""
+        return Pred(self.terms, _FLIP[self.op], self.const)
+
+
+@dataclass(frozen=True, slots=True)
+class Not(Formula):
+    arg: Formula
+
+    def children(self) -> tuple[Formula, ...]:
+        return (self.arg,)
+
+
+@dataclass(frozen=True, slots=True)
+class And(Formula):
+    args: tuple[Formula, ...]
+
+    def __post_init__(self) -> None:
+        if len(self.args) < 2:
+            raise SynthError("And needs at least two operands; use conj()")
+
+    def children(self) -> tuple[Formula, ...]:
+        return self.args
+
+
+@dataclass(frozen=True, slots=True)
+class Or(Formula):
+    args: tuple[Formula, ...]
+
+    def __post_init__(self) -> None:
+        if len(self.args) < 2:
+            raise SynthError("Or needs at least two operands; use disj()")
+
+    def children(self) -> tuple[Formula, ...]:
+        return self.args
+
+
+@dataclass(frozen=True, slots=True)
+class Implies(Formula):
+    lhs: Formula
+    rhs: Formula
+
+    def children(self) -> tuple[Formula, ...]:
+        return (self.lhs, self.rhs)
+
+
+def _check_interval(a: int, b: int) -> None:
+    if not (isinstance(a, int) and isinstance(b, int)) or isinstance(a, bool) or isinstance(b, bool):
+        raise SynthError(f"temporal bounds must be integers, got [{a!r},{b!r}]")
+    if not 0 <= a <= b:
+        raise SynthError(f"temporal bounds must satisfy 0 <= a <= b, got [{a},{b}]")
+
+
+@dataclass(frozen=True, slots=True)
+class Always(Formula):
+    """``G[a,b] arg``: min of arg's robustness over steps t+a..t+b."""
+
+    a: int
+    b: int
+    arg: Formula
+
+    def __post_init__(self) -> None:
+        _check_interval(self.a, self.b)
+
+    def children(self) -> tuple[Formula, ...]:
+        return (self.arg,)
+
+
+@dataclass(frozen=True, slots=True)
+class Eventually(Formula):
+    """``F[a,b] arg``: max of arg's robustness over steps t+a..t+b."""
+
+    a: int
+    b: int
+    arg: Formula
+
+    def __post_init__(self) -> None:
+        _check_interval(self.a, self.b)
+
+    def children(self) -> tuple[Formula, ...]:
+        return (self.arg,)
+
+
+@dataclass(frozen=True, slots=True)
+class Until(Formula):
+    """``lhs U[a,b] rhs``: max over t' in t+a..t+b of
+    min(rho(rhs, t'), min over t'' in t..t'-1 of rho(lhs, t''))."""
+
+    a: int
+    b: int
+    lhs: Formula
+    rhs: Formula
+
+    def __post_init__(self) -> None:
+        _check_interval(self.a, self.b)
+
+    def children(self) -> tuple[Formula, ...]:
+        return (self.lhs, self.rhs)
+
+
+# --------------------------------------------------------------------------- constructors
+
+
+def pred(coeffs: Mapping[str, Number] | Iterable[tuple[str, Number]], op: str,
+         const: Number = 0) -> Pred:
+    """A linear predicate from ``{name: coeff}``; like names are summed, zero terms dropped.
+
+    >>> str(pred({"gap": 2, "v": -1}, ">=", 3))
+    '2*gap - v >= 3'
+    """
+    items = coeffs.items() if isinstance(coeffs, Mapping) else coeffs
+    acc: dict[str, Fraction] = {}
+    for name, c in items:
+        acc[name] = acc.get(name, Fraction(0)) + to_fraction(c)
+    terms = tuple((n, c) for n, c in acc.items() if c != 0)
+    return Pred(terms, op, to_fraction(const))
+
+
+def var(name: str) -> Term:
+    """A linear term for building predicates with Python operators: ``var("gap") >= 5``."""
+    return Term({name: Fraction(1)}, Fraction(0))
+
+
+@dataclass(frozen=True)
+class Term:
+    """A linear expression ``sum c_i s_i + k`` used only to build :class:`Pred` by operators."""
+
+    coeffs: dict = field(default_factory=dict)
+    offset: Fraction = Fraction(0)
+
+    def _lift(self, other) -> Term:
+        if isinstance(other, Term):
+            return other
+        return Term({}, to_fraction(other))
+
+    def __add__(self, other) -> Term:
+        o = self._lift(other)
+        c = dict(self.coeffs)
+        for n, v in o.coeffs.items():
+            c[n] = c.get(n, Fraction(0)) + v
+        return Term(c, self.offset + o.offset)
+
+    __radd__ = __add__
+
+    def __neg__(self) -> Term:
+        return Term({n: -v for n, v in self.coeffs.items()}, -self.offset)
+
+    def __sub__(self, other) -> Term:
+        return self + (-self._lift(other))
+
+    def __rsub__(self, other) -> Term:
+        return self._lift(other) + (-self)
+
+    def __mul__(self, k) -> Term:
+        f = to_fraction(k)
+        return Term({n: v * f for n, v in self.coeffs.items()}, self.offset * f)
+
+    __rmul__ = __mul__
+
+    def _cmp(self, other, op: str) -> Pred:
+        d = self - self._lift(other)
+        return pred(d.coeffs, op, -d.offset)
+
+    def __ge__(self, other) -> Pred:  # type: ignore[override]
+        return self._cmp(other, ">=")
+
+    def __gt__(self, other) -> Pred:  # type: ignore[override]
+        return self._cmp(other, ">")
+
+    def __le__(self, other) -> Pred:  # type: ignore[override]
+        return self._cmp(other, "<=")
+
+    def __lt__(self, other) -> Pred:  # type: ignore[override]
+        return self._cmp(other, "<")
+
+
+def conj(*args: Formula) -> Formula:
+    """Smart ``&``: flattens nested And, drops ``true``, absorbs into ``false``."""
+    flat: list[Formula] = []
+    for f in args:
+        if not isinstance(f, Formula):
+            raise SynthError(f"expected a Formula, got {type(f).__name__}")
+        if f == FALSE:
+            return FALSE
+        if f == TRUE:
+            continue
+        flat.extend(f.args if isinstance(f, And) else (f,))
+    if not flat:
+        return TRUE
+    return flat[0] if len(flat) == 1 else And(tuple(flat))
+
+
+def disj(*args: Formula) -> Formula:
+    """Smart ``|``: flattens nested Or, drops ``false``, absorbs into ``true``."""
+    flat: list[Formula] = []
+    for f in args:
+        if not isinstance(f, Formula):
+            raise SynthError(f"expected a Formula, got {type(f).__name__}")
+        if f == TRUE:
+            return TRUE
+        if f == FALSE:
+            continue
+        flat.extend(f.args if isinstance(f, Or) else (f,))
+    if not flat:
+        return FALSE
+    return flat[0] if len(flat) == 1 else Or(tuple(flat))
+
+
+def neg(f: Formula) -> Formula:
+    """Smart ``!``: ``!!f`` is ``f``, ``!true`` is ``false``."""
+    if isinstance(f, Not):
+        return f.arg
+    if isinstance(f, BoolConst):
+        return FALSE if f.value else TRUE
+    return Not(f)
+
+
+def G(a: int, b: int, f: Formula) -> Always:
+    return Always(a, b, f)
+
+
+def F(a: int, b: int, f: Formula) -> Eventually:
+    return Eventually(a, b, f)
+
+
+def U(a: int, b: int, lhs: Formula, rhs: Formula) -> Until:
+    return Until(a, b, lhs, rhs)
+
+
+# --------------------------------------------------------------------------- structure
+
+
+def horizon(phi: Formula) -> int:
+    """Steps past ``t`` that ``rho(phi, t)`` reads: 0 for predicates, ``b + h(arg)`` for
+    ``G[a,b]``/``F[a,b]``, ``b + max(h(lhs), h(rhs))`` for ``U[a,b]``."""
+    if isinstance(phi, (Pred, BoolConst)):
+        return 0
+    if isinstance(phi, (Always, Eventually)):
+        return phi.b + horizon(phi.arg)
+    if isinstance(phi, Until):
+        return phi.b + max(horizon(phi.lhs), horizon(phi.rhs))
+    return max((horizon(c) for c in phi.children()), default=0)
+
+
+def signals(phi: Formula) -> set[str]:
+    """The names of all signals the formula reads."""
+    if isinstance(phi, Pred):
+        return set(phi.signals)
+    out: set[str] = set()
+    for c in phi.children():
+        out |= signals(c)
+    return out
+
+
+def predicates(phi: Formula) -> list[Pred]:
+    """Every predicate occurrence (with repeats), left to right."""
+    if isinstance(phi, Pred):
+        return [phi]
+    return [p for c in phi.children() for p in predicates(c)]
+
+
+def read_times(phi: Formula, t: int = 0) -> dict[Pred, set[int]]:
+    """For each predicate, the absolute steps at which ``rho(phi, t)`` may evaluate it.
+
+    Used for per-signal horizon checks and the Lipschitz bound (only predicates at the times
+    they are actually read contribute)."""
+    out: dict[Pred, set[int]] = {}
+
+    def go(f: Formula, lo: int, hi: int) -> None:
+        # f is evaluated at every step in lo..hi
+        if isinstance(f, Pred):
+            out.setdefault(f, set()).update(range(lo, hi + 1))
+        elif isinstance(f, (Always, Eventually)):
+            go(f.arg, lo + f.a, hi + f.b)
+        elif isinstance(f, Until):
+            go(f.rhs, lo + f.a, hi + f.b)
+            if f.b > 0:
+                go(f.lhs, lo, hi + f.b - 1)
+        else:
+            for c in f.children():
+                go(c, lo, hi)
+
+    go(phi, t, t)
+    return out
+
+
+def nnf(phi: Formula) -> Formula:
+    """Negation normal form: no ``Implies``, and ``Not`` only directly above an ``Until`` (the
+    core has no Until dual); negated predicates become their complement (``!(x >= 3)`` is
+    ``x < 3``). Robustness is preserved exactly: ``rho(nnf(phi)) == rho(phi)`` (negation is -1
+    times, and min/max are dual)."""
+    return _nnf(phi, False)
+
+
+def _nnf(f: Formula, negate: bool) -> Formula:
+    if isinstance(f, BoolConst):
+        return neg(f) if negate else f
+    if isinstance(f, Pred):
+        return f.negated() if negate else f
+    if isinstance(f, Not):
+        return _nnf(f.arg, not negate)
+    if isinstance(f, Implies):
+        return _nnf(Or((Not(f.lhs), f.rhs)), negate)
+    if isinstance(f, And):
+        parts = [_nnf(c, negate) for c in f.args]
+        return disj(*parts) if negate else conj(*parts)
+    if isinstance(f, Or):
+        parts = [_nnf(c, negate) for c in f.args]
+        return conj(*parts) if negate else disj(*parts)
+    if isinstance(f, Always):
+        inner = _nnf(f.arg, negate)
+        return Eventually(f.a, f.b, inner) if negate else Always(f.a, f.b, inner)
+    if isinstance(f, Eventually):
+        inner = _nnf(f.arg, negate)
+        return Always(f.a, f.b, inner) if negate else Eventually(f.a, f.b, inner)
+    if isinstance(f, Until):
+        if negate:
+            # rho(!(p U q)) = -max_k min(q_k, min_{j<k} p_j) = min_k max(-q_k, max_{j<k} -p_j):
+            # no Until dual in the core, so keep the negation on top of the Until in NNF form.
+            return Not(Until(f.a, f.b, _nnf(f.lhs, False), _nnf(f.rhs, False)))
+        return Until(f.a, f.b, _nnf(f.lhs, False), _nnf(f.rhs, False))
+    raise SynthError(f"unknown formula node {type(f).__name__}")
