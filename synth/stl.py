@@ -178,7 +178,8 @@ class Implies(Formula):
 
 
 def _check_interval(a: int, b: int) -> None:
-    if not (isinstance(a, int) and isinstance(b, int)) or isinstance(a, bool) or isinstance(b, bool):
+    ints = all(isinstance(x, int) and not isinstance(x, bool) for x in (a, b))
+    if not ints:
         raise SynthError(f"temporal bounds must be integers, got [{a!r},{b!r}]")
     if not 0 <= a <= b:
         raise SynthError(f"temporal bounds must satisfy 0 <= a <= b, got [{a},{b}]")

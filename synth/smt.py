@@ -1,0 +1,399 @@
+"""Z3 encodings of STL over symbolic trajectories (paper Sec. 2.2, "Satisfaction and
+Optimization Oracles": STL with linear predicates is a sentence of Real Linear Arithmetic).
+
+A *symbolic trace* maps each signal name to a sequence indexed by step, whose items are Z3
+arithmetic expressions or exact numbers (``Fraction``/``int``). Three encodings, all as
+``functools.singledispatch`` functions with one ``register`` per node type:
+
+* :func:`holds` -- the Boolean semantics (each predicate with its own strictness);
+* :func:`at_least` -- the threshold form ``rho(phi, t) >= c`` (or ``> c`` with ``strict``).
+  Because min/max commute with thresholds, this is a plain Boolean formula over the
+  predicates shifted by ``c``; it is how the eps-strengthened formula reaches the solver;
+* :func:`robustness_term` -- the robustness value itself as a Z3 term (``If``-trees for min and
+  max), for optimization oracles and for checking the numeric evaluator.
+
+Exactness: every number crossing into Z3 is a ``Fraction`` rendered with :func:`q`; values come
+back through :func:`value_of` (``as_fraction()``), never through ``eval(str(...))``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from fractions import Fraction
+from functools import singledispatch
+
+import z3
+
+from .errors import SynthError, TraceError
+from .stl import (
+    Always,
+    And,
+    BoolConst,
+    Eventually,
+    Formula,
+    Implies,
+    Not,
+    Or,
+    Pred,
+    Until,
+    horizon,
+    read_times,
+    signals,
+    to_fraction,
+)
+
+SymTrace = Mapping[str, Sequence]
+
+
+def q(x) -> z3.ArithRef:
+    """An exact Z3 rational for a number (floats via their shortest repr)."""
+    f = to_fraction(x)
+    return z3.RealVal(f"{f.numerator}/{f.denominator}") if f.denominator != 1 else z3.RealVal(
+        f.numerator
+    )
+
+
+def lift(x) -> z3.ArithRef:
+    """A Z3 arithmetic expression for either a Z3 expression or a number."""
+    return x if isinstance(x, z3.ExprRef) else q(x)
+
+
+def value_of(model: z3.ModelRef, expr) -> Fraction:
+    """The exact rational value of ``expr`` in ``model`` (model completion on)."""
+    v = model.eval(lift(expr), model_completion=True)
+    if z3.is_rational_value(v):
+        return v.as_fraction()
+    if z3.is_algebraic_value(v):  # cannot happen in linear arithmetic; be explicit if it does
+        raise SynthError(f"non-rational model value {v}")
+    raise SynthError(f"model gave a non-numeric value {v} for {expr}")
+
+
+class VarStore:
+    """Z3 ``Real`` variables keyed by ``(signal, t)``: one per decision variable, created on
+    first use and shared by every encoding that mentions the same key."""
+
+    def __init__(self, prefix: str = ""):
+        self.prefix = prefix
+        self._vars: dict[tuple[str, int], z3.ArithRef] = {}
+
+    def __call__(self, name: str, t: int) -> z3.ArithRef:
+        key = (name, t)
+        v = self._vars.get(key)
+        if v is None:
+            v = self._vars[key] = z3.Real(f"{self.prefix}{name}@{t}")
+        return v
+
+    def __contains__(self, key) -> bool:
+        return key in self._vars
+
+    def items(self):
+        return self._vars.items()
+
+
+def linear_value(p: Pred, trace: SymTrace, t: int) -> z3.ArithRef:
+    """``sum c_i s_i(t) - const``: the signed quantity of a predicate before its sign."""
+    parts = []
+    for name, c in p.terms:
+        try:
+            seq = trace[name]
+        except KeyError:
+            raise TraceError(
+                f"signal {name!r} is not in the symbolic trace (has: {', '.join(sorted(trace))})"
+            ) from None
+        if t >= len(seq):
+            raise TraceError(f"signal {name!r} has no value at step {t} (length {len(seq)})")
+        s = seq[t]
+        parts.append(s if c == 1 else q(c) * lift(s))
+    lhs = z3.Sum(parts) if len(parts) > 1 else (lift(parts[0]) if parts else q(0))
+    return lhs - q(p.const) if p.const != 0 else lhs
+
+
+def _check(phi: Formula, trace: SymTrace, t: int) -> None:
+    """Reject t < 0 and traces too short for ``phi``'s horizon (per-signal lengths are
+    checked again at each access, for traces whose signals differ in length)."""
+    if t < 0:
+        raise TraceError(f"t must be >= 0, got {t}")
+    need = t + horizon(phi)
+    short = [n for n in signals(phi) if n in trace and len(trace[n]) <= need
+             and not _reads_only_before(phi, n, len(trace[n]) - 1, t)]
+    if short:
+        raise TraceError(
+            f"formula reads up to step {need} but signal(s) {', '.join(sorted(short))} end "
+            f"before it (horizon {horizon(phi)} from t={t})"
+        )
+
+
+def _reads_only_before(phi: Formula, name: str, last: int, t: int) -> bool:
+    times = [k for p, ks in read_times(phi, t).items() if name in p.signals for k in ks]
+    return max(times, default=-1) <= last
+
+
+# --------------------------------------------------------------------------- Boolean semantics
+
+
+def holds(phi: Formula, trace: SymTrace, t: int = 0) -> z3.BoolRef:
+    """Z3 formula true iff ``(xi, t) |= phi`` in the Boolean semantics."""
+    _check(phi, trace, t)
+    return _holds(phi, trace, t, {})
+
+
+@singledispatch
+def _holds(phi: Formula, trace, t, memo) -> z3.BoolRef:
+    raise SynthError(f"no SMT encoding for {type(phi).__name__}")
+
+
+def _memo(fn):
+    def wrapped(phi, trace, t, memo, *extra):
+        key = (fn, phi, t, *extra)
+        r = memo.get(key)
+        if r is None:
+            r = memo[key] = fn(phi, trace, t, memo, *extra)
+        return r
+
+    return wrapped
+
+
+@_holds.register
+def _(phi: BoolConst, trace, t, memo):
+    return z3.BoolVal(phi.value)
+
+
+@_holds.register
+def _(phi: Pred, trace, t, memo):
+    lhs = linear_value(Pred(phi.terms, ">=", Fraction(0)), trace, t)
+    k = q(phi.const)
+    return {">=": lhs >= k, ">": lhs > k, "<=": lhs <= k, "<": lhs < k}[phi.op]
+
+
+@_holds.register
+def _(phi: Not, trace, t, memo):
+    return z3.Not(_holds(phi.arg, trace, t, memo))
+
+
+@_holds.register
+def _(phi: And, trace, t, memo):
+    return z3.And([_holds(c, trace, t, memo) for c in phi.args])
+
+
+@_holds.register
+def _(phi: Or, trace, t, memo):
+    return z3.Or([_holds(c, trace, t, memo) for c in phi.args])
+
+
+@_holds.register
+def _(phi: Implies, trace, t, memo):
+    return z3.Implies(_holds(phi.lhs, trace, t, memo), _holds(phi.rhs, trace, t, memo))
+
+
+@_holds.register
+@_memo
+def _(phi: Always, trace, t, memo):
+    return z3.And([_holds(phi.arg, trace, k, memo) for k in range(t + phi.a, t + phi.b + 1)])
+
+
+@_holds.register
+@_memo
+def _(phi: Eventually, trace, t, memo):
+    return z3.Or([_holds(phi.arg, trace, k, memo) for k in range(t + phi.a, t + phi.b + 1)])
+
+
+@_holds.register
+@_memo
+def _(phi: Until, trace, t, memo):
+    options = []
+    for k in range(t + phi.a, t + phi.b + 1):
+        before = [_holds(phi.lhs, trace, j, memo) for j in range(t, k)]
+        options.append(z3.And([_holds(phi.rhs, trace, k, memo), *before]))
+    return z3.Or(options)
+
+
+# --------------------------------------------------------------------------- thresholds
+
+
+def at_least(phi: Formula, trace: SymTrace, c=0, t: int = 0, strict: bool = False) -> z3.BoolRef:
+    """Z3 formula true iff ``rho(phi, t) >= c`` (``> c`` when ``strict``).
+
+    With ``c = eps > 0`` this is the eps-strengthened formula of the paper's eps-completeness
+    argument (Thm. "eps-Completeness"): it ignores the predicates' own strictness, which only
+    matters at robustness exactly 0.
+    """
+    _check(phi, trace, t)
+    return _at_least(phi, trace, t, {}, to_fraction(c), strict)
+
+
+@singledispatch
+def _at_least(phi: Formula, trace, t, memo, c, strict) -> z3.BoolRef:
+    raise SynthError(f"no SMT encoding for {type(phi).__name__}")
+
+
+@_at_least.register
+def _(phi: BoolConst, trace, t, memo, c, strict):
+    # rho(true) = +inf >= c always; rho(false) = -inf never
+    return z3.BoolVal(phi.value)
+
+
+@_at_least.register
+def _(phi: Pred, trace, t, memo, c, strict):
+    v = linear_value(phi, trace, t)
+    r = v if phi.sign > 0 else -v
+    return r > q(c) if strict else r >= q(c)
+
+
+@_at_least.register
+def _(phi: Not, trace, t, memo, c, strict):
+    # rho(!f) >= c  <=>  rho(f) <= -c  <=>  !(rho(f) > -c);   rho(!f) > c <=> !(rho(f) >= -c)
+    return z3.Not(_at_least(phi.arg, trace, t, memo, -c, not strict))
+
+
+@_at_least.register
+def _(phi: And, trace, t, memo, c, strict):
+    return z3.And([_at_least(a, trace, t, memo, c, strict) for a in phi.args])
+
+
+@_at_least.register
+def _(phi: Or, trace, t, memo, c, strict):
+    return z3.Or([_at_least(a, trace, t, memo, c, strict) for a in phi.args])
+
+
+@_at_least.register
+def _(phi: Implies, trace, t, memo, c, strict):
+    return z3.Or(
+        z3.Not(_at_least(phi.lhs, trace, t, memo, -c, not strict)),
+        _at_least(phi.rhs, trace, t, memo, c, strict),
+    )
+
+
+@_at_least.register
+@_memo
+def _(phi: Always, trace, t, memo, c, strict):
+    return z3.And(
+        [_at_least(phi.arg, trace, k, memo, c, strict) for k in range(t + phi.a, t + phi.b + 1)]
+    )
+
+
+@_at_least.register
+@_memo
+def _(phi: Eventually, trace, t, memo, c, strict):
+    return z3.Or(
+        [_at_least(phi.arg, trace, k, memo, c, strict) for k in range(t + phi.a, t + phi.b + 1)]
+    )
+
+
+@_at_least.register
+@_memo
+def _(phi: Until, trace, t, memo, c, strict):
+    options = []
+    for k in range(t + phi.a, t + phi.b + 1):
+        before = [_at_least(phi.lhs, trace, j, memo, c, strict) for j in range(t, k)]
+        options.append(z3.And([_at_least(phi.rhs, trace, k, memo, c, strict), *before]))
+    return z3.Or(options)
+
+
+# --------------------------------------------------------------------------- robustness term
+
+
+class _Inf:
+    """+inf / -inf sentinels for ``true``/``false`` inside robustness terms."""
+
+    __slots__ = ("sign",)
+
+    def __init__(self, sign: int):
+        self.sign = sign
+
+    def __neg__(self) -> _Inf:
+        return POS_INF if self.sign < 0 else NEG_INF
+
+
+POS_INF = _Inf(1)
+NEG_INF = _Inf(-1)
+
+
+def _min(xs):
+    xs = [x for x in xs if x is not POS_INF]
+    if any(x is NEG_INF for x in xs):
+        return NEG_INF
+    if not xs:
+        return POS_INF
+    out = xs[0]
+    for x in xs[1:]:
+        out = z3.If(x < out, x, out)
+    return out
+
+
+def _max(xs):
+    return _neg(_min([_neg(x) for x in xs]))
+
+
+def _neg(x):
+    return -x
+
+
+def robustness_term(phi: Formula, trace: SymTrace, t: int = 0):
+    """``rho(phi, t)`` as a Z3 arithmetic term (Eq. robust_STL; min/max as ``If``).
+
+    Returns a Z3 term, or raises :class:`~synth.errors.SynthError` when the value is +-inf
+    (the formula is ``true``/``false`` after absorbing constants), which has no Z3 term.
+    """
+    _check(phi, trace, t)
+    r = _rho(phi, trace, t, {})
+    if isinstance(r, _Inf):
+        raise SynthError(f"robustness of {phi} is {'+' if r.sign > 0 else '-'}inf: no Z3 term")
+    return r
+
+
+@singledispatch
+def _rho(phi: Formula, trace, t, memo):
+    raise SynthError(f"no SMT encoding for {type(phi).__name__}")
+
+
+@_rho.register
+def _(phi: BoolConst, trace, t, memo):
+    return POS_INF if phi.value else NEG_INF
+
+
+@_rho.register
+def _(phi: Pred, trace, t, memo):
+    v = linear_value(phi, trace, t)
+    return v if phi.sign > 0 else -v
+
+
+@_rho.register
+def _(phi: Not, trace, t, memo):
+    return _neg(_rho(phi.arg, trace, t, memo))
+
+
+@_rho.register
+def _(phi: And, trace, t, memo):
+    return _min([_rho(a, trace, t, memo) for a in phi.args])
+
+
+@_rho.register
+def _(phi: Or, trace, t, memo):
+    return _max([_rho(a, trace, t, memo) for a in phi.args])
+
+
+@_rho.register
+def _(phi: Implies, trace, t, memo):
+    return _max([_neg(_rho(phi.lhs, trace, t, memo)), _rho(phi.rhs, trace, t, memo)])
+
+
+@_rho.register
+@_memo
+def _(phi: Always, trace, t, memo):
+    return _min([_rho(phi.arg, trace, k, memo) for k in range(t + phi.a, t + phi.b + 1)])
+
+
+@_rho.register
+@_memo
+def _(phi: Eventually, trace, t, memo):
+    return _max([_rho(phi.arg, trace, k, memo) for k in range(t + phi.a, t + phi.b + 1)])
+
+
+@_rho.register
+@_memo
+def _(phi: Until, trace, t, memo):
+    options = []
+    for k in range(t + phi.a, t + phi.b + 1):
+        before = [_rho(phi.lhs, trace, j, memo) for j in range(t, k)]
+        options.append(_min([_rho(phi.rhs, trace, k, memo), *before]))
+    return _max(options)
