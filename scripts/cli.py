@@ -1,11 +1,77 @@
-"""The ``rhsim`` command."""
+"""The ``rhsim`` command: ``solve`` problem files, ``run`` driving scenarios, ``plot`` runs
+offline, ``sweep`` many episodes.
+
+Exit status: 0 on success (whatever the verdict), 2 on bad input (a one-line message on
+stderr), 1 on an internal error.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 
 import synth
+
+
+class UsageError(Exception):
+    """Bad command-line input: printed as one line on stderr, exit status 2."""
+
+
+def _add_solve(sub) -> None:
+    p = sub.add_parser("solve", help="synthesize a controller for a problem file (TOML)",
+                       description="Synthesize a controller for a finite-horizon game "
+                       "described by a TOML problem file.")
+    p.add_argument("problem", help="problem file (see scenarios/games/*.toml)")
+    p.add_argument("--method", default="eps-cegis", choices=synth.METHODS)
+    p.add_argument("--game", default="dominant", choices=synth.GAMES + ("reactive",))
+    p.add_argument("--eps", type=float, default=None, help="robustness margin (> 0)")
+    p.add_argument("--timeout", type=float, default=None, help="wall-clock budget [s]")
+    p.add_argument("--adversary", default="sat", choices=("sat", "opt"),
+                   help="counterexample oracle: satisfaction or optimization")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.set_defaults(func=cmd_solve)
+
+
+def cmd_solve(args) -> int:
+    problem = synth.Problem.from_toml(args.problem)
+    kw = {} if args.game == "reactive" else {"method": args.method, "adversary": args.adversary}
+    res = synth.solve(problem, game=args.game, eps=args.eps, timeout=args.timeout, **kw)
+    if args.json:
+        print(json.dumps(res.to_json()))
+        return 0
+    print(format_result(problem, res))
+    return 0
+
+
+def format_result(problem: synth.Problem, res: synth.SynthResult) -> str:
+    """A readable summary of a synthesis result."""
+    src = problem.source or "problem"
+    who = "system" if res.game != "env-dominant" else "environment"
+    lines = [f"{src}: {res.verdict}  ({res.method}, game {res.game}, eps {res.eps})"]
+    if res.verdict == "dominant":
+        names = problem.system.inputs if res.game != "env-dominant" else \
+            problem.system.disturbances
+        lines.append(f"  a dominant {who} strategy, verified exactly by Z3:")
+        for t, row in enumerate(res.controls):
+            vals = ", ".join(f"{n}={v:.6g}" for n, v in zip(names, row, strict=True))
+            lines.append(f"    t={t}: {vals}")
+        if res.robustness is not None:
+            lines.append(f"  worst-case robustness: {res.robustness:.6g}")
+    elif res.verdict == "reactive" and res.tree is not None:
+        lines.append(f"  a causal decision tree ({res.tree.size} nodes, depth {res.tree.depth}),"
+                     " verified:")
+        lines.extend("    " + ln for ln in res.tree.render().splitlines())
+    if res.reason:
+        lines.append(f"  {res.reason}")
+    lines.append(f"  iterations {res.iterations}, oracle calls {res.oracle_calls} "
+                 f"(bound {_num(res.oracle_call_bound)}), counterexamples {len(res.counterexamples)}, "
+                 f"boxes {len(res.boxes)}, L = {res.lipschitz}, {res.seconds:.3f} s")
+    return "\n".join(lines)
+
+
+def _num(n) -> str:
+    return "-" if n is None else f"{n}" if n < 10**6 else f"{float(n):.3g}"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -14,7 +80,16 @@ def build_parser() -> argparse.ArgumentParser:
         description="Tunable reactive synthesis from STL and receding-horizon driving runs.",
     )
     p.add_argument("--version", action="version", version=f"rhsim {synth.__version__}")
-    p.add_subparsers(dest="command", metavar="COMMAND")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    _add_solve(sub)
+    for extra in ("scripts.run_cli", "scripts.sweep"):
+        try:
+            mod = __import__(extra, fromlist=["register"])
+        except ModuleNotFoundError as exc:
+            if exc.name != extra:
+                raise
+            continue
+        mod.register(sub)
     return p
 
 
@@ -24,7 +99,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 0
-    return 0
+    try:
+        return args.func(args)
+    except (synth.SynthError, UsageError, OSError) as exc:
+        msg = " ".join(str(exc).split())
+        print(f"rhsim {args.command}: error: {msg}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"rhsim {args.command}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

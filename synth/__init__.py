@@ -50,3 +50,9 @@ __all__ = [
     "SpecSyntaxError", "SynthError", "TraceError", "U", "Until", "conj", "disj", "horizon", "neg",
     "nnf", "pred", "predicates", "read_times", "signals", "var",
 ]
+
+# The synthesis layer (imported last: it builds on everything above).
+from .cegis import GAMES, METHODS, SynthResult, solve, verify_dominant  # noqa: E402
+from .problem import Problem  # noqa: E402
+
+__all__ += ["GAMES", "METHODS", "Problem", "SynthResult", "solve", "verify_dominant"]

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from fractions import Fraction
-from functools import singledispatch
+from functools import singledispatch, wraps
 
 import z3
 
@@ -143,6 +143,9 @@ def _holds(phi: Formula, trace, t, memo) -> z3.BoolRef:
 
 
 def _memo(fn):
+    """Share the encoding of a temporal node at a step (nested windows revisit it)."""
+
+    @wraps(fn)
     def wrapped(phi, trace, t, memo, *extra):
         key = (fn, phi, t, *extra)
         r = memo.get(key)

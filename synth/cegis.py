@@ -1,0 +1,675 @@
+"""The synthesizers of the paper's Sec. 3 ("Tunably Complete CEGIS") and their baselines.
+
+* ``eps-cegis`` -- Alg. 2 (ModifiedCEGIS) with WithoutRefuted (Alg. 3): each counterexample
+  ``w*`` removes infinity-norm boxes of radius ``(eps + |rho(u, w*)|) / L_u`` around inputs it
+  refutes (the radius of the proof of Lemma 2; DESIGN.md). Sound, eps-complete, terminating.
+* ``naive`` -- Alg. 1: removes exactly the refuted candidate (finite sets only).
+* ``memoryless`` -- the bounded-round scheme of Raman et al. that the paper compares with: it
+  keeps only the latest counterexamples and discards nothing, so it may oscillate; it answers
+  "unknown" when its round limit is hit.
+* ``z3-direct`` -- the whole ``exists u forall w`` question handed to Z3 (``ForAll``).
+
+``game="env-dominant"`` asks for the adversary's dominant strategy (``exists w forall u:
+not phi``) with the same machinery, the players swapped (end of Sec. 3).
+
+Guarantees (checked in ``tests/test_cegis.py``):
+
+* **Soundness** (Thm. "Soundness"): verdict "dominant" means ``phi`` holds for every ``w`` in
+  ``W``; the returned controls (exact rationals) pass an independent exact Z3 check first.
+* **eps-completeness** (Thm. "eps-Completeness", Lemma 2): eps-cegis answers "none" only when no
+  controller has worst-case robustness ``>= eps``: every removed box lies where
+  ``rho(., w*) < eps`` for a counterexample ``w*`` found.
+* **Termination** (Lemma 1, Thm. 1): every candidate gets a box of radius at least
+  ``R_min = eps / L_u`` and later candidates lie outside all boxes, so candidates are pairwise
+  ``R_min`` apart in the bounded ``U^H``: at most ``N_U`` of them, the packing number, and
+  ``SynthResult.oracle_call_bound`` states the resulting bound on oracle calls (the paper's
+  complexity theorem, with ``L_u`` on the input side as DESIGN.md notes).
+* A solver timeout or an exhausted time budget gives "unknown" with the partial statistics.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from fractions import Fraction
+from typing import Any
+
+import numpy as np
+import z3
+
+from .errors import SynthError
+from .problem import Problem
+from .smt import VarStore, at_least, holds, lift, q, robustness_term, value_of
+from .stl import Formula, Not, to_fraction
+from .systems import Box, Choices
+
+METHODS = ("eps-cegis", "naive", "memoryless", "z3-direct")
+GAMES = ("dominant", "env-dominant")
+_SAFETY = 1e-9  # relative margin taken off float robustness values before sizing a box
+
+
+@dataclass
+class SynthResult:
+    """The outcome of one :func:`solve` call, with its evidence and statistics.
+
+    ``controls`` is an (H, n) array of the winning player's sequence when ``verdict`` is
+    "dominant" (n = n_u, or n_w for ``game="env-dominant"``); ``controls_exact`` holds the same
+    values as the exact rationals that were verified. ``robustness`` is the worst-case
+    robustness of those controls over the opponent's set. ``eps`` is the margin a "none" is
+    complete for (``None`` when the method decides the exact Boolean question).
+    """
+
+    verdict: str
+    method: str
+    game: str
+    controls: np.ndarray | None = None
+    controls_exact: tuple[tuple[Fraction, ...], ...] | None = None
+    robustness: float | None = None
+    counterexamples: list[np.ndarray] = field(default_factory=list)
+    boxes: list[tuple[np.ndarray, float]] = field(default_factory=list)
+    iterations: int = 0
+    oracle_calls: int = 0
+    seconds: float = 0.0
+    oracle_call_bound: int | None = None
+    eps: float | None = None
+    lipschitz: float | None = None
+    reason: str = ""
+    tree: Any = None
+
+    def to_json(self) -> dict:
+        """A JSON-ready dict (the keys ``rhsim solve --json`` prints)."""
+        bound = self.oracle_call_bound
+        if bound is not None and bound > 10**15:
+            bound = float(bound)
+        out = {
+            "verdict": self.verdict,
+            "method": self.method,
+            "game": self.game,
+            "controls": None if self.controls is None else self.controls.tolist(),
+            "robustness": self.robustness,
+            "iterations": self.iterations,
+            "oracle_calls": self.oracle_calls,
+            "seconds": round(self.seconds, 6),
+            "oracle_call_bound": bound,
+            "eps": self.eps,
+            "lipschitz": self.lipschitz,
+            "counterexamples": [c.tolist() for c in self.counterexamples],
+            "boxes": len(self.boxes),
+            "reason": self.reason,
+        }
+        if self.tree is not None:
+            out["tree"] = self.tree.to_json()
+        return out
+
+
+# =========================================================================== the arena
+
+
+class Arena:
+    """The game of a :class:`Problem` seen from one player ("u" = the system, "w" = the
+    environment), encoded once for the oracles.
+
+    The *controller* side proposes a whole sequence (flattened time-major); the *adversary*
+    side answers. For ``controller="w"`` the objective is ``not phi``.
+    """
+
+    def __init__(self, problem: Problem, controller: str = "u"):
+        if controller not in ("u", "w"):
+            raise SynthError(f"controller must be 'u' or 'w', got {controller!r}")
+        self.problem = problem
+        self.controller = controller
+        sysm, H = problem.system, problem.horizon
+        self.store = VarStore()
+        self.u_vars = [[self.store(n, t) for n in sysm.inputs] for t in range(H)]
+        self.w_vars = [[self.store(n, t) for n in sysm.disturbances] for t in range(H)]
+        self.phi: Formula = problem.formula if controller == "u" else Not(problem.formula)
+        lip = problem.lipschitz
+        self.L = float(lip.L_u if controller == "u" else lip.L_w)
+        self.ctrl_sets = problem.flat_sets(controller)
+        self.adv_sets = problem.flat_sets("w" if controller == "u" else "u")
+        self.ctrl_flat = _flat(self.u_vars if controller == "u" else self.w_vars)
+        self.adv_flat = _flat(self.w_vars if controller == "u" else self.u_vars)
+        self.n_ctrl = len(sysm.inputs) if controller == "u" else len(sysm.disturbances)
+        self._x0 = list(problem.x0)
+
+    # ---------------------------------------------------------------- traces
+
+    def _split(self, ctrl, adv):
+        """(u_seq, w_seq) as H lists from flat controller/adversary sequences."""
+        H, sysm = self.problem.horizon, self.problem.system
+        nu, nw = len(sysm.inputs), len(sysm.disturbances)
+        u, w = (ctrl, adv) if self.controller == "u" else (adv, ctrl)
+        return ([list(u[t * nu:(t + 1) * nu]) for t in range(H)],
+                [list(w[t * nw:(t + 1) * nw]) for t in range(H)])
+
+    def sym_trace(self, ctrl, adv):
+        u, w = self._split(ctrl, adv)
+        return self.problem.system.symbolic_trace(self._x0, u, w)
+
+    def rho(self, ctrl, adv) -> float:
+        """Numeric robustness of the controller's objective (phi, or not phi)."""
+        u, w = self._split(np.asarray(ctrl, float), np.asarray(adv, float))
+        r = self.problem.rho(np.array(u, float), np.array(w, float))
+        return r if self.controller == "u" else -r
+
+    # ---------------------------------------------------------------- constraints
+
+    @staticmethod
+    def domain(vars_, sets) -> list:
+        out = []
+        for v, s in zip(vars_, sets, strict=True):
+            if isinstance(s, Choices):
+                out.append(z3.Or([v == q(c) for c in s.values]) if len(s.values) > 1
+                           else v == q(s.values[0]))
+            elif s.lo == s.hi:
+                out.append(v == q(s.lo))
+            else:
+                out.extend([v >= q(s.lo), v <= q(s.hi)])
+        return out
+
+    def outside_box(self, center: Sequence[Fraction], radius: Fraction | None):
+        """Not in the open inf-norm box of ``radius`` around ``center`` (``None``: the single
+        point, as Alg. 1 removes)."""
+        lits = []
+        for v, c, s in zip(self.ctrl_flat, center, self.ctrl_sets, strict=True):
+            if s.lo == s.hi:
+                continue  # a fixed coordinate never differs
+            if radius is None:
+                lits.append(v != q(c))
+            else:
+                lits.extend([v <= q(c - radius), v >= q(c + radius)])
+        return z3.Or(lits) if lits else z3.BoolVal(False)
+
+    def radius(self, rho_value: float, eps: Fraction) -> Fraction:
+        """Box radius ``(eps - rho) / L`` for ``rho < eps`` (``(eps + |rho|)/L`` when
+        ``rho <= 0``, Lemma 2), shrunk by a 1e-9 relative margin for float error."""
+        e = float(eps)
+        r = (e - rho_value - _SAFETY * (1 + abs(rho_value) + e))
+        if r <= 0:
+            return Fraction(0)
+        if self.L == 0:
+            return Fraction(10**12)  # phi does not depend on the controller: refuted everywhere
+        return _round_down(r / self.L)
+
+    def packing_number(self, eps: Fraction) -> int:
+        """How many points pairwise ``R_min = eps/L`` apart fit in the controller's set."""
+        if self.L == 0:
+            return 1
+        r = float(eps) / self.L
+        n = 1
+        for s in self.ctrl_sets:
+            k = math.floor(float(s.hi - s.lo) / r) + 1
+            if isinstance(s, Choices):
+                k = min(k, len(s.values))
+            n *= k
+        return n
+
+
+def _round_down(x: float) -> Fraction:
+    f = Fraction(x)
+    return Fraction(math.floor(f * 2**40), 2**40)
+
+
+def _flat(seq):
+    return [v for row in seq for v in row]
+
+
+class Budget:
+    """Wall-clock budget shared by every oracle call of one solve."""
+
+    def __init__(self, seconds: float | None):
+        self.t0 = time.perf_counter()
+        self.deadline = None if seconds is None else self.t0 + seconds
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.t0
+
+    def ms_left(self) -> int | None:
+        if self.deadline is None:
+            return None
+        return max(1, int((self.deadline - time.perf_counter()) * 1000))
+
+    def expired(self) -> bool:
+        return self.deadline is not None and time.perf_counter() >= self.deadline
+
+
+class _Timeout(Exception):
+    pass
+
+
+def _check(solver, budget: Budget, *assumptions):
+    ms = budget.ms_left()
+    if ms is not None:
+        solver.set("timeout", ms)
+    r = solver.check(*assumptions)
+    if r == z3.unknown:
+        raise _Timeout(solver.reason_unknown())
+    return r
+
+
+# =========================================================================== oracles
+
+
+class Adversary:
+    """Counterexample oracle: find an adversary sequence refuting a controller sequence.
+
+    ``mode="sat"``: any ``w`` with ``not phi(u, w)`` (a satisfaction oracle, the paper's
+    FindSat); ``mode="opt"``: the maximally refuting ``w`` (minimizing robustness; the
+    optimization oracle of Raman et al.). Returns ``None`` when ``u`` is dominant -- an exact
+    check, since ``u`` is given as rationals.
+    """
+
+    def __init__(self, arena: Arena, mode: str = "sat"):
+        if mode not in ("sat", "opt"):
+            raise SynthError(f"adversary mode must be 'sat' or 'opt', got {mode!r}")
+        self.arena, self.mode = arena, mode
+        a = arena
+        self.solver = z3.Solver()
+        self.solver.add(*a.domain(a.adv_flat, a.adv_sets))
+        self.solver.add(*a.domain(a.ctrl_flat, a.ctrl_sets))
+        trace = a.sym_trace(a.ctrl_flat, a.adv_flat)
+        self.solver.add(z3.Not(holds(a.phi, trace)))
+        self._rho_term = None
+
+    def __call__(self, ctrl: Sequence[Fraction], budget: Budget) -> list[Fraction] | None:
+        a = self.arena
+        fix = [v == q(c) for v, c in zip(a.ctrl_flat, ctrl, strict=True)]
+        self.solver.push()
+        try:
+            self.solver.add(*fix)
+            if _check(self.solver, budget) == z3.unsat:
+                return None
+            m = self.solver.model()
+            w = [value_of(m, v) for v in a.adv_flat]
+        finally:
+            self.solver.pop()
+        if self.mode == "opt":
+            w = self._most_refuting(ctrl, budget) or w
+        return w
+
+    def _most_refuting(self, ctrl, budget) -> list[Fraction] | None:
+        a = self.arena
+        opt = z3.Optimize()
+        ms = budget.ms_left()
+        if ms is not None:
+            opt.set("timeout", ms)
+        opt.add(*a.domain(a.adv_flat, a.adv_sets))
+        trace = a.sym_trace(list(ctrl), a.adv_flat)
+        try:
+            term = robustness_term(a.phi, trace)
+        except SynthError:
+            return None
+        opt.minimize(term)
+        if opt.check() != z3.sat:
+            return None
+        m = opt.model()
+        return [value_of(m, v) for v in a.adv_flat]
+
+
+def worst_case(arena: Arena, ctrl: Sequence[Fraction], timeout_ms: int | None = 20000):
+    """``min over the adversary's set of rho(ctrl, .)``, by Z3 ``Optimize`` (exact), or
+    ``None`` when the optimizer gives no answer in time. ``inf`` for a constant-true spec."""
+    opt = z3.Optimize()
+    if timeout_ms is not None:
+        opt.set("timeout", timeout_ms)
+    opt.add(*arena.domain(arena.adv_flat, arena.adv_sets))
+    trace = arena.sym_trace(list(ctrl), arena.adv_flat)
+    try:
+        term = robustness_term(arena.phi, trace)
+    except SynthError:
+        return math.inf if _const_truth(arena, ctrl) else -math.inf
+    h = opt.minimize(term)
+    if opt.check() != z3.sat:
+        return None
+    v = opt.lower(h)
+    if not z3.is_rational_value(v):
+        return None
+    return float(v.as_fraction())
+
+
+def _const_truth(arena, ctrl) -> bool:
+    s = z3.Solver()
+    s.add(z3.Not(holds(arena.phi, arena.sym_trace(list(ctrl), arena.adv_flat))))
+    return s.check() == z3.unsat
+
+
+def verify_dominant(problem: Problem, controls: Sequence[Sequence[Fraction]],
+                    controller: str = "u", timeout_ms: int | None = None) -> bool:
+    """An independent exact check that ``controls`` (H rows of rationals) win against every
+    opponent sequence: ``not phi`` (or ``phi`` for the environment) is unsatisfiable."""
+    arena = Arena(problem, controller)
+    flat = [to_fraction(c) for row in controls for c in row]
+    for c, s in zip(flat, arena.ctrl_sets, strict=True):
+        if not s.contains(c):
+            return False
+    s = z3.Solver()
+    if timeout_ms is not None:
+        s.set("timeout", timeout_ms)
+    s.add(*arena.domain(arena.adv_flat, arena.adv_sets))
+    s.add(z3.Not(holds(arena.phi, arena.sym_trace(flat, arena.adv_flat))))
+    return s.check() == z3.unsat
+
+
+# =========================================================================== solve
+
+
+def solve(problem: Problem, method: str = "eps-cegis", game: str = "dominant",
+          eps: float | None = None, *, timeout: float | None = None,
+          adversary: str = "sat", candidate: str = "latest", refute: str = "lazy",
+          grow: bool = False, max_rounds: int = 20, memory: int = 1,
+          seed: int = 0, worst_case_robustness: bool = True, **options) -> SynthResult:
+    """Synthesize a dominant controller for ``problem``.
+
+    Parameters
+    ----------
+    method : {"eps-cegis", "naive", "memoryless", "z3-direct"}
+    game : {"dominant", "env-dominant", "reactive"}
+        "reactive" builds a causal decision tree (Sec. 4, see :mod:`synth.games`).
+    eps : float, optional
+        Robustness margin (> 0); default ``problem.eps``, else 0.1. For ``z3-direct`` an explicit
+        eps asks the eps-strengthened question (worst-case robustness >= eps).
+    timeout : float, optional
+        Wall-clock budget [s] for the whole call; exceeding it gives verdict "unknown".
+    adversary : {"sat", "opt"}
+        Counterexample oracle: satisfaction (FindSat) or maximally refuting (Optimize).
+    candidate : {"latest", "all", "none"}
+        Which counterexamples the candidate query must beat with margin eps (Alg. 2 line 6 uses
+        the latest; "all" is Raman et al.'s memory; "none" relies on the boxes alone). Every
+        choice keeps soundness, eps-completeness and the termination bound.
+    refute : {"lazy", "exhaustive"}
+        "exhaustive" runs Alg. 3 to completion for each new counterexample; "lazy" removes a box
+        only around each candidate, using the stored counterexamples before asking the oracle.
+    grow : bool
+        Grow each box by binary search on its radius (the paper's "Notes on Optimizations").
+    max_rounds, memory : int
+        The memoryless baseline's round limit and how many latest counterexamples it keeps.
+    """
+    if game == "reactive":
+        from .games import solve_reactive
+
+        return solve_reactive(problem, eps=eps, timeout=timeout, **options)
+    if options:
+        raise SynthError(f"unknown option(s) {', '.join(sorted(options))} for method {method!r}")
+    if method not in METHODS:
+        raise SynthError(f"unknown method {method!r}; expected one of {', '.join(METHODS)}")
+    if game not in GAMES:
+        raise SynthError(f"unknown game {game!r}; expected one of {', '.join(GAMES + ('reactive',))}")
+    explicit_eps = eps is not None
+    if eps is None:
+        eps = problem.eps if problem.eps is not None else Fraction(1, 10)
+    eps_f = to_fraction(eps)
+    if eps_f <= 0:
+        raise SynthError(f"eps must be > 0, got {eps}")
+    if timeout is not None and timeout <= 0:
+        raise SynthError(f"timeout must be > 0 seconds, got {timeout}")
+    arena = Arena(problem, "u" if game == "dominant" else "w")
+    budget = Budget(timeout)
+    res = SynthResult(verdict="unknown", method=method, game=game, eps=float(eps_f),
+                      lipschitz=arena.L)
+    try:
+        if method == "eps-cegis":
+            _eps_cegis(arena, eps_f, budget, res, adversary=adversary, candidate=candidate,
+                       refute=refute, grow=grow, seed=seed)
+        elif method == "naive":
+            _naive(arena, budget, res, seed=seed)
+        elif method == "memoryless":
+            _memoryless(arena, budget, res, max_rounds=max_rounds, memory=memory, seed=seed)
+        else:
+            _z3_direct(arena, eps_f if explicit_eps else None, budget, res)
+    except _Timeout as exc:
+        res.verdict, res.reason = "unknown", f"solver gave up: {exc} (budget {timeout} s)"
+        res.controls = res.controls_exact = None
+    if res.verdict == "dominant":
+        _finish_dominant(arena, res, budget, worst_case_robustness)
+    res.seconds = budget.elapsed()
+    return res
+
+
+def _finish_dominant(arena: Arena, res: SynthResult, budget: Budget, want_wc: bool) -> None:
+    """Re-verify the controller exactly with a fresh solver, then fill in its statistics."""
+    H = arena.problem.horizon
+    flat = [c for row in res.controls_exact for c in row]
+    if not verify_dominant(arena.problem, res.controls_exact, arena.controller,
+                           timeout_ms=budget.ms_left()):
+        raise SynthError("internal error: a controller failed its exact re-verification")
+    res.controls = np.array([float(c) for c in flat], float).reshape(H, arena.n_ctrl)
+    if want_wc:
+        res.robustness = worst_case(arena, flat, timeout_ms=budget.ms_left() or 20000)
+
+
+def _set_dominant(arena: Arena, res: SynthResult, ctrl: Sequence[Fraction]) -> None:
+    H, n = arena.problem.horizon, arena.n_ctrl
+    res.verdict = "dominant"
+    res.controls_exact = tuple(tuple(ctrl[t * n:(t + 1) * n]) for t in range(H))
+
+
+def _initial_counterexample(arena: Arena, seed: int) -> list[Fraction]:
+    """Alg. 2 line 4, ``w* ~ W``: a seeded sample of the adversary's set."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for s in arena.adv_sets:
+        if isinstance(s, Choices):
+            out.append(s.values[int(rng.integers(len(s.values)))])
+        elif s.lo == s.hi:
+            out.append(s.lo)
+        else:
+            out.append(s.lo + (s.hi - s.lo) * Fraction(int(rng.integers(0, 2**20)), 2**20))
+    return out
+
+
+def _candidate_solver(arena: Arena):
+    s = z3.Solver()
+    s.add(*arena.domain(arena.ctrl_flat, arena.ctrl_sets))
+    return s
+
+
+def _model_ctrl(arena: Arena, solver) -> list[Fraction]:
+    m = solver.model()
+    return [value_of(m, v) for v in arena.ctrl_flat]
+
+
+def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
+               adversary: str, candidate: str, refute: str, grow: bool, seed: int) -> None:
+    """Alg. 2 with WithoutRefuted (Alg. 3); see :func:`solve` for the options."""
+    if candidate not in ("latest", "all", "none"):
+        raise SynthError(f"candidate must be 'latest', 'all' or 'none', got {candidate!r}")
+    if refute not in ("lazy", "exhaustive"):
+        raise SynthError(f"refute must be 'lazy' or 'exhaustive', got {refute!r}")
+    n_u = arena.packing_number(eps)
+    per_candidate = 2 + (_GROW_STEPS if grow else 0)
+    res.oracle_call_bound = per_candidate * n_u + 1
+    adv = Adversary(arena, adversary)
+    cand = _candidate_solver(arena)
+    counter: list[list[Fraction]] = []      # counterexamples w*, exact
+    guards: list[z3.BoolRef] = []           # guard j: rho(u, w*_j) >= eps
+    counter_np: list[np.ndarray] = []
+
+    def add_counterexample(w):
+        counter.append(w)
+        counter_np.append(np.array([float(x) for x in w]))
+        g = z3.Bool(f"cex{len(guards)}")
+        if candidate != "none":
+            tr = arena.sym_trace(arena.ctrl_flat, w)
+            cand.add(z3.Implies(g, at_least(arena.phi, tr, eps)))
+        guards.append(g)
+
+    def add_box(center, rho_value, w):
+        r = arena.radius(rho_value, eps)
+        if grow and r > 0:
+            r = _grow(arena, center, w, r, eps, budget, res)
+        cand.add(arena.outside_box(center, r))
+        res.boxes.append((np.array([float(c) for c in center]), float(r)))
+
+    add_counterexample(_initial_counterexample(arena, seed))
+    while True:
+        if budget.expired():
+            raise _Timeout("time budget exhausted")
+        active = guards if candidate == "all" else guards[-1:] if candidate == "latest" else []
+        res.oracle_calls += 1
+        if _check(cand, budget, *active) == z3.unsat:
+            res.verdict = "none"
+            res.reason = (f"no input outside the {len(res.boxes)} removed box(es) reaches "
+                          f"robustness >= eps = {float(eps)} against the latest counterexample, "
+                          f"so none has worst-case robustness >= eps (Lemma 2)")
+            return
+        u = _model_ctrl(arena, cand)
+        res.iterations += 1
+        # Lazy WithoutRefuted: a stored counterexample that already refutes u (up to eps) gives
+        # its box without an oracle call.
+        if refute == "lazy" and len(counter) > 1:
+            rhos = [arena.rho(u, w) for w in counter_np]
+            j = int(np.argmin(rhos))
+            if candidate != "all" and arena.radius(rhos[j], eps) > 0:
+                add_box(u, rhos[j], counter[j])
+                continue
+        res.oracle_calls += 1
+        w = adv(u, budget)
+        if w is None:
+            _set_dominant(arena, res, u)
+            return
+        add_counterexample(w)
+        res.counterexamples.append(counter_np[-1])
+        if refute == "exhaustive":
+            _without_refuted(arena, cand, w, eps, budget, res, add_box)
+        else:
+            add_box(u, arena.rho(u, w), w)
+
+
+def _without_refuted(arena, cand, w, eps, budget, res, add_box) -> None:
+    """Alg. 3 for one counterexample: cover every input it refutes with boxes."""
+    tr = arena.sym_trace(arena.ctrl_flat, w)
+    refuted = z3.Not(holds(arena.phi, tr))
+    wf = np.array([float(x) for x in w])
+    while True:
+        res.oracle_calls += 1
+        if _check(cand, budget, refuted) == z3.unsat:
+            return
+        u = _model_ctrl(arena, cand)
+        add_box(u, arena.rho(u, wf), w)
+
+
+_GROW_STEPS = 6
+
+
+def _grow(arena, center, w, r0: Fraction, eps, budget, res) -> Fraction:
+    """Binary search for a larger radius whose whole box keeps robustness < eps against w
+    (each probe one oracle call; the paper's "Notes on Optimizations and Performance")."""
+    span = max((s.hi - s.lo for s in arena.ctrl_sets), default=Fraction(0))
+    lo, hi = r0, max(r0, span)
+    if hi <= lo:
+        return r0
+    tr = arena.sym_trace(arena.ctrl_flat, w)
+    good = at_least(arena.phi, tr, eps)
+    s = z3.Solver()
+    s.add(*arena.domain(arena.ctrl_flat, arena.ctrl_sets), good)
+    for _ in range(_GROW_STEPS):
+        mid = (lo + hi) / 2
+        s.push()
+        try:
+            for v, c in zip(arena.ctrl_flat, center, strict=True):
+                s.add(v > q(c - mid), v < q(c + mid))
+            res.oracle_calls += 1
+            r = _check(s, budget)
+        finally:
+            s.pop()
+        if r == z3.unsat:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+def _naive(arena: Arena, budget: Budget, res: SynthResult, seed: int) -> None:
+    """Alg. 1: FindSat against the latest counterexample, remove exactly the refuted u."""
+    if not all(isinstance(s, Choices) or s.lo == s.hi for s in arena.ctrl_sets):
+        raise SynthError("method 'naive' (Alg. 1) needs finite input sets ({ choices = [...] }); "
+                         "use 'eps-cegis' for boxes")
+    n = 1
+    for s in arena.ctrl_sets:
+        n *= len(s.values) if isinstance(s, Choices) else 1
+    res.oracle_call_bound = 2 * n + 1
+    adv = Adversary(arena, "sat")
+    cand = _candidate_solver(arena)
+    w = _initial_counterexample(arena, seed)
+    while True:
+        cand.push()
+        try:
+            cand.add(holds(arena.phi, arena.sym_trace(arena.ctrl_flat, w)))
+            res.oracle_calls += 1
+            r = _check(cand, budget)
+            u = _model_ctrl(arena, cand) if r == z3.sat else None
+        finally:
+            cand.pop()
+        if u is None:
+            res.verdict = "none"
+            res.reason = "every input was refuted by some counterexample (Alg. 1)"
+            return
+        res.iterations += 1
+        res.oracle_calls += 1
+        w = adv(u, budget)
+        if w is None:
+            _set_dominant(arena, res, u)
+            return
+        res.counterexamples.append(np.array([float(x) for x in w]))
+        cand.add(arena.outside_box(u, None))
+
+
+def _memoryless(arena: Arena, budget: Budget, res: SynthResult, max_rounds: int,
+                memory: int, seed: int) -> None:
+    """Raman et al.'s bounded scheme: beat the latest ``memory`` counterexamples, remove
+    nothing, stop after ``max_rounds`` with "unknown"."""
+    if max_rounds < 1 or memory < 1:
+        raise SynthError("max_rounds and memory must be >= 1")
+    res.oracle_call_bound = 2 * max_rounds
+    adv = Adversary(arena, "sat")
+    recent = [_initial_counterexample(arena, seed)]
+    for _ in range(max_rounds):
+        cand = _candidate_solver(arena)
+        for w in recent[-memory:]:
+            cand.add(holds(arena.phi, arena.sym_trace(arena.ctrl_flat, w)))
+        res.oracle_calls += 1
+        if _check(cand, budget) == z3.unsat:
+            res.verdict = "none"
+            res.reason = "no input beats even the latest counterexamples"
+            return
+        u = _model_ctrl(arena, cand)
+        res.iterations += 1
+        res.oracle_calls += 1
+        w = adv(u, budget)
+        if w is None:
+            _set_dominant(arena, res, u)
+            return
+        res.counterexamples.append(np.array([float(x) for x in w]))
+        recent.append(w)
+    res.verdict = "unknown"
+    res.reason = f"round limit {max_rounds} reached without a decision"
+
+
+def _z3_direct(arena: Arena, eps: Fraction | None, budget: Budget, res: SynthResult) -> None:
+    """``exists u . forall w in W . phi`` (or ``rho >= eps``) as one quantified Z3 query."""
+    s = z3.Solver()
+    s.add(*arena.domain(arena.ctrl_flat, arena.ctrl_sets))
+    tr = arena.sym_trace(arena.ctrl_flat, arena.adv_flat)
+    body = holds(arena.phi, tr) if eps is None else at_least(arena.phi, tr, eps)
+    if arena.adv_flat:
+        s.add(z3.ForAll(arena.adv_flat,
+                        z3.Implies(z3.And(arena.domain(arena.adv_flat, arena.adv_sets)), body)))
+    else:
+        s.add(body)
+    res.iterations = 1
+    res.oracle_calls = 1
+    if _check(s, budget) == z3.unsat:
+        res.verdict = "none"
+        res.reason = ("Z3 proved no controller is dominant" if eps is None else
+                      f"Z3 proved no controller has worst-case robustness >= {float(eps)}")
+        if eps is None:
+            res.eps = None
+        return
+    m = s.model()
+    _set_dominant(arena, res, [value_of(m, v) for v in arena.ctrl_flat])
+
+
+__all__ = ["METHODS", "GAMES", "Arena", "SynthResult", "solve", "verify_dominant", "worst_case",
+           "lift"]

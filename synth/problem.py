@@ -1,0 +1,255 @@
+"""A finite-horizon game: a linear system, bounded inputs and disturbances, an STL spec.
+
+The game is the paper's Sec. 3 problem statement: find ``u`` in ``U^H`` with
+``forall w in W^H: (u, w) |= phi`` from the initial state ``x0``. ``Problem.from_toml`` loads
+the problem-file format (see ``scenarios/games/*.toml``) and reports every mistake with the file
+name and the offending key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from fractions import Fraction
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import BoundsError, ProblemError, ShapeError, SpecSyntaxError, SynthError
+from .lipschitz import LipschitzBounds, lipschitz_bounds
+from .parser import parse
+from .robustness import robustness
+from .stl import Formula, read_times, signals, to_fraction
+from .systems import Box, Choices, LinearSystem, make_set
+
+SignalSet = Box | Choices
+
+_TOP_KEYS = {"system", "bounds", "spec", "synth", "description"}
+_SYSTEM_KEYS = {"states", "inputs", "disturbances", "A", "B", "C", "c", "x0"}
+_SPEC_KEYS = {"horizon", "formula"}
+_SYNTH_KEYS = {"eps", "method", "game", "timeout"}
+
+
+@dataclass(frozen=True, eq=False)
+class Problem:
+    """One finite-horizon game.
+
+    Parameters
+    ----------
+    system : LinearSystem
+        ``x' = A x + B u + C w + c``.
+    x0 : sequence of numbers, length n_x
+        Initial state (stored as exact Fractions).
+    bounds : mapping name -> Box | Choices | [lo, hi] | {"choices": [...]}
+        One set per input and per disturbance; the same set at every step.
+    formula : Formula or str
+        The specification, evaluated at t = 0 on the trajectory of H steps; it may read states
+        at steps 0..H and inputs/disturbances at steps 0..H-1.
+    horizon : int
+        H >= 1.
+    eps : number or None
+        The robustness margin the eps-complete synthesizer is complete for (> 0).
+    step_bounds : mapping (name, t) -> set, optional
+        Overrides of ``bounds`` at single steps (a degenerate ``Box(v, v)`` fixes a value, as the
+        receding-horizon loop does for the executed past).
+    """
+
+    system: LinearSystem
+    x0: tuple
+    bounds: Mapping[str, SignalSet]
+    formula: Formula
+    horizon: int
+    eps: Fraction | None = None
+    step_bounds: Mapping[tuple[str, int], SignalSet] = field(default_factory=dict)
+    source: str | None = None
+    options: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        src = self.source
+        set_ = object.__setattr__
+        if isinstance(self.formula, str):
+            try:
+                set_(self, "formula", parse(self.formula))
+            except SpecSyntaxError as exc:
+                raise ProblemError(str(exc), src, "spec.formula") from exc
+        if not isinstance(self.formula, Formula):
+            raise ProblemError(f"formula must be an STL Formula or text, got "
+                               f"{type(self.formula).__name__}", src, "spec.formula")
+        H = self.horizon
+        if not isinstance(H, int) or isinstance(H, bool) or H < 1:
+            raise ProblemError(f"horizon must be an integer >= 1, got {H!r}", src, "spec.horizon")
+        sysm = self.system
+        try:
+            x0 = tuple(to_fraction(v) for v in self.x0)
+        except (SynthError, TypeError) as exc:
+            raise ProblemError(f"x0 must be a list of numbers: {exc}", src, "system.x0") from exc
+        if len(x0) != len(sysm.states):
+            raise ProblemError(
+                f"x0 has {len(x0)} entries but the system has {len(sysm.states)} states "
+                f"({', '.join(sysm.states)})", src, "system.x0")
+        set_(self, "x0", x0)
+        players = list(sysm.inputs) + list(sysm.disturbances)
+        unknown = sorted(set(self.bounds) - set(players))
+        if unknown:
+            raise ProblemError(
+                f"bounds for unknown name(s) {', '.join(unknown)}; inputs are "
+                f"{list(sysm.inputs)}, disturbances {list(sysm.disturbances)}", src, "bounds")
+        missing = [n for n in players if n not in self.bounds]
+        if missing:
+            raise ProblemError(
+                f"no bounds for {', '.join(missing)}: give one [lo, hi] or "
+                f"{{ choices = [...] }} per input and disturbance", src, "bounds")
+        sets = {}
+        for n in players:
+            try:
+                sets[n] = make_set(self.bounds[n])
+            except BoundsError as exc:
+                raise ProblemError(str(exc), src, f"bounds.{n}") from exc
+        set_(self, "bounds", sets)
+        steps = {}
+        for (n, t), s in dict(self.step_bounds).items():
+            if n not in sets or not 0 <= t < H:
+                raise ProblemError(f"step bound for {n!r} at step {t}: expected an input or "
+                                   f"disturbance and a step in 0..{H - 1}", src, "step_bounds")
+            steps[(n, t)] = make_set(s)
+        set_(self, "step_bounds", steps)
+        if self.eps is not None:
+            try:
+                eps = to_fraction(self.eps)
+            except SynthError as exc:
+                raise ProblemError(str(exc), src, "synth.eps") from exc
+            if eps <= 0:
+                raise ProblemError(f"eps must be > 0, got {self.eps}", src, "synth.eps")
+            set_(self, "eps", eps)
+        self._check_formula_names(src)
+
+    def _check_formula_names(self, src) -> None:
+        sysm, H = self.system, self.horizon
+        known = set(sysm.states) | set(sysm.inputs) | set(sysm.disturbances)
+        unknown = sorted(signals(self.formula) - known)
+        if unknown:
+            raise ProblemError(
+                f"formula names unknown signal(s) {', '.join(unknown)}; known: states "
+                f"{list(sysm.states)}, inputs {list(sysm.inputs)}, disturbances "
+                f"{list(sysm.disturbances)}", src, "spec.formula")
+        players = set(sysm.inputs) | set(sysm.disturbances)
+        for p, ts in read_times(self.formula).items():
+            last = max(ts)
+            for n in p.signals:
+                limit = H - 1 if n in players else H
+                if last > limit:
+                    raise ProblemError(
+                        f"formula reads {n} at step {last}, past the horizon: with horizon {H} "
+                        f"{'inputs and disturbances exist at steps 0..' + str(H - 1) if n in players else 'states exist at steps 0..' + str(H)}"
+                        f" (increase spec.horizon or shorten the formula's windows)",
+                        src, "spec.formula")
+
+    # ----------------------------------------------------------------- loading
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> Problem:
+        """Load and validate a problem file; errors name the file and the offending key."""
+        path = Path(path)
+        src = str(path)
+        try:
+            with path.open("rb") as fh:
+                data = tomllib.load(fh)
+        except FileNotFoundError:
+            raise ProblemError("no such file", src) from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ProblemError(f"not valid TOML: {exc}", src) from exc
+        return cls.from_dict(data, source=src)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], source: str | None = None) -> Problem:
+        src = source
+        _only(data, _TOP_KEYS, src, None)
+        for sec in ("system", "bounds", "spec"):
+            if sec not in data:
+                raise ProblemError(f"missing section [{sec}]", src, sec)
+            if not isinstance(data[sec], Mapping):
+                raise ProblemError(f"[{sec}] must be a table", src, sec)
+        sysd, spec = data["system"], data["spec"]
+        synth = data.get("synth", {})
+        _only(sysd, _SYSTEM_KEYS, src, "system")
+        _only(spec, _SPEC_KEYS, src, "spec")
+        _only(synth, _SYNTH_KEYS, src, "synth")
+        for k in ("states", "A", "B", "x0"):
+            if k not in sysd:
+                raise ProblemError(f"missing key {k!r}", src, f"system.{k}")
+        for k in ("horizon", "formula"):
+            if k not in spec:
+                raise ProblemError(f"missing key {k!r}", src, f"spec.{k}")
+        inputs = sysd.get("inputs", [])
+        dists = sysd.get("disturbances", [])
+        nx = len(sysd["states"])
+        C = sysd.get("C", [[] for _ in range(nx)] if not dists else None)
+        if C is None:
+            raise ProblemError("disturbances are named but there is no matrix C", src, "system.C")
+        try:
+            system = LinearSystem(sysd["A"], sysd["B"], C, sysd.get("c"), states=sysd["states"],
+                                  inputs=inputs, disturbances=dists)
+        except (ShapeError, SynthError, TypeError, ValueError) as exc:
+            raise ProblemError(str(exc), src, "system") from exc
+        bounds = data["bounds"]
+        for name, spec_ in bounds.items():
+            if isinstance(spec_, Mapping):
+                _only(spec_, {"choices"}, src, f"bounds.{name}")
+        if not isinstance(spec["formula"], str):
+            raise ProblemError("formula must be a string", src, "spec.formula")
+        options = {k: v for k, v in synth.items() if k != "eps"}
+        return cls(system=system, x0=sysd["x0"], bounds=bounds, formula=spec["formula"],
+                   horizon=spec["horizon"], eps=synth.get("eps"), source=src, options=options)
+
+    def replace(self, **changes) -> Problem:
+        return dataclasses.replace(self, **changes)
+
+    # ----------------------------------------------------------------- structure
+
+    @property
+    def n_u(self) -> int:
+        return len(self.system.inputs)
+
+    @property
+    def n_w(self) -> int:
+        return len(self.system.disturbances)
+
+    def set_at(self, name: str, t: int) -> SignalSet:
+        """The set of ``name`` at step ``t`` (a step override, else the name's bounds)."""
+        return self.step_bounds.get((name, t), self.bounds[name])
+
+    def flat_sets(self, side: str) -> list[SignalSet]:
+        """Sets of the flattened sequence (time-major): ``side`` is "u" or "w"."""
+        names = self.system.inputs if side == "u" else self.system.disturbances
+        return [self.set_at(n, t) for t in range(self.horizon) for n in names]
+
+    @cached_property
+    def lipschitz(self) -> LipschitzBounds:
+        """L_u and L_w of rho(phi) in the infinity norm (see :mod:`synth.lipschitz`)."""
+        return lipschitz_bounds(self.formula, self.system, self.horizon)
+
+    # ----------------------------------------------------------------- numerics
+
+    def simulate(self, u: np.ndarray, w: np.ndarray) -> dict[str, np.ndarray]:
+        """The numeric trace for input and disturbance sequences of shape (H, n_u), (H, n_w)."""
+        x0 = np.array([float(v) for v in self.x0])
+        u = np.asarray(u, float).reshape(self.horizon, self.n_u)
+        w = np.asarray(w, float).reshape(self.horizon, self.n_w)
+        return self.system.trace(x0, u, w)
+
+    def rho(self, u, w) -> float:
+        """rho(phi, 0) of the run from x0 under u, w (floats; see Problem.rho_exact)."""
+        return float(robustness(self.formula, self.simulate(u, w), 0))
+
+
+def _only(table: Mapping, allowed: set[str], src, section: str | None) -> None:
+    extra = sorted(set(table) - allowed)
+    if extra:
+        where = f"{section}.{extra[0]}" if section else extra[0]
+        raise ProblemError(
+            f"unknown key(s) {', '.join(extra)}; expected one of {', '.join(sorted(allowed))}",
+            src, where)
