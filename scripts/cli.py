@@ -65,7 +65,8 @@ def format_result(problem: synth.Problem, res: synth.SynthResult) -> str:
     if res.reason:
         lines.append(f"  {res.reason}")
     lines.append(f"  iterations {res.iterations}, oracle calls {res.oracle_calls} "
-                 f"(bound {_num(res.oracle_call_bound)}), counterexamples {len(res.counterexamples)}, "
+                 f"(bound {_num(res.oracle_call_bound)}), "
+                 f"counterexamples {len(res.counterexamples)}, "
                  f"boxes {len(res.boxes)}, L = {res.lipschitz}, {res.seconds:.3f} s")
     return "\n".join(lines)
 

@@ -43,7 +43,7 @@ from .errors import SynthError
 from .problem import Problem
 from .smt import VarStore, at_least, holds, lift, q, robustness_term, value_of
 from .stl import Formula, Not, to_fraction
-from .systems import Box, Choices
+from .systems import Choices
 
 METHODS = ("eps-cegis", "naive", "memoryless", "z3-direct")
 GAMES = ("dominant", "env-dominant")
@@ -395,7 +395,8 @@ def solve(problem: Problem, method: str = "eps-cegis", game: str = "dominant",
     if method not in METHODS:
         raise SynthError(f"unknown method {method!r}; expected one of {', '.join(METHODS)}")
     if game not in GAMES:
-        raise SynthError(f"unknown game {game!r}; expected one of {', '.join(GAMES + ('reactive',))}")
+        known = ", ".join((*GAMES, "reactive"))
+        raise SynthError(f"unknown game {game!r}; expected one of {known}")
     explicit_eps = eps is not None
     if eps is None:
         eps = problem.eps if problem.eps is not None else Fraction(1, 10)

@@ -142,11 +142,11 @@ class Problem:
             for n in p.signals:
                 limit = H - 1 if n in players else H
                 if last > limit:
+                    kind = "inputs and disturbances" if n in players else "states"
                     raise ProblemError(
                         f"formula reads {n} at step {last}, past the horizon: with horizon {H} "
-                        f"{'inputs and disturbances exist at steps 0..' + str(H - 1) if n in players else 'states exist at steps 0..' + str(H)}"
-                        f" (increase spec.horizon or shorten the formula's windows)",
-                        src, "spec.formula")
+                        f"{kind} exist at steps 0..{limit} (increase spec.horizon or shorten "
+                        f"the formula's windows)", src, "spec.formula")
 
     # ----------------------------------------------------------------- loading
 
