@@ -9,6 +9,8 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from scenarios.adversaries import (
     ADVERSARIES,
@@ -57,6 +59,13 @@ def test_derived_matrices_equal_closed_form(pf, sf, c):
     assert c0 == c
     assert A == A0 and B == B0 and C == C0
     assert all(isinstance(x, Fraction) for row in A + B + C for x in row)
+
+
+@given(pf=st.integers(1, 30), n=st.integers(1, 12))
+def test_derived_matrices_equal_closed_form_for_any_rates(pf, n):
+    A, B, C = longitudinal_matrices(pf, pf * n)
+    A0, B0, C0, _ = _closed_form(pf, pf * n)
+    assert (A, B, C) == (A0, B0, C0)
 
 
 def test_c_is_not_one_half():
