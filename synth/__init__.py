@@ -14,6 +14,7 @@ from .errors import (
     SynthError,
     TraceError,
 )
+from .parser import parse
 from .stl import (
     FALSE,
     TRUE,
@@ -48,7 +49,7 @@ __all__ = [
     "FALSE", "TRUE", "Always", "And", "BoolConst", "BoundsError", "Eventually", "F", "Formula",
     "G", "Implies", "Not", "Or", "Pred", "ProblemError", "ShapeError", "SolverTimeout",
     "SpecSyntaxError", "SynthError", "TraceError", "U", "Until", "conj", "disj", "horizon", "neg",
-    "nnf", "pred", "predicates", "read_times", "signals", "var",
+    "nnf", "parse", "pred", "predicates", "read_times", "signals", "var",
 ]
 
 # The synthesis layer (imported last: it builds on everything above).
