@@ -53,6 +53,13 @@ Names are ``[A-Za-z_][A-Za-z0-9_]*``. Keywords are contextual, so any name can b
 * ``true`` and ``false`` are the Boolean constants where a formula is expected, unless the next
   token is an arithmetic or comparison operator (``true >= 1`` compares a signal named
   ``true``); inside arithmetic they are always signal names.
+
+Limits
+------
+* Nesting is bounded by Python's recursion limit (about 100 nested parentheses, a few hundred
+  prefix operators); deeper input raises ``SpecSyntaxError("formula nested too deeply")``.
+* Positions are character offsets into ``text``; the caret rendering assumes one line.
+* There are no unbounded operators (``G`` without an interval) and no past-time operators.
 """
 
 from __future__ import annotations

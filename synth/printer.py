@@ -10,16 +10,11 @@ zero or repeated coefficient) prints faithfully but parses back to its normal fo
 
 Parentheses are minimal for the precedence, tightest first:
 
-==========================  ===============  ==========================
-operator                    kind             example
-==========================  ===============  ==========================
-predicate, true, false      atom             ``2*gap - v >= 3``
-``!``, ``G[a,b]``, ``F[a,b]``  prefix          ``!G[0,3] x >= 1``
-``U[a,b]``                  binary, left     ``p U[0,3] q``
-``&``                       n-ary            ``a & b & c``
-``|``                       n-ary            ``a | b``
-``->``                      binary, right    ``a -> b -> c``
-==========================  ===============  ==========================
+* atoms: a predicate ``2*gap - v >= 3``, ``true``, ``false``, ``( ... )``;
+* prefix ``!``, ``G[a,b]``, ``F[a,b]``, applied to the next unary expression: ``!G[0,3] x >= 1``;
+* binary ``U[a,b]``, left associative: ``p U[0,3] q U[1,2] r`` is ``(p U[0,3] q) U[1,2] r``;
+* n-ary ``&``, then n-ary ``|``;
+* binary ``->``, right associative: ``a -> b -> c`` is ``a -> (b -> c)``.
 
 A predicate is an atom, so ``G[1,10] vl >= 0`` means ``G[1,10] (vl >= 0)``.
 
