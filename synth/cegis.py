@@ -41,7 +41,7 @@ import z3
 
 from .errors import SynthError
 from .problem import Problem
-from .smt import VarStore, at_least, holds, lift, q, robustness_term, value_of
+from .smt import VarStore, at_least, holds, q, robustness_term, value_of
 from .stl import Formula, Not, to_fraction
 from .systems import Choices
 
@@ -329,6 +329,32 @@ def worst_case(arena: Arena, ctrl: Sequence[Fraction], timeout_ms: int | None = 
     return float(v.as_fraction())
 
 
+def worst_disturbance(problem: Problem, controls, timeout_ms: int | None = 5000):
+    """The opponent sequence that most lowers the robustness of ``controls`` (H x n_u) --
+    the optimization oracle of Raman et al. (Sec. 3, "Notes on Optimizations").
+
+    Returns ``(w, rho)`` with ``w`` an (H, n_w) float array and ``rho`` its robustness, or
+    ``(None, None)`` when the optimizer gives no answer in time.
+    """
+    arena = Arena(problem, "u")
+    ctrl = _exact_seq(arena, controls, arena.ctrl_sets, "controls")
+    opt = z3.Optimize()
+    if timeout_ms is not None:
+        opt.set("timeout", timeout_ms)
+    opt.add(*arena.domain(arena.adv_flat, arena.adv_sets))
+    try:
+        term = robustness_term(arena.phi, arena.sym_trace(ctrl, arena.adv_flat))
+    except SynthError:
+        return None, None
+    opt.minimize(term)
+    if opt.check() != z3.sat:
+        return None, None
+    m = opt.model()
+    w = np.array([float(value_of(m, v)) for v in arena.adv_flat]).reshape(
+        problem.horizon, problem.n_w)
+    return w, float(value_of(m, term))
+
+
 def _const_truth(arena, ctrl) -> bool:
     s = z3.Solver()
     s.add(z3.Not(holds(arena.phi, arena.sym_trace(list(ctrl), arena.adv_flat))))
@@ -359,7 +385,8 @@ def solve(problem: Problem, method: str = "eps-cegis", game: str = "dominant",
           eps: float | None = None, *, timeout: float | None = None,
           adversary: str = "sat", candidate: str = "latest", refute: str = "lazy",
           grow: bool = False, max_rounds: int = 20, memory: int = 1,
-          seed: int = 0, worst_case_robustness: bool = True, **options) -> SynthResult:
+          seed: int = 0, worst_case_robustness: bool = True, hints: Sequence = (),
+          warm: Sequence = (), **options) -> SynthResult:
     """Synthesize a dominant controller for ``problem``.
 
     Parameters
@@ -385,6 +412,13 @@ def solve(problem: Problem, method: str = "eps-cegis", game: str = "dominant",
         Grow each box by binary search on its radius (the paper's "Notes on Optimizations").
     max_rounds, memory : int
         The memoryless baseline's round limit and how many latest counterexamples it keeps.
+    hints : sequence of (H, n) arrays
+        eps-cegis only: controller sequences tried as the first candidates, in order (a
+        receding-horizon loop passes its preferred and its previous plan). Refuted hints get
+        boxes like any candidate, so the guarantees are unchanged.
+    warm : sequence of (H, m) arrays
+        eps-cegis only: opponent sequences used as the first counterexamples instead of a
+        sample of W (any element of W is a sound counterexample).
     """
     if game == "reactive":
         from .games import solve_reactive
@@ -412,7 +446,7 @@ def solve(problem: Problem, method: str = "eps-cegis", game: str = "dominant",
     try:
         if method == "eps-cegis":
             _eps_cegis(arena, eps_f, budget, res, adversary=adversary, candidate=candidate,
-                       refute=refute, grow=grow, seed=seed)
+                       refute=refute, grow=grow, seed=seed, hints=hints, warm=warm)
         elif method == "naive":
             _naive(arena, budget, res, seed=seed)
         elif method == "memoryless":
@@ -472,7 +506,8 @@ def _model_ctrl(arena: Arena, solver) -> list[Fraction]:
 
 
 def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
-               adversary: str, candidate: str, refute: str, grow: bool, seed: int) -> None:
+               adversary: str, candidate: str, refute: str, grow: bool, seed: int,
+               hints: Sequence = (), warm: Sequence = ()) -> None:
     """Alg. 2 with WithoutRefuted (Alg. 3); see :func:`solve` for the options."""
     if candidate not in ("latest", "all", "none"):
         raise SynthError(f"candidate must be 'latest', 'all' or 'none', got {candidate!r}")
@@ -503,19 +538,30 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
         cand.add(arena.outside_box(center, r))
         res.boxes.append((np.array([float(c) for c in center]), float(r)))
 
-    add_counterexample(_initial_counterexample(arena, seed))
+    for w in [_exact_seq(arena, w, arena.adv_sets, "warm") for w in warm] or \
+            [_initial_counterexample(arena, seed)]:
+        add_counterexample(w)
+    pending = [_exact_seq(arena, h, arena.ctrl_sets, "hint") for h in hints]
     while True:
         if budget.expired():
             raise _Timeout("time budget exhausted")
-        active = guards if candidate == "all" else guards[-1:] if candidate == "latest" else []
-        res.oracle_calls += 1
-        if _check(cand, budget, *active) == z3.unsat:
-            res.verdict = "none"
-            res.reason = (f"no input outside the {len(res.boxes)} removed box(es) reaches "
-                          f"robustness >= eps = {float(eps)} against the latest counterexample, "
-                          f"so none has worst-case robustness >= eps (Lemma 2)")
-            return
-        u = _model_ctrl(arena, cand)
+        u = None
+        while pending and u is None:
+            h = pending.pop(0)
+            if not any(_in_box(h, c, r) for c, r in res.boxes):
+                u = h
+        if u is None:
+            active = guards if candidate == "all" else guards[-1:] if candidate == "latest" \
+                else []
+            res.oracle_calls += 1
+            if _check(cand, budget, *active) == z3.unsat:
+                res.verdict = "none"
+                res.reason = (f"no input outside the {len(res.boxes)} removed box(es) reaches "
+                              f"robustness >= eps = {float(eps)} against the latest "
+                              f"counterexample, so none has worst-case robustness >= eps "
+                              f"(Lemma 2)")
+                return
+            u = _model_ctrl(arena, cand)
         res.iterations += 1
         # Lazy WithoutRefuted: a stored counterexample that already refutes u (up to eps) gives
         # its box without an oracle call.
@@ -536,6 +582,26 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
             _without_refuted(arena, cand, w, eps, budget, res, add_box)
         else:
             add_box(u, arena.rho(u, w), w)
+
+
+def _exact_seq(arena: Arena, seq, sets, what: str) -> list[Fraction]:
+    """A flat exact sequence from an (H, n) array, checked against the player's sets."""
+    flat = [to_fraction(x) for x in np.asarray(seq, dtype=object).reshape(-1)]
+    if len(flat) != len(sets):
+        raise SynthError(f"{what} has {len(flat)} values, expected {len(sets)} (H x n)")
+    out = []
+    for x, s in zip(flat, sets, strict=True):
+        if isinstance(s, Choices):
+            if not s.contains(x):
+                raise SynthError(f"{what} value {float(x)} is not one of the choices {s}")
+            out.append(x)
+        else:
+            out.append(min(max(x, s.lo), s.hi))  # clip float round-off into the box
+    return out
+
+
+def _in_box(u, center, radius: float) -> bool:
+    return all(abs(float(a) - float(c)) < radius for a, c in zip(u, center, strict=True))
 
 
 def _without_refuted(arena, cand, w, eps, budget, res, add_box) -> None:
@@ -673,4 +739,4 @@ def _z3_direct(arena: Arena, eps: Fraction | None, budget: Budget, res: SynthRes
 
 
 __all__ = ["METHODS", "GAMES", "Arena", "SynthResult", "solve", "verify_dominant", "worst_case",
-           "lift"]
+           "worst_disturbance"]
