@@ -598,7 +598,7 @@ class LinearSystem:
 
     def symbolic_trace(self, x0: Sequence[Any], u_vars: Sequence[Sequence[Any]] | None,
                        w_vars: Sequence[Sequence[Any]] | None = None) -> dict[str, list]:
-        """The run as Z3 expressions, built exactly from the affine form.
+        """The run as Z3 expressions, built exactly by the step-wise recursion.
 
         Parameters
         ----------
@@ -654,24 +654,40 @@ class LinearSystem:
                   for i, v in enumerate(row)]
         w_flat = [split(v, f"w_vars[{t}][{i}]") for t, row in enumerate(W)
                   for i, v in enumerate(row)]
-        aff = self.affine(H, exact=True)
+        # Step-wise recursion x_{t+1} = A x_t + B u_t + C w_t + c over (constant, expression)
+        # pairs: numeric parts fold into one exact constant, zero coefficients are skipped, and
+        # each x_{t+1} refers to the expressions of x_t (a DAG that Z3 shares), so the Python
+        # cost is O(H * nnz) instead of the O(H^2) of expanding the affine form.
+        A, B, C, c = self.A_exact, self.B_exact, self.C_exact, self.c_exact
+        rows = [x_parts]
+        for t in range(H):
+            prev = rows[-1]
+            nxt = []
+            for r in range(self.n_x):
+                const = c[r]
+                terms = []
+                for coeffs, parts in ((A[r], prev), (B[r] if self.n_u else (),
+                                      u_flat[t * self.n_u:(t + 1) * self.n_u]),
+                                      (C[r] if self.n_w else (),
+                                       w_flat[t * self.n_w:(t + 1) * self.n_w])):
+                    for a, (num, expr) in zip(coeffs, parts, strict=False):
+                        if not a:
+                            continue
+                        if expr is None:
+                            const += a * num
+                        else:
+                            terms.append(_scaled(a, expr))
+                if not terms:
+                    nxt.append((const, None))
+                else:
+                    if const:
+                        terms.append(_q(const))
+                    nxt.append((None, terms[0] if len(terms) == 1 else z3.Sum(terms)))
+            rows.append(nxt)
 
         def build(t: int, r: int) -> z3.ArithRef:
-            const = aff.d[t, r]
-            terms = []
-            for coeffs, parts in ((aff.Phi[t, r], x_parts), (aff.Gu[t, r], u_flat),
-                                  (aff.Gw[t, r], w_flat)):
-                for k, a in enumerate(coeffs):
-                    if not a:
-                        continue
-                    num, expr = parts[k]
-                    if expr is None:
-                        const += a * num
-                    else:
-                        terms.append(_scaled(a, expr))
-            if const or not terms:
-                terms.append(_q(const))
-            return terms[0] if len(terms) == 1 else z3.Sum(terms)
+            num, expr = rows[t][r]
+            return _q(num) if expr is None else expr
 
         out: dict[str, list] = {nm: [build(t, r) for t in range(H + 1)]
                                 for r, nm in enumerate(self.states)}
