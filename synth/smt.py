@@ -90,9 +90,20 @@ class VarStore:
         return self._vars.items()
 
 
-def linear_value(p: Pred, trace: SymTrace, t: int) -> z3.ArithRef:
-    """``sum c_i s_i(t) - const``: the signed quantity of a predicate before its sign."""
+def _const(x) -> Fraction | None:
+    """The exact value of a number or a Z3 rational literal; ``None`` for anything symbolic."""
+    if isinstance(x, z3.ExprRef):
+        return x.as_fraction() if z3.is_rational_value(x) else None
+    return to_fraction(x)
+
+
+def linear_value(p: Pred, trace: SymTrace, t: int):
+    """``sum c_i s_i(t) - const``: the signed quantity of a predicate before its sign.
+
+    A ``Fraction`` when every signal it reads is a constant at ``t`` (the executed past of a
+    receding-horizon window), so the encodings fold it instead of building Z3 terms."""
     parts = []
+    folded = -p.const
     for name, c in p.terms:
         try:
             seq = trace[name]
@@ -103,9 +114,56 @@ def linear_value(p: Pred, trace: SymTrace, t: int) -> z3.ArithRef:
         if t >= len(seq):
             raise TraceError(f"signal {name!r} has no value at step {t} (length {len(seq)})")
         s = seq[t]
-        parts.append(s if c == 1 else q(c) * lift(s))
-    lhs = z3.Sum(parts) if len(parts) > 1 else (lift(parts[0]) if parts else q(0))
-    return lhs - q(p.const) if p.const != 0 else lhs
+        k = _const(s)
+        if k is not None:
+            folded += c * k
+        else:
+            parts.append(s if c == 1 else q(c) * s)
+    if not parts:
+        return folded
+    lhs = z3.Sum(parts) if len(parts) > 1 else parts[0]
+    return lhs + q(folded) if folded != 0 else lhs
+
+
+def _cmp(v, op: str, k: Fraction) -> z3.BoolRef:
+    """``v op k`` for a Z3 term or (folded) a number."""
+    if isinstance(v, Fraction):
+        return z3.BoolVal({">=": v >= k, ">": v > k, "<=": v <= k, "<": v < k}[op])
+    kq = q(k)
+    return {">=": v >= kq, ">": v > kq, "<=": v <= kq, "<": v < kq}[op]
+
+
+def _and(xs) -> z3.BoolRef:
+    """Conjunction that drops ``true`` and absorbs ``false`` (folded constants)."""
+    keep = []
+    for x in xs:
+        if z3.is_false(x):
+            return z3.BoolVal(False)
+        if not z3.is_true(x):
+            keep.append(x)
+    if not keep:
+        return z3.BoolVal(True)
+    return keep[0] if len(keep) == 1 else z3.And(keep)
+
+
+def _or(xs) -> z3.BoolRef:
+    keep = []
+    for x in xs:
+        if z3.is_true(x):
+            return z3.BoolVal(True)
+        if not z3.is_false(x):
+            keep.append(x)
+    if not keep:
+        return z3.BoolVal(False)
+    return keep[0] if len(keep) == 1 else z3.Or(keep)
+
+
+def _not(x) -> z3.BoolRef:
+    if z3.is_true(x):
+        return z3.BoolVal(False)
+    if z3.is_false(x):
+        return z3.BoolVal(True)
+    return z3.Not(x)
 
 
 def _check(phi: Formula, trace: SymTrace, t: int) -> None:
@@ -163,41 +221,40 @@ def _(phi: BoolConst, trace, t, memo):
 
 @_holds.register
 def _(phi: Pred, trace, t, memo):
-    lhs = linear_value(Pred(phi.terms, ">=", Fraction(0)), trace, t)
-    k = q(phi.const)
-    return {">=": lhs >= k, ">": lhs > k, "<=": lhs <= k, "<": lhs < k}[phi.op]
+    v = linear_value(Pred(phi.terms, ">=", Fraction(0)), trace, t)
+    return _cmp(v, phi.op, phi.const)
 
 
 @_holds.register
 def _(phi: Not, trace, t, memo):
-    return z3.Not(_holds(phi.arg, trace, t, memo))
+    return _not(_holds(phi.arg, trace, t, memo))
 
 
 @_holds.register
 def _(phi: And, trace, t, memo):
-    return z3.And([_holds(c, trace, t, memo) for c in phi.args])
+    return _and(_holds(c, trace, t, memo) for c in phi.args)
 
 
 @_holds.register
 def _(phi: Or, trace, t, memo):
-    return z3.Or([_holds(c, trace, t, memo) for c in phi.args])
+    return _or(_holds(c, trace, t, memo) for c in phi.args)
 
 
 @_holds.register
 def _(phi: Implies, trace, t, memo):
-    return z3.Implies(_holds(phi.lhs, trace, t, memo), _holds(phi.rhs, trace, t, memo))
+    return _or([_not(_holds(phi.lhs, trace, t, memo)), _holds(phi.rhs, trace, t, memo)])
 
 
 @_holds.register
 @_memo
 def _(phi: Always, trace, t, memo):
-    return z3.And([_holds(phi.arg, trace, k, memo) for k in range(t + phi.a, t + phi.b + 1)])
+    return _and(_holds(phi.arg, trace, k, memo) for k in range(t + phi.a, t + phi.b + 1))
 
 
 @_holds.register
 @_memo
 def _(phi: Eventually, trace, t, memo):
-    return z3.Or([_holds(phi.arg, trace, k, memo) for k in range(t + phi.a, t + phi.b + 1)])
+    return _or(_holds(phi.arg, trace, k, memo) for k in range(t + phi.a, t + phi.b + 1))
 
 
 @_holds.register
@@ -206,8 +263,8 @@ def _(phi: Until, trace, t, memo):
     options = []
     for k in range(t + phi.a, t + phi.b + 1):
         before = [_holds(phi.lhs, trace, j, memo) for j in range(t, k)]
-        options.append(z3.And([_holds(phi.rhs, trace, k, memo), *before]))
-    return z3.Or(options)
+        options.append(_and([_holds(phi.rhs, trace, k, memo), *before]))
+    return _or(options)
 
 
 # --------------------------------------------------------------------------- thresholds
@@ -239,47 +296,43 @@ def _(phi: BoolConst, trace, t, memo, c, strict):
 def _(phi: Pred, trace, t, memo, c, strict):
     v = linear_value(phi, trace, t)
     r = v if phi.sign > 0 else -v
-    return r > q(c) if strict else r >= q(c)
+    return _cmp(r, ">" if strict else ">=", c)
 
 
 @_at_least.register
 def _(phi: Not, trace, t, memo, c, strict):
     # rho(!f) >= c  <=>  rho(f) <= -c  <=>  !(rho(f) > -c);   rho(!f) > c <=> !(rho(f) >= -c)
-    return z3.Not(_at_least(phi.arg, trace, t, memo, -c, not strict))
+    return _not(_at_least(phi.arg, trace, t, memo, -c, not strict))
 
 
 @_at_least.register
 def _(phi: And, trace, t, memo, c, strict):
-    return z3.And([_at_least(a, trace, t, memo, c, strict) for a in phi.args])
+    return _and(_at_least(a, trace, t, memo, c, strict) for a in phi.args)
 
 
 @_at_least.register
 def _(phi: Or, trace, t, memo, c, strict):
-    return z3.Or([_at_least(a, trace, t, memo, c, strict) for a in phi.args])
+    return _or(_at_least(a, trace, t, memo, c, strict) for a in phi.args)
 
 
 @_at_least.register
 def _(phi: Implies, trace, t, memo, c, strict):
-    return z3.Or(
-        z3.Not(_at_least(phi.lhs, trace, t, memo, -c, not strict)),
-        _at_least(phi.rhs, trace, t, memo, c, strict),
-    )
+    return _or([_not(_at_least(phi.lhs, trace, t, memo, -c, not strict)),
+                _at_least(phi.rhs, trace, t, memo, c, strict)])
 
 
 @_at_least.register
 @_memo
 def _(phi: Always, trace, t, memo, c, strict):
-    return z3.And(
-        [_at_least(phi.arg, trace, k, memo, c, strict) for k in range(t + phi.a, t + phi.b + 1)]
-    )
+    return _and(_at_least(phi.arg, trace, k, memo, c, strict)
+                for k in range(t + phi.a, t + phi.b + 1))
 
 
 @_at_least.register
 @_memo
 def _(phi: Eventually, trace, t, memo, c, strict):
-    return z3.Or(
-        [_at_least(phi.arg, trace, k, memo, c, strict) for k in range(t + phi.a, t + phi.b + 1)]
-    )
+    return _or(_at_least(phi.arg, trace, k, memo, c, strict)
+               for k in range(t + phi.a, t + phi.b + 1))
 
 
 @_at_least.register
@@ -288,8 +341,8 @@ def _(phi: Until, trace, t, memo, c, strict):
     options = []
     for k in range(t + phi.a, t + phi.b + 1):
         before = [_at_least(phi.lhs, trace, j, memo, c, strict) for j in range(t, k)]
-        options.append(z3.And([_at_least(phi.rhs, trace, k, memo, c, strict), *before]))
-    return z3.Or(options)
+        options.append(_and([_at_least(phi.rhs, trace, k, memo, c, strict), *before]))
+    return _or(options)
 
 
 # --------------------------------------------------------------------------- robustness term
@@ -357,6 +410,7 @@ def _(phi: BoolConst, trace, t, memo):
 @_rho.register
 def _(phi: Pred, trace, t, memo):
     v = linear_value(phi, trace, t)
+    v = q(v) if isinstance(v, Fraction) else v
     return v if phi.sign > 0 else -v
 
 
