@@ -520,16 +520,22 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
     cand = _candidate_solver(arena)
     counter: list[list[Fraction]] = []      # counterexamples w*, exact
     guards: list[z3.BoolRef] = []           # guard j: rho(u, w*_j) >= eps
+    encoded: set[int] = set()
     counter_np: list[np.ndarray] = []
 
     def add_counterexample(w):
         counter.append(w)
         counter_np.append(np.array([float(x) for x in w]))
-        g = z3.Bool(f"cex{len(guards)}")
-        if candidate != "none":
-            tr = arena.sym_trace(arena.ctrl_flat, w)
-            cand.add(z3.Implies(g, at_least(arena.phi, tr, eps)))
-        guards.append(g)
+        guards.append(z3.Bool(f"cex{len(guards)}"))
+
+    def encode_guards(active):
+        # A guard's formula copy is built only when a candidate query first needs it (a hint
+        # that wins never pays for the candidate solver's encodings).
+        for j in active:
+            if j not in encoded:
+                tr = arena.sym_trace(arena.ctrl_flat, counter[j])
+                cand.add(z3.Implies(guards[j], at_least(arena.phi, tr, eps)))
+                encoded.add(j)
 
     def add_box(center, rho_value, w):
         r = arena.radius(rho_value, eps)
@@ -551,10 +557,12 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
             if not any(_in_box(h, c, r) for c, r in res.boxes):
                 u = h
         if u is None:
-            active = guards if candidate == "all" else guards[-1:] if candidate == "latest" \
+            n = len(guards)
+            active = list(range(n)) if candidate == "all" else [n - 1] if candidate == "latest" \
                 else []
+            encode_guards(active)
             res.oracle_calls += 1
-            if _check(cand, budget, *active) == z3.unsat:
+            if _check(cand, budget, *(guards[j] for j in active)) == z3.unsat:
                 res.verdict = "none"
                 res.reason = (f"no input outside the {len(res.boxes)} removed box(es) reaches "
                               f"robustness >= eps = {float(eps)} against the latest "

@@ -13,7 +13,7 @@ import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from fractions import Fraction
-from functools import cached_property
+from functools import cached_property, lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -229,8 +229,12 @@ class Problem:
 
     @cached_property
     def lipschitz(self) -> LipschitzBounds:
-        """L_u and L_w of rho(phi) in the infinity norm (see :mod:`synth.lipschitz`)."""
-        return lipschitz_bounds(self.formula, self.system, self.horizon)
+        """L_u and L_w of rho(phi) in the infinity norm (see :mod:`synth.lipschitz`).
+
+        They depend on the formula, the system and H only (not on x0 or the sets), so they
+        are cached across problems: a receding-horizon loop asks for the same ones each step.
+        """
+        return _lipschitz_cached(self.formula, self.system, self.horizon)
 
     # ----------------------------------------------------------------- numerics
 
@@ -244,6 +248,11 @@ class Problem:
     def rho(self, u, w) -> float:
         """rho(phi, 0) of the run from x0 under u, w (floats; see Problem.rho_exact)."""
         return float(robustness(self.formula, self.simulate(u, w), 0))
+
+
+@lru_cache(maxsize=256)
+def _lipschitz_cached(formula: Formula, system: LinearSystem, horizon: int) -> LipschitzBounds:
+    return lipschitz_bounds(formula, system, horizon)
 
 
 def _only(table: Mapping, allowed: set[str], src, section: str | None) -> None:

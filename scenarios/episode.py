@@ -1,0 +1,315 @@
+"""One closed-loop episode: a pure function of (scenario config, seed).
+
+``run_episode(scenario, seed)`` builds the highway-env world, the controller (the
+receding-horizon loop of :mod:`mpc.loop`, or highway-env's IDM as the baseline) and the
+adversary, runs ``scenario.steps`` policy steps and returns an :class:`EpisodeResult` with the
+trajectory, the per-step verdicts and latencies, and the outcome. No global state, no hidden
+randomness: the same (config, seed) gives the same result, which is what lets a sweep farm
+episodes out to a process pool or Ray.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mpc.loop import VERDICTS, RecedingHorizon, _reads_players
+from synth import Problem
+from synth.cegis import worst_disturbance
+from synth.errors import ProblemError
+from synth.robustness import robustness_trace
+from synth.stl import Always
+
+from .adversaries import ADVERSARIES, feasible_accel, make_adversary, register_adversary
+from .highway import World
+from .library import Scenario
+
+CONTROLLERS = ("rhc", "idm")
+CSV_COLUMNS = ("k", "time", "gap", "v", "vl", "u", "w", "verdict", "latency_ms",
+               "oracle_calls", "robustness_so_far")
+
+
+# ============================================================================ adversaries
+
+
+class WorstCase:
+    """Each step, the lead acceleration of the disturbance sequence that most lowers the
+    robustness of the ego's current plan over the next H steps -- found with the
+    synthesizer's own optimization oracle (:func:`synth.cegis.worst_disturbance`).
+
+    Needs the controller's plan; with no plan (a fallback step) it assumes the ego repeats its
+    last input. Kept within the lead's bounds and never reversing (``feasible_accel``).
+    """
+
+    def __init__(self, bounds, period, *, system, phi, horizon: int, ego_bounds,
+                 timeout_ms: int = 2000):
+        self.bounds, self.period = tuple(bounds), float(period)
+        self.system, self.phi, self.H = system, phi, int(horizon)
+        self.ego_bounds = ego_bounds
+        self.timeout_ms = timeout_ms
+        self._formula = Always(0, self.H - _reads_players(phi, system), phi)
+
+    def reset(self, seed: int) -> None:  # deterministic: the oracle has no randomness
+        self._last_u = 0.0
+
+    def __call__(self, k, obs, plan) -> float:
+        H = self.H
+        if plan is None:
+            plan = np.full((H, 1), self._last_u)
+        plan = np.asarray(plan, float).reshape(-1, 1)[:H]
+        if len(plan) < H:
+            plan = np.vstack([plan, np.repeat(plan[-1:], H - len(plan), axis=0)])
+        self._last_u = float(plan[0, 0])
+        problem = Problem(system=self.system, x0=[float(x) for x in obs],
+                          bounds={"a": self.ego_bounds, "al": list(self.bounds)},
+                          formula=self._formula, horizon=H)
+        w, _ = worst_disturbance(problem, plan, timeout_ms=self.timeout_ms)
+        w0 = self.bounds[0] if w is None else float(w[0, 0])
+        return feasible_accel(w0, obs[2], self.bounds, self.period)
+
+
+class _Delayed:
+    """An adversary that leaves the lead steady (acceleration 0) before step ``start``."""
+
+    def __init__(self, inner, start: int):
+        self.inner, self.start = inner, int(start)
+
+    def reset(self, seed: int) -> None:
+        self.inner.reset(seed)
+
+    def __call__(self, k, obs, plan) -> float:
+        return 0.0 if k < self.start else self.inner(k, obs, plan)
+
+
+def _worst_case_factory(bounds, period, **params):
+    return WorstCase(bounds, period, **params)
+
+
+if "worst-case" not in ADVERSARIES:
+    register_adversary("worst-case", _worst_case_factory)
+
+
+def build_adversary(scenario: Scenario, name: str, seed: int):
+    """The named adversary for ``scenario``, seeded; unknown names list the known ones."""
+    bounds, T, s = (scenario.al_min, scenario.al_max), scenario.period, scenario.adversary_start
+    if name == "worst-case":
+        adv = make_adversary(name, bounds, T, system=scenario.system(),
+                             phi=scenario.spec().phi, horizon=scenario.horizon,
+                             ego_bounds=[scenario.a_min, scenario.a_max])
+        adv = _Delayed(adv, s)
+    elif name == "hard-brake":
+        adv = make_adversary(name, bounds, T, brake_steps=(s, s + 15))
+    elif name == "stop-and-go":
+        adv = make_adversary(name, bounds, T, start_steps=(s, s + 10))
+    else:
+        adv = _Delayed(make_adversary(name, bounds, T), s)
+    adv.reset(seed)
+    return adv
+
+
+def adversary_names() -> list[str]:
+    return sorted(ADVERSARIES)
+
+
+# ============================================================================ controllers
+
+
+class IdmController:
+    """highway-env's Intelligent Driver Model for the ego (the baseline a user compares
+    with): ``IDMVehicle.acceleration`` with its default parameters and target speed
+    ``scenario.v_target``, clipped to the ego's bounds."""
+
+    def __init__(self, scenario: Scenario, world: World):
+        from highway_env.vehicle.behavior import IDMVehicle
+
+        self.world, self.scenario = world, scenario
+        env = world.env
+        self.idm = IDMVehicle(env.road, env.vehicle.position, 0.0, env.vehicle.speed,
+                              target_speed=scenario.v_target)
+
+    def __call__(self, x) -> float:
+        env = self.world.env
+        ego = env.vehicle
+        ego.target_speed = self.scenario.v_target
+        a = float(self.idm.acceleration(ego_vehicle=ego, front_vehicle=env.lead))
+        return float(np.clip(a, self.scenario.a_min, self.scenario.a_max))
+
+
+# ============================================================================ results
+
+
+@dataclass
+class EpisodeResult:
+    """Everything one episode produced. Arrays have one row per policy step (``states`` one
+    more: the final state)."""
+
+    scenario: Scenario
+    seed: int
+    controller: str
+    adversary: str
+    times: np.ndarray          # (N+1,) [s]
+    states: np.ndarray         # (N+1, 3) gap [m], v [m/s], vl [m/s]
+    u: np.ndarray              # (N,) ego acceleration [m/s^2]
+    w: np.ndarray              # (N,) lead acceleration applied [m/s^2]
+    verdicts: list[str]        # (N,)
+    latency_ms: np.ndarray     # (N,)
+    oracle_calls: np.ndarray   # (N,)
+    robustness_so_far: np.ndarray  # (N,) min of rho(phi, t) over executed t <= k
+    collided: bool
+    feasible_start: bool
+    notes: list[str] = field(default_factory=list)
+    frames: list = field(default_factory=list, repr=False)
+
+    @property
+    def steps(self) -> int:
+        return len(self.u)
+
+    @property
+    def robustness(self) -> float:
+        return float(self.robustness_so_far[-1]) if len(self.robustness_so_far) else math.inf
+
+    def summary(self) -> dict:
+        lat = self.latency_ms
+        counts = {v: self.verdicts.count(v) for v in (*VERDICTS, "idm")
+                  if v in self.verdicts or v in VERDICTS}
+        return {
+            "scenario": self.scenario.name,
+            "seed": self.seed,
+            "controller": self.controller,
+            "adversary": self.adversary,
+            "collided": self.collided,
+            "min_gap": float(np.min(self.states[:, 0])),
+            "robustness": self.robustness,
+            "satisfied": bool(self.robustness >= 0 and not self.collided),
+            "steps": self.steps,
+            "feasible_start": self.feasible_start,
+            "step_latency_ms": {
+                "median": float(np.median(lat)) if len(lat) else 0.0,
+                "p95": float(np.percentile(lat, 95)) if len(lat) else 0.0,
+                "max": float(np.max(lat)) if len(lat) else 0.0,
+            },
+            "verdicts": counts,
+            "oracle_calls": int(np.sum(self.oracle_calls)),
+            "final_speed": float(self.states[-1, 1]),
+            "mean_speed": float(np.mean(self.states[:, 1])),
+            "phi": self.scenario.phi_text,
+            "config": self.scenario.to_dict(),
+            "notes": self.notes[:20],
+        }
+
+    def rows(self):
+        for k in range(self.steps):
+            g, v, vl = self.states[k]
+            yield (k, self.times[k], g, v, vl, self.u[k], self.w[k], self.verdicts[k],
+                   self.latency_ms[k], int(self.oracle_calls[k]), self.robustness_so_far[k])
+
+    def write(self, out: Path) -> None:
+        """``summary.json`` and ``trajectory.csv`` into ``out`` (created)."""
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "summary.json").write_text(json.dumps(self.summary(), indent=2) + "\n")
+        with (out / "trajectory.csv").open("w", newline="") as fh:
+            wr = csv.writer(fh)
+            wr.writerow(CSV_COLUMNS)
+            for row in self.rows():
+                wr.writerow([f"{x:.9g}" if isinstance(x, float) else x for x in row])
+            g, v, vl = self.states[-1]
+            wr.writerow([self.steps, f"{self.times[-1]:.9g}", f"{g:.9g}", f"{v:.9g}",
+                         f"{vl:.9g}", "", "", "", "", "", ""])
+
+
+# ============================================================================ the episode
+
+
+def run_episode(scenario: Scenario, seed: int, *, controller: str = "rhc",
+                adversary: str | None = None, gif: bool = False,
+                progress: Callable[[int], None] | None = None) -> EpisodeResult:
+    """Run one closed-loop episode (see the module docstring)."""
+    if controller not in CONTROLLERS:
+        raise ProblemError(f"unknown controller {controller!r}; known: {', '.join(CONTROLLERS)}",
+                           key="controller")
+    adv_name = adversary or scenario.adversary
+    if adv_name not in ADVERSARIES:
+        raise ProblemError(f"unknown adversary {adv_name!r}; known adversaries: "
+                           f"{', '.join(adversary_names())}", key="adversary")
+    spec = scenario.spec()
+    system = scenario.system()
+    world = World(scenario.world(seed), seed, render=gif)
+    adv = build_adversary(scenario, adv_name, seed)
+    try:
+        x = world.reset()
+        rhc = idm = None
+        if controller == "rhc":
+            rhc = RecedingHorizon(system, spec, scenario.rhc_config())
+            rhc.reset(x)
+        else:
+            idm = IdmController(scenario, world)
+        states, us, ws, verdicts, lat, calls, notes, frames = [x], [], [], [], [], [], [], []
+        feasible = True
+        collided = False
+        for k in range(scenario.steps):
+            if gif:
+                frames.append(world.frame())
+            if rhc is not None:
+                u_vec, rec = rhc.act(x)
+                u, plan = float(u_vec[0]), rec.plan
+                verdicts.append(rec.verdict)
+                lat.append(rec.latency_ms)
+                calls.append(rec.oracle_calls)
+                if k == 0 and rec.verdict == "fallback":
+                    feasible = False
+                    notes.append("no safe controller proven from the start state: "
+                                 + (rec.note or "no dominant plan"))
+                elif rec.verdict == "fallback" and rec.note:
+                    notes.append(f"step {k}: fallback ({rec.note})")
+            else:
+                import time as _time
+
+                t0 = _time.perf_counter()
+                u, plan = idm(x), None
+                lat.append((_time.perf_counter() - t0) * 1000)
+                verdicts.append("idm")
+                calls.append(0)
+            w = float(adv(k, x, plan))
+            x = world.step(u, w)
+            u_applied, w_applied = world.applied
+            if rhc is not None:
+                rhc.observe(u_applied, x)
+            us.append(u_applied)
+            ws.append(w_applied)
+            states.append(x)
+            if progress is not None:
+                progress(k + 1)
+            if world.collided:
+                collided = True
+                notes.append(f"step {k}: collision (gap {x[0]:.2f} m)")
+                break
+        if gif:
+            frames.append(world.frame())
+    finally:
+        world.close()
+    states = np.array(states)
+    times = np.arange(len(states)) * scenario.period
+    rho = _robustness_so_far(spec.phi, states, np.array(us), np.array(ws))
+    return EpisodeResult(scenario=scenario, seed=seed, controller=controller,
+                         adversary=adv_name, times=times, states=states, u=np.array(us),
+                         w=np.array(ws), verdicts=verdicts, latency_ms=np.array(lat),
+                         oracle_calls=np.array(calls), robustness_so_far=rho,
+                         collided=collided, feasible_start=feasible, notes=notes,
+                         frames=frames)
+
+
+def _robustness_so_far(phi, states, u, w) -> np.ndarray:
+    """min over executed steps t <= k+1 of rho(phi, t), for k = 0..N-1: the state after the
+    last step is checked too, with the inputs it would read padded by their last values."""
+    n = len(u)
+    if n == 0:
+        return np.zeros(0)
+    trace = {"gap": states[:, 0], "v": states[:, 1], "vl": states[:, 2],
+             "a": np.append(u, u[-1]), "al": np.append(w, w[-1])}
+    return np.minimum.accumulate(robustness_trace(phi, trace))[1:]

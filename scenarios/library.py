@@ -1,0 +1,201 @@
+"""Named driving scenarios: frozen configs with units, each owning its specification.
+
+Every scenario is the ego following a lead that an adversary drives (see
+:mod:`scenarios.adversaries`). The specification ``phi`` is checked at every step of the run
+(``G(phi)``) and enforced by the receding-horizon controller:
+
+.. math::
+
+    \\varphi = (v_l \\ge 0) \\rightarrow (gap \\ge d_{safe} \\wedge 0 \\le v \\le v_{max})
+
+Bounded acceleration is guaranteed by the input set ``a in [a_min, a_max]`` itself (every
+plan lies in it), not written into ``phi``: a predicate ``a >= a_min`` would cap every plan's
+robustness by its distance to the bound and hide the braking the spec needs.
+
+The assumption ``v_l >= 0`` is the lead that never reverses (DESIGN.md). The goal -- reach and
+hold ``v_target`` when it is safe -- is the controller's *preferred* plan: a nominal speed
+tracker tried first each step and used only when it is proven safe.
+
+Each window also carries a terminal condition for recursive feasibility: at the window's end
+the ego must be able to brake to a stop behind any braking lead. With equal braking ``b`` for
+both cars the set ``gap - d >= (v^2 - vl^2) / (2 b)`` is invariant under full ego braking; the
+loop uses its linear inner approximation ``gap - d_term >= (v_cap / b) (v - vl)`` with
+``v <= v_cap``, sound because ``(v + vl)/2 <= v_cap`` whenever ``v > vl``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from mpc.loop import RHCConfig, Spec
+from synth import parse
+from synth.errors import ProblemError
+
+from .highway import CutIn, WorldConfig, longitudinal_model
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One closed-loop driving scenario. Every field can be changed with ``--set KEY=VALUE``."""
+
+    name: str = "follow"
+    steps: int = 100  # [-] policy steps (T = 1/policy_frequency each)
+    policy_frequency: int = 5  # [Hz]
+    simulation_frequency: int = 15  # [Hz]
+    gap0: float = 30.0  # [m] initial bumper-to-bumper gap
+    ego_speed0: float = 25.0  # [m/s]
+    lead_speed0: float = 25.0  # [m/s]
+    a_min: float = -6.0  # [m/s^2] ego braking limit
+    a_max: float = 3.0  # [m/s^2] ego acceleration limit
+    al_min: float = -6.0  # [m/s^2] lead braking limit (the adversary's bound)
+    al_max: float = 3.0  # [m/s^2]
+    d_safe: float = 5.0  # [m] the gap phi requires
+    v_max: float = 40.0  # [m/s] speed limit in phi
+    v_target: float = 30.0  # [m/s] the goal speed
+    v_cap: float = 35.0  # [m/s] speed bound used by the terminal condition
+    terminal_margin: float = 1.0  # [m] extra gap at the window's end (Euler discretization)
+    horizon: int = 10  # [steps] H of G[-H,H] phi
+    eps: float = 0.1  # robustness margin of eps-cegis [m or m/s]
+    budget: float = 0.25  # [s] per-step solver budget
+    method: str = "eps-cegis"  # per-step synthesizer
+    reactive: bool = False  # try a reactive tree when no dominant plan exists
+    adversary: str = "worst-case"
+    adversary_start: int = 10  # [steps] the lead is steady before this step
+    cut_in_time: float = -1.0  # [s] < 0: no cut-in; else earliest lane-change start
+    cut_in_offset: float = 25.0  # [m] cut-in car's x - ego's x at the start
+    cut_in_window: float = 4.0  # [s] the cut-in time is drawn from [time, time + window]
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, float) and not math.isfinite(v):
+                raise ProblemError(f"{f.name} must be finite, got {v}", key=f.name)
+        if self.steps < 1:
+            raise ProblemError(f"steps must be >= 1, got {self.steps}", key="steps")
+        if not self.a_min < 0 < self.a_max:
+            raise ProblemError("need a_min < 0 < a_max", key="a_min")
+        if not self.al_min <= 0 <= self.al_max:
+            raise ProblemError("need al_min <= 0 <= al_max", key="al_min")
+
+    # ----------------------------------------------------------------- parts
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.policy_frequency
+
+    def world(self, seed: int) -> WorldConfig:
+        """The world for ``seed`` (the cut-in time is drawn from the seed)."""
+        cut = None
+        if self.cut_in_time >= 0:
+            rng = np.random.default_rng([seed, 7])
+            t = self.cut_in_time + float(rng.uniform(0, self.cut_in_window))
+            cut = CutIn(time=t, offset=self.cut_in_offset, speed0=self.ego_speed0)
+        return WorldConfig(
+            policy_frequency=self.policy_frequency,
+            simulation_frequency=self.simulation_frequency,
+            ego_speed0=self.ego_speed0, lead_speed0=self.lead_speed0, gap0=self.gap0,
+            ego_accel=(self.a_min, self.a_max), lead_accel=(self.al_min, self.al_max),
+            lanes_count=2 if cut else 1, cut_in=cut)
+
+    def system(self):
+        return longitudinal_model(self.policy_frequency, self.simulation_frequency)
+
+    @property
+    def phi_text(self) -> str:
+        return f"vl >= 0 -> (gap >= {_n(self.d_safe)} & v >= 0 & v <= {_n(self.v_max)})"
+
+    @property
+    def terminal_text(self) -> str:
+        k = self.v_cap / -self.a_min
+        return (f"vl >= 0 -> (gap - {_n(k)}*v + {_n(k)}*vl >= "
+                f"{_n(self.d_safe + self.terminal_margin)} & v <= {_n(self.v_cap)})")
+
+    def spec(self) -> Spec:
+        """The controller's view: phi, the sets, the goal-seeking and the safe actions."""
+        T, a_min, a_max = self.period, self.a_min, self.a_max
+        sysm = self.system()
+        v_target = self.v_target
+
+        def preferred(x, H):
+            # nominal ACC law (lead holds its speed): track v_target, close to a time gap.
+            plan = np.zeros((H, 1))
+            xk = np.asarray(x, float).copy()
+            for t in range(H):
+                gap, v, vl = xk
+                a_speed = 0.8 * (v_target - v)
+                a_gap = 0.25 * (gap - self.d_safe - 1.5 * v) + 0.9 * (vl - v)
+                a = float(np.clip(min(a_speed, a_gap), a_min, a_max))
+                a = max(a, -v / T)
+                plan[t, 0] = a
+                xk = sysm.A @ xk + sysm.B @ np.array([a]) + sysm.c
+            return plan
+
+        def safe_action(x):
+            # full braking without reversing
+            return np.array([max(a_min, -float(x[1]) / T)])
+
+        return Spec(phi=parse(self.phi_text),
+                    bounds={"a": [a_min, a_max], "al": [self.al_min, self.al_max]},
+                    safe_action=safe_action, preferred=preferred,
+                    terminal=parse(self.terminal_text))
+
+    def rhc_config(self) -> RHCConfig:
+        return RHCConfig(horizon=self.horizon, eps=self.eps, budget=self.budget,
+                         method=self.method, reactive=self.reactive)
+
+    def with_settings(self, settings: dict[str, str]) -> Scenario:
+        """A copy with ``--set KEY=VALUE`` overrides, parsed by each field's type."""
+        known = {f.name: f for f in fields(self)}
+        changes = {}
+        for key, text in settings.items():
+            if key not in known or key == "name":
+                raise ProblemError(f"unknown setting {key!r}; known: "
+                                   f"{', '.join(k for k in known if k != 'name')}", key=key)
+            changes[key] = _coerce(key, text, type(getattr(self, key)))
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def _n(x: float) -> str:
+    """A number as formula text (exact decimal of the float's shortest repr)."""
+    r = repr(float(x))
+    return r[:-2] if r.endswith(".0") else r
+
+
+def _coerce(key: str, text: str, typ):
+    try:
+        if typ is bool:
+            if text.lower() in ("1", "true", "yes", "on"):
+                return True
+            if text.lower() in ("0", "false", "no", "off"):
+                return False
+            raise ValueError(text)
+        return typ(text)
+    except ValueError:
+        raise ProblemError(f"setting {key}={text!r}: expected a {typ.__name__}",
+                           key=key) from None
+
+
+SCENARIOS: dict[str, Scenario] = {
+    "follow": Scenario(name="follow"),
+    "stop-and-go": Scenario(name="stop-and-go", adversary="stop-and-go", gap0=25.0,
+                            ego_speed0=20.0, lead_speed0=20.0, v_target=25.0, steps=150),
+    "cut-in": Scenario(name="cut-in", adversary="hard-brake", gap0=60.0, cut_in_time=3.0,
+                       cut_in_offset=30.0, steps=120),
+}
+"""The named scenarios (frozen values; derive variants with ``Scenario.with_settings``)."""
+
+
+
+def get_scenario(name: str) -> Scenario:
+    try:
+        return SCENARIOS[name]
+    except KeyError:
+        raise ProblemError(f"unknown scenario {name!r}; known scenarios: "
+                           f"{', '.join(SCENARIOS)}", key="scenario") from None
