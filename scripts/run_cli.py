@@ -1,0 +1,202 @@
+"""``rhsim run`` (one closed-loop episode) and ``rhsim plot`` (redraw a run's figures).
+
+``rhsim run SCENARIO`` runs :func:`scenarios.episode.run_episode` with a progress bar on stderr
+and writes ``summary.json``, ``trajectory.csv`` and ``trajectory.png`` (``episode.gif`` with
+``--gif``) into ``--out`` (default ``runs/SCENARIO-SEED``). ``--json`` prints the summary as one
+JSON object on stdout (plus ``"out"``, the directory); anything a library prints while the
+episode runs is sent to stderr, so stdout stays parseable.
+
+``rhsim plot DIR`` redraws ``DIR/trajectory.png`` from ``DIR/trajectory.csv`` and
+``DIR/summary.json``, without re-running anything.
+
+Bad input (an unknown scenario, adversary, controller or setting, a malformed ``KEY=VALUE``,
+missing or malformed run files) is a :class:`synth.errors.ProblemError`: exit status 2 with a
+one-line message that lists what is known.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import sys
+from pathlib import Path
+
+from synth.errors import ProblemError
+
+os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+
+
+def register(sub) -> None:
+    """Add the ``run`` and ``plot`` subcommands to the ``rhsim`` subparsers ``sub``."""
+    p = sub.add_parser(
+        "run", help="run one closed-loop driving episode",
+        description="Run one closed-loop episode of a driving scenario (the receding-horizon "
+        "controller or the IDM baseline against an adversarial lead) and write "
+        "summary.json, trajectory.csv and trajectory.png.")
+    p.add_argument("scenario", help="scenario name (follow, stop-and-go, cut-in)")
+    p.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
+    p.add_argument("--adversary", default=None,
+                   help="lead's driver (default: the scenario's; e.g. worst-case, hard-brake)")
+    p.add_argument("--controller", default="rhc", metavar="{rhc,idm}",
+                   help="ego controller: rhc (receding-horizon synthesis) or idm (baseline)")
+    p.add_argument("--steps", default=None, help="policy steps (shorthand for --set steps=N)")
+    p.add_argument("--horizon", default=None,
+                   help="horizon H [steps] (shorthand for --set horizon=H)")
+    p.add_argument("--eps", default=None, help="robustness margin (shorthand for --set eps=E)")
+    p.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scenario field (repeatable), e.g. --set gap0=20")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="output directory (default runs/SCENARIO-SEED)")
+    p.add_argument("--gif", action="store_true",
+                   help="also render episode.gif (needs SDL_VIDEODRIVER unset or offscreen)")
+    p.add_argument("--json", action="store_true",
+                   help="print the summary as one JSON object on stdout")
+    p.set_defaults(func=cmd_run)
+
+    q = sub.add_parser(
+        "plot", help="redraw a run's figures from its files",
+        description="Redraw DIR/trajectory.png from DIR/trajectory.csv and DIR/summary.json.")
+    q.add_argument("dir", metavar="DIR", help="a run directory written by `rhsim run`")
+    q.add_argument("--out", default=None, metavar="PNG",
+                   help="write the figure here instead of DIR/trajectory.png")
+    q.set_defaults(func=cmd_plot)
+
+
+# ============================================================================ run
+
+
+def parse_settings(items: list[str]) -> dict[str, str]:
+    """``["KEY=VALUE", ...]`` as a dict (later items win); malformed items are errors."""
+    out: dict[str, str] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or not key or not value.strip():
+            raise ProblemError(f"malformed --set {item!r}: expected KEY=VALUE, e.g. gap0=20")
+        out[key] = value.strip()
+    return out
+
+
+def build_scenario(args):
+    """The scenario named by ``args.scenario`` with the shorthands and ``--set`` applied."""
+    from scenarios.library import get_scenario
+
+    scenario = get_scenario(args.scenario)
+    settings = parse_settings(args.settings)
+    for key in ("steps", "horizon", "eps"):
+        value = getattr(args, key)
+        if value is not None:
+            settings[key] = str(value)
+    return scenario.with_settings(settings) if settings else scenario
+
+
+def cmd_run(args) -> int:
+    from scenarios.episode import CONTROLLERS, adversary_names
+
+    scenario = build_scenario(args)
+    if args.controller not in CONTROLLERS:
+        raise ProblemError(f"unknown controller {args.controller!r}; known controllers: "
+                           f"{', '.join(CONTROLLERS)}")
+    adversary = args.adversary or scenario.adversary
+    if adversary not in adversary_names():
+        raise ProblemError(f"unknown adversary {adversary!r}; known adversaries: "
+                           f"{', '.join(adversary_names())}")
+    if args.gif and os.environ.get("SDL_VIDEODRIVER") == "dummy":
+        raise ProblemError("--gif: SDL_VIDEODRIVER=dummy makes highway-env render black "
+                           "frames; unset it or set SDL_VIDEODRIVER=offscreen")
+    out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}-{args.seed}"
+    if out.exists() and not out.is_dir():
+        raise ProblemError(f"--out {out} exists and is not a directory")
+
+    result = _run_with_progress(scenario, args.seed, args.controller, adversary, args.gif)
+
+    from scripts.plots import plot_trajectory, write_gif
+
+    result.write(out)
+    summary = result.summary()
+    plot_trajectory(out / "trajectory.csv", summary, out / "trajectory.png")
+    files = ["summary.json", "trajectory.csv", "trajectory.png"]
+    if args.gif:
+        write_gif(result.frames, out / "episode.gif", fps=scenario.policy_frequency)
+        files.append("episode.gif")
+    if args.json:
+        print(json.dumps({**summary, "out": str(out)}, allow_nan=False, default=_jsonable))
+    else:
+        print(format_summary(summary, out, files))
+    return 0
+
+
+def _jsonable(x):
+    return None if isinstance(x, float) and not math.isfinite(x) else str(x)
+
+
+def _run_with_progress(scenario, seed, controller, adversary, gif):
+    from tqdm import tqdm
+
+    from scenarios.episode import run_episode
+
+    desc = f"{scenario.name} seed {seed}"
+    tty = sys.stderr.isatty()
+    with tqdm(total=scenario.steps, desc=desc, unit="step", file=sys.stderr,
+              dynamic_ncols=True, leave=False, mininterval=0.1 if tty else 5.0) as bar:
+        def progress(k: int) -> None:
+            bar.update(k - bar.n)
+
+        # keep stdout for our own output (--json): whatever a library prints goes to stderr
+        with contextlib.redirect_stdout(sys.stderr):
+            return run_episode(scenario, seed, controller=controller, adversary=adversary,
+                               gif=gif, progress=progress)
+
+
+def format_summary(s: dict, out: Path, files: list[str]) -> str:
+    """A short readable summary of a run."""
+    cfg = s.get("config", {})
+    head = f"{s['scenario']} (seed {s['seed']}, controller {s['controller']}, " \
+           f"adversary {s['adversary']}, {s['steps']} of {cfg.get('steps', '?')} steps)"
+    if s["collided"]:
+        outcome = f"COLLISION after {s['steps']} steps"
+    elif s["robustness"] < 0:
+        outcome = "no collision, but the specification was violated"
+    else:
+        outcome = "safe: the specification held at every step"
+    lines = [head, f"  outcome     {outcome}"]
+    if not s.get("feasible_start", True):
+        lines.append("  start       no safe controller exists from the start state (none "
+                     "proven at step 0): the run fell back to full braking")
+    lines.append(f"  min gap     {s['min_gap']:.2f} m  (d_safe {cfg.get('d_safe', '?')} m)")
+    lines.append(f"  robustness  {s['robustness'] + 0.0:.3f}  of G({s.get('phi', 'phi')})")
+    counts = ", ".join(f"{k} {v}" for k, v in s.get("verdicts", {}).items())
+    lines.append(f"  verdicts    {counts}")
+    lat = s["step_latency_ms"]
+    lines.append(f"  latency     median {lat['median']:.1f} ms, p95 {lat['p95']:.1f} ms, "
+                 f"max {lat['max']:.1f} ms per step  ({s.get('oracle_calls', 0)} oracle calls)")
+    lines.append(f"  files       {out}/  ({', '.join(files)})")
+    return "\n".join(lines)
+
+
+# ============================================================================ plot
+
+
+def cmd_plot(args) -> int:
+    from scripts.plots import plot_trajectory
+
+    d = Path(args.dir)
+    if not d.is_dir():
+        raise ProblemError(f"{d} is not a directory (expected a run directory written by "
+                           "`rhsim run`)")
+    summary_path = d / "summary.json"
+    if not summary_path.is_file():
+        raise ProblemError(f"{summary_path} not found (a run directory has summary.json and "
+                           "trajectory.csv)")
+    try:
+        summary = json.loads(summary_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ProblemError(f"{summary_path} is not valid JSON: {exc}") from None
+    if not isinstance(summary, dict):
+        raise ProblemError(f"{summary_path}: expected a JSON object")
+    png = Path(args.out) if args.out else d / "trajectory.png"
+    plot_trajectory(d / "trajectory.csv", summary, png)
+    print(f"wrote {png}")
+    return 0
