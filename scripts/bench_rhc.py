@@ -1,0 +1,205 @@
+"""Benchmark: per-step latency of the receding-horizon controller in closed loop.
+
+Run as ``python -m scripts.bench_rhc`` (``--help`` for options). For each horizon H (default
+5, 10, 20) and each per-step synthesizer (default ``eps-cegis`` and ``z3-direct``) it runs one
+episode of the ``follow`` scenario against the ``worst-case`` adversary (default 100 steps,
+seed 0) and reports the controller's per-step latency (median, p95, max; the controller's own
+clock, :attr:`mpc.loop.StepRecord.latency_ms`), the counts of each verdict, and the rest of
+each step -- the wall time between consecutive steps minus the controller's latency, which is
+the worst-case adversary's own optimization plus the (~0.1 ms) simulator step.
+
+The target is real time at 5 Hz: median <= 50 ms and p95 <= 200 ms at H = 10.
+
+With ``--profile`` it also runs cProfile over one H = 10 step (step ``--profile-step``, default
+20, of an eps-cegis episode: controller, adversary and simulator) and prints the top costs.
+
+The table is printed and written to the section "## Closed loop: per-step latency" of
+``BENCHMARKS.md`` at the repository root (other sections are left alone).
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import io
+import os
+import platform
+import pstats
+import re
+import time
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+
+from scenarios.episode import run_episode  # noqa: E402
+from scenarios.library import get_scenario  # noqa: E402
+
+SECTION = "## Closed loop: per-step latency"
+BENCHMARKS = Path(__file__).resolve().parent.parent / "BENCHMARKS.md"
+HEADER = (
+    "# Benchmarks\n\n"
+    "Figures come from the benchmark scripts named in each section (`python -m scripts.bench_*`,\n"
+    "e.g. `python -m scripts.bench_robustness`); rerun a script to refresh its section.\n"
+)
+TARGET_MEDIAN_MS, TARGET_P95_MS = 50.0, 200.0
+
+
+def bench_one(scenario_name: str, adversary: str, horizon: int, method: str, steps: int,
+              seed: int) -> dict:
+    """One episode; latency statistics [ms], verdict counts and the rest-of-step time."""
+    sc = get_scenario(scenario_name).with_settings(
+        {"horizon": str(horizon), "method": method, "steps": str(steps)})
+    stamps: list[float] = []
+    t0 = time.perf_counter()
+    res = run_episode(sc, seed, controller="rhc", adversary=adversary,
+                      progress=lambda k: stamps.append(time.perf_counter()))
+    wall = time.perf_counter() - t0
+    lat = np.asarray(res.latency_ms, float)
+    step_ms = np.diff(np.array([t0, *stamps])) * 1000.0
+    rest = step_ms[1:] - lat[1:len(step_ms)]  # the first interval includes env setup
+    s = res.summary()
+    return {
+        "H": horizon, "method": method, "steps": res.steps,
+        "median": float(np.median(lat)), "p95": float(np.percentile(lat, 95)),
+        "max": float(np.max(lat)), "mean": float(np.mean(lat)),
+        "rest_median": float(np.median(rest)) if len(rest) else 0.0,
+        "rest_p95": float(np.percentile(rest, 95)) if len(rest) else 0.0,
+        "verdicts": s["verdicts"], "oracle_calls": s["oracle_calls"],
+        "collided": s["collided"], "robustness": s["robustness"], "wall": wall,
+        "budget": sc.budget,
+    }
+
+
+def profile_step(scenario_name: str, adversary: str, horizon: int, step: int, seed: int,
+                 top: int = 25) -> str:
+    """cProfile of one closed-loop step (controller + adversary + simulator) as text."""
+    sc = get_scenario(scenario_name).with_settings(
+        {"horizon": str(horizon), "steps": str(step + 1)})
+    prof = cProfile.Profile()
+
+    def progress(k: int) -> None:  # called after step k-1 completes
+        if k == step:
+            prof.enable()
+
+    res = run_episode(sc, seed, controller="rhc", adversary=adversary, progress=progress)
+    prof.disable()
+    buf = io.StringIO()
+    buf.write(f"step {step}: verdict {res.verdicts[step]}, controller latency "
+              f"{res.latency_ms[step]:.1f} ms, oracle calls {int(res.oracle_calls[step])}\n")
+    st = pstats.Stats(prof, stream=buf)
+    st.sort_stats("tottime").print_stats(top)
+    st.sort_stats("cumulative").print_stats(top)
+    return buf.getvalue()
+
+
+def machine() -> str:
+    import z3
+
+    cpu = platform.processor() or "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return (f"{os.cpu_count()} cores ({cpu}), Python {platform.python_version()}, "
+            f"z3 {z3.get_version_string()}, numpy {np.__version__}, "
+            f"{platform.system()} {platform.release()}")
+
+
+def table(rows: list[dict]) -> str:
+    lines = ["| H | per-step method | median | p95 | max | dominant | shifted | reactive "
+             "| fallback | oracle calls | adversary+sim median / p95 | outcome |",
+             "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+    for r in rows:
+        v = r["verdicts"]
+        ok = "collision" if r["collided"] else f"safe, rho {r['robustness'] + 0.0:.3g}"
+        lines.append(
+            f"| {r['H']} | {r['method']} | {r['median']:.0f} ms | {r['p95']:.0f} ms "
+            f"| {r['max']:.0f} ms | {v.get('dominant', 0)} | {v.get('shifted', 0)} "
+            f"| {v.get('reactive', 0)} | {v.get('fallback', 0)} | {r['oracle_calls']} "
+            f"| {r['rest_median']:.0f} / {r['rest_p95']:.0f} ms | {ok} |")
+    return "\n".join(lines)
+
+
+def section(rows: list[dict], args) -> str:
+    cmd = "python -m scripts.bench_rhc"
+    extra = []
+    if args.horizons != [5, 10, 20]:
+        extra.append("--horizons " + " ".join(map(str, args.horizons)))
+    if args.steps != 100:
+        extra.append(f"--steps {args.steps}")
+    if extra:
+        cmd += " " + " ".join(extra)
+    h10 = [r for r in rows if r["H"] == 10]
+    verdict = []
+    for r in h10:
+        ok = r["median"] <= TARGET_MEDIAN_MS and r["p95"] <= TARGET_P95_MS
+        verdict.append(f"{r['method']} {'meets' if ok else 'misses'} it "
+                       f"(median {r['median']:.0f} ms, p95 {r['p95']:.0f} ms)")
+    budget = rows[0]["budget"] if rows else "?"
+    return "\n".join([
+        SECTION, "",
+        f"`{cmd}` -- machine: {machine()}.", "",
+        f"Scenario `{args.scenario}`, adversary `{args.adversary}`, {args.steps} steps at 5 Hz, "
+        f"seed {args.seed}, per-step budget {budget} s (the scenario's `budget`). Latency is "
+        "the controller's own clock per step (window problem, hints, solve, exact "
+        "verification, fallback). 'adversary+sim' is the wall time between steps minus the "
+        "controller's latency: the worst-case adversary's optimization oracle plus the "
+        "~0.1 ms simulator step. Verdicts count steps (see `mpc/loop.py`). One episode per "
+        "row; the 2 cores are shared with other jobs, so timings vary between runs.", "",
+        table(rows), "",
+        f"Target (real time at 5 Hz): median <= {TARGET_MEDIAN_MS:.0f} ms and p95 <= "
+        f"{TARGET_P95_MS:.0f} ms at H = 10: " + ("; ".join(verdict) or "not measured") + ".",
+        "",
+    ])
+
+
+def write_section(text: str, path: Path = BENCHMARKS) -> None:
+    """Replace (or append) our section of BENCHMARKS.md, leaving other sections alone."""
+    old = path.read_text() if path.exists() else HEADER
+    pattern = re.compile(rf"^{re.escape(SECTION)}\n.*?(?=^## |\Z)", re.S | re.M)
+    if pattern.search(old):
+        new = pattern.sub(lambda _: text + "\n", old, count=1)
+    else:
+        new = old.rstrip("\n") + "\n\n" + text
+    path.write_text(new.rstrip("\n") + "\n")
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(prog="python -m scripts.bench_rhc", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--horizons", type=int, nargs="+", default=[5, 10, 20])
+    ap.add_argument("--methods", nargs="+", default=["eps-cegis", "z3-direct"])
+    ap.add_argument("--steps", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--scenario", default="follow")
+    ap.add_argument("--adversary", default="worst-case")
+    ap.add_argument("--profile", action="store_true", help="cProfile one H=10 step")
+    ap.add_argument("--profile-step", type=int, default=20)
+    ap.add_argument("--no-write", action="store_true", help="do not update BENCHMARKS.md")
+    args = ap.parse_args(argv)
+
+    rows = []
+    for H in args.horizons:
+        for method in args.methods:
+            r = bench_one(args.scenario, args.adversary, H, method, args.steps, args.seed)
+            rows.append(r)
+            print(f"H={H:>3} {method:<10} median {r['median']:7.1f} ms  p95 {r['p95']:7.1f} ms"
+                  f"  max {r['max']:7.1f} ms  verdicts {r['verdicts']}  "
+                  f"adversary+sim {r['rest_median']:.1f} ms  ({r['wall']:.0f} s)", flush=True)
+    text = section(rows, args)
+    print()
+    print(text)
+    if not args.no_write:
+        write_section(text)
+        print(f"wrote section {SECTION!r} of {BENCHMARKS}")
+    if args.profile:
+        print(profile_step(args.scenario, args.adversary, 10, args.profile_step, args.seed))
+
+
+if __name__ == "__main__":
+    main()
