@@ -9,6 +9,7 @@ name and the offending key.
 from __future__ import annotations
 
 import dataclasses
+import re
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -194,7 +195,11 @@ class Problem:
             system = LinearSystem(sysd["A"], sysd["B"], C, sysd.get("c"), states=sysd["states"],
                                   inputs=inputs, disturbances=dists)
         except (ShapeError, SynthError, TypeError, ValueError) as exc:
-            raise ProblemError(str(exc), src, "system") from exc
+            # the messages of synth.systems start with the matrix's name ("B has shape ...",
+            # "A[0, 2] is not a finite number ..."): report that key, not just the section
+            m = re.match(r"(A|B|C|c)\b", str(exc))
+            key = f"system.{m.group(1)}" if m else "system"
+            raise ProblemError(str(exc), src, key) from exc
         bounds = data["bounds"]
         for name, spec_ in bounds.items():
             if isinstance(spec_, Mapping):
