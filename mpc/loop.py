@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 import synth
-from synth.cegis import verify_dominant
+from synth.cegis import Session, verify_dominant
 from synth.stl import Always, Formula, conj, read_times
 from synth.systems import Box, LinearSystem
 
@@ -69,12 +69,15 @@ class Spec:
 
 @dataclass(frozen=True)
 class RHCConfig:
-    """Receding-horizon settings: horizon H [steps], eps [robustness units], per-step
-    budget [s], the per-step synthesizer and whether to try reactive trees."""
+    """Receding-horizon settings: horizon H [steps], eps [robustness units], the per-step
+    budgets -- ``max_calls`` oracle calls (deterministic: the same run on any machine) and
+    ``budget`` seconds (a guard against stalls, which makes a run depend on the machine only
+    when it triggers) --, the per-step synthesizer and whether to try reactive trees."""
 
     horizon: int = 10
     eps: float = 0.1
-    budget: float = 0.2
+    budget: float = 0.5
+    max_calls: int = 30
     method: str = "eps-cegis"
     reactive: bool = False
     history: int | None = None  # executed steps kept in each window (default: horizon)
@@ -127,6 +130,7 @@ class RecedingHorizon:
         self._plan: np.ndarray | None = None
         self._warm: list[np.ndarray] = []
         self.records: list[StepRecord] = []
+        self._session: Session | None = None
 
     def _hp(self) -> int:
         keep = self.config.horizon if self.config.history is None else self.config.history
@@ -191,9 +195,14 @@ class RecedingHorizon:
         warm = [np.vstack([past_w, w]) for w in self._warm]
         calls = 0
         record = None
+        extra = {}
+        if cfg.method == "eps-cegis":
+            if self._session is None or not self._session.compatible(problem):
+                self._session = Session(problem)  # once hp stops growing: once per run
+            extra = {"hints": hints, "warm": warm, "max_calls": cfg.max_calls,
+                     "session": self._session}
         res = synth.solve(problem, method=cfg.method, eps=cfg.eps, timeout=cfg.budget,
-                          worst_case_robustness=False,
-                          **({"hints": hints, "warm": warm} if cfg.method == "eps-cegis" else {}))
+                          worst_case_robustness=False, **extra)
         calls += res.oracle_calls
         if res.verdict == "dominant":
             plan = res.controls[hp:]
@@ -207,7 +216,7 @@ class RecedingHorizon:
                 u0 = np.asarray(tree_res.tree.policy(list(past_w)), float)
                 record = StepRecord(k, u0, "reactive", 0.0, calls, None, None)
         if record is None and shifted is not None:
-            if verify_dominant(problem, full(shifted).tolist()):
+            if verify_dominant(problem, full(shifted).tolist(), session=self._session):
                 record = StepRecord(k, shifted[0].copy(), "shifted", 0.0, calls + 1, shifted)
             calls += 1
         if record is None:

@@ -200,18 +200,27 @@ class RandomAccel:
         return feasible_accel(w, obs[2], self.bounds, self.period, self.v_max)
 
 
+def _worst_case(bounds, period, **params) -> Adversary:
+    """``worst-case``: the synthesizer's optimization oracle against the ego's plan (defined
+    in :mod:`scenarios.episode`, which owns the model and the spec it needs)."""
+    from .episode import WorstCase
+
+    needed = ("system", "phi", "horizon", "ego_bounds")
+    missing = [k for k in needed if k not in params]
+    if missing:
+        raise ProblemError(f"adversary 'worst-case' needs the controller's model and spec: "
+                           f"missing {', '.join(missing)} (scenarios.episode.build_adversary "
+                           f"passes them)", key="adversary")
+    return WorstCase(bounds, period, **params)
+
+
 ADVERSARIES: dict[str, AdversaryFactory] = {
     "hard-brake": HardBrake,
     "stop-and-go": StopAndGo,
     "random": RandomAccel,
+    "worst-case": _worst_case,
 }
 """Registered adversaries: name -> ``factory(bounds, period, **params)``."""
-
-_PLANNED = {
-    "worst-case": "it needs the synthesizer's counterexample oracle and is not implemented "
-                  "yet; register it with scenarios.adversaries.register_adversary('worst-case', "
-                  "factory)",
-}
 
 
 def register_adversary(name: str, factory: AdversaryFactory) -> None:
@@ -236,9 +245,6 @@ def make_adversary(name: str, bounds: tuple[float, float], period: float, *,
     factory = ADVERSARIES.get(name)
     if factory is None:
         known = ", ".join(sorted(ADVERSARIES))
-        if name in _PLANNED:
-            raise ProblemError(f"adversary {name!r} is not available: {_PLANNED[name]} "
-                               f"(available: {known})", key="adversary")
         raise ProblemError(f"unknown adversary {name!r}; known adversaries: {known}",
                            key="adversary")
     adv = factory(bounds, period, **params)

@@ -26,7 +26,7 @@ from synth.errors import ProblemError
 from synth.robustness import robustness_trace
 from synth.stl import Always
 
-from .adversaries import ADVERSARIES, feasible_accel, make_adversary, register_adversary
+from .adversaries import ADVERSARIES, feasible_accel, make_adversary
 from .highway import World
 from .library import Scenario
 
@@ -85,14 +85,6 @@ class _Delayed:
 
     def __call__(self, k, obs, plan) -> float:
         return 0.0 if k < self.start else self.inner(k, obs, plan)
-
-
-def _worst_case_factory(bounds, period, **params):
-    return WorstCase(bounds, period, **params)
-
-
-if "worst-case" not in ADVERSARIES:
-    register_adversary("worst-case", _worst_case_factory)
 
 
 def build_adversary(scenario: Scenario, name: str, seed: int):

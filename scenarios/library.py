@@ -60,7 +60,8 @@ class Scenario:
     terminal_margin: float = 1.0  # [m] extra gap at the window's end (Euler discretization)
     horizon: int = 10  # [steps] H of G[-H,H] phi
     eps: float = 0.1  # robustness margin of eps-cegis [m or m/s]
-    budget: float = 0.25  # [s] per-step solver budget
+    budget: float = 0.5  # [s] per-step wall-clock guard
+    max_calls: int = 30  # [-] per-step oracle-call budget (deterministic)
     method: str = "eps-cegis"  # per-step synthesizer
     reactive: bool = False  # try a reactive tree when no dominant plan exists
     adversary: str = "worst-case"
@@ -145,7 +146,7 @@ class Scenario:
 
     def rhc_config(self) -> RHCConfig:
         return RHCConfig(horizon=self.horizon, eps=self.eps, budget=self.budget,
-                         method=self.method, reactive=self.reactive)
+                         max_calls=self.max_calls, method=self.method, reactive=self.reactive)
 
     def with_settings(self, settings: dict[str, str]) -> Scenario:
         """A copy with ``--set KEY=VALUE`` overrides, parsed by each field's type."""

@@ -107,6 +107,54 @@ class SynthResult:
 # =========================================================================== the arena
 
 
+def structure_key(problem: Problem, controller: str = "u") -> tuple:
+    """What a :class:`Session` may be reused for: everything but x0 and the values of the
+    coordinates the problem fixes with degenerate ``step_bounds``."""
+    fixed = frozenset(k for k, v in problem.step_bounds.items()
+                      if not isinstance(v, Choices) and v.lo == v.hi)
+    others = tuple(sorted((k, v) for k, v in problem.step_bounds.items() if k not in fixed))
+    return (controller, problem.system, problem.formula, problem.horizon,
+            tuple(sorted(problem.bounds.items())), fixed, others)
+
+
+class Session:
+    """Z3 encodings shared by a family of problems that differ only in ``x0`` and in the values
+    of fixed coordinates -- the receding-horizon windows of one run. ``x0`` and the fixed
+    values become Z3 variables, bound per problem by equalities (:meth:`binding`), so the
+    refutation formula ``not phi`` is encoded once per run instead of once per step.
+    """
+
+    def __init__(self, problem: Problem, controller: str = "u"):
+        self.key = structure_key(problem, controller)
+        self.controller = controller
+        sysm, H = problem.system, problem.horizon
+        self.fixed = self.key[5]
+        self.x0 = [z3.Real(f"x0!{n}") for n in sysm.states]
+        store = VarStore()
+        u_vars = [[store(n, t) for n in sysm.inputs] for t in range(H)]
+        w_vars = [[store(n, t) for n in sysm.disturbances] for t in range(H)]
+        self._vars = {(n, t): store(n, t) for t in range(H)
+                      for n in (*sysm.inputs, *sysm.disturbances)}
+        phi = problem.formula if controller == "u" else Not(problem.formula)
+        trace = sysm.symbolic_trace(self.x0, u_vars, w_vars)
+        general = []
+        for (n, t), v in self._vars.items():
+            st = problem.bounds[n] if (n, t) in self.fixed else problem.set_at(n, t)
+            general.extend(Arena.domain([v], [st]))
+        self.base = [*general, z3.Not(holds(phi, trace))]
+        self.adversary = z3.Solver()
+        self.adversary.add(*self.base)
+
+    def compatible(self, problem: Problem, controller: str = "u") -> bool:
+        return structure_key(problem, controller) == self.key
+
+    def binding(self, problem: Problem) -> list:
+        """Equalities fixing x0 and the fixed coordinates to ``problem``'s values."""
+        out = [v == q(c) for v, c in zip(self.x0, problem.x0, strict=True)]
+        out += [self._vars[k] == q(problem.step_bounds[k].lo) for k in sorted(self.fixed)]
+        return out
+
+
 class Arena:
     """The game of a :class:`Problem` seen from one player ("u" = the system, "w" = the
     environment), encoded once for the oracles.
@@ -115,9 +163,12 @@ class Arena:
     side answers. For ``controller="w"`` the objective is ``not phi``.
     """
 
-    def __init__(self, problem: Problem, controller: str = "u"):
+    def __init__(self, problem: Problem, controller: str = "u", session: Session | None = None):
         if controller not in ("u", "w"):
             raise SynthError(f"controller must be 'u' or 'w', got {controller!r}")
+        if session is not None and not session.compatible(problem, controller):
+            raise SynthError("session was built for a problem of another structure")
+        self.session = session
         self.problem = problem
         self.controller = controller
         sysm, H = problem.system, problem.horizon
@@ -132,7 +183,14 @@ class Arena:
         self.ctrl_flat = _flat(self.u_vars if controller == "u" else self.w_vars)
         self.adv_flat = _flat(self.w_vars if controller == "u" else self.u_vars)
         self.n_ctrl = len(sysm.inputs) if controller == "u" else len(sysm.disturbances)
-        self._x0 = list(problem.x0)
+        self._x0 = list(problem.x0) if session is None else session.x0
+        self.bind = [] if session is None else session.binding(problem)
+
+    def solver(self, kind=z3.Solver):
+        """A new solver holding this problem's binding (nothing without a session)."""
+        s = kind()
+        s.add(*self.bind)
+        return s
 
     # ---------------------------------------------------------------- traces
 
@@ -217,11 +275,17 @@ def _flat(seq):
 
 
 class Budget:
-    """Wall-clock budget shared by every oracle call of one solve."""
+    """The resources of one solve: wall-clock seconds and, deterministically, oracle calls.
 
-    def __init__(self, seconds: float | None):
+    A wall-clock limit makes results depend on the machine's load; ``max_calls`` does not, so a
+    receding-horizon loop that must be reproducible bounds its steps by calls and keeps the
+    seconds only as a guard against stalls.
+    """
+
+    def __init__(self, seconds: float | None, max_calls: int | None = None):
         self.t0 = time.perf_counter()
         self.deadline = None if seconds is None else self.t0 + seconds
+        self.max_calls = max_calls
 
     def elapsed(self) -> float:
         return time.perf_counter() - self.t0
@@ -233,6 +297,13 @@ class Budget:
 
     def expired(self) -> bool:
         return self.deadline is not None and time.perf_counter() >= self.deadline
+
+    def charge(self, res: SynthResult) -> None:
+        """Raise the timeout when the next oracle call would exceed a limit."""
+        if self.max_calls is not None and res.oracle_calls >= self.max_calls:
+            raise _Timeout(f"oracle-call limit {self.max_calls} reached")
+        if self.expired():
+            raise _Timeout("time budget exhausted")
 
 
 class _Timeout(Exception):
@@ -266,16 +337,18 @@ class Adversary:
             raise SynthError(f"adversary mode must be 'sat' or 'opt', got {mode!r}")
         self.arena, self.mode = arena, mode
         a = arena
-        self.solver = z3.Solver()
-        self.solver.add(*a.domain(a.adv_flat, a.adv_sets))
-        self.solver.add(*a.domain(a.ctrl_flat, a.ctrl_sets))
-        trace = a.sym_trace(a.ctrl_flat, a.adv_flat)
-        self.solver.add(z3.Not(holds(a.phi, trace)))
-        self._rho_term = None
+        if a.session is not None:
+            self.solver = a.session.adversary   # shared, bound per query
+        else:
+            self.solver = z3.Solver()
+            self.solver.add(*a.domain(a.adv_flat, a.adv_sets))
+            self.solver.add(*a.domain(a.ctrl_flat, a.ctrl_sets))
+            trace = a.sym_trace(a.ctrl_flat, a.adv_flat)
+            self.solver.add(z3.Not(holds(a.phi, trace)))
 
     def __call__(self, ctrl: Sequence[Fraction], budget: Budget) -> list[Fraction] | None:
         a = self.arena
-        fix = [v == q(c) for v, c in zip(a.ctrl_flat, ctrl, strict=True)]
+        fix = [v == q(c) for v, c in zip(a.ctrl_flat, ctrl, strict=True)] + a.bind
         self.solver.push()
         try:
             self.solver.add(*fix)
@@ -291,7 +364,7 @@ class Adversary:
 
     def _most_refuting(self, ctrl, budget) -> list[Fraction] | None:
         a = self.arena
-        opt = z3.Optimize()
+        opt = a.solver(z3.Optimize)
         ms = budget.ms_left()
         if ms is not None:
             opt.set("timeout", ms)
@@ -311,7 +384,7 @@ class Adversary:
 def worst_case(arena: Arena, ctrl: Sequence[Fraction], timeout_ms: int | None = 20000):
     """``min over the adversary's set of rho(ctrl, .)``, by Z3 ``Optimize`` (exact), or
     ``None`` when the optimizer gives no answer in time. ``inf`` for a constant-true spec."""
-    opt = z3.Optimize()
+    opt = arena.solver(z3.Optimize)
     if timeout_ms is not None:
         opt.set("timeout", timeout_ms)
     opt.add(*arena.domain(arena.adv_flat, arena.adv_sets))
@@ -356,25 +429,32 @@ def worst_disturbance(problem: Problem, controls, timeout_ms: int | None = 5000)
 
 
 def _const_truth(arena, ctrl) -> bool:
-    s = z3.Solver()
+    s = arena.solver()
     s.add(z3.Not(holds(arena.phi, arena.sym_trace(list(ctrl), arena.adv_flat))))
     return s.check() == z3.unsat
 
 
 def verify_dominant(problem: Problem, controls: Sequence[Sequence[Fraction]],
-                    controller: str = "u", timeout_ms: int | None = None) -> bool:
-    """An independent exact check that ``controls`` (H rows of rationals) win against every
-    opponent sequence: ``not phi`` (or ``phi`` for the environment) is unsatisfiable."""
-    arena = Arena(problem, controller)
+                    controller: str = "u", timeout_ms: int | None = None,
+                    session: Session | None = None) -> bool:
+    """An independent exact check, in a fresh solver, that ``controls`` (H rows of
+    rationals) win against every opponent sequence: ``not phi`` (or ``phi`` for the
+    environment) is unsatisfiable. With a ``session`` its encoding of ``not phi`` is reused
+    (bound to this problem), otherwise ``not phi`` is encoded with the controls substituted."""
+    arena = Arena(problem, controller, session)
     flat = [to_fraction(c) for row in controls for c in row]
-    for c, s in zip(flat, arena.ctrl_sets, strict=True):
-        if not s.contains(c):
+    for c, st in zip(flat, arena.ctrl_sets, strict=True):
+        if not st.contains(c):
             return False
     s = z3.Solver()
     if timeout_ms is not None:
         s.set("timeout", timeout_ms)
-    s.add(*arena.domain(arena.adv_flat, arena.adv_sets))
-    s.add(z3.Not(holds(arena.phi, arena.sym_trace(flat, arena.adv_flat))))
+    if session is not None:
+        s.add(*session.base, *arena.bind)
+        s.add(*[v == q(c) for v, c in zip(arena.ctrl_flat, flat, strict=True)])
+    else:
+        s.add(*arena.domain(arena.adv_flat, arena.adv_sets))
+        s.add(z3.Not(holds(arena.phi, arena.sym_trace(flat, arena.adv_flat))))
     return s.check() == z3.unsat
 
 
@@ -386,7 +466,8 @@ def solve(problem: Problem, method: str = "eps-cegis", game: str = "dominant",
           adversary: str = "sat", candidate: str = "latest", refute: str = "lazy",
           grow: bool = False, max_rounds: int = 20, memory: int = 1,
           seed: int = 0, worst_case_robustness: bool = True, hints: Sequence = (),
-          warm: Sequence = (), **options) -> SynthResult:
+          warm: Sequence = (), max_calls: int | None = None, session: Session | None = None,
+          **options) -> SynthResult:
     """Synthesize a dominant controller for ``problem``.
 
     Parameters
@@ -399,6 +480,11 @@ def solve(problem: Problem, method: str = "eps-cegis", game: str = "dominant",
         eps asks the eps-strengthened question (worst-case robustness >= eps).
     timeout : float, optional
         Wall-clock budget [s] for the whole call; exceeding it gives verdict "unknown".
+    max_calls : int, optional
+        A deterministic budget: at most this many oracle calls (eps-cegis), then "unknown".
+    session : Session, optional
+        eps-cegis only: encodings shared with earlier problems of the same structure
+        (:func:`structure_key`), as a receding-horizon loop uses.
     adversary : {"sat", "opt"}
         Counterexample oracle: satisfaction (FindSat) or maximally refuting (Optimize).
     candidate : {"latest", "all", "none"}
@@ -439,8 +525,12 @@ def solve(problem: Problem, method: str = "eps-cegis", game: str = "dominant",
         raise SynthError(f"eps must be > 0, got {eps}")
     if timeout is not None and timeout <= 0:
         raise SynthError(f"timeout must be > 0 seconds, got {timeout}")
-    arena = Arena(problem, "u" if game == "dominant" else "w")
-    budget = Budget(timeout)
+    if session is not None and method != "eps-cegis":
+        raise SynthError("a session is supported by method 'eps-cegis' only")
+    arena = Arena(problem, "u" if game == "dominant" else "w", session)
+    if max_calls is not None and max_calls < 1:
+        raise SynthError(f"max_calls must be >= 1, got {max_calls}")
+    budget = Budget(timeout, max_calls)
     res = SynthResult(verdict="unknown", method=method, game=game, eps=float(eps_f),
                       lipschitz=arena.L)
     try:
@@ -467,7 +557,7 @@ def _finish_dominant(arena: Arena, res: SynthResult, budget: Budget, want_wc: bo
     H = arena.problem.horizon
     flat = [c for row in res.controls_exact for c in row]
     if not verify_dominant(arena.problem, res.controls_exact, arena.controller,
-                           timeout_ms=budget.ms_left()):
+                           timeout_ms=budget.ms_left(), session=arena.session):
         raise SynthError("internal error: a controller failed its exact re-verification")
     res.controls = np.array([float(c) for c in flat], float).reshape(H, arena.n_ctrl)
     if want_wc:
@@ -495,7 +585,7 @@ def _initial_counterexample(arena: Arena, seed: int) -> list[Fraction]:
 
 
 def _candidate_solver(arena: Arena):
-    s = z3.Solver()
+    s = arena.solver()
     s.add(*arena.domain(arena.ctrl_flat, arena.ctrl_sets))
     return s
 
@@ -549,13 +639,13 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
         add_counterexample(w)
     pending = [_exact_seq(arena, h, arena.ctrl_sets, "hint") for h in hints]
     while True:
-        if budget.expired():
-            raise _Timeout("time budget exhausted")
+        budget.charge(res)
         u = None
         while pending and u is None:
             h = pending.pop(0)
             if not any(_in_box(h, c, r) for c, r in res.boxes):
                 u = h
+        from_hint = u is not None
         if u is None:
             n = len(guards)
             active = list(range(n)) if candidate == "all" else [n - 1] if candidate == "latest" \
@@ -572,13 +662,16 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
             u = _model_ctrl(arena, cand)
         res.iterations += 1
         # Lazy WithoutRefuted: a stored counterexample that already refutes u (up to eps) gives
-        # its box without an oracle call.
-        if refute == "lazy" and len(counter) > 1:
+        # its box without an oracle call. A hint is dropped only when it is refuted outright
+        # (rho < 0): it may be dominant with a margin below eps.
+        if refute == "lazy" and (len(counter) > 1 or from_hint):
             rhos = [arena.rho(u, w) for w in counter_np]
             j = int(np.argmin(rhos))
-            if candidate != "all" and arena.radius(rhos[j], eps) > 0:
+            refuted = rhos[j] < -_SAFETY if from_hint else candidate != "all"
+            if refuted and arena.radius(rhos[j], eps) > 0:
                 add_box(u, rhos[j], counter[j])
                 continue
+        budget.charge(res)
         res.oracle_calls += 1
         w = adv(u, budget)
         if w is None:
@@ -618,6 +711,7 @@ def _without_refuted(arena, cand, w, eps, budget, res, add_box) -> None:
     refuted = z3.Not(holds(arena.phi, tr))
     wf = np.array([float(x) for x in w])
     while True:
+        budget.charge(res)
         res.oracle_calls += 1
         if _check(cand, budget, refuted) == z3.unsat:
             return
@@ -637,7 +731,7 @@ def _grow(arena, center, w, r0: Fraction, eps, budget, res) -> Fraction:
         return r0
     tr = arena.sym_trace(arena.ctrl_flat, w)
     good = at_least(arena.phi, tr, eps)
-    s = z3.Solver()
+    s = arena.solver()
     s.add(*arena.domain(arena.ctrl_flat, arena.ctrl_sets), good)
     for _ in range(_GROW_STEPS):
         mid = (lo + hi) / 2
@@ -645,6 +739,7 @@ def _grow(arena, center, w, r0: Fraction, eps, budget, res) -> Fraction:
         try:
             for v, c in zip(arena.ctrl_flat, center, strict=True):
                 s.add(v > q(c - mid), v < q(c + mid))
+            budget.charge(res)
             res.oracle_calls += 1
             r = _check(s, budget)
         finally:
@@ -746,5 +841,5 @@ def _z3_direct(arena: Arena, eps: Fraction | None, budget: Budget, res: SynthRes
     _set_dominant(arena, res, [value_of(m, v) for v in arena.ctrl_flat])
 
 
-__all__ = ["METHODS", "GAMES", "Arena", "SynthResult", "solve", "verify_dominant", "worst_case",
-           "worst_disturbance"]
+__all__ = ["METHODS", "GAMES", "Arena", "Session", "SynthResult", "solve", "structure_key",
+           "verify_dominant", "worst_case", "worst_disturbance"]

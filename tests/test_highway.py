@@ -229,7 +229,9 @@ def _episode(world: World, adv: Adversary, seed: int, steps: int = 40) -> np.nda
     return np.array(rows)
 
 
-@pytest.mark.parametrize("name", sorted(ADVERSARIES))
+# worst-case needs the controller's model and plan: its determinism is tested with whole
+# episodes in tests/test_scenarios.py
+@pytest.mark.parametrize("name", sorted(set(ADVERSARIES) - {"worst-case"}))
 def test_same_seed_same_trajectory(world, name):
     adv = make_adversary(name, CFG.lead_accel, CFG.period)
     a = _episode(world, adv, seed=7)
@@ -290,8 +292,9 @@ def test_unknown_adversary_lists_known_names():
         assert name in msg
 
 
-def test_worst_case_is_a_clear_hook():
-    with pytest.raises(ProblemError, match="not implemented yet.*register_adversary"):
+def test_worst_case_without_its_model_is_a_clear_error():
+    # regression: "worst-case" is registered but needs the controller's model and spec
+    with pytest.raises(ProblemError, match="missing system, phi, horizon, ego_bounds"):
         make_adversary("worst-case", (-6.0, 3.0), 0.2)
 
 
