@@ -397,6 +397,8 @@ def worst_case(arena: Arena, ctrl: Sequence[Fraction], timeout_ms: int | None = 
     if opt.check() != z3.sat:
         return None
     v = opt.lower(h)
+    if z3.is_int_value(v):  # Optimize reports an integral optimum as an Int numeral
+        return float(v.as_long())
     if not z3.is_rational_value(v):
         return None
     return float(v.as_fraction())

@@ -1,0 +1,144 @@
+"""``rhsim solve`` through scripts.cli.main: summaries, --json, errors, --version, --help."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+import synth
+from scripts.cli import main
+
+GAMES = Path(__file__).resolve().parents[1] / "scenarios" / "games"
+CAR = str(GAMES / "car_following.toml")
+RPS = str(GAMES / "rps_discrete.toml")
+
+
+def test_summary_of_a_dominant_controller(capsys):
+    assert main(["solve", CAR]) == 0
+    out, err = capsys.readouterr()
+    assert err == ""
+    lines = out.splitlines()
+    assert lines[0].startswith(f"{CAR}: dominant  (eps-cegis, game dominant, eps 0.1)")
+    assert "verified exactly by Z3" in out
+    assert sum(ln.strip().startswith("t=") for ln in lines) == 10  # one line per step
+    assert "a=" in out and "worst-case robustness:" in out
+    assert "oracle calls" in out and "iterations" in out
+
+
+def test_summary_of_none(capsys):
+    assert main(["solve", RPS, "--method", "naive"]) == 0
+    out, _ = capsys.readouterr()
+    assert out.startswith(f"{RPS}: none  (naive")
+    assert "iterations 3," in out
+
+
+@pytest.mark.parametrize("method", ["eps-cegis", "z3-direct", "memoryless"])
+def test_json_is_exactly_one_object(capsys, method):
+    assert main(["solve", CAR, "--method", method, "--json"]) == 0
+    out, err = capsys.readouterr()
+    assert err == ""
+    assert out.count("\n") == 1
+    obj = json.loads(out)
+    assert isinstance(obj, dict)
+    for k in ("verdict", "controls", "robustness", "iterations", "oracle_calls", "seconds"):
+        assert k in obj, k
+    assert obj["verdict"] == "dominant"
+    assert len(obj["controls"]) == 10 and all(len(r) == 1 for r in obj["controls"])
+    assert isinstance(obj["robustness"], float) and obj["robustness"] >= 0
+    assert obj["oracle_calls"] >= 1 and obj["seconds"] >= 0
+
+
+def test_json_none_has_null_controls(capsys):
+    assert main(["solve", RPS, "--json", "--eps", "0.25", "--adversary", "opt"]) == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert obj["verdict"] == "none" and obj["controls"] is None and obj["robustness"] is None
+    assert obj["eps"] == 0.25
+
+
+def test_env_dominant_game(capsys):
+    assert main(["solve", str(GAMES / "rps_continuous.toml"), "--game", "env-dominant",
+                 "--json"]) == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert obj["game"] == "env-dominant" and obj["verdict"] == "none"
+
+
+def test_tiny_timeout_is_unknown_not_an_error(capsys):
+    assert main(["solve", CAR, "--timeout", "1e-6", "--json"]) == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert obj["verdict"] in ("unknown", "dominant")
+
+
+def _one_line_error(capsys, argv) -> str:
+    assert main(argv) == 2
+    out, err = capsys.readouterr()
+    assert out == ""
+    assert err.count("\n") == 1 and err.startswith("rhsim solve: error: ")
+    return err
+
+
+def test_bad_file_exits_2_with_file_and_key(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(Path(CAR).read_text().replace("a = [-6, 3]", "a = [3, -6]"))
+    err = _one_line_error(capsys, ["solve", str(bad)])
+    assert str(bad) in err and "[bounds.a]" in err
+
+
+def test_formula_error_is_one_line_with_caret(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(Path(CAR).read_text().replace("gap >= 5", "gap >= "))
+    err = _one_line_error(capsys, ["solve", str(bad)])
+    assert str(bad) in err and "[spec.formula]" in err and "^" in err
+
+
+def test_missing_file_exits_2(tmp_path, capsys):
+    err = _one_line_error(capsys, ["solve", str(tmp_path / "none.toml")])
+    assert "none.toml" in err and "no such file" in err
+
+
+def test_bad_option_value_exits_2(capsys):
+    err = _one_line_error(capsys, ["solve", CAR, "--eps", "-1"])
+    assert "eps must be > 0" in err
+    err = _one_line_error(capsys, ["solve", CAR, "--timeout", "0"])
+    assert "timeout must be > 0" in err
+
+
+def test_naive_on_boxes_exits_2(capsys):
+    err = _one_line_error(capsys, ["solve", CAR, "--method", "naive"])
+    assert "finite input sets" in err
+
+
+def test_unknown_method_is_a_usage_error(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["solve", CAR, "--method", "magic"])
+    assert info.value.code == 2
+    assert "invalid choice" in capsys.readouterr().err
+
+
+def test_version(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["--version"])
+    assert info.value.code == 0
+    assert capsys.readouterr().out.strip() == f"rhsim {synth.__version__}"
+
+
+def test_help(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["--help"])
+    assert info.value.code == 0
+    assert "solve" in capsys.readouterr().out
+
+
+def test_solve_help_lists_options(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["solve", "--help"])
+    assert info.value.code == 0
+    out = capsys.readouterr().out
+    for opt in ("--method", "--game", "--eps", "--timeout", "--adversary", "--json"):
+        assert opt in out
+
+
+def test_no_command_prints_help(capsys):
+    assert main([]) == 0
+    assert "usage: rhsim" in capsys.readouterr().out
