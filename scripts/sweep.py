@@ -570,8 +570,7 @@ def plot_outcome(plan: Plan, stats: list[dict], path: Path) -> list[Path]:
 
     keys = plan.grid_keys
     by = {(s["adversary"], *s["point"].values()): s for s in stats}
-    cmap = plt.get_cmap("RdYlGn").copy()
-    cmap.set_bad("lightgrey")
+    cmap = plt.get_cmap("RdYlGn").with_extremes(bad="lightgrey")
 
     def cell_text(s):
         if s["episodes"] == s["failed"]:

@@ -1,0 +1,227 @@
+"""rhsim sweep: backend-independent rows, resume, failure rows, report and plots.
+
+Episodes are tiny (steps=6, horizon=3) and mostly IDM; behaviour is not what is tested here,
+only that a sweep runs each (config, seed) once, wherever it runs, and loses nothing.
+"""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+
+import pytest
+
+from scripts import sweep
+from scripts.cli import UsageError, main
+
+TINY = ["--set", "steps=6", "--set", "horizon=3", "--set", "adversary_start=1"]
+ADVS = ["--adversary", "hard-brake,random"]
+
+
+def read_rows(out):
+    with (out / "results.csv").open(newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def stable(rows):
+    """Rows keyed by episode, timing columns dropped (they differ between runs)."""
+    return {sweep.episode_key(r): {k: v for k, v in r.items() if k not in sweep.TIMING_COLUMNS}
+            for r in rows}
+
+
+def run(tmp_path, name, *extra, seeds="0:2", controller="idm", workers=1):
+    out = tmp_path / name
+    argv = ["sweep", "follow", "--seeds", seeds, *ADVS, *TINY, "--controller", controller,
+            "--workers", str(workers), "--out", str(out), "--quiet", *extra]
+    assert main(argv) == 0
+    return out
+
+
+# ---------------------------------------------------------------------------- parsing
+
+
+@pytest.mark.parametrize("text, seeds", [
+    ("0:3", [0, 1, 2]), ("2:9:3", [2, 5, 8]), ("4,1,4", [4, 1]), ("0:2,7", [0, 1, 7]),
+    ("5", [5]),
+])
+def test_parse_seeds(text, seeds):
+    assert sweep.parse_seeds(text) == seeds
+
+
+@pytest.mark.parametrize("text", ["3:3", "a:b", "0:4:0", "1:2:3:4", ""])
+def test_parse_seeds_rejects(text):
+    with pytest.raises(UsageError):
+        sweep.parse_seeds(text)
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--grid", "nope=1,2"], "known: steps"),          # unknown key lists the known ones
+    (["--grid", "gap0=1,x"], "expected a float"),      # a value of the wrong type
+    (["--grid", "a_min=1"], "a_min < 0 < a_max"),      # a value the config rejects
+    (["--adversary", "sideways"], "known adversaries: hard-brake"),
+    (["--set", "gap0"], "KEY=VALUE"),
+    (["--grid", "gap0=10", "--set", "gap0=20"], "both"),
+])
+def test_bad_input_exit_2(tmp_path, capsys, argv, needle):
+    out = tmp_path / "bad"
+    assert main(["sweep", "follow", "--seeds", "0:1", "--out", str(out), *argv]) == 2
+    assert needle in capsys.readouterr().err
+    assert not (out / "results.csv").exists()  # validated before anything runs
+
+
+# ---------------------------------------------------------------------------- backends
+
+
+def test_same_rows_with_1_and_2_workers(tmp_path):
+    one = read_rows(run(tmp_path, "w1", workers=1))
+    two = read_rows(run(tmp_path, "w2", workers=2))
+    assert len(one) == 4 and all(r["status"] == "ok" for r in one)
+    assert [sweep.episode_key(r) for r in one] == [sweep.episode_key(r) for r in two]  # sorted
+    assert stable(one) == stable(two)
+    assert {r["seed"] for r in one} == {"0", "1"}
+    assert {r["adversary"] for r in one} == {"hard-brake", "random"}
+
+
+def test_rhc_rows_match_across_workers_and_a_direct_run(tmp_path):
+    from scenarios.episode import run_episode
+    from scenarios.library import get_scenario
+
+    one = read_rows(run(tmp_path, "r1", "--adversary", "worst-case", seeds="3",
+                        controller="rhc", workers=1))
+    two = read_rows(run(tmp_path, "r2", "--adversary", "worst-case", seeds="3",
+                        controller="rhc", workers=2))
+    assert stable(one) == stable(two)
+    # the worst-case row is the episode run_episode gives for the same (config, seed)
+    sc = get_scenario("follow").with_settings({"steps": "6", "horizon": "3",
+                                               "adversary_start": "1"})
+    s = run_episode(sc, 3, controller="rhc", adversary="worst-case").summary()
+    (row,) = [r for r in one if r["adversary"] == "worst-case"]
+    assert float(row["robustness"]) == s["robustness"]
+    assert float(row["min_gap"]) == s["min_gap"]
+    assert int(row["verdict_dominant"]) == s["verdicts"]["dominant"]
+    assert int(row["oracle_calls"]) == s["oracle_calls"]
+    assert row["controller"] == "rhc" and row["status"] == "ok"
+
+
+@pytest.mark.ray
+def test_ray_backend_gives_the_same_rows(tmp_path):
+    if importlib.util.find_spec("ray") is None:
+        pytest.skip("ray is not installed (pip install 'rhsim[ray]')")
+    local = read_rows(run(tmp_path, "local", workers=1))
+    ray_rows = read_rows(run(tmp_path, "ray", "--backend", "ray", workers=2))
+    assert stable(local) == stable(ray_rows)
+    import ray
+
+    assert not ray.is_initialized()  # the sweep shut down the Ray it started
+
+
+# ---------------------------------------------------------------------------- resume
+
+
+def test_resume_runs_only_the_missing_episodes(tmp_path, monkeypatch):
+    out = run(tmp_path, "res", seeds="0:3")
+    full = read_rows(out)
+    assert len(full) == 6
+    # simulate an interruption: the last two rows lost, the one before torn mid-write
+    lines = (out / "results.csv").read_text().splitlines(keepends=True)
+    (out / "results.csv").write_text("".join(lines[:-3]) + lines[-3][:25])
+    ran = []
+    real = sweep.run_one
+    monkeypatch.setattr(sweep, "run_one", lambda t: ran.append(t.key) or real(t))
+    res = sweep.run_sweep(sweep.make_plan(
+        "follow", seeds=[0, 1, 2], adversaries=["hard-brake", "random"], controller="idm",
+        settings={"steps": "6", "horizon": "3", "adversary_start": "1"}), out, progress=False)
+    assert (res.ran, res.skipped, res.failed) == (3, 3, 0)
+    assert sorted(ran) == sorted(sweep.episode_key(r) for r in full[-3:])
+    again = read_rows(out)
+    assert stable(again) == stable(full)
+    assert [sweep.episode_key(r) for r in again] == [sweep.episode_key(r) for r in full]
+    # the same command once more runs nothing
+    ran.clear()
+    res = sweep.run_sweep(sweep.make_plan(
+        "follow", seeds=[0, 1, 2], adversaries=["hard-brake", "random"], controller="idm",
+        settings={"steps": "6", "horizon": "3", "adversary_start": "1"}), out, progress=False)
+    assert (res.ran, res.skipped, ran) == (0, 6, [])
+
+
+def test_a_changed_set_is_not_silently_skipped(tmp_path, capsys):
+    out = run(tmp_path, "cfg")
+    assert len(read_rows(out)) == 4
+    run(tmp_path, "cfg", "--set", "gap0=40")  # same keys, another config: 4 new episodes
+    assert "4 run, 0 already done" in capsys.readouterr().out
+    rows = read_rows(out)
+    assert len(rows) == 8 and len({r["config_hash"] for r in rows}) == 4
+    assert "rows of other configurations" in (out / "report.md").read_text()
+    # another set of grid keys is another sweep: refused, nothing touched
+    before = (out / "results.csv").read_text()
+    argv = ["sweep", "follow", "--seeds", "0:2", *TINY, "--grid", "gap0=20,30",
+            "--controller", "idm", "--out", str(out), "--quiet"]
+    assert main(argv) == 2
+    assert "another sweep" in capsys.readouterr().err
+    assert (out / "results.csv").read_text() == before
+
+
+# ---------------------------------------------------------------------------- failures
+
+
+def test_a_failing_episode_is_recorded_and_the_sweep_goes_on(tmp_path, capsys):
+    # simulation_frequency=1 passes Scenario validation but the world rejects it at runtime
+    out = run(tmp_path, "fail", "--grid", "simulation_frequency=15,1", workers=2)
+    rows = read_rows(out)
+    assert len(rows) == 8
+    bad = [r for r in rows if r["simulation_frequency"] == "1"]
+    good = [r for r in rows if r["simulation_frequency"] == "15"]
+    assert all(r["status"] == "failed" and r["error"].startswith("ProblemError: ")
+               and "multiple of policy_frequency" in r["error"] and r["robustness"] == ""
+               for r in bad)
+    assert all(r["status"] == "ok" and r["error"] == "" for r in good) and len(good) == 4
+    assert "4 failed" in capsys.readouterr().out
+    report = (out / "report.md").read_text()
+    assert "## Failed episodes" in report and "multiple of policy_frequency" in report
+    # a re-run retries the failed episodes (and only them), replacing their rows
+    run(tmp_path, "fail", "--grid", "simulation_frequency=15,1", workers=1)
+    assert "4 run, 4 already done, 4 failed" in capsys.readouterr().out
+    assert len(read_rows(out)) == 8
+
+
+def test_an_injected_exception_becomes_a_row(tmp_path, monkeypatch):
+    import scenarios.episode as episode
+
+    real = episode.run_episode
+
+    def flaky(scenario, seed, **kw):
+        if seed == 1 and kw.get("adversary") == "random":
+            raise RuntimeError("boom\nsecond line")
+        return real(scenario, seed, **kw)
+
+    monkeypatch.setattr(episode, "run_episode", flaky)
+    rows = read_rows(run(tmp_path, "inj", workers=1))
+    (bad,) = [r for r in rows if r["status"] == "failed"]
+    assert (bad["seed"], bad["adversary"], bad["error"]) == ("1", "random",
+                                                             "RuntimeError: boom second line")
+    assert sum(r["status"] == "ok" for r in rows) == 3
+
+
+# ---------------------------------------------------------------------------- outputs
+
+
+def test_report_and_plots(tmp_path):
+    out = run(tmp_path, "rep", "--grid", "gap0=20,30", seeds="0:1")
+    rows = read_rows(out)
+    assert len(rows) == 4
+    assert set(sweep.columns(["gap0"])) == set(rows[0])
+    assert "config" not in rows[0] and "notes" not in rows[0] and "error" in rows[0]
+    report = (out / "report.md").read_text()
+    assert "rhsim sweep follow --seeds 0:1" in report and "--grid gap0=20,30" in report
+    table = [ln for ln in report.splitlines() if ln.startswith("| hard-brake") or
+             ln.startswith("| random")]
+    assert len(table) == 4  # one line per adversary x grid point
+    assert "safety rate" in report and "robustness median" in report
+    for name in ("outcome.png", "latency.png"):
+        data = (out / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000
+
+
+def test_bar_chart_without_grid(tmp_path):
+    out = run(tmp_path, "bar", seeds="0:1")
+    assert (out / "outcome.png").stat().st_size > 5000
