@@ -6,13 +6,17 @@ Every scenario is the ego following a lead that an adversary drives (see
 
 .. math::
 
-    \\varphi = (v_l \\ge 0) \\rightarrow (gap \\ge d_{safe} \\wedge 0 \\le v \\le v_{max})
+    \\varphi = (v_l \\ge -m) \\rightarrow (gap \\ge d_{safe} \\wedge 0 \\le v \\le v_{max})
 
 Bounded acceleration is guaranteed by the input set ``a in [a_min, a_max]`` itself (every
 plan lies in it), not written into ``phi``: a predicate ``a >= a_min`` would cap every plan's
 robustness by its distance to the bound and hide the braking the spec needs.
 
-The assumption ``v_l >= 0`` is the lead that never reverses (DESIGN.md). The goal -- reach and
+The assumption is the lead that never reverses (DESIGN.md), written ``v_l >= -m`` with a
+margin ``m`` (``assume_margin``, 1 m/s): with ``v_l >= 0`` a stopped lead would make the
+implication's robustness ``max(-v_l, .) = 0`` even while the gap is violated, so the run's
+robustness could not show the violation. The executed lead never reverses, so the
+assumption holds with margin ``m`` and ``rho(phi) < 0`` exactly when the guarantee fails. The goal -- reach and
 hold ``v_target`` when it is safe -- is the controller's *preferred* plan: a nominal speed
 tracker tried first each step and used only when it is proven safe.
 
@@ -54,6 +58,7 @@ class Scenario:
     al_min: float = -6.0  # [m/s^2] lead braking limit (the adversary's bound)
     al_max: float = 3.0  # [m/s^2]
     d_safe: float = 5.0  # [m] the gap phi requires
+    assume_margin: float = 1.0  # [m/s] phi assumes vl >= -margin (see the module docstring)
     v_max: float = 40.0  # [m/s] speed limit in phi
     v_target: float = 30.0  # [m/s] the goal speed
     v_cap: float = 35.0  # [m/s] speed bound used by the terminal condition
@@ -107,12 +112,13 @@ class Scenario:
 
     @property
     def phi_text(self) -> str:
-        return f"vl >= 0 -> (gap >= {_n(self.d_safe)} & v >= 0 & v <= {_n(self.v_max)})"
+        return (f"vl >= {_n(-self.assume_margin)} -> (gap >= {_n(self.d_safe)} & v >= 0 & "
+                f"v <= {_n(self.v_max)})")
 
     @property
     def terminal_text(self) -> str:
         k = self.v_cap / -self.a_min
-        return (f"vl >= 0 -> (gap - {_n(k)}*v + {_n(k)}*vl >= "
+        return (f"vl >= {_n(-self.assume_margin)} -> (gap - {_n(k)}*v + {_n(k)}*vl >= "
                 f"{_n(self.d_safe + self.terminal_margin)} & v <= {_n(self.v_cap)})")
 
     def spec(self) -> Spec:
