@@ -215,10 +215,16 @@ class RecedingHorizon:
             if tree_res.verdict in ("reactive", "dominant") and tree_res.tree is not None:
                 u0 = np.asarray(tree_res.tree.policy(list(past_w)), float)
                 record = StepRecord(k, u0, "reactive", 0.0, calls, None, None)
-        if record is None and shifted is not None:
-            if verify_dominant(problem, full(shifted).tolist(), session=self._session):
-                record = StepRecord(k, shifted[0].copy(), "shifted", 0.0, calls + 1, shifted)
+        remaining = cfg.budget - (time.perf_counter() - t0)
+        if record is None and shifted is not None and remaining > 0:
+            try:
+                ok = verify_dominant(problem, full(shifted).tolist(), session=self._session,
+                                     timeout_ms=max(1, int(remaining * 1000)))
+            except synth.SolverTimeout:
+                ok = False
             calls += 1
+            if ok:
+                record = StepRecord(k, shifted[0].copy(), "shifted", 0.0, calls, shifted)
         if record is None:
             u = self._clip(np.asarray(self.spec.safe_action(x), float).reshape(1, -1))[0]
             record = StepRecord(k, u, "fallback", 0.0, calls, None, None,

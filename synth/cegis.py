@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 import z3
 
-from .errors import SynthError
+from .errors import SolverTimeout, SynthError
 from .problem import Problem
 from .smt import VarStore, at_least, holds, q, robustness_term, value_of
 from .stl import Formula, Not, to_fraction
@@ -442,7 +442,8 @@ def verify_dominant(problem: Problem, controls: Sequence[Sequence[Fraction]],
     """An independent exact check, in a fresh solver, that ``controls`` (H rows of
     rationals) win against every opponent sequence: ``not phi`` (or ``phi`` for the
     environment) is unsatisfiable. With a ``session`` its encoding of ``not phi`` is reused
-    (bound to this problem), otherwise ``not phi`` is encoded with the controls substituted."""
+    (bound to this problem), otherwise ``not phi`` is encoded with the controls substituted.
+    Raises :class:`~synth.errors.SolverTimeout` when Z3 cannot decide within ``timeout_ms``."""
     arena = Arena(problem, controller, session)
     flat = [to_fraction(c) for row in controls for c in row]
     for c, st in zip(flat, arena.ctrl_sets, strict=True):
@@ -457,7 +458,10 @@ def verify_dominant(problem: Problem, controls: Sequence[Sequence[Fraction]],
     else:
         s.add(*arena.domain(arena.adv_flat, arena.adv_sets))
         s.add(z3.Not(holds(arena.phi, arena.sym_trace(flat, arena.adv_flat))))
-    return s.check() == z3.unsat
+    r = s.check()
+    if r == z3.unknown:
+        raise SolverTimeout(f"verification undecided: {s.reason_unknown()}")
+    return r == z3.unsat
 
 
 # =========================================================================== solve
@@ -549,7 +553,12 @@ def solve(problem: Problem, method: str = "eps-cegis", game: str = "dominant",
         res.verdict, res.reason = "unknown", f"solver gave up: {exc} (budget {timeout} s)"
         res.controls = res.controls_exact = None
     if res.verdict == "dominant":
-        _finish_dominant(arena, res, budget, worst_case_robustness)
+        try:
+            _finish_dominant(arena, res, budget, worst_case_robustness)
+        except _Timeout as exc:
+            res.verdict = "unknown"
+            res.reason = f"found a controller but its re-verification ran out of time: {exc}"
+            res.controls = res.controls_exact = None
     res.seconds = budget.elapsed()
     return res
 
@@ -558,8 +567,12 @@ def _finish_dominant(arena: Arena, res: SynthResult, budget: Budget, want_wc: bo
     """Re-verify the controller exactly with a fresh solver, then fill in its statistics."""
     H = arena.problem.horizon
     flat = [c for row in res.controls_exact for c in row]
-    if not verify_dominant(arena.problem, res.controls_exact, arena.controller,
-                           timeout_ms=budget.ms_left(), session=arena.session):
+    try:
+        ok = verify_dominant(arena.problem, res.controls_exact, arena.controller,
+                             timeout_ms=budget.ms_left(), session=arena.session)
+    except SolverTimeout as exc:
+        raise _Timeout(str(exc)) from None
+    if not ok:
         raise SynthError("internal error: a controller failed its exact re-verification")
     res.controls = np.array([float(c) for c in flat], float).reshape(H, arena.n_ctrl)
     if want_wc:
