@@ -35,6 +35,7 @@ os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 
 from scenarios.episode import run_episode  # noqa: E402
 from scenarios.library import get_scenario  # noqa: E402
+from synth.errors import SynthError  # noqa: E402
 
 SECTION = "## Closed loop: per-step latency"
 BENCHMARKS = Path(__file__).resolve().parent.parent / "BENCHMARKS.md"
@@ -53,8 +54,13 @@ def bench_one(scenario_name: str, adversary: str, horizon: int, method: str, ste
         {"horizon": str(horizon), "method": method, "steps": str(steps)})
     stamps: list[float] = []
     t0 = time.perf_counter()
-    res = run_episode(sc, seed, controller="rhc", adversary=adversary,
-                      progress=lambda k: stamps.append(time.perf_counter()))
+    try:
+        res = run_episode(sc, seed, controller="rhc", adversary=adversary,
+                          progress=lambda k: stamps.append(time.perf_counter()))
+    except SynthError as exc:  # report it in the table rather than lose the other rows
+        return {"H": horizon, "method": method, "steps": len(stamps), "budget": sc.budget,
+                "error": f"step {len(stamps)}: {' '.join(str(exc).split())}",
+                "wall": time.perf_counter() - t0}
     wall = time.perf_counter() - t0
     lat = np.asarray(res.latency_ms, float)
     step_ms = np.diff(np.array([t0, *stamps])) * 1000.0
@@ -115,6 +121,10 @@ def table(rows: list[dict]) -> str:
              "| fallback | oracle calls | adversary+sim median / p95 | outcome |",
              "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
     for r in rows:
+        if "error" in r:
+            lines.append(f"| {r['H']} | {r['method']} | {' | '.join(['-'] * 9)} "
+                         f"| error at {r['error']} |")
+            continue
         v = r["verdicts"]
         ok = "collision" if r["collided"] else f"safe, rho {r['robustness'] + 0.0:.3g}"
         lines.append(
@@ -137,6 +147,9 @@ def section(rows: list[dict], args) -> str:
     h10 = [r for r in rows if r["H"] == 10]
     verdict = []
     for r in h10:
+        if "error" in r:
+            verdict.append(f"{r['method']} not measured (error)")
+            continue
         ok = r["median"] <= TARGET_MEDIAN_MS and r["p95"] <= TARGET_P95_MS
         verdict.append(f"{r['method']} {'meets' if ok else 'misses'} it "
                        f"(median {r['median']:.0f} ms, p95 {r['p95']:.0f} ms)")
@@ -188,6 +201,9 @@ def main(argv=None) -> None:
         for method in args.methods:
             r = bench_one(args.scenario, args.adversary, H, method, args.steps, args.seed)
             rows.append(r)
+            if "error" in r:
+                print(f"H={H:>3} {method:<10} ERROR at {r['error']}", flush=True)
+                continue
             print(f"H={H:>3} {method:<10} median {r['median']:7.1f} ms  p95 {r['p95']:7.1f} ms"
                   f"  max {r['max']:7.1f} ms  verdicts {r['verdicts']}  "
                   f"adversary+sim {r['rest_median']:.1f} ms  ({r['wall']:.0f} s)", flush=True)

@@ -122,14 +122,21 @@ def cmd_run(args) -> int:
         write_gif(result.frames, out / "episode.gif", fps=scenario.policy_frequency)
         files.append("episode.gif")
     if args.json:
-        print(json.dumps({**summary, "out": str(out)}, allow_nan=False, default=_jsonable))
+        print(json.dumps(_finite({**summary, "out": str(out)}), allow_nan=False, default=str))
     else:
         print(format_summary(summary, out, files))
     return 0
 
 
-def _jsonable(x):
-    return None if isinstance(x, float) and not math.isfinite(x) else str(x)
+def _finite(x):
+    """``x`` with non-finite floats replaced by None (strict JSON has no NaN/Infinity)."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    return x
 
 
 def _run_with_progress(scenario, seed, controller, adversary, gif):
