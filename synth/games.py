@@ -319,8 +319,9 @@ class _Ctx:
     def query(self, sub: Problem, game: str) -> SynthResult:
         from .cegis import solve
 
+        opts = {"candidate": "all", **self.options}
         r = solve(sub, method=self.method, game=game, eps=self.m, timeout=self.remaining(),
-                  worst_case_robustness=False, **self.options)
+                  worst_case_robustness=False, **opts)
         self.res.oracle_calls += r.oracle_calls
         self.res.iterations += 1
         if r.verdict == "unknown":
