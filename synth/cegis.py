@@ -382,6 +382,9 @@ class Adversary:
             term = robustness_term(a.phi, trace)
         except SynthError:
             return None
+        # minimize over the refuting w only: the least robustness can be 0 at a w that
+        # satisfies phi (strict predicates), which refutes nothing and stalls Alg. 3
+        opt.add(z3.Not(holds(a.phi, trace)))
         opt.minimize(term)
         if opt.check() != z3.sat:
             return None
