@@ -293,6 +293,8 @@ class _Ctx:
     res: SynthResult
     log: list[tuple[int, str, bool, str]] = field(default_factory=list)
     stages: int = 0
+    level: int | None = None         # at most this many bisections per cell (None: no limit)
+    blocked: bool = False            # a split was refused only because of ``level``
 
     def remaining(self) -> float | None:
         if self.budget.deadline is None:
@@ -353,7 +355,7 @@ def _is_finite(s) -> bool:
 
 def solve_reactive(problem: Problem, eps=None, timeout: float | None = None, *,
                    cells: str = "complete", method: str | None = None,
-                   **options) -> SynthResult:
+                   deepen: bool = True, **options) -> SynthResult:
     """Synthesize a causal decision tree (the paper's Sec. 4) for ``problem``.
 
     Verdicts: "dominant" (a chain wins: ``tree`` is a chain and ``controls`` holds it),
@@ -429,8 +431,11 @@ def solve_reactive(problem: Problem, eps=None, timeout: float | None = None, *,
       splitting needs, which is not bounded by ``2H`` oracle calls.
     * The tree is causal by construction: ``u_k`` is chosen before ``w_k`` is branched on.
 
-    ``options`` go to every sub-query (e.g. ``adversary="opt"``); ``method`` overrides the
-    sub-query method.
+    ``deepen`` (default True) runs the search with at most 1, 2, .. bisections per cell and
+    stage, then without a limit: a coarse tree is found without first refining hopeless cells
+    down to ``R_min``; a level that fails without refusing a split is final (so the
+    guarantees above are unchanged). ``options`` go to every sub-query (e.g.
+    ``adversary="opt"``); ``method`` overrides the sub-query method.
     """
     from .cegis import METHODS
 
@@ -485,7 +490,16 @@ def solve_reactive(problem: Problem, eps=None, timeout: float | None = None, *,
     res.eps = None if exact else float(complete_for)
     ctx = _Ctx(problem, eps, m, exact, budget, method, lu, lw, r_u, R_w, dict(options), res)
     try:
-        tree, why = _stage(ctx, [], [], 0)
+        # iterative deepening on the splitting resolution: a coarse tree is found without
+        # first refining a hopeless cell down to R_min; a failure at a level where no split
+        # was refused is final, and the last level has no limit (the complete search)
+        level = 1 if deepen else None
+        while True:
+            ctx.level, ctx.blocked = level, False
+            tree, why = _stage(ctx, [], [], 0)
+            if tree is not None or not ctx.blocked:
+                break
+            level = level + 1 if level < 12 else None
     except _Unknown as exc:
         res.verdict, res.reason = "unknown", f"{exc} (budget {timeout} s); {_stats(ctx)}"
         res.seconds = budget.elapsed()
@@ -598,10 +612,10 @@ def _branch(ctx: _Ctx, fixed_u: list, cells: list, k: int):
     """Branches on ``w_k`` covering ``W_k`` with a subtree each, or None."""
     p = ctx.problem
     W_k = tuple(p.set_at(n, k) for n in p.system.disturbances)
-    todo = [W_k]
+    todo = [(W_k, 0)]
     done = []
     while todo:
-        C = todo.pop(0)
+        C, depth = todo.pop(0)
         child, _ = _stage(ctx, fixed_u, [*cells, C], k + 1)
         if child is not None:
             done.append(Branch(tuple(s.lo for s in C), tuple(s.hi for s in C), child))
@@ -609,7 +623,10 @@ def _branch(ctx: _Ctx, fixed_u: list, cells: list, k: int):
         parts = _split(C, ctx.R_w[k])
         if parts is None:
             return None
-        todo[0:0] = parts
+        if ctx.level is not None and depth >= ctx.level:
+            ctx.blocked = True
+            return None
+        todo[0:0] = [(c, depth + 1) for c in parts]
     done.sort(key=lambda b: b.lo)
     return done
 
