@@ -4,15 +4,17 @@ Each step ``k`` the controller turns the observed state and the last ``H`` execu
 a finite-horizon :class:`~synth.Problem` for ``G(G[-H,H] phi)``: the trajectory starts at the
 state observed ``Hp = min(H, k)`` steps ago, the executed inputs and disturbances are fixed as
 degenerate boxes (``step_bounds``), and ``phi`` must hold at every step of the window that its
-own horizon allows. "No additional machinery is required" (the paper): the plan is consistent
+own horizon allows (with the assumption hoisted over the window, see :class:`Spec`). "No
+additional machinery is required" (the paper): the plan is consistent
 with what already happened because the past is part of the problem.
 
 The decision at each step, recorded in :class:`StepRecord.verdict`:
 
 1. ``"dominant"`` -- eps-cegis found an open-loop controller that wins against every
-   disturbance sequence (verified exactly); its first input is applied. The preferred plan
-   (``Spec.preferred``, e.g. tracking a target speed) and the previous plan shifted by one
-   step are tried first, as hints, so the loop prefers the goal when it is safe;
+   disturbance sequence (verified exactly); its first input is applied. Plans made of the
+   preferred first input (``Spec.preferred``, e.g. tracking a target speed) followed by the
+   safe maneuver, and the previous plan shifted by one step, are tried first, as hints, so the
+   loop pursues the goal whenever that is provably safe;
 2. ``"reactive"`` -- when no dominant controller exists and ``RHCConfig.reactive`` is on, the
    root input of a verified causal decision tree (``synth.solve(game="reactive")``);
 3. ``"shifted"`` -- the previous plan shifted by one step, if an exact check shows it still
@@ -35,7 +37,7 @@ import numpy as np
 
 import synth
 from synth.cegis import Session, verify_dominant
-from synth.stl import Always, Formula, conj, read_times
+from synth.stl import Always, Formula, Implies, conj, read_times
 from synth.systems import Box, LinearSystem
 
 VERDICTS = ("dominant", "reactive", "shifted", "fallback")
@@ -43,28 +45,56 @@ VERDICTS = ("dominant", "reactive", "shifted", "fallback")
 
 @dataclass(frozen=True)
 class Spec:
-    """What the loop must guarantee and what it prefers.
+    """What the loop must guarantee, under which assumption, and what it prefers.
 
     Parameters
     ----------
-    phi : Formula
-        The step-wise specification; the loop enforces ``G(phi)`` on the executed run.
+    guarantee : Formula
+        The step-wise guarantee (for driving: the gap and the speed limits).
     bounds : mapping name -> set
         Input and disturbance sets (``[lo, hi]`` or a Box) [the signals' units].
-    preferred : callable (x, H) -> (H, n_u) array, optional
-        A plan to try first (a goal such as a target speed); it is used only if it wins.
     safe_action : callable x -> (n_u,) array
         The last-resort input when nothing is proven (for example full braking).
+    assume : Formula, optional
+        The step-wise assumption on the environment (for driving: the lead never reverses).
+        The run is judged by ``G(phi)`` with ``phi = assume -> guarantee``; each window asks
+        for ``G assume -> (G guarantee & terminal)``, the assumption hoisted over the whole
+        window: with the per-step implication an adversary could break the assumption for a
+        few predicted steps (a lead reversing) and meet it again later, which no real lead
+        does and which would make every plan look unsafe.
+    preferred : callable (x, H) -> (H, n_u) array, optional
+        A plan whose first input is tried first (a goal such as a target speed); it is used
+        only when it is proven safe.
     terminal : Formula, optional
         A formula required at the last step of each window (a terminal set for recursive
         feasibility); it constrains plans, not the executed run's verdict.
     """
 
-    phi: Formula
+    guarantee: Formula
     bounds: Mapping[str, object]
     safe_action: Callable[[np.ndarray], np.ndarray]
+    assume: Formula | None = None
     preferred: Callable[[np.ndarray, int], np.ndarray] | None = None
     terminal: Formula | None = None
+
+    @property
+    def phi(self) -> Formula:
+        """The step-wise specification the executed run must satisfy at every step."""
+        return self.guarantee if self.assume is None else Implies(self.assume, self.guarantee)
+
+    def window_formula(self, system: LinearSystem, N: int) -> Formula:
+        """The formula of a window of ``N`` steps (states 0..N): ``G assume -> (G guarantee
+        & terminal at the end)``, each G as long as its formula's reads allow."""
+
+        def always(f):
+            return Always(0, N - _reads_players(f, system), f)
+
+        parts = [always(self.guarantee)]
+        if self.terminal is not None:
+            tl = N - _reads_players(self.terminal, system)
+            parts.append(Always(tl, tl, self.terminal))
+        body = conj(*parts)
+        return body if self.assume is None else Implies(always(self.assume), body)
 
 
 @dataclass(frozen=True)
@@ -118,7 +148,6 @@ class RecedingHorizon:
     config: RHCConfig = field(default_factory=RHCConfig)
 
     def __post_init__(self) -> None:
-        self._reads = _reads_players(self.spec.phi, self.system)
         self.reset(np.zeros(self.system.n_x))
 
     def reset(self, x0) -> None:
@@ -154,14 +183,9 @@ class RecedingHorizon:
             for i, n in enumerate(sysm.disturbances):
                 v = float(self.ws[k - hp + t][i])
                 fixed[(n, t)] = Box(v, v)
-        last = N - self._reads  # the last step at which phi can be evaluated in the window
-        parts = [Always(0, last, self.spec.phi)]
-        if self.spec.terminal is not None:
-            tl = N - _reads_players(self.spec.terminal, sysm)
-            parts.append(Always(tl, tl, self.spec.terminal))
         return synth.Problem(system=sysm, x0=[float(v) for v in x_start], bounds=self.spec.bounds,
-                             formula=conj(*parts), horizon=N, eps=self.config.eps,
-                             step_bounds=fixed)
+                             formula=self.spec.window_formula(sysm, N), horizon=N,
+                             eps=self.config.eps, step_bounds=fixed)
 
     # ------------------------------------------------------------------ control
 
@@ -180,14 +204,18 @@ class RecedingHorizon:
         def full(plan):  # executed past + a plan for the next H steps
             return np.vstack([past_u, np.asarray(plan, float).reshape(H, self.system.n_u)])
 
-        # Hints, most preferred first: the goal plan, its blend with the safe plan, the previous
-        # plan shifted, the safe plan. eps-cegis tries them before searching (a refuted hint
-        # still yields a counterexample and a box), so the goal is pursued when it is safe.
-        safe = self._safe_plan(x, H)
+        # Hints, most preferred first. Only the first input of a plan is applied, so each hint
+        # is "a first input, then the safe maneuver" (a backup plan that certifies the first
+        # input): the goal's first input, its blend with the safe input, the previous plan
+        # shifted, and the safe maneuver itself. eps-cegis tries them before searching (a
+        # refuted hint still yields a counterexample and a box), so the goal is pursued
+        # whenever it is provably safe and the search is left for the hard steps.
         hints = []
+        safe = self._safe_plan(x, H)
         if self.spec.preferred is not None:
-            pref = self._clip(self.spec.preferred(x, H))
-            hints += [full(pref), full(0.5 * (pref + safe))]
+            goal0 = self._clip(self.spec.preferred(x, H))[0]
+            for first in (goal0, 0.5 * (goal0 + safe[0])):
+                hints.append(full(self._then_safe(x, first, H)))
         shifted = self._shifted()
         if shifted is not None:
             hints.append(full(shifted))
@@ -262,11 +290,17 @@ class RecedingHorizon:
 
     def _safe_plan(self, x, H: int) -> np.ndarray:
         """``spec.safe_action`` applied along the nominal (w = 0) prediction."""
+        return self._then_safe(x, None, H)
+
+    def _then_safe(self, x, first, H: int) -> np.ndarray:
+        """``first`` (or the safe action when ``None``), then ``spec.safe_action`` along the
+        nominal (w = 0) prediction: an (H, n_u) plan."""
         sysm = self.system
         plan = np.zeros((H, sysm.n_u))
         xk = np.asarray(x, float)
         for t in range(H):
-            plan[t] = self._clip(np.asarray(self.spec.safe_action(xk), float).reshape(1, -1))[0]
+            a = first if (t == 0 and first is not None) else self.spec.safe_action(xk)
+            plan[t] = self._clip(np.asarray(a, float).reshape(1, -1))[0]
             xk = sysm.A @ xk + sysm.B @ plan[t] + sysm.c
         return plan
 

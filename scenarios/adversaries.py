@@ -205,7 +205,7 @@ def _worst_case(bounds, period, **params) -> Adversary:
     in :mod:`scenarios.episode`, which owns the model and the spec it needs)."""
     from .episode import WorstCase
 
-    needed = ("system", "phi", "horizon", "ego_bounds")
+    needed = ("system", "spec", "horizon", "ego_bounds")
     missing = [k for k in needed if k not in params]
     if missing:
         raise ProblemError(f"adversary 'worst-case' needs the controller's model and spec: "

@@ -19,12 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from mpc.loop import VERDICTS, RecedingHorizon, _reads_players
+from mpc.loop import VERDICTS, RecedingHorizon
 from synth import Problem
 from synth.cegis import worst_disturbance
 from synth.errors import ProblemError
 from synth.robustness import robustness_trace
-from synth.stl import Always
 
 from .adversaries import ADVERSARIES, feasible_accel, make_adversary
 from .highway import World
@@ -47,13 +46,13 @@ class WorstCase:
     last input. Kept within the lead's bounds and never reversing (``feasible_accel``).
     """
 
-    def __init__(self, bounds, period, *, system, phi, horizon: int, ego_bounds,
+    def __init__(self, bounds, period, *, system, spec, horizon: int, ego_bounds,
                  timeout_ms: int = 2000):
         self.bounds, self.period = tuple(bounds), float(period)
-        self.system, self.phi, self.H = system, phi, int(horizon)
+        self.system, self.H = system, int(horizon)
         self.ego_bounds = ego_bounds
         self.timeout_ms = timeout_ms
-        self._formula = Always(0, self.H - _reads_players(phi, system), phi)
+        self._formula = spec.window_formula(system, self.H)
 
     def reset(self, seed: int) -> None:  # deterministic: the oracle has no randomness
         self._last_u = 0.0
@@ -92,7 +91,7 @@ def build_adversary(scenario: Scenario, name: str, seed: int):
     bounds, T, s = (scenario.al_min, scenario.al_max), scenario.period, scenario.adversary_start
     if name == "worst-case":
         adv = make_adversary(name, bounds, T, system=scenario.system(),
-                             phi=scenario.spec().phi, horizon=scenario.horizon,
+                             spec=scenario.spec(), horizon=scenario.horizon,
                              ego_bounds=[scenario.a_min, scenario.a_max])
         adv = _Delayed(adv, s)
     elif name == "hard-brake":

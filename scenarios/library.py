@@ -16,9 +16,12 @@ The assumption is the lead that never reverses (DESIGN.md), written ``v_l >= -m`
 margin ``m`` (``assume_margin``, 1 m/s): with ``v_l >= 0`` a stopped lead would make the
 implication's robustness ``max(-v_l, .) = 0`` even while the gap is violated, so the run's
 robustness could not show the violation. The executed lead never reverses, so the
-assumption holds with margin ``m`` and ``rho(phi) < 0`` exactly when the guarantee fails. The goal -- reach and
-hold ``v_target`` when it is safe -- is the controller's *preferred* plan: a nominal speed
-tracker tried first each step and used only when it is proven safe.
+assumption holds with margin ``m`` and ``rho(phi) < 0`` exactly when the guarantee fails.
+Each receding-horizon window hoists the assumption over the window (``mpc.loop.Spec``).
+
+The goal -- reach and hold ``v_target`` when it is safe -- is the controller's *preferred*
+plan: a nominal speed tracker whose first input is tried first each step and used only when
+it is proven safe.
 
 Each window also carries a terminal condition for recursive feasibility: at the window's end
 the ego must be able to brake to a stop behind any braking lead. With equal braking ``b`` for
@@ -111,15 +114,23 @@ class Scenario:
         return longitudinal_model(self.policy_frequency, self.simulation_frequency)
 
     @property
+    def assume_text(self) -> str:
+        return f"vl >= {_n(-self.assume_margin)}"
+
+    @property
+    def guarantee_text(self) -> str:
+        return f"gap >= {_n(self.d_safe)} & v >= 0 & v <= {_n(self.v_max)}"
+
+    @property
     def phi_text(self) -> str:
-        return (f"vl >= {_n(-self.assume_margin)} -> (gap >= {_n(self.d_safe)} & v >= 0 & "
-                f"v <= {_n(self.v_max)})")
+        """The step-wise spec the run is judged by: ``assume -> guarantee``."""
+        return f"{self.assume_text} -> ({self.guarantee_text})"
 
     @property
     def terminal_text(self) -> str:
         k = self.v_cap / -self.a_min
-        return (f"vl >= {_n(-self.assume_margin)} -> (gap - {_n(k)}*v + {_n(k)}*vl >= "
-                f"{_n(self.d_safe + self.terminal_margin)} & v <= {_n(self.v_cap)})")
+        return (f"gap - {_n(k)}*v + {_n(k)}*vl >= {_n(self.d_safe + self.terminal_margin)} & "
+                f"v <= {_n(self.v_cap)}")
 
     def spec(self) -> Spec:
         """The controller's view: phi, the sets, the goal-seeking and the safe actions."""
@@ -142,10 +153,11 @@ class Scenario:
             return plan
 
         def safe_action(x):
-            # full braking without reversing
-            return np.array([max(a_min, -float(x[1]) / T)])
+            # full braking without reversing; the 1e-9 keeps float rounding of the simulator's
+            # substeps from leaving the speed at -1e-16 (which would violate v >= 0)
+            return np.array([max(a_min, -max(float(x[1]), 0.0) / T + 1e-9)])
 
-        return Spec(phi=parse(self.phi_text),
+        return Spec(guarantee=parse(self.guarantee_text), assume=parse(self.assume_text),
                     bounds={"a": [a_min, a_max], "al": [self.al_min, self.al_max]},
                     safe_action=safe_action, preferred=preferred,
                     terminal=parse(self.terminal_text))

@@ -677,11 +677,9 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
     pending = [_exact_seq(arena, h, arena.ctrl_sets, "hint") for h in hints]
     while True:
         budget.charge(res)
-        u = None
-        while pending and u is None:
-            h = pending.pop(0)
-            if not any(_in_box(h, c, r) for c, r in res.boxes):
-                u = h
+        # A hint inside a removed box is still tried: the box only says rho < eps there, and
+        # a hint may win with a smaller margin (it is checked exactly like any candidate).
+        u = pending.pop(0) if pending else None
         from_hint = u is not None
         if u is None:
             n = len(guards)
@@ -738,10 +736,6 @@ def _exact_seq(arena: Arena, seq, sets, what: str) -> list[Fraction]:
         else:
             out.append(min(max(x, s.lo), s.hi))  # clip float round-off into the box
     return out
-
-
-def _in_box(u, center, radius: float) -> bool:
-    return all(abs(float(a) - float(c)) < radius for a, c in zip(u, center, strict=True))
 
 
 def _without_refuted(arena, cand, w, eps, budget, res, add_box) -> None:

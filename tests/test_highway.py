@@ -294,7 +294,7 @@ def test_unknown_adversary_lists_known_names():
 
 def test_worst_case_without_its_model_is_a_clear_error():
     # regression: "worst-case" is registered but needs the controller's model and spec
-    with pytest.raises(ProblemError, match="missing system, phi, horizon, ego_bounds"):
+    with pytest.raises(ProblemError, match="missing system, spec, horizon, ego_bounds"):
         make_adversary("worst-case", (-6.0, 3.0), 0.2)
 
 
