@@ -38,6 +38,7 @@ them, except the timing columns (:data:`TIMING_COLUMNS`).
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import io
@@ -337,7 +338,8 @@ def _run_process(tasks: list[Task], workers: int, on_row: Callable[[dict], None]
     ctx = mp.get_context(START_METHOD)
     if START_METHOD == "forkserver":
         ctx.set_forkserver_preload(PRELOAD)
-    ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+    ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_watch_parent,
+                             initargs=(os.getpid(),))
     try:
         futs = {ex.submit(run_one, t): t for t in tasks}
         for fut in as_completed(futs):
@@ -350,6 +352,33 @@ def _run_process(tasks: list[Task], workers: int, on_row: Callable[[dict], None]
         ex.shutdown(wait=False, cancel_futures=True)
         raise
     ex.shutdown(wait=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:  # a killed parent not yet reaped is a zombie: dead for our purposes
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return True
+
+
+def _watch_parent(pid: int, interval: float = 1.0) -> None:
+    """Pool initializer: a worker exits when the sweep's process is gone (say, killed with
+    SIGKILL) instead of waiting forever for work; the forkserver then exits too."""
+    import threading
+
+    def watch() -> None:
+        while _alive(pid):
+            time.sleep(interval)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="rhsim-sweep-watch-parent", daemon=True).start()
 
 
 def import_ray():
@@ -407,9 +436,10 @@ class SweepOutcome:
 def run_sweep(plan: Plan, out: Path, *, workers: int = 1, backend: str = "process",
               address: str | None = None, progress: bool = True,
               command: str | None = None) -> SweepOutcome:
-    """Run the plan's unfinished episodes into ``out`` and write the report and plots."""
-    from tqdm import tqdm
+    """Run the plan's unfinished episodes into ``out`` and write the report and plots.
 
+    One sweep at a time per directory: a second one is refused while the first holds the
+    lock (an ``flock``, released by the OS even if the first is killed)."""
     if workers < 1:
         raise UsageError(f"--workers must be >= 1, got {workers}")
     if backend not in BACKENDS:
@@ -418,6 +448,29 @@ def run_sweep(plan: Plan, out: Path, *, workers: int = 1, backend: str = "proces
         import_ray()  # fail before touching the output directory
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    with _exclusive(out / ".sweep.lock"):
+        return _sweep(plan, out, workers, backend, address, progress, command)
+
+
+@contextlib.contextmanager
+def _exclusive(path: Path):
+    import fcntl
+
+    with path.open("a") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise UsageError(f"another sweep is writing {path.parent} (it holds {path.name}); "
+                             "wait for it or use another --out") from None
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def _sweep(plan, out, workers, backend, address, progress, command) -> SweepOutcome:
+    from tqdm import tqdm
+
     res = ResultsFile(out / "results.csv", columns(plan.grid_keys))
     existing = res.load()
     done = {episode_key(r) for r in existing if r["status"] == "ok"}

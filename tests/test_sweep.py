@@ -225,3 +225,17 @@ def test_report_and_plots(tmp_path):
 def test_bar_chart_without_grid(tmp_path):
     out = run(tmp_path, "bar", seeds="0:1")
     assert (out / "outcome.png").stat().st_size > 5000
+
+
+def test_one_sweep_per_directory(tmp_path):
+    import fcntl
+
+    out = tmp_path / "locked"
+    out.mkdir()
+    plan = sweep.make_plan("follow", seeds=[0], adversaries=["random"], controller="idm",
+                           settings={"steps": "1"})
+    with (out / ".sweep.lock").open("a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        with pytest.raises(UsageError, match="another sweep is writing"):
+            sweep.run_sweep(plan, out, progress=False)
+    assert sweep.run_sweep(plan, out, progress=False).ran == 1  # released: runs
