@@ -24,6 +24,7 @@ from synth import Problem
 from synth.cegis import worst_disturbance
 from synth.errors import ProblemError
 from synth.robustness import robustness_trace
+from synth.smt import fresh_context
 
 from .adversaries import ADVERSARIES, feasible_accel, make_adversary
 from .highway import World
@@ -228,6 +229,7 @@ def run_episode(scenario: Scenario, seed: int, *, controller: str = "rhc",
     if adv_name not in ADVERSARIES:
         raise ProblemError(f"unknown adversary {adv_name!r}; known adversaries: "
                            f"{', '.join(adversary_names())}", key="adversary")
+    fresh_context()  # reproducible: Z3 behaves as in a fresh process (see synth.smt)
     spec = scenario.spec()
     system = scenario.system()
     world = World(scenario.world(seed), seed, render=gif)

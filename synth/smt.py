@@ -45,6 +45,17 @@ from .stl import (
 SymTrace = Mapping[str, Sequence]
 
 
+def fresh_context() -> None:
+    """Make later encodings live in a new default Z3 context.
+
+    Z3's search depends on the identities of the terms it has seen, so two identical solves
+    in one process can pick different (equally valid) models. Starting each unit of work that
+    must be reproducible -- an episode -- in a fresh context makes it behave like a fresh
+    process. Terms made before the call must not be mixed with terms made after it.
+    """
+    z3.z3._main_ctx = z3.Context()  # z3's own lazily created default context (z3.main_ctx)
+
+
 def q(x) -> z3.ArithRef:
     """An exact Z3 rational for a number (floats via their shortest repr)."""
     f = to_fraction(x)
@@ -125,11 +136,37 @@ def linear_value(p: Pred, trace: SymTrace, t: int):
     return lhs + q(folded) if folded != 0 else lhs
 
 
-def _cmp(v, op: str, k: Fraction) -> z3.BoolRef:
-    """``v op k`` for a Z3 term or (folded) a number."""
-    if isinstance(v, Fraction):
+class Threshold:
+    """A symbolic threshold for :func:`at_least`: ``sign * var`` with ``var`` a Z3 Real, so
+    one encoding of ``rho(phi) >= r`` serves every value of ``r`` (bound per query)."""
+
+    __slots__ = ("var", "sign")
+
+    def __init__(self, var: z3.ArithRef, sign: int = 1):
+        self.var, self.sign = var, sign
+
+    def __neg__(self) -> Threshold:
+        return Threshold(self.var, -self.sign)
+
+    def __hash__(self) -> int:
+        return hash((self.var.get_id(), self.sign))
+
+    def __eq__(self, other) -> bool:
+        return (isinstance(other, Threshold) and other.sign == self.sign
+                and other.var.eq(self.var))
+
+    def term(self) -> z3.ArithRef:
+        return self.var if self.sign > 0 else -self.var
+
+
+def _cmp(v, op: str, k) -> z3.BoolRef:
+    """``v op k`` for a Z3 term or (folded) a number; ``k`` a Fraction or a Threshold."""
+    if isinstance(k, Threshold):
+        kq, v = k.term(), q(v) if isinstance(v, Fraction) else v
+    elif isinstance(v, Fraction):
         return z3.BoolVal({">=": v >= k, ">": v > k, "<=": v <= k, "<": v < k}[op])
-    kq = q(k)
+    else:
+        kq = q(k)
     return {">=": v >= kq, ">": v > kq, "<=": v <= kq, "<": v < kq}[op]
 
 
@@ -275,10 +312,11 @@ def at_least(phi: Formula, trace: SymTrace, c=0, t: int = 0, strict: bool = Fals
 
     With ``c = eps > 0`` this is the eps-strengthened formula of the paper's eps-completeness
     argument (Thm. "eps-Completeness"): it ignores the predicates' own strictness, which only
-    matters at robustness exactly 0.
+    matters at robustness exactly 0. ``c`` may be a :class:`Threshold` (a Z3 variable).
     """
     _check(phi, trace, t)
-    return _at_least(phi, trace, t, {}, to_fraction(c), strict)
+    return _at_least(phi, trace, t, {}, c if isinstance(c, Threshold) else to_fraction(c),
+                     strict)
 
 
 @singledispatch
