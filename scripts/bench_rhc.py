@@ -79,10 +79,11 @@ def bench_one(scenario_name: str, adversary: str, horizon: int, method: str, ste
 
 
 def profile_step(scenario_name: str, adversary: str, horizon: int, step: int, seed: int,
-                 top: int = 25) -> str:
-    """cProfile of one closed-loop step (controller + adversary + simulator) as text."""
+                 count: int = 1, top: int = 25) -> str:
+    """cProfile of closed-loop steps ``step .. step+count-1`` (controller + adversary +
+    simulator) as text."""
     sc = get_scenario(scenario_name).with_settings(
-        {"horizon": str(horizon), "steps": str(step + 1)})
+        {"horizon": str(horizon), "steps": str(step + count)})
     prof = cProfile.Profile()
 
     def progress(k: int) -> None:  # called after step k-1 completes
@@ -92,8 +93,9 @@ def profile_step(scenario_name: str, adversary: str, horizon: int, step: int, se
     res = run_episode(sc, seed, controller="rhc", adversary=adversary, progress=progress)
     prof.disable()
     buf = io.StringIO()
-    buf.write(f"step {step}: verdict {res.verdicts[step]}, controller latency "
-              f"{res.latency_ms[step]:.1f} ms, oracle calls {int(res.oracle_calls[step])}\n")
+    for k in range(step, min(step + count, res.steps)):
+        buf.write(f"step {k}: verdict {res.verdicts[k]}, controller latency "
+                  f"{res.latency_ms[k]:.1f} ms, oracle calls {int(res.oracle_calls[k])}\n")
     st = pstats.Stats(prof, stream=buf)
     st.sort_stats("tottime").print_stats(top)
     st.sort_stats("cumulative").print_stats(top)
@@ -116,6 +118,23 @@ def machine() -> str:
             f"{platform.system()} {platform.release()}")
 
 
+def code_version() -> str:
+    """The commit benchmarked, and whether the code it runs had uncommitted changes."""
+    import subprocess
+
+    root = BENCHMARKS.parent
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, text=True,
+                              capture_output=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "synth", "mpc",
+                                "scenarios"], cwd=root, text=True, capture_output=True,
+                               check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown commit"
+    return f"commit {head}" + (" with uncommitted changes in synth/mpc/scenarios" if dirty
+                               else "")
+
+
 def table(rows: list[dict]) -> str:
     lines = ["| H | per-step method | median | p95 | max | dominant | shifted | reactive "
              "| fallback | oracle calls | adversary+sim median / p95 | outcome |",
@@ -135,7 +154,7 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def section(rows: list[dict], args) -> str:
+def section(rows: list[dict], args, version: str = "unknown commit") -> str:
     cmd = "python -m scripts.bench_rhc"
     extra = []
     if args.horizons != [5, 10, 20]:
@@ -154,16 +173,21 @@ def section(rows: list[dict], args) -> str:
         verdict.append(f"{r['method']} {'meets' if ok else 'misses'} it "
                        f"(median {r['median']:.0f} ms, p95 {r['p95']:.0f} ms)")
     budget = rows[0]["budget"] if rows else "?"
+    load = " / ".join(f"{x:.1f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "?"
     return "\n".join([
         SECTION, "",
-        f"`{cmd}` -- machine: {machine()}.", "",
+        f"`{cmd}` -- machine: {machine()}; {version}.", "",
         f"Scenario `{args.scenario}`, adversary `{args.adversary}`, {args.steps} steps at 5 Hz, "
         f"seed {args.seed}, per-step budget {budget} s (the scenario's `budget`). Latency is "
         "the controller's own clock per step (window problem, hints, solve, exact "
         "verification, fallback). 'adversary+sim' is the wall time between steps minus the "
         "controller's latency: the worst-case adversary's optimization oracle plus the "
         "~0.1 ms simulator step. Verdicts count steps (see `mpc/loop.py`). One episode per "
-        "row; the 2 cores are shared with other jobs, so timings vary between runs.", "",
+        "row; the cores are shared with other jobs, so timings vary between runs (load "
+        f"average at the end of this run: {load} over 1 / 5 / 15 min). Each Z3 call gets "
+        "the budget's remaining time as its timeout, but Z3 checks it cooperatively and the "
+        "Python-side encoding is not interruptible, so a step can overshoot it (see max).",
+        "",
         table(rows), "",
         f"Target (real time at 5 Hz): median <= {TARGET_MEDIAN_MS:.0f} ms and p95 <= "
         f"{TARGET_P95_MS:.0f} ms at H = 10: " + ("; ".join(verdict) or "not measured") + ".",
@@ -192,9 +216,11 @@ def main(argv=None) -> None:
     ap.add_argument("--scenario", default="follow")
     ap.add_argument("--adversary", default="worst-case")
     ap.add_argument("--profile", action="store_true", help="cProfile one H=10 step")
-    ap.add_argument("--profile-step", type=int, default=20)
+    ap.add_argument("--profile-step", type=int, default=20, help="first profiled step")
+    ap.add_argument("--profile-count", type=int, default=1, help="steps profiled")
     ap.add_argument("--no-write", action="store_true", help="do not update BENCHMARKS.md")
     args = ap.parse_args(argv)
+    version = code_version()  # at the start: the code the episodes import
 
     rows = []
     for H in args.horizons:
@@ -207,14 +233,15 @@ def main(argv=None) -> None:
             print(f"H={H:>3} {method:<10} median {r['median']:7.1f} ms  p95 {r['p95']:7.1f} ms"
                   f"  max {r['max']:7.1f} ms  verdicts {r['verdicts']}  "
                   f"adversary+sim {r['rest_median']:.1f} ms  ({r['wall']:.0f} s)", flush=True)
-    text = section(rows, args)
+    text = section(rows, args, version)
     print()
     print(text)
     if not args.no_write:
         write_section(text)
         print(f"wrote section {SECTION!r} of {BENCHMARKS}")
     if args.profile:
-        print(profile_step(args.scenario, args.adversary, 10, args.profile_step, args.seed))
+        print(profile_step(args.scenario, args.adversary, 10, args.profile_step, args.seed,
+                           args.profile_count))
 
 
 if __name__ == "__main__":
