@@ -57,11 +57,14 @@ class Spec:
         The last-resort input when nothing is proven (for example full braking).
     assume : Formula, optional
         The step-wise assumption on the environment (for driving: the lead never reverses).
-        The run is judged by ``G(phi)`` with ``phi = assume -> guarantee``; each window asks
-        for ``G assume -> (G guarantee & terminal)``, the assumption hoisted over the whole
-        window: with the per-step implication an adversary could break the assumption for a
-        few predicted steps (a lead reversing) and meet it again later, which no real lead
-        does and which would make every plan look unsafe.
+        Each window asks for ``G assume -> (G guarantee & terminal)``, the assumption hoisted
+        over the whole window: with the per-step implication an adversary could break the
+        assumption for a few predicted steps (a lead reversing) and meet it again later,
+        which no real lead does and which would make every plan look unsafe.
+    judge : Formula, optional
+        The step-wise formula the executed run is judged by, ``G(judge)``; default
+        ``assume -> guarantee``. (Driving judges with a slackened assumption, see
+        :mod:`scenarios.library`.)
     preferred : callable (x, H) -> (H, n_u) array, optional
         A plan whose first input is tried first (a goal such as a target speed); it is used
         only when it is proven safe.
@@ -76,10 +79,13 @@ class Spec:
     assume: Formula | None = None
     preferred: Callable[[np.ndarray, int], np.ndarray] | None = None
     terminal: Formula | None = None
+    judge: Formula | None = None
 
     @property
     def phi(self) -> Formula:
         """The step-wise specification the executed run must satisfy at every step."""
+        if self.judge is not None:
+            return self.judge
         return self.guarantee if self.assume is None else Implies(self.assume, self.guarantee)
 
     def window_formula(self, system: LinearSystem, N: int) -> Formula:

@@ -270,7 +270,10 @@ def run_episode(scenario: Scenario, seed: int, *, controller: str = "rhc",
                 calls.append(0)
             w = float(adv(k, x, plan))
             x = world.step(u, w)
-            u_applied, w_applied = world.applied
+            # the command as applied (clipped to the bounds); highway-env's own action record
+            # turns into its crash deceleration on a collision step
+            u_applied = float(np.clip(u, scenario.a_min, scenario.a_max))
+            w_applied = world.applied[1]
             if rhc is not None:
                 rhc.observe(u_applied, x)
             us.append(u_applied)

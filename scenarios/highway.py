@@ -40,8 +40,9 @@ at the first policy step boundary ``t_k = k T >= CutIn.time``, starts a highway-
 ego's lane. At the end of the first policy step after which its closest lane is the ego's lane
 and its centre is ahead of the ego's centre, it *becomes the lead* (latched, never switches
 back): from then on the observation's ``gap`` and ``v_lead`` refer to it, the adversary's
-acceleration is applied to it, and the original lead is released to cruise at its then speed
-(acceleration 0, still non-reversing). :attr:`World.lead_switched` and the ``lead_id`` in
+acceleration is applied to it, and the original lead is released
+(it accelerates away and stops colliding, so the adversary can drive the new lead into the
+space it left). :attr:`World.lead_switched` and the ``lead_id`` in
 :attr:`World.info` tell the caller that the observation jumped (a receding-horizon controller
 must treat that step as a new initial state). While the cut-in car is still steering its
 x-velocity is ``v cos(heading + beta) < v``, so the model is approximate until it has settled
@@ -362,7 +363,12 @@ class FollowEnv(HighwayEnv):
                 and car.position[0] > self.vehicle.position[0]
                 and car.position[0] < self._original_lead.position[0]):
             car.command = 0.0  # until the adversary's next command: hold speed
-            self._original_lead.command = 0.0  # released: cruise at its current speed
+            # The released lead drives away and no longer collides: the adversary may now
+            # accelerate the new lead into the space it left, and a crash between the two
+            # (highway-env then brakes the crashed car at -v per second) is not the ego's doing.
+            old = self._original_lead
+            old.collidable = False
+            old.command = 3.0
             self.lead = car
             self.lead_switched = True
 

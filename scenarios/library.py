@@ -17,7 +17,10 @@ margin ``m`` (``assume_margin``, 1 m/s): with ``v_l >= 0`` a stopped lead would 
 implication's robustness ``max(-v_l, .) = 0`` even while the gap is violated, so the run's
 robustness could not show the violation. The executed lead never reverses, so the
 assumption holds with margin ``m`` and ``rho(phi) < 0`` exactly when the guarantee fails.
-Each receding-horizon window hoists the assumption over the window (``mpc.loop.Spec``).
+The controller plans with the exact assumption ``v_l >= 0``, hoisted over each window
+(``G(v_l >= 0) -> ...``, see ``mpc.loop.Spec``): that is what the lead really does, and a
+slack there would let the predicted lead creep backwards at 1 m/s and force needless
+fallbacks at a standstill.
 
 The goal -- reach and hold ``v_target`` when it is safe -- is the controller's *preferred*
 plan: a nominal speed tracker whose first input is tried first each step and used only when
@@ -157,7 +160,8 @@ class Scenario:
             # substeps from leaving the speed at -1e-16 (which would violate v >= 0)
             return np.array([max(a_min, -max(float(x[1]), 0.0) / T + 1e-9)])
 
-        return Spec(guarantee=parse(self.guarantee_text), assume=parse(self.assume_text),
+        return Spec(guarantee=parse(self.guarantee_text), assume=parse("vl >= 0"),
+                    judge=parse(self.phi_text),
                     bounds={"a": [a_min, a_max], "al": [self.al_min, self.al_max]},
                     safe_action=safe_action, preferred=preferred,
                     terminal=parse(self.terminal_text))

@@ -102,6 +102,9 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         return args.func(args)
+    except synth.InternalError as exc:
+        print(f"rhsim {args.command}: internal error (please report it): {exc}", file=sys.stderr)
+        return 1
     except (synth.SynthError, UsageError, OSError) as exc:
         msg = " ".join(str(exc).split())
         print(f"rhsim {args.command}: error: {msg}", file=sys.stderr)

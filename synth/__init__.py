@@ -7,6 +7,7 @@ This layer never imports gymnasium, highway_env or matplotlib.
 
 from .errors import (
     BoundsError,
+    InternalError,
     ProblemError,
     ShapeError,
     SolverTimeout,
@@ -46,8 +47,9 @@ from .stl import (
 __version__ = "0.1.0"
 
 __all__ = [
-    "FALSE", "TRUE", "Always", "And", "BoolConst", "BoundsError", "Eventually", "F", "Formula",
-    "G", "Implies", "Not", "Or", "Pred", "ProblemError", "ShapeError", "SolverTimeout",
+    "FALSE", "TRUE", "Always", "And", "BoolConst", "BoundsError", "InternalError", "Eventually",
+    "F", "Formula", "G", "Implies", "Not", "Or", "Pred", "ProblemError", "ShapeError",
+    "SolverTimeout",
     "SpecSyntaxError", "SynthError", "TraceError", "U", "Until", "conj", "disj", "horizon", "neg",
     "nnf", "parse", "pred", "predicates", "read_times", "signals", "var",
 ]

@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 import z3
 
-from .errors import SolverTimeout, SynthError
+from .errors import InternalError, SolverTimeout, SynthError
 from .problem import Problem
 from .smt import Threshold, VarStore, at_least, holds, q, robustness_term, value_of
 from .stl import Formula, Not, to_fraction
@@ -602,8 +602,11 @@ def solve(problem: Problem, method: str = "eps-cegis", game: str = "dominant",
     if max_calls is not None and max_calls < 1:
         raise SynthError(f"max_calls must be >= 1, got {max_calls}")
     budget = Budget(timeout, max_calls)
-    res = SynthResult(verdict="unknown", method=method, game=game, eps=float(eps_f),
-                      lipschitz=arena.L)
+    # eps is the margin a "none" is complete for: eps-cegis and the eps-strengthened z3-direct
+    # have one; naive, memoryless and plain z3-direct decide the exact Boolean question.
+    has_eps = method == "eps-cegis" or (method == "z3-direct" and explicit_eps)
+    res = SynthResult(verdict="unknown", method=method, game=game,
+                      eps=float(eps_f) if has_eps else None, lipschitz=arena.L)
     try:
         if method == "eps-cegis":
             _eps_cegis(arena, eps_f, budget, res, adversary=adversary, candidate=candidate,
@@ -638,7 +641,7 @@ def _finish_dominant(arena: Arena, res: SynthResult, budget: Budget, want_wc: bo
     except SolverTimeout as exc:
         raise _Timeout(str(exc)) from None
     if not ok:
-        raise SynthError("internal error: a controller failed its exact re-verification")
+        raise InternalError("a controller failed its exact re-verification")
     res.controls = np.array([float(c) for c in flat], float).reshape(H, arena.n_ctrl)
     if want_wc:
         res.robustness = worst_case(arena, flat, timeout_ms=budget.ms_left() or 20000)
@@ -912,8 +915,6 @@ def _z3_direct(arena: Arena, eps: Fraction | None, budget: Budget, res: SynthRes
         res.verdict = "none"
         res.reason = ("Z3 proved no controller is dominant" if eps is None else
                       f"Z3 proved no controller has worst-case robustness >= {float(eps)}")
-        if eps is None:
-            res.eps = None
         return
     m = s.model()
     _set_dominant(arena, res, [value_of(m, v) for v in arena.ctrl_flat])

@@ -46,3 +46,8 @@ class ProblemError(SynthError, ValueError):
 
 class SolverTimeout(SynthError):
     """An SMT call ran out of its time budget (turned into verdict "unknown" by the solvers)."""
+
+
+class InternalError(SynthError, RuntimeError):
+    """A broken invariant inside rhsim (a bug, never the user's input): for example a
+    synthesized controller that fails its own exact re-verification. Not a ValueError."""

@@ -54,7 +54,7 @@ import numpy as np
 import z3
 
 from .cegis import Budget, SynthResult
-from .errors import SynthError
+from .errors import InternalError, SynthError
 from .lipschitz import predicate_gradient
 from .problem import Problem
 from .smt import at_least, holds, q, value_of
@@ -519,7 +519,7 @@ def solve_reactive(problem: Problem, eps=None, timeout: float | None = None, *,
             res.verdict, res.reason = "unknown", "time budget exhausted while verifying the tree"
             res.seconds = budget.elapsed()
             return res
-        raise SynthError(f"internal error: a synthesized tree failed verification: {why_not}")
+        raise InternalError(f"a synthesized tree failed verification: {why_not}")
     res.tree = tree
     if tree.is_chain():
         from .cegis import verify_dominant
@@ -527,7 +527,7 @@ def solve_reactive(problem: Problem, eps=None, timeout: float | None = None, *,
         res.verdict = "dominant"
         res.controls_exact = tree.chain_controls()
         if not verify_dominant(problem, res.controls_exact, "u", timeout_ms=budget.ms_left()):
-            raise SynthError("internal error: a dominant chain failed its exact re-verification")
+            raise InternalError("a dominant chain failed its exact re-verification")
         res.controls = np.array([[float(v) for v in row] for row in res.controls_exact],
                                 float).reshape(H, nu)
     else:
