@@ -25,7 +25,6 @@ import io
 import os
 import platform
 import pstats
-import re
 import time
 from pathlib import Path
 
@@ -35,15 +34,10 @@ os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 
 from scenarios.episode import run_episode  # noqa: E402
 from scenarios.library import get_scenario  # noqa: E402
+from scripts.benchmarks_md import BENCHMARKS, write_section  # noqa: E402
 from synth.errors import SynthError  # noqa: E402
 
 SECTION = "## Closed loop: per-step latency"
-BENCHMARKS = Path(__file__).resolve().parent.parent / "BENCHMARKS.md"
-HEADER = (
-    "# Benchmarks\n\n"
-    "Figures come from the benchmark scripts named in each section (`python -m scripts.bench_*`,\n"
-    "e.g. `python -m scripts.bench_robustness`); rerun a script to refresh its section.\n"
-)
 TARGET_MEDIAN_MS, TARGET_P95_MS = 50.0, 200.0
 
 
@@ -195,17 +189,6 @@ def section(rows: list[dict], args, version: str = "unknown commit") -> str:
     ])
 
 
-def write_section(text: str, path: Path = BENCHMARKS) -> None:
-    """Replace (or append) our section of BENCHMARKS.md, leaving other sections alone."""
-    old = path.read_text() if path.exists() else HEADER
-    pattern = re.compile(rf"^{re.escape(SECTION)}\n.*?(?=^## |\Z)", re.S | re.M)
-    if pattern.search(old):
-        new = pattern.sub(lambda _: text + "\n", old, count=1)
-    else:
-        new = old.rstrip("\n") + "\n\n" + text
-    path.write_text(new.rstrip("\n") + "\n")
-
-
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(prog="python -m scripts.bench_rhc", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -237,7 +220,7 @@ def main(argv=None) -> None:
     print()
     print(text)
     if not args.no_write:
-        write_section(text)
+        write_section(SECTION, text)
         print(f"wrote section {SECTION!r} of {BENCHMARKS}")
     if args.profile:
         print(profile_step(args.scenario, args.adversary, 10, args.profile_step, args.seed,

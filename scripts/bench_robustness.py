@@ -17,13 +17,13 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import re
 import time
 from pathlib import Path
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
+from scripts.benchmarks_md import BENCHMARKS, write_section
 from synth.reference import robustness_naive
 from synth.robustness import (
     SHORT_WINDOW,
@@ -35,12 +35,6 @@ from synth.robustness import (
 from synth.stl import F, Formula, G, U, conj, disj, horizon, pred
 
 SECTION = "## STL robustness (vectorized vs naive)"
-BENCHMARKS = Path(__file__).resolve().parent.parent / "BENCHMARKS.md"
-HEADER = (
-    "# Benchmarks\n\n"
-    "Figures come from the benchmark scripts named in each section (`python -m scripts.bench_*`,\n"
-    "e.g. `python -m scripts.bench_robustness`); rerun a script to refresh its section.\n"
-)
 
 
 def formulas(w: int) -> dict[str, Formula]:
@@ -156,17 +150,6 @@ def render(rows, wrows, T: int, w: int, repeat: int) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_section(text: str, path: Path = BENCHMARKS) -> None:
-    """Replace (or append) our section of BENCHMARKS.md, leaving other sections alone."""
-    old = path.read_text() if path.exists() else HEADER
-    pattern = re.compile(rf"^{re.escape(SECTION)}\n.*?(?=^## |\Z)", re.S | re.M)
-    if pattern.search(old):
-        new = pattern.sub(lambda _: text + "\n", old, count=1)
-    else:
-        new = old.rstrip("\n") + "\n\n" + text
-    path.write_text(new.rstrip("\n") + "\n")
-
-
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=100_000, help="trace length T")
@@ -183,7 +166,7 @@ def main(argv=None) -> None:
     text = render(rows, wrows, args.steps, args.window, args.repeat)
     print(text)
     if not args.no_write:
-        write_section(text)
+        write_section(SECTION, text)
         print(f"wrote section {SECTION!r} of {BENCHMARKS}")
 
 

@@ -16,12 +16,11 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import re
 import sys
 import time
-from pathlib import Path
 
 from scripts import sweep
+from scripts.benchmarks_md import write_section
 
 WORKLOADS = {
     "small": dict(seeds=range(16), adversaries=None, controller="rhc",
@@ -185,13 +184,6 @@ def section(results, ray_init, starts, load) -> str:
         "`--workers 1` runs in-process, the cheapest for tiny sweeps.", ""])
 
 
-def write(text: str, path: Path = Path("BENCHMARKS.md")) -> None:
-    old = path.read_text() if path.exists() else "# Benchmarks\n"
-    m = re.search(r"^## Sweeps\n.*?(?=^## |\Z)", old, flags=re.S | re.M)
-    new = old[:m.start()] + text + old[m.end():] if m else old.rstrip("\n") + "\n\n" + text
-    path.write_text(new)
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--no-write", action="store_true", help="print only")
@@ -209,7 +201,7 @@ def main(argv=None) -> int:
     text = section(results, ray_init, starts, (load0, os.getloadavg()[0]))
     print(text)
     if not args.no_write:
-        write(text)
+        write_section("## Sweeps", text)
     return 0
 
 

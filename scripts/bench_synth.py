@@ -23,12 +23,12 @@ import statistics
 import sys
 import time
 from fractions import Fraction
-from pathlib import Path
 
 import numpy as np
 import z3
 
 import synth
+from scripts.benchmarks_md import write_section
 from synth.cegis import solve
 from synth.problem import Problem
 from synth.stl import Always, And, Eventually, Formula, Not, Or, Pred
@@ -273,20 +273,8 @@ def main(argv: list[str] | None = None) -> int:
     print()
     print(report)
     if not args.no_write:
-        write_section(Path(__file__).resolve().parents[1] / "BENCHMARKS.md", report)
+        write_section(SECTION, report)
     return 0
-
-
-def write_section(path: Path, report: str) -> None:
-    """Replace this benchmark's section of BENCHMARKS.md (or append it); others are kept."""
-    text = path.read_text() if path.exists() else "# Benchmarks\n"
-    start = text.find(SECTION)
-    if start < 0:
-        text = text.rstrip("\n") + "\n\n" + report
-    else:
-        nxt = text.find("\n## ", start + len(SECTION))
-        text = text[:start] + report + ("" if nxt < 0 else text[nxt:])
-    path.write_text(text if text.endswith("\n") else text + "\n")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,25 @@
+"""BENCHMARKS.md: each benchmark script owns one ``## `` section and rewrites only that one."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+BENCHMARKS = Path(__file__).resolve().parent.parent / "BENCHMARKS.md"
+HEADER = (
+    "# Benchmarks\n\n"
+    "Figures come from the benchmark scripts named in each section (`python -m scripts.bench_*`,\n"
+    "e.g. `python -m scripts.bench_robustness`); rerun a script to refresh its section.\n"
+)
+
+
+def write_section(section: str, text: str, path: Path = BENCHMARKS) -> None:
+    """Replace the section headed ``section`` (a ``## ...`` line) with ``text``, which starts
+    with that heading, or append it; the file's other sections are left as they are."""
+    old = path.read_text() if path.exists() else HEADER
+    pattern = re.compile(rf"^{re.escape(section)}\n.*?(?=^## |\Z)", re.S | re.M)
+    if pattern.search(old):
+        new = pattern.sub(lambda _: text.rstrip("\n") + "\n\n", old, count=1)
+    else:
+        new = old.rstrip("\n") + "\n\n" + text
+    path.write_text(new.rstrip("\n") + "\n")
