@@ -372,16 +372,10 @@ class Adversary:
 
     def _most_refuting(self, ctrl, budget) -> list[Fraction] | None:
         a = self.arena
-        opt = a.solver(z3.Optimize)
-        ms = budget.ms_left()
-        if ms is not None:
-            opt.set("timeout", ms)
-        opt.add(*a.domain(a.adv_flat, a.adv_sets))
-        trace = a.sym_trace(list(ctrl), a.adv_flat)
-        try:
-            term = robustness_term(a.phi, trace)
-        except SynthError:
+        built = _robustness_optimizer(a, ctrl, budget.ms_left())
+        if built is None:
             return None
+        opt, term, trace = built
         # minimize over the refuting w only: the least robustness can be 0 at a w that
         # satisfies phi (strict predicates), which refutes nothing and stalls Alg. 3
         opt.add(z3.Not(holds(a.phi, trace)))
@@ -392,18 +386,27 @@ class Adversary:
         return [value_of(m, v) for v in a.adv_flat]
 
 
-def worst_case(arena: Arena, ctrl: Sequence[Fraction], timeout_ms: int | None = 20000):
-    """``min over the adversary's set of rho(ctrl, .)``, by Z3 ``Optimize`` (exact), or
-    ``None`` when the optimizer gives no answer in time. ``inf`` for a constant-true spec."""
+def _robustness_optimizer(arena: Arena, ctrl, timeout_ms: int | None):
+    """A Z3 ``Optimize`` over the opponent's set with the robustness term of ``ctrl``:
+    ``(opt, term, trace)``, or ``None`` when robustness is +-inf (no term)."""
     opt = arena.solver(z3.Optimize)
     if timeout_ms is not None:
         opt.set("timeout", timeout_ms)
     opt.add(*arena.domain(arena.adv_flat, arena.adv_sets))
     trace = arena.sym_trace(list(ctrl), arena.adv_flat)
     try:
-        term = robustness_term(arena.phi, trace)
+        return opt, robustness_term(arena.phi, trace), trace
     except SynthError:
+        return None
+
+
+def worst_case(arena: Arena, ctrl: Sequence[Fraction], timeout_ms: int | None = 20000):
+    """``min over the adversary's set of rho(ctrl, .)``, by Z3 ``Optimize`` (exact), or
+    ``None`` when the optimizer gives no answer in time. ``inf`` for a constant-true spec."""
+    built = _robustness_optimizer(arena, ctrl, timeout_ms)
+    if built is None:
         return math.inf if _const_truth(arena, ctrl) else -math.inf
+    opt, term, _ = built
     h = opt.minimize(term)
     if opt.check() != z3.sat:
         return None
@@ -589,13 +592,7 @@ def solve(problem: Problem, method: str = "eps-cegis", game: str = "dominant",
         known = ", ".join((*GAMES, "reactive"))
         raise SynthError(f"unknown game {game!r}; expected one of {known}")
     explicit_eps = eps is not None
-    if eps is None:
-        eps = problem.eps if problem.eps is not None else Fraction(1, 10)
-    eps_f = to_fraction(eps)
-    if eps_f <= 0:
-        raise SynthError(f"eps must be > 0, got {eps}")
-    if timeout is not None and timeout <= 0:
-        raise SynthError(f"timeout must be > 0 seconds, got {timeout}")
+    eps_f = margin_and_budget(problem, eps, timeout)
     if session is not None and method != "eps-cegis":
         raise SynthError("a session is supported by method 'eps-cegis' only")
     arena = Arena(problem, "u" if game == "dominant" else "w", session)
@@ -629,6 +626,19 @@ def solve(problem: Problem, method: str = "eps-cegis", game: str = "dominant",
             res.controls = res.controls_exact = None
     res.seconds = budget.elapsed()
     return res
+
+
+def margin_and_budget(problem: Problem, eps, timeout) -> Fraction:
+    """The eps a solve works with (the argument, else the problem's, else 1/10), checked
+    together with the time budget: both must be > 0."""
+    if eps is None:
+        eps = problem.eps if problem.eps is not None else Fraction(1, 10)
+    eps_f = to_fraction(eps)
+    if eps_f <= 0:
+        raise SynthError(f"eps must be > 0, got {eps}")
+    if timeout is not None and timeout <= 0:
+        raise SynthError(f"timeout must be > 0 seconds, got {timeout}")
+    return eps_f
 
 
 def _finish_dominant(arena: Arena, res: SynthResult, budget: Budget, want_wc: bool) -> None:

@@ -58,7 +58,7 @@ from .errors import InternalError, SynthError
 from .lipschitz import predicate_gradient
 from .problem import Problem
 from .smt import at_least, holds, q, value_of
-from .stl import read_times, to_fraction
+from .stl import read_times
 from .systems import Box, Choices
 from .trees import Branch, DecisionTree
 
@@ -437,15 +437,9 @@ def solve_reactive(problem: Problem, eps=None, timeout: float | None = None, *,
     guarantees above are unchanged). ``options`` go to every sub-query (e.g.
     ``adversary="opt"``); ``method`` overrides the sub-query method.
     """
-    from .cegis import METHODS
+    from .cegis import METHODS, margin_and_budget
 
-    if eps is None:
-        eps = problem.eps if problem.eps is not None else Fraction(1, 10)
-    eps = to_fraction(eps)
-    if eps <= 0:
-        raise SynthError(f"eps must be > 0, got {eps}")
-    if timeout is not None and timeout <= 0:
-        raise SynthError(f"timeout must be > 0 seconds, got {timeout}")
+    eps = margin_and_budget(problem, eps, timeout)
     if cells not in ("complete", "paper"):
         raise SynthError(f"cells must be 'complete' or 'paper', got {cells!r}")
     for k in ("game", "worst_case_robustness"):
