@@ -142,13 +142,14 @@ class Scenario:
         v_target = self.v_target
 
         def preferred(x, H):
-            # nominal ACC law (lead holds its speed): track v_target, close to a time gap.
+            # nominal ACC law (lead holds its speed): track v_target, keep a 1.5 s time gap
+            # plus 2 m beyond d_safe at a standstill.
             plan = np.zeros((H, 1))
             xk = np.asarray(x, float).copy()
             for t in range(H):
                 gap, v, vl = xk
                 a_speed = 0.8 * (v_target - v)
-                a_gap = 0.25 * (gap - self.d_safe - 1.5 * v) + 0.9 * (vl - v)
+                a_gap = 0.25 * (gap - self.d_safe - 2.0 - 1.5 * v) + 0.9 * (vl - v)
                 a = float(np.clip(min(a_speed, a_gap), a_min, a_max))
                 a = max(a, -v / T)
                 plan[t, 0] = a
