@@ -106,7 +106,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"rhsim {args.command}: internal error (please report it): {exc}", file=sys.stderr)
         return 1
     except (synth.SynthError, UsageError, OSError) as exc:
-        msg = " ".join(str(exc).split())
+        msg = str(exc)
+        syntax = exc if isinstance(exc, synth.SpecSyntaxError) else exc.__cause__
+        if isinstance(syntax, synth.SpecSyntaxError):  # the caret needs lines: mark inline
+            msg = msg.replace(str(syntax), syntax.inline())
+        msg = " ".join(msg.split())
         print(f"rhsim {args.command}: error: {msg}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -21,6 +21,11 @@ class SpecSyntaxError(SynthError, ValueError):
         caret = " " * pos + "^"
         super().__init__(f"{message} at position {pos}:\n  {text}\n  {caret}")
 
+    def inline(self) -> str:
+        """The message on one line, the fault marked in the text: ``x >= >>>)``."""
+        before, after = self.text[:self.pos], self.text[self.pos:]
+        return f"{self.reason} at position {self.pos}: {before}>>>{after}"
+
 
 class TraceError(SynthError, ValueError):
     """A trace cannot be evaluated: a missing signal, ragged lengths, NaN, or too short."""
