@@ -85,11 +85,13 @@ def test_bad_file_exits_2_with_file_and_key(tmp_path, capsys):
     assert str(bad) in err and "[bounds.a]" in err
 
 
-def test_formula_error_is_one_line_with_caret(tmp_path, capsys):
+def test_formula_error_is_one_line_with_the_fault_marked(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text(Path(CAR).read_text().replace("gap >= 5", "gap >= "))
     err = _one_line_error(capsys, ["solve", str(bad)])
-    assert str(bad) in err and "[spec.formula]" in err and "^" in err
+    assert str(bad) in err and "[spec.formula]" in err
+    # the caret of the multi-line message becomes an inline marker right at the fault
+    assert "(gap >= >>>&" in err
 
 
 def test_missing_file_exits_2(tmp_path, capsys):
