@@ -54,8 +54,13 @@ __all__ = [
     "nnf", "parse", "pred", "predicates", "read_times", "signals", "var",
 ]
 
-# The synthesis layer (imported last: it builds on everything above).
+# The synthesis layer (imported last: it builds on everything above), and the robust
+# semantics at package level, ``synth.robustness(phi, trace, t)`` and
+# ``synth.robustness_trace(phi, trace)``: the function shadows the submodule's name here,
+# ``from synth.robustness import ...`` still reaches the module.
 from .cegis import GAMES, METHODS, SynthResult, solve, verify_dominant  # noqa: E402
 from .problem import Problem  # noqa: E402
+from .robustness import robustness, robustness_trace  # noqa: E402
 
-__all__ += ["GAMES", "METHODS", "Problem", "SynthResult", "solve", "verify_dominant"]
+__all__ += ["GAMES", "METHODS", "Problem", "SynthResult", "robustness", "robustness_trace", "solve",
+            "verify_dominant"]
