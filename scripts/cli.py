@@ -30,6 +30,8 @@ def _add_solve(sub) -> None:
     p.add_argument("--adversary", default="sat", choices=("sat", "opt"),
                    help="counterexample oracle: satisfaction or optimization")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--tree-png", metavar="PNG", default=None,
+                   help="with --game reactive: draw the decision tree into PNG")
     p.set_defaults(func=cmd_solve)
 
 
@@ -37,6 +39,12 @@ def cmd_solve(args) -> int:
     problem = synth.Problem.from_toml(args.problem)
     kw = {} if args.game == "reactive" else {"method": args.method, "adversary": args.adversary}
     res = synth.solve(problem, game=args.game, eps=args.eps, timeout=args.timeout, **kw)
+    if args.tree_png and res.tree is not None:
+        from scripts.tree_plot import draw_tree
+
+        sysm = problem.system
+        draw_tree(res.tree, args.tree_png, names=(sysm.inputs, sysm.disturbances),
+                  title=f"{problem.source}: {res.verdict}")
     if args.json:
         print(json.dumps(res.to_json()))
         return 0

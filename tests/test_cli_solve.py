@@ -144,3 +144,15 @@ def test_solve_help_lists_options(capsys):
 def test_no_command_prints_help(capsys):
     assert main([]) == 0
     assert "usage: rhsim" in capsys.readouterr().out
+
+
+def test_reactive_tree_json_and_drawing(tmp_path, capsys):
+    png = tmp_path / "tree.png"
+    game = str(Path(CAR).parent / "rps_reactive.toml")
+    assert main(["solve", game, "--game", "reactive", "--json", "--tree-png", str(png)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["verdict"] == "reactive"
+    tree = out["tree"]
+    assert set(tree) == {"u", "branches"} and tree["branches"]
+    assert all(set(b) == {"lo", "hi", "child"} for b in tree["branches"])
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
