@@ -189,14 +189,16 @@ class Arena:
         self.ctrl_flat = _flat(self.u_vars if controller == "u" else self.w_vars)
         self.adv_flat = _flat(self.w_vars if controller == "u" else self.u_vars)
         self.n_ctrl = len(sysm.inputs) if controller == "u" else len(sysm.disturbances)
-        self._x0 = list(problem.x0) if session is None else session.x0
+        # Encodings made here (candidate guards, box growth, optimizers) use this problem's
+        # numbers, so Z3 folds x0 and the fixed past away; only the session's shared
+        # encodings carry x0 as variables, bound per query by ``bind``. (Measured: the
+        # candidate search over session variables was 2-30x slower on car following.)
+        self._x0 = list(problem.x0)
         self.bind = [] if session is None else session.binding(problem)
 
     def solver(self, kind=z3.Solver):
-        """A new solver holding this problem's binding (nothing without a session)."""
-        s = kind()
-        s.add(*self.bind)
-        return s
+        """A new solver for this problem's own encodings."""
+        return kind()
 
     # ---------------------------------------------------------------- traces
 
@@ -340,12 +342,13 @@ class Adversary:
     check, since ``u`` is given as rationals.
     """
 
-    def __init__(self, arena: Arena, mode: str = "sat"):
+    def __init__(self, arena: Arena, mode: str = "sat", shared: bool = True):
         if mode not in ("sat", "opt"):
             raise SynthError(f"adversary mode must be 'sat' or 'opt', got {mode!r}")
         self.arena, self.mode = arena, mode
         a = arena
-        if a.session is not None:
+        self.bind = a.bind if (shared and a.session is not None) else []
+        if shared and a.session is not None:
             self.solver = a.session.adversary   # shared, bound per query
         else:
             self.solver = z3.Solver()
@@ -356,7 +359,7 @@ class Adversary:
 
     def __call__(self, ctrl: Sequence[Fraction], budget: Budget) -> list[Fraction] | None:
         a = self.arena
-        fix = [v == q(c) for v, c in zip(a.ctrl_flat, ctrl, strict=True)] + a.bind
+        fix = [v == q(c) for v, c in zip(a.ctrl_flat, ctrl, strict=True)] + self.bind
         self.solver.push()
         try:
             self.solver.add(*fix)
@@ -701,7 +704,20 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
     # exhaustive: a round that removes k >= 1 boxes costs 2 + k + 1 <= 4k calls; grow: probes
     per_candidate = (4 if refute == "exhaustive" else 2) + (_GROW_STEPS if grow else 0)
     res.oracle_call_bound = per_candidate * n_u + 1
-    adv = Adversary(arena, adversary)
+    # With a session, hints are checked by its shared solver (no encoding per solve); the
+    # search's candidates by an encoding of this problem with its numbers folded in, built
+    # on first use (measured: the shared solver, whose x0 and past are variables, is 2-80x
+    # slower on the hard queries of a search).
+    shared = Adversary(arena, adversary) if arena.session is not None else None
+    own: list[Adversary] = []
+
+    def adv(u, from_hint):
+        if shared is not None and from_hint:
+            return shared(u, budget)
+        if not own:
+            own.append(Adversary(arena, adversary, shared=False))
+        return own[0](u, budget)
+
     cand = _candidate_solver(arena)
     counter: list[list[Fraction]] = []      # counterexamples w*, exact
     guards: list[z3.BoolRef] = []           # guard j: rho(u, w*_j) >= eps
@@ -768,7 +784,7 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
                 continue
         budget.charge(res)
         res.oracle_calls += 1
-        w = adv(u, budget)
+        w = adv(u, from_hint)
         if w is None:
             _set_dominant(arena, res, u)
             return
