@@ -484,11 +484,20 @@ def solve_reactive(problem: Problem, eps=None, timeout: float | None = None, *,
     res.eps = None if exact else float(complete_for)
     ctx = _Ctx(problem, eps, m, exact, budget, method, lu, lw, r_u, R_w, dict(options), res)
     try:
+        # The paper's order (Sec. 4 opens with "Failing to find a dominant strategy"): one
+        # dominant query first -- a winning open-loop controller is the chain, found without
+        # the pruning games of the walk (measured: car following H = 6..10, 0.1-0.3 s
+        # instead of 1.5-6 s).
+        tree = None
+        dom = ctx.query(problem, "dominant")
+        if dom.verdict == "dominant":
+            W = [[problem.set_at(n, k) for n in sysm.disturbances] for k in range(H)]
+            tree = DecisionTree.chain(dom.controls_exact, W)
         # iterative deepening on the splitting resolution: a coarse tree is found without
         # first refining a hopeless cell down to R_min; a failure at a level where no split
         # was refused is final, and the last level has no limit (the complete search)
         level = 1 if deepen else None
-        while True:
+        while tree is None:
             ctx.level, ctx.blocked = level, False
             tree, why = _stage(ctx, [], [], 0)
             if tree is not None or not ctx.blocked:
