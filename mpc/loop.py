@@ -140,7 +140,6 @@ class StepRecord:
     latency_ms: float
     oracle_calls: int
     plan: np.ndarray | None = None
-    robustness: float | None = None   # worst-case robustness of the window problem's plan
     note: str = ""
 
 
@@ -241,16 +240,18 @@ class RecedingHorizon:
         if res.verdict == "dominant":
             plan = res.controls[hp:]
             self._warm = [c.reshape(-1, self.system.n_w)[hp:] for c in res.counterexamples[-3:]]
-            record = StepRecord(k, plan[0].copy(), "dominant", 0.0, calls, plan, None)
+            record = StepRecord(k, plan[0].copy(), "dominant", 0.0, calls, plan)
         remaining = cfg.budget - (time.perf_counter() - t0)
         if record is None and cfg.reactive and remaining > 0:
             tree_res = synth.solve(problem, game="reactive", eps=cfg.eps, timeout=remaining)
             calls += tree_res.oracle_calls
             if tree_res.verdict in ("reactive", "dominant") and tree_res.tree is not None:
                 u0 = np.asarray(tree_res.tree.policy(list(past_w)), float)
-                record = StepRecord(k, u0, "reactive", 0.0, calls, None, None)
+                record = StepRecord(k, u0, "reactive", 0.0, calls)
         remaining = cfg.budget - (time.perf_counter() - t0)
-        if record is None and shifted is not None and remaining > 0:
+        # eps-cegis already tried the shifted plan as a hint, unless it stopped early
+        tried = cfg.method == "eps-cegis" and res.verdict == "none"
+        if record is None and shifted is not None and remaining > 0 and not tried:
             try:
                 ok = verify_dominant(problem, full(shifted).tolist(), session=self._session,
                                      timeout_ms=max(1, int(remaining * 1000)))
@@ -261,8 +262,7 @@ class RecedingHorizon:
                 record = StepRecord(k, shifted[0].copy(), "shifted", 0.0, calls, shifted)
         if record is None:
             u = self._clip(np.asarray(self.spec.safe_action(x), float).reshape(1, -1))[0]
-            record = StepRecord(k, u, "fallback", 0.0, calls, None, None,
-                                note=res.reason or res.verdict)
+            record = StepRecord(k, u, "fallback", 0.0, calls, note=res.reason or res.verdict)
         record.latency_ms = (time.perf_counter() - t0) * 1000.0
         self._plan = record.plan
         self.records.append(record)
