@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
-import platform
 import time
 from fractions import Fraction
 
@@ -131,8 +130,9 @@ def main(argv=None) -> int:
     if args.out:
         with open(args.out, "a") as fh:
             fh.write("\n".join(rows) + "\n")
-    print(f"# {platform.processor() or platform.machine()}, {mp.cpu_count()} cores, "
-          f"timeout {args.timeout} s")
+    from scripts.benchmarks_md import machine
+
+    print(f"# {machine()}, timeout {args.timeout} s")
     return 0
 
 

@@ -23,10 +23,8 @@ import argparse
 import cProfile
 import io
 import os
-import platform
 import pstats
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -34,7 +32,7 @@ os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 
 from scenarios.episode import run_episode  # noqa: E402
 from scenarios.library import get_scenario  # noqa: E402
-from scripts.benchmarks_md import BENCHMARKS, write_section  # noqa: E402
+from scripts.benchmarks_md import BENCHMARKS, machine, write_section  # noqa: E402
 from synth.errors import SynthError  # noqa: E402
 
 SECTION = "## Closed loop: per-step latency"
@@ -94,22 +92,6 @@ def profile_step(scenario_name: str, adversary: str, horizon: int, step: int, se
     st.sort_stats("tottime").print_stats(top)
     st.sort_stats("cumulative").print_stats(top)
     return buf.getvalue()
-
-
-def machine() -> str:
-    import z3
-
-    cpu = platform.processor() or "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return (f"{os.cpu_count()} cores ({cpu}), Python {platform.python_version()}, "
-            f"z3 {z3.get_version_string()}, numpy {np.__version__}, "
-            f"{platform.system()} {platform.release()}")
 
 
 def code_version() -> str:

@@ -15,15 +15,12 @@ The figures are printed and written to the section "## STL robustness (vectorize
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import time
-from pathlib import Path
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
-from scripts.benchmarks_md import BENCHMARKS, write_section
+from scripts.benchmarks_md import BENCHMARKS, machine, write_section
 from synth.reference import robustness_naive
 from synth.robustness import (
     SHORT_WINDOW,
@@ -96,19 +93,6 @@ def bench_windows(T: int, widths, repeat: int) -> list[dict]:
             swv=best_of(lambda w=w: sliding_window_view(x, w).min(axis=1), repeat),
         ))
     return rows
-
-
-def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return (f"{os.cpu_count()} cores ({cpu}), Python {platform.python_version()}, "
-            f"numpy {np.__version__}, {platform.system()} {platform.release()}")
 
 
 def render(rows, wrows, T: int, w: int, repeat: int) -> str:

@@ -15,12 +15,11 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import sys
 import time
 
 from scripts import sweep
-from scripts.benchmarks_md import write_section
+from scripts.benchmarks_md import machine, write_section
 
 WORKLOADS = {
     "small": dict(seeds=range(16), adversaries=None, controller="rhc",
@@ -141,11 +140,7 @@ def table(results: list[dict]) -> str:
 
 
 def section(results, ray_init, starts, load) -> str:
-    import numpy
-
-    head = (f"`python -m scripts.bench_sweep` -- machine: {os.cpu_count()} cores "
-            f"({platform.processor() or platform.machine()}), Python {platform.python_version()}, "
-            f"numpy {numpy.__version__}, {platform.system()} {platform.release()}; load average "
+    head = (f"`python -m scripts.bench_sweep` -- machine: {machine()}; load average "
             f"{load[0]:.1f} at the start, {load[1]:.1f} at the end (the 2 cores are shared with "
             "other jobs: figures vary by up to ~2x between runs).")
     start_rows = ["| start method | pool start-up + 2 one-step episodes [s] |", "|---|---:|"]

@@ -17,18 +17,14 @@ decides).
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import statistics
 import sys
 import time
 from fractions import Fraction
 
 import numpy as np
-import z3
 
-import synth
-from scripts.benchmarks_md import write_section
+from scripts.benchmarks_md import machine, write_section
 from synth.cegis import solve
 from synth.problem import Problem
 from synth.stl import Always, And, Eventually, Formula, Not, Or, Pred
@@ -195,11 +191,6 @@ def table(groups: dict[str, dict[str, list[dict]]]) -> str:
     for g, per in groups.items():
         lines.append(f"| {g} | " + " | ".join(_cell(per[lb]) for lb in labels) + " |")
     return "\n".join(lines)
-
-
-def machine() -> str:
-    return (f"{os.cpu_count()} cores, {platform.machine()}, Python {platform.python_version()}, "
-            f"z3 {z3.get_version_string()}, numpy {np.__version__}, rhsim {synth.__version__}")
 
 
 def main(argv: list[str] | None = None) -> int:

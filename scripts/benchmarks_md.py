@@ -23,3 +23,24 @@ def write_section(section: str, text: str, path: Path = BENCHMARKS) -> None:
     else:
         new = old.rstrip("\n") + "\n\n" + text
     path.write_text(new.rstrip("\n") + "\n")
+
+
+def machine() -> str:
+    """The machine a figure was measured on: cores and CPU, and the versions that matter."""
+    import os
+    import platform
+
+    import numpy as np
+    import z3
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return (f"{os.cpu_count()} cores ({cpu}), Python {platform.python_version()}, "
+            f"z3 {z3.get_version_string()}, numpy {np.__version__}, "
+            f"{platform.system()} {platform.release()}")
