@@ -196,10 +196,6 @@ class Arena:
         self._x0 = list(problem.x0)
         self.bind = [] if session is None else session.binding(problem)
 
-    def solver(self, kind=z3.Solver):
-        """A new solver for this problem's own encodings."""
-        return kind()
-
     # ---------------------------------------------------------------- traces
 
     def _split(self, ctrl, adv):
@@ -392,7 +388,7 @@ class Adversary:
 def _robustness_optimizer(arena: Arena, ctrl, timeout_ms: int | None):
     """A Z3 ``Optimize`` over the opponent's set with the robustness term of ``ctrl``:
     ``(opt, term, trace)``, or ``None`` when robustness is +-inf (no term)."""
-    opt = arena.solver(z3.Optimize)
+    opt = z3.Optimize()
     if timeout_ms is not None:
         opt.set("timeout", timeout_ms)
     opt.add(*arena.domain(arena.adv_flat, arena.adv_sets))
@@ -441,7 +437,7 @@ def worst_disturbance(problem: Problem, controls, timeout_ms: int | None = 5000,
     if not arena.adv_flat:
         return np.zeros((problem.horizon, 0)), arena.rho(ctrl, [])
     level = z3.Real("worst!level")
-    s = arena.solver()
+    s = z3.Solver()
     if timeout_ms is not None:
         s.set("timeout", timeout_ms)
     s.add(*arena.domain(arena.adv_flat, arena.adv_sets))
@@ -493,7 +489,7 @@ def worst_disturbance(problem: Problem, controls, timeout_ms: int | None = 5000,
 
 
 def _const_truth(arena, ctrl) -> bool:
-    s = arena.solver()
+    s = z3.Solver()
     s.add(z3.Not(holds(arena.phi, arena.sym_trace(list(ctrl), arena.adv_flat))))
     return s.check() == z3.unsat
 
@@ -681,7 +677,7 @@ def _initial_counterexample(arena: Arena, seed: int) -> list[Fraction]:
 
 
 def _candidate_solver(arena: Arena):
-    s = arena.solver()
+    s = z3.Solver()
     s.add(*arena.domain(arena.ctrl_flat, arena.ctrl_sets))
     return s
 
@@ -838,7 +834,7 @@ def _grow(arena, center, w, r0: Fraction, eps, budget, res) -> Fraction:
         return r0
     tr = arena.sym_trace(arena.ctrl_flat, w)
     good = at_least(arena.phi, tr, eps)
-    s = arena.solver()
+    s = z3.Solver()
     s.add(*arena.domain(arena.ctrl_flat, arena.ctrl_sets), good)
     for _ in range(_GROW_STEPS):
         mid = (lo + hi) / 2
@@ -856,6 +852,18 @@ def _grow(arena, center, w, r0: Fraction, eps, budget, res) -> Fraction:
         else:
             hi = mid
     return lo
+
+
+def _refute(arena: Arena, adv: Adversary, u, budget: Budget, res: SynthResult):
+    """One counterexample query for the baselines: the refuting ``w`` (recorded), or
+    ``None`` after marking ``u`` dominant."""
+    res.oracle_calls += 1
+    w = adv(u, budget)
+    if w is None:
+        _set_dominant(arena, res, u)
+        return None
+    res.counterexamples.append(np.array([float(x) for x in w]))
+    return w
 
 
 def _naive(arena: Arena, budget: Budget, res: SynthResult, seed: int) -> None:
@@ -884,12 +892,9 @@ def _naive(arena: Arena, budget: Budget, res: SynthResult, seed: int) -> None:
             res.reason = "every input was refuted by some counterexample (Alg. 1)"
             return
         res.iterations += 1
-        res.oracle_calls += 1
-        w = adv(u, budget)
+        w = _refute(arena, adv, u, budget, res)
         if w is None:
-            _set_dominant(arena, res, u)
             return
-        res.counterexamples.append(np.array([float(x) for x in w]))
         cand.add(arena.outside_box(u, None))
 
 
@@ -913,12 +918,9 @@ def _memoryless(arena: Arena, budget: Budget, res: SynthResult, max_rounds: int,
             return
         u = _model_ctrl(arena, cand)
         res.iterations += 1
-        res.oracle_calls += 1
-        w = adv(u, budget)
+        w = _refute(arena, adv, u, budget, res)
         if w is None:
-            _set_dominant(arena, res, u)
             return
-        res.counterexamples.append(np.array([float(x) for x in w]))
         recent.append(w)
     res.verdict = "unknown"
     res.reason = f"round limit {max_rounds} reached without a decision"

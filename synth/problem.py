@@ -251,7 +251,7 @@ class Problem:
         return self.system.trace(x0, u, w)
 
     def rho(self, u, w) -> float:
-        """rho(phi, 0) of the run from x0 under u, w (floats; see Problem.rho_exact)."""
+        """rho(phi, 0) of the run from x0 under u, w, in floats (exact checks go through Z3)."""
         return float(robustness(self.formula, self.simulate(u, w), 0))
 
 

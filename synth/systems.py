@@ -63,8 +63,26 @@ def _rng(rng: Any) -> np.random.Generator:
     return np.random.default_rng(rng)
 
 
+class _SignalSet:
+    """What Box and Choices share: their width, and membership tested elementwise on arrays
+    (each subclass says whether one number belongs, exactly)."""
+
+    __slots__ = ()
+
+    @property
+    def width(self) -> Fraction:
+        """``hi - lo``: 0 for a single point; for choices, the smallest interval holding all."""
+        return self.hi - self.lo
+
+    def contains(self, x: Any) -> bool | np.ndarray:
+        """Whether ``x`` (a number, compared exactly; or an array, elementwise) is in the set."""
+        if isinstance(x, np.ndarray):
+            return np.array([self.contains(v) for v in x.ravel()], dtype=bool).reshape(x.shape)
+        return self._contains(to_fraction(x))
+
+
 @dataclass(frozen=True, slots=True)
-class Box:
+class Box(_SignalSet):
     """The closed interval ``[lo, hi]`` of one scalar signal; exact, finite, ``lo <= hi``.
 
     >>> Box(0, "1/3").width
@@ -83,16 +101,7 @@ class Box:
         object.__setattr__(self, "lo", lo)
         object.__setattr__(self, "hi", hi)
 
-    @property
-    def width(self) -> Fraction:
-        """``hi - lo`` (0 for a single point)."""
-        return self.hi - self.lo
-
-    def contains(self, x: Any) -> bool | np.ndarray:
-        """Whether ``x`` (a number, compared exactly; or an array, elementwise) lies in the box."""
-        if isinstance(x, np.ndarray):
-            return np.array([self.contains(v) for v in x.ravel()], dtype=bool).reshape(x.shape)
-        v = to_fraction(x)
+    def _contains(self, v: Fraction) -> bool:
         return bool(self.lo <= v <= self.hi)
 
     def sample(self, rng: np.random.Generator | int, size: int | tuple[int, ...] | None = None
@@ -107,7 +116,7 @@ class Box:
 
 
 @dataclass(frozen=True, slots=True)
-class Choices:
+class Choices(_SignalSet):
     """A finite, non-empty set of numbers (sorted, duplicates removed), e.g. rock/paper/scissors
     as ``Choices((0, 1, 2))``."""
 
@@ -131,16 +140,8 @@ class Choices:
     def hi(self) -> Fraction:
         return self.values[-1]
 
-    @property
-    def width(self) -> Fraction:
-        """``hi - lo``: the width of the smallest interval holding every choice."""
-        return self.hi - self.lo
-
-    def contains(self, x: Any) -> bool | np.ndarray:
-        """Whether ``x`` (compared exactly; arrays elementwise) is one of the choices."""
-        if isinstance(x, np.ndarray):
-            return np.array([self.contains(v) for v in x.ravel()], dtype=bool).reshape(x.shape)
-        return to_fraction(x) in self.values
+    def _contains(self, v: Fraction) -> bool:
+        return v in self.values
 
     def sample(self, rng: np.random.Generator | int, size: int | tuple[int, ...] | None = None
                ) -> np.ndarray | float:
