@@ -153,6 +153,13 @@ class RecedingHorizon:
     config: RHCConfig = field(default_factory=RHCConfig)
 
     def __post_init__(self) -> None:
+        def limits(names):  # float (lo, hi) columns of the players' sets, once
+            sets = [synth.systems.make_set(self.spec.bounds[n]) for n in names]
+            return (np.array([float(st.lo) for st in sets]),
+                    np.array([float(st.hi) for st in sets]))
+
+        self._u_lim = limits(self.system.inputs)
+        self._w_lim = limits(self.system.disturbances)
         self.reset(np.zeros(self.system.n_x))
 
     def reset(self, x0) -> None:
@@ -317,18 +324,11 @@ class RecedingHorizon:
         return np.vstack([p[1:], p[-1:]])
 
     def _clip(self, plan) -> np.ndarray:
-        plan = np.array(plan, float, ndmin=2)
-        for i, n in enumerate(self.system.inputs):
-            s = synth.systems.make_set(self.spec.bounds[n])
-            plan[:, i] = np.clip(plan[:, i], float(s.lo), float(s.hi))
-        return plan
+        """An (H, n_u) plan clipped into the input sets."""
+        return np.clip(np.array(plan, float, ndmin=2), *self._u_lim)
 
     def _clip_w(self, w) -> np.ndarray:
-        w = np.array(w, float)
-        for i, n in enumerate(self.system.disturbances):
-            s = synth.systems.make_set(self.spec.bounds[n])
-            w[i] = float(np.clip(w[i], float(s.lo), float(s.hi)))
-        return w
+        return np.clip(np.array(w, float), *self._w_lim)
 
 
 def _reads_players(phi: Formula, system: LinearSystem) -> int:
