@@ -1,46 +1,93 @@
 """Receding-horizon control for ``G(phi)`` (paper Sec. 4, "Receding Horizon Controller").
 
-Each step ``k`` the controller turns the observed state and the last ``H`` executed steps into
-a finite-horizon :class:`~synth.Problem` for ``G(G[-H,H] phi)``: the trajectory starts at the
-state observed ``Hp = min(H, k)`` steps ago, the executed inputs and disturbances are fixed as
-degenerate boxes (``step_bounds``), and ``phi`` must hold at every step of the window that its
-own horizon allows (with the assumption hoisted over the window, see :class:`Spec`). "No
-additional machinery is required" (the paper): the plan is consistent
-with what already happened because the past is part of the problem.
+Each step ``k`` the controller turns the observed state and the last executed steps into a
+finite-horizon :class:`~synth.Problem` for ``G(G[-H,H] phi)`` (:func:`window_problem`): the
+trajectory starts at the state observed ``hp`` steps ago, the executed inputs and
+disturbances are fixed as degenerate boxes (``step_bounds``), ``phi`` must hold at every step
+of the window that its own reads allow, and a terminal condition closes the window. "No
+additional machinery is required" (the paper): the plan is consistent with what already
+happened because the past is part of the problem.
 
-The decision at each step, recorded in :class:`StepRecord.verdict`:
+The executed past is data
+-------------------------
+The assumption constrains only what the environment still chooses: it is hoisted over the
+window's *future* instances (those that read a value chosen at or after the current step),
+never over instances made only of executed values. A past that the model reproduces with
+float noise (a stopped lead whose inferred speed is -3e-14) therefore cannot make the
+assumption false and the window vacuous. The history is also cut to what ``phi`` can see:
+a window keeps only the last ``hp = reads(phi)`` executed steps (none for a step-wise spec
+such as the driving one), because an instance of ``phi`` that reads only the past is already
+decided. Every certified step is, in addition, checked to be non-vacuous:
+:func:`synth.exact.satisfiable` proves that some disturbance sequence in ``W`` meets the
+window's assumption given the past and the plan (``Certificate.assumption_satisfiable``).
 
-1. ``"dominant"`` -- eps-cegis found an open-loop controller that wins against every
-   disturbance sequence (verified exactly); its first input is applied. Plans made of the
-   preferred first input (``Spec.preferred``, e.g. tracking a target speed) followed by the
-   safe maneuver, and the previous plan shifted by one step, are tried first, as hints, so the
-   loop pursues the goal whenever that is provably safe;
-2. ``"reactive"`` -- when no dominant controller exists and ``RHCConfig.reactive`` is on, the
-   root input of a verified causal decision tree (``synth.solve(game="reactive")``);
-3. ``"shifted"`` -- the previous plan shifted by one step, if an exact check shows it still
-   wins (it can, when eps-cegis ran out of time);
-4. ``"fallback"`` -- ``Spec.safe_action`` (for driving: brake as hard as allowed without
-   reversing).
+The decision at each step (:class:`StepRecord.verdict`)
+-------------------------------------------------------
+1. ``"dominant"`` -- eps-cegis found an open-loop plan that wins against every disturbance
+   sequence. The preferred first input followed by the safe maneuver, its blend with the
+   safe input, the previous plan shifted, and the safe maneuver are tried first, as hints;
+2. ``"reactive"`` -- when ``RHCConfig.reactive`` is on, the root input of a verified causal
+   decision tree (``synth.solve(game="reactive")``);
+3. ``"shifted"`` -- the previous plan shifted by one step with the safe maneuver appended;
+4. ``"fallback"`` -- ``Spec.safe_action``, uncertified; the record says which tiers failed and
+   why (``StepRecord.tiers``).
 
-A per-step wall-clock budget turns a slow solve into the next option, never a stall.
-This layer knows nothing of highway-env: it sees a :class:`~synth.systems.LinearSystem`, a
-:class:`Spec` and the observations.
+What is certified is what is executed: the applied input is a float, and the certificate of
+a step is the plan whose first input is *that float's exact binary value*, checked by
+:func:`synth.exact.verify` (an exact Z3 check sharing no encoding with the search) together
+with the non-vacuity check. A step whose float does not pass is not counted as certified.
+
+Recursive feasibility
+---------------------
+Let the terminal condition ``T`` be read at the end of the planned part, and let the window
+look ``M`` steps further ahead with the input fixed to ``Spec.tail`` (a constant maneuver the
+terminal is stated for). Suppose, as for the driving spec (see :mod:`scenarios.library`),
+that ``T`` is *invariant under the safe maneuver*: from every state satisfying ``T`` and the
+guarantee, the safe action keeps the guarantee and ``T`` at the next step for every
+disturbance allowed by the assumption. Then a certified step makes the next one certifiable:
+
+*Claim.* If the plan ``(u_0, ..., u_{H-1})`` is certified at step ``k`` and the model is exact,
+the shifted plan ``(u_1, ..., u_{H-1}, s)``, ``s`` the safe action at the end of the nominal
+prediction, is certified at step ``k + 1``.
+
+*Proof.* Fix any future disturbances allowed by the new window's assumption. Together with the
+executed ``w_k`` (which met the assumption instance it was planned under, and lies in ``W``)
+they are allowed by the old window's assumption, whose instances are a subset of the new
+ones plus the instance now in the past. The old certificate gives the guarantee at steps
+``k+1 .. k+H`` and ``T`` at ``k+H`` on this trajectory, which the shifted plan reproduces
+exactly up to ``k+H`` (the old plan's inputs, the same disturbances). Invariance of ``T``
+under ``s`` gives the guarantee and ``T`` at ``k+H+1``. So ``not phi`` is unsatisfiable
+for the new window, and the same disturbances witness its assumption's satisfiability.
+The safe action ``s`` must be a fixed input for all disturbances, which holds when it
+depends only on the part of the state the disturbance cannot move (the ego's own speed).
+(Float rounding of the world is outside the claim; the benchmark table in BENCHMARKS.md shows
+its effect on zero-fallback runs.)
+
+A per-step wall-clock budget turns a slow solve into the next option, never a stall; a step
+where it binds is marked (``StepRecord.clock_bound``), because its outcome depends on the
+machine. This layer knows nothing of highway-env: it sees a
+:class:`~synth.systems.LinearSystem`, a :class:`Spec` and the observations.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from fractions import Fraction
 
 import numpy as np
 
 import synth
-from synth.cegis import Session, verify_dominant
+from synth.cegis import Session
+from synth.exact import satisfiable, verify
 from synth.stl import Always, Formula, Implies, conj, read_times
 from synth.systems import Box, LinearSystem
 
 VERDICTS = ("dominant", "reactive", "shifted", "fallback")
+CERTIFIED = ("dominant", "reactive", "shifted")
+_VERIFY_TIMEOUT_FACTOR = 20  # exact re-checks get this many step budgets before giving up
+_BUDGET_WORDS = ("time budget", "timeout", "canceled", "out of time")
 
 
 @dataclass(frozen=True)
@@ -54,13 +101,15 @@ class Spec:
     bounds : mapping name -> set
         Input and disturbance sets (``[lo, hi]`` or a Box) [the signals' units].
     safe_action : callable x -> (n_u,) array
-        The last-resort input when nothing is proven (for example full braking).
+        The last-resort input when nothing is proven (for example full braking). For the
+        recursive-feasibility claim of the module docstring it must not depend on the state
+        coordinates the disturbance moves.
     assume : Formula, optional
         The step-wise assumption on the environment (for driving: the lead never reverses).
-        Each window asks for ``G assume -> (G guarantee & terminal)``, the assumption hoisted
-        over the whole window: with the per-step implication an adversary could break the
-        assumption for a few predicted steps (a lead reversing) and meet it again later,
-        which no real lead does and which would make every plan look unsafe.
+        Each window asks for ``G assume -> (G guarantee & terminal)`` with the assumption
+        hoisted over the window's future instances: with the per-step implication an
+        adversary could break the assumption for a few predicted steps (a lead reversing)
+        and meet it again later, which no real lead does.
     judge : Formula, optional
         The step-wise formula the executed run is judged by, ``G(judge)``; default
         ``assume -> guarantee``. (Driving judges with a slackened assumption, see
@@ -69,8 +118,12 @@ class Spec:
         A plan whose first input is tried first (a goal such as a target speed); it is used
         only when it is proven safe.
     terminal : Formula, optional
-        A formula required at the last step of each window (a terminal set for recursive
-        feasibility); it constrains plans, not the executed run's verdict.
+        A formula required at the end of the planned part of each window (a terminal set for
+        recursive feasibility); it constrains plans, not the executed run's verdict. With a
+        ``tail`` it may read ahead: the window extends by as many steps as it reads.
+    tail : (n_u,) array, optional
+        The constant input of the look-ahead steps the terminal reads (for driving: full
+        braking, a virtual maneuver the terminal is stated for; see :mod:`scenarios.library`).
     """
 
     guarantee: Formula
@@ -80,6 +133,7 @@ class Spec:
     preferred: Callable[[np.ndarray, int], np.ndarray] | None = None
     terminal: Formula | None = None
     judge: Formula | None = None
+    tail: tuple[float, ...] | None = None
 
     @property
     def phi(self) -> Formula:
@@ -88,27 +142,79 @@ class Spec:
             return self.judge
         return self.guarantee if self.assume is None else Implies(self.assume, self.guarantee)
 
-    def window_formula(self, system: LinearSystem, N: int) -> Formula:
-        """The formula of a window of ``N`` steps (states 0..N): ``G assume -> (G guarantee
-        & terminal at the end)``, each G as long as its formula's reads allow."""
+    def lookahead(self, system: LinearSystem) -> int:
+        """M: the steps after the planned part that the terminal reads (0 without a tail)."""
+        if self.tail is None or self.terminal is None:
+            return 0
+        return _reads_players(self.terminal, system)
 
-        def always(f):
-            return Always(0, N - _reads_players(f, system), f)
+    def lookback(self, system: LinearSystem) -> int:
+        """How many executed steps an instance of ``phi`` (or of the assumption) that also
+        reads the present can reach back: older instances read only the past."""
+        parts = [self.guarantee] + ([self.assume] if self.assume is not None else [])
+        return max(_reads_players(f, system) for f in parts)
 
-        parts = [always(self.guarantee)]
+    def window_assumption(self, system: LinearSystem, hp: int, H: int) -> Formula | None:
+        """``G assume`` over the future instances of a window with ``hp`` executed and
+        ``H`` planned steps (and the look-ahead), or ``None`` when none touches the future."""
+        if self.assume is None:
+            return None
+        N = hp + H + self.lookahead(system)
+        first = _first_future_instance(self.assume, system, hp)
+        last = N - _reads_players(self.assume, system)
+        return Always(first, last, self.assume) if first <= last else None
+
+    def window_formula(self, system: LinearSystem, hp: int, H: int) -> Formula:
+        """The formula of a window of ``hp`` executed and ``H`` planned steps (states
+        ``0 .. hp+H``, plus the terminal's look-ahead): ``G_future assume -> (G guarantee &
+        terminal at the end of the plan)``."""
+        end = hp + H
+        parts = [Always(0, end - _reads_players(self.guarantee, system), self.guarantee)]
         if self.terminal is not None:
-            tl = N - _reads_players(self.terminal, system)
+            tl = end if self.tail is not None else end - _reads_players(self.terminal, system)
             parts.append(Always(tl, tl, self.terminal))
         body = conj(*parts)
-        return body if self.assume is None else Implies(always(self.assume), body)
+        assume = self.window_assumption(system, hp, H)
+        return body if assume is None else Implies(assume, body)
+
+
+def window_problem(system: LinearSystem, spec: Spec, horizon: int, eps, x_start,
+                   past_u=(), past_w=()) -> synth.Problem:
+    """The finite problem for ``G[-H,H] phi`` at one step (see the module doc): the window
+    starts at ``x_start`` with the executed ``past_u`` (hp, n_u) and ``past_w`` (hp, n_w)
+    fixed, then ``horizon`` free steps, then the terminal's look-ahead with the input fixed to
+    ``spec.tail``. Floats enter as the binary numbers they are. A pure function of its
+    arguments: the loop, the worst-case adversary and ``rhsim audit`` build their windows
+    with it."""
+    past_u = np.asarray(past_u, float).reshape(-1, system.n_u)
+    past_w = np.asarray(past_w, float).reshape(-1, system.n_w)
+    hp = len(past_u)
+    M = spec.lookahead(system)
+    fixed = {}
+
+    def point(v) -> Box:  # a float as the binary number it is (not its decimal repr)
+        return Box(_exact(v), _exact(v))
+
+    for t in range(hp):
+        for i, n in enumerate(system.inputs):
+            fixed[(n, t)] = point(past_u[t, i])
+        for i, n in enumerate(system.disturbances):
+            fixed[(n, t)] = point(past_w[t, i])
+    for t in range(hp + horizon, hp + horizon + M):
+        for i, n in enumerate(system.inputs):
+            fixed[(n, t)] = point(spec.tail[i])
+    return synth.Problem(system=system, x0=[_exact(v) for v in x_start], bounds=spec.bounds,
+                         formula=spec.window_formula(system, hp, horizon),
+                         horizon=hp + horizon + M, eps=eps, step_bounds=fixed)
 
 
 @dataclass(frozen=True)
 class RHCConfig:
     """Receding-horizon settings: horizon H [steps], eps [robustness units], the per-step
     budgets -- ``max_calls`` oracle calls (deterministic: the same run on any machine) and
-    ``budget`` seconds (a guard against stalls, which makes a run depend on the machine only
-    when it triggers) --, the per-step synthesizer and whether to try reactive trees."""
+    ``budget`` seconds (a guard against stalls, which makes a run depend on the machine when
+    it binds; such steps are marked) --, the per-step synthesizer and whether to try reactive
+    trees."""
 
     horizon: int = 10
     eps: float = 0.1
@@ -116,7 +222,7 @@ class RHCConfig:
     max_calls: int = 30
     method: str = "eps-cegis"
     reactive: bool = False
-    history: int | None = None  # executed steps kept in each window (default: horizon)
+    history: int | None = None  # executed steps kept in each window (default: phi's reach)
 
     def __post_init__(self) -> None:
         if not isinstance(self.horizon, int) or self.horizon < 1:
@@ -128,11 +234,49 @@ class RHCConfig:
         if self.method not in synth.METHODS:
             raise synth.SynthError(f"unknown method {self.method!r}; expected one of "
                                    f"{', '.join(synth.METHODS)}")
+        if self.history is not None and (not isinstance(self.history, int) or self.history < 0):
+            raise synth.SynthError(f"history must be an integer >= 0, got {self.history!r}")
+
+
+@dataclass(frozen=True)
+class Certificate:
+    """What a certified step rests on, enough to re-check it from the record alone.
+
+    ``x_start`` (n_x floats), ``past_u`` (hp, n_u) and ``past_w`` (hp, n_w) define the window
+    (:func:`window_problem`); ``controls`` is the window's whole input sequence as exact
+    rationals (past, plan, look-ahead) whose first planned input is the applied float.
+    ``verified`` is :func:`synth.exact.verify` on it, ``assumption_satisfiable`` the
+    non-vacuity check. A reactive step keeps its tree in ``tree`` (JSON) instead.
+    """
+
+    x_start: tuple[float, ...]
+    past_u: tuple[tuple[float, ...], ...]
+    past_w: tuple[tuple[float, ...], ...]
+    controls: tuple[tuple[Fraction, ...], ...] | None
+    verified: bool
+    assumption_satisfiable: bool | None
+    tree: dict | None = None
+
+    def to_json(self) -> dict:
+        return {
+            "x_start": list(self.x_start),
+            "past_u": [list(r) for r in self.past_u],
+            "past_w": [list(r) for r in self.past_w],
+            "controls": None if self.controls is None else
+            [[_q(c) for c in row] for row in self.controls],
+            "verified": self.verified,
+            "assumption_satisfiable": self.assumption_satisfiable,
+            "tree": self.tree,
+        }
 
 
 @dataclass
 class StepRecord:
-    """One control step: which option was used, at what cost, with what plan."""
+    """One control step: which option was used, at what cost, with what plan and proof.
+
+    ``tiers`` says, in order, what each tier tried and how it ended (``"dominant: none
+    (...)"``, ``"shifted: refuted"``, ...); ``clock_bound`` is True when the wall-clock guard
+    changed the outcome (a tier ran out of time or was skipped for lack of it)."""
 
     k: int
     u: np.ndarray
@@ -141,6 +285,9 @@ class StepRecord:
     oracle_calls: int
     plan: np.ndarray | None = None
     note: str = ""
+    tiers: list[str] = field(default_factory=list)
+    certificate: Certificate | None = None
+    clock_bound: bool = False
 
 
 @dataclass
@@ -160,6 +307,9 @@ class RecedingHorizon:
 
         self._u_lim = limits(self.system.inputs)
         self._w_lim = limits(self.system.disturbances)
+        M = self.spec.lookahead(self.system)
+        self._tail = (np.tile(np.asarray(self.spec.tail, float), (M, 1)) if M
+                      else np.zeros((0, self.system.n_u)))
         self.reset(np.zeros(self.system.n_x))
 
     def reset(self, x0) -> None:
@@ -168,36 +318,31 @@ class RecedingHorizon:
         self.us: list[np.ndarray] = []
         self.ws: list[np.ndarray] = []
         self.anchor = 0  # first step whose history the model reproduces (see observe)
-        self._plan: np.ndarray | None = None
+        self._plan: list[tuple[Fraction, ...]] | None = None  # exact, H rows
         self._warm: list[np.ndarray] = []
         self.records: list[StepRecord] = []
         self._session: Session | None = None
 
     def _hp(self) -> int:
-        keep = self.config.horizon if self.config.history is None else self.config.history
+        keep = self.config.history
+        if keep is None:
+            keep = min(self.config.horizon, self.spec.lookback(self.system))
         return min(keep, len(self.us) - self.anchor)
 
     # ------------------------------------------------------------------ problem
 
+    def _window(self):
+        k, hp = len(self.us), self._hp()
+        x_start = self.xs[k - hp]
+        past_u = np.array(self.us[k - hp:k], float).reshape(hp, self.system.n_u)
+        past_w = np.array(self.ws[k - hp:k], float).reshape(hp, self.system.n_w)
+        return x_start, past_u, past_w
+
     def window_problem(self) -> synth.Problem:
         """The finite problem for G[-H,H] phi at the current step (see the module doc)."""
-        H = self.config.horizon
-        k = len(self.us)
-        hp = self._hp()
-        N = hp + H
-        x_start = self.xs[k - hp]
-        sysm = self.system
-        fixed = {}
-        for t in range(hp):
-            for i, n in enumerate(sysm.inputs):
-                v = float(self.us[k - hp + t][i])
-                fixed[(n, t)] = Box(v, v)
-            for i, n in enumerate(sysm.disturbances):
-                v = float(self.ws[k - hp + t][i])
-                fixed[(n, t)] = Box(v, v)
-        return synth.Problem(system=sysm, x0=[float(v) for v in x_start], bounds=self.spec.bounds,
-                             formula=self.spec.window_formula(sysm, N), horizon=N,
-                             eps=self.config.eps, step_bounds=fixed)
+        x_start, past_u, past_w = self._window()
+        return window_problem(self.system, self.spec, self.config.horizon, self.config.eps,
+                              x_start, past_u, past_w)
 
     # ------------------------------------------------------------------ control
 
@@ -207,33 +352,70 @@ class RecedingHorizon:
         t0 = time.perf_counter()
         cfg, H = self.config, self.config.horizon
         k = len(self.us)
-        hp = self._hp()
-        problem = self.window_problem()
+        x_start, past_u, past_w = self._window()
+        hp = len(past_u)
+        problem = window_problem(self.system, self.spec, H, cfg.eps, x_start, past_u, past_w)
+        assumption = self.spec.window_assumption(self.system, hp, H)
         x = np.asarray(x, float)
-        past_u = np.array(self.us[k - hp:k], float).reshape(hp, self.system.n_u)
-        past_w = np.array(self.ws[k - hp:k], float).reshape(hp, self.system.n_w)
+        past_exact = [tuple(Fraction(float(v)) for v in row) for row in past_u]
+        tail_exact = [tuple(Fraction(float(v)) for v in row) for row in self._tail]
 
-        def full(plan):  # executed past + a plan for the next H steps
-            return np.vstack([past_u, np.asarray(plan, float).reshape(H, self.system.n_u)])
+        def full(plan):  # executed past + a plan for the next H steps + the look-ahead, exact
+            rows = [tuple(_exact(v) for v in row) for row in np.asarray(plan, object)
+                    .reshape(H, self.system.n_u)]
+            return past_exact + rows + tail_exact
+
+        def left() -> float:
+            return cfg.budget - (time.perf_counter() - t0)
+
+        tiers: list[str] = []
+        clock = False
+        calls = 0
+
+        def certify(plan_rows, verdict):
+            """The certificate of executing the float of ``plan_rows[0]``: exact and
+            non-vacuous, or ``None`` (the reason goes to ``tiers``)."""
+            nonlocal clock
+            u0 = tuple(Fraction(float(v)) for v in plan_rows[0])
+            rows = [u0, *plan_rows[1:]]
+            controls = full(rows)
+            timeout = _VERIFY_TIMEOUT_FACTOR * cfg.budget
+            try:
+                ok = verify(problem, controls, timeout_s=timeout)
+                sat = None
+                if ok and assumption is not None:
+                    sat = satisfiable(problem, controls, assumption, timeout_s=timeout)
+            except synth.SolverTimeout as exc:
+                clock = True
+                tiers.append(f"{verdict}: exact check timed out ({exc})")
+                return None
+            if not ok:
+                tiers.append(f"{verdict}: the executed float {_fmt(u0)} fails the exact check")
+                return None
+            if sat is False:
+                tiers.append(f"{verdict}: vacuous (the assumption cannot hold given the past)")
+                return None
+            return Certificate(x_start=tuple(float(v) for v in x_start),
+                               past_u=tuple(tuple(r) for r in past_u.tolist()),
+                               past_w=tuple(tuple(r) for r in past_w.tolist()),
+                               controls=tuple(controls), verified=True,
+                               assumption_satisfiable=sat), rows
 
         # Hints, most preferred first. Only the first input of a plan is applied, so each hint
         # is "a first input, then the safe maneuver" (a backup plan that certifies the first
         # input): the goal's first input, its blend with the safe input, the previous plan
-        # shifted, and the safe maneuver itself. eps-cegis tries them before searching (a
-        # refuted hint still yields a counterexample and a box), so the goal is pursued
-        # whenever it is provably safe and the search is left for the hard steps.
+        # shifted with the safe maneuver appended, and the safe maneuver itself.
         hints = []
         safe = self._safe_plan(x, H)
         if self.spec.preferred is not None:
             goal0 = self._clip(self.spec.preferred(x, H))[0]
             for first in (goal0, 0.5 * (goal0 + safe[0])):
                 hints.append(full(self._then_safe(x, first, H)))
-        shifted = self._shifted()
+        shifted = self._shifted(x)
         if shifted is not None:
             hints.append(full(shifted))
         hints.append(full(safe))
         warm = [np.vstack([past_w, w]) for w in self._warm]
-        calls = 0
         record = None
         extra = {}
         if cfg.method == "eps-cegis":
@@ -241,43 +423,85 @@ class RecedingHorizon:
                 self._session = Session(problem)  # once hp stops growing: once per run
             extra = {"hints": hints, "warm": warm, "max_calls": cfg.max_calls,
                      "session": self._session}
+        # the certificate below re-checks the executed numbers with synth.exact.verify
         res = synth.solve(problem, method=cfg.method, eps=cfg.eps, timeout=cfg.budget,
-                          worst_case_robustness=False, **extra)
+                          worst_case_robustness=False, reverify=False, **extra)
         calls += res.oracle_calls
         if res.verdict == "dominant":
-            plan = res.controls[hp:]
+            plan_rows = [tuple(r) for r in res.controls_exact[hp:hp + H]]
             self._warm = [c.reshape(-1, self.system.n_w)[hp:] for c in res.counterexamples[-3:]]
-            record = StepRecord(k, plan[0].copy(), "dominant", 0.0, calls, plan)
-        remaining = cfg.budget - (time.perf_counter() - t0)
-        if record is None and cfg.reactive and remaining > 0:
-            tree_res = synth.solve(problem, game="reactive", eps=cfg.eps, timeout=remaining)
-            calls += tree_res.oracle_calls
-            if tree_res.verdict in ("reactive", "dominant") and tree_res.tree is not None:
-                u0 = np.asarray(tree_res.tree.policy(list(past_w)), float)
-                record = StepRecord(k, u0, "reactive", 0.0, calls)
-        remaining = cfg.budget - (time.perf_counter() - t0)
-        # eps-cegis already tried the shifted plan as a hint, unless it stopped early
-        tried = cfg.method == "eps-cegis" and res.verdict == "none"
-        if record is None and shifted is not None and remaining > 0 and not tried:
-            try:
-                ok = verify_dominant(problem, full(shifted).tolist(), session=self._session,
-                                     timeout_ms=max(1, int(remaining * 1000)))
-            except synth.SolverTimeout:
-                ok = False
-            calls += 1
-            if ok:
-                record = StepRecord(k, shifted[0].copy(), "shifted", 0.0, calls, shifted)
+            got = certify(plan_rows, "dominant")
+            if got is not None:
+                cert, rows = got
+                record = self._record(k, rows, "dominant", calls, cert)
+        else:
+            if res.verdict == "unknown" and "oracle-call limit" not in res.reason:
+                clock = True
+            tiers.append(f"dominant: {res.verdict} ({res.reason})" if res.reason
+                         else f"dominant: {res.verdict}")
+        if record is None:
+            if not cfg.reactive:
+                tiers.append("reactive: off")
+            elif left() <= 0:
+                clock = True
+                tiers.append("reactive: no time left")
+            else:
+                tree_res = synth.solve(problem, game="reactive", eps=cfg.eps, timeout=left())
+                calls += tree_res.oracle_calls
+                record = self._reactive(k, tree_res, problem, x_start, past_u, past_w, calls,
+                                        tiers)
+                if record is None and tree_res.verdict == "unknown":
+                    clock = True
+        if record is None:
+            # eps-cegis already tried the shifted plan as a hint, unless it stopped early
+            tried = cfg.method == "eps-cegis" and res.verdict == "none"
+            if shifted is None:
+                tiers.append("shifted: no previous plan")
+            elif tried:
+                tiers.append("shifted: refuted (tried as a hint)")
+            else:
+                calls += 1
+                got = certify([tuple(_exact(v) for v in r) for r in shifted], "shifted")
+                if got is not None:
+                    cert, rows = got
+                    record = self._record(k, rows, "shifted", calls, cert)
         if record is None:
             u = self._clip(np.asarray(self.spec.safe_action(x), float).reshape(1, -1))[0]
-            record = StepRecord(k, u, "fallback", 0.0, calls, note=res.reason or res.verdict)
+            record = StepRecord(k, u, "fallback", 0.0, calls, note="; ".join(tiers))
+        record.tiers = tiers
+        record.clock_bound = clock
         record.latency_ms = (time.perf_counter() - t0) * 1000.0
-        self._plan = record.plan
+        self._plan = None if record.certificate is None or record.certificate.controls is None \
+            else [tuple(r) for r in record.certificate.controls[hp:hp + H]]
         self.records.append(record)
         return record.u, record
 
+    def _record(self, k, rows, verdict, calls, cert) -> StepRecord:
+        plan = np.array([[float(v) for v in r] for r in rows], float)
+        return StepRecord(k, plan[0].copy(), verdict, 0.0, calls, plan, certificate=cert)
+
+    def _reactive(self, k, tree_res, problem, x_start, past_u, past_w, calls, tiers):
+        """The reactive tier's step, certified only when the tree's root input is a binary
+        float (the tree was verified exactly with these numbers)."""
+        if tree_res.verdict not in ("reactive", "dominant") or tree_res.tree is None:
+            tiers.append(f"reactive: {tree_res.verdict} ({tree_res.reason})")
+            return None
+        tree = tree_res.tree
+        u0 = tuple(tree.policy(list(past_w)))
+        if any(Fraction(float(v)) != v for v in u0):
+            tiers.append(f"reactive: the tree's first input {_fmt(u0)} is not a binary float")
+            return None
+        cert = Certificate(x_start=tuple(float(v) for v in x_start),
+                           past_u=tuple(tuple(r) for r in past_u.tolist()),
+                           past_w=tuple(tuple(r) for r in past_w.tolist()), controls=None,
+                           verified=True, assumption_satisfiable=None, tree=tree.to_json())
+        return StepRecord(k, np.array([float(v) for v in u0]), "reactive", 0.0, calls,
+                          certificate=cert)
+
     def observe(self, u, x_next, tol: float = 1e-6) -> np.ndarray:
         """Record the applied input and the next observed state; returns the disturbance
-        inferred from the model (``C w = x' - A x - B u - c``, least squares).
+        inferred from the model (``C w = x' - A x - B u - c``, least squares, clipped into
+        ``W``).
 
         When the model with that disturbance does not reproduce ``x_next`` to ``tol`` (a
         cut-in changed the lead, or the world left the model's exact regime), the history is
@@ -317,11 +541,19 @@ class RecedingHorizon:
             xk = sysm.A @ xk + sysm.B @ plan[t] + sysm.c
         return plan
 
-    def _shifted(self) -> np.ndarray | None:
+    def _shifted(self, x) -> list[tuple] | None:
+        """The previous plan without its executed first input, with the safe action at the
+        end of its nominal (w = 0) prediction from ``x`` appended (the recursive-feasibility
+        candidate of the module docstring), exact."""
         if self._plan is None:
             return None
-        p = np.asarray(self._plan, float)
-        return np.vstack([p[1:], p[-1:]])
+        rest = self._plan[1:]
+        sysm = self.system
+        xk = np.asarray(x, float)
+        for row in rest:
+            xk = sysm.A @ xk + sysm.B @ np.array([float(v) for v in row]) + sysm.c
+        s = self._clip(np.asarray(self.spec.safe_action(xk), float).reshape(1, -1))[0]
+        return [*rest, tuple(Fraction(float(v)) for v in s)]
 
     def _clip(self, plan) -> np.ndarray:
         """An (H, n_u) plan clipped into the input sets."""
@@ -329,6 +561,21 @@ class RecedingHorizon:
 
     def _clip_w(self, w) -> np.ndarray:
         return np.clip(np.array(w, float), *self._w_lim)
+
+
+def _exact(v) -> Fraction:
+    """A number as the exact rational it is (a float's binary value, not its repr)."""
+    if isinstance(v, Fraction):
+        return v
+    return Fraction(float(v))
+
+
+def _q(x: Fraction) -> str:
+    return str(x.numerator) if x.denominator == 1 else f"{x.numerator}/{x.denominator}"
+
+
+def _fmt(row: Sequence[Fraction]) -> str:
+    return "(" + ", ".join(_q(v) for v in row) + ")"
 
 
 def _reads_players(phi: Formula, system: LinearSystem) -> int:
@@ -341,3 +588,16 @@ def _reads_players(phi: Formula, system: LinearSystem) -> int:
         extra = 1 if any(n in players for n in p.signals) else 0
         need = max(need, last + extra)
     return need
+
+
+def _first_future_instance(phi: Formula, system: LinearSystem, hp: int) -> int:
+    """The first time ``t`` at which an instance of ``phi`` reads a value not yet executed
+    when ``hp`` steps are: a state at step ``> hp`` or an input/disturbance at step ``>= hp``.
+    Earlier instances read only the executed past (data)."""
+    players = set(system.inputs) | set(system.disturbances)
+    first = None
+    for p, ts in read_times(phi).items():
+        for s in ts:
+            t = hp - s if any(n in players for n in p.signals) else hp + 1 - s
+            first = t if first is None else min(first, t)
+    return max(0, hp + 1 if first is None else first)

@@ -11,6 +11,7 @@ episodes out to a process pool or Ray.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 from collections.abc import Callable
@@ -19,8 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mpc.loop import VERDICTS, RecedingHorizon
-from synth import Problem
+from mpc.loop import VERDICTS, RecedingHorizon, window_problem
 from synth.cegis import worst_disturbance
 from synth.errors import ProblemError
 from synth.robustness import robustness_trace
@@ -29,6 +29,7 @@ from synth.smt import fresh_context
 from .adversaries import ADVERSARIES, feasible_accel, make_adversary
 from .highway import World
 from .library import Scenario
+from .model_world import ModelWorld
 
 CONTROLLERS = ("rhc", "idm")
 CSV_COLUMNS = ("k", "time", "gap", "v", "vl", "u", "w", "verdict", "latency_ms",
@@ -53,7 +54,9 @@ class WorstCase:
         self.system, self.H = system, int(horizon)
         self.ego_bounds = ego_bounds
         self.timeout_ms = timeout_ms
-        self._formula = spec.window_formula(system, self.H)
+        # the lead's goal is the run's spec: the guarantee over the next H steps (the
+        # controller's terminal condition and its look-ahead are the controller's device)
+        self.spec = dataclasses.replace(spec, terminal=None, tail=None)
 
     def reset(self, seed: int) -> None:  # deterministic: the oracle has no randomness
         self._last_u = 0.0
@@ -66,9 +69,9 @@ class WorstCase:
         if len(plan) < H:
             plan = np.vstack([plan, np.repeat(plan[-1:], H - len(plan), axis=0)])
         self._last_u = float(plan[0, 0])
-        problem = Problem(system=self.system, x0=[float(x) for x in obs],
-                          bounds={"a": self.ego_bounds, "al": list(self.bounds)},
-                          formula=self._formula, horizon=H)
+        spec = dataclasses.replace(self.spec, bounds={"a": self.ego_bounds,
+                                                      "al": list(self.bounds)})
+        problem = window_problem(self.system, spec, H, None, obs)
         w, _ = worst_disturbance(problem, plan, timeout_ms=self.timeout_ms)
         w0 = self.bounds[0] if w is None else float(w[0, 0])
         return feasible_accel(w0, obs[2], self.bounds, self.period)
@@ -157,6 +160,12 @@ class EpisodeResult:
     feasible_start: bool
     notes: list[str] = field(default_factory=list)
     frames: list = field(default_factory=list, repr=False)
+    records: list = field(default_factory=list, repr=False)  # mpc.loop.StepRecord per step
+
+    @property
+    def clock_bound_steps(self) -> list[int]:
+        """Steps whose outcome the wall-clock guard changed (machine-dependent)."""
+        return [r.k for r in self.records if r.clock_bound]
 
     @property
     def steps(self) -> int:
@@ -193,6 +202,15 @@ class EpisodeResult:
             "phi": self.scenario.phi_text,
             "config": self.scenario.to_dict(),
             "notes": self.notes[:20],
+            "certified_steps": sum(1 for r in self.records if r.certificate is not None),
+            "reproducible": not self.clock_bound_steps,
+            "reproducibility": (
+                "deterministic: every step was decided within its oracle-call budget"
+                if not self.clock_bound_steps else
+                f"not reproducible: the wall-clock guard (budget "
+                f"{self.scenario.budget} s) changed the outcome of step(s) "
+                f"{_ranges(self.clock_bound_steps)}; raise --set budget=... or lower "
+                f"max_calls"),
         }
 
     def rows(self):
@@ -202,17 +220,24 @@ class EpisodeResult:
                    self.latency_ms[k], int(self.oracle_calls[k]), self.robustness_so_far[k])
 
     def write(self, out: Path) -> None:
-        """``summary.json`` and ``trajectory.csv`` into ``out`` (created)."""
+        """``summary.json``, ``trajectory.csv`` and, for receding-horizon runs,
+        ``certificates.jsonl`` (one line per step: verdict, tiers, the window and the exact
+        plan that was verified, what ``rhsim audit`` re-checks) into ``out`` (created).
+        Floats are written with ``repr``, so the file holds exactly the numbers executed."""
         out.mkdir(parents=True, exist_ok=True)
         (out / "summary.json").write_text(json.dumps(self.summary(), indent=2) + "\n")
         with (out / "trajectory.csv").open("w", newline="") as fh:
             wr = csv.writer(fh)
             wr.writerow(CSV_COLUMNS)
             for row in self.rows():
-                wr.writerow([f"{x:.9g}" if isinstance(x, float) else x for x in row])
+                wr.writerow([_cell(x) for x in row])
             g, v, vl = self.states[-1]
-            wr.writerow([self.steps, f"{self.times[-1]:.9g}", f"{g:.9g}", f"{v:.9g}",
-                         f"{vl:.9g}", "", "", "", "", "", ""])
+            wr.writerow([self.steps, _cell(self.times[-1]), _cell(g), _cell(v), _cell(vl),
+                         "", "", "", "", "", ""])
+        if self.records:
+            with (out / "certificates.jsonl").open("w") as fh:
+                for r in self.records:
+                    fh.write(json.dumps(step_json(r), allow_nan=False) + "\n")
 
 
 # ============================================================================ the episode
@@ -232,7 +257,11 @@ def run_episode(scenario: Scenario, seed: int, *, controller: str = "rhc",
     fresh_context()  # reproducible: Z3 behaves as in a fresh process (see synth.smt)
     spec = scenario.spec()
     system = scenario.system()
-    world = World(scenario.world(seed), seed, render=gif)
+    if scenario.plant == "model" and controller == "idm":
+        raise ProblemError("the idm controller drives highway-env's vehicles: it needs plant "
+                           "'highway'", key="controller")
+    plant = ModelWorld if scenario.plant == "model" else World
+    world = plant(scenario.world(seed), seed, render=gif)
     adv = build_adversary(scenario, adv_name, seed)
     try:
         x = world.reset()
@@ -258,8 +287,8 @@ def run_episode(scenario: Scenario, seed: int, *, controller: str = "rhc",
                     feasible = False
                     notes.append("no safe controller proven from the start state: "
                                  + (rec.note or "no dominant plan"))
-                elif rec.verdict == "fallback" and rec.note:
-                    notes.append(f"step {k}: fallback ({rec.note})")
+                elif rec.verdict == "fallback":
+                    notes.append(f"step {k}: fallback ({rec.note or 'no tier certified'})")
             else:
                 import time as _time
 
@@ -297,7 +326,23 @@ def run_episode(scenario: Scenario, seed: int, *, controller: str = "rhc",
                          w=np.array(ws), verdicts=verdicts, latency_ms=np.array(lat),
                          oracle_calls=np.array(calls), robustness_so_far=rho,
                          collided=collided, feasible_start=feasible, notes=notes,
-                         frames=frames)
+                         frames=frames, records=list(rhc.records) if rhc is not None else [])
+
+
+def step_json(r) -> dict:
+    """One :class:`mpc.loop.StepRecord` as a JSON line of ``certificates.jsonl``."""
+    return {"k": r.k, "verdict": r.verdict, "u": [float(v) for v in r.u],
+            "tiers": r.tiers, "clock_bound": r.clock_bound,
+            "certificate": None if r.certificate is None else r.certificate.to_json()}
+
+
+def _cell(x):
+    return repr(float(x)) if isinstance(x, (float, np.floating)) else x
+
+
+def _ranges(ks: list[int]) -> str:
+    shown = ", ".join(str(k) for k in ks[:10])
+    return shown + (f" and {len(ks) - 10} more" if len(ks) > 10 else "")
 
 
 def _robustness_so_far(phi, states, u, w) -> np.ndarray:

@@ -26,11 +26,38 @@ The goal -- reach and hold ``v_target`` when it is safe -- is the controller's *
 plan: a nominal speed tracker whose first input is tried first each step and used only when
 it is proven safe.
 
-Each window also carries a terminal condition for recursive feasibility: at the window's end
-the ego must be able to brake to a stop behind any braking lead. With equal braking ``b`` for
-both cars the set ``gap - d >= (v^2 - vl^2) / (2 b)`` is invariant under full ego braking; the
-loop uses its linear inner approximation ``gap - d_term >= (v_cap / b) (v - vl)`` with
-``v <= v_cap``, sound because ``(v + vl)/2 <= v_cap`` whenever ``v > vl``.
+Each window also carries a terminal condition for recursive feasibility (see
+``mpc.loop``), stated for a *virtual braking tail*: after the planned steps the window looks
+``M = floor(v_cap / (b T)) + 1`` steps further ahead with the ego input fixed to ``-b``
+(``b = -a_min``, the tail may drive the virtual speed negative) against every lead behaviour
+the assumption allows, and requires, with ``c T = -B_gap / T`` of the exact model,
+``D = d_safe + terminal_margin`` and a tiny ``kappa`` (1e-8):
+
+.. math::
+
+    v \\le v_{cap} \\;\\wedge\\; G_{[0,M]}\\big((v \\ge 0 \\rightarrow gap \\ge D) \\wedge
+    (v \\ge -bT \\rightarrow gap + (cT - \\kappa) v \\ge D + \\kappa b T)\\big).
+
+The first conjunct inside is the gap while the ego still moves forward; the second accounts
+for the step in which the real ego, braking as ``max(-b, -(1-delta) v/T)`` (``safe_action``,
+``delta = 1e-9`` so float rounding never reverses the car), stops where the virtual one would
+already be reversing: the real stop is ``-cT v_1 + O(delta)`` farther than the virtual state
+``v_1 in [-bT, 0)``.
+
+*Invariance under the safe action* (what ``mpc.loop``'s recursive-feasibility claim needs;
+the lead only has to move forward, which the assumption ``vl >= 0`` at consecutive steps
+implies: its travel ``T vl + cT^2 al >= (1-c) T vl >= 0``). Let ``x`` meet the terminal.
+(i) ``v >= bT/(1-delta)``: the safe action is ``-b``, the tail's own first input, so the next
+state's tail is the old tail shifted by one plus one state whose virtual speed is
+``v - (M+1) bT < -bT`` (as ``v <= v_cap < M b T``): the requirement there is vacuous.
+(ii) ``v < bT/(1-delta)``: the ego stops to ``v' = delta v`` (up to ``v - bT`` when
+``v >= bT``). With the old tail's state 1 (``v_1 = v - bT >= -bT``),
+``gap' = gap_1 + cT v_1 - cT delta v >= D + kappa v - cT delta v >= D`` as
+``kappa >= cT delta``; the new tail's state 1 has ``v'_1 = delta v - bT in [-bT, 0)`` and
+``gap'_1 + (cT - kappa) v'_1 >= gap' - delta v (T (1-c) + kappa) + kappa bT`` -- with
+``kappa (1 - delta) >= T delta`` this is ``>= D + kappa bT``; later virtual speeds are
+``< -bT``. The guarantee at the next state follows from ``gap' >= D >= d_safe``,
+``0 <= v' <= v <= v_cap <= v_max``. (Checked on random states in the tests.)
 """
 
 from __future__ import annotations
@@ -38,14 +65,18 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, fields
+from fractions import Fraction
 
 import numpy as np
 
 from mpc.loop import RHCConfig, Spec
 from synth import parse
 from synth.errors import ProblemError
+from synth.stl import to_fraction
 
 from .highway import CutIn, WorldConfig, longitudinal_model
+
+PLANTS = ("highway", "model")
 
 
 @dataclass(frozen=True)
@@ -68,7 +99,7 @@ class Scenario:
     v_max: float = 40.0  # [m/s] speed limit in phi
     v_target: float = 30.0  # [m/s] the goal speed
     v_cap: float = 35.0  # [m/s] speed bound used by the terminal condition
-    terminal_margin: float = 1.0  # [m] extra gap at the window's end (Euler discretization)
+    terminal_margin: float = 1.0  # [m] extra gap the terminal condition keeps beyond d_safe
     horizon: int = 10  # [steps] H of G[-H,H] phi
     eps: float = 0.1  # robustness margin of eps-cegis [m or m/s]
     budget: float = 0.5  # [s] per-step wall-clock guard
@@ -80,6 +111,7 @@ class Scenario:
     cut_in_time: float = -1.0  # [s] < 0: no cut-in; else earliest lane-change start
     cut_in_offset: float = 25.0  # [m] cut-in car's x - ego's x at the start
     cut_in_window: float = 4.0  # [s] the cut-in time is drawn from [time, time + window]
+    plant: str = "highway"  # the world: "highway" (highway-env) or "model" (the linear model)
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -92,6 +124,9 @@ class Scenario:
             raise ProblemError("need a_min < 0 < a_max", key="a_min")
         if not self.al_min <= 0 <= self.al_max:
             raise ProblemError("need al_min <= 0 <= al_max", key="al_min")
+        if self.plant not in PLANTS:
+            raise ProblemError(f"unknown plant {self.plant!r}; expected one of "
+                               f"{', '.join(PLANTS)}", key="plant")
 
     # ----------------------------------------------------------------- parts
 
@@ -130,10 +165,22 @@ class Scenario:
         return f"{self.assume_text} -> ({self.guarantee_text})"
 
     @property
+    def tail_steps(self) -> int:
+        """M: the braking tail the terminal looks ahead over (the virtual ego from
+        ``v_cap`` is reversing at ``-b T`` by its end)."""
+        return math.floor(self.v_cap / (-self.a_min * self.period)) + 1
+
+    @property
     def terminal_text(self) -> str:
-        k = self.v_cap / -self.a_min
-        return (f"gap - {_n(k)}*v + {_n(k)}*vl >= {_n(self.d_safe + self.terminal_margin)} & "
-                f"v <= {_n(self.v_cap)}")
+        """The terminal condition read at the end of each plan (module docstring)."""
+        sysm = self.system()
+        T = Fraction(1, self.policy_frequency)
+        cT = -sysm.B_exact[0][0] / T
+        bT = -to_fraction(self.a_min) * T
+        D = to_fraction(self.d_safe) + to_fraction(self.terminal_margin)
+        k = _KAPPA
+        return (f"v <= {_n(self.v_cap)} & G[0,{self.tail_steps}]((v >= 0 -> gap >= {_q(D)}) & "
+                f"(v >= {_q(-bT)} -> gap + {_q(cT - k)}*v >= {_q(D + k * bT)}))")
 
     def spec(self) -> Spec:
         """The controller's view: phi, the sets, the goal-seeking and the safe actions."""
@@ -157,15 +204,16 @@ class Scenario:
             return plan
 
         def safe_action(x):
-            # full braking without reversing; the 1e-9 keeps float rounding of the simulator's
-            # substeps from leaving the speed at -1e-16 (which would violate v >= 0)
-            return np.array([max(a_min, -max(float(x[1]), 0.0) / T + 1e-9)])
+            # full braking without reversing: the (1 - delta) keeps float rounding of the
+            # simulator's substeps from leaving the speed at -1e-16 (which would violate
+            # v >= 0); the terminal condition's kappa absorbs it (module docstring)
+            return np.array([max(a_min, -(1 - _DELTA) * max(float(x[1]), 0.0) / T)])
 
         return Spec(guarantee=parse(self.guarantee_text), assume=parse("vl >= 0"),
                     judge=parse(self.phi_text),
                     bounds={"a": [a_min, a_max], "al": [self.al_min, self.al_max]},
                     safe_action=safe_action, preferred=preferred,
-                    terminal=parse(self.terminal_text))
+                    terminal=parse(self.terminal_text), tail=(a_min,))
 
     def rhc_config(self) -> RHCConfig:
         return RHCConfig(horizon=self.horizon, eps=self.eps, budget=self.budget,
@@ -184,6 +232,15 @@ class Scenario:
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
+
+
+_DELTA = 1e-9  # relative speed the safe action leaves when it stops the ego
+_KAPPA = Fraction(1, 10**8)  # terminal slack for that speed: kappa >= T delta / (1 - delta)
+
+
+def _q(x: Fraction) -> str:
+    """An exact rational as formula text (``p/q``)."""
+    return str(x.numerator) if x.denominator == 1 else f"{x.numerator}/{x.denominator}"
 
 
 def _n(x: float) -> str:

@@ -1,5 +1,5 @@
 """The ``rhsim`` command: ``solve`` problem files, ``run`` driving scenarios, ``plot`` runs
-offline, ``sweep`` many episodes.
+offline, ``sweep`` many episodes, ``audit`` a recorded run's certificates.
 
 Exit status: 0 on success (whatever the verdict), 2 on bad input (a one-line message on
 stderr), 1 on an internal error.
@@ -91,7 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"rhsim {synth.__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     _add_solve(sub)
-    for extra in ("scripts.run_cli", "scripts.sweep"):
+    for extra in ("scripts.run_cli", "scripts.sweep", "scripts.audit"):
         try:
             mod = __import__(extra, fromlist=["register"])
         except ModuleNotFoundError as exc:

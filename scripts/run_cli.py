@@ -118,6 +118,8 @@ def cmd_run(args) -> int:
     summary = result.summary()
     plot_trajectory(out / "trajectory.csv", summary, out / "trajectory.png")
     files = ["summary.json", "trajectory.csv", "trajectory.png"]
+    if result.records:
+        files.insert(2, "certificates.jsonl")
     if args.gif:
         write_gif(result.frames, out / "episode.gif", fps=scenario.policy_frequency)
         files.append("episode.gif")
@@ -176,6 +178,11 @@ def format_summary(s: dict, out: Path, files: list[str]) -> str:
     lines.append(f"  robustness  {s['robustness'] + 0.0:.3f}  of G({s.get('phi', 'phi')})")
     counts = ", ".join(f"{k} {v}" for k, v in s.get("verdicts", {}).items())
     lines.append(f"  verdicts    {counts}")
+    if s.get("controller") == "rhc":
+        lines.append(f"  certified   {s.get('certified_steps', 0)} of {s['steps']} steps "
+                     f"(re-check with `rhsim audit {out}`)")
+        if not s.get("reproducible", True):
+            lines.append(f"  WARNING     {s.get('reproducibility')}")
     lat = s["step_latency_ms"]
     lines.append(f"  latency     median {lat['median']:.1f} ms, p95 {lat['p95']:.1f} ms, "
                  f"max {lat['max']:.1f} ms per step  ({s.get('oracle_calls', 0)} oracle calls)")

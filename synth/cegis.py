@@ -540,7 +540,7 @@ def solve(problem: Problem, method: str = "eps-cegis", game: str = "dominant",
           grow: bool = False, max_rounds: int = 20, memory: int = 1,
           seed: int = 0, worst_case_robustness: bool = True, hints: Sequence = (),
           warm: Sequence = (), max_calls: int | None = None, session: Session | None = None,
-          **options) -> SynthResult:
+          reverify: bool = True, **options) -> SynthResult:
     """Synthesize a dominant controller for ``problem``.
 
     Parameters
@@ -578,6 +578,12 @@ def solve(problem: Problem, method: str = "eps-cegis", game: str = "dominant",
     warm : sequence of (H, m) arrays
         eps-cegis only: opponent sequences used as the first counterexamples instead of a
         sample of W (any element of W is a sound counterexample).
+    reverify : bool
+        Re-check a dominant controller in a second solver before returning it (default). A
+        caller that checks the returned controls itself with the independent
+        :func:`synth.exact.verify` (the receding-horizon loop does, on the numbers it
+        executes) may skip this second check; the verdict still rests on the oracle's
+        exact "no refuting disturbance" answer for exactly these rationals.
     """
     if game == "reactive":
         from .games import solve_reactive
@@ -618,7 +624,7 @@ def solve(problem: Problem, method: str = "eps-cegis", game: str = "dominant",
         res.controls = res.controls_exact = None
     if res.verdict == "dominant":
         try:
-            _finish_dominant(arena, res, budget, worst_case_robustness)
+            _finish_dominant(arena, res, budget, worst_case_robustness, reverify)
         except _Timeout as exc:
             res.verdict = "unknown"
             res.reason = f"found a controller but its re-verification ran out of time: {exc}"
@@ -640,17 +646,19 @@ def margin_and_budget(problem: Problem, eps, timeout) -> Fraction:
     return eps_f
 
 
-def _finish_dominant(arena: Arena, res: SynthResult, budget: Budget, want_wc: bool) -> None:
+def _finish_dominant(arena: Arena, res: SynthResult, budget: Budget, want_wc: bool,
+                     reverify: bool = True) -> None:
     """Re-verify the controller exactly with a fresh solver, then fill in its statistics."""
     H = arena.problem.horizon
     flat = [c for row in res.controls_exact for c in row]
-    try:
-        ok = verify_dominant(arena.problem, res.controls_exact, arena.controller,
-                             timeout_ms=budget.ms_left(), session=arena.session)
-    except SolverTimeout as exc:
-        raise _Timeout(str(exc)) from None
-    if not ok:
-        raise InternalError("a controller failed its exact re-verification")
+    if reverify:
+        try:
+            ok = verify_dominant(arena.problem, res.controls_exact, arena.controller,
+                                 timeout_ms=budget.ms_left(), session=arena.session)
+        except SolverTimeout as exc:
+            raise _Timeout(str(exc)) from None
+        if not ok:
+            raise InternalError("a controller failed its exact re-verification")
     res.controls = np.array([float(c) for c in flat], float).reshape(H, arena.n_ctrl)
     if want_wc:
         res.robustness = worst_case(arena, flat, timeout_ms=budget.ms_left() or 20000)
@@ -680,6 +688,26 @@ def _candidate_solver(arena: Arena):
     s = z3.Solver()
     s.add(*arena.domain(arena.ctrl_flat, arena.ctrl_sets))
     return s
+
+
+class _Lazy:
+    """A solver built on first use: constraints added before that are kept until then (a hint
+    that wins never pays for the candidate solver's encoding)."""
+
+    def __init__(self, build):
+        self._build, self._solver, self._pending = build, None, []
+
+    def add(self, *constraints) -> None:
+        if self._solver is None:
+            self._pending.extend(constraints)
+        else:
+            self._solver.add(*constraints)
+
+    def __getattr__(self, name):
+        if self._solver is None:
+            self._solver = self._build()
+            self._solver.add(*self._pending)
+        return getattr(self._solver, name)
 
 
 def _model_ctrl(arena: Arena, solver) -> list[Fraction]:
@@ -714,7 +742,7 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
             own.append(Adversary(arena, adversary, shared=False))
         return own[0](u, budget)
 
-    cand = _candidate_solver(arena)
+    cand = _Lazy(lambda: _candidate_solver(arena))  # built when a candidate is first asked for
     counter: list[list[Fraction]] = []      # counterexamples w*, exact
     guards: list[z3.BoolRef] = []           # guard j: rho(u, w*_j) >= eps
     encoded: set[int] = set()

@@ -6,6 +6,8 @@ and analytic facts of the car-following game.
 
 from __future__ import annotations
 
+from fractions import Fraction
+
 import numpy as np
 import pytest
 
@@ -24,7 +26,7 @@ def _rhc(**cfg) -> RecedingHorizon:
 
 
 def test_window_fixes_the_executed_past():
-    rhc = _rhc()
+    rhc = _rhc(history=5)
     sysm = SC.system()
     x = np.array([30.0, 25.0, 25.0])
     rhc.reset(x)
@@ -35,7 +37,11 @@ def test_window_fixes_the_executed_past():
         inferred = rhc.observe(u, x)
         assert inferred == pytest.approx([w], abs=1e-9)  # C w = x' - A x - B u, exactly
     p = rhc.window_problem()
-    assert p.horizon == 3 + 5  # the 3 executed steps, then H planned ones
+    M = SC.spec().lookahead(sysm)
+    assert M == SC.tail_steps
+    assert p.horizon == 3 + 5 + M  # the 3 executed steps, H planned ones, the braking tail
+    for t in range(3 + 5, 3 + 5 + M):
+        assert p.set_at("a", t) == Box(-6, -6)  # the tail's input is fixed
     assert p.x0 == tuple(pytest.approx(v) for v in [30.0, 25.0, 25.0])
     for t, w in enumerate(ws):
         st = p.set_at("al", t)
@@ -44,26 +50,119 @@ def test_window_fixes_the_executed_past():
     assert p.set_at("al", 3) == Box(-6, 3)
 
 
-def test_each_dominant_plan_is_consistent_with_the_past_and_verified():
-    rhc = _rhc()
+@pytest.mark.parametrize("history", [None, 5])
+def test_each_certified_step_executes_exactly_what_was_verified(history):
+    rhc = _rhc(history=history)
     sysm = SC.system()
     x = np.array([25.0, 25.0, 20.0])
     rhc.reset(x)
     for k in range(8):
+        p = rhc.window_problem()
         u, rec = rhc.act(x)
-        if rec.verdict == "dominant":
-            p = rhc.window_problem()
-            hp = len(rhc.us) - rhc.anchor
-            hp = min(hp, 5)
-            past = np.array(rhc.us[len(rhc.us) - hp:]).reshape(hp, 1)
-            full = np.vstack([past, rec.plan])
-            assert verify_dominant(p, full.tolist())  # independent exact check
+        assert rec.verdict == "dominant"
+        cert = rec.certificate
+        hp = len(cert.past_u)
+        # the applied float is the certificate's first planned input, exactly
+        assert Fraction(float(u[0])) == cert.controls[hp][0]
+        assert [tuple(Fraction(v) for v in r) for r in cert.past_u] == list(cert.controls[:hp])
+        # the search's own checker (a different encoding) agrees
+        assert verify_dominant(p, [list(r) for r in cert.controls])
         x = sysm.A @ x + sysm.B @ u + sysm.C @ np.array([-6.0 if k > 2 else 0.0])
         rhc.observe(u, x)
 
 
+@pytest.mark.parametrize("history", [None, 5])
+def test_float_noise_in_the_past_never_makes_a_window_vacuous(history):
+    # The issue's reproduction: a stopped lead whose inferred past speed is -3e-14 made the
+    # assumption G(vl >= 0) false on the fixed past, and full throttle "verified".
+    rhc = _rhc(history=history, horizon=10)
+    sysm = SC.system()
+    x = np.array([12.0, 8.0, 0.0])
+    rhc.reset(x)
+    u, _ = rhc.act(x)
+    x1 = sysm.A @ x + sysm.B @ u + sysm.c
+    x1[0] -= 1e-13
+    x1[2] = 0.0
+    w = rhc.observe(u, x1)
+    assert w[0] < 0  # the float noise is there: the model's past lead speed is negative
+    p = rhc.window_problem()
+    hp = rhc._hp()
+    M = SC.spec().lookahead(sysm)
+    throttle = [[u[0]]] * hp + [[3.0]] * 10 + [[-6.0]] * M
+    assert not verify_dominant(p, throttle)
+    u2, rec = rhc.act(x1)
+    assert rec.verdict == "dominant" and u2[0] < 0  # it brakes, with a certificate
+    assert rec.certificate.assumption_satisfiable is True
+
+
+def test_assumption_is_hoisted_over_future_instances_only():
+    spec, sysm = SC.spec(), SC.system()
+    for hp in (0, 1, 4):
+        a = spec.window_assumption(sysm, hp, 5)
+        # vl is a state: the instance at hp (the current state) is data, hp + 1 the first
+        # one the lead still chooses
+        assert (a.a, a.b) == (hp + 1, hp + 5 + spec.lookahead(sysm))
+
+
+def test_a_vacuous_window_is_never_certified():
+    # the assumption x >= 100 cannot hold at step 1 from x = 0 with |u|, |w| <= 1: every plan
+    # "wins" the implication, and the loop must refuse to count that as a certificate
+    sysm = LinearSystem([[1]], [[1]], [[1]], states=["x"], inputs=["u"], disturbances=["w"])
+    spec = Spec(guarantee=parse("x <= 1 & x >= -1"), assume=parse("x >= 100"),
+                bounds={"u": [-1, 1], "w": [-1, 1]}, safe_action=lambda x: np.array([0.0]))
+    rhc = RecedingHorizon(sysm, spec, RHCConfig(horizon=2, eps=0.05, budget=2.0))
+    rhc.reset(np.array([0.0]))
+    u, rec = rhc.act(np.array([0.0]))
+    assert rec.verdict == "fallback" and rec.certificate is None
+    assert any("vacuous" in t for t in rec.tiers), rec.tiers
+
+
+def test_a_float_that_fails_the_exact_check_is_not_executed_as_certified(monkeypatch):
+    # x' = x + u, w = 0: the only plan keeping x = 5/6 at step 1 starts with u = 5/6. A
+    # synthesizer returning that exact rational is right, but the loop executes a float, and
+    # 0.8333333333333334 does not keep x = 5/6: the step must not count as certified.
+    import synth as synth_pkg
+
+    sysm = LinearSystem([[1]], [[1]], [[1]], states=["x"], inputs=["u"], disturbances=["w"])
+    spec = Spec(guarantee=parse("x <= 5/6 & x >= 0"), terminal=parse("x >= 5/6"),
+                bounds={"u": [-1, 1], "w": [0, 0]}, safe_action=lambda x: np.array([0.0]))
+    rhc = RecedingHorizon(sysm, spec, RHCConfig(horizon=1, eps=0.05, budget=5.0))
+    rhc.reset(np.array([0.0]))
+    exact = synth_pkg.SynthResult(verdict="dominant", method="eps-cegis", game="dominant",
+                                  controls=np.array([[5 / 6]]),
+                                  controls_exact=((Fraction(5, 6),),))
+    assert verify_dominant(rhc.window_problem(), [[Fraction(5, 6)]])  # the rational wins
+    monkeypatch.setattr(synth_pkg, "solve", lambda *a, **k: exact)
+    u, rec = rhc.act(np.array([0.0]))
+    assert rec.verdict == "fallback" and rec.certificate is None
+    assert any("fails the exact check" in t for t in rec.tiers), rec.tiers
+
+
+def test_the_shifted_plan_with_the_safe_maneuver_appended_is_certified():
+    # The recursive-feasibility claim of mpc.loop, step by step in a model-exact world: after
+    # every certified step, the previous plan shifted with the safe action appended verifies
+    # for the next window, whatever the lead did (within its bounds, never reversing).
+    sysm = SC.system()
+    rng = np.random.default_rng(5)
+    for H in (3, 8):
+        rhc = _rhc(horizon=H)
+        x = np.array([20.0, 25.0, 22.0])
+        rhc.reset(x)
+        for _ in range(12):
+            u, rec = rhc.act(x)
+            assert rec.certificate is not None, rec.tiers
+            w = max(float(rng.choice([-6.0, 3.0, rng.uniform(-6, 3)])), -x[2] / SC.period)
+            x = sysm.A @ x + sysm.B @ u + sysm.C @ np.array([w])
+            x[2] = max(x[2], 0.0)
+            rhc.observe(u, x)
+            shifted = rhc._shifted(x)
+            M = SC.spec().lookahead(sysm)
+            controls = [list(r) for r in shifted] + [[-6]] * M
+            assert verify_dominant(rhc.window_problem(), controls), (H, x)
+
+
 def test_history_is_cut_when_the_model_does_not_explain_the_observation():
-    rhc = _rhc()
+    rhc = _rhc(history=5)
     x = np.array([30.0, 25.0, 25.0])
     rhc.reset(x)
     u, _ = rhc.act(x)
@@ -71,7 +170,7 @@ def test_history_is_cut_when_the_model_does_not_explain_the_observation():
     rhc.observe(u, jumped)
     assert rhc.anchor == 1
     p = rhc.window_problem()
-    assert p.horizon == 5 and p.x0 == tuple(pytest.approx(v) for v in jumped)
+    assert p.horizon == 5 + SC.tail_steps and p.x0 == tuple(pytest.approx(v) for v in jumped)
 
 
 def test_budgets_give_a_fallback_not_a_stall():
@@ -81,6 +180,8 @@ def test_budgets_give_a_fallback_not_a_stall():
     rhc.reset(x)
     u, rec = rhc.act(x)
     assert rec.verdict == "fallback" and "time budget" in rec.note
+    assert rec.clock_bound  # the run says its outcome depended on the machine
+    assert rec.tiers[0].startswith("dominant: unknown") and "reactive: off" in rec.tiers
     assert u[0] == pytest.approx(-6.0)
     # the deterministic budget: never more oracle calls than allowed
     for calls in (1, 2, 3):

@@ -1,0 +1,215 @@
+"""``rhsim audit RUN_DIR``: re-check every certified step of a recorded run, independently.
+
+The audit trusts nothing the run concluded. From ``summary.json`` it rebuilds the scenario
+(its model and spec); from ``trajectory.csv`` the executed states and inputs; from
+``certificates.jsonl`` each step's window and plan. For every step the run counted as
+certified it checks that
+
+1. the window is the run's: its start state is the recorded state ``hp`` steps back, its past
+   inputs are the recorded ones, and its past disturbances reproduce the recorded states
+   through the model (to the loop's tolerance);
+2. the certificate covers what was executed: the plan's first input is exactly the recorded
+   applied input (a float, compared as the binary number it is), the past rows are the past
+   inputs and the look-ahead rows the spec's tail;
+3. the proof holds: :func:`synth.exact.verify` (an exact Z3 check that shares no encoding
+   with the search) accepts the plan on the window rebuilt by
+   :func:`mpc.loop.window_problem`, and :func:`synth.exact.satisfiable` shows the window's
+   assumption can hold (the certificate is not vacuous). Reactive steps re-verify their
+   decision tree path by path (``DecisionTree.verify``).
+
+It prints the counts per verdict and exits 1 when any certified step fails, 0 otherwise
+(2 on unreadable input). Fallback steps are uncertified by definition and only counted.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections import Counter
+from dataclasses import dataclass, field, fields
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+
+from mpc.loop import CERTIFIED, window_problem
+from synth.errors import ProblemError, SolverTimeout
+from synth.exact import satisfiable, verify
+
+_TOL = 1e-6  # the loop's model-mismatch tolerance (mpc.loop.RecedingHorizon.observe)
+
+
+@dataclass
+class AuditReport:
+    """Per-verdict counts of passed and failed certified steps, and the failures' reasons."""
+
+    passed: Counter = field(default_factory=Counter)
+    failed: Counter = field(default_factory=Counter)
+    uncertified: Counter = field(default_factory=Counter)
+    failures: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed
+
+    def lines(self) -> list[str]:
+        out = []
+        for v in sorted(set(self.passed) | set(self.failed)):
+            out.append(f"  {v}: {self.passed[v]} re-verified, {self.failed[v]} failed")
+        for v, n in sorted(self.uncertified.items()):
+            out.append(f"  {v}: {n} uncertified (nothing to check)")
+        out += [f"  FAILED {f}" for f in self.failures[:20]]
+        if len(self.failures) > 20:
+            out.append(f"  ... and {len(self.failures) - 20} more failures")
+        return out
+
+
+def _load(run_dir: Path):
+    if not run_dir.is_dir():
+        raise ProblemError(f"{run_dir} is not a directory (expected a run directory written by "
+                           "`rhsim run`)")
+    paths = {n: run_dir / n for n in ("summary.json", "trajectory.csv", "certificates.jsonl")}
+    for p in paths.values():
+        if not p.is_file():
+            raise ProblemError(f"{p} not found: an auditable run directory has summary.json, "
+                               "trajectory.csv and certificates.jsonl (written by `rhsim run` "
+                               "with the rhc controller)")
+    try:
+        summary = json.loads(paths["summary.json"].read_text(encoding="utf-8"))
+        with paths["trajectory.csv"].open(newline="", encoding="utf-8") as fh:
+            rows = list(csv.DictReader(fh))
+        certs = [json.loads(line) for line in
+                 paths["certificates.jsonl"].read_text(encoding="utf-8").splitlines() if line]
+    except (json.JSONDecodeError, UnicodeDecodeError, csv.Error) as exc:
+        raise ProblemError(f"{run_dir}: unreadable run files: {exc}") from None
+    if not isinstance(summary, dict) or not isinstance(summary.get("config"), dict):
+        raise ProblemError(f"{paths['summary.json']}: expected a JSON object with a 'config' "
+                           "table")
+    return summary, rows, certs
+
+
+def _scenario(config: dict):
+    from scenarios.library import Scenario
+
+    known = {f.name for f in fields(Scenario)}
+    unknown = sorted(set(config) - known)
+    if unknown:
+        raise ProblemError(f"summary.json config has unknown setting(s) {', '.join(unknown)}")
+    try:
+        return Scenario(**config)
+    except TypeError as exc:
+        raise ProblemError(f"summary.json config is not a scenario: {exc}") from None
+
+
+def audit_run(run_dir: str | Path) -> AuditReport:
+    """Audit the run in ``run_dir`` (see the module docstring)."""
+    run_dir = Path(run_dir)
+    summary, rows, certs = _load(run_dir)
+    sc = _scenario(summary["config"])
+    spec, system = sc.spec(), sc.system()
+    H = sc.horizon
+    M = spec.lookahead(system)
+    try:
+        states = np.array([[float(r[c]) for c in ("gap", "v", "vl")] for r in rows])
+        us = [float(r["u"]) for r in rows if r["u"] != ""]
+        verdicts = [r["verdict"] for r in rows if r["u"] != ""]
+    except (KeyError, ValueError) as exc:
+        raise ProblemError(f"{run_dir / 'trajectory.csv'}: malformed row: {exc}") from None
+    report = AuditReport()
+    if len(certs) != len(us):
+        report.failures.append(f"certificates.jsonl has {len(certs)} steps, trajectory.csv "
+                               f"{len(us)}")
+        report.failed["run"] += 1
+    tail = [tuple(Fraction(float(v)) for v in spec.tail)] * M if M else []
+    for k, (rec, u, verdict) in enumerate(zip(certs, us, verdicts, strict=False)):
+        if rec.get("verdict") != verdict or rec.get("k") != k:
+            report.failed[verdict] += 1
+            report.failures.append(f"step {k}: the record says {rec.get('verdict')!r} at step "
+                                   f"{rec.get('k')}, the trajectory {verdict!r}")
+            continue
+        if verdict not in CERTIFIED:
+            report.uncertified[verdict] += 1
+            continue
+        why = _check_step(k, rec.get("certificate"), u, states, us, system, spec, H, sc, tail)
+        if why is None:
+            report.passed[verdict] += 1
+        else:
+            report.failed[verdict] += 1
+            report.failures.append(f"step {k} ({verdict}): {why}")
+    return report
+
+
+def _check_step(k, cert, u, states, us, system, spec, H, sc, tail) -> str | None:
+    """``None`` when step ``k``'s certificate holds, else why not."""
+    if not isinstance(cert, dict):
+        return "no certificate recorded"
+    try:
+        x_start = np.array(cert["x_start"], float)
+        past_u = np.array(cert["past_u"], float).reshape(-1, system.n_u)
+        past_w = np.array(cert["past_w"], float).reshape(-1, system.n_w)
+    except (KeyError, TypeError, ValueError) as exc:
+        return f"malformed window: {exc}"
+    hp = len(past_u)
+    if hp > k or not np.array_equal(x_start, states[k - hp]):
+        return f"the window starts at {x_start.tolist()}, not at the recorded state {k - hp}"
+    if not np.array_equal(past_u[:, 0], np.array(us[k - hp:k])):
+        return "the window's past inputs are not the executed ones"
+    x = x_start
+    for t in range(hp):
+        x = system.A @ x + system.B @ past_u[t] + system.C @ past_w[t] + system.c
+        if np.max(np.abs(x - states[k - hp + t + 1])) > _TOL * (1 + np.max(np.abs(x))):
+            return f"the window's past disturbances do not reproduce recorded state {k-hp+t+1}"
+    problem = window_problem(system, spec, H, sc.eps, x_start, past_u, past_w)
+    if cert.get("tree") is not None:
+        return _check_tree(cert["tree"], problem, u, past_w)
+    try:
+        controls = [tuple(Fraction(v) for v in row) for row in cert["controls"]]
+    except (KeyError, TypeError, ValueError, ZeroDivisionError) as exc:
+        return f"malformed plan: {exc}"
+    if len(controls) != problem.horizon:
+        return f"the plan has {len(controls)} rows, the window {problem.horizon}"
+    if controls[:hp] != [tuple(Fraction(v) for v in r) for r in past_u]:
+        return "the plan's past rows are not the executed inputs"
+    if controls[hp][0] != Fraction(u):
+        return (f"the applied input {u!r} is not the certified first input "
+                f"{controls[hp][0]} (exactly)")
+    if tail and controls[hp + H:] != tail:
+        return "the plan's look-ahead is not the spec's tail"
+    try:
+        if not verify(problem, controls):
+            return "synth.exact.verify refutes the plan"
+        assumption = spec.window_assumption(system, hp, H)
+        if assumption is not None and not satisfiable(problem, controls, assumption):
+            return "vacuous: the window's assumption cannot hold"
+    except SolverTimeout as exc:
+        return f"undecided: {exc}"
+    return None
+
+
+def _check_tree(data, problem, u, past_w) -> str | None:
+    from synth.trees import DecisionTree
+
+    tree = DecisionTree.from_json(data)
+    if Fraction(u) != tree.policy(list(past_w))[0]:
+        return "the applied input is not the tree's move"
+    reason: list[str] = []
+    return None if tree.verify(problem, reason=reason) else f"tree refuted: {reason[:1]}"
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "audit", help="re-verify every certified step of a recorded run",
+        description="Rebuild each step's window from a run directory (summary.json, "
+        "trajectory.csv, certificates.jsonl) and re-check the applied input's certificate "
+        "exactly with synth.exact.verify, independently of the run. Exit 1 if a certified "
+        "step fails.")
+    p.add_argument("dir", metavar="RUN_DIR", help="a run directory written by `rhsim run`")
+    p.set_defaults(func=cmd_audit)
+
+
+def cmd_audit(args) -> int:
+    report = audit_run(args.dir)
+    status = "PASSED" if report.ok else "FAILED"
+    print(f"rhsim audit {args.dir}: {status}")
+    print("\n".join(report.lines()))
+    return 0 if report.ok else 1

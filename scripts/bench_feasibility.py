@@ -1,0 +1,125 @@
+"""Benchmark: recursive feasibility in closed loop -- fallback steps in model-exact worlds.
+
+Run as ``python -m scripts.bench_feasibility`` (``--help`` for options). For the scenarios
+``follow`` and ``stop-and-go``, every adversary, the horizons H = 5, 10, 20 at 5 Hz and H = 10
+at 10 Hz, it runs one episode in the model-exact world (``plant = "model"``: the plant is the
+controller's linear model, see :mod:`scenarios.model_world`) from the scenario's feasible
+start, and counts the steps by verdict. The recursive-feasibility claim of :mod:`mpc.loop`
+(with the driving terminal set's invariance, :mod:`scenarios.library`) says a certified step
+makes the next one certifiable, so the expected number of fallback steps is zero everywhere.
+Each run is also audited (``rhsim audit``'s check on the recorded certificates).
+
+The table is printed and written to the section "## Closed loop: recursive feasibility" of
+``BENCHMARKS.md`` (other sections are left alone).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+
+import numpy as np
+
+os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+
+from scenarios.episode import adversary_names, run_episode  # noqa: E402
+from scenarios.library import get_scenario  # noqa: E402
+from scripts.audit import audit_run  # noqa: E402
+from scripts.bench_rhc import code_version  # noqa: E402
+from scripts.benchmarks_md import BENCHMARKS, machine, write_section  # noqa: E402
+
+SECTION = "## Closed loop: recursive feasibility"
+CONFIGS = ((5, 5), (10, 5), (20, 5), (10, 10))  # (H, policy frequency [Hz])
+
+
+def bench_one(name: str, adversary: str, H: int, hz: int, steps: int, seed: int,
+              plant: str) -> dict:
+    sc = get_scenario(name).with_settings({
+        "horizon": str(H), "policy_frequency": str(hz), "simulation_frequency": str(3 * hz),
+        "steps": str(steps), "plant": plant,
+        # the same time span of steady lead at both frequencies
+        "adversary_start": str(get_scenario(name).adversary_start * hz // 5)})
+    t0 = time.perf_counter()
+    res = run_episode(sc, seed, adversary=adversary)
+    wall = time.perf_counter() - t0
+    s = res.summary()
+    with tempfile.TemporaryDirectory() as d:
+        res.write(__import__("pathlib").Path(d))
+        report = audit_run(d)
+    lat = np.asarray(res.latency_ms, float)
+    return {"scenario": name, "adversary": adversary, "H": H, "hz": hz, "steps": s["steps"],
+            "verdicts": s["verdicts"], "collided": s["collided"], "rho": s["robustness"],
+            "median": float(np.median(lat)), "p95": float(np.percentile(lat, 95)),
+            "audit": "passed" if report.ok else f"FAILED {report.failures[:1]}",
+            "reproducible": s["reproducible"], "wall": wall,
+            "fallback_notes": [n for n in res.notes if "fallback" in n][:2]}
+
+
+def table(rows: list[dict]) -> str:
+    lines = ["| scenario | adversary | H | rate | steps | dominant | shifted | fallback | "
+             "outcome | audit | median / p95 step |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        v = r["verdicts"]
+        ok = "collision" if r["collided"] else f"safe, rho {r['rho'] + 0.0:.3g}"
+        lines.append(f"| {r['scenario']} | {r['adversary']} | {r['H']} | {r['hz']} Hz "
+                     f"| {r['steps']} | {v.get('dominant', 0)} | {v.get('shifted', 0)} "
+                     f"| {v.get('fallback', 0)} | {ok} | {r['audit']} "
+                     f"| {r['median']:.0f} / {r['p95']:.0f} ms |")
+    return "\n".join(lines)
+
+
+def section(rows, args, version) -> str:
+    fallbacks = sum(r["verdicts"].get("fallback", 0) for r in rows)
+    total = sum(r["steps"] for r in rows)
+    cmd = "python -m scripts.bench_feasibility"
+    if args.steps != 80:
+        cmd += f" --steps {args.steps}"
+    if args.plant != "model":
+        cmd += f" --plant {args.plant}"
+    load = " / ".join(f"{x:.1f}" for x in os.getloadavg())
+    return "\n".join([
+        SECTION, "",
+        f"`{cmd}` -- machine: {machine()}; {version}.", "",
+        f"Plant `{args.plant}` (`model`: the controller's own linear model, so the claim of "
+        "`mpc/loop.py` applies; `highway`: highway-env), seed "
+        f"{args.seed}, {args.steps} policy steps from each scenario's feasible start, the "
+        "scenario's per-step budgets (30 oracle calls, 0.5 s wall-clock guard). Each window "
+        "plans H steps and looks ahead over the braking tail of the terminal condition "
+        "(`scenarios/library.py`). 'audit' is `rhsim audit` on the recorded run. Latency is "
+        f"the controller's own clock (load average at the end: {load}).", "",
+        table(rows), "",
+        f"Fallback steps in all: {fallbacks} of {total}.", ""])
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(prog="python -m scripts.bench_feasibility", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--steps", type=int, default=80)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--plant", default="model", choices=("model", "highway"))
+    ap.add_argument("--scenarios", nargs="+", default=["follow", "stop-and-go"])
+    ap.add_argument("--no-write", action="store_true", help="do not update BENCHMARKS.md")
+    args = ap.parse_args(argv)
+    version = code_version()
+    rows = []
+    for name in args.scenarios:
+        for adv in adversary_names():
+            for H, hz in CONFIGS:
+                r = bench_one(name, adv, H, hz, args.steps, args.seed, args.plant)
+                rows.append(r)
+                print(f"{name:<12} {adv:<12} H={H:>2} {hz:>2} Hz  {r['verdicts']}  "
+                      f"audit {r['audit']}  {r['wall']:.0f} s  {r['fallback_notes']}",
+                      flush=True)
+    text = section(rows, args, version)
+    print()
+    print(text)
+    if not args.no_write:
+        write_section(SECTION, text)
+        print(f"wrote section {SECTION!r} of {BENCHMARKS}")
+
+
+if __name__ == "__main__":
+    main()
