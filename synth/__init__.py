@@ -57,10 +57,14 @@ __all__ = [
 # The synthesis layer (imported last: it builds on everything above), and the robust
 # semantics at package level, ``synth.robustness(phi, trace, t)`` and
 # ``synth.robustness_trace(phi, trace)``: the function shadows the submodule's name here,
-# ``from synth.robustness import ...`` still reaches the module.
+# ``from synth.robustness import ...`` still reaches the module. The exact check that shares no
+# encoding with the search, ``synth.verify(problem, controls)`` and
+# ``synth.satisfiable(problem, controls, phi)``, lives in ``synth.exact`` (no submodule is
+# shadowed).
 from .cegis import GAMES, METHODS, SynthResult, solve, verify_dominant  # noqa: E402
+from .exact import satisfiable, verify  # noqa: E402
 from .problem import Problem  # noqa: E402
 from .robustness import robustness, robustness_trace  # noqa: E402
 
-__all__ += ["GAMES", "METHODS", "Problem", "SynthResult", "robustness", "robustness_trace", "solve",
-            "verify_dominant"]
+__all__ += ["GAMES", "METHODS", "Problem", "SynthResult", "robustness", "robustness_trace",
+            "satisfiable", "solve", "verify", "verify_dominant"]

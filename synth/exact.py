@@ -1,0 +1,477 @@
+"""An exact, independent check of a control sequence: :func:`verify` and :func:`satisfiable`.
+
+What it guarantees
+------------------
+``verify(problem, controls)`` is True iff ``controls`` lies in the input sets at every step
+(``Problem.set_at``, so ``step_bounds`` count) and, for *every* disturbance sequence ``w`` in
+``W^H`` (per-step sets, ``step_bounds`` included; a :class:`~synth.systems.Choices` set is the
+finite set it lists), the run from ``x0`` satisfies ``problem.formula`` at ``t = 0`` in the
+Boolean semantics. That is the paper's "dominant" (``phi`` holds for every ``w`` in ``W``), and
+the paper's Thm. "Soundness" -- a controller that is returned wins -- rests on this check.
+``satisfiable(problem, controls, formula)`` asks the dual question: is there some ``w`` in
+``W^H`` under which ``formula`` holds (a receding-horizon loop uses it to show that a window's
+assumption is not vacuous given the executed past).
+
+It is exact
+-----------
+Everything is a rational number, from the system matrices to the Z3 constants:
+
+* a control given as a float is checked as the binary number it *is* (``Fraction(0.1)`` is
+  3602879701896397/2**55, not 1/10), so the float ``5/6 == 0.8333333333333334`` is *not* the
+  rational 5/6 and may lose a game that 5/6 wins. Give ``Fraction``s, ints or strings such as
+  ``"5/6"`` for exact values. (This differs on purpose from :func:`synth.stl.to_fraction`,
+  which reads floats by their shortest repr because that is what a user typed.)
+* the system is unrolled in Python Fractions with the controls substituted, so each state
+  ``x_t`` is an exact affine function of the free disturbance variables (a disturbance whose
+  set at that step is one point is a constant, not a variable);
+* each predicate instance becomes an exact affine constraint; one with no variable left is
+  decided in Python; the rest reach Z3 only as exact rationals (``z3.RealVal("n/d")``), with
+  ``>``/``<`` kept strict and ``>=``/``<=`` non-strict.
+
+It shares no encoding with the search
+-------------------------------------
+Nothing here uses :mod:`synth.smt` (``holds``, ``robustness_term``, ...), the search's
+:class:`synth.cegis.Arena`, or :meth:`synth.systems.LinearSystem.symbolic_trace` /
+:meth:`~synth.systems.LinearSystem.affine`: the unrolling, the temporal operators over their
+bounded windows and the set constraints are this module's own code, and every query runs in a
+fresh solver. It reads only the AST (:mod:`synth.stl`), the exact matrices of the system
+(``A_exact``, ``B_exact``, ``C_exact``, ``c_exact``) and the problem's sets. A bug in the
+search's encoding therefore cannot hide itself here.
+
+Reading a signal outside the run (a state after step ``H``, an input or disturbance at step
+``H`` or later) raises :class:`~synth.errors.ProblemError`; an undecided solver call raises
+:class:`~synth.errors.SolverTimeout`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from decimal import Decimal
+from fractions import Fraction
+from numbers import Integral, Rational
+from typing import Any
+
+import numpy as np
+import z3
+
+from .errors import ProblemError, ShapeError, SolverTimeout, SynthError
+from .stl import (
+    Always,
+    And,
+    BoolConst,
+    Eventually,
+    Formula,
+    Implies,
+    Not,
+    Or,
+    Pred,
+    Until,
+)
+from .systems import Box, Choices
+
+__all__ = ["satisfiable", "verify"]
+
+# An affine form over the free disturbance variables: ({variable index: coefficient}, constant).
+Affine = tuple[dict[int, Fraction], Fraction]
+# A partially evaluated truth value: a Python bool (decided) or a Z3 Boolean expression.
+Truth = bool | z3.BoolRef
+
+
+def verify(problem, controls: Any, *, timeout_s: float | None = None) -> bool:
+    """True iff ``controls`` is in U at every step and ``problem.formula`` holds at ``t = 0``
+    for every disturbance sequence in ``W^H`` (exactly; see the module docstring).
+
+    Parameters
+    ----------
+    problem : Problem
+    controls : (H, n_u) -- nested lists/tuples or a numpy array (float or object dtype) of
+        Fractions, ints, floats (their exact binary value) or strings such as ``"5/6"``
+    timeout_s : float, optional
+        Budget of the solver call in seconds (the exact unrolling itself is not bounded).
+
+    Raises
+    ------
+    ShapeError
+        ``controls`` does not have shape ``(H, n_u)``.
+    ProblemError
+        A control is not a finite number, or the formula reads a signal outside the run.
+    SolverTimeout
+        Z3 could not decide within ``timeout_s``.
+    """
+    ms = _timeout_ms(timeout_s)
+    u = _controls(problem, controls)
+    if not _inputs_ok(problem, u):
+        return False
+    enc = _Encoder(problem, u)
+    phi = enc.at(problem.formula, 0)
+    if isinstance(phi, bool):
+        return phi  # W^H is never empty (every set is), so a decided phi is the answer
+    return _check(enc, z3.Not(phi), ms, "verify") == z3.unsat
+
+
+def satisfiable(problem, controls: Any, formula: Formula | str, *,
+                timeout_s: float | None = None) -> bool:
+    """True iff some disturbance sequence in ``W^H`` (per-step sets and ``step_bounds`` of
+    ``problem``) makes ``formula`` hold at ``t = 0`` on the run from ``x0`` under ``controls``.
+
+    ``formula`` may read any signal of the system within the run (text is parsed). The
+    controls are taken exactly as in :func:`verify`; since the question is about the
+    disturbances only, controls outside U raise :class:`~synth.errors.ProblemError` rather than
+    returning an answer about a run that cannot happen. Other errors as in :func:`verify`.
+    """
+    ms = _timeout_ms(timeout_s)
+    if isinstance(formula, str):
+        from .parser import parse
+
+        formula = parse(formula)
+    if not isinstance(formula, Formula):
+        raise ProblemError(f"formula must be an STL Formula or text, got "
+                           f"{type(formula).__name__}")
+    u = _controls(problem, controls)
+    bad = _first_input_outside(problem, u)
+    if bad is not None:
+        raise ProblemError(f"controls are outside the input sets: {bad}")
+    enc = _Encoder(problem, u)
+    f = enc.at(formula, 0)
+    if isinstance(f, bool):
+        return f
+    return _check(enc, f, ms, "satisfiable") == z3.sat
+
+
+# --------------------------------------------------------------------------- inputs
+
+
+def _timeout_ms(timeout_s: float | None) -> int | None:
+    if timeout_s is None:
+        return None
+    if isinstance(timeout_s, bool) or not isinstance(timeout_s, (int, float)) \
+            or not math.isfinite(timeout_s) or timeout_s <= 0:
+        raise ProblemError(f"timeout_s must be a positive number of seconds, got {timeout_s!r}")
+    return max(1, math.ceil(timeout_s * 1000))
+
+
+def _exact(v: Any, where: str) -> Fraction:
+    """``v`` as the exact rational it denotes (a float as its binary value)."""
+    if isinstance(v, (bool, np.bool_)):
+        raise ProblemError(f"{where} must be a number, got the bool {v!r}")
+    if isinstance(v, Fraction):
+        return v
+    if isinstance(v, (Integral, np.integer)):
+        return Fraction(int(v))
+    if isinstance(v, Rational):
+        return Fraction(int(v.numerator), int(v.denominator))
+    if isinstance(v, (float, np.floating)):
+        x = float(v)  # every numpy float (float16/32/64) is exactly a Python float
+        if not math.isfinite(x):
+            raise ProblemError(f"{where} must be a finite number, got {v!r}")
+        return Fraction(x)
+    if isinstance(v, Decimal):
+        if not v.is_finite():
+            raise ProblemError(f"{where} must be a finite number, got {v!r}")
+        return Fraction(v)
+    if isinstance(v, str):
+        try:
+            return Fraction(v.strip())
+        except (ValueError, ZeroDivisionError) as exc:
+            raise ProblemError(f"{where} must be a number, got the string {v!r}") from exc
+    raise ProblemError(f"{where} must be a number (Fraction, int, float or a string such as "
+                       f"'5/6'), got {type(v).__name__} {v!r}")
+
+
+def _shape_of(x: Any) -> str:
+    """A readable description of the shape of nested sequences, for error messages."""
+    if isinstance(x, np.ndarray):
+        return str(tuple(x.shape))
+    if isinstance(x, (str, bytes)) or not isinstance(x, Sequence):
+        return f"a scalar {type(x).__name__}"
+    rows = list(x)
+    if not rows:
+        return "(0,)"
+    lens = []
+    for r in rows:
+        if isinstance(r, np.ndarray):
+            lens.append(r.shape[0] if r.ndim == 1 else None)
+        elif isinstance(r, Sequence) and not isinstance(r, (str, bytes)):
+            lens.append(len(r))
+        else:
+            lens.append(None)
+    if all(n is None for n in lens):
+        return f"({len(rows)},)"
+    if len(set(lens)) == 1:
+        return f"({len(rows)}, {lens[0]})"
+    return f"{len(rows)} ragged rows of lengths {lens}"
+
+
+def _controls(problem, controls: Any) -> list[list[Fraction]]:
+    """``controls`` as H rows of n_u exact Fractions; ShapeError names expected and got."""
+    H, n_u = problem.horizon, problem.n_u
+    want = f"expected controls of shape (H, n_u) = ({H}, {n_u})"
+    if controls is None and n_u == 0:
+        return [[] for _ in range(H)]
+    if isinstance(controls, np.ndarray):
+        if controls.ndim != 2 or controls.shape != (H, n_u):
+            raise ShapeError(f"{want}, got an array of shape {tuple(controls.shape)}")
+        rows = controls.tolist()  # float64 -> Python float, exactly; object -> the objects
+    else:
+        if isinstance(controls, (str, bytes)) or not isinstance(controls, Sequence):
+            raise ShapeError(f"{want}, got {_shape_of(controls)}")
+        rows = []
+        for r in controls:
+            if isinstance(r, np.ndarray):
+                if r.ndim != 1:
+                    raise ShapeError(f"{want}, got {_shape_of(controls)}")
+                r = r.tolist()
+            if isinstance(r, (str, bytes)) or not isinstance(r, Sequence):
+                raise ShapeError(f"{want}, got {_shape_of(controls)}")
+            rows.append(list(r))
+        if len(rows) != H or any(len(r) != n_u for r in rows):
+            raise ShapeError(f"{want}, got {_shape_of(controls)}")
+    return [[_exact(v, f"controls[{t}][{i}]") for i, v in enumerate(r)]
+            for t, r in enumerate(rows)]
+
+
+def _member(s, v: Fraction) -> bool:
+    if isinstance(s, Choices):
+        return v in s.values
+    if isinstance(s, Box):
+        return s.lo <= v <= s.hi
+    raise SynthError(f"unknown signal set {type(s).__name__}")
+
+
+def _first_input_outside(problem, u: list[list[Fraction]]) -> str | None:
+    for t, row in enumerate(u):
+        for name, v in zip(problem.system.inputs, row, strict=True):
+            s = problem.set_at(name, t)
+            if not _member(s, v):
+                return f"{name} = {v} at step {t} is not in {s}"
+    return None
+
+
+def _inputs_ok(problem, u: list[list[Fraction]]) -> bool:
+    return _first_input_outside(problem, u) is None
+
+
+# --------------------------------------------------------------------------- encoding
+
+
+def _q(f: Fraction) -> z3.ArithRef:
+    return z3.RealVal(f"{f.numerator}/{f.denominator}")
+
+
+def _point(s) -> Fraction | None:
+    """The only element of ``s``, or None when ``s`` has more than one."""
+    if isinstance(s, Choices):
+        return s.values[0] if len(s.values) == 1 else None
+    return s.lo if s.lo == s.hi else None
+
+
+def _add(acc: dict[int, Fraction], form: dict[int, Fraction], k: Fraction) -> None:
+    """``acc += k * form`` in place, dropping zeros."""
+    for i, c in form.items():
+        v = acc.get(i, Fraction(0)) + k * c
+        if v:
+            acc[i] = v
+        else:
+            acc.pop(i, None)
+
+
+class _Encoder:
+    """The run of ``problem`` under fixed controls, unrolled exactly, and the recursive
+    encoding of formulas over it (memoized per (node, step))."""
+
+    def __init__(self, problem, u: list[list[Fraction]]):
+        sysm = problem.system
+        H = self.H = problem.horizon
+        self.problem = problem
+        self.kind: dict[str, str] = {}
+        for kind, names in (("state", sysm.states), ("input", sysm.inputs),
+                            ("disturbance", sysm.disturbances)):
+            for n in names:
+                self.kind[n] = kind
+        # free disturbance variables: one per (name, step) whose set has more than one point
+        self.vars: list[z3.ArithRef] = []
+        self.sets: list = []
+        w: list[list[Affine]] = []
+        for t in range(H):
+            row = []
+            for n in sysm.disturbances:
+                s = problem.set_at(n, t)
+                p = _point(s)
+                if p is not None:
+                    row.append(({}, p))
+                else:
+                    k = len(self.vars)
+                    self.vars.append(z3.Real(f"exact!{n}@{t}"))
+                    self.sets.append(s)
+                    row.append(({k: Fraction(1)}, Fraction(0)))
+            w.append(row)
+        # x_{t+1} = A x_t + B u_t + C w_t + c, in exact affine forms
+        A, B, C, c = sysm.A_exact, sysm.B_exact, sysm.C_exact, sysm.c_exact
+        x: list[list[Affine]] = [[({}, Fraction(v)) for v in problem.x0]]
+        for t in range(H):
+            prev = x[-1]
+            nxt = []
+            for r in range(len(sysm.states)):
+                lin: dict[int, Fraction] = {}
+                const = c[r]
+                for a, (form, k0) in zip(A[r], prev, strict=True):
+                    if a:
+                        _add(lin, form, a)
+                        const += a * k0
+                for b, uv in zip(B[r], u[t], strict=True):
+                    const += b * uv
+                for cw, (form, k0) in zip(C[r], w[t], strict=True):
+                    if cw:
+                        _add(lin, form, cw)
+                        const += cw * k0
+                nxt.append((lin, const))
+            x.append(nxt)
+        self.signal: dict[str, list[Affine]] = {}
+        for i, n in enumerate(sysm.states):
+            self.signal[n] = [x[t][i] for t in range(H + 1)]
+        for i, n in enumerate(sysm.inputs):
+            self.signal[n] = [({}, u[t][i]) for t in range(H)]
+        for i, n in enumerate(sysm.disturbances):
+            self.signal[n] = [w[t][i] for t in range(H)]
+        self._memo: dict[tuple[int, int], Truth] = {}
+        self._keep: list[Formula] = []  # keeps memoized nodes alive so their ids stay unique
+
+    # ---------------------------------------------------------------- signals
+
+    def read(self, name: str, t: int) -> Affine:
+        kind = self.kind.get(name)
+        if kind is None:
+            sysm = self.problem.system
+            raise ProblemError(f"the formula reads unknown signal {name!r}; states are "
+                               f"{list(sysm.states)}, inputs {list(sysm.inputs)}, "
+                               f"disturbances {list(sysm.disturbances)}")
+        trace = self.signal[name]
+        if not 0 <= t < len(trace):
+            H = self.H
+            what = (f"states exist at steps 0..{H}" if kind == "state" else
+                    f"{kind}s exist only at steps 0..{H - 1}")
+            raise ProblemError(f"the formula reads {kind} {name!r} at step {t}, outside the "
+                               f"run of horizon H = {H}: {what}")
+        return trace[t]
+
+    def pred(self, p: Pred, t: int) -> Truth:
+        lin: dict[int, Fraction] = {}
+        const = Fraction(0)
+        for name, coef in p.terms:
+            form, k0 = self.read(name, t)
+            _add(lin, form, coef)
+            const += coef * k0
+        rhs = p.const - const  # sum(lin) op rhs
+        if not lin:
+            return _compare(Fraction(0), p.op, rhs)
+        terms = [v if c == 1 else _q(c) * v
+                 for c, v in ((lin[i], self.vars[i]) for i in sorted(lin))]
+        lhs = terms[0] if len(terms) == 1 else z3.Sum(terms)
+        return _compare(lhs, p.op, _q(rhs))
+
+    # ---------------------------------------------------------------- formulas
+
+    def at(self, f: Formula, t: int) -> Truth:
+        """The truth of ``f`` at step ``t`` (every read is checked: no short-circuit)."""
+        key = (id(f), t)
+        hit = self._memo.get(key)
+        if hit is not None:
+            return hit
+        out = self._at(f, t)
+        self._memo[key] = out
+        self._keep.append(f)
+        return out
+
+    def _at(self, f: Formula, t: int) -> Truth:
+        if isinstance(f, BoolConst):
+            return bool(f.value)
+        if isinstance(f, Pred):
+            return self.pred(f, t)
+        if isinstance(f, Not):
+            return _not(self.at(f.arg, t))
+        if isinstance(f, And):
+            return _all([self.at(c, t) for c in f.args])
+        if isinstance(f, Or):
+            return _any([self.at(c, t) for c in f.args])
+        if isinstance(f, Implies):
+            return _any([_not(self.at(f.lhs, t)), self.at(f.rhs, t)])
+        if isinstance(f, Always):
+            return _all([self.at(f.arg, s) for s in range(t + f.a, t + f.b + 1)])
+        if isinstance(f, Eventually):
+            return _any([self.at(f.arg, s) for s in range(t + f.a, t + f.b + 1)])
+        if isinstance(f, Until):
+            # some s in t+a..t+b where rhs holds and lhs held at every step t..s-1
+            lhs = [self.at(f.lhs, s) for s in range(t, t + f.b)]
+            return _any([_all([self.at(f.rhs, s)] + lhs[:s - t])
+                         for s in range(t + f.a, t + f.b + 1)])
+        raise SynthError(f"unknown formula node {type(f).__name__}")
+
+    # ---------------------------------------------------------------- sets
+
+    def domain(self) -> list[z3.BoolRef]:
+        out = []
+        for v, s in zip(self.vars, self.sets, strict=True):
+            if isinstance(s, Choices):
+                out.append(z3.Or([v == _q(c) for c in s.values]))
+            else:
+                out.append(v >= _q(s.lo))
+                out.append(v <= _q(s.hi))
+        return out
+
+
+def _compare(lhs, op: str, rhs) -> Truth:
+    if op == ">=":
+        r = lhs >= rhs
+    elif op == ">":
+        r = lhs > rhs
+    elif op == "<=":
+        r = lhs <= rhs
+    elif op == "<":
+        r = lhs < rhs
+    else:
+        raise SynthError(f"unknown comparison {op!r}")
+    return bool(r) if isinstance(r, bool) else r
+
+
+def _not(a: Truth) -> Truth:
+    return (not a) if isinstance(a, bool) else z3.Not(a)
+
+
+def _all(xs: list[Truth]) -> Truth:
+    rest = []
+    for x in xs:
+        if x is False:
+            return False
+        if x is not True:
+            rest.append(x)
+    if not rest:
+        return True
+    return rest[0] if len(rest) == 1 else z3.And(rest)
+
+
+def _any(xs: list[Truth]) -> Truth:
+    rest = []
+    for x in xs:
+        if x is True:
+            return True
+        if x is not False:
+            rest.append(x)
+    if not rest:
+        return False
+    return rest[0] if len(rest) == 1 else z3.Or(rest)
+
+
+def _check(enc: _Encoder, goal: z3.BoolRef, ms: int | None, what: str):
+    boxes_only = all(isinstance(s, Box) for s in enc.sets)
+    s = z3.SolverFor("QF_LRA") if boxes_only else z3.Solver()
+    if ms is not None:
+        s.set("timeout", ms)
+    s.add(*enc.domain())
+    s.add(goal)
+    r = s.check()
+    if r == z3.unknown:
+        budget = "no time limit" if ms is None else f"a budget of {ms} ms"
+        raise SolverTimeout(f"synth.exact.{what}: Z3 could not decide the query within "
+                            f"{budget} ({s.reason_unknown()})")
+    return r
