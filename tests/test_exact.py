@@ -216,8 +216,7 @@ def test_verify_and_satisfiable_agree_with_brute_force(data):
 
     problem, u = _game(pick, finite_w=True)
     assert verify(problem, u) == brute_verify(problem, u)
-    if brute_verify(problem, u) or all(_in(problem.set_at("u", t), u[t][0])
-                                       for t in range(problem.horizon)):
+    if all(_in(problem.set_at("u", t), u[t][0]) for t in range(problem.horizon)):
         phi = _formula(pick, 3, problem.horizon, problem.horizon - 1,
                        problem.system.states, ["u", "w"])
         for f in (phi, problem.formula):
@@ -234,6 +233,7 @@ def test_brute_force_sample_is_not_one_sided():
         problem, u = _game(rng.choice, finite_w=True)
         got = verify(problem, u)
         assert got == brute_verify(problem, u)
+        assert got == verify_dominant(problem, u)
         verdicts.append(got)
         if all(_in(problem.set_at("u", t), u[t][0]) for t in range(problem.horizon)):
             s = satisfiable(problem, u, problem.formula)
@@ -253,6 +253,39 @@ def test_agrees_with_verify_dominant_on_box_games():
         assert ours == theirs, (str(problem.formula), u)
         verdicts.append(ours)
     assert 5 <= sum(verdicts) <= 35
+
+
+def test_game_files():
+    """The shipped games: car following's synthesized controller passes, a losing one does
+    not, and no pure strategy of discrete rock/paper/scissors does (brute force)."""
+    games = Path(__file__).resolve().parents[1] / "scenarios" / "games"
+    car = Problem.from_toml(games / "car_following.toml")
+    res = synth.solve(car)
+    assert res.verdict == "dominant"
+    assert verify(car, res.controls_exact) is True
+    # from a gap of 8 m, coasting (a = 0) loses to a braking lead; full braking still wins
+    close = car.replace(x0=[8, 20, 20])
+    coast = [[Q(0)] for _ in range(car.horizon)]
+    brake = [[Q(-6)] for _ in range(car.horizon)]
+    assert brute_w_corners(close, coast) is False
+    assert verify(close, coast) is False
+    assert verify_dominant(close, coast) is False
+    assert verify(close, brake) is verify_dominant(close, brake) is True
+    rps = Problem.from_toml(games / "rps_discrete.toml")
+    (name,) = rps.system.inputs
+    for v in rps.bounds[name].values:
+        assert verify(rps, [[v]]) is brute_verify(rps, [[v]]) is False
+
+
+def brute_w_corners(problem: Problem, u) -> bool:
+    """A necessary condition on box games: phi at every corner sequence of W^H (enough to
+    refute; here used only where it refutes)."""
+    corners = [[[s.lo, s.hi] for s in (problem.set_at(n, t) for n in problem.system.disturbances)]
+               for t in range(problem.horizon)]
+    for seq in itertools.product(*[list(itertools.product(*row)) for row in corners]):
+        if not _holds(problem.formula, _simulate(problem, u, [list(r) for r in seq]), 0):
+            return False
+    return True
 
 
 # --------------------------------------------------------------------------- known games
