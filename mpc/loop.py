@@ -18,7 +18,7 @@ assumption false and the window vacuous. The history is also cut to what ``phi``
 a window keeps only the last ``hp = reads(phi)`` executed steps (none for a step-wise spec
 such as the driving one), because an instance of ``phi`` that reads only the past is already
 decided. Every certified step is, in addition, checked to be non-vacuous:
-:func:`synth.exact.satisfiable` proves that some disturbance sequence in ``W`` meets the
+:func:`synth.exact.certify` proves that some disturbance sequence in ``W`` meets the
 window's assumption given the past and the plan (``Certificate.assumption_satisfiable``).
 
 The decision at each step (:class:`StepRecord.verdict`)
@@ -34,8 +34,8 @@ The decision at each step (:class:`StepRecord.verdict`)
 
 What is certified is what is executed: the applied input is a float, and the certificate of
 a step is the plan whose first input is *that float's exact binary value*, checked by
-:func:`synth.exact.verify` (an exact Z3 check sharing no encoding with the search) together
-with the non-vacuity check. A step whose float does not pass is not counted as certified.
+:func:`synth.exact.certify` (an exact Z3 check sharing no encoding with the search, with the
+non-vacuity check). A step whose float does not pass is not counted as certified.
 
 Recursive feasibility
 ---------------------
@@ -80,7 +80,7 @@ import numpy as np
 
 import synth
 from synth.cegis import Session
-from synth.exact import satisfiable, verify
+from synth.exact import certify as exact_certify
 from synth.stl import Always, Formula, Implies, conj, read_times
 from synth.systems import Box, LinearSystem
 
@@ -245,8 +245,9 @@ class Certificate:
     ``x_start`` (n_x floats), ``past_u`` (hp, n_u) and ``past_w`` (hp, n_w) define the window
     (:func:`window_problem`); ``controls`` is the window's whole input sequence as exact
     rationals (past, plan, look-ahead) whose first planned input is the applied float.
-    ``verified`` is :func:`synth.exact.verify` on it, ``assumption_satisfiable`` the
-    non-vacuity check. A reactive step keeps its tree in ``tree`` (JSON) instead.
+    ``verified`` and ``assumption_satisfiable`` are :func:`synth.exact.certify` on it (the
+    exact check and the non-vacuity check). A reactive step keeps its tree in ``tree``
+    (JSON) instead.
     """
 
     x_start: tuple[float, ...]
@@ -381,10 +382,7 @@ class RecedingHorizon:
             controls = full(rows)
             timeout = _VERIFY_TIMEOUT_FACTOR * cfg.budget
             try:
-                ok = verify(problem, controls, timeout_s=timeout)
-                sat = None
-                if ok and assumption is not None:
-                    sat = satisfiable(problem, controls, assumption, timeout_s=timeout)
+                ok, sat = exact_certify(problem, controls, assumption, timeout_s=timeout)
             except synth.SolverTimeout as exc:
                 clock = True
                 tiers.append(f"{verdict}: exact check timed out ({exc})")
@@ -423,7 +421,7 @@ class RecedingHorizon:
                 self._session = Session(problem)  # once hp stops growing: once per run
             extra = {"hints": hints, "warm": warm, "max_calls": cfg.max_calls,
                      "session": self._session}
-        # the certificate below re-checks the executed numbers with synth.exact.verify
+        # the certificate below re-checks the executed numbers with synth.exact.certify
         res = synth.solve(problem, method=cfg.method, eps=cfg.eps, timeout=cfg.budget,
                           worst_case_robustness=False, reverify=False, **extra)
         calls += res.oracle_calls

@@ -1,4 +1,4 @@
-"""Named driving scenarios: frozen configs with units, each owning its specification.
+r"""Named driving scenarios: frozen configs with units, each owning its specification.
 
 Every scenario is the ego following a lead that an adversary drives (see
 :mod:`scenarios.adversaries`). The specification ``phi`` is checked at every step of the run
@@ -6,7 +6,7 @@ Every scenario is the ego following a lead that an adversary drives (see
 
 .. math::
 
-    \\varphi = (v_l \\ge -m) \\rightarrow (gap \\ge d_{safe} \\wedge 0 \\le v \\le v_{max})
+    \varphi = (v_l \ge -m) \rightarrow (gap \ge d_{safe} \wedge 0 \le v \le v_{max})
 
 Bounded acceleration is guaranteed by the input set ``a in [a_min, a_max]`` itself (every
 plan lies in it), not written into ``phi``: a predicate ``a >= a_min`` would cap every plan's
@@ -29,35 +29,40 @@ it is proven safe.
 Each window also carries a terminal condition for recursive feasibility (see
 ``mpc.loop``), stated for a *virtual braking tail*: after the planned steps the window looks
 ``M = floor(v_cap / (b T)) + 1`` steps further ahead with the ego input fixed to ``-b``
-(``b = -a_min``, the tail may drive the virtual speed negative) against every lead behaviour
-the assumption allows, and requires, with ``c T = -B_gap / T`` of the exact model,
+(``b = -a_min``; the virtual speed may go negative) against every lead behaviour the
+assumption allows, and requires, with ``cT = -B_gap / T`` from the exact model,
 ``D = d_safe + terminal_margin`` and a tiny ``kappa`` (1e-8):
 
 .. math::
 
-    v \\le v_{cap} \\;\\wedge\\; G_{[0,M]}\\big((v \\ge 0 \\rightarrow gap \\ge D) \\wedge
-    (v \\ge -bT \\rightarrow gap + (cT - \\kappa) v \\ge D + \\kappa b T)\\big).
+    v \le v_{cap} \;\wedge\; G_{[0,M]}\big((v \ge 0 \rightarrow gap \ge D) \wedge
+    (-bT \le v < 0 \rightarrow gap + cT\,v \ge D + \kappa (v + bT))\big).
 
-The first conjunct inside is the gap while the ego still moves forward; the second accounts
-for the step in which the real ego, braking as ``max(-b, -(1-delta) v/T)`` (``safe_action``,
-``delta = 1e-9`` so float rounding never reverses the car), stops where the virtual one would
-already be reversing: the real stop is ``-cT v_1 + O(delta)`` farther than the virtual state
-``v_1 in [-bT, 0)``.
+The first requirement is the gap while the ego still moves forward. The second accounts for
+the step in which the real ego stops where the virtual one would already be reversing: the
+real stop lies ``-cT v_1`` beyond the virtual state ``v_1 in [-bT, 0)``. The safe action
+(``safe_action``) is full braking ``-b`` while ``v >= bT`` and otherwise the stopping input
+``-(1 - delta) v / T`` (``delta = 1e-9``: float rounding must never reverse the car, so it
+leaves a creep speed ``rho in [0, delta' v]``, ``delta'`` covering the rounding of the float).
 
-*Invariance under the safe action* (what ``mpc.loop``'s recursive-feasibility claim needs;
-the lead only has to move forward, which the assumption ``vl >= 0`` at consecutive steps
-implies: its travel ``T vl + cT^2 al >= (1-c) T vl >= 0``). Let ``x`` meet the terminal.
-(i) ``v >= bT/(1-delta)``: the safe action is ``-b``, the tail's own first input, so the next
-state's tail is the old tail shifted by one plus one state whose virtual speed is
-``v - (M+1) bT < -bT`` (as ``v <= v_cap < M b T``): the requirement there is vacuous.
-(ii) ``v < bT/(1-delta)``: the ego stops to ``v' = delta v`` (up to ``v - bT`` when
-``v >= bT``). With the old tail's state 1 (``v_1 = v - bT >= -bT``),
-``gap' = gap_1 + cT v_1 - cT delta v >= D + kappa v - cT delta v >= D`` as
-``kappa >= cT delta``; the new tail's state 1 has ``v'_1 = delta v - bT in [-bT, 0)`` and
-``gap'_1 + (cT - kappa) v'_1 >= gap' - delta v (T (1-c) + kappa) + kappa bT`` -- with
-``kappa (1 - delta) >= T delta`` this is ``>= D + kappa bT``; later virtual speeds are
-``< -bT``. The guarantee at the next state follows from ``gap' >= D >= d_safe``,
-``0 <= v' <= v <= v_cap <= v_max``. (Checked on random states in the tests.)
+*Invariance under the safe action* (the premise of ``mpc.loop``'s recursive-feasibility
+claim). The lead only has to move forward, which the assumption ``vl >= 0`` at consecutive
+steps implies: its travel ``T vl + cT^2 al >= (1 - c) T vl >= 0``. Let ``x`` meet the terminal.
+
+(i) ``v >= bT``: the safe action is ``-b``, the tail's own first input, so the next state's
+tail is the old tail shifted by one, plus one state of virtual speed ``v - (M+1) bT < -bT``
+(as ``v <= v_cap < M bT``) where nothing is required.
+
+(ii) ``v < bT``: the ego stops to ``v' = rho``. The old tail's state 1 has ``v_1 = v - bT in
+[-bT, 0)``, the same lead move and ``gap' = gap_1 + cT v_1 - cT rho``, so the second
+requirement gives ``gap' >= D + kappa v - cT delta' v >= D`` (``kappa >= cT delta'``): the
+first requirement at the new state 0. The new state 1 has ``v'_1 = rho - bT in [-bT, 0)`` and
+``gap'_1 + cT v'_1 >= gap' - (1 - c) T rho >= D + v (kappa - T delta') >= D + kappa rho`` as
+``kappa (1 - delta') >= T delta'``; later virtual speeds are below ``-bT``.
+
+In both cases the guarantee holds at the next state (``gap' >= D >= d_safe``,
+``0 <= v' <= v <= v_cap <= v_max``). ``tests/test_terminal.py`` checks the invariance exactly
+at the set's boundary.
 """
 
 from __future__ import annotations
@@ -180,7 +185,7 @@ class Scenario:
         D = to_fraction(self.d_safe) + to_fraction(self.terminal_margin)
         k = _KAPPA
         return (f"v <= {_n(self.v_cap)} & G[0,{self.tail_steps}]((v >= 0 -> gap >= {_q(D)}) & "
-                f"(v >= {_q(-bT)} -> gap + {_q(cT - k)}*v >= {_q(D + k * bT)}))")
+                f"(v >= {_q(-bT)} & v < 0 -> gap + {_q(cT - k)}*v >= {_q(D + k * bT)}))")
 
     def spec(self) -> Spec:
         """The controller's view: phi, the sets, the goal-seeking and the safe actions."""
@@ -203,11 +208,16 @@ class Scenario:
                 xk = sysm.A @ xk + sysm.B @ np.array([a]) + sysm.c
             return plan
 
+        bT = -to_fraction(a_min) * Fraction(1, self.policy_frequency)
+
         def safe_action(x):
-            # full braking without reversing: the (1 - delta) keeps float rounding of the
-            # simulator's substeps from leaving the speed at -1e-16 (which would violate
-            # v >= 0); the terminal condition's kappa absorbs it (module docstring)
-            return np.array([max(a_min, -(1 - _DELTA) * max(float(x[1]), 0.0) / T)])
+            # full braking while v >= bT, then the stopping input, scaled by (1 - delta) so that
+            # float rounding (ours and the simulator's substeps) never leaves v at -1e-16 (a
+            # violation of v >= 0); the terminal condition's kappa absorbs the creep
+            v = max(float(x[1]), 0.0)
+            if Fraction(v) >= bT:
+                return np.array([a_min])
+            return np.array([-(1 - _DELTA) * v / T])
 
         return Spec(guarantee=parse(self.guarantee_text), assume=parse("vl >= 0"),
                     judge=parse(self.phi_text),
@@ -235,7 +245,7 @@ class Scenario:
 
 
 _DELTA = 1e-9  # relative speed the safe action leaves when it stops the ego
-_KAPPA = Fraction(1, 10**8)  # terminal slack for that speed: kappa >= T delta / (1 - delta)
+_KAPPA = Fraction(1, 10**8)  # terminal slack for it: kappa >= T delta' / (1 - delta'), T <= 1
 
 
 def _q(x: Fraction) -> str:

@@ -11,10 +11,10 @@ certified it checks that
 2. the certificate covers what was executed: the plan's first input is exactly the recorded
    applied input (a float, compared as the binary number it is), the past rows are the past
    inputs and the look-ahead rows the spec's tail;
-3. the proof holds: :func:`synth.exact.verify` (an exact Z3 check that shares no encoding
+3. the proof holds: :func:`synth.exact.certify` (exact Z3 checks that share no encoding
    with the search) accepts the plan on the window rebuilt by
-   :func:`mpc.loop.window_problem`, and :func:`synth.exact.satisfiable` shows the window's
-   assumption can hold (the certificate is not vacuous). Reactive steps re-verify their
+   :func:`mpc.loop.window_problem` and shows the window's assumption can hold (the
+   certificate is not vacuous). Reactive steps re-verify their
    decision tree path by path (``DecisionTree.verify``).
 
 It prints the counts per verdict and exits 1 when any certified step fails, 0 otherwise
@@ -34,7 +34,7 @@ import numpy as np
 
 from mpc.loop import CERTIFIED, window_problem
 from synth.errors import ProblemError, SolverTimeout
-from synth.exact import satisfiable, verify
+from synth.exact import certify
 
 _TOL = 1e-6  # the loop's model-mismatch tolerance (mpc.loop.RecedingHorizon.observe)
 
@@ -176,10 +176,10 @@ def _check_step(k, cert, u, states, us, system, spec, H, sc, tail) -> str | None
     if tail and controls[hp + H:] != tail:
         return "the plan's look-ahead is not the spec's tail"
     try:
-        if not verify(problem, controls):
+        won, sat = certify(problem, controls, spec.window_assumption(system, hp, H))
+        if not won:
             return "synth.exact.verify refutes the plan"
-        assumption = spec.window_assumption(system, hp, H)
-        if assumption is not None and not satisfiable(problem, controls, assumption):
+        if sat is False:
             return "vacuous: the window's assumption cannot hold"
     except SolverTimeout as exc:
         return f"undecided: {exc}"

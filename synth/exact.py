@@ -21,9 +21,11 @@ Everything is a rational number, from the system matrices to the Z3 constants:
   rational 5/6 and may lose a game that 5/6 wins. Give ``Fraction``s, ints or strings such as
   ``"5/6"`` for exact values. (This differs on purpose from :func:`synth.stl.to_fraction`,
   which reads floats by their shortest repr because that is what a user typed.)
-* the system is unrolled in Python Fractions with the controls substituted, so each state
-  ``x_t`` is an exact affine function of the free disturbance variables (a disturbance whose
-  set at that step is one point is a constant, not a variable);
+* the system is unrolled in Python Fractions with the controls substituted: a state component
+  that no free disturbance reaches is an exact constant, any other one is a variable defined
+  by its exact one-step equation over the previous step's variables and the disturbance
+  variables (a disturbance whose set at that step is one point is a constant, not a
+  variable);
 * each predicate instance becomes an exact affine constraint; one with no variable left is
   decided in Python; the rest reach Z3 only as exact rationals (``z3.RealVal("n/d")``), with
   ``>``/``<`` kept strict and ``>=``/``<=`` non-strict.
@@ -70,7 +72,7 @@ from .stl import (
 )
 from .systems import Box, Choices
 
-__all__ = ["satisfiable", "verify"]
+__all__ = ["certify", "satisfiable", "verify"]
 
 # An affine form over the free disturbance variables: ({variable index: coefficient}, constant).
 Affine = tuple[dict[int, Fraction], Fraction]
@@ -137,6 +139,25 @@ def satisfiable(problem, controls: Any, formula: Formula | str, *,
     if isinstance(f, bool):
         return f
     return _check(enc, f, ms, "satisfiable") == z3.sat
+
+
+def certify(problem, controls: Any, assumption: Formula | None = None, *,
+            timeout_s: float | None = None) -> tuple[bool, bool | None]:
+    """``(verify(problem, controls), satisfiable(problem, controls, assumption))`` on one
+    exact unrolling (the second is ``None`` without an assumption or when the first fails):
+    what a receding-horizon certificate needs -- the plan wins, and not vacuously."""
+    ms = _timeout_ms(timeout_s)
+    u = _controls(problem, controls)
+    if not _inputs_ok(problem, u):
+        return False, None
+    enc = _Encoder(problem, u)
+    phi = enc.at(problem.formula, 0)
+    won = phi if isinstance(phi, bool) else \
+        _check(enc, z3.Not(phi), ms, "verify") == z3.unsat
+    if not won or assumption is None:
+        return won, None
+    f = enc.at(assumption, 0)
+    return won, f if isinstance(f, bool) else _check(enc, f, ms, "satisfiable") == z3.sat
 
 
 # --------------------------------------------------------------------------- inputs
@@ -306,13 +327,19 @@ class _Encoder:
                     self.sets.append(s)
                     row.append(({k: Fraction(1)}, Fraction(0)))
             w.append(row)
-        # x_{t+1} = A x_t + B u_t + C w_t + c, in exact affine forms
+        # x_{t+1} = A x_t + B u_t + C w_t + c, in exact affine forms over the *previous*
+        # step: a state component that depends on a disturbance gets a variable of its own,
+        # defined by its one-step equation (``self.defs``), so every form has at most
+        # nnz(A row) + nnz(C row) terms and the encoding is O(H * nnz) (a dense unrolled
+        # form has O(H) terms per component: O(H^2) per predicate, measured 5x slower on
+        # a 40-step car window); components free of disturbances stay exact constants
         A, B, C, c = sysm.A_exact, sysm.B_exact, sysm.C_exact, sysm.c_exact
+        self.defs: list[z3.BoolRef] = []
         x: list[list[Affine]] = [[({}, Fraction(v)) for v in problem.x0]]
         for t in range(H):
             prev = x[-1]
             nxt = []
-            for r in range(len(sysm.states)):
+            for r, name in enumerate(sysm.states):
                 lin: dict[int, Fraction] = {}
                 const = c[r]
                 for a, (form, k0) in zip(A[r], prev, strict=True):
@@ -325,7 +352,13 @@ class _Encoder:
                     if cw:
                         _add(lin, form, cw)
                         const += cw * k0
-                nxt.append((lin, const))
+                if lin:
+                    k = len(self.vars)
+                    self.vars.append(z3.Real(f"exact!{name}@{t + 1}"))
+                    self.defs.append(self.vars[k] == _affine_term(lin, const, self.vars))
+                    nxt.append(({k: Fraction(1)}, Fraction(0)))
+                else:
+                    nxt.append(({}, const))
             x.append(nxt)
         self.signal: dict[str, list[Affine]] = {}
         for i, n in enumerate(sysm.states):
@@ -365,10 +398,7 @@ class _Encoder:
         rhs = p.const - const  # sum(lin) op rhs
         if not lin:
             return _compare(Fraction(0), p.op, rhs)
-        terms = [v if c == 1 else _q(c) * v
-                 for c, v in ((lin[i], self.vars[i]) for i in sorted(lin))]
-        lhs = terms[0] if len(terms) == 1 else z3.Sum(terms)
-        return _compare(lhs, p.op, _q(rhs))
+        return _compare(_affine_term(lin, Fraction(0), self.vars), p.op, _q(rhs))
 
     # ---------------------------------------------------------------- formulas
 
@@ -410,14 +440,23 @@ class _Encoder:
     # ---------------------------------------------------------------- sets
 
     def domain(self) -> list[z3.BoolRef]:
-        out = []
-        for v, s in zip(self.vars, self.sets, strict=True):
+        """The disturbance sets and the definitions of the state variables."""
+        out = list(self.defs)
+        for v, s in zip(self.vars[:len(self.sets)], self.sets, strict=True):
             if isinstance(s, Choices):
                 out.append(z3.Or([v == _q(c) for c in s.values]))
             else:
                 out.append(v >= _q(s.lo))
                 out.append(v <= _q(s.hi))
         return out
+
+
+def _affine_term(lin: dict[int, Fraction], const: Fraction, vars_) -> z3.ArithRef:
+    """``sum_i lin[i] * vars_[i] + const`` as a Z3 term (exact coefficients)."""
+    terms = [vars_[i] if c == 1 else _q(c) * vars_[i] for i, c in sorted(lin.items())]
+    if const:
+        terms.append(_q(const))
+    return terms[0] if len(terms) == 1 else z3.Sum(terms)
 
 
 def _compare(lhs, op: str, rhs) -> Truth:

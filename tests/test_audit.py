@@ -25,7 +25,7 @@ FAST = ["--steps", "12", "--horizon", "5"]
 def run_dir(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("audit") / "follow-3"
     assert main(["run", "follow", *FAST, "--seed", "3", "--adversary", "hard-brake",
-                 "--set", "adversary_start=2", "--out", str(out)]) == 0
+                 "--set", "adversary_start=2", "--set", "gap0=12", "--out", str(out)]) == 0
     return out
 
 
