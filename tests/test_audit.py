@@ -100,3 +100,29 @@ def test_unreadable_run_dirs_exit_2(tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     assert main(["audit", str(tmp_path / "empty")]) == 2
     assert "certificates.jsonl" in capsys.readouterr().err
+
+
+def test_hard_brake_to_a_stop_has_no_vacuous_certificate():
+    # The run: a lead braking to a stop (seed 3); every window from step 49 on used to
+    # be vacuous (the inferred past made the assumption false). Now each certified step's
+    # assumption is shown satisfiable and the run passes its audit (the conftest audits it).
+    from scenarios.episode import run_episode
+    from scenarios.library import get_scenario
+
+    sc = get_scenario("follow").with_settings({"steps": "60", "horizon": "5"})
+    res = run_episode(sc, 3, adversary="hard-brake")
+    assert res.states[-1, 2] < 1e-9  # the lead has stopped
+    certs = [r.certificate for r in res.records]
+    assert all(c is not None for c in certs), [r.tiers for r in res.records if not r.certificate]
+    assert all(c.assumption_satisfiable for c in certs)
+    assert res.summary()["reproducible"]
+
+
+def test_a_binding_wall_clock_guard_is_reported_as_not_reproducible(tmp_path, capsys):
+    out = tmp_path / "r"
+    assert main(["run", "follow", "--steps", "3", "--horizon", "5", "--set", "budget=0.0001",
+                 "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["reproducible"] is False
+    assert "wall-clock guard" in summary["reproducibility"]
+    assert "WARNING" in capsys.readouterr().out
