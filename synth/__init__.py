@@ -7,8 +7,11 @@ This layer never imports gymnasium, highway_env or matplotlib.
 
 from .errors import (
     BoundsError,
+    InputError,
+    InputTypeError,
     InternalError,
     ProblemError,
+    ProblemTypeError,
     ShapeError,
     SolverTimeout,
     SpecSyntaxError,
@@ -48,7 +51,8 @@ __version__ = "0.1.0"
 
 __all__ = [
     "FALSE", "TRUE", "Always", "And", "BoolConst", "BoundsError", "InternalError", "Eventually",
-    "F", "Formula", "G", "Implies", "Not", "Or", "Pred", "ProblemError", "ShapeError",
+    "F", "Formula", "G", "Implies", "InputError", "InputTypeError", "Not", "Or", "Pred",
+    "ProblemError", "ProblemTypeError", "ShapeError",
     "SolverTimeout",
     "SpecSyntaxError", "SynthError", "TraceError", "U", "Until", "conj", "disj", "horizon", "neg",
     "nnf", "parse", "pred", "predicates", "read_times", "signals", "var",

@@ -39,7 +39,8 @@ from typing import Any
 import numpy as np
 import z3
 
-from .errors import InternalError, SolverTimeout, SynthError
+from . import validate
+from .errors import InputError, InternalError, SolverTimeout, SynthError
 from .problem import Problem
 from .smt import Threshold, VarStore, at_least, holds, q, robustness_term, value_of
 from .stl import Formula, Not, to_fraction
@@ -262,6 +263,10 @@ class Arena:
         # the smallest radius radius() gives a refuted input (rho <= 0), with its safety margin
         # and rounding, so that the bound holds for the boxes actually removed
         r = float(self.radius(0.0, eps))
+        if r <= 0:
+            raise InputError(f"eps {float(eps):g} is too small for this problem: the smallest box "
+                             f"radius eps / L (L = {self.L:.3g}) rounds to 0; use eps >= "
+                             f"{self.L * 2.0**-38:.3g}")
         n = 1
         for s in self.ctrl_sets:
             k = math.floor(float(s.hi - s.lo) / r) + 1
@@ -579,6 +584,11 @@ def solve(problem: Problem, method: str = "eps-cegis", game: str = "dominant",
         eps-cegis only: opponent sequences used as the first counterexamples instead of a
         sample of W (any element of W is a sound counterexample).
     """
+    validate.check_solve_args(problem, method=method, game=game, eps=eps, timeout=timeout,
+                              methods=METHODS, games=(*GAMES, "reactive"), adversary=adversary,
+                              candidate=candidate, refute=refute, max_rounds=max_rounds,
+                              memory=memory, max_calls=max_calls, seed=seed, hints=hints,
+                              warm=warm)
     if game == "reactive":
         from .games import solve_reactive
 
@@ -594,10 +604,10 @@ def solve(problem: Problem, method: str = "eps-cegis", game: str = "dominant",
     eps_f = margin_and_budget(problem, eps, timeout)
     if session is not None and method != "eps-cegis":
         raise SynthError("a session is supported by method 'eps-cegis' only")
-    arena = Arena(problem, "u" if game == "dominant" else "w", session)
     if max_calls is not None and max_calls < 1:
         raise SynthError(f"max_calls must be >= 1, got {max_calls}")
-    budget = Budget(timeout, max_calls)
+    budget = Budget(timeout, max_calls)  # started before the encoding: it bounds the whole call
+    arena = Arena(problem, "u" if game == "dominant" else "w", session)
     # eps is the margin a "none" is complete for: eps-cegis and the eps-strengthened z3-direct
     # have one; naive, memoryless and plain z3-direct decide the exact Boolean question.
     has_eps = method == "eps-cegis" or (method == "z3-direct" and explicit_eps)

@@ -49,6 +49,19 @@ class ProblemError(SynthError, ValueError):
         super().__init__(f"{where}: {message}" if where else message)
 
 
+class InputError(SynthError, ValueError):
+    """A bad argument of a Python entry point (``solve``, ``robustness``, ...) or of the
+    command line: the message names the argument and what is expected."""
+
+
+class InputTypeError(InputError, TypeError):
+    """An argument of the wrong type (also a ValueError, as every bad-input error is)."""
+
+
+class ProblemTypeError(ProblemError, TypeError):
+    """A problem entry of the wrong type (also a ValueError, as every bad-input error is)."""
+
+
 class SolverTimeout(SynthError):
     """An SMT call ran out of its time budget (turned into verdict "unknown" by the solvers)."""
 

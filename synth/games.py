@@ -54,7 +54,7 @@ import numpy as np
 import z3
 
 from .cegis import Budget, SynthResult
-from .errors import InternalError, SynthError
+from .errors import InputError, InternalError, SynthError
 from .lipschitz import predicate_gradient
 from .problem import Problem
 from .smt import at_least, holds, q, value_of
@@ -441,10 +441,10 @@ def solve_reactive(problem: Problem, eps=None, timeout: float | None = None, *,
 
     eps = margin_and_budget(problem, eps, timeout)
     if cells not in ("complete", "paper"):
-        raise SynthError(f"cells must be 'complete' or 'paper', got {cells!r}")
+        raise InputError(f"cells must be 'complete' or 'paper', got {cells!r}")
     for k in ("game", "worst_case_robustness"):
         if k in options:
-            raise SynthError(f"option {k!r} cannot be passed to solve_reactive")
+            raise InputError(f"option {k!r} cannot be passed to solve_reactive")
     H, sysm = problem.horizon, problem.system
     nu, nw = sysm.n_u, sysm.n_w
     all_sets = [problem.set_at(n, t) for t in range(H)
@@ -453,7 +453,7 @@ def solve_reactive(problem: Problem, eps=None, timeout: float | None = None, *,
     if method is None:
         method = "naive" if exact else "eps-cegis"
     if method not in METHODS:
-        raise SynthError(f"unknown method {method!r}; expected one of {', '.join(METHODS)}")
+        raise InputError(f"unknown method {method!r}; expected one of {', '.join(METHODS)}")
     budget = Budget(timeout)
     res = SynthResult(verdict="unknown", method=f"reactive/{method}", game="reactive",
                       lipschitz=float(problem.lipschitz.L_w))

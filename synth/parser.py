@@ -68,7 +68,7 @@ import re
 from dataclasses import dataclass, field
 from fractions import Fraction
 
-from .errors import SpecSyntaxError
+from .errors import InputTypeError, SpecSyntaxError
 from .stl import (
     FALSE,
     TRUE,
@@ -82,6 +82,7 @@ from .stl import (
     neg,
     pred,
 )
+from .validate import MAX_WINDOW
 
 __all__ = ["parse"]
 
@@ -94,6 +95,7 @@ _NUMBER = re.compile(r"(?:\d+(?:\.\d*)?|\.\d+)(?:[eE]([+-]?\d+))?", re.ASCII)
 _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 _INT = re.compile(r"\d+\Z", re.ASCII)
 _MAX_EXPONENT = 1000
+_MAX_LITERAL = 1e300
 _CHAR_HINTS = {
     "~": "; negation is '!'",
     "^": "; conjunction is '&'",
@@ -147,7 +149,12 @@ def _tokenize(text: str) -> list[_Token]:
                 raise SpecSyntaxError(
                     f"exponent of {m.group()!r} is too large (at most {_MAX_EXPONENT} in size)",
                     text, i)
-            toks.append(_Token("num", m.group(), i, Fraction(m.group())))
+            value = Fraction(m.group())
+            if abs(value) > _MAX_LITERAL:
+                raise SpecSyntaxError(
+                    f"the number {m.group()!r} is too large: at most {_MAX_LITERAL:g} in size "
+                    f"(float arithmetic overflows past 1.8e308)", text, i)
+            toks.append(_Token("num", m.group(), i, value))
             i = j
             continue
         m = _NAME.match(text, i)
@@ -315,6 +322,9 @@ class _Parser:
     def bound(self, what: str) -> int:
         t = self.cur
         if t.kind == "num" and _INT.match(t.text):
+            if len(t.text) > 12 or int(t.text) > MAX_WINDOW:
+                raise self.error(f"window bound {t.text} is over the limit of {MAX_WINDOW} "
+                                 f"steps (windows are walked step by step)")
             self.i += 1
             return int(t.text)
         if t.kind == "num" or (t.kind == "sym" and t.text == "-"):
@@ -473,7 +483,7 @@ def parse(text: str) -> Formula:
     'gap - v >= 5'
     """
     if not isinstance(text, str):
-        raise TypeError(f"parse() expects a str, got {type(text).__name__}")
+        raise InputTypeError(f"parse() expects a str, got {type(text).__name__}")
     try:
         return _Parser(text).parse()
     except RecursionError:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 import re
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from fractions import Fraction
 from functools import cached_property, lru_cache
@@ -20,11 +20,19 @@ from typing import Any
 
 import numpy as np
 
-from .errors import BoundsError, ProblemError, ShapeError, SpecSyntaxError, SynthError
+from . import validate
+from .errors import (
+    BoundsError,
+    ProblemError,
+    ProblemTypeError,
+    ShapeError,
+    SpecSyntaxError,
+    SynthError,
+)
 from .lipschitz import LipschitzBounds, lipschitz_bounds
 from .parser import parse
 from .robustness import robustness
-from .stl import Formula, read_times, signals, to_fraction
+from .stl import Formula, signals, to_fraction
 from .systems import Box, Choices, LinearSystem, make_set
 
 SignalSet = Box | Choices
@@ -80,14 +88,28 @@ class Problem:
         if not isinstance(self.formula, Formula):
             raise ProblemError(f"formula must be an STL Formula or text, got "
                                f"{type(self.formula).__name__}", src, "spec.formula")
-        H = self.horizon
-        if not isinstance(H, int) or isinstance(H, bool) or H < 1:
-            raise ProblemError(f"horizon must be an integer >= 1, got {H!r}", src, "spec.horizon")
+        H = validate.check_horizon(self.horizon, src)
+        set_(self, "horizon", H)
         sysm = self.system
+        if not isinstance(sysm, LinearSystem):
+            raise ProblemTypeError(f"system must be a synth.systems.LinearSystem, got "
+                                   f"{type(sysm).__name__}", src, "system")
+        if isinstance(self.x0, (str, bytes, Mapping)) or not isinstance(
+                self.x0, (Sequence, np.ndarray)):
+            raise ProblemTypeError(f"x0 must be a list of numbers, got "
+                                   f"{type(self.x0).__name__}", src, "system.x0")
         try:
-            x0 = tuple(to_fraction(v) for v in self.x0)
+            x0 = tuple(to_fraction(v) for v in np.asarray(self.x0, dtype=object).ravel()) \
+                if isinstance(self.x0, np.ndarray) else tuple(to_fraction(v) for v in self.x0)
         except (SynthError, TypeError) as exc:
             raise ProblemError(f"x0 must be a list of numbers: {exc}", src, "system.x0") from exc
+        if not isinstance(self.bounds, Mapping):
+            raise ProblemTypeError(f"bounds must be a mapping name -> [lo, hi] or "
+                                   f"{{'choices': [...]}}, got {type(self.bounds).__name__}",
+                                   src, "bounds")
+        if not isinstance(self.step_bounds, Mapping):
+            raise ProblemTypeError(f"step_bounds must be a mapping (name, step) -> set, got "
+                                   f"{type(self.step_bounds).__name__}", src, "step_bounds")
         if len(x0) != len(sysm.states):
             raise ProblemError(
                 f"x0 has {len(x0)} entries but the system has {len(sysm.states)} states "
@@ -107,26 +129,28 @@ class Problem:
         sets = {}
         for n in players:
             try:
-                sets[n] = make_set(self.bounds[n])
+                b = self.bounds[n]
+                sets[n] = make_set(b.tolist() if isinstance(b, np.ndarray) else b)
             except BoundsError as exc:
                 raise ProblemError(str(exc), src, f"bounds.{n}") from exc
         set_(self, "bounds", sets)
         steps = {}
-        for (n, t), s in dict(self.step_bounds).items():
-            if n not in sets or not 0 <= t < H:
+        for k, s in dict(self.step_bounds).items():
+            n, t = k if isinstance(k, tuple) and len(k) == 2 else (k, None)
+            if n not in sets or not validate.is_int(t) or not 0 <= t < H:
                 raise ProblemError(f"step bound for {n!r} at step {t}: expected an input or "
                                    f"disturbance and a step in 0..{H - 1}", src, "step_bounds")
-            steps[(n, t)] = make_set(s)
+            try:
+                steps[(n, int(t))] = make_set(s.tolist() if isinstance(s, np.ndarray) else s)
+            except BoundsError as exc:
+                raise ProblemError(str(exc), src, "step_bounds") from exc
         set_(self, "step_bounds", steps)
         if self.eps is not None:
-            try:
-                eps = to_fraction(self.eps)
-            except SynthError as exc:
-                raise ProblemError(str(exc), src, "synth.eps") from exc
-            if eps <= 0:
-                raise ProblemError(f"eps must be > 0, got {self.eps}", src, "synth.eps")
-            set_(self, "eps", eps)
+            set_(self, "eps", validate.check_eps(self.eps, src))
+        if not isinstance(self.options, Mapping):
+            raise ProblemTypeError("options must be a mapping", src, "synth")
         self._check_formula_names(src)
+        validate.check_problem(self)
 
     def _check_formula_names(self, src) -> None:
         sysm, H = self.system, self.horizon
@@ -138,8 +162,7 @@ class Problem:
                 f"{list(sysm.states)}, inputs {list(sysm.inputs)}, disturbances "
                 f"{list(sysm.disturbances)}", src, "spec.formula")
         players = set(sysm.inputs) | set(sysm.disturbances)
-        for p, ts in read_times(self.formula).items():
-            last = max(ts)
+        for p, last in validate.last_reads(self.formula).items():
             for n in p.signals:
                 limit = H - 1 if n in players else H
                 if last > limit:
@@ -156,11 +179,9 @@ class Problem:
         """Load and validate a problem file; errors name the file and the offending key."""
         path = Path(path)
         src = str(path)
+        text = validate.read_text_file(path, "problem file (TOML)")
         try:
-            with path.open("rb") as fh:
-                data = tomllib.load(fh)
-        except FileNotFoundError:
-            raise ProblemError("no such file", src) from None
+            data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise ProblemError(f"not valid TOML: {exc}", src) from exc
         return cls.from_dict(data, source=src)
@@ -168,6 +189,7 @@ class Problem:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], source: str | None = None) -> Problem:
         src = source
+        validate.check_mapping(data, src)
         _only(data, _TOP_KEYS, src, None)
         for sec in ("system", "bounds", "spec"):
             if sec not in data:
@@ -176,6 +198,8 @@ class Problem:
                 raise ProblemError(f"[{sec}] must be a table", src, sec)
         sysd, spec = data["system"], data["spec"]
         synth = data.get("synth", {})
+        if not isinstance(synth, Mapping):
+            raise ProblemTypeError("[synth] must be a table", src, "synth")
         _only(sysd, _SYSTEM_KEYS, src, "system")
         _only(spec, _SPEC_KEYS, src, "spec")
         _only(synth, _SYNTH_KEYS, src, "synth")
@@ -185,6 +209,7 @@ class Problem:
         for k in ("horizon", "formula"):
             if k not in spec:
                 raise ProblemError(f"missing key {k!r}", src, f"spec.{k}")
+        _check_file_values(sysd, data["bounds"], spec, synth, src)
         inputs = sysd.get("inputs", [])
         dists = sysd.get("disturbances", [])
         nx = len(sysd["states"])
@@ -258,6 +283,44 @@ class Problem:
 @lru_cache(maxsize=256)
 def _lipschitz_cached(formula: Formula, system: LinearSystem, horizon: int) -> LipschitzBounds:
     return lipschitz_bounds(formula, system, horizon)
+
+
+def _check_file_values(sysd, bounds, spec, synth, src) -> None:
+    """Types and magnitudes of a problem file's entries (numbers are never read from
+    strings), before anything is built from them."""
+    from .cegis import GAMES, METHODS
+
+    for k in ("states", "inputs", "disturbances"):
+        v = sysd.get(k, [])
+        if not isinstance(v, (list, tuple)) or not all(isinstance(n, str) for n in v):
+            raise ProblemTypeError(f"{k} must be a list of names (strings), got {v!r}", src,
+                                   f"system.{k}")
+    for k in ("A", "B", "C", "c", "x0"):
+        if k in sysd:
+            validate.check_file_matrix(sysd[k], src, f"system.{k}")
+    for name, b in bounds.items():
+        key = f"bounds.{name}"
+        if isinstance(b, Mapping):
+            _only(b, {"choices"}, src, key)
+        vals = b.get("choices") if isinstance(b, Mapping) else b
+        if not isinstance(vals, (list, tuple)):
+            raise ProblemTypeError(f"expected [lo, hi] or {{ choices = [...] }}, got {b!r}",
+                                   src, key)
+        for v in vals:
+            validate.check_file_number(v, src, key)
+    validate.check_horizon(spec["horizon"], src)
+    if "eps" in synth:
+        validate.check_file_number(synth["eps"], src, "synth.eps")
+        validate.check_eps(synth["eps"], src)
+    if "timeout" in synth:
+        validate.check_timeout(synth["timeout"], src, "synth.timeout", err=ProblemError)
+    for k, known in (("method", METHODS), ("game", (*GAMES, "reactive"))):
+        if k in synth and (not isinstance(synth[k], str) or synth[k] not in known):
+            raise ProblemError(f"unknown {k} {synth[k]!r}; expected one of {', '.join(known)}",
+                               src, f"synth.{k}")
+    if synth.get("game") == "reactive" and "method" in synth:
+        raise ProblemError("game 'reactive' builds its own trees: it takes no method", src,
+                           "synth.method")
 
 
 def _only(table: Mapping, allowed: set[str], src, section: str | None) -> None:

@@ -39,7 +39,7 @@ from functools import singledispatch
 
 import numpy as np
 
-from .errors import TraceError
+from .errors import InputTypeError, TraceError
 from .stl import (
     Always,
     And,
@@ -91,6 +91,7 @@ def robustness_trace(phi: Formula, trace: Mapping[str, object]) -> np.ndarray:
         A missing signal, ragged lengths, a non-1-D or non-numeric array, NaN, a trace shorter
         than ``horizon(phi) + 1`` steps, or a predicate evaluating to NaN (``inf - inf``).
     """
+    phi = _formula(phi)
     sig, T = validate_trace(phi, trace)
     h = horizon(phi)
     if T <= h:
@@ -115,6 +116,7 @@ def robustness(phi: Formula, trace: Mapping[str, object], t: int = 0) -> float:
     if isinstance(t, bool) or not isinstance(t, (int, np.integer)):
         raise TraceError(f"t must be an integer step, got {t!r}")
     t = int(t)
+    phi = _formula(phi)
     sig, T = validate_trace(phi, trace)
     h = horizon(phi)
     if t < 0 or t + h >= T:
@@ -125,6 +127,18 @@ def robustness(phi: Formula, trace: Mapping[str, object], t: int = 0) -> float:
         )
     window = {name: x[t : t + h + 1] for name, x in sig.items()}
     return float(_rho(phi, 1, window)[0])
+
+
+def _formula(phi) -> Formula:
+    """A Formula, or formula text parsed; anything else is an InputTypeError."""
+    if isinstance(phi, str):
+        from .parser import parse
+
+        return parse(phi)
+    if not isinstance(phi, Formula):
+        raise InputTypeError(f"phi must be an STL Formula or formula text, got "
+                             f"{type(phi).__name__}")
+    return phi
 
 
 def validate_trace(phi: Formula, trace: Mapping[str, object]) -> tuple[Signals, int]:

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from fractions import Fraction
 from numbers import Rational, Real
 
-from .errors import SynthError
+from .errors import InputError, InputTypeError
 
 Number = int | float | Fraction | str
 
@@ -40,24 +40,24 @@ def to_fraction(x: Number) -> Fraction:
     if isinstance(x, Fraction):
         return x
     if isinstance(x, bool):
-        raise SynthError(f"expected a number, got the bool {x!r}")
+        raise InputTypeError(f"expected a number, got the bool {x!r}")
     if isinstance(x, Rational):
         return Fraction(int(x.numerator), int(x.denominator))
     if isinstance(x, Real):
         xf = float(x)
         if xf != xf or xf in (float("inf"), float("-inf")):
-            raise SynthError(f"expected a finite number, got {x!r}")
+            raise InputError(f"expected a finite number, got {x!r}")
         return Fraction(repr(xf))
     if isinstance(x, str):
         try:
             return Fraction(x)
         except (ValueError, ZeroDivisionError) as exc:
-            raise SynthError(f"expected a number, got {x!r}") from exc
+            raise InputError(f"expected a number, got {x!r}") from exc
     # numpy scalars and the like
     try:
         return to_fraction(float(x))
     except (TypeError, ValueError) as exc:
-        raise SynthError(f"expected a number, got {x!r}") from exc
+        raise InputTypeError(f"expected a number, got {type(x).__name__} {x!r}") from exc
 
 
 class Formula:
@@ -109,14 +109,14 @@ class Pred(Formula):
 
     def __post_init__(self) -> None:
         if self.op not in OPS:
-            raise SynthError(f"unknown comparison {self.op!r}; expected one of {', '.join(OPS)}")
+            raise InputError(f"unknown comparison {self.op!r}; expected one of {', '.join(OPS)}")
         for name, c in self.terms:
             if not isinstance(name, str) or not _NAME.match(name):
-                raise SynthError(f"bad signal name {name!r}; expected [A-Za-z_][A-Za-z0-9_]*")
+                raise InputError(f"bad signal name {name!r}; expected [A-Za-z_][A-Za-z0-9_]*")
             if not isinstance(c, Fraction):
-                raise SynthError(f"coefficient of {name!r} must be a Fraction; use pred()")
+                raise InputTypeError(f"coefficient of {name!r} must be a Fraction; use pred()")
         if not isinstance(self.const, Fraction):
-            raise SynthError("constant must be a Fraction; use pred()")
+            raise InputTypeError("constant must be a Fraction; use pred()")
 
     @property
     def signals(self) -> tuple[str, ...]:
@@ -150,7 +150,7 @@ class And(Formula):
 
     def __post_init__(self) -> None:
         if len(self.args) < 2:
-            raise SynthError("And needs at least two operands; use conj()")
+            raise InputError("And needs at least two operands; use conj()")
 
     def children(self) -> tuple[Formula, ...]:
         return self.args
@@ -162,7 +162,7 @@ class Or(Formula):
 
     def __post_init__(self) -> None:
         if len(self.args) < 2:
-            raise SynthError("Or needs at least two operands; use disj()")
+            raise InputError("Or needs at least two operands; use disj()")
 
     def children(self) -> tuple[Formula, ...]:
         return self.args
@@ -180,9 +180,9 @@ class Implies(Formula):
 def _check_interval(a: int, b: int) -> None:
     ints = all(isinstance(x, int) and not isinstance(x, bool) for x in (a, b))
     if not ints:
-        raise SynthError(f"temporal bounds must be integers, got [{a!r},{b!r}]")
+        raise InputTypeError(f"temporal bounds must be integers, got [{a!r},{b!r}]")
     if not 0 <= a <= b:
-        raise SynthError(f"temporal bounds must satisfy 0 <= a <= b, got [{a},{b}]")
+        raise InputError(f"temporal bounds must satisfy 0 <= a <= b, got [{a},{b}]")
 
 
 @dataclass(frozen=True, slots=True)
@@ -313,7 +313,7 @@ def conj(*args: Formula) -> Formula:
     flat: list[Formula] = []
     for f in args:
         if not isinstance(f, Formula):
-            raise SynthError(f"expected a Formula, got {type(f).__name__}")
+            raise InputTypeError(f"expected a Formula, got {type(f).__name__}")
         if f == FALSE:
             return FALSE
         if f == TRUE:
@@ -329,7 +329,7 @@ def disj(*args: Formula) -> Formula:
     flat: list[Formula] = []
     for f in args:
         if not isinstance(f, Formula):
-            raise SynthError(f"expected a Formula, got {type(f).__name__}")
+            raise InputTypeError(f"expected a Formula, got {type(f).__name__}")
         if f == TRUE:
             return TRUE
         if f == FALSE:
@@ -453,4 +453,4 @@ def _nnf(f: Formula, negate: bool) -> Formula:
             # no Until dual in the core, so keep the negation on top of the Until in NNF form.
             return Not(Until(f.a, f.b, _nnf(f.lhs, False), _nnf(f.rhs, False)))
         return Until(f.a, f.b, _nnf(f.lhs, False), _nnf(f.rhs, False))
-    raise SynthError(f"unknown formula node {type(f).__name__}")
+    raise InputTypeError(f"unknown formula node {type(f).__name__}")

@@ -1,0 +1,335 @@
+"""Input limits and checks shared by the synthesis layer's entry points.
+
+Everything a user hands to rhsim (a problem file, a ``Problem``, the arguments of
+:func:`synth.solve`) is checked here *before* any work starts, so that bad input ends in a
+typed error -- a :class:`~synth.errors.ProblemError` or :class:`~synth.errors.InputError`,
+both ``ValueError`` (the ``...TypeError`` variants for wrong types are also ``TypeError``) --
+that names the key or argument at fault, never in a traceback, a hang or a huge allocation.
+
+The limits, and why:
+
+* ``MAX_HORIZON`` = 1000 steps. The encodings grow with H (Z3 terms, the exact affine form
+  has H^2 blocks, the packing bound is a product over H steps); at 1000 steps a solve is
+  already minutes of Z3 work, and the problem files and the receding-horizon loop use 5-40.
+* ``MAX_WINDOW`` = 10**6 steps for a temporal window in formula text: a window is walked (or
+  slid over a trace) step by step, so it must fit in memory and time. In a problem the
+  windows must in any case end within the horizon.
+* ``MAX_MAGNITUDE`` = 1e9 for every number of a problem (matrix entries, x0, bounds, formula
+  coefficients and constants, eps) and ``MIN_EPS`` = 1e-6: the exact arithmetic carries any
+  rational, but the float side (robustness, box radii, the 1e-9 relative safety margin of
+  :meth:`synth.cegis.Arena.radius`) has 15-16 significant digits, and 1e9 / 1e-6 = 1e15 is
+  what a float64 can still resolve.
+* ``MAX_STATE`` = 1e100: a float bound on every state over the horizon (from x0 and the
+  largest inputs and disturbances); an unstable system that leaves it would overflow the
+  float robustness and the Lipschitz bounds.
+* ``MAX_TIMEOUT`` about 49 days: Z3 takes its timeout as an unsigned 32-bit count of ms.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from fractions import Fraction
+from numbers import Real
+from typing import Any
+
+import numpy as np
+
+from .errors import InputError, InputTypeError, ProblemError, ProblemTypeError
+
+MAX_HORIZON = 1000
+MAX_WINDOW = 10**6
+MAX_MAGNITUDE = 1e9
+MIN_EPS = 1e-6
+MAX_STATE = 1e100
+MAX_TIMEOUT = (2**32 - 1) / 1000.0
+MAX_FILE_BYTES = 1 << 20
+MAX_AFFINE_BYTES = 1 << 30  # the float affine form (H+1) x n_x x (n_x + H (n_u + n_w))
+
+__all__ = [
+    "MAX_AFFINE_BYTES", "MAX_FILE_BYTES", "MAX_HORIZON", "MAX_MAGNITUDE", "MAX_STATE",
+    "MAX_TIMEOUT", "MAX_WINDOW", "MIN_EPS", "check_eps", "check_file_number", "check_horizon",
+    "check_problem", "check_solve_args", "check_timeout", "is_int", "is_number", "last_reads",
+    "read_text_file",
+]
+
+
+def is_int(x: Any) -> bool:
+    """An integer (Python or numpy), not a bool."""
+    return isinstance(x, (int, np.integer)) and not isinstance(x, (bool, np.bool_))
+
+
+def is_number(x: Any) -> bool:
+    """A real number (Python, Fraction or numpy), not a bool and not a string."""
+    return isinstance(x, (Real, np.integer, np.floating)) and not isinstance(x, (bool, np.bool_))
+
+
+# --------------------------------------------------------------------------- files
+
+
+def read_text_file(path, what: str = "file", limit: int = MAX_FILE_BYTES) -> str:
+    """The UTF-8 text of ``path``, refusing non-regular files, files over ``limit`` bytes and
+    bytes that are not UTF-8 (a :class:`ProblemError` naming the file)."""
+    from pathlib import Path
+
+    p = Path(path)
+    src = str(p)
+    try:
+        if not p.exists():
+            raise ProblemError("no such file", src)
+        if p.is_dir():
+            raise ProblemError(f"is a directory, expected a {what}", src)
+        with p.open("rb") as fh:  # a device such as /dev/zero is read only up to the limit
+            data = fh.read(limit + 1)
+    except OSError as exc:
+        raise ProblemError(f"cannot read the {what}: {exc.strerror or exc}", src) from None
+    if len(data) > limit:
+        raise ProblemError(f"larger than {limit} bytes, too large for a {what}", src)
+    if b"\x00" in data:
+        raise ProblemError(f"a binary file (it holds NUL bytes), expected a {what} in UTF-8 text",
+                           src)
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ProblemError(f"not UTF-8 text (byte {exc.start}), expected a {what}", src) from None
+
+
+def check_file_number(x: Any, src, key: str, *, where: str = "") -> None:
+    """A number read from a file: an int or float, not a bool or a string, finite, and at
+    most ``MAX_MAGNITUDE`` in size. ``where`` (e.g. ``A[0][1]``) prefixes the message."""
+    pre = f"{where} " if where else ""
+    if not is_number(x):
+        raise ProblemTypeError(f"{pre}is not a finite number: expected a number, got "
+                               f"{_tname(x)} {x!r}"
+                               + (" (write numbers without quotes)" if isinstance(x, str) else ""),
+                               src, key)
+    _magnitude(x, src, key, pre)
+
+
+def check_file_matrix(M: Any, src, key: str) -> None:
+    """A matrix or vector from a file: nested lists of numbers (see :func:`check_file_number`)."""
+    if isinstance(M, np.ndarray):
+        M = M.tolist()
+    if not isinstance(M, (list, tuple)):
+        raise ProblemTypeError(f"expected a list of rows of numbers, got {_tname(M)}", src, key)
+    for i, row in enumerate(M):
+        name = key.rpartition(".")[2]
+        if isinstance(row, (list, tuple)):
+            for j, v in enumerate(row):
+                check_file_number(v, src, key, where=f"{name}[{i}][{j}]")
+        else:
+            check_file_number(row, src, key, where=f"{name}[{i}]")
+
+
+def _tname(x: Any) -> str:
+    return {str: "the string", bool: "the bool", dict: "a table", list: "a list"}.get(
+        type(x), f"a {type(x).__name__}")
+
+
+def _magnitude(x: Any, src, key: str, pre: str = "") -> None:
+    try:
+        xf = float(x)
+    except OverflowError:
+        xf = math.inf
+    if not math.isfinite(xf) and not isinstance(x, Fraction):
+        raise ProblemError(f"{pre}expected a finite number, got {x!r}", src, key)
+    if not math.isfinite(xf) or abs(xf) > MAX_MAGNITUDE:
+        shown = f"{xf:g}" if math.isfinite(xf) else "a number"
+        raise ProblemError(f"{pre}{shown} is too large: numbers must be at most "
+                           f"{MAX_MAGNITUDE:g} in size (the limit float arithmetic can resolve "
+                           "next to eps)", src, key)
+
+
+# --------------------------------------------------------------------------- scalars
+
+
+def check_horizon(H: Any, src=None, key: str = "spec.horizon", limit: int = MAX_HORIZON) -> int:
+    """H as an int in 1..limit (numpy integers accepted)."""
+    if not is_int(H):
+        raise ProblemTypeError(f"horizon must be an integer >= 1, got {_tname(H)} {H!r}", src, key)
+    H = int(H)
+    if H < 1:
+        raise ProblemError(f"horizon must be an integer >= 1, got {H}", src, key)
+    if H > limit:
+        raise ProblemError(f"horizon {H} is over the limit of {limit} steps (the encodings "
+                           "grow with H and would not fit in memory and time)", src, key)
+    return H
+
+
+def check_eps(eps: Any, src=None, key: str = "synth.eps", err=ProblemError) -> Fraction:
+    """eps as a Fraction in [MIN_EPS, MAX_MAGNITUDE]."""
+    from .stl import to_fraction
+
+    terr = ProblemTypeError if err is ProblemError else InputTypeError
+    if isinstance(eps, str) and err is ProblemError and src is not None:
+        raise terr(f"eps must be a number, got the string {eps!r}", src, key)
+    if not (is_number(eps) or isinstance(eps, str)):
+        raise _mk(terr, f"eps must be a number, got {_tname(eps)} {eps!r}", src, key)
+    try:
+        e = to_fraction(eps)
+    except (ValueError, TypeError) as exc:
+        raise _mk(err, f"eps must be a finite number > 0: {exc}", src, key) from None
+    if e <= 0:
+        raise _mk(err, f"eps must be > 0, got {eps}", src, key)
+    if e < Fraction(MIN_EPS) or e > Fraction(MAX_MAGNITUDE):
+        raise _mk(err, f"eps {eps} is out of range: eps must be in [{MIN_EPS:g}, "
+                       f"{MAX_MAGNITUDE:g}] (float arithmetic resolves no finer margins)",
+                  src, key)
+    return e
+
+
+def check_timeout(timeout: Any, src=None, key: str = "timeout", err=InputError) -> float | None:
+    """None, or seconds: a finite number in (0, MAX_TIMEOUT]."""
+    if timeout is None:
+        return None
+    terr = ProblemTypeError if err is ProblemError else InputTypeError
+    if not is_number(timeout):
+        raise _mk(terr, f"timeout must be a number of seconds > 0, got {_tname(timeout)} "
+                        f"{timeout!r}", src, key)
+    t = float(timeout)
+    if not math.isfinite(t) or t <= 0 or t > MAX_TIMEOUT:
+        raise _mk(err, f"timeout must be > 0 seconds and finite (at most {MAX_TIMEOUT:.0f}, "
+                       f"Z3's limit), got {timeout!r}", src, key)
+    return t
+
+
+def _mk(cls, message: str, src, key: str):
+    if issubclass(cls, ProblemError):
+        return cls(message, src, key)
+    return cls(f"{key}: {message}" if key and not message.startswith(key) else message)
+
+
+# --------------------------------------------------------------------------- problems
+
+
+def last_reads(phi) -> dict:
+    """For each predicate, the last absolute step at which ``rho(phi, 0)`` reads it (the
+    maximum of :func:`synth.stl.read_times`, computed without walking the steps)."""
+    from .stl import Always, Eventually, Pred, Until
+
+    out: dict = {}
+
+    def go(f, hi: int) -> None:
+        if isinstance(f, Pred):
+            out[f] = max(out.get(f, hi), hi)
+        elif isinstance(f, (Always, Eventually)):
+            go(f.arg, hi + f.b)
+        elif isinstance(f, Until):
+            go(f.rhs, hi + f.b)
+            if f.b > 0:
+                go(f.lhs, hi + f.b - 1)
+        else:
+            for c in f.children():
+                go(c, hi)
+
+    go(phi, 0)
+    return out
+
+
+def check_problem(problem) -> None:
+    """The limits of a :class:`~synth.problem.Problem` that its own checks do not cover:
+    magnitudes, windows within the horizon (checked before any step is walked), and a state
+    bound and memory estimate that the float arithmetic and the encodings can carry."""
+    from .stl import horizon, predicates
+
+    src, H, sysm = problem.source, problem.horizon, problem.system
+    for name, M in (("A", sysm.A_exact), ("B", sysm.B_exact), ("C", sysm.C_exact)):
+        for i, row in enumerate(M):
+            for j, v in enumerate(row):
+                _magnitude(v, src, f"system.{name}", f"{name}[{i}][{j}] = ")
+    for i, v in enumerate(sysm.c_exact):
+        _magnitude(v, src, "system.c", f"c[{i}] = ")
+    for i, v in enumerate(problem.x0):
+        _magnitude(v, src, "system.x0", f"x0[{i}] = ")
+    for n, s in problem.bounds.items():
+        for v in (s.lo, s.hi):
+            _magnitude(v, src, f"bounds.{n}")
+    for p in set(predicates(problem.formula)):
+        for _name, c in p.terms:
+            _magnitude(c, src, "spec.formula")
+        _magnitude(p.const, src, "spec.formula")
+    h = horizon(problem.formula)
+    if h > H:
+        raise ProblemError(f"the formula's windows reach step {h}, past the horizon {H} "
+                           f"(increase spec.horizon, at most {MAX_HORIZON}, or shorten the "
+                           "formula's windows)", src, "spec.formula")
+    n_x, n_uw = len(sysm.states), len(sysm.inputs) + len(sysm.disturbances)
+    need = 8 * (H + 1) * n_x * (n_x + H * n_uw + 1)
+    if need > MAX_AFFINE_BYTES:
+        raise ProblemError(f"too large: {n_x} states and {n_uw} inputs and disturbances over "
+                           f"{H} steps need about {need / 2**30:.1f} GiB for the encodings "
+                           f"(limit {MAX_AFFINE_BYTES / 2**30:.0f} GiB)", src, "spec.horizon")
+    _check_growth(problem)
+
+
+def _check_growth(problem) -> None:
+    sysm, H = problem.system, problem.horizon
+    with np.errstate(over="ignore", invalid="ignore"):
+        B = np.abs(np.asarray(sysm.B, float)).reshape(len(sysm.states), -1)
+        C = np.abs(np.asarray(sysm.C, float)).reshape(len(sysm.states), -1)
+        c = np.abs(np.asarray(sysm.c, float))
+        umax = np.array([max(abs(float(problem.bounds[n].lo)), abs(float(problem.bounds[n].hi)))
+                         for n in sysm.inputs])
+        wmax = np.array([max(abs(float(problem.bounds[n].lo)), abs(float(problem.bounds[n].hi)))
+                         for n in sysm.disturbances])
+        drive = c + (B @ umax if umax.size else 0) + (C @ wmax if wmax.size else 0)
+        x = np.abs(np.array([float(v) for v in problem.x0]))
+        # x_t = A^t x0 + sum_{j<t} A^j (B u + C w + c): bounded elementwise by
+        # |A^t| |x0| + sum_{j<t} |A^j| drive
+        Af = np.asarray(sysm.A, float)
+        P = np.eye(len(x))
+        acc = np.zeros_like(x)
+        for t in range(1, H + 1):
+            acc = acc + np.abs(P) @ drive
+            P = Af @ P
+            bound = float(np.max(np.abs(P) @ x + acc))
+            if not math.isfinite(bound) or bound > MAX_STATE:
+                raise ProblemError(
+                    f"the states can grow past {MAX_STATE:g} by step {t} (from x0 and the largest "
+                    f"inputs and disturbances): too large for float arithmetic; scale the system "
+                    f"or shorten the horizon", problem.source, "system.A")
+
+# --------------------------------------------------------------------------- solve
+
+
+def check_solve_args(problem, *, method, game, eps, timeout, methods, games, **opts) -> None:
+    """The arguments of :func:`synth.solve`, checked before anything is encoded."""
+    from .problem import Problem
+
+    if not isinstance(problem, Problem):
+        raise InputTypeError(f"problem must be a synth.Problem, got {type(problem).__name__}")
+    for name, val, known in (("method", method, methods), ("game", game, games)):
+        if not isinstance(val, str) or val not in known:
+            raise InputError(f"unknown {name} {val!r}; expected one of {', '.join(known)}")
+    if eps is not None:
+        check_eps(eps, key="eps", err=InputError)
+    check_timeout(timeout)
+    choices = {"adversary mode": ("sat", "opt"), "candidate": ("latest", "all", "none"),
+               "refute": ("lazy", "exhaustive")}
+    for k, known in choices.items():
+        opt = k.split()[0]
+        v = opts.get(opt)
+        if opt in opts and (not isinstance(v, str) or v not in known):
+            raise InputError(f"{k} must be {' or '.join(map(repr, known))}, got {v!r}")
+    for k in ("max_rounds", "memory", "max_calls"):
+        v = opts.get(k)
+        if v is None and k == "max_calls":
+            continue
+        if k in opts:
+            if not is_int(v):
+                raise InputTypeError(f"{k} must be an integer >= 1, got {_tname(v)} {v!r}")
+            if v < 1:
+                raise InputError(f"{k} must be an integer >= 1, got {v}")
+    if "seed" in opts and not is_int(opts["seed"]):
+        raise InputTypeError(f"seed must be an integer, got {_tname(opts['seed'])}")
+    for k in ("hints", "warm"):
+        v = opts.get(k)
+        if k in opts and not isinstance(v, (Sequence, np.ndarray)):
+            raise InputTypeError(f"{k} must be a sequence of arrays, got {_tname(v)}")
+
+
+def check_mapping(data: Any, src, what: str = "a problem") -> Mapping:
+    if not isinstance(data, Mapping):
+        raise ProblemTypeError(f"{what} must be a table (a mapping of sections), got "
+                               f"{_tname(data)}", src)
+    return data
