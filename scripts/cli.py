@@ -14,7 +14,7 @@ import sys
 import synth
 
 
-class UsageError(Exception):
+class UsageError(synth.InputError):
     """Bad command-line input: printed as one line on stderr, exit status 2."""
 
 
@@ -23,12 +23,16 @@ def _add_solve(sub) -> None:
                        description="Synthesize a controller for a finite-horizon game "
                        "described by a TOML problem file.")
     p.add_argument("problem", help="problem file (see scenarios/games/*.toml)")
-    p.add_argument("--method", default="eps-cegis", choices=synth.METHODS)
-    p.add_argument("--game", default="dominant", choices=synth.GAMES + ("reactive",))
+    p.add_argument("--method", default=None, choices=synth.METHODS,
+                   help="synthesizer (default: the file's [synth] method, else eps-cegis)")
+    p.add_argument("--game", default=None, choices=synth.GAMES + ("reactive",),
+                   help="game (default: the file's [synth] game, else dominant)")
     p.add_argument("--eps", type=float, default=None, help="robustness margin (> 0)")
-    p.add_argument("--timeout", type=float, default=None, help="wall-clock budget [s]")
-    p.add_argument("--adversary", default="sat", choices=("sat", "opt"),
-                   help="counterexample oracle: satisfaction or optimization")
+    p.add_argument("--timeout", type=float, default=None,
+                   help="wall-clock budget [s] for the whole call (default: the file's "
+                   "[synth] timeout, else none)")
+    p.add_argument("--adversary", default=None, choices=("sat", "opt"),
+                   help="counterexample oracle: satisfaction (default) or optimization")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--tree-png", metavar="PNG", default=None,
                    help="with --game reactive: draw the decision tree into PNG")
@@ -36,15 +40,45 @@ def _add_solve(sub) -> None:
 
 
 def cmd_solve(args) -> int:
-    problem = synth.Problem.from_toml(args.problem)
-    kw = {} if args.game == "reactive" else {"method": args.method, "adversary": args.adversary}
-    res = synth.solve(problem, game=args.game, eps=args.eps, timeout=args.timeout, **kw)
-    if args.tree_png and res.tree is not None:
-        from scripts.tree_plot import draw_tree
+    from scripts import checks
+    from synth.validate import check_eps, check_timeout
 
-        sysm = problem.system
-        draw_tree(res.tree, args.tree_png, names=(sysm.inputs, sysm.disturbances),
-                  title=f"{problem.source}: {res.verdict}")
+    # the flags first (cheap, and a mistake there needs no file), then the file
+    if args.eps is not None:
+        check_eps(args.eps, key="--eps", err=synth.InputError)
+    check_timeout(args.timeout, key="--timeout")
+    problem = synth.Problem.from_toml(args.problem)
+    opts = problem.options  # [synth] method, game, timeout: checked by from_toml
+    game = args.game or opts.get("game", "dominant")
+    method = args.method or opts.get("method")
+    timeout = args.timeout if args.timeout is not None else opts.get("timeout")
+    if game == "reactive":
+        for flag, val, key in (("--method", method, "method"),
+                               ("--adversary", args.adversary, None)):
+            if val is not None:
+                given = flag if getattr(args, flag[2:]) is not None else f"[synth] {key}"
+                raise UsageError(f"{given}: game 'reactive' builds decision trees with its own "
+                                 f"oracles; {flag} applies to games {', '.join(synth.GAMES)}")
+        kw = {}
+    else:
+        kw = {"method": method or "eps-cegis", "adversary": args.adversary or "sat"}
+    tree_png = None
+    if args.tree_png is not None:
+        if game != "reactive":
+            raise UsageError(f"--tree-png: only game 'reactive' builds a decision tree (this is "
+                             f"game {game!r}); add --game reactive")
+        tree_png = checks.output_file(args.tree_png, "--tree-png", "tree.png")
+    res = synth.solve(problem, game=game, eps=args.eps, timeout=timeout, **kw)
+    if tree_png is not None:
+        if res.tree is None:
+            print(f"rhsim solve: no decision tree to draw (verdict {res.verdict}): "
+                  f"{tree_png} not written", file=sys.stderr)
+        else:
+            from scripts.tree_plot import draw_tree
+
+            sysm = problem.system
+            draw_tree(res.tree, tree_png, names=(sysm.inputs, sysm.disturbances),
+                      title=f"{problem.source}: {res.verdict}")
     if args.json:
         print(json.dumps(res.to_json()))
         return 0
@@ -80,7 +114,11 @@ def format_result(problem: synth.Problem, res: synth.SynthResult) -> str:
 
 
 def _num(n) -> str:
-    return "-" if n is None else f"{n}" if n < 10**6 else f"{float(n):.3g}"
+    if n is None:
+        return "-"
+    if n < 10**6:
+        return f"{n}"
+    return f"{float(n):.3g}" if n < 10**300 else f"~1e+{len(str(n)) - 1}"
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -8,9 +8,11 @@ that names the key or argument at fault, never in a traceback, a hang or a huge 
 
 The limits, and why:
 
-* ``MAX_HORIZON`` = 1000 steps. The encodings grow with H (Z3 terms, the exact affine form
-  has H^2 blocks, the packing bound is a product over H steps); at 1000 steps a solve is
-  already minutes of Z3 work, and the problem files and the receding-horizon loop use 5-40.
+* ``MAX_HORIZON`` = 200 steps. The encodings grow with H: the exact (Fraction) affine form
+  and Lipschitz bounds are O(H^2) work done before the first oracle call, so before a
+  timeout can act (measured on the 3-state car: ~2 s at H = 200, ~100 s at H = 1000). The
+  problem files and the receding-horizon loop use 5-40. ``MAX_EXACT_WORK`` bounds that
+  work's estimate for systems with more states, inputs or predicates.
 * ``MAX_WINDOW`` = 10**6 steps for a temporal window in formula text: a window is walked (or
   slid over a trace) step by step, so it must fit in memory and time. In a problem the
   windows must in any case end within the horizon.
@@ -37,7 +39,8 @@ import numpy as np
 
 from .errors import InputError, InputTypeError, ProblemError, ProblemTypeError
 
-MAX_HORIZON = 1000
+MAX_HORIZON = 200
+MAX_EXACT_WORK = 4 * 10**6
 MAX_WINDOW = 10**6
 MAX_MAGNITUDE = 1e9
 MIN_EPS = 1e-6
@@ -47,10 +50,10 @@ MAX_FILE_BYTES = 1 << 20
 MAX_AFFINE_BYTES = 1 << 30  # the float affine form (H+1) x n_x x (n_x + H (n_u + n_w))
 
 __all__ = [
-    "MAX_AFFINE_BYTES", "MAX_FILE_BYTES", "MAX_HORIZON", "MAX_MAGNITUDE", "MAX_STATE",
-    "MAX_TIMEOUT", "MAX_WINDOW", "MIN_EPS", "check_eps", "check_file_number", "check_horizon",
-    "check_problem", "check_solve_args", "check_timeout", "is_int", "is_number", "last_reads",
-    "read_text_file",
+    "MAX_AFFINE_BYTES", "MAX_EXACT_WORK", "MAX_FILE_BYTES", "MAX_HORIZON", "MAX_MAGNITUDE",
+    "MAX_STATE", "MAX_TIMEOUT", "MAX_WINDOW", "MIN_EPS", "check_eps", "check_file_number",
+    "check_horizon", "check_problem", "check_solve_args", "check_timeout", "is_int", "is_number",
+    "last_reads", "read_text_file",
 ]
 
 
@@ -259,6 +262,13 @@ def check_problem(problem) -> None:
         raise ProblemError(f"too large: {n_x} states and {n_uw} inputs and disturbances over "
                            f"{H} steps need about {need / 2**30:.1f} GiB for the encodings "
                            f"(limit {MAX_AFFINE_BYTES / 2**30:.0f} GiB)", src, "spec.horizon")
+    reads = last_reads(problem.formula)
+    work = sum(t + 1 for t in reads.values()) * H * max(1, n_uw) * n_x
+    if work > MAX_EXACT_WORK:
+        raise ProblemError(f"too large: the exact Lipschitz bounds of {len(reads)} predicates "
+                           f"over {H} steps of {n_x} states would take about {work:.2g} exact "
+                           f"operations (limit {MAX_EXACT_WORK:.0g}), before any timeout could "
+                           "stop them; shorten the horizon or the formula", src, "spec.horizon")
     _check_growth(problem)
 
 
