@@ -36,7 +36,6 @@ loop uses its linear inner approximation ``gap - d_term >= (v_cap / b) (v - vl)`
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -82,16 +81,9 @@ class Scenario:
     cut_in_window: float = 4.0  # [s] the cut-in time is drawn from [time, time + window]
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, float) and not math.isfinite(v):
-                raise ProblemError(f"{f.name} must be finite, got {v}", key=f.name)
-        if self.steps < 1:
-            raise ProblemError(f"steps must be >= 1, got {self.steps}", key="steps")
-        if not self.a_min < 0 < self.a_max:
-            raise ProblemError("need a_min < 0 < a_max", key="a_min")
-        if not self.al_min <= 0 <= self.al_max:
-            raise ProblemError("need al_min <= 0 <= al_max", key="al_min")
+        from .validate import check_scenario  # types, ranges, cross-field sense
+
+        check_scenario(self)
 
     # ----------------------------------------------------------------- parts
 

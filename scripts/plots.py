@@ -18,6 +18,7 @@ matplotlib runs with the Agg backend (no display needed).
 from __future__ import annotations
 
 import csv
+import io
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
@@ -55,9 +56,14 @@ def read_trajectory(source: str | Path | Iterable[Mapping[str, str]]) -> dict[st
         if not path.is_file():
             raise ProblemError(f"{path} not found (a run directory has trajectory.csv, "
                                "written by `rhsim run`)")
-        with path.open(newline="") as fh:
-            rows = list(csv.DictReader(fh))
-            header = rows[0].keys() if rows else _header(path)
+        from synth.validate import read_text_file
+
+        text = read_text_file(path, "trajectory (CSV)", limit=1 << 28)
+        try:
+            rows = list(csv.DictReader(io.StringIO(text, newline="")))
+            header = rows[0].keys() if rows else next(csv.reader(io.StringIO(text)), [])
+        except csv.Error as exc:
+            raise ProblemError(f"{path}: not a valid CSV file: {exc}") from None
     else:
         rows = [dict(r) for r in source]
         header = rows[0].keys() if rows else ()
@@ -89,11 +95,6 @@ def read_trajectory(source: str | Path | Iterable[Mapping[str, str]]) -> dict[st
     if np.any(np.diff(out["time"]) <= 0):
         raise ProblemError(f"{where}: column 'time' must increase")
     return out
-
-
-def _header(path: Path) -> Sequence[str]:
-    with path.open(newline="") as fh:
-        return next(csv.reader(fh), [])
 
 
 def _maybe(text) -> float:

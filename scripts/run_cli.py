@@ -106,9 +106,11 @@ def cmd_run(args) -> int:
     if args.gif and os.environ.get("SDL_VIDEODRIVER") == "dummy":
         raise ProblemError("--gif: SDL_VIDEODRIVER=dummy makes highway-env render black "
                            "frames; unset it or set SDL_VIDEODRIVER=offscreen")
-    out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}-{args.seed}"
-    if out.exists() and not out.is_dir():
-        raise ProblemError(f"--out {out} exists and is not a directory")
+    from scripts import checks
+
+    checks.seed(args.seed)
+    out = Path(args.out) if args.out is not None else Path("runs") / f"{scenario.name}-{args.seed}"
+    out = checks.output_dir(out, "--out")  # created now: a bad --out costs no episode
 
     result = _run_with_progress(scenario, args.seed, args.controller, adversary, args.gif)
 
@@ -126,6 +128,31 @@ def cmd_run(args) -> int:
     else:
         print(format_summary(summary, out, files))
     return 0
+
+
+#: summary.json entries the figure reads, with the types it needs (None is allowed)
+_SUMMARY_NUMBERS = ("robustness", "min_gap")
+_CONFIG_NUMBERS = ("d_safe", "v_max", "v_target", "a_min", "a_max", "al_min", "al_max",
+                   "horizon", "eps")
+
+
+def _check_summary(summary: dict, path: Path) -> None:
+    """The entries of a summary.json that the figure reads must have the right types."""
+    cfg = summary.get("config")
+    if cfg is not None and not isinstance(cfg, dict):
+        raise ProblemError(f"{path}: \"config\" must be a JSON object, got "
+                           f"{type(cfg).__name__}", key="config")
+    for where, table, keys in (("", summary, _SUMMARY_NUMBERS),
+                               ("config.", cfg or {}, _CONFIG_NUMBERS)):
+        for k in keys:
+            v = table.get(k)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
+                raise ProblemError(f"{path}: \"{where}{k}\" must be a number or null, got "
+                                   f"{v!r}", key=f"{where}{k}")
+    for k in ("collided", "feasible_start"):
+        v = summary.get(k)
+        if v is not None and not isinstance(v, bool):
+            raise ProblemError(f"{path}: \"{k}\" must be true or false, got {v!r}", key=k)
 
 
 def _finite(x):
@@ -197,13 +224,19 @@ def cmd_plot(args) -> int:
     if not summary_path.is_file():
         raise ProblemError(f"{summary_path} not found (a run directory has summary.json and "
                            "trajectory.csv)")
+    from synth.validate import read_text_file
+
     try:
-        summary = json.loads(summary_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        summary = json.loads(read_text_file(summary_path, "summary (JSON)"))
+    except json.JSONDecodeError as exc:
         raise ProblemError(f"{summary_path} is not valid JSON: {exc}") from None
     if not isinstance(summary, dict):
         raise ProblemError(f"{summary_path}: expected a JSON object")
-    png = Path(args.out) if args.out else d / "trajectory.png"
-    plot_trajectory(d / "trajectory.csv", summary, png)
+    _check_summary(summary, summary_path)
+    from scripts import checks
+
+    png = checks.output_file(args.out, "--out", "trajectory.png") if args.out is not None \
+        else d / "trajectory.png"
+    png = plot_trajectory(d / "trajectory.csv", summary, png)
     print(f"wrote {png}")
     return 0

@@ -1,0 +1,106 @@
+"""The checks of a :class:`scenarios.library.Scenario`'s fields, made when it is built (so a
+bad ``--set KEY=VALUE`` is reported before an episode starts).
+
+Each field has a type and a range; the ranges are what the models and highway-env can carry
+(a car's speeds and accelerations, a road a few km long) and what fits in time (steps,
+horizon). Errors are :class:`~synth.errors.ProblemError` (``ValueError``) or
+:class:`~synth.errors.ProblemTypeError` (also ``TypeError``) with ``key`` the field.
+"""
+
+from __future__ import annotations
+
+import math
+
+from synth.errors import ProblemError, ProblemTypeError
+from synth.validate import MAX_HORIZON, MIN_EPS
+
+#: Policy steps of one episode: each is a synthesis of up to ``budget`` seconds.
+MAX_STEPS = 100_000
+#: A window of the receding-horizon loop covers the past and the future, ``2 H`` steps.
+MAX_SCENARIO_HORIZON = MAX_HORIZON // 2
+MAX_FREQUENCY = 1000  # [Hz]
+MAX_DISTANCE = 10_000.0  # [m]
+MAX_ACCEL = 100.0  # [m/s^2]
+MAX_SPEED = 1000.0  # [m/s]
+MAX_TIME = 100_000.0  # [s]
+
+# field -> (kind, lo, hi, lo_open, hi_open, unit): kind "int", "float", "bool" or "str"
+_RULES: dict[str, tuple] = {
+    "steps": ("int", 1, MAX_STEPS, False, False, "steps"),
+    "policy_frequency": ("int", 1, MAX_FREQUENCY, False, False, "Hz"),
+    "simulation_frequency": ("int", 1, MAX_FREQUENCY, False, False, "Hz"),
+    "gap0": ("float", 0.0, MAX_DISTANCE, True, False, "m"),
+    "ego_speed0": ("float", 0.0, MAX_SPEED, False, False, "m/s"),
+    "lead_speed0": ("float", 0.0, MAX_SPEED, False, False, "m/s"),
+    "a_min": ("float", -MAX_ACCEL, 0.0, False, True, "m/s^2"),
+    "a_max": ("float", 0.0, MAX_ACCEL, True, False, "m/s^2"),
+    "al_min": ("float", -MAX_ACCEL, 0.0, False, False, "m/s^2"),
+    "al_max": ("float", 0.0, MAX_ACCEL, False, False, "m/s^2"),
+    "d_safe": ("float", 0.0, MAX_DISTANCE, True, False, "m"),
+    "assume_margin": ("float", 0.0, MAX_SPEED, False, False, "m/s"),
+    "v_max": ("float", 0.0, MAX_SPEED, True, False, "m/s"),
+    "v_target": ("float", 0.0, MAX_SPEED, False, False, "m/s"),
+    "v_cap": ("float", 0.0, MAX_SPEED, True, False, "m/s"),
+    "terminal_margin": ("float", 0.0, MAX_DISTANCE, False, False, "m"),
+    "horizon": ("int", 1, MAX_SCENARIO_HORIZON, False, False, "steps"),
+    "eps": ("float", MIN_EPS, 1000.0, False, False, ""),
+    "budget": ("float", 0.0, 3600.0, True, False, "s"),
+    "max_calls": ("int", 1, 10**6, False, False, ""),
+    "method": ("str", None, None, False, False, ""),
+    "reactive": ("bool", None, None, False, False, ""),
+    "adversary": ("str", None, None, False, False, ""),
+    "adversary_start": ("int", 0, MAX_STEPS, False, False, "steps"),
+    "cut_in_time": ("float", -MAX_TIME, MAX_TIME, False, False, "s"),
+    "cut_in_offset": ("float", -MAX_DISTANCE, MAX_DISTANCE, False, False, "m"),
+    "cut_in_window": ("float", 0.0, MAX_TIME, False, False, "s"),
+    "name": ("str", None, None, False, False, ""),
+}
+
+
+def check_scenario(sc) -> None:
+    """Types, finiteness, ranges and cross-field sense of every field of ``sc``."""
+    for key, (kind, lo, hi, lo_open, hi_open, unit) in _RULES.items():
+        v = getattr(sc, key)
+        _check_type(key, v, kind)
+        if kind in ("int", "float"):
+            if kind == "float" and not math.isfinite(v):
+                raise ProblemError(f"{key} must be finite, got {v}", key=key)
+            bad = v < lo or v > hi or (lo_open and v == lo) or (hi_open and v == hi)
+            if bad:
+                left, right = "(" if lo_open else "[", ")" if hi_open else "]"
+                u = f" {unit}" if unit else ""
+                raise ProblemError(f"{key} must be in {left}{_g(lo)}, {_g(hi)}{right}{u}, got "
+                                   f"{_g(v)}", key=key)
+    from synth import METHODS
+
+    if sc.method not in METHODS:
+        raise ProblemError(f"unknown method {sc.method!r}; expected one of {', '.join(METHODS)}",
+                           key="method")
+    from .adversaries import ADVERSARIES
+
+    if sc.adversary not in ADVERSARIES:
+        raise ProblemError(f"unknown adversary {sc.adversary!r}; known adversaries: "
+                           f"{', '.join(sorted(ADVERSARIES))}", key="adversary")
+    if sc.simulation_frequency % sc.policy_frequency:
+        raise ProblemError(f"simulation_frequency ({sc.simulation_frequency} Hz) must be a "
+                           f"multiple of policy_frequency ({sc.policy_frequency} Hz)",
+                           key="simulation_frequency")
+    if sc.v_target > sc.v_max:
+        raise ProblemError(f"v_target ({_g(sc.v_target)} m/s) must be <= v_max "
+                           f"({_g(sc.v_max)} m/s): the goal cannot break the speed limit",
+                           key="v_target")
+
+
+def _check_type(key: str, v, kind: str) -> None:
+    ok = {"int": isinstance(v, int) and not isinstance(v, bool),
+          "float": isinstance(v, (int, float)) and not isinstance(v, bool),
+          "bool": isinstance(v, bool),
+          "str": isinstance(v, str)}[kind]
+    if not ok:
+        want = {"int": "an integer", "float": "a number", "bool": "true or false",
+                "str": "a string"}[kind]
+        raise ProblemTypeError(f"{key} must be {want}, got {type(v).__name__} {v!r}", key=key)
+
+
+def _g(x) -> str:
+    return f"{x:g}" if isinstance(x, float) else str(x)
