@@ -109,7 +109,7 @@ def cmd_run(args) -> int:
     from scripts import checks
 
     checks.seed(args.seed)
-    out = Path(args.out) if args.out is not None else Path("runs") / f"{scenario.name}-{args.seed}"
+    out = args.out if args.out is not None else Path("runs") / f"{scenario.name}-{args.seed}"
     out = checks.output_dir(out, "--out")  # created now: a bad --out costs no episode
 
     result = _run_with_progress(scenario, args.seed, args.controller, adversary, args.gif)
