@@ -54,6 +54,7 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from scripts.checks import MAX_SEED
 from scripts.cli import UsageError
 
 BACKENDS = ("process", "ray")
@@ -68,6 +69,11 @@ SUMMARY_COLUMNS = (
     *(f"verdict_{v}" for v in VERDICT_COLUMNS),
     "oracle_calls", "final_speed", "mean_speed", "wall_s",
 )
+#: Episodes of one sweep (seeds x adversaries x grid points): each is a closed-loop run of
+#: seconds to minutes, and results.csv is rewritten whole on every resume.
+MAX_EPISODES = 100_000
+_BOOL_COLUMNS = ("collided", "satisfied", "feasible_start")
+_INT_COLUMNS = ("steps", "oracle_calls", *(f"verdict_{v}" for v in VERDICT_COLUMNS))
 TIMING_COLUMNS = ("latency_median_ms", "latency_p95_ms", "latency_max_ms", "wall_s")
 """Columns that depend on the machine and its load, not on (config, seed)."""
 
@@ -91,6 +97,9 @@ def parse_seeds(text: str) -> list[int]:
         except ValueError:
             raise UsageError(f"--seeds {text!r}: {part!r} is not an integer, A:B or A:B:step")\
                 from None
+        if any(not 0 <= n <= MAX_SEED for n in nums[:2]):
+            raise UsageError(f"--seeds {text!r}: {part!r}: seeds must be integers in "
+                             f"0..{MAX_SEED}")
         if len(nums) == 1:
             seeds.append(nums[0])
             continue
@@ -99,6 +108,9 @@ def parse_seeds(text: str) -> list[int]:
         rng = range(*nums)
         if not rng:
             raise UsageError(f"--seeds {text!r}: {part!r} is empty (A:B is half-open, need A < B)")
+        if len(seeds) + len(rng) > MAX_EPISODES:
+            raise UsageError(f"--seeds {text!r}: {len(seeds) + len(rng)} seeds, over the limit "
+                             f"of {MAX_EPISODES} episodes per sweep")
         seeds.extend(rng)
     return list(dict.fromkeys(seeds))
 
@@ -188,6 +200,10 @@ def make_plan(scenario_name: str, *, seeds: Sequence[int], adversaries: Sequence
                 raise UsageError(f"--grid {key}: value {v!r} given twice")
             canon[key].append(c)
     keys = list(canon)
+    n = len(seeds) * len(advs) * math.prod(len(v) for v in canon.values())
+    if n > MAX_EPISODES:
+        raise UsageError(f"{n} episodes ({len(seeds)} seeds x {len(advs)} adversaries x grid), "
+                         f"over the limit of {MAX_EPISODES} per sweep")
     tasks = []
     for seed in seeds:
         for adv in advs:
@@ -283,6 +299,8 @@ class ResultsFile:
             row = dict(zip(self.header, cells, strict=True))
             if row["status"] not in ("ok", "failed"):
                 continue
+            if row["status"] == "ok" and not valid_ok_row(row):
+                continue  # a corrupted row is re-run, never trusted
             rows[episode_key(row)] = row
         return list(rows.values())
 
@@ -309,6 +327,27 @@ class ResultsFile:
         if self._fh is not None:
             self._fh.close()
             self._fh = None
+
+
+def valid_ok_row(row: dict[str, str]) -> bool:
+    """Every cell of an "ok" row parses as its column's type (a seed, booleans, counts,
+    numbers), so a report over it cannot crash on a corrupted cell."""
+    try:
+        if not 0 <= int(row["seed"]) <= MAX_SEED:
+            return False
+        for c in SUMMARY_COLUMNS:
+            v = row[c]
+            if c in _BOOL_COLUMNS:
+                if v not in ("True", "False"):
+                    return False
+            elif c in _INT_COLUMNS:
+                if int(v) < 0:
+                    return False
+            else:
+                float(v)
+    except (KeyError, TypeError, ValueError):
+        return False
+    return True
 
 
 def sort_key(plan: Plan) -> Callable[[dict], tuple]:
@@ -775,13 +814,16 @@ def cmd_sweep(args) -> int:
     plan = make_plan(args.scenario, seeds=parse_seeds(args.seeds), adversaries=advs, grid=grid,
                      settings=parse_assignments(args.settings, "--set"),
                      controller=args.controller)
-    out = Path(args.out or f"runs/sweep-{args.scenario}")
+    from scripts import checks
+
+    out = checks.output_dir(args.out if args.out is not None else f"runs/sweep-{args.scenario}")
     res = run_sweep(plan, out, workers=args.workers, backend=args.backend,
                     address=args.address, progress=not args.quiet,
                     command=canonical_command(args))
     print(f"{res.total} episodes: {res.ran} run, {res.skipped} already done, "
           f"{res.failed} failed -> {res.out}/ ({', '.join(p.name for p in res.files)})")
     if res.failed:
-        print(f"rhsim sweep: {res.failed} episodes failed (status=failed rows in "
+        print(f"rhsim sweep: {res.failed} of {res.ran} episodes failed (status=failed rows in "
               f"{res.out / 'results.csv'}; re-running retries them)", file=sys.stderr)
+        return 1
     return 0

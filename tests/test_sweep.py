@@ -29,11 +29,11 @@ def stable(rows):
             for r in rows}
 
 
-def run(tmp_path, name, *extra, seeds="0:2", controller="idm", workers=1):
+def run(tmp_path, name, *extra, seeds="0:2", controller="idm", workers=1, code=0):
     out = tmp_path / name
     argv = ["sweep", "follow", "--seeds", seeds, *ADVS, *TINY, "--controller", controller,
             "--workers", str(workers), "--out", str(out), "--quiet", *extra]
-    assert main(argv) == 0
+    assert main(argv) == code
     return out
 
 
@@ -57,7 +57,7 @@ def test_parse_seeds_rejects(text):
 @pytest.mark.parametrize("argv, needle", [
     (["--grid", "nope=1,2"], "known: steps"),          # unknown key lists the known ones
     (["--grid", "gap0=1,x"], "expected a float"),      # a value of the wrong type
-    (["--grid", "a_min=1"], "a_min < 0 < a_max"),      # a value the config rejects
+    (["--grid", "a_min=1"], "a_min must be in [-100, 0)"),      # a value the config rejects
     (["--adversary", "sideways"], "known adversaries: hard-brake"),
     (["--set", "gap0"], "KEY=VALUE"),
     (["--grid", "gap0=10", "--set", "gap0=20"], "both"),
@@ -164,22 +164,33 @@ def test_a_changed_set_is_not_silently_skipped(tmp_path, capsys):
 # ---------------------------------------------------------------------------- failures
 
 
-def test_a_failing_episode_is_recorded_and_the_sweep_goes_on(tmp_path, capsys):
-    # simulation_frequency=1 passes Scenario validation but the world rejects it at runtime
-    out = run(tmp_path, "fail", "--grid", "simulation_frequency=15,1", workers=2)
+def test_a_failing_episode_is_recorded_and_the_sweep_goes_on(tmp_path, capsys, monkeypatch):
+    # settings are validated before the first episode, so a failure is injected at runtime
+    import scenarios.episode as episode
+    from synth.errors import ProblemError
+
+    real = episode.run_episode
+
+    def failing(scenario, seed, **kw):
+        if scenario.gap0 == 25.0:
+            raise ProblemError("the world rejects this gap (injected)")
+        return real(scenario, seed, **kw)
+
+    monkeypatch.setattr(episode, "run_episode", failing)
+    out = run(tmp_path, "fail", "--grid", "gap0=30,25", code=1)
     rows = read_rows(out)
     assert len(rows) == 8
-    bad = [r for r in rows if r["simulation_frequency"] == "1"]
-    good = [r for r in rows if r["simulation_frequency"] == "15"]
+    bad = [r for r in rows if r["gap0"] == "25.0"]
+    good = [r for r in rows if r["gap0"] == "30.0"]
     assert all(r["status"] == "failed" and r["error"].startswith("ProblemError: ")
-               and "multiple of policy_frequency" in r["error"] and r["robustness"] == ""
-               for r in bad)
+               and "injected" in r["error"] and r["robustness"] == "" for r in bad)
     assert all(r["status"] == "ok" and r["error"] == "" for r in good) and len(good) == 4
-    assert "4 failed" in capsys.readouterr().out
+    cap = capsys.readouterr()
+    assert "4 failed" in cap.out and "4 of 8 episodes failed" in cap.err
     report = (out / "report.md").read_text()
-    assert "## Failed episodes" in report and "multiple of policy_frequency" in report
+    assert "## Failed episodes" in report and "injected" in report
     # a re-run retries the failed episodes (and only them), replacing their rows
-    run(tmp_path, "fail", "--grid", "simulation_frequency=15,1", workers=1)
+    run(tmp_path, "fail", "--grid", "gap0=30,25", code=1)
     assert "4 run, 4 already done, 4 failed" in capsys.readouterr().out
     assert len(read_rows(out)) == 8
 
@@ -195,7 +206,7 @@ def test_an_injected_exception_becomes_a_row(tmp_path, monkeypatch):
         return real(scenario, seed, **kw)
 
     monkeypatch.setattr(episode, "run_episode", flaky)
-    rows = read_rows(run(tmp_path, "inj", workers=1))
+    rows = read_rows(run(tmp_path, "inj", workers=1, code=1))
     (bad,) = [r for r in rows if r["status"] == "failed"]
     assert (bad["seed"], bad["adversary"], bad["error"]) == ("1", "random",
                                                              "RuntimeError: boom second line")
