@@ -120,13 +120,13 @@ class RHCConfig:
 
     def __post_init__(self) -> None:
         if not isinstance(self.horizon, int) or self.horizon < 1:
-            raise synth.SynthError(f"horizon must be an integer >= 1, got {self.horizon!r}")
+            raise synth.InputError(f"horizon must be an integer >= 1, got {self.horizon!r}")
         if not self.eps > 0:
-            raise synth.SynthError(f"eps must be > 0, got {self.eps}")
+            raise synth.InputError(f"eps must be > 0, got {self.eps}")
         if not self.budget > 0:
-            raise synth.SynthError(f"budget must be > 0 seconds, got {self.budget}")
+            raise synth.InputError(f"budget must be > 0 seconds, got {self.budget}")
         if self.method not in synth.METHODS:
-            raise synth.SynthError(f"unknown method {self.method!r}; expected one of "
+            raise synth.InputError(f"unknown method {self.method!r}; expected one of "
                                    f"{', '.join(synth.METHODS)}")
 
 
