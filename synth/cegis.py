@@ -83,7 +83,7 @@ class SynthResult:
         """A JSON-ready dict (the keys ``rhsim solve --json`` prints)."""
         bound = self.oracle_call_bound
         if bound is not None and bound > 10**15:
-            bound = float(bound)
+            bound = float(bound) if bound < 2**1023 else math.inf  # past float range
         out = {
             "verdict": self.verdict,
             "method": self.method,
