@@ -2,7 +2,8 @@
 offline, ``sweep`` many episodes.
 
 Exit status: 0 on success (whatever the verdict), 2 on bad input (a one-line message on
-stderr), 1 on an internal error.
+stderr, checked before any work starts), 1 on an internal error or, for ``sweep``, when
+episodes failed (their rows are kept).
 """
 
 from __future__ import annotations
