@@ -85,6 +85,7 @@ def check_scenario(sc) -> None:
         raise ProblemError(f"simulation_frequency ({sc.simulation_frequency} Hz) must be a "
                            f"multiple of policy_frequency ({sc.policy_frequency} Hz)",
                            key="simulation_frequency")
+    sc.world(0)  # the world's own checks (speeds within highway-env's, ...) before any episode
     if sc.v_target > sc.v_max:
         raise ProblemError(f"v_target ({_g(sc.v_target)} m/s) must be <= v_max "
                            f"({_g(sc.v_max)} m/s): the goal cannot break the speed limit",

@@ -181,6 +181,7 @@ RUN = [
     (["--set", "method=bogus"], "[method]"),
     (["--set", "adversary=bogus"], "[adversary]"),
     (["--set", "v_target=50"], "[v_target]"),
+    (["--set", "ego_speed0=100"], "[ego_speed0]"),
 ]
 
 
