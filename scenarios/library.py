@@ -119,19 +119,9 @@ class Scenario:
     plant: str = "highway"  # the world: "highway" (highway-env) or "model" (the linear model)
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, float) and not math.isfinite(v):
-                raise ProblemError(f"{f.name} must be finite, got {v}", key=f.name)
-        if self.steps < 1:
-            raise ProblemError(f"steps must be >= 1, got {self.steps}", key="steps")
-        if not self.a_min < 0 < self.a_max:
-            raise ProblemError("need a_min < 0 < a_max", key="a_min")
-        if not self.al_min <= 0 <= self.al_max:
-            raise ProblemError("need al_min <= 0 <= al_max", key="al_min")
-        if self.plant not in PLANTS:
-            raise ProblemError(f"unknown plant {self.plant!r}; expected one of "
-                               f"{', '.join(PLANTS)}", key="plant")
+        from .validate import check_scenario  # types, ranges, cross-field sense
+
+        check_scenario(self)
 
     # ----------------------------------------------------------------- parts
 
