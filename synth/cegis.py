@@ -42,23 +42,49 @@ import z3
 from .errors import InternalError, SolverTimeout, SynthError
 from .problem import Problem
 from .smt import Threshold, VarStore, at_least, holds, q, robustness_term, value_of
-from .stl import Formula, Not, to_fraction
+from .stl import (
+    Always,
+    And,
+    BoolConst,
+    Eventually,
+    Formula,
+    Implies,
+    Not,
+    Or,
+    Pred,
+    Until,
+    to_fraction,
+)
 from .systems import Choices
 
 METHODS = ("eps-cegis", "naive", "memoryless", "z3-direct")
 GAMES = ("dominant", "env-dominant")
-_SAFETY = 1e-9  # relative margin taken off float robustness values before sizing a box
 
 
 @dataclass
 class SynthResult:
     """The outcome of one :func:`solve` call, with its evidence and statistics.
 
-    ``controls`` is an (H, n) array of the winning player's sequence when ``verdict`` is
-    "dominant" (n = n_u, or n_w for ``game="env-dominant"``); ``controls_exact`` holds the same
-    values as the exact rationals that were verified. ``robustness`` is the worst-case
-    robustness of those controls over the opponent's set. ``eps`` is the margin a "none" is
-    complete for (``None`` when the method decides the exact Boolean question).
+    ``controls_exact`` holds the winning player's sequence (H rows of n exact rationals; n =
+    n_u, or n_w for ``game="env-dominant"``) when ``verdict`` is "dominant": these are the
+    numbers the exact Z3 check verified. ``controls`` is the same sequence as an (H, n) float
+    array, each value rounded to the nearest float; where the worst-case robustness is 0 the
+    rounded numbers may lose (a game whose only winning input is 5/6 has the float
+    0.8333333333333334). ``float_certified`` says whether the float array *itself* passes the
+    exact check: True when every exact value is a binary float already, otherwise the result
+    of one more exact check of the floats' binary values; ``None`` when there are no controls
+    or that check ran out of time. ``robustness`` is the worst-case robustness of the exact
+    controls over the opponent's set. ``eps`` is the margin a "none" is complete for (``None``
+    when the method decides the exact Boolean question).
+
+    ``boxes`` lists eps-cegis's removed boxes as (float center, float radius);
+    ``boxes_exact`` the same boxes exactly, as ``(center, radius, w)`` with ``w`` the
+    counterexample whose robustness is ``< eps`` on the whole open box (Lemma 2).
+    ``oracle_calls`` counts every solver query of the search (candidate queries, adversary
+    queries including the optimization step of ``adversary="opt"``, Alg. 3 queries, box
+    growth probes); the final exact re-verification and the worst-case robustness are not
+    search queries and are not counted. ``oracle_call_bound`` bounds ``oracle_calls`` (see
+    :func:`_eps_cegis` for its argument).
     """
 
     verdict: str
@@ -67,8 +93,11 @@ class SynthResult:
     controls: np.ndarray | None = None
     controls_exact: tuple[tuple[Fraction, ...], ...] | None = None
     robustness: float | None = None
+    float_certified: bool | None = None
     counterexamples: list[np.ndarray] = field(default_factory=list)
     boxes: list[tuple[np.ndarray, float]] = field(default_factory=list)
+    boxes_exact: list[tuple[tuple[Fraction, ...], Fraction, tuple[Fraction, ...]]] = \
+        field(default_factory=list)
     iterations: int = 0
     oracle_calls: int = 0
     seconds: float = 0.0
@@ -79,16 +108,40 @@ class SynthResult:
     tree: Any = None
 
     def to_json(self) -> dict:
-        """A JSON-ready dict (the keys ``rhsim solve --json`` prints)."""
+        """A JSON-ready dict (the keys ``rhsim solve --json`` prints); every value is valid
+        JSON (no ``Infinity`` or ``NaN``).
+
+        * ``"controls"``: the float array (or ``null``); ``"controls_exact"``: the verified
+          exact values as strings ``"p/q"`` (``"3"`` for an integer), rows like
+          ``"controls"``, parseable with ``fractions.Fraction``; ``"float_certified"``: see
+          the class docstring.
+        * ``"robustness"``: a finite float or ``null``. An infinite worst-case robustness
+          (a constant-true objective) is ``null`` with ``"robustness_unbounded": "inf"``
+          (``"-inf"`` for a constant-false one); ``"robustness_unbounded"`` is ``null``
+          otherwise.
+        * ``"oracle_call_bound"``: an integer, a float above 10**15 (an integer when even
+          that overflows), or ``null``.
+        """
         bound = self.oracle_call_bound
         if bound is not None and bound > 10**15:
-            bound = float(bound)
+            try:
+                bound = float(bound)
+            except OverflowError:
+                pass  # JSON integers have no size limit
+        rob, unbounded = self.robustness, None
+        if rob is not None and not math.isfinite(rob):
+            rob, unbounded = None, ("inf" if rob > 0 else "-inf")
+        exact = None if self.controls_exact is None else \
+            [[str(c) for c in row] for row in self.controls_exact]
         out = {
             "verdict": self.verdict,
             "method": self.method,
             "game": self.game,
             "controls": None if self.controls is None else self.controls.tolist(),
-            "robustness": self.robustness,
+            "controls_exact": exact,
+            "float_certified": self.float_certified,
+            "robustness": rob,
+            "robustness_unbounded": unbounded,
             "iterations": self.iterations,
             "oracle_calls": self.oracle_calls,
             "seconds": round(self.seconds, 6),
@@ -184,6 +237,7 @@ class Arena:
         self.phi: Formula = problem.formula if controller == "u" else Not(problem.formula)
         lip = problem.lipschitz
         self.L = float(lip.L_u if controller == "u" else lip.L_w)
+        self.L_exact: Fraction = lip.L_u_exact if controller == "u" else lip.L_w_exact
         self.ctrl_sets = problem.flat_sets(controller)
         self.adv_sets = problem.flat_sets("w" if controller == "u" else "u")
         self.ctrl_flat = _flat(self.u_vars if controller == "u" else self.w_vars)
@@ -211,10 +265,22 @@ class Arena:
         return self.problem.system.symbolic_trace(self._x0, u, w)
 
     def rho(self, ctrl, adv) -> float:
-        """Numeric robustness of the controller's objective (phi, or not phi)."""
+        """Numeric robustness of the controller's objective (phi, or not phi), in floats: for
+        screening only (nothing sound rests on it; boxes use :meth:`rho_exact`)."""
         u, w = self._split(np.asarray(ctrl, float), np.asarray(adv, float))
         r = self.problem.rho(np.array(u, float), np.array(w, float))
         return r if self.controller == "u" else -r
+
+    def rho_exact(self, ctrl: Sequence[Fraction], adv: Sequence[Fraction]) -> Fraction | float:
+        """The exact robustness of the controller's objective (phi, or not phi) for exact
+        sequences: the run unrolled in Fractions and the quantitative semantics evaluated in
+        Fractions (``+-inf`` floats only for constant-truth subformulas). Box radii rest on
+        this value (Lemma 2 needs the true ``rho``; float robustness has an error that grows
+        with the magnitudes along the run, so no fixed relative margin covers it)."""
+        u, w = self._split(list(ctrl), list(adv))
+        tr = _exact_trace(self.problem.system, self._x0, u, w)
+        r = _rho_exact(self.phi, tr, 0, {})
+        return r
 
     # ---------------------------------------------------------------- constraints
 
@@ -244,36 +310,120 @@ class Arena:
                 lits.extend([v <= q(c - radius), v >= q(c + radius)])
         return z3.Or(lits) if lits else z3.BoolVal(False)
 
-    def radius(self, rho_value: float, eps: Fraction) -> Fraction:
-        """Box radius ``(eps - rho) / L`` for ``rho < eps`` (``(eps + |rho|)/L`` when
-        ``rho <= 0``, Lemma 2), shrunk by a 1e-9 relative margin for float error."""
-        e = float(eps)
-        r = (e - rho_value - _SAFETY * (1 + abs(rho_value) + e))
-        if r <= 0:
+    def whole_radius(self) -> Fraction:
+        """A radius whose open box around any point of the controller's set covers the whole
+        set: one more than the widest coordinate's span."""
+        return max((s.hi - s.lo for s in self.ctrl_sets), default=Fraction(0)) + 1
+
+    def radius(self, rho_value: Fraction | float, eps: Fraction) -> Fraction:
+        """Box radius ``(eps - rho) / L_u`` for an exact ``rho < eps`` (``(eps + |rho|) / L_u``
+        when ``rho <= 0``: the radius of the proof of Lemma 2), rounded down to a multiple of
+        2**-40; 0 when ``rho >= eps``.
+
+        Sound (Lemma 2): every ``u'`` in the open box has ``|rho(u') - rho| <= L_u |u' - u| <
+        eps - rho``, so ``rho(u') < eps``. Since ``rho`` is exact (:meth:`rho_exact`) and
+        ``L_u`` is the exact Lipschitz constant, no margin is needed; rounding down only
+        shrinks the box. With ``L_u = 0`` (the objective ignores the controller) or ``rho =
+        -inf`` every input is refuted alike: the box covers the whole set
+        (:meth:`whole_radius`).
+        """
+        if isinstance(rho_value, float):
+            if rho_value == math.inf:
+                return Fraction(0)
+            if rho_value == -math.inf:
+                return self.whole_radius()
+            rho_value = Fraction(rho_value)  # a float argument is taken at its exact value
+        if rho_value >= eps:
             return Fraction(0)
-        if self.L == 0:
-            return Fraction(10**12)  # phi does not depend on the controller: refuted everywhere
-        return _round_down(r / self.L)
+        if self.L_exact == 0:
+            return self.whole_radius()
+        return _round_down((eps - rho_value) / self.L_exact)
 
     def packing_number(self, eps: Fraction) -> int:
-        """How many points pairwise ``R_min = eps/L`` apart fit in the controller's set."""
-        if self.L == 0:
+        """How many points pairwise ``R_min`` apart (infinity norm) fit in the controller's
+        set, ``R_min = radius(0, eps)`` the smallest radius :meth:`radius` gives a refuted
+        input (``rho <= 0``), so the count holds for the boxes actually removed: per
+        coordinate of width ``d`` at most ``floor(d / R_min) + 1`` (half-open cells of length
+        ``R_min`` hold one point each), at most the number of choices for a finite set; the
+        product over the H*n coordinates is ``N_U`` (Thm. 1's packing argument)."""
+        if self.L_exact == 0:
             return 1
-        # the smallest radius radius() gives a refuted input (rho <= 0), with its safety margin
-        # and rounding, so that the bound holds for the boxes actually removed
-        r = float(self.radius(0.0, eps))
+        r = self.radius(Fraction(0), eps)
+        if r <= 0:  # eps / L_u below the 2**-40 grid: no finite count from this radius
+            raise SynthError(f"eps / L = {float(eps / self.L_exact):.3g} is below the box "
+                             f"resolution 2**-40; choose a larger eps")
         n = 1
         for s in self.ctrl_sets:
-            k = math.floor(float(s.hi - s.lo) / r) + 1
+            k = math.floor((s.hi - s.lo) / r) + 1
             if isinstance(s, Choices):
                 k = min(k, len(s.values))
             n *= k
         return n
 
 
-def _round_down(x: float) -> Fraction:
+def _round_down(x: float | Fraction) -> Fraction:
     f = Fraction(x)
     return Fraction(math.floor(f * 2**40), 2**40)
+
+
+def _exact_trace(sysm, x0: Sequence[Fraction], u: Sequence[Sequence[Fraction]],
+                 w: Sequence[Sequence[Fraction]]) -> dict[str, list[Fraction]]:
+    """The run ``x_{t+1} = A x_t + B u_t + C w_t + c`` in exact Fractions (the step-wise
+    recursion, O(H * nnz)): states at steps 0..H, inputs and disturbances at 0..H-1."""
+    A, B, C, c = sysm.A_exact, sysm.B_exact, sysm.C_exact, sysm.c_exact
+    x = [Fraction(v) for v in x0]
+    states = [x]
+    for ut, wt in zip(u, w, strict=True):
+        nxt = []
+        for r in range(len(x)):
+            acc = c[r]
+            for coeffs, vals in ((A[r], x), (B[r], ut), (C[r], wt)):
+                for a, v in zip(coeffs, vals, strict=True):
+                    if a:
+                        acc += a * v
+            nxt.append(acc)
+        x = nxt
+        states.append(x)
+    out = {n: [row[i] for row in states] for i, n in enumerate(sysm.states)}
+    for names, seq in ((sysm.inputs, u), (sysm.disturbances, w)):
+        for i, n in enumerate(names):
+            out[n] = [Fraction(row[i]) for row in seq]
+    return out
+
+
+def _rho_exact(phi: Formula, tr: dict, t: int, memo: dict):
+    """``rho(phi, t)`` by the definitions (Eq. robust_STL plus Until, as
+    :mod:`synth.reference`) over an exact trace, in Fractions; memoized per (node, step)."""
+    key = (id(phi), t)
+    if key in memo:
+        return memo[key][1]
+    if isinstance(phi, BoolConst):
+        r = math.inf if phi.value else -math.inf
+    elif isinstance(phi, Pred):
+        d = sum((c * tr[n][t] for n, c in phi.terms), Fraction(0)) - phi.const
+        r = d if phi.sign > 0 else -d
+    elif isinstance(phi, Not):
+        r = -_rho_exact(phi.arg, tr, t, memo)
+    elif isinstance(phi, And):
+        r = min(_rho_exact(a, tr, t, memo) for a in phi.args)
+    elif isinstance(phi, Or):
+        r = max(_rho_exact(a, tr, t, memo) for a in phi.args)
+    elif isinstance(phi, Implies):
+        r = max(-_rho_exact(phi.lhs, tr, t, memo), _rho_exact(phi.rhs, tr, t, memo))
+    elif isinstance(phi, Always):
+        r = min(_rho_exact(phi.arg, tr, k, memo) for k in range(t + phi.a, t + phi.b + 1))
+    elif isinstance(phi, Eventually):
+        r = max(_rho_exact(phi.arg, tr, k, memo) for k in range(t + phi.a, t + phi.b + 1))
+    elif isinstance(phi, Until):
+        r, before = -math.inf, math.inf
+        for k in range(t, t + phi.b + 1):
+            if k >= t + phi.a:
+                r = max(r, min(_rho_exact(phi.rhs, tr, k, memo), before))
+            before = min(before, _rho_exact(phi.lhs, tr, k, memo))
+    else:
+        raise InternalError(f"unknown formula node {type(phi).__name__}")
+    memo[key] = (phi, r)  # keep phi alive so that its id is not reused
+    return r
 
 
 def _flat(seq):
@@ -353,9 +503,15 @@ class Adversary:
             trace = a.sym_trace(a.ctrl_flat, a.adv_flat)
             self.solver.add(z3.Not(holds(a.phi, trace)))
 
-    def __call__(self, ctrl: Sequence[Fraction], budget: Budget) -> list[Fraction] | None:
+    def __call__(self, ctrl: Sequence[Fraction], budget: Budget,
+                 res: SynthResult | None = None) -> list[Fraction] | None:
+        """With ``res``, each query is charged to the budget and counted in
+        ``res.oracle_calls`` (one for "sat", two for "opt": FindSat and the Optimize)."""
         a = self.arena
         fix = [v == q(c) for v, c in zip(a.ctrl_flat, ctrl, strict=True)] + self.bind
+        if res is not None:
+            budget.charge(res)
+            res.oracle_calls += 1
         self.solver.push()
         try:
             self.solver.add(*fix)
@@ -366,6 +522,9 @@ class Adversary:
         finally:
             self.solver.pop()
         if self.mode == "opt":
+            if res is not None:
+                budget.charge(res)
+                res.oracle_calls += 1
             w = self._most_refuting(ctrl, budget) or w
         return w
 
@@ -652,8 +811,25 @@ def _finish_dominant(arena: Arena, res: SynthResult, budget: Budget, want_wc: bo
     if not ok:
         raise InternalError("a controller failed its exact re-verification")
     res.controls = np.array([float(c) for c in flat], float).reshape(H, arena.n_ctrl)
+    res.float_certified = _certify_floats(arena, res, budget)
     if want_wc:
         res.robustness = worst_case(arena, flat, timeout_ms=budget.ms_left() or 20000)
+
+
+def _certify_floats(arena: Arena, res: SynthResult, budget: Budget) -> bool | None:
+    """Whether the float array ``res.controls`` itself wins: True at once when every exact
+    value is a binary float (the floats *are* the verified numbers), else one more exact
+    check of the floats' binary values (``Fraction(float)``, not their decimal repr);
+    ``None`` when that check cannot decide in the time left."""
+    bins = [[Fraction(float(c)) for c in row] for row in res.controls_exact]
+    if all(b == c for brow, crow in zip(bins, res.controls_exact, strict=True)
+           for b, c in zip(brow, crow, strict=True)):
+        return True
+    try:
+        return verify_dominant(arena.problem, bins, arena.controller,
+                               timeout_ms=budget.ms_left(), session=arena.session)
+    except SolverTimeout:
+        return None
 
 
 def _set_dominant(arena: Arena, res: SynthResult, ctrl: Sequence[Fraction]) -> None:
@@ -690,16 +866,52 @@ def _model_ctrl(arena: Arena, solver) -> list[Fraction]:
 def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
                adversary: str, candidate: str, refute: str, grow: bool, seed: int,
                hints: Sequence = (), warm: Sequence = ()) -> None:
-    """Alg. 2 with WithoutRefuted (Alg. 3); see :func:`solve` for the options."""
+    """Alg. 2 with WithoutRefuted (Alg. 3); see :func:`solve` for the options.
+
+    Soundness: "dominant" only after the adversary (an exact Z3 query) finds no refutation of
+    the candidate, re-verified independently by :func:`_finish_dominant`. eps-completeness
+    (Lemma 2): every removed box is centered at an input ``u`` refuted (up to eps) by a stored
+    counterexample ``w`` and has the radius :meth:`Arena.radius` of the *exact* ``rho(u, w)``,
+    so every input in it has ``rho(., w) < eps``; a candidate query asks for an input outside
+    every box (and, per ``candidate``, with ``rho >= eps`` against stored counterexamples), so
+    "none" leaves out no input of worst-case robustness ``>= eps``.
+
+    Oracle-call bound (Lemma 1, Thm. 1, plus the hints). Call a box a *packing box* when its
+    center was returned by the candidate solver (a candidate query, or an Alg. 3 query of
+    ``refute="exhaustive"``): such a center lies outside every earlier box, and every box
+    has radius ``>= R_min = radius(0, eps)`` (its exact ``rho`` is ``<= 0``: a lazy box needs
+    it, an adversary's ``w`` refutes ``u``), so packing-box centers are pairwise ``R_min``
+    apart: at most ``N_U`` (:meth:`Arena.packing_number`). A hint may lie inside earlier
+    boxes, so its box is outside the argument; hints are counted separately. With ``A`` the
+    queries of one adversary call (1 for "sat", 2 for "opt": FindSat, then the Optimize of
+    the most refuting w) and ``G`` the growth probes per box (``_GROW_STEPS`` or 0):
+
+    * lazy: a candidate round costs 1 query + at most ``A`` + ``G`` and leaves one packing
+      box; a hint costs at most ``A + G``.
+    * exhaustive: a candidate round costs ``1 + A + (k + 1) + kG <= k (3 + A + G)`` for its
+      ``k >= 1`` Alg. 3 boxes (the candidate itself is refuted and outside the boxes); a
+      hint round costs ``A + (k + 1) + kG`` with ``k >= 0`` packing boxes, i.e. ``A + 1``
+      beyond their share.
+    * the last round costs 1 (an unsat candidate query) or ``1 + A`` (a dominant candidate,
+      which is itself ``R_min`` from every packing-box center, so there are at most
+      ``N_U - 1`` boxes then; ``A <= per_box``).
+
+    Hence ``oracle_calls <= per_box * N_U + 1 + per_hint * len(hints)``, with ``per_box =
+    1 + A + G`` (lazy) or ``3 + A + G`` (exhaustive) and ``per_hint = A + G`` (lazy) or ``A
+    + 1`` (exhaustive); this is ``res.oracle_call_bound``.
+    """
     if candidate not in ("latest", "all", "none"):
         raise SynthError(f"candidate must be 'latest', 'all' or 'none', got {candidate!r}")
     if refute not in ("lazy", "exhaustive"):
         raise SynthError(f"refute must be 'lazy' or 'exhaustive', got {refute!r}")
     n_u = arena.packing_number(eps)
-    # lazy: each box (one per candidate) costs a candidate query and at most one adversary call;
-    # exhaustive: a round that removes k >= 1 boxes costs 2 + k + 1 <= 4k calls; grow: probes
-    per_candidate = (4 if refute == "exhaustive" else 2) + (_GROW_STEPS if grow else 0)
-    res.oracle_call_bound = per_candidate * n_u + 1
+    a_calls = 2 if adversary == "opt" else 1
+    g_calls = _GROW_STEPS if grow else 0
+    if refute == "lazy":
+        per_box, per_hint = 1 + a_calls + g_calls, a_calls + g_calls
+    else:
+        per_box, per_hint = 3 + a_calls + g_calls, a_calls + 1
+    res.oracle_call_bound = per_box * n_u + 1 + per_hint * len(hints)
     # With a session, hints are checked by its shared solver (no encoding per solve); the
     # search's candidates by an encoding of this problem with its numbers folded in, built
     # on first use (measured: the shared solver, whose x0 and past are variables, is 2-80x
@@ -709,10 +921,10 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
 
     def adv(u, from_hint):
         if shared is not None and from_hint:
-            return shared(u, budget)
+            return shared(u, budget, res)
         if not own:
             own.append(Adversary(arena, adversary, shared=False))
-        return own[0](u, budget)
+        return own[0](u, budget, res)
 
     cand = _candidate_solver(arena)
     counter: list[list[Fraction]] = []      # counterexamples w*, exact
@@ -735,11 +947,13 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
                 encoded.add(j)
 
     def add_box(center, rho_value, w):
+        # rho_value is exact (Arena.rho_exact): the radius needs no float margin (Lemma 2)
         r = arena.radius(rho_value, eps)
         if grow and r > 0:
             r = _grow(arena, center, w, r, eps, budget, res)
         cand.add(arena.outside_box(center, r))
         res.boxes.append((np.array([float(c) for c in center]), float(r)))
+        res.boxes_exact.append((tuple(center), r, tuple(w)))
 
     for w in [_exact_seq(arena, w, arena.adv_sets, "warm") for w in warm] or \
             [_initial_counterexample(arena, seed)]:
@@ -769,17 +983,19 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
         # Lazy WithoutRefuted: a stored counterexample that already refutes u (up to eps) gives
         # its box without an oracle call. A hint is dropped only when it is refuted outright
         # (rho < 0): it may be dominant with a margin below eps.
-        if refute == "lazy" and (len(counter) > 1 or from_hint):
+        if refute == "lazy" and (len(counter) > 1 or from_hint) and \
+                (from_hint or candidate != "all"):
+            # floats pick the most refuting stored counterexample; the decision and the box
+            # use its exact robustness
             rhos = [arena.rho(u, w) for w in counter_np]
             j = int(np.argmin(rhos))
+            rho_j = arena.rho_exact(u, counter[j])
             # rho <= 0 also for candidates: a box for 0 < rho < eps would be smaller than
             # R_min = eps / L_u, which breaks the packing argument (Lemma 1) and the bound
-            refuted = rhos[j] < -_SAFETY if from_hint else candidate != "all" and rhos[j] <= 0
-            if refuted and arena.radius(rhos[j], eps) > 0:
-                add_box(u, rhos[j], counter[j])
+            refuted = rho_j < 0 if from_hint else rho_j <= 0
+            if refuted and arena.radius(rho_j, eps) > 0:
+                add_box(u, rho_j, counter[j])
                 continue
-        budget.charge(res)
-        res.oracle_calls += 1
         w = adv(u, from_hint)
         if w is None:
             _set_dominant(arena, res, u)
@@ -789,7 +1005,7 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
         if refute == "exhaustive":
             _without_refuted(arena, cand, w, eps, budget, res, add_box)
         else:
-            add_box(u, arena.rho(u, w), w)
+            add_box(u, arena.rho_exact(u, w), w)
 
 
 def _exact_seq(arena: Arena, seq, sets, what: str) -> list[Fraction]:
@@ -812,14 +1028,13 @@ def _without_refuted(arena, cand, w, eps, budget, res, add_box) -> None:
     """Alg. 3 for one counterexample: cover every input it refutes with boxes."""
     tr = arena.sym_trace(arena.ctrl_flat, w)
     refuted = z3.Not(holds(arena.phi, tr))
-    wf = np.array([float(x) for x in w])
     while True:
         budget.charge(res)
         res.oracle_calls += 1
         if _check(cand, budget, refuted) == z3.unsat:
             return
         u = _model_ctrl(arena, cand)
-        add_box(u, arena.rho(u, wf), w)
+        add_box(u, arena.rho_exact(u, w), w)
 
 
 _GROW_STEPS = 6
@@ -858,7 +1073,7 @@ def _refute(arena: Arena, adv: Adversary, u, budget: Budget, res: SynthResult):
     """One counterexample query for the baselines: the refuting ``w`` (recorded), or
     ``None`` after marking ``u`` dominant."""
     res.oracle_calls += 1
-    w = adv(u, budget)
+    w = adv(u, budget)  # the baselines' adversaries are "sat": one query
     if w is None:
         _set_dominant(arena, res, u)
         return None
