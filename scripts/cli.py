@@ -46,7 +46,13 @@ def cmd_solve(args) -> int:
         draw_tree(res.tree, args.tree_png, names=(sysm.inputs, sysm.disturbances),
                   title=f"{problem.source}: {res.verdict}")
     if args.json:
-        print(json.dumps(res.to_json()))
+        # allow_nan=False: the output is strict JSON (to_json maps infinities to null + a
+        # string); a stray non-finite number is a bug, reported as such, not printed
+        try:
+            text = json.dumps(res.to_json(), allow_nan=False)
+        except ValueError as exc:
+            raise synth.InternalError(f"result is not valid JSON: {exc}") from None
+        print(text)
         return 0
     print(format_result(problem, res))
     return 0
@@ -60,10 +66,16 @@ def format_result(problem: synth.Problem, res: synth.SynthResult) -> str:
     if res.verdict == "dominant":
         names = problem.system.inputs if res.game != "env-dominant" else \
             problem.system.disturbances
-        lines.append(f"  a dominant {who} strategy, verified exactly by Z3:")
-        for t, row in enumerate(res.controls):
-            vals = ", ".join(f"{n}={v:.6g}" for n, v in zip(names, row, strict=True))
+        rows = res.controls_exact if res.controls_exact is not None else res.controls
+        lines.append(f"  a dominant {who} strategy, verified exactly by Z3 (exact values):")
+        for t, row in enumerate(rows):
+            vals = ", ".join(f"{n}={_exact(v)}" for n, v in zip(names, row, strict=True))
             lines.append(f"    t={t}: {vals}")
+        if res.float_certified is False:
+            lines.append("  the float controls (the exact values rounded) are NOT certified: "
+                         "they fail the exact check; use the exact values")
+        elif res.float_certified is None and res.controls_exact is not None:
+            lines.append("  the float controls (the exact values rounded) were not checked")
         if res.robustness is not None:
             lines.append(f"  worst-case robustness: {res.robustness:.6g}")
     elif res.verdict == "reactive" and res.tree is not None:
@@ -77,6 +89,16 @@ def format_result(problem: synth.Problem, res: synth.SynthResult) -> str:
                  f"counterexamples {len(res.counterexamples)}, "
                  f"boxes {len(res.boxes)}, L = {res.lipschitz}, {res.seconds:.3f} s")
     return "\n".join(lines)
+
+
+def _exact(v) -> str:
+    """An exact value as ``p/q`` (with its float when that is not an integer), a float as
+    before."""
+    from fractions import Fraction
+
+    if not isinstance(v, Fraction):
+        return f"{v:.6g}"
+    return str(v) if v.denominator == 1 else f"{v} (~{float(v):.6g})"
 
 
 def _num(n) -> str:
