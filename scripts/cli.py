@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from fractions import Fraction
 
 import synth
 
@@ -94,8 +95,6 @@ def format_result(problem: synth.Problem, res: synth.SynthResult) -> str:
 def _exact(v) -> str:
     """An exact value as ``p/q`` (with its float when that is not an integer), a float as
     before."""
-    from fractions import Fraction
-
     if not isinstance(v, Fraction):
         return f"{v:.6g}"
     return str(v) if v.denominator == 1 else f"{v} (~{float(v):.6g})"
