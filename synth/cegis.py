@@ -15,15 +15,20 @@ not phi``) with the same machinery, the players swapped (end of Sec. 3).
 Guarantees (checked in ``tests/test_cegis.py``):
 
 * **Soundness** (Thm. "Soundness"): verdict "dominant" means ``phi`` holds for every ``w`` in
-  ``W``; the returned controls (exact rationals) pass an independent exact Z3 check first.
+  ``W``; the returned controls (exact rationals, ``controls_exact``) pass an independent exact
+  Z3 check first. Their float rounding ``controls`` is certified separately
+  (``float_certified``): at a worst-case robustness of 0 the floats may lose.
 * **eps-completeness** (Thm. "eps-Completeness", Lemma 2): eps-cegis answers "none" only when no
   controller has worst-case robustness ``>= eps``: every removed box lies where
-  ``rho(., w*) < eps`` for a counterexample ``w*`` found.
+  ``rho(., w*) < eps`` for a counterexample ``w*`` found. Box radii come from the exact
+  robustness (Fractions), so this holds at any scale of the numbers.
 * **Termination** (Lemma 1, Thm. 1): every candidate gets a box of radius at least
   ``R_min = eps / L_u`` and later candidates lie outside all boxes, so candidates are pairwise
   ``R_min`` apart in the bounded ``U^H``: at most ``N_U`` of them, the packing number, and
   ``SynthResult.oracle_call_bound`` states the resulting bound on oracle calls (the paper's
-  complexity theorem, with ``L_u`` on the input side as DESIGN.md notes).
+  complexity theorem, with ``L_u`` on the input side as DESIGN.md notes), plus a few calls
+  per hint (a hint may lie inside removed boxes, outside the packing argument; see
+  :func:`_eps_cegis`).
 * A solver timeout or an exhausted time budget gives "unknown" with the partial statistics.
 """
 
