@@ -797,14 +797,14 @@ def solve(problem: Problem, method: str = "eps-cegis", game: str = "dominant",
             _z3_direct(arena, eps_f if explicit_eps else None, budget, res)
     except _Timeout as exc:
         res.verdict, res.reason = "unknown", f"solver gave up: {exc} (budget {timeout} s)"
-        res.controls = res.controls_exact = None
+        res.controls = res.controls_exact = res.float_certified = None
     if res.verdict == "dominant":
         try:
             _finish_dominant(arena, res, budget, worst_case_robustness)
         except _Timeout as exc:
             res.verdict = "unknown"
             res.reason = f"found a controller but its re-verification ran out of time: {exc}"
-            res.controls = res.controls_exact = None
+            res.controls = res.controls_exact = res.float_certified = None
     res.seconds = budget.elapsed()
     return res
 
