@@ -19,6 +19,7 @@ import argparse
 import os
 import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -35,8 +36,10 @@ CONFIGS = ((5, 5), (10, 5), (20, 5), (10, 10))  # (H, policy frequency [Hz])
 
 
 def bench_one(name: str, adversary: str, H: int, hz: int, steps: int, seed: int,
-              plant: str) -> dict:
+              plant: str, budget: float | None) -> dict:
+    extra = {} if budget is None else {"budget": str(budget)}
     sc = get_scenario(name).with_settings({
+        **extra,
         "horizon": str(H), "policy_frequency": str(hz), "simulation_frequency": str(3 * hz),
         "steps": str(steps), "plant": plant,
         # the same time span of steady lead at both frequencies
@@ -46,27 +49,27 @@ def bench_one(name: str, adversary: str, H: int, hz: int, steps: int, seed: int,
     wall = time.perf_counter() - t0
     s = res.summary()
     with tempfile.TemporaryDirectory() as d:
-        res.write(__import__("pathlib").Path(d))
+        res.write(Path(d))
         report = audit_run(d)
     lat = np.asarray(res.latency_ms, float)
     return {"scenario": name, "adversary": adversary, "H": H, "hz": hz, "steps": s["steps"],
             "verdicts": s["verdicts"], "collided": s["collided"], "rho": s["robustness"],
             "median": float(np.median(lat)), "p95": float(np.percentile(lat, 95)),
             "audit": "passed" if report.ok else f"FAILED {report.failures[:1]}",
-            "reproducible": s["reproducible"], "wall": wall,
+            "clock_bound": len(res.clock_bound_steps), "budget": sc.budget, "wall": wall,
             "fallback_notes": [n for n in res.notes if "fallback" in n][:2]}
 
 
 def table(rows: list[dict]) -> str:
     lines = ["| scenario | adversary | H | rate | steps | dominant | shifted | fallback | "
-             "outcome | audit | median / p95 step |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "clock-bound | outcome | audit | median / p95 step |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         v = r["verdicts"]
         ok = "collision" if r["collided"] else f"safe, rho {r['rho'] + 0.0:.3g}"
         lines.append(f"| {r['scenario']} | {r['adversary']} | {r['H']} | {r['hz']} Hz "
                      f"| {r['steps']} | {v.get('dominant', 0)} | {v.get('shifted', 0)} "
-                     f"| {v.get('fallback', 0)} | {ok} | {r['audit']} "
+                     f"| {v.get('fallback', 0)} | {r['clock_bound']} | {ok} | {r['audit']} "
                      f"| {r['median']:.0f} / {r['p95']:.0f} ms |")
     return "\n".join(lines)
 
@@ -79,14 +82,18 @@ def section(rows, args, version) -> str:
         cmd += f" --steps {args.steps}"
     if args.plant != "model":
         cmd += f" --plant {args.plant}"
+    if args.budget is not None:
+        cmd += f" --budget {args.budget}"
+    budget = rows[0]["budget"] if rows else "?"
     load = " / ".join(f"{x:.1f}" for x in os.getloadavg())
     return "\n".join([
         SECTION, "",
         f"`{cmd}` -- machine: {machine()}; {version}.", "",
         f"Plant `{args.plant}` (`model`: the controller's own linear model, so the claim of "
         "`mpc/loop.py` applies; `highway`: highway-env), seed "
-        f"{args.seed}, {args.steps} policy steps from each scenario's feasible start, the "
-        "scenario's per-step budgets (30 oracle calls, 0.5 s wall-clock guard). Each window "
+        f"{args.seed}, {args.steps} policy steps from each scenario's feasible start, per-step "
+        f"budgets of 30 oracle calls (deterministic) and a {budget} s wall-clock guard "
+        "('clock-bound' counts the steps where the guard changed the outcome). Each window "
         "plans H steps and looks ahead over the braking tail of the terminal condition "
         "(`scenarios/library.py`). 'audit' is `rhsim audit` on the recorded run. Latency is "
         f"the controller's own clock (load average at the end: {load}).", "",
@@ -101,6 +108,8 @@ def main(argv=None) -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--plant", default="model", choices=("model", "highway"))
     ap.add_argument("--scenarios", nargs="+", default=["follow", "stop-and-go"])
+    ap.add_argument("--budget", type=float, default=None,
+                    help="per-step wall-clock guard [s] (default: the scenario's, 0.5 s)")
     ap.add_argument("--no-write", action="store_true", help="do not update BENCHMARKS.md")
     args = ap.parse_args(argv)
     version = code_version()
@@ -108,7 +117,7 @@ def main(argv=None) -> None:
     for name in args.scenarios:
         for adv in adversary_names():
             for H, hz in CONFIGS:
-                r = bench_one(name, adv, H, hz, args.steps, args.seed, args.plant)
+                r = bench_one(name, adv, H, hz, args.steps, args.seed, args.plant, args.budget)
                 rows.append(r)
                 print(f"{name:<12} {adv:<12} H={H:>2} {hz:>2} Hz  {r['verdicts']}  "
                       f"audit {r['audit']}  {r['wall']:.0f} s  {r['fallback_notes']}",

@@ -766,8 +766,9 @@ def solve(problem: Problem, method: str = "eps-cegis", game: str = "dominant",
         Re-check a dominant controller in a second solver before returning it (default). A
         caller that checks the returned controls itself with the independent
         :func:`synth.exact.verify` (the receding-horizon loop does, on the numbers it
-        executes) may skip this second check; the verdict still rests on the oracle's
-        exact "no refuting disturbance" answer for exactly these rationals.
+        executes) may skip this second check, and the check of the floats
+        (``float_certified`` stays ``None``); the verdict still rests on the oracle's exact
+        "no refuting disturbance" answer for exactly these rationals.
     """
     validate.check_solve_args(problem, method=method, game=game, eps=eps, timeout=timeout,
                               methods=METHODS, games=(*GAMES, "reactive"), adversary=adversary,
@@ -849,7 +850,8 @@ def _finish_dominant(arena: Arena, res: SynthResult, budget: Budget, want_wc: bo
         if not ok:
             raise InternalError("a controller failed its exact re-verification")
     res.controls = np.array([float(c) for c in flat], float).reshape(H, arena.n_ctrl)
-    res.float_certified = _certify_floats(arena, res, budget)
+    if reverify:  # a caller that skips the re-check certifies what it executes itself
+        res.float_certified = _certify_floats(arena, res, budget)
     if want_wc:
         res.robustness = worst_case(arena, flat, timeout_ms=budget.ms_left() or 20000)
 

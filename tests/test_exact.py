@@ -444,8 +444,10 @@ def test_timeout_raises_solver_timeout():
     cannot see the parity argument and has to search; it does not finish in 50 ms."""
     rng = random.Random(1)
     n = 40
-    weights = [2 * rng.randrange(2**38, 2**39) for _ in range(n)]
-    target = sum(weights) // 2 + 1
+    scale = Fraction(1, 2**40)  # weights below 1 in size (problem numbers are capped at 1e9)
+    ints = [2 * rng.randrange(2**38, 2**39) for _ in range(n)]
+    weights = [w * scale for w in ints]
+    target = (sum(ints) // 2 + 1) * scale
     names = [f"w{i}" for i in range(n)]
     sysm = LinearSystem([[1]], [[0]], [weights], states=["x"], inputs=["u"], disturbances=names)
     bounds = {"u": [0, 0], **{nm: {"choices": [0, 1]} for nm in names}}
