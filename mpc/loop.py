@@ -320,6 +320,7 @@ class RecedingHorizon:
         self.ws: list[np.ndarray] = []
         self.anchor = 0  # first step whose history the model reproduces (see observe)
         self._plan: list[tuple[Fraction, ...]] | None = None  # exact, H rows
+        self._safe_from = 0  # rows of _plan from this index on follow the safe action
         self._warm: list[np.ndarray] = []
         self.records: list[StepRecord] = []
         self._session: Session | None = None
@@ -403,16 +404,19 @@ class RecedingHorizon:
         # is "a first input, then the safe maneuver" (a backup plan that certifies the first
         # input): the goal's first input, its blend with the safe input, the previous plan
         # shifted with the safe maneuver appended, and the safe maneuver itself.
-        hints = []
+        hints, safe_from = [], []  # safe_from: the row from which a hint is the safe law
         safe = self._safe_plan(x, H)
         if self.spec.preferred is not None:
             goal0 = self._clip(self.spec.preferred(x, H))[0]
             for first in (goal0, 0.5 * (goal0 + safe[0])):
                 hints.append(full(self._then_safe(x, first, H)))
-        shifted = self._shifted(x)
+                safe_from.append(1)
+        shifted, shifted_safe_from = self._shifted(x)
         if shifted is not None:
             hints.append(full(shifted))
+            safe_from.append(shifted_safe_from)
         hints.append(full(safe))
+        safe_from.append(0)
         warm = [np.vstack([past_w, w]) for w in self._warm]
         record = None
         extra = {}
@@ -432,6 +436,8 @@ class RecedingHorizon:
             if got is not None:
                 cert, rows = got
                 record = self._record(k, rows, "dominant", calls, cert)
+                won = [i for i, h in enumerate(hints) if list(h[hp:hp + H]) == plan_rows]
+                self._safe_from = safe_from[won[0]] if won else H
         else:
             if res.verdict == "unknown" and "oracle-call limit" not in res.reason:
                 clock = True
@@ -463,6 +469,7 @@ class RecedingHorizon:
                 if got is not None:
                     cert, rows = got
                     record = self._record(k, rows, "shifted", calls, cert)
+                    self._safe_from = shifted_safe_from
         if record is None:
             u = self._clip(np.asarray(self.spec.safe_action(x), float).reshape(1, -1))[0]
             record = StepRecord(k, u, "fallback", 0.0, calls, note="; ".join(tiers))
@@ -529,29 +536,50 @@ class RecedingHorizon:
 
     def _then_safe(self, x, first, H: int) -> np.ndarray:
         """``first`` (or the safe action when ``None``), then ``spec.safe_action`` along the
-        nominal (w = 0) prediction: an (H, n_u) plan."""
-        sysm = self.system
-        plan = np.zeros((H, sysm.n_u))
-        xk = np.asarray(x, float)
+        nominal (w = 0) prediction: an (H, n_u) plan.
+
+        The prediction is exact (rationals from the observed floats): the safe action's
+        stopping input is matched to the speed it stops, and a float prediction's absolute
+        error (1e-16 of the speed it started from) would exceed the creep speed that the
+        stopping input leaves after two steps, reversing the car by 1e-17 m/s."""
+        plan = np.zeros((H, self.system.n_u))
+        xk = [_exact(v) for v in x]
         for t in range(H):
-            a = first if (t == 0 and first is not None) else self.spec.safe_action(xk)
+            a = first if (t == 0 and first is not None) else \
+                self.spec.safe_action(np.array([float(v) for v in xk]))
             plan[t] = self._clip(np.asarray(a, float).reshape(1, -1))[0]
-            xk = sysm.A @ xk + sysm.B @ plan[t] + sysm.c
+            xk = self._step_nominal(xk, plan[t])
         return plan
 
-    def _shifted(self, x) -> list[tuple] | None:
-        """The previous plan without its executed first input, with the safe action at the
-        end of its nominal (w = 0) prediction from ``x`` appended (the recursive-feasibility
-        candidate of the module docstring), exact."""
-        if self._plan is None:
-            return None
-        rest = self._plan[1:]
+    def _step_nominal(self, x: list[Fraction], u) -> list[Fraction]:
+        """The model's next state with w = 0, exactly."""
         sysm = self.system
-        xk = np.asarray(x, float)
+        uu = [_exact(v) for v in u]
+        return [sum((a * xi for a, xi in zip(sysm.A_exact[r], x, strict=True)), Fraction(0))
+                + sum((b * ui for b, ui in zip(sysm.B_exact[r], uu, strict=True)), Fraction(0))
+                + sysm.c_exact[r] for r in range(sysm.n_x)]
+
+    def _shifted(self, x) -> tuple[list[tuple] | None, int]:
+        """The previous plan without its executed first input, with the safe action appended
+        (the recursive-feasibility candidate of the module docstring), exact, and the row
+        from which it follows the safe law.
+
+        The rows that followed the safe action are recomputed along the nominal (w = 0)
+        prediction from ``x``: in a model-exact world that reproduces them exactly (the
+        safe action depends only on what the disturbance cannot move), and in a world with
+        float noise in the observation it keeps, e.g., a stopping input matched to the speed
+        actually reached, where a stale one could reverse the car by 1e-16 m/s."""
+        if self._plan is None:
+            return None, 0
+        H = self.config.horizon
+        keep = max(self._safe_from - 1, 0)
+        rest = [tuple(r) for r in self._plan[1:1 + keep]]
+        xk = [_exact(v) for v in x]
         for row in rest:
-            xk = sysm.A @ xk + sysm.B @ np.array([float(v) for v in row]) + sysm.c
-        s = self._clip(np.asarray(self.spec.safe_action(xk), float).reshape(1, -1))[0]
-        return [*rest, tuple(Fraction(float(v)) for v in s)]
+            xk = self._step_nominal(xk, row)
+        rows = rest + [tuple(Fraction(float(v)) for v in r)
+                       for r in self._then_safe(xk, None, H - len(rest))]
+        return rows, keep
 
     def _clip(self, plan) -> np.ndarray:
         """An (H, n_u) plan clipped into the input sets."""

@@ -142,11 +142,14 @@ def test_the_shifted_plan_with_the_safe_maneuver_appended_is_certified():
     # The recursive-feasibility claim of mpc.loop, step by step in a model-exact world: after
     # every certified step, the previous plan shifted with the safe action appended verifies
     # for the next window, whatever the lead did (within its bounds, never reversing).
+    # The second start brakes to a stop inside the plans: the stopping inputs leave a creep
+    # speed of 1e-9 v, which a float nominal prediction (error 1e-16) would turn negative.
     sysm = SC.system()
     rng = np.random.default_rng(5)
-    for H in (3, 8):
+    for H, x0 in ((3, [20.0, 25.0, 22.0]), (8, [20.0, 25.0, 22.0]), (8, [9.0, 2.5, 0.0]),
+                  (20, [30.0, 22.7, 25.0])):
         rhc = _rhc(horizon=H)
-        x = np.array([20.0, 25.0, 22.0])
+        x = np.array(x0)
         rhc.reset(x)
         for _ in range(12):
             u, rec = rhc.act(x)
@@ -155,7 +158,7 @@ def test_the_shifted_plan_with_the_safe_maneuver_appended_is_certified():
             x = sysm.A @ x + sysm.B @ u + sysm.C @ np.array([w])
             x[2] = max(x[2], 0.0)
             rhc.observe(u, x)
-            shifted = rhc._shifted(x)
+            shifted, _ = rhc._shifted(x)
             M = SC.spec().lookahead(sysm)
             controls = [list(r) for r in shifted] + [[-6]] * M
             assert verify_dominant(rhc.window_problem(), controls), (H, x)
