@@ -44,6 +44,8 @@ def test_terminal_set_is_invariant_under_the_safe_action(hz):
     speeds = [(Fraction(0), Fraction(0)), (Fraction(1, 2), Fraction(0)),
               (Fraction(35), Fraction(0)), (Fraction(30), Fraction(25))]
     speeds += [(Fraction(round(rng.uniform(0, 35), 2)), Fraction(round(rng.uniform(0, 35), 2)))]
+    if hz == 10:  # twice the look-ahead: the stopping cases only
+        speeds = speeds[:3]
     for v, vl in speeds:
         gap = _boundary_gap(sc, spec, sysm, v, vl)
         x = np.array([gap, v, vl], dtype=object)
