@@ -151,13 +151,15 @@ def certify(problem, controls: Any, assumption: Formula | None = None, *,
     if not _inputs_ok(problem, u):
         return False, None
     enc = _Encoder(problem, u)
+    solver = _solver(enc, ms)  # the sets and definitions once, each question in push/pop
     phi = enc.at(problem.formula, 0)
     won = phi if isinstance(phi, bool) else \
-        _check(enc, z3.Not(phi), ms, "verify") == z3.unsat
+        _check(enc, z3.Not(phi), ms, "verify", solver) == z3.unsat
     if not won or assumption is None:
         return won, None
     f = enc.at(assumption, 0)
-    return won, f if isinstance(f, bool) else _check(enc, f, ms, "satisfiable") == z3.sat
+    return won, f if isinstance(f, bool) else \
+        _check(enc, f, ms, "satisfiable", solver) == z3.sat
 
 
 # --------------------------------------------------------------------------- inputs
@@ -501,16 +503,26 @@ def _any(xs: list[Truth]) -> Truth:
     return rest[0] if len(rest) == 1 else z3.Or(rest)
 
 
-def _check(enc: _Encoder, goal: z3.BoolRef, ms: int | None, what: str):
+def _solver(enc: _Encoder, ms: int | None):
+    """A fresh solver holding the disturbance sets and the state definitions."""
     boxes_only = all(isinstance(s, Box) for s in enc.sets)
     s = z3.SolverFor("QF_LRA") if boxes_only else z3.Solver()
     if ms is not None:
         s.set("timeout", ms)
     s.add(*enc.domain())
-    s.add(goal)
-    r = s.check()
-    if r == z3.unknown:
-        budget = "no time limit" if ms is None else f"a budget of {ms} ms"
-        raise SolverTimeout(f"synth.exact.{what}: Z3 could not decide the query within "
-                            f"{budget} ({s.reason_unknown()})")
+    return s
+
+
+def _check(enc: _Encoder, goal: z3.BoolRef, ms: int | None, what: str, solver=None):
+    s = _solver(enc, ms) if solver is None else solver
+    s.push()
+    try:
+        s.add(goal)
+        r = s.check()
+        if r == z3.unknown:
+            budget = "no time limit" if ms is None else f"a budget of {ms} ms"
+            raise SolverTimeout(f"synth.exact.{what}: Z3 could not decide the query within "
+                                f"{budget} ({s.reason_unknown()})")
+    finally:
+        s.pop()
     return r
