@@ -245,16 +245,15 @@ class Certificate:
     ``x_start`` (n_x floats), ``past_u`` (hp, n_u) and ``past_w`` (hp, n_w) define the window
     (:func:`window_problem`); ``controls`` is the window's whole input sequence as exact
     rationals (past, plan, look-ahead) whose first planned input is the applied float.
-    ``verified`` and ``assumption_satisfiable`` are :func:`synth.exact.certify` on it (the
-    exact check and the non-vacuity check). A reactive step keeps its tree in ``tree``
-    (JSON) instead.
+    It passed :func:`synth.exact.certify` (the exact check), and ``assumption_satisfiable``
+    is that function's non-vacuity answer (``None``: the window assumes nothing). A reactive
+    step keeps its tree in ``tree`` (JSON) instead.
     """
 
     x_start: tuple[float, ...]
     past_u: tuple[tuple[float, ...], ...]
     past_w: tuple[tuple[float, ...], ...]
     controls: tuple[tuple[Fraction, ...], ...] | None
-    verified: bool
     assumption_satisfiable: bool | None
     tree: dict | None = None
 
@@ -265,7 +264,6 @@ class Certificate:
             "past_w": [list(r) for r in self.past_w],
             "controls": None if self.controls is None else
             [[_q(c) for c in row] for row in self.controls],
-            "verified": self.verified,
             "assumption_satisfiable": self.assumption_satisfiable,
             "tree": self.tree,
         }
@@ -397,8 +395,7 @@ class RecedingHorizon:
             return Certificate(x_start=tuple(float(v) for v in x_start),
                                past_u=tuple(tuple(r) for r in past_u.tolist()),
                                past_w=tuple(tuple(r) for r in past_w.tolist()),
-                               controls=tuple(controls), verified=True,
-                               assumption_satisfiable=sat), rows
+                               controls=tuple(controls), assumption_satisfiable=sat), rows
 
         # Hints, most preferred first. Only the first input of a plan is applied, so each hint
         # is "a first input, then the safe maneuver" (a backup plan that certifies the first
@@ -499,7 +496,7 @@ class RecedingHorizon:
         cert = Certificate(x_start=tuple(float(v) for v in x_start),
                            past_u=tuple(tuple(r) for r in past_u.tolist()),
                            past_w=tuple(tuple(r) for r in past_w.tolist()), controls=None,
-                           verified=True, assumption_satisfiable=None, tree=tree.to_json())
+                           assumption_satisfiable=None, tree=tree.to_json())
         return StepRecord(k, np.array([float(v) for v in u0]), "reactive", 0.0, calls,
                           certificate=cert)
 
