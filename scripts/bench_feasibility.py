@@ -10,7 +10,8 @@ makes the next one certifiable, so the expected number of fallback steps is zero
 Each run is also audited (``rhsim audit``'s check on the recorded certificates).
 
 The table is printed and written to the section "## Closed loop: recursive feasibility" of
-``BENCHMARKS.md`` (other sections are left alone).
+``BENCHMARKS.md`` (``--plant highway``: "... in highway", the same runs in the simulator,
+which matches the model to ~1e-13; other sections are left alone).
 """
 
 from __future__ import annotations
@@ -33,6 +34,10 @@ from scripts.benchmarks_md import BENCHMARKS, machine, write_section  # noqa: E4
 
 SECTION = "## Closed loop: recursive feasibility"
 CONFIGS = ((5, 5), (10, 5), (20, 5), (10, 10))  # (H, policy frequency [Hz])
+
+
+def section_name(plant: str) -> str:
+    return SECTION if plant == "model" else f"{SECTION} in {plant}"
 
 
 def bench_one(name: str, adversary: str, H: int, hz: int, steps: int, seed: int,
@@ -87,7 +92,7 @@ def section(rows, args, version) -> str:
     budget = rows[0]["budget"] if rows else "?"
     load = " / ".join(f"{x:.1f}" for x in os.getloadavg())
     return "\n".join([
-        SECTION, "",
+        section_name(args.plant), "",
         f"`{cmd}` -- machine: {machine()}; {version}.", "",
         f"Plant `{args.plant}` (`model`: the controller's own linear model, so the claim of "
         "`mpc/loop.py` applies; `highway`: highway-env), seed "
@@ -126,8 +131,8 @@ def main(argv=None) -> None:
     print()
     print(text)
     if not args.no_write:
-        write_section(SECTION, text)
-        print(f"wrote section {SECTION!r} of {BENCHMARKS}")
+        write_section(section_name(args.plant), text)
+        print(f"wrote section {section_name(args.plant)!r} of {BENCHMARKS}")
 
 
 if __name__ == "__main__":
