@@ -109,7 +109,7 @@ def test_hard_brake_to_a_stop_has_no_vacuous_certificate():
     from scenarios.episode import run_episode
     from scenarios.library import get_scenario
 
-    sc = get_scenario("follow").with_settings({"steps": "60", "horizon": "5"})
+    sc = get_scenario("follow").with_settings({"steps": "60", "horizon": "5", "budget": "10"})
     res = run_episode(sc, 3, adversary="hard-brake")
     assert res.states[-1, 2] < 1e-9  # the lead has stopped
     certs = [r.certificate for r in res.records]
