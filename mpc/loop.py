@@ -74,18 +74,32 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from enum import StrEnum
 from fractions import Fraction
 
 import numpy as np
 
 import synth
-from synth.cegis import Session
+from synth.arena import Session
 from synth.exact import certify as exact_certify
+from synth.results import GameKind, Method, SolveOptions, Verdict
+from synth.solvers.eps_cegis import EpsCegisOptions
+from synth.solvers.memoryless import MemorylessOptions
 from synth.stl import Always, Formula, Implies, conj, read_times
 from synth.systems import Box, LinearSystem
 
-VERDICTS = ("dominant", "reactive", "shifted", "fallback")
-CERTIFIED = ("dominant", "reactive", "shifted")
+
+class Decision(StrEnum):
+    """What the loop applied at a step (``StepRecord.verdict``; see the module docstring)."""
+
+    DOMINANT = "dominant"   # an open-loop plan verified against every disturbance
+    REACTIVE = "reactive"   # the root input of a verified causal decision tree
+    SHIFTED = "shifted"     # the previous plan shifted, the safe maneuver appended, re-verified
+    FALLBACK = "fallback"   # Spec.safe_action, uncertified
+
+
+VERDICTS: tuple[Decision, ...] = tuple(Decision)
+CERTIFIED: tuple[Decision, ...] = (Decision.DOMINANT, Decision.REACTIVE, Decision.SHIFTED)
 _VERIFY_TIMEOUT_FACTOR = 20  # exact re-checks get this many step budgets before giving up
 _BUDGET_WORDS = ("time budget", "timeout", "canceled", "out of time")
 
@@ -415,25 +429,30 @@ class RecedingHorizon:
         hints.append(full(safe))
         warm = [np.vstack([past_w, w]) for w in self._warm]
         record = None
-        extra = {}
-        if cfg.method == "eps-cegis":
+        # the certificate below re-checks the executed numbers with synth.exact.certify, so
+        # the solver neither re-verifies nor computes the worst-case robustness
+        if cfg.method == Method.EPS_CEGIS:
             if self._session is None or not self._session.compatible(problem):
                 self._session = Session(problem)  # once hp stops growing: once per run
-            extra = {"hints": hints, "warm": warm, "max_calls": cfg.max_calls,
-                     "session": self._session}
-        # the certificate below re-checks the executed numbers with synth.exact.certify
-        res = synth.solve(problem, method=cfg.method, eps=cfg.eps, timeout=cfg.budget,
-                          worst_case_robustness=False, reverify=False, **extra)
+            options = EpsCegisOptions(hints=hints, warm=warm, max_calls=cfg.max_calls,
+                                      session=self._session, reverify=False,
+                                      worst_case_robustness=False)
+        elif cfg.method == Method.MEMORYLESS:
+            options = MemorylessOptions(reverify=False, worst_case_robustness=False)
+        else:
+            options = SolveOptions(reverify=False, worst_case_robustness=False)
+        res = synth.solve(problem, method=cfg.method, eps=cfg.eps, timeout_s=cfg.budget,
+                          options=options)
         calls += res.oracle_calls
-        if res.verdict == "dominant":
+        if res.verdict == Verdict.DOMINANT:
             plan_rows = [tuple(r) for r in res.controls_exact[hp:hp + H]]
             self._warm = [c.reshape(-1, self.system.n_w)[hp:] for c in res.counterexamples[-3:]]
-            got = certify(plan_rows, "dominant")
+            got = certify(plan_rows, Decision.DOMINANT)
             if got is not None:
                 cert, rows = got
-                record = self._record(k, rows, "dominant", calls, cert)
+                record = self._record(k, rows, Decision.DOMINANT, calls, cert)
         else:
-            if res.verdict == "unknown" and "oracle-call limit" not in res.reason:
+            if res.verdict == Verdict.UNKNOWN and "oracle-call limit" not in res.reason:
                 clock = True
             tiers.append(f"dominant: {res.verdict} ({res.reason})" if res.reason
                          else f"dominant: {res.verdict}")
@@ -444,28 +463,30 @@ class RecedingHorizon:
                 clock = True
                 tiers.append("reactive: no time left")
             else:
-                tree_res = synth.solve(problem, game="reactive", eps=cfg.eps, timeout=left())
+                tree_res = synth.solve(problem, game=GameKind.REACTIVE, eps=cfg.eps,
+                                       timeout_s=left())
                 calls += tree_res.oracle_calls
                 record = self._reactive(k, tree_res, problem, x_start, past_u, past_w, calls,
                                         tiers)
-                if record is None and tree_res.verdict == "unknown":
+                if record is None and tree_res.verdict == Verdict.UNKNOWN:
                     clock = True
         if record is None:
             # eps-cegis already tried the shifted plan as a hint, unless it stopped early
-            tried = cfg.method == "eps-cegis" and res.verdict == "none"
+            tried = cfg.method == Method.EPS_CEGIS and res.verdict == Verdict.NONE
             if shifted is None:
                 tiers.append("shifted: no previous plan")
             elif tried:
                 tiers.append("shifted: refuted (tried as a hint)")
             else:
                 calls += 1
-                got = certify([tuple(_exact(v) for v in r) for r in shifted], "shifted")
+                got = certify([tuple(_exact(v) for v in r) for r in shifted],
+                              Decision.SHIFTED)
                 if got is not None:
                     cert, rows = got
-                    record = self._record(k, rows, "shifted", calls, cert)
+                    record = self._record(k, rows, Decision.SHIFTED, calls, cert)
         if record is None:
             u = self._clip(np.asarray(self.spec.safe_action(x), float).reshape(1, -1))[0]
-            record = StepRecord(k, u, "fallback", 0.0, calls, note="; ".join(tiers))
+            record = StepRecord(k, u, Decision.FALLBACK, 0.0, calls, note="; ".join(tiers))
         record.tiers = tiers
         record.clock_bound = clock
         record.latency_ms = (time.perf_counter() - t0) * 1000.0
@@ -481,7 +502,7 @@ class RecedingHorizon:
     def _reactive(self, k, tree_res, problem, x_start, past_u, past_w, calls, tiers):
         """The reactive tier's step, certified only when the tree's root input is a binary
         float (the tree was verified exactly with these numbers)."""
-        if tree_res.verdict not in ("reactive", "dominant") or tree_res.tree is None:
+        if tree_res.verdict not in (Verdict.REACTIVE, Verdict.DOMINANT) or tree_res.tree is None:
             tiers.append(f"reactive: {tree_res.verdict} ({tree_res.reason})")
             return None
         tree = tree_res.tree
@@ -493,7 +514,7 @@ class RecedingHorizon:
                            past_u=tuple(tuple(r) for r in past_u.tolist()),
                            past_w=tuple(tuple(r) for r in past_w.tolist()), controls=None,
                            verified=True, assumption_satisfiable=None, tree=tree.to_json())
-        return StepRecord(k, np.array([float(v) for v in u0]), "reactive", 0.0, calls,
+        return StepRecord(k, np.array([float(v) for v in u0]), Decision.REACTIVE, 0.0, calls,
                           certificate=cert)
 
     def observe(self, u, x_next, tol: float = 1e-6) -> np.ndarray:

@@ -24,6 +24,7 @@ Until then :func:`make_adversary` says so explicitly instead of "unknown name".
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -31,7 +32,9 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from mpc.loop import window_problem
 from synth.errors import BoundsError, ProblemError
+from synth.oracles import worst_disturbance
 
 __all__ = [
     "ADVERSARIES",
@@ -45,6 +48,8 @@ __all__ = [
     "register_adversary",
 ]
 
+# The worst-case adversary's time limit per step for its oracle query [ms] (it then brakes).
+WORST_CASE_STEP_TIMEOUT_MS = 2000
 V_MAX = 40.0  # [m/s] highway-env's Vehicle.MAX_SPEED (soft): above it the model is not exact
 
 
@@ -200,11 +205,47 @@ class RandomAccel:
         return feasible_accel(w, obs[2], self.bounds, self.period, self.v_max)
 
 
-def _worst_case(bounds, period, **params) -> Adversary:
-    """``worst-case``: the synthesizer's optimization oracle against the ego's plan (defined
-    in :mod:`scenarios.episode`, which owns the model and the spec it needs)."""
-    from .episode import WorstCase
+class WorstCase:
+    """Each step, the lead acceleration of the disturbance sequence that most lowers the
+    robustness of the ego's current plan over the next H steps -- found with the
+    synthesizer's own optimization oracle (:func:`synth.oracles.worst_disturbance`).
 
+    Needs the controller's plan; with no plan (a fallback step) it assumes the ego repeats its
+    last input. Kept within the lead's bounds and never reversing (``feasible_accel``).
+    """
+
+    def __init__(self, bounds, period, *, system, spec, horizon: int, ego_bounds,
+                 timeout_ms: int = WORST_CASE_STEP_TIMEOUT_MS):
+        self.bounds, self.period = tuple(bounds), float(period)
+        self.system, self.H = system, int(horizon)
+        self.ego_bounds = ego_bounds
+        self.timeout_ms = timeout_ms
+        # the lead's goal is the run's spec: the guarantee over the next H steps (the
+        # controller's terminal condition and its look-ahead are the controller's device)
+        self.spec = dataclasses.replace(spec, terminal=None, tail=None)
+
+    def reset(self, seed: int) -> None:  # deterministic: the oracle has no randomness
+        self._last_u = 0.0
+
+    def __call__(self, k, obs, plan) -> float:
+        H = self.H
+        if plan is None:
+            plan = np.full((H, 1), self._last_u)
+        plan = np.asarray(plan, float).reshape(-1, 1)[:H]
+        if len(plan) < H:
+            plan = np.vstack([plan, np.repeat(plan[-1:], H - len(plan), axis=0)])
+        self._last_u = float(plan[0, 0])
+        spec = dataclasses.replace(self.spec, bounds={"a": self.ego_bounds,
+                                                      "al": list(self.bounds)})
+        problem = window_problem(self.system, spec, H, None, obs)
+        w, _ = worst_disturbance(problem, plan, timeout_ms=self.timeout_ms)
+        w0 = self.bounds[0] if w is None else float(w[0, 0])
+        return feasible_accel(w0, obs[2], self.bounds, self.period)
+
+
+def _worst_case(bounds, period, **params) -> Adversary:
+    """``worst-case``: the synthesizer's optimization oracle against the ego's plan
+    (:class:`WorstCase`; the episode passes the model and the spec it needs)."""
     needed = ("system", "spec", "horizon", "ego_bounds")
     missing = [k for k in needed if k not in params]
     if missing:

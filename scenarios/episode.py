@@ -11,7 +11,6 @@ episodes out to a process pool or Ray.
 from __future__ import annotations
 
 import csv
-import dataclasses
 import json
 import math
 from collections.abc import Callable
@@ -20,13 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
-from mpc.loop import VERDICTS, RecedingHorizon, window_problem
-from synth.cegis import worst_disturbance
+from mpc.loop import VERDICTS, RecedingHorizon
 from synth.errors import ProblemError
 from synth.robustness import robustness_trace
 from synth.smt import fresh_context
 
-from .adversaries import ADVERSARIES, feasible_accel, make_adversary
+from .adversaries import ADVERSARIES, make_adversary
 from .highway import World
 from .library import Scenario
 from .model_world import ModelWorld
@@ -37,44 +35,6 @@ CSV_COLUMNS = ("k", "time", "gap", "v", "vl", "u", "w", "verdict", "latency_ms",
 
 
 # ============================================================================ adversaries
-
-
-class WorstCase:
-    """Each step, the lead acceleration of the disturbance sequence that most lowers the
-    robustness of the ego's current plan over the next H steps -- found with the
-    synthesizer's own optimization oracle (:func:`synth.cegis.worst_disturbance`).
-
-    Needs the controller's plan; with no plan (a fallback step) it assumes the ego repeats its
-    last input. Kept within the lead's bounds and never reversing (``feasible_accel``).
-    """
-
-    def __init__(self, bounds, period, *, system, spec, horizon: int, ego_bounds,
-                 timeout_ms: int = 2000):
-        self.bounds, self.period = tuple(bounds), float(period)
-        self.system, self.H = system, int(horizon)
-        self.ego_bounds = ego_bounds
-        self.timeout_ms = timeout_ms
-        # the lead's goal is the run's spec: the guarantee over the next H steps (the
-        # controller's terminal condition and its look-ahead are the controller's device)
-        self.spec = dataclasses.replace(spec, terminal=None, tail=None)
-
-    def reset(self, seed: int) -> None:  # deterministic: the oracle has no randomness
-        self._last_u = 0.0
-
-    def __call__(self, k, obs, plan) -> float:
-        H = self.H
-        if plan is None:
-            plan = np.full((H, 1), self._last_u)
-        plan = np.asarray(plan, float).reshape(-1, 1)[:H]
-        if len(plan) < H:
-            plan = np.vstack([plan, np.repeat(plan[-1:], H - len(plan), axis=0)])
-        self._last_u = float(plan[0, 0])
-        spec = dataclasses.replace(self.spec, bounds={"a": self.ego_bounds,
-                                                      "al": list(self.bounds)})
-        problem = window_problem(self.system, spec, H, None, obs)
-        w, _ = worst_disturbance(problem, plan, timeout_ms=self.timeout_ms)
-        w0 = self.bounds[0] if w is None else float(w[0, 0])
-        return feasible_accel(w0, obs[2], self.bounds, self.period)
 
 
 class _Delayed:

@@ -80,8 +80,7 @@ from synth.errors import ProblemError
 from synth.stl import to_fraction
 
 from .highway import CutIn, WorldConfig, longitudinal_model
-
-PLANTS = ("highway", "model")
+from .validate import check_scenario
 
 
 @dataclass(frozen=True)
@@ -119,9 +118,7 @@ class Scenario:
     plant: str = "highway"  # the world: "highway" (highway-env) or "model" (the linear model)
 
     def __post_init__(self) -> None:
-        from .validate import check_scenario  # types, ranges, cross-field sense
-
-        check_scenario(self)
+        check_scenario(self)  # types, ranges, cross-field sense
 
     # ----------------------------------------------------------------- parts
 

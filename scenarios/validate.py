@@ -57,6 +57,9 @@ _RULES: dict[str, tuple] = {
     "plant": ("str", None, None, False, False, ""),
 }
 
+# The worlds a scenario can run in: highway-env, or the linear model itself.
+PLANTS = ("highway", "model")
+
 
 def check_scenario(sc) -> None:
     """Types, finiteness, ranges and cross-field sense of every field of ``sc``."""
@@ -82,8 +85,6 @@ def check_scenario(sc) -> None:
     if sc.adversary not in ADVERSARIES:
         raise ProblemError(f"unknown adversary {sc.adversary!r}; known adversaries: "
                            f"{', '.join(sorted(ADVERSARIES))}", key="adversary")
-    from .library import PLANTS
-
     if sc.plant not in PLANTS:
         raise ProblemError(f"unknown plant {sc.plant!r}; expected one of {', '.join(PLANTS)}",
                            key="plant")

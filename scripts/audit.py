@@ -15,7 +15,7 @@ certified it checks that
    with the search) accepts the plan on the window rebuilt by
    :func:`mpc.loop.window_problem` and shows the window's assumption can hold (the
    certificate is not vacuous). Reactive steps re-verify their
-   decision tree path by path (``DecisionTree.verify``).
+   decision tree path by path (``synth.oracles.verify_tree``).
 
 It prints the counts per verdict and exits 1 when any certified step fails, 0 otherwise
 (2 on unreadable input). Fallback steps are uncertified by definition and only counted.
@@ -187,13 +187,14 @@ def _check_step(k, cert, u, states, us, system, spec, H, sc, tail) -> str | None
 
 
 def _check_tree(data, problem, u, past_w) -> str | None:
+    from synth.oracles import verify_tree
     from synth.trees import DecisionTree
 
     tree = DecisionTree.from_json(data)
     if Fraction(u) != tree.policy(list(past_w))[0]:
         return "the applied input is not the tree's move"
     reason: list[str] = []
-    return None if tree.verify(problem, reason=reason) else f"tree refuted: {reason[:1]}"
+    return None if verify_tree(tree, problem, reason=reason) else f"tree refuted: {reason[:1]}"
 
 
 def register(sub) -> None:

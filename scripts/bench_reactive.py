@@ -1,5 +1,6 @@
-"""Reactive synthesis (decision trees, :func:`synth.games.solve_reactive`) against Z3's own
-nested-quantifier solving of ``∃u0 ∀w0 ∃u1 ∀w1 .. rho(phi) >= eps`` on car following.
+"""Reactive synthesis (decision trees, :func:`synth.solvers.reactive.solve_reactive`) against
+Z3's own nested-quantifier solving of ``∃u0 ∀w0 ∃u1 ∀w1 .. rho(phi) >= eps`` on car
+following.
 
     python -m scripts.bench_reactive [--horizons 2-10] [--timeout 120] [--out BENCHMARKS.md]
 
@@ -51,7 +52,7 @@ def run_reactive(H: int, timeout: float) -> dict:
 
     p = problem(H)
     t = time.perf_counter()
-    r = solve(p, game="reactive", eps=EPS, timeout=timeout)
+    r = solve(p, game="reactive", eps=EPS, timeout_s=timeout)
     return {"verdict": r.verdict, "seconds": time.perf_counter() - t,
             "calls": r.oracle_calls, "size": r.tree.size if r.tree else None}
 
@@ -59,15 +60,15 @@ def run_reactive(H: int, timeout: float) -> dict:
 def run_z3(H: int, timeout: float) -> dict:
     import z3
 
-    from synth.cegis import Arena
-    from synth.smt import at_least
+    from synth.arena import Arena
+    from synth.smt import at_least, in_set
 
     p = problem(H)
     ar = Arena(p, "u")
     body = at_least(p.formula, ar.sym_trace(ar.ctrl_flat, ar.adv_flat), EPS)
     for t in reversed(range(H)):
-        dw = z3.And(Arena.domain(ar.w_vars[t], [p.set_at(n, t) for n in p.system.disturbances]))
-        du = z3.And(Arena.domain(ar.u_vars[t], [p.set_at(n, t) for n in p.system.inputs]))
+        dw = z3.And(in_set(ar.w_vars[t], [p.set_at(n, t) for n in p.system.disturbances]))
+        du = z3.And(in_set(ar.u_vars[t], [p.set_at(n, t) for n in p.system.inputs]))
         body = z3.Exists(ar.u_vars[t], z3.And(du, z3.ForAll(ar.w_vars[t], z3.Implies(dw, body))))
     s = z3.Solver()
     s.set("timeout", int(timeout * 1000))

@@ -25,7 +25,7 @@ from fractions import Fraction
 import numpy as np
 
 from scripts.benchmarks_md import machine, write_section
-from synth.cegis import solve
+from synth import EpsCegisOptions, solve
 from synth.problem import Problem
 from synth.stl import Always, And, Eventually, Formula, Not, Or, Pred
 from synth.systems import LinearSystem
@@ -118,10 +118,10 @@ def random_game(seed: int, eps: float | None = None) -> Problem:
 #: (label, solve keyword arguments). eps-cegis variants change one option of the default.
 CONFIGS: list[tuple[str, dict]] = [
     ("eps-cegis", {}),
-    ("eps-cegis adversary=opt", dict(adversary="opt")),
-    ("eps-cegis candidate=all", dict(candidate="all")),
-    ("eps-cegis refute=exhaustive", dict(refute="exhaustive")),
-    ("eps-cegis grow", dict(grow=True)),
+    ("eps-cegis adversary=opt", dict(options=EpsCegisOptions(adversary="opt"))),
+    ("eps-cegis candidate=all", dict(options=EpsCegisOptions(candidate="all"))),
+    ("eps-cegis refute=exhaustive", dict(options=EpsCegisOptions(refute="exhaustive"))),
+    ("eps-cegis grow", dict(options=EpsCegisOptions(grow=True))),
     ("z3-direct", dict(method="z3-direct")),
     ("z3-direct eps", dict(method="z3-direct", eps="problem")),
     ("memoryless", dict(method="memoryless")),
@@ -137,7 +137,7 @@ def run_one(problem: Problem, kw: dict, timeout: float) -> dict:
     if kw.get("eps") == "problem":
         kw["eps"] = problem.eps
     t0 = time.perf_counter()
-    res = solve(problem, timeout=timeout, **kw)
+    res = solve(problem, timeout_s=timeout, **kw)
     wall = time.perf_counter() - t0
     verdict = res.verdict
     if verdict == "unknown" and ("budget" in res.reason or "time" in res.reason):

@@ -63,14 +63,16 @@ def cmd_solve(args) -> int:
                                  f"oracles; {flag} applies to games {', '.join(synth.GAMES)}")
         kw = {}
     else:
-        kw = {"method": method or "eps-cegis", "adversary": args.adversary or "sat"}
+        kw = {"method": method or "eps-cegis",
+              "options": synth.EpsCegisOptions(adversary=args.adversary or "sat")
+              if (method or "eps-cegis") == "eps-cegis" else None}
     tree_png = None
     if args.tree_png is not None:
         if game != "reactive":
             raise UsageError(f"--tree-png: only game 'reactive' builds a decision tree (this is "
                              f"game {game!r}); add --game reactive")
         tree_png = checks.output_file(args.tree_png, "--tree-png", "tree.png")
-    res = synth.solve(problem, game=game, eps=args.eps, timeout=timeout, **kw)
+    res = synth.solve(problem, game=game, eps=args.eps, timeout_s=timeout, **kw)
     if tree_png is not None:
         if res.tree is None:
             print(f"rhsim solve: no decision tree to draw (verdict {res.verdict}): "

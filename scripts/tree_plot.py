@@ -17,7 +17,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from synth.trees import DecisionTree, _fmt  # noqa: E402
+from synth.trees import DecisionTree, fmt_num  # noqa: E402
 
 
 def draw_tree(tree: DecisionTree, path: str | Path,
@@ -44,7 +44,7 @@ def draw_tree(tree: DecisionTree, path: str | Path,
                 ys.append(place(b.child, depth + 1))
                 wn = w_names or (["w"] if len(b.lo) == 1 else
                                  [f"w[{i}]" for i in range(len(b.lo))])
-                cell = ", ".join(f"{n}{depth} in [{_fmt(a)}, {_fmt(c)}]"
+                cell = ", ".join(f"{n}{depth} in [{fmt_num(a)}, {fmt_num(c)}]"
                                  for n, a, c in zip(wn, b.lo, b.hi, strict=True))
                 edges.append((me, cid, cell))
             y = sum(ys) / len(ys)
@@ -61,7 +61,7 @@ def draw_tree(tree: DecisionTree, path: str | Path,
                 color="tab:red")
     for me, node, depth in nodes:
         un = u_names or (["u"] if len(node.u) == 1 else [f"u[{i}]" for i in range(len(node.u))])
-        text = "\n".join(f"{n}{depth} = {_fmt(v)}" for n, v in zip(un, node.u, strict=True))
+        text = "\n".join(f"{n}{depth} = {fmt_num(v)}" for n, v in zip(un, node.u, strict=True))
         x, y = pos[me]
         color = "tab:blue" if len(node.branches) <= 1 else "tab:red"
         ax.text(x, y, text, fontsize=8, ha="center", va="center", zorder=2,

@@ -19,6 +19,7 @@ from .errors import (
     TraceError,
 )
 from .parser import parse
+from .printer import to_text
 from .stl import (
     FALSE,
     TRUE,
@@ -55,7 +56,7 @@ __all__ = [
     "ProblemError", "ProblemTypeError", "ShapeError",
     "SolverTimeout",
     "SpecSyntaxError", "SynthError", "TraceError", "U", "Until", "conj", "disj", "horizon", "neg",
-    "nnf", "parse", "pred", "predicates", "read_times", "signals", "var",
+    "nnf", "parse", "pred", "predicates", "read_times", "signals", "to_text", "var",
 ]
 
 # The synthesis layer (imported last: it builds on everything above), and the robust
@@ -65,10 +66,25 @@ __all__ = [
 # encoding with the search, ``synth.verify(problem, controls)`` and
 # ``synth.satisfiable(problem, controls, phi)``, lives in ``synth.exact`` (no submodule is
 # shadowed).
-from .cegis import GAMES, METHODS, SynthResult, solve, verify_dominant  # noqa: E402
 from .exact import satisfiable, verify  # noqa: E402
+from .oracles import verify_dominant, verify_tree  # noqa: E402
 from .problem import Problem  # noqa: E402
+from .results import (  # noqa: E402
+    GAMES,
+    METHODS,
+    GameKind,
+    Method,
+    SolveOptions,
+    SynthResult,
+    Verdict,
+)
 from .robustness import robustness, robustness_trace  # noqa: E402
+from .solve import solve  # noqa: E402
+from .solvers.eps_cegis import EpsCegisOptions  # noqa: E402
+from .solvers.memoryless import MemorylessOptions  # noqa: E402
+from .solvers.reactive import ReactiveOptions  # noqa: E402
 
-__all__ += ["GAMES", "METHODS", "Problem", "SynthResult", "robustness", "robustness_trace",
-            "satisfiable", "solve", "verify", "verify_dominant"]
+__all__ += ["GAMES", "METHODS", "EpsCegisOptions", "GameKind", "MemorylessOptions", "Method",
+            "Problem", "ReactiveOptions", "SolveOptions", "SynthResult", "Verdict", "robustness",
+            "robustness_trace", "satisfiable", "solve", "verify", "verify_dominant",
+            "verify_tree"]

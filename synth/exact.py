@@ -32,8 +32,8 @@ Everything is a rational number, from the system matrices to the Z3 constants:
 
 It shares no encoding with the search
 -------------------------------------
-Nothing here uses :mod:`synth.smt` (``holds``, ``robustness_term``, ...), the search's
-:class:`synth.cegis.Arena`, or :meth:`synth.systems.LinearSystem.symbolic_trace` /
+Nothing here uses :mod:`synth.smt` (``holds``, ``robustness_term``, ``symbolic_trace``,
+...), the search's :class:`synth.arena.Arena`, or
 :meth:`~synth.systems.LinearSystem.affine`: the unrolling, the temporal operators over their
 bounded windows and the set constraints are this module's own code, and every query runs in a
 fresh solver. It reads only the AST (:mod:`synth.stl`), the exact matrices of the system

@@ -1,6 +1,8 @@
 """Formulas back to text, in the syntax :func:`synth.parser.parse` reads.
 
-:func:`to_text` is what ``str(phi)`` returns. Its output parses back to an equal formula,
+:func:`to_text` is what ``str(phi)`` returns (registered with
+:func:`synth.stl.register_printer` when this module is imported; the AST does not import
+it). Its output parses back to an equal formula,
 ``parse(to_text(phi)) == phi``, for every formula in normal form (built with the smart
 constructors :func:`~synth.stl.conj`, :func:`~synth.stl.disj`, :func:`~synth.stl.neg` and
 :func:`~synth.stl.pred`, or by :func:`~synth.parser.parse`). The parser normalizes as those
@@ -29,7 +31,19 @@ from fractions import Fraction
 from functools import singledispatch
 
 from .errors import SynthError
-from .stl import Always, And, BoolConst, Eventually, Formula, Implies, Not, Or, Pred, Until
+from .stl import (
+    Always,
+    And,
+    BoolConst,
+    Eventually,
+    Formula,
+    Implies,
+    Not,
+    Or,
+    Pred,
+    Until,
+    register_printer,
+)
 
 __all__ = ["format_number", "to_text"]
 
@@ -149,3 +163,6 @@ def _(phi: Or) -> tuple[str, int]:
 def _(phi: Implies) -> tuple[str, int]:
     # right associative: a -> b -> c is a -> (b -> c)
     return f"{_wrap(phi.lhs, _OR)} -> {_wrap(phi.rhs, _IMPLIES)}", _IMPLIES
+
+
+register_printer(to_text)

@@ -288,7 +288,7 @@ def _lipschitz_cached(formula: Formula, system: LinearSystem, horizon: int) -> L
 def _check_file_values(sysd, bounds, spec, synth, src) -> None:
     """Types and magnitudes of a problem file's entries (numbers are never read from
     strings), before anything is built from them."""
-    from .cegis import GAMES, METHODS
+    from .results import GAMES, METHODS
 
     for k in ("states", "inputs", "disturbances"):
         v = sysd.get(k, [])

@@ -21,10 +21,11 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from fractions import Fraction
 from functools import singledispatch, wraps
+from typing import Any
 
 import z3
 
-from .errors import SynthError, TraceError
+from .errors import ShapeError, SynthError, TraceError
 from .stl import (
     Always,
     And,
@@ -41,6 +42,7 @@ from .stl import (
     signals,
     to_fraction,
 )
+from .systems import Box, Choices, LinearSystem, _count, _exact_entry
 
 SymTrace = Mapping[str, Sequence]
 
@@ -77,6 +79,136 @@ def value_of(model: z3.ModelRef, expr) -> Fraction:
     if z3.is_algebraic_value(v):  # cannot happen in linear arithmetic; be explicit if it does
         raise SynthError(f"non-rational model value {v}")
     raise SynthError(f"model gave a non-numeric value {v} for {expr}")
+
+
+def in_set(vars_: Sequence, sets: Sequence[Box | Choices]) -> list[z3.BoolRef]:
+    """Constraints putting each variable in its set: a finite set as a disjunction of
+    equalities (one equality for one value), a degenerate box as an equality, a box as two
+    bounds. The one encoding of input and disturbance sets every solver and check uses."""
+    out = []
+    for v, s in zip(vars_, sets, strict=True):
+        if isinstance(s, Choices):
+            out.append(z3.Or([v == q(c) for c in s.values]) if len(s.values) > 1
+                       else v == q(s.values[0]))
+        elif s.lo == s.hi:
+            out.append(v == q(s.lo))
+        else:
+            out.extend([v >= q(s.lo), v <= q(s.hi)])
+    return out
+
+
+def symbolic_trace(system: LinearSystem, x0: Sequence[Any],
+                   u_vars: Sequence[Sequence[Any]] | None,
+                   w_vars: Sequence[Sequence[Any]] | None = None) -> dict[str, list]:
+    """The run of ``system`` as Z3 expressions, built exactly by the step-wise recursion.
+
+    Parameters
+    ----------
+    x0 : n_x numbers (int/float/Fraction/str) or Z3 arithmetic expressions
+    u_vars : H lists of n_u Z3 Real expressions or numbers (fixed values); ``None`` when
+        ``n_u == 0`` (then H comes from ``w_vars``)
+    w_vars : H lists of n_w expressions or numbers; ``None`` when ``n_w == 0``
+
+    Returns
+    -------
+    dict name -> list: each state a list of H+1 ``z3.ArithRef`` (``x_0..x_H``), each input and
+    disturbance a list of H expressions (``u_0..u_{H-1}``). Coefficients are exact rationals
+    (never floats); zero coefficients are skipped, and numeric parts are folded into one
+    exact constant per expression.
+    """
+    if x0 is None or len(x0) != system.n_x:
+        raise ShapeError(f"x0 has {0 if x0 is None else len(x0)} entries but expected "
+                         f"{system.n_x}: {_count(system.n_x, 'state')}")
+    H = None
+    seqs = []
+    for name, V, n, what in (("u_vars", u_vars, system.n_u, "input"),
+                             ("w_vars", w_vars, system.n_w, "disturbance")):
+        if V is None:
+            if n:
+                raise ShapeError(f"{name} is missing: the system has {_count(n, what)}")
+            seqs.append(None)
+            continue
+        V = list(V)
+        if H is not None and len(V) != H:
+            raise ShapeError(f"{name} has {len(V)} steps but u_vars has {H}")
+        H = len(V)
+        for t, row in enumerate(V):
+            if len(row) != n:
+                raise ShapeError(f"{name}[{t}] has {len(row)} entries but expected "
+                                 f"{n}: {_count(n, what)}")
+        seqs.append(V)
+    if H is None:
+        raise ShapeError("give u_vars or w_vars (lists of H steps) so the horizon is known")
+    U, W = (V if V is not None else [[] for _ in range(H)] for V in seqs)
+
+    def split(v: Any, where: str) -> tuple[Fraction | None, Any]:
+        if isinstance(v, z3.ExprRef):
+            if not z3.is_arith(v):
+                raise ShapeError(f"{where} is a Z3 expression of sort {v.sort()}, expected "
+                                 "an arithmetic (Real/Int) expression")
+            return None, v
+        return _exact_entry(where, "", v), None
+
+    x_parts = [split(v, f"x0[{j}]") for j, v in enumerate(x0)]
+    u_flat = [split(v, f"u_vars[{t}][{i}]") for t, row in enumerate(U)
+              for i, v in enumerate(row)]
+    w_flat = [split(v, f"w_vars[{t}][{i}]") for t, row in enumerate(W)
+              for i, v in enumerate(row)]
+    # Step-wise recursion x_{t+1} = A x_t + B u_t + C w_t + c over (constant, expression)
+    # pairs: numeric parts fold into one exact constant, zero coefficients are skipped, and
+    # each x_{t+1} refers to the expressions of x_t (a DAG that Z3 shares), so the Python
+    # cost is O(H * nnz) instead of the O(H^2) of expanding the affine form.
+    A, B, C, c = system.A_exact, system.B_exact, system.C_exact, system.c_exact
+    rows = [x_parts]
+    for t in range(H):
+        prev = rows[-1]
+        nxt = []
+        for r in range(system.n_x):
+            const = c[r]
+            terms = []
+            for coeffs, parts in ((A[r], prev), (B[r] if system.n_u else (),
+                                  u_flat[t * system.n_u:(t + 1) * system.n_u]),
+                                  (C[r] if system.n_w else (),
+                                   w_flat[t * system.n_w:(t + 1) * system.n_w])):
+                for a, (num, expr) in zip(coeffs, parts, strict=False):
+                    if not a:
+                        continue
+                    if expr is None:
+                        const += a * num
+                    else:
+                        terms.append(_scaled(a, expr))
+            if not terms:
+                nxt.append((const, None))
+            else:
+                if const:
+                    terms.append(_rational(const))
+                nxt.append((None, terms[0] if len(terms) == 1 else z3.Sum(terms)))
+        rows.append(nxt)
+
+    def build(t: int, r: int) -> z3.ArithRef:
+        num, expr = rows[t][r]
+        return _rational(num) if expr is None else expr
+
+    out: dict[str, list] = {nm: [build(t, r) for t in range(H + 1)]
+                            for r, nm in enumerate(system.states)}
+    for names, parts, n in ((system.inputs, u_flat, system.n_u),
+                            (system.disturbances, w_flat, system.n_w)):
+        for i, nm in enumerate(names):
+            out[nm] = [parts[t * n + i][1] if parts[t * n + i][1] is not None
+                       else _rational(parts[t * n + i][0]) for t in range(H)]
+    return out
+
+
+def _rational(f: Fraction) -> z3.ArithRef:
+    return z3.RealVal(f"{f.numerator}/{f.denominator}")
+
+
+def _scaled(a: Fraction, expr):
+    if a == 1:
+        return expr
+    if a == -1:
+        return -expr
+    return _rational(a) * expr
 
 
 class VarStore:

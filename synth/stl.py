@@ -17,7 +17,7 @@ constructors :func:`conj`, :func:`disj`, :func:`neg`, which flatten nested ``And
 from __future__ import annotations
 
 import re
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from fractions import Fraction
 from numbers import Rational, Real
@@ -29,6 +29,17 @@ Number = int | float | Fraction | str
 OPS = (">=", ">", "<=", "<")
 _FLIP = {">=": "<", ">": "<=", "<=": ">", "<": ">="}
 _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
+
+# ``str(phi)``: the text printer, :func:`synth.printer.to_text`, which ``synth.printer``
+# registers when it is imported (``import synth`` does): the AST does not depend on its
+# syntax. Until then (only while ``synth`` itself is being imported) ``repr`` stands in.
+_text_printer: list[Callable[[Formula], str]] = [repr]
+
+
+def register_printer(printer: Callable[[Formula], str]) -> None:
+    """Make ``str(phi)`` return ``printer(phi)`` (:mod:`synth.printer` registers
+    :func:`~synth.printer.to_text`)."""
+    _text_printer[0] = printer
 
 
 def to_fraction(x: Number) -> Fraction:
@@ -78,9 +89,7 @@ class Formula:
         return Implies(self, other)
 
     def __str__(self) -> str:
-        from .printer import to_text
-
-        return to_text(self)
+        return _text_printer[0](self)
 
     def children(self) -> tuple[Formula, ...]:
         return ()

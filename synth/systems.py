@@ -12,7 +12,7 @@ Bounds for Linear Dynamics and STL Predicates").
   fractions (for everything that reaches Z3 or the Lipschitz bound). It unrolls a horizon
   ``H`` numerically (:meth:`LinearSystem.simulate`, :meth:`LinearSystem.trace`), as an exact
   affine map (:meth:`LinearSystem.affine`) and symbolically for Z3
-  (:meth:`LinearSystem.symbolic_trace`).
+  (:func:`synth.smt.symbolic_trace`).
 * :func:`check_formula` -- every signal a formula reads is a coordinate of the system, and is
   read only at steps the horizon defines (inputs and disturbances at ``0..H-1``, states at
   ``0..H``).
@@ -597,108 +597,6 @@ class LinearSystem:
 
     # ---------------------------------------------------------------- symbolic unrolling
 
-    def symbolic_trace(self, x0: Sequence[Any], u_vars: Sequence[Sequence[Any]] | None,
-                       w_vars: Sequence[Sequence[Any]] | None = None) -> dict[str, list]:
-        """The run as Z3 expressions, built exactly by the step-wise recursion.
-
-        Parameters
-        ----------
-        x0 : n_x numbers (int/float/Fraction/str) or Z3 arithmetic expressions
-        u_vars : H lists of n_u Z3 Real expressions or numbers (fixed values); ``None`` when
-            ``n_u == 0`` (then H comes from ``w_vars``)
-        w_vars : H lists of n_w expressions or numbers; ``None`` when ``n_w == 0``
-
-        Returns
-        -------
-        dict name -> list: each state a list of H+1 ``z3.ArithRef`` (``x_0..x_H``), each input and
-        disturbance a list of H expressions (``u_0..u_{H-1}``). Coefficients are exact rationals
-        (never floats); zero coefficients are skipped, and numeric parts are folded into one
-        exact constant per expression.
-        """
-        import z3
-
-        if x0 is None or len(x0) != self.n_x:
-            raise ShapeError(f"x0 has {0 if x0 is None else len(x0)} entries but expected "
-                             f"{self.n_x}: {_count(self.n_x, 'state')}")
-        H = None
-        seqs = []
-        for name, V, n, what in (("u_vars", u_vars, self.n_u, "input"),
-                                 ("w_vars", w_vars, self.n_w, "disturbance")):
-            if V is None:
-                if n:
-                    raise ShapeError(f"{name} is missing: the system has {_count(n, what)}")
-                seqs.append(None)
-                continue
-            V = list(V)
-            if H is not None and len(V) != H:
-                raise ShapeError(f"{name} has {len(V)} steps but u_vars has {H}")
-            H = len(V)
-            for t, row in enumerate(V):
-                if len(row) != n:
-                    raise ShapeError(f"{name}[{t}] has {len(row)} entries but expected "
-                                     f"{n}: {_count(n, what)}")
-            seqs.append(V)
-        if H is None:
-            raise ShapeError("give u_vars or w_vars (lists of H steps) so the horizon is known")
-        U, W = (V if V is not None else [[] for _ in range(H)] for V in seqs)
-
-        def split(v: Any, where: str) -> tuple[Fraction | None, Any]:
-            if isinstance(v, z3.ExprRef):
-                if not z3.is_arith(v):
-                    raise ShapeError(f"{where} is a Z3 expression of sort {v.sort()}, expected "
-                                     "an arithmetic (Real/Int) expression")
-                return None, v
-            return _exact_entry(where, "", v), None
-
-        x_parts = [split(v, f"x0[{j}]") for j, v in enumerate(x0)]
-        u_flat = [split(v, f"u_vars[{t}][{i}]") for t, row in enumerate(U)
-                  for i, v in enumerate(row)]
-        w_flat = [split(v, f"w_vars[{t}][{i}]") for t, row in enumerate(W)
-                  for i, v in enumerate(row)]
-        # Step-wise recursion x_{t+1} = A x_t + B u_t + C w_t + c over (constant, expression)
-        # pairs: numeric parts fold into one exact constant, zero coefficients are skipped, and
-        # each x_{t+1} refers to the expressions of x_t (a DAG that Z3 shares), so the Python
-        # cost is O(H * nnz) instead of the O(H^2) of expanding the affine form.
-        A, B, C, c = self.A_exact, self.B_exact, self.C_exact, self.c_exact
-        rows = [x_parts]
-        for t in range(H):
-            prev = rows[-1]
-            nxt = []
-            for r in range(self.n_x):
-                const = c[r]
-                terms = []
-                for coeffs, parts in ((A[r], prev), (B[r] if self.n_u else (),
-                                      u_flat[t * self.n_u:(t + 1) * self.n_u]),
-                                      (C[r] if self.n_w else (),
-                                       w_flat[t * self.n_w:(t + 1) * self.n_w])):
-                    for a, (num, expr) in zip(coeffs, parts, strict=False):
-                        if not a:
-                            continue
-                        if expr is None:
-                            const += a * num
-                        else:
-                            terms.append(_scaled(a, expr))
-                if not terms:
-                    nxt.append((const, None))
-                else:
-                    if const:
-                        terms.append(_q(const))
-                    nxt.append((None, terms[0] if len(terms) == 1 else z3.Sum(terms)))
-            rows.append(nxt)
-
-        def build(t: int, r: int) -> z3.ArithRef:
-            num, expr = rows[t][r]
-            return _q(num) if expr is None else expr
-
-        out: dict[str, list] = {nm: [build(t, r) for t in range(H + 1)]
-                                for r, nm in enumerate(self.states)}
-        for names, parts, n in ((self.inputs, u_flat, self.n_u),
-                                (self.disturbances, w_flat, self.n_w)):
-            for i, nm in enumerate(names):
-                out[nm] = [parts[t * n + i][1] if parts[t * n + i][1] is not None
-                           else _q(parts[t * n + i][0]) for t in range(H)]
-        return out
-
 
 # --------------------------------------------------------------------------- helpers
 
@@ -731,20 +629,6 @@ def _obj_vec(v: Sequence[Fraction]) -> np.ndarray:
     for i, x in enumerate(v):
         a[i] = x
     return a
-
-
-def _q(f: Fraction):
-    import z3
-
-    return z3.RealVal(f"{f.numerator}/{f.denominator}")
-
-
-def _scaled(a: Fraction, expr):
-    if a == 1:
-        return expr
-    if a == -1:
-        return -expr
-    return _q(a) * expr
 
 
 def check_formula(phi: Formula, system: LinearSystem, H: int, t: int = 0) -> dict:

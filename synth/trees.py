@@ -12,9 +12,11 @@ JSON form (``to_json``/``from_json`` round-trip exactly)::
     {"u": [..n_u..], "branches": [{"lo": [..n_w..], "hi": [..n_w..], "child": {...}}, ...]}
 
 Numbers are JSON numbers when a float represents them exactly, else exact strings ``"p/q"``
-(a model value such as 1/3 must survive the round trip for :meth:`DecisionTree.verify`).
+(a model value such as 1/3 must survive the round trip for
+:func:`synth.oracles.verify_tree`).
 
-:meth:`DecisionTree.verify` is an independent exact check with Z3: for every root-to-leaf
+This module is data and logic only (no Z3). :func:`synth.oracles.verify_tree` is the
+independent exact check with Z3: for every root-to-leaf
 path, ``phi`` holds for all disturbances in the path's cells (and in ``W`` at the last step)
 under the path's inputs, and every node's cells cover ``W``.
 """
@@ -26,10 +28,7 @@ from dataclasses import dataclass
 from fractions import Fraction
 from typing import Any
 
-import z3
-
 from .errors import SynthError
-from .smt import holds, q
 from .stl import to_fraction
 from .systems import Box, Choices
 
@@ -59,7 +58,7 @@ def _json_num(x: Fraction):
     return f"{x.numerator}/{x.denominator}"
 
 
-def _fmt(x: Fraction) -> str:
+def fmt_num(x: Fraction) -> str:
     if x.denominator == 1:
         return str(x.numerator)
     f = float(x)
@@ -201,8 +200,8 @@ class DecisionTree:
                     node = b.child
                     break
             else:
-                cells = ", ".join(_cell_text(b.lo, b.hi) for b in node.branches)
-                raise PolicyError(f"w{j} = {[_fmt(v) for v in wv]} lies outside every branch "
+                cells = ", ".join(cell_text(b.lo, b.hi) for b in node.branches)
+                raise PolicyError(f"w{j} = {[fmt_num(v) for v in wv]} lies outside every branch "
                                   f"of its node (cells: {cells})")
         return node.u
 
@@ -241,12 +240,12 @@ class DecisionTree:
         def u_text(node: DecisionTree, k: int) -> str:
             names = inputs or (["u"] if len(node.u) == 1 else
                                [f"u[{i}]" for i in range(len(node.u))])
-            return "; ".join(f"{n}{k} = {_fmt(v)}" for n, v in zip(names, node.u, strict=True))
+            return "; ".join(f"{n}{k} = {fmt_num(v)}" for n, v in zip(names, node.u, strict=True))
 
         def w_text(b: Branch, k: int) -> str:
             names = disturbances or (["w"] if len(b.lo) == 1 else
                                      [f"w[{i}]" for i in range(len(b.lo))])
-            return " and ".join(f"{n}{k} in [{_fmt(a)}, {_fmt(c)}]"
+            return " and ".join(f"{n}{k} in [{fmt_num(a)}, {fmt_num(c)}]"
                                 for n, a, c in zip(names, b.lo, b.hi, strict=True))
 
         def go(node: DecisionTree, k: int, indent: str, head: str) -> None:
@@ -260,117 +259,78 @@ class DecisionTree:
     def __str__(self) -> str:
         return self.render()
 
-    # ------------------------------------------------------------------ verification
 
-    def verify(self, problem, timeout_ms: int | None = None, reason: list | None = None) -> bool:
-        """Exact, independent check that this tree wins ``problem``.
+def structural_fault(tree: DecisionTree, problem) -> tuple[str | None, list]:
+    """The checks of a tree against ``problem`` that need no solver: depth ``H``, ``n_u``
+    inputs per node, ``n_w``-dimensional cells, every ``u_k`` in its set, and the coverage of
+    ``W_k`` by the cells where it is decidable by sorting (1-D boxes: sorted and merged;
+    finite sets: every value in some cell).
 
-        * shape: depth ``H``, ``n_u`` inputs per node, ``n_w``-dimensional cells;
-        * every ``u_k`` lies in its set;
-        * coverage: at every node the cells cover ``W_k`` (1-D boxes: sorted and merged;
-          finite sets: every value in some cell; otherwise one Z3 query "a ``w`` in ``W_k``
-          outside every cell");
-        * winning: for each root-to-leaf path, Z3 proves ``not phi`` unsatisfiable with the
-          path's inputs and ``w_j`` in ``W_j`` intersected with the path's cell (``j < H-1``),
-          ``w_{H-1}`` in ``W_{H-1}``: one query per leaf.
-
-        Returns False on any failure (the first reason is appended to ``reason`` if given).
-        """
-        from .cegis import Arena
-
-        def fail(msg: str) -> bool:
-            if reason is not None:
-                reason.append(msg)
-            return False
-
-        H, nu, nw = problem.horizon, problem.n_u, problem.n_w
-        sysm = problem.system
-        arena = Arena(problem, "u")
-        w_sets = [[problem.set_at(n, t) for n in sysm.disturbances] for t in range(H)]
-        u_sets = [[problem.set_at(n, t) for n in sysm.inputs] for t in range(H)]
-        # shape, inputs in U, coverage
-        stack = [(self, 0)]
-        while stack:
-            node, k = stack.pop()
-            if len(node.u) != nu:
-                return fail(f"a node at depth {k} has {len(node.u)} inputs, expected {nu}")
-            for i, (v, s) in enumerate(zip(node.u, u_sets[k], strict=True)):
-                if not s.contains(v):
-                    return fail(f"u{k}[{i}] = {v} is outside its set {s}")
-            if k == H - 1:
-                if node.branches:
-                    return fail(f"a node at depth {H - 1} (the last step) has branches")
-                continue
-            if not node.branches:
-                return fail(f"a node at depth {k} has no branches; the tree must have depth {H}")
-            for b in node.branches:
-                if len(b.lo) != nw:
-                    return fail(f"a cell at depth {k} has {len(b.lo)} coordinates, expected {nw}")
-            if not _covers(node.branches, w_sets[k], timeout_ms):
-                cells = ", ".join(_cell_text(b.lo, b.hi) for b in node.branches)
-                return fail(f"the cells at depth {k} ({cells}) do not cover W = "
-                            f"{[str(s) for s in w_sets[k]]}")
-            stack.extend((b.child, k + 1) for b in node.branches)
-        # winning, one query per leaf
-        s = z3.Solver()
-        if timeout_ms is not None:
-            s.set("timeout", timeout_ms)
-        s.add(*arena.domain(arena.adv_flat, arena.adv_sets))
-        w_vars = arena.w_vars
-        for us, cells in self.paths():
-            u_flat = [v for row in us for v in row]
-            tr = arena.sym_trace(u_flat, arena.adv_flat)
-            s.push()
-            try:
-                for j, (lo, hi) in enumerate(cells):
-                    for v, a, c in zip(w_vars[j], lo, hi, strict=True):
-                        s.add(v >= q(a), v <= q(c))
-                s.add(z3.Not(holds(problem.formula, tr)))
-                r = s.check()
-                if r != z3.unsat:
-                    path = " / ".join(_cell_text(lo, hi) for lo, hi in cells)
-                    what = "a refuting w exists" if r == z3.sat else "Z3 gave up"
-                    return fail(f"leaf with u = {[[_fmt(v) for v in row] for row in us]} "
-                                f"(cells {path}): {what}")
-            finally:
-                s.pop()
-        return True
+    Returns ``(fault, pending)``: the first failure as a message (or ``None``) and the
+    coverage checks left to a solver, as ``(depth, branches, sets)`` (multi-dimensional
+    cells; :func:`synth.oracles.verify_tree` decides them exactly).
+    """
+    H, nu, nw = problem.horizon, problem.n_u, problem.n_w
+    sysm = problem.system
+    w_sets = [[problem.set_at(n, t) for n in sysm.disturbances] for t in range(H)]
+    u_sets = [[problem.set_at(n, t) for n in sysm.inputs] for t in range(H)]
+    pending = []
+    stack = [(tree, 0)]
+    while stack:
+        node, k = stack.pop()
+        if len(node.u) != nu:
+            return f"a node at depth {k} has {len(node.u)} inputs, expected {nu}", pending
+        for i, (v, s) in enumerate(zip(node.u, u_sets[k], strict=True)):
+            if not s.contains(v):
+                return f"u{k}[{i}] = {v} is outside its set {s}", pending
+        if k == H - 1:
+            if node.branches:
+                return f"a node at depth {H - 1} (the last step) has branches", pending
+            continue
+        if not node.branches:
+            return f"a node at depth {k} has no branches; the tree must have depth {H}", pending
+        for b in node.branches:
+            if len(b.lo) != nw:
+                return (f"a cell at depth {k} has {len(b.lo)} coordinates, expected {nw}",
+                        pending)
+        covered = covers(node.branches, w_sets[k])
+        if covered is None:
+            pending.append((k, node.branches, w_sets[k]))
+        elif not covered:
+            return uncovered_text(k, node.branches, w_sets[k]), pending
+        stack.extend((b.child, k + 1) for b in node.branches)
+    return None, pending
 
 
-def _cell_text(lo, hi) -> str:
-    return "x".join(f"[{_fmt(a)}, {_fmt(b)}]" for a, b in zip(lo, hi, strict=True))
+def uncovered_text(k: int, branches: Sequence[Branch], sets) -> str:
+    cells = ", ".join(cell_text(b.lo, b.hi) for b in branches)
+    return f"the cells at depth {k} ({cells}) do not cover W = {[str(s) for s in sets]}"
 
 
-def _covers(branches: Sequence[Branch], sets: Sequence[Box | Choices],
-            timeout_ms: int | None) -> bool:
-    """Whether the union of the closed cells contains the product of ``sets``."""
-    if len(sets) == 1:
-        s = sets[0]
-        if isinstance(s, Choices):
-            return all(any(b.lo[0] <= v <= b.hi[0] for b in branches) for v in s.values)
-        # 1-D box: sweep the cells in order of their lower ends
-        reach = s.lo
-        for lo, hi in sorted((b.lo[0], b.hi[0]) for b in branches):
-            if hi < s.lo:
-                continue
-            if lo > reach:
-                return False  # the points in (reach, lo) -- or s.lo itself -- are uncovered
-            reach = max(reach, hi)
-            if reach >= s.hi:
-                return True
-        return False
-    ws = [z3.Real(f"cover_w{i}") for i in range(len(sets))]
-    slv = z3.Solver()
-    if timeout_ms is not None:
-        slv.set("timeout", timeout_ms)
-    for v, st in zip(ws, sets, strict=True):
-        if isinstance(st, Choices):
-            slv.add(z3.Or([v == q(c) for c in st.values]))
-        else:
-            slv.add(v >= q(st.lo), v <= q(st.hi))
-    for b in branches:
-        slv.add(z3.Or([z3.Or(v < q(a), v > q(c)) for v, a, c in zip(ws, b.lo, b.hi, strict=True)]))
-    return slv.check() == z3.unsat
+def cell_text(lo, hi) -> str:
+    return "x".join(f"[{fmt_num(a)}, {fmt_num(b)}]" for a, b in zip(lo, hi, strict=True))
 
 
-__all__ = ["Branch", "DecisionTree", "PolicyError", "TreeError"]
+def covers(branches: Sequence[Branch], sets: Sequence[Box | Choices]) -> bool | None:
+    """Whether the union of the closed cells contains the product of ``sets``, when that is
+    decidable by sorting (one coordinate); ``None`` otherwise (a solver decides it)."""
+    if len(sets) != 1:
+        return None
+    s = sets[0]
+    if isinstance(s, Choices):
+        return all(any(b.lo[0] <= v <= b.hi[0] for b in branches) for v in s.values)
+    # 1-D box: sweep the cells in order of their lower ends
+    reach = s.lo
+    for lo, hi in sorted((b.lo[0], b.hi[0]) for b in branches):
+        if hi < s.lo:
+            continue
+        if lo > reach:
+            return False  # the points in (reach, lo) -- or s.lo itself -- are uncovered
+        reach = max(reach, hi)
+        if reach >= s.hi:
+            return True
+    return False
+
+
+__all__ = ["Branch", "DecisionTree", "PolicyError", "TreeError", "cell_text", "covers",
+           "structural_fault"]

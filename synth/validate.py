@@ -19,7 +19,7 @@ The limits, and why:
 * ``MAX_MAGNITUDE`` = 1e9 for every number of a problem (matrix entries, x0, bounds, formula
   coefficients and constants, eps) and ``MIN_EPS`` = 1e-6: the exact arithmetic carries any
   rational, but the float side (robustness, box radii, the 1e-9 relative safety margin of
-  :meth:`synth.cegis.Arena.radius`) has 15-16 significant digits, and 1e9 / 1e-6 = 1e15 is
+  :meth:`synth.arena.Arena.radius`) has 15-16 significant digits, and 1e9 / 1e-6 = 1e15 is
   what a float64 can still resolve.
 * ``MAX_STATE`` = 1e100: a float bound on every state over the horizon (from x0 and the
   largest inputs and disturbances); an unstable system that leaves it would overflow the
@@ -302,40 +302,32 @@ def _check_growth(problem) -> None:
 # --------------------------------------------------------------------------- solve
 
 
-def check_solve_args(problem, *, method, game, eps, timeout, methods, games, **opts) -> None:
-    """The arguments of :func:`synth.solve`, checked before anything is encoded."""
-    from .problem import Problem
-
-    if not isinstance(problem, Problem):
-        raise InputTypeError(f"problem must be a synth.Problem, got {type(problem).__name__}")
+def check_solve_args(*, method, game, eps, timeout_s, seed, methods, games) -> None:
+    """The arguments of :func:`synth.solve`, checked before anything is encoded (each
+    solver's options check themselves when they are made; the caller checks that ``problem``
+    is a :class:`~synth.problem.Problem`: this module sits below it)."""
     for name, val, known in (("method", method, methods), ("game", game, games)):
         if not isinstance(val, str) or val not in known:
             raise InputError(f"unknown {name} {val!r}; expected one of {', '.join(known)}")
     if eps is not None:
         check_eps(eps, key="eps", err=InputError)
-    check_timeout(timeout)
-    choices = {"adversary mode": ("sat", "opt"), "candidate": ("latest", "all", "none"),
-               "refute": ("lazy", "exhaustive")}
-    for k, known in choices.items():
-        opt = k.split()[0]
-        v = opts.get(opt)
-        if opt in opts and (not isinstance(v, str) or v not in known):
-            raise InputError(f"{k} must be {' or '.join(map(repr, known))}, got {v!r}")
-    for k in ("max_rounds", "memory", "max_calls"):
-        v = opts.get(k)
-        if v is None and k == "max_calls":
-            continue
-        if k in opts:
-            if not is_int(v):
-                raise InputTypeError(f"{k} must be an integer >= 1, got {_tname(v)} {v!r}")
-            if v < 1:
-                raise InputError(f"{k} must be an integer >= 1, got {v}")
-    if "seed" in opts and not is_int(opts["seed"]):
-        raise InputTypeError(f"seed must be an integer, got {_tname(opts['seed'])}")
-    for k in ("hints", "warm"):
-        v = opts.get(k)
-        if k in opts and not isinstance(v, (Sequence, np.ndarray)):
-            raise InputTypeError(f"{k} must be a sequence of arrays, got {_tname(v)}")
+    check_timeout(timeout_s, key="timeout_s")
+    if not is_int(seed):
+        raise InputTypeError(f"seed must be an integer, got {_tname(seed)}")
+
+
+def check_options_int(name: str, v: Any) -> None:
+    """An integer option that must be >= 1."""
+    if not is_int(v):
+        raise InputTypeError(f"{name} must be an integer >= 1, got {_tname(v)} {v!r}")
+    if v < 1:
+        raise InputError(f"{name} must be an integer >= 1, got {v}")
+
+
+def check_options_seq(name: str, v: Any) -> None:
+    """An option holding a sequence of arrays."""
+    if not isinstance(v, (Sequence, np.ndarray)):
+        raise InputTypeError(f"{name} must be a sequence of arrays, got {_tname(v)}")
 
 
 def check_mapping(data: Any, src, what: str = "a problem") -> Mapping:

@@ -1,0 +1,54 @@
+"""The entry point :func:`solve`: synthesize a controller for a :class:`~synth.problem.Problem`
+with one of the algorithms of :mod:`synth.solvers`."""
+
+from __future__ import annotations
+
+from . import validate
+from .errors import InputTypeError
+from .problem import Problem
+from .results import ALL_GAMES, METHODS, GameKind, Method, SolveOptions, SynthResult
+from .solvers.open_loop import solve_open_loop
+from .solvers.reactive import ReactiveOptions, solve_reactive
+
+
+def solve(problem: Problem, method: Method | str = Method.EPS_CEGIS,
+          game: GameKind | str = GameKind.DOMINANT, eps: float | None = None, *,
+          timeout_s: float | None = None,
+          options: SolveOptions | ReactiveOptions | None = None, seed: int = 0) -> SynthResult:
+    """Synthesize a dominant controller (or, for ``game="reactive"``, a causal decision tree)
+    for ``problem``.
+
+    Parameters
+    ----------
+    method : {"eps-cegis", "naive", "memoryless", "z3-direct"} (:class:`~synth.results.Method`)
+        The open-loop algorithm (ignored by ``game="reactive"``, whose options choose the
+        sub-queries' method).
+    game : {"dominant", "env-dominant", "reactive"} (:class:`~synth.results.GameKind`)
+        "env-dominant" asks for the environment's dominant strategy (``exists w forall u: not
+        phi``, end of Sec. 3); "reactive" builds a causal decision tree (Sec. 4,
+        :mod:`synth.solvers.reactive`).
+    eps : float, optional
+        Robustness margin (> 0); default ``problem.eps``, else 0.1. For ``z3-direct`` an
+        explicit eps asks the eps-strengthened question (worst-case robustness >= eps).
+    timeout_s : float, optional
+        Wall-clock budget [s] for the whole call; exceeding it gives verdict "unknown".
+    options : optional
+        The chosen solver's tuning: :class:`~synth.solvers.eps_cegis.EpsCegisOptions`,
+        :class:`~synth.solvers.memoryless.MemorylessOptions`,
+        :class:`~synth.results.SolveOptions` (naive, z3-direct) or
+        :class:`~synth.solvers.reactive.ReactiveOptions` (``game="reactive"``); default: that
+        type's defaults.
+    seed : int
+        Seeds the initial counterexample (Alg. 2 line 4, ``w* ~ W``).
+    """
+    if not isinstance(problem, Problem):
+        raise InputTypeError(f"problem must be a synth.Problem, got {type(problem).__name__}")
+    validate.check_solve_args(method=method, game=game, eps=eps, timeout_s=timeout_s,
+                              seed=seed, methods=METHODS, games=ALL_GAMES)
+    if game == GameKind.REACTIVE:
+        return solve_reactive(problem, eps=eps, timeout_s=timeout_s, options=options)
+    return solve_open_loop(problem, Method(method), GameKind(game), eps, timeout_s=timeout_s,
+                           options=options, seed=seed)
+
+
+__all__ = ["solve"]

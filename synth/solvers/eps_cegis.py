@@ -1,0 +1,310 @@
+"""eps-cegis: the paper's Alg. 2 (ModifiedCEGIS) with WithoutRefuted (Alg. 3).
+
+Each counterexample ``w*`` removes infinity-norm boxes of radius ``(eps + |rho(u, w*)|) / L_u``
+around inputs it refutes (the radius of the proof of Lemma 2; docs/design.md). Sound,
+eps-complete, terminating:
+
+* **Soundness** (Thm. "Soundness"): verdict "dominant" means ``phi`` holds for every ``w`` in
+  ``W``; the returned controls (exact rationals, ``controls_exact``) pass an independent exact
+  Z3 check first (:func:`synth.oracles.verify_dominant`, unless the caller checks them itself).
+* **eps-completeness** (Thm. "eps-Completeness", Lemma 2): "none" only when no controller has
+  worst-case robustness ``>= eps``: every removed box lies where ``rho(., w*) < eps`` for a
+  counterexample ``w*`` found. Box radii come from the exact robustness (Fractions), so this
+  holds at any scale of the numbers.
+* **Termination** (Lemma 1, Thm. 1): every candidate gets a box of radius at least ``R_min =
+  eps / L_u`` and later candidates lie outside all boxes, so candidates are pairwise ``R_min``
+  apart in the bounded ``U^H``: at most ``N_U`` of them, the packing number;
+  ``SynthResult.oracle_call_bound`` states the resulting bound on oracle calls, plus a few
+  calls per hint (see :func:`eps_cegis`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from fractions import Fraction
+
+import numpy as np
+import z3
+
+from ..arena import Arena, Budget, Session
+from ..arena import candidate_solver as _candidate_solver
+from ..arena import check as _check
+from ..arena import exact_seq as _exact_seq
+from ..arena import initial_counterexample as _initial_counterexample
+from ..arena import model_ctrl as _model_ctrl
+from ..arena import set_dominant as _set_dominant
+from ..errors import InputError, SynthError
+from ..oracles import Adversary
+from ..results import SolveOptions, SynthResult
+from ..smt import at_least, holds, in_set, q
+from ..validate import check_options_int, check_options_seq
+
+CANDIDATE_MODES = ("latest", "all", "none")
+
+
+@dataclass(frozen=True, kw_only=True)
+class EpsCegisOptions(SolveOptions):
+    """The tuning of eps-cegis. Every choice keeps soundness, eps-completeness and the
+    termination bound.
+
+    candidate : {"latest", "all", "none"}
+        Which counterexamples the candidate query must beat with margin eps (Alg. 2 line 6 uses
+        the latest; "all" is Raman et al.'s memory; "none" relies on the boxes alone).
+    hints : sequence of (H, n) arrays
+        Controller sequences tried as the first candidates, in order (a receding-horizon loop
+        passes its preferred and its previous plan). Refuted hints get boxes like any
+        candidate, so the guarantees are unchanged.
+    warm : sequence of (H, m) arrays
+        Opponent sequences used as the first counterexamples instead of a sample of W (any
+        element of W is a sound counterexample).
+    max_calls : int, optional
+        A deterministic budget: at most this many oracle calls, then "unknown".
+    session : Session, optional
+        Encodings shared with earlier problems of the same structure
+        (:func:`synth.arena.structure_key`), as a receding-horizon loop uses.
+    reverify, worst_case_robustness : see :class:`synth.results.SolveOptions`.
+    """
+
+    candidate: str = "latest"
+    hints: Sequence = ()
+    warm: Sequence = ()
+    max_calls: int | None = None
+    session: Session | None = None
+    adversary: str = "sat"
+    refute: str = "lazy"
+    grow: bool = False
+
+    def __post_init__(self) -> None:
+        if self.candidate not in CANDIDATE_MODES:
+            raise InputError(f"candidate must be {' or '.join(map(repr, CANDIDATE_MODES))}, "
+                             f"got {self.candidate!r}")
+        if self.adversary not in ("sat", "opt"):
+            raise InputError(f"adversary mode must be 'sat' or 'opt', got {self.adversary!r}")
+        if self.refute not in ("lazy", "exhaustive"):
+            raise InputError(f"refute must be 'lazy' or 'exhaustive', got {self.refute!r}")
+        if self.max_calls is not None:
+            check_options_int("max_calls", self.max_calls)
+        check_options_seq("hints", self.hints)
+        check_options_seq("warm", self.warm)
+
+
+def solve_eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult,
+                    options: EpsCegisOptions, seed: int) -> None:
+    """Run :func:`_eps_cegis` with ``options``."""
+    o = options
+    _eps_cegis(arena, eps, budget, res, adversary=o.adversary, candidate=o.candidate,
+               refute=o.refute, grow=o.grow, seed=seed, hints=o.hints, warm=o.warm)
+
+
+class _Lazy:
+    """A solver built on first use: constraints added before that are kept until then (a hint
+    that wins never pays for the candidate solver's encoding)."""
+
+    def __init__(self, build):
+        self._build, self._solver, self._pending = build, None, []
+
+    def add(self, *constraints) -> None:
+        if self._solver is None:
+            self._pending.extend(constraints)
+        else:
+            self._solver.add(*constraints)
+
+    def __getattr__(self, name):
+        if self._solver is None:
+            self._solver = self._build()
+            self._solver.add(*self._pending)
+        return getattr(self._solver, name)
+
+
+def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
+               adversary: str, candidate: str, refute: str, grow: bool, seed: int,
+               hints: Sequence = (), warm: Sequence = ()) -> None:
+    """Alg. 2 with WithoutRefuted (Alg. 3); see :func:`solve` for the options.
+
+    Soundness: "dominant" only after the adversary (an exact Z3 query) finds no refutation of
+    the candidate, re-verified independently by :func:`_finish_dominant`. eps-completeness
+    (Lemma 2): every removed box is centered at an input ``u`` refuted (up to eps) by a stored
+    counterexample ``w`` and has the radius :meth:`Arena.radius` of the *exact* ``rho(u, w)``,
+    so every input in it has ``rho(., w) < eps``; a candidate query asks for an input outside
+    every box (and, per ``candidate``, with ``rho >= eps`` against stored counterexamples), so
+    "none" leaves out no input of worst-case robustness ``>= eps``.
+
+    Oracle-call bound (Lemma 1, Thm. 1, plus the hints). Call a box a *packing box* when its
+    center was returned by the candidate solver (a candidate query, or an Alg. 3 query of
+    ``refute="exhaustive"``): such a center lies outside every earlier box, and every box
+    has radius ``>= R_min = radius(0, eps)`` (its exact ``rho`` is ``<= 0``: a lazy box needs
+    it, an adversary's ``w`` refutes ``u``), so packing-box centers are pairwise ``R_min``
+    apart: at most ``N_U`` (:meth:`Arena.packing_number`). A hint may lie inside earlier
+    boxes, so its box is outside the argument; hints are counted separately. With ``A`` the
+    queries of one adversary call (1 for "sat", 2 for "opt": FindSat, then the Optimize of
+    the most refuting w) and ``G`` the growth probes per box (``_GROW_STEPS`` or 0):
+
+    * lazy: a candidate round costs 1 query + at most ``A`` + ``G`` and leaves one packing
+      box; a hint costs at most ``A + G``.
+    * exhaustive: a candidate round costs ``1 + A + (k + 1) + kG <= k (3 + A + G)`` for its
+      ``k >= 1`` Alg. 3 boxes (the candidate itself is refuted and outside the boxes); a
+      hint round costs ``A + (k + 1) + kG`` with ``k >= 0`` packing boxes, i.e. ``A + 1``
+      beyond their share.
+    * the last round costs 1 (an unsat candidate query) or ``1 + A`` (a dominant candidate,
+      which is itself ``R_min`` from every packing-box center, so there are at most
+      ``N_U - 1`` boxes then; ``A <= per_box``).
+
+    Hence ``oracle_calls <= per_box * N_U + 1 + per_hint * len(hints)``, with ``per_box =
+    1 + A + G`` (lazy) or ``3 + A + G`` (exhaustive) and ``per_hint = A + G`` (lazy) or ``A
+    + 1`` (exhaustive); this is ``res.oracle_call_bound``.
+    """
+    if candidate not in ("latest", "all", "none"):
+        raise SynthError(f"candidate must be 'latest', 'all' or 'none', got {candidate!r}")
+    if refute not in ("lazy", "exhaustive"):
+        raise SynthError(f"refute must be 'lazy' or 'exhaustive', got {refute!r}")
+    n_u = arena.packing_number(eps)
+    a_calls = 2 if adversary == "opt" else 1
+    g_calls = _GROW_STEPS if grow else 0
+    if refute == "lazy":
+        per_box, per_hint = 1 + a_calls + g_calls, a_calls + g_calls
+    else:
+        per_box, per_hint = 3 + a_calls + g_calls, a_calls + 1
+    res.oracle_call_bound = per_box * n_u + 1 + per_hint * len(hints)
+    # With a session, hints are checked by its shared solver (no encoding per solve); the
+    # search's candidates by an encoding of this problem with its numbers folded in, built
+    # on first use (measured: the shared solver, whose x0 and past are variables, is 2-80x
+    # slower on the hard queries of a search).
+    shared = Adversary(arena, adversary) if arena.session is not None else None
+    own: list[Adversary] = []
+
+    def adv(u, from_hint):
+        if shared is not None and from_hint:
+            return shared(u, budget, res)
+        if not own:
+            own.append(Adversary(arena, adversary, shared=False))
+        return own[0](u, budget, res)
+
+    cand = _Lazy(lambda: _candidate_solver(arena))  # built when a candidate is first asked for
+    counter: list[list[Fraction]] = []      # counterexamples w*, exact
+    guards: list[z3.BoolRef] = []           # guard j: rho(u, w*_j) >= eps
+    encoded: set[int] = set()
+    counter_np: list[np.ndarray] = []
+
+    def add_counterexample(w):
+        counter.append(w)
+        counter_np.append(np.array([float(x) for x in w]))
+        guards.append(z3.Bool(f"cex{len(guards)}"))
+
+    def encode_guards(active):
+        # A guard's formula copy is built only when a candidate query first needs it (a hint
+        # that wins never pays for the candidate solver's encodings).
+        for j in active:
+            if j not in encoded:
+                tr = arena.sym_trace(arena.ctrl_flat, counter[j])
+                cand.add(z3.Implies(guards[j], at_least(arena.phi, tr, eps)))
+                encoded.add(j)
+
+    def add_box(center, rho_value, w):
+        # rho_value is exact (Arena.rho_exact): the radius needs no float margin (Lemma 2)
+        r = arena.radius(rho_value, eps)
+        if grow and r > 0:
+            r = _grow(arena, center, w, r, eps, budget, res)
+        cand.add(arena.outside_box(center, r))
+        res.boxes.append((np.array([float(c) for c in center]), float(r)))
+        res.boxes_exact.append((tuple(center), r, tuple(w)))
+
+    for w in [_exact_seq(arena, w, arena.adv_sets, "warm") for w in warm] or \
+            [_initial_counterexample(arena, seed)]:
+        add_counterexample(w)
+    pending = [_exact_seq(arena, h, arena.ctrl_sets, "hint") for h in hints]
+    while True:
+        budget.charge(res)
+        # A hint inside a removed box is still tried: the box only says rho < eps there, and
+        # a hint may win with a smaller margin (it is checked exactly like any candidate).
+        u = pending.pop(0) if pending else None
+        from_hint = u is not None
+        if u is None:
+            n = len(guards)
+            active = list(range(n)) if candidate == "all" else [n - 1] if candidate == "latest" \
+                else []
+            encode_guards(active)
+            res.oracle_calls += 1
+            if _check(cand, budget, *(guards[j] for j in active)) == z3.unsat:
+                res.verdict = "none"
+                res.reason = (f"no input outside the {len(res.boxes)} removed box(es) reaches "
+                              f"robustness >= eps = {float(eps)} against the latest "
+                              f"counterexample, so none has worst-case robustness >= eps "
+                              f"(Lemma 2)")
+                return
+            u = _model_ctrl(arena, cand)
+        res.iterations += 1
+        # Lazy WithoutRefuted: a stored counterexample that already refutes u (up to eps) gives
+        # its box without an oracle call. A hint is dropped only when it is refuted outright
+        # (rho < 0): it may be dominant with a margin below eps.
+        if refute == "lazy" and (len(counter) > 1 or from_hint) and \
+                (from_hint or candidate != "all"):
+            # floats pick the most refuting stored counterexample; the decision and the box
+            # use its exact robustness
+            rhos = [arena.rho(u, w) for w in counter_np]
+            j = int(np.argmin(rhos))
+            rho_j = arena.rho_exact(u, counter[j])
+            # rho <= 0 also for candidates: a box for 0 < rho < eps would be smaller than
+            # R_min = eps / L_u, which breaks the packing argument (Lemma 1) and the bound
+            refuted = rho_j < 0 if from_hint else rho_j <= 0
+            if refuted and arena.radius(rho_j, eps) > 0:
+                add_box(u, rho_j, counter[j])
+                continue
+        w = adv(u, from_hint)
+        if w is None:
+            _set_dominant(arena, res, u)
+            return
+        add_counterexample(w)
+        res.counterexamples.append(counter_np[-1])
+        if refute == "exhaustive":
+            _without_refuted(arena, cand, w, eps, budget, res, add_box)
+        else:
+            add_box(u, arena.rho_exact(u, w), w)
+
+
+def _without_refuted(arena, cand, w, eps, budget, res, add_box) -> None:
+    """Alg. 3 for one counterexample: cover every input it refutes with boxes."""
+    tr = arena.sym_trace(arena.ctrl_flat, w)
+    refuted = z3.Not(holds(arena.phi, tr))
+    while True:
+        budget.charge(res)
+        res.oracle_calls += 1
+        if _check(cand, budget, refuted) == z3.unsat:
+            return
+        u = _model_ctrl(arena, cand)
+        add_box(u, arena.rho_exact(u, w), w)
+
+
+_GROW_STEPS = 6
+
+
+def _grow(arena, center, w, r0: Fraction, eps, budget, res) -> Fraction:
+    """Binary search for a larger radius whose whole box keeps robustness < eps against w
+    (each probe one oracle call; the paper's "Notes on Optimizations and Performance")."""
+    span = max((s.hi - s.lo for s in arena.ctrl_sets), default=Fraction(0))
+    lo, hi = r0, max(r0, span)
+    if hi <= lo:
+        return r0
+    tr = arena.sym_trace(arena.ctrl_flat, w)
+    good = at_least(arena.phi, tr, eps)
+    s = z3.Solver()
+    s.add(*in_set(arena.ctrl_flat, arena.ctrl_sets), good)
+    for _ in range(_GROW_STEPS):
+        mid = (lo + hi) / 2
+        s.push()
+        try:
+            for v, c in zip(arena.ctrl_flat, center, strict=True):
+                s.add(v > q(c - mid), v < q(c + mid))
+            budget.charge(res)
+            res.oracle_calls += 1
+            r = _check(s, budget)
+        finally:
+            s.pop()
+        if r == z3.unsat:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+__all__ = ["EpsCegisOptions", "solve_eps_cegis"]
