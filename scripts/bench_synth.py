@@ -118,10 +118,7 @@ def random_game(seed: int, eps: float | None = None) -> Problem:
 #: (label, solve keyword arguments). eps-cegis variants change one option of the default.
 CONFIGS: list[tuple[str, dict]] = [
     ("eps-cegis", {}),
-    ("eps-cegis adversary=opt", dict(options=EpsCegisOptions(adversary="opt"))),
     ("eps-cegis candidate=all", dict(options=EpsCegisOptions(candidate="all"))),
-    ("eps-cegis refute=exhaustive", dict(options=EpsCegisOptions(refute="exhaustive"))),
-    ("eps-cegis grow", dict(options=EpsCegisOptions(grow=True))),
     ("z3-direct", dict(method="z3-direct")),
     ("z3-direct eps", dict(method="z3-direct", eps="problem")),
     ("memoryless", dict(method="memoryless")),

@@ -33,8 +33,6 @@ def _add_solve(sub) -> None:
     p.add_argument("--timeout", type=float, default=None,
                    help="wall-clock budget [s] for the whole call (default: the file's "
                    "[synth] timeout, else none)")
-    p.add_argument("--adversary", default=None, choices=("sat", "opt"),
-                   help="counterexample oracle: satisfaction (default) or optimization")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--tree-png", metavar="PNG", default=None,
                    help="with --game reactive: draw the decision tree into PNG")
@@ -55,17 +53,13 @@ def cmd_solve(args) -> int:
     method = args.method or opts.get("method")
     timeout = args.timeout if args.timeout is not None else opts.get("timeout")
     if game == "reactive":
-        for flag, val, key in (("--method", method, "method"),
-                               ("--adversary", args.adversary, None)):
-            if val is not None:
-                given = flag if getattr(args, flag[2:]) is not None else f"[synth] {key}"
-                raise UsageError(f"{given}: game 'reactive' builds decision trees with its own "
-                                 f"oracles; {flag} applies to games {', '.join(synth.GAMES)}")
+        if method is not None:
+            given = "--method" if args.method is not None else "[synth] method"
+            raise UsageError(f"{given}: game 'reactive' builds decision trees with its own "
+                             f"oracles; --method applies to games {', '.join(synth.GAMES)}")
         kw = {}
     else:
-        kw = {"method": method or "eps-cegis",
-              "options": synth.EpsCegisOptions(adversary=args.adversary or "sat")
-              if (method or "eps-cegis") == "eps-cegis" else None}
+        kw = {"method": method or synth.Method.EPS_CEGIS}
     tree_png = None
     if args.tree_png is not None:
         if game != "reactive":

@@ -49,18 +49,15 @@ Z3_NO_TIMEOUT_MS = 2**32 - 1
 
 
 class Adversary:
-    """Counterexample oracle: find an adversary sequence refuting a controller sequence.
-
-    ``mode="sat"``: any ``w`` with ``not phi(u, w)`` (a satisfaction oracle, the paper's
-    FindSat); ``mode="opt"``: the maximally refuting ``w`` (minimizing robustness; the
-    optimization oracle of Raman et al.). Returns ``None`` when ``u`` is dominant -- an exact
-    check, since ``u`` is given as rationals.
+    """Counterexample oracle (the paper's FindSat): any opponent sequence ``w`` with ``not
+    phi(u, w)`` for a controller sequence ``u``, or ``None`` when ``u`` is dominant -- an exact
+    check, since ``u`` is given as rationals. (The maximally refuting ``w`` of Raman et al.'s
+    optimization oracle was measured slower everywhere as a counterexample source; it remains
+    as :func:`worst_disturbance` for the closed-loop adversary.)
     """
 
-    def __init__(self, arena: Arena, mode: str = "sat", shared: bool = True):
-        if mode not in ("sat", "opt"):
-            raise SynthError(f"adversary mode must be 'sat' or 'opt', got {mode!r}")
-        self.arena, self.mode = arena, mode
+    def __init__(self, arena: Arena, shared: bool = True):
+        self.arena = arena
         a = arena
         self.bind = a.bind if (shared and a.session is not None) else []
         if shared and a.session is not None:
@@ -74,8 +71,8 @@ class Adversary:
 
     def __call__(self, ctrl: Sequence[Fraction], budget: Budget,
                  res: SynthResult | None = None) -> list[Fraction] | None:
-        """With ``res``, each query is charged to the budget and counted in
-        ``res.oracle_calls`` (one for "sat", two for "opt": FindSat and the Optimize)."""
+        """With ``res``, the query is charged to the budget and counted in
+        ``res.oracle_calls``."""
         a = self.arena
         fix = [v == q(c) for v, c in zip(a.ctrl_flat, ctrl, strict=True)] + self.bind
         if res is not None:
@@ -87,30 +84,9 @@ class Adversary:
             if check(self.solver, budget) == z3.unsat:
                 return None
             m = self.solver.model()
-            w = [value_of(m, v) for v in a.adv_flat]
+            return [value_of(m, v) for v in a.adv_flat]
         finally:
             self.solver.pop()
-        if self.mode == "opt":
-            if res is not None:
-                budget.charge(res)
-                res.oracle_calls += 1
-            w = self._most_refuting(ctrl, budget) or w
-        return w
-
-    def _most_refuting(self, ctrl, budget) -> list[Fraction] | None:
-        a = self.arena
-        built = _robustness_optimizer(a, ctrl, budget.ms_left())
-        if built is None:
-            return None
-        opt, term, trace = built
-        # minimize over the refuting w only: the least robustness can be 0 at a w that
-        # satisfies phi (strict predicates), which refutes nothing and stalls Alg. 3
-        opt.add(z3.Not(holds(a.phi, trace)))
-        opt.minimize(term)
-        if opt.check() != z3.sat:
-            return None
-        m = opt.model()
-        return [value_of(m, v) for v in a.adv_flat]
 
 
 def _robustness_optimizer(arena: Arena, ctrl, timeout_ms: int | None):
@@ -265,7 +241,7 @@ def refute(arena: Arena, adv: Adversary, u, budget: Budget, res: SynthResult):
     """One counterexample query for the baselines: the refuting ``w`` (recorded), or
     ``None`` after marking ``u`` dominant."""
     res.oracle_calls += 1
-    w = adv(u, budget)  # the baselines' adversaries are "sat": one query
+    w = adv(u, budget)  # one query
     if w is None:
         set_dominant(arena, res, u)
         return None

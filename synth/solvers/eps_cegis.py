@@ -37,7 +37,7 @@ from ..arena import set_dominant as _set_dominant
 from ..errors import InputError, SynthError
 from ..oracles import Adversary
 from ..results import SolveOptions, SynthResult
-from ..smt import at_least, holds, in_set, q
+from ..smt import at_least
 from ..validate import check_options_int, check_options_seq
 
 CANDIDATE_MODES = ("latest", "all", "none")
@@ -71,18 +71,11 @@ class EpsCegisOptions(SolveOptions):
     warm: Sequence = ()
     max_calls: int | None = None
     session: Session | None = None
-    adversary: str = "sat"
-    refute: str = "lazy"
-    grow: bool = False
 
     def __post_init__(self) -> None:
         if self.candidate not in CANDIDATE_MODES:
             raise InputError(f"candidate must be {' or '.join(map(repr, CANDIDATE_MODES))}, "
                              f"got {self.candidate!r}")
-        if self.adversary not in ("sat", "opt"):
-            raise InputError(f"adversary mode must be 'sat' or 'opt', got {self.adversary!r}")
-        if self.refute not in ("lazy", "exhaustive"):
-            raise InputError(f"refute must be 'lazy' or 'exhaustive', got {self.refute!r}")
         if self.max_calls is not None:
             check_options_int("max_calls", self.max_calls)
         check_options_seq("hints", self.hints)
@@ -93,8 +86,8 @@ def solve_eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResul
                     options: EpsCegisOptions, seed: int) -> None:
     """Run :func:`_eps_cegis` with ``options``."""
     o = options
-    _eps_cegis(arena, eps, budget, res, adversary=o.adversary, candidate=o.candidate,
-               refute=o.refute, grow=o.grow, seed=seed, hints=o.hints, warm=o.warm)
+    _eps_cegis(arena, eps, budget, res, candidate=o.candidate, seed=seed, hints=o.hints,
+               warm=o.warm)
 
 
 class _Lazy:
@@ -118,8 +111,7 @@ class _Lazy:
 
 
 def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
-               adversary: str, candidate: str, refute: str, grow: bool, seed: int,
-               hints: Sequence = (), warm: Sequence = ()) -> None:
+               candidate: str, seed: int, hints: Sequence = (), warm: Sequence = ()) -> None:
     """Alg. 2 with WithoutRefuted (Alg. 3); see :func:`solve` for the options.
 
     Soundness: "dominant" only after the adversary (an exact Z3 query) finds no refutation of
@@ -131,53 +123,39 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
     "none" leaves out no input of worst-case robustness ``>= eps``.
 
     Oracle-call bound (Lemma 1, Thm. 1, plus the hints). Call a box a *packing box* when its
-    center was returned by the candidate solver (a candidate query, or an Alg. 3 query of
-    ``refute="exhaustive"``): such a center lies outside every earlier box, and every box
-    has radius ``>= R_min = radius(0, eps)`` (its exact ``rho`` is ``<= 0``: a lazy box needs
-    it, an adversary's ``w`` refutes ``u``), so packing-box centers are pairwise ``R_min``
-    apart: at most ``N_U`` (:meth:`Arena.packing_number`). A hint may lie inside earlier
-    boxes, so its box is outside the argument; hints are counted separately. With ``A`` the
-    queries of one adversary call (1 for "sat", 2 for "opt": FindSat, then the Optimize of
-    the most refuting w) and ``G`` the growth probes per box (``_GROW_STEPS`` or 0):
+    center was returned by the candidate solver: such a center lies outside every earlier box,
+    and every box has radius ``>= R_min = radius(0, eps)`` (its exact ``rho`` is ``<= 0``: a
+    lazy box needs it, an adversary's ``w`` refutes ``u``), so packing-box centers are pairwise
+    ``R_min`` apart: at most ``N_U`` (:meth:`Arena.packing_number`). A hint may lie inside
+    earlier boxes, so its box is outside the argument; hints are counted separately. A
+    candidate round costs 1 candidate query + at most 1 adversary query and leaves one packing
+    box; a hint costs at most 1 adversary query; the last round costs 1 (an unsat candidate
+    query) or 2 (a dominant candidate, which is itself ``R_min`` from every packing-box
+    center, so there are at most ``N_U - 1`` boxes then). Hence ``oracle_calls <= 2 N_U + 1 +
+    len(hints)``; this is ``res.oracle_call_bound``.
 
-    * lazy: a candidate round costs 1 query + at most ``A`` + ``G`` and leaves one packing
-      box; a hint costs at most ``A + G``.
-    * exhaustive: a candidate round costs ``1 + A + (k + 1) + kG <= k (3 + A + G)`` for its
-      ``k >= 1`` Alg. 3 boxes (the candidate itself is refuted and outside the boxes); a
-      hint round costs ``A + (k + 1) + kG`` with ``k >= 0`` packing boxes, i.e. ``A + 1``
-      beyond their share.
-    * the last round costs 1 (an unsat candidate query) or ``1 + A`` (a dominant candidate,
-      which is itself ``R_min`` from every packing-box center, so there are at most
-      ``N_U - 1`` boxes then; ``A <= per_box``).
-
-    Hence ``oracle_calls <= per_box * N_U + 1 + per_hint * len(hints)``, with ``per_box =
-    1 + A + G`` (lazy) or ``3 + A + G`` (exhaustive) and ``per_hint = A + G`` (lazy) or ``A
-    + 1`` (exhaustive); this is ``res.oracle_call_bound``.
+    (WithoutRefuted is run lazily: a box only around each refuted candidate, from the stored
+    counterexamples before the oracle is asked. Running Alg. 3 to completion per
+    counterexample, an optimizing adversary and box growth were measured slower everywhere
+    and were removed; BENCHMARKS.md, "Synthesis".)
     """
     if candidate not in ("latest", "all", "none"):
         raise SynthError(f"candidate must be 'latest', 'all' or 'none', got {candidate!r}")
-    if refute not in ("lazy", "exhaustive"):
-        raise SynthError(f"refute must be 'lazy' or 'exhaustive', got {refute!r}")
     n_u = arena.packing_number(eps)
-    a_calls = 2 if adversary == "opt" else 1
-    g_calls = _GROW_STEPS if grow else 0
-    if refute == "lazy":
-        per_box, per_hint = 1 + a_calls + g_calls, a_calls + g_calls
-    else:
-        per_box, per_hint = 3 + a_calls + g_calls, a_calls + 1
+    per_box, per_hint = 2, 1  # a candidate query + an adversary query; an adversary query
     res.oracle_call_bound = per_box * n_u + 1 + per_hint * len(hints)
     # With a session, hints are checked by its shared solver (no encoding per solve); the
     # search's candidates by an encoding of this problem with its numbers folded in, built
     # on first use (measured: the shared solver, whose x0 and past are variables, is 2-80x
     # slower on the hard queries of a search).
-    shared = Adversary(arena, adversary) if arena.session is not None else None
+    shared = Adversary(arena) if arena.session is not None else None
     own: list[Adversary] = []
 
     def adv(u, from_hint):
         if shared is not None and from_hint:
             return shared(u, budget, res)
         if not own:
-            own.append(Adversary(arena, adversary, shared=False))
+            own.append(Adversary(arena, shared=False))
         return own[0](u, budget, res)
 
     cand = _Lazy(lambda: _candidate_solver(arena))  # built when a candidate is first asked for
@@ -203,8 +181,6 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
     def add_box(center, rho_value, w):
         # rho_value is exact (Arena.rho_exact): the radius needs no float margin (Lemma 2)
         r = arena.radius(rho_value, eps)
-        if grow and r > 0:
-            r = _grow(arena, center, w, r, eps, budget, res)
         cand.add(arena.outside_box(center, r))
         res.boxes.append((np.array([float(c) for c in center]), float(r)))
         res.boxes_exact.append((tuple(center), r, tuple(w)))
@@ -237,8 +213,7 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
         # Lazy WithoutRefuted: a stored counterexample that already refutes u (up to eps) gives
         # its box without an oracle call. A hint is dropped only when it is refuted outright
         # (rho < 0): it may be dominant with a margin below eps.
-        if refute == "lazy" and (len(counter) > 1 or from_hint) and \
-                (from_hint or candidate != "all"):
+        if (len(counter) > 1 or from_hint) and (from_hint or candidate != "all"):
             # floats pick the most refuting stored counterexample; the decision and the box
             # use its exact robustness
             rhos = [arena.rho(u, w) for w in counter_np]
@@ -256,55 +231,7 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
             return
         add_counterexample(w)
         res.counterexamples.append(counter_np[-1])
-        if refute == "exhaustive":
-            _without_refuted(arena, cand, w, eps, budget, res, add_box)
-        else:
-            add_box(u, arena.rho_exact(u, w), w)
-
-
-def _without_refuted(arena, cand, w, eps, budget, res, add_box) -> None:
-    """Alg. 3 for one counterexample: cover every input it refutes with boxes."""
-    tr = arena.sym_trace(arena.ctrl_flat, w)
-    refuted = z3.Not(holds(arena.phi, tr))
-    while True:
-        budget.charge(res)
-        res.oracle_calls += 1
-        if _check(cand, budget, refuted) == z3.unsat:
-            return
-        u = _model_ctrl(arena, cand)
         add_box(u, arena.rho_exact(u, w), w)
-
-
-_GROW_STEPS = 6
-
-
-def _grow(arena, center, w, r0: Fraction, eps, budget, res) -> Fraction:
-    """Binary search for a larger radius whose whole box keeps robustness < eps against w
-    (each probe one oracle call; the paper's "Notes on Optimizations and Performance")."""
-    span = max((s.hi - s.lo for s in arena.ctrl_sets), default=Fraction(0))
-    lo, hi = r0, max(r0, span)
-    if hi <= lo:
-        return r0
-    tr = arena.sym_trace(arena.ctrl_flat, w)
-    good = at_least(arena.phi, tr, eps)
-    s = z3.Solver()
-    s.add(*in_set(arena.ctrl_flat, arena.ctrl_sets), good)
-    for _ in range(_GROW_STEPS):
-        mid = (lo + hi) / 2
-        s.push()
-        try:
-            for v, c in zip(arena.ctrl_flat, center, strict=True):
-                s.add(v > q(c - mid), v < q(c + mid))
-            budget.charge(res)
-            res.oracle_calls += 1
-            r = _check(s, budget)
-        finally:
-            s.pop()
-        if r == z3.unsat:
-            lo = mid
-        else:
-            hi = mid
-    return lo
 
 
 __all__ = ["EpsCegisOptions", "solve_eps_cegis"]

@@ -38,7 +38,7 @@ def solve_memoryless(arena: Arena, budget: Budget, res: SynthResult,
     nothing, stop after ``max_rounds`` with "unknown"."""
     max_rounds, memory = options.max_rounds, options.memory
     res.oracle_call_bound = 2 * max_rounds
-    adv = Adversary(arena, "sat")
+    adv = Adversary(arena)
     recent = [initial_counterexample(arena, seed)]
     for _ in range(max_rounds):
         cand = candidate_solver(arena)

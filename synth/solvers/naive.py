@@ -31,7 +31,7 @@ def solve_naive(arena: Arena, budget: Budget, res: SynthResult, seed: int) -> No
     for s in arena.ctrl_sets:
         n *= len(s.values) if isinstance(s, Choices) else 1
     res.oracle_call_bound = 2 * n + 1
-    adv = Adversary(arena, "sat")
+    adv = Adversary(arena)
     cand = candidate_solver(arena)
     w = initial_counterexample(arena, seed)
     while True:

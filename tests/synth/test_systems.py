@@ -13,6 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from synth.errors import BoundsError, ProblemError, ShapeError
+from synth.smt import symbolic_trace
 from synth.stl import G, var
 from synth.systems import Box, Choices, LinearSystem, check_formula, make_set
 
@@ -265,7 +266,7 @@ def test_symbolic_trace_equals_exact_simulation():
     u = [[z3.Real(f"a_{t}")] for t in range(H)]
     w = [[z3.Real(f"al_{t}")] for t in range(H)]
     g0 = z3.Real("gap0")
-    sym = s.symbolic_trace([g0, 20, "22.5"], u, w)
+    sym = symbolic_trace(s, [g0, 20, "22.5"], u, w)
     assert len(sym["gap"]) == H + 1 and len(sym["a"]) == H and len(sym["al"]) == H
     rng = np.random.default_rng(11)
     vals_u = [Fraction(int(k), 7) for k in rng.integers(-20, 20, H)]
@@ -284,25 +285,25 @@ def test_symbolic_trace_equals_exact_simulation():
 
 def test_symbolic_trace_no_float_coefficients_and_fixed_values():
     s = car()
-    sym = s.symbolic_trace([10, 20, 20], [[1], [Fraction(1, 3)]], [[0], [0]])
+    sym = symbolic_trace(s, [10, 20, 20], [[1], [Fraction(1, 3)]], [[0], [0]])
     # all numbers folded: a constant, exactly the exact simulation
     X = exact_sim(s, [10, 20, 20], [[1], [Fraction(1, 3)]], [[0], [0]])
     assert z3.simplify(sym["gap"][2]).as_fraction() == X[2][0]
     u = [[z3.Real("u0")], [z3.Real("u1")]]
-    text = str(s.symbolic_trace([10, 20, 20], u, [[0], [0]])["gap"][2])
+    text = str(symbolic_trace(s, [10, 20, 20], u, [[0], [0]])["gap"][2])
     assert "133/10000" in text and "e-" not in text and "0.0133" not in text
     # zero coefficients skipped: vl never depends on u
-    assert z3.is_rational_value(s.symbolic_trace([10, 20, 20], u, [[0], [0]])["vl"][2])
+    assert z3.is_rational_value(symbolic_trace(s, [10, 20, 20], u, [[0], [0]])["vl"][2])
 
 
 def test_symbolic_trace_errors():
     s = car()
     with pytest.raises(ShapeError, match="x0"):
-        s.symbolic_trace([1, 2], [[0]], [[0]])
+        symbolic_trace(s, [1, 2], [[0]], [[0]])
     with pytest.raises(ShapeError, match="u_vars"):
-        s.symbolic_trace([1, 2, 3], [[0, 1]], [[0]])
+        symbolic_trace(s, [1, 2, 3], [[0, 1]], [[0]])
     with pytest.raises(ShapeError, match="w_vars has 2 steps"):
-        s.symbolic_trace([1, 2, 3], [[0]], [[0], [1]])
+        symbolic_trace(s, [1, 2, 3], [[0]], [[0], [1]])
 
 
 # --------------------------------------------------------------------------- check_formula

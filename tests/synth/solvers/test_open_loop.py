@@ -1,6 +1,6 @@
-"""The synthesizers of synth.cegis against the paper's examples and its guarantees.
+"""The open-loop synthesizers of synth.solvers against the paper's examples and its guarantees.
 
-Every "dominant" answer is re-checked here *independently* of synth.cegis: the dynamics are
+Every "dominant" answer is re-checked here *independently* of synth.solvers: the dynamics are
 unrolled by this file's own code (exact Fractions), and either every opponent sequence of a
 finite set is enumerated and the Boolean semantics evaluated exactly, or the negated formula is
 built with ``synth.smt.holds`` over this file's own Z3 unrolling and shown unsatisfiable; and
@@ -23,8 +23,9 @@ import pytest
 import z3
 
 from scripts.bench_synth import car_following, random_game
-from synth.cegis import Adversary, Arena, Budget, solve, verify_dominant
+from synth import EpsCegisOptions, MemorylessOptions, solve
 from synth.errors import SynthError
+from synth.oracles import verify_dominant
 from synth.problem import Problem
 from synth.smt import holds
 from synth.stl import (
@@ -41,11 +42,9 @@ from synth.stl import (
 )
 from synth.systems import Choices, LinearSystem
 
-GAMES = Path(__file__).resolve().parents[1] / "scenarios" / "games"
+GAMES = Path(__file__).resolve().parents[3] / "scenarios" / "games"
 
-OPTION_COMBOS = [dict(adversary=a, candidate=c, refute=r, grow=g)
-                 for a, c, r, g in itertools.product(("sat", "opt"), ("latest", "all", "none"),
-                                                     ("lazy", "exhaustive"), (False, True))]
+OPTION_COMBOS = [dict(options=EpsCegisOptions(candidate=c)) for c in ("latest", "all", "none")]
 
 
 @pytest.fixture(scope="module")
@@ -211,7 +210,7 @@ def test_rps_discrete_naive_says_none_after_three_candidates(rps_discrete):
 
 @pytest.mark.parametrize("rounds", [5, 20])
 def test_rps_discrete_memoryless_oscillates(rps_discrete, rounds):
-    res = solve(rps_discrete, method="memoryless", max_rounds=rounds)
+    res = solve(rps_discrete, method="memoryless", options=MemorylessOptions(max_rounds=rounds))
     assert res.verdict == "unknown" and "round limit" in res.reason
     assert res.oracle_calls == 2 * rounds == res.oracle_call_bound
     moves = [tuple(c) for c in res.counterexamples]
@@ -225,7 +224,7 @@ def test_rps_discrete_none(rps_discrete, method):
     check_bound(res)
 
 
-@pytest.mark.parametrize("opts", OPTION_COMBOS, ids=lambda o: "-".join(map(str, o.values())))
+@pytest.mark.parametrize("opts", OPTION_COMBOS, ids=lambda o: o["options"].candidate)
 def test_rps_discrete_eps_cegis_every_option(rps_discrete, opts):
     res = solve(rps_discrete, **opts)
     assert res.verdict == "none"
@@ -251,8 +250,8 @@ def test_rps_continuous_no_dominant_for_p2_either(rps_continuous, method):
 
 @pytest.mark.parametrize("kw", [dict(method="eps-cegis"), dict(method="z3-direct"),
                                 dict(method="memoryless"),
-                                dict(method="eps-cegis", adversary="opt", candidate="all"),
-                                dict(method="eps-cegis", refute="exhaustive", grow=True)],
+                                dict(method="eps-cegis",
+                                     options=EpsCegisOptions(candidate="all"))],
                          ids=lambda k: "-".join(map(str, k.values())))
 def test_car_following_dominant(car, kw):
     res = solve(car, **kw)
@@ -320,7 +319,7 @@ def test_soundness_and_bound_on_random_games():
         for kw in _runs_for(seed, P):
             if kw["method"] == "naive" and game == "env-dominant":
                 kw = dict(method="z3-direct")
-            res = solve(P, game=game, timeout=2, **kw)
+            res = solve(P, game=game, timeout_s=2, **kw)
             counts[res.verdict] += 1
             check_bound(res)
             if res.verdict == "dominant":
@@ -337,12 +336,12 @@ def test_eps_completeness_on_random_games():
     for seed in range(120):
         P = random_game(1000 + seed, eps=Fraction(1, 2))
         game = ("dominant", "env-dominant")[seed % 2]
-        ref = solve(P, method="z3-direct", eps=P.eps, game=game, timeout=3)
+        ref = solve(P, method="z3-direct", eps=P.eps, game=game, timeout_s=3)
         if ref.verdict != "dominant":
             continue
         decided += 1
         for opts in (OPTION_COMBOS[seed % len(OPTION_COMBOS)], {}):
-            res = solve(P, game=game, timeout=3, **opts)
+            res = solve(P, game=game, timeout_s=3, **opts)
             assert res.verdict != "none", (seed, game, opts)
             check_bound(res)
     assert decided >= 30
@@ -369,50 +368,12 @@ def test_exact_answers_agree_on_finite_random_games():
 # =========================================================================== regressions
 
 
-def _strict_env_game() -> Problem:
-    """Random game #70: phi's least robustness against a candidate is 0 at a w that satisfies
-    it (strict predicates), so "the most refuting w" is no refutation at all."""
-    sysm = LinearSystem([["-1/2", "1/2"], ["-1/2", "-1/2"]], [[-1], [1]], [[1], ["1/2"]],
-                        states=["x", "y"], inputs=["u"], disturbances=["w"])
-    return Problem(system=sysm, x0=["1/2", 0],
-                   bounds={"u": [-2, 1], "w": {"choices": ["-3/2", "-1/2", 0]}},
-                   formula="G[1,1](x < -0.5 & x > -1) & (x <= 1.5 & x >= 0.5)", horizon=2,
-                   eps=Fraction(1, 2))
-
-
-def test_opt_adversary_returns_refutations_only():
-    P = _strict_env_game()
-    arena = Arena(P, "w")
-    adv = Adversary(arena, "opt")
-    for ctrl in itertools.product(*(s.values for s in arena.ctrl_sets)):
-        w = adv(list(ctrl), Budget(10))
-        if w is None:
-            continue
-        s = z3.Solver()
-        s.add(z3.Not(holds(arena.phi, arena.sym_trace(list(ctrl), w))))
-        assert s.check() == z3.sat, ctrl
-
-
-def test_opt_exhaustive_terminates_within_the_bound():
-    # before the fix: 4638 oracle calls without a decision against a bound of 37
-    res = solve(_strict_env_game(), game="env-dominant", adversary="opt", refute="exhaustive",
-                timeout=20)
-    assert res.verdict in ("none", "dominant")
-    check_bound(res)
-
-
-def test_exhaustive_bound_counts_the_alg3_queries(rps_discrete):
-    # Alg. 3 costs a query per box and a final unsat one; the bound must count them
-    res = solve(rps_discrete, refute="exhaustive")
-    assert res.verdict == "none"
-    assert res.oracle_calls <= res.oracle_call_bound
-
-
 def test_lazy_boxes_keep_the_minimum_radius():
     # candidate="none" proposes inputs with 0 < rho < eps against old counterexamples; boxes
     # for those were as small as 1e-12 R_min before the fix (no packing bound)
     for seed in (7, 49, 56, 70, 80):
-        res = solve(random_game(seed, eps=Fraction(1, 2)), candidate="none", timeout=5)
+        res = solve(random_game(seed, eps=Fraction(1, 2)),
+                    options=EpsCegisOptions(candidate="none"), timeout_s=5)
         check_bound(res)
 
 
@@ -428,7 +389,7 @@ def test_integral_worst_case_is_reported(car):
 @pytest.mark.parametrize("method", ["eps-cegis", "z3-direct", "memoryless"])
 def test_tiny_timeout_gives_unknown_with_statistics(method):
     P = car_following(30, 30)
-    res = solve(P, method=method, timeout=1e-4)
+    res = solve(P, method=method, timeout_s=1e-4)
     assert res.verdict == "unknown"
     assert res.controls is None and res.controls_exact is None
     assert "budget" in res.reason or "time" in res.reason
@@ -437,24 +398,31 @@ def test_tiny_timeout_gives_unknown_with_statistics(method):
 
 
 def test_deterministic_call_budget(car):
-    res = solve(car, max_calls=1)
+    res = solve(car, options=EpsCegisOptions(max_calls=1))
     assert res.verdict == "unknown" and res.oracle_calls <= 1
 
 
 @pytest.mark.parametrize("kw, phrase", [
     (dict(eps=0), "eps must be > 0"),
     (dict(eps=-0.5), "eps must be > 0"),
-    (dict(timeout=0), "timeout must be > 0"),
-    (dict(timeout=-1), "timeout must be > 0"),
+    (dict(timeout_s=0), "timeout must be > 0"),
+    (dict(timeout_s=-1), "timeout must be > 0"),
     (dict(method="magic"), "unknown method 'magic'; expected one of eps-cegis"),
     (dict(game="coop"), "unknown game 'coop'; expected one of dominant, env-dominant"),
-    (dict(colour="red"), "unknown option"),
-    (dict(adversary="oracle"), "adversary mode must be 'sat' or 'opt'"),
-    (dict(candidate="best"), "candidate must be"),
-    (dict(refute="never"), "refute must be"),
-    (dict(method="memoryless", max_rounds=0), "max_rounds"),
+    (dict(options=MemorylessOptions()), "takes options of type EpsCegisOptions"),
+    (dict(method="memoryless", options=EpsCegisOptions()), "of type MemorylessOptions"),
 ])
 def test_bad_options_raise_clear_errors(rps_discrete, kw, phrase):
     with pytest.raises(SynthError) as info:
         solve(rps_discrete, **kw)
     assert phrase in str(info.value)
+
+
+@pytest.mark.parametrize("make, phrase", [
+    (lambda: EpsCegisOptions(candidate="best"), "candidate must be"),
+    (lambda: EpsCegisOptions(max_calls=0), "max_calls"),
+    (lambda: MemorylessOptions(max_rounds=0), "max_rounds"),
+])
+def test_bad_option_values_raise_clear_errors(make, phrase):
+    with pytest.raises(SynthError, match=phrase):
+        make()

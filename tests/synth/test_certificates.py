@@ -4,7 +4,6 @@ numbers returned are the numbers verified (``controls_exact``, ``float_certified
 
 from __future__ import annotations
 
-import itertools
 import json
 import math
 from fractions import Fraction
@@ -14,15 +13,15 @@ import pytest
 import z3
 
 from scripts.cli import main
-from synth.cegis import Arena, solve, verify_dominant
+from synth import EpsCegisOptions, solve
+from synth.arena import Arena
+from synth.oracles import verify_dominant
 from synth.problem import Problem
-from synth.smt import at_least, q
+from synth.smt import at_least, in_set, q
 from synth.stl import Always, And, Eventually, Pred
 from synth.systems import LinearSystem
 
-OPTIONS = [dict(candidate=c, refute=r, grow=g)
-           for c, r, g in itertools.product(("latest", "all", "none"), ("lazy", "exhaustive"),
-                                            (False, True))]
+CANDIDATES = ("latest", "all", "none")
 
 
 def _pred(name: str, op: str, k: Fraction) -> Pred:
@@ -62,23 +61,23 @@ def random_hints(P: Problem, seed: int) -> list:
     hints = [np.array([[_rat(rng, -1, 1) for _ in range(P.n_u)] for _ in range(P.horizon)],
                       dtype=object) for _ in range(int(rng.integers(1, 6)))]
     hints += [hints[0]] * int(rng.integers(0, 3))
-    win = solve(P, method="z3-direct", timeout=5)
+    win = solve(P, method="z3-direct", timeout_s=5)
     if win.verdict == "dominant" and rng.random() < 0.5:
         hints.insert(int(rng.integers(len(hints) + 1)),
                      np.array(win.controls_exact, dtype=object).reshape(shape))
     return hints
 
 
-@pytest.mark.parametrize("opts", OPTIONS, ids=lambda o: "-".join(str(v) for v in o.values()))
-def test_calls_within_the_bound_with_hints(opts):
+@pytest.mark.parametrize("candidate", CANDIDATES)
+def test_calls_within_the_bound_with_hints(candidate):
     verdicts: dict[str, int] = {}
-    for seed in (0, 1, 2, 3, 4, 6):  # seed 5 (H = 4, two inputs) takes >10 s exhaustive
+    for seed in (0, 1, 2, 3, 4, 6):
         P = small_game(seed)
         hints = random_hints(P, seed)
-        adversary = ("sat", "opt")[seed % 2]
-        res = solve(P, hints=hints, adversary=adversary, timeout=10, **opts)
+        res = solve(P, timeout_s=10,
+                    options=EpsCegisOptions(hints=hints, candidate=candidate))
         verdicts[res.verdict] = verdicts.get(res.verdict, 0) + 1
-        assert res.oracle_calls <= res.oracle_call_bound, (seed, opts, res.oracle_calls,
+        assert res.oracle_calls <= res.oracle_call_bound, (seed, candidate, res.oracle_calls,
                                                            res.oracle_call_bound)
         assert_boxes_sound(P, res)
     assert verdicts.get("unknown", 0) <= 1, verdicts  # (the bound holds for those too)
@@ -92,13 +91,11 @@ def _coarse_game() -> Problem:
                    formula="G[1,1](x >= 1)", horizon=1, eps=1)
 
 
-@pytest.mark.parametrize("kw", [dict(grow=True), dict(refute="exhaustive", adversary="opt"),
-                                dict(refute="exhaustive", grow=True), dict()])
-def test_many_losing_hints_regression(kw):
-    # before the fix: 62 calls against a bound of 25 (grow), 23 against 13 (exhaustive, opt)
+def test_many_losing_hints_regression():
+    # before the fix: the bound ignored the hints and was exceeded
     P = _coarse_game()
     hints = [[Fraction(k, 20)] for k in range(1, 11)]  # all lose against w = 0
-    res = solve(P, hints=hints, warm=[[0]], **kw)
+    res = solve(P, options=EpsCegisOptions(hints=hints, warm=[[0]]))
     assert res.verdict == "dominant"
     assert res.oracle_calls <= res.oracle_call_bound, (res.oracle_calls, res.oracle_call_bound)
     assert_boxes_sound(P, res)
@@ -116,7 +113,7 @@ def assert_boxes_sound(P: Problem, res, controller: str = "u") -> None:
     assert len(res.boxes_exact) == len(res.boxes)
     for center, radius, w in res.boxes_exact:
         s = z3.Solver()
-        s.add(*arena.domain(arena.ctrl_flat, arena.ctrl_sets))
+        s.add(*in_set(arena.ctrl_flat, arena.ctrl_sets))
         for v, c in zip(arena.ctrl_flat, center, strict=True):
             s.add(v > q(c - radius), v < q(c + radius))
         s.add(at_least(arena.phi, arena.sym_trace(arena.ctrl_flat, list(w)), eps))
@@ -147,11 +144,12 @@ def test_float_radius_would_cover_a_robust_input_at_1e8():
     assert arena.radius(rho_x, P.eps) <= (P.eps - rho_x) / arena.L_exact
 
 
-@pytest.mark.parametrize("kw", [dict(), dict(grow=True), dict(refute="exhaustive")])
-def test_boxes_sound_at_1e8(kw):
+@pytest.mark.parametrize("candidate", CANDIDATES)
+def test_boxes_sound_at_1e8(candidate):
     P = _big_game()
     hints = [[Fraction(k, 797)] for k in (279, 328, 371, 100, 5)]
-    res = solve(P, hints=hints, warm=[[Fraction(-1, 10)]], **kw)
+    res = solve(P, options=EpsCegisOptions(hints=hints, warm=[[Fraction(-1, 10)]],
+                                           candidate=candidate))
     assert res.boxes_exact
     assert_boxes_sound(P, res)
     assert res.oracle_calls <= res.oracle_call_bound
@@ -164,7 +162,7 @@ def test_whole_set_radius_when_L_is_zero():
                 formula="G[1,1](x >= 1/2)", horizon=1, eps=Fraction(1, 10))
     arena = Arena(P)
     assert arena.L_exact == 0 and arena.radius(Fraction(-1), P.eps) > 3
-    res = solve(P, candidate="none", warm=[[1]])
+    res = solve(P, options=EpsCegisOptions(candidate="none", warm=[[1]]))
     assert res.verdict == "none" and len(res.boxes) == 1
     assert_boxes_sound(P, res)
     assert res.oracle_calls <= res.oracle_call_bound
@@ -185,7 +183,8 @@ def tight_game() -> Problem:
 
 
 @pytest.mark.parametrize("kw", [dict(method="z3-direct"),
-                                dict(method="eps-cegis", hints=[[Fraction(5, 6)]])])
+                                dict(method="eps-cegis",
+                                     options=EpsCegisOptions(hints=[[Fraction(5, 6)]]))])
 def test_tight_game_floats_not_certified(kw):
     P = tight_game()
     res = solve(P, **kw)
@@ -203,7 +202,7 @@ def test_normal_game_floats_certified():
     res = solve(P)
     assert res.verdict == "dominant" and res.float_certified is True
     # a verified value that is not a binary float but whose float still wins
-    res = solve(P, hints=[[Fraction(5, 3)]])
+    res = solve(P, options=EpsCegisOptions(hints=[[Fraction(5, 3)]]))
     assert res.controls_exact == ((Fraction(5, 3),),) and res.float_certified is True
 
 

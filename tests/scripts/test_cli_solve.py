@@ -10,7 +10,7 @@ import pytest
 import synth
 from scripts.cli import main
 
-GAMES = Path(__file__).resolve().parents[1] / "scenarios" / "games"
+GAMES = Path(__file__).resolve().parents[2] / "scenarios" / "games"
 CAR = str(GAMES / "car_following.toml")
 RPS = str(GAMES / "rps_discrete.toml")
 
@@ -51,7 +51,7 @@ def test_json_is_exactly_one_object(capsys, method):
 
 
 def test_json_none_has_null_controls(capsys):
-    assert main(["solve", RPS, "--json", "--eps", "0.25", "--adversary", "opt"]) == 0
+    assert main(["solve", RPS, "--json", "--eps", "0.25"]) == 0
     obj = json.loads(capsys.readouterr().out)
     assert obj["verdict"] == "none" and obj["controls"] is None and obj["robustness"] is None
     assert obj["eps"] == 0.25
@@ -137,7 +137,7 @@ def test_solve_help_lists_options(capsys):
         main(["solve", "--help"])
     assert info.value.code == 0
     out = capsys.readouterr().out
-    for opt in ("--method", "--game", "--eps", "--timeout", "--adversary", "--json"):
+    for opt in ("--method", "--game", "--eps", "--timeout", "--json"):
         assert opt in out
 
 

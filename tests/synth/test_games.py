@@ -1,6 +1,7 @@
-"""Tests of synth.games: the order-preserving games, the causal subset, extend/reveal, the
-transition system D and its 2H bound (Sec. 4), and the reactive synthesizer on the paper's
-examples and on random small linear games cross-checked against Z3's own quantifier solving."""
+"""Tests of synth.games and synth.solvers.reactive: the order-preserving games, the causal
+subset, extend/reveal, the transition system D and its 2H bound (Sec. 4), and the reactive
+synthesizer on the paper's examples and on random small linear games cross-checked against
+Z3's own quantifier solving."""
 
 from __future__ import annotations
 
@@ -13,8 +14,8 @@ import numpy as np
 import pytest
 import z3
 
-from synth import Problem, solve
-from synth.cegis import Arena
+from synth import Problem, ReactiveOptions, solve
+from synth.arena import Arena
 from synth.errors import SynthError
 from synth.games import (
     BOTTOM,
@@ -29,11 +30,12 @@ from synth.games import (
     is_order_preserving,
     order_preserving,
     reveal,
-    solve_reactive,
     walk,
 )
+from synth.oracles import verify_tree
 from synth.robustness import robustness
-from synth.smt import at_least
+from synth.smt import at_least, in_set
+from synth.solvers.reactive import solve_reactive
 from synth.systems import LinearSystem
 from synth.trees import Branch, DecisionTree
 
@@ -146,9 +148,9 @@ def test_rps_reactive_has_no_dominant_strategy_for_either_player(rps, method):
 
 
 def test_rps_reactive_tree_is_the_papers_strategy(rps):
-    assert paper_rps_tree().verify(rps)
+    assert verify_tree(paper_rps_tree(), rps)
     res = solve(rps, game="reactive")
-    assert res.verdict == "reactive" and res.tree.verify(rps)
+    assert res.verdict == "reactive" and verify_tree(res.tree, rps)
     t = res.tree
     assert t.policy([]) == (0,)  # i_1 = R
     for j1 in (0, 2):  # the first moves phi_j^init allows: R, S
@@ -162,8 +164,8 @@ def test_rps_wrong_trees_are_rejected(rps):
     bad_first = DecisionTree((1,), tuple(Branch((v,), (v,), DecisionTree((v,)))
                                          for v in (0, 1, 2)))
     constant = DecisionTree.chain([(0,), (0,)], [[rps.bounds["w"]]] * 2)
-    assert not bad_first.verify(rps)
-    assert not constant.verify(rps)
+    assert not verify_tree(bad_first, rps)
+    assert not verify_tree(constant, rps)
 
 
 # =========================================================================== RPS, continuous
@@ -182,16 +184,16 @@ def paper_crps_tree() -> DecisionTree:
 
 def test_crps_no_dominant_strategy_for_either_player(crps):
     for method in ("eps-cegis", "z3-direct"):
-        assert solve(crps, method=method, game="dominant", timeout=30).verdict == "none"
-        assert solve(crps, method=method, game="env-dominant", timeout=30).verdict == "none"
+        assert solve(crps, method=method, game="dominant", timeout_s=30).verdict == "none"
+        assert solve(crps, method=method, game="env-dominant", timeout_s=30).verdict == "none"
 
 
 def test_crps_reactive_tree(crps):
-    assert paper_crps_tree().verify(crps)
-    res = solve(crps, game="reactive", timeout=60)
+    assert verify_tree(paper_crps_tree(), crps)
+    res = solve(crps, game="reactive", timeout_s=60)
     assert res.verdict == "reactive"
     t = res.tree
-    assert t.verify(crps)
+    assert verify_tree(t, crps)
     # every winning first move puts i_1 = 0.5 + u_0 strictly inside P only: u_0 > 5/8 (the
     # paper picks u_0 = 1; eps-cegis returns some point of the winning set)
     assert t.policy([])[0] > Fr(5, 8)
@@ -203,7 +205,7 @@ def test_crps_reactive_tree(crps):
 def test_crps_literal_reading_has_no_controller_at_all(crps):
     literal = ("G[1,2]( ((i >= 0 & i <= 1.125) -> j >= 1.875) & ((i >= 0.875 & i <= 2.125) "
                "-> j <= 1.125) & ((i >= 1.875 & i <= 3) -> (j >= 0.875 & j <= 2.125)) )")
-    res = solve(crps.replace(formula=literal), game="reactive", timeout=60)
+    res = solve(crps.replace(formula=literal), game="reactive", timeout_s=60)
     assert res.verdict == "none" and "non-causal" in res.reason
 
 
@@ -260,8 +262,8 @@ def z3_alternating(problem: Problem, eps) -> bool:
     sysm = problem.system
     body = at_least(problem.formula, ar.sym_trace(ar.ctrl_flat, ar.adv_flat), eps)
     for t in reversed(range(problem.horizon)):
-        dw = z3.And(Arena.domain(ar.w_vars[t], [problem.set_at(n, t) for n in sysm.disturbances]))
-        du = z3.And(Arena.domain(ar.u_vars[t], [problem.set_at(n, t) for n in sysm.inputs]))
+        dw = z3.And(in_set(ar.w_vars[t], [problem.set_at(n, t) for n in sysm.disturbances]))
+        du = z3.And(in_set(ar.u_vars[t], [problem.set_at(n, t) for n in sysm.inputs]))
         body = z3.Exists(ar.u_vars[t], z3.And(du, z3.ForAll(ar.w_vars[t], z3.Implies(dw, body))))
     s = z3.Solver()
     s.add(body)
@@ -275,14 +277,14 @@ def test_random_linear_games_against_z3_nested_quantifiers():
     for seed in range(30):
         p = random_game(seed)
         truth = z3_alternating(p, p.eps)
-        res = solve_reactive(p, timeout=60)
+        res = solve_reactive(p, timeout_s=60)
         assert res.verdict != "unknown", (seed, res.reason)
         counts[res.verdict] += 1
         counts["z3_true"] += truth
         if truth:  # eps-completeness: a causal strategy with margin eps exists
             assert res.verdict in ("reactive", "dominant"), (seed, res.reason)
         if res.tree is not None:
-            assert res.tree.verify(p), seed
+            assert verify_tree(res.tree, p), seed
             _numeric_check(p, res.tree, n=100, seed=seed)
             if res.verdict == "dominant":
                 assert res.tree.is_chain() and res.controls.shape == (2, 1)
@@ -293,7 +295,7 @@ def test_random_linear_games_against_z3_nested_quantifiers():
 def test_dominant_problem_gives_a_verified_chain():
     p = Problem.from_toml("scenarios/games/car_following.toml")
     p = p.replace(horizon=3, formula="G[1,3](vl >= 0) -> G[1,3](gap >= 5 & v >= 0 & v <= 40)")
-    res = solve(p, game="reactive", timeout=60)
+    res = solve(p, game="reactive", timeout_s=60)
     assert res.verdict == "dominant" and res.tree.is_chain() and res.tree.size == 3
     assert res.controls.shape == (3, 1)
 
@@ -303,12 +305,12 @@ def test_bad_arguments():
     with pytest.raises(SynthError):
         solve_reactive(p, eps=0)
     with pytest.raises(SynthError):
-        solve_reactive(p, cells="tiny")
+        solve_reactive(p, options=ReactiveOptions(cells="tiny"))
     with pytest.raises(SynthError):
-        solve_reactive(p, timeout=-1)
+        solve_reactive(p, timeout_s=-1)
 
 
 def test_timeout_gives_unknown():
     p = random_game(24)
-    res = solve_reactive(p, timeout=0.01)
+    res = solve_reactive(p, timeout_s=0.01)
     assert res.verdict in ("unknown", "reactive")

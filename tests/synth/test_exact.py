@@ -4,7 +4,7 @@
   enumerates every disturbance sequence, simulates the system in Fractions by its own loop and
   evaluates the Boolean semantics by its own tiny evaluator (``_holds``; synth.reference works in
   floats, so it is not used).
-* The search's own checker, ``synth.cegis.verify_dominant`` (synth.smt's encoding), on random
+* The search's own checker, ``synth.oracles.verify_dominant`` (synth.smt's encoding), on random
   games with box sets: the two independent implementations must agree.
 * Hand-made games whose answers are known: the one-step game that only u = 5/6 wins (so the
   float 5/6 loses), inputs outside U, fixed steps, shapes, strictness, reads past the horizon,
@@ -25,9 +25,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import synth
-from synth.cegis import verify_dominant
 from synth.errors import ProblemError, ShapeError, SolverTimeout
 from synth.exact import satisfiable, verify
+from synth.oracles import verify_dominant
 from synth.problem import Problem
 from synth.stl import (
     Always,
@@ -258,7 +258,7 @@ def test_agrees_with_verify_dominant_on_box_games():
 def test_game_files():
     """The shipped games: car following's synthesized controller passes, a losing one does
     not, and no pure strategy of discrete rock/paper/scissors does (brute force)."""
-    games = Path(__file__).resolve().parents[1] / "scenarios" / "games"
+    games = Path(__file__).resolve().parents[2] / "scenarios" / "games"
     car = Problem.from_toml(games / "car_following.toml")
     res = synth.solve(car)
     assert res.verdict == "dominant"

@@ -9,6 +9,7 @@ from fractions import Fraction as Fr
 import pytest
 
 from synth import Problem
+from synth.oracles import verify_tree
 from synth.systems import Box, Choices, LinearSystem
 from synth.trees import Branch, DecisionTree, PolicyError, TreeError
 
@@ -68,17 +69,18 @@ def test_policy_and_its_errors():
 
 
 def test_verify_accepts_the_papers_tree_and_rejects_wrong_ones(crps):
-    assert crps_tree().verify(crps)
+    assert verify_tree(crps_tree(), crps)
     why = []
-    assert not crps_tree(u1_hi=0).verify(crps, reason=why)  # i_2 = P loses to j_1 in P
+    # i_2 = P loses to j_1 in P
+    assert not verify_tree(crps_tree(u1_hi=0), crps, reason=why)
     assert "refuting" in why[0]
     gap = DecisionTree((1,), (Branch((0,), (Fr(1, 2),), DecisionTree((0,))),
                               Branch((Fr(5, 8),), (1,), DecisionTree((1,)))))
     why = []
-    assert not gap.verify(crps, reason=why)  # (1/2, 5/8) is uncovered
+    assert not verify_tree(gap, crps, reason=why)  # (1/2, 5/8) is uncovered
     assert "cover" in why[0]
-    assert not DecisionTree((1,)).verify(crps)  # too shallow
-    assert not DecisionTree((2,), crps_tree().branches).verify(crps)  # u0 outside U
+    assert not verify_tree(DecisionTree((1,)), crps)  # too shallow
+    assert not verify_tree(DecisionTree((2,), crps_tree().branches), crps)  # u0 outside U
 
 
 def test_verify_coverage_of_finite_and_two_dimensional_sets():
@@ -88,10 +90,10 @@ def test_verify_coverage_of_finite_and_two_dimensional_sets():
                 formula="G[2,2](x >= -3 & x <= 3)", horizon=2)
     ok = DecisionTree((0,), (Branch((-1,), (0,), DecisionTree((0,))),
                              Branch((1,), (1,), DecisionTree((0,)))))
-    assert ok.verify(p)
+    assert verify_tree(ok, p)
     missing = DecisionTree((0,), (Branch((-1,), (-1,), DecisionTree((0,))),
                                   Branch((1,), (1,), DecisionTree((0,)))))
-    assert not missing.verify(p)
+    assert not verify_tree(missing, p)
     # two disturbances: the Z3 coverage query
     sys2 = LinearSystem([[0]], [[1]], [[1, 1]], states=["x"], inputs=["u"],
                         disturbances=["w1", "w2"])
@@ -99,6 +101,8 @@ def test_verify_coverage_of_finite_and_two_dimensional_sets():
                  formula="G[2,2](x >= -5 & x <= 5)", horizon=2)
     leaf = DecisionTree((0,))
     quads = [((0, 0), (Fr(1, 2), 1)), ((Fr(1, 2), 0), (1, 1))]
-    assert DecisionTree((0,), tuple(Branch(lo, hi, leaf) for lo, hi in quads)).verify(p2)
+    assert verify_tree(DecisionTree((0,), tuple(Branch(lo, hi, leaf) for lo, hi in quads)),
+                       p2)
     holes = [((0, 0), (Fr(1, 2), Fr(1, 2))), ((Fr(1, 2), 0), (1, 1))]
-    assert not DecisionTree((0,), tuple(Branch(lo, hi, leaf) for lo, hi in holes)).verify(p2)
+    assert not verify_tree(
+        DecisionTree((0,), tuple(Branch(lo, hi, leaf) for lo, hi in holes)), p2)

@@ -65,7 +65,7 @@ def test_json_stdout_is_exactly_one_object(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "scripts.cli", "run", "follow", *FAST,
                            "--json", "--out", str(out_dir)],
                           capture_output=True, text=True, env=env, timeout=120,
-                          cwd=Path(__file__).resolve().parent.parent)
+                          cwd=Path(__file__).resolve().parents[2])
     assert proc.returncode == 0, proc.stderr
     obj, end = json.JSONDecoder().raw_decode(proc.stdout)
     assert proc.stdout[end:].strip() == ""

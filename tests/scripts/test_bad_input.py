@@ -21,7 +21,7 @@ from scripts.cli import main
 from synth.errors import InputError, InputTypeError, ProblemError, SynthError
 from synth.systems import LinearSystem
 
-GAMES = Path(__file__).resolve().parents[1] / "scenarios" / "games"
+GAMES = Path(__file__).resolve().parents[2] / "scenarios" / "games"
 CAR = GAMES / "car_following.toml"
 REACTIVE = str(GAMES / "rps_reactive.toml")
 BASE = CAR.read_text()
@@ -121,7 +121,6 @@ FLAGS = [
     (["--eps", "nan"], "--eps"),
     (["--tree-png", "t.png"], "--tree-png: only game 'reactive'"),
     (["--game", "reactive", "--method", "naive"], "--method: game 'reactive'"),
-    (["--game", "reactive", "--adversary", "opt"], "--adversary: game 'reactive'"),
     (["--game", "reactive", "--tree-png", "tree.nope"], "--tree-png"),
     (["--game", "reactive", "--tree-png", ""], "--tree-png"),
 ]
@@ -323,10 +322,10 @@ def test_api_robustness_takes_text_and_refuses_other_types():
     (lambda: synth.Problem.from_dict([1, 2]), TypeError),
     (lambda: synth.solve(None), TypeError),
     (lambda: synth.solve(car_problem(), method="bogus"), ValueError),
-    (lambda: synth.solve(car_problem(), timeout=float("nan")), ValueError),
-    (lambda: synth.solve(car_problem(), timeout=float("inf")), ValueError),
+    (lambda: synth.solve(car_problem(), timeout_s=float("nan")), ValueError),
+    (lambda: synth.solve(car_problem(), timeout_s=float("inf")), ValueError),
     (lambda: synth.solve(car_problem(), eps=1e-12), ValueError),
-    (lambda: synth.solve(car_problem(), max_calls=1.5), TypeError),
+    (lambda: synth.EpsCegisOptions(max_calls=1.5), TypeError),
     (lambda: synth.G(1.5, 2, synth.parse("x >= 0")), TypeError),
     (lambda: synth.G(3, 2, synth.parse("x >= 0")), ValueError),
     (lambda: synth.parse(None), TypeError),
@@ -344,7 +343,7 @@ def test_api_accepts_numpy_horizon_and_bounds():
                                                   "al": np.array([-6.0, 3.0])},
                     x0=np.array([30.0, 20, 20]))
     assert p.horizon == 10 and isinstance(p.horizon, int)
-    assert synth.solve(p, timeout=30).verdict == "dominant"
+    assert synth.solve(p, timeout_s=30).verdict == "dominant"
 
 
 def test_api_rhc_config_errors_are_value_errors():

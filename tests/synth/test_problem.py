@@ -12,7 +12,7 @@ from synth.errors import ProblemError
 from synth.problem import Problem
 from synth.systems import Box, Choices
 
-GAMES = Path(__file__).resolve().parents[1] / "scenarios" / "games"
+GAMES = Path(__file__).resolve().parents[2] / "scenarios" / "games"
 
 GOOD = """\
 description = "a 1-state game for the error tests"
