@@ -12,7 +12,7 @@ Bounded acceleration is guaranteed by the input set ``a in [a_min, a_max]`` itse
 plan lies in it), not written into ``phi``: a predicate ``a >= a_min`` would cap every plan's
 robustness by its distance to the bound and hide the braking the spec needs.
 
-The assumption is the lead that never reverses (DESIGN.md), written ``v_l >= -m`` with a
+The assumption is the lead that never reverses (docs/design.md), written ``v_l >= -m`` with a
 margin ``m`` (``assume_margin``, 1 m/s): with ``v_l >= 0`` a stopped lead would make the
 implication's robustness ``max(-v_l, .) = 0`` even while the gap is violated, so the run's
 robustness could not show the violation. The executed lead never reverses, so the

@@ -1,11 +1,12 @@
-"""Benchmark the synthesizers: eps-cegis (option combinations) vs z3-direct vs memoryless.
+"""Benchmark the synthesizers: eps-cegis (default and candidate="all") vs z3-direct vs memoryless.
 
 Run ``python -m scripts.bench_synth`` (``--quick`` for a smoke run, ``--no-write`` to leave
 BENCHMARKS.md alone). Two families:
 
 * car following (the issue's example): horizons 5, 10, 20, 30 and initial gaps from easy to
   infeasible, v = 25, vl = 20, ``G[1,H](vl >= 0) -> G[1,H](gap >= 5 & v >= 0 & v <= 40)``;
-* random small linear games (:func:`random_game`, also used by ``tests/test_cegis.py``).
+* random small linear games (:func:`random_game`, also used by
+  ``tests/synth/solvers/test_open_loop.py``).
 
 Each run has a wall-clock budget (``--timeout``, default 60 s; exceeding it counts as
 "timeout"). Per method the table gives the median seconds and oracle calls, and the verdicts;

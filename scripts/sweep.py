@@ -1,8 +1,8 @@
 """``rhsim sweep``: many episodes (seeds x adversaries x grid points) on a process pool or Ray.
 
 Every combination of a seed, an adversary and a grid point is one episode: a pure function of
-(scenario config, seed) (DESIGN.md), run by :func:`run_one` wherever the backend puts it, which
-returns one flat CSV row. The sweep writes into ``DIR`` (default ``runs/sweep-SCENARIO``):
+(scenario config, seed) (docs/design.md), run by :func:`run_one` wherever the backend puts it,
+which returns one flat CSV row. The sweep writes into ``DIR`` (default ``runs/sweep-SCENARIO``):
 
 ``results.csv``
     One row per episode: its parameters (``scenario, seed, adversary, controller``, one column

@@ -12,8 +12,8 @@ where ``u`` is the whole flattened input sequence ``u_flat = (u_0, ..., u_{H-1})
 Why not the paper's singular values
 -----------------------------------
 The paper differentiates ``x_H`` as ``diag(B, AB, ..., A^{H-1} B)`` and takes its largest
-singular value, a 2-norm argument. As DESIGN.md ("Reading the paper") notes, that is not the
-bound the algorithm needs: ``x_t`` depends on *all* earlier inputs, so its Jacobian is the row
+singular value, a 2-norm argument. As docs/design.md ("Reading the paper") notes, that is not
+the bound the algorithm needs: ``x_t`` depends on *all* earlier inputs, so its Jacobian is the row
 block ``[A^{t-1} B, ..., A B, B, 0, ..., 0]`` (not block-diagonal), and the removed regions are
 infinity-norm boxes. For a linear function ``g . u`` the best constant with respect to
 ``||.||_inf`` is the dual norm ``||g||_1`` (attained at ``u' - u = delta * sign(g)``); a 2-norm

@@ -134,7 +134,7 @@ def test_integrator_always_is_exactly_H_and_tight(H):
 
 
 def test_regression_paper_singular_value_bound_is_unsound():
-    """Guards the DESIGN.md reading: the paper's largest singular value of
+    """Guards the docs/design.md reading: the paper's largest singular value of
     diag(B, AB, ..., A^{H-1}B) is 1 for the integrator, but rho moves by H * delta for an
     infinity-norm step delta, so only the 1-norm bound (H) is sound."""
     H = 4

@@ -157,7 +157,7 @@ def test_strictness_matters_only_to_holds():
 
 
 def test_exact_rationals_reach_z3():
-    # 1/3 must stay 1/3 (DESIGN: never RealVal(float))
+    # 1/3 must stay 1/3 (docs/design.md: never RealVal(float))
     assert q(Fraction(1, 3)).as_fraction() == Fraction(1, 3)
     assert q(0.1).as_fraction() == Fraction(1, 10)
     tr = {"x": [Fraction(1, 3)]}
