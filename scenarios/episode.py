@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mpc.loop import VERDICTS, RecedingHorizon
+from mpc.loop import VERDICTS, Decision, RecedingHorizon
 from synth.errors import ProblemError
 from synth.robustness import robustness_trace
 from synth.smt import fresh_context
@@ -243,11 +243,11 @@ def run_episode(scenario: Scenario, seed: int, *, controller: str = "rhc",
                 verdicts.append(rec.verdict)
                 lat.append(rec.latency_ms)
                 calls.append(rec.oracle_calls)
-                if k == 0 and rec.verdict == "fallback":
+                if k == 0 and rec.verdict == Decision.FALLBACK:
                     feasible = False
                     notes.append("no safe controller proven from the start state: "
                                  + (rec.note or "no dominant plan"))
-                elif rec.verdict == "fallback":
+                elif rec.verdict == Decision.FALLBACK:
                     notes.append(f"step {k}: fallback ({rec.note or 'no tier certified'})")
             else:
                 import time as _time

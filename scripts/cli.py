@@ -52,7 +52,7 @@ def cmd_solve(args) -> int:
     game = args.game or opts.get("game", "dominant")
     method = args.method or opts.get("method")
     timeout = args.timeout if args.timeout is not None else opts.get("timeout")
-    if game == "reactive":
+    if game == synth.GameKind.REACTIVE:
         if method is not None:
             given = "--method" if args.method is not None else "[synth] method"
             raise UsageError(f"{given}: game 'reactive' builds decision trees with its own "
@@ -95,7 +95,7 @@ def format_result(problem: synth.Problem, res: synth.SynthResult) -> str:
     src = problem.source or "problem"
     who = "system" if res.game != "env-dominant" else "environment"
     lines = [f"{src}: {res.verdict}  ({res.method}, game {res.game}, eps {res.eps})"]
-    if res.verdict == "dominant":
+    if res.verdict == synth.Verdict.DOMINANT:
         names = problem.system.inputs if res.game != "env-dominant" else \
             problem.system.disturbances
         rows = res.controls_exact if res.controls_exact is not None else res.controls
@@ -110,7 +110,7 @@ def format_result(problem: synth.Problem, res: synth.SynthResult) -> str:
             lines.append("  the float controls (the exact values rounded) were not checked")
         if res.robustness is not None:
             lines.append(f"  worst-case robustness: {res.robustness:.6g}")
-    elif res.verdict == "reactive" and res.tree is not None:
+    elif res.verdict == synth.Verdict.REACTIVE and res.tree is not None:
         lines.append(f"  a causal decision tree ({res.tree.size} nodes, depth {res.tree.depth}),"
                      " verified:")
         lines.extend("    " + ln for ln in res.tree.render().splitlines())

@@ -17,6 +17,8 @@ import numpy as np
 # Above this an oracle-call bound is written to JSON as a float (readers' integers are often
 # 53-bit floats; a float keeps the magnitude readable).
 _JSON_INT_LIMIT = 10**15
+# JSON reports seconds to the microsecond (finer digits are timer noise).
+_SECONDS_DIGITS = 6
 
 
 class Verdict(StrEnum):
@@ -150,7 +152,7 @@ class SynthResult:
             "robustness_unbounded": unbounded,
             "iterations": self.iterations,
             "oracle_calls": self.oracle_calls,
-            "seconds": round(self.seconds, 6),
+            "seconds": round(self.seconds, _SECONDS_DIGITS),
             "oracle_call_bound": bound,
             "eps": self.eps,
             "lipschitz": self.lipschitz,

@@ -36,7 +36,7 @@ from ..arena import model_ctrl as _model_ctrl
 from ..arena import set_dominant as _set_dominant
 from ..errors import InputError, SynthError
 from ..oracles import Adversary
-from ..results import SolveOptions, SynthResult
+from ..results import SolveOptions, SynthResult, Verdict
 from ..smt import at_least
 from ..validate import check_options_int, check_options_seq
 
@@ -202,7 +202,7 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
             encode_guards(active)
             res.oracle_calls += 1
             if _check(cand, budget, *(guards[j] for j in active)) == z3.unsat:
-                res.verdict = "none"
+                res.verdict = Verdict.NONE
                 res.reason = (f"no input outside the {len(res.boxes)} removed box(es) reaches "
                               f"robustness >= eps = {float(eps)} against the latest "
                               f"counterexample, so none has worst-case robustness >= eps "

@@ -20,7 +20,7 @@ from ..games import Game, exists_u, forall_w
 from ..lipschitz import predicate_gradient
 from ..oracles import verify_dominant, verify_tree
 from ..problem import Problem
-from ..results import METHODS, Method, SolveOptions, SynthResult, Verdict
+from ..results import METHODS, GameKind, Method, SolveOptions, SynthResult, Verdict
 from ..smt import at_least, holds, in_set, q, symbolic_trace, value_of
 from ..stl import read_times
 from ..systems import Box, Choices
@@ -106,7 +106,7 @@ class _Ctx:
                             options=self.options, seed=0)
         self.res.oracle_calls += r.oracle_calls
         self.res.iterations += 1
-        if r.verdict == "unknown":
+        if r.verdict == Verdict.UNKNOWN:
             raise SolverTimeout(f"a {game} sub-query gave up: {r.reason}")
         return r
 
@@ -270,8 +270,8 @@ def solve_reactive(problem: Problem, eps=None, *, timeout_s: float | None = None
         # the pruning games of the walk (measured: car following H = 6..10, 0.1-0.3 s
         # instead of 1.5-6 s).
         tree = None
-        dom = ctx.query(problem, "dominant")
-        if dom.verdict == "dominant":
+        dom = ctx.query(problem, GameKind.DOMINANT)
+        if dom.verdict == Verdict.DOMINANT:
             W = [[problem.set_at(n, k) for n in sysm.disturbances] for k in range(H)]
             tree = DecisionTree.chain(dom.controls_exact, W)
         # iterative deepening on the splitting resolution: a coarse tree is found without
@@ -332,9 +332,10 @@ def _stage(ctx: _Ctx, fixed_u: list, cells: list, k: int):
     ctx.stages += 1
     sub = ctx.sub_problem(fixed_u, cells)
     if k == H - 1:
-        r = ctx.query(sub, "dominant")
-        ctx.log.append((k, str(Game((exists_u(k), forall_w(k)))), r.verdict == "dominant", "last"))
-        if r.verdict == "dominant":
+        r = ctx.query(sub, GameKind.DOMINANT)
+        ctx.log.append((k, str(Game((exists_u(k), forall_w(k)))), r.verdict == Verdict.DOMINANT,
+                        "last"))
+        if r.verdict == Verdict.DOMINANT:
             return DecisionTree(tuple(r.controls_exact[k])), ""
         return None, f"no u{k} wins the last step under the prefix"
     u_sets = [p.set_at(n, k) for n in sysm.inputs]
@@ -362,8 +363,8 @@ def _stage(ctx: _Ctx, fixed_u: list, cells: list, k: int):
         mdl = cand.model()
         a = tuple(value_of(mdl, v) for v in u_vars)
         # the response game with u_k = a fixed: ∀w ∃u_{k+1}.. phi, via env-dominant "none"
-        env = ctx.query(ctx.sub_problem([*fixed_u, a], cells), "env-dominant")
-        if env.verdict == "dominant":
+        env = ctx.query(ctx.sub_problem([*fixed_u, a], cells), GameKind.ENV_DOMINANT)
+        if env.verdict == Verdict.DOMINANT:
             n_cex += 1
             w_star = env.controls_exact
             ctx.res.counterexamples.append(np.array([[float(x) for x in row] for row in w_star]))
@@ -378,8 +379,8 @@ def _stage(ctx: _Ctx, fixed_u: list, cells: list, k: int):
         ctx.log.append((k, "a0", True, "UpdateDom"))
         if not dominant_checked:
             dominant_checked = True
-            d = ctx.query(sub, "dominant")
-            if d.verdict == "dominant":
+            d = ctx.query(sub, GameKind.DOMINANT)
+            if d.verdict == Verdict.DOMINANT:
                 ctx.log.append((k, "dominant", True, "PathToCont"))
                 W = [[p.set_at(n, t) for n in sysm.disturbances] for t in range(H)]
                 return DecisionTree.chain(d.controls_exact[k:], W[k:]), ""

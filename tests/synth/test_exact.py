@@ -444,7 +444,9 @@ def test_timeout_raises_solver_timeout():
     cannot see the parity argument and has to search; it does not finish in 50 ms."""
     rng = random.Random(1)
     n = 40
-    weights = [2 * rng.randrange(2**38, 2**39) for _ in range(n)]
+    # 23-bit weights: the sum stays below the 1e9 magnitude limit of problem numbers
+    # (synth.validate), and Z3 still needs more than 2 s here
+    weights = [2 * rng.randrange(2**22, 2**23) for _ in range(n)]
     target = sum(weights) // 2 + 1
     names = [f"w{i}" for i in range(n)]
     sysm = LinearSystem([[1]], [[0]], [weights], states=["x"], inputs=["u"], disturbances=names)
