@@ -169,8 +169,8 @@ def solve_reactive(problem: Problem, eps=None, *, timeout_s: float | None = None
     4. At the last stage ``H-1`` only the dominant query is left (``w_{H-1}`` is never seen).
 
     Every sub-query uses the open-loop solvers (:mod:`synth.solvers.open_loop`) with margin
-    ``m``: ``naive``
-    (Alg. 1, exact Boolean) when every set is finite, else ``eps-cegis`` (Alg. 2/3).
+    ``m``: ``naive`` (Alg. 1, exact Boolean) when every set is finite, else ``eps-cegis``
+    (Alg. 2/3, candidate memory "all").
 
     Cell sizes and eps-completeness
     -------------------------------
