@@ -42,7 +42,7 @@ from .stl import (
     signals,
     to_fraction,
 )
-from .systems import Box, Choices, LinearSystem, _count, _exact_entry
+from .systems import Box, Choices, LinearSystem, count_noun, exact_entry
 
 SymTrace = Mapping[str, Sequence]
 
@@ -118,14 +118,14 @@ def symbolic_trace(system: LinearSystem, x0: Sequence[Any],
     """
     if x0 is None or len(x0) != system.n_x:
         raise ShapeError(f"x0 has {0 if x0 is None else len(x0)} entries but expected "
-                         f"{system.n_x}: {_count(system.n_x, 'state')}")
+                         f"{system.n_x}: {count_noun(system.n_x, 'state')}")
     H = None
     seqs = []
     for name, V, n, what in (("u_vars", u_vars, system.n_u, "input"),
                              ("w_vars", w_vars, system.n_w, "disturbance")):
         if V is None:
             if n:
-                raise ShapeError(f"{name} is missing: the system has {_count(n, what)}")
+                raise ShapeError(f"{name} is missing: the system has {count_noun(n, what)}")
             seqs.append(None)
             continue
         V = list(V)
@@ -135,7 +135,7 @@ def symbolic_trace(system: LinearSystem, x0: Sequence[Any],
         for t, row in enumerate(V):
             if len(row) != n:
                 raise ShapeError(f"{name}[{t}] has {len(row)} entries but expected "
-                                 f"{n}: {_count(n, what)}")
+                                 f"{n}: {count_noun(n, what)}")
         seqs.append(V)
     if H is None:
         raise ShapeError("give u_vars or w_vars (lists of H steps) so the horizon is known")
@@ -147,7 +147,7 @@ def symbolic_trace(system: LinearSystem, x0: Sequence[Any],
                 raise ShapeError(f"{where} is a Z3 expression of sort {v.sort()}, expected "
                                  "an arithmetic (Real/Int) expression")
             return None, v
-        return _exact_entry(where, "", v), None
+        return exact_entry(where, "", v), None
 
     x_parts = [split(v, f"x0[{j}]") for j, v in enumerate(x0)]
     u_flat = [split(v, f"u_vars[{t}][{i}]") for t, row in enumerate(U)

@@ -185,7 +185,7 @@ def make_set(spec: Any) -> SignalSet:
 ExactMatrix = tuple[tuple[Fraction, ...], ...]
 
 
-def _exact_entry(name: str, index: str, v: Any) -> Fraction:
+def exact_entry(name: str, index: str, v: Any) -> Fraction:
     if isinstance(v, bool):
         raise ShapeError(f"{name}{index} must be a number, got the bool {v!r}")
     try:
@@ -241,7 +241,7 @@ def _matrix(name: str, M: Any, n_rows: int, n_cols: int | None, desc: str) -> Ex
     want = (n_rows, shape[1] if n_cols is None else n_cols)
     if shape != want:
         raise ShapeError(f"{name} has shape {shape} but expected {want}: {desc}")
-    return tuple(tuple(_exact_entry(name, f"[{i}, {j}]", v) for j, v in enumerate(r))
+    return tuple(tuple(exact_entry(name, f"[{i}, {j}]", v) for j, v in enumerate(r))
                  for i, r in enumerate(rows))
 
 
@@ -334,8 +334,8 @@ class LinearSystem:
                              "write a 1-state system as [[a]]")
         n_cols = len(rows[0]) if rows else 0
         n_x = len(s_names) if s_names is not None else n_rows
-        st = _count(n_x, "state")
-        s_desc = f": {_count(n_x, 'state')}" + (f" ({', '.join(s_names)})" if s_names else "")
+        st = count_noun(n_x, "state")
+        s_desc = f": {count_noun(n_x, 'state')}" + (f" ({', '.join(s_names)})" if s_names else "")
         if (n_rows, n_cols) != (n_x, n_x):
             raise ShapeError(f"A has shape {(n_rows, n_cols)} but expected {(n_x, n_x)}"
                              + (s_desc if s_names is not None else ": A must be square"))
@@ -345,9 +345,9 @@ class LinearSystem:
         n_u = None if u_names is None else len(u_names)
         n_w = None if w_names is None else len(w_names)
         B_ex = _matrix("B", B, n_x, n_u, st + ("" if n_u is None else
-                                               f" x {_count(n_u, 'input')}"))
+                                               f" x {count_noun(n_u, 'input')}"))
         C_ex = _matrix("C", C, n_x, n_w, st + ("" if n_w is None else
-                                               f" x {_count(n_w, 'disturbance')}"))
+                                               f" x {count_noun(n_w, 'disturbance')}"))
         n_u = len(B_ex[0])
         n_w = len(C_ex[0])
         if c is None:
@@ -361,7 +361,7 @@ class LinearSystem:
                 c_rows = [r[0] for r in c_rows]
             if len(c_rows) != n_x:
                 raise ShapeError(f"c has length {len(c_rows)} but expected {n_x}: {st}")
-            c_ex = tuple(_exact_entry("c", f"[{i}]", v) for i, v in enumerate(c_rows))
+            c_ex = tuple(exact_entry("c", f"[{i}]", v) for i, v in enumerate(c_rows))
 
         s_names = _names("state", s_names, "x", n_x)
         u_names = _names("input", u_names, "u", n_u)
@@ -450,7 +450,7 @@ class LinearSystem:
         x = np.asarray(x0, dtype=float)
         if x.ndim == 0 or x.shape[-1] != self.n_x:
             raise ShapeError(f"x0 has shape {x.shape} but expected ({self.n_x},) (or a batch "
-                             f"(..., {self.n_x})): {_count(self.n_x, 'state')}")
+                             f"(..., {self.n_x})): {count_noun(self.n_x, 'state')}")
         return x
 
     def _seq(self, name: str, V: Any, n: int, H: int | None, what: str) -> np.ndarray | None:
@@ -460,7 +460,7 @@ class LinearSystem:
         if arr.ndim < 2 or arr.shape[-1] != n or (H is not None and arr.shape[-2] != H):
             h = "H" if H is None else str(H)
             raise ShapeError(f"{name} has shape {arr.shape} but expected ({h}, {n}) (or a batch "
-                             f"(N, {h}, {n})): {_count(n, what)} per step")
+                             f"(N, {h}, {n})): {count_noun(n, what)} per step")
         return arr
 
     def _sequences(self, U: Any, W: Any) -> tuple[np.ndarray, np.ndarray, int]:
@@ -473,12 +473,12 @@ class LinearSystem:
             raise ShapeError("give U (H, n_u) or W (H, n_w) so the horizon H is known")
         if Ua is None:
             if self.n_u:
-                raise ShapeError(f"U is missing: the system has {_count(self.n_u, 'input')}")
+                raise ShapeError(f"U is missing: the system has {count_noun(self.n_u, 'input')}")
             Ua = np.zeros((H, 0))
         if Wa is None:
             if self.n_w:
                 raise ShapeError(f"W is missing: the system has "
-                                 f"{_count(self.n_w, 'disturbance')}")
+                                 f"{count_noun(self.n_w, 'disturbance')}")
             Wa = np.zeros((H, 0))
         return Ua, Wa, H
 
@@ -601,7 +601,7 @@ class LinearSystem:
 # --------------------------------------------------------------------------- helpers
 
 
-def _count(n: int, word: str) -> str:
+def count_noun(n: int, word: str) -> str:
     return f"{n} {word}" + ("" if n == 1 else "s")
 
 
