@@ -1,11 +1,12 @@
-"""Benchmark the synthesizers: eps-cegis (option combinations) vs z3-direct vs memoryless.
+"""Benchmark the synthesizers: eps-cegis (default and candidate="all") vs z3-direct vs memoryless.
 
 Run ``python -m scripts.bench_synth`` (``--quick`` for a smoke run, ``--no-write`` to leave
 BENCHMARKS.md alone). Two families:
 
 * car following (the issue's example): horizons 5, 10, 20, 30 and initial gaps from easy to
   infeasible, v = 25, vl = 20, ``G[1,H](vl >= 0) -> G[1,H](gap >= 5 & v >= 0 & v <= 40)``;
-* random small linear games (:func:`random_game`, also used by ``tests/test_cegis.py``).
+* random small linear games (:func:`random_game`, also used by
+  ``tests/synth/solvers/test_open_loop.py``).
 
 Each run has a wall-clock budget (``--timeout``, default 60 s; exceeding it counts as
 "timeout"). Per method the table gives the median seconds and oracle calls, and the verdicts;
@@ -25,7 +26,7 @@ from fractions import Fraction
 import numpy as np
 
 from scripts.benchmarks_md import machine, write_section
-from synth.cegis import solve
+from synth import EpsCegisOptions, solve
 from synth.problem import Problem
 from synth.stl import Always, And, Eventually, Formula, Not, Or, Pred
 from synth.systems import LinearSystem
@@ -118,10 +119,7 @@ def random_game(seed: int, eps: float | None = None) -> Problem:
 #: (label, solve keyword arguments). eps-cegis variants change one option of the default.
 CONFIGS: list[tuple[str, dict]] = [
     ("eps-cegis", {}),
-    ("eps-cegis adversary=opt", dict(adversary="opt")),
-    ("eps-cegis candidate=all", dict(candidate="all")),
-    ("eps-cegis refute=exhaustive", dict(refute="exhaustive")),
-    ("eps-cegis grow", dict(grow=True)),
+    ("eps-cegis candidate=all", dict(options=EpsCegisOptions(candidate="all"))),
     ("z3-direct", dict(method="z3-direct")),
     ("z3-direct eps", dict(method="z3-direct", eps="problem")),
     ("memoryless", dict(method="memoryless")),
@@ -137,7 +135,7 @@ def run_one(problem: Problem, kw: dict, timeout: float) -> dict:
     if kw.get("eps") == "problem":
         kw["eps"] = problem.eps
     t0 = time.perf_counter()
-    res = solve(problem, timeout=timeout, **kw)
+    res = solve(problem, timeout_s=timeout, **kw)
     wall = time.perf_counter() - t0
     verdict = res.verdict
     if verdict == "unknown" and ("budget" in res.reason or "time" in res.reason):

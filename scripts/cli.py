@@ -33,8 +33,6 @@ def _add_solve(sub) -> None:
     p.add_argument("--timeout", type=float, default=None,
                    help="wall-clock budget [s] for the whole call (default: the file's "
                    "[synth] timeout, else none)")
-    p.add_argument("--adversary", default=None, choices=("sat", "opt"),
-                   help="counterexample oracle: satisfaction (default) or optimization")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--tree-png", metavar="PNG", default=None,
                    help="with --game reactive: draw the decision tree into PNG")
@@ -54,23 +52,21 @@ def cmd_solve(args) -> int:
     game = args.game or opts.get("game", "dominant")
     method = args.method or opts.get("method")
     timeout = args.timeout if args.timeout is not None else opts.get("timeout")
-    if game == "reactive":
-        for flag, val, key in (("--method", method, "method"),
-                               ("--adversary", args.adversary, None)):
-            if val is not None:
-                given = flag if getattr(args, flag[2:]) is not None else f"[synth] {key}"
-                raise UsageError(f"{given}: game 'reactive' builds decision trees with its own "
-                                 f"oracles; {flag} applies to games {', '.join(synth.GAMES)}")
+    if game == synth.GameKind.REACTIVE:
+        if method is not None:
+            given = "--method" if args.method is not None else "[synth] method"
+            raise UsageError(f"{given}: game 'reactive' builds decision trees with its own "
+                             f"oracles; --method applies to games {', '.join(synth.GAMES)}")
         kw = {}
     else:
-        kw = {"method": method or "eps-cegis", "adversary": args.adversary or "sat"}
+        kw = {"method": method or synth.Method.EPS_CEGIS}
     tree_png = None
     if args.tree_png is not None:
         if game != "reactive":
             raise UsageError(f"--tree-png: only game 'reactive' builds a decision tree (this is "
                              f"game {game!r}); add --game reactive")
         tree_png = checks.output_file(args.tree_png, "--tree-png", "tree.png")
-    res = synth.solve(problem, game=game, eps=args.eps, timeout=timeout, **kw)
+    res = synth.solve(problem, game=game, eps=args.eps, timeout_s=timeout, **kw)
     if tree_png is not None:
         if res.tree is None:
             print(f"rhsim solve: no decision tree to draw (verdict {res.verdict}): "
@@ -99,7 +95,7 @@ def format_result(problem: synth.Problem, res: synth.SynthResult) -> str:
     src = problem.source or "problem"
     who = "system" if res.game != "env-dominant" else "environment"
     lines = [f"{src}: {res.verdict}  ({res.method}, game {res.game}, eps {res.eps})"]
-    if res.verdict == "dominant":
+    if res.verdict == synth.Verdict.DOMINANT:
         names = problem.system.inputs if res.game != "env-dominant" else \
             problem.system.disturbances
         rows = res.controls_exact if res.controls_exact is not None else res.controls
@@ -114,7 +110,7 @@ def format_result(problem: synth.Problem, res: synth.SynthResult) -> str:
             lines.append("  the float controls (the exact values rounded) were not checked")
         if res.robustness is not None:
             lines.append(f"  worst-case robustness: {res.robustness:.6g}")
-    elif res.verdict == "reactive" and res.tree is not None:
+    elif res.verdict == synth.Verdict.REACTIVE and res.tree is not None:
         lines.append(f"  a causal decision tree ({res.tree.size} nodes, depth {res.tree.depth}),"
                      " verified:")
         lines.extend("    " + ln for ln in res.tree.render().splitlines())

@@ -1,11 +1,10 @@
-"""Tests of synth.games: the order-preserving games, the causal subset, extend/reveal, the
-transition system D and its 2H bound (Sec. 4), and the reactive synthesizer on the paper's
-examples and on random small linear games cross-checked against Z3's own quantifier solving."""
+"""Tests of synth.solvers.reactive: the reactive synthesizer (Sec. 4) on the paper's examples
+and on random small linear games cross-checked against Z3's own quantifier solving; trees
+checked with synth.oracles.verify_tree."""
 
 from __future__ import annotations
 
 import itertools
-import math
 import random
 from fractions import Fraction as Fr
 
@@ -13,117 +12,18 @@ import numpy as np
 import pytest
 import z3
 
-from synth import Problem, solve
-from synth.cegis import Arena
+from synth import Problem, ReactiveOptions, solve
+from synth.arena import Arena
 from synth.errors import SynthError
-from synth.games import (
-    BOTTOM,
-    CAUSAL,
-    Game,
-    dominant,
-    extend,
-    fully_reactive,
-    initial_game,
-    initial_node,
-    is_causal,
-    is_order_preserving,
-    order_preserving,
-    reveal,
-    solve_reactive,
-    walk,
-)
+from synth.oracles import verify_tree
 from synth.robustness import robustness
-from synth.smt import at_least
+from synth.smt import at_least, in_set
+from synth.solvers.reactive import solve_reactive
 from synth.systems import LinearSystem
 from synth.trees import Branch, DecisionTree
 
 RPS = "scenarios/games/rps_reactive.toml"
 CRPS = "scenarios/games/rps_continuous_dynamics.toml"
-
-
-# =========================================================================== games
-
-
-@pytest.mark.parametrize("H", range(0, 6))
-def test_order_preserving_count_and_causal_count(H):
-    games = list(order_preserving(H))
-    assert len(games) == math.comb(2 * H, H) == len(set(games))
-    assert all(is_order_preserving(g) for g in games)
-    # causal interleavings (u_k before w_k for all k) are ballot sequences: Catalan(H)
-    assert sum(is_causal(g) for g in games) == math.comb(2 * H, H) // (H + 1)
-
-
-def test_game_text_round_trip_and_named_games():
-    g = fully_reactive(2)
-    assert str(g) == "∃u0 ∀w0 ∃u1 ∀w1"
-    assert Game.parse(str(g)) == g == Game.parse("Eu0 Aw0 Eu1 Aw1")
-    assert str(dominant(2)) == "∃u0 ∃u1 ∀w0 ∀w1"
-    assert str(initial_game(3)) == "∃u0 ∀w0 ∀w1 ∀w2 ∃u1 ∃u2"
-    assert is_causal(dominant(3)) and is_causal(fully_reactive(3))
-    assert not is_causal(initial_game(2))
-    with pytest.raises(SynthError):
-        Game.parse("∃x0")
-    with pytest.raises(SynthError):
-        Game((("E", "u", 0), ("E", "u", 0)))
-
-
-def test_extend_and_reveal_as_the_paper_defines():
-    q = initial_game(3)  # ∃u0 ∀w0 ∀w1 ∀w2 ∃u1 ∃u2
-    assert str(extend(q, 0)) == "∃u0 ∃u1 ∀w0 ∀w1 ∀w2 ∃u2"
-    assert str(extend(extend(q, 0), 1)) == "∃u0 ∃u1 ∃u2 ∀w0 ∀w1 ∀w2"
-    # reveal moves the environment moves of rounds < k after u_k to just before u_k
-    assert str(reveal(extend(q, 0), 1)) == "∃u0 ∀w0 ∃u1 ∀w1 ∀w2 ∃u2"
-    assert str(reveal(dominant(3), 2)) == "∃u0 ∃u1 ∀w0 ∀w1 ∃u2 ∀w2"
-    assert reveal(fully_reactive(3), 2) == fully_reactive(3)  # nothing left to reveal
-
-
-def _check_path(path, H):
-    assert 1 <= len(path) <= 2 * H
-    assert path[0].src == initial_node(H)
-    assert path[-1].dst.sink in (BOTTOM, CAUSAL)
-    assert all(not t.dst.sink for t in path[:-1])
-    for t in path:  # Lemma AlphaMonotonic: alpha never increases, by at most 1 per edge
-        assert t.dst.alpha <= t.src.alpha
-        assert t.dst.sink or t.src.alpha - t.dst.alpha <= 1
-        assert is_order_preserving(t.src.game)
-        if t.dst.sink == CAUSAL:
-            assert t.label and is_causal(t.src.game)
-    for a, b in itertools.pairwise(path):  # Lemma TwoFalseEdge
-        if not a.label and not b.label:
-            assert b.dst.sink == BOTTOM
-
-
-@pytest.mark.parametrize("H", range(1, 6))
-def test_walk_reaches_a_sink_within_2H_for_every_label_sequence(H):
-    # a deterministic oracle's walk is fixed by the labels it gives along the path, so all
-    # 2^(2H) label sequences cover every boolean oracle
-    seen = set()
-    for bits in itertools.product((False, True), repeat=2 * H):
-        it = iter(bits)
-        path = walk(lambda q, it=it: next(it), H)
-        _check_path(path, H)
-        seen.add(tuple(t.label for t in path))
-    assert (True,) * H in seen  # extend all the way to the dominant game, then ℂ
-
-
-@pytest.mark.parametrize("H", range(1, 6))
-def test_walk_with_random_game_oracles(H):
-    rng = random.Random(H)
-    games = list(order_preserving(H))
-    for _ in range(300):
-        table = {g: rng.random() < 0.5 for g in games}
-        _check_path(walk(table.__getitem__, H), H)
-
-
-def test_walk_with_a_monotone_oracle_finds_the_fully_reactive_game():
-    # a game is won iff it gives the system at least as much information as fully reactive
-    H = 3
-
-    def oracle(q):
-        return all(q.pos("w", j) < q.pos("u", k) for k in range(H) for j in range(k))
-
-    path = walk(oracle, H)
-    assert path[-1].dst.sink == CAUSAL and path[-1].src.game == fully_reactive(H)
 
 
 # =========================================================================== RPS, discrete
@@ -146,9 +46,9 @@ def test_rps_reactive_has_no_dominant_strategy_for_either_player(rps, method):
 
 
 def test_rps_reactive_tree_is_the_papers_strategy(rps):
-    assert paper_rps_tree().verify(rps)
+    assert verify_tree(paper_rps_tree(), rps)
     res = solve(rps, game="reactive")
-    assert res.verdict == "reactive" and res.tree.verify(rps)
+    assert res.verdict == "reactive" and verify_tree(res.tree, rps)
     t = res.tree
     assert t.policy([]) == (0,)  # i_1 = R
     for j1 in (0, 2):  # the first moves phi_j^init allows: R, S
@@ -162,8 +62,8 @@ def test_rps_wrong_trees_are_rejected(rps):
     bad_first = DecisionTree((1,), tuple(Branch((v,), (v,), DecisionTree((v,)))
                                          for v in (0, 1, 2)))
     constant = DecisionTree.chain([(0,), (0,)], [[rps.bounds["w"]]] * 2)
-    assert not bad_first.verify(rps)
-    assert not constant.verify(rps)
+    assert not verify_tree(bad_first, rps)
+    assert not verify_tree(constant, rps)
 
 
 # =========================================================================== RPS, continuous
@@ -182,16 +82,16 @@ def paper_crps_tree() -> DecisionTree:
 
 def test_crps_no_dominant_strategy_for_either_player(crps):
     for method in ("eps-cegis", "z3-direct"):
-        assert solve(crps, method=method, game="dominant", timeout=30).verdict == "none"
-        assert solve(crps, method=method, game="env-dominant", timeout=30).verdict == "none"
+        assert solve(crps, method=method, game="dominant", timeout_s=30).verdict == "none"
+        assert solve(crps, method=method, game="env-dominant", timeout_s=30).verdict == "none"
 
 
 def test_crps_reactive_tree(crps):
-    assert paper_crps_tree().verify(crps)
-    res = solve(crps, game="reactive", timeout=60)
+    assert verify_tree(paper_crps_tree(), crps)
+    res = solve(crps, game="reactive", timeout_s=60)
     assert res.verdict == "reactive"
     t = res.tree
-    assert t.verify(crps)
+    assert verify_tree(t, crps)
     # every winning first move puts i_1 = 0.5 + u_0 strictly inside P only: u_0 > 5/8 (the
     # paper picks u_0 = 1; eps-cegis returns some point of the winning set)
     assert t.policy([])[0] > Fr(5, 8)
@@ -203,7 +103,7 @@ def test_crps_reactive_tree(crps):
 def test_crps_literal_reading_has_no_controller_at_all(crps):
     literal = ("G[1,2]( ((i >= 0 & i <= 1.125) -> j >= 1.875) & ((i >= 0.875 & i <= 2.125) "
                "-> j <= 1.125) & ((i >= 1.875 & i <= 3) -> (j >= 0.875 & j <= 2.125)) )")
-    res = solve(crps.replace(formula=literal), game="reactive", timeout=60)
+    res = solve(crps.replace(formula=literal), game="reactive", timeout_s=60)
     assert res.verdict == "none" and "non-causal" in res.reason
 
 
@@ -260,8 +160,8 @@ def z3_alternating(problem: Problem, eps) -> bool:
     sysm = problem.system
     body = at_least(problem.formula, ar.sym_trace(ar.ctrl_flat, ar.adv_flat), eps)
     for t in reversed(range(problem.horizon)):
-        dw = z3.And(Arena.domain(ar.w_vars[t], [problem.set_at(n, t) for n in sysm.disturbances]))
-        du = z3.And(Arena.domain(ar.u_vars[t], [problem.set_at(n, t) for n in sysm.inputs]))
+        dw = z3.And(in_set(ar.w_vars[t], [problem.set_at(n, t) for n in sysm.disturbances]))
+        du = z3.And(in_set(ar.u_vars[t], [problem.set_at(n, t) for n in sysm.inputs]))
         body = z3.Exists(ar.u_vars[t], z3.And(du, z3.ForAll(ar.w_vars[t], z3.Implies(dw, body))))
     s = z3.Solver()
     s.add(body)
@@ -275,14 +175,14 @@ def test_random_linear_games_against_z3_nested_quantifiers():
     for seed in range(30):
         p = random_game(seed)
         truth = z3_alternating(p, p.eps)
-        res = solve_reactive(p, timeout=60)
+        res = solve_reactive(p, timeout_s=60)
         assert res.verdict != "unknown", (seed, res.reason)
         counts[res.verdict] += 1
         counts["z3_true"] += truth
         if truth:  # eps-completeness: a causal strategy with margin eps exists
             assert res.verdict in ("reactive", "dominant"), (seed, res.reason)
         if res.tree is not None:
-            assert res.tree.verify(p), seed
+            assert verify_tree(res.tree, p), seed
             _numeric_check(p, res.tree, n=100, seed=seed)
             if res.verdict == "dominant":
                 assert res.tree.is_chain() and res.controls.shape == (2, 1)
@@ -293,7 +193,7 @@ def test_random_linear_games_against_z3_nested_quantifiers():
 def test_dominant_problem_gives_a_verified_chain():
     p = Problem.from_toml("scenarios/games/car_following.toml")
     p = p.replace(horizon=3, formula="G[1,3](vl >= 0) -> G[1,3](gap >= 5 & v >= 0 & v <= 40)")
-    res = solve(p, game="reactive", timeout=60)
+    res = solve(p, game="reactive", timeout_s=60)
     assert res.verdict == "dominant" and res.tree.is_chain() and res.tree.size == 3
     assert res.controls.shape == (3, 1)
 
@@ -303,12 +203,12 @@ def test_bad_arguments():
     with pytest.raises(SynthError):
         solve_reactive(p, eps=0)
     with pytest.raises(SynthError):
-        solve_reactive(p, cells="tiny")
+        solve_reactive(p, options=ReactiveOptions(cells="tiny"))
     with pytest.raises(SynthError):
-        solve_reactive(p, timeout=-1)
+        solve_reactive(p, timeout_s=-1)
 
 
 def test_timeout_gives_unknown():
     p = random_game(24)
-    res = solve_reactive(p, timeout=0.01)
+    res = solve_reactive(p, timeout_s=0.01)
     assert res.verdict in ("unknown", "reactive")
