@@ -233,6 +233,13 @@ class LeadVehicle(_NoReverse, Vehicle):
         self.action = {"steering": 0.0, "acceleration": float(self.command)}
 
 
+class EgoVehicle(_NoReverse, Vehicle):
+    """The ego: ContinuousAction's kinematic vehicle that, like a braking car, stops rather
+    than reverses. The controller never commands a reversing input (its safe action stops
+    the car exactly in the model); the clamp only absorbs the float rounding of the
+    simulator's substeps, which could otherwise leave the speed at -5e-17 m/s."""
+
+
 class CutInVehicle(_NoReverse, ControlledVehicle):
     """The cut-in car: highway-env's lane-keeping / lane-change controller for steering; speed
     held at its initial value until it becomes the lead, then ``command`` [m/s^2] (not None)
@@ -325,7 +332,7 @@ class FollowEnv(HighwayEnv):
     def _create_vehicles(self) -> None:
         cfg = self.config
         lane = self.road.network.get_lane(("0", "1", 0))
-        ego = self.action_type.vehicle_class(
+        ego = EgoVehicle(
             self.road, lane.position(_EGO_X0, 0.0), 0.0, float(cfg["ego_speed0"])
         )
         x_lead = _EGO_X0 + ego.LENGTH + float(cfg["gap0"])

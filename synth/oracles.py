@@ -56,7 +56,10 @@ class Adversary:
     as :func:`worst_disturbance` for the closed-loop adversary.)
     """
 
-    def __init__(self, arena: Arena, shared: bool = True):
+    def __init__(self, arena: Arena, shared: bool = True, trace=None):
+        """``shared``: use the arena's session solver (bound per query) when it has one;
+        ``trace``: the symbolic trace over the controller's and the opponent's variables,
+        when the caller already built it (eps-cegis shares it with its guards)."""
         self.arena = arena
         a = arena
         self.bind = a.bind if (shared and a.session is not None) else []
@@ -66,7 +69,8 @@ class Adversary:
             self.solver = z3.Solver()
             self.solver.add(*in_set(a.adv_flat, a.adv_sets))
             self.solver.add(*in_set(a.ctrl_flat, a.ctrl_sets))
-            trace = a.sym_trace(a.ctrl_flat, a.adv_flat)
+            if trace is None:
+                trace = a.sym_trace(a.ctrl_flat, a.adv_flat)
             self.solver.add(z3.Not(holds(a.phi, trace)))
 
     def __call__(self, ctrl: Sequence[Fraction], budget: Budget,

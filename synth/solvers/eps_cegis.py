@@ -20,6 +20,7 @@ eps-complete, terminating:
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from fractions import Fraction
@@ -37,10 +38,11 @@ from ..arena import set_dominant as _set_dominant
 from ..errors import InputError, SynthError
 from ..oracles import Adversary
 from ..results import SolveOptions, SynthResult, Verdict
-from ..smt import at_least
+from ..smt import at_least, q
+from ..systems import Choices
 from ..validate import check_options_int, check_options_seq
 
-CANDIDATE_MODES = ("latest", "all", "none")
+CANDIDATE_MODES = ("all", "latest", "none")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -48,9 +50,12 @@ class EpsCegisOptions(SolveOptions):
     """The tuning of eps-cegis. Every choice keeps soundness, eps-completeness and the
     termination bound.
 
-    candidate : {"latest", "all", "none"}
-        Which counterexamples the candidate query must beat with margin eps (Alg. 2 line 6 uses
-        the latest; "all" is Raman et al.'s memory; "none" relies on the boxes alone).
+    candidate : {"all", "latest", "none"}
+        Which counterexamples the candidate query must beat with margin eps: "all" (the
+        default; Raman et al.'s memory), "latest" (Alg. 2 line 6), "none" (the boxes alone).
+        "latest" can prove "none" only by covering U with boxes, exponential in H * n_u (a
+        game z3-direct refutes in 0.02 s ran into every timeout); ``scripts/bench_games.py``
+        measures "all" as the faster default (BENCHMARKS.md).
     hints : sequence of (H, n) arrays
         Controller sequences tried as the first candidates, in order (a receding-horizon loop
         passes its preferred and its previous plan). Refuted hints get boxes like any
@@ -66,7 +71,7 @@ class EpsCegisOptions(SolveOptions):
     reverify, worst_case_robustness : see :class:`synth.results.SolveOptions`.
     """
 
-    candidate: str = "latest"
+    candidate: str = "all"
     hints: Sequence = ()
     warm: Sequence = ()
     max_calls: int | None = None
@@ -110,6 +115,31 @@ class _Lazy:
         return getattr(self._solver, name)
 
 
+def _snap_to_corner(arena: Arena, u, w: list[Fraction]) -> list[Fraction]:
+    """A counterexample that refutes ``u`` at least as much as ``w``: each box coordinate of
+    ``w`` is moved in turn to the bound of its set that lowers the (float) robustness, and
+    the result is kept only if its *exact* robustness is ``<= rho(u, w)`` (so it refutes
+    ``u``, ``rho <= 0``, and its box is at least as large). Any element of W is a sound
+    counterexample; this one removes more inputs per guard and box."""
+    best = list(w)
+    r_best = arena.rho(u, best)
+    if not math.isfinite(r_best):
+        return w
+    for i, st in enumerate(arena.adv_sets):
+        if isinstance(st, Choices) or st.lo == st.hi:
+            continue
+        for v in (st.lo, st.hi):
+            if v == best[i]:
+                continue
+            trial = best[:i] + [v] + best[i + 1:]
+            r = arena.rho(u, trial)
+            if r < r_best:
+                best, r_best = trial, r
+    if best == w or arena.rho_exact(u, best) > arena.rho_exact(u, w):
+        return w
+    return best
+
+
 def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
                candidate: str, seed: int, hints: Sequence = (), warm: Sequence = ()) -> None:
     """Alg. 2 with WithoutRefuted (Alg. 3); see :func:`solve` for the options.
@@ -120,7 +150,18 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
     counterexample ``w`` and has the radius :meth:`Arena.radius` of the *exact* ``rho(u, w)``,
     so every input in it has ``rho(., w) < eps``; a candidate query asks for an input outside
     every box (and, per ``candidate``, with ``rho >= eps`` against stored counterexamples), so
-    "none" leaves out no input of worst-case robustness ``>= eps``.
+    "none" leaves out no input of worst-case robustness ``>= eps``. With ``candidate="all"``
+    (the default) an unsat candidate query proves "none" directly: a controller ``u`` with
+    worst-case robustness ``>= eps`` has ``rho(u, w*_j) >= eps`` for every stored ``w*_j``
+    (all lie in W), so it satisfies every guard, and it lies in no removed box (each box has
+    ``rho(., w) < eps`` for its own ``w`` in W); it would be a model.
+
+    Counterexamples are pushed towards corners of W (:func:`_snap_to_corner`): the oracle's
+    ``w`` is replaced by one whose *exact* robustness against the candidate is no larger, so
+    it still refutes the candidate and its box is no smaller; soundness, eps-completeness and
+    the bound below are unchanged (the snapping is evaluated exactly, outside Z3, and makes
+    no oracle call). Measured on 150 random games of ``scripts/bench_games.py``: half the
+    oracle calls of the oracle's own ``w``.
 
     Oracle-call bound (Lemma 1, Thm. 1, plus the hints). Call a box a *packing box* when its
     center was returned by the candidate solver: such a center lies outside every earlier box,
@@ -139,8 +180,9 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
     counterexample, an optimizing adversary and box growth were measured slower everywhere
     and were removed; BENCHMARKS.md, "Synthesis".)
     """
-    if candidate not in ("latest", "all", "none"):
-        raise SynthError(f"candidate must be 'latest', 'all' or 'none', got {candidate!r}")
+    if candidate not in CANDIDATE_MODES:
+        raise SynthError(f"candidate must be one of {', '.join(map(repr, CANDIDATE_MODES))}, "
+                         f"got {candidate!r}")
     n_u = arena.packing_number(eps)
     per_box, per_hint = 2, 1  # a candidate query + an adversary query; an adversary query
     res.oracle_call_bound = per_box * n_u + 1 + per_hint * len(hints)
@@ -150,12 +192,18 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
     # slower on the hard queries of a search).
     shared = Adversary(arena) if arena.session is not None else None
     own: list[Adversary] = []
+    full: list = []  # the trace over symbolic u and w, built once when first needed
+
+    def full_trace():
+        if not full:
+            full.append(arena.sym_trace(arena.ctrl_flat, arena.adv_flat))
+        return full[0]
 
     def adv(u, from_hint):
         if shared is not None and from_hint:
             return shared(u, budget, res)
         if not own:
-            own.append(Adversary(arena, shared=False))
+            own.append(Adversary(arena, shared=False, trace=full_trace()))
         return own[0](u, budget, res)
 
     cand = _Lazy(lambda: _candidate_solver(arena))  # built when a candidate is first asked for
@@ -169,13 +217,26 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
         counter_np.append(np.array([float(x) for x in w]))
         guards.append(z3.Bool(f"cex{len(guards)}"))
 
+    # Guards share one encoding: at_least(phi, trace(u, w), eps) over symbolic u and w, built
+    # once, with each w*_j substituted (Z3's substitute; measured on car following H = 15..25:
+    # 1.3-1.7x faster searches than a Python encoding per guard, neutral on small games).
+    template: list = []
+
+    def guard_formula(j):
+        if not arena.adv_flat or (not encoded and not full):
+            # the first guard of a search that has no full trace yet: built directly
+            return at_least(arena.phi, arena.sym_trace(arena.ctrl_flat, counter[j]), eps)
+        if not template:
+            template.append(at_least(arena.phi, full_trace(), eps))
+        return z3.substitute(template[0], *[(v, q(c)) for v, c in
+                                            zip(arena.adv_flat, counter[j], strict=True)])
+
     def encode_guards(active):
         # A guard's formula copy is built only when a candidate query first needs it (a hint
         # that wins never pays for the candidate solver's encodings).
         for j in active:
             if j not in encoded:
-                tr = arena.sym_trace(arena.ctrl_flat, counter[j])
-                cand.add(z3.Implies(guards[j], at_least(arena.phi, tr, eps)))
+                cand.add(z3.Implies(guards[j], guard_formula(j)))
                 encoded.add(j)
 
     def add_box(center, rho_value, w):
@@ -203,10 +264,12 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
             res.oracle_calls += 1
             if _check(cand, budget, *(guards[j] for j in active)) == z3.unsat:
                 res.verdict = Verdict.NONE
+                which = {"all": f"all {len(active)} counterexamples",
+                         "latest": "the latest counterexample"}.get(
+                             candidate, "the boxes' counterexamples")
                 res.reason = (f"no input outside the {len(res.boxes)} removed box(es) reaches "
-                              f"robustness >= eps = {float(eps)} against the latest "
-                              f"counterexample, so none has worst-case robustness >= eps "
-                              f"(Lemma 2)")
+                              f"robustness >= eps = {float(eps)} against {which}, so none has "
+                              f"worst-case robustness >= eps (Lemma 2)")
                 return
             u = _model_ctrl(arena, cand)
         res.iterations += 1
@@ -229,6 +292,7 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
         if w is None:
             _set_dominant(arena, res, u)
             return
+        w = _snap_to_corner(arena, u, w)
         add_counterexample(w)
         res.counterexamples.append(counter_np[-1])
         add_box(u, arena.rho_exact(u, w), w)

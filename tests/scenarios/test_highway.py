@@ -261,11 +261,21 @@ def test_adversary_commands_keep_the_model_exact(world):
     x = world.reset()
     for k in range(40):
         w = adv(k, x, None)
-        u = CFG.ego_accel[0] if x[1] > 0.6 else -x[1] / CFG.period  # ego stops too
+        # the ego stops too, without a reversing command (the ego, like the lead, stops)
+        u = CFG.ego_accel[0] if x[1] >= -CFG.ego_accel[0] * CFG.period else -x[1] / CFG.period
         pred = sysm.A @ x + sysm.B[:, 0] * u + sysm.C[:, 0] * w
         x = world.step(u, w)
         np.testing.assert_allclose(x, pred, rtol=0, atol=1e-9)
     assert x[2] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_the_ego_stops_rather_than_reverses(world):
+    # full braking from 0.5 m/s would reverse within the step in the linear model; the car
+    # stops (and the safe action never commands this: it stops the car exactly)
+    x = world.reset()
+    for _ in range(30):
+        x = world.step(CFG.ego_accel[0], 0.0)
+    assert x[1] == 0.0
 
 
 def test_hard_brake_shape():
