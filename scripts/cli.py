@@ -36,6 +36,9 @@ def _add_solve(sub) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--tree-png", metavar="PNG", default=None,
                    help="with --game reactive: draw the decision tree into PNG")
+    p.add_argument("--boxes-png", metavar="PNG", default=None,
+                   help="with eps-cegis (game dominant): draw the candidates and removed boxes "
+                   "over the iterations into PNG (the paper's Sec. 3 figure)")
     p.set_defaults(func=cmd_solve)
 
 
@@ -66,7 +69,17 @@ def cmd_solve(args) -> int:
             raise UsageError(f"--tree-png: only game 'reactive' builds a decision tree (this is "
                              f"game {game!r}); add --game reactive")
         tree_png = checks.output_file(args.tree_png, "--tree-png", "tree.png")
+    boxes_png = None
+    if args.boxes_png is not None:
+        if game != synth.GameKind.DOMINANT or kw.get("method") != synth.Method.EPS_CEGIS:
+            raise UsageError(f"--boxes-png: only eps-cegis on game 'dominant' removes boxes "
+                             f"(this is game {game!r}, method {kw.get('method')!r})")
+        boxes_png = checks.output_file(args.boxes_png, "--boxes-png", "boxes.png")
     res = synth.solve(problem, game=game, eps=args.eps, timeout_s=timeout, **kw)
+    if boxes_png is not None:
+        from scripts.boxes_plot import draw_boxes
+
+        draw_boxes(problem, res, boxes_png)
     if tree_png is not None:
         if res.tree is None:
             print(f"rhsim solve: no decision tree to draw (verdict {res.verdict}): "

@@ -156,3 +156,19 @@ def test_reactive_tree_json_and_drawing(tmp_path, capsys):
     assert set(tree) == {"u", "branches"} and tree["branches"]
     assert all(set(b) == {"lo", "hi", "child"} for b in tree["branches"])
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_boxes_png_draws_the_removed_boxes(tmp_path, capsys):
+    # the paper's Sec. 3 figure: one controller coordinate (U over the iterations) and two
+    from pathlib import Path
+
+    from scripts.cli import main
+
+    games = Path(__file__).resolve().parents[2] / "scenarios" / "games"
+    for name in ("rps_continuous.toml", "car_following.toml"):
+        png = tmp_path / f"{name}.png"
+        assert main(["solve", str(games / name), "--boxes-png", str(png)]) == 0
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main(["solve", str(games / "rps_reactive.toml"), "--game", "reactive",
+                 "--boxes-png", str(tmp_path / "x.png")]) == 2
+    assert "--boxes-png" in capsys.readouterr().err
