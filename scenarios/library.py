@@ -63,6 +63,21 @@ first requirement at the new state 0. The new state 1 has ``v'_1 = rho - bT in [
 In both cases the guarantee holds at the next state (``gap' >= D >= d_safe``,
 ``0 <= v' <= v <= v_cap <= v_max``). ``tests/test_terminal.py`` checks the invariance exactly
 at the set's boundary.
+
+Scenario files and custom specs
+-------------------------------
+A scenario file (``rhsim run FILE.toml``, :func:`load_scenario_file`) may replace the
+guarantee and the assumption by its own STL text over ``gap, v, vl, a, al`` (``[spec]``
+``guarantee``, ``assume``). Then the controller proves the file's guarantee under the file's
+assumption in every window, the run is judged by ``assume -> guarantee`` exactly as written
+(no slack), and the adversary ``worst-case`` attacks the file's guarantee. **The terminal
+condition and its braking tail stay the scenario's** (they are built from ``d_safe``,
+``terminal_margin``, ``v_cap`` and ``a_min``, not from the file's formulas): every certified
+step is still a sound proof of the file's guarantee over its window, but the
+recursive-feasibility argument above holds only when the terminal set implies the file's
+guarantee along the braking tail (for example a guarantee ``gap >= g & v >= 0 & v <= s``
+with ``g <= d_safe + terminal_margin`` and ``s >= v_cap``) and the assumption implies that
+the lead does not reverse. Otherwise the loop may fall back (uncertified, counted) more often.
 """
 
 from __future__ import annotations
@@ -71,12 +86,13 @@ import dataclasses
 import math
 from dataclasses import dataclass, fields
 from fractions import Fraction
+from pathlib import Path
 
 import numpy as np
 
 from mpc.loop import RHCConfig, Spec
 from synth import parse
-from synth.errors import ProblemError
+from synth.errors import ProblemError, ProblemTypeError
 from synth.stl import to_fraction
 
 from .highway import CutIn, WorldConfig, longitudinal_model
@@ -117,6 +133,8 @@ class Scenario:
     cut_in_offset: float = 25.0  # [m] cut-in car's x - ego's x at the start
     cut_in_window: float = 4.0  # [s] the cut-in time is drawn from [time, time + window]
     plant: str = "highway"  # the world: "highway" (highway-env) or "model" (the linear model)
+    guarantee: str = ""  # STL over gap, v, vl, a, al; "" = gap >= d_safe & 0 <= v <= v_max
+    assume: str = ""  # STL over the same signals; "" = the lead never reverses (vl >= 0)
 
     def __post_init__(self) -> None:
         from .validate import check_scenario  # types, ranges, cross-field sense
@@ -148,11 +166,19 @@ class Scenario:
 
     @property
     def assume_text(self) -> str:
-        return f"vl >= {_n(-self.assume_margin)}"
+        """The assumption the run is judged with: the file's ``assume`` as written, else the
+        lead that never reverses slackened by ``assume_margin`` (module docstring)."""
+        return self.assume or f"vl >= {_n(-self.assume_margin)}"
 
     @property
     def guarantee_text(self) -> str:
-        return f"gap >= {_n(self.d_safe)} & v >= 0 & v <= {_n(self.v_max)}"
+        """The step-wise guarantee: the file's ``guarantee``, else the default one."""
+        return self.guarantee or f"gap >= {_n(self.d_safe)} & v >= 0 & v <= {_n(self.v_max)}"
+
+    @property
+    def custom_spec(self) -> bool:
+        """True when the guarantee or the assumption is the user's text."""
+        return bool(self.guarantee or self.assume)
 
     @property
     def phi_text(self) -> str:
@@ -209,7 +235,8 @@ class Scenario:
                 return np.array([a_min])
             return np.array([-(1 - _DELTA) * v / T])
 
-        return Spec(guarantee=parse(self.guarantee_text), assume=parse("vl >= 0"),
+        # the controller plans with the exact assumption (vl >= 0, or the file's own)
+        return Spec(guarantee=parse(self.guarantee_text), assume=parse(self.assume or "vl >= 0"),
                     judge=parse(self.phi_text),
                     bounds={"a": [a_min, a_max], "al": [self.al_min, self.al_max]},
                     safe_action=safe_action, preferred=preferred,
@@ -263,15 +290,123 @@ def _coerce(key: str, text: str, typ):
                            key=key) from None
 
 
-SCENARIOS: dict[str, Scenario] = {
-    "follow": Scenario(name="follow"),
-    "stop-and-go": Scenario(name="stop-and-go", adversary="stop-and-go", gap0=25.0,
-                            ego_speed0=20.0, lead_speed0=20.0, v_target=25.0, steps=150),
-    "cut-in": Scenario(name="cut-in", adversary="hard-brake", gap0=60.0, cut_in_time=3.0,
-                       cut_in_offset=30.0, steps=120),
-}
-"""The named scenarios (frozen values; derive variants with ``Scenario.with_settings``)."""
+#: The signals a scenario file's ``[spec]`` formulas may read: the state and the inputs.
+SIGNALS = ("gap", "v", "vl", "a", "al")
+SIGNAL_UNITS = {"gap": "m", "v": "m/s", "vl": "m/s", "a": "m/s^2", "al": "m/s^2"}
+SPEC_KEYS = ("guarantee", "assume")
+BUNDLED_DIR = Path(__file__).with_name("bundled")
+#: The bundled scenario files, in the order ``rhsim list`` shows them.
+BUNDLED = ("follow", "stop-and-go", "cut-in")
 
+
+def check_formula(text: str, key: str, horizon: int):
+    """Parse a ``[spec]`` formula and check it reads only :data:`SIGNALS` and looks no
+    further ahead than the scenario's horizon. Raises ProblemError with ``key``."""
+    from synth import SpecSyntaxError
+    from synth.stl import horizon as reach
+    from synth.stl import signals
+
+    try:
+        phi = parse(text)
+    except SpecSyntaxError as exc:
+        raise ProblemError(f"{key} does not parse: {exc.inline()}", key=key) from None
+    unknown = sorted(signals(phi) - set(SIGNALS))
+    if unknown:
+        raise ProblemError(f"{key} reads unknown signal(s) {', '.join(unknown)}; a scenario's "
+                           f"signals are {', '.join(SIGNALS)} (the state gap [m], v [m/s], "
+                           f"vl [m/s] and the inputs a, al [m/s^2])", key=key)
+    if reach(phi) > horizon:
+        raise ProblemError(f"{key} looks {reach(phi)} steps ahead, more than the horizon "
+                           f"({horizon} steps)", key=key)
+    return phi
+
+
+def load_scenario_file(path: str | Path) -> Scenario:
+    """A scenario from a TOML file: ``[scenario]`` takes any :class:`Scenario` setting (and
+    ``base = "follow"`` to start from a bundled scenario; the default base is
+    :class:`Scenario`'s defaults), ``[spec]`` takes ``guarantee`` and ``assume`` as STL text
+    over :data:`SIGNALS`. The name is ``[scenario] name``, else the file's stem.
+
+    Raises ProblemError (ProblemTypeError for a wrong type) naming the file and the key.
+    """
+    import tomllib
+
+    from synth.validate import read_text_file
+
+    path = Path(path)
+    src = str(path)
+    text = read_text_file(path, "scenario file (TOML)")
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ProblemError(f"not valid TOML: {exc}", src) from None
+    unknown = sorted(set(data) - {"scenario", "spec"})
+    if unknown:
+        raise ProblemError(f"unknown table(s) {', '.join(unknown)}; a scenario file has "
+                           "[scenario] and [spec]", src, key=unknown[0])
+    table = data.get("scenario", {})
+    spec = data.get("spec", {})
+    for name, t in (("scenario", table), ("spec", spec)):
+        if not isinstance(t, dict):
+            raise ProblemTypeError(f"must be a table, got {type(t).__name__}", src, key=name)
+    base_name = table.get("base")
+    if base_name is None:
+        base = Scenario(name=path.stem)
+    elif not isinstance(base_name, str) or base_name not in BUNDLED:
+        raise ProblemError(f"unknown base {base_name!r}; bundled scenarios: "
+                           f"{', '.join(BUNDLED)}", src, key="scenario.base")
+    else:
+        base = dataclasses.replace(get_scenario(base_name), name=path.stem)
+    known = {f.name: f for f in fields(Scenario)}
+    changes: dict = {}
+    for key, value in table.items():
+        if key == "base":
+            continue
+        if key not in known or key in SPEC_KEYS:
+            hint = f" ({key} goes in [spec])" if key in SPEC_KEYS else \
+                f"; known: {', '.join(k for k in known if k not in SPEC_KEYS)}"
+            raise ProblemError(f"unknown setting {key!r}{hint}", src, key=f"scenario.{key}")
+        want = type(getattr(base, key))
+        if want is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if not isinstance(value, want) or (want is int and isinstance(value, bool)):
+            raise ProblemTypeError(f"expected a {want.__name__}, got {type(value).__name__} "
+                                   f"{value!r}", src, key=f"scenario.{key}")
+        changes[key] = value
+    for key, value in spec.items():
+        if key not in SPEC_KEYS:
+            raise ProblemError(f"unknown key {key!r}; [spec] takes {', '.join(SPEC_KEYS)}",
+                               src, key=f"spec.{key}")
+        if not isinstance(value, str) or not value.strip():
+            raise ProblemTypeError(f"expected STL text (a non-empty string), got {value!r}",
+                                   src, key=f"spec.{key}")
+        changes[key] = value.strip()
+    try:
+        return dataclasses.replace(base, **changes)
+    except ProblemError as exc:
+        key = exc.key or ""
+        where = f"spec.{key}" if key in SPEC_KEYS else f"scenario.{key}" if key else None
+        msg = str(exc)
+        prefix = f"[{exc.key}]: "
+        raise type(exc)(msg[len(prefix):] if msg.startswith(prefix) else msg, src,
+                        key=where) from None
+
+
+def resolve_scenario(text: str | Path) -> Scenario:
+    """A bundled scenario by name, or a scenario file by path (``*.toml`` or an existing
+    file)."""
+    s = str(text)
+    if s in BUNDLED:
+        return get_scenario(s)
+    if s.endswith(".toml") or Path(s).is_file():
+        return load_scenario_file(s)
+    return get_scenario(s)  # the error lists the known names
+
+
+SCENARIOS: dict[str, Scenario] = {
+    name: load_scenario_file(BUNDLED_DIR / f"{name}.toml") for name in BUNDLED}
+"""The bundled scenarios, loaded from ``scenarios/bundled/*.toml`` (frozen values; derive
+variants with ``Scenario.with_settings``)."""
 
 
 def get_scenario(name: str) -> Scenario:
@@ -279,4 +414,5 @@ def get_scenario(name: str) -> Scenario:
         return SCENARIOS[name]
     except KeyError:
         raise ProblemError(f"unknown scenario {name!r}; known scenarios: "
-                           f"{', '.join(SCENARIOS)}", key="scenario") from None
+                           f"{', '.join(SCENARIOS)} (or a scenario file, FILE.toml)",
+                           key="scenario") from None

@@ -55,6 +55,8 @@ _RULES: dict[str, tuple] = {
     "cut_in_window": ("float", 0.0, MAX_TIME, False, False, "s"),
     "name": ("str", None, None, False, False, ""),
     "plant": ("str", None, None, False, False, ""),
+    "guarantee": ("str", None, None, False, False, ""),
+    "assume": ("str", None, None, False, False, ""),
 }
 
 
@@ -79,7 +81,7 @@ def check_scenario(sc) -> None:
                            key="method")
     from .adversaries import ADVERSARIES
 
-    if sc.adversary not in ADVERSARIES:
+    if sc.adversary not in ADVERSARIES and ":" not in sc.adversary:  # ":" = user code
         raise ProblemError(f"unknown adversary {sc.adversary!r}; known adversaries: "
                            f"{', '.join(sorted(ADVERSARIES))}", key="adversary")
     from .library import PLANTS
@@ -95,6 +97,11 @@ def check_scenario(sc) -> None:
         raise ProblemError(f"simulation_frequency ({sc.simulation_frequency} Hz) must be a "
                            f"multiple of policy_frequency ({sc.policy_frequency} Hz)",
                            key="simulation_frequency")
+    from .library import check_formula
+
+    for key in ("guarantee", "assume"):
+        if getattr(sc, key):
+            check_formula(getattr(sc, key), key, sc.horizon)
     sc.world(0)  # the world's own checks (speeds within highway-env's, ...) before any episode
     if sc.v_target > sc.v_max:
         raise ProblemError(f"v_target ({_g(sc.v_target)} m/s) must be <= v_max "

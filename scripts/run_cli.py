@@ -81,9 +81,9 @@ def parse_settings(items: list[str]) -> dict[str, str]:
 
 def build_scenario(args):
     """The scenario named by ``args.scenario`` with the shorthands and ``--set`` applied."""
-    from scenarios.library import get_scenario
+    from scenarios.library import resolve_scenario
 
-    scenario = get_scenario(args.scenario)
+    scenario = resolve_scenario(args.scenario)
     settings = parse_settings(args.settings)
     for key in ("steps", "horizon", "eps"):
         value = getattr(args, key)

@@ -169,12 +169,12 @@ def make_plan(scenario_name: str, *, seeds: Sequence[int], adversaries: Sequence
     """Validate everything up front (bad input raises ProblemError/UsageError, exit 2) and
     list the episodes: seeds x adversaries x grid points (grid keys in the order given)."""
     from scenarios.episode import CONTROLLERS, adversary_names
-    from scenarios.library import get_scenario
+    from scenarios.library import resolve_scenario
 
     grid, settings = dict(grid or {}), dict(settings or {})
     if controller not in CONTROLLERS:
         raise UsageError(f"unknown controller {controller!r}; known: {', '.join(CONTROLLERS)}")
-    base = get_scenario(scenario_name).with_settings(settings)
+    base = resolve_scenario(scenario_name).with_settings(settings)
     known = adversary_names()
     advs = list(adversaries) if adversaries else [base.adversary]
     if advs == ["all"]:

@@ -1,0 +1,113 @@
+"""Bring your own (issue 12): scenario files with their own spec, user controllers and
+adversaries, the gymnasium environments, run folders, pictures and the testing helper.
+
+Closed-loop runs are a few steps (``--steps 5 --horizon 5``) so the file stays short.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from scripts.cli import main
+from synth.errors import ProblemError
+
+FAST = ["--steps", "5", "--horizon", "5"]
+
+MY_SCENARIO = """\
+[scenario]
+base = "follow"
+adversary = "hard-brake"
+gap0 = 20
+
+[spec]
+guarantee = "gap >= 8 & v >= 0 & v <= 38"
+"""
+
+
+def write(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+# ============================================================================ scenario files
+
+
+def test_scenario_file_with_its_own_guarantee_runs_and_audits(tmp_path, capsys):
+    f = write(tmp_path / "mine.toml", MY_SCENARIO)
+    out = tmp_path / "run"
+    assert main(["run", str(f), *FAST, "--out", str(out), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["scenario"] == "mine"
+    assert s["phi"] == "vl >= -1 -> (gap >= 8 & v >= 0 & v <= 38)"
+    assert s["config"]["guarantee"] == "gap >= 8 & v >= 0 & v <= 38"
+    assert s["config"]["gap0"] == 20.0
+    # the robustness is the file's, gap - 8 with a steady gap of 20 (the default spec: 15)
+    assert 11.5 < s["robustness"] <= 12
+    assert main(["audit", str(out)]) == 0  # rebuilt from the config's spec text
+    assert "PASSED" in capsys.readouterr().out
+
+
+def test_scenario_file_assumption_and_the_controller_spec():
+    from scenarios.library import load_scenario_file, resolve_scenario
+
+    sc = resolve_scenario("follow")
+    assert sc.spec().guarantee == resolve_scenario("follow").spec().guarantee
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        f = write(Path(d) / "a.toml", '[spec]\nassume = "vl >= 1"\nguarantee = "gap >= 6"\n')
+        sc = load_scenario_file(f)
+    assert sc.name == "a" and sc.phi_text == "vl >= 1 -> (gap >= 6)"
+    spec = sc.spec()
+    assert str(spec.assume).replace(" ", "") in ("vl>=1", "(vl>=1)")
+    assert spec.terminal is not None and spec.tail == (sc.a_min,)  # the scenario's terminal
+
+
+@pytest.mark.parametrize("text, where, what", [
+    ('[spec]\nguarantee = "gap >= 8 & speed >= 0"\n', "[spec.guarantee]", "unknown signal"),
+    ('[spec]\nguarantee = "gap >= "\n', "[spec.guarantee]", "does not parse"),
+    ('[spec]\nguarantee = "G[0,50](gap >= 1)"\n', "[spec.guarantee]", "horizon"),
+    ('[spec]\nfoo = "gap >= 1"\n', "[spec.foo]", "unknown key"),
+    ('[spec]\nassume = 3\n', "[spec.assume]", "STL text"),
+    ('[scenario]\ngap0 = "x"\n', "[scenario.gap0]", "expected a float"),
+    ('[scenario]\ngap0 = -3\n', "[scenario.gap0]", "gap0 must be in"),
+    ('[scenario]\nbase = "nope"\n', "[scenario.base]", "bundled scenarios: follow"),
+    ('[scenario]\nnope = 1\n', "[scenario.nope]", "unknown setting"),
+    ('[scenario]\nguarantee = "gap >= 1"\n', "[scenario.guarantee]", "goes in [spec]"),
+    ('[other]\n', "[other]", "unknown table"),
+    ('[scenario\n', "", "not valid TOML"),
+])
+def test_bad_scenario_files_name_the_file_and_key(tmp_path, capsys, text, where, what):
+    f = write(tmp_path / "bad.toml", text)
+    assert main(["run", str(f), *FAST, "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1
+    assert str(f) in err and where in err and what in err
+    from scenarios.library import load_scenario_file
+
+    with pytest.raises(ProblemError):
+        load_scenario_file(f)
+
+
+def test_bundled_scenarios_are_package_files():
+    from scenarios.library import BUNDLED_DIR, SCENARIOS, load_scenario_file
+
+    assert list(SCENARIOS) == ["follow", "stop-and-go", "cut-in"]
+    for name, sc in SCENARIOS.items():
+        assert load_scenario_file(BUNDLED_DIR / f"{name}.toml") == sc
+        assert not sc.custom_spec  # the default spec follows d_safe, v_max
+    assert SCENARIOS["cut-in"].cut_in_time == 3.0
+
+
+def test_sweep_takes_a_scenario_file(tmp_path):
+    f = write(tmp_path / "mine.toml", MY_SCENARIO)
+    out = tmp_path / "sw"
+    assert main(["sweep", str(f), "--seeds", "0:1", "--workers", "1", "--quiet",
+                 "--set", "steps=3", "--set", "horizon=3", "--out", str(out)]) == 0
+    import csv
+
+    rows = list(csv.DictReader((out / "results.csv").open()))
+    assert len(rows) == 1 and rows[0]["status"] == "ok" and rows[0]["scenario"] == "mine"
