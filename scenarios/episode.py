@@ -161,6 +161,7 @@ class EpisodeResult:
     notes: list[str] = field(default_factory=list)
     frames: list = field(default_factory=list, repr=False)
     records: list = field(default_factory=list, repr=False)  # mpc.loop.StepRecord per step
+    cut_in_step: int | None = None  # first state observed of the cut-in car as the lead
 
     @property
     def clock_bound_steps(self) -> list[int]:
@@ -177,7 +178,7 @@ class EpisodeResult:
 
     def summary(self) -> dict:
         lat = self.latency_ms
-        counts = {v: self.verdicts.count(v) for v in (*VERDICTS, "idm")
+        counts = {v: self.verdicts.count(v) for v in (*VERDICTS, "idm", "user")
                   if v in self.verdicts or v in VERDICTS}
         return {
             "scenario": self.scenario.name,
@@ -199,6 +200,13 @@ class EpisodeResult:
             "oracle_calls": int(np.sum(self.oracle_calls)),
             "final_speed": float(self.states[-1, 1]),
             "mean_speed": float(np.mean(self.states[:, 1])),
+            "controller_kind": ("rhc" if self.controller == "rhc" else "idm"
+                                if self.controller == "idm" else "user"),
+            "adversary_kind": "user" if ":" in self.adversary else "bundled",
+            "certified": self.controller == "rhc",
+            "cut_in_step": self.cut_in_step,
+            "cut_in_time": (None if self.cut_in_step is None
+                            else float(self.times[self.cut_in_step])),
             "phi": self.scenario.phi_text,
             "config": self.scenario.to_dict(),
             "notes": self.notes[:20],
@@ -247,11 +255,14 @@ def run_episode(scenario: Scenario, seed: int, *, controller: str = "rhc",
                 adversary: str | None = None, gif: bool = False,
                 progress: Callable[[int], None] | None = None) -> EpisodeResult:
     """Run one closed-loop episode (see the module docstring)."""
-    if controller not in CONTROLLERS:
-        raise ProblemError(f"unknown controller {controller!r}; known: {', '.join(CONTROLLERS)}",
+    from .controllers import USER_VERDICT, is_user_ref, make_user_adversary, make_user_controller
+
+    if controller not in CONTROLLERS and not is_user_ref(controller):
+        raise ProblemError(f"unknown controller {controller!r}; known: {', '.join(CONTROLLERS)}"
+                           " or your own, module:attr or path/to/file.py:attr",
                            key="controller")
     adv_name = adversary or scenario.adversary
-    if adv_name not in ADVERSARIES:
+    if adv_name not in ADVERSARIES and not is_user_ref(adv_name):
         raise ProblemError(f"unknown adversary {adv_name!r}; known adversaries: "
                            f"{', '.join(adversary_names())}", key="adversary")
     fresh_context()  # reproducible: Z3 behaves as in a fresh process (see synth.smt)
@@ -262,13 +273,23 @@ def run_episode(scenario: Scenario, seed: int, *, controller: str = "rhc",
                            "'highway'", key="controller")
     plant = ModelWorld if scenario.plant == "model" else World
     world = plant(scenario.world(seed), seed, render=gif)
-    adv = build_adversary(scenario, adv_name, seed)
+    try:
+        user = make_user_controller(controller, scenario) if is_user_ref(controller) else None
+        adv = (make_user_adversary(adv_name, scenario, seed) if is_user_ref(adv_name)
+               else build_adversary(scenario, adv_name, seed))
+    except BaseException:
+        world.close()
+        raise
+    cut_in_step = None
     try:
         x = world.reset()
         rhc = idm = None
         if controller == "rhc":
             rhc = RecedingHorizon(system, spec, scenario.rhc_config())
             rhc.reset(x)
+        elif user is not None:
+            user.reset(seed)
+            idm = user
         else:
             idm = IdmController(scenario, world)
         states, us, ws, verdicts, lat, calls, notes, frames = [x], [], [], [], [], [], [], []
@@ -295,7 +316,7 @@ def run_episode(scenario: Scenario, seed: int, *, controller: str = "rhc",
                 t0 = _time.perf_counter()
                 u, plan = idm(x), None
                 lat.append((_time.perf_counter() - t0) * 1000)
-                verdicts.append("idm")
+                verdicts.append("idm" if user is None else USER_VERDICT)
                 calls.append(0)
             w = float(adv(k, x, plan))
             x = world.step(u, w)
@@ -308,6 +329,8 @@ def run_episode(scenario: Scenario, seed: int, *, controller: str = "rhc",
             us.append(u_applied)
             ws.append(w_applied)
             states.append(x)
+            if cut_in_step is None and world.lead_switched:
+                cut_in_step = k + 1  # the observation after step k is the new lead's
             if progress is not None:
                 progress(k + 1)
             if world.collided:
@@ -326,7 +349,8 @@ def run_episode(scenario: Scenario, seed: int, *, controller: str = "rhc",
                          w=np.array(ws), verdicts=verdicts, latency_ms=np.array(lat),
                          oracle_calls=np.array(calls), robustness_so_far=rho,
                          collided=collided, feasible_start=feasible, notes=notes,
-                         frames=frames, records=list(rhc.records) if rhc is not None else [])
+                         frames=frames, records=list(rhc.records) if rhc is not None else [],
+                         cut_in_step=cut_in_step)
 
 
 def step_json(r) -> dict:

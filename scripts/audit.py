@@ -69,7 +69,10 @@ def _load(run_dir: Path):
         raise ProblemError(f"{run_dir} is not a directory (expected a run directory written by "
                            "`rhsim run`)")
     paths = {n: run_dir / n for n in ("summary.json", "trajectory.csv", "certificates.jsonl")}
-    for p in paths.values():
+    uncertified = _uncertified_run(paths["summary.json"])
+    for name, p in paths.items():
+        if uncertified and name == "certificates.jsonl":
+            continue
         if not p.is_file():
             raise ProblemError(f"{p} not found: an auditable run directory has summary.json, "
                                "trajectory.csv and certificates.jsonl (written by `rhsim run` "
@@ -78,14 +81,27 @@ def _load(run_dir: Path):
         summary = json.loads(paths["summary.json"].read_text(encoding="utf-8"))
         with paths["trajectory.csv"].open(newline="", encoding="utf-8") as fh:
             rows = list(csv.DictReader(fh))
-        certs = [json.loads(line) for line in
-                 paths["certificates.jsonl"].read_text(encoding="utf-8").splitlines() if line]
+        certs = None if uncertified else [
+            json.loads(line) for line in
+            paths["certificates.jsonl"].read_text(encoding="utf-8").splitlines() if line]
     except (json.JSONDecodeError, UnicodeDecodeError, csv.Error) as exc:
         raise ProblemError(f"{run_dir}: unreadable run files: {exc}") from None
     if not isinstance(summary, dict) or not isinstance(summary.get("config"), dict):
         raise ProblemError(f"{paths['summary.json']}: expected a JSON object with a 'config' "
                            "table")
     return summary, rows, certs
+
+
+def _uncertified_run(summary_path: Path) -> bool:
+    """A run whose controller certifies nothing (idm or the user's own): its summary says
+    ``"certified": false`` or names another controller than rhc."""
+    try:
+        s = json.loads(summary_path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+        return False  # reported by _load
+    if not isinstance(s, dict):
+        return False
+    return s.get("certified") is False or s.get("controller", "rhc") != "rhc"
 
 
 def _scenario(config: dict):
@@ -106,6 +122,12 @@ def audit_run(run_dir: str | Path) -> AuditReport:
     run_dir = Path(run_dir)
     summary, rows, certs = _load(run_dir)
     sc = _scenario(summary["config"])
+    if certs is None:  # idm or a user controller: every step is uncertified
+        report = AuditReport()
+        for r in rows:
+            if r.get("u", "") != "":
+                report.uncertified[r.get("verdict") or "?"] += 1
+        return report
     spec, system = sc.spec(), sc.system()
     H = sc.horizon
     M = spec.lookahead(system)

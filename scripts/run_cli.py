@@ -37,10 +37,14 @@ def register(sub) -> None:
         "summary.json, trajectory.csv and trajectory.png.")
     p.add_argument("scenario", help="scenario name (follow, stop-and-go, cut-in)")
     p.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
-    p.add_argument("--adversary", default=None,
-                   help="lead's driver (default: the scenario's; e.g. worst-case, hard-brake)")
-    p.add_argument("--controller", default="rhc", metavar="{rhc,idm}",
-                   help="ego controller: rhc (receding-horizon synthesis) or idm (baseline)")
+    p.add_argument("--adversary", default=None, metavar="NAME|MODULE:ATTR|FILE.py:ATTR",
+                   help="lead's driver (default: the scenario's): worst-case, hard-brake, "
+                   "stop-and-go, random, or your own class/factory with reset(seed) and "
+                   "__call__(k, obs, plan) (scenarios.adversaries.Adversary)")
+    p.add_argument("--controller", default="rhc", metavar="{rhc,idm,MODULE:ATTR,FILE.py:ATTR}",
+                   help="ego controller: rhc (receding-horizon synthesis, default), idm "
+                   "(highway-env's IDM baseline) or your own class/factory with "
+                   "act(observation) -> acceleration (scenarios.controllers.Controller)")
     p.add_argument("--steps", default=None, help="policy steps (shorthand for --set steps=N)")
     p.add_argument("--horizon", default=None,
                    help="horizon H [steps] (shorthand for --set horizon=H)")
@@ -93,16 +97,20 @@ def build_scenario(args):
 
 
 def cmd_run(args) -> int:
+    from scenarios.controllers import is_user_ref
     from scenarios.episode import CONTROLLERS, adversary_names
 
     scenario = build_scenario(args)
-    if args.controller not in CONTROLLERS:
+    if args.controller not in CONTROLLERS and not is_user_ref(args.controller):
         raise ProblemError(f"unknown controller {args.controller!r}; known controllers: "
-                           f"{', '.join(CONTROLLERS)}")
+                           f"{', '.join(CONTROLLERS)}, or your own: module:attr or "
+                           "path/to/file.py:attr")
     adversary = args.adversary or scenario.adversary
-    if adversary not in adversary_names():
+    if adversary not in adversary_names() and not is_user_ref(adversary):
         raise ProblemError(f"unknown adversary {adversary!r}; known adversaries: "
-                           f"{', '.join(adversary_names())}")
+                           f"{', '.join(adversary_names())}, or your own: module:attr or "
+                           "path/to/file.py:attr")
+    check_user_code(scenario, args.controller, adversary)
     if args.gif and os.environ.get("SDL_VIDEODRIVER") == "dummy":
         raise ProblemError("--gif: SDL_VIDEODRIVER=dummy makes highway-env render black "
                            "frames; unset it or set SDL_VIDEODRIVER=offscreen")
@@ -130,6 +138,16 @@ def cmd_run(args) -> int:
     else:
         print(format_summary(summary, out, files))
     return 0
+
+
+def check_user_code(scenario, controller: str, adversary: str) -> None:
+    """Load a user controller or adversary now, so a bad reference costs no episode."""
+    from scenarios.controllers import is_user_ref, make_user_adversary, make_user_controller
+
+    if is_user_ref(controller):
+        make_user_controller(controller, scenario)
+    if is_user_ref(adversary):
+        make_user_adversary(adversary, scenario, 0)
 
 
 #: summary.json entries the figure reads, with the types it needs (None is allowed)
@@ -205,6 +223,9 @@ def format_summary(s: dict, out: Path, files: list[str]) -> str:
     lines.append(f"  robustness  {s['robustness'] + 0.0:.3f}  of G({s.get('phi', 'phi')})")
     counts = ", ".join(f"{k} {v}" for k, v in s.get("verdicts", {}).items())
     lines.append(f"  verdicts    {counts}")
+    if s.get("controller_kind") == "user":
+        lines.append(f"  certified   none: {s['steps']} steps of a user controller "
+                     "(uncertified)")
     if s.get("controller") == "rhc":
         lines.append(f"  certified   {s.get('certified_steps', 0)} of {s['steps']} steps "
                      f"(re-check with `rhsim audit {out}`)")

@@ -111,3 +111,82 @@ def test_sweep_takes_a_scenario_file(tmp_path):
 
     rows = list(csv.DictReader((out / "results.csv").open()))
     assert len(rows) == 1 and rows[0]["status"] == "ok" and rows[0]["scenario"] == "mine"
+
+
+# ============================================================================ user code
+
+MY_CODE = """\
+class Cautious:
+    '''Brakes gently below 40 m of gap, else holds its speed.'''
+
+    def __init__(self, scenario):
+        self.a_min = scenario.a_min
+        self.seeds = []
+
+    def reset(self, seed):
+        self.seeds.append(seed)
+
+    def act(self, observation):
+        gap, v, vl = observation
+        return -1.0 if gap < 40 else 0.0
+
+
+def make_lead():
+    class Lead:
+        def reset(self, seed):
+            self.seed = seed
+
+        def __call__(self, k, obs, plan):
+            assert plan is None  # a user controller has no plan
+            return -100.0  # clipped to al_min (and to what keeps the lead from reversing)
+    return Lead()
+"""
+
+
+def test_controller_and_adversary_from_the_users_file(tmp_path, capsys):
+    code = write(tmp_path / "my_ctrl.py", MY_CODE)
+    out = tmp_path / "run"
+    assert main(["run", "follow", *FAST, "--controller", f"{code}:Cautious",
+                 "--adversary", f"{code}:make_lead", "--out", str(out), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["controller"] == f"{code}:Cautious" and s["controller_kind"] == "user"
+    assert s["adversary"] == f"{code}:make_lead" and s["adversary_kind"] == "user"
+    assert s["verdicts"]["user"] == 5 and s["certified"] is False
+    import csv
+
+    rows = list(csv.DictReader((out / "trajectory.csv").open()))
+    assert [float(r["u"]) for r in rows[:-1]] == [-1.0] * 5
+    assert [float(r["w"]) for r in rows[:-1]] == [-6.0] * 5  # clipped to al_min
+    assert not (out / "certificates.jsonl").exists()
+    assert main(["audit", str(out)]) == 0  # uncertified, not a failure
+    assert "user: 5 uncertified" in capsys.readouterr().out
+
+
+def test_controller_from_a_module(tmp_path, monkeypatch):
+    write(tmp_path / "my_pkg_ctrl.py", MY_CODE)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    from scenarios.controllers import Controller, make_user_controller
+    from scenarios.episode import run_episode
+    from scenarios.library import get_scenario
+
+    sc = get_scenario("follow").with_settings({"steps": "3", "plant": "model"})
+    ctrl = make_user_controller("my_pkg_ctrl:Cautious", sc)
+    assert isinstance(ctrl.inner, Controller)
+    r = run_episode(sc, 4, controller="my_pkg_ctrl:Cautious", adversary="hard-brake")
+    assert r.verdicts == ["user"] * 3 and r.summary()["controller"] == "my_pkg_ctrl:Cautious"
+
+
+@pytest.mark.parametrize("ref, what", [
+    ("{code}:Nope", "has no attribute 'Nope'"),
+    ("{tmp}/missing.py:X", "is not a file"),
+    ("os:getcwd", "no act(observation) method"),
+    ("no_such_module_xyz:X", "cannot import"),
+    ("{code}:", "expected module:attr"),
+])
+def test_bad_controller_references_exit_2(tmp_path, capsys, ref, what):
+    code = write(tmp_path / "my_ctrl.py", MY_CODE)
+    ref = ref.format(code=code, tmp=tmp_path)
+    assert main(["run", "follow", *FAST, "--controller", ref,
+                 "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert what in err and len(err.strip().splitlines()) == 1
