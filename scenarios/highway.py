@@ -83,8 +83,10 @@ __all__ = [
     "longitudinal_model",
 ]
 
-ENV_ID = "rhsim/Follow-v0"
-"""Gymnasium id of :class:`FollowEnv` (registered at import if not already registered)."""
+ENV_ID = "rhsim/FollowWorld-v0"
+"""Gymnasium id of the raw world :class:`FollowEnv` (the lead stays passive unless driven by
+``set_lead_acceleration``; registered at import). The scenarios with their adversaries are
+``rhsim/Follow-v0`` and the others of :mod:`scenarios.gym_env`."""
 
 STATE_NAMES = ("gap", "v", "vl")
 """Names of the observation / model state components, in order: [m], [m/s], [m/s]."""

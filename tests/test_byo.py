@@ -190,3 +190,50 @@ def test_bad_controller_references_exit_2(tmp_path, capsys, ref, what):
                  "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert what in err and len(err.strip().splitlines()) == 1
+
+
+# ============================================================================ gymnasium
+
+
+@pytest.mark.filterwarnings("ignore:.*symmetric and normalized space")  # the units are m/s^2
+@pytest.mark.parametrize("env_id", ["rhsim/Follow-v0", "rhsim/StopAndGo-v0", "rhsim/CutIn-v0"])
+def test_every_bundled_id_passes_check_env(env_id):
+    import gymnasium as gym
+    from gymnasium.utils.env_checker import check_env
+
+    import scenarios
+
+    assert env_id in scenarios.ENV_IDS.values()
+    env = gym.make(env_id, steps=5)
+    try:
+        check_env(env.unwrapped)
+        obs, info = env.reset(seed=1)
+        assert env.observation_space.contains(obs)
+        assert np_bounded(env.observation_space) and info["robustness"] == float("inf")
+        n, done = 0, False
+        while not done:
+            obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+            n += 1
+            done = terminated or truncated
+            assert -11.0 <= reward <= 1.0 and env.observation_space.contains(obs)
+        assert truncated and not terminated and n == 5  # truncation at the scenario's steps
+        assert set(info) >= {"gap", "robustness", "phi_held"}
+        assert info["phi_held"] == (info["robustness"] >= 0)
+    finally:
+        env.close()
+
+
+def np_bounded(space) -> bool:
+    return bool(space.is_bounded("both"))
+
+
+def test_env_adversary_is_inside_and_reward_is_documented():
+    import gymnasium as gym
+
+    env = gym.make("rhsim/Follow-v0", steps=4, adversary="hard-brake", adversary_start=0,
+                   plant="model")
+    env.reset(seed=0)
+    _, r, *_, info = env.step([0.0])
+    assert info["k"] == 1 and info["robustness"] > 0
+    assert r == pytest.approx(25.0 / 30.0)  # progress min(v, v_target) / v_target
+    env.close()
