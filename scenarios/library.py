@@ -106,15 +106,15 @@ class Scenario:
 
     name: str = "follow"
     steps: int = 100  # [-] policy steps (T = 1/policy_frequency each)
-    policy_frequency: int = 5  # [Hz]
-    simulation_frequency: int = 15  # [Hz]
+    policy_frequency: int = 5  # [Hz] control rate (T = 1/policy_frequency)
+    simulation_frequency: int = 15  # [Hz] highway-env's Euler rate (a multiple of it)
     gap0: float = 30.0  # [m] initial bumper-to-bumper gap
-    ego_speed0: float = 25.0  # [m/s]
-    lead_speed0: float = 25.0  # [m/s]
+    ego_speed0: float = 25.0  # [m/s] initial ego speed
+    lead_speed0: float = 25.0  # [m/s] initial lead speed
     a_min: float = -6.0  # [m/s^2] ego braking limit
     a_max: float = 3.0  # [m/s^2] ego acceleration limit
     al_min: float = -6.0  # [m/s^2] lead braking limit (the adversary's bound)
-    al_max: float = 3.0  # [m/s^2]
+    al_max: float = 3.0  # [m/s^2] lead acceleration limit
     d_safe: float = 5.0  # [m] the gap phi requires
     assume_margin: float = 1.0  # [m/s] phi assumes vl >= -margin (see the module docstring)
     v_max: float = 40.0  # [m/s] speed limit in phi
@@ -127,7 +127,7 @@ class Scenario:
     max_calls: int = 30  # [-] per-step oracle-call budget (deterministic)
     method: str = "eps-cegis"  # per-step synthesizer
     reactive: bool = False  # try a reactive tree when no dominant plan exists
-    adversary: str = "worst-case"
+    adversary: str = "worst-case"  # the lead's driver (rhsim list adversaries)
     adversary_start: int = 10  # [steps] the lead is steady before this step
     cut_in_time: float = -1.0  # [s] < 0: no cut-in; else earliest lane-change start
     cut_in_offset: float = 25.0  # [m] cut-in car's x - ego's x at the start

@@ -77,3 +77,32 @@ def output_dir(value: str | Path, flag: str = "--out") -> Path:
     if not os.access(p, os.W_OK | os.X_OK):
         raise InputError(f"{flag}: the directory {p} is not writable")
     return p
+
+
+def next_free_dir(base: str | Path) -> Path:
+    """``base`` if it does not exist or is an empty directory, else the first free
+    ``base-1``, ``base-2``, ... (a fresh folder per run: nothing is overwritten)."""
+    base = Path(base)
+    candidate, i = base, 0
+    while candidate.exists() and (not candidate.is_dir() or any(candidate.iterdir())):
+        i += 1
+        candidate = base.with_name(f"{base.name}-{i}")
+    return candidate
+
+
+def fresh_output_dir(value: str | Path, flag: str = "--out", *, force: bool = False,
+                     clear: tuple[str, ...] = ()) -> Path:
+    """An output directory chosen by the user: an existing non-empty one is refused unless
+    ``force`` (then the files named in ``clear`` are removed first, so no stale file of an
+    earlier run is left beside the new ones)."""
+    p = Path(value)
+    if p.is_dir() and any(p.iterdir()):
+        if not force:
+            raise InputError(f"{flag}: {p} exists and is not empty; choose another directory, "
+                             "leave out --out for a fresh one, or add --force to replace its "
+                             "run files")
+        for name in clear:
+            f = p / name
+            if f.is_file():
+                f.unlink()
+    return output_dir(p, flag)

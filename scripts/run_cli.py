@@ -35,8 +35,10 @@ def register(sub) -> None:
         description="Run one closed-loop episode of a driving scenario (the receding-horizon "
         "controller or the IDM baseline against an adversarial lead) and write "
         "summary.json, trajectory.csv and trajectory.png.")
-    p.add_argument("scenario", help="scenario name (follow, stop-and-go, cut-in)")
-    p.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
+    p.add_argument("scenario", help="a bundled scenario (follow, stop-and-go, cut-in; see "
+                   "rhsim list) or a scenario file FILE.toml")
+    p.add_argument("--seed", type=int, default=0,
+                   help="episode seed (default 0): the adversary's draws and the cut-in time")
     p.add_argument("--adversary", default=None, metavar="NAME|MODULE:ATTR|FILE.py:ATTR",
                    help="lead's driver (default: the scenario's): worst-case, hard-brake, "
                    "stop-and-go, random, or your own class/factory with reset(seed) and "
@@ -52,11 +54,19 @@ def register(sub) -> None:
     p.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scenario field (repeatable), e.g. --set gap0=20")
     p.add_argument("--out", default=None, metavar="DIR",
-                   help="output directory (default runs/SCENARIO-SEED)")
+                   help="output directory (default: a fresh runs/SCENARIO-SEED, then "
+                   "runs/SCENARIO-SEED-1, ...); an existing non-empty DIR is refused unless "
+                   "--force")
+    p.add_argument("--force", action="store_true",
+                   help="write into an existing non-empty --out (its run files are replaced)")
     p.add_argument("--gif", action="store_true",
-                   help="also render episode.gif (needs SDL_VIDEODRIVER unset or offscreen)")
+                   help="also render the road as an animation: episode.mp4 when imageio-ffmpeg "
+                   "is installed (pip install 'rhsim[video]'), else episode.gif (needs "
+                   "SDL_VIDEODRIVER unset or offscreen)")
     p.add_argument("--json", action="store_true",
                    help="print the summary as one JSON object on stdout")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress bar, and only the run directory on stdout")
     p.set_defaults(func=cmd_run)
 
     q = sub.add_parser(
@@ -117,10 +127,15 @@ def cmd_run(args) -> int:
     from scripts import checks
 
     checks.seed(args.seed)
-    out = args.out if args.out is not None else Path("runs") / f"{scenario.name}-{args.seed}"
-    out = checks.output_dir(out, "--out")  # created now: a bad --out costs no episode
+    if args.out is not None:
+        out = checks.fresh_output_dir(args.out, "--out", force=args.force,
+                                      clear=RUN_FILES)
+    else:  # a fresh folder per run: never a silent overwrite
+        out = checks.output_dir(checks.next_free_dir(Path("runs") /
+                                                     f"{scenario.name}-{args.seed}"), "--out")
 
-    result = _run_with_progress(scenario, args.seed, args.controller, adversary, args.gif)
+    result = _run_with_progress(scenario, args.seed, args.controller, adversary, args.gif,
+                                quiet=args.quiet)
 
     from scripts.plots import plot_trajectory, write_gif
 
@@ -135,6 +150,8 @@ def cmd_run(args) -> int:
         files.append("episode.gif")
     if args.json:
         print(json.dumps(_finite({**summary, "out": str(out)}), allow_nan=False, default=str))
+    elif args.quiet:
+        print(out)
     else:
         print(format_summary(summary, out, files))
     return 0
@@ -186,14 +203,19 @@ def _finite(x):
     return x
 
 
-def _run_with_progress(scenario, seed, controller, adversary, gif):
+#: The files a run writes (removed first when --force reuses a directory).
+RUN_FILES = ("summary.json", "trajectory.csv", "certificates.jsonl", "trajectory.png",
+             "episode.gif", "episode.mp4")
+
+
+def _run_with_progress(scenario, seed, controller, adversary, gif, quiet=False):
     from tqdm import tqdm
 
     from scenarios.episode import run_episode
 
     desc = f"{scenario.name} seed {seed}"
     tty = sys.stderr.isatty()
-    with tqdm(total=scenario.steps, desc=desc, unit="step", file=sys.stderr,
+    with tqdm(total=scenario.steps, desc=desc, unit="step", file=sys.stderr, disable=quiet,
               dynamic_ncols=True, leave=False, mininterval=0.1 if tty else 5.0) as bar:
         def progress(k: int) -> None:
             bar.update(k - bar.n)

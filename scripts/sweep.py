@@ -5,9 +5,11 @@ Every combination of a seed, an adversary and a grid point is one episode: a pur
 returns one flat CSV row. The sweep writes into ``DIR`` (default ``runs/sweep-SCENARIO``):
 
 ``results.csv``
-    One row per episode: its parameters (``scenario, seed, adversary, controller``, one column
-    per grid key), ``config_hash`` (a hash of the episode's full scenario config), ``status``
-    (``ok`` or ``failed``), ``error`` (``Type: message`` of a failed episode) and the episode's
+    One row per episode: its parameters (``scenario, seed, adversary, controller``), one column
+    per scenario setting (every field of :class:`scenarios.library.Scenario`, after ``--set``
+    and the grid point, so the row says exactly what ran), ``status`` (``ok`` or ``failed``),
+    ``error`` (``Type: message`` of a failed episode), ``trajectory`` (the episode's run
+    directory with ``--keep-trajectories``, for ``rhsim plot``) and the episode's
     flattened summary (latency median/p95/max and verdict counts as columns). Rows are appended
     and flushed as episodes finish; a completed sweep rewrites the file sorted by episode key.
 ``report.md``
@@ -18,14 +20,16 @@ returns one flat CSV row. The sweep writes into ``DIR`` (default ``runs/sweep-SC
     one or two grid keys; a bar chart otherwise) and a histogram of the episodes' median step
     latencies.
 
-Resume semantics. An episode's key is (scenario name, seed, adversary, controller, grid values,
-config hash); the config hash covers every scenario field after ``--set``, the grid point and
-the adversary, so re-running with a changed ``--set`` runs *new* episodes rather than silently
+Resume semantics. An episode's key is (scenario name, seed, adversary, controller, every
+setting), so re-running with a changed ``--set`` or grid runs *new* episodes rather than silently
 reusing old ones (the old rows stay in ``results.csv`` but are not in the report). Re-running
 the same command skips every episode with an ``ok`` row and **retries failed ones** (a failure
 may be transient: a killed worker, a timeout); a deterministic failure simply fails again and
 its row is replaced. A truncated last line (a sweep killed mid-write) is dropped. A
-``results.csv`` whose columns differ (another set of grid keys) is refused with a message.
+``results.csv`` whose columns differ (another version of rhsim) is refused with a message.
+
+Controllers. ``--controller rhc,idm`` (or a user's ``module:attr``) runs every episode once
+per controller; the report and plots then group by controller and adversary.
 
 Backends. ``process`` (default) is a :class:`concurrent.futures.ProcessPoolExecutor` with the
 ``forkserver`` start method, the server preloading :mod:`scenarios.episode` so workers start
@@ -78,9 +82,20 @@ TIMING_COLUMNS = ("latency_median_ms", "latency_p95_ms", "latency_max_ms", "wall
 """Columns that depend on the machine and its load, not on (config, seed)."""
 
 
-def columns(grid_keys: Sequence[str]) -> list[str]:
-    """The ``results.csv`` header for a sweep over ``grid_keys``."""
-    return [*KEY_COLUMNS, *grid_keys, "config_hash", "status", "error", *SUMMARY_COLUMNS]
+def setting_columns() -> list[str]:
+    """One column per scenario setting (every field but ``name`` and ``adversary``, which
+    are key columns)."""
+    from dataclasses import fields
+
+    from scenarios.library import Scenario
+
+    return [f.name for f in fields(Scenario) if f.name not in ("name", "adversary")]
+
+
+def columns(grid_keys: Sequence[str] = ()) -> list[str]:
+    """The ``results.csv`` header (the same for every sweep: the grid keys are settings)."""
+    return [*KEY_COLUMNS, *setting_columns(), "status", "error", "trajectory",
+            *SUMMARY_COLUMNS]
 
 
 # ============================================================================ parsing
@@ -132,7 +147,8 @@ class Task:
     scenario: object  # scenarios.library.Scenario, with the adversary, grid point and --set
     seed: int
     controller: str
-    params: dict  # the key columns and grid values (canonical text)
+    params: dict  # the key columns and every setting (canonical text)
+    keep: str | None = None  # the episode's run directory (--keep-trajectories)
 
     @property
     def key(self) -> tuple[str, ...]:
@@ -141,13 +157,29 @@ class Task:
 
 def episode_key(row: dict) -> tuple[str, ...]:
     """The resume key of a row or task: parameters, grid values and the config hash."""
-    skip = {"status", "error", *SUMMARY_COLUMNS}
+    skip = {"status", "error", "trajectory", *SUMMARY_COLUMNS}
     return tuple(f"{k}={row[k]}" for k in row if k not in skip)
 
 
 def config_hash(scenario) -> str:
     text = json.dumps(scenario.to_dict(), sort_keys=True, default=repr)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def setting_params(scenario) -> dict[str, str]:
+    """Every setting of ``scenario`` as its results.csv cell."""
+    return {k: _fmt(getattr(scenario, k)) for k in setting_columns()}
+
+
+def episode_dir(params: dict) -> str:
+    """A readable, unique directory name for an episode kept with --keep-trajectories."""
+    import re
+
+    digest = hashlib.sha256(json.dumps(params, sort_keys=True).encode()).hexdigest()[:8]
+    ctrl = params["controller"].rsplit("/", 1)[-1]
+    name = f"{ctrl}_{params['adversary'].rsplit('/', 1)[-1]}_seed{params['seed']}"
+    name = re.sub(r"[^A-Za-z0-9.=+-]+", "_", name)[:80]
+    return f"{name}_{digest}"
 
 
 @dataclass
@@ -159,30 +191,55 @@ class Plan:
     grid_values: dict[str, list[str]]
     adversaries: list[str]
     seeds: list[int]
-    controller: str
+    controller: str  # the controllers, comma-separated
     tasks: list[Task]
+    controllers: list[str] = field(default_factory=list)
+
+    def label(self, controller: str, adversary: str) -> str:
+        """The row label of a group: the adversary, with the controller when several."""
+        return adversary if len(self.controllers) <= 1 else f"{controller} | {adversary}"
+
+    @property
+    def labels(self) -> list[str]:
+        cs = self.controllers or [self.controller]
+        return [self.label(c, a) for c in cs for a in self.adversaries]
 
 
 def make_plan(scenario_name: str, *, seeds: Sequence[int], adversaries: Sequence[str] | None,
               grid: dict[str, list[str]] | None = None, settings: dict[str, str] | None = None,
-              controller: str = "rhc") -> Plan:
+              controller: str | Sequence[str] = "rhc", keep: str | Path | None = None) -> Plan:
     """Validate everything up front (bad input raises ProblemError/UsageError, exit 2) and
     list the episodes: seeds x adversaries x grid points (grid keys in the order given)."""
+    from scenarios.controllers import is_user_ref
     from scenarios.episode import CONTROLLERS, adversary_names
     from scenarios.library import resolve_scenario
 
     grid, settings = dict(grid or {}), dict(settings or {})
-    if controller not in CONTROLLERS:
-        raise UsageError(f"unknown controller {controller!r}; known: {', '.join(CONTROLLERS)}")
+    ctrls = [c.strip() for c in controller.split(",")] if isinstance(controller, str) \
+        else [str(c).strip() for c in controller]
+    if not ctrls or any(not c for c in ctrls) or len(set(ctrls)) != len(ctrls):
+        raise UsageError(f"--controller {controller!r}: expected NAME[,NAME...] without "
+                         "empty or repeated names")
+    ctrls = [_user_path(c) for c in ctrls]
+    for c in ctrls:
+        if c not in CONTROLLERS and not is_user_ref(c):
+            raise UsageError(f"unknown controller {c!r}; known: {', '.join(CONTROLLERS)}, or "
+                             "your own module:attr or path/to/file.py:attr")
     base = resolve_scenario(scenario_name).with_settings(settings)
     known = adversary_names()
     advs = list(adversaries) if adversaries else [base.adversary]
     if advs == ["all"]:
         advs = known
+    advs = [_user_path(a) for a in advs]
     for a in advs:
-        if a not in known:
+        if a not in known and not is_user_ref(a):
             raise UsageError(f"unknown adversary {a!r}; known adversaries: "
-                             f"{', '.join(known)} (or all)")
+                             f"{', '.join(known)} (or all, or your own module:attr)")
+    from scripts.run_cli import check_user_code
+
+    for c in ctrls:
+        for a in advs:
+            check_user_code(base, c, a)  # a bad reference fails now, not in every episode
     if "adversary" in grid:
         raise UsageError("use --adversary NAME,... (or all) rather than --grid adversary=...")
     both = sorted(set(grid) & set(settings))
@@ -204,16 +261,31 @@ def make_plan(scenario_name: str, *, seeds: Sequence[int], adversaries: Sequence
     if n > MAX_EPISODES:
         raise UsageError(f"{n} episodes ({len(seeds)} seeds x {len(advs)} adversaries x grid), "
                          f"over the limit of {MAX_EPISODES} per sweep")
+    n *= len(ctrls)
+    if n > MAX_EPISODES:
+        raise UsageError(f"{n} episodes (x {len(ctrls)} controllers), over the limit of "
+                         f"{MAX_EPISODES} per sweep")
     tasks = []
     for seed in seeds:
-        for adv in advs:
-            for point in itertools.product(*(canon[k] for k in keys)):
-                sc = base.with_settings({"adversary": adv, **dict(zip(keys, point, strict=True))})
-                params = {"scenario": base.name, "seed": str(seed), "adversary": adv,
-                          "controller": controller, **dict(zip(keys, point, strict=True)),
-                          "config_hash": config_hash(sc)}
-                tasks.append(Task(sc, int(seed), controller, params))
-    return Plan(base.name, keys, canon, advs, list(seeds), controller, tasks)
+        for ctrl in ctrls:
+            for adv in advs:
+                for point in itertools.product(*(canon[k] for k in keys)):
+                    sc = base.with_settings({"adversary": adv,
+                                             **dict(zip(keys, point, strict=True))})
+                    params = {"scenario": base.name, "seed": str(seed), "adversary": adv,
+                              "controller": ctrl, **setting_params(sc)}
+                    kdir = None if keep is None else str(Path(keep) / episode_dir(params))
+                    tasks.append(Task(sc, int(seed), ctrl, params, kdir))
+    return Plan(base.name, keys, canon, advs, list(seeds), ",".join(ctrls), tasks, ctrls)
+
+
+def _user_path(ref: str) -> str:
+    """A user reference ``file.py:attr`` with the file made absolute (workers may run
+    elsewhere); names and ``module:attr`` unchanged."""
+    where, sep, attr = ref.rpartition(":")
+    if sep and (where.endswith(".py") or "/" in where) and Path(where).is_file():
+        return f"{Path(where).resolve()}:{attr}"
+    return ref
 
 
 # ============================================================================ one episode
@@ -233,10 +305,15 @@ def run_one(task: Task) -> dict[str, str]:
     from scenarios.episode import run_episode
 
     row = dict(task.params)
+    row["trajectory"] = ""
     t0 = time.perf_counter()
     try:
-        s = run_episode(task.scenario, task.seed, controller=task.controller,
-                        adversary=task.scenario.adversary).summary()
+        result = run_episode(task.scenario, task.seed, controller=task.controller,
+                             adversary=task.scenario.adversary)
+        s = result.summary()
+        if task.keep is not None:
+            result.write(Path(task.keep))  # summary.json, trajectory.csv (rhsim plot DIR)
+            row["trajectory"] = task.keep
     except Exception as exc:  # noqa: BLE001 -- recorded in the row, the sweep goes on
         msg = " ".join(str(exc).split())
         row.update(status="failed", error=f"{type(exc).__name__}: {msg}"[:500])
@@ -261,6 +338,7 @@ def run_one(task: Task) -> dict[str, str]:
 def failed_row(task: Task, exc: BaseException) -> dict[str, str]:
     """The row of an episode whose worker died (the pool broke) or whose result was lost."""
     row = dict(task.params)
+    row["trajectory"] = ""
     msg = " ".join(str(exc).split())
     row.update(status="failed", error=f"{type(exc).__name__}: {msg}"[:500])
     row.update({c: "" for c in SUMMARY_COLUMNS})
@@ -510,7 +588,7 @@ def _exclusive(path: Path):
 def _sweep(plan, out, workers, backend, address, progress, command) -> SweepOutcome:
     from tqdm import tqdm
 
-    res = ResultsFile(out / "results.csv", columns(plan.grid_keys))
+    res = ResultsFile(out / "results.csv", columns())
     existing = res.load()
     done = {episode_key(r) for r in existing if r["status"] == "ok"}
     keep = [r for r in existing if r["status"] == "ok" or episode_key(r) not in
@@ -572,11 +650,12 @@ def _f(row: dict, col: str) -> float:
 def group_stats(plan: Plan, rows: list[dict]) -> list[dict]:
     """Per (adversary, grid point): counts, safety rate, robustness, gap, latency."""
     groups: dict[tuple, list[dict]] = {}
-    for adv in plan.adversaries:
+    for label in plan.labels:
         for point in itertools.product(*(plan.grid_values[k] for k in plan.grid_keys)):
-            groups[(adv, *point)] = []
+            groups[(label, *point)] = []
     for r in rows:
-        groups.setdefault((r["adversary"], *(r[k] for k in plan.grid_keys)), []).append(r)
+        groups.setdefault((plan.label(r["controller"], r["adversary"]),
+                           *(r[k] for k in plan.grid_keys)), []).append(r)
     stats = []
     for (adv, *point), rs in groups.items():
         ok = [r for r in rs if r["status"] == "ok"]
@@ -612,14 +691,17 @@ def write_report(plan: Plan, rows: list[dict], out: Path, *, command: str | None
     n_safe = sum(r["satisfied"] == "True" and r["collided"] == "False" for r in ok)
     lines += [
         f"{len(rows)} episodes ({len(plan.seeds)} seeds x {len(plan.adversaries)} adversaries"
-        f" x {math.prod(len(v) for v in plan.grid_values.values())} grid points), controller "
+        f" x {math.prod(len(v) for v in plan.grid_values.values())} grid points"
+        f"{f' x {len(plan.controllers)} controllers' if len(plan.controllers) > 1 else ''}), "
+        f"controller{'s' if len(plan.controllers) > 1 else ''} "
         f"`{plan.controller}`; {len(rows) - len(ok)} failed; "
         f"safe {n_safe} of {len(ok)} completed.", "",
         "Safety rate: fraction of completed episodes that satisfied phi at every step without "
         "a collision. Robustness: min over the run of rho(phi, t) [m or m/s]. Latency: per-step "
         "controller latency; median of the episodes' medians, and the largest episode p95.", "",
     ]
-    head = ["adversary", *plan.grid_keys, "episodes", "failed", "safety rate", "collisions",
+    head = ["adversary" if len(plan.controllers) <= 1 else "controller | adversary",
+            *plan.grid_keys, "episodes", "failed", "safety rate", "collisions",
             "robustness min", "robustness median", "min gap [m]", "latency median [ms]",
             "latency max p95 [ms]"]
     lines += ["| " + " | ".join(head) + " |",
@@ -642,6 +724,13 @@ def write_report(plan: Plan, rows: list[dict], out: Path, *, command: str | None
             r = rs[0]
             first = ", ".join([r["seed"], r["adversary"], *(r[k] for k in plan.grid_keys)])
             lines.append(f"| {err.replace('|', '/')} | {len(rs)} | {first} |")
+    worst = min(ok, key=lambda r: _f(r, "robustness"), default=None)
+    if worst is not None:
+        lines += ["", f"Worst episode: seed {worst['seed']}, controller `{worst['controller']}`,"
+                  f" adversary `{worst['adversary']}`, robustness {_num(_f(worst, 'robustness'))}"
+                  + (f"; redraw it with `rhsim plot {worst['trajectory']}`"
+                     if worst.get("trajectory") else
+                     " (run with --keep-trajectories to keep every episode's trajectory)") + "."]
     if others:
         lines += ["", f"results.csv also holds {others} rows of other configurations "
                   "(another --set, seeds or grid), not in this report."]
@@ -672,9 +761,9 @@ def plot_outcome(plan: Plan, stats: list[dict], path: Path) -> list[Path]:
     if 1 <= len(keys) <= 2:
         xs = plan.grid_values[keys[0]]
         if len(keys) == 1:
-            panels, ys, ylabel = [None], plan.adversaries, "adversary"
+            panels, ys, ylabel = [None], plan.labels, "adversary"
         else:
-            panels, ys, ylabel = plan.adversaries, plan.grid_values[keys[1]], keys[1]
+            panels, ys, ylabel = plan.labels, plan.grid_values[keys[1]], keys[1]
         fig, axes = plt.subplots(1, len(panels), squeeze=False,
                                  figsize=(1.2 + 1.1 * len(xs) * len(panels),
                                           1.6 + 0.6 * len(ys)))
@@ -724,14 +813,14 @@ def plot_latency(plan: Plan, ok: list[dict], path: Path) -> list[Path]:
     import numpy as np
 
     fig, ax = plt.subplots(figsize=(5.5, 3.4))
-    data = [[_f(r, "latency_median_ms") for r in ok if r["adversary"] == a]
-            for a in plan.adversaries]
+    data = [[_f(r, "latency_median_ms") for r in ok
+             if plan.label(r["controller"], r["adversary"]) == a] for a in plan.labels]
     allv = [v for d in data for v in d if v > 0]
     if allv:
         lo, hi = min(allv), max(allv)
         bins = np.geomspace(lo / 1.05, hi * 1.05, 25) if hi > lo * 1.2 else 10
         ax.hist([[max(v, lo) for v in d] for d in data], bins=bins, stacked=True,
-                label=plan.adversaries)
+                label=plan.labels)
         if hi > lo * 1.2:
             ax.set_xscale("log")
         ax.legend(fontsize=7, title="adversary", title_fontsize=7)
@@ -758,7 +847,8 @@ def register(sub) -> None:
         "(a pure function of scenario config and seed); write results.csv, report.md and "
         "plots into --out. Re-running the same command skips finished episodes and retries "
         "failed ones.")
-    p.add_argument("scenario", help="scenario name (follow, stop-and-go, cut-in)")
+    p.add_argument("scenario", help="a bundled scenario (follow, stop-and-go, cut-in; see "
+                   "rhsim list) or a scenario file FILE.toml")
     p.add_argument("--seeds", default="0:100",
                    help="A:B (half-open), A:B:step or a comma list (default 0:100)")
     p.add_argument("--adversary", action="append", default=None, metavar="NAME|all",
@@ -768,14 +858,21 @@ def register(sub) -> None:
                    help="a scenario setting to vary (repeatable; the product is swept)")
     p.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
                    help="a fixed scenario setting (repeatable)")
-    p.add_argument("--controller", default="rhc", choices=("rhc", "idm"))
+    p.add_argument("--controller", default="rhc", metavar="NAME[,NAME...]",
+                   help="ego controller(s), comma-separated to compare them in one sweep: rhc "
+                   "(default), idm, or your own module:attr or path/to/file.py:attr")
+    p.add_argument("--keep-trajectories", action="store_true",
+                   help="keep each episode's run directory (summary.json, trajectory.csv) in "
+                   "OUT/episodes/, so `rhsim plot` redraws any of them")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
                    help="parallel episodes (default: the number of CPUs; 1 runs in-process)")
     p.add_argument("--backend", default="process", choices=BACKENDS,
                    help="process: a local process pool; ray: Ray (pip install 'rhsim[ray]')")
     p.add_argument("--address", default=None,
                    help="Ray cluster address (default: start a local Ray)")
-    p.add_argument("--out", default=None, help="output directory (default runs/sweep-SCENARIO)")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="output directory (default runs/sweep-SCENARIO); re-running into the "
+                   "same directory resumes the sweep")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_sweep)
 
@@ -790,10 +887,17 @@ def canonical_command(args) -> str:
         parts += ["--set", s]
     parts += ["--controller", args.controller, "--workers", str(args.workers),
               "--backend", args.backend]
+    if args.keep_trajectories:
+        parts += ["--keep-trajectories"]
     if args.address:
         parts += ["--address", args.address]
-    parts += ["--out", str(args.out or f"runs/sweep-{args.scenario}")]
+    parts += ["--out", str(args.out or default_out(args.scenario))]
     return shlex.join(parts)
+
+
+def default_out(scenario: str) -> str:
+    """runs/sweep-NAME, NAME the bundled name or the scenario file's stem."""
+    return f"runs/sweep-{Path(scenario).stem if scenario.endswith('.toml') else scenario}"
 
 
 def cmd_sweep(args) -> int:
@@ -811,12 +915,14 @@ def cmd_sweep(args) -> int:
         if key.strip() in grid:
             raise UsageError(f"--grid {key.strip()} given twice")
         grid[key.strip()] = [v.strip() for v in values.split(",")]
-    plan = make_plan(args.scenario, seeds=parse_seeds(args.seeds), adversaries=advs, grid=grid,
-                     settings=parse_assignments(args.settings, "--set"),
-                     controller=args.controller)
     from scripts import checks
 
-    out = checks.output_dir(args.out if args.out is not None else f"runs/sweep-{args.scenario}")
+    out_text = args.out if args.out is not None else default_out(args.scenario)
+    keep = Path(out_text) / "episodes" if args.keep_trajectories else None
+    plan = make_plan(args.scenario, seeds=parse_seeds(args.seeds), adversaries=advs, grid=grid,
+                     settings=parse_assignments(args.settings, "--set"),
+                     controller=args.controller, keep=keep)
+    out = checks.output_dir(out_text)
     res = run_sweep(plan, out, workers=args.workers, backend=args.backend,
                     address=args.address, progress=not args.quiet,
                     command=canonical_command(args))

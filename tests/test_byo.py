@@ -237,3 +237,78 @@ def test_env_adversary_is_inside_and_reward_is_documented():
     assert info["k"] == 1 and info["robustness"] > 0
     assert r == pytest.approx(25.0 / 30.0)  # progress min(v, v_target) / v_target
     env.close()
+
+
+# ============================================================================ runs
+
+
+def test_a_fresh_folder_per_run_and_no_silent_overwrite(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    argv = ["run", "follow", *FAST, "--controller", "idm", "--quiet"]
+    assert main(argv) == 0 and main(argv) == 0
+    outs = capsys.readouterr().out.split()
+    assert outs == [str(Path("runs") / "follow-0"), str(Path("runs") / "follow-0-1")]
+    assert all((tmp_path / o / "summary.json").is_file() for o in outs)
+    # an existing non-empty --out is refused (exit 2, one line), replaced with --force
+    before = (tmp_path / outs[0] / "summary.json").read_text()
+    assert main([*argv, "--out", outs[0]]) == 2
+    err = capsys.readouterr().err
+    assert "not empty" in err and "--force" in err
+    assert (tmp_path / outs[0] / "summary.json").read_text() == before
+    assert main([*argv, "--out", outs[0], "--force", "--seed", "3"]) == 0
+    assert json.loads((tmp_path / outs[0] / "summary.json").read_text())["seed"] == 3
+
+
+def test_list_shows_scenarios_adversaries_controllers_and_settings(capsys):
+    assert main(["list"]) == 0
+    out = capsys.readouterr().out
+    for word in ("follow", "stop-and-go", "cut-in", "worst-case", "hard-brake", "rhc", "idm",
+                 "FILE.py:ATTR", "rhsim/CutIn-v0"):
+        assert word in out
+    (gap0,) = [ln for ln in out.splitlines() if ln.split()[:1] == ["gap0"]]
+    assert "30.0" in gap0 and "[m]" in gap0 and "gap" in gap0
+    (amin,) = [ln for ln in out.splitlines() if ln.split()[:1] == ["a_min"]]
+    assert "-6.0" in amin and "[m/s^2]" in amin
+
+
+def test_every_option_has_help_text():
+    import argparse
+
+    from scripts.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    missing = []
+    for name, p in sub.choices.items():
+        for a in p._actions:
+            if not isinstance(a, argparse._HelpAction) and not a.help:
+                missing.append(f"{name} {a.dest}")
+    assert not missing, missing
+    assert {"run", "sweep", "list", "audit", "plot", "solve"} <= set(sub.choices)
+
+
+def test_sweep_records_every_setting_keeps_trajectories_and_compares_controllers(tmp_path,
+                                                                                  capsys):
+    import csv
+
+    from scenarios.library import Scenario
+
+    out = tmp_path / "sw"
+    assert main(["sweep", "follow", "--seeds", "0:1", "--workers", "1", "--quiet",
+                 "--controller", "rhc,idm", "--adversary", "hard-brake",
+                 "--set", "steps=3", "--set", "horizon=3", "--set", "gap0=22",
+                 "--keep-trajectories", "--out", str(out)]) == 0
+    rows = list(csv.DictReader((out / "results.csv").open()))
+    assert sorted(r["controller"] for r in rows) == ["idm", "rhc"]
+    settings = {f.name for f in __import__("dataclasses").fields(Scenario)} - {"name"}
+    assert settings <= set(rows[0]) and "config_hash" not in rows[0]
+    assert {r["gap0"] for r in rows} == {"22.0"} and {r["horizon"] for r in rows} == {"3"}
+    report = (out / "report.md").read_text()
+    assert "rhc | hard-brake" in report and "idm | hard-brake" in report
+    assert "Worst episode" in report and "rhsim plot" in report
+    for r in rows:  # every episode's trajectory is kept and redrawn by rhsim plot
+        d = Path(r["trajectory"])
+        assert (d / "trajectory.csv").is_file() and (d / "summary.json").is_file()
+    assert main(["plot", rows[0]["trajectory"]]) == 0
+    assert (Path(rows[0]["trajectory"]) / "trajectory.png").is_file()
+    capsys.readouterr()

@@ -150,15 +150,17 @@ def test_a_changed_set_is_not_silently_skipped(tmp_path, capsys):
     run(tmp_path, "cfg", "--set", "gap0=40")  # same keys, another config: 4 new episodes
     assert "4 run, 0 already done" in capsys.readouterr().out
     rows = read_rows(out)
-    assert len(rows) == 8 and len({r["config_hash"] for r in rows}) == 4
+    assert len(rows) == 8 and {r["gap0"] for r in rows} == {"30.0", "40.0"}  # every setting
     assert "rows of other configurations" in (out / "report.md").read_text()
-    # another set of grid keys is another sweep: refused, nothing touched
-    before = (out / "results.csv").read_text()
+    # a results.csv with other columns (another version) is another sweep: refused, untouched
+    text = (out / "results.csv").read_text()
+    foreign = text.replace("status,error,trajectory", "config_hash,status,error", 1)
+    (out / "results.csv").write_text(foreign)
     argv = ["sweep", "follow", "--seeds", "0:2", *TINY, "--grid", "gap0=20,30",
             "--controller", "idm", "--out", str(out), "--quiet"]
     assert main(argv) == 2
     assert "another sweep" in capsys.readouterr().err
-    assert (out / "results.csv").read_text() == before
+    assert (out / "results.csv").read_text() == foreign
 
 
 # ---------------------------------------------------------------------------- failures
