@@ -95,6 +95,8 @@ def fresh_output_dir(value: str | Path, flag: str = "--out", *, force: bool = Fa
     """An output directory chosen by the user: an existing non-empty one is refused unless
     ``force`` (then the files named in ``clear`` are removed first, so no stale file of an
     earlier run is left beside the new ones)."""
+    if not str(value).strip():
+        raise InputError(f"{flag}: expected a directory, got an empty string")
     p = Path(value)
     if p.is_dir() and any(p.iterdir()):
         if not force:
