@@ -500,6 +500,11 @@ class WorldConfig:
         }
 
 
+#: highway-env's render settings for :class:`World` frames (both sides multiples of 16, as
+#: video encoders want).
+RENDER_CONFIG = {"screen_width": 1280, "screen_height": 320, "scaling": 10.0}
+
+
 class World:
     """An episode's world: ``World(config, seed)``, then ``reset()`` and ``step(u, w)``.
 
@@ -525,8 +530,10 @@ class World:
         self.config = config
         self.seed = int(seed)
         self.render = render
-        self.env = FollowEnv(config=config.env_config(),
-                             render_mode="rgb_array" if render else None)
+        env_config = config.env_config()
+        if render:  # a useful size: 1280x320 px at 10 px/m (128 m of road in view)
+            env_config.update(RENDER_CONFIG)
+        self.env = FollowEnv(config=env_config, render_mode="rgb_array" if render else None)
         self.k = 0
         self._obs = self.reset()
 

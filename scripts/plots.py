@@ -1,6 +1,6 @@
 """Figures of a closed-loop run: the trajectory plot and the episode GIF.
 
-:func:`plot_trajectory` draws three stacked panels sharing the time axis [s] from the rows of a
+:func:`plot_trajectory` draws four stacked panels sharing the time axis [s] from the rows of a
 run's ``trajectory.csv`` (:data:`scenarios.episode.CSV_COLUMNS`) and its ``summary.json``:
 
 1. the gap to the lead [m] with the spec's safe distance ``d_safe`` (the region below it
@@ -8,7 +8,13 @@ run's ``trajectory.csv`` (:data:`scenarios.episode.CSV_COLUMNS`) and its ``summa
 2. the speeds of the ego ``v`` and of the lead ``vl`` [m/s] with ``v_max`` (phi's speed limit)
    and ``v_target`` (the goal);
 3. the accelerations ``u`` (ego) and ``w`` (lead) [m/s^2], drawn as held over each policy step,
-   with the ego's bounds ``[a_min, a_max]``.
+   with the ego's bounds ``[a_min, a_max]`` (and the lead's when they differ); the lead's input
+   is drawn dashed with a marker per step, on top, so it stays visible on a bound;
+4. the robustness: ``rho(phi, t)`` of each state (``phi`` re-parsed from the summary) and the
+   run's robustness so far (the ``robustness_so_far`` column), 0 marked.
+
+A cut-in (``summary["cut_in_time"]``, the first state of the cut-in car as the lead) is a
+vertical line on every panel.
 
 Steps whose control came from anything but a dominant plan (``fallback``, ``shifted`` or
 ``reactive``, see :mod:`mpc.loop`) are shaded across all panels, one colour per verdict.
@@ -90,11 +96,29 @@ def read_trajectory(source: str | Path | Iterable[Mapping[str, str]]) -> dict[st
         out[c] = np.array([num(r, c, i + 2) for i, r in enumerate(steps)])
     out["verdict"] = [r.get("verdict") or "" for r in steps]
     out["latency_ms"] = np.array([_maybe(r.get("latency_ms")) for r in steps])
+    if "robustness_so_far" in header:
+        out["robustness_so_far"] = np.array([_maybe(r.get("robustness_so_far")) for r in steps])
     if any((final.get(c) or "") != "" for c in ("u", "w")):
         raise ProblemError(f"{where}: the last row must be the final state (empty u and w)")
     if np.any(np.diff(out["time"]) <= 0):
         raise ProblemError(f"{where}: column 'time' must increase")
     return out
+
+
+def _step_robustness(phi_text, tr) -> np.ndarray | None:
+    """``rho(phi, t)`` for every recorded state (the inputs of the final state padded with the
+    last ones, as the run does), or None when there is no readable ``phi``."""
+    if not isinstance(phi_text, str) or not len(tr["u"]):
+        return None
+    import synth
+
+    try:
+        phi = synth.parse(phi_text)
+        trace = {"gap": tr["gap"], "v": tr["v"], "vl": tr["vl"],
+                 "a": np.append(tr["u"], tr["u"][-1]), "al": np.append(tr["w"], tr["w"][-1])}
+        return np.asarray(synth.robustness_trace(phi, trace), dtype=float)
+    except (synth.SynthError, ValueError, KeyError):
+        return None
 
 
 def _maybe(text) -> float:
@@ -161,9 +185,9 @@ def plot_trajectory(source, summary: Mapping, out_png: str | Path, *, dpi: int =
           "xtick.labelsize": 11, "ytick.labelsize": 11, "axes.spines.top": False,
           "axes.spines.right": False}
     with plt.rc_context(rc):
-        fig, axes = plt.subplots(3, 1, sharex=True, figsize=(16, 10), dpi=dpi,
-                                 gridspec_kw={"height_ratios": [1.15, 1, 1]})
-        ax_gap, ax_v, ax_a = axes
+        fig, axes = plt.subplots(4, 1, sharex=True, figsize=(16, 12.5), dpi=dpi,
+                                 gridspec_kw={"height_ratios": [1.15, 1, 1, 0.9]})
+        ax_gap, ax_v, ax_a, ax_r = axes
 
         # --- gap
         ax_gap.plot(t, tr["gap"], color="#1f77b4", lw=2.2, label="gap")
@@ -201,22 +225,46 @@ def plot_trajectory(source, summary: Mapping, out_png: str | Path, *, dpi: int =
         # --- accelerations, held over each step
         if n:
             ax_a.step(t_steps, np.append(tr["u"], tr["u"][-1]), where="post",
-                      color="#2ca02c", lw=2.0, label="ego u")
+                      color="#2ca02c", lw=2.2, label="ego u", zorder=3)
+            # the lead on top, dashed, with a marker per step: visible on a bound or on u
             ax_a.step(t_steps, np.append(tr["w"], tr["w"][-1]), where="post",
-                      color="#1f77b4", lw=1.6, alpha=0.85, label="lead w")
+                      color="#1f77b4", lw=2.0, ls=(0, (5, 3)), label="lead w", zorder=4)
+            ax_a.plot(t[:n] + T / 2, tr["w"], "o", color="#1f77b4", ms=3.5, zorder=5)
         a_lo, a_hi = cfg.get("a_min"), cfg.get("a_max")
         if a_lo is not None and a_hi is not None:
-            ax_a.axhline(a_lo, color="#d62728", ls="--", lw=1.4,
+            ax_a.axhline(a_lo, color="#d62728", ls=":", lw=1.3, alpha=0.8, zorder=1,
                          label=f"ego bounds [{a_lo:g}, {a_hi:g}]")
-            ax_a.axhline(a_hi, color="#d62728", ls="--", lw=1.4)
+            ax_a.axhline(a_hi, color="#d62728", ls=":", lw=1.3, alpha=0.8, zorder=1)
+        al_lo, al_hi = cfg.get("al_min"), cfg.get("al_max")
+        if al_lo is not None and al_hi is not None and (al_lo, al_hi) != (a_lo, a_hi):
+            ax_a.axhline(al_lo, color="#9467bd", ls=":", lw=1.3, alpha=0.8, zorder=1,
+                         label=f"lead bounds [{al_lo:g}, {al_hi:g}]")
+            ax_a.axhline(al_hi, color="#9467bd", ls=":", lw=1.3, alpha=0.8, zorder=1)
         ax_a.axhline(0.0, color="black", lw=0.6, alpha=0.5)
         lims = [x for x in (a_lo, a_hi, cfg.get("al_min"), cfg.get("al_max")) if x is not None]
         lims += [float(np.min(tr["u"], initial=0)), float(np.max(tr["u"], initial=0)),
                  float(np.min(tr["w"], initial=0)), float(np.max(tr["w"], initial=0))]
         ax_a.set_ylim(min(lims) - 0.8, max(lims) + 0.8)
         ax_a.set_ylabel("acceleration [m/s$^2$]")
-        ax_a.set_xlabel("time [s]")
-        ax_a.set_xlim(t[0], t[-1])
+
+        # --- robustness over time
+        rho_t = _step_robustness(summary.get("phi"), tr)
+        if rho_t is not None:
+            ax_r.plot(t, rho_t, color="#8c564b", lw=1.6, alpha=0.9, label="rho(phi, t)")
+        so_far = tr.get("robustness_so_far")
+        if so_far is not None and np.any(np.isfinite(so_far)):
+            ax_r.plot(t[1:n + 1], so_far, color="black", lw=2.2, label="robustness so far")
+        ax_r.axhline(0.0, color="#d62728", ls="--", lw=1.4, label="0 (phi violated below)")
+        ax_r.set_ylabel("robustness")
+        ax_r.set_xlabel("time [s]")
+        ax_r.set_xlim(t[0], t[-1])
+
+        # --- the cut-in
+        t_cut = summary.get("cut_in_time")
+        if isinstance(t_cut, (int, float)) and not isinstance(t_cut, bool):
+            for ax in axes:
+                ax.axvline(t_cut, color="#9467bd", lw=2.0, ls="-.", zorder=2,
+                           label=f"cut-in (t = {t_cut:.1f} s)" if ax is ax_gap else None)
 
         # --- verdict spans on every panel
         verdicts = np.array(tr["verdict"], dtype=object)
@@ -246,7 +294,7 @@ def plot_trajectory(source, summary: Mapping, out_png: str | Path, *, dpi: int =
         sub = _subtitle(summary, tr, phi)
         fig.text(0.01, 0.94, sub, fontsize=12, ha="left", va="top", color="#444444",
                  linespacing=1.5)
-        fig.tight_layout(rect=(0, 0, 1, 0.90 if "\n" in sub else 0.92))
+        fig.tight_layout(rect=(0, 0, 1, 0.915 if "\n" in sub else 0.93))
         out = Path(out_png)
         out.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(out, dpi=dpi)
@@ -279,6 +327,72 @@ def _subtitle(summary: Mapping, tr, phi) -> str:
     if summary.get("feasible_start") is False:
         text += "\nno safe controller exists from the start state: the ego fell back to braking"
     return text
+
+
+def have_mp4() -> bool:
+    """True when imageio-ffmpeg (the optional extra ``rhsim[video]``) is installed."""
+    import importlib.util
+
+    return importlib.util.find_spec("imageio_ffmpeg") is not None
+
+
+def overlay(frame: np.ndarray, lines: Sequence[str]) -> np.ndarray:
+    """``frame`` (H, W, 3) uint8 with ``lines`` of text in a dark box at its top left."""
+    from PIL import Image, ImageDraw, ImageFont
+
+    img = Image.fromarray(np.asarray(frame, dtype=np.uint8))
+    draw = ImageDraw.Draw(img, "RGBA")
+    size = max(12, img.height // 14)
+    try:
+        font = ImageFont.load_default(size=size)
+    except TypeError:  # Pillow < 10.1
+        font = ImageFont.load_default()
+    pad, y = size // 2, size // 2
+    boxes = [draw.textbbox((0, 0), t, font=font) for t in lines]
+    w = max((b[2] - b[0] for b in boxes), default=0) + 2 * pad
+    h = sum(b[3] - b[1] + size // 3 for b in boxes) + 2 * pad
+    draw.rectangle([pad, pad, pad + w, pad + h], fill=(0, 0, 0, 150))
+    for t, b in zip(lines, boxes, strict=True):
+        draw.text((2 * pad, y + pad), t, font=font, fill=(255, 255, 255, 255))
+        y += b[3] - b[1] + size // 3
+    return np.asarray(img)
+
+
+def frame_captions(result) -> list[list[str]]:
+    """Per frame of an :class:`scenarios.episode.EpisodeResult` (one per state): the time,
+    the gap and the step's verdict."""
+    out = []
+    n = len(result.u)
+    for k in range(len(result.frames)):
+        kk = min(k, len(result.states) - 1)
+        verdict = result.verdicts[k] if k < n else "end"
+        g = float(result.states[kk][0])
+        out.append([f"t = {result.times[kk]:5.1f} s   step {k}",
+                    f"gap {g:6.2f} m   v {result.states[kk][1]:5.1f} m/s",
+                    f"verdict {verdict}"])
+    return out
+
+
+def write_animation(frames: Sequence[np.ndarray], path_stem: str | Path, fps: float = 5.0,
+                    captions: Sequence[Sequence[str]] | None = None) -> Path:
+    """The frames as ``PATH_STEM.mp4`` when imageio-ffmpeg is installed, else as
+    ``PATH_STEM.gif``, each frame with its caption lines drawn over it. Returns the path."""
+    if captions is not None:
+        frames = [overlay(f, c) for f, c in zip(frames, captions, strict=True)]
+    stem = Path(path_stem)
+    if have_mp4():
+        import imageio.v2 as imageio
+
+        if not len(frames):
+            raise ProblemError("no frames to write (run with rendering on)")
+        path = stem.with_suffix(".mp4")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with imageio.get_writer(path, fps=float(fps), codec="libx264", quality=7,
+                                macro_block_size=16, ffmpeg_log_level="error") as w:
+            for f in frames:
+                w.append_data(np.asarray(f, dtype=np.uint8))
+        return path
+    return write_gif(frames, stem.with_suffix(".gif"), fps=fps)
 
 
 def write_gif(frames: Sequence[np.ndarray], path: str | Path, fps: float = 5.0) -> Path:

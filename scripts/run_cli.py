@@ -59,7 +59,7 @@ def register(sub) -> None:
                    "--force")
     p.add_argument("--force", action="store_true",
                    help="write into an existing non-empty --out (its run files are replaced)")
-    p.add_argument("--gif", action="store_true",
+    p.add_argument("--gif", "--video", dest="gif", action="store_true",
                    help="also render the road as an animation: episode.mp4 when imageio-ffmpeg "
                    "is installed (pip install 'rhsim[video]'), else episode.gif (needs "
                    "SDL_VIDEODRIVER unset or offscreen)")
@@ -137,7 +137,7 @@ def cmd_run(args) -> int:
     result = _run_with_progress(scenario, args.seed, args.controller, adversary, args.gif,
                                 quiet=args.quiet)
 
-    from scripts.plots import plot_trajectory, write_gif
+    from scripts.plots import frame_captions, plot_trajectory, write_animation
 
     result.write(out)
     summary = result.summary()
@@ -146,8 +146,9 @@ def cmd_run(args) -> int:
     if result.records:
         files.insert(2, "certificates.jsonl")
     if args.gif:
-        write_gif(result.frames, out / "episode.gif", fps=scenario.policy_frequency)
-        files.append("episode.gif")
+        anim = write_animation(result.frames, out / "episode", fps=scenario.policy_frequency,
+                               captions=frame_captions(result))
+        files.append(anim.name)
     if args.json:
         print(json.dumps(_finite({**summary, "out": str(out)}), allow_nan=False, default=str))
     elif args.quiet:

@@ -312,3 +312,53 @@ def test_sweep_records_every_setting_keeps_trajectories_and_compares_controllers
     assert main(["plot", rows[0]["trajectory"]]) == 0
     assert (Path(rows[0]["trajectory"]) / "trajectory.png").is_file()
     capsys.readouterr()
+
+
+# ============================================================================ pictures
+
+
+def test_animation_is_mp4_when_imageio_ffmpeg_is_installed_else_gif(tmp_path, monkeypatch):
+    import numpy as np
+
+    from scripts import plots
+
+    frames = [np.full((320, 1280, 3), 90, np.uint8) for _ in range(3)]
+    caps = [[f"t = {k * 0.2:.1f} s", "gap 30.00 m", "verdict dominant"] for k in range(3)]
+    marked = plots.overlay(frames[0], caps[0])
+    assert marked.shape == frames[0].shape and (marked != frames[0]).any()
+    path = plots.write_animation(frames, tmp_path / "a", fps=5, captions=caps)
+    assert path.suffix == (".mp4" if plots.have_mp4() else ".gif") and path.stat().st_size
+    monkeypatch.setattr(plots, "have_mp4", lambda: False)
+    gif = plots.write_animation(frames, tmp_path / "b", fps=5, captions=caps)
+    assert gif.suffix == ".gif" and gif.read_bytes()[:3] == b"GIF"
+
+
+def test_cut_in_run_marks_the_cut_in_and_the_plot_has_robustness(tmp_path, capsys):
+    from PIL import Image
+
+    out = tmp_path / "cut"
+    assert main(["run", "cut-in", "--controller", "idm", "--steps", "20", "--set",
+                 "cut_in_time=0", "--set", "cut_in_window=0", "--out", str(out),
+                 "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["cut_in_step"] is not None and 0 < s["cut_in_time"] <= 4.0
+    w, h = Image.open(out / "trajectory.png").size
+    assert (w, h) == (1600, 1250)  # four panels: gap, speeds, accelerations, robustness
+
+
+def test_run_renders_the_road_at_a_useful_size_with_an_overlay(tmp_path, monkeypatch, capsys):
+    monkeypatch.delenv("SDL_VIDEODRIVER", raising=False)
+    import imageio.v2 as imageio
+
+    from scripts import plots
+
+    out = tmp_path / "vid"
+    assert main(["run", "follow", "--controller", "idm", "--steps", "3", "--gif",
+                 "--out", str(out), "--quiet"]) == 0
+    name = "episode.mp4" if plots.have_mp4() else "episode.gif"
+    reader = imageio.get_reader(out / name)
+    n = reader.count_frames() if name.endswith(".mp4") else reader.get_length()
+    first = reader.get_data(0)
+    reader.close()
+    assert n == 4 and first.shape[:2] == (320, 1280)  # a frame per state
+    assert first[20:100, 20:250].mean() < first[200:300, 600:700].mean()  # the overlay box
