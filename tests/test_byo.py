@@ -362,3 +362,34 @@ def test_run_renders_the_road_at_a_useful_size_with_an_overlay(tmp_path, monkeyp
     reader.close()
     assert n == 4 and first.shape[:2] == (320, 1280)  # a frame per state
     assert first[20:100, 20:250].mean() < first[200:300, 600:700].mean()  # the overlay box
+
+
+# ============================================================================ testing helper
+
+from scenarios.testing import assert_safe, parametrize  # noqa: E402
+from scenarios.testing import run as run_scenario  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def my_scenario(tmp_path_factory) -> Path:
+    return write(tmp_path_factory.mktemp("sc") / "mine.toml", MY_SCENARIO)
+
+
+@parametrize(seeds=range(2), adversaries=["hard-brake", "random"])
+def test_the_helper_tests_a_users_scenario(my_scenario, seed, adversary):
+    result = run_scenario(my_scenario, seed, adversary=adversary, steps=5, horizon=5,
+                          plant="model")
+    assert result.scenario.guarantee == "gap >= 8 & v >= 0 & v <= 38"
+    assert_safe(result, certified=True)
+
+
+def test_assert_safe_says_what_failed(tmp_path):
+    code = write(tmp_path / "gas.py", "class Gas:\n    def act(self, obs):\n        return 3.0\n")
+    result = run_scenario("follow", 0, controller=f"{code}:Gas", adversary="hard-brake",
+                          steps=8, gap0=6, plant="model")
+    with pytest.raises(AssertionError, match=r"follow \(seed 0, .*gas.py:Gas.*not safe: "
+                       r"robustness -?[\d.]+ < 0: G\(.*\) first fails by step \d"):
+        assert_safe(result)
+    with pytest.raises(AssertionError, match="uncertified step"):
+        assert_safe(run_scenario("follow", 0, controller="idm", steps=2), certified=True)
+    assert parametrize(seeds=[1], adversaries=["x.py:A"]).args[1] == [(1, "x.py:A")]
