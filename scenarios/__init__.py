@@ -5,8 +5,7 @@ Importing the package registers one gymnasium id per bundled scenario (``rhsim/F
 names entry points only: nothing heavy (highway-env, Z3) is imported until ``gym.make``.
 """
 
-from .gym_env import ENV_IDS, register_envs
+from .gym_env import ENV_IDS as ENV_IDS  # re-exported: the registered ids
+from .gym_env import register_envs
 
 register_envs()
-
-__all__ = ["ENV_IDS", "register_envs"]

@@ -393,3 +393,32 @@ def test_assert_safe_says_what_failed(tmp_path):
     with pytest.raises(AssertionError, match="uncertified step"):
         assert_safe(run_scenario("follow", 0, controller="idm", steps=2), certified=True)
     assert parametrize(seeds=[1], adversaries=["x.py:A"]).args[1] == [(1, "x.py:A")]
+
+
+# ============================================================================ docs
+
+
+def _blocks(path: str, lang: str) -> list[str]:
+    import re
+
+    text = (Path(__file__).resolve().parent.parent / path).read_text()
+    return re.findall(rf"```{lang}\n(.*?)```", text, flags=re.S)
+
+
+def test_the_guides_gymnasium_loop_runs(capsys):
+    (block,) = [b for b in _blocks("docs/guide.md", "python") if "gym.make" in b]
+    exec(block.replace('gym.make("rhsim/Follow-v0")', 'gym.make("rhsim/Follow-v0", steps=5)'),
+         {})
+    assert capsys.readouterr().out.split()[0] in ("True", "False")
+
+
+def test_the_guides_controller_and_adversary_plug_in(tmp_path, capsys):
+    py = _blocks("docs/guide.md", "python")
+    ctrl = write(tmp_path / "my_ctrl.py", next(b for b in py if "class Cautious" in b))
+    adv = write(tmp_path / "my_adv.py", next(b for b in py if "class Swerve" in b))
+    toml = write(tmp_path / "my_scenario.toml",
+                 next(b for b in _blocks("docs/guide.md", "toml") if "[scenario]" in b))
+    assert main(["run", str(toml), "--steps", "5", "--controller", f"{ctrl}:Cautious",
+                 "--adversary", f"{adv}:Swerve", "--out", str(tmp_path / "o"), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["verdicts"]["user"] == 5 and s["phi"].endswith("(gap >= 8 & v >= 0 & v <= 38)")
