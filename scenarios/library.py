@@ -302,9 +302,8 @@ BUNDLED = ("follow", "stop-and-go", "cut-in")
 def check_formula(text: str, key: str, horizon: int):
     """Parse a ``[spec]`` formula and check it reads only :data:`SIGNALS` and looks no
     further ahead than the scenario's horizon. Raises ProblemError with ``key``."""
-    from synth import SpecSyntaxError
-    from synth.stl import horizon as reach
-    from synth.stl import signals
+    from synth import SpecSyntaxError, signals
+    from synth import horizon as reach
 
     try:
         phi = parse(text)
