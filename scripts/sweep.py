@@ -197,7 +197,9 @@ class Plan:
 
     def label(self, controller: str, adversary: str) -> str:
         """The row label of a group: the adversary, with the controller when several."""
-        return adversary if len(self.controllers) <= 1 else f"{controller} | {adversary}"
+        if len(self.controllers) <= 1:
+            return adversary
+        return f"{controller.rsplit('/', 1)[-1]} vs {adversary}"  # a user file by its name
 
     @property
     def labels(self) -> list[str]:
@@ -700,7 +702,7 @@ def write_report(plan: Plan, rows: list[dict], out: Path, *, command: str | None
         "a collision. Robustness: min over the run of rho(phi, t) [m or m/s]. Latency: per-step "
         "controller latency; median of the episodes' medians, and the largest episode p95.", "",
     ]
-    head = ["adversary" if len(plan.controllers) <= 1 else "controller | adversary",
+    head = ["adversary" if len(plan.controllers) <= 1 else "controller vs adversary",
             *plan.grid_keys, "episodes", "failed", "safety rate", "collisions",
             "robustness min", "robustness median", "min gap [m]", "latency median [ms]",
             "latency max p95 [ms]"]
@@ -761,7 +763,8 @@ def plot_outcome(plan: Plan, stats: list[dict], path: Path) -> list[Path]:
     if 1 <= len(keys) <= 2:
         xs = plan.grid_values[keys[0]]
         if len(keys) == 1:
-            panels, ys, ylabel = [None], plan.labels, "adversary"
+            panels, ys = [None], plan.labels
+            ylabel = "adversary" if len(plan.controllers) <= 1 else "controller vs adversary"
         else:
             panels, ys, ylabel = plan.labels, plan.grid_values[keys[1]], keys[1]
         fig, axes = plt.subplots(1, len(panels), squeeze=False,

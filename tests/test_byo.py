@@ -304,7 +304,7 @@ def test_sweep_records_every_setting_keeps_trajectories_and_compares_controllers
     assert settings <= set(rows[0]) and "config_hash" not in rows[0]
     assert {r["gap0"] for r in rows} == {"22.0"} and {r["horizon"] for r in rows} == {"3"}
     report = (out / "report.md").read_text()
-    assert "rhc | hard-brake" in report and "idm | hard-brake" in report
+    assert "| rhc vs hard-brake |" in report and "| idm vs hard-brake |" in report
     assert "Worst episode" in report and "rhsim plot" in report
     for r in rows:  # every episode's trajectory is kept and redrawn by rhsim plot
         d = Path(r["trajectory"])
