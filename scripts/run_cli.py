@@ -1,9 +1,11 @@
 """``rhsim run`` (one closed-loop episode) and ``rhsim plot`` (redraw a run's figures).
 
-``rhsim run SCENARIO`` runs :func:`scenarios.episode.run_episode` with a progress bar on stderr
-and writes ``summary.json``, ``trajectory.csv`` and ``trajectory.png`` (``episode.gif`` with
-``--gif``) into ``--out`` (default ``runs/SCENARIO-SEED``). ``--json`` prints the summary as one
-JSON object on stdout (plus ``"out"``, the directory); anything a library prints while the
+``rhsim run SCENARIO`` (a bundled name or a scenario file) runs
+:func:`scenarios.episode.run_episode` with a progress bar on stderr and writes ``summary.json``,
+``trajectory.csv`` and ``trajectory.png`` (``episode.mp4`` or ``episode.gif`` with ``--gif``)
+into ``--out`` (default: a fresh ``runs/SCENARIO-SEED``, then ``runs/SCENARIO-SEED-1``, ...;
+an existing non-empty ``--out`` is refused unless ``--force``). ``--json`` prints the summary as
+one JSON object on stdout (plus ``"out"``, the directory); anything a library prints while the
 episode runs is sent to stderr, so stdout stays parseable.
 
 ``rhsim plot DIR`` redraws ``DIR/trajectory.png`` from ``DIR/trajectory.csv`` and

@@ -156,14 +156,9 @@ class Task:
 
 
 def episode_key(row: dict) -> tuple[str, ...]:
-    """The resume key of a row or task: parameters, grid values and the config hash."""
+    """The resume key of a row or task: the parameters and every setting."""
     skip = {"status", "error", "trajectory", *SUMMARY_COLUMNS}
     return tuple(f"{k}={row[k]}" for k in row if k not in skip)
-
-
-def config_hash(scenario) -> str:
-    text = json.dumps(scenario.to_dict(), sort_keys=True, default=repr)
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def setting_params(scenario) -> dict[str, str]:
