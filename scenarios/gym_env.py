@@ -16,11 +16,12 @@ the controller): the **action** is the ego's acceleration [m/s^2], a ``Box(a_min
 *inside* the environment. The worst-case adversary is given no plan (the environment has
 none); it then assumes the ego repeats the last planned input it saw, as on the loop's
 fallback steps -- inside the environment it never sees one, so it attacks an ego that holds
-``a = 0`` over its horizon (the applied actions are not fed back to it). The **observation** is ``(gap [m],
-v [m/s], vl [m/s])`` (float64), clipped to a bounded box: speeds within
-``[-V, V]`` with ``V = 40 + a_max T + 1`` (highway-env's soft speed limit 40 m/s plus one
-step of acceleration) and the gap within ``[-2 V T - 10, gap0 + 2 V T steps + 10]``, what the
-two cars can reach in ``steps`` steps.
+``a = 0`` over its horizon (the applied actions are not fed back to it).
+
+The **observation** is ``(gap [m], v [m/s], vl [m/s])`` (float64), clipped to a bounded box:
+speeds within ``[-V, V]`` with ``V = 40 + a_max T + 1`` (highway-env's soft speed limit
+40 m/s plus one step of acceleration) and the gap within
+``[-2 V T - 10, gap0 + 2 V T steps + 10]``, what the two cars can reach in ``steps`` steps.
 
 An episode is **truncated** after the scenario's ``steps`` policy steps and **terminated** on
 a collision. ``info`` holds ``gap`` [m], ``robustness`` (the run's robustness so far: the
