@@ -83,8 +83,10 @@ __all__ = [
     "longitudinal_model",
 ]
 
-ENV_ID = "rhsim/Follow-v0"
-"""Gymnasium id of :class:`FollowEnv` (registered at import if not already registered)."""
+ENV_ID = "rhsim/FollowWorld-v0"
+"""Gymnasium id of the raw world :class:`FollowEnv` (the lead stays passive unless driven by
+``set_lead_acceleration``; registered at import). The scenarios with their adversaries are
+``rhsim/Follow-v0`` and the others of :mod:`scenarios.gym_env`."""
 
 STATE_NAMES = ("gap", "v", "vl")
 """Names of the observation / model state components, in order: [m], [m/s], [m/s]."""
@@ -505,6 +507,11 @@ class WorldConfig:
         }
 
 
+#: highway-env's render settings for :class:`World` frames (both sides multiples of 16, as
+#: video encoders want).
+RENDER_CONFIG = {"screen_width": 1280, "screen_height": 320, "scaling": 10.0}
+
+
 class World:
     """An episode's world: ``World(config, seed)``, then ``reset()`` and ``step(u, w)``.
 
@@ -530,8 +537,10 @@ class World:
         self.config = config
         self.seed = int(seed)
         self.render = render
-        self.env = FollowEnv(config=config.env_config(),
-                             render_mode="rgb_array" if render else None)
+        env_config = config.env_config()
+        if render:  # a useful size: 1280x320 px at 10 px/m (128 m of road in view)
+            env_config.update(RENDER_CONFIG)
+        self.env = FollowEnv(config=env_config, render_mode="rgb_array" if render else None)
         self.k = 0
         self._obs = self.reset()
 

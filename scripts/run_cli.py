@@ -1,9 +1,11 @@
 """``rhsim run`` (one closed-loop episode) and ``rhsim plot`` (redraw a run's figures).
 
-``rhsim run SCENARIO`` runs :func:`scenarios.episode.run_episode` with a progress bar on stderr
-and writes ``summary.json``, ``trajectory.csv`` and ``trajectory.png`` (``episode.gif`` with
-``--gif``) into ``--out`` (default ``runs/SCENARIO-SEED``). ``--json`` prints the summary as one
-JSON object on stdout (plus ``"out"``, the directory); anything a library prints while the
+``rhsim run SCENARIO`` (a bundled name or a scenario file) runs
+:func:`scenarios.episode.run_episode` with a progress bar on stderr and writes ``summary.json``,
+``trajectory.csv`` and ``trajectory.png`` (``episode.mp4`` or ``episode.gif`` with ``--gif``)
+into ``--out`` (default: a fresh ``runs/SCENARIO-SEED``, then ``runs/SCENARIO-SEED-1``, ...;
+an existing non-empty ``--out`` is refused unless ``--force``). ``--json`` prints the summary as
+one JSON object on stdout (plus ``"out"``, the directory); anything a library prints while the
 episode runs is sent to stderr, so stdout stays parseable.
 
 ``rhsim plot DIR`` redraws ``DIR/trajectory.png`` from ``DIR/trajectory.csv`` and
@@ -35,12 +37,18 @@ def register(sub) -> None:
         description="Run one closed-loop episode of a driving scenario (the receding-horizon "
         "controller or the IDM baseline against an adversarial lead) and write "
         "summary.json, trajectory.csv and trajectory.png.")
-    p.add_argument("scenario", help="scenario name (follow, stop-and-go, cut-in)")
-    p.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
-    p.add_argument("--adversary", default=None,
-                   help="lead's driver (default: the scenario's; e.g. worst-case, hard-brake)")
-    p.add_argument("--controller", default="rhc", metavar="{rhc,idm}",
-                   help="ego controller: rhc (receding-horizon synthesis) or idm (baseline)")
+    p.add_argument("scenario", help="a bundled scenario (follow, stop-and-go, cut-in; see "
+                   "rhsim list) or a scenario file FILE.toml")
+    p.add_argument("--seed", type=int, default=0,
+                   help="episode seed (default 0): the adversary's draws and the cut-in time")
+    p.add_argument("--adversary", default=None, metavar="NAME|MODULE:ATTR|FILE.py:ATTR",
+                   help="lead's driver (default: the scenario's): worst-case, hard-brake, "
+                   "stop-and-go, random, or your own class/factory with reset(seed) and "
+                   "__call__(k, obs, plan) (scenarios.adversaries.Adversary)")
+    p.add_argument("--controller", default="rhc", metavar="{rhc,idm,MODULE:ATTR,FILE.py:ATTR}",
+                   help="ego controller: rhc (receding-horizon synthesis, default), idm "
+                   "(highway-env's IDM baseline) or your own class/factory with "
+                   "act(observation) -> acceleration (scenarios.controllers.Controller)")
     p.add_argument("--steps", default=None, help="policy steps (shorthand for --set steps=N)")
     p.add_argument("--horizon", default=None,
                    help="horizon H [steps] (shorthand for --set horizon=H)")
@@ -48,11 +56,19 @@ def register(sub) -> None:
     p.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scenario field (repeatable), e.g. --set gap0=20")
     p.add_argument("--out", default=None, metavar="DIR",
-                   help="output directory (default runs/SCENARIO-SEED)")
-    p.add_argument("--gif", action="store_true",
-                   help="also render episode.gif (needs SDL_VIDEODRIVER unset or offscreen)")
+                   help="output directory (default: a fresh runs/SCENARIO-SEED, then "
+                   "runs/SCENARIO-SEED-1, ...); an existing non-empty DIR is refused unless "
+                   "--force")
+    p.add_argument("--force", action="store_true",
+                   help="write into an existing non-empty --out (its run files are replaced)")
+    p.add_argument("--gif", "--video", dest="gif", action="store_true",
+                   help="also render the road as an animation: episode.mp4 when imageio-ffmpeg "
+                   "is installed (pip install 'rhsim[video]'), else episode.gif (needs "
+                   "SDL_VIDEODRIVER unset or offscreen)")
     p.add_argument("--json", action="store_true",
                    help="print the summary as one JSON object on stdout")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress bar, and only the run directory on stdout")
     p.set_defaults(func=cmd_run)
 
     q = sub.add_parser(
@@ -81,9 +97,9 @@ def parse_settings(items: list[str]) -> dict[str, str]:
 
 def build_scenario(args):
     """The scenario named by ``args.scenario`` with the shorthands and ``--set`` applied."""
-    from scenarios.library import get_scenario
+    from scenarios.library import resolve_scenario
 
-    scenario = get_scenario(args.scenario)
+    scenario = resolve_scenario(args.scenario)
     settings = parse_settings(args.settings)
     for key in ("steps", "horizon", "eps"):
         value = getattr(args, key)
@@ -93,28 +109,37 @@ def build_scenario(args):
 
 
 def cmd_run(args) -> int:
+    from scenarios.controllers import is_user_ref
     from scenarios.episode import CONTROLLERS, adversary_names
 
     scenario = build_scenario(args)
-    if args.controller not in CONTROLLERS:
+    if args.controller not in CONTROLLERS and not is_user_ref(args.controller):
         raise ProblemError(f"unknown controller {args.controller!r}; known controllers: "
-                           f"{', '.join(CONTROLLERS)}")
+                           f"{', '.join(CONTROLLERS)}, or your own: module:attr or "
+                           "path/to/file.py:attr")
     adversary = args.adversary or scenario.adversary
-    if adversary not in adversary_names():
+    if adversary not in adversary_names() and not is_user_ref(adversary):
         raise ProblemError(f"unknown adversary {adversary!r}; known adversaries: "
-                           f"{', '.join(adversary_names())}")
+                           f"{', '.join(adversary_names())}, or your own: module:attr or "
+                           "path/to/file.py:attr")
+    check_user_code(scenario, args.controller, adversary)
     if args.gif and os.environ.get("SDL_VIDEODRIVER") == "dummy":
         raise ProblemError("--gif: SDL_VIDEODRIVER=dummy makes highway-env render black "
                            "frames; unset it or set SDL_VIDEODRIVER=offscreen")
     from scripts import checks
 
     checks.seed(args.seed)
-    out = args.out if args.out is not None else Path("runs") / f"{scenario.name}-{args.seed}"
-    out = checks.output_dir(out, "--out")  # created now: a bad --out costs no episode
+    if args.out is not None:
+        out = checks.fresh_output_dir(args.out, "--out", force=args.force,
+                                      clear=RUN_FILES)
+    else:  # a fresh folder per run: never a silent overwrite
+        out = checks.output_dir(checks.next_free_dir(Path("runs") /
+                                                     f"{scenario.name}-{args.seed}"), "--out")
 
-    result = _run_with_progress(scenario, args.seed, args.controller, adversary, args.gif)
+    result = _run_with_progress(scenario, args.seed, args.controller, adversary, args.gif,
+                                quiet=args.quiet)
 
-    from scripts.plots import plot_trajectory, write_gif
+    from scripts.plots import frame_captions, plot_trajectory, write_animation
 
     result.write(out)
     summary = result.summary()
@@ -123,13 +148,26 @@ def cmd_run(args) -> int:
     if result.records:
         files.insert(2, "certificates.jsonl")
     if args.gif:
-        write_gif(result.frames, out / "episode.gif", fps=scenario.policy_frequency)
-        files.append("episode.gif")
+        anim = write_animation(result.frames, out / "episode", fps=scenario.policy_frequency,
+                               captions=frame_captions(result))
+        files.append(anim.name)
     if args.json:
         print(json.dumps(_finite({**summary, "out": str(out)}), allow_nan=False, default=str))
+    elif args.quiet:
+        print(out)
     else:
         print(format_summary(summary, out, files))
     return 0
+
+
+def check_user_code(scenario, controller: str, adversary: str) -> None:
+    """Load a user controller or adversary now, so a bad reference costs no episode."""
+    from scenarios.controllers import is_user_ref, make_user_adversary, make_user_controller
+
+    if is_user_ref(controller):
+        make_user_controller(controller, scenario)
+    if is_user_ref(adversary):
+        make_user_adversary(adversary, scenario, 0)
 
 
 #: summary.json entries the figure reads, with the types it needs (None is allowed)
@@ -168,14 +206,19 @@ def _finite(x):
     return x
 
 
-def _run_with_progress(scenario, seed, controller, adversary, gif):
+#: The files a run writes (removed first when --force reuses a directory).
+RUN_FILES = ("summary.json", "trajectory.csv", "certificates.jsonl", "trajectory.png",
+             "episode.gif", "episode.mp4")
+
+
+def _run_with_progress(scenario, seed, controller, adversary, gif, quiet=False):
     from tqdm import tqdm
 
     from scenarios.episode import run_episode
 
     desc = f"{scenario.name} seed {seed}"
     tty = sys.stderr.isatty()
-    with tqdm(total=scenario.steps, desc=desc, unit="step", file=sys.stderr,
+    with tqdm(total=scenario.steps, desc=desc, unit="step", file=sys.stderr, disable=quiet,
               dynamic_ncols=True, leave=False, mininterval=0.1 if tty else 5.0) as bar:
         def progress(k: int) -> None:
             bar.update(k - bar.n)
@@ -205,6 +248,9 @@ def format_summary(s: dict, out: Path, files: list[str]) -> str:
     lines.append(f"  robustness  {s['robustness'] + 0.0:.3f}  of G({s.get('phi', 'phi')})")
     counts = ", ".join(f"{k} {v}" for k, v in s.get("verdicts", {}).items())
     lines.append(f"  verdicts    {counts}")
+    if s.get("controller_kind") == "user":
+        lines.append(f"  certified   none: {s['steps']} steps of a user controller "
+                     "(uncertified)")
     if s.get("controller") == "rhc":
         lines.append(f"  certified   {s.get('certified_steps', 0)} of {s['steps']} steps "
                      f"(re-check with `rhsim audit {out}`)")
