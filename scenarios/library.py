@@ -287,41 +287,17 @@ def _coerce(key: str, text: str, typ):
                            key=key) from None
 
 
-#: The signals a scenario file's ``[spec]`` formulas may read: the state and the inputs.
-SIGNALS = ("gap", "v", "vl", "a", "al")
-SIGNAL_UNITS = {"gap": "m", "v": "m/s", "vl": "m/s", "a": "m/s^2", "al": "m/s^2"}
 SPEC_KEYS = ("guarantee", "assume")
 BUNDLED_DIR = Path(__file__).with_name("bundled")
 #: The bundled scenario files, in the order ``rhsim list`` shows them.
 BUNDLED = ("follow", "stop-and-go", "cut-in")
 
 
-def check_formula(text: str, key: str, horizon: int):
-    """Parse a ``[spec]`` formula and check it reads only :data:`SIGNALS` and looks no
-    further ahead than the scenario's horizon. Raises ProblemError with ``key``."""
-    from synth import SpecSyntaxError, signals
-    from synth import horizon as reach
-
-    try:
-        phi = parse(text)
-    except SpecSyntaxError as exc:
-        raise ProblemError(f"{key} does not parse: {exc.inline()}", key=key) from None
-    unknown = sorted(signals(phi) - set(SIGNALS))
-    if unknown:
-        raise ProblemError(f"{key} reads unknown signal(s) {', '.join(unknown)}; a scenario's "
-                           f"signals are {', '.join(SIGNALS)} (the state gap [m], v [m/s], "
-                           f"vl [m/s] and the inputs a, al [m/s^2])", key=key)
-    if reach(phi) > horizon:
-        raise ProblemError(f"{key} looks {reach(phi)} steps ahead, more than the horizon "
-                           f"({horizon} steps)", key=key)
-    return phi
-
-
 def load_scenario_file(path: str | Path) -> Scenario:
     """A scenario from a TOML file: ``[scenario]`` takes any :class:`Scenario` setting (and
     ``base = "follow"`` to start from a bundled scenario; the default base is
     :class:`Scenario`'s defaults), ``[spec]`` takes ``guarantee`` and ``assume`` as STL text
-    over :data:`SIGNALS`. The name is ``[scenario] name``, else the file's stem.
+    over :data:`scenarios.validate.SIGNALS`. The name is ``[scenario] name``, else the file's stem.
 
     Raises ProblemError (ProblemTypeError for a wrong type) naming the file and the key.
     """

@@ -98,8 +98,6 @@ def check_scenario(sc) -> None:
         raise ProblemError(f"simulation_frequency ({sc.simulation_frequency} Hz) must be a "
                            f"multiple of policy_frequency ({sc.policy_frequency} Hz)",
                            key="simulation_frequency")
-    from .library import check_formula
-
     for key in ("guarantee", "assume"):
         if getattr(sc, key):
             check_formula(getattr(sc, key), key, sc.horizon)
@@ -123,3 +121,29 @@ def _check_type(key: str, v, kind: str) -> None:
 
 def _g(x) -> str:
     return f"{x:g}" if isinstance(x, float) else str(x)
+
+
+#: The signals a scenario file's ``[spec]`` formulas may read: the state and the inputs.
+SIGNALS = ("gap", "v", "vl", "a", "al")
+SIGNAL_UNITS = {"gap": "m", "v": "m/s", "vl": "m/s", "a": "m/s^2", "al": "m/s^2"}
+
+
+def check_formula(text: str, key: str, horizon: int):
+    """Parse a ``[spec]`` formula and check it reads only :data:`SIGNALS` and looks no
+    further ahead than the scenario's horizon. Raises ProblemError with ``key``."""
+    from synth import SpecSyntaxError, parse, signals
+    from synth import horizon as reach
+
+    try:
+        phi = parse(text)
+    except SpecSyntaxError as exc:
+        raise ProblemError(f"{key} does not parse: {exc.inline()}", key=key) from None
+    unknown = sorted(signals(phi) - set(SIGNALS))
+    if unknown:
+        raise ProblemError(f"{key} reads unknown signal(s) {', '.join(unknown)}; a scenario's "
+                           f"signals are {', '.join(SIGNALS)} (the state gap [m], v [m/s], "
+                           f"vl [m/s] and the inputs a, al [m/s^2])", key=key)
+    if reach(phi) > horizon:
+        raise ProblemError(f"{key} looks {reach(phi)} steps ahead, more than the horizon "
+                           f"({horizon} steps)", key=key)
+    return phi

@@ -401,7 +401,7 @@ def test_assert_safe_says_what_failed(tmp_path):
 def _blocks(path: str, lang: str) -> list[str]:
     import re
 
-    text = (Path(__file__).resolve().parent.parent / path).read_text()
+    text = (Path(__file__).resolve().parents[2] / path).read_text()
     return re.findall(rf"```{lang}\n(.*?)```", text, flags=re.S)
 
 
