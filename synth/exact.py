@@ -27,7 +27,7 @@ Everything is a rational number, from the system matrices to the Z3 constants:
   variables (a disturbance whose set at that step is one point is a constant, not a
   variable);
 * each predicate instance becomes an exact affine constraint; one with no variable left is
-  decided in Python; the rest reach Z3 only as exact rationals (``z3.RealVal("n/d")``), with
+  decided in Python; the rest reach Z3 only as exact rationals (SMT-LIB ``(/ n d)``), with
   ``>``/``<`` kept strict and ``>=``/``<=`` non-strict.
 
 It shares no encoding with the search
@@ -77,7 +77,7 @@ __all__ = ["certify", "satisfiable", "verify"]
 # An affine form over the free disturbance variables: ({variable index: coefficient}, constant).
 Affine = tuple[dict[int, Fraction], Fraction]
 # A partially evaluated truth value: a Python bool (decided) or a Z3 Boolean expression.
-Truth = bool | z3.BoolRef
+Truth = bool | str  # a decided truth value, or an SMT-LIB Boolean term
 
 
 def verify(problem, controls: Any, *, timeout_s: float | None = None) -> bool:
@@ -109,7 +109,7 @@ def verify(problem, controls: Any, *, timeout_s: float | None = None) -> bool:
     phi = enc.at(problem.formula, 0)
     if isinstance(phi, bool):
         return phi  # W^H is never empty (every set is), so a decided phi is the answer
-    return _check(enc, z3.Not(phi), ms, "verify") == z3.unsat
+    return _check(enc, f"(not {phi})", ms, "verify") == z3.unsat
 
 
 def satisfiable(problem, controls: Any, formula: Formula | str, *,
@@ -154,7 +154,7 @@ def certify(problem, controls: Any, assumption: Formula | None = None, *,
     solver = _solver(enc, ms)  # the sets and definitions once, each question in push/pop
     phi = enc.at(problem.formula, 0)
     won = phi if isinstance(phi, bool) else \
-        _check(enc, z3.Not(phi), ms, "verify", solver) == z3.unsat
+        _check(enc, f"(not {phi})", ms, "verify", solver) == z3.unsat
     if not won or assumption is None:
         return won, None
     f = enc.at(assumption, 0)
@@ -278,8 +278,11 @@ def _inputs_ok(problem, u: list[list[Fraction]]) -> bool:
 # --------------------------------------------------------------------------- encoding
 
 
-def _q(f: Fraction) -> z3.ArithRef:
-    return z3.RealVal(f"{f.numerator}/{f.denominator}")
+def _q(f: Fraction) -> str:
+    """An exact rational as an SMT-LIB real term."""
+    n, d = abs(f.numerator), f.denominator
+    t = f"{n}.0" if d == 1 else f"(/ {n}.0 {d}.0)"
+    return f"(- {t})" if f < 0 else t
 
 
 def _point(s) -> Fraction | None:
@@ -313,7 +316,7 @@ class _Encoder:
             for n in names:
                 self.kind[n] = kind
         # free disturbance variables: one per (name, step) whose set has more than one point
-        self.vars: list[z3.ArithRef] = []
+        self.vars: list[str] = []  # SMT-LIB symbols: disturbances first, then states
         self.sets: list = []
         w: list[list[Affine]] = []
         for t in range(H):
@@ -325,7 +328,7 @@ class _Encoder:
                     row.append(({}, p))
                 else:
                     k = len(self.vars)
-                    self.vars.append(z3.Real(f"exact!{n}@{t}"))
+                    self.vars.append(f"w{k}")
                     self.sets.append(s)
                     row.append(({k: Fraction(1)}, Fraction(0)))
             w.append(row)
@@ -336,12 +339,12 @@ class _Encoder:
         # form has O(H) terms per component: O(H^2) per predicate, measured 5x slower on
         # a 40-step car window); components free of disturbances stay exact constants
         A, B, C, c = sysm.A_exact, sysm.B_exact, sysm.C_exact, sysm.c_exact
-        self.defs: list[z3.BoolRef] = []
+        self.defs: list[str] = []
         x: list[list[Affine]] = [[({}, Fraction(v)) for v in problem.x0]]
         for t in range(H):
             prev = x[-1]
             nxt = []
-            for r, name in enumerate(sysm.states):
+            for r in range(len(sysm.states)):
                 lin: dict[int, Fraction] = {}
                 const = c[r]
                 for a, (form, k0) in zip(A[r], prev, strict=True):
@@ -356,8 +359,9 @@ class _Encoder:
                         const += cw * k0
                 if lin:
                     k = len(self.vars)
-                    self.vars.append(z3.Real(f"exact!{name}@{t + 1}"))
-                    self.defs.append(self.vars[k] == _affine_term(lin, const, self.vars))
+                    self.vars.append(f"x{k}")
+                    self.defs.append(f"(= {self.vars[k]} "
+                                     f"{_affine_term(lin, const, self.vars)})")
                     nxt.append(({k: Fraction(1)}, Fraction(0)))
                 else:
                     nxt.append(({}, const))
@@ -441,27 +445,32 @@ class _Encoder:
 
     # ---------------------------------------------------------------- sets
 
-    def domain(self) -> list[z3.BoolRef]:
+    def domain(self) -> list[str]:
         """The disturbance sets and the definitions of the state variables."""
         out = list(self.defs)
         for v, s in zip(self.vars[:len(self.sets)], self.sets, strict=True):
             if isinstance(s, Choices):
-                out.append(z3.Or([v == _q(c) for c in s.values]))
+                out.append("(or " + " ".join(f"(= {v} {_q(c)})" for c in s.values) + ")")
             else:
-                out.append(v >= _q(s.lo))
-                out.append(v <= _q(s.hi))
+                out.append(f"(>= {v} {_q(s.lo)})")
+                out.append(f"(<= {v} {_q(s.hi)})")
         return out
 
 
-def _affine_term(lin: dict[int, Fraction], const: Fraction, vars_) -> z3.ArithRef:
-    """``sum_i lin[i] * vars_[i] + const`` as a Z3 term (exact coefficients)."""
-    terms = [vars_[i] if c == 1 else _q(c) * vars_[i] for i, c in sorted(lin.items())]
+def _affine_term(lin: dict[int, Fraction], const: Fraction, vars_) -> str:
+    """``sum_i lin[i] * vars_[i] + const`` as an SMT-LIB term (exact coefficients)."""
+    terms = [vars_[i] if c == 1 else f"(* {_q(c)} {vars_[i]})" for i, c in sorted(lin.items())]
     if const:
         terms.append(_q(const))
-    return terms[0] if len(terms) == 1 else z3.Sum(terms)
+    return terms[0] if len(terms) == 1 else "(+ " + " ".join(terms) + ")"
 
 
 def _compare(lhs, op: str, rhs) -> Truth:
+    """``lhs op rhs``: decided for two numbers, an SMT-LIB atom for a term ``lhs``."""
+    if op not in (">=", ">", "<=", "<"):
+        raise SynthError(f"unknown comparison {op!r}")
+    if isinstance(lhs, str):
+        return f"({op} {lhs} {rhs})"
     if op == ">=":
         r = lhs >= rhs
     elif op == ">":
@@ -476,7 +485,7 @@ def _compare(lhs, op: str, rhs) -> Truth:
 
 
 def _not(a: Truth) -> Truth:
-    return (not a) if isinstance(a, bool) else z3.Not(a)
+    return (not a) if isinstance(a, bool) else f"(not {a})"
 
 
 def _all(xs: list[Truth]) -> Truth:
@@ -488,7 +497,7 @@ def _all(xs: list[Truth]) -> Truth:
             rest.append(x)
     if not rest:
         return True
-    return rest[0] if len(rest) == 1 else z3.And(rest)
+    return rest[0] if len(rest) == 1 else "(and " + " ".join(rest) + ")"
 
 
 def _any(xs: list[Truth]) -> Truth:
@@ -500,7 +509,7 @@ def _any(xs: list[Truth]) -> Truth:
             rest.append(x)
     if not rest:
         return False
-    return rest[0] if len(rest) == 1 else z3.Or(rest)
+    return rest[0] if len(rest) == 1 else "(or " + " ".join(rest) + ")"
 
 
 def _solver(enc: _Encoder, ms: int | None):
@@ -509,15 +518,23 @@ def _solver(enc: _Encoder, ms: int | None):
     s = z3.SolverFor("QF_LRA") if boxes_only else z3.Solver()
     if ms is not None:
         s.set("timeout", ms)
-    s.add(*enc.domain())
+    s.add(*_parse(enc, enc.domain()))
     return s
 
 
-def _check(enc: _Encoder, goal: z3.BoolRef, ms: int | None, what: str, solver=None):
+def _parse(enc: _Encoder, asserts: list[str]):
+    """SMT-LIB assertions over the encoder's variables as Z3 terms: one parse in Z3's C
+    parser (measured 3x faster than building the same terms through the Python API on a
+    50-step car window)."""
+    decls = "".join(f"(declare-fun {v} () Real)" for v in enc.vars)
+    return z3.parse_smt2_string(decls + "".join(f"(assert {a})" for a in asserts))
+
+
+def _check(enc: _Encoder, goal: str, ms: int | None, what: str, solver=None):
     s = _solver(enc, ms) if solver is None else solver
     s.push()
     try:
-        s.add(goal)
+        s.add(*_parse(enc, [goal]))
         r = s.check()
         if r == z3.unknown:
             budget = "no time limit" if ms is None else f"a budget of {ms} ms"
