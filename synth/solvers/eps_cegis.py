@@ -43,6 +43,7 @@ from ..systems import Choices
 from ..validate import check_options_int, check_options_seq
 
 CANDIDATE_MODES = ("all", "latest", "none")
+_SCREEN_MARGIN = 1e-6  # float robustness above this is taken as "not refuted" (see the loop)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -281,13 +282,17 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
             # use its exact robustness
             rhos = [arena.rho(u, w) for w in counter_np]
             j = int(np.argmin(rhos))
-            rho_j = arena.rho_exact(u, counter[j])
-            # rho <= 0 also for candidates: a box for 0 < rho < eps would be smaller than
-            # R_min = eps / L_u, which breaks the packing argument (Lemma 1) and the bound
-            refuted = rho_j < 0 if from_hint else rho_j <= 0
-            if refuted and arena.radius(rho_j, eps) > 0:
-                add_box(u, rho_j, counter[j])
-                continue
+            # The exact value only where a refutation is possible: a float well above 0 means
+            # no stored counterexample refutes u, and skipping the exact check is always
+            # safe -- the oracle then decides (a wrong float only costs that call).
+            if rhos[j] <= _SCREEN_MARGIN:
+                rho_j = arena.rho_exact(u, counter[j])
+                # rho <= 0 also for candidates: a box for 0 < rho < eps would be smaller than
+                # R_min = eps / L_u, which breaks the packing argument (Lemma 1) and the bound
+                refuted = rho_j < 0 if from_hint else rho_j <= 0
+                if refuted and arena.radius(rho_j, eps) > 0:
+                    add_box(u, rho_j, counter[j])
+                    continue
         w = adv(u, from_hint)
         if w is None:
             _set_dominant(arena, res, u)
