@@ -138,7 +138,7 @@ class EpisodeResult:
 
     def summary(self) -> dict:
         lat = self.latency_ms
-        counts = {v: self.verdicts.count(v) for v in (*VERDICTS, "idm", "user")
+        counts = {str(v): self.verdicts.count(v) for v in (*VERDICTS, "idm", "user")
                   if v in self.verdicts or v in VERDICTS}
         return {
             "scenario": self.scenario.name,
