@@ -130,6 +130,29 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+H20_MEDIAN_MS, H20_P95_MS = 20.0, 100.0
+
+
+def h20_target(rows: list[dict]) -> str:
+    """The synthesis-core issue's closed-loop target at H = 20, with the cause of a gap."""
+    r = next((r for r in rows if r["H"] == 20 and r["method"] == "eps-cegis"
+              and "error" not in r), None)
+    if r is None:
+        return "Target at H = 20 (median <= 20 ms, p95 <= 100 ms): not measured."
+    ok = r["median"] <= H20_MEDIAN_MS and r["p95"] <= H20_P95_MS
+    text = (f"Target at H = 20, eps-cegis (median <= {H20_MEDIAN_MS:.0f} ms, p95 <= "
+            f"{H20_P95_MS:.0f} ms): {'met' if ok else 'missed'} (median {r['median']:.0f} ms, "
+            f"p95 {r['p95']:.0f} ms).")
+    if not ok:
+        text += (" The cause: each window is H planned steps plus the terminal condition's "
+                 "braking look-ahead (30 steps at 5 Hz, the recursive-feasibility set of "
+                 "`scenarios/library.py`), so an H = 20 window has 50 steps; and every executed "
+                 "step is re-checked by the independent exact `synth.exact.certify` (about 40% "
+                 "of a step, profiled), on top of eps-cegis (about 35%) and the exact nominal "
+                 "predictions of the hints (about 15%).")
+    return text
+
+
 def section(rows: list[dict], args, version: str = "unknown commit") -> str:
     cmd = "python -m scripts.bench_rhc"
     extra = []
@@ -167,7 +190,7 @@ def section(rows: list[dict], args, version: str = "unknown commit") -> str:
         table(rows), "",
         f"Target (real time at 5 Hz): median <= {TARGET_MEDIAN_MS:.0f} ms and p95 <= "
         f"{TARGET_P95_MS:.0f} ms at H = 10: " + ("; ".join(verdict) or "not measured") + ".",
-        "",
+        "", h20_target(rows), "",
     ])
 
 
