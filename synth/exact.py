@@ -11,6 +11,10 @@ the paper's Thm. "Soundness" -- a controller that is returned wins -- rests on t
 ``satisfiable(problem, controls, formula)`` asks the dual question: is there some ``w`` in
 ``W^H`` under which ``formula`` holds (a receding-horizon loop uses it to show that a window's
 assumption is not vacuous given the executed past).
+``verify_affine(problem, v, K)`` checks a causal strategy instead of a sequence: the inputs
+are the exact affine forms ``u_k = v_k + K_k . (w_0 .. w_{k-1})`` of the disturbance
+variables, ``u_k`` must lie in U for every ``w`` (extremes computed exactly) and ``phi`` must
+hold for every ``w`` (the affine class of :mod:`synth.affine`, the paper's Sec. 4).
 
 It is exact
 -----------
@@ -72,7 +76,7 @@ from .stl import (
 )
 from .systems import Box, Choices
 
-__all__ = ["certify", "satisfiable", "verify"]
+__all__ = ["certify", "satisfiable", "verify", "verify_affine"]
 
 # An affine form over the free disturbance variables: ({variable index: coefficient}, constant).
 Affine = tuple[dict[int, Fraction], Fraction]
@@ -158,6 +162,95 @@ def certify(problem, controls: Any, assumption: Formula | None = None, *,
         return won, None
     f = enc.at(assumption, 0)
     return won, f if isinstance(f, bool) else _check(enc, f, ms, "satisfiable") == z3.sat
+
+
+def verify_affine(problem, v: Any, K: Any, *, timeout_s: float | None = None) -> bool:
+    """True iff the affine causal strategy ``u_k = v_k + sum_{j < k n_w} K_k[:, j] w_j`` (the
+    disturbance values ``w_0 .. w_{k-1}`` flattened in time order, ``n_w`` per step) keeps
+    ``u_k`` in U at every step for *every* ``w`` in ``W^H`` and makes ``problem.formula`` hold
+    at ``t = 0`` for every ``w`` (exactly; the paper's Sec. 4 causal strategies, here in the
+    affine class of ``synth.affine``).
+
+    The same exact unrolling as :func:`verify`, with each input an exact affine form of the
+    disturbance variables (not of the search's encoding). ``u in U for every w``: for a Box
+    input set, the extremes of the affine form over ``W`` are computed exactly in Fractions
+    (each free disturbance at its ``lo`` or ``hi`` by the sign of its coefficient -- exact for
+    boxes and finite sets alike, whose extremes are elements); for a finite (Choices) input
+    set a form that depends on a disturbance with an interval set fails, one over finite sets
+    only is checked by Z3 (is there a ``w`` with ``u(w)`` not among the choices?).
+
+    Parameters
+    ----------
+    v : (H, n_u) numbers, as ``controls`` of :func:`verify`
+    K : H gain matrices, ``K[k]`` of shape ``(n_u, k * n_w)`` (``K[0]`` has no columns);
+        numbers as for ``v``. Strict causality is the shape: ``u_k`` cannot read ``w_k``.
+    timeout_s : budget of each solver call [s]
+
+    Raises ShapeError for wrong shapes, ProblemError for non-numbers, SolverTimeout when Z3
+    cannot decide.
+    """
+    ms = _timeout_ms(timeout_s)
+    u = _controls(problem, v)
+    gain = _gains(problem, K)
+    enc = _Encoder(problem, u, gain)
+    for t, row in enumerate(enc.inputs):
+        for name, (lin, k0) in zip(problem.system.inputs, row, strict=True):
+            if not _input_form_ok(enc, problem.set_at(name, t), lin, k0, ms):
+                return False
+    phi = enc.at(problem.formula, 0)
+    if isinstance(phi, bool):
+        return phi
+    return _check(enc, z3.Not(phi), ms, "verify_affine") == z3.unsat
+
+
+def _gains(problem, K: Any) -> list[list[list[Fraction]]]:
+    """``K`` as H exact matrices, ``K[k]`` with n_u rows of ``k * n_w`` entries."""
+    H, n_u, n_w = problem.horizon, problem.n_u, problem.n_w
+    if isinstance(K, (str, bytes)) or not isinstance(K, (Sequence, np.ndarray)) or len(K) != H:
+        raise ShapeError(f"expected H = {H} gain matrices K[k] of shape (n_u, k * n_w), got "
+                         f"{_shape_of(K)}")
+    out = []
+    for k, Kk in enumerate(K):
+        rows = Kk.tolist() if isinstance(Kk, np.ndarray) else Kk
+        if isinstance(rows, (str, bytes)) or not isinstance(rows, Sequence) \
+                or len(rows) != n_u or any(
+                    isinstance(r, (str, bytes)) or not isinstance(r, (Sequence, np.ndarray))
+                    or len(r) != k * n_w for r in rows):
+            raise ShapeError(f"K[{k}] must have shape (n_u, k * n_w) = ({n_u}, {k * n_w}), got "
+                             f"{_shape_of(Kk)}")
+        out.append([[_exact(g, f"K[{k}][{i}][{j}]") for j, g in enumerate(r)]
+                    for i, r in enumerate(rows)])
+    return out
+
+
+def _input_form_ok(enc: _Encoder, s, lin: dict[int, Fraction], k0: Fraction,
+                   ms: int | None) -> bool:
+    """Is ``k0 + sum lin[i] * w_i`` in ``s`` for every disturbance value (exactly)?"""
+    if not lin:
+        return _member(s, k0)
+    if isinstance(s, Box):
+        lo = hi = k0
+        for i, g in lin.items():
+            ws = enc.sets[i]
+            lo += g * (ws.lo if g > 0 else ws.hi)
+            hi += g * (ws.hi if g > 0 else ws.lo)
+        return s.lo <= lo and hi <= s.hi
+    if not isinstance(s, Choices):
+        raise SynthError(f"unknown signal set {type(s).__name__}")
+    if any(not isinstance(enc.sets[i], Choices) for i in lin):
+        return False  # a non-constant affine function of an interval takes infinitely many values
+    solver = z3.Solver()
+    if ms is not None:
+        solver.set("timeout", ms)
+    for i in lin:
+        solver.add(z3.Or([enc.vars[i] == _q(c) for c in enc.sets[i].values]))
+    form = _affine_term(lin, k0, enc.vars)
+    solver.add(z3.And([form != _q(c) for c in s.values]))
+    r = solver.check()
+    if r == z3.unknown:
+        raise SolverTimeout(f"synth.exact.verify_affine: Z3 could not decide the input-set "
+                            f"query ({solver.reason_unknown()})")
+    return r == z3.unsat
 
 
 # --------------------------------------------------------------------------- inputs
@@ -301,7 +394,11 @@ class _Encoder:
     """The run of ``problem`` under fixed controls, unrolled exactly, and the recursive
     encoding of formulas over it (memoized per (node, step))."""
 
-    def __init__(self, problem, u: list[list[Fraction]]):
+    def __init__(self, problem, u: list[list[Fraction]],
+                 gain: list[list[list[Fraction]]] | None = None):
+        """``u[t][i]`` is the input's constant; with ``gain``, input ``i`` at step ``t`` is the
+        affine form ``u[t][i] + sum_j gain[t][i][j] * w_j`` of the disturbance values ``w_0 ..
+        w_{t-1}`` flattened in time order (``t * n_w`` coefficients: strictly causal)."""
         sysm = problem.system
         H = self.H = problem.horizon
         self.problem = problem
@@ -327,6 +424,23 @@ class _Encoder:
                     self.sets.append(s)
                     row.append(({k: Fraction(1)}, Fraction(0)))
             w.append(row)
+        # inputs: exact constants, or affine forms of the disturbances already seen
+        w_flat = [f for row in w for f in row]
+        uf: list[list[Affine]] = []
+        for t in range(H):
+            row = []
+            for i in range(len(sysm.inputs)):
+                lin: dict[int, Fraction] = {}
+                const = u[t][i]
+                if gain is not None:
+                    for g, (form, k0) in zip(gain[t][i], w_flat[:t * len(sysm.disturbances)],
+                                             strict=True):
+                        if g:
+                            _add(lin, form, g)
+                            const += g * k0
+                row.append((lin, const))
+            uf.append(row)
+        self.inputs = uf
         # x_{t+1} = A x_t + B u_t + C w_t + c, in exact affine forms over the *previous*
         # step: a state component that depends on a disturbance gets a variable of its own,
         # defined by its one-step equation (``self.defs``), so every form has at most
@@ -346,8 +460,10 @@ class _Encoder:
                     if a:
                         _add(lin, form, a)
                         const += a * k0
-                for b, uv in zip(B[r], u[t], strict=True):
-                    const += b * uv
+                for b, (form, k0) in zip(B[r], uf[t], strict=True):
+                    if b:
+                        _add(lin, form, b)
+                        const += b * k0
                 for cw, (form, k0) in zip(C[r], w[t], strict=True):
                     if cw:
                         _add(lin, form, cw)
@@ -364,7 +480,7 @@ class _Encoder:
         for i, n in enumerate(sysm.states):
             self.signal[n] = [x[t][i] for t in range(H + 1)]
         for i, n in enumerate(sysm.inputs):
-            self.signal[n] = [({}, u[t][i]) for t in range(H)]
+            self.signal[n] = [uf[t][i] for t in range(H)]
         for i, n in enumerate(sysm.disturbances):
             self.signal[n] = [w[t][i] for t in range(H)]
         self._memo: dict[tuple[int, int], Truth] = {}
