@@ -1,0 +1,733 @@
+"""Compact causal strategies: affine laws of the disturbances already seen (issue 11, first
+bullet), synthesized with the paper's eps-complete CEGIS in parameter space.
+
+The class
+---------
+An *affine causal strategy* plays, at step ``k``,
+
+.. math:: u_k = v_k + \\sum_{j < k n_w} K_{k,j} \\, w_j
+
+where ``w_0 .. w_{k-1}`` are flattened in time order (``n_w`` values per step): ``u_k``
+depends only on the past, so the strategy is causal in the sense of the paper's Sec. 4
+(reactive hierarchy), and a constant node (``K_k = 0``) is the paper's open-loop controller.
+``theta = (v, K)``; the class ``A`` is every ``theta`` whose inputs stay in U for every ``w``
+in ``W^H``. Two normalizations keep ``theta``'s set bounded and do not shrink the class of
+*strategies* (as functions of ``w``): a gain on a disturbance whose set at that step is one
+point is 0 (its constant contribution belongs to ``v``), and an input whose set is finite
+(``Choices``) has a zero gain row (a non-constant affine law over an interval of ``w`` takes
+infinitely many values).
+
+The search: Alg. 2 with Alg. 3's boxes, in theta-space
+--------------------------------------------------------
+For fixed counterexamples ``w*`` the candidate query
+
+    ``rho(phi, u(theta, w*), w*) >= eps`` for every stored ``w*``  and  ``u(theta, w) in U``
+    for every ``w in W``
+
+is linear in ``theta`` (with disjunctions from min/max): ``u(theta, w*)`` is affine in
+``theta``; for a box ``U = [lo, hi]`` and box hull ``W_j = c_j +- r_j`` the extremes of
+``v_k + K_k . w`` over ``W`` are ``v_k + K_k . c +- |K_k| . r``, linearized with auxiliary
+variables ``a >= K``, ``a >= -K`` (``a = |K|`` is a witness, so the linearization is exact,
+not just sound; the extremes of an affine form over a finite set are at its ``lo``/``hi``,
+so the hull is exact there too). For fixed ``theta`` the verifier "exists ``w in W``: not
+``phi(u(theta, w), w)``" is linear in ``w``. A refuted candidate ``theta_m`` (``rho(theta_m,
+w*_m) <= 0``) lies in the centre of a box of radius ``eps / L_theta`` (Alg. 3's box, Lemma 2)
+on which ``rho(., w*_m) < eps``; the candidate query's guard ``rho(theta, w*_m) >= eps``
+excludes that box already, so the boxes need no constraints of their own.
+
+Lipschitz bound in theta (infinity norm)
+----------------------------------------
+Let ``L_u`` be the sound infinity-norm Lipschitz constant of ``rho`` in the flattened inputs
+(:mod:`synth.lipschitz`). For ``theta, theta'`` with ``||theta - theta'||_inf <= delta`` and a
+fixed ``w``,
+
+.. math:: |\\Delta u_k| \\le |\\Delta v_k| + \\sum_j |\\Delta K_{k,j}| |w_j|
+          \\le \\delta \\, (1 + \\sum_{j \\in G_k} |w_j|),
+
+``G_k`` the gain coordinates of row ``k`` (free disturbances before step ``k``). Hence
+``|rho(theta, w) - rho(theta', w)| <= L_u (1 + S(w)) delta`` with ``S(w) = max_k sum_{G_k}
+|w_j|``, and over all of ``W``: ``L_theta = L_u (1 + M)``, ``M = max_k sum_{j in G_k}
+max_{W_j} |w|``. It grows with the size of W (and with its distance from 0).
+
+Theta's set, the packing number and the oracle-call bound (Lemma 1, Thm. 1)
+---------------------------------------------------------------------------
+``u in U`` for every ``w`` bounds ``K``: ``sum_j |K_{k,j}| (w_hi_j - w_lo_j) <= u_hi - u_lo``,
+so ``|K_{k,j}| <= B_j = (u_hi - u_lo) / (w_hi_j - w_lo_j)``, and ``v_k + K_k . c in U`` gives
+``v_k in [u_lo - S_c, u_hi + S_c]``, ``S_c = sum_j B_j |c_j|``. Candidates are pairwise at
+least ``R_min = eps / L_theta`` apart: a later candidate ``theta_n`` has ``rho(theta_n, w*_m)
+>= eps`` while ``rho(theta_m, w*_m) <= 0``. So there are at most ``N`` candidates, ``N`` the
+packing number of that bounding box (per coordinate of width ``d``: ``floor(d / R_min) + 1``
+half-open cells, at most the number of choices of a finite set). A round costs at most 3
+oracle calls (the candidate query; the verifier's query over the vertices of ``W`` and, when
+no vertex refutes, its query over all of ``W``) and the last one 1 (an unsat candidate query)
+or 3 (a winning candidate, itself one of the ``N``): at most ``3 N + 1`` calls per stage. The
+search runs an open-loop stage (``K = 0``, ``N_V`` in ``v``-space with ``L_u``) before the
+affine stage, so ``oracle_call_bound = (3 N_V + 1) + (3 N + 1)``. The bound is true and astronomically large
+(``N`` is exponential in the ``H n_u + n_u n_w H (H - 1) / 2`` dimensions of theta); the
+search stops far earlier in practice.
+
+What is guaranteed
+------------------
+* **Soundness** (Thm. "Soundness"): every returned strategy passed
+  :func:`synth.exact.verify_affine` (an exact check sharing no encoding with this search):
+  ``u_k`` in U and ``phi`` hold for every ``w`` in ``W^H``. A failure raises InternalError.
+* **eps-completeness relative to the affine class** (Lemma 2, Thm. "eps-Completeness"):
+  verdict "none" means no ``theta`` in ``A`` has worst-case robustness ``>= eps``. Such a
+  ``theta`` satisfies every candidate query (its inputs are in U for every ``w``, exactly as
+  encoded, and ``rho(theta, w*) >= eps`` for every ``w*`` in ``W``), so an unsat candidate
+  query rules it out. Nothing is claimed about non-affine causal strategies (trees of affine
+  nodes are the next step of issue 11): "none" is "no affine causal strategy wins with margin
+  eps", not "no causal strategy wins".
+* **Termination** (Lemma 1, Thm. 1): at most ``oracle_call_bound`` oracle calls.
+* Verdicts: "dominant" (``K = 0`` suffices: an open-loop plan, found first by the open-loop
+  stage, or an affine winner whose gains are all 0), "reactive" (a winner with ``K != 0``; the
+  open-loop stage found no plan of margin ``eps``), "none", "unknown" (time or call budget,
+  partial statistics kept).
+
+:func:`nested_query` is the baseline: Z3's nested-quantifier yes/no query ``exists u_0
+forall w_0 exists u_1 ... rho >= eps`` (no strategy comes back).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from fractions import Fraction
+from typing import Any
+
+import numpy as np
+import z3
+
+from .errors import InputError, InternalError, SolverTimeout
+from .problem import Problem
+from .smt import at_least, holds, q, value_of
+from .stl import (
+    Always,
+    And,
+    BoolConst,
+    Eventually,
+    Formula,
+    Implies,
+    Not,
+    Or,
+    Pred,
+    Until,
+    to_fraction,
+)
+from .systems import Box, Choices
+
+__all__ = ["AffineStrategy", "nested_query", "solve_affine"]
+
+Num = Fraction | z3.ArithRef
+
+
+# --------------------------------------------------------------------------- result
+
+
+@dataclass
+class AffineStrategy:
+    """The outcome of :func:`solve_affine`.
+
+    ``v[k]`` (n_u exact Fractions) and ``K[k]`` (n_u rows of ``k * n_w`` Fractions) define
+    ``u_k = v_k + K_k . (w_0 .. w_{k-1})`` when ``verdict`` is "dominant" or "reactive" (else
+    ``None``); ``verified`` says the exact check :func:`synth.exact.verify_affine` passed.
+    ``lipschitz_theta`` is ``L_theta = L_u (1 + M)``, ``packing_number`` the ``N`` of the affine
+    stage and ``oracle_call_bound`` the bound on ``oracle_calls`` (module docstring).
+    """
+
+    verdict: str
+    eps: Fraction
+    horizon: int
+    n_u: int
+    n_w: int
+    v: tuple[tuple[Fraction, ...], ...] | None = None
+    K: tuple[tuple[tuple[Fraction, ...], ...], ...] | None = None
+    verified: bool = False
+    iterations: int = 0
+    oracle_calls: int = 0
+    oracle_call_bound: int | None = None
+    seconds: float = 0.0
+    lipschitz_u: Fraction | None = None
+    lipschitz_theta: Fraction | None = None
+    packing_number: int | None = None
+    counterexamples: list[tuple[Fraction, ...]] = field(default_factory=list)
+    reason: str = ""
+    w_lo: tuple[tuple[Fraction, ...], ...] = ()
+    w_hi: tuple[tuple[Fraction, ...], ...] = ()
+
+    @property
+    def found(self) -> bool:
+        return self.v is not None
+
+    @property
+    def reactive(self) -> bool:
+        """True iff some gain is non-zero."""
+        return self.K is not None and any(g for Kk in self.K for row in Kk for g in row)
+
+    def policy(self, w_seen: Any) -> tuple[Fraction, ...]:
+        """``u_k`` for the disturbances seen so far: ``k`` rows of ``n_w`` values (or their
+        ``k * n_w`` values flattened in time order); ``k = 0`` for the first move. Exact:
+        floats are taken at their binary value."""
+        if self.v is None or self.K is None:
+            raise InputError(f"verdict {self.verdict!r}: there is no strategy to play")
+        flat = []
+        for x in (w_seen if w_seen is not None else []):
+            if isinstance(x, (Sequence, np.ndarray)) and not isinstance(x, (str, bytes)):
+                flat.extend(x)
+            else:
+                flat.append(x)
+        if self.n_w == 0 or len(flat) % self.n_w:
+            if self.n_w or flat:
+                raise InputError(f"w_seen must hold k rows of n_w = {self.n_w} values, got "
+                                 f"{len(flat)} values")
+        k = len(flat) // self.n_w if self.n_w else 0
+        if k >= self.horizon:
+            raise InputError(f"w_seen has {k} steps but the strategy has moves for steps "
+                             f"0..{self.horizon - 1} only")
+        w = [_exact_num(x) for x in flat]
+        return tuple(self.v[k][i] + sum((g * x for g, x in zip(self.K[k][i], w, strict=True)),
+                                        Fraction(0)) for i in range(self.n_u))
+
+    def to_json(self) -> dict:
+        """The issue's tree format, a chain of affine nodes: node ``k`` is ``{"u": v_k, "gain":
+        K_k, "branches": [{"lo": W_k lo, "hi": W_k hi, "child": node k+1}]}`` (node ``k`` plays
+        ``u + gain . w_seen``, one gain row per input, one coefficient per value of ``w_0 ..
+        w_{k-1}`` flattened in time order); the last node has no branches. Numbers are ints,
+        exact floats, or ``"n/d"`` strings. The verdict and statistics ride along at the top
+        (``"verdict"``, ``"tree"``: ``None`` without a strategy)."""
+        tree = None
+        if self.v is not None and self.K is not None:
+            for k in reversed(range(self.horizon)):
+                node = {"u": [_json_num(x) for x in self.v[k]],
+                        "gain": [[_json_num(g) for g in row] for row in self.K[k]],
+                        "branches": []}
+                if tree is not None:
+                    node["branches"] = [{"lo": [_json_num(x) for x in self.w_lo[k]],
+                                         "hi": [_json_num(x) for x in self.w_hi[k]],
+                                         "child": tree}]
+                tree = node
+        bound = self.oracle_call_bound
+        return {"verdict": self.verdict, "eps": _json_num(self.eps), "verified": self.verified,
+                "tree": tree, "iterations": self.iterations, "oracle_calls": self.oracle_calls,
+                "oracle_call_bound": bound if bound is None or bound < 10**15 else float(bound),
+                "seconds": self.seconds, "reason": self.reason}
+
+
+def _json_num(x: Fraction):
+    if x.denominator == 1 and abs(x.numerator) < 2**53:
+        return int(x.numerator)
+    f = float(x)
+    if Fraction(f) == x:
+        return f
+    return f"{x.numerator}/{x.denominator}"
+
+
+def _exact_num(x: Any) -> Fraction:
+    if isinstance(x, Fraction):
+        return x
+    if isinstance(x, (float, np.floating)):
+        return Fraction(float(x))
+    return to_fraction(x)
+
+
+# --------------------------------------------------------------------------- encoding
+
+
+def _mul(c: Fraction, x: Num) -> Num:
+    if isinstance(x, Fraction):
+        return c * x
+    return x if c == 1 else q(c) * x
+
+
+def _sum(xs: Sequence[Num]) -> Num:
+    const = Fraction(0)
+    terms = []
+    for x in xs:
+        if isinstance(x, Fraction):
+            const += x
+        else:
+            terms.append(x)
+    if not terms:
+        return const
+    if const:
+        terms.append(q(const))
+    return terms[0] if len(terms) == 1 else z3.Sum(terms)
+
+
+def _trace(problem: Problem, u: list[list[Num]], w: list[list[Num]]) -> dict[str, list[Num]]:
+    """The symbolic trace ``x_{t+1} = A x_t + B u_t + C w_t + c`` (exact matrices), every
+    entry a Fraction or a linear Z3 term (this module's own unrolling)."""
+    sysm = problem.system
+    A, B, C, c = sysm.A_exact, sysm.B_exact, sysm.C_exact, sysm.c_exact
+    x: list[list[Num]] = [[Fraction(v) for v in problem.x0]]
+    for t in range(problem.horizon):
+        prev = x[-1]
+        nxt = []
+        for r in range(len(sysm.states)):
+            parts: list[Num] = [c[r]]
+            parts += [_mul(a, p) for a, p in zip(A[r], prev, strict=True) if a]
+            parts += [_mul(b, p) for b, p in zip(B[r], u[t], strict=True) if b]
+            parts += [_mul(g, p) for g, p in zip(C[r], w[t], strict=True) if g]
+            nxt.append(_sum(parts))
+        x.append(nxt)
+    tr: dict[str, list[Num]] = {}
+    for i, n in enumerate(sysm.states):
+        tr[n] = [x[t][i] for t in range(problem.horizon + 1)]
+    for i, n in enumerate(sysm.inputs):
+        tr[n] = [u[t][i] for t in range(problem.horizon)]
+    for i, n in enumerate(sysm.disturbances):
+        tr[n] = [w[t][i] for t in range(problem.horizon)]
+    return tr
+
+
+def _point(s) -> Fraction | None:
+    if isinstance(s, Choices):
+        return s.values[0] if len(s.values) == 1 else None
+    return s.lo if s.lo == s.hi else None
+
+
+def _in_set(x: z3.ArithRef, s) -> list[z3.BoolRef]:
+    if isinstance(s, Choices):
+        return [z3.Or([x == q(c) for c in s.values])]
+    return [x >= q(s.lo), x <= q(s.hi)]
+
+
+class _Game:
+    """The sets of ``problem`` per step, theta's coordinates and the encodings of the two
+    oracles (candidate query in theta, verifier in w)."""
+
+    def __init__(self, problem: Problem):
+        self.problem = problem
+        sysm = problem.system
+        H = self.H = problem.horizon
+        self.n_u, self.n_w = problem.n_u, problem.n_w
+        self.U = [[problem.set_at(n, t) for n in sysm.inputs] for t in range(H)]
+        self.W = [problem.set_at(n, t) for t in range(H) for n in sysm.disturbances]
+        self.w_point = [_point(s) for s in self.W]
+        # gain coordinates of row (t, i): free disturbances before step t, Box input set
+        self.gains: list[list[list[int]]] = []
+        for t in range(H):
+            rows = []
+            for i in range(self.n_u):
+                s = self.U[t][i]
+                if isinstance(s, Choices) or _point(s) is not None:
+                    rows.append([])
+                else:
+                    rows.append([j for j in range(t * self.n_w) if self.w_point[j] is None])
+            self.gains.append(rows)
+        self.has_gains = any(g for rows in self.gains for g in rows)
+
+    # ------------------------------------------------------------ constants of the bound
+
+    def max_abs_w(self, j: int) -> Fraction:
+        s = self.W[j]
+        return max(abs(s.lo), abs(s.hi))
+
+    def lipschitz_theta(self, L_u: Fraction, affine: bool) -> Fraction:
+        """``L_u (1 + M)``, ``M = max_k sum_{j in G_k} max |w_j|`` (module docstring)."""
+        if not affine:
+            return L_u
+        M = max((sum((self.max_abs_w(j) for j in g), Fraction(0))
+                 for rows in self.gains for g in rows), default=Fraction(0))
+        return L_u * (1 + M)
+
+    def packing_number(self, L_theta: Fraction, eps: Fraction, affine: bool) -> int:
+        """Points pairwise ``R_min = eps / L_theta`` apart in theta's bounding box."""
+        if L_theta == 0:
+            return 1
+        R = eps / L_theta
+        n = 1
+        for t in range(self.H):
+            for i in range(self.n_u):
+                s = self.U[t][i]
+                wu = s.hi - s.lo
+                g = self.gains[t][i] if affine else []
+                S_c = Fraction(0)
+                for j in g:
+                    Bj = wu / (self.W[j].hi - self.W[j].lo)
+                    S_c += Bj * abs((self.W[j].lo + self.W[j].hi) / 2)
+                    n *= math.floor(2 * Bj / R) + 1
+                cells = math.floor((wu + 2 * S_c) / R) + 1
+                if isinstance(s, Choices):
+                    cells = min(cells, len(s.values))
+                n *= cells
+        return n
+
+    # ------------------------------------------------------------ candidate query
+
+    def candidate_solver(self, affine: bool, seed: int, optimize: bool):
+        """theta's variables and a solver holding ``u(theta, w) in U for every w`` (an
+        ``Optimize`` when the candidate heuristic maximizes the margin)."""
+        if optimize:
+            s = z3.Optimize()
+        else:
+            s = z3.SolverFor("QF_LRA")
+            s.set("random_seed", seed)
+        v = [[z3.Real(f"v!{t}!{i}") for i in range(self.n_u)] for t in range(self.H)]
+        K: list[list[dict[int, z3.ArithRef]]] = []
+        for t in range(self.H):
+            rows = []
+            for i in range(self.n_u):
+                us = self.U[t][i]
+                kv = {j: z3.Real(f"K!{t}!{i}!{j}") for j in self.gains[t][i]} if affine else {}
+                rows.append(kv)
+                if isinstance(us, Choices):
+                    s.add(*_in_set(v[t][i], us))
+                    continue
+                if not kv:
+                    s.add(*_in_set(v[t][i], us))
+                    continue
+                mid: list[Num] = [v[t][i]]
+                spread: list[Num] = []
+                for j, kj in kv.items():
+                    a = z3.Real(f"a!{t}!{i}!{j}")
+                    s.add(a >= kj, a >= -kj)
+                    ws = self.W[j]
+                    mid.append(_mul((ws.lo + ws.hi) / 2, kj))
+                    spread.append(_mul((ws.hi - ws.lo) / 2, a))
+                m, r = _sum(mid), _sum(spread)
+                s.add(m + r <= q(us.hi), m - r >= q(us.lo))
+            K.append(rows)
+        return s, v, K
+
+    def u_of(self, v, K, w: Sequence[Num]) -> list[list[Num]]:
+        """``u_k = v_k + K_k . w_<k`` for theta symbolic (w numbers) or numbers (w symbolic)."""
+        out = []
+        for t in range(self.H):
+            row = []
+            for i in range(self.n_u):
+                parts: list[Num] = [v[t][i]]
+                for j, kj in K[t][i].items():
+                    if isinstance(kj, Fraction):
+                        if kj:
+                            parts.append(_mul(kj, w[j]))
+                    else:
+                        if isinstance(w[j], Fraction):
+                            if w[j]:
+                                parts.append(_mul(w[j], kj))
+                        else:
+                            parts.append(kj * w[j])
+                row.append(_sum(parts))
+            out.append(row)
+        return out
+
+    def rows(self, flat: Sequence[Num]) -> list[list[Num]]:
+        return [list(flat[t * self.n_w:(t + 1) * self.n_w]) for t in range(self.H)]
+
+    # ------------------------------------------------------------ verifier
+
+    def refute(self, v, K, budget: _Budget) -> list[Fraction] | None:
+        """A ``w in W^H`` with ``not phi(u(theta, w), w)``, or None (exact Z3 queries).
+
+        First among the vertices of ``W`` (each interval coordinate at ``lo`` or ``hi``): a
+        vertex counterexample has small numbers, which keeps the later candidate queries
+        cheap (a free model of the LP has denominators that grow with every round). Only
+        when no vertex refutes ``theta`` the whole of ``W`` is asked; an unsat answer there
+        is the proof. At most 2 oracle calls."""
+        if any(isinstance(x, Box) for x, p in zip(self.W, self.w_point, strict=True)
+               if p is None):
+            w = self._refute(v, K, budget.charge(), vertices=True)
+            if w is not None:
+                return w
+        return self._refute(v, K, budget.charge(), vertices=False)
+
+    def _refute(self, v, K, ms: int | None, vertices: bool) -> list[Fraction] | None:
+        finite = vertices or all(isinstance(x, Box) for x in self.W)
+        s = z3.SolverFor("QF_LRA") if finite and not vertices else z3.Solver()
+        if ms is not None:
+            s.set("timeout", ms)
+        wv: list[Num] = []
+        for j, p in enumerate(self.w_point):
+            if p is not None:
+                wv.append(p)
+            else:
+                x = z3.Real(f"w!{j}")
+                ws = self.W[j]
+                if vertices and isinstance(ws, Box):
+                    s.add(z3.Or(x == q(ws.lo), x == q(ws.hi)))
+                else:
+                    s.add(*_in_set(x, ws))
+                wv.append(x)
+        u = self.u_of(v, K, wv)
+        s.add(z3.Not(holds(self.problem.formula, _trace(self.problem, u, self.rows(wv)))))
+        r = s.check()
+        if r == z3.unknown:
+            raise SolverTimeout(f"affine verifier: {s.reason_unknown()}")
+        if r == z3.unsat:
+            return None
+        m = s.model()
+        return [x if isinstance(x, Fraction) else value_of(m, x) for x in wv]
+
+
+class _Budget:
+    def __init__(self, seconds: float | None, max_calls: int | None):
+        self.t0 = time.perf_counter()
+        self.seconds, self.max_calls = seconds, max_calls
+        self.calls = 0
+
+    def ms(self) -> int | None:
+        if self.seconds is None:
+            return None
+        left = self.seconds - (time.perf_counter() - self.t0)
+        if left <= 0:
+            raise SolverTimeout(f"time budget of {self.seconds} s used up")
+        return max(1, math.ceil(left * 1000))
+
+    def charge(self) -> int | None:
+        if self.max_calls is not None and self.calls >= self.max_calls:
+            raise SolverTimeout(f"oracle-call limit {self.max_calls} reached")
+        self.calls += 1
+        return self.ms()
+
+
+def _ge(phi: Formula, tr: dict, t: int, m: z3.ArithRef, sense: int, memo: dict) -> z3.BoolRef:
+    """``sense * rho(phi, t) >= m`` for a Z3 variable ``m`` (the candidate heuristic's margin;
+    the guards themselves use :func:`synth.smt.at_least`). min/max commute with thresholds,
+    negation flips ``sense``."""
+    key = (id(phi), t, sense)
+    hit = memo.get(key)
+    if hit is not None:
+        return hit[1]
+
+    def rec(f, k, sg=sense):
+        return _ge(f, tr, k, m, sg, memo)
+
+    def both(xs, conj):
+        xs = list(xs)
+        return (z3.And(xs) if conj else z3.Or(xs)) if xs else z3.BoolVal(conj)
+
+    if isinstance(phi, BoolConst):
+        out = z3.BoolVal(phi.value == (sense > 0))
+    elif isinstance(phi, Pred):
+        lhs = _sum([_mul(c, tr[n][t]) for n, c in phi.terms] + [-phi.const])
+        val = _mul(Fraction(sense * phi.sign), lhs)
+        out = (q(val) if isinstance(val, Fraction) else val) >= m
+    elif isinstance(phi, Not):
+        out = rec(phi.arg, t, -sense)
+    elif isinstance(phi, (And, Or)):
+        out = both((rec(c, t) for c in phi.args), isinstance(phi, And) == (sense > 0))
+    elif isinstance(phi, Implies):
+        out = both([rec(phi.lhs, t, -sense), rec(phi.rhs, t)], sense < 0)
+    elif isinstance(phi, (Always, Eventually)):
+        out = both((rec(phi.arg, k) for k in range(t + phi.a, t + phi.b + 1)),
+                   isinstance(phi, Always) == (sense > 0))
+    elif isinstance(phi, Until):
+        opts = [both([rec(phi.rhs, k)] + [rec(phi.lhs, j) for j in range(t, k)], sense > 0)
+                for k in range(t + phi.a, t + phi.b + 1)]
+        out = both(opts, sense < 0)
+    else:
+        raise InputError(f"unknown formula node {type(phi).__name__}")
+    memo[key] = (phi, out)
+    return out
+
+
+def _check_args(problem, eps, timeout_s, max_calls) -> Fraction:
+    if not isinstance(problem, Problem):
+        raise InputError(f"problem must be a synth.Problem, got {type(problem).__name__}")
+    if eps is None:
+        eps = problem.eps if problem.eps is not None else Fraction(1, 10)
+    eps_f = to_fraction(eps)
+    if eps_f <= 0:
+        raise InputError(f"eps must be > 0, got {eps}")
+    if timeout_s is not None and (isinstance(timeout_s, bool) or not isinstance(
+            timeout_s, (int, float)) or not math.isfinite(timeout_s) or timeout_s <= 0):
+        raise InputError(f"timeout_s must be a positive number of seconds, got {timeout_s!r}")
+    if max_calls is not None and (isinstance(max_calls, bool) or not isinstance(max_calls, int)
+                                  or max_calls < 1):
+        raise InputError(f"max_calls must be an integer >= 1, got {max_calls!r}")
+    return eps_f
+
+
+def _initial_counterexample(game: _Game, seed: int) -> list[Fraction]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for s, p in zip(game.W, game.w_point, strict=True):
+        if p is not None:
+            out.append(p)
+        elif isinstance(s, Choices):
+            out.append(s.values[int(rng.integers(len(s.values)))])
+        else:
+            out.append([s.lo, (s.lo + s.hi) / 2, s.hi][int(rng.integers(3))])
+    return out
+
+
+# --------------------------------------------------------------------------- search
+
+
+def solve_affine(problem: Problem, eps=None, *, timeout_s: float | None = None,
+                 max_calls: int | None = None, seed: int = 0,
+                 candidate: str = "margin") -> AffineStrategy:
+    """Synthesize an affine causal strategy ``u_k = v_k + K_k . w_<k`` for ``problem`` with
+    eps-complete CEGIS in theta-space (Alg. 2 with Alg. 3's boxes; see the module docstring
+    for the Lipschitz bound ``L_theta``, the packing number and what is guaranteed).
+
+    Two stages share their counterexamples: open loop (``K = 0``; a winner is "dominant"),
+    then the affine class ("reactive", or "dominant" if the winner's gains are all 0). "none"
+    means no affine causal strategy has worst-case robustness ``>= eps`` (eps-completeness
+    relative to the affine class, Lemma 2). "unknown": ``timeout_s`` (whole call) or
+    ``max_calls`` (oracle calls) ran out. The returned strategy passed
+    :func:`synth.exact.verify_affine`; ``seed`` picks the first counterexample and Z3's seed.
+    """
+    from .exact import verify_affine
+
+    eps = _check_args(problem, eps, timeout_s, max_calls)
+    if candidate not in ("margin", "any"):
+        raise InputError(f"candidate must be 'margin' or 'any', got {candidate!r}")
+    budget = _Budget(timeout_s, max_calls)
+    game = _Game(problem)
+    H, n_w = game.H, game.n_w
+    res = AffineStrategy("unknown", eps, H, game.n_u, n_w,
+                         w_lo=tuple(tuple(s.lo for s in game.W[t * n_w:(t + 1) * n_w])
+                                    for t in range(H)),
+                         w_hi=tuple(tuple(s.hi for s in game.W[t * n_w:(t + 1) * n_w])
+                                    for t in range(H)))
+    L_u = problem.lipschitz.L_u_exact
+    res.lipschitz_u = L_u
+    stages = [False, True] if game.has_gains else [False]
+    L_by = {a: game.lipschitz_theta(L_u, a) for a in stages}
+    N_by = {a: game.packing_number(L_by[a], eps, a) for a in stages}
+    res.lipschitz_theta = L_by[stages[-1]]
+    res.packing_number = N_by[stages[-1]]
+    res.oracle_call_bound = sum(3 * N_by[a] + 1 for a in stages)
+    counter = [_initial_counterexample(game, seed)]
+    found = None
+    res.verdict = ""
+    try:
+        for affine in stages:
+            found = _cegis(game, affine, eps, counter, budget, res, seed, candidate)
+            if found is not None:
+                break
+    except SolverTimeout as exc:
+        res.verdict, res.reason = "unknown", f"budget: {exc}"
+    res.oracle_calls = budget.calls
+    res.counterexamples = [tuple(w) for w in counter[1:]]
+    if res.verdict == "unknown":
+        res.seconds = time.perf_counter() - budget.t0
+        return res
+    if found is None:
+        res.verdict = "none"
+        cls = "affine causal strategy" if game.has_gains else "open-loop plan (no gain " \
+            "coordinates: every disturbance before the last input is fixed)"
+        res.reason = (f"the candidate query is unsat after {len(counter)} counterexample(s): no "
+                      f"{cls} has worst-case robustness >= eps = {eps} (Lemma 2)")
+        res.seconds = time.perf_counter() - budget.t0
+        return res
+    v, K = found
+    Kd = tuple(tuple(tuple(K[t][i].get(j, Fraction(0)) for j in range(t * n_w))
+                     for i in range(game.n_u)) for t in range(H))
+    vd = tuple(tuple(row) for row in v)
+    try:
+        ms = budget.ms()
+        ok = verify_affine(problem, vd, Kd, timeout_s=None if ms is None else
+                           max(ms / 1000, 10.0))
+    except SolverTimeout as exc:
+        res.verdict, res.reason = "unknown", f"the exact check of the strategy timed out: {exc}"
+        res.seconds = time.perf_counter() - budget.t0
+        return res
+    if not ok:
+        raise InternalError(f"solve_affine: strategy v={vd}, K={Kd} fails its exact check "
+                            "synth.exact.verify_affine")
+    res.v, res.K, res.verified = vd, Kd, True
+    res.verdict = "reactive" if res.reactive else "dominant"
+    res.reason = ("an open-loop plan wins (K = 0)" if not res.reactive else
+                  "no open-loop plan has worst-case robustness >= eps; an affine causal "
+                  "strategy with K != 0 wins")
+    res.seconds = time.perf_counter() - budget.t0
+    return res
+
+
+_MARGIN_CAP = Fraction(10**6)
+
+
+def _cegis(game: _Game, affine: bool, eps: Fraction, counter: list[list[Fraction]],
+           budget: _Budget, res: AffineStrategy, seed: int, candidate: str):
+    """Alg. 2 in theta-space for one stage; appends the counterexamples it finds to
+    ``counter`` (shared with the next stage) and returns ``(v, K)`` exact, or None."""
+    problem = game.problem
+    optimize = candidate == "margin"
+    cand, v, K = game.candidate_solver(affine, seed, optimize)
+    if optimize:
+        margin = z3.Real("margin!")
+        cand.add(margin >= q(eps), margin <= q(_MARGIN_CAP))
+        cand.maximize(margin)
+    encoded = 0
+    while True:
+        for w in counter[encoded:]:
+            u = game.u_of(v, K, w)
+            tr = _trace(problem, u, game.rows(w))
+            cand.add(at_least(problem.formula, tr, eps))
+            if optimize:
+                cand.add(_ge(problem.formula, tr, 0, margin, 1, {}))
+        encoded = len(counter)
+        ms = budget.charge()
+        if ms is not None:
+            cand.set("timeout", ms)
+        r = cand.check()
+        if r == z3.unknown:
+            raise SolverTimeout(f"candidate query: {cand.reason_unknown()}")
+        if r == z3.unsat:
+            return None
+        m = cand.model()
+        v_val = [[value_of(m, x) for x in row] for row in v]
+        K_val = [[{j: value_of(m, x) for j, x in kv.items()} for kv in rows] for rows in K]
+        res.iterations += 1
+        w = game.refute(v_val, K_val, budget)
+        if w is None:
+            return v_val, K_val
+        counter.append(w)
+
+
+# --------------------------------------------------------------------------- baseline
+
+
+def nested_query(problem: Problem, eps=None, timeout_s: float | None = None) -> bool | None:
+    """Z3's nested-quantifier yes/no query ``exists u_0 forall w_0 exists u_1 forall w_1 ...
+    rho(phi) >= eps`` in one formula (``eps = 0``: the Boolean ``phi``): True iff a causal
+    strategy (any, not only affine) wins with margin ``eps``, the paper's Sec. 4 question
+    asked directly of Z3; no strategy comes back. None when Z3 gives up or ``timeout_s``
+    runs out. ``eps=None`` takes the problem's eps (else 1/10)."""
+    if eps is None:
+        eps = problem.eps if problem.eps is not None else Fraction(1, 10)
+    eps = to_fraction(eps)
+    if eps < 0:
+        raise InputError(f"eps must be >= 0, got {eps}")
+    game = _Game(problem)
+    H, n_u, n_w = game.H, game.n_u, game.n_w
+    u: list[list[Num]] = []
+    udom: list[list[z3.BoolRef]] = []
+    for t in range(H):
+        row, dom = [], []
+        for i in range(n_u):
+            p = _point(game.U[t][i])
+            if p is not None:
+                row.append(p)
+            else:
+                x = z3.Real(f"nu!{t}!{i}")
+                row.append(x)
+                dom += _in_set(x, game.U[t][i])
+        u.append(row)
+        udom.append(dom)
+    w: list[Num] = []
+    for j, p in enumerate(game.w_point):
+        w.append(p if p is not None else z3.Real(f"nw!{j}"))
+    tr = _trace(problem, u, game.rows(w))
+    body = holds(problem.formula, tr) if eps == 0 else at_least(problem.formula, tr, eps)
+    for t in reversed(range(H)):
+        wv = [x for x in w[t * n_w:(t + 1) * n_w] if not isinstance(x, Fraction)]
+        if wv:
+            wdom = [c for j in range(t * n_w, (t + 1) * n_w) if game.w_point[j] is None
+                    for c in _in_set(w[j], game.W[j])]
+            body = z3.ForAll(wv, z3.Implies(z3.And(wdom), body))
+        uv = [x for x in u[t] if not isinstance(x, Fraction)]
+        if uv and t > 0:
+            body = z3.Exists(uv, z3.And(*udom[t], body))
+        elif t == 0:
+            body = z3.And(*udom[0], body) if udom[0] else body
+    s = z3.Solver()
+    if timeout_s is not None:
+        s.set("timeout", max(1, math.ceil(timeout_s * 1000)))
+    s.add(body)
+    r = s.check()
+    return None if r == z3.unknown else r == z3.sat
