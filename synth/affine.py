@@ -62,9 +62,9 @@ oracle calls (the candidate query; the verifier's query over the vertices of ``W
 no vertex refutes, its query over all of ``W``) and the last one 1 (an unsat candidate query)
 or 3 (a winning candidate, itself one of the ``N``): at most ``3 N + 1`` calls per stage. The
 search runs an open-loop stage (``K = 0``, ``N_V`` in ``v``-space with ``L_u``) before the
-affine stage, so ``oracle_call_bound = (3 N_V + 1) + (3 N + 1)``. The bound is true and astronomically large
-(``N`` is exponential in the ``H n_u + n_u n_w H (H - 1) / 2`` dimensions of theta); the
-search stops far earlier in practice.
+affine stage, so ``oracle_call_bound = (3 N_V + 1) + (3 N + 1)``. The bound is true and
+astronomically large (``N`` is exponential in the ``H n_u + n_u n_w H (H - 1) / 2``
+dimensions of theta); the search stops far earlier in practice.
 
 What is guaranteed
 ------------------
@@ -235,10 +235,32 @@ def _exact_num(x: Any) -> Fraction:
 # --------------------------------------------------------------------------- encoding
 
 
+_QCACHE: dict[tuple[int, Fraction], z3.ArithRef] = {}
+
+
+def _q(f: Fraction) -> z3.ArithRef:
+    """:func:`synth.smt.q`, cached per Z3 context (the encodings repeat few constants)."""
+    key = (id(z3.main_ctx()), f)
+    hit = _QCACHE.get(key)
+    if hit is None:
+        if len(_QCACHE) > 50000:
+            _QCACHE.clear()
+        hit = _QCACHE[key] = q(f)
+    return hit
+
+
+def _value(m: z3.ModelRef, x: z3.ArithRef) -> Fraction:
+    """:func:`synth.smt.value_of` for a variable, without its string round trip."""
+    v = m.eval(x, model_completion=True)
+    if z3.is_int_value(v) or z3.is_rational_value(v):
+        return Fraction(v.numerator_as_long(), v.denominator_as_long())
+    return value_of(m, x)
+
+
 def _mul(c: Fraction, x: Num) -> Num:
     if isinstance(x, Fraction):
         return c * x
-    return x if c == 1 else q(c) * x
+    return x if c == 1 else _q(c) * x
 
 
 def _sum(xs: Sequence[Num]) -> Num:
@@ -252,7 +274,7 @@ def _sum(xs: Sequence[Num]) -> Num:
     if not terms:
         return const
     if const:
-        terms.append(q(const))
+        terms.append(_q(const))
     return terms[0] if len(terms) == 1 else z3.Sum(terms)
 
 
@@ -290,8 +312,8 @@ def _point(s) -> Fraction | None:
 
 def _in_set(x: z3.ArithRef, s) -> list[z3.BoolRef]:
     if isinstance(s, Choices):
-        return [z3.Or([x == q(c) for c in s.values])]
-    return [x >= q(s.lo), x <= q(s.hi)]
+        return [z3.Or([x == _q(c) for c in s.values])]
+    return [x >= _q(s.lo), x <= _q(s.hi)]
 
 
 class _Game:
@@ -318,6 +340,7 @@ class _Game:
                     rows.append([j for j in range(t * self.n_w) if self.w_point[j] is None])
             self.gains.append(rows)
         self.has_gains = any(g for rows in self.gains for g in rows)
+        self._verifiers: dict[str, tuple] = {}
 
     # ------------------------------------------------------------ constants of the bound
 
@@ -388,7 +411,7 @@ class _Game:
                     mid.append(_mul((ws.lo + ws.hi) / 2, kj))
                     spread.append(_mul((ws.hi - ws.lo) / 2, a))
                 m, r = _sum(mid), _sum(spread)
-                s.add(m + r <= q(us.hi), m - r >= q(us.lo))
+                s.add(m + r <= _q(us.hi), m - r >= _q(us.lo))
             K.append(rows)
         return s, v, K
 
@@ -433,11 +456,15 @@ class _Game:
                 return w
         return self._refute(v, K, budget.charge(), vertices=False)
 
-    def _refute(self, v, K, ms: int | None, vertices: bool) -> list[Fraction] | None:
-        finite = vertices or all(isinstance(x, Box) for x in self.W)
-        s = z3.SolverFor("QF_LRA") if finite and not vertices else z3.Solver()
-        if ms is not None:
-            s.set("timeout", ms)
+    def _verifier(self, vertices: bool):
+        """A solver holding ``w in W`` (or its vertices) and ``not phi`` over input variables
+        ``u``, built once; a candidate is asserted as ``u == v + K w`` in a push/pop scope."""
+        key = ("vertices" if vertices else "all")
+        hit = self._verifiers.get(key)
+        if hit is not None:
+            return hit
+        finite = vertices or any(isinstance(x, Choices) for x in self.W)
+        s = z3.Solver() if finite else z3.SolverFor("QF_LRA")
         wv: list[Num] = []
         for j, p in enumerate(self.w_point):
             if p is not None:
@@ -446,19 +473,32 @@ class _Game:
                 x = z3.Real(f"w!{j}")
                 ws = self.W[j]
                 if vertices and isinstance(ws, Box):
-                    s.add(z3.Or(x == q(ws.lo), x == q(ws.hi)))
+                    s.add(z3.Or(x == _q(ws.lo), x == _q(ws.hi)))
                 else:
                     s.add(*_in_set(x, ws))
                 wv.append(x)
-        u = self.u_of(v, K, wv)
-        s.add(z3.Not(holds(self.problem.formula, _trace(self.problem, u, self.rows(wv)))))
-        r = s.check()
-        if r == z3.unknown:
-            raise SolverTimeout(f"affine verifier: {s.reason_unknown()}")
-        if r == z3.unsat:
-            return None
-        m = s.model()
-        return [x if isinstance(x, Fraction) else value_of(m, x) for x in wv]
+        uv = [[z3.Real(f"u!{t}!{i}") for i in range(self.n_u)] for t in range(self.H)]
+        s.add(z3.Not(holds(self.problem.formula, _trace(self.problem, uv, self.rows(wv)))))
+        self._verifiers[key] = (s, uv, wv)
+        return s, uv, wv
+
+    def _refute(self, v, K, ms: int | None, vertices: bool) -> list[Fraction] | None:
+        s, uv, wv = self._verifier(vertices)
+        s.set("timeout", ms if ms is not None else 4294967295)
+        s.push()
+        try:
+            for row, law in zip(uv, self.u_of(v, K, wv), strict=True):
+                for x, e in zip(row, law, strict=True):
+                    s.add(x == (_q(e) if isinstance(e, Fraction) else e))
+            r = s.check()
+            if r == z3.unknown:
+                raise SolverTimeout(f"affine verifier: {s.reason_unknown()}")
+            if r == z3.unsat:
+                return None
+            m = s.model()
+            return [x if isinstance(x, Fraction) else _value(m, x) for x in wv]
+        finally:
+            s.pop()
 
 
 class _Budget:
@@ -503,7 +543,7 @@ def _ge(phi: Formula, tr: dict, t: int, m: z3.ArithRef, sense: int, memo: dict) 
     elif isinstance(phi, Pred):
         lhs = _sum([_mul(c, tr[n][t]) for n, c in phi.terms] + [-phi.const])
         val = _mul(Fraction(sense * phi.sign), lhs)
-        out = (q(val) if isinstance(val, Fraction) else val) >= m
+        out = (_q(val) if isinstance(val, Fraction) else val) >= m
     elif isinstance(phi, Not):
         out = rec(phi.arg, t, -sense)
     elif isinstance(phi, (And, Or)):
@@ -650,16 +690,17 @@ def _cegis(game: _Game, affine: bool, eps: Fraction, counter: list[list[Fraction
     cand, v, K = game.candidate_solver(affine, seed, optimize)
     if optimize:
         margin = z3.Real("margin!")
-        cand.add(margin >= q(eps), margin <= q(_MARGIN_CAP))
+        cand.add(margin >= _q(eps), margin <= _q(_MARGIN_CAP))
         cand.maximize(margin)
     encoded = 0
     while True:
         for w in counter[encoded:]:
             u = game.u_of(v, K, w)
             tr = _trace(problem, u, game.rows(w))
-            cand.add(at_least(problem.formula, tr, eps))
-            if optimize:
+            if optimize:  # margin >= eps: the guard rho >= eps is implied
                 cand.add(_ge(problem.formula, tr, 0, margin, 1, {}))
+            else:
+                cand.add(at_least(problem.formula, tr, eps))
         encoded = len(counter)
         ms = budget.charge()
         if ms is not None:
@@ -670,8 +711,8 @@ def _cegis(game: _Game, affine: bool, eps: Fraction, counter: list[list[Fraction
         if r == z3.unsat:
             return None
         m = cand.model()
-        v_val = [[value_of(m, x) for x in row] for row in v]
-        K_val = [[{j: value_of(m, x) for j, x in kv.items()} for kv in rows] for rows in K]
+        v_val = [[_value(m, x) for x in row] for row in v]
+        K_val = [[{j: _value(m, x) for j, x in kv.items()} for kv in rows] for rows in K]
         res.iterations += 1
         w = game.refute(v_val, K_val, budget)
         if w is None:
