@@ -1,0 +1,223 @@
+"""Affine causal strategies (synth.affine, issue 11): soundness through the exact check
+synth.exact.verify_affine, eps-completeness relative to the affine class (against a brute-force
+grid over theta and Z3's nested-quantifier query), the verdicts, the tree JSON, and the
+checker's own rejections."""
+
+from __future__ import annotations
+
+import itertools
+from fractions import Fraction as Fr
+
+import numpy as np
+import pytest
+import z3
+
+from synth.affine import AffineStrategy, _ge, nested_query, solve_affine
+from synth.errors import InputError
+from synth.exact import verify_affine
+from synth.parser import parse
+from synth.problem import Problem
+from synth.robustness import robustness
+from synth.smt import at_least
+from synth.systems import Box, Choices, LinearSystem
+
+EPS = Fr(1, 40)
+
+
+def pursuit(H, r, c, *, b=1, u_hi=1, eps=EPS, margin=0) -> Problem:
+    """x' = x + b u, y' = y + w, |u| <= u_hi, |w| <= r, keep |x - y| <= c - margin at 2..H."""
+    sysm = LinearSystem([[1, 0], [0, 1]], [[b], [0]], [[0], [1]], states=["x", "y"],
+                        inputs=["u"], disturbances=["w"])
+    c = Fr(c) - Fr(margin)
+    return Problem(sysm, (0, 0), {"u": Box(-u_hi, u_hi), "w": Box(-r, r)},
+                   f"G[2,{H}](x - y <= {c} & y - x <= {c})", H, eps=eps)
+
+
+def _zeros(K):
+    return all(g == 0 for Kk in K for row in Kk for g in row)
+
+
+@pytest.mark.parametrize("H, r, c", [(2, Fr(1, 2), Fr(3, 4)), (3, Fr(1, 2), Fr(3, 4)),
+                                     (3, Fr(1), Fr(3, 2)), (6, Fr(1, 2), Fr(3, 4))])
+def test_pursuit_is_reactive_and_verified(H, r, c):
+    p = pursuit(H, r, c)
+    res = solve_affine(p, timeout_s=60)
+    assert res.verdict == "reactive", res.reason
+    assert res.verified and res.reactive and not _zeros(res.K)
+    assert verify_affine(p, res.v, res.K)
+    assert res.oracle_calls <= res.oracle_call_bound
+    # strictly causal shapes
+    assert [len(row) for Kk in res.K for row in Kk] == [k for k in range(H)]
+    # no open-loop plan exists (c < 2r): Z3's nested query agrees that reaction is needed
+    assert nested_query(p, EPS, timeout_s=60) is True
+
+
+def test_lipschitz_bound_in_theta_and_oracle_bound():
+    H, r = 4, Fr(1, 2)
+    res = solve_affine(pursuit(H, r, Fr(3, 4)))
+    # rho = c - |x_k - y_k|, x_k = sum_{s<k} u_s: L_u = H; M = sum_{j < H-1} max|w_j| = (H-1) r
+    assert res.lipschitz_u == H
+    assert res.lipschitz_theta == H * (1 + (H - 1) * r)
+    assert res.packing_number > 1 and res.oracle_call_bound > 3 * res.packing_number
+    assert res.oracle_calls <= res.oracle_call_bound
+
+
+def test_dominant_game_gives_zero_gains():
+    p = pursuit(3, Fr(1, 2), 3)  # |y_k| <= 3/2 < 3: u = 0 wins open loop
+    res = solve_affine(p)
+    assert res.verdict == "dominant" and res.verified
+    assert _zeros(res.K) and not res.reactive
+    assert verify_affine(p, res.v, res.K)
+
+
+@pytest.mark.parametrize("H", [2, 3])
+def test_no_causal_strategy_gives_none_and_nested_agrees(H):
+    # c < r: x_k is fixed before w_{k-1} moves y_k by up to r either way: no causal strategy
+    p = pursuit(H, Fr(1, 2), Fr(2, 5))
+    res = solve_affine(p)
+    assert res.verdict == "none" and res.v is None and res.K is None
+    assert res.oracle_calls <= res.oracle_call_bound
+    assert nested_query(p, EPS) is False
+    assert nested_query(p, 0) is False  # not even the Boolean game is won
+
+
+def _grid_winner(p_tight: Problem, H: int, vs, ks) -> tuple | None:
+    """A theta on the grid whose strategy wins the margin-tightened game (so its worst-case
+    robustness in the original game is >= eps), found by brute force with the exact checker;
+    u in U is pre-checked in Python (|v_k| + sum_j |K_kj| r <= 1)."""
+    r = p_tight.bounds["w"].hi
+    n_k = H * (H - 1) // 2
+    for v in itertools.product(vs, repeat=H):
+        for kflat in itertools.product(ks, repeat=n_k):
+            K, pos = [], 0
+            for k in range(H):
+                K.append([list(kflat[pos:pos + k])])
+                pos += k
+            if any(abs(v[k]) + sum(abs(g) for g in K[k][0]) * r > 1 for k in range(H)):
+                continue
+            if verify_affine(p_tight, [[x] for x in v], K):
+                return v, K
+    return None
+
+
+def test_eps_completeness_against_a_grid_and_the_nested_query():
+    """On seeded random small games: whenever the brute-force grid finds an affine strategy
+    of worst-case robustness >= eps, solve_affine must not say "none" (eps-completeness
+    relative to the affine class), and the nested query with the eps-strengthened formula
+    says yes; whatever solve_affine returns wins (nested query with eps = 0 says yes)."""
+    rng = np.random.default_rng(11)
+    seen = {"none": 0, "found": 0, "grid": 0}
+    grid_v = [Fr(k, 4) for k in range(-4, 5)]
+    grid_k = [Fr(k, 2) for k in range(-2, 3)]
+    for _ in range(10):
+        H = 2
+        r = Fr(int(rng.integers(1, 5)), 4)
+        c = r * Fr(int(rng.integers(3, 13)), 6)  # c in [r/2, 2r]
+        b = [Fr(1), Fr(1, 2)][int(rng.integers(2))]
+        p = pursuit(H, r, c, b=b)
+        res = solve_affine(p, seed=int(rng.integers(100)))
+        # the margin-tightened game: rho >= eps iff |x - y| <= c - eps
+        win = _grid_winner(pursuit(H, r, c, b=b, margin=EPS), H, grid_v, grid_k)
+        if win is not None:
+            seen["grid"] += 1
+            assert res.verdict != "none", (r, c, b, win)
+            assert nested_query(p, EPS) is True
+        if res.verdict == "none":
+            seen["none"] += 1
+        else:
+            seen["found"] += 1
+            assert res.verdict in ("dominant", "reactive") and res.verified
+            assert nested_query(p, 0) is True
+    assert seen["none"] and seen["found"] and seen["grid"], seen  # both outcomes exercised
+
+
+def test_eps_completeness_h3_grid_on_gains():
+    p = pursuit(3, Fr(1, 2), Fr(3, 4))
+    win = _grid_winner(pursuit(3, Fr(1, 2), Fr(3, 4), margin=EPS), 3, [Fr(0)],
+                       [Fr(0), Fr(1)])
+    assert win is not None  # u_k = w_{k-1}
+    assert solve_affine(p, seed=3).verdict == "reactive"
+
+
+def test_verify_affine_rejects_tampered_strategies():
+    p = pursuit(3, Fr(1, 2), Fr(3, 4))
+    res = solve_affine(p)
+    assert verify_affine(p, res.v, res.K)
+    # a gain so large that u leaves U for some w (3 * |w_0| = 3/2 > 1)
+    K = [list(map(list, Kk)) for Kk in res.K]
+    K[1][0][0] = Fr(3)
+    assert not verify_affine(p, res.v, K)
+    # the same gain in a game whose formula always holds: only the input set rejects it
+    free = p.replace(formula=parse("x <= 1000 | x >= -1000"))
+    assert verify_affine(free, res.v, res.K)
+    assert not verify_affine(free, res.v, K)
+    # an offset that keeps u in U but loses the game: u_1 = w_0 + 1/2 in [0, 1]
+    v = [list(row) for row in res.v]
+    v[1][0] += Fr(1, 2)
+    K1 = [list(map(list, Kk)) for Kk in res.K]
+    K1[1][0][0] = Fr(1)
+    assert not verify_affine(p, v, K1)
+
+
+def test_verify_affine_exact_extremes_and_shapes():
+    # u_1 = v + K w_0 with w_0 in [-1/2, 1/2], U = [-1, 1]: the extremes decide exactly
+    p = pursuit(2, Fr(1, 2), 100)
+    assert verify_affine(p, [[0], [Fr(1, 2)]], [[[]], [[Fr(1)]]])
+    assert not verify_affine(p, [[0], [Fr(1, 2) + Fr(1, 10**9)]], [[[]], [[Fr(1)]]])
+    from synth.errors import ShapeError
+    with pytest.raises(ShapeError):
+        verify_affine(p, [[0], [0]], [[[]], [[1, 2]]])  # u_1 cannot read w_1
+    # a finite disturbance set: the checker enumerates it through Z3
+    q = p.replace(bounds={"u": Choices([-1, 0, 1]), "w": Choices([-1, 1])})
+    assert verify_affine(q, [[0], [0]], [[[]], [[1]]])
+    assert verify_affine(q, [[0], [Fr(1, 2)]], [[[]], [[Fr(1, 2)]]])  # u_1 in {0, 1}
+    assert not verify_affine(q, [[0], [Fr(1, 2)]], [[[]], [[Fr(1)]]])  # u_1 = 3/2 at w_0 = 1
+
+
+def test_json_tree_format_and_policy():
+    H = 3
+    res = solve_affine(pursuit(H, Fr(1, 2), Fr(3, 4)))
+    node, k = res.to_json()["tree"], 0
+    while True:
+        assert set(node) == {"u", "gain", "branches"}
+        assert len(node["u"]) == 1 and len(node["gain"]) == 1 and len(node["gain"][0]) == k
+        if k == H - 1:
+            assert node["branches"] == []
+            break
+        (br,) = node["branches"]
+        assert set(br) == {"lo", "hi", "child"} and br["lo"] == [-0.5] and br["hi"] == [0.5]
+        node, k = br["child"], k + 1
+    assert res.policy([]) == res.v[0]
+    w0, w1 = Fr(1, 4), Fr(-1, 2)
+    assert res.policy([[w0], [w1]]) == (res.v[2][0] + res.K[2][0][0] * w0
+                                        + res.K[2][0][1] * w1,)
+    assert res.policy([w0]) == res.policy([[w0]])
+    with pytest.raises(InputError):
+        res.policy([0, 0, 0])
+    with pytest.raises(InputError):
+        AffineStrategy("none", EPS, H, 1, 1).policy([])
+
+
+def test_budget_gives_unknown():
+    res = solve_affine(pursuit(4, Fr(1, 2), Fr(3, 4)), max_calls=1)
+    assert res.verdict == "unknown" and res.v is None and res.oracle_calls == 1
+    with pytest.raises(InputError):
+        solve_affine(pursuit(2, Fr(1, 2), Fr(3, 4)), eps=0)
+
+
+def test_margin_encoding_matches_at_least():
+    """The candidate heuristic's threshold encoding _ge agrees with synth.smt.at_least and
+    with the numeric robustness on random traces."""
+    rng = np.random.default_rng(5)
+    phi = parse("F[0,2](x >= 1) & G[0,2](x <= 3 | !(y >= 0)) & (x >= 0 U[1,2] y >= 1)")
+    m = z3.Real("m")
+    for _ in range(20):
+        tr = {n: [Fr(int(rng.integers(-8, 9)), 4) for _ in range(5)] for n in ("x", "y")}
+        rho = Fr(robustness(phi, {n: np.array([float(x) for x in v]) for n, v in tr.items()},
+                            0))
+        for c in (rho, rho + Fr(1, 8), rho - Fr(1, 8)):
+            want = c <= rho
+            s = z3.Solver()
+            s.add(_ge(phi, tr, 0, m, 1, {}), m == z3.RealVal(str(c)))
+            assert (s.check() == z3.sat) == want
+            assert z3.is_true(z3.simplify(at_least(phi, tr, c))) == want
