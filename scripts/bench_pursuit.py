@@ -1,0 +1,193 @@
+"""Benchmark: affine causal strategies on the pursuit family (issue 11).
+
+Run as ``python -m scripts.bench_pursuit`` (``--help`` for options). The pursuit game: ``x' =
+x + u`` with ``u in [-1, 1]``, ``y' = y + w`` with ``w in [-r, r]``, keep ``|x - y| <= c`` at
+steps ``2..H`` from ``x = y = 0``, with ``r < c < 2r`` (no open-loop plan: ``y_2`` spreads over
+``4r > 2c``; the causal ``u_k = w_{k-1}`` keeps ``|x - y| <= r``), eps = 1/40.
+
+For each H (default 2..8) and each ``(r, c)`` pair it measures, side by side in one process:
+
+* ``solve_affine`` (:mod:`synth.affine`): verdict, time (median of ``--repeats`` runs; the
+  search *and* the exact check ``synth.exact.verify_affine`` of the returned strategy),
+  whether the strategy was verified, rounds and oracle calls;
+* ``nested_query``: Z3's nested-quantifier yes/no query ``exists u_0 forall w_0 exists u_1
+  ... rho >= eps`` in one formula (the same eps-strengthening; it returns no strategy);
+* ``synth.solve(problem, game="reactive")``, the piecewise-constant tree synthesizer, with
+  a short budget (``--reactive-timeout``, default 10 s) to show the difference.
+
+Targets (issue 11): a verified strategy within 1 s each, median time no slower than the
+nested query, at H = 8 at least 10x faster than solve_reactive. The table is printed and
+written to the section "## Reactive: affine causal strategies (pursuit family)" of
+``BENCHMARKS.md`` (other sections are left alone).
+"""
+
+from __future__ import annotations
+
+import argparse
+import inspect
+import os
+import statistics
+import time
+from fractions import Fraction
+
+from scripts.benchmarks_md import BENCHMARKS, machine, write_section
+from synth.affine import nested_query, solve_affine
+from synth.problem import Problem
+from synth.systems import Box, LinearSystem
+
+SECTION = "## Reactive: affine causal strategies (pursuit family)"
+EPS = Fraction(1, 40)
+PAIRS = ((Fraction(1, 2), Fraction(3, 4)), (Fraction(3, 5), Fraction(1)),
+         (Fraction(1), Fraction(3, 2)))
+
+
+def pursuit(H: int, r: Fraction, c: Fraction) -> Problem:
+    sysm = LinearSystem([[1, 0], [0, 1]], [[1], [0]], [[0], [1]], states=["x", "y"],
+                        inputs=["u"], disturbances=["w"])
+    return Problem(sysm, (0, 0), {"u": Box(-1, 1), "w": Box(-r, r)},
+                   f"G[2,{H}](x - y <= {c} & y - x <= {c})", H, eps=EPS)
+
+
+def _reactive(problem: Problem, timeout_s: float):
+    """The existing tree synthesizer (its budget keyword is ``timeout`` or ``timeout_s``)."""
+    from synth import solve
+
+    kw = "timeout_s" if "timeout_s" in inspect.signature(solve).parameters else "timeout"
+    t0 = time.perf_counter()
+    try:
+        res = solve(problem, game="reactive", eps=EPS, **{kw: timeout_s})
+        verdict = res.verdict
+    except Exception as exc:  # report it rather than lose the other rows
+        verdict = f"error: {type(exc).__name__}"
+    return verdict, time.perf_counter() - t0
+
+
+def bench_one(H: int, r: Fraction, c: Fraction, repeats: int, reactive_timeout: float,
+              seed: int) -> dict:
+    p = pursuit(H, r, c)
+    a_times, n_times = [], []
+    res = None
+    nested = None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        res = solve_affine(p, timeout_s=60, seed=seed)
+        a_times.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        nested = nested_query(p, EPS, timeout_s=60)
+        n_times.append(time.perf_counter() - t0)
+    row = {"H": H, "r": r, "c": c, "verdict": res.verdict, "verified": res.verified,
+           "rounds": res.iterations, "calls": res.oracle_calls,
+           "affine_s": statistics.median(a_times), "nested": nested,
+           "nested_s": statistics.median(n_times)}
+    if reactive_timeout > 0:
+        row["reactive"], row["reactive_s"] = _reactive(p, reactive_timeout)
+    return row
+
+
+def _t(s: float) -> str:
+    return f"{s * 1000:.0f} ms" if s < 1 else f"{s:.2f} s"
+
+
+def table(rows: list[dict], reactive_timeout: float) -> str:
+    lines = ["| H | r | c | affine verdict | verified | rounds | oracle calls | affine time "
+             "| nested query | nested time | solve_reactive | reactive time |",
+             "|---:|---:|---:|---|---|---:|---:|---:|---|---:|---|---:|"]
+    for x in rows:
+        rv = x.get("reactive", "-")
+        rt = "-" if "reactive_s" not in x else (
+            f"{_t(x['reactive_s'])}" + (" (budget)" if rv == "unknown" else ""))
+        lines.append(f"| {x['H']} | {x['r']} | {x['c']} | {x['verdict']} | "
+                     f"{'yes' if x['verified'] else 'no'} | {x['rounds']} | {x['calls']} | "
+                     f"{_t(x['affine_s'])} | {x['nested']} | {_t(x['nested_s'])} | {rv} | "
+                     f"{rt} |")
+    return "\n".join(lines)
+
+
+def summary(rows: list[dict], reactive_timeout: float) -> list[str]:
+    out = []
+    worst = max(rows, key=lambda x: x["affine_s"])
+    all_ok = all(x["verdict"] == "reactive" and x["verified"] for x in rows)
+    out.append(f"- verified strategy within 1 s each: "
+               f"{'met' if all_ok and worst['affine_s'] <= 1 else 'missed'} "
+               f"({sum(x['verified'] for x in rows)}/{len(rows)} verified, slowest "
+               f"{_t(worst['affine_s'])} at H = {worst['H']}).")
+    med_a = statistics.median(x["affine_s"] for x in rows)
+    med_n = statistics.median(x["nested_s"] for x in rows)
+    out.append(f"- median time no slower than the nested query: "
+               f"{'met' if med_a <= med_n else 'missed'} (affine {_t(med_a)} with its exact "
+               f"check, nested query {_t(med_n)}, ratio {med_a / med_n:.1f}x; the nested "
+               f"query returns no strategy).")
+    per_h = sorted({x["H"] for x in rows})
+    for H in per_h:
+        hs = [x for x in rows if x["H"] == H]
+        out.append(f"  - H = {H}: median affine {_t(statistics.median(x['affine_s'] for x in hs))}"
+                   f", nested {_t(statistics.median(x['nested_s'] for x in hs))}")
+    h8 = [x for x in rows if x["H"] == 8 and "reactive_s" in x]
+    if h8:
+        ratios = [x["reactive_s"] / x["affine_s"] for x in h8]
+        unk = sum(x["reactive"] != "reactive" for x in h8)
+        out.append(f"- at H = 8 at least 10x faster than solve_reactive: "
+                   f"{'met' if min(ratios) >= 10 else 'missed'} (speedup >= "
+                   f"{min(ratios):.0f}x; solve_reactive answered {len(h8) - unk}/{len(h8)} "
+                   f"within its {reactive_timeout:g} s budget, so a speedup against a "
+                   f"budget-limited run is a lower bound).")
+    return out
+
+
+def section(rows: list[dict], args, version: str) -> str:
+    cmd = "python -m scripts.bench_pursuit"
+    extra = []
+    if args.horizons != list(range(2, 9)):
+        extra.append("--horizons " + " ".join(map(str, args.horizons)))
+    if args.repeats != 3:
+        extra.append(f"--repeats {args.repeats}")
+    if args.reactive_timeout != 10:
+        extra.append(f"--reactive-timeout {args.reactive_timeout:g}")
+    if extra:
+        cmd += " " + " ".join(extra)
+    load = " / ".join(f"{x:.1f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "?"
+    return "\n".join([
+        SECTION, "",
+        f"`{cmd}` -- machine: {machine()}; {version}; load average at the end {load}.", "",
+        "Pursuit: `x' = x + u`, `u in [-1, 1]`, `y' = y + w`, `w in [-r, r]`, keep `|x - y| <= "
+        "c` at steps 2..H, eps = 1/40 (no open-loop plan exists since c < 2r). 'affine' is "
+        "`synth.affine.solve_affine` (eps-complete CEGIS over theta = (v, K) of `u_k = v_k + "
+        "K_k w_<k`; the time includes the exact check `synth.exact.verify_affine` of the "
+        f"strategy), median of {args.repeats} runs; 'nested query' is "
+        "`synth.affine.nested_query` (Z3's `exists u_0 forall w_0 exists u_1 ... rho >= eps` "
+        f"in one formula, yes/no only), median of {args.repeats} runs; 'solve_reactive' is "
+        f"`synth.solve(problem, game=\"reactive\")` with a {args.reactive_timeout:g} s budget, "
+        "one run.", "",
+        table(rows, args.reactive_timeout), "",
+        *summary(rows, args.reactive_timeout), "",
+    ])
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--horizons", type=int, nargs="+", default=list(range(2, 9)))
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--reactive-timeout", type=float, default=10.0,
+                    help="budget of solve_reactive per game [s]; 0 skips it")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--no-write", action="store_true", help="print only")
+    args = ap.parse_args(argv)
+    from scripts.bench_rhc import code_version
+
+    version = code_version()
+    solve_affine(pursuit(2, *PAIRS[0]))  # warm up imports and Z3
+    rows = []
+    for H in args.horizons:
+        for r, c in PAIRS:
+            row = bench_one(H, r, c, args.repeats, args.reactive_timeout, args.seed)
+            rows.append(row)
+            print(table([row], args.reactive_timeout).splitlines()[-1], flush=True)
+    text = section(rows, args, version)
+    print(text)
+    if not args.no_write:
+        write_section(SECTION, text, BENCHMARKS)
+        print(f"wrote {BENCHMARKS}")
+
+
+if __name__ == "__main__":
+    main()
