@@ -154,6 +154,7 @@ class AffineStrategy:
     packing_number: int | None = None
     counterexamples: list[tuple[Fraction, ...]] = field(default_factory=list)
     reason: str = ""
+    open_loop_excluded: bool | None = None
     w_lo: tuple[tuple[Fraction, ...], ...] = ()
     w_hi: tuple[tuple[Fraction, ...], ...] = ()
 
@@ -250,17 +251,36 @@ def _q(f: Fraction) -> z3.ArithRef:
 
 
 def _value(m: z3.ModelRef, x: z3.ArithRef) -> Fraction:
-    """:func:`synth.smt.value_of` for a variable, without its string round trip."""
-    v = m.eval(x, model_completion=True)
-    if z3.is_int_value(v) or z3.is_rational_value(v):
-        return Fraction(v.numerator_as_long(), v.denominator_as_long())
+    """:func:`synth.smt.value_of` for a variable, through the C API (one evaluation and one
+    numeral string per value; the exact rational, never a decimal approximation)."""
+    ctx = m.ctx
+    out = (z3.Ast * 1)()
+    if z3.z3core.Z3_model_eval(ctx.ref(), m.model, x.as_ast(), True, out):
+        a = out[0]
+        if z3.z3core.Z3_get_ast_kind(ctx.ref(), a) == z3.Z3_NUMERAL_AST:
+            return Fraction(z3.z3core.Z3_get_numeral_string(ctx.ref(), a))
     return value_of(m, x)
+
+
+# Real-sorted terms are built through Z3's C API directly: the Python wrappers' operator
+# coercions (sort checks per argument) cost more than the solver on these small queries.
+_core = z3.z3core
+
+
+def _mk(fn, args: Sequence[z3.ExprRef], wrap=z3.ArithRef):
+    ctx = args[0].ctx
+    arr = (z3.Ast * len(args))()
+    for i, a in enumerate(args):
+        arr[i] = a.as_ast()
+    return wrap(fn(ctx.ref(), len(args), arr), ctx)
 
 
 def _mul(c: Fraction, x: Num) -> Num:
     if isinstance(x, Fraction):
         return c * x
-    return x if c == 1 else _q(c) * x
+    if c == 1:
+        return x
+    return _mk(_core.Z3_mk_mul, [_q(c), x])
 
 
 def _sum(xs: Sequence[Num]) -> Num:
@@ -275,7 +295,19 @@ def _sum(xs: Sequence[Num]) -> Num:
         return const
     if const:
         terms.append(_q(const))
-    return terms[0] if len(terms) == 1 else z3.Sum(terms)
+    return terms[0] if len(terms) == 1 else _mk(_core.Z3_mk_add, terms)
+
+
+def _ge_term(a: z3.ArithRef, b: z3.ArithRef) -> z3.BoolRef:
+    return z3.BoolRef(_core.Z3_mk_ge(a.ctx.ref(), a.as_ast(), b.as_ast()), a.ctx)
+
+
+def _bool(xs: list[z3.BoolRef], conj: bool) -> z3.BoolRef:
+    if not xs:
+        return z3.BoolVal(conj)
+    if len(xs) == 1:
+        return xs[0]
+    return _mk(_core.Z3_mk_and if conj else _core.Z3_mk_or, xs, z3.BoolRef)
 
 
 def _trace(problem: Problem, u: list[list[Num]], w: list[list[Num]]) -> dict[str, list[Num]]:
@@ -441,20 +473,35 @@ class _Game:
 
     # ------------------------------------------------------------ verifier
 
-    def refute(self, v, K, budget: _Budget) -> list[Fraction] | None:
-        """A ``w in W^H`` with ``not phi(u(theta, w), w)``, or None (exact Z3 queries).
+    def refute(self, v, K, budget: _Budget, batch: int = 1) -> list[list[Fraction]]:
+        """Disturbance sequences ``w in W^H`` with ``not phi(u(theta, w), w)``; empty when
+        there is none.
 
-        First among the vertices of ``W`` (each interval coordinate at ``lo`` or ``hi``): a
-        vertex counterexample has small numbers, which keeps the later candidate queries
-        cheap (a free model of the LP has denominators that grow with every round). Only
-        when no vertex refutes ``theta`` the whole of ``W`` is asked; an unsat answer there
-        is the proof. At most 2 oracle calls."""
+        First among the vertices of ``W`` (each interval coordinate at ``lo`` or ``hi``), up
+        to ``batch`` distinct ones: vertex counterexamples have small numbers, which keeps
+        later candidate queries cheap (a free model of the LP has denominators that grow with
+        every round). When no vertex refutes ``theta``, the proof is asked of the exact
+        independent checker :func:`synth.exact.verify_affine` (so every strategy the search
+        accepts has passed it); only if it fails, the whole of ``W`` is searched for a
+        counterexample. At most ``max(batch, 3)`` oracle calls."""
+        from .exact import verify_affine
+
         if any(isinstance(x, Box) for x, p in zip(self.W, self.w_point, strict=True)
                if p is None):
-            w = self._refute(v, K, budget.charge(), vertices=True)
-            if w is not None:
-                return w
-        return self._refute(v, K, budget.charge(), vertices=False)
+            found = self._refute(v, K, budget, vertices=True, batch=batch)
+            if found:
+                return found
+        ms = budget.charge()
+        vd = tuple(tuple(row) for row in v)
+        if verify_affine(self.problem, vd, _dense(self, K),
+                         timeout_s=None if ms is None else ms / 1000):
+            return []
+        found = self._refute(v, K, budget, vertices=False, batch=1)
+        if not found:
+            raise InternalError(f"solve_affine: the exact check rejects v={vd}, "
+                                f"K={_dense(self, K)} but the search's verifier finds no "
+                                "counterexample (an encoding bug)")
+        return found
 
     def _verifier(self, vertices: bool):
         """A solver holding ``w in W`` (or its vertices) and ``not phi`` over input variables
@@ -482,21 +529,36 @@ class _Game:
         self._verifiers[key] = (s, uv, wv)
         return s, uv, wv
 
-    def _refute(self, v, K, ms: int | None, vertices: bool) -> list[Fraction] | None:
+    def _refute(self, v, K, budget: _Budget, vertices: bool,
+                batch: int) -> list[list[Fraction]]:
         s, uv, wv = self._verifier(vertices)
-        s.set("timeout", ms if ms is not None else 4294967295)
         s.push()
+        out: list[list[Fraction]] = []
         try:
+            eqs = []
             for row, law in zip(uv, self.u_of(v, K, wv), strict=True):
                 for x, e in zip(row, law, strict=True):
-                    s.add(x == (_q(e) if isinstance(e, Fraction) else e))
-            r = s.check()
-            if r == z3.unknown:
-                raise SolverTimeout(f"affine verifier: {s.reason_unknown()}")
-            if r == z3.unsat:
-                return None
-            m = s.model()
-            return [x if isinstance(x, Fraction) else _value(m, x) for x in wv]
+                    e = _q(e) if isinstance(e, Fraction) else e
+                    eqs.append(z3.BoolRef(_core.Z3_mk_eq(x.ctx.ref(), x.as_ast(), e.as_ast()),
+                                          x.ctx))
+            s.add(_bool(eqs, True))
+            while len(out) < batch:
+                ms = budget.charge()
+                s.set("timeout", ms if ms is not None else 4294967295)
+                r = s.check()
+                if r == z3.unknown:
+                    raise SolverTimeout(f"affine verifier: {s.reason_unknown()}")
+                if r == z3.unsat:
+                    break
+                m = s.model()
+                w = [x if isinstance(x, Fraction) else _value(m, x) for x in wv]
+                out.append(w)
+                free = [x != _q(val) for x, val in zip(wv, w, strict=True)
+                        if not isinstance(x, Fraction)]
+                if not free:
+                    break
+                s.add(_bool(free, False))
+            return out
         finally:
             s.pop()
 
@@ -535,15 +597,14 @@ def _ge(phi: Formula, tr: dict, t: int, m: z3.ArithRef, sense: int, memo: dict) 
         return _ge(f, tr, k, m, sg, memo)
 
     def both(xs, conj):
-        xs = list(xs)
-        return (z3.And(xs) if conj else z3.Or(xs)) if xs else z3.BoolVal(conj)
+        return _bool(list(xs), conj)
 
     if isinstance(phi, BoolConst):
         out = z3.BoolVal(phi.value == (sense > 0))
     elif isinstance(phi, Pred):
         lhs = _sum([_mul(c, tr[n][t]) for n, c in phi.terms] + [-phi.const])
         val = _mul(Fraction(sense * phi.sign), lhs)
-        out = (_q(val) if isinstance(val, Fraction) else val) >= m
+        out = _ge_term(_q(val) if isinstance(val, Fraction) else val, m)
     elif isinstance(phi, Not):
         out = rec(phi.arg, t, -sense)
     elif isinstance(phi, (And, Or)):
@@ -598,7 +659,7 @@ def _initial_counterexample(game: _Game, seed: int) -> list[Fraction]:
 
 def solve_affine(problem: Problem, eps=None, *, timeout_s: float | None = None,
                  max_calls: int | None = None, seed: int = 0,
-                 candidate: str = "margin") -> AffineStrategy:
+                 candidate: str = "margin", batch: int = 1) -> AffineStrategy:
     """Synthesize an affine causal strategy ``u_k = v_k + K_k . w_<k`` for ``problem`` with
     eps-complete CEGIS in theta-space (Alg. 2 with Alg. 3's boxes; see the module docstring
     for the Lipschitz bound ``L_theta``, the packing number and what is guaranteed).
@@ -610,11 +671,9 @@ def solve_affine(problem: Problem, eps=None, *, timeout_s: float | None = None,
     ``max_calls`` (oracle calls) ran out. The returned strategy passed
     :func:`synth.exact.verify_affine`; ``seed`` picks the first counterexample and Z3's seed.
     """
-    from .exact import verify_affine
-
     eps = _check_args(problem, eps, timeout_s, max_calls)
-    if candidate not in ("margin", "any"):
-        raise InputError(f"candidate must be 'margin' or 'any', got {candidate!r}")
+    if candidate not in ("margin", "probe", "any"):
+        raise InputError(f"candidate must be 'margin', 'probe' or 'any', got {candidate!r}")
     budget = _Budget(timeout_s, max_calls)
     game = _Game(problem)
     H, n_w = game.H, game.n_w
@@ -625,26 +684,35 @@ def solve_affine(problem: Problem, eps=None, *, timeout_s: float | None = None,
                                     for t in range(H)))
     L_u = problem.lipschitz.L_u_exact
     res.lipschitz_u = L_u
-    stages = [False, True] if game.has_gains else [False]
+    stages = [True, False] if game.has_gains else [False]
+    P = _PROBES if candidate == "probe" else 0
+    per_round = 1 + P + max(batch, 3)
     L_by = {a: game.lipschitz_theta(L_u, a) for a in stages}
     N_by = {a: game.packing_number(L_by[a], eps, a) for a in stages}
-    res.lipschitz_theta = L_by[stages[-1]]
-    res.packing_number = N_by[stages[-1]]
-    res.oracle_call_bound = sum(3 * N_by[a] + 1 for a in stages)
+    res.lipschitz_theta = L_by[stages[0]]
+    res.packing_number = N_by[stages[0]]
+    res.oracle_call_bound = sum(per_round * N_by[a] + 1 for a in stages)
     counter = [_initial_counterexample(game, seed)]
     found = None
     res.verdict = ""
     try:
-        for affine in stages:
-            found = _cegis(game, affine, eps, counter, budget, res, seed, candidate)
-            if found is not None:
-                break
+        found = _cegis(game, stages[0], eps, counter, budget, res, seed, candidate, batch)
     except SolverTimeout as exc:
         res.verdict, res.reason = "unknown", f"budget: {exc}"
+    if found is not None and _nonzero(found[1]):
+        # Is a gain needed? The open-loop stage, seeded with every counterexample so far
+        # (usually unsat at once); a plan it finds replaces the affine strategy.
+        try:
+            plan = _cegis(game, False, eps, counter, budget, res, seed, candidate, batch)
+            res.open_loop_excluded = plan is None
+            if plan is not None:
+                found = plan
+        except SolverTimeout:
+            res.open_loop_excluded = None
     res.oracle_calls = budget.calls
     res.counterexamples = [tuple(w) for w in counter[1:]]
+    res.seconds = time.perf_counter() - budget.t0
     if res.verdict == "unknown":
-        res.seconds = time.perf_counter() - budget.t0
         return res
     if found is None:
         res.verdict = "none"
@@ -652,72 +720,103 @@ def solve_affine(problem: Problem, eps=None, *, timeout_s: float | None = None,
             "coordinates: every disturbance before the last input is fixed)"
         res.reason = (f"the candidate query is unsat after {len(counter)} counterexample(s): no "
                       f"{cls} has worst-case robustness >= eps = {eps} (Lemma 2)")
-        res.seconds = time.perf_counter() - budget.t0
         return res
     v, K = found
-    Kd = tuple(tuple(tuple(K[t][i].get(j, Fraction(0)) for j in range(t * n_w))
-                     for i in range(game.n_u)) for t in range(H))
-    vd = tuple(tuple(row) for row in v)
-    try:
-        ms = budget.ms()
-        ok = verify_affine(problem, vd, Kd, timeout_s=None if ms is None else
-                           max(ms / 1000, 10.0))
-    except SolverTimeout as exc:
-        res.verdict, res.reason = "unknown", f"the exact check of the strategy timed out: {exc}"
-        res.seconds = time.perf_counter() - budget.t0
-        return res
-    if not ok:
-        raise InternalError(f"solve_affine: strategy v={vd}, K={Kd} fails its exact check "
-                            "synth.exact.verify_affine")
-    res.v, res.K, res.verified = vd, Kd, True
+    res.v = tuple(tuple(row) for row in v)
+    res.K = _dense(game, K)
+    res.verified = True  # the last round's proof is synth.exact.verify_affine (_Game.refute)
     res.verdict = "reactive" if res.reactive else "dominant"
-    res.reason = ("an open-loop plan wins (K = 0)" if not res.reactive else
-                  "no open-loop plan has worst-case robustness >= eps; an affine causal "
-                  "strategy with K != 0 wins")
-    res.seconds = time.perf_counter() - budget.t0
+    if not res.reactive:
+        res.reason = "an open-loop plan wins (K = 0)"
+    elif res.open_loop_excluded:
+        res.reason = ("no open-loop plan has worst-case robustness >= eps; an affine causal "
+                      "strategy with K != 0 wins")
+    else:
+        res.reason = ("an affine causal strategy with K != 0 wins; the budget ran out before "
+                      "open-loop plans of margin eps were excluded")
     return res
+
+
+def _nonzero(K) -> bool:
+    return any(g for rows in K for kv in rows for g in kv.values())
+
+
+def _dense(game: _Game, K) -> tuple[tuple[tuple[Fraction, ...], ...], ...]:
+    """The gain dicts of the search as H matrices of shape (n_u, k n_w)."""
+    return tuple(tuple(tuple(K[t][i].get(j, Fraction(0)) for j in range(t * game.n_w))
+                       for i in range(game.n_u)) for t in range(game.H))
 
 
 _MARGIN_CAP = Fraction(10**6)
 
 
 def _cegis(game: _Game, affine: bool, eps: Fraction, counter: list[list[Fraction]],
-           budget: _Budget, res: AffineStrategy, seed: int, candidate: str):
+           budget: _Budget, res: AffineStrategy, seed: int, candidate: str, batch: int):
     """Alg. 2 in theta-space for one stage; appends the counterexamples it finds to
     ``counter`` (shared with the next stage) and returns ``(v, K)`` exact, or None."""
     problem = game.problem
     optimize = candidate == "margin"
+    probing = candidate == "probe"
     cand, v, K = game.candidate_solver(affine, seed, optimize)
-    if optimize:
+    margin = None
+    if optimize or probing:
         margin = z3.Real("margin!")
         cand.add(margin >= _q(eps), margin <= _q(_MARGIN_CAP))
-        cand.maximize(margin)
+        if optimize:
+            cand.maximize(margin)
     encoded = 0
     while True:
         for w in counter[encoded:]:
             u = game.u_of(v, K, w)
             tr = _trace(problem, u, game.rows(w))
-            if optimize:  # margin >= eps: the guard rho >= eps is implied
+            if margin is not None:  # margin >= eps: the guard rho >= eps is implied
                 cand.add(_ge(problem.formula, tr, 0, margin, 1, {}))
             else:
                 cand.add(at_least(problem.formula, tr, eps))
         encoded = len(counter)
-        ms = budget.charge()
-        if ms is not None:
-            cand.set("timeout", ms)
-        r = cand.check()
-        if r == z3.unknown:
-            raise SolverTimeout(f"candidate query: {cand.reason_unknown()}")
+        r = _cand_check(cand, budget)
         if r == z3.unsat:
             return None
         m = cand.model()
+        if probing:
+            m = _probe(cand, margin, m, budget)
         v_val = [[_value(m, x) for x in row] for row in v]
         K_val = [[{j: _value(m, x) for j, x in kv.items()} for kv in rows] for rows in K]
         res.iterations += 1
-        w = game.refute(v_val, K_val, budget)
-        if w is None:
+        ws = game.refute(v_val, K_val, budget, batch)
+        if not ws:
             return v_val, K_val
-        counter.append(w)
+        counter.extend(ws)
+
+
+def _cand_check(cand, budget: _Budget, *assumptions):
+    ms = budget.charge()
+    cand.set("timeout", ms if ms is not None else 4294967295)
+    r = cand.check(*assumptions)
+    if r == z3.unknown:
+        raise SolverTimeout(f"candidate query: {cand.reason_unknown()}")
+    return r
+
+
+_PROBES = 3
+
+
+def _probe(cand, margin, model, budget: _Budget):
+    """Raise the candidate's margin with at most ``_PROBES`` more queries (doubling, then
+    bisection on sat/unsat): a cheap stand-in for maximizing it (the incremental solver is
+    ~10x faster per query than Z3's Optimize here). Any model returned satisfies the
+    candidate query, so the packing argument is unchanged."""
+    lo = _value(model, margin)
+    hi = None
+    for n in range(_PROBES):
+        t = lo * 2 if hi is None else (lo + hi) / 2
+        b = z3.Bool(f"probe!{id(cand)}!{budget.calls}!{n}")
+        cand.add(z3.Implies(b, margin >= _q(t)))
+        if _cand_check(cand, budget, b) == z3.sat:
+            model, lo = cand.model(), max(t, _value(cand.model(), margin))
+        else:
+            hi = t
+    return model
 
 
 # --------------------------------------------------------------------------- baseline
