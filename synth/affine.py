@@ -29,11 +29,27 @@ is linear in ``theta`` (with disjunctions from min/max): ``u(theta, w*)`` is aff
 ``v_k + K_k . w`` over ``W`` are ``v_k + K_k . c +- |K_k| . r``, linearized with auxiliary
 variables ``a >= K``, ``a >= -K`` (``a = |K|`` is a witness, so the linearization is exact,
 not just sound; the extremes of an affine form over a finite set are at its ``lo``/``hi``,
-so the hull is exact there too). For fixed ``theta`` the verifier "exists ``w in W``: not
-``phi(u(theta, w), w)``" is linear in ``w``. A refuted candidate ``theta_m`` (``rho(theta_m,
-w*_m) <= 0``) lies in the centre of a box of radius ``eps / L_theta`` (Alg. 3's box, Lemma 2)
-on which ``rho(., w*_m) < eps``; the candidate query's guard ``rho(theta, w*_m) >= eps``
-excludes that box already, so the boxes need no constraints of their own.
+so the hull is exact there too). Every stored counterexample stays in the query (candidate
+"all" of the paper's Alg. 2: the query stays linear in theta however many there are). For
+fixed ``theta`` the verifier "exists ``w in W``: not ``phi(u(theta, w), w)``" is linear in
+``w``. A refuted candidate ``theta_m`` (``rho(theta_m, w*_m) <= 0``) is the centre of a box of
+radius ``eps / L_theta`` (Alg. 3's box, Lemma 2) on which ``rho(., w*_m) < eps``; the guard
+``rho(theta, w*_m) >= eps`` excludes that box already, so the boxes need no constraints of
+their own.
+
+Heuristics that keep the guarantees (every model they return satisfies the query):
+
+* candidates (``candidate="probe"``, default): after a model with margin ``m >= eps``, up to
+  ``_PROBES`` more queries ask for margin ``2m``, then bisect; ``"margin"`` asks Z3's
+  Optimize for the largest margin (fewer rounds, ~10x dearer queries); ``"any"`` takes the
+  first model (``synth.smt.at_least`` guards);
+* counterexamples: first among the vertices of ``W`` (small numbers keep later queries
+  cheap), up to ``batch`` per round; when no vertex refutes, the proof is
+  :func:`synth.exact.verify_affine` itself, and only if it fails the whole of ``W`` is
+  searched;
+* stages: the affine stage first; when its winner has a gain ``!= 0``, the open-loop stage
+  (the same solver under the assumption ``K = 0``, so every guard is reused) decides whether
+  a plan of margin ``eps`` exists and replaces the strategy by it if so.
 
 Lipschitz bound in theta (infinity norm)
 ----------------------------------------
@@ -57,14 +73,16 @@ so ``|K_{k,j}| <= B_j = (u_hi - u_lo) / (w_hi_j - w_lo_j)``, and ``v_k + K_k . c
 least ``R_min = eps / L_theta`` apart: a later candidate ``theta_n`` has ``rho(theta_n, w*_m)
 >= eps`` while ``rho(theta_m, w*_m) <= 0``. So there are at most ``N`` candidates, ``N`` the
 packing number of that bounding box (per coordinate of width ``d``: ``floor(d / R_min) + 1``
-half-open cells, at most the number of choices of a finite set). A round costs at most 3
-oracle calls (the candidate query; the verifier's query over the vertices of ``W`` and, when
-no vertex refutes, its query over all of ``W``) and the last one 1 (an unsat candidate query)
-or 3 (a winning candidate, itself one of the ``N``): at most ``3 N + 1`` calls per stage. The
-search runs an open-loop stage (``K = 0``, ``N_V`` in ``v``-space with ``L_u``) before the
-affine stage, so ``oracle_call_bound = (3 N_V + 1) + (3 N + 1)``. The bound is true and
-astronomically large (``N`` is exponential in the ``H n_u + n_u n_w H (H - 1) / 2``
-dimensions of theta); the search stops far earlier in practice.
+half-open cells, at most the number of choices of a finite set). A round costs at most
+``1 + P + max(batch, 3)`` oracle calls (the candidate query and ``P`` probes, ``P =
+_PROBES`` for "probe", else 0; vertex queries -- ``k`` counterexamples cost at most ``k + 1 <=
+batch`` queries when ``k < batch`` -- or one unsat vertex query, the exact check and the query
+over all of ``W``) and the last round costs 1 (unsat) or is such a round with a winner, itself
+one of the ``N``: at most ``(1 + P + max(batch, 3)) N + 1`` calls per stage. The open-loop
+stage has its own ``N_V`` (``v`` in U, ``L_u``), so ``oracle_call_bound = (c N + 1) + (c N_V
++ 1)``, ``c = 1 + P + max(batch, 3)``. The bound is true and astronomically large (``N`` is
+exponential in the ``H n_u + n_u n_w H (H - 1) / 2`` dimensions of theta); the search stops
+far earlier in practice.
 
 What is guaranteed
 ------------------
@@ -79,10 +97,10 @@ What is guaranteed
   nodes are the next step of issue 11): "none" is "no affine causal strategy wins with margin
   eps", not "no causal strategy wins".
 * **Termination** (Lemma 1, Thm. 1): at most ``oracle_call_bound`` oracle calls.
-* Verdicts: "dominant" (``K = 0`` suffices: an open-loop plan, found first by the open-loop
-  stage, or an affine winner whose gains are all 0), "reactive" (a winner with ``K != 0``; the
-  open-loop stage found no plan of margin ``eps``), "none", "unknown" (time or call budget,
-  partial statistics kept).
+* Verdicts: "dominant" (``K = 0`` suffices: an affine winner whose gains are all 0, or the
+  open-loop stage's plan), "reactive" (a winner with ``K != 0``; ``open_loop_excluded`` is
+  True when the open-loop stage proved that no plan has margin ``eps``, None if the budget ran
+  out first), "none", "unknown" (time or call budget, partial statistics kept).
 
 :func:`nested_query` is the baseline: Z3's nested-quantifier yes/no query ``exists u_0
 forall w_0 exists u_1 ... rho >= eps`` (no strategy comes back).
@@ -659,21 +677,26 @@ def _initial_counterexample(game: _Game, seed: int) -> list[Fraction]:
 
 def solve_affine(problem: Problem, eps=None, *, timeout_s: float | None = None,
                  max_calls: int | None = None, seed: int = 0,
-                 candidate: str = "margin", batch: int = 1) -> AffineStrategy:
+                 candidate: str = "probe", batch: int = 1) -> AffineStrategy:
     """Synthesize an affine causal strategy ``u_k = v_k + K_k . w_<k`` for ``problem`` with
     eps-complete CEGIS in theta-space (Alg. 2 with Alg. 3's boxes; see the module docstring
     for the Lipschitz bound ``L_theta``, the packing number and what is guaranteed).
 
-    Two stages share their counterexamples: open loop (``K = 0``; a winner is "dominant"),
-    then the affine class ("reactive", or "dominant" if the winner's gains are all 0). "none"
-    means no affine causal strategy has worst-case robustness ``>= eps`` (eps-completeness
-    relative to the affine class, Lemma 2). "unknown": ``timeout_s`` (whole call) or
-    ``max_calls`` (oracle calls) ran out. The returned strategy passed
-    :func:`synth.exact.verify_affine`; ``seed`` picks the first counterexample and Z3's seed.
+    Two stages share one solver and their counterexamples: the affine class ("dominant" if
+    the winner's gains are all 0), then, for a winner with a gain, open loop (``K = 0``: a
+    plan found there makes the verdict "dominant", none makes it "reactive"). "none" means no
+    affine causal strategy has worst-case robustness ``>= eps`` (eps-completeness relative to
+    the affine class, Lemma 2). "unknown": ``timeout_s`` (whole call) or ``max_calls``
+    (oracle calls) ran out. The returned strategy passed :func:`synth.exact.verify_affine`;
+    ``seed`` picks the first counterexample and Z3's seed. ``candidate`` ("probe", "margin",
+    "any") and ``batch`` (vertex counterexamples per round) are the heuristics of the module
+    docstring; none of them changes what is guaranteed.
     """
     eps = _check_args(problem, eps, timeout_s, max_calls)
     if candidate not in ("margin", "probe", "any"):
         raise InputError(f"candidate must be 'margin', 'probe' or 'any', got {candidate!r}")
+    if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
+        raise InputError(f"batch must be an integer >= 1, got {batch!r}")
     budget = _Budget(timeout_s, max_calls)
     game = _Game(problem)
     H, n_w = game.H, game.n_w
@@ -695,15 +718,16 @@ def solve_affine(problem: Problem, eps=None, *, timeout_s: float | None = None,
     counter = [_initial_counterexample(game, seed)]
     found = None
     res.verdict = ""
+    search = _Search(game, eps, seed, candidate)
     try:
-        found = _cegis(game, stages[0], eps, counter, budget, res, seed, candidate, batch)
+        found = _cegis(search, not stages[0], counter, budget, res, batch)
     except SolverTimeout as exc:
         res.verdict, res.reason = "unknown", f"budget: {exc}"
     if found is not None and _nonzero(found[1]):
         # Is a gain needed? The open-loop stage, seeded with every counterexample so far
         # (usually unsat at once); a plan it finds replaces the affine strategy.
         try:
-            plan = _cegis(game, False, eps, counter, budget, res, seed, candidate, batch)
+            plan = _cegis(search, True, counter, budget, res, batch)
             res.open_loop_excluded = plan is None
             if plan is not None:
                 found = plan
@@ -750,38 +774,56 @@ def _dense(game: _Game, K) -> tuple[tuple[tuple[Fraction, ...], ...], ...]:
 _MARGIN_CAP = Fraction(10**6)
 
 
-def _cegis(game: _Game, affine: bool, eps: Fraction, counter: list[list[Fraction]],
-           budget: _Budget, res: AffineStrategy, seed: int, candidate: str, batch: int):
-    """Alg. 2 in theta-space for one stage; appends the counterexamples it finds to
-    ``counter`` (shared with the next stage) and returns ``(v, K)`` exact, or None."""
-    problem = game.problem
-    optimize = candidate == "margin"
-    probing = candidate == "probe"
-    cand, v, K = game.candidate_solver(affine, seed, optimize)
-    margin = None
-    if optimize or probing:
-        margin = z3.Real("margin!")
-        cand.add(margin >= _q(eps), margin <= _q(_MARGIN_CAP))
-        if optimize:
-            cand.maximize(margin)
-    encoded = 0
-    while True:
-        for w in counter[encoded:]:
-            u = game.u_of(v, K, w)
-            tr = _trace(problem, u, game.rows(w))
-            if margin is not None:  # margin >= eps: the guard rho >= eps is implied
-                cand.add(_ge(problem.formula, tr, 0, margin, 1, {}))
+class _Search:
+    """The candidate solver of one solve, shared by both stages: theta's variables (gains
+    only when the game has gain coordinates), ``u in U for every w``, and one guard per
+    counterexample (each encoded once). The open-loop stage asks the same solver under the
+    assumption ``K = 0``, so its guards are the affine stage's."""
+
+    def __init__(self, game: _Game, eps: Fraction, seed: int, candidate: str):
+        self.game, self.eps, self.candidate = game, eps, candidate
+        optimize = candidate == "margin"
+        self.cand, self.v, self.K = game.candidate_solver(game.has_gains, seed, optimize)
+        self.margin = None
+        if candidate in ("margin", "probe"):
+            self.margin = z3.Real("margin!")
+            self.cand.add(self.margin >= _q(eps), self.margin <= _q(_MARGIN_CAP))
+            if optimize:
+                self.cand.maximize(self.margin)
+        zero = [k == 0 for rows in self.K for kv in rows for k in kv.values()]
+        self.open_loop = z3.Bool("open-loop!")
+        if zero:
+            self.cand.add(z3.Implies(self.open_loop, z3.And(zero)))
+        self.encoded = 0
+
+    def encode(self, counter: list[list[Fraction]]) -> None:
+        game, problem = self.game, self.game.problem
+        for w in counter[self.encoded:]:
+            tr = _trace(problem, game.u_of(self.v, self.K, w), game.rows(w))
+            if self.margin is not None:  # margin >= eps: the guard rho >= eps is implied
+                self.cand.add(_ge(problem.formula, tr, 0, self.margin, 1, {}))
             else:
-                cand.add(at_least(problem.formula, tr, eps))
-        encoded = len(counter)
-        r = _cand_check(cand, budget)
-        if r == z3.unsat:
+                self.cand.add(at_least(problem.formula, tr, self.eps))
+        self.encoded = len(counter)
+
+
+def _cegis(search: _Search, open_loop: bool, counter: list[list[Fraction]], budget: _Budget,
+           res: AffineStrategy, batch: int):
+    """Alg. 2 in theta-space for one stage (``open_loop``: gains fixed at 0); appends the
+    counterexamples it finds to ``counter`` (shared with the other stage) and returns ``(v,
+    K)`` exact, or None when the candidate query is unsat."""
+    game, cand = search.game, search.cand
+    assume = [search.open_loop] if open_loop else []
+    while True:
+        search.encode(counter)
+        if _cand_check(cand, budget, *assume) == z3.unsat:
             return None
         m = cand.model()
-        if probing:
-            m = _probe(cand, margin, m, budget)
-        v_val = [[_value(m, x) for x in row] for row in v]
-        K_val = [[{j: _value(m, x) for j, x in kv.items()} for kv in rows] for rows in K]
+        if search.candidate == "probe":
+            m = _probe(cand, search.margin, m, budget, assume)
+        v_val = [[_value(m, x) for x in row] for row in search.v]
+        K_val = [[{j: Fraction(0) if open_loop else _value(m, x) for j, x in kv.items()}
+                  for kv in rows] for rows in search.K]
         res.iterations += 1
         ws = game.refute(v_val, K_val, budget, batch)
         if not ws:
@@ -798,10 +840,10 @@ def _cand_check(cand, budget: _Budget, *assumptions):
     return r
 
 
-_PROBES = 3
+_PROBES = 2
 
 
-def _probe(cand, margin, model, budget: _Budget):
+def _probe(cand, margin, model, budget: _Budget, assume: list):
     """Raise the candidate's margin with at most ``_PROBES`` more queries (doubling, then
     bisection on sat/unsat): a cheap stand-in for maximizing it (the incremental solver is
     ~10x faster per query than Z3's Optimize here). Any model returned satisfies the
@@ -810,9 +852,9 @@ def _probe(cand, margin, model, budget: _Budget):
     hi = None
     for n in range(_PROBES):
         t = lo * 2 if hi is None else (lo + hi) / 2
-        b = z3.Bool(f"probe!{id(cand)}!{budget.calls}!{n}")
+        b = z3.Bool(f"probe!{budget.calls}!{n}")
         cand.add(z3.Implies(b, margin >= _q(t)))
-        if _cand_check(cand, budget, b) == z3.sat:
+        if _cand_check(cand, budget, b, *assume) == z3.sat:
             model, lo = cand.model(), max(t, _value(cand.model(), margin))
         else:
             hi = t

@@ -221,3 +221,26 @@ def test_margin_encoding_matches_at_least():
             s.add(_ge(phi, tr, 0, m, 1, {}), m == z3.RealVal(str(c)))
             assert (s.check() == z3.sat) == want
             assert z3.is_true(z3.simplify(at_least(phi, tr, c))) == want
+
+
+@pytest.mark.parametrize("candidate, batch", [("margin", 1), ("any", 2), ("probe", 3)])
+def test_heuristics_keep_the_verdicts(candidate, batch):
+    p = pursuit(4, Fr(1, 2), Fr(3, 4))
+    res = solve_affine(p, candidate=candidate, batch=batch)
+    assert res.verdict == "reactive" and res.verified and res.open_loop_excluded is True
+    assert verify_affine(p, res.v, res.K)
+    assert res.oracle_calls <= res.oracle_call_bound
+    none = solve_affine(pursuit(3, Fr(1, 2), Fr(2, 5)), candidate=candidate, batch=batch)
+    assert none.verdict == "none"
+
+
+def test_finite_input_set_has_no_gains():
+    # u in {-1, 0, 1}: the class is open loop for that input; the game is still won open loop
+    sysm = LinearSystem([[1, 0], [0, 1]], [[1], [0]], [[0], [1]], states=["x", "y"],
+                        inputs=["u"], disturbances=["w"])
+    p = Problem(sysm, (0, 0), {"u": Choices([-1, 0, 1]), "w": Box(-Fr(1, 2), Fr(1, 2))},
+                "G[1,3](y - x <= 2 & x - y <= 2) & F[1,3](x >= 1/2)", 3, eps=EPS)
+    res = solve_affine(p)
+    assert res.verdict == "dominant" and _zeros(res.K)
+    assert all(u[0] in (-1, 0, 1) for u in res.v)
+    assert verify_affine(p, res.v, res.K)
