@@ -185,10 +185,11 @@ class AffineStrategy:
         """True iff some gain is non-zero."""
         return self.K is not None and any(g for Kk in self.K for row in Kk for g in row)
 
-    def policy(self, w_seen: Any) -> tuple[Fraction, ...]:
+    def policy(self, w_seen: Any, step: int | None = None) -> tuple[Fraction, ...]:
         """``u_k`` for the disturbances seen so far: ``k`` rows of ``n_w`` values (or their
-        ``k * n_w`` values flattened in time order); ``k = 0`` for the first move. Exact:
-        floats are taken at their binary value."""
+        ``k * n_w`` values flattened in time order); ``k = 0`` for the first move (a system
+        without disturbances needs ``step = k``). Exact: floats are taken at their binary
+        value."""
         if self.v is None or self.K is None:
             raise InputError(f"verdict {self.verdict!r}: there is no strategy to play")
         flat = []
@@ -197,11 +198,12 @@ class AffineStrategy:
                 flat.extend(x)
             else:
                 flat.append(x)
-        if self.n_w == 0 or len(flat) % self.n_w:
-            if self.n_w or flat:
-                raise InputError(f"w_seen must hold k rows of n_w = {self.n_w} values, got "
-                                 f"{len(flat)} values")
-        k = len(flat) // self.n_w if self.n_w else 0
+        if (self.n_w and len(flat) % self.n_w) or (not self.n_w and flat):
+            raise InputError(f"w_seen must hold k rows of n_w = {self.n_w} values, got "
+                             f"{len(flat)} values")
+        k = len(flat) // self.n_w if self.n_w else (step or 0)
+        if step is not None and step != k:
+            raise InputError(f"step {step} does not match the {k} steps of w_seen")
         if k >= self.horizon:
             raise InputError(f"w_seen has {k} steps but the strategy has moves for steps "
                              f"0..{self.horizon - 1} only")
@@ -230,8 +232,18 @@ class AffineStrategy:
         bound = self.oracle_call_bound
         return {"verdict": self.verdict, "eps": _json_num(self.eps), "verified": self.verified,
                 "tree": tree, "iterations": self.iterations, "oracle_calls": self.oracle_calls,
-                "oracle_call_bound": bound if bound is None or bound < 10**15 else float(bound),
+                "oracle_call_bound": _json_bound(bound),
                 "seconds": self.seconds, "reason": self.reason}
+
+
+def _json_bound(bound: int | None):
+    """An int below 10**15, a float above (rounded; the bound stays a bound only as an order
+    of magnitude), or the text ``"1e+N"`` beyond the float range."""
+    if bound is None or bound < 10**15:
+        return bound
+    if bound < 10**300:
+        return float(bound)
+    return f"1e+{len(str(bound)) - 1}"
 
 
 def _json_num(x: Fraction):

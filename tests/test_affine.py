@@ -244,3 +244,44 @@ def test_finite_input_set_has_no_gains():
     assert res.verdict == "dominant" and _zeros(res.K)
     assert all(u[0] in (-1, 0, 1) for u in res.v)
     assert verify_affine(p, res.v, res.K)
+
+
+def test_lipschitz_theta_is_sound_on_samples():
+    """|rho(theta, w) - rho(theta', w)| <= L_theta ||theta - theta'||_inf on random samples
+    (w in W, theta anywhere: the bound does not need u in U)."""
+    H, r = 4, Fr(3, 5)
+    p = pursuit(H, r, Fr(1))
+    res = solve_affine(p)
+    L = float(res.lipschitz_theta)
+    rng = np.random.default_rng(2)
+    n_k = H * (H - 1) // 2
+
+    def u_of(theta, w):
+        v, k = theta[:H], theta[H:]
+        out, pos = [], 0
+        for t in range(H):
+            out.append(v[t] + sum(k[pos + j] * w[j] for j in range(t)))
+            pos += t
+        return np.array(out).reshape(H, 1)
+
+    worst = 0.0
+    for _ in range(300):
+        w = rng.choice([-1.0, 1.0], size=H) * float(r) * rng.uniform(0.5, 1, size=H)
+        th = rng.uniform(-1, 1, size=H + n_k)
+        d = rng.uniform(-1, 1, size=H + n_k) * 10.0 ** rng.integers(-3, 0)
+        lhs = abs(p.rho(u_of(th, w), w.reshape(H, 1)) - p.rho(u_of(th + d, w), w.reshape(H, 1)))
+        ratio = lhs / (np.max(np.abs(d)) * L)
+        assert ratio <= 1 + 1e-9
+        worst = max(worst, ratio)
+    assert worst > 0.3  # the samples come close to the bound (it is not vacuous)
+
+
+def test_json_bound_and_no_disturbance_policy():
+    from synth.affine import _json_bound
+    assert _json_bound(10) == 10 and _json_bound(10**20) == 1e20
+    assert _json_bound(10**400) == "1e+400"
+    sysm = LinearSystem([[1]], [[1]], states=["x"], inputs=["u"])
+    p = Problem(sysm, (0,), {"u": Box(-1, 1)}, "F[1,2](x >= 1)", 2, eps=EPS)
+    res = solve_affine(p)
+    assert res.verdict == "dominant" and res.K == (((),), ((),))  # one empty row per step
+    assert res.policy([], step=1) == res.v[1]
