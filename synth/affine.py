@@ -47,6 +47,10 @@ Heuristics that keep the guarantees (every model they return satisfies the query
   cheap), up to ``batch`` per round; when no vertex refutes, the proof is
   :func:`synth.exact.verify_affine` itself, and only if it fails the whole of ``W`` is
   searched;
+* the first counterexamples (no oracle call): a seeded random point of ``W``, the two corners
+  (every coordinate at ``lo``, at ``hi``) and the one-step impulses (one corner with the
+  disturbances of a single step at the other bound) -- the usual worst cases of linear
+  dynamics; on the pursuit family they leave one round in most runs;
 * stages: the affine stage first; when its winner has a gain ``!= 0``, the open-loop stage
   (the same solver under the assumption ``K = 0``, so every guard is reused) decides whether
   a plan of margin ``eps`` exists and replaces the strategy by it if so.
@@ -671,7 +675,16 @@ def _check_args(problem, eps, timeout_s, max_calls) -> Fraction:
     return eps_f
 
 
-def _initial_counterexample(game: _Game, seed: int) -> list[Fraction]:
+_EXTREMES = True
+_STEPS = True
+
+
+def _initial_counterexamples(game: _Game, seed: int) -> list[list[Fraction]]:
+    """The counterexamples the search starts from (no oracle call): a seeded random point of
+    ``W`` (each coordinate at lo, mid or hi; a random choice of a finite set), with
+    ``_EXTREMES`` the two corners with every coordinate at lo and at hi, with ``_STEPS`` the
+    ``2 H`` one-step impulses (a corner with step ``t``'s disturbances at the other bound).
+    Any points of ``W`` keep the guarantees: their guards hold for every winning theta."""
     rng = np.random.default_rng(seed)
     out = []
     for s, p in zip(game.W, game.w_point, strict=True):
@@ -681,7 +694,22 @@ def _initial_counterexample(game: _Game, seed: int) -> list[Fraction]:
             out.append(s.values[int(rng.integers(len(s.values)))])
         else:
             out.append([s.lo, (s.lo + s.hi) / 2, s.hi][int(rng.integers(3))])
-    return out
+    first = [out]
+    if _EXTREMES:
+        for side in ("lo", "hi"):
+            corner = [p if p is not None else getattr(s, side)
+                      for s, p in zip(game.W, game.w_point, strict=True)]
+            if corner not in first:
+                first.append(corner)
+    if _STEPS:
+        n_w = game.n_w
+        for t in range(game.H):
+            for side, other in (("lo", "hi"), ("hi", "lo")):
+                w = [p if p is not None else getattr(s, other if j // n_w == t else side)
+                     for j, (s, p) in enumerate(zip(game.W, game.w_point, strict=True))]
+                if w not in first:
+                    first.append(w)
+    return first
 
 
 # --------------------------------------------------------------------------- search
@@ -727,7 +755,8 @@ def solve_affine(problem: Problem, eps=None, *, timeout_s: float | None = None,
     res.lipschitz_theta = L_by[stages[0]]
     res.packing_number = N_by[stages[0]]
     res.oracle_call_bound = sum(per_round * N_by[a] + 1 for a in stages)
-    counter = [_initial_counterexample(game, seed)]
+    counter = _initial_counterexamples(game, seed)
+    n_first = len(counter)
     found = None
     res.verdict = ""
     search = _Search(game, eps, seed, candidate)
@@ -746,7 +775,7 @@ def solve_affine(problem: Problem, eps=None, *, timeout_s: float | None = None,
         except SolverTimeout:
             res.open_loop_excluded = None
     res.oracle_calls = budget.calls
-    res.counterexamples = [tuple(w) for w in counter[1:]]
+    res.counterexamples = [tuple(w) for w in counter[n_first:]]
     res.seconds = time.perf_counter() - budget.t0
     if res.verdict == "unknown":
         return res
@@ -831,7 +860,9 @@ def _cegis(search: _Search, open_loop: bool, counter: list[list[Fraction]], budg
         if _cand_check(cand, budget, *assume) == z3.unsat:
             return None
         m = cand.model()
-        if search.candidate == "probe":
+        if search.candidate == "probe" and res.iterations:
+            # from the second round on (the first candidate often wins outright: probing it
+            # would be wasted)
             m = _probe(cand, search.margin, m, budget, assume)
         v_val = [[_value(m, x) for x in row] for row in search.v]
         K_val = [[{j: Fraction(0) if open_loop else _value(m, x) for j, x in kv.items()}
