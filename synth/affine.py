@@ -39,14 +39,14 @@ their own.
 
 Heuristics that keep the guarantees (every model they return satisfies the query):
 
-* candidates (``candidate="probe"``, default): after a model with margin ``m >= eps``, up to
-  ``_PROBES`` more queries ask for margin ``2m``, then bisect; ``"margin"`` asks Z3's
-  Optimize for the largest margin (fewer rounds, ~10x dearer queries); ``"any"`` takes the
-  first model (``synth.smt.at_least`` guards);
-* counterexamples: first among the vertices of ``W`` (small numbers keep later queries
-  cheap), up to ``batch`` per round; when no vertex refutes, the proof is
-  :func:`synth.exact.verify_affine` itself, and only if it fails the whole of ``W`` is
-  searched;
+* candidates (``candidate="probe"``, default): from the third round on, after a model with
+  margin ``m >= eps`` up to ``_PROBES`` more queries ask for margin ``2m``, then bisect (the
+  first rounds usually win outright); ``"margin"`` asks Z3's Optimize for the largest margin
+  (fewer rounds, ~10x dearer queries); ``"any"`` takes the first model;
+* the verifier: the proof is asked first of :func:`synth.exact.verify_affine` itself (one
+  call; so every accepted strategy has passed the independent exact check); if it fails,
+  counterexamples are taken among the vertices of ``W`` (small numbers keep later queries
+  cheap), up to ``batch`` per round, and only if no vertex refutes from all of ``W``;
 * the first counterexamples (no oracle call): a seeded random point of ``W``, the two corners
   (every coordinate at ``lo``, at ``hi``) and the one-step impulses (one corner with the
   disturbances of a single step at the other bound) -- the usual worst cases of linear
@@ -78,15 +78,14 @@ least ``R_min = eps / L_theta`` apart: a later candidate ``theta_n`` has ``rho(t
 >= eps`` while ``rho(theta_m, w*_m) <= 0``. So there are at most ``N`` candidates, ``N`` the
 packing number of that bounding box (per coordinate of width ``d``: ``floor(d / R_min) + 1``
 half-open cells, at most the number of choices of a finite set). A round costs at most
-``1 + P + max(batch, 3)`` oracle calls (the candidate query and ``P`` probes, ``P =
-_PROBES`` for "probe", else 0; vertex queries -- ``k`` counterexamples cost at most ``k + 1 <=
-batch`` queries when ``k < batch`` -- or one unsat vertex query, the exact check and the query
-over all of ``W``) and the last round costs 1 (unsat) or is such a round with a winner, itself
-one of the ``N``: at most ``(1 + P + max(batch, 3)) N + 1`` calls per stage. The open-loop
-stage has its own ``N_V`` (``v`` in U, ``L_u``), so ``oracle_call_bound = (c N + 1) + (c N_V
-+ 1)``, ``c = 1 + P + max(batch, 3)``. The bound is true and astronomically large (``N`` is
-exponential in the ``H n_u + n_u n_w H (H - 1) / 2`` dimensions of theta); the search stops
-far earlier in practice.
+``c = 3 + P + batch`` oracle calls: the candidate query and ``P`` probes (``P = _PROBES`` for
+"probe", else 0), the exact check, then at most ``batch`` vertex queries (``k <= batch``
+counterexamples, plus one unsat query when ``k < batch``) or one unsat vertex query and the
+query over all of ``W``. The last round costs 1 (unsat) or is such a round with a winner,
+itself one of the ``N``: at most ``c N + 1`` calls per stage. The open-loop stage has its own
+``N_V`` (``v`` in U, ``L_u``), so ``oracle_call_bound = (c N + 1) + (c N_V + 1)``. The bound
+is true and astronomically large (``N`` is exponential in the ``H n_u + n_u n_w H (H - 1) /
+2`` dimensions of theta); the search stops far earlier in practice.
 
 What is guaranteed
 ------------------
@@ -511,25 +510,26 @@ class _Game:
         """Disturbance sequences ``w in W^H`` with ``not phi(u(theta, w), w)``; empty when
         there is none.
 
-        First among the vertices of ``W`` (each interval coordinate at ``lo`` or ``hi``), up
-        to ``batch`` distinct ones: vertex counterexamples have small numbers, which keeps
-        later candidate queries cheap (a free model of the LP has denominators that grow with
-        every round). When no vertex refutes ``theta``, the proof is asked of the exact
-        independent checker :func:`synth.exact.verify_affine` (so every strategy the search
-        accepts has passed it); only if it fails, the whole of ``W`` is searched for a
-        counterexample. At most ``max(batch, 3)`` oracle calls."""
+        The proof is asked first of the exact independent checker
+        :func:`synth.exact.verify_affine` (so every strategy the search accepts has passed
+        it). If it fails, counterexamples are searched among the vertices of ``W`` (each
+        interval coordinate at ``lo`` or ``hi``), up to ``batch`` distinct ones: vertex
+        counterexamples have small numbers, which keeps later candidate queries cheap (a free
+        model of the LP has denominators that grow with every round); only when no vertex
+        refutes ``theta``, the whole of ``W`` is searched. At most ``batch + 2`` oracle
+        calls."""
         from .exact import verify_affine
 
-        if any(isinstance(x, Box) for x, p in zip(self.W, self.w_point, strict=True)
-               if p is None):
-            found = self._refute(v, K, budget, vertices=True, batch=batch)
-            if found:
-                return found
         ms = budget.charge()
         vd = tuple(tuple(row) for row in v)
         if verify_affine(self.problem, vd, _dense(self, K),
                          timeout_s=None if ms is None else ms / 1000):
             return []
+        if any(isinstance(x, Box) for x, p in zip(self.W, self.w_point, strict=True)
+               if p is None):
+            found = self._refute(v, K, budget, vertices=True, batch=batch)
+            if found:
+                return found
         found = self._refute(v, K, budget, vertices=False, batch=1)
         if not found:
             raise InternalError(f"solve_affine: the exact check rejects v={vd}, "
@@ -597,6 +597,37 @@ class _Game:
             s.pop()
 
 
+def _pred_ge(p: Pred, tr: dict, t: int, m, k: int, memo: dict) -> z3.BoolRef:
+    """``k (S + c0) >= m`` for the predicate ``S + c0 = sum c_i s_i(t) - const`` (``S`` its
+    symbolic part) and ``k = +-1``: for a number ``m``, ``S >= m - c0`` (``k = 1``) or ``S <=
+    -m - c0``; for a variable, ``S - m >= -c0`` or ``S + m <= -c0``."""
+    terms: list[z3.ArithRef] = []
+    c0 = -p.const
+    for n, c in p.terms:
+        x = tr[n][t]
+        if isinstance(x, Fraction):
+            c0 += c * x
+        else:
+            terms.append(_mul(c, x))
+    if isinstance(m, Fraction):
+        if not terms:
+            return z3.BoolVal(k * c0 >= m)
+        rhs = k * m - c0
+    else:
+        if k > 0:
+            neg = memo.get("neg-margin")
+            if neg is None:
+                neg = memo["neg-margin"] = z3.ArithRef(
+                    _core.Z3_mk_unary_minus(m.ctx.ref(), m.as_ast()), m.ctx)
+            terms.append(neg)
+        else:
+            terms.append(m)
+        rhs = -c0
+    lhs = terms[0] if len(terms) == 1 else _mk(_core.Z3_mk_add, terms)
+    mk = _core.Z3_mk_ge if k > 0 else _core.Z3_mk_le
+    return z3.BoolRef(mk(lhs.ctx.ref(), lhs.as_ast(), _q(rhs).as_ast()), lhs.ctx)
+
+
 class _Budget:
     def __init__(self, seconds: float | None, max_calls: int | None):
         self.t0 = time.perf_counter()
@@ -618,10 +649,13 @@ class _Budget:
         return self.ms()
 
 
-def _ge(phi: Formula, tr: dict, t: int, m: z3.ArithRef, sense: int, memo: dict) -> z3.BoolRef:
-    """``sense * rho(phi, t) >= m`` for a Z3 variable ``m`` (the candidate heuristic's margin;
-    the guards themselves use :func:`synth.smt.at_least`). min/max commute with thresholds,
-    negation flips ``sense``."""
+def _ge(phi: Formula, tr: dict, t: int, m: z3.ArithRef | Fraction, sense: int,
+        memo: dict) -> z3.BoolRef:
+    """``sense * rho(phi, t) >= m`` for a Z3 variable or a number ``m`` (the guards of the
+    candidate query; ``tests/test_affine.py`` checks them against :func:`synth.smt.at_least`
+    and the numeric robustness). min/max commute with thresholds, negation flips ``sense``;
+    a predicate ``k (S + c0) >= m`` (``S`` its symbolic terms) becomes one comparison of
+    ``S`` (plus ``-+m`` for a variable ``m``) with a constant."""
     key = (id(phi), t, sense)
     hit = memo.get(key)
     if hit is not None:
@@ -636,9 +670,7 @@ def _ge(phi: Formula, tr: dict, t: int, m: z3.ArithRef, sense: int, memo: dict) 
     if isinstance(phi, BoolConst):
         out = z3.BoolVal(phi.value == (sense > 0))
     elif isinstance(phi, Pred):
-        lhs = _sum([_mul(c, tr[n][t]) for n, c in phi.terms] + [-phi.const])
-        val = _mul(Fraction(sense * phi.sign), lhs)
-        out = _ge_term(_q(val) if isinstance(val, Fraction) else val, m)
+        out = _pred_ge(phi, tr, t, m, sense * phi.sign, memo)
     elif isinstance(phi, Not):
         out = rec(phi.arg, t, -sense)
     elif isinstance(phi, (And, Or)):
@@ -749,7 +781,7 @@ def solve_affine(problem: Problem, eps=None, *, timeout_s: float | None = None,
     res.lipschitz_u = L_u
     stages = [True, False] if game.has_gains else [False]
     P = _PROBES if candidate == "probe" else 0
-    per_round = 1 + P + max(batch, 3)
+    per_round = 3 + P + batch
     L_by = {a: game.lipschitz_theta(L_u, a) for a in stages}
     N_by = {a: game.packing_number(L_by[a], eps, a) for a in stages}
     res.lipschitz_theta = L_by[stages[0]]
@@ -836,15 +868,18 @@ class _Search:
         if zero:
             self.cand.add(z3.Implies(self.open_loop, z3.And(zero)))
         self.encoded = 0
+        self.memo: dict = {}  # only "neg-margin" is shared across guards
 
     def encode(self, counter: list[list[Fraction]]) -> None:
         game, problem = self.game, self.game.problem
         for w in counter[self.encoded:]:
             tr = _trace(problem, game.u_of(self.v, self.K, w), game.rows(w))
-            if self.margin is not None:  # margin >= eps: the guard rho >= eps is implied
-                self.cand.add(_ge(problem.formula, tr, 0, self.margin, 1, {}))
-            else:
-                self.cand.add(at_least(problem.formula, tr, self.eps))
+            # with a margin variable (>= eps) the guard rho >= eps is implied
+            m = self.margin if self.margin is not None else self.eps
+            memo = {k: v for k, v in self.memo.items()}  # a fresh memo per trace
+            self.cand.add(_ge(problem.formula, tr, 0, m, 1, memo))
+            if "neg-margin" in memo:
+                self.memo["neg-margin"] = memo["neg-margin"]
         self.encoded = len(counter)
 
 
@@ -860,9 +895,9 @@ def _cegis(search: _Search, open_loop: bool, counter: list[list[Fraction]], budg
         if _cand_check(cand, budget, *assume) == z3.unsat:
             return None
         m = cand.model()
-        if search.candidate == "probe" and res.iterations:
-            # from the second round on (the first candidate often wins outright: probing it
-            # would be wasted)
+        if search.candidate == "probe" and res.iterations >= _PROBE_FROM:
+            # only once the search needs several rounds (the first candidates often win
+            # outright: probing them would be wasted)
             m = _probe(cand, search.margin, m, budget, assume)
         v_val = [[_value(m, x) for x in row] for row in search.v]
         K_val = [[{j: Fraction(0) if open_loop else _value(m, x) for j, x in kv.items()}
@@ -884,6 +919,7 @@ def _cand_check(cand, budget: _Budget, *assumptions):
 
 
 _PROBES = 2
+_PROBE_FROM = 2  # probing starts at this round (0-based)
 
 
 def _probe(cand, margin, model, budget: _Budget, assume: list):

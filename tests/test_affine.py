@@ -220,6 +220,8 @@ def test_margin_encoding_matches_at_least():
             s = z3.Solver()
             s.add(_ge(phi, tr, 0, m, 1, {}), m == z3.RealVal(str(c)))
             assert (s.check() == z3.sat) == want
+            assert z3.is_true(z3.simplify(_ge(phi, tr, 0, c, 1, {}))) == want  # constant c
+            assert z3.is_true(z3.simplify(_ge(phi, tr, 0, -c, -1, {}))) == (rho <= c)
             assert z3.is_true(z3.simplify(at_least(phi, tr, c))) == want
 
 
