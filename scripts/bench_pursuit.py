@@ -9,7 +9,8 @@ For each H (default 2..8) and each ``(r, c)`` pair it measures, side by side in 
 
 * ``solve_affine`` (:mod:`synth.affine`): verdict, time (median of ``--repeats`` runs; the
   search *and* the exact check ``synth.exact.verify_affine`` of the returned strategy),
-  whether the strategy was verified, rounds and oracle calls;
+  whether the strategy was verified, rounds and oracle calls; and, as an ablation, the same
+  without the one-step impulses among its first counterexamples;
 * ``nested_query``: Z3's nested-quantifier yes/no query ``exists u_0 forall w_0 exists u_1
   ... rho >= eps`` in one formula (the same eps-strengthening; it returns no strategy);
 * ``synth.solve(problem, game="reactive")``, the piecewise-constant tree synthesizer, with
@@ -75,7 +76,22 @@ def bench_one(H: int, r: Fraction, c: Fraction, repeats: int, reactive_timeout: 
         t0 = time.perf_counter()
         nested = nested_query(p, EPS, timeout_s=60)
         n_times.append(time.perf_counter() - t0)
+    # ablation: the same search without the 2H one-step impulses among its first
+    # counterexamples (synth.affine._STEPS), to show what that heuristic buys
+    import synth.affine as affine_mod
+
+    abl_times, abl = [], None
+    affine_mod._STEPS = False
+    try:
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            abl = solve_affine(p, timeout_s=60, seed=seed)
+            abl_times.append(time.perf_counter() - t0)
+    finally:
+        affine_mod._STEPS = True
     row = {"H": H, "r": r, "c": c, "verdict": res.verdict, "verified": res.verified,
+           "abl_s": statistics.median(abl_times), "abl_rounds": abl.iterations,
+           "abl_ok": abl.verdict == "reactive" and abl.verified,
            "rounds": res.iterations, "calls": res.oracle_calls,
            "affine_s": statistics.median(a_times), "nested": nested,
            "nested_s": statistics.median(n_times)}
@@ -90,15 +106,18 @@ def _t(s: float) -> str:
 
 def table(rows: list[dict], reactive_timeout: float) -> str:
     lines = ["| H | r | c | affine verdict | verified | rounds | oracle calls | affine time "
-             "| nested query | nested time | solve_reactive | reactive time |",
-             "|---:|---:|---:|---|---|---:|---:|---:|---|---:|---|---:|"]
+             "| without impulses: rounds, time | nested query | nested time | solve_reactive "
+             "| reactive time |",
+             "|---:|---:|---:|---|---|---:|---:|---:|---:|---|---:|---|---:|"]
     for x in rows:
         rv = x.get("reactive", "-")
         rt = "-" if "reactive_s" not in x else (
             f"{_t(x['reactive_s'])}" + (" (budget)" if rv == "unknown" else ""))
         lines.append(f"| {x['H']} | {x['r']} | {x['c']} | {x['verdict']} | "
                      f"{'yes' if x['verified'] else 'no'} | {x['rounds']} | {x['calls']} | "
-                     f"{_t(x['affine_s'])} | {x['nested']} | {_t(x['nested_s'])} | {rv} | "
+                     f"{_t(x['affine_s'])} | {x['abl_rounds']}, {_t(x['abl_s'])}"
+                     f"{'' if x['abl_ok'] else ' (not verified)'} | "
+                     f"{x['nested']} | {_t(x['nested_s'])} | {rv} | "
                      f"{rt} |")
     return "\n".join(lines)
 
@@ -117,6 +136,12 @@ def summary(rows: list[dict], reactive_timeout: float) -> list[str]:
                f"{'met' if med_a <= med_n else 'missed'} (affine {_t(med_a)} with its exact "
                f"check, nested query {_t(med_n)}, ratio {med_a / med_n:.1f}x; the nested "
                f"query returns no strategy).")
+    med_b = statistics.median(x["abl_s"] for x in rows)
+    out.append(f"- without the one-step impulses among the first counterexamples (ablation): "
+               f"median {_t(med_b)}, {med_b / med_n:.1f}x the nested query, slowest "
+               f"{_t(max(x['abl_s'] for x in rows))}, "
+               f"{sum(x['abl_rounds'] for x in rows)} rounds in all against "
+               f"{sum(x['rounds'] for x in rows)} with them.")
     per_h = sorted({x["H"] for x in rows})
     for H in per_h:
         hs = [x for x in rows if x["H"] == H]
@@ -157,7 +182,9 @@ def section(rows: list[dict], args, version: str) -> str:
         "`synth.affine.nested_query` (Z3's `exists u_0 forall w_0 exists u_1 ... rho >= eps` "
         f"in one formula, yes/no only), median of {args.repeats} runs; 'solve_reactive' is "
         f"`synth.solve(problem, game=\"reactive\")` with a {args.reactive_timeout:g} s budget, "
-        "one run.", "",
+        "one run. 'rounds' are CEGIS rounds after the free first counterexamples (a random "
+        "point, the two corners of W and the 2H one-step impulses); 'oracle calls' include "
+        "the exact check and the open-loop stage (one unsat query when no plan exists).", "",
         table(rows, args.reactive_timeout), "",
         *summary(rows, args.reactive_timeout), "",
     ])
