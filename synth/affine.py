@@ -11,11 +11,13 @@ where ``w_0 .. w_{k-1}`` are flattened in time order (``n_w`` values per step): 
 depends only on the past, so the strategy is causal in the sense of the paper's Sec. 4
 (reactive hierarchy), and a constant node (``K_k = 0``) is the paper's open-loop controller.
 ``theta = (v, K)``; the class ``A`` is every ``theta`` whose inputs stay in U for every ``w``
-in ``W^H``. Two normalizations keep ``theta``'s set bounded and do not shrink the class of
-*strategies* (as functions of ``w``): a gain on a disturbance whose set at that step is one
-point is 0 (its constant contribution belongs to ``v``), and an input whose set is finite
-(``Choices``) has a zero gain row (a non-constant affine law over an interval of ``w`` takes
-infinitely many values).
+in ``W^H``, normalized in two ways: a gain on a disturbance whose set at that step is one
+point is 0 (its constant contribution belongs to ``v``: this keeps ``theta``'s set bounded
+and loses no strategy, as a function of ``w``), and an input whose set is finite
+(``Choices``) has a zero gain row. The second loses nothing when the disturbances it could
+read have interval sets (a non-constant affine law over an interval takes infinitely many
+values) but is a restriction when they are finite too (``u_1 = w_0`` with both in ``{-1,
+1}`` is excluded): the class ``A`` -- and every statement below -- is the normalized one.
 
 The search: Alg. 2 with Alg. 3's boxes, in theta-space
 --------------------------------------------------------
