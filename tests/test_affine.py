@@ -287,3 +287,25 @@ def test_json_bound_and_no_disturbance_policy():
     res = solve_affine(p)
     assert res.verdict == "dominant" and res.K == (((),), ((),))  # one empty row per step
     assert res.policy([], step=1) == res.v[1]
+
+
+def test_step_bounds_fix_the_past():
+    """A receding-horizon window: u_0 and w_0 executed (point sets). Gains on the fixed w_0
+    are 0 by normalization; the nested query and the exact check agree."""
+    p = pursuit(4, Fr(1, 2), Fr(3, 4)).replace(
+        step_bounds={("u", 0): Box(0, 0), ("w", 0): Box(Fr(1, 2), Fr(1, 2))})
+    res = solve_affine(p)
+    assert res.verdict == "reactive" and res.verified
+    assert res.v[0] == (0,) and all(Kk[0][0] == 0 for Kk in res.K[1:])  # no gain on w_0
+    assert verify_affine(p, res.v, res.K)
+    assert nested_query(p, EPS) is True
+    # a past that loses: u_0 = u_1 = -1 gives x_2 = -2 while y_2 >= -1: |x_2 - y_2| >= 1
+    lost = pursuit(3, Fr(1, 2), Fr(3, 4)).replace(
+        step_bounds={("u", 0): Box(-1, -1), ("u", 1): Box(-1, -1)})
+    assert solve_affine(lost).verdict == "none"
+    assert nested_query(lost, 0) is False
+
+
+def test_time_budget_gives_unknown():
+    res = solve_affine(pursuit(6, Fr(1, 2), Fr(3, 4)), timeout_s=1e-6)
+    assert res.verdict == "unknown" and res.v is None and "budget" in res.reason
