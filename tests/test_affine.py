@@ -309,3 +309,15 @@ def test_step_bounds_fix_the_past():
 def test_time_budget_gives_unknown():
     res = solve_affine(pursuit(6, Fr(1, 2), Fr(3, 4)), timeout_s=1e-6)
     assert res.verdict == "unknown" and res.v is None and "budget" in res.reason
+
+
+def test_none_is_relative_to_the_affine_class():
+    """The paper's continuous RPS with dynamics is won only by a step law (u_1 = 0 for small
+    w_0, 1 for large): Z3's nested query finds a causal strategy, the affine class has none
+    -- "none" is eps-complete for affine strategies, not for all causal ones."""
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "scenarios/games/rps_continuous_dynamics.toml"
+    p = Problem.from_toml(path)
+    assert solve_affine(p).verdict == "none"
+    assert nested_query(p) is True
