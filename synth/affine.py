@@ -271,17 +271,21 @@ def _exact_num(x: Any) -> Fraction:
 # --------------------------------------------------------------------------- encoding
 
 
-_QCACHE: dict[tuple[int, Fraction], z3.ArithRef] = {}
+_QCACHE: dict[Fraction, z3.ArithRef] = {}
+_QCTX: list = [None]  # the context the cache belongs to (a new default context clears it)
 
 
 def _q(f: Fraction) -> z3.ArithRef:
-    """:func:`synth.smt.q`, cached per Z3 context (the encodings repeat few constants)."""
-    key = (id(z3.main_ctx()), f)
-    hit = _QCACHE.get(key)
+    """:func:`synth.smt.q`, cached for the current default Z3 context (the encodings repeat
+    few constants); ``synth.smt.fresh_context`` starts a new cache, so no old context is
+    kept alive."""
+    ctx = z3.main_ctx()
+    if _QCTX[0] is not ctx or len(_QCACHE) > 50000:
+        _QCACHE.clear()
+        _QCTX[0] = ctx
+    hit = _QCACHE.get(f)
     if hit is None:
-        if len(_QCACHE) > 50000:
-            _QCACHE.clear()
-        hit = _QCACHE[key] = q(f)
+        hit = _QCACHE[f] = q(f)
     return hit
 
 
