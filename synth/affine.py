@@ -140,6 +140,7 @@ from .stl import (
     to_fraction,
 )
 from .systems import Box, Choices
+from .trees import json_num
 
 __all__ = ["AffineStrategy", "nested_query", "solve_affine"]
 
@@ -226,16 +227,16 @@ class AffineStrategy:
         tree = None
         if self.v is not None and self.K is not None:
             for k in reversed(range(self.horizon)):
-                node = {"u": [_json_num(x) for x in self.v[k]],
-                        "gain": [[_json_num(g) for g in row] for row in self.K[k]],
+                node = {"u": [json_num(x) for x in self.v[k]],
+                        "gain": [[json_num(g) for g in row] for row in self.K[k]],
                         "branches": []}
                 if tree is not None:
-                    node["branches"] = [{"lo": [_json_num(x) for x in self.w_lo[k]],
-                                         "hi": [_json_num(x) for x in self.w_hi[k]],
+                    node["branches"] = [{"lo": [json_num(x) for x in self.w_lo[k]],
+                                         "hi": [json_num(x) for x in self.w_hi[k]],
                                          "child": tree}]
                 tree = node
         bound = self.oracle_call_bound
-        return {"verdict": self.verdict, "eps": _json_num(self.eps), "verified": self.verified,
+        return {"verdict": self.verdict, "eps": json_num(self.eps), "verified": self.verified,
                 "tree": tree, "iterations": self.iterations, "oracle_calls": self.oracle_calls,
                 "oracle_call_bound": _json_bound(bound),
                 "seconds": self.seconds, "reason": self.reason}
@@ -249,15 +250,6 @@ def _json_bound(bound: int | None):
     if bound < 10**300:
         return float(bound)
     return f"1e+{len(str(bound)) - 1}"
-
-
-def _json_num(x: Fraction):
-    if x.denominator == 1 and abs(x.numerator) < 2**53:
-        return int(x.numerator)
-    f = float(x)
-    if Fraction(f) == x:
-        return f
-    return f"{x.numerator}/{x.denominator}"
 
 
 def _exact_num(x: Any) -> Fraction:

@@ -49,7 +49,8 @@ def _num(x: Any) -> Fraction:
         raise TreeError(f"not a number: {x!r} ({exc})") from exc
 
 
-def _json_num(x: Fraction):
+def json_num(x: Fraction):
+    """A number for the tree JSON: an int, a float when the float is exact, else ``"p/q"``."""
     if x.denominator == 1 and abs(x.numerator) < 2**53:
         return int(x.numerator)
     f = float(x)
@@ -208,9 +209,9 @@ class DecisionTree:
     # ------------------------------------------------------------------ JSON
 
     def to_json(self) -> dict:
-        return {"u": [_json_num(v) for v in self.u],
-                "branches": [{"lo": [_json_num(v) for v in b.lo],
-                              "hi": [_json_num(v) for v in b.hi],
+        return {"u": [json_num(v) for v in self.u],
+                "branches": [{"lo": [json_num(v) for v in b.lo],
+                              "hi": [json_num(v) for v in b.hi],
                               "child": b.child.to_json()} for b in self.branches]}
 
     @classmethod
