@@ -160,7 +160,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"rhsim {synth.__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     _add_solve(sub)
-    for extra in ("scripts.run_cli", "scripts.sweep", "scripts.audit", "scripts.list_cli"):
+    for extra in ("scripts.run_cli", "scripts.sweep", "scripts.audit", "scripts.list_cli",
+                  "scripts.games_cli"):
         try:
             mod = __import__(extra, fromlist=["register"])
         except ModuleNotFoundError as exc:

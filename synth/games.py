@@ -160,6 +160,28 @@ def fully_reactive(H: int) -> Game:
     return Game(tuple(x for k in range(H) for x in (exists_u(k), forall_w(k))))
 
 
+def k_reactive(H: int, k: int) -> Game:
+    """The game with ``k`` revealed stages (the knob of :class:`~synth.solvers.reactive.
+    ReactiveOptions`): ``∃u0 ∀w0 .. ∃u_{k-1} ∀w_{k-1} ∃u_k .. ∃u_{H-1} ∀w_k .. ∀w_{H-1}``, i.e.
+    ``u_j`` sees ``w_0..w_{j-1}`` for ``j <= k`` and the stages ``>= k`` are one dominant
+    block. ``k = 0`` is :func:`dominant`, ``k = H - 1`` is :func:`fully_reactive`."""
+    if not 0 <= k <= max(H - 1, 0):
+        raise SynthError(f"k must be in 0..{max(H - 1, 0)} for H = {H}, got {k}")
+    return Game(tuple(x for j in range(k) for x in (exists_u(j), forall_w(j)))
+                + tuple(exists_u(j) for j in range(k, H)) + tuple(forall_w(j) for j in range(k, H)))
+
+
+def revealed(q_: Game) -> int:
+    """The number of revealed stages of ``q``: environment moves that precede the last
+    decision ``∃u_{H-1}`` (0 for :func:`dominant`, ``k`` for :func:`k_reactive`, ``H`` for
+    :func:`initial_game`)."""
+    H = q_.horizon
+    if H == 0:
+        return 0
+    last = q_.pos("u", H - 1)
+    return sum(1 for _, s, _k in q_.prefix[:last] if s == "w")
+
+
 def initial_game(H: int) -> Game:
     """The game of ``a_0``: ``∃u0 ∀w0 .. ∀w_{H-1} ∃u1 .. ∃u_{H-1}``."""
     return Game((exists_u(0),) + tuple(forall_w(k) for k in range(H))
@@ -260,8 +282,26 @@ def walk(oracle: Callable[[Game], bool], H: int) -> list[Transition]:
     return path
 
 
+def transitions(H: int) -> list[Transition]:
+    """Every edge of D reachable from ``a_0`` (both labels at every node), in breadth-first
+    order: the graph the paper draws for small ``H`` (``2^H - 1`` non-sink nodes)."""
+    out: list[Transition] = []
+    seen: set[Node] = set()
+    todo = [initial_node(H)]
+    while todo:
+        node = todo.pop(0)
+        if node.sink or node in seen:
+            continue
+        seen.add(node)
+        for label in (True, False):
+            nxt, rule = step(node, label)
+            out.append(Transition(node, label, rule, nxt))
+            todo.append(nxt)
+    return out
+
+
 __all__ = [
     "BOTTOM", "CAUSAL", "Game", "Node", "Transition", "dominant", "extend", "fully_reactive",
-    "initial_game", "initial_node", "is_causal", "is_order_preserving", "order_preserving",
-    "reveal", "step", "walk",
+    "initial_game", "initial_node", "is_causal", "is_order_preserving", "k_reactive",
+    "order_preserving", "reveal", "revealed", "step", "transitions", "walk",
 ]
