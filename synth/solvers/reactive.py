@@ -16,7 +16,7 @@ import z3
 
 from ..arena import Budget
 from ..errors import InputError, InputTypeError, InternalError, SolverTimeout
-from ..games import Game, exists_u, forall_w
+from ..games import Game, dominant, exists_u, forall_w, k_reactive
 from ..lipschitz import predicate_gradient
 from ..oracles import verify_dominant, verify_tree
 from ..problem import Problem
@@ -46,11 +46,22 @@ class ReactiveOptions:
         The sub-queries' method (default: naive when every set is finite, else eps-cegis).
     deepen : bool
         Iterative deepening on the splitting resolution.
+    reactivity : int, optional
+        The tunability knob, a level of the paper's hierarchy of games (Sec. 4): the number
+        ``k`` of revealed stages, i.e. the game :func:`synth.games.k_reactive`
+        ``∃u0 ∀w0 .. ∃u_{k-1} ∀w_{k-1} ∃u_k .. ∃u_{H-1} ∀w_k .. ∀w_{H-1}``: ``u_j`` may depend
+        on ``w_0..w_{j-1}`` for ``j <= k``, and the stages ``>= k`` are one dominant
+        (open-loop) query from there. ``0`` is the open loop (the dominant game only), ``H -
+        1`` and ``None`` (default) are fully causal (the walk of D unrestricted). The returned
+        tree branches only at depths ``< k`` (a chain below depth ``k``), and a "none" is
+        relative to the level: no strategy of the game with ``k`` reveals (more reactivity
+        may still win). Must be ``<= H - 1`` (checked by :func:`solve_reactive`).
     """
 
     cells: str = "complete"
     method: Method | None = None
     deepen: bool = True
+    reactivity: int | None = None
 
     def __post_init__(self) -> None:
         if self.cells not in CELL_MODES:
@@ -58,6 +69,10 @@ class ReactiveOptions:
         if self.method is not None and self.method not in METHODS:
             raise InputError(f"unknown method {self.method!r}; expected one of "
                              f"{', '.join(METHODS)}")
+        r = self.reactivity
+        if r is not None and (not isinstance(r, int) or isinstance(r, bool) or r < 0):
+            raise InputError(f"reactivity must be None or an integer >= 0 (the number of "
+                             f"revealed stages), got {r!r}")
 
 
 @dataclass
@@ -74,6 +89,7 @@ class _Ctx:
     R_w: list[list[Fraction | None]]  # smallest cell width per coordinate (None: never split)
     options: SolveOptions | None      # of every sub-query (None: the method's defaults)
     res: SynthResult
+    reactivity: int = 0               # branch on w_j only for j < reactivity
     log: list[tuple[int, str, bool, str]] = field(default_factory=list)
     stages: int = 0
     level: int | None = None         # at most this many bisections per cell (None: no limit)
@@ -168,6 +184,17 @@ def solve_reactive(problem: Problem, eps=None, *, timeout_s: float | None = None
        ``r_k`` around it is removed (finite inputs: the point); back to step 1.
     4. At the last stage ``H-1`` only the dominant query is left (``w_{H-1}`` is never seen).
 
+    The knob ``options.reactivity = k`` (the paper's hierarchy: the game with ``k`` reveals,
+    :func:`synth.games.k_reactive`) stops the branching at stage ``k``: from there step 4
+    applies, one dominant query ``∃u_k .. ∃u_{H-1} ∀w_k ..`` under the prefix, so the tree is
+    a chain below depth ``k``. ``k = 0`` asks only the first dominant query (the open loop);
+    ``None`` (default) and ``H - 1`` are the unrestricted walk.
+
+    ``_Ctx.log`` records each step as ``(k, game asked, ⟦q⟧, rule)`` with the rule of D that
+    the answer applies (UpdateDom, UpdateReact, PathToCont, PathToBot; ``DominantFirst`` for
+    the failed opening dominant query, which is a shortcut, not an edge of D); the counts per
+    rule end ``SynthResult.reason``.
+
     Every sub-query uses the open-loop solvers (:mod:`synth.solvers.open_loop`) with margin
     ``m``: ``naive`` (Alg. 1, exact Boolean) when every set is finite, else ``eps-cegis``
     (Alg. 2/3, candidate memory "all").
@@ -224,6 +251,10 @@ def solve_reactive(problem: Problem, eps=None, *, timeout_s: float | None = None
     timeout = timeout_s
     eps = margin_and_budget(problem, eps, timeout_s)
     H, sysm = problem.horizon, problem.system
+    reactivity = H - 1 if options.reactivity is None else options.reactivity
+    if reactivity > H - 1:
+        raise InputError(f"reactivity must be in 0..{H - 1} (H - 1 = fully causal) for "
+                         f"horizon {H}, got {reactivity}")
     nu, nw = sysm.n_u, sysm.n_w
     all_sets = [problem.set_at(n, t) for t in range(H)
                 for n in (*sysm.inputs, *sysm.disturbances)]
@@ -263,22 +294,30 @@ def solve_reactive(problem: Problem, eps=None, *, timeout_s: float | None = None
                    if method == Method.EPS_CEGIS else SolveOptions(worst_case_robustness=False)
                    if method != Method.MEMORYLESS else
                    MemorylessOptions(worst_case_robustness=False))
-    ctx = _Ctx(problem, eps, m, exact, budget, method, lu, lw, r_u, R_w, sub_options, res)
+    ctx = _Ctx(problem, eps, m, exact, budget, method, lu, lw, r_u, R_w, sub_options, res,
+               reactivity=reactivity)
     try:
         # The paper's order (Sec. 4 opens with "Failing to find a dominant strategy"): one
         # dominant query first -- a winning open-loop controller is the chain, found without
         # the pruning games of the walk (measured: car following H = 6..10, 0.1-0.3 s
         # instead of 1.5-6 s).
         tree = None
+        why = ""
         dom = ctx.query(problem, GameKind.DOMINANT)
+        ctx.log.append((0, str(dominant(H)), dom.verdict == Verdict.DOMINANT,
+                        "PathToCont" if dom.verdict == Verdict.DOMINANT else "DominantFirst"))
         if dom.verdict == Verdict.DOMINANT:
             W = [[problem.set_at(n, k) for n in sysm.disturbances] for k in range(H)]
             tree = DecisionTree.chain(dom.controls_exact, W)
+        elif reactivity == 0:
+            # the open loop: the dominant game is the whole level, no walk of D
+            ctx.log[-1] = (0, str(dominant(H)), False, "PathToBot")
+            why = "no open-loop (dominant) controller, and reactivity 0 asks for no reveal"
         # iterative deepening on the splitting resolution: a coarse tree is found without
         # first refining a hopeless cell down to R_min; a failure at a level where no split
         # was refused is final, and the last level has no limit (the complete search)
         level = 1 if deepen else None
-        while tree is None:
+        while tree is None and reactivity > 0:
             ctx.level, ctx.blocked = level, False
             tree, why = _stage(ctx, [], [], 0)
             if tree is not None or not ctx.blocked:
@@ -293,6 +332,9 @@ def solve_reactive(problem: Problem, eps=None, *, timeout_s: float | None = None
         claim = ("exactly (finite sets, Boolean oracles, exhaustive search)" if exact else
                  f"for margin {float(complete_for):g}: no causal strategy has worst-case "
                  f"robustness >= {float(complete_for):g}")
+        if reactivity < H - 1:
+            claim += (f", among the strategies with at most {reactivity} revealed stages "
+                      f"(the game {k_reactive(H, reactivity)}; more reactivity may win)")
         res.reason = f"{why}; complete {claim}; {_stats(ctx)}"
         res.seconds = budget.elapsed()
         return res
@@ -322,7 +364,26 @@ def solve_reactive(problem: Problem, eps=None, *, timeout_s: float | None = None
 
 
 def _stats(ctx: _Ctx) -> str:
-    return f"{ctx.stages} stage sub-games, {len(ctx.res.counterexamples)} pruning counterexamples"
+    rules: dict[str, int] = {}
+    for _k, _g, _lab, rule in ctx.log:
+        rules[rule] = rules.get(rule, 0) + 1
+    steps = ", ".join(f"{r} {n}" for r, n in rules.items())
+    knob = ("" if ctx.reactivity >= ctx.problem.horizon - 1 else
+            f", reactivity {ctx.reactivity} of {ctx.problem.horizon - 1}")
+    return (f"{ctx.stages} stage sub-games, {len(ctx.res.counterexamples)} pruning "
+            f"counterexamples; rules applied: {steps or 'none'}{knob}")
+
+
+def _rest_dominant(k: int, H: int) -> str:
+    """The dominant game of the stages ``k..H-1``: ``∃u_k .. ∃u_{H-1} ∀w_k .. ∀w_{H-1}``."""
+    return str(Game(tuple(exists_u(t) for t in range(k, H))
+                    + tuple(forall_w(t) for t in range(k, H))))
+
+
+def _rest_a0(k: int, H: int) -> str:
+    """The ``a_0`` game of the stages ``k..H-1``: ``∃u_k ∀w_k .. ∀w_{H-1} ∃u_{k+1} ..``."""
+    return str(Game((exists_u(k),) + tuple(forall_w(t) for t in range(k, H))
+                    + tuple(exists_u(t) for t in range(k + 1, H))))
 
 
 def _stage(ctx: _Ctx, fixed_u: list, cells: list, k: int):
@@ -331,13 +392,19 @@ def _stage(ctx: _Ctx, fixed_u: list, cells: list, k: int):
     H, sysm = p.horizon, p.system
     ctx.stages += 1
     sub = ctx.sub_problem(fixed_u, cells)
-    if k == H - 1:
+    if k == H - 1 or k >= ctx.reactivity:
+        # the last stage (w_{H-1} is never seen), or the knob: no reveal from stage k on, the
+        # rest is one dominant query (a causal game: ⟦q⟧ true is PathToCont, false PathToBot)
         r = ctx.query(sub, GameKind.DOMINANT)
-        ctx.log.append((k, str(Game((exists_u(k), forall_w(k)))), r.verdict == Verdict.DOMINANT,
-                        "last"))
-        if r.verdict == Verdict.DOMINANT:
-            return DecisionTree(tuple(r.controls_exact[k])), ""
-        return None, f"no u{k} wins the last step under the prefix"
+        won = r.verdict == Verdict.DOMINANT
+        ctx.log.append((k, _rest_dominant(k, H), won, "PathToCont" if won else "PathToBot"))
+        if won:
+            W = [[p.set_at(n, t) for n in sysm.disturbances] for t in range(H)]
+            return DecisionTree.chain(r.controls_exact[k:], W[k:]), ""
+        if k == H - 1:
+            return None, f"no u{k} wins the last step under the prefix"
+        return None, (f"no open-loop continuation u{k}..u{H - 1} under the prefix, and "
+                      f"reactivity {ctx.reactivity} reveals no w_j with j >= {ctx.reactivity}")
     u_sets = [p.set_at(n, k) for n in sysm.inputs]
     u_vars = [z3.Real(f"s{ctx.stages}_u{k}_{n}") for n in sysm.inputs]
     cand = z3.Solver()
@@ -355,7 +422,7 @@ def _stage(ctx: _Ctx, fixed_u: list, cells: list, k: int):
         if r == z3.unknown:
             raise SolverTimeout(f"candidate query gave up: {cand.reason_unknown()}")
         if r == z3.unsat:
-            ctx.log.append((k, "a0", False, "PathToBot"))
+            ctx.log.append((k, _rest_a0(k, H), False, "PathToBot"))
             return None, (f"no u{k} survives the non-causal game ∃u{k} ∀w ∃u{k + 1}.. and the "
                           f"branching search (stage {k})" if k else
                           "no u0 survives the non-causal game ∃u0 ∀w0.. ∃u1.. and the "
@@ -376,15 +443,15 @@ def _stage(ctx: _Ctx, fixed_u: list, cells: list, k: int):
             tr = symbolic_trace(sysm, list(p.x0), U, [list(r_) for r_ in w_star])
             cand.add(holds(p.formula, tr) if ctx.exact else at_least(p.formula, tr, ctx.m))
             continue
-        ctx.log.append((k, "a0", True, "UpdateDom"))
+        ctx.log.append((k, _rest_a0(k, H), True, "UpdateDom"))
         if not dominant_checked:
             dominant_checked = True
             d = ctx.query(sub, GameKind.DOMINANT)
             if d.verdict == Verdict.DOMINANT:
-                ctx.log.append((k, "dominant", True, "PathToCont"))
+                ctx.log.append((k, _rest_dominant(k, H), True, "PathToCont"))
                 W = [[p.set_at(n, t) for n in sysm.disturbances] for t in range(H)]
                 return DecisionTree.chain(d.controls_exact[k:], W[k:]), ""
-            ctx.log.append((k, "dominant", False, "UpdateReact"))
+            ctx.log.append((k, _rest_dominant(k, H), False, "UpdateReact"))
         branches = _branch(ctx, [*fixed_u, a], cells, k)
         if branches is not None:
             return DecisionTree(a, tuple(branches)), ""
