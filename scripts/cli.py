@@ -33,6 +33,9 @@ def _add_solve(sub) -> None:
     p.add_argument("--timeout", type=float, default=None,
                    help="wall-clock budget [s] for the whole call (default: the file's "
                    "[synth] timeout, else none)")
+    p.add_argument("--reactivity", type=int, default=None, metavar="K",
+                   help="with --game reactive: at most K revealed stages, 0 (open loop, the "
+                   "dominant game) .. H-1 (fully causal, the default)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--tree-png", metavar="PNG", default=None,
                    help="with --game reactive: draw the decision tree into PNG")
@@ -50,6 +53,9 @@ def cmd_solve(args) -> int:
     if args.eps is not None:
         check_eps(args.eps, key="--eps", err=synth.InputError)
     check_timeout(args.timeout, key="--timeout")
+    if args.reactivity is not None and args.reactivity < 0:
+        raise UsageError(f"--reactivity: expected an integer in 0..H-1 (revealed stages), got "
+                         f"{args.reactivity}")
     problem = synth.Problem.from_toml(args.problem)
     opts = problem.options  # [synth] method, game, timeout: checked by from_toml
     game = args.game or opts.get("game", "dominant")
@@ -61,6 +67,15 @@ def cmd_solve(args) -> int:
             raise UsageError(f"{given}: game 'reactive' builds decision trees with its own "
                              f"oracles; --method applies to games {', '.join(synth.GAMES)}")
         kw = {}
+        if args.reactivity is not None:
+            H = problem.horizon
+            if args.reactivity > H - 1:
+                raise UsageError(f"--reactivity: expected an integer in 0..{H - 1} (H - 1 = "
+                                 f"fully causal for horizon {H}), got {args.reactivity}")
+            kw["options"] = synth.ReactiveOptions(reactivity=args.reactivity)
+    elif args.reactivity is not None:
+        raise UsageError(f"--reactivity: only game 'reactive' reveals stages (this is game "
+                         f"{game!r}); add --game reactive")
     else:
         kw = {"method": method or synth.Method.EPS_CEGIS}
     tree_png = None
