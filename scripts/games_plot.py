@@ -46,7 +46,8 @@ def _layout(H: int, reach: dict) -> dict:
         cols.setdefault(revealed(g), []).append(g)
     pos: dict = {}
     for c, games in cols.items():
-        games.sort(key=lambda g: (g not in reach, str(g)))
+        order = {g: i for i, g in enumerate(reach)}  # D's nodes in breadth-first order
+        games.sort(key=lambda g: (order.get(g, len(order)), str(g)))
         nd = sum(1 for g in games if g in reach)
         for i, g in enumerate(games):
             # D's nodes 2 apart (room for the boxes and their sinks), the grey orders below
@@ -60,8 +61,10 @@ def draw_games(H: int, path: str | Path, title: str | None = None) -> Path:
     trans = transitions(H)
     reach = {t.src.game: t.src.k for t in trans}
     pos = _layout(H, reach)
-    # centre the columns vertically on the middle of the tallest one
-    ys = [y for _, y in pos.values()]
+    # the unreached orders are drawn for H <= 3 only (beyond, a count per column)
+    ys = [y for g, (_x, y) in pos.items() if H <= 3 or g in reach]
+    if H > 3:
+        ys.append(min(ys) - 1.6)
     span = max(ys) - min(ys) if len(ys) > 1 else 1.0
     dom, full, a0 = dominant(H), fully_reactive(H), initial_game(H)
     fig, ax = plt.subplots(figsize=(3.6 * (H + 2) + 1, 2.0 + 0.45 * max(span, 3.0)))
@@ -72,6 +75,7 @@ def draw_games(H: int, path: str | Path, title: str | None = None) -> Path:
 
     # edges between games (drawn first, under the boxes); each sink edge goes to a small copy
     # of its sink next to its node (ℂ above right, ⊥ below right), so no edge crosses the plot
+    arcs = []
     for t in trans:
         x0, y0 = pos[key(t.src)]
         col = RULE_COLORS[t.rule]
@@ -87,23 +91,20 @@ def draw_games(H: int, path: str | Path, title: str | None = None) -> Path:
                     color=col, ha="left", va="center", zorder=3)
             continue
         x1, y1 = pos[key(t.dst)]
-        rad = {"UpdateDom": 0.15, "UpdateReact": 0.3}[t.rule]
+        # long arcs bend less (they would leave the axes)
+        rad = {"UpdateDom": 0.15, "UpdateReact": 0.3}[t.rule] / max(1.0, abs(x1 - x0)) ** 0.5
         ax.annotate("", xy=(x1, y1), xytext=(x0, y0),
                     arrowprops=dict(arrowstyle="-|>", color=col, lw=1.5, shrinkA=16, shrinkB=16,
                                     connectionstyle=f"arc3,rad={rad}"), zorder=1)
-        # the arc's bulge at the midpoint (arc3: rad * the chord, perpendicular to it)
-        mx = (x0 + x1) / 2 + rad * (y1 - y0) / 2
-        my = (y0 + y1) / 2 - rad * (x1 - x0) / 2
-        ax.text(mx, my, f"{t.rule} ({'T' if t.label else 'F'})", fontsize=7.5, color=col,
-                ha="center", va="center", zorder=3,
-                bbox=dict(boxstyle="round,pad=0.12", fc="white", ec="none", alpha=0.9))
+        arcs.append(((x0, y0), (x1, y1), rad, f"{t.rule} ({'T' if t.label else 'F'})", col))
     # nodes
     for g, (x, y) in pos.items():
         if not isinstance(g, Game):
             continue
         if g not in reach:
-            ax.text(x, y, str(g), fontsize=small, color="0.6", ha="center", va="center",
-                    zorder=2)
+            if H <= 3:  # beyond, the unreached orders would crowd the picture: counted below
+                ax.text(x, y, str(g), fontsize=small, color="0.6", ha="center", va="center",
+                        zorder=2)
             continue
         tags = []
         if g == a0:
@@ -119,9 +120,16 @@ def draw_games(H: int, path: str | Path, title: str | None = None) -> Path:
                 va="center", zorder=4, bbox=dict(boxstyle="round,pad=0.35",
                                                  fc="#eef5ff" if is_causal(g) else "#f4f4f4",
                                                  ec=ec, lw=lw))
+    if H > 3:
+        for c in range(H + 1):
+            n = sum(1 for g, (x, _y) in pos.items() if x == H - c and g not in reach)
+            if n:
+                y = min(yy for g, (x, yy) in pos.items() if x == H - c and g in reach)
+                ax.text(H - c, y - 1.2, f"+ {n} order-preserving games\nnot reached from a0",
+                        fontsize=8, color="0.5", ha="center", va="center")
     xs = [p[0] for p in pos.values()]
     ax.set_xlim(min(xs) - 0.6, max(xs) + 0.9)
-    ax.set_ylim(min(ys) - 0.08 * span - 0.6, max(ys) + 0.08 * span + 0.6)
+    ax.set_ylim(min(ys) - 0.08 * span - 0.6, max(ys) + 0.15 * span + 1.8)
     ax.set_xticks(range(H + 1), [f"{H - c} revealed" for c in range(H + 1)], fontsize=9)
     ax.tick_params(axis="x", length=0)
     ax.set_yticks([])
@@ -131,11 +139,20 @@ def draw_games(H: int, path: str | Path, title: str | None = None) -> Path:
                   fontsize=9)
     handles = [plt.Line2D([], [], color=c, lw=2, label=r) for r, c in RULE_COLORS.items()]
     handles.append(plt.Line2D([], [], color="none", label="(T)/(F): the label ⟦q⟧"))
-    ax.legend(handles=handles, loc="upper left", fontsize=8, frameon=False)
+    ax.legend(handles=handles, loc="lower right", fontsize=8, frameon=False)
     ax.set_title(title or f"The game transition system D for H = {H}: {len(reach)} nodes of D "
                  f"(boxes) among the {sum(1 for g in pos if isinstance(g, Game))} "
                  "order-preserving games", fontsize=11)
     fig.tight_layout()
+    # each arc's label on the arc's midpoint: arc3 bends in display space, its quadratic
+    # Bezier's midpoint is the chord's midpoint + rad / 2 * (dy, -dx) (display coordinates)
+    to_disp, to_data = ax.transData.transform, ax.transData.inverted().transform
+    for a, b, rad, lab, col in arcs:
+        (ax_, ay), (bx, by) = to_disp(a), to_disp(b)
+        mid = ((ax_ + bx) / 2 + rad / 2 * (by - ay), (ay + by) / 2 - rad / 2 * (bx - ax_))
+        mx, my = to_data(mid)
+        ax.text(mx, my, lab, fontsize=7.5, color=col, ha="center", va="center", zorder=3,
+                bbox=dict(boxstyle="round,pad=0.12", fc="white", ec="none", alpha=0.9))
     out = Path(path)
     fig.savefig(out, dpi=110)
     plt.close(fig)
