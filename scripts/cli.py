@@ -27,8 +27,9 @@ def _add_solve(sub) -> None:
     p.add_argument("problem", help="problem file (see scenarios/games/*.toml)")
     p.add_argument("--method", default=None, choices=synth.METHODS,
                    help="synthesizer (default: the file's [synth] method, else eps-cegis)")
-    p.add_argument("--game", default=None, choices=synth.GAMES + ("reactive",),
-                   help="game (default: the file's [synth] game, else dominant)")
+    p.add_argument("--game", default=None, choices=synth.GAMES + ("reactive", "affine"),
+                   help="game (default: the file's [synth] game, else dominant); 'affine': an "
+                   "affine causal strategy u_k = v_k + K_k w_<k (synth.affine)")
     p.add_argument("--eps", type=float, default=None, help="robustness margin (> 0)")
     p.add_argument("--timeout", type=float, default=None,
                    help="wall-clock budget [s] for the whole call (default: the file's "
@@ -61,6 +62,8 @@ def cmd_solve(args) -> int:
     game = args.game or opts.get("game", "dominant")
     method = args.method or opts.get("method")
     timeout = args.timeout if args.timeout is not None else opts.get("timeout")
+    if game == "affine":
+        return _solve_affine(args, problem, method, timeout)
     if game == synth.GameKind.REACTIVE:
         if method is not None:
             given = "--method" if args.method is not None else "[synth] method"
@@ -115,6 +118,39 @@ def cmd_solve(args) -> int:
         print(text)
         return 0
     print(format_result(problem, res))
+    return 0
+
+
+def _solve_affine(args, problem: synth.Problem, method, timeout) -> int:
+    """``--game affine``: :func:`synth.affine.solve_affine`, printed like the other games
+    (``--json``: its chain of affine nodes in the tree format, with ``gain``)."""
+    from synth.affine import solve_affine
+
+    for flag, given in (("--method", method), ("--tree-png", args.tree_png),
+                        ("--boxes-png", args.boxes_png), ("--reactivity", args.reactivity)):
+        if given is not None:
+            raise UsageError(f"{flag}: does not apply to game 'affine' (an affine causal "
+                             f"strategy has its own CEGIS in its parameters)")
+    res = solve_affine(problem, eps=args.eps, timeout_s=timeout)
+    if args.json:
+        print(json.dumps(res.to_json(), allow_nan=False))
+        return 0
+    src = problem.source or "problem"
+    lines = [f"{src}: {res.verdict}  (affine causal strategy, eps {float(res.eps):g})"]
+    if res.found:
+        lines.append("  u_k = v_k + K_k . (w_0 .. w_{k-1}), verified exactly "
+                     "(synth.exact.verify_affine):")
+        names = problem.system.inputs
+        for k in range(problem.horizon):
+            for i, n in enumerate(names):
+                gains = " ".join(str(g) for g in res.K[k][i])
+                lines.append(f"    {n}_{k} = {res.v[k][i]}" + (f" + [{gains}] . w" if gains
+                                                                else ""))
+    if res.reason:
+        lines.append(f"  {res.reason}")
+    lines.append(f"  iterations {res.iterations}, oracle calls {res.oracle_calls}, "
+                 f"{res.seconds:.3f} s")
+    print("\n".join(lines))
     return 0
 
 

@@ -172,3 +172,31 @@ def test_boxes_png_draws_the_removed_boxes(tmp_path, capsys):
     assert main(["solve", str(games / "rps_reactive.toml"), "--game", "reactive",
                  "--boxes-png", str(tmp_path / "x.png")]) == 2
     assert "--boxes-png" in capsys.readouterr().err
+
+
+def test_game_affine_prints_a_verified_causal_strategy(capsys):
+    # pursuit: no open-loop plan wins; u_1 = w_0 (copy y's move) does. The JSON chain is
+    # re-verified here exactly from the printed numbers.
+    import json
+    from fractions import Fraction
+    from pathlib import Path
+
+    import synth
+    from scripts.cli import main
+    from synth.exact import verify_affine
+
+    path = Path(__file__).resolve().parents[2] / "scenarios" / "games" / "pursuit.toml"
+    assert main(["solve", str(path), "--game", "affine", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["verdict"] == "reactive" and out["verified"] is True
+    v, K, node = [], [], out["tree"]
+    while node is not None:
+        v.append([Fraction(str(x)) for x in node["u"]])
+        K.append([[Fraction(str(g)) for g in row] for row in node["gain"]])
+        node = node["branches"][0]["child"] if node["branches"] else None
+    assert any(g for Kk in K for row in Kk for g in row)  # it reacts
+    problem = synth.Problem.from_toml(path)
+    assert verify_affine(problem, v, K)
+    assert main(["solve", str(path), "--game", "dominant"]) == 0
+    assert "none" in capsys.readouterr().out  # and open loop cannot win
+    assert main(["solve", str(path), "--game", "affine", "--method", "naive"]) == 2
