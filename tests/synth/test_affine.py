@@ -312,12 +312,23 @@ def test_time_budget_gives_unknown():
 
 
 def test_none_is_relative_to_the_affine_class():
-    """The paper's continuous RPS with dynamics is won only by a step law (u_1 = 0 for small
-    w_0, 1 for large): Z3's nested query finds a causal strategy, the affine class has none
-    -- "none" is eps-complete for affine strategies, not for all causal ones."""
+    """The paper's continuous RPS with dynamics is won with margin only by a step law (u_1 =
+    0 for small w_0, 1 for large): Z3's nested query finds a causal strategy of robustness
+    >= eps, the affine class has none -- "none" is eps-complete for affine strategies, not for
+    all causal ones. An affine law does win with margin 0 (u_0 = 1, u_1 = w_0), which the
+    search may meet first (which one depends on Z3's search path): then it must be verified
+    and its margin below eps, shown by a concrete disturbance."""
     from pathlib import Path
 
     path = Path(__file__).resolve().parents[2] / "scenarios/games/rps_continuous_dynamics.toml"
     p = Problem.from_toml(path)
-    assert solve_affine(p).verdict == "none"
+    res = solve_affine(p)
+    assert res.verdict in ("none", "reactive")
+    if res.verdict == "reactive":
+        assert verify_affine(p, res.v, res.K)
+        grid = np.linspace(0, 1, 21)
+        margin = min(p.rho(np.array([[float(res.policy([], 0)[0])],
+                                     [float(res.policy([w0], 1)[0])]]),
+                           np.array([[w0], [w1]])) for w0 in grid for w1 in grid)
+        assert margin < float(res.eps)
     assert nested_query(p) is True
