@@ -82,6 +82,7 @@ import numpy as np
 import synth
 from synth.arena import Session
 from synth.exact import certify as exact_certify
+from synth.exact import exact_value
 from synth.results import GameKind, Method, SolveOptions, Verdict
 from synth.solvers.eps_cegis import EpsCegisOptions
 from synth.solvers.memoryless import MemorylessOptions
@@ -100,6 +101,7 @@ class Decision(StrEnum):
 
 VERDICTS: tuple[Decision, ...] = tuple(Decision)
 CERTIFIED: tuple[Decision, ...] = (Decision.DOMINANT, Decision.REACTIVE, Decision.SHIFTED)
+MODEL_TOL = 1e-6  # relative mismatch of an observation the model must explain (observe)
 _VERIFY_TIMEOUT_FACTOR = 20  # exact re-checks get this many step budgets before giving up
 _BUDGET_WORDS = ("time budget", "timeout", "canceled", "out of time")
 
@@ -207,7 +209,7 @@ def window_problem(system: LinearSystem, spec: Spec, horizon: int, eps, x_start,
     fixed = {}
 
     def point(v) -> Box:  # a float as the binary number it is (not its decimal repr)
-        return Box(_exact(v), _exact(v))
+        return Box(exact_value(v), exact_value(v))
 
     for t in range(hp):
         for i, n in enumerate(system.inputs):
@@ -217,7 +219,7 @@ def window_problem(system: LinearSystem, spec: Spec, horizon: int, eps, x_start,
     for t in range(hp + horizon, hp + horizon + M):
         for i, n in enumerate(system.inputs):
             fixed[(n, t)] = point(spec.tail[i])
-    return synth.Problem(system=system, x0=[_exact(v) for v in x_start], bounds=spec.bounds,
+    return synth.Problem(system=system, x0=[exact_value(v) for v in x_start], bounds=spec.bounds,
                          formula=spec.window_formula(system, hp, horizon),
                          horizon=hp + horizon + M, eps=eps, step_bounds=fixed)
 
@@ -271,13 +273,20 @@ class Certificate:
     assumption_satisfiable: bool | None
     tree: dict | None = None
 
+    @classmethod
+    def of(cls, x_start, past_u: np.ndarray, past_w: np.ndarray, **proof) -> Certificate:
+        """A certificate of the window ``(x_start, past_u, past_w)`` (arrays), as floats."""
+        return cls(x_start=tuple(float(v) for v in x_start),
+                   past_u=tuple(tuple(r) for r in past_u.tolist()),
+                   past_w=tuple(tuple(r) for r in past_w.tolist()), **proof)
+
     def to_json(self) -> dict:
         return {
             "x_start": list(self.x_start),
             "past_u": [list(r) for r in self.past_u],
             "past_w": [list(r) for r in self.past_w],
             "controls": None if self.controls is None else
-            [[_q(c) for c in row] for row in self.controls],
+            [[str(c) for c in row] for row in self.controls],
             "assumption_satisfiable": self.assumption_satisfiable,
             "tree": self.tree,
         }
@@ -375,7 +384,7 @@ class RecedingHorizon:
         tail_exact = [tuple(Fraction(float(v)) for v in row) for row in self._tail]
 
         def full(plan):  # executed past + a plan for the next H steps + the look-ahead, exact
-            rows = [tuple(_exact(v) for v in row) for row in np.asarray(plan, object)
+            rows = [tuple(exact_value(v) for v in row) for row in np.asarray(plan, object)
                     .reshape(H, self.system.n_u)]
             return past_exact + rows + tail_exact
 
@@ -406,10 +415,8 @@ class RecedingHorizon:
             if sat is False:
                 tiers.append(f"{verdict}: vacuous (the assumption cannot hold given the past)")
                 return None
-            return Certificate(x_start=tuple(float(v) for v in x_start),
-                               past_u=tuple(tuple(r) for r in past_u.tolist()),
-                               past_w=tuple(tuple(r) for r in past_w.tolist()),
-                               controls=tuple(controls), assumption_satisfiable=sat), rows
+            return Certificate.of(x_start, past_u, past_w, controls=tuple(controls),
+                                  assumption_satisfiable=sat), rows
 
         # Hints, most preferred first. Only the first input of a plan is applied, so each hint
         # is "a first input, then the safe maneuver" (a backup plan that certifies the first
@@ -482,7 +489,7 @@ class RecedingHorizon:
                 tiers.append("shifted: refuted (tried as a hint)")
             else:
                 calls += 1
-                got = certify([tuple(_exact(v) for v in r) for r in shifted],
+                got = certify([tuple(exact_value(v) for v in r) for r in shifted],
                               Decision.SHIFTED)
                 if got is not None:
                     cert, rows = got
@@ -514,14 +521,12 @@ class RecedingHorizon:
         if any(Fraction(float(v)) != v for v in u0):
             tiers.append(f"reactive: the tree's first input {_fmt(u0)} is not a binary float")
             return None
-        cert = Certificate(x_start=tuple(float(v) for v in x_start),
-                           past_u=tuple(tuple(r) for r in past_u.tolist()),
-                           past_w=tuple(tuple(r) for r in past_w.tolist()), controls=None,
-                           assumption_satisfiable=None, tree=tree.to_json())
+        cert = Certificate.of(x_start, past_u, past_w, controls=None,
+                              assumption_satisfiable=None, tree=tree.to_json())
         return StepRecord(k, np.array([float(v) for v in u0]), Decision.REACTIVE, 0.0, calls,
                           certificate=cert)
 
-    def observe(self, u, x_next, tol: float = 1e-6) -> np.ndarray:
+    def observe(self, u, x_next, tol: float = MODEL_TOL) -> np.ndarray:
         """Record the applied input and the next observed state; returns the disturbance
         inferred from the model (``C w = x' - A x - B u - c``, least squares, clipped into
         ``W``).
@@ -561,7 +566,7 @@ class RecedingHorizon:
         error (1e-16 of the speed it started from) would exceed the creep speed that the
         stopping input leaves after two steps, reversing the car by 1e-17 m/s."""
         plan = np.zeros((H, self.system.n_u))
-        xk = [_exact(v) for v in x]
+        xk = [exact_value(v) for v in x]
         for t in range(H):
             a = first if (t == 0 and first is not None) else \
                 self.spec.safe_action(np.array([float(v) for v in xk]))
@@ -572,7 +577,7 @@ class RecedingHorizon:
     def _step_nominal(self, x: list[Fraction], u) -> list[Fraction]:
         """The model's next state with w = 0, exactly."""
         sysm = self.system
-        uu = [_exact(v) for v in u]
+        uu = [exact_value(v) for v in u]
         return [sum((a * xi for a, xi in zip(sysm.A_exact[r], x, strict=True)), Fraction(0))
                 + sum((b * ui for b, ui in zip(sysm.B_exact[r], uu, strict=True)), Fraction(0))
                 + sysm.c_exact[r] for r in range(sysm.n_x)]
@@ -592,7 +597,7 @@ class RecedingHorizon:
         H = self.config.horizon
         keep = max(self._safe_from - 1, 0)
         rest = [tuple(r) for r in self._plan[1:1 + keep]]
-        xk = [_exact(v) for v in x]
+        xk = [exact_value(v) for v in x]
         for row in rest:
             xk = self._step_nominal(xk, row)
         rows = rest + [tuple(Fraction(float(v)) for v in r)
@@ -607,19 +612,8 @@ class RecedingHorizon:
         return np.clip(np.array(w, float), *self._w_lim)
 
 
-def _exact(v) -> Fraction:
-    """A number as the exact rational it is (a float's binary value, not its repr)."""
-    if isinstance(v, Fraction):
-        return v
-    return Fraction(float(v))
-
-
-def _q(x: Fraction) -> str:
-    return str(x.numerator) if x.denominator == 1 else f"{x.numerator}/{x.denominator}"
-
-
 def _fmt(row: Sequence[Fraction]) -> str:
-    return "(" + ", ".join(_q(v) for v in row) + ")"
+    return "(" + ", ".join(str(v) for v in row) + ")"
 
 
 def _reads_players(phi: Formula, system: LinearSystem) -> int:

@@ -218,11 +218,12 @@ class WorstCase:
                  timeout_ms: int = WORST_CASE_STEP_TIMEOUT_MS):
         self.bounds, self.period = tuple(bounds), float(period)
         self.system, self.H = system, int(horizon)
-        self.ego_bounds = ego_bounds
         self.timeout_ms = timeout_ms
         # the lead's goal is the run's spec: the guarantee over the next H steps (the
-        # controller's terminal condition and its look-ahead are the controller's device)
-        self.spec = dataclasses.replace(spec, terminal=None, tail=None)
+        # controller's terminal condition and its look-ahead are the controller's device),
+        # over the ego's and the lead's own bounds
+        self.spec = dataclasses.replace(spec, terminal=None, tail=None,
+                                        bounds={"a": ego_bounds, "al": list(self.bounds)})
 
     def reset(self, seed: int) -> None:  # deterministic: the oracle has no randomness
         self._last_u = 0.0
@@ -235,9 +236,7 @@ class WorstCase:
         if len(plan) < H:
             plan = np.vstack([plan, np.repeat(plan[-1:], H - len(plan), axis=0)])
         self._last_u = float(plan[0, 0])
-        spec = dataclasses.replace(self.spec, bounds={"a": self.ego_bounds,
-                                                      "al": list(self.bounds)})
-        problem = window_problem(self.system, spec, H, None, obs)
+        problem = window_problem(self.system, self.spec, H, None, obs)
         w, _ = worst_disturbance(problem, plan, timeout_ms=self.timeout_ms)
         w0 = self.bounds[0] if w is None else float(w[0, 0])
         return feasible_accel(w0, obs[2], self.bounds, self.period)

@@ -197,8 +197,8 @@ class Scenario:
         bT = -to_fraction(self.a_min) * T
         D = to_fraction(self.d_safe) + to_fraction(self.terminal_margin)
         k = _KAPPA
-        return (f"v <= {_n(self.v_cap)} & G[0,{self.tail_steps}]((v >= 0 -> gap >= {_q(D)}) & "
-                f"(v >= {_q(-bT)} & v < 0 -> gap + {_q(cT - k)}*v >= {_q(D + k * bT)}))")
+        return (f"v <= {_n(self.v_cap)} & G[0,{self.tail_steps}]((v >= 0 -> gap >= {D}) & "
+                f"(v >= {-bT} & v < 0 -> gap + {cT - k}*v >= {D + k * bT}))")
 
     def spec(self) -> Spec:
         """The controller's view: phi, the sets, the goal-seeking and the safe actions."""
@@ -260,11 +260,6 @@ class Scenario:
 
 _DELTA = 1e-9  # relative speed the safe action leaves when it stops the ego
 _KAPPA = Fraction(1, 10**8)  # terminal slack for it: kappa >= T delta' / (1 - delta'), T <= 1
-
-
-def _q(x: Fraction) -> str:
-    """An exact rational as formula text (``p/q``)."""
-    return str(x.numerator) if x.denominator == 1 else f"{x.numerator}/{x.denominator}"
 
 
 def _n(x: float) -> str:

@@ -32,11 +32,9 @@ from pathlib import Path
 
 import numpy as np
 
-from mpc.loop import CERTIFIED, window_problem
+from mpc.loop import CERTIFIED, MODEL_TOL, window_problem
 from synth.errors import ProblemError, SolverTimeout
 from synth.exact import certify
-
-_TOL = 1e-6  # the loop's model-mismatch tolerance (mpc.loop.RecedingHorizon.observe)
 
 
 @dataclass
@@ -179,7 +177,7 @@ def _check_step(k, cert, u, states, us, system, spec, H, sc, tail) -> str | None
     x = x_start
     for t in range(hp):
         x = system.A @ x + system.B @ past_u[t] + system.C @ past_w[t] + system.c
-        if np.max(np.abs(x - states[k - hp + t + 1])) > _TOL * (1 + np.max(np.abs(x))):
+        if np.max(np.abs(x - states[k - hp + t + 1])) > MODEL_TOL * (1 + np.max(np.abs(x))):
             return f"the window's past disturbances do not reproduce recorded state {k-hp+t+1}"
     problem = window_problem(system, spec, H, sc.eps, x_start, past_u, past_w)
     if cert.get("tree") is not None:

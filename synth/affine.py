@@ -124,6 +124,7 @@ import numpy as np
 import z3
 
 from .errors import InputError, InternalError, SolverTimeout
+from .exact import exact_value
 from .problem import Problem
 from .smt import at_least, holds, q, value_of
 from .stl import (
@@ -139,7 +140,7 @@ from .stl import (
     Until,
     to_fraction,
 )
-from .systems import Box, Choices
+from .systems import Box, Choices, single_value
 from .trees import json_num
 
 __all__ = ["AffineStrategy", "nested_query", "solve_affine"]
@@ -213,7 +214,7 @@ class AffineStrategy:
         if k >= self.horizon:
             raise InputError(f"w_seen has {k} steps but the strategy has moves for steps "
                              f"0..{self.horizon - 1} only")
-        w = [_exact_num(x) for x in flat]
+        w = [exact_value(x) for x in flat]
         return tuple(self.v[k][i] + sum((g * x for g, x in zip(self.K[k][i], w, strict=True)),
                                         Fraction(0)) for i in range(self.n_u))
 
@@ -250,14 +251,6 @@ def _json_bound(bound: int | None):
     if bound < 10**300:
         return float(bound)
     return f"1e+{len(str(bound)) - 1}"
-
-
-def _exact_num(x: Any) -> Fraction:
-    if isinstance(x, Fraction):
-        return x
-    if isinstance(x, (float, np.floating)):
-        return Fraction(float(x))
-    return to_fraction(x)
 
 
 # --------------------------------------------------------------------------- encoding
@@ -367,13 +360,9 @@ def _trace(problem: Problem, u: list[list[Num]], w: list[list[Num]]) -> dict[str
     return tr
 
 
-def _point(s) -> Fraction | None:
-    if isinstance(s, Choices):
-        return s.values[0] if len(s.values) == 1 else None
-    return s.lo if s.lo == s.hi else None
-
-
 def _in_set(x: z3.ArithRef, s) -> list[z3.BoolRef]:
+    """:func:`synth.smt.in_set` for one variable, with this module's cached constants (the
+    term identities steer Z3's search; keep them as the benchmarks measured)."""
     if isinstance(s, Choices):
         return [z3.Or([x == _q(c) for c in s.values])]
     return [x >= _q(s.lo), x <= _q(s.hi)]
@@ -390,14 +379,14 @@ class _Game:
         self.n_u, self.n_w = problem.n_u, problem.n_w
         self.U = [[problem.set_at(n, t) for n in sysm.inputs] for t in range(H)]
         self.W = [problem.set_at(n, t) for t in range(H) for n in sysm.disturbances]
-        self.w_point = [_point(s) for s in self.W]
+        self.w_point = [single_value(s) for s in self.W]
         # gain coordinates of row (t, i): free disturbances before step t, Box input set
         self.gains: list[list[list[int]]] = []
         for t in range(H):
             rows = []
             for i in range(self.n_u):
                 s = self.U[t][i]
-                if isinstance(s, Choices) or _point(s) is not None:
+                if isinstance(s, Choices) or single_value(s) is not None:
                     rows.append([])
                 else:
                     rows.append([j for j in range(t * self.n_w) if self.w_point[j] is None])
@@ -959,7 +948,7 @@ def nested_query(problem: Problem, eps=None, timeout_s: float | None = None) -> 
     for t in range(H):
         row, dom = [], []
         for i in range(n_u):
-            p = _point(game.U[t][i])
+            p = single_value(game.U[t][i])
             if p is not None:
                 row.append(p)
             else:

@@ -74,7 +74,7 @@ from .stl import (
     Pred,
     Until,
 )
-from .systems import Box, Choices
+from .systems import Box, Choices, single_value
 
 __all__ = ["certify", "satisfiable", "verify", "verify_affine"]
 
@@ -105,15 +105,7 @@ def verify(problem, controls: Any, *, timeout_s: float | None = None) -> bool:
     SolverTimeout
         Z3 could not decide within ``timeout_s``.
     """
-    ms = _timeout_ms(timeout_s)
-    u = _controls(problem, controls)
-    if not _inputs_ok(problem, u):
-        return False
-    enc = _Encoder(problem, u)
-    phi = enc.at(problem.formula, 0)
-    if isinstance(phi, bool):
-        return phi  # W^H is never empty (every set is), so a decided phi is the answer
-    return _check(enc, f"(not {phi})", ms, "verify") == z3.unsat
+    return certify(problem, controls, timeout_s=timeout_s)[0]
 
 
 def satisfiable(problem, controls: Any, formula: Formula | str, *,
@@ -157,6 +149,7 @@ def certify(problem, controls: Any, assumption: Formula | None = None, *,
     enc = _Encoder(problem, u)
     solver = _solver(enc, ms)  # the sets and definitions once, each question in push/pop
     phi = enc.at(problem.formula, 0)
+    # a decided phi is the answer: W^H is never empty (every set is)
     won = phi if isinstance(phi, bool) else \
         _check(enc, f"(not {phi})", ms, "verify", solver) == z3.unsat
     if not won or assumption is None:
@@ -220,7 +213,7 @@ def _gains(problem, K: Any) -> list[list[list[Fraction]]]:
                     or len(r) != k * n_w for r in rows):
             raise ShapeError(f"K[{k}] must have shape (n_u, k * n_w) = ({n_u}, {k * n_w}), got "
                              f"{_shape_of(Kk)}")
-        out.append([[_exact(g, f"K[{k}][{i}][{j}]") for j, g in enumerate(r)]
+        out.append([[exact_value(g, f"K[{k}][{i}][{j}]") for j, g in enumerate(r)]
                     for i, r in enumerate(rows)])
     return out
 
@@ -268,8 +261,10 @@ def _timeout_ms(timeout_s: float | None) -> int | None:
     return max(1, math.ceil(timeout_s * 1000))
 
 
-def _exact(v: Any, where: str) -> Fraction:
-    """``v`` as the exact rational it denotes (a float as its binary value)."""
+def exact_value(v: Any, where: str = "value") -> Fraction:
+    """``v`` as the exact rational it denotes: a float as its binary value (not its decimal
+    repr, unlike :func:`synth.stl.to_fraction`), an int, a Fraction, a string such as
+    ``"5/6"``. Raises ProblemError naming ``where`` for a non-number."""
     if isinstance(v, (bool, np.bool_)):
         raise ProblemError(f"{where} must be a number, got the bool {v!r}")
     if isinstance(v, Fraction):
@@ -344,7 +339,7 @@ def _controls(problem, controls: Any) -> list[list[Fraction]]:
             rows.append(list(r))
         if len(rows) != H or any(len(r) != n_u for r in rows):
             raise ShapeError(f"{want}, got {_shape_of(controls)}")
-    return [[_exact(v, f"controls[{t}][{i}]") for i, v in enumerate(r)]
+    return [[exact_value(v, f"controls[{t}][{i}]") for i, v in enumerate(r)]
             for t, r in enumerate(rows)]
 
 
@@ -377,13 +372,6 @@ def _q(f: Fraction) -> str:
     n, d = abs(f.numerator), f.denominator
     t = f"{n}.0" if d == 1 else f"(/ {n}.0 {d}.0)"
     return f"(- {t})" if f < 0 else t
-
-
-def _point(s) -> Fraction | None:
-    """The only element of ``s``, or None when ``s`` has more than one."""
-    if isinstance(s, Choices):
-        return s.values[0] if len(s.values) == 1 else None
-    return s.lo if s.lo == s.hi else None
 
 
 def _add(acc: dict[int, Fraction], form: dict[int, Fraction], k: Fraction) -> None:
@@ -421,7 +409,7 @@ class _Encoder:
             row = []
             for n in sysm.disturbances:
                 s = problem.set_at(n, t)
-                p = _point(s)
+                p = single_value(s)
                 if p is not None:
                     row.append(({}, p))
                 else:

@@ -156,6 +156,13 @@ class Choices(_SignalSet):
 SignalSet = Box | Choices
 
 
+def single_value(s: SignalSet) -> Fraction | None:
+    """The only element of ``s``, or None when it has more than one."""
+    if isinstance(s, Choices):
+        return s.values[0] if len(s.values) == 1 else None
+    return s.lo if s.lo == s.hi else None
+
+
 def make_set(spec: Any) -> SignalSet:
     """A :data:`SignalSet` from a config entry.
 
