@@ -26,8 +26,11 @@ The decision at each step (:class:`StepRecord.verdict`)
 1. ``"dominant"`` -- eps-cegis found an open-loop plan that wins against every disturbance
    sequence. The preferred first input followed by the safe maneuver, its blend with the
    safe input, the previous plan shifted, and the safe maneuver are tried first, as hints;
-2. ``"reactive"`` -- when ``RHCConfig.reactive`` is on, the root input of a verified causal
-   decision tree (``synth.solve(game="reactive")``);
+2. ``"reactive"`` -- when ``RHCConfig.reactive`` is on (the default), the first move of a
+   verified affine causal strategy ``u_k = v_k + K_k . w_<k`` over the window (Sec. 4's
+   causal strategies in the affine class of :mod:`synth.affine`): the loop applies only the
+   first move, and the rest of the strategy is the proof that a causal continuation exists
+   (see "The reactive tier" below);
 3. ``"shifted"`` -- the previous plan shifted by one step with the safe maneuver appended;
 4. ``"fallback"`` -- ``Spec.safe_action``, uncertified; the record says which tiers failed and
    why (``StepRecord.tiers``).
@@ -63,6 +66,39 @@ depends only on the part of the state the disturbance cannot move (the ego's own
 (Float rounding of the world is outside the claim; the benchmark table in BENCHMARKS.md shows
 its effect on zero-fallback runs.)
 
+The reactive tier
+-----------------
+When no open-loop plan is certified, the tier tries affine causal strategies over the window,
+cheapest first:
+
+1. the *continuation* of the last reactive step's strategy (with a ``Spec.feedback`` law):
+   its rows one step later, the disturbance just observed folded into the offsets
+   (``v_k + K_k . w`` is a number once ``w`` is known), and a last planned row playing the
+   feedback law ``u = F x + f`` on the predicted state (an affine function of the
+   disturbances so far) -- the causal analogue of the shifted plan, one exact check;
+2. the feedback law itself on every planned row (the reactive analogue of the safe plan);
+3. :func:`synth.affine.solve_affine` (eps-complete CEGIS over the strategy's parameters,
+   within the step's call and time budget).
+
+The strategy's numbers are rounded to floats, and the rounded strategy, whose first move is
+the applied float, is what :func:`synth.exact.certify_affine` checks (u in U and the window's
+formula for every disturbance sequence, and the assumption satisfiable: not vacuous); only
+if the rounding breaks it is the exact strategy with the float first move checked instead.
+
+*Claim (recursive feasibility of the reactive tier).* Let the terminal ``T`` be robustly
+invariant under the feedback law: from every state in ``T`` meeting the assumption, ``u = F x
++ f`` is in U, and for every disturbance the assumption allows the next state meets the
+guarantee and ``T``. Then, the model being exact, a reactive step certified at ``k`` makes the
+continuation certifiable at ``k + 1``: the old strategy's rows, fed with the observed ``w_k``,
+give the guarantee up to ``k + H`` and ``T`` at ``k + H`` on every trajectory the new window
+allows (as in the proof above), and the feedback row keeps the guarantee and ``T`` one step
+further. (Rounding the first move to a float moves the trajectory by ~1e-16, inside the
+certificate's margin: solve_affine's strategies have robustness ``>= eps``.)
+
+Z3's nested-quantifier query (:func:`synth.affine.nested_query`) would also prove that a
+first move has a causal continuation, but it is several times slower on the platoon windows
+(BENCHMARKS.md) and returns no strategy to continue, so the loop does not use it.
+
 A per-step wall-clock budget turns a slow solve into the next option, never a stall; a step
 where it binds is marked (``StepRecord.clock_bound``), because its outcome depends on the
 machine. This layer knows nothing of highway-env: it sees a
@@ -80,10 +116,11 @@ from fractions import Fraction
 import numpy as np
 
 import synth
+from synth.affine import solve_affine
 from synth.arena import Session
 from synth.exact import certify as exact_certify
-from synth.exact import exact_value
-from synth.results import GameKind, Method, SolveOptions, Verdict
+from synth.exact import certify_affine, exact_value
+from synth.results import Method, SolveOptions, Verdict
 from synth.solvers.eps_cegis import EpsCegisOptions
 from synth.solvers.memoryless import MemorylessOptions
 from synth.stl import Always, Formula, Implies, conj, read_times
@@ -94,7 +131,7 @@ class Decision(StrEnum):
     """What the loop applied at a step (``StepRecord.verdict``; see the module docstring)."""
 
     DOMINANT = "dominant"   # an open-loop plan verified against every disturbance
-    REACTIVE = "reactive"   # the root input of a verified causal decision tree
+    REACTIVE = "reactive"   # the first move of a verified affine causal strategy
     SHIFTED = "shifted"     # the previous plan shifted, the safe maneuver appended, re-verified
     FALLBACK = "fallback"   # Spec.safe_action, uncertified
 
@@ -102,6 +139,7 @@ class Decision(StrEnum):
 VERDICTS: tuple[Decision, ...] = tuple(Decision)
 CERTIFIED: tuple[Decision, ...] = (Decision.DOMINANT, Decision.REACTIVE, Decision.SHIFTED)
 MODEL_TOL = 1e-6  # relative mismatch of an observation the model must explain (observe)
+_ROUND_BITS = 20  # a reactive strategy's numbers are rounded to multiples of 2**-20
 _VERIFY_TIMEOUT_FACTOR = 20  # exact re-checks get this many step budgets before giving up
 _BUDGET_WORDS = ("time budget", "timeout", "canceled", "out of time")
 
@@ -140,6 +178,12 @@ class Spec:
     tail : (n_u,) array, optional
         The constant input of the look-ahead steps the terminal reads (for driving: full
         braking, a virtual maneuver the terminal is stated for; see :mod:`scenarios.library`).
+    feedback : (F, f), optional
+        An affine state feedback ``u = F x + f`` (F: n_u x n_x, f: n_u; exact numbers) the
+        reactive tier appends to a continued strategy and tries as a strategy of its own
+        (module docstring). With a terminal set that is robustly invariant under it (the
+        platoon's, :mod:`scenarios.library`), a certified reactive step makes the next one
+        certifiable.
     """
 
     guarantee: Formula
@@ -150,6 +194,7 @@ class Spec:
     terminal: Formula | None = None
     judge: Formula | None = None
     tail: tuple[float, ...] | None = None
+    feedback: tuple | None = None
 
     @property
     def phi(self) -> Formula:
@@ -229,15 +274,15 @@ class RHCConfig:
     """Receding-horizon settings: horizon H [steps], eps [robustness units], the per-step
     budgets -- ``max_calls`` oracle calls (deterministic: the same run on any machine) and
     ``budget`` seconds (a guard against stalls, which makes a run depend on the machine when
-    it binds; such steps are marked) --, the per-step synthesizer and whether to try reactive
-    trees."""
+    it binds; such steps are marked) --, the per-step synthesizer and whether to try the
+    reactive tier (affine causal strategies) when no open-loop plan is certified."""
 
     horizon: int = 10
     eps: float = 0.1
     budget: float = 0.5
     max_calls: int = 30
     method: str = "eps-cegis"
-    reactive: bool = False
+    reactive: bool = True
     history: int | None = None  # executed steps kept in each window (default: phi's reach)
 
     def __post_init__(self) -> None:
@@ -263,7 +308,10 @@ class Certificate:
     rationals (past, plan, look-ahead) whose first planned input is the applied float.
     It passed :func:`synth.exact.certify` (the exact check), and ``assumption_satisfiable``
     is that function's non-vacuity answer (``None``: the window assumes nothing). A reactive
-    step keeps its tree in ``tree`` (JSON) instead.
+    step keeps its strategy in ``strategy`` instead (``controls`` is ``None``): ``{"v": rows,
+    "K": matrices}`` over the whole window, exact rationals as strings, checked by
+    :func:`synth.exact.certify_affine`; its move at the first planned step (the past
+    disturbances are known) is the applied float.
     """
 
     x_start: tuple[float, ...]
@@ -271,7 +319,7 @@ class Certificate:
     past_w: tuple[tuple[float, ...], ...]
     controls: tuple[tuple[Fraction, ...], ...] | None
     assumption_satisfiable: bool | None
-    tree: dict | None = None
+    strategy: dict | None = None
 
     @classmethod
     def of(cls, x_start, past_u: np.ndarray, past_w: np.ndarray, **proof) -> Certificate:
@@ -288,7 +336,7 @@ class Certificate:
             "controls": None if self.controls is None else
             [[str(c) for c in row] for row in self.controls],
             "assumption_satisfiable": self.assumption_satisfiable,
-            "tree": self.tree,
+            "strategy": self.strategy,
         }
 
 
@@ -345,6 +393,7 @@ class RecedingHorizon:
         self._warm: list[np.ndarray] = []
         self.records: list[StepRecord] = []
         self._session: Session | None = None
+        self._strategy = None  # (window start, v, K) of the last reactive step, exact
 
     def _hp(self) -> int:
         keep = self.config.history
@@ -422,39 +471,47 @@ class RecedingHorizon:
         # is "a first input, then the safe maneuver" (a backup plan that certifies the first
         # input): the goal's first input, its blend with the safe input, the previous plan
         # shifted with the safe maneuver appended, and the safe maneuver itself.
-        hints, safe_from = [], []  # safe_from: the row from which a hint is the safe law
-        safe = self._safe_plan(x, H)
-        if self.spec.preferred is not None:
-            goal0 = self._clip(self.spec.preferred(x, H))[0]
-            for first in (goal0, 0.5 * (goal0 + safe[0])):
-                hints.append(full(self._then_safe(x, first, H)))
-                safe_from.append(1)
+        def make_hints():  # (hints, safe_from): safe_from, the row from which a hint is the
+            hints, safe_from = [], []  # safe law; built only when the open-loop tier runs
+            safe = self._safe_plan(x, H)
+            if self.spec.preferred is not None:
+                goal0 = self._clip(self.spec.preferred(x, H))[0]
+                for first in (goal0, 0.5 * (goal0 + safe[0])):
+                    hints.append(full(self._then_safe(x, first, H)))
+                    safe_from.append(1)
+            if shifted is not None:
+                hints.append(full(shifted))
+                safe_from.append(shifted_safe_from)
+            hints.append(full(safe))
+            safe_from.append(0)
+            return hints, safe_from
+
         shifted, shifted_safe_from = self._shifted(x)
-        if shifted is not None:
-            hints.append(full(shifted))
-            safe_from.append(shifted_safe_from)
-        hints.append(full(safe))
-        safe_from.append(0)
         warm = [np.vstack([past_w, w]) for w in self._warm]
-        record = None
+        record, res = None, None
+
+        def reactive(search: bool):
+            nonlocal calls, clock
+            got, used, bound = self._reactive(k, problem, assumption, x_start, past_u, past_w,
+                                              left, tiers, search)
+            calls += used
+            clock = clock or bound
+            if got is not None:
+                got.oracle_calls = calls
+            return got
+
+        if cfg.reactive and self.spec.feedback is not None:
+            record = reactive(search=False)  # the spec's reactive goal comes first
+        if record is None:
+            hints, safe_from = make_hints()
+            res = self._dominant(problem, hints, warm, hp)
+            calls += res.oracle_calls
         # the certificate below re-checks the executed numbers with synth.exact.certify, so
         # the solver neither re-verifies nor computes the worst-case robustness
-        if cfg.method == Method.EPS_CEGIS:
-            if self._session is None or not self._session.compatible(problem):
-                self._session = Session(problem)  # once hp stops growing: once per run
-            options = EpsCegisOptions(hints=hints, warm=warm, max_calls=cfg.max_calls,
-                                      session=self._session, reverify=False,
-                                      worst_case_robustness=False)
-        elif cfg.method == Method.MEMORYLESS:
-            options = MemorylessOptions(reverify=False, worst_case_robustness=False)
-        else:
-            options = SolveOptions(reverify=False, worst_case_robustness=False)
-        res = synth.solve(problem, method=cfg.method, eps=cfg.eps, timeout_s=cfg.budget,
-                          options=options)
-        calls += res.oracle_calls
-        if res.verdict == Verdict.DOMINANT:
+        if res is None:
+            pass
+        elif res.verdict == Verdict.DOMINANT:
             plan_rows = [tuple(r) for r in res.controls_exact[hp:hp + H]]
-            self._warm = [c.reshape(-1, self.system.n_w)[hp:] for c in res.counterexamples[-3:]]
             got = certify(plan_rows, Decision.DOMINANT)
             if got is not None:
                 cert, rows = got
@@ -469,20 +526,12 @@ class RecedingHorizon:
         if record is None:
             if not cfg.reactive:
                 tiers.append("reactive: off")
-            elif left() <= 0:
-                clock = True
-                tiers.append("reactive: no time left")
             else:
-                tree_res = synth.solve(problem, game=GameKind.REACTIVE, eps=cfg.eps,
-                                       timeout_s=left())
-                calls += tree_res.oracle_calls
-                record = self._reactive(k, tree_res, problem, x_start, past_u, past_w, calls,
-                                        tiers)
-                if record is None and tree_res.verdict == Verdict.UNKNOWN:
-                    clock = True
+                record = reactive(search=True)
         if record is None:
             # eps-cegis already tried the shifted plan as a hint, unless it stopped early
-            tried = cfg.method == Method.EPS_CEGIS and res.verdict == Verdict.NONE
+            tried = cfg.method == Method.EPS_CEGIS and res is not None \
+                and res.verdict == Verdict.NONE
             if shifted is None:
                 tiers.append("shifted: no previous plan")
             elif tried:
@@ -500,31 +549,216 @@ class RecedingHorizon:
             record = StepRecord(k, u, Decision.FALLBACK, 0.0, calls, note="; ".join(tiers))
         record.tiers = tiers
         record.clock_bound = clock
+        if record.verdict != Decision.REACTIVE:
+            self._strategy = None  # a continuation follows only the strategy just played
         record.latency_ms = (time.perf_counter() - t0) * 1000.0
         self._plan = None if record.certificate is None or record.certificate.controls is None \
             else [tuple(r) for r in record.certificate.controls[hp:hp + H]]
         self.records.append(record)
         return record.u, record
 
+    def _dominant(self, problem, hints, warm, hp: int):
+        """The open-loop tier's solve (``cfg.method``, with the hints and the warm
+        counterexamples for eps-cegis). The certificate re-checks the executed numbers with
+        synth.exact.certify, so the solver neither re-verifies nor computes the worst-case
+        robustness. The last counterexamples warm the next step's solve."""
+        cfg = self.config
+        if cfg.method == Method.EPS_CEGIS:
+            if self._session is None or not self._session.compatible(problem):
+                self._session = Session(problem)  # once hp stops growing: once per run
+            options = EpsCegisOptions(hints=hints, warm=warm, max_calls=cfg.max_calls,
+                                      session=self._session, reverify=False,
+                                      worst_case_robustness=False)
+        elif cfg.method == Method.MEMORYLESS:
+            options = MemorylessOptions(reverify=False, worst_case_robustness=False)
+        else:
+            options = SolveOptions(reverify=False, worst_case_robustness=False)
+        res = synth.solve(problem, method=cfg.method, eps=cfg.eps, timeout_s=cfg.budget,
+                          options=options)
+        if res.verdict == Verdict.DOMINANT:
+            self._warm = [c.reshape(-1, self.system.n_w)[hp:] for c in res.counterexamples[-3:]]
+        return res
+
     def _record(self, k, rows, verdict, calls, cert) -> StepRecord:
         plan = np.array([[float(v) for v in r] for r in rows], float)
         return StepRecord(k, plan[0].copy(), verdict, 0.0, calls, plan, certificate=cert)
 
-    def _reactive(self, k, tree_res, problem, x_start, past_u, past_w, calls, tiers):
-        """The reactive tier's step, certified only when the tree's root input is a binary
-        float (the tree was verified exactly with these numbers)."""
-        if tree_res.verdict not in (Verdict.REACTIVE, Verdict.DOMINANT) or tree_res.tree is None:
-            tiers.append(f"reactive: {tree_res.verdict} ({tree_res.reason})")
+    def _reactive(self, k, problem, assumption, x_start, past_u, past_w, left, tiers,
+                  search: bool):
+        """The reactive tier (module docstring): ``(record or None, oracle calls, clock
+        bound)``; ``search=False``: the continuation and the feedback law only, ``True``:
+        solve_affine only. The strategy kept for the next step's continuation is the
+        certified one."""
+        cfg = self.config
+        hp, start, N = len(past_u), k - len(past_u), problem.horizon
+        calls, bound = 0, False
+        timeout = _VERIFY_TIMEOUT_FACTOR * cfg.budget
+
+        def candidates():  # (what, (v, K)), cheapest first; solve_affine last
+            nonlocal calls, bound
+            if not search:
+                cont = self._continuation(start, k, N, x_start, past_w)
+                if cont is not None:
+                    yield "continued the last strategy", cont
+                yield "the feedback law", self._with_feedback(
+                    *self._rows_fixed(hp, N, past_u), x_start, past_w)
+                return
+            if left() <= 0:
+                tiers.append("reactive: no time left")
+                bound = True
+                return
+            res = solve_affine(problem, cfg.eps, timeout_s=left(), max_calls=cfg.max_calls)
+            calls += res.oracle_calls
+            if res.v is None:
+                tiers.append(f"reactive: {res.verdict} ({res.reason})")
+                bound = res.verdict == "unknown" and "oracle" not in res.reason
+                return
+            yield (f"affine strategy, {res.verdict}",
+                   ([list(r) for r in res.v], [[list(r) for r in Kk] for Kk in res.K]))
+
+        for what, (v, K) in candidates():
+            calls += 1
+            try:
+                got = self._certify_strategy(problem, assumption, v, K, past_w, timeout)
+            except synth.SolverTimeout as exc:
+                bound = True
+                tiers.append(f"reactive ({what}): exact check timed out ({exc})")
+                continue
+            if isinstance(got, str):
+                tiers.append(f"reactive ({what}): {got}")
+                continue
+            (v, K), sat = got
+            self._strategy = (start, v, K)
+            cert = Certificate.of(x_start, past_u, past_w, controls=None,
+                                  assumption_satisfiable=sat, strategy=_strategy_json(v, K))
+            plan = np.array([[float(c) for c in row] for row in v[hp:hp + cfg.horizon]])
+            return (StepRecord(k, plan[0].copy(), Decision.REACTIVE, 0.0, calls, plan,
+                               note=what, certificate=cert), calls, bound)
+        self._strategy = None
+        return None, calls, bound
+
+    def _rows_fixed(self, hp: int, N: int, past_u):
+        """Rows of a window strategy with the executed past and the look-ahead filled in
+        (``None`` offsets where the plan goes) and zero gains."""
+        n_u, n_w = self.system.n_u, self.system.n_w
+        v: list = [[exact_value(x) for x in row] for row in past_u]
+        v += [None] * (N - hp - len(self._tail))
+        v += [[exact_value(x) for x in row] for row in self._tail]
+        K = [[[Fraction(0)] * (t * n_w) for _ in range(n_u)] for t in range(N)]
+        return v, K
+
+    def _with_feedback(self, v, K, x_start, past_w):
+        """Fill the rows ``v[t] is None`` with ``Spec.feedback``'s law on
+        the predicted state, an affine form of the free disturbances (those after the
+        executed past): ``u_t = F x_t + f``, exactly."""
+        sysm, (F, f) = self.system, self.spec.feedback
+        n_x, n_u, n_w, hp = sysm.n_x, sysm.n_u, sysm.n_w, len(past_w)
+        zero = Fraction(0)
+        # x as (constant, {column: coefficient}) per coordinate; columns index w flattened
+        x = [(exact_value(c), {}) for c in x_start]
+        for t in range(len(v)):
+            if v[t] is None:
+                row_v, row_K = [], []
+                for i in range(n_u):
+                    const = exact_value(f[i]) + sum((exact_value(F[i][r]) * x[r][0]
+                                                     for r in range(n_x)), zero)
+                    gains = [zero] * (t * n_w)
+                    for r in range(n_x):
+                        Fi = exact_value(F[i][r])
+                        for j, g in x[r][1].items():
+                            gains[j] += Fi * g
+                    row_v.append(const)
+                    row_K.append(gains)
+                v[t], K[t] = row_v, row_K
+            if t + 1 == len(v):
+                break
+            w_known = [exact_value(c) for c in past_w[t]] if t < hp else None
+            nxt = []
+            for r in range(n_x):
+                const = sysm.c_exact[r] + sum((sysm.A_exact[r][q] * x[q][0]
+                                               for q in range(n_x)), zero)
+                coef: dict[int, Fraction] = {}
+                for q in range(n_x):
+                    for j, g in x[q][1].items():
+                        coef[j] = coef.get(j, zero) + sysm.A_exact[r][q] * g
+                for i in range(n_u):
+                    b = sysm.B_exact[r][i]
+                    const += b * v[t][i]
+                    for j, g in enumerate(K[t][i]):
+                        if g:
+                            coef[j] = coef.get(j, zero) + b * g
+                for i in range(n_w):
+                    cw = sysm.C_exact[r][i]
+                    if w_known is not None:
+                        const += cw * w_known[i]
+                    elif cw:
+                        j = t * n_w + i
+                        coef[j] = coef.get(j, zero) + cw
+                nxt.append((const, coef))
+            x = nxt
+        return v, K
+
+    def _certify_strategy(self, problem, assumption, v, K, past_w, timeout):
+        """The strategy ``(v, K)`` whose first planned move is a float: rounded to multiples
+        of ``2**-20`` (floats) elsewhere, else exact with only that move rounded, checked by
+        :func:`synth.exact.certify_affine`. ``((v, K), satisfiable)`` or why it failed."""
+        hp = len(past_w)
+        w_past = [exact_value(x) for row in past_w for x in row]
+        move = [v[hp][i] + sum((g * x for g, x in zip(K[hp][i], w_past, strict=True)),
+                               Fraction(0)) for i in range(self.system.n_u)]
+        u0 = [exact_value(c) for c in self._clip(np.array([[float(c) for c in move]]))[0]]
+
+        def with_move(vv, KK):  # the first planned move is the float u0, exactly
+            vv = [list(r) for r in vv]
+            KK = [[list(r) for r in Kk] for Kk in KK]
+            vv[hp] = list(u0)
+            KK[hp] = [[Fraction(0)] * len(r) for r in KK[hp]]
+            return vv, KK
+
+        rounded = ([[_dyadic(c) for c in r] for r in v], [[[_dyadic(g) for g in r] for r in Kk]
+                                                         for Kk in K])
+        why = "fails the exact check"
+        for cand in (with_move(*rounded), with_move(v, K)):
+            won, sat = certify_affine(problem, *cand, assumption, timeout_s=timeout)
+            if won and sat is not False:
+                return cand, sat
+            why = "vacuous (the assumption cannot hold given the past)" if won else why
+        return f"the strategy with the executed float {_fmt(u0)} {why}"
+
+    def _continuation(self, start: int, k: int, N: int, x_start, past_w):
+        """The last reactive step's strategy seen from the window starting at step ``start``
+        with ``N`` rows at the current step ``k``, its new planned rows playing
+        ``Spec.feedback`` (module docstring); ``None`` without one.
+
+        Row ``t`` (absolute time ``a = start + t``) is the old planned row of the same time;
+        gains on disturbances already observed (before ``k``) fold into the offset; executed
+        rows are the executed inputs and the look-ahead rows the tail."""
+        if self._strategy is None:
             return None
-        tree = tree_res.tree
-        u0 = tuple(tree.policy(list(past_w)))
-        if any(Fraction(float(v)) != v for v in u0):
-            tiers.append(f"reactive: the tree's first input {_fmt(u0)} is not a binary float")
+        s_old, v_old, K_old = self._strategy
+        n_u, n_w = self.system.n_u, self.system.n_w
+        hp = len(past_w)
+        if k <= s_old or start < s_old or len(self.us) != k:
             return None
-        cert = Certificate.of(x_start, past_u, past_w, controls=None,
-                              assumption_satisfiable=None, tree=tree.to_json())
-        return StepRecord(k, np.array([float(v) for v in u0]), Decision.REACTIVE, 0.0, calls,
-                          certificate=cert)
+        v, K = self._rows_fixed(hp, N, self.us[start:k])
+        plan_end_old = len(v_old) - len(self._tail)  # old rows after this are the tail
+        for t in range(hp, N - len(self._tail)):
+            r = start + t - s_old
+            if r >= plan_end_old:
+                break  # rows from here on: the feedback law
+            row_v = list(v_old[r])
+            row_K = [[Fraction(0)] * (t * n_w) for _ in range(n_u)]
+            for i in range(n_u):
+                for j, g in enumerate(K_old[r][i]):
+                    if not g:
+                        continue
+                    b = s_old + j // n_w  # the disturbance's absolute time
+                    if b < k:
+                        row_v[i] += g * exact_value(self.ws[b][j % n_w])
+                    else:
+                        row_K[i][(b - start) * n_w + j % n_w] = g
+            v[t], K[t] = row_v, row_K
+        return self._with_feedback(v, K, x_start, past_w)
 
     def observe(self, u, x_next, tol: float = MODEL_TOL) -> np.ndarray:
         """Record the applied input and the next observed state; returns the disturbance
@@ -548,7 +782,7 @@ class RecedingHorizon:
         err = x_next - (sysm.A @ x + sysm.B @ u + sysm.C @ w + sysm.c)
         if np.max(np.abs(err), initial=0.0) > tol * (1 + np.max(np.abs(x_next))):
             self.anchor = len(self.us)
-            self._plan, self._warm = None, []
+            self._plan, self._warm, self._strategy = None, [], None
         return w
 
     # ------------------------------------------------------------------ helpers
@@ -610,6 +844,18 @@ class RecedingHorizon:
 
     def _clip_w(self, w) -> np.ndarray:
         return np.clip(np.array(w, float), *self._w_lim)
+
+
+def _dyadic(c: Fraction, bits: int = _ROUND_BITS) -> Fraction:
+    """``c`` to the nearest multiple of ``2**-bits``: a binary float, with a short
+    denominator (exact checks slow down on 53-bit ones: 100 ms instead of 5 ms per window)."""
+    return Fraction(round(c * 2**bits), 2**bits)
+
+
+def _strategy_json(v, K) -> dict:
+    """An affine strategy as JSON: exact rationals as strings (``str(Fraction)``)."""
+    return {"v": [[str(c) for c in row] for row in v],
+            "K": [[[str(g) for g in r] for r in Kk] for Kk in K]}
 
 
 def _fmt(row: Sequence[Fraction]) -> str:

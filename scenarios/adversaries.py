@@ -70,15 +70,16 @@ AdversaryFactory = Callable[..., Adversary]
 
 
 def feasible_accel(w: float, v_lead: float, bounds: tuple[float, float], period: float,
-                   v_max: float = V_MAX) -> float:
-    """Clip ``w`` [m/s^2] to ``bounds`` and to ``[-v_lead/T, (v_max - v_lead)/T]``.
+                   v_max: float = V_MAX, v_min: float = 0.0) -> float:
+    """Clip ``w`` [m/s^2] to ``bounds`` and to ``[(v_min - v_lead)/T, (v_max - v_lead)/T]``.
 
-    With ``bounds`` containing 0 and ``0 <= v_lead`` the result keeps the lead's speed in
-    ``[0, max(v_lead, v_max)]`` over the step (it never reverses).
+    With ``bounds`` containing 0 and ``v_min <= v_lead <= v_max`` the result keeps the lead's
+    speed in ``[v_min, v_max]`` over the step (with ``v_min = 0``: it never reverses); a speed
+    outside that range is not pushed back, only kept from moving further out.
     """
     lo, hi = bounds
     v = max(float(v_lead), 0.0)
-    lo = max(lo, -v / period)
+    lo = max(lo, min((v_min - v) / period, 0.0))
     hi = min(hi, max((v_max - v) / period, 0.0))
     return float(min(max(float(w), lo), hi))
 
@@ -118,6 +119,7 @@ class HardBrake:
     period: float  # [s] T
     brake_steps: tuple[int, int] = (5, 25)  # [policy steps]
     v_max: float = V_MAX  # [m/s]
+    v_min: float = 0.0  # [m/s]
     k_brake: int = field(init=False, default=-1)
 
     def __post_init__(self) -> None:
@@ -132,7 +134,7 @@ class HardBrake:
 
     def __call__(self, k: int, obs: np.ndarray, plan: Sequence[float] | None = None) -> float:
         w = self.bounds[0] if k >= self.k_brake else 0.0
-        return feasible_accel(w, obs[2], self.bounds, self.period, self.v_max)
+        return feasible_accel(w, obs[2], self.bounds, self.period, self.v_max, self.v_min)
 
 
 @dataclass(slots=True)
@@ -151,6 +153,7 @@ class StopAndGo:
     start_steps: tuple[int, int] = (0, 10)  # [policy steps]
     phase_steps: tuple[int, int] = (5, 15)  # [policy steps]
     v_max: float = V_MAX  # [m/s]
+    v_min: float = 0.0  # [m/s]
     _rng: np.random.Generator = field(init=False, repr=False, default=None)
     _switches: list[int] = field(init=False, repr=False, default_factory=list)
 
@@ -178,7 +181,7 @@ class StopAndGo:
     def __call__(self, k: int, obs: np.ndarray, plan: Sequence[float] | None = None) -> float:
         i = self._phase(k)
         w = 0.0 if i < 0 else (self.bounds[0] if i % 2 == 0 else self.bounds[1])
-        return feasible_accel(w, obs[2], self.bounds, self.period, self.v_max)
+        return feasible_accel(w, obs[2], self.bounds, self.period, self.v_max, self.v_min)
 
 
 @dataclass(slots=True)
@@ -191,6 +194,7 @@ class RandomAccel:
     bounds: tuple[float, float]  # [m/s^2]
     period: float  # [s] T
     v_max: float = V_MAX  # [m/s]
+    v_min: float = 0.0  # [m/s]
     _rng: np.random.Generator = field(init=False, repr=False, default=None)
 
     def __post_init__(self) -> None:
@@ -202,7 +206,7 @@ class RandomAccel:
 
     def __call__(self, k: int, obs: np.ndarray, plan: Sequence[float] | None = None) -> float:
         w = self._rng.uniform(*self.bounds)
-        return feasible_accel(w, obs[2], self.bounds, self.period, self.v_max)
+        return feasible_accel(w, obs[2], self.bounds, self.period, self.v_max, self.v_min)
 
 
 class WorstCase:
@@ -215,8 +219,10 @@ class WorstCase:
     """
 
     def __init__(self, bounds, period, *, system, spec, horizon: int, ego_bounds,
-                 timeout_ms: int = WORST_CASE_STEP_TIMEOUT_MS):
+                 timeout_ms: int = WORST_CASE_STEP_TIMEOUT_MS, v_max: float = V_MAX,
+                 v_min: float = 0.0):
         self.bounds, self.period = tuple(bounds), float(period)
+        self.v_min, self.v_max = float(v_min), float(v_max)
         self.system, self.H = system, int(horizon)
         self.timeout_ms = timeout_ms
         # the lead's goal is the run's spec: the guarantee over the next H steps (the
@@ -239,7 +245,7 @@ class WorstCase:
         problem = window_problem(self.system, self.spec, H, None, obs)
         w, _ = worst_disturbance(problem, plan, timeout_ms=self.timeout_ms)
         w0 = self.bounds[0] if w is None else float(w[0, 0])
-        return feasible_accel(w0, obs[2], self.bounds, self.period)
+        return feasible_accel(w0, obs[2], self.bounds, self.period, self.v_max, self.v_min)
 
 
 def _worst_case(bounds, period, **params) -> Adversary:

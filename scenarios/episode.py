@@ -24,7 +24,7 @@ from synth.errors import ProblemError
 from synth.robustness import robustness_trace
 from synth.smt import fresh_context
 
-from .adversaries import ADVERSARIES, make_adversary
+from .adversaries import ADVERSARIES, V_MAX, make_adversary
 from .highway import World
 from .library import Scenario
 from .model_world import ModelWorld
@@ -53,17 +53,19 @@ class _Delayed:
 def build_adversary(scenario: Scenario, name: str, seed: int):
     """The named adversary for ``scenario``, seeded; unknown names list the known ones."""
     bounds, T, s = (scenario.al_min, scenario.al_max), scenario.period, scenario.adversary_start
+    # the lead keeps the scenario's speed range (the assumption; highway-env's model limit)
+    speeds = dict(v_min=scenario.vl_min, v_max=min(scenario.vl_max, V_MAX))
     if name == "worst-case":
         adv = make_adversary(name, bounds, T, system=scenario.system(),
                              spec=scenario.spec(), horizon=scenario.horizon,
-                             ego_bounds=[scenario.a_min, scenario.a_max])
+                             ego_bounds=[scenario.a_min, scenario.a_max], **speeds)
         adv = _Delayed(adv, s)
     elif name == "hard-brake":
-        adv = make_adversary(name, bounds, T, brake_steps=(s, s + 15))
+        adv = make_adversary(name, bounds, T, brake_steps=(s, s + 15), **speeds)
     elif name == "stop-and-go":
-        adv = make_adversary(name, bounds, T, start_steps=(s, s + 10))
+        adv = make_adversary(name, bounds, T, start_steps=(s, s + 10), **speeds)
     else:
-        adv = _Delayed(make_adversary(name, bounds, T), s)
+        adv = _Delayed(make_adversary(name, bounds, T, **speeds), s)
     adv.reset(seed)
     return adv
 

@@ -83,6 +83,7 @@ the lead does not reverse. Otherwise the loop may fall back (uncertified, counte
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass, fields
 from fractions import Fraction
@@ -114,7 +115,10 @@ class Scenario:
     a_max: float = 3.0  # [m/s^2] ego acceleration limit
     al_min: float = -6.0  # [m/s^2] lead braking limit (the adversary's bound)
     al_max: float = 3.0  # [m/s^2] lead acceleration limit
-    d_safe: float = 5.0  # [m] the gap phi requires
+    d_safe: float = 5.0  # [m] the gap phi requires (the band's lower end with d_max)
+    d_max: float = 0.0  # [m] > 0: keep the gap in the band [d_safe, d_max] (platoon); 0: none
+    vl_min: float = 0.0  # [m/s] the lead's speed stays >= vl_min (adversaries keep it; assumed)
+    vl_max: float = 40.0  # [m/s] ... and <= vl_max (kept; assumed when the gap has a band)
     assume_margin: float = 1.0  # [m/s] phi assumes vl >= -margin (see the module docstring)
     v_max: float = 40.0  # [m/s] speed limit in phi
     v_target: float = 30.0  # [m/s] the goal speed
@@ -125,7 +129,7 @@ class Scenario:
     budget: float = 0.5  # [s] per-step wall-clock guard
     max_calls: int = 30  # [-] per-step oracle-call budget (deterministic)
     method: str = "eps-cegis"  # per-step synthesizer
-    reactive: bool = False  # try a reactive tree when no dominant plan exists
+    reactive: bool = True  # try an affine causal strategy when no dominant plan exists
     adversary: str = "worst-case"  # the lead's driver (rhsim list adversaries)
     adversary_start: int = 10  # [steps] the lead is steady before this step
     cut_in_time: float = -1.0  # [s] < 0: no cut-in; else earliest lane-change start
@@ -159,18 +163,33 @@ class Scenario:
             lanes_count=2 if cut else 1, cut_in=cut)
 
     def system(self):
-        return longitudinal_model(self.policy_frequency, self.simulation_frequency)
+        return _model(self.policy_frequency, self.simulation_frequency)
+
+    @property
+    def band(self) -> bool:
+        """True when the gap must stay in the band ``[d_safe, d_max]`` (platoon)."""
+        return self.d_max > 0
+
+    def _lead_assumption(self, margin: float) -> str:
+        """The lead's speed limits, each slackened by ``margin``: ``vl >= vl_min`` (the lead
+        never reverses when ``vl_min = 0``) and, with a band, ``vl <= vl_max`` (a lead that
+        escapes faster than the ego may drive breaks the band; without one it only helps)."""
+        text = f"vl >= {_n(self.vl_min - margin)}"
+        return text + f" & vl <= {_n(self.vl_max + margin)}" if self.band else text
 
     @property
     def assume_text(self) -> str:
         """The assumption the run is judged with: the file's ``assume`` as written, else the
-        lead that never reverses slackened by ``assume_margin`` (module docstring)."""
-        return self.assume or f"vl >= {_n(-self.assume_margin)}"
+        lead's speed limits slackened by ``assume_margin`` (module docstring)."""
+        return self.assume or self._lead_assumption(self.assume_margin)
 
     @property
     def guarantee_text(self) -> str:
         """The step-wise guarantee: the file's ``guarantee``, else the default one."""
-        return self.guarantee or f"gap >= {_n(self.d_safe)} & v >= 0 & v <= {_n(self.v_max)}"
+        if self.guarantee:
+            return self.guarantee
+        gap = f"gap >= {_n(self.d_safe)}" + (f" & gap <= {_n(self.d_max)}" if self.band else "")
+        return f"{gap} & v >= 0 & v <= {_n(self.v_max)}"
 
     @property
     def custom_spec(self) -> bool:
@@ -191,6 +210,14 @@ class Scenario:
     @property
     def terminal_text(self) -> str:
         """The terminal condition read at the end of each plan (module docstring)."""
+        if self.band:
+            M, zeta = self.band_invariant()
+            mid = (to_fraction(self.d_safe) + to_fraction(self.d_max)) / 2
+            parts = []
+            for (me, mr), z in zip(M, zeta, strict=True):
+                lin = f"{me}*gap + {mr}*vl + {-mr}*v"  # = me e + mr r + me mid
+                parts += [f"{lin} <= {z + me * mid}", f"{lin} >= {-z + me * mid}"]
+            return " & ".join(parts)
         sysm = self.system()
         T = Fraction(1, self.policy_frequency)
         cT = -sysm.B_exact[0][0] / T
@@ -232,12 +259,58 @@ class Scenario:
                 return np.array([a_min])
             return np.array([-(1 - _DELTA) * v / T])
 
-        # the controller plans with the exact assumption (vl >= 0, or the file's own)
-        return Spec(guarantee=parse(self.guarantee_text), assume=parse(self.assume or "vl >= 0"),
-                    judge=parse(self.phi_text),
-                    bounds={"a": [a_min, a_max], "al": [self.al_min, self.al_max]},
-                    safe_action=safe_action, preferred=preferred,
+        # the controller plans with the exact assumption (the lead's limits, or the file's own)
+        common = dict(guarantee=parse(self.guarantee_text),
+                      assume=parse(self.assume or self._lead_assumption(0.0)),
+                      judge=parse(self.phi_text),
+                      bounds={"a": [a_min, a_max], "al": [self.al_min, self.al_max]})
+        if self.band:
+            kp, kv = _KP, _KV
+            mid = (to_fraction(self.d_safe) + to_fraction(self.d_max)) / 2
+            # a = kp (gap - mid) + kv (vl - v) as F x + f over x = (gap, v, vl)
+            feedback = (((kp, -kv, kv),), (-kp * mid,))
+            return Spec(**common, safe_action=self._band_law, terminal=parse(self.terminal_text),
+                        preferred=lambda x, H: self._nominal(self._band_law, x, H),
+                        feedback=feedback)
+        return Spec(**common, safe_action=safe_action, preferred=preferred,
                     terminal=parse(self.terminal_text), tail=(a_min,))
+
+    def _band_law(self, x) -> np.ndarray:
+        """The platoon's feedback law ``a = kp (gap - d_mid) + kv (vl - v)`` (``kp = 2``,
+        ``kv = 4``: the closed loop's relative dynamics have eigenvalues 0.89 and 0.29 at
+        5 Hz), clipped into ``[a_min, a_max]`` and never reversing. Unclipped, it is the
+        reactive tier's ``Spec.feedback``, under which the terminal set is invariant
+        (:meth:`band_invariant`); clipped, it is the goal (the preferred plan, along the
+        nominal prediction) and the uncertified fallback."""
+        gap, v, vl = (float(c) for c in x)
+        mid = 0.5 * (self.d_safe + self.d_max)
+        a = float(np.clip(_KP * (gap - mid) + _KV * (vl - v), self.a_min, self.a_max))
+        return np.array([max(a, -max(v, 0.0) / self.period)])
+
+    def band_invariant(self) -> tuple[tuple[tuple[Fraction, Fraction], ...],
+                                      tuple[Fraction, ...]]:
+        """The platoon's terminal set: ``{|M (e, r)| <= zeta}`` in the relative coordinates
+        ``e = gap - d_mid``, ``r = vl - v`` (rows ``M``, exact), robustly invariant under the
+        feedback law (module docstring, "The platoon").
+
+        With ``a = kp e + kv r`` the exact model gives ``(e, r)' = A_cl (e, r) + G al``.
+        ``M`` approximates the inverse of ``A_cl``'s eigenvector matrix (rationals), so
+        ``M A_cl M^-1`` is nearly diagonal, and ``zeta`` is grown until, exactly, every
+        vertex ``x`` of the parallelogram has ``|M A_cl x|_i + |M G|_i max|al| <= zeta_i``: the
+        set is convex and symmetric and the map linear, so the vertices decide.
+        Raises ProblemError when the law has complex eigenvalues or the set does not fit
+        the band or the input bounds."""
+        return _band_invariant(self)
+
+    def _nominal(self, law, x, H: int) -> np.ndarray:
+        """``law`` along the model's nominal prediction (the lead holds its speed)."""
+        sysm = self.system()
+        plan = np.zeros((H, 1))
+        xk = np.asarray(x, float).copy()
+        for t in range(H):
+            plan[t] = law(xk)
+            xk = sysm.A @ xk + sysm.B @ plan[t] + sysm.c
+        return plan
 
     def rhc_config(self) -> RHCConfig:
         return RHCConfig(horizon=self.horizon, eps=self.eps, budget=self.budget,
@@ -258,6 +331,13 @@ class Scenario:
         return dataclasses.asdict(self)
 
 
+@functools.cache
+def _model(policy_frequency: int, simulation_frequency: int):
+    """The exact longitudinal model (immutable), built once per pair of rates."""
+    return longitudinal_model(policy_frequency, simulation_frequency)
+
+
+_KP, _KV = 2, 4  # the platoon's feedback gains [1/s^2], [1/s]
 _DELTA = 1e-9  # relative speed the safe action leaves when it stops the ego
 _KAPPA = Fraction(1, 10**8)  # terminal slack for it: kappa >= T delta' / (1 - delta'), T <= 1
 
@@ -285,7 +365,7 @@ def _coerce(key: str, text: str, typ):
 SPEC_KEYS = ("guarantee", "assume")
 BUNDLED_DIR = Path(__file__).with_name("bundled")
 #: The bundled scenario files, in the order ``rhsim list`` shows them.
-BUNDLED = ("follow", "stop-and-go", "cut-in")
+BUNDLED = ("follow", "stop-and-go", "cut-in", "platoon")
 
 
 def load_scenario_file(path: str | Path) -> Scenario:
@@ -383,3 +463,62 @@ def get_scenario(name: str) -> Scenario:
         raise ProblemError(f"unknown scenario {name!r}; known scenarios: "
                            f"{', '.join(SCENARIOS)} (or a scenario file, FILE.toml)",
                            key="scenario") from None
+
+
+def _band_invariant(sc: Scenario):
+    """:meth:`Scenario.band_invariant` (its docstring)."""
+    sysm = sc.system()
+    A, B, C = sysm.A_exact, sysm.B_exact, sysm.C_exact
+    # relative coordinates: e' = e + A[0][2] r + B_gap a + C_gap al (A[0][1] = -A[0][2]),
+    # r' = r - B_v a + C_vl al (the lead's speed row minus the ego's)
+    T, bg, cg, bv, cl = A[0][2], B[0][0], C[0][0], B[1][0], C[2][0]
+    kp, kv = Fraction(_KP), Fraction(_KV)
+    Acl = ((1 + bg * kp, T + bg * kv), (-bv * kp, 1 - bv * kv))
+    G = (cg, cl)
+    wmax = max(abs(to_fraction(sc.al_min)), abs(to_fraction(sc.al_max)))
+    lam, V = np.linalg.eig(np.array(Acl, float))
+    if np.iscomplexobj(lam) and np.any(np.abs(np.imag(lam)) > 0):
+        raise ProblemError("the platoon's feedback law has complex eigenvalues", key="d_max")
+    Minv = np.linalg.inv(np.real(V))
+    Minv /= np.abs(Minv).max(axis=1, keepdims=True)
+    M = tuple(tuple(Fraction(float(c)).limit_denominator(10**4) for c in row) for row in Minv)
+    det = M[0][0] * M[1][1] - M[0][1] * M[1][0]
+    Mi = ((M[1][1] / det, -M[0][1] / det), (-M[1][0] / det, M[0][0] / det))
+
+    def mul(P, x):
+        return tuple(P[i][0] * x[0] + P[i][1] * x[1] for i in range(2))
+
+    MG = mul(M, G)
+    lam_f = np.abs(np.real(lam))  # row i of M belongs to eigenvalue i
+    if lam_f.max() >= 1:
+        raise ProblemError("the platoon's feedback law is not stable", key="d_max")
+    zeta = [Fraction(float(abs(MG[i]) * wmax) / (1 - float(lam_f[i])) * 1.02)
+            .limit_denominator(10**4) for i in range(2)]
+    for _ in range(100):
+        verts = [mul(Mi, (s1 * zeta[0], s2 * zeta[1])) for s1 in (-1, 1) for s2 in (-1, 1)]
+        reach = [max(abs(mul(M, mul(Acl, x))[i]) for x in verts) + abs(MG[i]) * wmax
+                 for i in range(2)]
+        if all(reach[i] <= zeta[i] for i in range(2)):
+            break
+        zeta = [max(zeta[i], reach[i] * Fraction(21, 20)).limit_denominator(10**4)
+                for i in range(2)]
+    else:
+        raise ProblemError("no invariant terminal set found for the platoon's feedback law",
+                           key="d_max")
+    half = (to_fraction(sc.d_max) - to_fraction(sc.d_safe)) / 2
+    e_max = max(abs(x[0]) for x in verts)
+    r_max = max(abs(x[1]) for x in verts)
+    a_ext = [kp * x[0] + kv * x[1] for x in verts]
+    if e_max > half:
+        raise ProblemError(f"the band [d_safe, d_max] is too narrow: the feedback law's "
+                           f"invariant set needs |gap - d_mid| <= {float(e_max):.3g} m against "
+                           f"lead accelerations up to {float(wmax):g} m/s^2", key="d_max")
+    if min(a_ext) < to_fraction(sc.a_min) or max(a_ext) > to_fraction(sc.a_max):
+        raise ProblemError(f"the platoon's feedback law needs accelerations in "
+                           f"[{float(min(a_ext)):.3g}, {float(max(a_ext)):.3g}] m/s^2 on its "
+                           f"invariant set, outside [a_min, a_max]", key="a_max")
+    if to_fraction(sc.vl_min) - r_max < 0 or to_fraction(sc.vl_max) + r_max \
+            > to_fraction(sc.v_max):
+        raise ProblemError(f"the ego's speed vl - r must stay in [0, v_max] for |r| <= "
+                           f"{float(r_max):.3g} m/s: raise vl_min or v_max", key="vl_min")
+    return M, tuple(zeta)

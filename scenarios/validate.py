@@ -37,6 +37,9 @@ _RULES: dict[str, tuple] = {
     "al_min": ("float", -MAX_ACCEL, 0.0, False, False, "m/s^2"),
     "al_max": ("float", 0.0, MAX_ACCEL, False, False, "m/s^2"),
     "d_safe": ("float", 0.0, MAX_DISTANCE, True, False, "m"),
+    "d_max": ("float", 0.0, MAX_DISTANCE, False, False, "m"),
+    "vl_min": ("float", 0.0, MAX_SPEED, False, False, "m/s"),
+    "vl_max": ("float", 0.0, MAX_SPEED, True, False, "m/s"),
     "assume_margin": ("float", 0.0, MAX_SPEED, False, False, "m/s"),
     "v_max": ("float", 0.0, MAX_SPEED, True, False, "m/s"),
     "v_target": ("float", 0.0, MAX_SPEED, False, False, "m/s"),
@@ -94,6 +97,23 @@ def check_scenario(sc) -> None:
         raise ProblemError(f"v_cap ({_g(sc.v_cap)} m/s) must be <= v_max ({_g(sc.v_max)} m/s): "
                            "the terminal condition's speed bound must keep the speed limit",
                            key="v_cap")
+    if sc.d_max and sc.d_max <= sc.d_safe:
+        raise ProblemError(f"d_max ({_g(sc.d_max)} m) must be 0 (no upper gap bound) or > "
+                           f"d_safe ({_g(sc.d_safe)} m): the band is [d_safe, d_max]", key="d_max")
+    if not sc.vl_min < sc.vl_max:
+        raise ProblemError(f"vl_min ({_g(sc.vl_min)} m/s) must be < vl_max ({_g(sc.vl_max)} "
+                           "m/s): the lead's speed range", key="vl_min")
+    if sc.vl_max > sc.v_max and sc.d_max:
+        raise ProblemError(f"vl_max ({_g(sc.vl_max)} m/s) must be <= v_max ({_g(sc.v_max)} m/s) "
+                           "with a gap band: the ego could not keep up with a faster lead",
+                           key="vl_max")
+    if not sc.vl_min <= sc.lead_speed0 <= sc.vl_max:
+        raise ProblemError(f"lead_speed0 ({_g(sc.lead_speed0)} m/s) must be in [vl_min, vl_max] "
+                           f"= [{_g(sc.vl_min)}, {_g(sc.vl_max)}] m/s: the assumption must hold "
+                           "from the start", key="lead_speed0")
+    if sc.d_max and not sc.d_safe <= sc.gap0 <= sc.d_max:
+        raise ProblemError(f"gap0 ({_g(sc.gap0)} m) must be in the band [d_safe, d_max] = "
+                           f"[{_g(sc.d_safe)}, {_g(sc.d_max)}] m", key="gap0")
     if sc.simulation_frequency % sc.policy_frequency:
         raise ProblemError(f"simulation_frequency ({sc.simulation_frequency} Hz) must be a "
                            f"multiple of policy_frequency ({sc.policy_frequency} Hz)",

@@ -76,7 +76,7 @@ from .stl import (
 )
 from .systems import Box, Choices, single_value
 
-__all__ = ["certify", "satisfiable", "verify", "verify_affine"]
+__all__ = ["certify", "certify_affine", "satisfiable", "verify", "verify_affine"]
 
 # An affine form over the free disturbance variables: ({variable index: coefficient}, constant).
 Affine = tuple[dict[int, Fraction], Fraction]
@@ -146,7 +146,28 @@ def certify(problem, controls: Any, assumption: Formula | None = None, *,
     u = _controls(problem, controls)
     if not _inputs_ok(problem, u):
         return False, None
-    enc = _Encoder(problem, u)
+    return _certify(_Encoder(problem, u), assumption, ms)
+
+
+def certify_affine(problem, v: Any, K: Any, assumption: Formula | None = None, *,
+                   timeout_s: float | None = None) -> tuple[bool, bool | None]:
+    """``(verify_affine(problem, v, K), satisfiable)`` on one exact unrolling: the affine
+    causal strategy wins (u in U and phi for every w in ``W^H``), and some disturbance
+    sequence in ``W^H`` meets ``assumption`` on the strategy's run (``None`` without an
+    assumption or when the strategy fails) -- a reactive receding-horizon certificate that
+    does not hold vacuously. Arguments and errors as in :func:`verify_affine`."""
+    ms = _timeout_ms(timeout_s)
+    enc = _Encoder(problem, _controls(problem, v), _gains(problem, K))
+    for t, row in enumerate(enc.inputs):
+        for name, (lin, k0) in zip(problem.system.inputs, row, strict=True):
+            if not _input_form_ok(enc, problem.set_at(name, t), lin, k0, ms):
+                return False, None
+    return _certify(enc, assumption, ms)
+
+
+def _certify(enc: _Encoder, assumption: Formula | None, ms: int | None
+             ) -> tuple[bool, bool | None]:
+    problem = enc.problem
     solver = _solver(enc, ms)  # the sets and definitions once, each question in push/pop
     phi = enc.at(problem.formula, 0)
     # a decided phi is the answer: W^H is never empty (every set is)
@@ -155,8 +176,17 @@ def certify(problem, controls: Any, assumption: Formula | None = None, *,
     if not won or assumption is None:
         return won, None
     f = enc.at(assumption, 0)
-    return won, f if isinstance(f, bool) else \
-        _check(enc, f, ms, "satisfiable", solver) == z3.sat
+    if isinstance(f, bool):
+        return won, f
+    # A witness first: every free disturbance at one point of its set (0 when the set holds
+    # it, as for a lead that holds its speed) decides "satisfiable" by propagation alone
+    # when the assumption holds there; otherwise the full question.
+    point = [Fraction(0) if _member(st, Fraction(0)) else
+             (st.values[0] if isinstance(st, Choices) else st.lo) for st in enc.sets]
+    fixed = " ".join(f"(= {v} {_q(c)})" for v, c in zip(enc.vars, point, strict=False))
+    if fixed and _check(enc, f"(and {f} {fixed})", ms, "satisfiable", solver) == z3.sat:
+        return won, True
+    return won, _check(enc, f, ms, "satisfiable", solver) == z3.sat
 
 
 def verify_affine(problem, v: Any, K: Any, *, timeout_s: float | None = None) -> bool:
@@ -184,18 +214,7 @@ def verify_affine(problem, v: Any, K: Any, *, timeout_s: float | None = None) ->
     Raises ShapeError for wrong shapes, ProblemError for non-numbers, SolverTimeout when Z3
     cannot decide.
     """
-    ms = _timeout_ms(timeout_s)
-    u = _controls(problem, v)
-    gain = _gains(problem, K)
-    enc = _Encoder(problem, u, gain)
-    for t, row in enumerate(enc.inputs):
-        for name, (lin, k0) in zip(problem.system.inputs, row, strict=True):
-            if not _input_form_ok(enc, problem.set_at(name, t), lin, k0, ms):
-                return False
-    phi = enc.at(problem.formula, 0)
-    if isinstance(phi, bool):
-        return phi
-    return _check(enc, f"(not {phi})", ms, "verify_affine") == z3.unsat
+    return certify_affine(problem, v, K, timeout_s=timeout_s)[0]
 
 
 def _gains(problem, K: Any) -> list[list[list[Fraction]]]:

@@ -184,7 +184,7 @@ def test_budgets_give_a_fallback_not_a_stall():
     u, rec = rhc.act(x)
     assert rec.verdict == "fallback" and "time budget" in rec.note
     assert rec.clock_bound  # the run says its outcome depended on the machine
-    assert rec.tiers[0].startswith("dominant: unknown") and "reactive: off" in rec.tiers
+    assert rec.tiers[0].startswith("dominant: unknown") and "reactive: no time left" in rec.tiers
     assert u[0] == pytest.approx(-6.0)
     # the deterministic budget: never more oracle calls than allowed
     for calls in (1, 2, 3):

@@ -18,7 +18,7 @@ from synth.robustness import robustness
 
 # Shortened runs (same dynamics, spec, horizon and budgets as the defaults): long enough for the
 # adversary to act (it starts at step 10), brake the lead to a stop, and for the cut-in.
-STEPS = {"follow": 50, "stop-and-go": 70, "cut-in": 70}
+STEPS = {"follow": 50, "stop-and-go": 70, "cut-in": 70, "platoon": 40}
 
 
 @pytest.mark.slow
@@ -32,6 +32,8 @@ def test_every_scenario_and_adversary_is_safe(name, adversary):
         assert not s["collided"], (name, adversary, seed, r.notes)
         assert s["robustness"] >= 0, (name, adversary, seed, s["robustness"], r.notes)
         assert s["min_gap"] >= sc.d_safe
+        if sc.band:  # platoon: the gap also stays below the band's top
+            assert r.states[:, 0].max() <= sc.d_max
         # the run's robustness is G(phi) recomputed independently by the reference evaluator
         trace = {"gap": r.states[:-1, 0], "v": r.states[:-1, 1], "vl": r.states[:-1, 2]}
         phi = sc.spec().phi

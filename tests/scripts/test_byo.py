@@ -95,7 +95,7 @@ def test_bad_scenario_files_name_the_file_and_key(tmp_path, capsys, text, where,
 def test_bundled_scenarios_are_package_files():
     from scenarios.library import BUNDLED_DIR, SCENARIOS, load_scenario_file
 
-    assert list(SCENARIOS) == ["follow", "stop-and-go", "cut-in"]
+    assert list(SCENARIOS) == ["follow", "stop-and-go", "cut-in", "platoon"]
     for name, sc in SCENARIOS.items():
         assert load_scenario_file(BUNDLED_DIR / f"{name}.toml") == sc
         assert not sc.custom_spec  # the default spec follows d_safe, v_max
