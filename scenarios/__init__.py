@@ -1,7 +1,7 @@
 """Driving scenarios: highway-env worlds, adversaries, scenario files, user code, gymnasium.
 
 Importing the package registers one gymnasium id per bundled scenario (``rhsim/Follow-v0``,
-``rhsim/StopAndGo-v0``, ``rhsim/CutIn-v0``; see :mod:`scenarios.gym_env`). The registration
+``rhsim/StopAndGo-v0``, ``rhsim/CutIn-v0``, ``rhsim/Platoon-v0``; see :mod:`scenarios.gym_env`). The registration
 names entry points only: nothing heavy (highway-env, Z3) is imported until ``gym.make``.
 """
 

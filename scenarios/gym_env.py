@@ -1,7 +1,7 @@
 """The bundled scenarios as gymnasium environments (registered by ``import scenarios``).
 
 >>> import gymnasium as gym
->>> import scenarios  # registers rhsim/Follow-v0, rhsim/StopAndGo-v0, rhsim/CutIn-v0
+>>> import scenarios  # registers rhsim/Follow-v0, StopAndGo-v0, CutIn-v0, Platoon-v0
 >>> env = gym.make("rhsim/Follow-v0")          # any Scenario setting as a keyword: steps=50
 >>> obs, info = env.reset(seed=0)
 >>> done = False
@@ -47,7 +47,7 @@ __all__ = ["ENV_IDS", "ScenarioEnv", "register_envs"]
 
 #: Bundled scenario -> gymnasium id.
 ENV_IDS = {"follow": "rhsim/Follow-v0", "stop-and-go": "rhsim/StopAndGo-v0",
-           "cut-in": "rhsim/CutIn-v0"}
+           "cut-in": "rhsim/CutIn-v0", "platoon": "rhsim/Platoon-v0"}
 
 COLLISION_PENALTY = 10.0
 VIOLATION_REWARD = -1.0

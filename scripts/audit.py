@@ -14,8 +14,10 @@ certified it checks that
 3. the proof holds: :func:`synth.exact.certify` (exact Z3 checks that share no encoding
    with the search) accepts the plan on the window rebuilt by
    :func:`mpc.loop.window_problem` and shows the window's assumption can hold (the
-   certificate is not vacuous). Reactive steps re-verify their
-   decision tree path by path (``synth.oracles.verify_tree``).
+   certificate is not vacuous). Reactive steps re-check their affine causal strategy with
+   :func:`synth.exact.certify_affine` (u in U and the window's formula for every
+   disturbance sequence, the assumption satisfiable), after checking that its move at the
+   first planned step, given the recorded past disturbances, is exactly the applied input.
 
 It prints the counts per verdict and exits 1 when any certified step fails, 0 otherwise
 (2 on unreadable input). Fallback steps are uncertified by definition and only counted.
@@ -180,8 +182,9 @@ def _check_step(k, cert, u, states, us, system, spec, H, sc, tail) -> str | None
         if np.max(np.abs(x - states[k - hp + t + 1])) > MODEL_TOL * (1 + np.max(np.abs(x))):
             return f"the window's past disturbances do not reproduce recorded state {k-hp+t+1}"
     problem = window_problem(system, spec, H, sc.eps, x_start, past_u, past_w)
-    if cert.get("tree") is not None:
-        return _check_tree(cert["tree"], problem, u, past_w)
+    assumption = spec.window_assumption(system, hp, H)
+    if cert.get("strategy") is not None:
+        return _check_strategy(cert["strategy"], problem, assumption, u, past_w)
     try:
         controls = [tuple(Fraction(v) for v in row) for row in cert["controls"]]
     except (KeyError, TypeError, ValueError, ZeroDivisionError) as exc:
@@ -196,7 +199,7 @@ def _check_step(k, cert, u, states, us, system, spec, H, sc, tail) -> str | None
     if tail and controls[hp + H:] != tail:
         return "the plan's look-ahead is not the spec's tail"
     try:
-        won, sat = certify(problem, controls, spec.window_assumption(system, hp, H))
+        won, sat = certify(problem, controls, assumption)
         if not won:
             return "synth.exact.verify refutes the plan"
         if sat is False:
@@ -206,15 +209,35 @@ def _check_step(k, cert, u, states, us, system, spec, H, sc, tail) -> str | None
     return None
 
 
-def _check_tree(data, problem, u, past_w) -> str | None:
-    from synth.oracles import verify_tree
-    from synth.trees import DecisionTree
+def _check_strategy(data, problem, assumption, u, past_w) -> str | None:
+    """A reactive step: the affine causal strategy's move at the first planned step (the
+    past disturbances known) is the applied float, and synth.exact.certify_affine proves it
+    over the window (u in U and phi for every w, the assumption satisfiable)."""
+    from synth.exact import certify_affine
 
-    tree = DecisionTree.from_json(data)
-    if Fraction(u) != tree.policy(list(past_w))[0]:
-        return "the applied input is not the tree's move"
-    reason: list[str] = []
-    return None if verify_tree(tree, problem, reason=reason) else f"tree refuted: {reason[:1]}"
+    hp = len(past_w)
+    try:
+        v = [[Fraction(c) for c in row] for row in data["v"]]
+        K = [[[Fraction(g) for g in r] for r in Kk] for Kk in data["K"]]
+        w_seen = [Fraction(float(c)) for row in past_w for c in row]
+        move = [v[hp][i] + sum((g * c for g, c in zip(K[hp][i], w_seen, strict=True)),
+                               Fraction(0)) for i in range(len(v[hp]))]
+    except (KeyError, TypeError, ValueError, ZeroDivisionError, IndexError) as exc:
+        return f"malformed strategy: {exc!r}"
+    if move[0] != Fraction(u):
+        return (f"the applied input {u!r} is not the strategy's first move {move[0]} "
+                "(exactly)")
+    try:
+        won, sat = certify_affine(problem, v, K, assumption)
+    except SolverTimeout as exc:
+        return f"undecided: {exc}"
+    except ProblemError as exc:
+        return f"malformed strategy: {exc}"
+    if not won:
+        return "synth.exact.certify_affine refutes the strategy"
+    if sat is False:
+        return "vacuous: the window's assumption cannot hold"
+    return None
 
 
 def register(sub) -> None:

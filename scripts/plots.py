@@ -198,13 +198,18 @@ def plot_trajectory(source, summary: Mapping, out_png: str | Path, *, dpi: int =
             lo = min(0.0, float(np.min(tr["gap"])))
             ax_gap.axhspan(lo - 100.0, d_safe, facecolor="none", edgecolor="#7f7f7f",
                            hatch="///", alpha=0.35, lw=0, label="gap < d_safe")
+        d_max = cfg.get("d_max") or 0.0
+        if d_max > 0:  # platoon: the band's top
+            ax_gap.axhline(d_max, color="#d62728", ls="--", lw=1.6, label=f"d_max = {d_max:g} m")
+            ax_gap.axhspan(d_max, d_max + 100.0, facecolor="none", edgecolor="#7f7f7f",
+                           hatch="\\\\\\", alpha=0.35, lw=0, label="gap > d_max")
         i_min = int(np.argmin(tr["gap"]))
         ax_gap.plot(t[i_min], tr["gap"][i_min], "v", color="#1f77b4", ms=10, clip_on=False,
                     zorder=5, label=f"min gap {tr['gap'][i_min]:.2f} m")
         if summary.get("collided"):
             ax_gap.plot(t[-1], tr["gap"][-1], "X", color="black", ms=14, clip_on=False,
                         zorder=6, label="collision")
-        top = float(np.max(tr["gap"]))
+        top = max(float(np.max(tr["gap"])), d_max)
         bottom = min(0.0, float(np.min(tr["gap"])))
         ax_gap.set_ylim(bottom - 0.05 * (top - bottom + 1), top + 0.08 * (top - bottom + 1))
         ax_gap.set_ylabel("gap [m]")
@@ -215,7 +220,7 @@ def plot_trajectory(source, summary: Mapping, out_png: str | Path, *, dpi: int =
         if cfg.get("v_max") is not None:
             ax_v.axhline(cfg["v_max"], color="#d62728", ls="--", lw=1.6,
                          label=f"v_max = {cfg['v_max']:g} m/s")
-        if cfg.get("v_target") is not None:
+        if cfg.get("v_target") is not None and not d_max:  # platoon: no speed goal
             ax_v.axhline(cfg["v_target"], color="#7f7f7f", ls=":", lw=1.8,
                          label=f"v_target = {cfg['v_target']:g} m/s")
         ax_v.set_ylabel("speed [m/s]")

@@ -196,7 +196,8 @@ def test_bad_controller_references_exit_2(tmp_path, capsys, ref, what):
 
 
 @pytest.mark.filterwarnings("ignore:.*symmetric and normalized space")  # the units are m/s^2
-@pytest.mark.parametrize("env_id", ["rhsim/Follow-v0", "rhsim/StopAndGo-v0", "rhsim/CutIn-v0"])
+@pytest.mark.parametrize("env_id", ["rhsim/Follow-v0", "rhsim/StopAndGo-v0", "rhsim/CutIn-v0",
+                                    "rhsim/Platoon-v0"])
 def test_every_bundled_id_passes_check_env(env_id):
     import gymnasium as gym
     from gymnasium.utils.env_checker import check_env
