@@ -26,7 +26,7 @@ from hypothesis import strategies as st
 
 import synth
 from synth.errors import ProblemError, ShapeError, SolverTimeout
-from synth.exact import satisfiable, verify
+from synth.exact import certify, certify_affine, satisfiable, verify
 from synth.oracles import verify_dominant
 from synth.problem import Problem
 from synth.stl import (
@@ -221,6 +221,25 @@ def test_verify_and_satisfiable_agree_with_brute_force(data):
                        problem.system.states, ["u", "w"])
         for f in (phi, problem.formula):
             assert satisfiable(problem, u, f) == brute_satisfiable(problem, u, f)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.data())
+def test_certify_and_certify_affine_agree_with_brute_force(data):
+    # the non-vacuity answer first tries one witness (each disturbance at 0 or its lowest
+    # value) and asks Z3 only if it fails: both paths against enumeration of W^H
+    def pick(xs):
+        return data.draw(st.sampled_from(xs))
+
+    problem, u = _game(pick, finite_w=True)
+    phi = _formula(pick, 3, problem.horizon, problem.horizon - 1, problem.system.states,
+                   ["u", "w"])
+    zero = [[[]]] + [[[Q(0)] * t] for t in range(1, problem.horizon)]
+    got = certify(problem, u, phi)
+    assert certify_affine(problem, u, zero, phi) == got
+    won = brute_verify(problem, u)
+    assert got[0] == won
+    assert got[1] == (brute_satisfiable(problem, u, phi) if won else None)
 
 
 def test_brute_force_sample_is_not_one_sided():

@@ -1,0 +1,202 @@
+"""Benchmark: the platoon scenario with the reactive tier on and off, and the tier's per-step
+cost against Z3's nested-quantifier query.
+
+Run as ``python -m scripts.bench_platoon`` (``--help`` for options). For every adversary and
+seeds ``0 .. seeds-1`` it runs ``platoon`` in highway-env twice, ``reactive = true`` (the
+default) and ``reactive = false``, in one process, interleaved, and reports per
+configuration: the steps by verdict (fallback steps are uncertified), the steps where the
+run's spec is violated (``rho(phi, t) < 0``, recomputed by the reference evaluator), the run's
+robustness, the mean ego speed, the controller's step latency, which reactive source
+certified the steps (the continued strategy, the feedback law, solve_affine) and whether
+``rhsim audit`` passes on the recorded run.
+
+The second table takes windows of the reactive runs (every ``--every``-th step of seed 0)
+and times, on the same window in the same process: ``synth.affine.solve_affine`` (a strategy
+the loop can play and continue), Z3's nested query ``exists u_0 forall w_0 exists u_1 ...``
+(:func:`synth.affine.nested_query`: yes/no, no strategy), and what the loop's tier spent.
+Both tables are written to the section "## Closed loop: platoon, reactive on vs off" of
+``BENCHMARKS.md`` (other sections are left alone).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+
+from mpc.loop import RecedingHorizon, window_problem  # noqa: E402
+from scenarios.episode import adversary_names, run_episode  # noqa: E402
+from scenarios.library import get_scenario  # noqa: E402
+from scripts.audit import audit_run  # noqa: E402
+from scripts.bench_rhc import code_version  # noqa: E402
+from scripts.benchmarks_md import BENCHMARKS, machine, write_section  # noqa: E402
+from synth.affine import nested_query, solve_affine  # noqa: E402
+from synth.robustness import robustness  # noqa: E402
+
+SECTION = "## Closed loop: platoon, reactive on vs off"
+
+
+def run_one(adversary: str, seed: int, reactive: bool, steps: int, plant: str) -> dict:
+    sc = get_scenario("platoon").with_settings({"reactive": str(reactive), "steps": str(steps),
+                                                "plant": plant})
+    res = run_episode(sc, seed, adversary=adversary)
+    s = res.summary()
+    phi = sc.spec().phi
+    trace = {"gap": res.states[:-1, 0], "v": res.states[:-1, 1], "vl": res.states[:-1, 2]}
+    violations = sum(1 for t in range(len(res.u)) if robustness(phi, trace, t) < 0)
+    with tempfile.TemporaryDirectory() as d:
+        res.write(Path(d))
+        report = audit_run(d)
+    lat = np.asarray(res.latency_ms, float)
+    sources = Counter(r.note for r in res.records if r.verdict == "reactive")
+    return {"adversary": adversary, "seed": seed, "reactive": reactive, "steps": s["steps"],
+            "verdicts": s["verdicts"], "violations": violations, "rho": s["robustness"],
+            "mean_speed": s["mean_speed"], "lat": lat, "sources": sources,
+            "audit": report.ok, "clock_bound": len(res.clock_bound_steps), "result": res,
+            "scenario": sc}
+
+
+def table(rows: list[dict]) -> str:
+    lines = ["| adversary | reactive | runs | steps | dominant | reactive | shifted | fallback | "
+             "violations | min rho | mean speed | median / p95 / max step | audit |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    by: dict = {}
+    for r in rows:
+        by.setdefault((r["adversary"], r["reactive"]), []).append(r)
+    for (adv, on), rs in by.items():
+        v = Counter()
+        for r in rs:
+            v.update(r["verdicts"])
+        lat = np.concatenate([r["lat"] for r in rs])
+        lines.append(
+            f"| {adv} | {'on' if on else 'off'} | {len(rs)} | {sum(r['steps'] for r in rs)} "
+            f"| {v.get('dominant', 0)} | {v.get('reactive', 0)} | {v.get('shifted', 0)} "
+            f"| {v.get('fallback', 0)} | {sum(r['violations'] for r in rs)} "
+            f"| {min(r['rho'] for r in rs):.3g} "
+            f"| {np.mean([r['mean_speed'] for r in rs]):.1f} m/s "
+            f"| {np.median(lat):.0f} / {np.percentile(lat, 95):.0f} / {lat.max():.0f} ms "
+            f"| {sum(r['audit'] for r in rs)}/{len(rs)} passed |")
+    return "\n".join(lines)
+
+
+def windows(rows: list[dict], every: int, timeout: float) -> list[dict]:
+    """solve_affine and nested_query on windows of the reactive runs (seed 0)."""
+    out = []
+    for r in rows:
+        if not r["reactive"] or r["seed"] != 0:
+            continue
+        res, sc = r["result"], r["scenario"]
+        system, spec = sc.system(), sc.spec()
+        hp = RecedingHorizon(system, spec, sc.rhc_config())._hp()  # 0: phi reads no past
+        for k in range(0, len(res.u), every):
+            if hp:
+                continue
+            problem = window_problem(system, spec, sc.horizon, sc.eps, res.states[k])
+            t0 = time.perf_counter()
+            a = solve_affine(problem, sc.eps, timeout_s=timeout)
+            t_aff = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            n = nested_query(problem, sc.eps, timeout_s=timeout)
+            t_nest = time.perf_counter() - t0
+            out.append({"adversary": r["adversary"], "k": k, "affine": a.verdict,
+                        "t_affine": t_aff, "nested": n, "t_nested": t_nest,
+                        "t_loop": float(res.latency_ms[k]) / 1000,
+                        "loop_source": res.records[k].note or res.records[k].verdict})
+    return out
+
+
+def window_table(ws: list[dict]) -> str:
+    lines = ["| adversary | step | solve_affine | nested query | the loop's step (source) |",
+             "|---|---|---|---|---|"]
+    for w in ws:
+        nested = {True: "sat", False: "unsat", None: "unknown"}[w["nested"]]
+        lines.append(f"| {w['adversary']} | {w['k']} | {w['affine']}, {w['t_affine'] * 1000:.0f} "
+                     f"ms | {nested}, {w['t_nested'] * 1000:.0f} ms | "
+                     f"{w['t_loop'] * 1000:.0f} ms ({w['loop_source']}) |")
+    return "\n".join(lines)
+
+
+def section(rows, ws, args, version) -> str:
+    on = [r for r in rows if r["reactive"]]
+    off = [r for r in rows if not r["reactive"]]
+    lat = np.concatenate([r["lat"] for r in on])
+    src = Counter()
+    for r in on:
+        src.update(r["sources"])
+    fb_on = sum(r["verdicts"].get("fallback", 0) for r in on)
+    fb_off = sum(r["verdicts"].get("fallback", 0) for r in off)
+    steps = sum(r["steps"] for r in on)
+    t_aff = np.array([w["t_affine"] for w in ws]) * 1000
+    t_nest = np.array([w["t_nested"] for w in ws]) * 1000
+    cmd = "python -m scripts.bench_platoon"
+    if (args.seeds, args.steps, args.every, args.timeout) != (5, 100, 20, 5.0):
+        cmd += (f" --seeds {args.seeds} --steps {args.steps} --every {args.every} "
+                f"--timeout {args.timeout:g}")
+    load = " / ".join(f"{x:.1f}" for x in os.getloadavg())
+    text = [
+        SECTION, "",
+        f"`{cmd}` -- machine: {machine()}; {version}.", "",
+        f"`rhsim run platoon` in {args.plant}, seeds 0..{args.seeds - 1}, {args.steps} steps, "
+        "H = 10 at 5 Hz, per-step budgets of 30 oracle calls and 0.5 s; the same runs with "
+        "`--set reactive=false`, interleaved in one process. 'violations' counts the steps "
+        "where `rho(phi, t) < 0` (the reference evaluator); 'audit' is `rhsim audit` on the "
+        f"recorded run. Latency is the controller's own clock (load average at the end: {load}).",
+        "", table(rows), "",
+        f"Reactive on: {fb_on} fallback steps of {steps}; off: {fb_off} of "
+        f"{sum(r['steps'] for r in off)}. Violations: on "
+        f"{sum(r['violations'] for r in on)}, off {sum(r['violations'] for r in off)}. "
+        f"Step latency with the tier on: median {np.median(lat):.0f} ms, p95 "
+        f"{np.percentile(lat, 95):.0f} ms (targets 50 / 200 ms).", "",
+        "What certified the reactive steps: "
+        + ", ".join(f"{k or '?'} {v}" for k, v in src.most_common()) + ".", ""]
+    if ws:
+        text += [
+            f"Windows of the reactive runs (seed 0, every {args.every}th step), each solved "
+            "from scratch on the same window: `solve_affine` (a strategy) against Z3's "
+            f"nested-quantifier query (yes/no), {args.timeout:g} s each.", "",
+            window_table(ws), "",
+            f"Median: solve_affine {np.median(t_aff):.0f} ms, nested query "
+            f"{np.median(t_nest):.0f} ms.", ""]
+    return "\n".join(text)
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(prog="python -m scripts.bench_platoon", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--steps", type=int, default=100)
+    ap.add_argument("--every", type=int, default=20, help="window sample step (0: none)")
+    ap.add_argument("--timeout", type=float, default=5.0, help="per window query [s]")
+    ap.add_argument("--plant", default="highway", choices=("model", "highway"))
+    ap.add_argument("--no-write", action="store_true", help="do not update BENCHMARKS.md")
+    args = ap.parse_args(argv)
+    version = code_version()
+    rows = []
+    for adv in adversary_names():
+        for seed in range(args.seeds):
+            for on in (True, False):
+                t0 = time.perf_counter()
+                r = run_one(adv, seed, on, args.steps, args.plant)
+                rows.append(r)
+                print(f"{adv:<12} seed {seed} reactive {'on ' if on else 'off'} "
+                      f"{dict(r['verdicts'])} violations {r['violations']} rho {r['rho']:.3g} "
+                      f"median {np.median(r['lat']):.0f} ms audit {r['audit']} "
+                      f"{time.perf_counter() - t0:.0f} s", flush=True)
+    ws = windows(rows, args.every, args.timeout) if args.every else []
+    text = section(rows, ws, args, version)
+    print()
+    print(text)
+    if not args.no_write:
+        write_section(SECTION, text)
+        print(f"wrote section {SECTION!r} of {BENCHMARKS}")
+
+
+if __name__ == "__main__":
+    main()
