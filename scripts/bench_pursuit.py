@@ -16,6 +16,9 @@ For each H (default 2..8) and each ``(r, c)`` pair it measures, side by side in 
 * ``synth.solve(problem, game="reactive")``, the piecewise-constant tree synthesizer, with
   a short budget (``--reactive-timeout``, default 10 s) to show the difference.
 
+Then the same for car following with a goal that needs reaction (:func:`car`: the platoon's
+gap band over H = 6..10 steps, where no open-loop plan exists).
+
 Targets (issue 11): a verified strategy within 1 s each, median time no slower than the
 nested query, at H = 8 at least 10x faster than solve_reactive. The table is printed and
 written to the section "## Reactive: affine causal strategies (pursuit family)" of
@@ -49,6 +52,24 @@ def pursuit(H: int, r: Fraction, c: Fraction) -> Problem:
                    f"G[2,{H}](x - y <= {c} & y - x <= {c})", H, eps=EPS)
 
 
+CAR_STARTS = ((11, 20, 20), (Fraction(21, 2), 20, Fraction(41, 2)),
+              (Fraction(23, 2), Fraction(41, 2), 20))  # (gap, v, vl)
+CAR_EPS = Fraction(1, 20)
+
+
+def car(H: int, x0) -> Problem:
+    """Car following with a goal that needs reaction: the platoon's exact 5 Hz model
+    (:func:`scenarios.highway.longitudinal_model`), ``a in [-6, 3]``, the lead's ``al in [-2,
+    2]``, keep the gap in the band [10, 12] m at steps 1..H assuming the lead's speed stays in
+    [10, 30] m/s, eps = 1/20. From H = 6 on, the lead's choices spread its position by more
+    than the band (no open-loop plan; the affine solver's open-loop stage shows it)."""
+    from scenarios.highway import longitudinal_model
+
+    return Problem(longitudinal_model(5, 15), x0, {"a": Box(-6, 3), "al": Box(-2, 2)},
+                   f"G[0,{H}](vl >= 10 & vl <= 30) -> G[1,{H}](gap >= 10 & gap <= 12)", H,
+                   eps=CAR_EPS)
+
+
 def _reactive(problem: Problem, timeout_s: float):
     """The existing tree synthesizer (its budget keyword is ``timeout`` or ``timeout_s``)."""
     from synth import solve
@@ -56,7 +77,7 @@ def _reactive(problem: Problem, timeout_s: float):
     kw = "timeout_s" if "timeout_s" in inspect.signature(solve).parameters else "timeout"
     t0 = time.perf_counter()
     try:
-        res = solve(problem, game="reactive", eps=EPS, **{kw: timeout_s})
+        res = solve(problem, game="reactive", eps=problem.eps, **{kw: timeout_s})
         verdict = res.verdict
     except Exception as exc:  # report it rather than lose the other rows
         verdict = f"error: {type(exc).__name__}"
@@ -98,6 +119,61 @@ def bench_one(H: int, r: Fraction, c: Fraction, repeats: int, reactive_timeout: 
     if reactive_timeout > 0:
         row["reactive"], row["reactive_s"] = _reactive(p, reactive_timeout)
     return row
+
+
+def bench_car(H: int, x0, repeats: int, reactive_timeout: float, seed: int) -> dict:
+    p = car(H, x0)
+    a_times, n_times = [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        res = solve_affine(p, timeout_s=60, seed=seed)
+        a_times.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        nested = nested_query(p, CAR_EPS, timeout_s=60)
+        n_times.append(time.perf_counter() - t0)
+    row = {"H": H, "x0": x0, "verdict": res.verdict, "verified": res.verified,
+           "open_loop_excluded": res.open_loop_excluded, "calls": res.oracle_calls,
+           "affine_s": statistics.median(a_times), "nested": nested,
+           "nested_s": statistics.median(n_times)}
+    if reactive_timeout > 0 and H == 8:
+        row["reactive"], row["reactive_s"] = _reactive(p, reactive_timeout)
+    return row
+
+
+def car_table(rows: list[dict]) -> str:
+    lines = ["| H | start (gap, v, vl) | affine verdict | verified | open loop excluded | "
+             "oracle calls | affine time | nested query | nested time | solve_reactive |",
+             "|---:|---|---|---|---|---:|---:|---|---:|---|"]
+    for x in rows:
+        rv = "-" if "reactive" not in x else f"{x['reactive']}, {_t(x['reactive_s'])}"
+        start = ", ".join(f"{float(c):g}" for c in x["x0"])
+        lines.append(f"| {x['H']} | ({start}) | {x['verdict']} | "
+                     f"{'yes' if x['verified'] else 'no'} | {x['open_loop_excluded']} | "
+                     f"{x['calls']} | {_t(x['affine_s'])} | {x['nested']} | "
+                     f"{_t(x['nested_s'])} | {rv} |")
+    return "\n".join(lines)
+
+
+def car_summary(rows: list[dict]) -> list[str]:
+    worst = max(rows, key=lambda x: x["affine_s"])
+    ok = all(x["verdict"] == "reactive" and x["verified"] and x["open_loop_excluded"]
+             for x in rows)
+    med_a = statistics.median(x["affine_s"] for x in rows)
+    med_n = statistics.median(x["nested_s"] for x in rows)
+    out = [f"- car following, verified strategy within 1 s each: "
+           f"{'met' if ok and worst['affine_s'] <= 1 else 'missed'} "
+           f"({sum(x['verified'] for x in rows)}/{len(rows)} verified, every one with open "
+           f"loop excluded: {ok}; slowest {_t(worst['affine_s'])} at H = {worst['H']}).",
+           f"- car following, median time no slower than the nested query: "
+           f"{'met' if med_a <= med_n else 'missed'} (affine {_t(med_a)}, nested query "
+           f"{_t(med_n)}, ratio {med_a / med_n:.2f}x)."]
+    h8 = [x for x in rows if "reactive_s" in x]
+    if h8:
+        ratios = [x["reactive_s"] / x["affine_s"] for x in h8]
+        out.append(f"- car following at H = 8, speedup over solve_reactive >= "
+                   f"{min(ratios):.0f}x ({sum(x['reactive'] == 'reactive' for x in h8)}/"
+                   f"{len(h8)} answered within its budget).")
+    return out
 
 
 def _t(s: float) -> str:
@@ -159,13 +235,15 @@ def summary(rows: list[dict], reactive_timeout: float) -> list[str]:
     return out
 
 
-def section(rows: list[dict], args, version: str) -> str:
+def section(rows: list[dict], args, version: str, cars: list[dict] = ()) -> str:
     cmd = "python -m scripts.bench_pursuit"
     extra = []
     if args.horizons != list(range(2, 9)):
         extra.append("--horizons " + " ".join(map(str, args.horizons)))
     if args.repeats != 3:
         extra.append(f"--repeats {args.repeats}")
+    if args.car_horizons != list(range(6, 11)):
+        extra.append("--car-horizons " + " ".join(map(str, args.car_horizons)))
     if args.reactive_timeout != 10:
         extra.append(f"--reactive-timeout {args.reactive_timeout:g}")
     if extra:
@@ -187,6 +265,11 @@ def section(rows: list[dict], args, version: str) -> str:
         "the exact check and the open-loop stage (one unsat query when no plan exists).", "",
         table(rows, args.reactive_timeout), "",
         *summary(rows, args.reactive_timeout), "",
+        *(["Car following with a goal that needs reaction (`scripts/bench_pursuit.py: car`): "
+           "the exact 5 Hz car model, keep the gap in [10, 12] m at steps 1..H against a lead "
+           "with `al in [-2, 2]` assuming its speed stays in [10, 30] m/s, eps = 1/20, from "
+           "three starts; the same tools and repeats (solve_reactive at H = 8 only).", "",
+           car_table(cars), "", *car_summary(cars), ""] if cars else []),
     ])
 
 
@@ -196,6 +279,8 @@ def main(argv=None) -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--reactive-timeout", type=float, default=10.0,
                     help="budget of solve_reactive per game [s]; 0 skips it")
+    ap.add_argument("--car-horizons", type=int, nargs="*", default=list(range(6, 11)),
+                    help="horizons of the car-following family (none: skip it)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-write", action="store_true", help="print only")
     args = ap.parse_args(argv)
@@ -209,7 +294,13 @@ def main(argv=None) -> None:
             row = bench_one(H, r, c, args.repeats, args.reactive_timeout, args.seed)
             rows.append(row)
             print(table([row], args.reactive_timeout).splitlines()[-1], flush=True)
-    text = section(rows, args, version)
+    cars = []
+    for H in args.car_horizons:
+        for x0 in CAR_STARTS:
+            row = bench_car(H, x0, args.repeats, args.reactive_timeout, args.seed)
+            cars.append(row)
+            print(car_table([row]).splitlines()[-1], flush=True)
+    text = section(rows, args, version, cars)
     print(text)
     if not args.no_write:
         write_section(SECTION, text, BENCHMARKS)
