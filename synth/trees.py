@@ -7,9 +7,15 @@ the subtree to follow when ``w_k`` lies in it. Nodes at depth ``H - 1`` have no 
 ``u_k`` depends only on ``w_0 .. w_{k-1}``: the tree is causal by construction. A dominant
 (open-loop) stretch is a chain: one branch whose cell is the whole set.
 
+A node may also carry an affine law of the disturbances already seen (the trees of affine
+nodes of :mod:`synth.affine`, issue 11): ``gain`` holds one row per input, one coefficient per
+value of ``w_0 .. w_{k-1}`` flattened in time order, and the node plays ``u + gain . w_seen``.
+``gain=None`` (the default) is a constant node.
+
 JSON form (``to_json``/``from_json`` round-trip exactly)::
 
     {"u": [..n_u..], "branches": [{"lo": [..n_w..], "hi": [..n_w..], "child": {...}}, ...]}
+    {"u": [..n_u..], "gain": [[..k n_w..] x n_u], "branches": [...]}   (an affine node)
 
 Numbers are JSON numbers when a float represents them exactly, else exact strings ``"p/q"``
 (a model value such as 1/3 must survive the round trip for
@@ -18,7 +24,8 @@ Numbers are JSON numbers when a float represents them exactly, else exact string
 This module is data and logic only (no Z3). :func:`synth.oracles.verify_tree` is the
 independent exact check with Z3: for every root-to-leaf
 path, ``phi`` holds for all disturbances in the path's cells (and in ``W`` at the last step)
-under the path's inputs, and every node's cells cover ``W``.
+under the path's inputs, and every node's cells cover ``W``; it handles constant nodes only.
+:func:`synth.exact.verify_affine_tree` checks trees with affine nodes (and constant ones).
 """
 
 from __future__ import annotations
@@ -97,11 +104,15 @@ class Branch:
 class DecisionTree:
     """One node: ``u`` (the exact input ``u_k``, ``n_u`` Fractions) and ``branches`` on ``w_k``.
 
+    ``gain`` (optional): ``n_u`` rows of exact coefficients, one per disturbance value seen
+    before this node (``w_0 .. w_{k-1}`` flattened in time order, ``k n_w`` per row); the node
+    then plays ``u + gain . w_seen`` (an affine node). ``None``: a constant node playing ``u``.
     ``u_float`` gives the floats. Trees are immutable; build them bottom-up.
     """
 
     u: tuple[Fraction, ...]
     branches: tuple[Branch, ...] = ()
+    gain: tuple[tuple[Fraction, ...], ...] | None = None
 
     def __post_init__(self) -> None:
         u = self.u
@@ -117,6 +128,38 @@ class DecisionTree:
             if any(len(b.lo) != n for b in br):
                 raise TreeError("cells of one node have different dimensions")
         object.__setattr__(self, "branches", br)
+        if self.gain is not None:
+            g = self.gain
+            if isinstance(g, (str, bytes)) or not isinstance(g, (list, tuple)) or any(
+                    isinstance(r, (str, bytes)) or not isinstance(r, (list, tuple)) for r in g):
+                raise TreeError(f"'gain' must be a list of rows (one per input) of numbers, "
+                                f"got {g!r}")
+            if len(g) != len(self.u):
+                raise TreeError(f"'gain' has {len(g)} rows but the node has {len(self.u)} "
+                                f"inputs: expected one row per input")
+            rows = tuple(tuple(_num(x) for x in r) for r in g)
+            if len({len(r) for r in rows}) > 1:
+                raise TreeError(f"the rows of 'gain' have different lengths "
+                                f"{[len(r) for r in rows]}")
+            object.__setattr__(self, "gain", rows)
+
+    @property
+    def affine(self) -> bool:
+        """True iff some node of the tree has a non-zero gain."""
+        return (self.gain is not None and any(x for r in self.gain for x in r)) or any(
+            b.child.affine for b in self.branches)
+
+    def play(self, w_seen: Sequence[Fraction]) -> tuple[Fraction, ...]:
+        """This node's input for the flattened disturbances seen before it (exact): ``u``, or
+        ``u + gain . w_seen`` for an affine node (``len(w_seen)`` must match the gain rows)."""
+        if self.gain is None:
+            return self.u
+        n = len(self.gain[0]) if self.gain else 0
+        if len(w_seen) != n:
+            raise PolicyError(f"the node's gain rows read {n} disturbance values, but "
+                              f"{len(w_seen)} were seen")
+        return tuple(v + sum((g * x for g, x in zip(row, w_seen, strict=True)), Fraction(0))
+                     for v, row in zip(self.u, self.gain, strict=True))
 
     # ------------------------------------------------------------------ construction
 
@@ -177,7 +220,9 @@ class DecisionTree:
         """``u_k`` for the disturbances ``w_0 .. w_{k-1}`` seen so far (``k = len(w_history)``).
 
         Each ``w_j`` is a sequence of ``n_w`` numbers (a bare number when ``n_w = 1``). Cells
-        are closed; on a shared boundary the first listed branch is taken.
+        are closed; on a shared boundary the first listed branch is taken. An affine node
+        plays ``u + gain . (w_0 .. w_{k-1})`` exactly (numbers read as by
+        :func:`synth.stl.to_fraction`, the same values that choose the branches).
 
         Raises
         ------
@@ -186,6 +231,7 @@ class DecisionTree:
             than the tree's depth allows.
         """
         node = self
+        seen: list[Fraction] = []
         for j, w in enumerate(w_history):
             wv = tuple(_num(v) for v in (w if isinstance(w, (list, tuple)) or
                                            hasattr(w, "__len__") else (w,)))
@@ -204,32 +250,44 @@ class DecisionTree:
                 cells = ", ".join(cell_text(b.lo, b.hi) for b in node.branches)
                 raise PolicyError(f"w{j} = {[fmt_num(v) for v in wv]} lies outside every branch "
                                   f"of its node (cells: {cells})")
-        return node.u
+            seen.extend(wv)
+        return node.play(seen)
 
     # ------------------------------------------------------------------ JSON
 
     def to_json(self) -> dict:
-        return {"u": [json_num(v) for v in self.u],
-                "branches": [{"lo": [json_num(v) for v in b.lo],
-                              "hi": [json_num(v) for v in b.hi],
-                              "child": b.child.to_json()} for b in self.branches]}
+        out: dict = {"u": [json_num(v) for v in self.u]}
+        if self.gain is not None:
+            out["gain"] = [[json_num(g) for g in row] for row in self.gain]
+        out["branches"] = [{"lo": [json_num(v) for v in b.lo],
+                            "hi": [json_num(v) for v in b.hi],
+                            "child": b.child.to_json()} for b in self.branches]
+        return out
 
     @classmethod
     def from_json(cls, data: Any) -> DecisionTree:
         if not isinstance(data, dict) or "u" not in data:
             raise TreeError(f"a tree node must be an object with keys 'u' and 'branches', got "
                             f"{type(data).__name__}")
-        extra = set(data) - {"u", "branches"}
+        extra = set(data) - {"u", "branches", "gain"}
         if extra:
-            raise TreeError(f"unknown key(s) {', '.join(sorted(extra))} in a tree node")
+            raise TreeError(f"unknown key(s) {', '.join(sorted(extra))} in a tree node "
+                            f"(expected 'u', 'branches' and optionally 'gain')")
         if not isinstance(data["u"], list):
             raise TreeError("'u' must be a list of numbers")
+        gain = data.get("gain")
+        if gain is not None and (not isinstance(gain, list) or
+                                 any(not isinstance(r, list) for r in gain)):
+            raise TreeError("'gain' must be a list of rows (one per input) of numbers")
+        if not isinstance(data.get("branches", []), list):
+            raise TreeError("'branches' must be a list")
         branches = []
         for b in data.get("branches", []):
             if not isinstance(b, dict) or set(b) != {"lo", "hi", "child"}:
                 raise TreeError("a branch must be an object with keys 'lo', 'hi', 'child'")
             branches.append(Branch(tuple(b["lo"]), tuple(b["hi"]), cls.from_json(b["child"])))
-        return cls(tuple(data["u"]), tuple(branches))
+        return cls(tuple(data["u"]), tuple(branches),
+                   None if gain is None else tuple(tuple(r) for r in gain))
 
     # ------------------------------------------------------------------ text
 
@@ -241,7 +299,11 @@ class DecisionTree:
         def u_text(node: DecisionTree, k: int) -> str:
             names = inputs or (["u"] if len(node.u) == 1 else
                                [f"u[{i}]" for i in range(len(node.u))])
-            return "; ".join(f"{n}{k} = {fmt_num(v)}" for n, v in zip(names, node.u, strict=True))
+            if node.gain is None or not any(g for r in node.gain for g in r):
+                return "; ".join(f"{n}{k} = {fmt_num(v)}"
+                                 for n, v in zip(names, node.u, strict=True))
+            return "; ".join(f"{n}{k} = {fmt_num(v)} + [{' '.join(fmt_num(g) for g in r)}] . w_seen"
+                             for n, v, r in zip(names, node.u, node.gain, strict=True))
 
         def w_text(b: Branch, k: int) -> str:
             names = disturbances or (["w"] if len(b.lo) == 1 else
@@ -281,6 +343,9 @@ def structural_fault(tree: DecisionTree, problem) -> tuple[str | None, list]:
         node, k = stack.pop()
         if len(node.u) != nu:
             return f"a node at depth {k} has {len(node.u)} inputs, expected {nu}", pending
+        if node.gain is not None and any(g for r in node.gain for g in r):
+            return (f"a node at depth {k} has an affine law (a non-zero 'gain'): this check "
+                    f"takes constant nodes only; use synth.exact.verify_affine_tree"), pending
         for i, (v, s) in enumerate(zip(node.u, u_sets[k], strict=True)):
             if not s.contains(v):
                 return f"u{k}[{i}] = {v} is outside its set {s}", pending
