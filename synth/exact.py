@@ -76,7 +76,7 @@ from .stl import (
 )
 from .systems import Box, Choices, single_value
 
-__all__ = ["certify", "satisfiable", "verify", "verify_affine"]
+__all__ = ["certify", "satisfiable", "verify", "verify_affine", "verify_affine_tree"]
 
 # An affine form over the free disturbance variables: ({variable index: coefficient}, constant).
 Affine = tuple[dict[int, Fraction], Fraction]
@@ -196,6 +196,152 @@ def verify_affine(problem, v: Any, K: Any, *, timeout_s: float | None = None) ->
     if isinstance(phi, bool):
         return phi
     return _check(enc, f"(not {phi})", ms, "verify_affine") == z3.unsat
+
+
+def verify_affine_tree(problem, tree, *, timeout_s: float | None = None,
+                       reason: list | None = None) -> bool:
+    """True iff the decision tree ``tree`` (:class:`synth.trees.DecisionTree`, constant or
+    affine nodes) wins ``problem`` for *every* disturbance sequence, checked exactly path by
+    path (the trees of affine nodes of :mod:`synth.affine`, the paper's Sec. 4 causal
+    strategies; a constant node is one with gain 0).
+
+    What is checked, each part exactly:
+
+    * shape: depth ``H``, ``n_u`` inputs per node, a node at step ``k`` has ``n_u`` gain rows
+      of ``k n_w`` coefficients (or none: constant), cells of ``n_w`` coordinates, branches at
+      every step but the last;
+    * coverage: the closed cells of each node cover the node's set ``W_k`` (the product of
+      the disturbance sets at step ``k``): no gap; overlaps (shared endpoints) are allowed.
+      Decided by coordinate compression: every point or open interval between consecutive
+      cell bounds is inside or outside each closed cell as a whole, so one representative
+      each decides it;
+    * for every root-to-leaf path, with each ``w_j`` (``j < H - 1``) ranging over its set
+      intersected with the path's closed cell and ``w_{H-1}`` over its set: ``u_k = v_k +
+      gain_k . (w_0 .. w_{k-1})`` lies in U for every such ``w`` (the affine form's extremes
+      over the cell, as in :func:`verify_affine`), and ``problem.formula`` holds for every
+      such ``w`` (one Z3 query per path, the same exact unrolling as :func:`verify`). A
+      path whose cell misses the sets is vacuous (no disturbance follows it).
+
+    Checking closed cells is sound whichever branch a shared boundary point takes: both
+    neighbouring paths are checked there. Returns False on the first failure; ``reason``
+    (a list), if given, receives its text. Raises SolverTimeout when Z3 cannot decide.
+    """
+    from .trees import DecisionTree
+
+    def fail(msg: str) -> bool:
+        if reason is not None:
+            reason.append(msg)
+        return False
+
+    if not isinstance(tree, DecisionTree):
+        raise ProblemError(f"tree must be a synth.trees.DecisionTree, got {type(tree).__name__}")
+    ms = _timeout_ms(timeout_s)
+    H, n_u, n_w = problem.horizon, problem.n_u, problem.n_w
+    sysm = problem.system
+    W = [[problem.set_at(n, t) for n in sysm.disturbances] for t in range(H)]
+    # shape and coverage, node by node
+    stack = [(tree, 0)]
+    while stack:
+        node, k = stack.pop()
+        if len(node.u) != n_u:
+            return fail(f"a node at step {k} has {len(node.u)} inputs, expected {n_u}")
+        if node.gain is not None and (len(node.gain) != n_u or
+                                      any(len(r) != k * n_w for r in node.gain)):
+            return fail(f"a node at step {k} has gain rows of lengths "
+                        f"{[len(r) for r in node.gain]}, expected {n_u} rows of k n_w = "
+                        f"{k * n_w}")
+        if k == H - 1:
+            if node.branches:
+                return fail(f"a node at step {H - 1} (the last step) has branches")
+            continue
+        if not node.branches:
+            return fail(f"a node at step {k} has no branches; the tree must have depth {H}")
+        cells = [(b.lo, b.hi) for b in node.branches]
+        if any(len(lo) != n_w for lo, _ in cells):
+            return fail(f"a cell at step {k} does not have n_w = {n_w} coordinates")
+        gap = _uncovered_point(cells, W[k])
+        if gap is not None:
+            return fail(f"the cells of a node at step {k} do not cover W_{k}: w_{k} = "
+                        f"{[str(x) for x in gap]} lies in no cell")
+        stack.extend((b.child, k + 1) for b in node.branches)
+    # path by path
+    for nodes, cells in _tree_paths(tree):
+        sets = []
+        for t in range(H):
+            if t == H - 1:
+                sets.append(W[t])
+                continue
+            row = [_restrict(s, lo, hi) for s, lo, hi in zip(W[t], *cells[t], strict=True)]
+            if any(r is None for r in row):
+                break  # no disturbance reaches this path
+            sets.append(row)
+        else:
+            u = [list(n.u) for n in nodes]
+            gain = [[list(r) for r in n.gain] if n.gain is not None else
+                    [[Fraction(0)] * (t * n_w) for _ in range(n_u)]
+                    for t, n in enumerate(nodes)]
+            enc = _Encoder(problem, u, gain, w_sets=sets)
+            where = "; ".join(f"w_{t} in {[f'[{a}, {b}]' for a, b in zip(*c, strict=True)]}"
+                              for t, c in enumerate(cells)) or "the whole of W"
+            for t, row in enumerate(enc.inputs):
+                for name, (lin, k0) in zip(sysm.inputs, row, strict=True):
+                    if not _input_form_ok(enc, problem.set_at(name, t), lin, k0, ms):
+                        return fail(f"input {name} at step {t} leaves its set "
+                                    f"{problem.set_at(name, t)} on the path {where}")
+            phi = enc.at(problem.formula, 0)
+            if phi is True:
+                continue
+            if phi is False or _check(enc, f"(not {phi})", ms,
+                                      "verify_affine_tree") == z3.sat:
+                return fail(f"the formula fails for some w on the path {where}")
+    return True
+
+
+def _tree_paths(tree):
+    """Every root-to-leaf path as (nodes, cells): the ``H`` nodes and the ``H - 1`` cells
+    ``(lo, hi)`` taken."""
+    if not tree.branches:
+        yield [tree], []
+        return
+    for b in tree.branches:
+        for nodes, cells in _tree_paths(b.child):
+            yield [tree, *nodes], [(b.lo, b.hi), *cells]
+
+
+def _restrict(s, lo: Fraction, hi: Fraction):
+    """The set ``s`` intersected with ``[lo, hi]``; None when empty."""
+    if isinstance(s, Choices):
+        vals = [v for v in s.values if lo <= v <= hi]
+        return Choices(tuple(vals)) if vals else None
+    if not isinstance(s, Box):
+        raise SynthError(f"unknown signal set {type(s).__name__}")
+    a, b = max(s.lo, lo), min(s.hi, hi)
+    return Box(a, b) if a <= b else None
+
+
+def _uncovered_point(cells, sets) -> tuple[Fraction, ...] | None:
+    """A point of the product of ``sets`` in none of the closed ``cells``, or None.
+
+    Coordinate compression: per coordinate the candidate points are the set's own values
+    (finite set) or the interval's ends, every cell bound inside it and the midpoints between
+    consecutive ones; each such point represents a point or an open interval that lies
+    wholly inside or wholly outside every closed cell, so checking them decides coverage."""
+    import itertools
+
+    reps = []
+    for i, s in enumerate(sets):
+        if isinstance(s, Choices):
+            reps.append(list(s.values))
+            continue
+        cuts = {s.lo, s.hi}
+        for lo, hi in cells:
+            cuts.update(x for x in (lo[i], hi[i]) if s.lo < x < s.hi)
+        cuts = sorted(cuts)
+        reps.append(cuts + [(a + b) / 2 for a, b in zip(cuts[:-1], cuts[1:], strict=True)])
+    for p in itertools.product(*reps):
+        if not any(all(lo[i] <= p[i] <= hi[i] for i in range(len(p))) for lo, hi in cells):
+            return p
+    return None
 
 
 def _gains(problem, K: Any) -> list[list[list[Fraction]]]:
@@ -389,10 +535,12 @@ class _Encoder:
     encoding of formulas over it (memoized per (node, step))."""
 
     def __init__(self, problem, u: list[list[Fraction]],
-                 gain: list[list[list[Fraction]]] | None = None):
+                 gain: list[list[list[Fraction]]] | None = None, w_sets: list | None = None):
         """``u[t][i]`` is the input's constant; with ``gain``, input ``i`` at step ``t`` is the
         affine form ``u[t][i] + sum_j gain[t][i][j] * w_j`` of the disturbance values ``w_0 ..
-        w_{t-1}`` flattened in time order (``t * n_w`` coefficients: strictly causal)."""
+        w_{t-1}`` flattened in time order (``t * n_w`` coefficients: strictly causal).
+        ``w_sets[t][i]`` replaces the set of disturbance ``i`` at step ``t`` (a path's cell
+        intersected with it, :func:`verify_affine_tree`)."""
         sysm = problem.system
         H = self.H = problem.horizon
         self.problem = problem
@@ -407,8 +555,8 @@ class _Encoder:
         w: list[list[Affine]] = []
         for t in range(H):
             row = []
-            for n in sysm.disturbances:
-                s = problem.set_at(n, t)
+            for i_w, n in enumerate(sysm.disturbances):
+                s = problem.set_at(n, t) if w_sets is None else w_sets[t][i_w]
                 p = single_value(s)
                 if p is not None:
                     row.append(({}, p))
