@@ -113,6 +113,7 @@ forall w_0 exists u_1 ... rho >= eps`` (no strategy comes back).
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from collections.abc import Sequence
@@ -141,7 +142,7 @@ from .stl import (
     to_fraction,
 )
 from .systems import Box, Choices, single_value
-from .trees import json_num
+from .trees import Branch, DecisionTree, json_num
 
 __all__ = ["AffineStrategy", "nested_query", "solve_affine"]
 
@@ -182,22 +183,27 @@ class AffineStrategy:
     open_loop_excluded: bool | None = None
     w_lo: tuple[tuple[Fraction, ...], ...] = ()
     w_hi: tuple[tuple[Fraction, ...], ...] = ()
+    depth: int = 0
+    tree: DecisionTree | None = None
 
     @property
     def found(self) -> bool:
-        return self.v is not None
+        return self.tree is not None or self.v is not None
 
     @property
     def reactive(self) -> bool:
-        """True iff some gain is non-zero."""
-        return self.K is not None and any(g for Kk in self.K for row in Kk for g in row)
+        """True iff the strategy reacts: some gain is non-zero (depth 0), or the tree is not
+        one open-loop plan (depth > 0: then ``v``/``K`` are ``None``)."""
+        if self.K is not None:
+            return any(g for Kk in self.K for row in Kk for g in row)
+        return self.tree is not None
 
     def policy(self, w_seen: Any, step: int | None = None) -> tuple[Fraction, ...]:
         """``u_k`` for the disturbances seen so far: ``k`` rows of ``n_w`` values (or their
         ``k * n_w`` values flattened in time order); ``k = 0`` for the first move (a system
         without disturbances needs ``step = k``). Exact: floats are taken at their binary
         value."""
-        if self.v is None or self.K is None:
+        if not self.found:
             raise InputError(f"verdict {self.verdict!r}: there is no strategy to play")
         flat = []
         for x in (w_seen if w_seen is not None else []):
@@ -215,32 +221,40 @@ class AffineStrategy:
             raise InputError(f"w_seen has {k} steps but the strategy has moves for steps "
                              f"0..{self.horizon - 1} only")
         w = [exact_value(x) for x in flat]
+        if self.v is None or self.K is None:  # a tree of affine nodes
+            return self.tree.policy([w[t * self.n_w:(t + 1) * self.n_w] for t in range(k)])
         return tuple(self.v[k][i] + sum((g * x for g, x in zip(self.K[k][i], w, strict=True)),
                                         Fraction(0)) for i in range(self.n_u))
 
     def to_json(self) -> dict:
-        """The issue's tree format, a chain of affine nodes: node ``k`` is ``{"u": v_k, "gain":
-        K_k, "branches": [{"lo": W_k lo, "hi": W_k hi, "child": node k+1}]}`` (node ``k`` plays
-        ``u + gain . w_seen``, one gain row per input, one coefficient per value of ``w_0 ..
-        w_{k-1}`` flattened in time order); the last node has no branches. Numbers are ints,
-        exact floats, or ``"n/d"`` strings. The verdict and statistics ride along at the top
-        (``"verdict"``, ``"tree"``: ``None`` without a strategy)."""
+        """The issue's tree format (:meth:`synth.trees.DecisionTree.to_json`): a node is
+        ``{"u": v, "gain": rows, "branches": [{"lo": .., "hi": .., "child": node}]}`` and
+        plays ``u + gain . w_seen`` (one gain row per input, one coefficient per value of
+        ``w_0 .. w_{k-1}`` flattened in time order); nodes at the last step have no branches.
+        At depth 0 it is a chain (one branch per node, the whole of ``W_k``). Numbers are
+        ints, exact floats, or ``"n/d"`` strings. The verdict and statistics ride along at
+        the top (``"verdict"``, ``"tree"``: ``None`` without a strategy)."""
         tree = None
-        if self.v is not None and self.K is not None:
-            for k in reversed(range(self.horizon)):
-                node = {"u": [json_num(x) for x in self.v[k]],
-                        "gain": [[json_num(g) for g in row] for row in self.K[k]],
-                        "branches": []}
-                if tree is not None:
-                    node["branches"] = [{"lo": [json_num(x) for x in self.w_lo[k]],
-                                         "hi": [json_num(x) for x in self.w_hi[k]],
-                                         "child": tree}]
-                tree = node
+        if self.tree is not None:
+            tree = self.tree.to_json()
+        elif self.v is not None and self.K is not None:
+            tree = self.chain().to_json()
         bound = self.oracle_call_bound
         return {"verdict": self.verdict, "eps": json_num(self.eps), "verified": self.verified,
-                "tree": tree, "iterations": self.iterations, "oracle_calls": self.oracle_calls,
+                "depth": self.depth, "tree": tree, "iterations": self.iterations,
+                "oracle_calls": self.oracle_calls,
                 "oracle_call_bound": _json_bound(bound),
                 "seconds": self.seconds, "reason": self.reason}
+
+    def chain(self) -> DecisionTree:
+        """``(v, K)`` as a chain of affine nodes (one branch per node, cell ``W_k``)."""
+        if self.v is None or self.K is None:
+            raise InputError(f"verdict {self.verdict!r}: there is no (v, K) to build a chain of")
+        node = None
+        for k in reversed(range(self.horizon)):
+            br = () if node is None else (Branch(self.w_lo[k], self.w_hi[k], node),)
+            node = DecisionTree(self.v[k], br, self.K[k])
+        return node
 
 
 def _json_bound(bound: int | None):
@@ -370,9 +384,14 @@ def _in_set(x: z3.ArithRef, s) -> list[z3.BoolRef]:
 
 class _Game:
     """The sets of ``problem`` per step, theta's coordinates and the encodings of the two
-    oracles (candidate query in theta, verifier in w)."""
+    oracles (candidate query in theta, verifier in w), for the trees of affine nodes of
+    ``depth`` bisection levels (``depth = 0``: one node per step, the affine class).
 
-    def __init__(self, problem: Problem):
+    Nodes are keyed by the bits of the split coordinates already seen (``()`` at the root and
+    everywhere when ``depth = 0``); a path is the tuple of all ``depth`` bits; bit ``1``
+    means the upper half ``[mid, hi]``."""
+
+    def __init__(self, problem: Problem, depth: int = 0):
         self.problem = problem
         sysm = problem.system
         H = self.H = problem.horizon
@@ -393,6 +412,33 @@ class _Game:
             self.gains.append(rows)
         self.has_gains = any(g for rows in self.gains for g in rows)
         self._verifiers: dict[str, tuple] = {}
+        # the fixed partition: the first ``depth`` splittable coordinates in time order
+        self.splittable = [j for j in range((H - 1) * self.n_w)
+                           if self.w_point[j] is None and isinstance(self.W[j], Box)]
+        self.depth = depth
+        self.split = self.splittable[:depth]
+        self.split_index = {j: b for b, j in enumerate(self.split)}
+        self.mid = {j: (self.W[j].lo + self.W[j].hi) / 2 for j in self.split}
+        # nodes of step t: every prefix of bits of the split coordinates before step t
+        self.seen_bits = [sum(1 for j in self.split if j < t * self.n_w) for t in range(H)]
+        self.nodes = [list(itertools.product((0, 1), repeat=self.seen_bits[t]))
+                      for t in range(H)]
+        self.paths = list(itertools.product((0, 1), repeat=len(self.split)))
+
+    def cell(self, node: tuple[int, ...], j: int) -> tuple[Fraction, Fraction]:
+        """The closed range of ``w_j`` on the cell of ``node`` (a prefix or a path)."""
+        s = self.W[j]
+        b = self.split_index.get(j)
+        if b is None or b >= len(node):
+            return s.lo, s.hi
+        return (self.mid[j], s.hi) if node[b] else (s.lo, self.mid[j])
+
+    def path_of(self, w: Sequence[Fraction]) -> tuple[int, ...]:
+        """The path a disturbance sequence takes: ``[lo, mid)`` is bit 0, ``[mid, hi]`` bit 1."""
+        return tuple(int(w[j] >= self.mid[j]) for j in self.split)
+
+    def node_at(self, path: tuple[int, ...], t: int) -> tuple[int, ...]:
+        return path[:self.seen_bits[t]]
 
     # ------------------------------------------------------------ constants of the bound
 
@@ -409,72 +455,82 @@ class _Game:
         return L_u * (1 + M)
 
     def packing_number(self, L_theta: Fraction, eps: Fraction, affine: bool) -> int:
-        """Points pairwise ``R_min = eps / L_theta`` apart in theta's bounding box."""
+        """Points pairwise ``R_min = eps / L_theta`` apart in theta's bounding box (every node
+        of the tree; the open-loop stage has one node per step)."""
         if L_theta == 0:
             return 1
         R = eps / L_theta
         n = 1
         for t in range(self.H):
-            for i in range(self.n_u):
-                s = self.U[t][i]
-                wu = s.hi - s.lo
-                g = self.gains[t][i] if affine else []
-                S_c = Fraction(0)
-                for j in g:
-                    Bj = wu / (self.W[j].hi - self.W[j].lo)
-                    S_c += Bj * abs((self.W[j].lo + self.W[j].hi) / 2)
-                    n *= math.floor(2 * Bj / R) + 1
-                cells = math.floor((wu + 2 * S_c) / R) + 1
-                if isinstance(s, Choices):
-                    cells = min(cells, len(s.values))
-                n *= cells
+            for node in (self.nodes[t] if affine else [()]):
+                for i in range(self.n_u):
+                    s = self.U[t][i]
+                    wu = s.hi - s.lo
+                    g = self.gains[t][i] if affine else []
+                    S_c = Fraction(0)
+                    for j in g:
+                        lo, hi = self.cell(node, j)
+                        Bj = wu / (hi - lo)
+                        S_c += Bj * abs((lo + hi) / 2)
+                        n *= math.floor(2 * Bj / R) + 1
+                    cells = math.floor((wu + 2 * S_c) / R) + 1
+                    if isinstance(s, Choices):
+                        cells = min(cells, len(s.values))
+                    n *= cells
         return n
 
     # ------------------------------------------------------------ candidate query
 
     def candidate_solver(self, affine: bool, seed: int, optimize: bool):
-        """theta's variables and a solver holding ``u(theta, w) in U for every w`` (an
-        ``Optimize`` when the candidate heuristic maximizes the margin)."""
+        """theta's variables (per step, a dict node -> the node's ``v`` row / gain dicts) and
+        a solver holding ``u(theta, w) in U for every w`` in each node's cell (an ``Optimize``
+        when the candidate heuristic maximizes the margin)."""
         if optimize:
             s = z3.Optimize()
         else:
             s = z3.SolverFor("QF_LRA")
             s.set("random_seed", seed)
-        v = [[z3.Real(f"v!{t}!{i}") for i in range(self.n_u)] for t in range(self.H)]
-        K: list[list[dict[int, z3.ArithRef]]] = []
+        v: list[dict[tuple, list[z3.ArithRef]]] = []
+        K: list[dict[tuple, list[dict[int, z3.ArithRef]]]] = []
         for t in range(self.H):
-            rows = []
-            for i in range(self.n_u):
-                us = self.U[t][i]
-                kv = {j: z3.Real(f"K!{t}!{i}!{j}") for j in self.gains[t][i]} if affine else {}
-                rows.append(kv)
-                if isinstance(us, Choices):
-                    s.add(*_in_set(v[t][i], us))
-                    continue
-                if not kv:
-                    s.add(*_in_set(v[t][i], us))
-                    continue
-                mid: list[Num] = [v[t][i]]
-                spread: list[Num] = []
-                for j, kj in kv.items():
-                    a = z3.Real(f"a!{t}!{i}!{j}")
-                    s.add(a >= kj, a >= -kj)
-                    ws = self.W[j]
-                    mid.append(_mul((ws.lo + ws.hi) / 2, kj))
-                    spread.append(_mul((ws.hi - ws.lo) / 2, a))
-                m, r = _sum(mid), _sum(spread)
-                s.add(m + r <= _q(us.hi), m - r >= _q(us.lo))
-            K.append(rows)
+            vt, Kt = {}, {}
+            for node in self.nodes[t]:
+                tag = "" if not node else "!p" + "".join(map(str, node))
+                vrow = [z3.Real(f"v!{t}!{i}{tag}") for i in range(self.n_u)]
+                rows = []
+                for i in range(self.n_u):
+                    us = self.U[t][i]
+                    kv = {j: z3.Real(f"K!{t}!{i}!{j}{tag}") for j in self.gains[t][i]} \
+                        if affine else {}
+                    rows.append(kv)
+                    if isinstance(us, Choices) or not kv:
+                        s.add(*_in_set(vrow[i], us))
+                        continue
+                    mid: list[Num] = [vrow[i]]
+                    spread: list[Num] = []
+                    for j, kj in kv.items():
+                        a = z3.Real(f"a!{t}!{i}!{j}{tag}")
+                        s.add(a >= kj, a >= -kj)
+                        lo, hi = self.cell(node, j)
+                        mid.append(_mul((lo + hi) / 2, kj))
+                        spread.append(_mul((hi - lo) / 2, a))
+                    m, r = _sum(mid), _sum(spread)
+                    s.add(m + r <= _q(us.hi), m - r >= _q(us.lo))
+                vt[node], Kt[node] = vrow, rows
+            v.append(vt)
+            K.append(Kt)
         return s, v, K
 
-    def u_of(self, v, K, w: Sequence[Num]) -> list[list[Num]]:
-        """``u_k = v_k + K_k . w_<k`` for theta symbolic (w numbers) or numbers (w symbolic)."""
+    def u_of(self, v, K, w: Sequence[Num], path: tuple[int, ...]) -> list[list[Num]]:
+        """``u_k = v_k + K_k . w_<k`` of the nodes on ``path``, for theta symbolic (w numbers)
+        or numbers (w symbolic)."""
         out = []
         for t in range(self.H):
+            node = self.node_at(path, t)
             row = []
             for i in range(self.n_u):
-                parts: list[Num] = [v[t][i]]
-                for j, kj in K[t][i].items():
+                parts: list[Num] = [v[t][node][i]]
+                for j, kj in K[t][node][i].items():
                     if isinstance(kj, Fraction):
                         if kj:
                             parts.append(_mul(kj, w[j]))
@@ -488,45 +544,94 @@ class _Game:
             out.append(row)
         return out
 
+    def open_loop(self, v, K) -> bool:
+        """Is theta (numbers) an open-loop plan: every gain 0 and one ``v`` per step?"""
+        gains = any(g for Kt in K for rows in Kt.values() for kv in rows for g in kv.values())
+        return not gains and all(len({tuple(r) for r in vt.values()}) == 1 for vt in v)
+
+    def tree(self, v, K) -> DecisionTree:
+        """theta (numbers) as a :class:`~synth.trees.DecisionTree` of affine nodes: each node
+        plays ``v + gain . w_seen`` (dense gain rows over ``w_0 .. w_{k-1}``) and branches on
+        ``w_k`` into the closed halves of its split coordinates (lower half first; the other
+        coordinates take their whole set)."""
+        n_w = self.n_w
+
+        def build(t: int, node: tuple[int, ...]) -> DecisionTree:
+            gain = tuple(tuple(K[t][node][i].get(j, Fraction(0)) for j in range(t * n_w))
+                         for i in range(self.n_u))
+            branches = []
+            if t < self.H - 1:
+                coords = range(t * n_w, (t + 1) * n_w)
+                here = [j for j in coords if j in self.split_index]
+                for bits in itertools.product((0, 1), repeat=len(here)):
+                    cell = dict(zip(here, bits, strict=True))
+                    lo, hi = [], []
+                    for j in coords:
+                        if j in cell:
+                            a, b = ((self.mid[j], self.W[j].hi) if cell[j] else
+                                    (self.W[j].lo, self.mid[j]))
+                        else:
+                            a, b = self.W[j].lo, self.W[j].hi
+                        lo.append(a)
+                        hi.append(b)
+                    branches.append(Branch(tuple(lo), tuple(hi), build(t + 1, node + bits)))
+            return DecisionTree(tuple(v[t][node]), tuple(branches), gain)
+
+        return build(0, ())
+
     def rows(self, flat: Sequence[Num]) -> list[list[Num]]:
         return [list(flat[t * self.n_w:(t + 1) * self.n_w]) for t in range(self.H)]
 
     # ------------------------------------------------------------ verifier
 
-    def refute(self, v, K, budget: _Budget, batch: int = 1) -> list[list[Fraction]]:
-        """Disturbance sequences ``w in W^H`` with ``not phi(u(theta, w), w)``; empty when
-        there is none.
+    def refute(self, v, K, budget: _Budget, batch: int = 1
+               ) -> list[tuple[list[Fraction], tuple[int, ...]]]:
+        """Disturbance sequences ``w`` with ``not phi(u(theta, w), w)``, each with the path
+        whose closed cell holds it and whose laws it refutes; empty when there is none.
 
         The proof is asked first of the exact independent checker
-        :func:`synth.exact.verify_affine` (so every strategy the search accepts has passed
-        it). If it fails, counterexamples are searched among the vertices of ``W`` (each
-        interval coordinate at ``lo`` or ``hi``), up to ``batch`` distinct ones: vertex
-        counterexamples have small numbers, which keeps later candidate queries cheap (a free
-        model of the LP has denominators that grow with every round); only when no vertex
-        refutes ``theta``, the whole of ``W`` is searched. At most ``batch + 2`` oracle
-        calls."""
-        from .exact import verify_affine
+        (:func:`synth.exact.verify_affine` at depth 0, :func:`synth.exact.verify_affine_tree`
+        for trees), so every strategy the search accepts has passed it. If it fails,
+        counterexamples are searched among the vertices of the paths' cells (each interval
+        coordinate at the cell's ``lo`` or ``hi``), up to ``batch`` distinct ones over the
+        paths in order: vertex counterexamples have small numbers, which keeps later
+        candidate queries cheap (a free model of the LP has denominators that grow with every
+        round); only when no vertex refutes ``theta`` on any path, each path's whole cell is
+        searched until one refutes. At most ``1 + max(batch + P, 2 P)`` oracle calls for
+        ``P`` paths."""
+        from .exact import verify_affine, verify_affine_tree
 
         ms = budget.charge()
-        vd = tuple(tuple(row) for row in v)
-        if verify_affine(self.problem, vd, _dense(self, K),
-                         timeout_s=None if ms is None else ms / 1000):
+        tmo = None if ms is None else ms / 1000
+        if self.depth == 0:
+            vd = tuple(tuple(vt[()]) for vt in v)
+            ok = verify_affine(self.problem, vd, _dense(self, K), timeout_s=tmo)
+        else:
+            ok = verify_affine_tree(self.problem, self.tree(v, K), timeout_s=tmo)
+        if ok:
             return []
+        out: list[tuple[list[Fraction], tuple[int, ...]]] = []
         if any(isinstance(x, Box) for x, p in zip(self.W, self.w_point, strict=True)
                if p is None):
-            found = self._refute(v, K, budget, vertices=True, batch=batch)
+            for path in self.paths:
+                found = self._refute(v, K, budget, True, batch - len(out), path)
+                out += [(w, path) for w in found]
+                if len(out) >= batch:
+                    break
+            if out:
+                return out
+        for path in self.paths:
+            found = self._refute(v, K, budget, False, 1, path)
             if found:
-                return found
-        found = self._refute(v, K, budget, vertices=False, batch=1)
-        if not found:
-            raise InternalError(f"solve_affine: the exact check rejects v={vd}, "
-                                f"K={_dense(self, K)} but the search's verifier finds no "
-                                "counterexample (an encoding bug)")
-        return found
+                return [(found[0], path)]
+        raise InternalError(f"solve_affine: the exact check rejects the strategy "
+                            f"{self.tree(v, K).to_json()} but the search's verifier finds no "
+                            "counterexample (an encoding bug)")
 
     def _verifier(self, vertices: bool):
-        """A solver holding ``w in W`` (or its vertices) and ``not phi`` over input variables
-        ``u``, built once; a candidate is asserted as ``u == v + K w`` in a push/pop scope."""
+        """A solver holding ``w in W`` (or its vertices; a split coordinate's vertices are
+        its cell's, added per path) and ``not phi`` over input variables ``u``, built once; a
+        candidate is asserted as ``u == v + K w`` in a push/pop scope."""
         key = ("vertices" if vertices else "all")
         hit = self._verifiers.get(key)
         if hit is not None:
@@ -540,7 +645,7 @@ class _Game:
             else:
                 x = z3.Real(f"w!{j}")
                 ws = self.W[j]
-                if vertices and isinstance(ws, Box):
+                if vertices and isinstance(ws, Box) and j not in self.split_index:
                     s.add(z3.Or(x == _q(ws.lo), x == _q(ws.hi)))
                 else:
                     s.add(*_in_set(x, ws))
@@ -550,18 +655,25 @@ class _Game:
         self._verifiers[key] = (s, uv, wv)
         return s, uv, wv
 
-    def _refute(self, v, K, budget: _Budget, vertices: bool,
-                batch: int) -> list[list[Fraction]]:
+    def _refute(self, v, K, budget: _Budget, vertices: bool, batch: int,
+                path: tuple[int, ...] = ()) -> list[list[Fraction]]:
         s, uv, wv = self._verifier(vertices)
         s.push()
         out: list[list[Fraction]] = []
         try:
             eqs = []
-            for row, law in zip(uv, self.u_of(v, K, wv), strict=True):
+            for row, law in zip(uv, self.u_of(v, K, wv, path), strict=True):
                 for x, e in zip(row, law, strict=True):
                     e = _q(e) if isinstance(e, Fraction) else e
                     eqs.append(z3.BoolRef(_core.Z3_mk_eq(x.ctx.ref(), x.as_ast(), e.as_ast()),
                                           x.ctx))
+            for j in self.split:
+                lo, hi = self.cell(path, j)
+                x = wv[j]
+                if vertices:
+                    eqs.append(z3.Or(x == _q(lo), x == _q(hi)))
+                else:
+                    eqs += [x >= _q(lo), x <= _q(hi)]
             s.add(_bool(eqs, True))
             while len(out) < batch:
                 ms = budget.charge()
@@ -734,12 +846,16 @@ def _initial_counterexamples(game: _Game, seed: int) -> list[list[Fraction]]:
 # --------------------------------------------------------------------------- search
 
 
+MAX_DEPTH = 6  # at most 2**6 = 64 paths: the verifier and the tree grow as 2**depth
+
+
 def solve_affine(problem: Problem, eps=None, *, timeout_s: float | None = None,
                  max_calls: int | None = None, seed: int = 0,
                  candidate: str = "probe", batch: int = 1) -> AffineStrategy:
     """Synthesize an affine causal strategy ``u_k = v_k + K_k . w_<k`` for ``problem`` with
     eps-complete CEGIS in theta-space (Alg. 2 with Alg. 3's boxes; see the module docstring
-    for the Lipschitz bound ``L_theta``, the packing number and what is guaranteed).
+    for the Lipschitz bound ``L_theta``, the packing number and what is guaranteed). The
+    depth-0 case of :func:`solve_affine_tree` (one shared loop).
 
     Two stages share one solver and their counterexamples: the affine class ("dominant" if
     the winner's gains are all 0), then, for a winner with a gain, open loop (``K = 0``: a
@@ -751,30 +867,79 @@ def solve_affine(problem: Problem, eps=None, *, timeout_s: float | None = None,
     "any") and ``batch`` (vertex counterexamples per round) are the heuristics of the module
     docstring; none of them changes what is guaranteed.
     """
+    return _solve(problem, eps, 0, timeout_s, max_calls, seed, candidate, batch)
+
+
+def solve_affine_tree(problem: Problem, depth: int = 1, eps=None, *,
+                      timeout_s: float | None = None, max_calls: int | None = None,
+                      seed: int = 0, candidate: str = "probe", batch: int = 1
+                      ) -> AffineStrategy:
+    """Synthesize a tree of affine nodes of ``depth`` bisection levels (the class ``T_d`` of
+    the module docstring) with the same eps-complete CEGIS in theta-space (Alg. 2 with Alg.
+    3's boxes, Lemma 1/2, Thm. 1): theta is every node's ``(v, gain)``.
+
+    The partition is fixed: the first ``depth`` free interval disturbance coordinates in
+    time order (of steps ``0 .. H-2``: ``w_{H-1}`` is read by no input) are split at their
+    midpoints. ``depth = 0`` is :func:`solve_affine`'s class (and its result, with ``v`` and
+    ``K``). The result's ``tree`` is the strategy (a :class:`~synth.trees.DecisionTree`
+    with ``gain`` on its nodes); it passed :func:`synth.exact.verify_affine_tree`. Verdicts:
+    "dominant" (an open-loop plan: one ``v`` per step, no gain; ``v``/``K`` are set too),
+    "reactive", "none" (no tree of ``T_d`` has worst-case robustness ``>= eps``), "unknown".
+
+    Raises InputError for a depth that is not an integer in ``0 .. min(MAX_DEPTH, n)``,
+    ``n`` the number of splittable coordinates of ``problem``.
+    """
+    return _solve(problem, eps, depth, timeout_s, max_calls, seed, candidate, batch)
+
+
+def check_depth(problem: Problem, depth) -> int:
+    """``depth`` checked against ``MAX_DEPTH`` and the splittable coordinates of
+    ``problem``; InputError says what is wrong and what is expected."""
+    if isinstance(depth, bool) or not isinstance(depth, int):
+        raise InputError(f"depth must be an integer in 0..{MAX_DEPTH} (bisection levels), got "
+                         f"{depth!r}")
+    if depth < 0:
+        raise InputError(f"depth must be >= 0 (0: one affine node per step), got {depth}")
+    if depth > MAX_DEPTH:
+        raise InputError(f"depth {depth} is too large: at most {MAX_DEPTH} bisection levels "
+                         f"(2**{MAX_DEPTH} = {2 ** MAX_DEPTH} paths) are supported")
+    return depth
+
+
+def _solve(problem: Problem, eps, depth: int, timeout_s, max_calls, seed: int,
+           candidate: str, batch: int) -> AffineStrategy:
     eps = _check_args(problem, eps, timeout_s, max_calls)
     if candidate not in ("margin", "probe", "any"):
         raise InputError(f"candidate must be 'margin', 'probe' or 'any', got {candidate!r}")
     if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
         raise InputError(f"batch must be an integer >= 1, got {batch!r}")
+    check_depth(problem, depth)
+    game = _Game(problem, depth)
+    if depth > len(game.splittable):
+        raise InputError(f"depth {depth} is too large for this problem: it has "
+                         f"{len(game.splittable)} splittable disturbance coordinate(s) (free "
+                         f"intervals at steps 0..H-2, H = {game.H}); expected depth <= "
+                         f"{len(game.splittable)}")
     budget = _Budget(timeout_s, max_calls)
-    game = _Game(problem)
     H, n_w = game.H, game.n_w
     res = AffineStrategy("unknown", eps, H, game.n_u, n_w,
                          w_lo=tuple(tuple(s.lo for s in game.W[t * n_w:(t + 1) * n_w])
                                     for t in range(H)),
                          w_hi=tuple(tuple(s.hi for s in game.W[t * n_w:(t + 1) * n_w])
-                                    for t in range(H)))
+                                    for t in range(H)), depth=depth)
     L_u = problem.lipschitz.L_u_exact
     res.lipschitz_u = L_u
-    stages = [True, False] if game.has_gains else [False]
+    reacts = game.has_gains or depth > 0
+    stages = [True, False] if reacts else [False]
     P = _PROBES if candidate == "probe" else 0
-    per_round = 3 + P + batch
+    n_paths = len(game.paths)
+    per_round = 2 + P + max(batch + n_paths, 2 * n_paths)
     L_by = {a: game.lipschitz_theta(L_u, a) for a in stages}
     N_by = {a: game.packing_number(L_by[a], eps, a) for a in stages}
     res.lipschitz_theta = L_by[stages[0]]
     res.packing_number = N_by[stages[0]]
     res.oracle_call_bound = sum(per_round * N_by[a] + 1 for a in stages)
-    counter = _initial_counterexamples(game, seed)
+    counter = [(w, game.path_of(w)) for w in _initial_counterexamples(game, seed)]
     n_first = len(counter)
     found = None
     res.verdict = ""
@@ -783,9 +948,9 @@ def solve_affine(problem: Problem, eps=None, *, timeout_s: float | None = None,
         found = _cegis(search, not stages[0], counter, budget, res, batch)
     except SolverTimeout as exc:
         res.verdict, res.reason = "unknown", f"budget: {exc}"
-    if found is not None and _nonzero(found[1]):
-        # Is a gain needed? The open-loop stage, seeded with every counterexample so far
-        # (usually unsat at once); a plan it finds replaces the affine strategy.
+    if found is not None and not game.open_loop(*found):
+        # Is reaction needed? The open-loop stage, seeded with every counterexample so far
+        # (usually unsat at once); a plan it finds replaces the reactive strategy.
         try:
             plan = _cegis(search, True, counter, budget, res, batch)
             res.open_loop_excluded = plan is None
@@ -794,40 +959,49 @@ def solve_affine(problem: Problem, eps=None, *, timeout_s: float | None = None,
         except SolverTimeout:
             res.open_loop_excluded = None
     res.oracle_calls = budget.calls
-    res.counterexamples = [tuple(w) for w in counter[n_first:]]
+    res.counterexamples = [tuple(w) for w, _ in counter[n_first:]]
     res.seconds = time.perf_counter() - budget.t0
     if res.verdict == "unknown":
         return res
+    what = ("affine causal strategy" if depth == 0 else
+            f"tree of affine nodes of depth {depth} (splits at the midpoints of "
+            f"{', '.join(_coord_name(problem, j) for j in game.split)})")
     if found is None:
         res.verdict = "none"
-        cls = "affine causal strategy" if game.has_gains else "open-loop plan (no gain " \
-            "coordinates: every disturbance before the last input is fixed)"
+        cls = what if reacts else ("open-loop plan (no gain coordinates: every "
+                                   "disturbance before the last input is fixed)")
         res.reason = (f"the candidate query is unsat after {len(counter)} counterexample(s): no "
                       f"{cls} has worst-case robustness >= eps = {eps} (Lemma 2)")
         return res
     v, K = found
-    res.v = tuple(tuple(row) for row in v)
-    res.K = _dense(game, K)
-    res.verified = True  # the last round's proof is synth.exact.verify_affine (_Game.refute)
-    res.verdict = "reactive" if res.reactive else "dominant"
-    if not res.reactive:
+    res.tree = game.tree(v, K)
+    res.verified = True  # the last round's proof is synth.exact's check (_Game.refute)
+    plan = game.open_loop(v, K)
+    if plan or depth == 0:
+        first = [next(iter(vt)) for vt in v]
+        res.v = tuple(tuple(vt[n]) for vt, n in zip(v, first, strict=True))
+        res.K = _dense(game, [{(): Kt[n]} for Kt, n in zip(K, first, strict=True)])
+    res.verdict = "dominant" if plan else "reactive"
+    if plan:
+        res.tree = res.chain()
         res.reason = "an open-loop plan wins (K = 0)"
     elif res.open_loop_excluded:
-        res.reason = ("no open-loop plan has worst-case robustness >= eps; an affine causal "
-                      "strategy with K != 0 wins")
+        res.reason = (f"no open-loop plan has worst-case robustness >= eps; a reactive {what} "
+                      f"wins")
     else:
-        res.reason = ("an affine causal strategy with K != 0 wins; the budget ran out before "
-                      "open-loop plans of margin eps were excluded")
+        res.reason = (f"a reactive {what} wins; the budget ran out before open-loop plans of "
+                      f"margin eps were excluded")
     return res
 
 
-def _nonzero(K) -> bool:
-    return any(g for rows in K for kv in rows for g in kv.values())
+def _coord_name(problem: Problem, j: int) -> str:
+    n_w = problem.n_w
+    return f"{problem.system.disturbances[j % n_w]}_{j // n_w}"
 
 
 def _dense(game: _Game, K) -> tuple[tuple[tuple[Fraction, ...], ...], ...]:
-    """The gain dicts of the search as H matrices of shape (n_u, k n_w)."""
-    return tuple(tuple(tuple(K[t][i].get(j, Fraction(0)) for j in range(t * game.n_w))
+    """The gain dicts of the root path's nodes as H matrices of shape (n_u, k n_w)."""
+    return tuple(tuple(tuple(K[t][()][i].get(j, Fraction(0)) for j in range(t * game.n_w))
                        for i in range(game.n_u)) for t in range(game.H))
 
 
@@ -835,32 +1009,37 @@ _MARGIN_CAP = Fraction(10**6)
 
 
 class _Search:
-    """The candidate solver of one solve, shared by both stages: theta's variables (gains
-    only when the game has gain coordinates), ``u in U for every w``, and one guard per
-    counterexample (each encoded once). The open-loop stage asks the same solver under the
-    assumption ``K = 0``, so its guards are the affine stage's."""
+    """The candidate solver of one solve, shared by both stages: theta's variables (every
+    node's ``v`` and gains), ``u in U for every w`` of each node's cell, and one guard per
+    counterexample (each encoded once, on the path it refuted). The open-loop stage asks the
+    same solver under the assumption "every gain 0 and one ``v`` per step", so its guards
+    are the first stage's."""
 
     def __init__(self, game: _Game, eps: Fraction, seed: int, candidate: str):
         self.game, self.eps, self.candidate = game, eps, candidate
         optimize = candidate == "margin"
-        self.cand, self.v, self.K = game.candidate_solver(game.has_gains, seed, optimize)
+        self.cand, self.v, self.K = game.candidate_solver(True, seed, optimize)
         self.margin = None
         if candidate in ("margin", "probe"):
             self.margin = z3.Real("margin!")
             self.cand.add(self.margin >= _q(eps), self.margin <= _q(_MARGIN_CAP))
             if optimize:
                 self.cand.maximize(self.margin)
-        zero = [k == 0 for rows in self.K for kv in rows for k in kv.values()]
+        zero = [k == 0 for Kt in self.K for rows in Kt.values() for kv in rows
+                for k in kv.values()]
+        for vt in self.v:
+            rows = list(vt.values())
+            zero += [x == y for r in rows[1:] for x, y in zip(rows[0], r, strict=True)]
         self.open_loop = z3.Bool("open-loop!")
         if zero:
             self.cand.add(z3.Implies(self.open_loop, z3.And(zero)))
         self.encoded = 0
         self.memo: dict = {}  # only "neg-margin" is shared across guards
 
-    def encode(self, counter: list[list[Fraction]]) -> None:
+    def encode(self, counter: list[tuple[list[Fraction], tuple[int, ...]]]) -> None:
         game, problem = self.game, self.game.problem
-        for w in counter[self.encoded:]:
-            tr = _trace(problem, game.u_of(self.v, self.K, w), game.rows(w))
+        for w, path in counter[self.encoded:]:
+            tr = _trace(problem, game.u_of(self.v, self.K, w, path), game.rows(w))
             # with a margin variable (>= eps) the guard rho >= eps is implied
             m = self.margin if self.margin is not None else self.eps
             memo = {k: v for k, v in self.memo.items()}  # a fresh memo per trace
@@ -870,11 +1049,12 @@ class _Search:
         self.encoded = len(counter)
 
 
-def _cegis(search: _Search, open_loop: bool, counter: list[list[Fraction]], budget: _Budget,
+def _cegis(search: _Search, open_loop: bool, counter: list, budget: _Budget,
            res: AffineStrategy, batch: int):
-    """Alg. 2 in theta-space for one stage (``open_loop``: gains fixed at 0); appends the
-    counterexamples it finds to ``counter`` (shared with the other stage) and returns ``(v,
-    K)`` exact, or None when the candidate query is unsat."""
+    """Alg. 2 in theta-space for one stage (``open_loop``: gains fixed at 0, one ``v`` per
+    step); appends the counterexamples it finds (with their paths) to ``counter`` (shared
+    with the other stage) and returns ``(v, K)`` exact (per step, dicts keyed by node), or
+    None when the candidate query is unsat."""
     game, cand = search.game, search.cand
     assume = [search.open_loop] if open_loop else []
     while True:
@@ -886,9 +1066,9 @@ def _cegis(search: _Search, open_loop: bool, counter: list[list[Fraction]], budg
             # only once the search needs several rounds (the first candidates often win
             # outright: probing them would be wasted)
             m = _probe(cand, search.margin, m, budget, assume)
-        v_val = [[_value(m, x) for x in row] for row in search.v]
-        K_val = [[{j: Fraction(0) if open_loop else _value(m, x) for j, x in kv.items()}
-                  for kv in rows] for rows in search.K]
+        v_val = [{n: [_value(m, x) for x in row] for n, row in vt.items()} for vt in search.v]
+        K_val = [{n: [{j: Fraction(0) if open_loop else _value(m, x) for j, x in kv.items()}
+                      for kv in rows] for n, rows in Kt.items()} for Kt in search.K]
         res.iterations += 1
         ws = game.refute(v_val, K_val, budget, batch)
         if not ws:
