@@ -37,6 +37,10 @@ def _add_solve(sub) -> None:
     p.add_argument("--reactivity", type=int, default=None, metavar="K",
                    help="with --game reactive: at most K revealed stages, 0 (open loop, the "
                    "dominant game) .. H-1 (fully causal, the default)")
+    p.add_argument("--depth", type=int, default=None, metavar="D",
+                   help="with --game affine: a tree of affine nodes of D bisection levels "
+                   "(0, the default: one affine law per step; at most "
+                   f"{synth.affine.MAX_DEPTH})")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--tree-png", metavar="PNG", default=None,
                    help="with --game reactive: draw the decision tree into PNG")
@@ -54,6 +58,9 @@ def cmd_solve(args) -> int:
     if args.eps is not None:
         check_eps(args.eps, key="--eps", err=synth.InputError)
     check_timeout(args.timeout, key="--timeout")
+    if args.depth is not None and not 0 <= args.depth <= synth.affine.MAX_DEPTH:
+        raise UsageError(f"--depth: expected an integer in 0..{synth.affine.MAX_DEPTH} "
+                         f"(bisection levels of the tree of affine nodes), got {args.depth}")
     if args.reactivity is not None and args.reactivity < 0:
         raise UsageError(f"--reactivity: expected an integer in 0..H-1 (revealed stages), got "
                          f"{args.reactivity}")
@@ -64,6 +71,9 @@ def cmd_solve(args) -> int:
     timeout = args.timeout if args.timeout is not None else opts.get("timeout")
     if game == "affine":
         return _solve_affine(args, problem, method, timeout)
+    if args.depth is not None:
+        raise UsageError(f"--depth: only game 'affine' builds trees of affine nodes (this is "
+                         f"game {game!r}); add --game affine")
     if game == synth.GameKind.REACTIVE:
         if method is not None:
             given = "--method" if args.method is not None else "[synth] method"
@@ -122,34 +132,36 @@ def cmd_solve(args) -> int:
 
 
 def _solve_affine(args, problem: synth.Problem, method, timeout) -> int:
-    """``--game affine``: :func:`synth.affine.solve_affine`, printed like the other games
-    (``--json``: its chain of affine nodes in the tree format, with ``gain``)."""
-    from synth.affine import solve_affine
-
+    """``--game affine [--depth D]``: ``synth.solve(game="affine")`` (:mod:`synth.affine`),
+    printed like the other games (``--json``: the tree of affine nodes with ``gain``)."""
     for flag, given in (("--method", method), ("--tree-png", args.tree_png),
                         ("--boxes-png", args.boxes_png), ("--reactivity", args.reactivity)):
         if given is not None:
-            raise UsageError(f"{flag}: does not apply to game 'affine' (an affine causal "
-                             f"strategy has its own CEGIS in its parameters)")
-    res = solve_affine(problem, eps=args.eps, timeout_s=timeout)
+            raise UsageError(f"{flag}: does not apply to game 'affine' (a tree of affine nodes "
+                             f"has its own CEGIS in its parameters)")
+    depth = 0 if args.depth is None else args.depth
+    res = synth.solve(problem, game="affine", eps=args.eps, timeout_s=timeout,
+                      options=synth.AffineOptions(depth=depth))
     if args.json:
-        print(json.dumps(res.to_json(), allow_nan=False))
+        try:
+            text = json.dumps(res.to_json(), allow_nan=False)
+        except ValueError as exc:
+            raise synth.InternalError(f"result is not valid JSON: {exc}") from None
+        print(text)
         return 0
     src = problem.source or "problem"
-    lines = [f"{src}: {res.verdict}  (affine causal strategy, eps {float(res.eps):g})"]
-    if res.found:
-        lines.append("  u_k = v_k + K_k . (w_0 .. w_{k-1}), verified exactly "
-                     "(synth.exact.verify_affine):")
-        names = problem.system.inputs
-        for k in range(problem.horizon):
-            for i, n in enumerate(names):
-                gains = " ".join(str(g) for g in res.K[k][i])
-                lines.append(f"    {n}_{k} = {res.v[k][i]}" + (f" + [{gains}] . w" if gains
-                                                                else ""))
+    what = "affine causal strategy" if depth == 0 else f"tree of affine nodes, depth {depth}"
+    lines = [f"{src}: {res.verdict}  ({what}, eps {res.eps:g})"]
+    if res.tree is not None:
+        lines.append(f"  u_k = v + gain . (w_0 .. w_{{k-1}}) per node ({res.tree.size} nodes), "
+                     "verified exactly (synth.exact.verify_affine_tree):")
+        sysm = problem.system
+        lines.extend("    " + ln for ln in res.tree.render(sysm.inputs, sysm.disturbances)
+                     .splitlines())
     if res.reason:
         lines.append(f"  {res.reason}")
-    lines.append(f"  iterations {res.iterations}, oracle calls {res.oracle_calls}, "
-                 f"{res.seconds:.3f} s")
+    lines.append(f"  iterations {res.iterations}, oracle calls {res.oracle_calls} "
+                 f"(bound {_num(res.oracle_call_bound)}), {res.seconds:.3f} s")
     print("\n".join(lines))
     return 0
 

@@ -66,7 +66,8 @@ __all__ = [
 # encoding with the search, ``synth.verify(problem, controls)`` and
 # ``synth.satisfiable(problem, controls, phi)``, lives in ``synth.exact`` (no submodule is
 # shadowed).
-from .exact import satisfiable, verify  # noqa: E402
+from .affine import AffineOptions, AffineStrategy, solve_affine, solve_affine_tree  # noqa: E402
+from .exact import satisfiable, verify, verify_affine, verify_affine_tree  # noqa: E402
 from .oracles import verify_dominant, verify_tree  # noqa: E402
 from .problem import Problem  # noqa: E402
 from .results import (  # noqa: E402
@@ -84,7 +85,8 @@ from .solvers.eps_cegis import EpsCegisOptions  # noqa: E402
 from .solvers.memoryless import MemorylessOptions  # noqa: E402
 from .solvers.reactive import ReactiveOptions  # noqa: E402
 
-__all__ += ["GAMES", "METHODS", "EpsCegisOptions", "GameKind", "MemorylessOptions", "Method",
+__all__ += ["GAMES", "METHODS", "AffineOptions", "AffineStrategy", "EpsCegisOptions",
+            "GameKind", "MemorylessOptions", "Method",
             "Problem", "ReactiveOptions", "SolveOptions", "SynthResult", "Verdict", "robustness",
-            "robustness_trace", "satisfiable", "solve", "verify", "verify_dominant",
-            "verify_tree"]
+            "robustness_trace", "satisfiable", "solve", "solve_affine", "solve_affine_tree",
+            "verify", "verify_affine", "verify_affine_tree", "verify_dominant", "verify_tree"]

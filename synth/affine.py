@@ -124,9 +124,10 @@ from typing import Any
 import numpy as np
 import z3
 
-from .errors import InputError, InternalError, SolverTimeout
+from .errors import InputError, InputTypeError, InternalError, SolverTimeout
 from .exact import exact_value
 from .problem import Problem
+from .results import SynthResult, Verdict
 from .smt import at_least, holds, q, value_of
 from .stl import (
     Always,
@@ -144,7 +145,8 @@ from .stl import (
 from .systems import Box, Choices, single_value
 from .trees import Branch, DecisionTree, json_num
 
-__all__ = ["AffineStrategy", "nested_query", "solve_affine"]
+__all__ = ["MAX_DEPTH", "AffineOptions", "AffineStrategy", "nested_query", "solve_affine",
+           "solve_affine_game", "solve_affine_tree"]
 
 Num = Fraction | z3.ArithRef
 
@@ -892,9 +894,10 @@ def solve_affine_tree(problem: Problem, depth: int = 1, eps=None, *,
     return _solve(problem, eps, depth, timeout_s, max_calls, seed, candidate, batch)
 
 
-def check_depth(problem: Problem, depth) -> int:
-    """``depth`` checked against ``MAX_DEPTH`` and the splittable coordinates of
-    ``problem``; InputError says what is wrong and what is expected."""
+def check_depth(depth) -> int:
+    """``depth`` checked against ``MAX_DEPTH``; InputError says what is wrong and what is
+    expected (the problem's own cap, its number of splittable coordinates, is checked when
+    the game is built)."""
     if isinstance(depth, bool) or not isinstance(depth, int):
         raise InputError(f"depth must be an integer in 0..{MAX_DEPTH} (bisection levels), got "
                          f"{depth!r}")
@@ -906,6 +909,84 @@ def check_depth(problem: Problem, depth) -> int:
     return depth
 
 
+@dataclass(frozen=True, kw_only=True)
+class AffineOptions:
+    """The tuning of ``synth.solve(game="affine")`` (:func:`solve_affine_game`).
+
+    depth : int
+        Bisection levels of the tree of affine nodes, ``0 .. MAX_DEPTH`` (0: the affine causal
+        strategies of :func:`solve_affine`); also at most the problem's splittable
+        coordinates (checked by the solve).
+    candidate : {"probe", "margin", "any"}
+        The candidate heuristic (module docstring); none changes what is guaranteed.
+    batch : int
+        Vertex counterexamples per round (>= 1).
+    max_calls : int, optional
+        Oracle-call budget (verdict "unknown" when it runs out).
+    """
+
+    depth: int = 0
+    candidate: str = "probe"
+    batch: int = 1
+    max_calls: int | None = None
+
+    def __post_init__(self) -> None:
+        check_depth(self.depth)
+        if self.candidate not in ("margin", "probe", "any"):
+            raise InputError(f"candidate must be 'margin', 'probe' or 'any', got "
+                             f"{self.candidate!r}")
+        if isinstance(self.batch, bool) or not isinstance(self.batch, int) or self.batch < 1:
+            raise InputError(f"batch must be an integer >= 1, got {self.batch!r}")
+        if self.max_calls is not None and (isinstance(self.max_calls, bool) or not isinstance(
+                self.max_calls, int) or self.max_calls < 1):
+            raise InputError(f"max_calls must be an integer >= 1, got {self.max_calls!r}")
+
+
+def solve_affine_game(problem: Problem, eps=None, *, timeout_s: float | None = None,
+                      options: AffineOptions | None = None, seed: int = 0) -> SynthResult:
+    """``synth.solve(problem, game="affine", options=AffineOptions(depth=d))``:
+    :func:`solve_affine_tree` as a :class:`~synth.results.SynthResult` like the other games.
+
+    ``tree`` is the strategy (a :class:`~synth.trees.DecisionTree` whose nodes carry
+    ``gain``; a chain for "dominant", when ``controls_exact``/``controls`` hold the plan),
+    checked exactly by :func:`synth.exact.verify_affine_tree` (Thm. "Soundness"); "none" is
+    eps-complete relative to the class ``T_d`` (Lemma 2, Thm. "eps-Completeness"; module
+    docstring); ``oracle_call_bound`` is Thm. 1's bound for this class; ``lipschitz`` is
+    ``L_theta``. ``counterexamples`` are the refuting disturbance sequences found (``H x
+    n_w`` arrays).
+    """
+    from .exact import verify
+
+    options = AffineOptions() if options is None else options
+    if not isinstance(options, AffineOptions):
+        raise InputTypeError(f"game 'affine' takes options of type AffineOptions, got "
+                             f"{type(options).__name__}")
+    r = solve_affine_tree(problem, options.depth, eps, timeout_s=timeout_s,
+                          max_calls=options.max_calls, seed=seed,
+                          candidate=options.candidate, batch=options.batch)
+    H, n_w = r.horizon, r.n_w
+    out = SynthResult(verdict=Verdict(r.verdict), method="affine-cegis", game="affine",
+                      iterations=r.iterations, oracle_calls=r.oracle_calls,
+                      seconds=r.seconds, oracle_call_bound=r.oracle_call_bound,
+                      eps=float(r.eps), reason=r.reason, tree=r.tree,
+                      lipschitz=None if r.lipschitz_theta is None else float(r.lipschitz_theta))
+    out.counterexamples = [np.array([[float(x) for x in w[t * n_w:(t + 1) * n_w]]
+                                     for t in range(H)], float).reshape(H, n_w)
+                           for w in r.counterexamples]
+    if r.verdict == "dominant" and r.v is not None:
+        out.controls_exact = r.v
+        out.controls = np.array([[float(x) for x in row] for row in r.v],
+                                float).reshape(H, r.n_u)
+        if all(Fraction(float(x)) == x for row in r.v for x in row):
+            out.float_certified = True
+        else:
+            try:
+                out.float_certified = verify(problem, out.controls, timeout_s=timeout_s)
+            except SolverTimeout:
+                out.float_certified = None
+    return out
+
+
 def _solve(problem: Problem, eps, depth: int, timeout_s, max_calls, seed: int,
            candidate: str, batch: int) -> AffineStrategy:
     eps = _check_args(problem, eps, timeout_s, max_calls)
@@ -913,7 +994,7 @@ def _solve(problem: Problem, eps, depth: int, timeout_s, max_calls, seed: int,
         raise InputError(f"candidate must be 'margin', 'probe' or 'any', got {candidate!r}")
     if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
         raise InputError(f"batch must be an integer >= 1, got {batch!r}")
-    check_depth(problem, depth)
+    check_depth(depth)
     game = _Game(problem, depth)
     if depth > len(game.splittable):
         raise InputError(f"depth {depth} is too large for this problem: it has "

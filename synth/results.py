@@ -45,6 +45,7 @@ class GameKind(StrEnum):
     DOMINANT = "dominant"          # exists u forall w: phi
     ENV_DOMINANT = "env-dominant"  # exists w forall u: not phi (end of Sec. 3)
     REACTIVE = "reactive"          # a causal decision tree (Sec. 4, synth.solvers.reactive)
+    AFFINE = "affine"              # a tree of affine nodes of a fixed depth (synth.affine)
 
 
 METHODS: tuple[Method, ...] = tuple(Method)

@@ -4,6 +4,7 @@ with one of the algorithms of :mod:`synth.solvers`."""
 from __future__ import annotations
 
 from . import validate
+from .affine import AffineOptions, solve_affine_game
 from .errors import InputTypeError
 from .problem import Problem
 from .results import ALL_GAMES, METHODS, GameKind, Method, SolveOptions, SynthResult
@@ -14,19 +15,23 @@ from .solvers.reactive import ReactiveOptions, solve_reactive
 def solve(problem: Problem, method: Method | str = Method.EPS_CEGIS,
           game: GameKind | str = GameKind.DOMINANT, eps: float | None = None, *,
           timeout_s: float | None = None,
-          options: SolveOptions | ReactiveOptions | None = None, seed: int = 0) -> SynthResult:
-    """Synthesize a dominant controller (or, for ``game="reactive"``, a causal decision tree)
-    for ``problem``.
+          options: SolveOptions | ReactiveOptions | AffineOptions | None = None,
+          seed: int = 0) -> SynthResult:
+    """Synthesize a dominant controller (or, for ``game="reactive"``, a causal decision tree;
+    for ``game="affine"``, a tree of affine nodes) for ``problem``.
 
     Parameters
     ----------
     method : {"eps-cegis", "naive", "memoryless", "z3-direct"} (:class:`~synth.results.Method`)
         The open-loop algorithm (ignored by ``game="reactive"``, whose options choose the
         sub-queries' method).
-    game : {"dominant", "env-dominant", "reactive"} (:class:`~synth.results.GameKind`)
+    game : {"dominant", "env-dominant", "reactive", "affine"} (:class:`~synth.results.GameKind`)
         "env-dominant" asks for the environment's dominant strategy (``exists w forall u: not
         phi``, end of Sec. 3); "reactive" builds a causal decision tree (Sec. 4,
-        :mod:`synth.solvers.reactive`).
+        :mod:`synth.solvers.reactive`); "affine" a tree of affine nodes ``u_k = v + gain .
+        w_seen`` of ``AffineOptions.depth`` bisection levels by Alg. 2 in the nodes'
+        parameters (:func:`synth.affine.solve_affine_game`; depth 0: one affine law per step;
+        "none" is eps-complete for that class, Lemma 2). ``method`` is ignored.
     eps : float, optional
         Robustness margin (> 0); default ``problem.eps``, else 0.1. For ``z3-direct`` an
         explicit eps asks the eps-strengthened question (worst-case robustness >= eps).
@@ -36,8 +41,9 @@ def solve(problem: Problem, method: Method | str = Method.EPS_CEGIS,
         The chosen solver's tuning: :class:`~synth.solvers.eps_cegis.EpsCegisOptions`,
         :class:`~synth.solvers.memoryless.MemorylessOptions`,
         :class:`~synth.results.SolveOptions` (naive, z3-direct) or
-        :class:`~synth.solvers.reactive.ReactiveOptions` (``game="reactive"``); default: that
-        type's defaults.
+        :class:`~synth.solvers.reactive.ReactiveOptions` (``game="reactive"``),
+        :class:`~synth.affine.AffineOptions` (``game="affine"``); default: that type's
+        defaults.
     seed : int
         Seeds the initial counterexample (Alg. 2 line 4, ``w* ~ W``).
     """
@@ -45,6 +51,8 @@ def solve(problem: Problem, method: Method | str = Method.EPS_CEGIS,
         raise InputTypeError(f"problem must be a synth.Problem, got {type(problem).__name__}")
     validate.check_solve_args(method=method, game=game, eps=eps, timeout_s=timeout_s,
                               seed=seed, methods=METHODS, games=ALL_GAMES)
+    if game == GameKind.AFFINE:
+        return solve_affine_game(problem, eps, timeout_s=timeout_s, options=options, seed=seed)
     if game == GameKind.REACTIVE:
         return solve_reactive(problem, eps=eps, timeout_s=timeout_s, options=options)
     return solve_open_loop(problem, Method(method), GameKind(game), eps, timeout_s=timeout_s,

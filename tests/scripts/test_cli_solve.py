@@ -175,28 +175,32 @@ def test_boxes_png_draws_the_removed_boxes(tmp_path, capsys):
 
 
 def test_game_affine_prints_a_verified_causal_strategy(capsys):
-    # pursuit: no open-loop plan wins; u_1 = w_0 (copy y's move) does. The JSON chain is
-    # re-verified here exactly from the printed numbers.
+    # pursuit: no open-loop plan wins; u_1 = w_0 (copy y's move) does. The JSON tree is
+    # re-verified here exactly from the printed numbers, at depth 0 (a chain) and 1.
     import json
-    from fractions import Fraction
     from pathlib import Path
 
     import synth
     from scripts.cli import main
-    from synth.exact import verify_affine
+    from synth.exact import verify_affine_tree
+    from synth.trees import DecisionTree
 
     path = Path(__file__).resolve().parents[2] / "scenarios" / "games" / "pursuit.toml"
-    assert main(["solve", str(path), "--game", "affine", "--json"]) == 0
-    out = json.loads(capsys.readouterr().out)
-    assert out["verdict"] == "reactive" and out["verified"] is True
-    v, K, node = [], [], out["tree"]
-    while node is not None:
-        v.append([Fraction(str(x)) for x in node["u"]])
-        K.append([[Fraction(str(g)) for g in row] for row in node["gain"]])
-        node = node["branches"][0]["child"] if node["branches"] else None
-    assert any(g for Kk in K for row in Kk for g in row)  # it reacts
     problem = synth.Problem.from_toml(path)
-    assert verify_affine(problem, v, K)
+    for depth, leaves in (("0", 1), ("1", 2)):
+        assert main(["solve", str(path), "--game", "affine", "--depth", depth, "--json"]) == 0
+        out = json.loads(capsys.readouterr().out)
+        assert out["verdict"] == "reactive" and out["game"] == "affine"
+        tree = DecisionTree.from_json(out["tree"])
+        assert tree.affine and tree.leaves == leaves  # it reacts, on 2**depth paths
+        assert verify_affine_tree(problem, tree)
+    assert main(["solve", str(path), "--game", "affine", "--depth", "1"]) == 0
+    assert "reactive" in capsys.readouterr().out
+    assert main(["solve", str(path), "--game", "affine", "--depth", "7"]) == 2
+    assert "--depth" in capsys.readouterr().err
+    assert main(["solve", str(path), "--game", "affine", "--depth", "3"]) == 2  # 2 splittable
+    assert "too large" in capsys.readouterr().err
+    assert main(["solve", str(path), "--game", "reactive", "--depth", "1"]) == 2
     assert main(["solve", str(path), "--game", "dominant"]) == 0
     assert "none" in capsys.readouterr().out  # and open loop cannot win
     assert main(["solve", str(path), "--game", "affine", "--method", "naive"]) == 2

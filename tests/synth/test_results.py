@@ -18,7 +18,7 @@ def test_enums_are_their_strings():
     assert {str(v) for v in Verdict} == {"dominant", "reactive", "none", "unknown"}
     assert synth.METHODS == ("eps-cegis", "naive", "memoryless", "z3-direct")
     assert synth.GAMES == ("dominant", "env-dominant")
-    assert ALL_GAMES == (*synth.GAMES, "reactive")
+    assert ALL_GAMES == (*synth.GAMES, "reactive", "affine")
     assert Method("z3-direct") is Method.Z3_DIRECT and GameKind("reactive") is GameKind.REACTIVE
     assert VERDICTS == ("dominant", "reactive", "shifted", "fallback")
     assert CERTIFIED == ("dominant", "reactive", "shifted") and Decision.FALLBACK not in CERTIFIED
