@@ -1,5 +1,6 @@
-"""Compact causal strategies: affine laws of the disturbances already seen (issue 11, first
-bullet), synthesized with the paper's eps-complete CEGIS in parameter space.
+"""Compact causal strategies: affine laws of the disturbances already seen, and trees of such
+laws of a fixed depth (issue 11, first bullet), synthesized with the paper's eps-complete CEGIS
+(Alg. 2 with Alg. 3's boxes) in parameter space.
 
 The class
 ---------
@@ -18,6 +19,35 @@ and loses no strategy, as a function of ``w``), and an input whose set is finite
 read have interval sets (a non-constant affine law over an interval takes infinitely many
 values) but is a restriction when they are finite too (``u_1 = w_0`` with both in ``{-1,
 1}`` is excluded): the class ``A`` -- and every statement below -- is the normalized one.
+
+Trees of affine nodes of depth d: the class ``T_d``
+-------------------------------------------------
+The partition is fixed per depth, so the class is well defined and the search stays linear.
+The *splittable coordinates* are the free interval disturbance coordinates ``w_j`` of steps
+``0 .. H-2`` (flattened index ``j = t n_w + i``, in time order; ``w_{H-1}`` is read by no
+input, a finite or one-point set is never split). Depth ``d`` splits the first ``d`` of them
+at their midpoints ``m_j`` into ``[lo_j, m_j)`` (bit 0) and ``[m_j, hi_j]`` (bit 1). A node
+at step ``k`` is keyed by the bits of the split coordinates before step ``k`` (so there are
+``2^{s_k}`` nodes at step ``k``, ``s_k`` of them seen, and ``2^d`` paths); it plays
+
+.. math:: u_k = v + \\mathrm{gain} \\cdot (w_0 .. w_{k-1})
+
+with the same gain coordinates (and normalization) as the affine class, and branches on
+``w_k`` into the halves of its split coordinates (the other coordinates keep their whole
+set). ``T_0`` is the affine class ``A``; ``d <= MAX_DEPTH = 6`` and ``d <=`` the number of
+splittable coordinates (InputError otherwise). ``u in U`` is required for every ``w`` in each
+node's cell (the affine form bounded over the cell: its centre and half-widths, not W's).
+A tree's worst-case robustness is ``min_p min_{w in cl(C_p)} rho(phi, u_p(theta, w), w)``
+over the paths ``p`` and the *closed* cells ``cl(C_p)``; along a path ``u`` is affine in ``w``
+and ``rho`` is continuous, so this is the infimum over the half-open cells too (the
+convention at a midpoint does not matter), and the tree JSON lists closed cells (shared
+endpoints; :meth:`synth.trees.DecisionTree.policy` takes the first listed branch).
+
+For a fixed counterexample ``w*`` and a path ``p`` whose closed cell holds it, only the
+nodes on ``p`` act, so the guard ``rho(phi, u_p(theta, w*), w*) >= eps`` is linear in theta
+(every node's parameters jointly, exactly as below); for fixed theta the verifier "exists
+``w`` in ``cl(C_p)``: not phi" is linear in ``w``, one query per path. The search below is
+the same loop for every ``d``: nodes, their cells and the paths are the only differences.
 
 The search: Alg. 2 with Alg. 3's boxes, in theta-space
 --------------------------------------------------------
@@ -54,7 +84,8 @@ Heuristics that keep the guarantees (every model they return satisfies the query
   disturbances of a single step at the other bound) -- the usual worst cases of linear
   dynamics; on the pursuit family they leave one round in most runs;
 * stages: the affine stage first; when its winner has a gain ``!= 0``, the open-loop stage
-  (the same solver under the assumption ``K = 0``, so every guard is reused) decides whether
+  (the same solver under the assumption ``K = 0`` and, for a tree, one ``v`` per step, so
+  every guard is reused) decides whether
   a plan of margin ``eps`` exists and replaces the strategy by it if so.
 
 Lipschitz bound in theta (infinity norm)
@@ -71,29 +102,42 @@ fixed ``w``,
 |w_j|``, and over all of ``W``: ``L_theta = L_u (1 + M)``, ``M = max_k sum_{j in G_k}
 max_{W_j} |w|``. It grows with the size of W (and with its distance from 0).
 
+For a tree of ``T_d`` and a fixed ``w``, only the parameters of the nodes on ``w``'s path
+``p`` act, so the same bound holds with ``theta`` restricted to ``p``: ``|rho(theta, w) -
+rho(theta', w)| <= L_u (1 + S(w)) ||theta|_p - theta'|_p||_inf <= L_theta ||theta -
+theta'||_inf``, with the same ``L_theta = L_u (1 + M)`` (``M`` over a path's cells is at most
+``M`` over W, and one half of each split contains the endpoint of largest ``|w_j|``).
+
 Theta's set, the packing number and the oracle-call bound (Lemma 1, Thm. 1)
 ---------------------------------------------------------------------------
-``u in U`` for every ``w`` bounds ``K``: ``sum_j |K_{k,j}| (w_hi_j - w_lo_j) <= u_hi - u_lo``,
-so ``|K_{k,j}| <= B_j = (u_hi - u_lo) / (w_hi_j - w_lo_j)``, and ``v_k + K_k . c in U`` gives
-``v_k in [u_lo - S_c, u_hi + S_c]``, ``S_c = sum_j B_j |c_j|``. Candidates are pairwise at
-least ``R_min = eps / L_theta`` apart: a later candidate ``theta_n`` has ``rho(theta_n, w*_m)
->= eps`` while ``rho(theta_m, w*_m) <= 0``. So there are at most ``N`` candidates, ``N`` the
-packing number of that bounding box (per coordinate of width ``d``: ``floor(d / R_min) + 1``
-half-open cells, at most the number of choices of a finite set). A round costs at most
-``c = 3 + P + batch`` oracle calls: the candidate query and ``P`` probes (``P = _PROBES`` for
-"probe", else 0), the exact check, then at most ``batch`` vertex queries (``k <= batch``
-counterexamples, plus one unsat query when ``k < batch``) or one unsat vertex query and the
-query over all of ``W``. The last round costs 1 (unsat) or is such a round with a winner,
-itself one of the ``N``: at most ``c N + 1`` calls per stage. The open-loop stage has its own
-``N_V`` (``v`` in U, ``L_u``), so ``oracle_call_bound = (c N + 1) + (c N_V + 1)``. The bound
-is true and astronomically large (``N`` is exponential in the ``H n_u + n_u n_w H (H - 1) /
-2`` dimensions of theta); the search stops far earlier in practice.
+``u in U`` for every ``w`` bounds ``K``: ``sum_j |K_{k,j}| (w_hi_j - w_lo_j) <= u_hi -
+u_lo``, so ``|K_{k,j}| <= B_j = (u_hi - u_lo) / (w_hi_j - w_lo_j)``, and ``v_k + K_k . c in
+U`` gives ``v_k in [u_lo - S_c, u_hi + S_c]``, ``S_c = sum_j B_j |c_j|``; in ``T_d`` the
+same per node, with ``w_hi_j - w_lo_j`` and ``c_j`` the node's cell's width and centre (a
+split halves the width: ``B_j`` doubles). Candidates are pairwise at least ``R_min = eps /
+L_theta`` apart (Lemma 2's box argument, in theta): a later candidate ``theta_n`` has
+``rho_p(theta_n, w*_m) >= eps`` while ``rho_p(theta_m, w*_m) <= 0`` on the path ``p`` the
+counterexample refuted. So there are at most ``N`` candidates, ``N`` the packing number of
+that bounding box (per coordinate of width ``d``: ``floor(d / R_min) + 1`` half-open cells,
+at most the number of choices of a finite set). A round costs at most ``c = 2 + P +
+max(batch + n_p, 2 n_p)`` oracle calls for ``n_p = 2^d`` paths (``3 + P + batch`` at depth
+0): the candidate query and ``P`` probes (``P = _PROBES`` for "probe", else 0), the exact
+check, then vertex queries over the paths' cells (``k <= batch`` counterexamples and at most
+one unsat query per path) or, when no vertex refutes, at most one unsat vertex query and one
+query over the whole closed cell per path. The last round costs 1 (unsat) or is such a round
+with a winner, itself one of the ``N``: at most ``c N + 1`` calls per stage. The open-loop
+stage has its own ``N_V`` (``v`` in U, ``L_u``), so ``oracle_call_bound = (c N + 1) + (c N_V
++ 1)``. The bound is true and astronomically large (``N`` is exponential in the ``H n_u +
+n_u n_w H (H - 1) / 2`` dimensions of theta, times up to ``2^d`` nodes per step in ``T_d``);
+the search stops far earlier in practice.
 
 What is guaranteed
 ------------------
 * **Soundness** (Thm. "Soundness"): every returned strategy passed
-  :func:`synth.exact.verify_affine` (an exact check sharing no encoding with this search):
-  ``u_k`` in U and ``phi`` hold for every ``w`` in ``W^H``. A failure raises InternalError.
+  :func:`synth.exact.verify_affine` (depth 0) or :func:`synth.exact.verify_affine_tree`
+  (every path, every closed cell, coverage of each node's set) -- exact checks sharing no
+  encoding with this search: ``u_k`` in U and ``phi`` hold for every ``w`` in ``W^H``. A
+  failure raises InternalError.
 * **eps-completeness relative to the affine class** (Lemma 2, Thm. "eps-Completeness"):
   verdict "none" means no ``theta`` in ``A`` has worst-case robustness ``>= eps``. Such a
   ``theta`` satisfies every candidate query (its inputs are in U for every ``w``, exactly as
@@ -101,6 +145,13 @@ What is guaranteed
   query rules it out. Nothing is claimed about non-affine causal strategies (trees of affine
   nodes are the next step of issue 11): "none" is "no affine causal strategy wins with margin
   eps", not "no causal strategy wins".
+* **eps-completeness relative to ``T_d``** (the same argument, Lemma 2 and Thm.
+  "eps-Completeness"): verdict "none" at depth ``d`` means no tree of ``T_d`` (with the fixed
+  partition above) has worst-case robustness ``>= eps``. Such a tree keeps every node's
+  input in U over the node's closed cell (exactly the encoded constraint) and has ``rho_p >=
+  eps`` at every point of every path's closed cell, so it satisfies every guard, whichever
+  path's closed cell a counterexample was found in. Nothing is claimed about other
+  partitions or deeper trees.
 * **Termination** (Lemma 1, Thm. 1): at most ``oracle_call_bound`` oracle calls.
 * Verdicts: "dominant" (``K = 0`` suffices: an affine winner whose gains are all 0, or the
   open-loop stage's plan), "reactive" (a winner with ``K != 0``; ``open_loop_excluded`` is
