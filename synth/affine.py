@@ -1116,6 +1116,13 @@ def _solve(problem: Problem, eps, depth: int, timeout_s, max_calls, seed: int,
     res.verdict = "dominant" if plan else "reactive"
     if plan:
         res.tree = res.chain()
+        if depth > 0:
+            # the chain plays the verified tree's function; it is returned, so check it too
+            from .exact import verify_affine_tree
+
+            if not verify_affine_tree(problem, res.tree):
+                raise InternalError(f"solve_affine_tree: the open-loop plan {res.v} passed as "
+                                    f"a tree but fails as a chain (a bug)")
         res.reason = "an open-loop plan wins (K = 0)"
     elif res.open_loop_excluded:
         res.reason = (f"no open-loop plan has worst-case robustness >= eps; a reactive {what} "
