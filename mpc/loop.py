@@ -30,7 +30,9 @@ The decision at each step (:class:`StepRecord.verdict`)
    verified affine causal strategy ``u_k = v_k + K_k . w_<k`` over the window (Sec. 4's
    causal strategies in the affine class of :mod:`synth.affine`): the loop applies only the
    first move, and the rest of the strategy is the proof that a causal continuation exists
-   (see "The reactive tier" below);
+   (see "The reactive tier" below). A spec with a feedback law (``Spec.feedback``, its
+   reactive goal: the platoon's) tries its cheap reactive candidates *before* the open-loop
+   tier, since they are its goal; solve_affine still comes after it;
 3. ``"shifted"`` -- the previous plan shifted by one step with the safe maneuver appended;
 4. ``"fallback"`` -- ``Spec.safe_action``, uncertified; the record says which tiers failed and
    why (``StepRecord.tiers``).
@@ -68,8 +70,8 @@ its effect on zero-fallback runs.)
 
 The reactive tier
 -----------------
-When no open-loop plan is certified, the tier tries affine causal strategies over the window,
-cheapest first:
+The tier tries affine causal strategies over the window, cheapest first (1 and 2 need a
+``Spec.feedback`` law and come before the open-loop tier, 3 after it):
 
 1. the *continuation* of the last reactive step's strategy (with a ``Spec.feedback`` law):
    its rows one step later, the disturbance just observed folded into the offsets

@@ -64,6 +64,28 @@ In both cases the guarantee holds at the next state (``gap' >= D >= d_safe``,
 ``0 <= v' <= v <= v_cap <= v_max``). ``tests/test_terminal.py`` checks the invariance exactly
 at the set's boundary.
 
+The platoon
+-----------
+With ``d_max > 0`` (the bundled ``platoon``) the guarantee keeps the gap in the band
+``[d_safe, d_max]`` (and ``0 <= v <= v_max``), and the assumption is the lead's speed range
+``vl_min <= vl <= vl_max`` (judged with ``assume_margin``; the adversaries keep it, see
+:func:`scenarios.adversaries.feasible_accel`): a lead that could stop or escape faster than
+the ego may drive would make the band unwinnable. Over H = 10 steps (2 s) the lead's
+accelerations in ``[-2, 2]`` spread its position by 8 m, more than the 6 m band, so no
+open-loop plan keeps it; a strategy that reacts to the lead's speed does.
+
+There is no braking tail (braking leaves the band). The terminal set is a parallelogram in the
+relative coordinates ``e = gap - d_mid``, ``r = vl - v``, robustly invariant under the feedback
+law ``a = kp e + kv r`` (``Spec.feedback``; ``kp = 2``, ``kv = 4``): with it, ``(e, r)' =
+A_cl (e, r) + G al`` in the exact model, and in the (rational) near-eigen coordinates ``z =
+M (e, r)`` each ``|z_i| <= zeta_i`` is kept when ``max_P |(M A_cl x)_i| + |(M G)_i| max|al| <=
+zeta_i`` over the vertices of the parallelogram ``P`` (it is convex and symmetric, the map
+linear), checked exactly by :meth:`Scenario.band_invariant`. The same vertices bound the
+feedback law's input (inside ``[a_min, a_max]``), the gap (inside the band) and ``r`` (so
+``v = vl - r`` stays in ``[0, v_max]`` while the lead meets the assumption). That is the
+premise of the reactive tier's recursive-feasibility claim in :mod:`mpc.loop`; the test
+``tests/mpc/test_reactive_tier.py`` decides the invariance with Z3 directly.
+
 Scenario files and custom specs
 -------------------------------
 A scenario file (``rhsim run FILE.toml``, :func:`load_scenario_file`) may replace the
