@@ -384,6 +384,68 @@ def _coerce(key: str, text: str, typ):
                            key=key) from None
 
 
+def _band_invariant(sc: Scenario):
+    """:meth:`Scenario.band_invariant` (its docstring)."""
+    sysm = sc.system()
+    A, B, C = sysm.A_exact, sysm.B_exact, sysm.C_exact
+    # relative coordinates: e' = e + A[0][2] r + B_gap a + C_gap al (A[0][1] = -A[0][2]),
+    # r' = r - B_v a + C_vl al (the lead's speed row minus the ego's)
+    T, bg, cg, bv, cl = A[0][2], B[0][0], C[0][0], B[1][0], C[2][0]
+    kp, kv = Fraction(_KP), Fraction(_KV)
+    Acl = ((1 + bg * kp, T + bg * kv), (-bv * kp, 1 - bv * kv))
+    G = (cg, cl)
+    wmax = max(abs(to_fraction(sc.al_min)), abs(to_fraction(sc.al_max)))
+    lam, V = np.linalg.eig(np.array(Acl, float))
+    if np.iscomplexobj(lam) and np.any(np.abs(np.imag(lam)) > 0):
+        raise ProblemError("the platoon's feedback law has complex eigenvalues", key="d_max")
+    Minv = np.linalg.inv(np.real(V))
+    Minv /= np.abs(Minv).max(axis=1, keepdims=True)
+    M = tuple(tuple(Fraction(float(c)).limit_denominator(10**4) for c in row) for row in Minv)
+    det = M[0][0] * M[1][1] - M[0][1] * M[1][0]
+    Mi = ((M[1][1] / det, -M[0][1] / det), (-M[1][0] / det, M[0][0] / det))
+
+    def mul(P, x):
+        return tuple(P[i][0] * x[0] + P[i][1] * x[1] for i in range(2))
+
+    MG = mul(M, G)
+    lam_f = np.abs(np.real(lam))  # row i of M belongs to eigenvalue i
+    if lam_f.max() >= 1:
+        raise ProblemError("the platoon's feedback law is not stable", key="d_max")
+    zeta = [Fraction(float(abs(MG[i]) * wmax) / (1 - float(lam_f[i])) * 1.02)
+            .limit_denominator(10**4) for i in range(2)]
+    for _ in range(100):
+        verts = [mul(Mi, (s1 * zeta[0], s2 * zeta[1])) for s1 in (-1, 1) for s2 in (-1, 1)]
+        reach = [max(abs(mul(M, mul(Acl, x))[i]) for x in verts) + abs(MG[i]) * wmax
+                 for i in range(2)]
+        if all(reach[i] <= zeta[i] for i in range(2)):
+            break
+        zeta = [max(zeta[i], reach[i] * Fraction(21, 20)).limit_denominator(10**4)
+                for i in range(2)]
+    else:
+        raise ProblemError("no invariant terminal set found for the platoon's feedback law",
+                           key="d_max")
+    half = (to_fraction(sc.d_max) - to_fraction(sc.d_safe)) / 2
+    e_max = max(abs(x[0]) for x in verts)
+    r_max = max(abs(x[1]) for x in verts)
+    a_ext = [kp * x[0] + kv * x[1] for x in verts]
+    if e_max > half:
+        raise ProblemError(f"the band [d_safe, d_max] is too narrow: the feedback law's "
+                           f"invariant set needs |gap - d_mid| <= {float(e_max):.3g} m against "
+                           f"lead accelerations up to {float(wmax):g} m/s^2, the band's half-width "
+                           f"is {float(half):g} m", key="d_max")
+    if min(a_ext) < to_fraction(sc.a_min) or max(a_ext) > to_fraction(sc.a_max):
+        raise ProblemError(f"the platoon's feedback law needs accelerations in "
+                           f"[{float(min(a_ext)):.3g}, {float(max(a_ext)):.3g}] m/s^2 on its "
+                           f"invariant set, outside [a_min, a_max] = [{sc.a_min:g}, {sc.a_max:g}]"
+                           " m/s^2: narrow the lead's [al_min, al_max] or widen the ego's",
+                           key="a_max")
+    if to_fraction(sc.vl_min) - r_max < 0 or to_fraction(sc.vl_max) + r_max \
+            > to_fraction(sc.v_max):
+        raise ProblemError(f"the ego's speed vl - r must stay in [0, v_max] for |r| <= "
+                           f"{float(r_max):.3g} m/s: raise vl_min or v_max", key="vl_min")
+    return M, tuple(zeta)
+
+
 SPEC_KEYS = ("guarantee", "assume")
 BUNDLED_DIR = Path(__file__).with_name("bundled")
 #: The bundled scenario files, in the order ``rhsim list`` shows them.
@@ -486,61 +548,3 @@ def get_scenario(name: str) -> Scenario:
                            f"{', '.join(SCENARIOS)} (or a scenario file, FILE.toml)",
                            key="scenario") from None
 
-
-def _band_invariant(sc: Scenario):
-    """:meth:`Scenario.band_invariant` (its docstring)."""
-    sysm = sc.system()
-    A, B, C = sysm.A_exact, sysm.B_exact, sysm.C_exact
-    # relative coordinates: e' = e + A[0][2] r + B_gap a + C_gap al (A[0][1] = -A[0][2]),
-    # r' = r - B_v a + C_vl al (the lead's speed row minus the ego's)
-    T, bg, cg, bv, cl = A[0][2], B[0][0], C[0][0], B[1][0], C[2][0]
-    kp, kv = Fraction(_KP), Fraction(_KV)
-    Acl = ((1 + bg * kp, T + bg * kv), (-bv * kp, 1 - bv * kv))
-    G = (cg, cl)
-    wmax = max(abs(to_fraction(sc.al_min)), abs(to_fraction(sc.al_max)))
-    lam, V = np.linalg.eig(np.array(Acl, float))
-    if np.iscomplexobj(lam) and np.any(np.abs(np.imag(lam)) > 0):
-        raise ProblemError("the platoon's feedback law has complex eigenvalues", key="d_max")
-    Minv = np.linalg.inv(np.real(V))
-    Minv /= np.abs(Minv).max(axis=1, keepdims=True)
-    M = tuple(tuple(Fraction(float(c)).limit_denominator(10**4) for c in row) for row in Minv)
-    det = M[0][0] * M[1][1] - M[0][1] * M[1][0]
-    Mi = ((M[1][1] / det, -M[0][1] / det), (-M[1][0] / det, M[0][0] / det))
-
-    def mul(P, x):
-        return tuple(P[i][0] * x[0] + P[i][1] * x[1] for i in range(2))
-
-    MG = mul(M, G)
-    lam_f = np.abs(np.real(lam))  # row i of M belongs to eigenvalue i
-    if lam_f.max() >= 1:
-        raise ProblemError("the platoon's feedback law is not stable", key="d_max")
-    zeta = [Fraction(float(abs(MG[i]) * wmax) / (1 - float(lam_f[i])) * 1.02)
-            .limit_denominator(10**4) for i in range(2)]
-    for _ in range(100):
-        verts = [mul(Mi, (s1 * zeta[0], s2 * zeta[1])) for s1 in (-1, 1) for s2 in (-1, 1)]
-        reach = [max(abs(mul(M, mul(Acl, x))[i]) for x in verts) + abs(MG[i]) * wmax
-                 for i in range(2)]
-        if all(reach[i] <= zeta[i] for i in range(2)):
-            break
-        zeta = [max(zeta[i], reach[i] * Fraction(21, 20)).limit_denominator(10**4)
-                for i in range(2)]
-    else:
-        raise ProblemError("no invariant terminal set found for the platoon's feedback law",
-                           key="d_max")
-    half = (to_fraction(sc.d_max) - to_fraction(sc.d_safe)) / 2
-    e_max = max(abs(x[0]) for x in verts)
-    r_max = max(abs(x[1]) for x in verts)
-    a_ext = [kp * x[0] + kv * x[1] for x in verts]
-    if e_max > half:
-        raise ProblemError(f"the band [d_safe, d_max] is too narrow: the feedback law's "
-                           f"invariant set needs |gap - d_mid| <= {float(e_max):.3g} m against "
-                           f"lead accelerations up to {float(wmax):g} m/s^2", key="d_max")
-    if min(a_ext) < to_fraction(sc.a_min) or max(a_ext) > to_fraction(sc.a_max):
-        raise ProblemError(f"the platoon's feedback law needs accelerations in "
-                           f"[{float(min(a_ext)):.3g}, {float(max(a_ext)):.3g}] m/s^2 on its "
-                           f"invariant set, outside [a_min, a_max]", key="a_max")
-    if to_fraction(sc.vl_min) - r_max < 0 or to_fraction(sc.vl_max) + r_max \
-            > to_fraction(sc.v_max):
-        raise ProblemError(f"the ego's speed vl - r must stay in [0, v_max] for |r| <= "
-                           f"{float(r_max):.3g} m/s: raise vl_min or v_max", key="vl_min")
-    return M, tuple(zeta)

@@ -114,6 +114,8 @@ def check_scenario(sc) -> None:
     if sc.d_max and not sc.d_safe <= sc.gap0 <= sc.d_max:
         raise ProblemError(f"gap0 ({_g(sc.gap0)} m) must be in the band [d_safe, d_max] = "
                            f"[{_g(sc.d_safe)}, {_g(sc.d_max)}] m", key="gap0")
+    if sc.d_max and not sc.guarantee:
+        sc.band_invariant()  # the band must hold the feedback law's invariant set (says why)
     if sc.simulation_frequency % sc.policy_frequency:
         raise ProblemError(f"simulation_frequency ({sc.simulation_frequency} Hz) must be a "
                            f"multiple of policy_frequency ({sc.policy_frequency} Hz)",

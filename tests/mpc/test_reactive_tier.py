@@ -79,11 +79,29 @@ def test_the_terminal_formula_is_the_invariant_set():
             assert (rho > 0) == inside
 
 
-def test_a_narrow_band_is_refused_with_the_reason():
+@pytest.mark.parametrize("settings, key, match", [
+    ({"d_max": "10", "gap0": "9"}, "d_max", "too narrow"),
+    ({"al_min": "-3", "al_max": "3"}, "a_max", "outside \\[a_min, a_max\\]"),
+    ({"gap0": "20"}, "gap0", "in the band"),
+    ({"lead_speed0": "35"}, "lead_speed0", "vl_min, vl_max"),
+    ({"vl_min": "35"}, "vl_min", "must be < vl_max"),
+    ({"d_max": "7"}, "d_max", "must be 0"),
+])
+def test_platoon_settings_that_cannot_work_are_refused(settings, key, match):
     from synth import ProblemError
 
-    with pytest.raises(ProblemError, match="too narrow"):
-        get_scenario("platoon").with_settings({"d_safe": "10.5", "d_max": "12"}).spec()
+    with pytest.raises(ProblemError, match=match) as err:
+        get_scenario("platoon").with_settings(settings)
+    assert err.value.key == key
+
+
+def test_platoon_runs_are_deterministic_per_seed():
+    sc = PLATOON.with_settings({"plant": "model", "steps": "10"})
+    a, b = (run_episode(sc, 2, adversary="random") for _ in range(2))
+    assert np.array_equal(a.u, b.u) and np.array_equal(a.states, b.states)
+    assert [r.certificate.strategy for r in a.records] == \
+        [r.certificate.strategy for r in b.records]
+    assert not a.clock_bound_steps
 
 
 @pytest.fixture(scope="module")
