@@ -82,10 +82,13 @@ The tier tries affine causal strategies over the window, cheapest first (1 and 2
 3. :func:`synth.affine.solve_affine` (eps-complete CEGIS over the strategy's parameters,
    within the step's call and time budget).
 
-The strategy's numbers are rounded to floats, and the rounded strategy, whose first move is
-the applied float, is what :func:`synth.exact.certify_affine` checks (u in U and the window's
-formula for every disturbance sequence, and the assumption satisfiable: not vacuous); only
-if the rounding breaks it is the exact strategy with the float first move checked instead.
+The strategy's numbers are rounded to multiples of ``2**-20`` (floats with short
+denominators: the exact check then takes ~20 ms instead of ~100 ms), its first move to the
+nearest float, and that rounded strategy, whose first move is the applied float, is what
+:func:`synth.exact.certify_affine` checks (u in U and the window's formula for every
+disturbance sequence, and the assumption satisfiable: not vacuous); only if the rounding
+breaks it is the exact strategy with the float first move checked instead. The certified
+strategy is the one continued at the next step.
 
 *Claim (recursive feasibility of the reactive tier).* Let the terminal ``T`` be robustly
 invariant under the feedback law: from every state in ``T`` meeting the assumption, ``u = F x
@@ -94,8 +97,10 @@ guarantee and ``T``. Then, the model being exact, a reactive step certified at `
 continuation certifiable at ``k + 1``: the old strategy's rows, fed with the observed ``w_k``,
 give the guarantee up to ``k + H`` and ``T`` at ``k + H`` on every trajectory the new window
 allows (as in the proof above), and the feedback row keeps the guarantee and ``T`` one step
-further. (Rounding the first move to a float moves the trajectory by ~1e-16, inside the
-certificate's margin: solve_affine's strategies have robustness ``>= eps``.)
+further. (The continuation's first move, a rational, is rounded to a float; that moves the
+trajectory by ~1e-16, which can break the claim only where the old certificate had no margin
+at all. In the model-exact runs of ``tests/mpc/test_reactive_tier.py`` every step after the
+first is the continuation.)
 
 Z3's nested-quantifier query (:func:`synth.affine.nested_query`) would also prove that a
 first move has a causal continuation, but it is several times slower on the platoon windows
