@@ -202,3 +202,24 @@ def test_a_moved_first_move_fails_the_audit(platoon_run, tmp_path):
 
     report = audit_run(_tamper(platoon_run, tmp_path, 3, move))
     assert report.failed["reactive"] == 1 and "first move" in report.failures[0]
+
+
+def test_the_continuation_carries_over_a_window_with_executed_past():
+    # with history kept in each window (hp grows 0, 1, 2, then the window slides), the old
+    # strategy's rows are re-indexed and the executed past fixed; each step still continues
+    import dataclasses
+
+    from mpc.loop import RecedingHorizon
+
+    sysm, spec = PLATOON.system(), PLATOON.spec()
+    rhc = RecedingHorizon(sysm, spec, dataclasses.replace(PLATOON.rhc_config(), history=2))
+    x = np.array([11.0, 20.0, 20.0])
+    rhc.reset(x)
+    rng = np.random.default_rng(0)
+    for k in range(6):
+        u, rec = rhc.act(x)
+        assert rec.verdict == Decision.REACTIVE, rec.tiers
+        assert len(rec.certificate.past_u) == min(k, 2)
+        assert rec.note == ("the feedback law" if k == 0 else "continued the last strategy")
+        x = sysm.A @ x + sysm.B @ u + sysm.C @ np.array([rng.uniform(-2, 2)]) + sysm.c
+        rhc.observe(u, x)
