@@ -614,7 +614,9 @@ class RecedingHorizon:
                 tiers.append("reactive: no time left")
                 bound = True
                 return
-            res = solve_affine(problem, cfg.eps, timeout_s=left(), max_calls=cfg.max_calls)
+            # a winning strategy is all the step needs (the open-loop tier has its own solver)
+            res = solve_affine(problem, cfg.eps, timeout_s=left(), max_calls=cfg.max_calls,
+                               open_loop_stage=False)
             calls += res.oracle_calls
             if res.v is None:
                 tiers.append(f"reactive: {res.verdict} ({res.reason})")

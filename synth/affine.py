@@ -904,7 +904,8 @@ MAX_DEPTH = 6  # at most 2**6 = 64 paths: the verifier and the tree grow as 2**d
 
 def solve_affine(problem: Problem, eps=None, *, timeout_s: float | None = None,
                  max_calls: int | None = None, seed: int = 0,
-                 candidate: str = "probe", batch: int = 1) -> AffineStrategy:
+                 candidate: str = "probe", batch: int = 1,
+                 open_loop_stage: bool = True) -> AffineStrategy:
     """Synthesize an affine causal strategy ``u_k = v_k + K_k . w_<k`` for ``problem`` with
     eps-complete CEGIS in theta-space (Alg. 2 with Alg. 3's boxes; see the module docstring
     for the Lipschitz bound ``L_theta``, the packing number and what is guaranteed). The
@@ -918,15 +919,19 @@ def solve_affine(problem: Problem, eps=None, *, timeout_s: float | None = None,
     (oracle calls) ran out. The returned strategy passed :func:`synth.exact.verify_affine`;
     ``seed`` picks the first counterexample and Z3's seed. ``candidate`` ("probe", "margin",
     "any") and ``batch`` (vertex counterexamples per round) are the heuristics of the module
-    docstring; none of them changes what is guaranteed.
+    docstring; none of them changes what is guaranteed. ``open_loop_stage=False`` skips the
+    second stage (a caller that only needs a winning strategy, such as the receding-horizon
+    loop, whose open-loop tier has its own solver): a winner with a gain is then "reactive"
+    with ``open_loop_excluded`` None (not asked).
     """
-    return _solve(problem, eps, 0, timeout_s, max_calls, seed, candidate, batch)
+    return _solve(problem, eps, 0, timeout_s, max_calls, seed, candidate, batch,
+                  open_loop_stage)
 
 
 def solve_affine_tree(problem: Problem, depth: int = 1, eps=None, *,
                       timeout_s: float | None = None, max_calls: int | None = None,
-                      seed: int = 0, candidate: str = "probe", batch: int = 1
-                      ) -> AffineStrategy:
+                      seed: int = 0, candidate: str = "probe", batch: int = 1,
+                      open_loop_stage: bool = True) -> AffineStrategy:
     """Synthesize a tree of affine nodes of ``depth`` bisection levels (the class ``T_d`` of
     the module docstring) with the same eps-complete CEGIS in theta-space (Alg. 2 with Alg.
     3's boxes, Lemma 1/2, Thm. 1): theta is every node's ``(v, gain)``.
@@ -940,9 +945,11 @@ def solve_affine_tree(problem: Problem, depth: int = 1, eps=None, *,
     "reactive", "none" (no tree of ``T_d`` has worst-case robustness ``>= eps``), "unknown".
 
     Raises InputError for a depth that is not an integer in ``0 .. min(MAX_DEPTH, n)``,
-    ``n`` the number of splittable coordinates of ``problem``.
+    ``n`` the number of splittable coordinates of ``problem``. ``open_loop_stage`` as in
+    :func:`solve_affine`.
     """
-    return _solve(problem, eps, depth, timeout_s, max_calls, seed, candidate, batch)
+    return _solve(problem, eps, depth, timeout_s, max_calls, seed, candidate, batch,
+                  open_loop_stage)
 
 
 def check_depth(depth) -> int:
@@ -1039,7 +1046,7 @@ def solve_affine_game(problem: Problem, eps=None, *, timeout_s: float | None = N
 
 
 def _solve(problem: Problem, eps, depth: int, timeout_s, max_calls, seed: int,
-           candidate: str, batch: int) -> AffineStrategy:
+           candidate: str, batch: int, open_loop_stage: bool = True) -> AffineStrategy:
     eps = _check_args(problem, eps, timeout_s, max_calls)
     if candidate not in ("margin", "probe", "any"):
         raise InputError(f"candidate must be 'margin', 'probe' or 'any', got {candidate!r}")
@@ -1080,7 +1087,7 @@ def _solve(problem: Problem, eps, depth: int, timeout_s, max_calls, seed: int,
         found = _cegis(search, not stages[0], counter, budget, res, batch)
     except SolverTimeout as exc:
         res.verdict, res.reason = "unknown", f"budget: {exc}"
-    if found is not None and not game.open_loop(*found):
+    if found is not None and not game.open_loop(*found) and open_loop_stage:
         # Is reaction needed? The open-loop stage, seeded with every counterexample so far
         # (usually unsat at once); a plan it finds replaces the reactive strategy.
         try:
@@ -1127,6 +1134,8 @@ def _solve(problem: Problem, eps, depth: int, timeout_s, max_calls, seed: int,
     elif res.open_loop_excluded:
         res.reason = (f"no open-loop plan has worst-case robustness >= eps; a reactive {what} "
                       f"wins")
+    elif not open_loop_stage:
+        res.reason = f"a reactive {what} wins (open-loop plans not asked: open_loop_stage=False)"
     else:
         res.reason = (f"a reactive {what} wins; the budget ran out before open-loop plans of "
                       f"margin eps were excluded")

@@ -332,3 +332,16 @@ def test_none_is_relative_to_the_affine_class():
                            np.array([[w0], [w1]])) for w0 in grid for w1 in grid)
         assert margin < float(res.eps)
     assert nested_query(p) is True
+
+
+def test_the_open_loop_stage_can_be_skipped():
+    # the same winner, "reactive" without asking whether a plan exists; with the stage the
+    # pursuit game's open loop is excluded (no plan: c < 2r)
+    p = pursuit(3, Fr(1, 2), Fr(3, 4))
+    full = solve_affine(p)
+    quick = solve_affine(p, open_loop_stage=False)
+    assert full.verdict == quick.verdict == "reactive"
+    assert full.open_loop_excluded is True and quick.open_loop_excluded is None
+    assert "not asked" in quick.reason
+    assert verify_affine(p, quick.v, quick.K)
+    assert quick.oracle_calls < full.oracle_calls
