@@ -84,19 +84,25 @@ def _reactive(problem: Problem, timeout_s: float):
     return verdict, time.perf_counter() - t0
 
 
-def bench_one(H: int, r: Fraction, c: Fraction, repeats: int, reactive_timeout: float,
-              seed: int) -> dict:
-    p = pursuit(H, r, c)
+def _side_by_side(p: Problem, repeats: int, seed: int):
+    """``repeats`` interleaved runs of solve_affine and the nested query on ``p``: the last
+    results and the times [s]."""
     a_times, n_times = [], []
-    res = None
-    nested = None
+    res = nested = None
     for _ in range(repeats):
         t0 = time.perf_counter()
         res = solve_affine(p, timeout_s=60, seed=seed)
         a_times.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
-        nested = nested_query(p, EPS, timeout_s=60)
+        nested = nested_query(p, p.eps, timeout_s=60)
         n_times.append(time.perf_counter() - t0)
+    return res, a_times, nested, n_times
+
+
+def bench_one(H: int, r: Fraction, c: Fraction, repeats: int, reactive_timeout: float,
+              seed: int) -> dict:
+    p = pursuit(H, r, c)
+    res, a_times, nested, n_times = _side_by_side(p, repeats, seed)
     # ablation: the same search without the 2H one-step impulses among its first
     # counterexamples (synth.affine._STEPS), to show what that heuristic buys
     import synth.affine as affine_mod
@@ -123,14 +129,7 @@ def bench_one(H: int, r: Fraction, c: Fraction, repeats: int, reactive_timeout: 
 
 def bench_car(H: int, x0, repeats: int, reactive_timeout: float, seed: int) -> dict:
     p = car(H, x0)
-    a_times, n_times = [], []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        res = solve_affine(p, timeout_s=60, seed=seed)
-        a_times.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        nested = nested_query(p, CAR_EPS, timeout_s=60)
-        n_times.append(time.perf_counter() - t0)
+    res, a_times, nested, n_times = _side_by_side(p, repeats, seed)
     row = {"H": H, "x0": x0, "verdict": res.verdict, "verified": res.verified,
            "open_loop_excluded": res.open_loop_excluded, "calls": res.oracle_calls,
            "affine_s": statistics.median(a_times), "nested": nested,
