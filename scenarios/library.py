@@ -400,7 +400,9 @@ def _band_invariant(sc: Scenario):
         raise ProblemError("the platoon's feedback law has complex eigenvalues", key="d_max")
     Minv = np.linalg.inv(np.real(V))
     Minv /= np.abs(Minv).max(axis=1, keepdims=True)
-    M = tuple(tuple(Fraction(float(c)).limit_denominator(10**4) for c in row) for row in Minv)
+    # short rationals (denominators <= 100) keep the windows' exact arithmetic cheap: the
+    # check below makes the set invariant for whatever M this is
+    M = tuple(tuple(Fraction(float(c)).limit_denominator(100) for c in row) for row in Minv)
     det = M[0][0] * M[1][1] - M[0][1] * M[1][0]
     Mi = ((M[1][1] / det, -M[0][1] / det), (-M[1][0] / det, M[0][0] / det))
 
@@ -412,14 +414,14 @@ def _band_invariant(sc: Scenario):
     if lam_f.max() >= 1:
         raise ProblemError("the platoon's feedback law is not stable", key="d_max")
     zeta = [Fraction(float(abs(MG[i]) * wmax) / (1 - float(lam_f[i])) * 1.02)
-            .limit_denominator(10**4) for i in range(2)]
+            .limit_denominator(100) for i in range(2)]
     for _ in range(100):
         verts = [mul(Mi, (s1 * zeta[0], s2 * zeta[1])) for s1 in (-1, 1) for s2 in (-1, 1)]
         reach = [max(abs(mul(M, mul(Acl, x))[i]) for x in verts) + abs(MG[i]) * wmax
                  for i in range(2)]
         if all(reach[i] <= zeta[i] for i in range(2)):
             break
-        zeta = [max(zeta[i], reach[i] * Fraction(21, 20)).limit_denominator(10**4)
+        zeta = [max(zeta[i], reach[i] * Fraction(21, 20)).limit_denominator(100)
                 for i in range(2)]
     else:
         raise ProblemError("no invariant terminal set found for the platoon's feedback law",
