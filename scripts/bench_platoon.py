@@ -10,7 +10,10 @@ robustness, the mean ego speed, the controller's step latency, which reactive so
 certified the steps (the continued strategy, the feedback law, solve_affine) and whether
 ``rhsim audit`` passes on the recorded run.
 
-The second table takes windows of the reactive runs (every ``--every``-th step of seed 0)
+A second table starts off the band's middle (``OFF_CENTRE``), where the feedback law alone
+often breaks the first windows and ``solve_affine`` has to answer within the step's budget.
+
+The last table takes windows of the reactive runs (every ``--every``-th step of seed 0)
 and times, on the same window in the same process: ``synth.affine.solve_affine`` (a strategy
 the loop can play and continue), Z3's nested query ``exists u_0 forall w_0 exists u_1 ...``
 (:func:`synth.affine.nested_query`: yes/no, no strategy), and what the loop's tier spent.
@@ -43,9 +46,15 @@ from synth.robustness import robustness  # noqa: E402
 SECTION = "## Closed loop: platoon, reactive on vs off"
 
 
-def run_one(adversary: str, seed: int, reactive: bool, steps: int, plant: str) -> dict:
+#: A second start: 1.5 m below the band's middle, closing on the lead at 1 m/s, where the
+#: feedback law alone often breaks the first windows and the synthesizer has to answer.
+OFF_CENTRE = {"gap0": "9.5", "ego_speed0": "21"}
+
+
+def run_one(adversary: str, seed: int, reactive: bool, steps: int, plant: str,
+            start: dict | None = None) -> dict:
     sc = get_scenario("platoon").with_settings({"reactive": str(reactive), "steps": str(steps),
-                                                "plant": plant})
+                                                "plant": plant, **(start or {})})
     res = run_episode(sc, seed, adversary=adversary)
     s = res.summary()
     phi = sc.spec().phi
@@ -57,6 +66,7 @@ def run_one(adversary: str, seed: int, reactive: bool, steps: int, plant: str) -
     lat = np.asarray(res.latency_ms, float)
     sources = Counter(r.note for r in res.records if r.verdict == "reactive")
     return {"adversary": adversary, "seed": seed, "reactive": reactive, "steps": s["steps"],
+            "start": "off-centre" if start else "default",
             "verdicts": s["verdicts"], "violations": violations, "rho": s["robustness"],
             "mean_speed": s["mean_speed"], "lat": lat, "sources": sources,
             "audit": report.ok, "clock_bound": len(res.clock_bound_steps), "result": res,
@@ -64,8 +74,9 @@ def run_one(adversary: str, seed: int, reactive: bool, steps: int, plant: str) -
 
 
 def table(rows: list[dict]) -> str:
-    lines = ["| adversary | reactive | runs | steps | dominant | reactive | shifted | fallback | "
-             "violations | min rho | mean speed | median / p95 / max step | audit |",
+    lines = ["| adversary | reactive | runs | steps | dominant | reactive (continued / feedback "
+             "law / solve_affine) | shifted | fallback | violations | min rho | mean speed "
+             "| median / p95 / max step | audit |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     by: dict = {}
     for r in rows:
@@ -75,9 +86,15 @@ def table(rows: list[dict]) -> str:
         for r in rs:
             v.update(r["verdicts"])
         lat = np.concatenate([r["lat"] for r in rs])
+        src = Counter()
+        for r in rs:
+            src.update(r["sources"])
+        affine = sum(n for k, n in src.items() if k.startswith("affine strategy"))
+        how = (f" ({src['continued the last strategy']} / {src['the feedback law']} / {affine})"
+               if on else "")
         lines.append(
             f"| {adv} | {'on' if on else 'off'} | {len(rs)} | {sum(r['steps'] for r in rs)} "
-            f"| {v.get('dominant', 0)} | {v.get('reactive', 0)} | {v.get('shifted', 0)} "
+            f"| {v.get('dominant', 0)} | {v.get('reactive', 0)}{how} | {v.get('shifted', 0)} "
             f"| {v.get('fallback', 0)} | {sum(r['violations'] for r in rs)} "
             f"| {min(r['rho'] for r in rs):.3g} "
             f"| {np.mean([r['mean_speed'] for r in rs]):.1f} m/s "
@@ -90,7 +107,7 @@ def windows(rows: list[dict], every: int, timeout: float) -> list[dict]:
     """solve_affine and nested_query on windows of the reactive runs (seed 0)."""
     out = []
     for r in rows:
-        if not r["reactive"] or r["seed"] != 0:
+        if not r["reactive"] or r["seed"] != 0 or r["start"] != "default":
             continue
         res, sc = r["result"], r["scenario"]
         system, spec = sc.system(), sc.spec()
@@ -124,6 +141,8 @@ def window_table(ws: list[dict]) -> str:
 
 
 def section(rows, ws, args, version) -> str:
+    off_centre = [r for r in rows if r["start"] != "default"]
+    rows = [r for r in rows if r["start"] == "default"]
     on = [r for r in rows if r["reactive"]]
     off = [r for r in rows if not r["reactive"]]
     lat = np.concatenate([r["lat"] for r in on])
@@ -136,9 +155,10 @@ def section(rows, ws, args, version) -> str:
     t_aff = np.array([w["t_affine"] for w in ws]) * 1000
     t_nest = np.array([w["t_nested"] for w in ws]) * 1000
     cmd = "python -m scripts.bench_platoon"
-    if (args.seeds, args.steps, args.every, args.timeout) != (5, 100, 20, 5.0):
+    if (args.seeds, args.steps, args.every, args.timeout, args.off_steps) != (5, 100, 20, 5.0,
+                                                                               40):
         cmd += (f" --seeds {args.seeds} --steps {args.steps} --every {args.every} "
-                f"--timeout {args.timeout:g}")
+                f"--timeout {args.timeout:g} --off-steps {args.off_steps}")
     load = " / ".join(f"{x:.1f}" for x in os.getloadavg())
     text = [
         SECTION, "",
@@ -153,9 +173,21 @@ def section(rows, ws, args, version) -> str:
         f"{sum(r['steps'] for r in off)}. Violations: on "
         f"{sum(r['violations'] for r in on)}, off {sum(r['violations'] for r in off)}. "
         f"Step latency with the tier on: median {np.median(lat):.0f} ms, p95 "
-        f"{np.percentile(lat, 95):.0f} ms (targets 50 / 200 ms).", "",
+        f"{np.percentile(lat, 95):.0f} ms (targets 50 / 200 ms). Steps where the wall-clock "
+        f"guard bound: {sum(r['clock_bound'] for r in on)}.", "",
         "What certified the reactive steps: "
         + ", ".join(f"{k or '?'} {v}" for k, v in src.most_common()) + ".", ""]
+    if off_centre:
+        oc = [r for r in off_centre if r["reactive"]]
+        text += [
+            f"From an off-centre start ({', '.join(f'{k} = {v}' for k, v in OFF_CENTRE.items())}:"
+            f" 1.5 m below the band's middle, closing at 1 m/s), {args.off_steps} steps, the same "
+            "seeds and adversaries:", "", table(off_centre), "",
+            f"Reactive on: {sum(r['verdicts'].get('fallback', 0) for r in oc)} fallback steps of "
+            f"{sum(r['steps'] for r in oc)}; off: "
+            f"{sum(r['verdicts'].get('fallback', 0) for r in off_centre if not r['reactive'])}. "
+            f"Steps where the 0.5 s wall-clock guard bound (marked, not reproducible): "
+            f"{sum(r['clock_bound'] for r in oc)}.", ""]
     if ws:
         text += [
             f"Windows of the reactive runs (seed 0, every {args.every}th step), each solved "
@@ -174,21 +206,24 @@ def main(argv=None) -> None:
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--every", type=int, default=20, help="window sample step (0: none)")
     ap.add_argument("--timeout", type=float, default=5.0, help="per window query [s]")
+    ap.add_argument("--off-steps", type=int, default=40,
+                    help="steps of the off-centre runs (0: none)")
     ap.add_argument("--plant", default="highway", choices=("model", "highway"))
     ap.add_argument("--no-write", action="store_true", help="do not update BENCHMARKS.md")
     args = ap.parse_args(argv)
     version = code_version()
     rows = []
-    for adv in adversary_names():
-        for seed in range(args.seeds):
-            for on in (True, False):
-                t0 = time.perf_counter()
-                r = run_one(adv, seed, on, args.steps, args.plant)
-                rows.append(r)
-                print(f"{adv:<12} seed {seed} reactive {'on ' if on else 'off'} "
-                      f"{dict(r['verdicts'])} violations {r['violations']} rho {r['rho']:.3g} "
-                      f"median {np.median(r['lat']):.0f} ms audit {r['audit']} "
-                      f"{time.perf_counter() - t0:.0f} s", flush=True)
+    groups = [(None, args.steps)] + ([(OFF_CENTRE, args.off_steps)] if args.off_steps else [])
+    runs = [(start, steps, adv, seed, on) for start, steps in groups
+            for adv in adversary_names() for seed in range(args.seeds) for on in (True, False)]
+    for start, steps, adv, seed, on in runs:
+        t0 = time.perf_counter()
+        r = run_one(adv, seed, on, steps, args.plant, start)
+        rows.append(r)
+        print(f"{r['start']:<10} {adv:<12} seed {seed} reactive {'on ' if on else 'off'} "
+              f"{dict(r['verdicts'])} violations {r['violations']} rho {r['rho']:.3g} "
+              f"median {np.median(r['lat']):.0f} ms audit {r['audit']} "
+              f"{time.perf_counter() - t0:.0f} s", flush=True)
     ws = windows(rows, args.every, args.timeout) if args.every else []
     text = section(rows, ws, args, version)
     print()
