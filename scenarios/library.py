@@ -549,4 +549,3 @@ def get_scenario(name: str) -> Scenario:
         raise ProblemError(f"unknown scenario {name!r}; known scenarios: "
                            f"{', '.join(SCENARIOS)} (or a scenario file, FILE.toml)",
                            key="scenario") from None
-
