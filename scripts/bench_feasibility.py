@@ -66,14 +66,15 @@ def bench_one(name: str, adversary: str, H: int, hz: int, steps: int, seed: int,
 
 
 def table(rows: list[dict]) -> str:
-    lines = ["| scenario | adversary | H | rate | steps | dominant | shifted | fallback | "
-             "clock-bound | outcome | audit | median / p95 step |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| scenario | adversary | H | rate | steps | dominant | reactive | shifted | "
+             "fallback | clock-bound | outcome | audit | median / p95 step |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         v = r["verdicts"]
         ok = "collision" if r["collided"] else f"safe, rho {r['rho'] + 0.0:.3g}"
         lines.append(f"| {r['scenario']} | {r['adversary']} | {r['H']} | {r['hz']} Hz "
-                     f"| {r['steps']} | {v.get('dominant', 0)} | {v.get('shifted', 0)} "
+                     f"| {r['steps']} | {v.get('dominant', 0)} | {v.get('reactive', 0)} "
+                     f"| {v.get('shifted', 0)} "
                      f"| {v.get('fallback', 0)} | {r['clock_bound']} | {ok} | {r['audit']} "
                      f"| {r['median']:.0f} / {r['p95']:.0f} ms |")
     return "\n".join(lines)
