@@ -35,6 +35,8 @@ from dataclasses import dataclass
 from fractions import Fraction
 from typing import Any
 
+import numpy as np
+
 from .errors import SynthError
 from .stl import to_fraction
 from .systems import Box, Choices
@@ -56,12 +58,25 @@ def _num(x: Any) -> Fraction:
         raise TreeError(f"not a number: {x!r} ({exc})") from exc
 
 
+def _observed(x: Any) -> Fraction:
+    """An observed value: a float (or numpy float) as its exact binary value, else ``_num``."""
+    if isinstance(x, (float, np.floating)):
+        xf = float(x)
+        if xf != xf or xf in (float("inf"), float("-inf")):
+            raise TreeError(f"not a finite number: {x!r}")
+        return Fraction(xf)
+    return _num(x)
+
+
 def json_num(x: Fraction):
-    """A number for the tree JSON: an int, a float when the float is exact, else ``"p/q"``."""
+    """A number for the tree JSON: an int, a float when its shortest repr is exactly ``x``
+    (``from_json`` reads floats by their repr, :func:`synth.stl.to_fraction`, so ``0.6875`` and
+    ``0.1`` come back as 11/16 and 1/10), else ``"p/q"`` (for example the binary value of the
+    float 0.1, which is not 1/10)."""
     if x.denominator == 1 and abs(x.numerator) < 2**53:
         return int(x.numerator)
     f = float(x)
-    if Fraction(f) == x:
+    if Fraction(repr(f)) == x:
         return f
     return f"{x.numerator}/{x.denominator}"
 
@@ -221,8 +236,9 @@ class DecisionTree:
 
         Each ``w_j`` is a sequence of ``n_w`` numbers (a bare number when ``n_w = 1``). Cells
         are closed; on a shared boundary the first listed branch is taken. An affine node
-        plays ``u + gain . (w_0 .. w_{k-1})`` exactly (numbers read as by
-        :func:`synth.stl.to_fraction`, the same values that choose the branches).
+        plays ``u + gain . (w_0 .. w_{k-1})`` exactly. A float ``w_j`` is taken as the binary
+        number it is (what a simulator applied; ``0.1`` is not 1/10), other numbers as by
+        :func:`synth.stl.to_fraction`; the same values choose the branches.
 
         Raises
         ------
@@ -233,8 +249,8 @@ class DecisionTree:
         node = self
         seen: list[Fraction] = []
         for j, w in enumerate(w_history):
-            wv = tuple(_num(v) for v in (w if isinstance(w, (list, tuple)) or
-                                           hasattr(w, "__len__") else (w,)))
+            wv = tuple(_observed(v) for v in (w if isinstance(w, (list, tuple)) or
+                                                hasattr(w, "__len__") else (w,)))
             if not node.branches:
                 raise PolicyError(f"the tree has depth {self.depth}: a history of "
                                   f"{len(w_history)} disturbances is too long (at most "

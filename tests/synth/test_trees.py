@@ -106,3 +106,29 @@ def test_verify_coverage_of_finite_and_two_dimensional_sets():
     holes = [((0, 0), (Fr(1, 2), Fr(1, 2))), ((Fr(1, 2), 0), (1, 1))]
     assert not verify_tree(
         DecisionTree((0,), tuple(Branch(lo, hi, leaf) for lo, hi in holes)), p2)
+
+
+def test_json_round_trip_is_exact_for_binary_values_and_short_decimals():
+    # json_num writes a float only when from_json (shortest repr) reads back the same number
+    import json
+    from fractions import Fraction
+
+    from synth.trees import DecisionTree
+
+    for x in (Fraction(1, 10), Fraction(0.1), Fraction(11, 16), Fraction(1, 3), Fraction(-5)):
+        t = DecisionTree((x,))
+        back = DecisionTree.from_json(json.loads(json.dumps(t.to_json())))
+        assert back.u == (x,), x
+
+
+def test_policy_reads_an_observed_float_as_its_binary_value():
+    from fractions import Fraction
+
+    from synth.trees import Branch, DecisionTree
+
+    # cells split exactly at 1/10: the float 0.1 (just above 1/10) is in the upper cell
+    lo, hi = DecisionTree((Fraction(-1),)), DecisionTree((Fraction(1),))
+    root = DecisionTree((Fraction(0),), (Branch((Fraction(-1),), (Fraction(1, 10),), lo),
+                                         Branch((Fraction(1, 10),), (Fraction(1),), hi)))
+    assert root.policy([0.1]) == (Fraction(1),)
+    assert root.policy([Fraction(1, 10)]) == (Fraction(-1),)  # on the boundary: first cell
