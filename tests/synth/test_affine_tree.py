@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import itertools
 import json
+import subprocess
+import sys
 from fractions import Fraction as Fr
 from pathlib import Path
 
@@ -188,23 +190,46 @@ def test_tent_needs_one_split_affine_says_none():
     assert simulate_grid(p3, res3.tree, 5) >= -1e-12
 
 
+def class_query_fresh(H: int, c: Fr, depth: int) -> bool | None:
+    """:func:`class_query` on ``tent(H, c)`` in a fresh interpreter: Z3's quantifier
+    elimination on these queries takes under 1 s in a new process but more than its 20 s
+    budget after the other Z3 work of a test session (measured on the H = 3 instance)."""
+    code = ("import importlib.util; from fractions import Fraction as F; "
+            f"s = importlib.util.spec_from_file_location('m', {str(Path(__file__))!r}); "
+            "m = importlib.util.module_from_spec(s); s.loader.exec_module(m); "
+            f"print(m.class_query(m.tent({H}, F({c.numerator}, {c.denominator})), {depth}, "
+            "m.EPS))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300, check=True)
+    return {"True": True, "False": False, "None": None}[out.stdout.split()[-1]]
+
+
 @pytest.mark.parametrize("H, c, depth", [(2, Fr(1, 4), 0), (2, Fr(1, 4), 1),
                                          (2, Fr(1, 2), 0), (2, Fr(3, 5), 0),
                                          (3, Fr(1, 4), 1), (3, Fr(3, 5), 1)])
 def test_eps_completeness_against_the_class_query(H, c, depth):
     # "none" at depth d must mean: no tree of T_d has worst-case robustness >= eps, which
-    # Z3's quantified query over the class decides independently
+    # Z3's quantified query over the class decides independently; a returned tree is checked
+    # by the exact path-by-path check and by simulation.
     p = tent(H, c)
     res = solve_affine_tree(p, depth)
-    exists = class_query(p, depth, EPS)
-    assert exists is not None
-    if res.verdict == "none":
-        assert exists is False
-    if exists:
-        assert res.verdict in ("dominant", "reactive") and verify_affine_tree(p, res.tree)
     # the threshold is where the docstring of tent() says: c - 1/2 for one law, c with a split
     needs = Fr(1, 2) if depth < H - 1 else Fr(0)
-    assert exists == (c - needs >= EPS)
+    winnable = c - needs >= EPS
+    if res.verdict == "none":
+        assert class_query_fresh(H, c, depth) is False
+        assert not winnable
+    else:
+        assert res.verdict in ("dominant", "reactive") and verify_affine_tree(p, res.tree)
+        assert simulate_grid(p, res.tree, 9) >= -1e-12
+        assert winnable
+
+
+def test_the_class_query_decides_both_ways():
+    # the oracle itself is not one-sided: winnable and unwinnable instances of T_0 at H = 2
+    assert class_query_fresh(2, Fr(3, 5), 0) is True
+    assert class_query_fresh(2, Fr(1, 2), 0) is False
+    assert class_query_fresh(3, Fr(3, 5), 1) is True
 
 
 def test_pursuit_solves_at_depth_0_and_1():
