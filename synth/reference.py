@@ -1,15 +1,20 @@
 """Naive per-step STL semantics, straight from the definitions: the test oracle.
 
 :func:`robustness_naive` is Eq. robust_STL (plus Until) evaluated recursively at one step with
-Python floats and loops; :func:`satisfied_naive` is the Boolean semantics. Both are deliberately
-simple and slow (``G[0,100] F[0,100] p`` costs ~10^4 predicate evaluations per step); use
-:func:`synth.robustness.robustness_trace` for real work. The only validation is the range check
-of ``t`` (so that a negative index never silently wraps around).
+Python loops; :func:`satisfied_naive` is the Boolean semantics. A trace of Python floats (or
+numpy values) is evaluated in floats, in the vectorized code's order; a predicate whose
+signals all hold Fractions at that step is evaluated exactly (the exact checks' oracle). Both
+are deliberately simple and slow (``G[0,100] F[0,100] p`` costs ~10^4 predicate evaluations
+per step); use :func:`synth.robustness.robustness_trace` for real work. The only validation
+is the range check: every signal must reach the last step at which the formula reads it (so
+that a negative index never silently wraps around; a signal read only early, such as an
+input, may be shorter than the states).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
+from fractions import Fraction
 
 from .errors import TraceError
 from .stl import (
@@ -23,8 +28,7 @@ from .stl import (
     Or,
     Pred,
     Until,
-    horizon,
-    signals,
+    read_times,
 )
 
 __all__ = ["robustness_naive", "satisfied_naive"]
@@ -33,19 +37,25 @@ INF = float("inf")
 
 
 def _check(phi: Formula, trace: Mapping, t: int) -> None:
-    h = horizon(phi)
-    for name in signals(phi):
-        T = len(trace[name])
-        if t < 0 or t + h >= T:
-            raise TraceError(f"t={t} with horizon {h} needs steps {t}..{t + h}; "
-                             f"signal {name!r} has T={T}")
+    for p, ts in read_times(phi, t).items():
+        last = max(ts)
+        for name, _ in p.terms:
+            T = len(trace[name])
+            if t < 0 or last >= T:
+                raise TraceError(f"t={t}: the formula reads signal {name!r} at step {last}, "
+                                 f"but the signal has T={T} steps (and t must be >= 0)")
 
 
-def _lhs(p: Pred, trace: Mapping, t: int) -> float:
-    """``sum c_i * s_i[t] - k`` in the same order as the vectorized code."""
+def _lhs(p: Pred, trace: Mapping, t: int):
+    """``sum c_i * s_i[t] - k``: exactly when every value is a Fraction, else in floats in the
+    same order as the vectorized code."""
+    vals = [trace[name][t] for name, _ in p.terms]
+    if vals and all(isinstance(v, Fraction) for v in vals):
+        return sum((c * v for (_, c), v in zip(p.terms, vals, strict=True)),
+                   Fraction(0)) - p.const
     total = 0.0
-    for name, c in p.terms:
-        total += float(c) * float(trace[name][t])
+    for (_, c), v in zip(p.terms, vals, strict=True):
+        total += float(c) * float(v)
     return total - float(p.const)
 
 

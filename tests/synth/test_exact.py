@@ -2,8 +2,8 @@
 
 * Brute force: random small games whose disturbances range over finite Choices; this file
   enumerates every disturbance sequence, simulates the system in Fractions by its own loop and
-  evaluates the Boolean semantics by its own tiny evaluator (``_holds``; synth.reference works in
-  floats, so it is not used).
+  evaluates the Boolean semantics with ``synth.reference.satisfied_naive`` on the exact trace
+  (the definitions, in Fractions; it shares nothing with synth.exact).
 * The search's own checker, ``synth.oracles.verify_dominant`` (synth.smt's encoding), on random
   games with box sets: the two independent implementations must agree.
 * Hand-made games whose answers are known: the one-step game that only u = 5/6 wins (so the
@@ -29,6 +29,7 @@ from synth.errors import ProblemError, ShapeError, SolverTimeout
 from synth.exact import certify, certify_affine, satisfiable, verify
 from synth.oracles import verify_dominant
 from synth.problem import Problem
+from synth.reference import satisfied_naive
 from synth.stl import (
     Always,
     And,
@@ -36,7 +37,6 @@ from synth.stl import (
     Implies,
     Not,
     Or,
-    Pred,
     Until,
 )
 from synth.systems import Box, Choices, LinearSystem
@@ -64,32 +64,6 @@ def _simulate(problem: Problem, u, w) -> dict[str, list[Fraction]]:
     return tr
 
 
-def _holds(f, tr, t: int) -> bool:
-    """The Boolean semantics, exactly, straight from the definitions."""
-    if isinstance(f, Pred):
-        lhs = sum((c * tr[n][t] for n, c in f.terms), Q(0))
-        return {">=": lhs >= f.const, ">": lhs > f.const, "<=": lhs <= f.const,
-                "<": lhs < f.const}[f.op]
-    if f == synth.TRUE or f == synth.FALSE:
-        return f.value
-    if isinstance(f, Not):
-        return not _holds(f.arg, tr, t)
-    if isinstance(f, And):
-        return all(_holds(g, tr, t) for g in f.args)
-    if isinstance(f, Or):
-        return any(_holds(g, tr, t) for g in f.args)
-    if isinstance(f, Implies):
-        return not _holds(f.lhs, tr, t) or _holds(f.rhs, tr, t)
-    if isinstance(f, Always):
-        return all(_holds(f.arg, tr, s) for s in range(t + f.a, t + f.b + 1))
-    if isinstance(f, Eventually):
-        return any(_holds(f.arg, tr, s) for s in range(t + f.a, t + f.b + 1))
-    if isinstance(f, Until):
-        return any(_holds(f.rhs, tr, s) and all(_holds(f.lhs, tr, k) for k in range(t, s))
-                   for s in range(t + f.a, t + f.b + 1))
-    raise TypeError(f)
-
-
 def _points(s) -> list[Fraction]:
     if isinstance(s, Choices):
         return list(s.values)
@@ -115,11 +89,12 @@ def brute_verify(problem: Problem, u) -> bool:
     if not all(_in(problem.set_at(n, t), u[t][i]) for t in range(problem.horizon)
                for i, n in enumerate(sysm.inputs)):
         return False
-    return all(_holds(problem.formula, _simulate(problem, u, w), 0) for w in _all_w(problem))
+    return all(satisfied_naive(problem.formula, _simulate(problem, u, w), 0)
+               for w in _all_w(problem))
 
 
 def brute_satisfiable(problem: Problem, u, phi) -> bool:
-    return any(_holds(phi, _simulate(problem, u, w), 0) for w in _all_w(problem))
+    return any(satisfied_naive(phi, _simulate(problem, u, w), 0) for w in _all_w(problem))
 
 
 # --------------------------------------------------------------------------- random games
@@ -302,7 +277,7 @@ def brute_w_corners(problem: Problem, u) -> bool:
     corners = [[[s.lo, s.hi] for s in (problem.set_at(n, t) for n in problem.system.disturbances)]
                for t in range(problem.horizon)]
     for seq in itertools.product(*[list(itertools.product(*row)) for row in corners]):
-        if not _holds(problem.formula, _simulate(problem, u, [list(r) for r in seq]), 0):
+        if not satisfied_naive(problem.formula, _simulate(problem, u, [list(r) for r in seq]), 0):
             return False
     return True
 

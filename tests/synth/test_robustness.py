@@ -361,3 +361,16 @@ def test_reference_rejects_out_of_range_t_instead_of_wrapping():
         robustness_naive(P, {"x": [1, 2], "y": [0, 0]}, -1)
     with pytest.raises(TraceError):
         satisfied_naive(F(0, 1, P), {"x": [1, 2], "y": [0, 0]}, 1)
+
+
+def test_reference_is_exact_on_a_trace_of_fractions():
+    # 1/10 + 2/10 <= 3/10 holds exactly; in floats 0.1 + 0.2 exceeds 0.3 by 5.6e-17
+    from synth import parse
+
+    phi = parse("x + y <= 3/10")
+    assert satisfied_naive(phi, {"x": [Fraction(1, 10)], "y": [Fraction(2, 10)]}, 0)
+    assert not satisfied_naive(phi, {"x": [0.1], "y": [0.2]}, 0)
+    assert robustness_naive(phi, {"x": [Fraction(1, 10)], "y": [Fraction(1, 5)]}, 0) == 0
+    # a signal read only early (an input) may be shorter than the states
+    psi = parse("G[0,1](x >= 0) & u >= 0")
+    assert satisfied_naive(psi, {"x": [Fraction(1), Fraction(2)], "u": [Fraction(0)]}, 0)

@@ -27,17 +27,9 @@ from synth import EpsCegisOptions, MemorylessOptions, solve
 from synth.errors import SynthError
 from synth.oracles import verify_dominant
 from synth.problem import Problem
+from synth.reference import satisfied_naive
 from synth.smt import holds
 from synth.stl import (
-    Always,
-    And,
-    BoolConst,
-    Eventually,
-    Implies,
-    Not,
-    Or,
-    Pred,
-    Until,
     to_fraction,
 )
 from synth.systems import Choices, LinearSystem
@@ -102,31 +94,6 @@ def _unroll(P: Problem, u, w, num):
     return tr
 
 
-def _sat(phi, tr, t) -> bool:
-    """The Boolean semantics, exactly, on a trace of Fractions."""
-    if isinstance(phi, BoolConst):
-        return phi.value
-    if isinstance(phi, Pred):
-        d = sum((c * tr[n][t] for n, c in phi.terms), Fraction(0)) - phi.const
-        return {">=": d >= 0, ">": d > 0, "<=": d <= 0, "<": d < 0}[phi.op]
-    if isinstance(phi, Not):
-        return not _sat(phi.arg, tr, t)
-    if isinstance(phi, And):
-        return all(_sat(a, tr, t) for a in phi.args)
-    if isinstance(phi, Or):
-        return any(_sat(a, tr, t) for a in phi.args)
-    if isinstance(phi, Implies):
-        return not _sat(phi.lhs, tr, t) or _sat(phi.rhs, tr, t)
-    if isinstance(phi, Always):
-        return all(_sat(phi.arg, tr, k) for k in range(t + phi.a, t + phi.b + 1))
-    if isinstance(phi, Eventually):
-        return any(_sat(phi.arg, tr, k) for k in range(t + phi.a, t + phi.b + 1))
-    if isinstance(phi, Until):
-        return any(_sat(phi.rhs, tr, k) and all(_sat(phi.lhs, tr, j) for j in range(t, k))
-                   for k in range(t + phi.a, t + phi.b + 1))
-    raise TypeError(type(phi).__name__)
-
-
 def _opponent_sets(P: Problem, who: str):
     names = P.system.disturbances if who == "u" else P.system.inputs
     return [[P.set_at(n, t) for n in names] for t in range(P.horizon)]
@@ -147,7 +114,8 @@ def independently_wins(P: Problem, ctrl, who: str = "u") -> bool:
     if all(isinstance(s, Choices) for s in flat):
         for combo in itertools.product(*(s.values for s in flat)):
             opp = [list(combo[t * n:(t + 1) * n]) for t in range(P.horizon)]
-            if _sat(P.formula, _unroll(P, *_split(who, ctrl, opp), Fraction), 0) != (who == "u"):
+            tr = _unroll(P, *_split(who, ctrl, opp), Fraction)
+            if satisfied_naive(P.formula, tr, 0) != (who == "u"):
                 return False
         return True
     opp = [[z3.Real(f"indep_{t}_{i}") for i in range(n)] for t in range(P.horizon)]
