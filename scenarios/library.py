@@ -384,6 +384,7 @@ def _coerce(key: str, text: str, typ):
                            key=key) from None
 
 
+@functools.cache  # a Scenario is frozen and hashable; spec(), terminal_text and the checks ask
 def _band_invariant(sc: Scenario):
     """:meth:`Scenario.band_invariant` (its docstring)."""
     sysm = sc.system()

@@ -198,14 +198,21 @@ def _check_step(k, cert, u, states, us, system, spec, H, sc, tail) -> str | None
                 f"{controls[hp][0]} (exactly)")
     if tail and controls[hp + H:] != tail:
         return "the plan's look-ahead is not the spec's tail"
+    return _proof(lambda: certify(problem, controls, assumption),
+                  "synth.exact.verify refutes the plan")
+
+
+def _proof(check, refuted: str) -> str | None:
+    """``None`` when the exact check ``check() -> (won, assumption satisfiable)`` holds and is
+    not vacuous, else why not (``refuted`` when it does not win)."""
     try:
-        won, sat = certify(problem, controls, assumption)
-        if not won:
-            return "synth.exact.verify refutes the plan"
-        if sat is False:
-            return "vacuous: the window's assumption cannot hold"
+        won, sat = check()
     except SolverTimeout as exc:
         return f"undecided: {exc}"
+    if not won:
+        return refuted
+    if sat is False:
+        return "vacuous: the window's assumption cannot hold"
     return None
 
 
@@ -228,16 +235,10 @@ def _check_strategy(data, problem, assumption, u, past_w) -> str | None:
         return (f"the applied input {u!r} is not the strategy's first move {move[0]} "
                 "(exactly)")
     try:
-        won, sat = certify_affine(problem, v, K, assumption)
-    except SolverTimeout as exc:
-        return f"undecided: {exc}"
+        return _proof(lambda: certify_affine(problem, v, K, assumption),
+                      "synth.exact.certify_affine refutes the strategy")
     except ProblemError as exc:
         return f"malformed strategy: {exc}"
-    if not won:
-        return "synth.exact.certify_affine refutes the strategy"
-    if sat is False:
-        return "vacuous: the window's assumption cannot hold"
-    return None
 
 
 def register(sub) -> None:

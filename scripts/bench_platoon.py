@@ -34,7 +34,7 @@ import numpy as np
 
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 
-from mpc.loop import RecedingHorizon, window_problem  # noqa: E402
+from mpc.loop import window_problem  # noqa: E402
 from scenarios.episode import adversary_names, run_episode  # noqa: E402
 from scenarios.library import get_scenario  # noqa: E402
 from scripts.audit import audit_run  # noqa: E402
@@ -111,10 +111,9 @@ def windows(rows: list[dict], every: int, timeout: float) -> list[dict]:
             continue
         res, sc = r["result"], r["scenario"]
         system, spec = sc.system(), sc.spec()
-        hp = RecedingHorizon(system, spec, sc.rhc_config())._hp()  # 0: phi reads no past
+        if spec.lookback(system):  # windows with an executed past need the run's history
+            continue
         for k in range(0, len(res.u), every):
-            if hp:
-                continue
             problem = window_problem(system, spec, sc.horizon, sc.eps, res.states[k])
             t0 = time.perf_counter()
             a = solve_affine(problem, sc.eps, timeout_s=timeout)

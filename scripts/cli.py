@@ -119,15 +119,19 @@ def cmd_solve(args) -> int:
             draw_tree(res.tree, tree_png, names=(sysm.inputs, sysm.disturbances),
                       title=f"{problem.source}: {res.verdict}")
     if args.json:
-        # allow_nan=False: the output is strict JSON (to_json maps infinities to null + a
-        # string); a stray non-finite number is a bug, reported as such, not printed
-        try:
-            text = json.dumps(res.to_json(), allow_nan=False)
-        except ValueError as exc:
-            raise synth.InternalError(f"result is not valid JSON: {exc}") from None
-        print(text)
-        return 0
+        return _print_json(res)
     print(format_result(problem, res))
+    return 0
+
+
+def _print_json(res: synth.SynthResult) -> int:
+    """``--json``: the result as strict JSON (allow_nan=False: to_json maps infinities to null
+    and a string; a stray non-finite number is a bug, reported as such, not printed)."""
+    try:
+        text = json.dumps(res.to_json(), allow_nan=False)
+    except ValueError as exc:
+        raise synth.InternalError(f"result is not valid JSON: {exc}") from None
+    print(text)
     return 0
 
 
@@ -143,12 +147,7 @@ def _solve_affine(args, problem: synth.Problem, method, timeout) -> int:
     res = synth.solve(problem, game="affine", eps=args.eps, timeout_s=timeout,
                       options=synth.AffineOptions(depth=depth))
     if args.json:
-        try:
-            text = json.dumps(res.to_json(), allow_nan=False)
-        except ValueError as exc:
-            raise synth.InternalError(f"result is not valid JSON: {exc}") from None
-        print(text)
-        return 0
+        return _print_json(res)
     src = problem.source or "problem"
     what = "affine causal strategy" if depth == 0 else f"tree of affine nodes, depth {depth}"
     lines = [f"{src}: {res.verdict}  ({what}, eps {res.eps:g})"]

@@ -37,7 +37,7 @@ def register(sub) -> None:
         description="Run one closed-loop episode of a driving scenario (the receding-horizon "
         "controller or the IDM baseline against an adversarial lead) and write "
         "summary.json, trajectory.csv and trajectory.png.")
-    p.add_argument("scenario", help="a bundled scenario (follow, stop-and-go, cut-in; see "
+    p.add_argument("scenario", help="a bundled scenario (follow, stop-and-go, cut-in, platoon; see "
                    "rhsim list) or a scenario file FILE.toml")
     p.add_argument("--seed", type=int, default=0,
                    help="episode seed (default 0): the adversary's draws and the cut-in time")

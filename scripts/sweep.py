@@ -845,7 +845,7 @@ def register(sub) -> None:
         "(a pure function of scenario config and seed); write results.csv, report.md and "
         "plots into --out. Re-running the same command skips finished episodes and retries "
         "failed ones.")
-    p.add_argument("scenario", help="a bundled scenario (follow, stop-and-go, cut-in; see "
+    p.add_argument("scenario", help="a bundled scenario (follow, stop-and-go, cut-in, platoon; see "
                    "rhsim list) or a scenario file FILE.toml")
     p.add_argument("--seeds", default="0:100",
                    help="A:B (half-open), A:B:step or a comma list (default 0:100)")

@@ -212,9 +212,9 @@ def _strict_loads(text: str):
     return json.loads(text, parse_constant=bad)
 
 
-def test_cli_json_round_trip(tmp_path, capsys):
-    path = tmp_path / "tight.toml"
-    path.write_text("""
+def _scalar_game(path, w_hi: str, formula: str):
+    """A problem file: x' = x + u + w from 0, u in [0, 1], w in [0, w_hi], one step."""
+    path.write_text(f"""
 [system]
 states = ["x"]
 inputs = ["u"]
@@ -226,12 +226,17 @@ x0 = [0]
 
 [bounds]
 u = [0, 1]
-w = [0, 0.1]
+w = [0, {w_hi}]
 
 [spec]
 horizon = 1
-formula = "G[1,1](x >= 5/6 & x <= 14/15)"
+formula = "{formula}"
 """)
+    return path
+
+
+def test_cli_json_round_trip(tmp_path, capsys):
+    path = _scalar_game(tmp_path / "tight.toml", "0.1", "G[1,1](x >= 5/6 & x <= 14/15)")
     assert main(["solve", str(path), "--method", "z3-direct", "--json"]) == 0
     obj = _strict_loads(capsys.readouterr().out)
     assert obj["verdict"] == "dominant" and obj["float_certified"] is False
@@ -246,25 +251,7 @@ formula = "G[1,1](x >= 5/6 & x <= 14/15)"
 
 
 def test_cli_json_infinite_robustness_is_valid(tmp_path, capsys):
-    path = tmp_path / "true.toml"
-    path.write_text("""
-[system]
-states = ["x"]
-inputs = ["u"]
-disturbances = ["w"]
-A = [[1]]
-B = [[1]]
-C = [[1]]
-x0 = [0]
-
-[bounds]
-u = [0, 1]
-w = [0, 1]
-
-[spec]
-horizon = 1
-formula = "G[1,1](x >= -10) | true"
-""")
+    path = _scalar_game(tmp_path / "true.toml", "1", "G[1,1](x >= -10) | true")
     assert main(["solve", str(path), "--json"]) == 0
     obj = _strict_loads(capsys.readouterr().out)
     assert obj["verdict"] == "dominant"
