@@ -747,7 +747,7 @@ class RecedingHorizon:
         s_old, v_old, K_old = self._strategy
         n_u, n_w = self.system.n_u, self.system.n_w
         hp = len(past_w)
-        if k <= s_old or start < s_old or len(self.us) != k:
+        if k <= s_old or start < s_old:  # a new run, or a window moved back (never: see observe)
             return None
         v, K = self._rows_fixed(hp, N, self.us[start:k])
         plan_end_old = len(v_old) - len(self._tail)  # old rows after this are the tail
