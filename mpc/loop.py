@@ -127,7 +127,7 @@ from synth.affine import solve_affine
 from synth.arena import Session
 from synth.exact import certify as exact_certify
 from synth.exact import certify_affine, exact_value
-from synth.results import Method, SolveOptions, Verdict
+from synth.results import Method, SolveOptions, Stop, Verdict
 from synth.solvers.eps_cegis import EpsCegisOptions
 from synth.solvers.memoryless import MemorylessOptions
 from synth.stl import Always, Formula, Implies, conj, read_times
@@ -148,7 +148,6 @@ CERTIFIED: tuple[Decision, ...] = (Decision.DOMINANT, Decision.REACTIVE, Decisio
 MODEL_TOL = 1e-6  # relative mismatch of an observation the model must explain (observe)
 _ROUND_BITS = 20  # a reactive strategy's numbers are rounded to multiples of 2**-20
 _VERIFY_TIMEOUT_FACTOR = 20  # exact re-checks get this many step budgets before giving up
-_BUDGET_WORDS = ("time budget", "timeout", "canceled", "out of time")
 
 
 @dataclass(frozen=True)
@@ -526,7 +525,7 @@ class RecedingHorizon:
                 won = [i for i, h in enumerate(hints) if list(h[hp:hp + H]) == plan_rows]
                 self._safe_from = safe_from[won[0]] if won else H
         else:
-            if res.verdict == Verdict.UNKNOWN and "oracle-call limit" not in res.reason:
+            if res.verdict == Verdict.UNKNOWN and res.stop != Stop.CALLS:
                 clock = True
             tiers.append(f"dominant: {res.verdict} ({res.reason})" if res.reason
                          else f"dominant: {res.verdict}")
@@ -620,7 +619,7 @@ class RecedingHorizon:
             calls += res.oracle_calls
             if res.v is None:
                 tiers.append(f"reactive: {res.verdict} ({res.reason})")
-                bound = res.verdict == "unknown" and "oracle" not in res.reason
+                bound = res.verdict == "unknown" and res.stop != Stop.CALLS
                 return
             yield (f"affine strategy, {res.verdict}",
                    ([list(r) for r in res.v], [[list(r) for r in Kk] for Kk in res.K]))

@@ -178,7 +178,7 @@ import z3
 from .errors import InputError, InputTypeError, InternalError, SolverTimeout
 from .exact import exact_value
 from .problem import Problem
-from .results import SynthResult, Verdict
+from .results import Stop, SynthResult, Verdict
 from .smt import at_least, holds, q, value_of
 from .stl import (
     Always,
@@ -233,6 +233,7 @@ class AffineStrategy:
     packing_number: int | None = None
     counterexamples: list[tuple[Fraction, ...]] = field(default_factory=list)
     reason: str = ""
+    stop: Stop = Stop.DECIDED
     open_loop_excluded: bool | None = None
     w_lo: tuple[tuple[Fraction, ...], ...] = ()
     w_hi: tuple[tuple[Fraction, ...], ...] = ()
@@ -733,7 +734,8 @@ class _Game:
                 s.set("timeout", ms if ms is not None else 4294967295)
                 r = s.check()
                 if r == z3.unknown:
-                    raise SolverTimeout(f"affine verifier: {s.reason_unknown()}")
+                    raise SolverTimeout.from_z3(f"affine verifier: {s.reason_unknown()}",
+                                                s.reason_unknown())
                 if r == z3.unsat:
                     break
                 m = s.model()
@@ -796,7 +798,7 @@ class _Budget:
 
     def charge(self) -> int | None:
         if self.max_calls is not None and self.calls >= self.max_calls:
-            raise SolverTimeout(f"oracle-call limit {self.max_calls} reached")
+            raise SolverTimeout(f"oracle-call limit {self.max_calls} reached", stop="calls")
         self.calls += 1
         return self.ms()
 
@@ -1086,7 +1088,7 @@ def _solve(problem: Problem, eps, depth: int, timeout_s, max_calls, seed: int,
     try:
         found = _cegis(search, not stages[0], counter, budget, res, batch)
     except SolverTimeout as exc:
-        res.verdict, res.reason = "unknown", f"budget: {exc}"
+        res.verdict, res.reason, res.stop = "unknown", f"budget: {exc}", Stop(exc.stop)
     if found is not None and not game.open_loop(*found) and open_loop_stage:
         # Is reaction needed? The open-loop stage, seeded with every counterexample so far
         # (usually unsat at once); a plan it finds replaces the reactive strategy.
@@ -1229,7 +1231,8 @@ def _cand_check(cand, budget: _Budget, *assumptions):
     cand.set("timeout", ms if ms is not None else 4294967295)
     r = cand.check(*assumptions)
     if r == z3.unknown:
-        raise SolverTimeout(f"candidate query: {cand.reason_unknown()}")
+        raise SolverTimeout.from_z3(f"candidate query: {cand.reason_unknown()}",
+                                    cand.reason_unknown())
     return r
 
 

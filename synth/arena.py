@@ -345,7 +345,7 @@ class Budget:
     def charge(self, res: SynthResult) -> None:
         """Raise the timeout when the next oracle call would exceed a limit."""
         if self.max_calls is not None and res.oracle_calls >= self.max_calls:
-            raise SolverTimeout(f"oracle-call limit {self.max_calls} reached")
+            raise SolverTimeout(f"oracle-call limit {self.max_calls} reached", stop="calls")
         if self.expired():
             raise SolverTimeout("time budget exhausted")
 
@@ -358,7 +358,7 @@ def check(solver, budget: Budget, *assumptions):
         solver.set("timeout", ms)
     r = solver.check(*assumptions)
     if r == z3.unknown:
-        raise SolverTimeout(solver.reason_unknown())
+        raise SolverTimeout.from_z3(solver.reason_unknown(), solver.reason_unknown())
     return r
 
 

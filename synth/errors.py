@@ -63,7 +63,23 @@ class ProblemTypeError(ProblemError, TypeError):
 
 
 class SolverTimeout(SynthError):
-    """An SMT call ran out of its time budget (turned into verdict "unknown" by the solvers)."""
+    """A budget ran out or an SMT call gave up (turned into verdict "unknown" by the solvers).
+
+    ``stop`` says which, as a :class:`synth.results.Stop` string: ``"calls"`` (the
+    deterministic oracle-call budget), ``"time"`` (the wall-clock budget, or Z3's own timeout
+    or cancellation) or ``"gave-up"`` (Z3 answered "unknown" for another reason). Callers
+    decide on ``stop``, never on the message text."""
+
+    def __init__(self, message: str = "", *, stop: str = "time"):
+        super().__init__(message)
+        self.stop = stop
+
+    @classmethod
+    def from_z3(cls, message: str, reason_unknown: str) -> SolverTimeout:
+        """The timeout for Z3's "unknown" with ``reason_unknown``: a time stop when Z3 ran out
+        of time or was cancelled, else "gave-up"."""
+        timed = any(word in reason_unknown for word in ("timeout", "canceled", "cancelled"))
+        return cls(message, stop="time" if timed else "gave-up")
 
 
 class InternalError(SynthError, RuntimeError):

@@ -170,7 +170,7 @@ def worst_disturbance(problem: Problem, controls,
                 s.add(arena.adv_flat[0] == q(first))
             out = s.check()
             if out == z3.unknown:
-                raise SolverTimeout(s.reason_unknown())
+                raise SolverTimeout.from_z3(s.reason_unknown(), s.reason_unknown())
             return [value_of(s.model(), v) for v in arena.adv_flat] if out == z3.sat else None
         finally:
             s.pop()

@@ -48,6 +48,16 @@ class GameKind(StrEnum):
     AFFINE = "affine"              # a tree of affine nodes of a fixed depth (synth.affine)
 
 
+class Stop(StrEnum):
+    """Why a solve stopped (``SynthResult.stop``): the loop and the benchmarks decide on it,
+    never on ``SynthResult.reason``'s text."""
+
+    DECIDED = "decided"   # the search reached its verdict (dominant, reactive or none)
+    CALLS = "calls"       # the oracle-call budget ran out (deterministic)
+    TIME = "time"         # the wall-clock budget ran out (or Z3's timeout / cancellation)
+    GAVE_UP = "gave-up"   # Z3 answered "unknown" for another reason
+
+
 METHODS: tuple[Method, ...] = tuple(Method)
 GAMES: tuple[GameKind, ...] = (GameKind.DOMINANT, GameKind.ENV_DOMINANT)  # the open-loop games
 ALL_GAMES: tuple[GameKind, ...] = tuple(GameKind)
@@ -116,6 +126,7 @@ class SynthResult:
     lipschitz: float | None = None
     reason: str = ""
     tree: Any = None
+    stop: Stop = Stop.DECIDED
 
     def to_json(self) -> dict:
         """A JSON-ready dict (the keys ``rhsim solve --json`` prints); every value is valid
@@ -161,11 +172,12 @@ class SynthResult:
             "counterexamples": [c.tolist() for c in self.counterexamples],
             "boxes": len(self.boxes),
             "reason": self.reason,
+            "stop": str(self.stop),
         }
         if self.tree is not None:
             out["tree"] = self.tree.to_json()
         return out
 
 
-__all__ = ["ALL_GAMES", "GAMES", "METHODS", "GameKind", "Method", "SolveOptions", "SynthResult",
-           "Verdict"]
+__all__ = ["ALL_GAMES", "GAMES", "METHODS", "GameKind", "Method", "SolveOptions", "Stop",
+           "SynthResult", "Verdict"]

@@ -11,7 +11,7 @@ import z3
 
 from ..arena import Arena, Budget, candidate_solver, check, initial_counterexample, model_ctrl
 from ..oracles import Adversary, refute
-from ..results import SolveOptions, SynthResult, Verdict
+from ..results import SolveOptions, Stop, SynthResult, Verdict
 from ..smt import holds
 from ..validate import check_options_int
 
@@ -55,7 +55,7 @@ def solve_memoryless(arena: Arena, budget: Budget, res: SynthResult,
         if w is None:
             return
         recent.append(w)
-    res.verdict = Verdict.UNKNOWN
+    res.verdict, res.stop = Verdict.UNKNOWN, Stop.CALLS
     res.reason = f"round limit {max_rounds} reached without a decision"
 
 

@@ -14,7 +14,7 @@ from ..arena import Arena, Budget
 from ..errors import InputTypeError, InternalError, SolverTimeout, SynthError
 from ..oracles import WORST_CASE_TIMEOUT_MS, verify_dominant, worst_case
 from ..problem import Problem
-from ..results import GameKind, Method, SolveOptions, SynthResult, Verdict
+from ..results import GameKind, Method, SolveOptions, Stop, SynthResult, Verdict
 from ..stl import to_fraction
 from .eps_cegis import EpsCegisOptions, solve_eps_cegis
 from .memoryless import MemorylessOptions, solve_memoryless
@@ -71,14 +71,14 @@ def solve_open_loop(problem: Problem, method: Method, game: GameKind, eps, *,
         else:
             solve_z3_direct(arena, eps_f if explicit_eps else None, budget, res)
     except SolverTimeout as exc:
-        res.verdict = Verdict.UNKNOWN
+        res.verdict, res.stop = Verdict.UNKNOWN, Stop(exc.stop)
         res.reason = f"solver gave up: {exc} (budget {timeout_s} s)"
         res.controls = res.controls_exact = res.float_certified = None
     if res.verdict == Verdict.DOMINANT:
         try:
             _finish_dominant(arena, res, budget, opts.worst_case_robustness, opts.reverify)
         except SolverTimeout as exc:
-            res.verdict = Verdict.UNKNOWN
+            res.verdict, res.stop = Verdict.UNKNOWN, Stop(exc.stop)
             res.reason = f"found a controller but its re-verification ran out of time: {exc}"
             res.controls = res.controls_exact = res.float_certified = None
     res.seconds = budget.elapsed()

@@ -20,7 +20,7 @@ from ..games import Game, dominant, exists_u, forall_w, k_reactive
 from ..lipschitz import predicate_gradient
 from ..oracles import verify_dominant, verify_tree
 from ..problem import Problem
-from ..results import METHODS, GameKind, Method, SolveOptions, SynthResult, Verdict
+from ..results import METHODS, GameKind, Method, SolveOptions, Stop, SynthResult, Verdict
 from ..smt import at_least, holds, in_set, q, symbolic_trace, value_of
 from ..stl import read_times
 from ..systems import Box, Choices
@@ -123,7 +123,7 @@ class _Ctx:
         self.res.oracle_calls += r.oracle_calls
         self.res.iterations += 1
         if r.verdict == Verdict.UNKNOWN:
-            raise SolverTimeout(f"a {game} sub-query gave up: {r.reason}")
+            raise SolverTimeout(f"a {game} sub-query gave up: {r.reason}", stop=r.stop)
         return r
 
 
@@ -325,6 +325,7 @@ def solve_reactive(problem: Problem, eps=None, *, timeout_s: float | None = None
             level = level + 1 if level < MAX_DEEPENING_LEVEL else None
     except SolverTimeout as exc:
         res.verdict, res.reason = Verdict.UNKNOWN, f"{exc} (budget {timeout} s); {_stats(ctx)}"
+        res.stop = Stop(exc.stop)
         res.seconds = budget.elapsed()
         return res
     if tree is None:
@@ -342,7 +343,7 @@ def solve_reactive(problem: Problem, eps=None, *, timeout_s: float | None = None
     ms = budget.ms_left()
     if not verify_tree(tree, problem, timeout_ms=ms, reason=why_not):
         if budget.expired():
-            res.verdict = Verdict.UNKNOWN
+            res.verdict, res.stop = Verdict.UNKNOWN, Stop.TIME
             res.reason = "time budget exhausted while verifying the tree"
             res.seconds = budget.elapsed()
             return res
@@ -420,7 +421,8 @@ def _stage(ctx: _Ctx, fixed_u: list, cells: list, k: int):
         ctx.res.oracle_calls += 1
         r = cand.check()
         if r == z3.unknown:
-            raise SolverTimeout(f"candidate query gave up: {cand.reason_unknown()}")
+            raise SolverTimeout.from_z3(f"candidate query gave up: {cand.reason_unknown()}",
+                                        cand.reason_unknown())
         if r == z3.unsat:
             ctx.log.append((k, _rest_a0(k, H), False, "PathToBot"))
             return None, (f"no u{k} survives the non-causal game ∃u{k} ∀w ∃u{k + 1}.. and the "
