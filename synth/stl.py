@@ -12,6 +12,11 @@ Formulas are frozen, slotted dataclasses. The core is small:
 Build formulas with the operators ``&``, ``|``, ``~`` and ``>>`` (implication), or with the smart
 constructors :func:`conj`, :func:`disj`, :func:`neg`, which flatten nested ``And``/``Or`` and absorb
 ``true``/``false``. The dataclass constructors themselves never simplify.
+
+The AST is syntax only: it imports no semantics. Every walker (robustness, the reference and
+exact semantics, the SMT encodings, the printer, and the structural walks below: horizon,
+read times, NNF) is a :class:`synth.visitor.FormulaVisitor` with one case per node type;
+:data:`NODE_TYPES` lists the node types.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ from fractions import Fraction
 from numbers import Rational, Real
 
 from .errors import InputError, InputTypeError
+from .visitor import FormulaVisitor, register_nodes
 
 Number = int | float | Fraction | str
 
@@ -372,34 +378,90 @@ def U(a: int, b: int, lhs: Formula, rhs: Formula) -> Until:
 
 # --------------------------------------------------------------------------- structure
 
+NODE_TYPES = register_nodes(BoolConst, Pred, Not, And, Or, Implies, Always, Eventually, Until)
+
+
+class _Horizon(FormulaVisitor):
+    """``visit(phi)``: the steps past ``t`` that ``rho(phi, t)`` reads."""
+
+    __slots__ = ()
+
+    def visit_pred(self, phi: Pred) -> int:
+        return 0
+
+    visit_bool_const = visit_pred
+
+    def visit_always(self, phi: Always | Eventually) -> int:
+        return phi.b + self.visit(phi.arg)
+
+    visit_eventually = visit_always
+
+    def visit_until(self, phi: Until) -> int:
+        return phi.b + max(self.visit(phi.lhs), self.visit(phi.rhs))
+
+    def visit_formula(self, phi: Formula) -> int:
+        return max((self.visit(c) for c in phi.children()), default=0)
+
+
+_HORIZON = _Horizon()
+
 
 def horizon(phi: Formula) -> int:
     """Steps past ``t`` that ``rho(phi, t)`` reads: 0 for predicates, ``b + h(arg)`` for
     ``G[a,b]``/``F[a,b]``, ``b + max(h(lhs), h(rhs))`` for ``U[a,b]``."""
-    if isinstance(phi, (Pred, BoolConst)):
-        return 0
-    if isinstance(phi, (Always, Eventually)):
-        return phi.b + horizon(phi.arg)
-    if isinstance(phi, Until):
-        return phi.b + max(horizon(phi.lhs), horizon(phi.rhs))
-    return max((horizon(c) for c in phi.children()), default=0)
+    return _HORIZON.visit(phi)
+
+
+class _Predicates(FormulaVisitor):
+    """``visit(phi, out)``: append every predicate occurrence to ``out``, left to right."""
+
+    __slots__ = ()
+
+    def visit_pred(self, phi: Pred, out: list[Pred]) -> None:
+        out.append(phi)
+
+    def visit_formula(self, phi: Formula, out: list[Pred]) -> None:
+        for c in phi.children():
+            self.visit(c, out)
 
 
 def signals(phi: Formula) -> set[str]:
     """The names of all signals the formula reads."""
-    if isinstance(phi, Pred):
-        return set(phi.signals)
-    out: set[str] = set()
-    for c in phi.children():
-        out |= signals(c)
-    return out
+    return {name for p in predicates(phi) for name in p.signals}
 
 
 def predicates(phi: Formula) -> list[Pred]:
     """Every predicate occurrence (with repeats), left to right."""
-    if isinstance(phi, Pred):
-        return [phi]
-    return [p for c in phi.children() for p in predicates(c)]
+    out: list[Pred] = []
+    _Predicates().visit(phi, out)
+    return out
+
+
+class _Reads(FormulaVisitor):
+    """``visit(f, lo, hi)``, ``f`` evaluated at every step in ``lo..hi``: calls
+    ``record(pred, lo, hi)`` for each predicate with the steps at which it is read."""
+
+    __slots__ = ("record",)
+
+    def __init__(self, record: Callable[[Pred, int, int], None]):
+        self.record = record
+
+    def visit_pred(self, f: Pred, lo: int, hi: int) -> None:
+        self.record(f, lo, hi)
+
+    def visit_always(self, f: Always | Eventually, lo: int, hi: int) -> None:
+        self.visit(f.arg, lo + f.a, hi + f.b)
+
+    visit_eventually = visit_always
+
+    def visit_until(self, f: Until, lo: int, hi: int) -> None:
+        self.visit(f.rhs, lo + f.a, hi + f.b)
+        if f.b > 0:
+            self.visit(f.lhs, lo, hi + f.b - 1)
+
+    def visit_formula(self, f: Formula, lo: int, hi: int) -> None:
+        for c in f.children():
+            self.visit(c, lo, hi)
 
 
 def read_times(phi: Formula, t: int = 0) -> dict[Pred, set[int]]:
@@ -409,21 +471,22 @@ def read_times(phi: Formula, t: int = 0) -> dict[Pred, set[int]]:
     they are actually read contribute)."""
     out: dict[Pred, set[int]] = {}
 
-    def go(f: Formula, lo: int, hi: int) -> None:
-        # f is evaluated at every step in lo..hi
-        if isinstance(f, Pred):
-            out.setdefault(f, set()).update(range(lo, hi + 1))
-        elif isinstance(f, (Always, Eventually)):
-            go(f.arg, lo + f.a, hi + f.b)
-        elif isinstance(f, Until):
-            go(f.rhs, lo + f.a, hi + f.b)
-            if f.b > 0:
-                go(f.lhs, lo, hi + f.b - 1)
-        else:
-            for c in f.children():
-                go(c, lo, hi)
+    def record(p: Pred, lo: int, hi: int) -> None:
+        out.setdefault(p, set()).update(range(lo, hi + 1))
 
-    go(phi, t, t)
+    _Reads(record).visit(phi, t, t)
+    return out
+
+
+def last_reads(phi: Formula, t: int = 0) -> dict[Pred, int]:
+    """For each predicate, the last absolute step at which ``rho(phi, t)`` reads it (the
+    maximum of :func:`read_times`, computed without walking the steps)."""
+    out: dict[Pred, int] = {}
+
+    def record(p: Pred, lo: int, hi: int) -> None:
+        out[p] = max(out.get(p, hi), hi)
+
+    _Reads(record).visit(phi, t, t)
     return out
 
 
@@ -432,34 +495,47 @@ def nnf(phi: Formula) -> Formula:
     core has no Until dual); negated predicates become their complement (``!(x >= 3)`` is
     ``x < 3``). Robustness is preserved exactly: ``rho(nnf(phi)) == rho(phi)`` (negation is -1
     times, and min/max are dual)."""
-    return _nnf(phi, False)
+    return _NNF.visit(phi, False)
 
 
-def _nnf(f: Formula, negate: bool) -> Formula:
-    if isinstance(f, BoolConst):
+class _Nnf(FormulaVisitor):
+    """``visit(f, negate)``: the NNF of ``f``, or of ``!f`` when ``negate``."""
+
+    __slots__ = ()
+
+    def visit_bool_const(self, f: BoolConst, negate: bool) -> Formula:
         return neg(f) if negate else f
-    if isinstance(f, Pred):
+
+    def visit_pred(self, f: Pred, negate: bool) -> Formula:
         return f.negated() if negate else f
-    if isinstance(f, Not):
-        return _nnf(f.arg, not negate)
-    if isinstance(f, Implies):
-        return _nnf(Or((Not(f.lhs), f.rhs)), negate)
-    if isinstance(f, And):
-        parts = [_nnf(c, negate) for c in f.args]
+
+    def visit_not(self, f: Not, negate: bool) -> Formula:
+        return self.visit(f.arg, not negate)
+
+    def visit_implies(self, f: Implies, negate: bool) -> Formula:
+        return self.visit(Or((Not(f.lhs), f.rhs)), negate)
+
+    def visit_and(self, f: And, negate: bool) -> Formula:
+        parts = [self.visit(c, negate) for c in f.args]
         return disj(*parts) if negate else conj(*parts)
-    if isinstance(f, Or):
-        parts = [_nnf(c, negate) for c in f.args]
+
+    def visit_or(self, f: Or, negate: bool) -> Formula:
+        parts = [self.visit(c, negate) for c in f.args]
         return conj(*parts) if negate else disj(*parts)
-    if isinstance(f, Always):
-        inner = _nnf(f.arg, negate)
+
+    def visit_always(self, f: Always, negate: bool) -> Formula:
+        inner = self.visit(f.arg, negate)
         return Eventually(f.a, f.b, inner) if negate else Always(f.a, f.b, inner)
-    if isinstance(f, Eventually):
-        inner = _nnf(f.arg, negate)
+
+    def visit_eventually(self, f: Eventually, negate: bool) -> Formula:
+        inner = self.visit(f.arg, negate)
         return Always(f.a, f.b, inner) if negate else Eventually(f.a, f.b, inner)
-    if isinstance(f, Until):
-        if negate:
-            # rho(!(p U q)) = -max_k min(q_k, min_{j<k} p_j) = min_k max(-q_k, max_{j<k} -p_j):
-            # no Until dual in the core, so keep the negation on top of the Until in NNF form.
-            return Not(Until(f.a, f.b, _nnf(f.lhs, False), _nnf(f.rhs, False)))
-        return Until(f.a, f.b, _nnf(f.lhs, False), _nnf(f.rhs, False))
-    raise InputTypeError(f"unknown formula node {type(f).__name__}")
+
+    def visit_until(self, f: Until, negate: bool) -> Formula:
+        # rho(!(p U q)) = -max_k min(q_k, min_{j<k} p_j) = min_k max(-q_k, max_{j<k} -p_j):
+        # no Until dual in the core, so keep the negation on top of the Until in NNF form.
+        body = Until(f.a, f.b, self.visit(f.lhs, False), self.visit(f.rhs, False))
+        return Not(body) if negate else body
+
+
+_NNF = _Nnf()
