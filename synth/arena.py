@@ -14,23 +14,12 @@ from fractions import Fraction
 import numpy as np
 import z3
 
-from .errors import InputError, InternalError, SolverTimeout, SynthError
+from .errors import InputError, SolverTimeout, SynthError
 from .problem import Problem
+from .reference import robustness_exact
 from .results import SynthResult, Verdict
 from .smt import VarStore, holds, in_set, q, symbolic_trace, value_of
-from .stl import (
-    Always,
-    And,
-    BoolConst,
-    Eventually,
-    Formula,
-    Implies,
-    Not,
-    Or,
-    Pred,
-    Until,
-    to_fraction,
-)
+from .stl import Formula, Not, to_fraction
 from .systems import Choices
 
 # Box radii are rounded down to multiples of 2**-BOX_GRID_BITS (exact and short in Z3; rounding
@@ -160,8 +149,7 @@ class Arena:
         with the magnitudes along the run, so no fixed relative margin covers it)."""
         u, w = self._split(list(ctrl), list(adv))
         tr = exact_trace(self.problem.system, self._x0, u, w)
-        r = rho_exact(self.phi, tr, 0, {})
-        return r
+        return robustness_exact(self.phi, tr, 0)
 
     # ---------------------------------------------------------------- constraints
 
@@ -277,41 +265,6 @@ def exact_trace(sysm, x0: Sequence[Fraction], u: Sequence[Sequence[Fraction]],
         for i, nm in enumerate(names):
             out[nm] = [Fraction(row[i]) for row in seq]
     return out
-
-
-def rho_exact(phi: Formula, tr: dict, t: int, memo: dict):
-    """``rho(phi, t)`` by the definitions (Eq. robust_STL plus Until, as
-    :mod:`synth.reference`) over an exact trace, in Fractions; memoized per (node, step)."""
-    key = (id(phi), t)
-    if key in memo:
-        return memo[key][1]
-    if isinstance(phi, BoolConst):
-        r = math.inf if phi.value else -math.inf
-    elif isinstance(phi, Pred):
-        d = sum((c * tr[n][t] for n, c in phi.terms), Fraction(0)) - phi.const
-        r = d if phi.sign > 0 else -d
-    elif isinstance(phi, Not):
-        r = -rho_exact(phi.arg, tr, t, memo)
-    elif isinstance(phi, And):
-        r = min(rho_exact(a, tr, t, memo) for a in phi.args)
-    elif isinstance(phi, Or):
-        r = max(rho_exact(a, tr, t, memo) for a in phi.args)
-    elif isinstance(phi, Implies):
-        r = max(-rho_exact(phi.lhs, tr, t, memo), rho_exact(phi.rhs, tr, t, memo))
-    elif isinstance(phi, Always):
-        r = min(rho_exact(phi.arg, tr, k, memo) for k in range(t + phi.a, t + phi.b + 1))
-    elif isinstance(phi, Eventually):
-        r = max(rho_exact(phi.arg, tr, k, memo) for k in range(t + phi.a, t + phi.b + 1))
-    elif isinstance(phi, Until):
-        r, before = -math.inf, math.inf
-        for k in range(t, t + phi.b + 1):
-            if k >= t + phi.a:
-                r = max(r, min(rho_exact(phi.rhs, tr, k, memo), before))
-            before = min(before, rho_exact(phi.lhs, tr, k, memo))
-    else:
-        raise InternalError(f"unknown formula node {type(phi).__name__}")
-    memo[key] = (phi, r)  # keep phi alive so that its id is not reused
-    return r
 
 
 def flat(seq):

@@ -1,7 +1,10 @@
-"""Naive per-step STL semantics, straight from the definitions: the test oracle.
+"""Per-step STL semantics, straight from the definitions: the test oracle and the exact
+robustness the box radii rest on.
 
 :func:`robustness_naive` is Eq. robust_STL (plus Until) evaluated recursively at one step with
-Python loops; :func:`satisfied_naive` is the Boolean semantics. A trace of Python floats (or
+Python loops (memoized per node and step); :func:`robustness_exact` is the same semantics with
+every predicate in Fractions (:meth:`synth.arena.Arena.rho_exact`, Lemma 2);
+:func:`satisfied_naive` is the Boolean semantics. A trace of Python floats (or
 numpy values) is evaluated in floats, in the vectorized code's order; a predicate whose
 signals all hold Fractions at that step is evaluated exactly (the exact checks' oracle). Both
 are deliberately simple and slow (``G[0,100] F[0,100] p`` costs ~10^4 predicate evaluations
@@ -28,17 +31,17 @@ from .stl import (
     Or,
     Pred,
     Until,
-    read_times,
+    last_reads,
 )
+from .visitor import FormulaVisitor
 
-__all__ = ["robustness_naive", "satisfied_naive"]
+__all__ = ["robustness_exact", "robustness_naive", "satisfied_naive"]
 
 INF = float("inf")
 
 
 def _check(phi: Formula, trace: Mapping, t: int) -> None:
-    for p, ts in read_times(phi, t).items():
-        last = max(ts)
+    for p, last in last_reads(phi, t).items():
         for name, _ in p.terms:
             T = len(trace[name])
             if t < 0 or last >= T:
@@ -46,11 +49,11 @@ def _check(phi: Formula, trace: Mapping, t: int) -> None:
                                  f"but the signal has T={T} steps (and t must be >= 0)")
 
 
-def _lhs(p: Pred, trace: Mapping, t: int):
-    """``sum c_i * s_i[t] - k``: exactly when every value is a Fraction, else in floats in the
-    same order as the vectorized code."""
+def _lhs(p: Pred, trace: Mapping, t: int, exact: bool = False):
+    """``sum c_i * s_i[t] - k``: exactly when ``exact`` or every value is a Fraction, else in
+    floats in the same order as the vectorized code."""
     vals = [trace[name][t] for name, _ in p.terms]
-    if vals and all(isinstance(v, Fraction) for v in vals):
+    if exact or (vals and all(isinstance(v, Fraction) for v in vals)):
         return sum((c * v for (_, c), v in zip(p.terms, vals, strict=True)),
                    Fraction(0)) - p.const
     total = 0.0
@@ -59,50 +62,95 @@ def _lhs(p: Pred, trace: Mapping, t: int):
     return total - float(p.const)
 
 
-def robustness_naive(phi: Formula, trace: Mapping, t: int) -> float:
-    """``rho(phi, trace, t)`` by direct recursion on the definitions (slow; the oracle)."""
+def robustness_naive(phi: Formula, trace: Mapping, t: int):
+    """``rho(phi, trace, t)`` by direct recursion on the definitions (slow; the oracle): a
+    float, or a Fraction where the predicates it reads see only Fractions."""
     _check(phi, trace, t)
-    return _rho(phi, trace, t)
+    return _Robustness(trace, exact=False).at(phi, t)
 
 
-def _rho(phi: Formula, tr: Mapping, t: int) -> float:
-    if isinstance(phi, BoolConst):
+def robustness_exact(phi: Formula, trace: Mapping, t: int = 0) -> Fraction | float:
+    """``rho(phi, trace, t)`` in exact arithmetic over a trace of Fractions (ints): every
+    predicate is a Fraction, so the value is exact; ``+-inf`` (floats) only for subformulas
+    of constant truth."""
+    _check(phi, trace, t)
+    return _Robustness(trace, exact=True).at(phi, t)
+
+
+class _Robustness(FormulaVisitor):
+    """Eq. robust_STL plus Until at one step: ``at(phi, t)``, memoized per (node, step)."""
+
+    __slots__ = ("trace", "exact", "memo")
+
+    def __init__(self, trace: Mapping, exact: bool):
+        self.trace, self.exact = trace, exact
+        self.memo: dict[tuple[int, int], tuple[Formula, object]] = {}
+
+    def at(self, phi: Formula, t: int):
+        key = (id(phi), t)
+        hit = self.memo.get(key)
+        if hit is not None:
+            return hit[1]
+        r = self.visit(phi, t)
+        self.memo[key] = (phi, r)  # keep phi alive so that its id is not reused
+        return r
+
+    def visit_bool_const(self, phi: BoolConst, t: int):
         return INF if phi.value else -INF
-    if isinstance(phi, Pred):
-        d = _lhs(phi, tr, t)
+
+    def visit_pred(self, phi: Pred, t: int):
+        d = _lhs(phi, self.trace, t, self.exact)
         return d if phi.sign > 0 else -d
-    if isinstance(phi, Not):
-        return -_rho(phi.arg, tr, t)
-    if isinstance(phi, And):
-        return min(_rho(c, tr, t) for c in phi.args)
-    if isinstance(phi, Or):
-        return max(_rho(c, tr, t) for c in phi.args)
-    if isinstance(phi, Implies):
-        return max(-_rho(phi.lhs, tr, t), _rho(phi.rhs, tr, t))
-    if isinstance(phi, Always):
-        return min(_rho(phi.arg, tr, s) for s in range(t + phi.a, t + phi.b + 1))
-    if isinstance(phi, Eventually):
-        return max(_rho(phi.arg, tr, s) for s in range(t + phi.a, t + phi.b + 1))
-    if isinstance(phi, Until):
-        best = -INF
-        for s in range(t + phi.a, t + phi.b + 1):
-            before = min((_rho(phi.lhs, tr, u) for u in range(t, s)), default=INF)
-            best = max(best, min(_rho(phi.rhs, tr, s), before))
+
+    def visit_not(self, phi: Not, t: int):
+        return -self.at(phi.arg, t)
+
+    def visit_and(self, phi: And, t: int):
+        return min(self.at(c, t) for c in phi.args)
+
+    def visit_or(self, phi: Or, t: int):
+        return max(self.at(c, t) for c in phi.args)
+
+    def visit_implies(self, phi: Implies, t: int):
+        return max(-self.at(phi.lhs, t), self.at(phi.rhs, t))
+
+    def visit_always(self, phi: Always, t: int):
+        return min(self.at(phi.arg, s) for s in range(t + phi.a, t + phi.b + 1))
+
+    def visit_eventually(self, phi: Eventually, t: int):
+        return max(self.at(phi.arg, s) for s in range(t + phi.a, t + phi.b + 1))
+
+    def visit_until(self, phi: Until, t: int):
+        # max over s in t+a..t+b of min(rho(rhs, s), min of rho(lhs) over t..s-1); the inner
+        # min ("before", +inf while empty) runs along s
+        best, before = -INF, INF
+        for s in range(t, t + phi.b + 1):
+            if s >= t + phi.a:
+                best = max(best, min(self.at(phi.rhs, s), before))
+            if s < t + phi.b:
+                before = min(before, self.at(phi.lhs, s))
         return best
-    raise TypeError(f"unknown formula node {type(phi).__name__}")
 
 
 def satisfied_naive(phi: Formula, trace: Mapping, t: int) -> bool:
     """``(trace, t) |= phi`` in the Boolean semantics (``>=`` holds iff ``lhs - k >= 0``, ...)."""
     _check(phi, trace, t)
-    return _sat(phi, trace, t)
+    return _Satisfied(trace).visit(phi, t)
 
 
-def _sat(phi: Formula, tr: Mapping, t: int) -> bool:
-    if isinstance(phi, BoolConst):
+class _Satisfied(FormulaVisitor):
+    """The Boolean semantics at one step: ``visit(phi, t)``."""
+
+    __slots__ = ("trace",)
+
+    def __init__(self, trace: Mapping):
+        self.trace = trace
+
+    def visit_bool_const(self, phi: BoolConst, t: int) -> bool:
         return phi.value
-    if isinstance(phi, Pred):
-        d = _lhs(phi, tr, t)
+
+    def visit_pred(self, phi: Pred, t: int) -> bool:
+        d = _lhs(phi, self.trace, t)
         if phi.op == ">=":
             return d >= 0
         if phi.op == ">":
@@ -110,21 +158,27 @@ def _sat(phi: Formula, tr: Mapping, t: int) -> bool:
         if phi.op == "<=":
             return -d >= 0
         return -d > 0
-    if isinstance(phi, Not):
-        return not _sat(phi.arg, tr, t)
-    if isinstance(phi, And):
-        return all(_sat(c, tr, t) for c in phi.args)
-    if isinstance(phi, Or):
-        return any(_sat(c, tr, t) for c in phi.args)
-    if isinstance(phi, Implies):
-        return (not _sat(phi.lhs, tr, t)) or _sat(phi.rhs, tr, t)
-    if isinstance(phi, Always):
-        return all(_sat(phi.arg, tr, s) for s in range(t + phi.a, t + phi.b + 1))
-    if isinstance(phi, Eventually):
-        return any(_sat(phi.arg, tr, s) for s in range(t + phi.a, t + phi.b + 1))
-    if isinstance(phi, Until):
+
+    def visit_not(self, phi: Not, t: int) -> bool:
+        return not self.visit(phi.arg, t)
+
+    def visit_and(self, phi: And, t: int) -> bool:
+        return all(self.visit(c, t) for c in phi.args)
+
+    def visit_or(self, phi: Or, t: int) -> bool:
+        return any(self.visit(c, t) for c in phi.args)
+
+    def visit_implies(self, phi: Implies, t: int) -> bool:
+        return (not self.visit(phi.lhs, t)) or self.visit(phi.rhs, t)
+
+    def visit_always(self, phi: Always, t: int) -> bool:
+        return all(self.visit(phi.arg, s) for s in range(t + phi.a, t + phi.b + 1))
+
+    def visit_eventually(self, phi: Eventually, t: int) -> bool:
+        return any(self.visit(phi.arg, s) for s in range(t + phi.a, t + phi.b + 1))
+
+    def visit_until(self, phi: Until, t: int) -> bool:
         return any(
-            _sat(phi.rhs, tr, s) and all(_sat(phi.lhs, tr, u) for u in range(t, s))
+            self.visit(phi.rhs, s) and all(self.visit(phi.lhs, u) for u in range(t, s))
             for s in range(t + phi.a, t + phi.b + 1)
         )
-    raise TypeError(f"unknown formula node {type(phi).__name__}")
