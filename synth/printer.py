@@ -28,9 +28,7 @@ parser reads back as an exact division.
 from __future__ import annotations
 
 from fractions import Fraction
-from functools import singledispatch
 
-from .errors import SynthError
 from .stl import (
     Always,
     And,
@@ -44,6 +42,7 @@ from .stl import (
     Until,
     register_printer,
 )
+from .visitor import FormulaVisitor
 
 __all__ = ["format_number", "to_text"]
 
@@ -92,77 +91,60 @@ def to_text(phi: Formula) -> str:
     >>> to_text(G(0, 5, pred({"gap": 2, "v": -1}, ">=", 3)))
     'G[0,5] 2*gap - v >= 3'
     """
-    return _fmt(phi)[0]
+    return _PRINTER.visit(phi)[0]
 
 
-def _wrap(phi: Formula, need: int) -> str:
-    text, prec = _fmt(phi)
-    return f"({text})" if prec < need else text
+class _Printer(FormulaVisitor):
+    """``visit(phi)``: ``(text, precedence)`` of a node."""
+
+    __slots__ = ()
+
+    def wrap(self, phi: Formula, need: int) -> str:
+        text, prec = self.visit(phi)
+        return f"({text})" if prec < need else text
+
+    def visit_bool_const(self, phi: BoolConst) -> tuple[str, int]:
+        return ("true" if phi.value else "false"), _ATOM
+
+    def visit_pred(self, phi: Pred) -> tuple[str, int]:
+        parts: list[str] = []
+        for name, c in phi.terms:
+            mag = abs(c)
+            body = name if mag == 1 else f"{format_number(mag)}*{name}"
+            if not parts:
+                parts.append(f"-{body}" if c < 0 else body)
+            else:
+                parts.append(f"{'-' if c < 0 else '+'} {body}")
+        lhs = " ".join(parts) if parts else "0"
+        return f"{lhs} {phi.op} {format_number(phi.const)}", _ATOM
+
+    def visit_not(self, phi: Not) -> tuple[str, int]:
+        return "!" + self.wrap(phi.arg, _UNARY), _UNARY
+
+    def visit_always(self, phi: Always) -> tuple[str, int]:
+        return f"G[{phi.a},{phi.b}] {self.wrap(phi.arg, _UNARY)}", _UNARY
+
+    def visit_eventually(self, phi: Eventually) -> tuple[str, int]:
+        return f"F[{phi.a},{phi.b}] {self.wrap(phi.arg, _UNARY)}", _UNARY
+
+    def visit_until(self, phi: Until) -> tuple[str, int]:
+        # left associative: a U b U c is (a U b) U c, so only the right operand of an Until
+        # that is itself an Until needs parentheses
+        lhs = self.wrap(phi.lhs, _UNTIL)
+        rhs = self.wrap(phi.rhs, _UNARY)
+        return f"{lhs} U[{phi.a},{phi.b}] {rhs}", _UNTIL
+
+    def visit_and(self, phi: And) -> tuple[str, int]:
+        return " & ".join(self.wrap(a, _UNTIL) for a in phi.args), _AND
+
+    def visit_or(self, phi: Or) -> tuple[str, int]:
+        return " | ".join(self.wrap(a, _AND) for a in phi.args), _OR
+
+    def visit_implies(self, phi: Implies) -> tuple[str, int]:
+        # right associative: a -> b -> c is a -> (b -> c)
+        return f"{self.wrap(phi.lhs, _OR)} -> {self.wrap(phi.rhs, _IMPLIES)}", _IMPLIES
 
 
-@singledispatch
-def _fmt(phi: Formula) -> tuple[str, int]:
-    """``(text, precedence)`` of a node; one ``register`` per node type."""
-    raise SynthError(f"cannot print a {type(phi).__name__}: not an STL formula node")
-
-
-@_fmt.register
-def _(phi: BoolConst) -> tuple[str, int]:
-    return ("true" if phi.value else "false"), _ATOM
-
-
-@_fmt.register
-def _(phi: Pred) -> tuple[str, int]:
-    parts: list[str] = []
-    for name, c in phi.terms:
-        mag = abs(c)
-        body = name if mag == 1 else f"{format_number(mag)}*{name}"
-        if not parts:
-            parts.append(f"-{body}" if c < 0 else body)
-        else:
-            parts.append(f"{'-' if c < 0 else '+'} {body}")
-    lhs = " ".join(parts) if parts else "0"
-    return f"{lhs} {phi.op} {format_number(phi.const)}", _ATOM
-
-
-@_fmt.register
-def _(phi: Not) -> tuple[str, int]:
-    return "!" + _wrap(phi.arg, _UNARY), _UNARY
-
-
-@_fmt.register
-def _(phi: Always) -> tuple[str, int]:
-    return f"G[{phi.a},{phi.b}] {_wrap(phi.arg, _UNARY)}", _UNARY
-
-
-@_fmt.register
-def _(phi: Eventually) -> tuple[str, int]:
-    return f"F[{phi.a},{phi.b}] {_wrap(phi.arg, _UNARY)}", _UNARY
-
-
-@_fmt.register
-def _(phi: Until) -> tuple[str, int]:
-    # left associative: a U b U c is (a U b) U c, so only the right operand of an Until
-    # that is itself an Until needs parentheses
-    lhs = _wrap(phi.lhs, _UNTIL)
-    rhs = _wrap(phi.rhs, _UNARY)
-    return f"{lhs} U[{phi.a},{phi.b}] {rhs}", _UNTIL
-
-
-@_fmt.register
-def _(phi: And) -> tuple[str, int]:
-    return " & ".join(_wrap(a, _UNTIL) for a in phi.args), _AND
-
-
-@_fmt.register
-def _(phi: Or) -> tuple[str, int]:
-    return " | ".join(_wrap(a, _AND) for a in phi.args), _OR
-
-
-@_fmt.register
-def _(phi: Implies) -> tuple[str, int]:
-    # right associative: a -> b -> c is a -> (b -> c)
-    return f"{_wrap(phi.lhs, _OR)} -> {_wrap(phi.rhs, _IMPLIES)}", _IMPLIES
-
+_PRINTER = _Printer()
 
 register_printer(to_text)

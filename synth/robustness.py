@@ -35,7 +35,6 @@ The slow, obviously-correct per-``t`` oracle is :mod:`synth.reference`.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from functools import singledispatch
 
 import numpy as np
 
@@ -54,6 +53,7 @@ from .stl import (
     horizon,
     signals,
 )
+from .visitor import FormulaVisitor
 
 __all__ = ["robustness", "robustness_trace", "sliding_max", "sliding_min", "validate_trace"]
 
@@ -248,97 +248,87 @@ def _van_herk(x: np.ndarray, w: int, op: np.ufunc, pad: float) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- semantics
-# ``_rho(phi, n, sig)`` is rho(phi, t) for t = 0..n-1, shape (n,); callers guarantee that
-# n + horizon(phi) <= len(every signal in sig).
 
 
-@singledispatch
 def _rho(phi: Formula, n: int, sig: Signals) -> np.ndarray:
-    raise TypeError(f"no robustness semantics for formula node {type(phi).__name__}")
+    """rho(phi, t) for t = 0..n-1, shape (n,); callers guarantee that
+    n + horizon(phi) <= len(every signal in sig)."""
+    return _Robustness(sig).visit(phi, n)
 
 
-@_rho.register
-def _(phi: BoolConst, n: int, sig: Signals) -> np.ndarray:
-    return np.full(n, np.inf if phi.value else -np.inf)
+class _Robustness(FormulaVisitor):
+    """``visit(phi, n)``: the ``n`` leading values of ``rho(phi, .)`` as one float64 array."""
 
+    __slots__ = ("sig",)
 
-@_rho.register
-def _(phi: Pred, n: int, sig: Signals) -> np.ndarray:
-    # Coefficients converted to float once per predicate; same evaluation order as the
-    # reference (c1*x1 + c2*x2 + ... - k, negated for <= / <) so the results agree exactly.
-    lhs = np.zeros(n)
-    with np.errstate(invalid="ignore"):  # inf - inf: reported below as a TraceError
-        for name, c in phi.terms:
-            lhs += float(c) * sig[name][:n]
-    out = lhs - float(phi.const)
-    if phi.sign < 0:
-        np.negative(out, out=out)
-    if np.isnan(out).any():
-        i = int(np.argmax(np.isnan(out)))
-        raise TraceError(
-            f"predicate {_pred_text(phi)} evaluates to NaN at step {i} (an inf - inf from infinite "
-            f"signal values of {', '.join(map(repr, phi.signals))})"
-        )
-    return out
+    def __init__(self, sig: Signals):
+        self.sig = sig
+
+    def visit_bool_const(self, phi: BoolConst, n: int) -> np.ndarray:
+        return np.full(n, np.inf if phi.value else -np.inf)
+
+    def visit_pred(self, phi: Pred, n: int) -> np.ndarray:
+        # Coefficients converted to float once per predicate; same evaluation order as the
+        # reference (c1*x1 + c2*x2 + ... - k, negated for <= / <) so the results agree exactly.
+        lhs = np.zeros(n)
+        with np.errstate(invalid="ignore"):  # inf - inf: reported below as a TraceError
+            for name, c in phi.terms:
+                lhs += float(c) * self.sig[name][:n]
+        out = lhs - float(phi.const)
+        if phi.sign < 0:
+            np.negative(out, out=out)
+        if np.isnan(out).any():
+            i = int(np.argmax(np.isnan(out)))
+            raise TraceError(
+                f"predicate {_pred_text(phi)} evaluates to NaN at step {i} (an inf - inf from "
+                f"infinite signal values of {', '.join(map(repr, phi.signals))})"
+            )
+        return out
+
+    def visit_not(self, phi: Not, n: int) -> np.ndarray:
+        return np.negative(self.visit(phi.arg, n))
+
+    def visit_and(self, phi: And, n: int) -> np.ndarray:
+        out = self.visit(phi.args[0], n)
+        for arg in phi.args[1:]:
+            np.minimum(out, self.visit(arg, n), out=out)
+        return out
+
+    def visit_or(self, phi: Or, n: int) -> np.ndarray:
+        out = self.visit(phi.args[0], n)
+        for arg in phi.args[1:]:
+            np.maximum(out, self.visit(arg, n), out=out)
+        return out
+
+    def visit_implies(self, phi: Implies, n: int) -> np.ndarray:
+        out = np.negative(self.visit(phi.lhs, n))
+        return np.maximum(out, self.visit(phi.rhs, n), out=out)
+
+    def visit_always(self, phi: Always, n: int) -> np.ndarray:
+        inner = self.visit(phi.arg, n + phi.b)
+        return sliding_min(inner[phi.a :], phi.b - phi.a + 1)
+
+    def visit_eventually(self, phi: Eventually, n: int) -> np.ndarray:
+        inner = self.visit(phi.arg, n + phi.b)
+        return sliding_max(inner[phi.a :], phi.b - phi.a + 1)
+
+    def visit_until(self, phi: Until, n: int) -> np.ndarray:
+        a, b = phi.a, phi.b
+        lhs = self.visit(phi.lhs, n + b)
+        rhs = self.visit(phi.rhs, n + b)
+        # run[t] = min(lhs[t .. t+k-1]) for the current offset k (+inf while empty).
+        if a == 0:
+            run = np.full(n, np.inf)
+        else:
+            run = sliding_min(lhs[: n + a - 1], a)
+        out = np.full(n, -np.inf)
+        for k in range(a, b + 1):
+            np.maximum(out, np.minimum(rhs[k : k + n], run), out=out)
+            if k < b:
+                np.minimum(run, lhs[k : k + n], out=run)
+        return out
 
 
 def _pred_text(p: Pred) -> str:
     lhs = " + ".join(f"{c}*{name}" for name, c in p.terms) or "0"
     return f"'{lhs} {p.op} {p.const}'"
-
-
-@_rho.register
-def _(phi: Not, n: int, sig: Signals) -> np.ndarray:
-    return np.negative(_rho(phi.arg, n, sig))
-
-
-@_rho.register
-def _(phi: And, n: int, sig: Signals) -> np.ndarray:
-    out = _rho(phi.args[0], n, sig)
-    for arg in phi.args[1:]:
-        np.minimum(out, _rho(arg, n, sig), out=out)
-    return out
-
-
-@_rho.register
-def _(phi: Or, n: int, sig: Signals) -> np.ndarray:
-    out = _rho(phi.args[0], n, sig)
-    for arg in phi.args[1:]:
-        np.maximum(out, _rho(arg, n, sig), out=out)
-    return out
-
-
-@_rho.register
-def _(phi: Implies, n: int, sig: Signals) -> np.ndarray:
-    out = np.negative(_rho(phi.lhs, n, sig))
-    return np.maximum(out, _rho(phi.rhs, n, sig), out=out)
-
-
-@_rho.register
-def _(phi: Always, n: int, sig: Signals) -> np.ndarray:
-    inner = _rho(phi.arg, n + phi.b, sig)
-    return sliding_min(inner[phi.a :], phi.b - phi.a + 1)
-
-
-@_rho.register
-def _(phi: Eventually, n: int, sig: Signals) -> np.ndarray:
-    inner = _rho(phi.arg, n + phi.b, sig)
-    return sliding_max(inner[phi.a :], phi.b - phi.a + 1)
-
-
-@_rho.register
-def _(phi: Until, n: int, sig: Signals) -> np.ndarray:
-    a, b = phi.a, phi.b
-    lhs = _rho(phi.lhs, n + b, sig)
-    rhs = _rho(phi.rhs, n + b, sig)
-    # run[t] = min(lhs[t .. t+k-1]) for the current offset k (+inf while empty).
-    if a == 0:
-        run = np.full(n, np.inf)
-    else:
-        run = sliding_min(lhs[: n + a - 1], a)
-    out = np.full(n, -np.inf)
-    for k in range(a, b + 1):
-        np.maximum(out, np.minimum(rhs[k : k + n], run), out=out)
-        if k < b:
-            np.minimum(run, lhs[k : k + n], out=run)
-    return out

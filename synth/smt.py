@@ -2,8 +2,9 @@
 Optimization Oracles": STL with linear predicates is a sentence of Real Linear Arithmetic).
 
 A *symbolic trace* maps each signal name to a sequence indexed by step, whose items are Z3
-arithmetic expressions or exact numbers (``Fraction``/``int``). Three encodings, all as
-``functools.singledispatch`` functions with one ``register`` per node type:
+arithmetic expressions or exact numbers (``Fraction``/``int``). Three encodings, each a
+:class:`~synth.visitor.FormulaVisitor` with one case per node type (temporal nodes memoized
+per step within one call):
 
 * :func:`holds` -- the Boolean semantics (each predicate with its own strictness);
 * :func:`at_least` -- the threshold form ``rho(phi, t) >= c`` (or ``> c`` with ``strict``).
@@ -20,7 +21,6 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from fractions import Fraction
-from functools import singledispatch, wraps
 from typing import Any
 
 import z3
@@ -43,6 +43,7 @@ from .stl import (
     to_fraction,
 )
 from .systems import Box, Choices, LinearSystem, count_noun, exact_entry
+from .visitor import FormulaVisitor, memoized
 
 SymTrace = Mapping[str, Sequence]
 
@@ -361,79 +362,59 @@ def _reads_only_before(phi: Formula, name: str, last: int, t: int) -> bool:
 def holds(phi: Formula, trace: SymTrace, t: int = 0) -> z3.BoolRef:
     """Z3 formula true iff ``(xi, t) |= phi`` in the Boolean semantics."""
     _check(phi, trace, t)
-    return _holds(phi, trace, t, {})
+    return _Holds(trace).visit(phi, t)
 
 
-@singledispatch
-def _holds(phi: Formula, trace, t, memo) -> z3.BoolRef:
-    raise SynthError(f"no SMT encoding for {type(phi).__name__}")
+class _Encoding:
+    """What the encodings (walkers below) share: the symbolic trace and the memo of temporal
+    nodes, one per top-level call (:func:`~synth.visitor.memoized`)."""
+
+    __slots__ = ("trace", "memo")
+
+    def __init__(self, trace: SymTrace):
+        self.trace = trace
+        self.memo: dict = {}
 
 
-def _memo(fn):
-    """Share the encoding of a temporal node at a step (nested windows revisit it)."""
+class _Holds(_Encoding, FormulaVisitor):
+    """``visit(phi, t)``: the Boolean semantics (each predicate with its own strictness)."""
 
-    @wraps(fn)
-    def wrapped(phi, trace, t, memo, *extra):
-        key = (fn, phi, t, *extra)
-        r = memo.get(key)
-        if r is None:
-            r = memo[key] = fn(phi, trace, t, memo, *extra)
-        return r
+    __slots__ = ()
 
-    return wrapped
+    def visit_bool_const(self, phi: BoolConst, t: int):
+        return z3.BoolVal(phi.value)
 
+    def visit_pred(self, phi: Pred, t: int):
+        v = linear_value(Pred(phi.terms, ">=", Fraction(0)), self.trace, t)
+        return _cmp(v, phi.op, phi.const)
 
-@_holds.register
-def _(phi: BoolConst, trace, t, memo):
-    return z3.BoolVal(phi.value)
+    def visit_not(self, phi: Not, t: int):
+        return _not(self.visit(phi.arg, t))
 
+    def visit_and(self, phi: And, t: int):
+        return _and(self.visit(c, t) for c in phi.args)
 
-@_holds.register
-def _(phi: Pred, trace, t, memo):
-    v = linear_value(Pred(phi.terms, ">=", Fraction(0)), trace, t)
-    return _cmp(v, phi.op, phi.const)
+    def visit_or(self, phi: Or, t: int):
+        return _or(self.visit(c, t) for c in phi.args)
 
+    def visit_implies(self, phi: Implies, t: int):
+        return _or([_not(self.visit(phi.lhs, t)), self.visit(phi.rhs, t)])
 
-@_holds.register
-def _(phi: Not, trace, t, memo):
-    return _not(_holds(phi.arg, trace, t, memo))
+    @memoized
+    def visit_always(self, phi: Always, t: int):
+        return _and(self.visit(phi.arg, k) for k in range(t + phi.a, t + phi.b + 1))
 
+    @memoized
+    def visit_eventually(self, phi: Eventually, t: int):
+        return _or(self.visit(phi.arg, k) for k in range(t + phi.a, t + phi.b + 1))
 
-@_holds.register
-def _(phi: And, trace, t, memo):
-    return _and(_holds(c, trace, t, memo) for c in phi.args)
-
-
-@_holds.register
-def _(phi: Or, trace, t, memo):
-    return _or(_holds(c, trace, t, memo) for c in phi.args)
-
-
-@_holds.register
-def _(phi: Implies, trace, t, memo):
-    return _or([_not(_holds(phi.lhs, trace, t, memo)), _holds(phi.rhs, trace, t, memo)])
-
-
-@_holds.register
-@_memo
-def _(phi: Always, trace, t, memo):
-    return _and(_holds(phi.arg, trace, k, memo) for k in range(t + phi.a, t + phi.b + 1))
-
-
-@_holds.register
-@_memo
-def _(phi: Eventually, trace, t, memo):
-    return _or(_holds(phi.arg, trace, k, memo) for k in range(t + phi.a, t + phi.b + 1))
-
-
-@_holds.register
-@_memo
-def _(phi: Until, trace, t, memo):
-    options = []
-    for k in range(t + phi.a, t + phi.b + 1):
-        before = [_holds(phi.lhs, trace, j, memo) for j in range(t, k)]
-        options.append(_and([_holds(phi.rhs, trace, k, memo), *before]))
-    return _or(options)
+    @memoized
+    def visit_until(self, phi: Until, t: int):
+        options = []
+        for k in range(t + phi.a, t + phi.b + 1):
+            before = [self.visit(phi.lhs, j) for j in range(t, k)]
+            options.append(_and([self.visit(phi.rhs, k), *before]))
+        return _or(options)
 
 
 # --------------------------------------------------------------------------- thresholds
@@ -447,72 +428,54 @@ def at_least(phi: Formula, trace: SymTrace, c=0, t: int = 0, strict: bool = Fals
     matters at robustness exactly 0. ``c`` may be a :class:`Threshold` (a Z3 variable).
     """
     _check(phi, trace, t)
-    return _at_least(phi, trace, t, {}, c if isinstance(c, Threshold) else to_fraction(c),
-                     strict)
+    return _AtLeast(trace).visit(phi, t, c if isinstance(c, Threshold) else to_fraction(c),
+                                 strict)
 
 
-@singledispatch
-def _at_least(phi: Formula, trace, t, memo, c, strict) -> z3.BoolRef:
-    raise SynthError(f"no SMT encoding for {type(phi).__name__}")
+class _AtLeast(_Encoding, FormulaVisitor):
+    """``visit(phi, t, c, strict)``: ``rho(phi, t) >= c`` (``> c`` when ``strict``) as a
+    Boolean formula over the predicates shifted by ``c`` (min/max commute with thresholds)."""
 
+    __slots__ = ()
 
-@_at_least.register
-def _(phi: BoolConst, trace, t, memo, c, strict):
-    # rho(true) = +inf >= c always; rho(false) = -inf never
-    return z3.BoolVal(phi.value)
+    def visit_bool_const(self, phi: BoolConst, t: int, c, strict: bool):
+        # rho(true) = +inf >= c always; rho(false) = -inf never
+        return z3.BoolVal(phi.value)
 
+    def visit_pred(self, phi: Pred, t: int, c, strict: bool):
+        v = linear_value(phi, self.trace, t)
+        r = v if phi.sign > 0 else -v
+        return _cmp(r, ">" if strict else ">=", c)
 
-@_at_least.register
-def _(phi: Pred, trace, t, memo, c, strict):
-    v = linear_value(phi, trace, t)
-    r = v if phi.sign > 0 else -v
-    return _cmp(r, ">" if strict else ">=", c)
+    def visit_not(self, phi: Not, t: int, c, strict: bool):
+        # rho(!f) >= c  <=>  rho(f) <= -c  <=>  !(rho(f) > -c);   rho(!f) > c <=> !(rho(f) >= -c)
+        return _not(self.visit(phi.arg, t, -c, not strict))
 
+    def visit_and(self, phi: And, t: int, c, strict: bool):
+        return _and(self.visit(a, t, c, strict) for a in phi.args)
 
-@_at_least.register
-def _(phi: Not, trace, t, memo, c, strict):
-    # rho(!f) >= c  <=>  rho(f) <= -c  <=>  !(rho(f) > -c);   rho(!f) > c <=> !(rho(f) >= -c)
-    return _not(_at_least(phi.arg, trace, t, memo, -c, not strict))
+    def visit_or(self, phi: Or, t: int, c, strict: bool):
+        return _or(self.visit(a, t, c, strict) for a in phi.args)
 
+    def visit_implies(self, phi: Implies, t: int, c, strict: bool):
+        return _or([_not(self.visit(phi.lhs, t, -c, not strict)),
+                    self.visit(phi.rhs, t, c, strict)])
 
-@_at_least.register
-def _(phi: And, trace, t, memo, c, strict):
-    return _and(_at_least(a, trace, t, memo, c, strict) for a in phi.args)
+    @memoized
+    def visit_always(self, phi: Always, t: int, c, strict: bool):
+        return _and(self.visit(phi.arg, k, c, strict) for k in range(t + phi.a, t + phi.b + 1))
 
+    @memoized
+    def visit_eventually(self, phi: Eventually, t: int, c, strict: bool):
+        return _or(self.visit(phi.arg, k, c, strict) for k in range(t + phi.a, t + phi.b + 1))
 
-@_at_least.register
-def _(phi: Or, trace, t, memo, c, strict):
-    return _or(_at_least(a, trace, t, memo, c, strict) for a in phi.args)
-
-
-@_at_least.register
-def _(phi: Implies, trace, t, memo, c, strict):
-    return _or([_not(_at_least(phi.lhs, trace, t, memo, -c, not strict)),
-                _at_least(phi.rhs, trace, t, memo, c, strict)])
-
-
-@_at_least.register
-@_memo
-def _(phi: Always, trace, t, memo, c, strict):
-    return _and(_at_least(phi.arg, trace, k, memo, c, strict)
-                for k in range(t + phi.a, t + phi.b + 1))
-
-
-@_at_least.register
-@_memo
-def _(phi: Eventually, trace, t, memo, c, strict):
-    return _or(_at_least(phi.arg, trace, k, memo, c, strict)
-               for k in range(t + phi.a, t + phi.b + 1))
-
-
-@_at_least.register
-@_memo
-def _(phi: Until, trace, t, memo, c, strict):
-    options = []
-    for k in range(t + phi.a, t + phi.b + 1):
-        before = [_at_least(phi.lhs, trace, j, memo, c, strict) for j in range(t, k)]
-        options.append(_and([_at_least(phi.rhs, trace, k, memo, c, strict), *before]))
-    return _or(options)
+    @memoized
+    def visit_until(self, phi: Until, t: int, c, strict: bool):
+        options = []
+        for k in range(t + phi.a, t + phi.b + 1):
+            before = [self.visit(phi.lhs, j, c, strict) for j in range(t, k)]
+            options.append(_and([self.visit(phi.rhs, k, c, strict), *before]))
+        return _or(options)
 
 
 # --------------------------------------------------------------------------- robustness term
@@ -561,66 +524,49 @@ def robustness_term(phi: Formula, trace: SymTrace, t: int = 0):
     (the formula is ``true``/``false`` after absorbing constants), which has no Z3 term.
     """
     _check(phi, trace, t)
-    r = _rho(phi, trace, t, {})
+    r = _RobustnessTerm(trace).visit(phi, t)
     if isinstance(r, _Inf):
         raise SynthError(f"robustness of {phi} is {'+' if r.sign > 0 else '-'}inf: no Z3 term")
     return r
 
 
-@singledispatch
-def _rho(phi: Formula, trace, t, memo):
-    raise SynthError(f"no SMT encoding for {type(phi).__name__}")
+class _RobustnessTerm(_Encoding, FormulaVisitor):
+    """``visit(phi, t)``: ``rho(phi, t)`` as a Z3 term, or the sentinel ``POS_INF``/``NEG_INF``."""
 
+    __slots__ = ()
 
-@_rho.register
-def _(phi: BoolConst, trace, t, memo):
-    return POS_INF if phi.value else NEG_INF
+    def visit_bool_const(self, phi: BoolConst, t: int):
+        return POS_INF if phi.value else NEG_INF
 
+    def visit_pred(self, phi: Pred, t: int):
+        v = linear_value(phi, self.trace, t)
+        v = q(v) if isinstance(v, Fraction) else v
+        return v if phi.sign > 0 else -v
 
-@_rho.register
-def _(phi: Pred, trace, t, memo):
-    v = linear_value(phi, trace, t)
-    v = q(v) if isinstance(v, Fraction) else v
-    return v if phi.sign > 0 else -v
+    def visit_not(self, phi: Not, t: int):
+        return _neg(self.visit(phi.arg, t))
 
+    def visit_and(self, phi: And, t: int):
+        return _min([self.visit(a, t) for a in phi.args])
 
-@_rho.register
-def _(phi: Not, trace, t, memo):
-    return _neg(_rho(phi.arg, trace, t, memo))
+    def visit_or(self, phi: Or, t: int):
+        return _max([self.visit(a, t) for a in phi.args])
 
+    def visit_implies(self, phi: Implies, t: int):
+        return _max([_neg(self.visit(phi.lhs, t)), self.visit(phi.rhs, t)])
 
-@_rho.register
-def _(phi: And, trace, t, memo):
-    return _min([_rho(a, trace, t, memo) for a in phi.args])
+    @memoized
+    def visit_always(self, phi: Always, t: int):
+        return _min([self.visit(phi.arg, k) for k in range(t + phi.a, t + phi.b + 1)])
 
+    @memoized
+    def visit_eventually(self, phi: Eventually, t: int):
+        return _max([self.visit(phi.arg, k) for k in range(t + phi.a, t + phi.b + 1)])
 
-@_rho.register
-def _(phi: Or, trace, t, memo):
-    return _max([_rho(a, trace, t, memo) for a in phi.args])
-
-
-@_rho.register
-def _(phi: Implies, trace, t, memo):
-    return _max([_neg(_rho(phi.lhs, trace, t, memo)), _rho(phi.rhs, trace, t, memo)])
-
-
-@_rho.register
-@_memo
-def _(phi: Always, trace, t, memo):
-    return _min([_rho(phi.arg, trace, k, memo) for k in range(t + phi.a, t + phi.b + 1)])
-
-
-@_rho.register
-@_memo
-def _(phi: Eventually, trace, t, memo):
-    return _max([_rho(phi.arg, trace, k, memo) for k in range(t + phi.a, t + phi.b + 1)])
-
-
-@_rho.register
-@_memo
-def _(phi: Until, trace, t, memo):
-    options = []
-    for k in range(t + phi.a, t + phi.b + 1):
-        before = [_rho(phi.lhs, trace, j, memo) for j in range(t, k)]
-        options.append(_min([_rho(phi.rhs, trace, k, memo), *before]))
-    return _max(options)
+    @memoized
+    def visit_until(self, phi: Until, t: int):
+        options = []
+        for k in range(t + phi.a, t + phi.b + 1):
+            before = [self.visit(phi.lhs, j) for j in range(t, k)]
+            options.append(_min([self.visit(phi.rhs, k), *before]))
+        return _max(options)
