@@ -9,27 +9,12 @@ likewise with ``L_w``. That is sound only if, for all ``u, u'`` and ``w``,
 
 where ``u`` is the whole flattened input sequence ``u_flat = (u_0, ..., u_{H-1})``.
 
-Why not the paper's singular values
------------------------------------
-The paper differentiates ``x_H`` as ``diag(B, AB, ..., A^{H-1} B)`` and takes its largest
-singular value, a 2-norm argument. As docs/design.md ("Reading the paper") notes, that is not
-the bound the algorithm needs: ``x_t`` depends on *all* earlier inputs, so its Jacobian is the row
-block ``[A^{t-1} B, ..., A B, B, 0, ..., 0]`` (not block-diagonal), and the removed regions are
-infinity-norm boxes. For a linear function ``g . u`` the best constant with respect to
-``||.||_inf`` is the dual norm ``||g||_1`` (attained at ``u' - u = delta * sign(g)``); a 2-norm
-constant can be smaller by up to a factor ``sqrt(H n_u)`` and so is unsound here.
-
-What is computed
-----------------
-A predicate ``sum_i c_i s_i  OP  k`` read at absolute step ``k`` has robustness
-``+-(sum_i c_i s_i(k) - k)``, an affine function of ``(u_flat, w_flat)`` whose gradient in
-``u_flat`` is ``sum over state terms c_i Gu_k[row(s_i)]`` plus ``c_i`` at position
-``k*n_u + index(s_i)`` for input terms (disturbances likewise with ``Gw``; see
-:class:`~synth.systems.AffineForm`). Its Lipschitz constant is the 1-norm of that gradient.
-``min``, ``max`` and negation are 1-Lipschitz compositions, so the formula's constant is the
-maximum over every (predicate, step) pair that ``rho(phi, t)`` reads
-(:func:`~synth.stl.read_times`). Everything is computed exactly with Fractions and rounded up
-to the next float, so the float bounds are sound (never below the exact value).
+The constant is the 1-norm of each predicate's gradient through the dynamics (an affine
+function of ``(u_flat, w_flat)``, :class:`~synth.systems.AffineForm`), maximized over the
+(predicate, step) pairs that ``rho(phi, t)`` reads (:func:`~synth.stl.read_times`), computed
+exactly in Fractions and rounded up to the next float. It is sound for the infinity-norm boxes,
+and the paper's largest singular value is not; proof: docs/design.md, section 'Lipschitz
+bounds: the 1-norm of the gradient'.
 
 A bound of ``0`` means ``rho(phi, t)`` does not depend on that side at all (e.g. the formula
 reads only ``x_0`` and inputs nobody controls). Callers must not divide by it: with ``L_u = 0``
@@ -158,9 +143,9 @@ def lipschitz_bounds(phi: Formula, system: LinearSystem, H: int, t: int = 0) -> 
     .. math:: L_u = \\max_{(p, k) \\in \\mathrm{reads}(\\varphi, t)} \\|\\nabla_{u} p(k)\\|_1,
               \\qquad L_w = \\max_{(p, k)} \\|\\nabla_{w} p(k)\\|_1
 
-    (exact, then rounded up to floats). See the module docstring for why this, and not the
-    paper's largest singular value, is the sound constant for the infinity-norm boxes of the
-    CEGIS loop.
+    (exact, then rounded up to floats): the sound constant for the infinity-norm boxes of the
+    CEGIS loop, which the paper's largest singular value is not (proof: docs/design.md,
+    section 'Lipschitz bounds: the 1-norm of the gradient').
 
     Raises
     ------

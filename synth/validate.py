@@ -206,27 +206,11 @@ def _mk(cls, message: str, src, key: str):
 
 
 def last_reads(phi) -> dict:
-    """For each predicate, the last absolute step at which ``rho(phi, 0)`` reads it (the
-    maximum of :func:`synth.stl.read_times`, computed without walking the steps)."""
-    from .stl import Always, Eventually, Pred, Until
+    """For each predicate, the last absolute step at which ``rho(phi, 0)`` reads it
+    (:func:`synth.stl.last_reads`)."""
+    from .stl import last_reads as last
 
-    out: dict = {}
-
-    def go(f, hi: int) -> None:
-        if isinstance(f, Pred):
-            out[f] = max(out.get(f, hi), hi)
-        elif isinstance(f, (Always, Eventually)):
-            go(f.arg, hi + f.b)
-        elif isinstance(f, Until):
-            go(f.rhs, hi + f.b)
-            if f.b > 0:
-                go(f.lhs, hi + f.b - 1)
-        else:
-            for c in f.children():
-                go(c, hi)
-
-    go(phi, 0)
-    return out
+    return last(phi, 0)
 
 
 def check_problem(problem) -> None:
