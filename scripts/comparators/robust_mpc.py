@@ -16,15 +16,16 @@ subject to, for ``t = 1..H``,
 - the **tightened gap constraint** ``gap_t^worst(a) >= d_safe``: the gap for the worst lead
   acceleration sequence in ``W`` (:func:`worst_gap_offsets`); with a band (``d_max > 0``)
   also ``gap_t^best(a) <= d_max`` for the lead that escapes fastest;
-- the **braking terminal constraint** at ``t = H`` (:func:`braking_pieces`):
+- the **braking terminal constraint** at ``t = H`` (:func:`braking_pieces`), with
+  ``D = d_safe + terminal_margin`` and ``v_H <= v_cap`` (rhsim's terminal set, stated for
+  the same braking maneuver):
 
   .. math::
 
-     gap_H^{worst}(a) + D_l(v_{l,H}^{worst}) - D_e(v_H) \ge d_{safe} + m
+     gap_H^{worst}(a) \ge D, \qquad gap_H^{worst}(a) + D_l(v_{l,H}^{worst}) - D_e(v_H) \ge D
 
-  (``m = terminal_margin``): the ego, braking from step H, stops behind the lead that brakes
-  hardest. ``D_l`` is the lead's exact stopping travel in the model, a number at each step;
-  ``D_e`` the ego's, a convex piecewise-linear function of ``v_H`` written as the maximum of
+  The ego, braking from step H, stops behind the lead that brakes hardest. ``D_l`` is the
+  lead's exact stopping travel in the model, a number at each step; ``D_e`` the ego's, a convex piecewise-linear function of ``v_H`` written as the maximum of
   its pieces, so the condition is a set of linear constraints (exact, not linearized).
 
 *Worst case of a linear predicate.* The gap at step ``t`` is ``gap_t = p_t + sum_s g_ts al_s``
@@ -152,16 +153,19 @@ class RobustMPC:
     q_v, r_a, r_j : float
         Weights of ``(v - v_target)^2`` [1/(m/s)^2], ``a^2`` and ``(a_t - a_{t-1})^2``
         [1/(m/s^2)^2].
+    tol : float
+        Every tightened bound is moved inwards by ``tol`` [m or m/s] so that the solver's
+        1e-8 residuals never cross it (the plans then pass an exact check).
 
     Attributes ``infeasible_steps`` (steps braked fully because the QP had no solution),
     ``steps`` and ``last_plan`` (the last QP plan, (H,) floats, or ``None``).
     """
 
     def __init__(self, scenario, horizon: int | None = None, *, q_v: float = 1.0,
-                 r_a: float = 0.2, r_j: float = 1.0):
+                 r_a: float = 0.2, r_j: float = 1.0, tol: float = 1e-6):
         import cvxpy as cp  # an optional dependency of the benchmarks only
 
-        self.sc, self.H = scenario, int(horizon or scenario.horizon)
+        self.sc, self.H, self.tol = scenario, int(horizon or scenario.horizon), float(tol)
         self.T = scenario.period
         self.c = -float(scenario.system().B[0, 0]) / self.T ** 2
         self.Phi, self.Gu, self.Gw, self.d = prediction(scenario.system(), self.H)
@@ -179,11 +183,13 @@ class RobustMPC:
         self.p["lead_stop"], self.p["a_prev"] = cp.Parameter(), cp.Parameter()
         gap = self.p["gap"] + self.Gu[:, 0, :] @ u
         v = self.p["v"] + self.Gu[:, 1, :] @ u
-        D = sc.d_safe + sc.terminal_margin
-        cons = [u >= sc.a_min, u <= sc.a_max, v >= 0, v <= sc.v_max, gap >= sc.d_safe,
-                gap[H - 1] + self.p["lead_stop"] - (self.alpha * v[H - 1] + self.beta) >= D]
+        D, tol = sc.d_safe + sc.terminal_margin, self.tol
+        cons = [u >= sc.a_min, u <= sc.a_max, v >= tol, v <= sc.v_max - tol,
+                gap >= sc.d_safe + tol, gap[H - 1] >= D + tol, v[H - 1] <= sc.v_cap - tol,
+                gap[H - 1] + self.p["lead_stop"] - (self.alpha * v[H - 1] + self.beta)
+                >= D + tol]
         if sc.band:
-            cons.append(self.p["gap_best"] + self.Gu[:, 0, :] @ u <= sc.d_max)
+            cons.append(self.p["gap_best"] + self.Gu[:, 0, :] @ u <= sc.d_max - tol)
         moves = cp.hstack([u[0] - self.p["a_prev"], cp.diff(u)]) if H > 1 else \
             u[0] - self.p["a_prev"]
         cost = (q_v * cp.sum_squares(v - sc.v_target) + r_a * cp.sum_squares(u)
