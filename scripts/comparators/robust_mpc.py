@@ -25,8 +25,9 @@ subject to, for ``t = 1..H``,
      gap_H^{worst}(a) \ge D, \qquad gap_H^{worst}(a) + D_l(v_{l,H}^{worst}) - D_e(v_H) \ge D
 
   The ego, braking from step H, stops behind the lead that brakes hardest. ``D_l`` is the
-  lead's exact stopping travel in the model, a number at each step; ``D_e`` the ego's, a convex piecewise-linear function of ``v_H`` written as the maximum of
-  its pieces, so the condition is a set of linear constraints (exact, not linearized).
+  lead's exact stopping travel in the model, a number at each step; ``D_e`` the ego's, a
+  convex piecewise-linear function of ``v_H`` written as the maximum of its pieces, so the
+  condition is a set of linear constraints (exact, not linearized).
 
 *Worst case of a linear predicate.* The gap at step ``t`` is ``gap_t = p_t + sum_s g_ts al_s``
 with every gain ``g_ts > 0`` (``C``'s gap entry and the later travel of the lead's speed). Over
