@@ -39,6 +39,7 @@ hardest until it reaches ``vl_min`` (``al_s = max(al_min, (vl_min - vl_s)/T)``, 
 adversaries' :func:`scenarios.adversaries.feasible_accel`): that sequence minimizes every
 speed ``vl_s`` and the last speed at once, and the lead's travel ``T sum vl_s + cT (vl_t -
 vl_0)`` is increasing in each. It agrees with the box closed form until the lead stops.
+(proof: docs/design.md, section 'Robust MPC: the lead that brakes hardest is the worst case')
 
 *Terminal constraint (claim).* Let the ego brake from step H with ``b' = min(-a_min,
 -al_min)`` (its hardest braking, at most the lead's) and stop exactly (the final step's

@@ -31,7 +31,7 @@ constraint tightened by the whole disturbance-reachable set (``s_inf``, the mini
 positively invariant set's support, summed with a geometric tail bound). ``rho`` is the
 smallest invariant size scaled up as far as the constraints allow (:func:`terminal_set`).
 Then the shifted offsets ``(c_1, .., c_{H-1}, 0)`` are feasible at the next step for every
-disturbance (recursive feasibility, Chisci et al. 2001, Thm. 8): proof: docs/design.md,
+disturbance (recursive feasibility, as in Chisci et al. 2001): proof: docs/design.md,
 section 'Tube MPC: recursive feasibility of the shifted offsets'.
 
 Solver: Clarabel via cvxpy with parameters, as :mod:`scripts.comparators.robust_mpc` (the
