@@ -39,6 +39,7 @@ import numpy as np
 
 from .stl import Always, And, BoolConst, Eventually, Formula, Implies, Not, Or, Pred
 from .systems import Box, Choices
+from .visitor import FormulaVisitor
 
 __all__ = ["certify_linear", "certify_linear_affine"]
 
@@ -283,32 +284,7 @@ class _Window:
         """``phi`` at ``t`` with the controls fixed: a decided truth value, a conjunction of
         rows ``(g, f, strict)`` (``g . w_V + f >= 0``, ``> 0`` when strict), or ``None``
         outside the fragment (two undecided disjuncts, ``U``, a read outside the run)."""
-        if isinstance(phi, Pred):
-            inst = self.lin.instance(phi, t)
-            if inst is None:
-                return None
-            g, f = self.row(c, inst)
-            if not any(g):
-                return _holds(f, inst[4])
-            return [(g, f, inst[4])]
-        if isinstance(phi, BoolConst):
-            return phi.value
-        if isinstance(phi, Not):
-            if isinstance(phi.arg, Pred):
-                return self.linearize(phi.arg.negated(), c, t)
-            got = self.linearize(phi.arg, c, t)
-            return (not got) if isinstance(got, bool) else None
-        if isinstance(phi, And):
-            return _all(self.linearize(f, c, t) for f in phi.args)
-        if isinstance(phi, Always):
-            return _all(self.linearize(phi.arg, c, t + s) for s in range(phi.a, phi.b + 1))
-        if isinstance(phi, Or):
-            return _any(self.linearize(f, c, t) for f in phi.args)
-        if isinstance(phi, Implies):
-            return _any(self.linearize(f, c, t) for f in (Not(phi.lhs), phi.rhs))
-        if isinstance(phi, Eventually):
-            return _any(self.linearize(phi.arg, c, t + s) for s in range(phi.a, phi.b + 1))
-        return None
+        return _Linearize(self, c).visit(phi, t)
 
     def witness(self, assumption: Formula, c: _Controls, prover: _Prover) -> bool:
         """Some ``w`` in the sets meets ``assumption``, shown by an exact witness: 0 per
@@ -407,6 +383,49 @@ class _Prover:
         if self.h is None:
             return None
         return [Fraction(float(x)) for x in self.h.getSolution().col_value]
+
+
+class _Linearize(FormulaVisitor):
+    """The walker of :meth:`_Window.linearize`: each node at a step, with the controls fixed."""
+
+    __slots__ = ("win", "c")
+
+    def __init__(self, win: _Window, c: _Controls):
+        self.win, self.c = win, c
+
+    def visit_pred(self, phi: Pred, t: int):
+        inst = self.win.lin.instance(phi, t)
+        if inst is None:
+            return None
+        g, f = self.win.row(self.c, inst)
+        return _holds(f, inst[4]) if not any(g) else [(g, f, inst[4])]
+
+    def visit_bool_const(self, phi: BoolConst, t: int):
+        return phi.value
+
+    def visit_not(self, phi: Not, t: int):
+        if isinstance(phi.arg, Pred):
+            return self.visit(phi.arg.negated(), t)
+        got = self.visit(phi.arg, t)
+        return (not got) if isinstance(got, bool) else None
+
+    def visit_and(self, phi: And, t: int):
+        return _all(self.visit(f, t) for f in phi.args)
+
+    def visit_or(self, phi: Or, t: int):
+        return _any(self.visit(f, t) for f in phi.args)
+
+    def visit_implies(self, phi: Implies, t: int):
+        return _any(self.visit(f, t) for f in (Not(phi.lhs), phi.rhs))
+
+    def visit_always(self, phi: Always, t: int):
+        return _all(self.visit(phi.arg, t + s) for s in range(phi.a, phi.b + 1))
+
+    def visit_eventually(self, phi: Eventually, t: int):
+        return _any(self.visit(phi.arg, t + s) for s in range(phi.a, phi.b + 1))
+
+    def visit_formula(self, phi: Formula, t: int):
+        return None  # Until, and anything else: outside the fragment
 
 
 def _box_min(g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> int:

@@ -140,7 +140,7 @@ def test_every_certified_step_of_a_driving_run_is_decided_and_agrees(name, adver
     from scenarios.episode import run_episode
     from scenarios.library import get_scenario
 
-    sc = get_scenario(name).with_settings({"steps": "12"})
+    sc = get_scenario(name).with_settings({"steps": "12", "budget": "60"})  # no clock bound
     run = run_episode(sc, 0, adversary=adversary)
     spec, sysm = sc.spec(), sc.system()
     checked = 0
