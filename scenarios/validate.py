@@ -1,4 +1,4 @@
-"""The checks of a :class:`scenarios.library.Scenario`'s fields, made when it is built (so a
+"""The checks of a :class:`scenarios.library.Scenario`'s settings, made when it is built (so a
 bad ``--set KEY=VALUE`` is reported before an episode starts).
 
 Each field has a type and a range; the ranges are what the models and highway-env can carry
@@ -67,7 +67,13 @@ PLANTS = ("highway", "model")
 
 
 def check_scenario(sc) -> None:
-    """Types, finiteness, ranges and cross-field sense of every field of ``sc``."""
+    """Every check of ``sc``: :func:`check_settings`, then :func:`check_cross`."""
+    check_settings(sc)
+    check_cross(sc)
+
+
+def check_settings(sc) -> None:
+    """Types, finiteness and ranges of every setting of ``sc`` (the flat names)."""
     for key, (kind, lo, hi, lo_open, hi_open, unit) in _RULES.items():
         v = getattr(sc, key)
         _check_type(key, v, kind)
@@ -80,6 +86,12 @@ def check_scenario(sc) -> None:
                 u = f" {unit}" if unit else ""
                 raise ProblemError(f"{key} must be in {left}{_g(lo)}, {_g(hi)}{right}{u}, got "
                                    f"{_g(v)}", key=key)
+
+
+def check_cross(sc) -> None:
+    """The names and the cross-field sense of ``sc``'s parts (``sc.parts``): the method, the
+    adversary, the plant, the speed ranges, the spec family against the rest
+    (:meth:`scenarios.specs.SpecFamily.check`), the rates, the file's formulas, the world."""
     from synth import METHODS
 
     if sc.method not in METHODS:
@@ -97,25 +109,14 @@ def check_scenario(sc) -> None:
         raise ProblemError(f"v_cap ({_g(sc.v_cap)} m/s) must be <= v_max ({_g(sc.v_max)} m/s): "
                            "the terminal condition's speed bound must keep the speed limit",
                            key="v_cap")
-    if sc.d_max and sc.d_max <= sc.d_safe:
-        raise ProblemError(f"d_max ({_g(sc.d_max)} m) must be 0 (no upper gap bound) or > "
-                           f"d_safe ({_g(sc.d_safe)} m): the band is [d_safe, d_max]", key="d_max")
     if not sc.vl_min < sc.vl_max:
         raise ProblemError(f"vl_min ({_g(sc.vl_min)} m/s) must be < vl_max ({_g(sc.vl_max)} "
                            "m/s): the lead's speed range", key="vl_min")
-    if sc.vl_max > sc.v_max and sc.d_max:
-        raise ProblemError(f"vl_max ({_g(sc.vl_max)} m/s) must be <= v_max ({_g(sc.v_max)} m/s) "
-                           "with a gap band: the ego could not keep up with a faster lead",
-                           key="vl_max")
     if not sc.vl_min <= sc.lead_speed0 <= sc.vl_max:
         raise ProblemError(f"lead_speed0 ({_g(sc.lead_speed0)} m/s) must be in [vl_min, vl_max] "
                            f"= [{_g(sc.vl_min)}, {_g(sc.vl_max)}] m/s: the assumption must hold "
                            "from the start", key="lead_speed0")
-    if sc.d_max and not sc.d_safe <= sc.gap0 <= sc.d_max:
-        raise ProblemError(f"gap0 ({_g(sc.gap0)} m) must be in the band [d_safe, d_max] = "
-                           f"[{_g(sc.d_safe)}, {_g(sc.d_max)}] m", key="gap0")
-    if sc.d_max and not sc.guarantee:
-        sc.band_invariant()  # the band must hold the feedback law's invariant set (says why)
+    sc.parts.spec.check(sc.parts.dynamics, sc.gap0)
     if sc.simulation_frequency % sc.policy_frequency:
         raise ProblemError(f"simulation_frequency ({sc.simulation_frequency} Hz) must be a "
                            f"multiple of policy_frequency ({sc.policy_frequency} Hz)",
