@@ -1,11 +1,13 @@
 """One closed-loop episode: a pure function of (scenario config, seed).
 
-``run_episode(scenario, seed)`` builds the highway-env world, the controller (the
-receding-horizon loop of :mod:`mpc.loop`, or highway-env's IDM as the baseline) and the
-adversary, runs ``scenario.steps`` policy steps and returns an :class:`EpisodeResult` with the
-trajectory, the per-step verdicts and latencies, and the outcome. No global state, no hidden
-randomness: the same (config, seed) gives the same result, which is what lets a sweep farm
-episodes out to a process pool or Ray.
+``run_episode(scenario, seed)`` builds the world (:meth:`scenarios.library.Scenario.make_world`),
+the controller (an :class:`scenarios.controllers.EgoController`: the receding-horizon loop of
+:mod:`mpc.loop`, highway-env's IDM as the baseline, or user code) and the adversary
+(:func:`episode_adversary`), runs ``scenario.steps`` policy steps and returns an
+:class:`EpisodeResult` with the trajectory, the per-step verdicts and latencies, and the
+outcome. :mod:`scenarios.gym_env` builds its world, adversary and robustness the same way.
+No global state, no hidden randomness: the same (config, seed) gives the same result, which
+is what lets a sweep farm episodes out to a process pool or Ray.
 """
 
 from __future__ import annotations
@@ -19,17 +21,18 @@ from pathlib import Path
 
 import numpy as np
 
-from mpc.loop import VERDICTS, Decision, RecedingHorizon
+from mpc.loop import VERDICTS, Decision
 from synth.errors import ProblemError
 from synth.robustness import robustness_trace
 from synth.smt import fresh_context
 
 from .adversaries import ADVERSARIES, V_MAX, make_adversary
-from .highway import World
+from .controllers import CONTROLLERS, IdmController, check_controller, make_controller
 from .library import Scenario
-from .model_world import ModelWorld
 
-CONTROLLERS = ("rhc", "idm")
+__all__ = ["CONTROLLERS", "CSV_COLUMNS", "EpisodeResult", "IdmController", "adversary_names",
+           "build_adversary", "episode_adversary", "robustness_per_step", "run_episode",
+           "step_json"]
 CSV_COLUMNS = ("k", "time", "gap", "v", "vl", "u", "w", "verdict", "latency_ms",
                "oracle_calls", "robustness_so_far")
 
@@ -74,28 +77,25 @@ def adversary_names() -> list[str]:
     return sorted(ADVERSARIES)
 
 
-# ============================================================================ controllers
+def episode_adversary(scenario: Scenario, name: str, seed: int):
+    """The adversary ``name`` for ``scenario`` seeded with ``seed``: a bundled one
+    (:func:`build_adversary`) or user code ``module:attr``; unknown names list the known
+    ones."""
+    from .controllers import is_user_ref, make_user_adversary
+
+    check_adversary(name)
+    if is_user_ref(name):
+        return make_user_adversary(name, scenario, seed)
+    return build_adversary(scenario, name, seed)
 
 
-class IdmController:
-    """highway-env's Intelligent Driver Model for the ego (the baseline a user compares
-    with): ``IDMVehicle.acceleration`` with its default parameters and target speed
-    ``scenario.v_target``, clipped to the ego's bounds."""
+def check_adversary(name: str) -> None:
+    """Raise ProblemError unless ``name`` is a bundled adversary or user code."""
+    from .controllers import is_user_ref
 
-    def __init__(self, scenario: Scenario, world: World):
-        from highway_env.vehicle.behavior import IDMVehicle
-
-        self.world, self.scenario = world, scenario
-        env = world.env
-        self.idm = IDMVehicle(env.road, env.vehicle.position, 0.0, env.vehicle.speed,
-                              target_speed=scenario.v_target)
-
-    def __call__(self, x) -> float:
-        env = self.world.env
-        ego = env.vehicle
-        ego.target_speed = self.scenario.v_target
-        a = float(self.idm.acceleration(ego_vehicle=ego, front_vehicle=env.lead))
-        return float(np.clip(a, self.scenario.a_min, self.scenario.a_max))
+    if name not in ADVERSARIES and not is_user_ref(name):
+        raise ProblemError(f"unknown adversary {name!r}; known adversaries: "
+                           f"{', '.join(adversary_names())}", key="adversary")
 
 
 # ============================================================================ results
@@ -213,106 +213,94 @@ class EpisodeResult:
 # ============================================================================ the episode
 
 
+@dataclass
+class _Log:
+    """What the loop records, step by step."""
+
+    states: list
+    u: list = field(default_factory=list)
+    w: list = field(default_factory=list)
+    verdicts: list = field(default_factory=list)
+    latency: list = field(default_factory=list)
+    calls: list = field(default_factory=list)
+    notes: list = field(default_factory=list)
+    records: list = field(default_factory=list)
+    frames: list = field(default_factory=list)
+    feasible: bool = True
+    collided: bool = False
+    cut_in_step: int | None = None
+
+    def decided(self, k: int, act) -> None:
+        self.verdicts.append(act.verdict)
+        self.latency.append(act.latency_ms)
+        self.calls.append(act.oracle_calls)
+        if act.record is not None:
+            self.records.append(act.record)
+        if act.verdict != Decision.FALLBACK:
+            return
+        if k == 0:
+            self.feasible = False
+            self.notes.append("no safe controller proven from the start state: "
+                              + (act.note or "no dominant plan"))
+        else:
+            self.notes.append(f"step {k}: fallback ({act.note or 'no tier certified'})")
+
+
 def run_episode(scenario: Scenario, seed: int, *, controller: str = "rhc",
                 adversary: str | None = None, gif: bool = False,
                 progress: Callable[[int], None] | None = None) -> EpisodeResult:
     """Run one closed-loop episode (see the module docstring)."""
-    from .controllers import USER_VERDICT, is_user_ref, make_user_adversary, make_user_controller
-
-    if controller not in CONTROLLERS and not is_user_ref(controller):
-        raise ProblemError(f"unknown controller {controller!r}; known: {', '.join(CONTROLLERS)}"
-                           " or your own, module:attr or path/to/file.py:attr",
-                           key="controller")
     adv_name = adversary or scenario.adversary
-    if adv_name not in ADVERSARIES and not is_user_ref(adv_name):
-        raise ProblemError(f"unknown adversary {adv_name!r}; known adversaries: "
-                           f"{', '.join(adversary_names())}", key="adversary")
+    check_controller(controller, scenario)
+    check_adversary(adv_name)
     fresh_context()  # reproducible: Z3 behaves as in a fresh process (see synth.smt)
     spec = scenario.spec()
-    system = scenario.system()
-    if scenario.plant == "model" and controller == "idm":
-        raise ProblemError("the idm controller drives highway-env's vehicles: it needs plant "
-                           "'highway'", key="controller")
-    plant = ModelWorld if scenario.plant == "model" else World
-    world = plant(scenario.world(seed), seed, render=gif)
+    world = scenario.make_world(seed, render=gif)
     try:
-        user = make_user_controller(controller, scenario) if is_user_ref(controller) else None
-        adv = (make_user_adversary(adv_name, scenario, seed) if is_user_ref(adv_name)
-               else build_adversary(scenario, adv_name, seed))
-    except BaseException:
-        world.close()
-        raise
-    cut_in_step = None
-    try:
+        ctrl = make_controller(controller, scenario, world, spec)
+        adv = episode_adversary(scenario, adv_name, seed)
         x = world.reset()
-        rhc = idm = None
-        if controller == "rhc":
-            rhc = RecedingHorizon(system, spec, scenario.rhc_config())
-            rhc.reset(x)
-        elif user is not None:
-            user.reset(seed)
-            idm = user
-        else:
-            idm = IdmController(scenario, world)
-        states, us, ws, verdicts, lat, calls, notes, frames = [x], [], [], [], [], [], [], []
-        feasible = True
-        collided = False
+        ctrl.reset(x, seed)
+        log = _Log(states=[x])
         for k in range(scenario.steps):
             if gif:
-                frames.append(world.frame())
-            if rhc is not None:
-                u_vec, rec = rhc.act(x)
-                u, plan = float(u_vec[0]), rec.plan
-                verdicts.append(rec.verdict)
-                lat.append(rec.latency_ms)
-                calls.append(rec.oracle_calls)
-                if k == 0 and rec.verdict == Decision.FALLBACK:
-                    feasible = False
-                    notes.append("no safe controller proven from the start state: "
-                                 + (rec.note or "no dominant plan"))
-                elif rec.verdict == Decision.FALLBACK:
-                    notes.append(f"step {k}: fallback ({rec.note or 'no tier certified'})")
-            else:
-                import time as _time
-
-                t0 = _time.perf_counter()
-                u, plan = idm(x), None
-                lat.append((_time.perf_counter() - t0) * 1000)
-                verdicts.append("idm" if user is None else USER_VERDICT)
-                calls.append(0)
-            w = float(adv(k, x, plan))
-            x = world.step(u, w)
+                log.frames.append(world.frame())
+            act = ctrl.act(x)
+            log.decided(k, act)
+            w = float(adv(k, x, act.plan))
+            x = world.step(act.u, w)
             # the command as applied (clipped to the bounds); highway-env's own action record
             # turns into its crash deceleration on a collision step
-            u_applied = float(np.clip(u, scenario.a_min, scenario.a_max))
-            w_applied = world.applied[1]
-            if rhc is not None:
-                rhc.observe(u_applied, x)
-            us.append(u_applied)
-            ws.append(w_applied)
-            states.append(x)
-            if cut_in_step is None and world.lead_switched:
-                cut_in_step = k + 1  # the observation after step k is the new lead's
+            u_applied = float(np.clip(act.u, scenario.a_min, scenario.a_max))
+            ctrl.observe(u_applied, x)
+            log.u.append(u_applied)
+            log.w.append(world.applied[1])
+            log.states.append(x)
+            if log.cut_in_step is None and world.lead_switched:
+                log.cut_in_step = k + 1  # the observation after step k is the new lead's
             if progress is not None:
                 progress(k + 1)
             if world.collided:
-                collided = True
-                notes.append(f"step {k}: collision (gap {x[0]:.2f} m)")
+                log.collided = True
+                log.notes.append(f"step {k}: collision (gap {x[0]:.2f} m)")
                 break
         if gif:
-            frames.append(world.frame())
+            log.frames.append(world.frame())
     finally:
         world.close()
-    states = np.array(states)
-    times = np.arange(len(states)) * scenario.period
-    rho = _robustness_so_far(spec.phi, states, np.array(us), np.array(ws))
+    return _result(scenario, seed, controller, adv_name, spec.phi, log)
+
+
+def _result(scenario, seed, controller, adv_name, phi, log: _Log) -> EpisodeResult:
+    states, u, w = np.array(log.states), np.array(log.u), np.array(log.w)
+    rho = _robustness_so_far(phi, states, u, w)
     return EpisodeResult(scenario=scenario, seed=seed, controller=controller,
-                         adversary=adv_name, times=times, states=states, u=np.array(us),
-                         w=np.array(ws), verdicts=verdicts, latency_ms=np.array(lat),
-                         oracle_calls=np.array(calls), robustness_so_far=rho,
-                         collided=collided, feasible_start=feasible, notes=notes,
-                         frames=frames, records=list(rhc.records) if rhc is not None else [],
-                         cut_in_step=cut_in_step)
+                         adversary=adv_name, times=np.arange(len(states)) * scenario.period,
+                         states=states, u=u, w=w, verdicts=log.verdicts,
+                         latency_ms=np.array(log.latency), oracle_calls=np.array(log.calls),
+                         robustness_so_far=rho, collided=log.collided,
+                         feasible_start=log.feasible, notes=log.notes, frames=log.frames,
+                         records=log.records, cut_in_step=log.cut_in_step)
 
 
 def step_json(r) -> dict:
@@ -331,12 +319,17 @@ def _ranges(ks: list[int]) -> str:
     return shown + (f" and {len(ks) - 10} more" if len(ks) > 10 else "")
 
 
-def _robustness_so_far(phi, states, u, w) -> np.ndarray:
-    """min over executed steps t <= k+1 of rho(phi, t), for k = 0..N-1: the state after the
-    last step is checked too, with the inputs it would read padded by their last values."""
-    n = len(u)
-    if n == 0:
-        return np.zeros(0)
+def robustness_per_step(phi, states, u, w) -> np.ndarray:
+    """``rho(phi, t)`` at every state ``t`` of an executed run (``states`` one row more than
+    the inputs; the last state reads the inputs padded by their last values)."""
     trace = {"gap": states[:, 0], "v": states[:, 1], "vl": states[:, 2],
              "a": np.append(u, u[-1]), "al": np.append(w, w[-1])}
-    return np.minimum.accumulate(robustness_trace(phi, trace))[1:]
+    return robustness_trace(phi, trace)
+
+
+def _robustness_so_far(phi, states, u, w) -> np.ndarray:
+    """min over executed steps t <= k+1 of rho(phi, t), for k = 0..N-1: the state after the
+    last step is checked too."""
+    if len(u) == 0:
+        return np.zeros(0)
+    return np.minimum.accumulate(robustness_per_step(phi, states, u, w))[1:]

@@ -11,8 +11,9 @@
 >>> info["phi_held"], info["robustness"]      # doctest: +SKIP
 
 The environment is one episode of the scenario (:func:`scenarios.episode.run_episode` without
-the controller): the **action** is the ego's acceleration [m/s^2], a ``Box(a_min, a_max,
-(1,), float32)`` (values outside are clipped); the lead is driven by the scenario's adversary
+the controller; the same world, adversary and robustness builders): the **action** is the
+ego's acceleration [m/s^2], a ``Box(a_min, a_max, (1,), float32)`` (values outside are
+clipped); the lead is driven by the scenario's adversary
 *inside* the environment. The worst-case adversary is given no plan (the environment has
 none); it then assumes the ego repeats the last planned input it saw, as on the loop's
 fallback steps -- inside the environment it never sees one, so it attacks an ego that holds
@@ -105,22 +106,14 @@ class ScenarioEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        from .episode import build_adversary
-        from .highway import World
-        from .model_world import ModelWorld
+        from .episode import episode_adversary
 
         ep_seed = int(seed) if seed is not None else int(self.np_random.integers(0, 2**31 - 1))
         sc = self.scenario
         if self._world is not None:
             self._world.close()
-        plant = ModelWorld if sc.plant == "model" else World
-        self._world = plant(sc.world(ep_seed), ep_seed, render=self.render_mode == "rgb_array")
-        if ":" in self.adversary_name:
-            from .controllers import make_user_adversary
-
-            self._adv = make_user_adversary(self.adversary_name, sc, ep_seed)
-        else:
-            self._adv = build_adversary(sc, self.adversary_name, ep_seed)
+        self._world = sc.make_world(ep_seed, render=self.render_mode == "rgb_array")
+        self._adv = episode_adversary(sc, self.adversary_name, ep_seed)
         x = self._world.reset()
         self._states, self._us, self._ws = [x], [], []
         self._k = 0
@@ -168,13 +161,10 @@ class ScenarioEnv(gym.Env):
         return np.clip(np.asarray(x, dtype=np.float64), self._low, self._high)
 
     def _robustness(self) -> tuple[float, float]:
-        from synth import robustness_trace
+        from .episode import robustness_per_step
 
-        states = np.array(self._states)
-        u, w = np.array(self._us), np.array(self._ws)
-        trace = {"gap": states[:, 0], "v": states[:, 1], "vl": states[:, 2],
-                 "a": np.append(u, u[-1]), "al": np.append(w, w[-1])}
-        rho = robustness_trace(self.phi, trace)
+        rho = robustness_per_step(self.phi, np.array(self._states), np.array(self._us),
+                                  np.array(self._ws))
         return float(np.min(rho)), float(rho[-1])
 
     def _info(self, x, rho_so_far: float, rho_step: float, w: float) -> dict:

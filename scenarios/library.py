@@ -119,6 +119,10 @@ class Scenario:
     def system(self):
         return self.parts.world.system()
 
+    def make_world(self, seed: int, *, render: bool = False):
+        """The plant for ``seed`` (:meth:`scenarios.settings.WorldSettings.make`)."""
+        return self.parts.world.make(seed, self.parts.adversary.bounds, render=render)
+
     @property
     def band(self) -> bool:
         """True when the gap must stay in the band ``[d_safe, d_max]`` (platoon)."""
