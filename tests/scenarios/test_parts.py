@@ -226,3 +226,26 @@ def test_a_user_controller_observes_what_the_run_applied():
     assert RECORDER.seeds == [5] and r.verdicts == ["user"] * 4
     assert [u for u, _ in RECORDER.seen] == list(r.u) == [-0.5] * 4
     assert np.array_equal(np.array([x for _, x in RECORDER.seen]), r.states[1:])
+
+
+PLATOON_FLAT = """\
+[scenario]
+name = "platoon"
+steps = 100
+gap0 = 11.0
+ego_speed0 = 20.0
+lead_speed0 = 20.0
+d_safe = 8.0
+d_max = 14.0
+vl_min = 10.0
+vl_max = 30.0
+al_min = -2.0
+al_max = 2.0
+v_target = 20.0
+adversary = "worst-case"
+adversary_start = 5
+"""
+
+
+def test_the_bundled_platoon_in_tables_is_its_flat_form(tmp_path):
+    assert load_scenario_file(_write(tmp_path, PLATOON_FLAT)) == get_scenario("platoon")
