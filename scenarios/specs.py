@@ -62,6 +62,7 @@ from __future__ import annotations
 
 import functools
 import math
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from fractions import Fraction
 from typing import ClassVar
@@ -130,7 +131,7 @@ class Dynamics:
 
 
 @dataclass(frozen=True)
-class SpecFamily:
+class SpecFamily(ABC):
     """The common part of a driving spec: the gap and speed limits, the goal speed, the
     judging slack and the file's own formulas (``""``: the family's)."""
 
@@ -145,26 +146,28 @@ class SpecFamily:
 
     # ------------------------------------------------------------ the family's formulas
 
+    @abstractmethod
     def default_guarantee(self) -> tuple[Formula, str]:
         """The family's guarantee as an AST and as the text shown for it."""
-        raise NotImplementedError
 
     def lead_limits(self, dyn: Dynamics) -> tuple[tuple[str, float], ...]:
         """The lead's speed limits the family assumes: ``(op, bound)`` pairs on ``vl``."""
         return ((">=", dyn.vl_min),)
 
+    @abstractmethod
     def terminal(self, dyn: Dynamics) -> Formula:
-        raise NotImplementedError
+        """The terminal set required at the end of each plan."""
 
     def tail_steps(self, dyn: Dynamics) -> int:
         """The look-ahead steps of the terminal's virtual tail (0: none)."""
         return 0
 
-    def check(self, dyn: Dynamics, gap0: float) -> None:
+    def check(self, dyn: Dynamics, gap0: float) -> None:  # noqa: B027 -- none by default
         """Cross-field checks of the family against the rest of the scenario."""
 
+    @abstractmethod
     def build(self, dyn: Dynamics) -> Spec:
-        raise NotImplementedError
+        """The controller's :class:`mpc.loop.Spec`."""
 
     # ------------------------------------------------------------ shared
 

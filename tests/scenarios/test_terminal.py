@@ -1,4 +1,4 @@
-"""The driving terminal condition is invariant under the safe action (scenarios.library).
+"""The driving terminal condition is invariant under the safe action (scenarios.specs.GapSpec).
 
 This is the premise of the recursive-feasibility claim in mpc.loop. Oracle: exact arithmetic
 throughout -- states are Fractions, the next state is computed exactly from the model, and
