@@ -65,7 +65,6 @@ import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from fractions import Fraction
-from typing import ClassVar
 
 import numpy as np
 
@@ -141,8 +140,6 @@ class SpecFamily(ABC):
     assume_margin: float = 1.0  # [m/s] the run is judged assuming vl >= vl_min - margin
     guarantee: str = ""  # STL over gap, v, vl, a, al; "" = the family's
     assume: str = ""  # STL over the same signals; "" = the lead's speed limits
-
-    kind: ClassVar[str] = ""
 
     # ------------------------------------------------------------ the family's formulas
 
@@ -221,8 +218,6 @@ class GapSpec(SpecFamily):
     v_cap: float = 35.0  # [m/s] speed bound used by the terminal condition
     terminal_margin: float = 1.0  # [m] extra gap the terminal condition keeps beyond d_safe
 
-    kind: ClassVar[str] = "gap"
-
     def default_guarantee(self) -> tuple[Formula, str]:
         ast = conj(var("gap") >= self.d_safe, var("v") >= 0, var("v") <= self.v_max)
         return ast, (f"gap >= {number_text(self.d_safe)} & v >= 0 & "
@@ -290,8 +285,6 @@ class BandSpec(SpecFamily):
     ``[vl_min, vl_max]``, with the feedback law's invariant terminal set (module docstring)."""
 
     d_max: float = 14.0  # [m] the band's upper end (> d_safe)
-
-    kind: ClassVar[str] = "band"
 
     @property
     def mid(self) -> Fraction:
