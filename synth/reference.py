@@ -49,17 +49,21 @@ def _check(phi: Formula, trace: Mapping, t: int) -> None:
                                  f"but the signal has T={T} steps (and t must be >= 0)")
 
 
-def _lhs(p: Pred, trace: Mapping, t: int, exact: bool = False):
-    """``sum c_i * s_i[t] - k``: exactly when ``exact`` or every value is a Fraction, else in
-    floats in the same order as the vectorized code."""
+def _lhs(p: Pred, trace: Mapping, t: int):
+    """``sum c_i * s_i[t] - k``: exactly when every value is a Fraction, else in floats in the
+    same order as the vectorized code."""
     vals = [trace[name][t] for name, _ in p.terms]
-    if exact or (vals and all(isinstance(v, Fraction) for v in vals)):
-        return sum((c * v for (_, c), v in zip(p.terms, vals, strict=True)),
-                   Fraction(0)) - p.const
+    if vals and all(isinstance(v, Fraction) for v in vals):
+        return _exact_lhs(p, trace, t)
     total = 0.0
     for (_, c), v in zip(p.terms, vals, strict=True):
         total += float(c) * float(v)
     return total - float(p.const)
+
+
+def _exact_lhs(p: Pred, trace: Mapping, t: int) -> Fraction:
+    """``sum c_i * s_i[t] - k`` in Fractions."""
+    return sum((c * trace[name][t] for name, c in p.terms), Fraction(0)) - p.const
 
 
 def robustness_naive(phi: Formula, trace: Mapping, t: int):
@@ -80,10 +84,10 @@ def robustness_exact(phi: Formula, trace: Mapping, t: int = 0) -> Fraction | flo
 class _Robustness(FormulaVisitor):
     """Eq. robust_STL plus Until at one step: ``at(phi, t)``, memoized per (node, step)."""
 
-    __slots__ = ("trace", "exact", "memo")
+    __slots__ = ("trace", "lhs", "memo")
 
     def __init__(self, trace: Mapping, exact: bool):
-        self.trace, self.exact = trace, exact
+        self.trace, self.lhs = trace, _exact_lhs if exact else _lhs
         self.memo: dict[tuple[int, int], tuple[Formula, object]] = {}
 
     def at(self, phi: Formula, t: int):
@@ -99,7 +103,7 @@ class _Robustness(FormulaVisitor):
         return INF if phi.value else -INF
 
     def visit_pred(self, phi: Pred, t: int):
-        d = _lhs(phi, self.trace, t, self.exact)
+        d = self.lhs(phi, self.trace, t)
         return d if phi.sign > 0 else -d
 
     def visit_not(self, phi: Not, t: int):
