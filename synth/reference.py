@@ -6,9 +6,10 @@ Python loops (memoized per node and step); :func:`robustness_exact` is the same 
 every predicate in Fractions (:meth:`synth.arena.Arena.rho_exact`, Lemma 2);
 :func:`satisfied_naive` is the Boolean semantics. A trace of Python floats (or
 numpy values) is evaluated in floats, in the vectorized code's order; a predicate whose
-signals all hold Fractions at that step is evaluated exactly (the exact checks' oracle). Both
-are deliberately simple and slow (``G[0,100] F[0,100] p`` costs ~10^4 predicate evaluations
-per step); use :func:`synth.robustness.robustness_trace` for real work. The only validation
+signals all hold Fractions at that step is evaluated exactly (the exact checks' oracle). They
+are deliberately simple and slow (Python numbers, one step at a time; the robustness memoizes
+each node at each step, the Boolean semantics nothing); use
+:func:`synth.robustness.robustness_trace` for real work. The only validation
 is the range check: every signal must reach the last step at which the formula reads it (so
 that a negative index never silently wraps around; a signal read only early, such as an
 input, may be shorter than the states).
