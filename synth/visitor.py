@@ -12,9 +12,11 @@ name in snake case (``visit_pred``, ``visit_bool_const``, ``visit_until``), and 
 walker has no own case for (the structural walks use it to recurse over ``children()``).
 
 Dispatch is one dict lookup on the node's class: each walker class gets a table
-``node class -> handler`` built once, when the class (or a node class) is defined. A node
-class that was never registered (a subclass of a node) is resolved once along its MRO and
-cached. A walker without a case for a node it meets raises :class:`WalkerError` naming both.
+``node class -> handler`` built once, when the walker class is defined (or a node class is
+registered). A node class that was never registered (a subclass of a node) is resolved once
+along its MRO and cached. A walker without a case for a node it meets raises
+:class:`WalkerError` naming both. Because the table is built with the class, a handler is
+changed by subclassing, not by assigning to the class afterwards.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from typing import Any, ClassVar
 
 from .errors import SynthError
 
-__all__ = ["FormulaVisitor", "WalkerError", "memoized", "node_types", "register_nodes"]
+__all__ = ["FormulaVisitor", "WalkerError", "case_name", "memoized", "node_types", "register_nodes"]
 
 _NODES: list[type] = []
 
