@@ -11,12 +11,13 @@
 - ``tube-mpc``: :class:`scripts.comparators.tube_mpc.TubeMPC` (band scenarios only),
 
 and prints one markdown table per scenario: episodes, collisions, spec violations
-(episodes with robustness < 0), steps certified (rhc), steps where the QP was infeasible
-(the MPCs), mean speed, the median and the minimum over episodes of the minimum gap, the
-band error (mean ``|gap - band centre|``, band scenarios) and the per-step latency median
-and p95 over all steps (run_episode measures a user controller's ``act`` the same way it
-records the loop's steps). A second table per scenario gives the mean speed and minimum gap
-for each horizon (rhc and the robust MPC, ``horizon`` set with ``Scenario.with_settings``).
+(episodes with robustness < 0), steps certified (rhc), steps where the QP was infeasible and
+steps where full braking was its only feasible plan (the MPCs), mean speed, the median and
+the minimum over episodes of the minimum gap, the band error (mean ``|gap - band centre|``,
+band scenarios) and the per-step latency median and p95 over all steps (run_episode measures
+a user controller's ``act`` the same way it records the loop's steps). A second table per
+scenario gives the mean speed and minimum gap for each horizon (rhc and the robust MPC,
+``horizon`` set with ``Scenario.with_settings``).
 
 Every ``--verify-every``-th plan of the robust MPC on a scenario without a band is checked
 afterwards against rhsim's own window problem (:func:`mpc.loop.window_problem`, the plan
@@ -59,6 +60,7 @@ class Outcome:
     steps: int
     certified: int
     infeasible: int
+    braking: int
     mean_speed: float
     min_gap: float
     band_error: float
@@ -138,6 +140,7 @@ def run_one(scenario, label: str, adversary: str, seed: int, verify_every: int =
                   violated=bool(r.robustness < 0), steps=r.steps,
                   certified=sum(1 for s in r.records if s.certificate is not None),
                   infeasible=rec.inner.infeasible_steps if rec else 0,
+                  braking=getattr(rec.inner, "braking_steps", 0) if rec else 0,
                   mean_speed=float(r.states[:, 1].mean()), min_gap=float(gaps.min()),
                   band_error=float(band), latency_ms=np.asarray(r.latency_ms), seconds=seconds)
     if rec is not None and label == "robust-mpc" and verify_every and not scenario.band:
@@ -177,16 +180,18 @@ def _f(x: float, nd: int = 2) -> str:
 def table(outcomes: list[Outcome], name: str, horizon: int) -> str:
     """The main markdown table of scenario ``name`` at its base horizon."""
     rows = [o for o in outcomes if o.scenario == name and o.horizon == horizon]
-    head = ("| controller | episodes | collisions | violations | certified steps | infeasible "
-            "QP steps | mean speed [m/s] | min gap median [m] | min gap min [m] | band error "
-            "[m] | latency median [ms] | latency p95 [ms] | QP plans passing exact check |")
+    head = ("| controller | episodes | collisions | violations | certified steps | QP infeasible"
+            " / braking-only steps | mean speed [m/s] | min gap median [m] | min gap min [m] "
+            "| band error [m] | latency median [ms] | latency p95 [ms] | QP plans passing exact "
+            "check |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for lab in dict.fromkeys(o.label for o in rows):
         g = [o for o in rows if o.label == lab]
         lat = np.concatenate([o.latency_ms for o in g])
         steps = sum(o.steps for o in g)
         cert = f"{sum(o.certified for o in g)}/{steps}" if lab == "rhc" else "n/a"
-        infe = f"{sum(o.infeasible for o in g)}/{steps}" if lab.endswith("mpc") else "n/a"
+        infe = (f"{sum(o.infeasible for o in g)} / {sum(o.braking for o in g)} of {steps}"
+                if lab.endswith("mpc") else "n/a")
         chk = sum(o.checked for o in g)
         ver = f"{sum(o.passed for o in g)}/{chk}" if chk else "n/a"
         band = _f(float(np.mean([o.band_error for o in g])))

@@ -54,7 +54,8 @@ with no tuning, so the tightened constraints hold in the returned plan to far be
 millimetre; OSQP (ADMM) is as fast here but its default 1e-3/1e-4 accuracy would let the
 plan cross a tightened bound by centimetres unless the tolerances are tightened, which costs
 it its speed. If the QP is infeasible (or the solver fails) the controller brakes fully and
-counts the step (``infeasible_steps``).
+counts the step (``infeasible_steps``; the steps where full braking is the only feasible plan
+are counted apart, ``braking_steps``).
 
 Run it: ``rhsim run follow --controller scripts/comparators/robust_mpc.py:RobustMPC``.
 """
@@ -160,7 +161,8 @@ class RobustMPC:
         1e-8 residuals never cross it (the plans then pass an exact check).
 
     Attributes ``infeasible_steps`` (steps braked fully because the QP had no solution),
-    ``steps`` and ``last_plan`` (the last QP plan, (H,) floats, or ``None``).
+    ``braking_steps`` (steps where full braking was the only feasible plan, :meth:`plan`),
+    ``steps``, ``last_plan`` (the last plan, (H,) floats, or ``None``) and ``last_status``.
     """
 
     def __init__(self, scenario, horizon: int | None = None, *, q_v: float = 1.0,
@@ -186,7 +188,7 @@ class RobustMPC:
         gap = self.p["gap"] + self.Gu[:, 0, :] @ u
         v = self.p["v"] + self.Gu[:, 1, :] @ u
         D, tol = sc.d_safe + sc.terminal_margin, self.tol
-        cons = [u >= sc.a_min, u <= sc.a_max, v >= tol, v <= sc.v_max - tol,
+        cons = [u >= sc.a_min, u <= sc.a_max, v >= 0, v <= sc.v_max - tol,
                 gap >= sc.d_safe + tol, gap[H - 1] >= D + tol, v[H - 1] <= sc.v_cap - tol,
                 gap[H - 1] + self.p["lead_stop"] - (self.alpha * v[H - 1] + self.beta)
                 >= D + tol]
@@ -200,39 +202,83 @@ class RobustMPC:
 
     def reset(self, seed: int) -> None:
         """Start an episode (the controller is deterministic; ``seed`` is unused)."""
-        self.a_prev, self.infeasible_steps, self.steps = 0.0, 0, 0
+        self.a_prev, self.infeasible_steps, self.braking_steps, self.steps = 0.0, 0, 0, 0
         self.last_plan: np.ndarray | None = None
+        self.last_status = ""
 
-    def plan(self, x, a_prev: float = 0.0) -> np.ndarray | None:
-        """The QP's plan (H,) [m/s^2] from the state ``x = (gap, v, vl)`` after the input
-        ``a_prev``, or ``None`` when the QP is infeasible or the solver fails."""
-        x = np.asarray(x, float)
-        worst = worst_gap_offsets(x, self.sc, self.Phi, self.Gw, self.d)
+    def _set(self, x, a_prev: float) -> None:
+        """The QP's parameters for the state ``x`` after the input ``a_prev``."""
         w = extreme_lead(x[2], self.H, self.sc, brake=True)
-        vl_H = x[2] + self.T * w.sum()
-        self.p["gap"].value = worst
+        self.p["gap"].value = worst_gap_offsets(x, self.sc, self.Phi, self.Gw, self.d)
         self.p["gap_best"].value = worst_gap_offsets(x, self.sc, self.Phi, self.Gw, self.d,
                                                      brake=False)
         self.p["v"].value = self.Phi[:, 1, :] @ x + self.d[:, 1]
-        self.p["lead_stop"].value = stop_travel(vl_H, self.lead_decel, self.T, self.c)
+        self.p["lead_stop"].value = stop_travel(x[2] + self.T * w.sum(), self.lead_decel,
+                                                self.T, self.c)
         self.p["a_prev"].value = float(a_prev)
+
+    def slack(self, plan) -> float:
+        """The smallest margin of ``plan`` (H,) in the QP's constraints at the state last
+        given to :meth:`plan` (>= 0: it meets every one)."""
+        sc, u, p = self.sc, np.asarray(plan, float), self.p
+        gap = p["gap"].value + self.Gu[:, 0, :] @ u
+        v = p["v"].value + self.Gu[:, 1, :] @ u
+        D, tol = sc.d_safe + sc.terminal_margin, self.tol
+        term = gap[-1] + p["lead_stop"].value - np.max(self.alpha * v[-1] + self.beta)
+        parts = [u - sc.a_min, sc.a_max - u, v, sc.v_max - tol - v, gap - sc.d_safe - tol,
+                 [gap[-1] - D - tol, sc.v_cap - tol - v[-1], term - D - tol]]
+        if sc.band:
+            parts.append(sc.d_max - tol - (p["gap_best"].value + self.Gu[:, 0, :] @ u))
+        return float(min(np.min(q) for q in parts))
+
+    def braking_plan(self, x) -> np.ndarray:
+        """Full braking, the last step stopping the ego exactly (never reversing)."""
+        v, plan = float(x[1]), np.zeros(self.H)
+        for t in range(self.H):
+            plan[t] = max(self.sc.a_min, -max(v, 0.0) / self.T)
+            v += self.T * plan[t]
+        return plan
+
+    def _no_reverse(self, plan, v: float) -> np.ndarray:
+        """``plan`` clipped to the bounds and to ``a_t >= -v_t / T`` (solver residuals of
+        1e-10 must not predict a reversing ego)."""
+        out = np.clip(np.asarray(plan, float), self.sc.a_min, self.sc.a_max)
+        for t in range(self.H):
+            out[t] = max(out[t], -max(v, 0.0) / self.T)
+            v += self.T * out[t]
+        return out
+
+    def plan(self, x, a_prev: float = 0.0) -> np.ndarray | None:
+        """The QP's plan (H,) [m/s^2] from the state ``x = (gap, v, vl)`` after the input
+        ``a_prev``, or ``None`` when the QP is infeasible.
+
+        When the solver reports no solution but full braking meets every constraint
+        (``slack >= -1e-9``: the feasible set has shrunk to that one plan, where an
+        interior-point method may report infeasibility), the plan is full braking and
+        ``last_status`` says ``"braking"``; otherwise ``"optimal"`` or ``"infeasible"``."""
+        x = np.asarray(x, float)
+        self._set(x, a_prev)
         try:
             self.problem.solve(solver=self._cp.CLARABEL)
+            solved = self.problem.status == self._cp.OPTIMAL and self.u.value is not None
         except self._cp.SolverError:
-            return None
-        if self.problem.status != self._cp.OPTIMAL or self.u.value is None:
-            return None
-        return np.clip(np.asarray(self.u.value, float), self.sc.a_min, self.sc.a_max)
+            solved = False
+        if solved:
+            self.last_status = "optimal"
+            return self._no_reverse(self.u.value, x[1])
+        brake = self.braking_plan(x)
+        self.last_status = "braking" if self.slack(brake) >= -1e-9 else "infeasible"
+        return brake if self.last_status == "braking" else None
 
     def act(self, observation) -> float:
-        """The first input of the QP's plan; full braking (counted) when it is infeasible."""
+        """The first input of the QP's plan; full braking when the QP is infeasible (counted
+        in ``infeasible_steps``; ``braking_steps`` counts the steps whose only feasible plan
+        was full braking, see :meth:`plan`)."""
         self.steps += 1
         plan = self.plan(observation, self.a_prev)
         self.last_plan = plan
-        if plan is None:
-            self.infeasible_steps += 1
-            a = self.sc.a_min
-        else:
-            a = float(plan[0])
+        self.infeasible_steps += plan is None
+        self.braking_steps += self.last_status == "braking"
+        a = self.sc.a_min if plan is None else float(plan[0])
         self.a_prev = a
         return a

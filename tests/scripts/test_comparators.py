@@ -118,8 +118,17 @@ def test_plan_then_braking_keeps_the_gap_against_every_lead(x0):
 
 def test_infeasible_start_brakes_fully_and_is_counted():
     mpc = RobustMPC(FOLLOW, horizon=4)
-    assert mpc.act(np.array([3.0, 25.0, 10.0])) == FOLLOW.a_min  # already inside d_safe
-    assert mpc.infeasible_steps == 1 and mpc.last_plan is None
+    x = np.array([3.0, 25.0, 10.0])  # already inside d_safe: even braking fails
+    assert mpc.act(x) == FOLLOW.a_min
+    assert mpc.infeasible_steps == 1 and mpc.braking_steps == 0 and mpc.last_plan is None
+    assert mpc.slack(mpc.braking_plan(x)) < 0
+
+
+def test_solved_plans_meet_the_constraints_by_their_own_evaluation():
+    mpc = RobustMPC(FOLLOW, horizon=6)
+    for x in ([30.0, 25.0, 25.0], [12.9, 10.7, 5.8], [6.2, 1.1, 0.0]):
+        plan = mpc.plan(x, -6.0)
+        assert mpc.last_status == "optimal" and mpc.slack(plan) >= -1e-8
 
 
 def test_robust_mpc_never_collides_under_hard_brake_as_a_user_controller():
