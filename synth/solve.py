@@ -1,14 +1,15 @@
 """The entry point :func:`solve`: synthesize a controller for a :class:`~synth.problem.Problem`
-with one of the algorithms of :mod:`synth.solvers`."""
+with one of the methods of :mod:`synth.solvers.registry` (the reactive hierarchy of Sec. 4,
+``game="reactive"``, is :func:`synth.solvers.reactive.solve_reactive`)."""
 
 from __future__ import annotations
 
 from . import validate
-from .affine import AffineOptions, solve_affine_game
+from .affine import AffineOptions
 from .errors import InputTypeError
 from .problem import Problem
-from .results import ALL_GAMES, METHODS, GameKind, Method, SolveOptions, SynthResult
-from .solvers.open_loop import solve_open_loop
+from .results import ALL_GAMES, GameKind, Method, SolveOptions, SynthResult
+from .solvers import registry
 from .solvers.reactive import ReactiveOptions, solve_reactive
 
 
@@ -23,8 +24,9 @@ def solve(problem: Problem, method: Method | str = Method.EPS_CEGIS,
     Parameters
     ----------
     method : {"eps-cegis", "naive", "memoryless", "z3-direct"} (:class:`~synth.results.Method`)
-        The open-loop algorithm (ignored by ``game="reactive"``, whose options choose the
-        sub-queries' method).
+        The open-loop algorithm, a name of :func:`synth.solvers.registry.names` deciding
+        ``game`` (ignored by ``game="reactive"``, whose options choose the sub-queries'
+        method, and by ``game="affine"``).
     game : {"dominant", "env-dominant", "reactive", "affine"} (:class:`~synth.results.GameKind`)
         "env-dominant" asks for the environment's dominant strategy (``exists w forall u: not
         phi``, end of Sec. 3); "reactive" builds a causal decision tree (Sec. 4,
@@ -50,13 +52,12 @@ def solve(problem: Problem, method: Method | str = Method.EPS_CEGIS,
     if not isinstance(problem, Problem):
         raise InputTypeError(f"problem must be a synth.Problem, got {type(problem).__name__}")
     validate.check_solve_args(method=method, game=game, eps=eps, timeout_s=timeout_s,
-                              seed=seed, methods=METHODS, games=ALL_GAMES)
-    if game == GameKind.AFFINE:
-        return solve_affine_game(problem, eps, timeout_s=timeout_s, options=options, seed=seed)
+                              seed=seed, methods=registry.names(), games=ALL_GAMES)
     if game == GameKind.REACTIVE:
         return solve_reactive(problem, eps=eps, timeout_s=timeout_s, options=options)
-    return solve_open_loop(problem, Method(method), GameKind(game), eps, timeout_s=timeout_s,
-                           options=options, seed=seed)
+    solver = registry.for_game(game, str(method))
+    return solver.solve(problem, GameKind(game), eps, timeout_s=timeout_s, options=options,
+                        seed=seed)
 
 
 __all__ = ["solve"]

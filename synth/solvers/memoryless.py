@@ -32,10 +32,10 @@ class MemorylessOptions(SolveOptions):
         check_options_int("memory", self.memory)
 
 
-def solve_memoryless(arena: Arena, budget: Budget, res: SynthResult,
+def solve_memoryless(arena: Arena, eps, budget: Budget, res: SynthResult,
                      options: MemorylessOptions, seed: int) -> None:
     """Raman et al.'s bounded scheme: beat the latest ``memory`` counterexamples, remove
-    nothing, stop after ``max_rounds`` with "unknown"."""
+    nothing, stop after ``max_rounds`` with "unknown" (no margin: ``eps`` is ``None``)."""
     max_rounds, memory = options.max_rounds, options.memory
     res.oracle_call_bound = 2 * max_rounds
     adv = Adversary(arena)

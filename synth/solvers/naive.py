@@ -22,8 +22,9 @@ from ..smt import holds
 from ..systems import Choices
 
 
-def solve_naive(arena: Arena, budget: Budget, res: SynthResult, seed: int) -> None:
-    """Alg. 1: FindSat against the latest counterexample, remove exactly the refuted u."""
+def solve_naive(arena: Arena, eps, budget: Budget, res: SynthResult, options, seed: int) -> None:
+    """Alg. 1: FindSat against the latest counterexample, remove exactly the refuted u (the
+    solver contract's signature, :data:`synth.solvers.open_loop.Run`: no margin, no tuning)."""
     if not all(isinstance(s, Choices) or s.lo == s.hi for s in arena.ctrl_sets):
         raise SynthError("method 'naive' (Alg. 1) needs finite input sets ({ choices = [...] }); "
                          "use 'eps-cegis' for boxes")

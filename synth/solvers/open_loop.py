@@ -1,47 +1,95 @@
 """The open-loop games ("dominant": ``exists u forall w: phi``; "env-dominant": ``exists w
-forall u: not phi``, the players swapped as at the end of the paper's Sec. 3): run one of the
-four algorithms on the arena, then re-verify a dominant answer exactly and fill in its
-statistics. :func:`synth.solve` dispatches here; the reactive solver asks its sub-games here.
+forall u: not phi``, the players swapped as at the end of the paper's Sec. 3) under the solver
+contract (:mod:`synth.solvers.base`): :class:`OpenLoopSolver` runs one algorithm on the arena,
+then re-verifies a dominant answer exactly and fills in its statistics. The four algorithms
+(eps-cegis, naive, memoryless, z3-direct) are registered in :mod:`synth.solvers.registry`;
+:func:`synth.solve` looks them up there, and the reactive solver asks its sub-games here.
 """
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass
+from enum import StrEnum
 from fractions import Fraction
+from typing import Any
 
 import numpy as np
 
-from ..arena import Arena, Budget
-from ..errors import InputTypeError, InternalError, SolverTimeout, SynthError
+from ..arena import Arena, Budget, Session
+from ..errors import InternalError, SolverTimeout, SynthError
 from ..oracles import WORST_CASE_TIMEOUT_MS, verify_dominant, worst_case
 from ..problem import Problem
 from ..results import GameKind, Method, SolveOptions, Stop, SynthResult, Verdict
 from ..stl import to_fraction
-from .eps_cegis import EpsCegisOptions, solve_eps_cegis
-from .memoryless import MemorylessOptions, solve_memoryless
-from .naive import solve_naive
-from .z3_direct import solve_z3_direct
+from .base import Offer, Solver
 
 # The margin when neither the call nor the problem gives one.
 DEFAULT_EPS = Fraction(1, 10)
 
-# The options type of each method (naive and z3-direct have only the common ones).
-OPTIONS: dict[Method, type[SolveOptions]] = {
-    Method.EPS_CEGIS: EpsCegisOptions,
-    Method.NAIVE: SolveOptions,
-    Method.MEMORYLESS: MemorylessOptions,
-    Method.Z3_DIRECT: SolveOptions,
-}
+#: What one algorithm does on the arena: ``run(arena, eps, budget, res, options, seed)`` fills
+#: in ``res`` (eps is ``None`` when the method decides the exact Boolean question).
+Run = Callable[[Arena, Fraction | None, Budget, SynthResult, Any, int], None]
+
+# Offer fields and the option names that take them (an options type takes those it has).
+_OFFERED = {"hints": "hints", "warm": "warm", "max_calls": "max_calls", "cache": "session"}
+
+
+class Margin(StrEnum):
+    """When eps is the margin a "none" is complete for (``SynthResult.eps``)."""
+
+    ALWAYS = "always"      # eps-cegis: the problem's or the default eps when none is given
+    EXPLICIT = "explicit"  # z3-direct: the eps-strengthened question only for an explicit eps
+    NEVER = "never"        # naive, memoryless: the exact Boolean question
+
+
+@dataclass(frozen=True)
+class OpenLoopSolver(Solver):
+    """An open-loop algorithm: its name, options type, ``run`` and :class:`Margin`."""
+
+    name: str
+    options_type: type
+    run: Run
+    margin: Margin
+    games: tuple[GameKind, ...] = (GameKind.DOMINANT, GameKind.ENV_DOMINANT)
+
+    def solve(self, problem: Problem, game: GameKind, eps=None, *,
+              timeout_s: float | None = None, options: Any = None,
+              seed: int = 0) -> SynthResult:
+        return solve_open_loop(problem, Method(self.name), game, eps, timeout_s=timeout_s,
+                               options=options, seed=seed)
+
+    def uses(self) -> frozenset[str]:
+        have = {f.name for f in dataclasses.fields(self.options_type)}
+        return frozenset(k for k, name in _OFFERED.items() if name in have)
+
+    def options_from(self, offer: Offer) -> Any:
+        kw = {_OFFERED[k]: getattr(offer, k) for k in self.uses()}
+        if offer.winner_only:  # the caller checks what it executes itself
+            kw.update(reverify=False, worst_case_robustness=False)
+        return self.options_type(**kw)
+
+    def cache(self, problem: Problem, previous: Any = None) -> Any:
+        if "cache" not in self.uses():
+            return None
+        if previous is not None and previous.compatible(problem):
+            return previous
+        return Session(problem)
 
 
 def options_for(method: Method, options: SolveOptions | None) -> SolveOptions:
     """``options``, or the method's defaults; a wrong options type is an error."""
-    kind = OPTIONS[Method(method)]
-    if options is None:
-        return kind()
-    if type(options) is not kind:
-        raise InputTypeError(f"method {str(method)!r} takes options of type {kind.__name__}, "
-                             f"got {type(options).__name__}")
-    return options
+    return _solver(method).check_options(options)
+
+
+def _solver(method: Method) -> OpenLoopSolver:
+    from .registry import get
+
+    solver = get(str(method))
+    if not isinstance(solver, OpenLoopSolver):
+        raise InternalError(f"{method!r} is not an open-loop solver")
+    return solver
 
 
 def solve_open_loop(problem: Problem, method: Method, game: GameKind, eps, *,
@@ -49,7 +97,8 @@ def solve_open_loop(problem: Problem, method: Method, game: GameKind, eps, *,
                     seed: int) -> SynthResult:
     """One open-loop game solved by ``method`` (arguments as :func:`synth.solve`, checked)."""
     method, game = Method(method), GameKind(game)
-    opts = options_for(method, options)
+    solver = _solver(method)
+    opts = solver.check_options(options)
     explicit_eps = eps is not None
     eps_f = margin_and_budget(problem, eps, timeout_s)
     max_calls = getattr(opts, "max_calls", None)
@@ -58,18 +107,12 @@ def solve_open_loop(problem: Problem, method: Method, game: GameKind, eps, *,
     arena = Arena(problem, "u" if game == GameKind.DOMINANT else "w", session)
     # eps is the margin a "none" is complete for: eps-cegis and the eps-strengthened z3-direct
     # have one; naive, memoryless and plain z3-direct decide the exact Boolean question.
-    has_eps = method == Method.EPS_CEGIS or (method == Method.Z3_DIRECT and explicit_eps)
+    has_eps = solver.margin == Margin.ALWAYS or (solver.margin == Margin.EXPLICIT
+                                                 and explicit_eps)
     res = SynthResult(verdict=Verdict.UNKNOWN, method=method, game=game,
                       eps=float(eps_f) if has_eps else None, lipschitz=arena.L)
     try:
-        if method == Method.EPS_CEGIS:
-            solve_eps_cegis(arena, eps_f, budget, res, opts, seed)
-        elif method == Method.NAIVE:
-            solve_naive(arena, budget, res, seed=seed)
-        elif method == Method.MEMORYLESS:
-            solve_memoryless(arena, budget, res, opts, seed=seed)
-        else:
-            solve_z3_direct(arena, eps_f if explicit_eps else None, budget, res)
+        solver.run(arena, eps_f if has_eps else None, budget, res, opts, seed)
     except SolverTimeout as exc:
         res.verdict, res.stop = Verdict.UNKNOWN, Stop(exc.stop)
         res.reason = f"solver gave up: {exc} (budget {timeout_s} s)"
@@ -132,4 +175,5 @@ def _certify_floats(arena: Arena, res: SynthResult, budget: Budget) -> bool | No
         return None
 
 
-__all__ = ["DEFAULT_EPS", "OPTIONS", "margin_and_budget", "options_for", "solve_open_loop"]
+__all__ = ["DEFAULT_EPS", "Margin", "OpenLoopSolver", "margin_and_budget", "options_for",
+           "solve_open_loop"]

@@ -14,8 +14,9 @@ from ..smt import at_least, holds, in_set, value_of
 
 
 def solve_z3_direct(arena: Arena, eps: Fraction | None, budget: Budget,
-                    res: SynthResult) -> None:
-    """``exists u . forall w in W . phi`` (or ``rho >= eps``) as one quantified Z3 query."""
+                    res: SynthResult, options=None, seed: int = 0) -> None:
+    """``exists u . forall w in W . phi`` (or ``rho >= eps``) as one quantified Z3 query (no
+    tuning, no sampling: ``options`` and ``seed`` are unused)."""
     s = z3.Solver()
     s.add(*in_set(arena.ctrl_flat, arena.ctrl_sets))
     tr = arena.sym_trace(arena.ctrl_flat, arena.adv_flat)
