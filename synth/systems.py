@@ -671,3 +671,58 @@ def check_formula(phi: Formula, system: LinearSystem, H: int, t: int = 0) -> dic
                 raise ProblemError(f"the formula reads {kind} {n!r} at step {last} (from "
                                    f"t = {t}), beyond the horizon H = {H}: {what}")
     return reads
+
+
+# --------------------------------------------------------------------------- exact steps
+
+#: An exact affine expression ``c + sum_j a_j z_j`` in variables ``z_j`` (for example the
+#: free disturbances of a window, flattened in time order): ``(c, {j: a_j})``.
+AffineExpr = tuple[Fraction, dict[int, Fraction]]
+
+
+def _exact(v) -> Fraction:
+    """A number as the exact rational it is (a float at its binary value)."""
+    if isinstance(v, Fraction):
+        return v
+    if isinstance(v, (float, np.floating)):
+        return Fraction(float(v))
+    return Fraction(v)
+
+
+def constant(v) -> AffineExpr:
+    """The number ``v`` (exactly) as an affine expression without variables."""
+    return _exact(v), {}
+
+
+def step_affine_exact(system: LinearSystem, x: Sequence[AffineExpr],
+                      u: Sequence[AffineExpr], w: Sequence[AffineExpr]) -> list[AffineExpr]:
+    """One step ``x' = A x + B u + C w + c`` in exact arithmetic, each coordinate of ``x``
+    (n_x), ``u`` (n_u) and ``w`` (n_w) an :data:`AffineExpr` in the same variables: the
+    affine expressions of ``x'``. (A state as an affine function of the disturbances still to
+    come, as a causal strategy's feedback row reads it.)"""
+    out = []
+    for r in range(system.n_x):
+        const, coef = system.c_exact[r], {}
+        for M, vec in ((system.A_exact, x), (system.B_exact, u), (system.C_exact, w)):
+            for q, (c0, cs) in enumerate(vec):
+                m = M[r][q]
+                if not m:
+                    continue
+                const += m * c0
+                for j, a in cs.items():
+                    coef[j] = coef.get(j, Fraction(0)) + m * a
+        out.append((const, coef))
+    return out
+
+
+def step_exact(system: LinearSystem, x: Sequence, u: Sequence,
+               w: Sequence | None = None) -> list[Fraction]:
+    """The next state ``A x + B u + C w + c`` exactly (``w = 0`` when ``None``); floats are
+    taken at their binary value."""
+    w = [0] * system.n_w if w is None else w
+    nxt = step_affine_exact(system, [constant(v) for v in x], [constant(v) for v in u],
+                            [constant(v) for v in w])
+    return [c for c, _ in nxt]
+
+
+__all__ += ["AffineExpr", "constant", "step_affine_exact", "step_exact"]

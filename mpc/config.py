@@ -1,0 +1,43 @@
+"""The receding-horizon loop's settings (:class:`RHCConfig`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import synth
+from synth.results import GameKind
+from synth.solvers import registry
+from synth.solvers.base import UnknownSolverError
+
+
+@dataclass(frozen=True)
+class RHCConfig:
+    """Receding-horizon settings: horizon H [steps], eps [robustness units], the per-step
+    budgets -- ``max_calls`` oracle calls (deterministic: the same run on any machine) and
+    ``budget`` seconds (a guard against stalls, which makes a run depend on the machine when
+    it binds; such steps are marked) --, the per-step synthesizer and whether to try the
+    reactive tier (affine causal strategies) when no open-loop plan is certified."""
+
+    horizon: int = 10
+    eps: float = 0.1
+    budget: float = 0.5
+    max_calls: int = 30
+    method: str = "eps-cegis"
+    reactive: bool = True
+    history: int | None = None  # executed steps kept in each window (default: phi's reach)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.horizon, int) or self.horizon < 1:
+            raise synth.InputError(f"horizon must be an integer >= 1, got {self.horizon!r}")
+        if not self.eps > 0:
+            raise synth.InputError(f"eps must be > 0, got {self.eps}")
+        if not self.budget > 0:
+            raise synth.InputError(f"budget must be > 0 seconds, got {self.budget}")
+        if self.method not in registry.names(GameKind.DOMINANT):
+            raise UnknownSolverError(self.method, registry.names(GameKind.DOMINANT))
+        if self.history is not None and (not isinstance(self.history, int) or self.history < 0):
+            raise synth.InputError(f"history must be an integer >= 0, got {self.history!r}")
+
+
+
+__all__ = ["RHCConfig"]

@@ -1,0 +1,96 @@
+"""The open-loop tier (verdict "dominant"): the configured open-loop solver
+(``RHCConfig.method``, eps-cegis by default, looked up in :mod:`synth.solvers.registry`) finds
+a plan that wins against every disturbance sequence of the window, and the executed float is
+certified exactly (:meth:`~mpc.tiers.base.Step.certify_plan`).
+
+Only the first input of a plan is applied, so the hints, most preferred first, are each "a
+first input, then the safe maneuver" (a backup plan that certifies the first input): the
+goal's first input (``Spec.preferred``), its blend with the safe input, the previous plan
+shifted with the safe maneuver appended, and the safe maneuver itself. The solver neither
+re-verifies nor computes the worst-case robustness (``Offer.winner_only``): the certificate
+re-checks the executed numbers. The last counterexamples of a win warm the next step's solve.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from synth.results import GameKind, Verdict
+from synth.solvers import registry
+from synth.solvers.base import Offer, Solver
+
+from ..records import Decision
+from .base import Candidate, Failed, Failure, Outcome, Step, Won
+
+
+@dataclass(frozen=True)
+class Hint:
+    """A hint: the whole window's exact rows, what it is, and the row from which it follows
+    the safe law."""
+
+    rows: list
+    candidate: Candidate
+    safe_from: int
+
+
+class DominantTier:
+    decision = Decision.DOMINANT
+
+    def __init__(self, method: str) -> None:
+        self.solver: Solver = registry.get(method)
+
+    def run(self, step: Step) -> Outcome:
+        hints = self.hints(step)
+        res = self.solve(step, hints)
+        step.calls += res.oracle_calls
+        if res.verdict != Verdict.DOMINANT:
+            if res.verdict == Verdict.NONE and "hints" in self.solver.uses():
+                step.hints_refuted = True
+            detail = f"{res.verdict} ({res.reason})" if res.reason else f"{res.verdict}"
+            return Outcome((Failed(self.decision, Failure.of_result(res), detail),))
+        hp, H = step.window.hp, step.config.horizon
+        plan_rows = [tuple(r) for r in res.controls_exact[hp:hp + H]]
+        got = step.certify_plan(plan_rows, self.decision)
+        if isinstance(got, Failed):
+            return Outcome((got,))
+        cert, rows = got
+        won = [h for h in hints if list(h.rows[hp:hp + H]) == plan_rows]
+        first = won[0] if won else None
+        return Outcome(won=Won.of_rows(
+            first.candidate if first else Candidate.SEARCH, rows, cert,
+            safe_from=first.safe_from if first else H))
+
+    def hints(self, step: Step) -> list[Hint]:
+        """The hints, most preferred first (module docstring)."""
+        x, H, plans, out = step.x, step.config.horizon, step.plans, []
+        safe = plans.safe_plan(x, H)
+        if step.spec.preferred is not None:
+            goal0 = plans.clip(step.spec.preferred(x, H))[0]
+            for first, what in ((goal0, Candidate.GOAL),
+                                (0.5 * (goal0 + safe[0]), Candidate.BLEND)):
+                out.append(Hint(step.full(plans.then_safe(x, first, H)), what, 1))
+        shifted, shifted_safe_from = step.shifted
+        if shifted is not None:
+            out.append(Hint(step.full(shifted), Candidate.SHIFTED_HINT, shifted_safe_from))
+        out.append(Hint(step.full(safe), Candidate.SAFE_PLAN, 0))
+        return out
+
+    def solve(self, step: Step, hints: list[Hint]):
+        """The solver's answer for the window, with the hints, the warm counterexamples and
+        the encoding cache; a win's last counterexamples warm the next step."""
+        m, w, cfg = step.memory, step.window, step.config
+        m.cache = self.solver.cache(step.problem, m.cache)  # once hp stops growing: once a run
+        offer = Offer(hints=[h.rows for h in hints], warm=[np.vstack([w.past_w, c])
+                                                           for c in m.warm],
+                      max_calls=cfg.max_calls, cache=m.cache, winner_only=True)
+        res = self.solver.solve(step.problem, GameKind.DOMINANT, cfg.eps, timeout_s=cfg.budget,
+                                options=self.solver.options_from(offer))
+        if res.verdict == Verdict.DOMINANT:
+            n_w = step.system.n_w
+            m.warm = [c.reshape(-1, n_w)[w.hp:] for c in res.counterexamples[-3:]]
+        return res
+
+
+__all__ = ["DominantTier", "Hint"]

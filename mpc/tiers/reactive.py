@@ -1,0 +1,132 @@
+"""The reactive tier (verdict "reactive"): the first move of a verified affine causal strategy
+``u_k = v_k + K_k . w_<k`` over the window (Sec. 4's causal strategies in the affine class of
+:mod:`synth.affine`). The loop applies only the first move; the rest of the strategy is the
+proof that a causal continuation exists. Its candidates, cheapest first, sit at two places of
+the tier order (:func:`mpc.tiers.order.tier_order`):
+
+* :class:`FeedbackTier`, before the open-loop tier when the spec has a feedback law
+  (``Spec.feedback``, its reactive goal: the platoon's): (1) the *continuation* of the last
+  reactive step's strategy -- its rows one step later, the disturbance just observed folded
+  into the offsets, and a last planned row playing the feedback law ``u = F x + f`` on the
+  predicted state (the causal analogue of the shifted plan, one exact check); (2) the
+  feedback law on every planned row (the reactive analogue of the safe plan);
+* :class:`SearchTier`, after the open-loop tier: the registry's affine strategy solver
+  (:func:`synth.affine.solve_affine`, eps-complete CEGIS over the strategy's parameters)
+  within the step's call and time budget.
+
+A strategy's numbers are rounded to multiples of ``2**-20`` (short denominators: the exact
+check then takes ~20 ms instead of ~100 ms), its first move to the nearest float, and that
+rounded strategy is what :func:`synth.exact.certify_affine` checks; only if the rounding breaks
+it is the exact strategy with the float first move checked instead
+(:func:`mpc.strategy.certify_strategy`). The certified strategy is the one continued at the
+next step. With a terminal set robustly invariant under the feedback law, a certified reactive
+step makes the continuation certifiable at the next step (proof: docs/design.md, section
+'Recursive feasibility of the reactive tier').
+
+Z3's nested-quantifier query (:func:`synth.affine.nested_query`) would also prove that a first
+move has a causal continuation, but it is several times slower on the platoon windows
+(BENCHMARKS.md) and returns no strategy to continue, so the loop does not use it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+
+import numpy as np
+
+import synth
+from synth.results import GameKind
+from synth.solvers import registry
+from synth.solvers.affine_entry import strategy_rows
+from synth.solvers.base import Offer
+
+from ..records import Certificate, Decision
+from ..strategy import (
+    Played,
+    Rejected,
+    certify_strategy,
+    continuation,
+    fixed_rows,
+    strategy_json,
+    with_feedback,
+)
+from .base import Candidate, Failed, Failure, Outcome, Step, Won
+
+#: A strategy to check: what it is, its label in the record's text, and ``(v, K)``.
+Attempt = tuple[Candidate, str, tuple[list, list]]
+
+
+class FeedbackTier:
+    """The continuation and the feedback law (module docstring)."""
+
+    decision = Decision.REACTIVE
+
+    def run(self, step: Step) -> Outcome:
+        return certify_attempts(step, self.attempts(step))
+
+    def attempts(self, step: Step) -> Iterator[Attempt]:
+        sysm, spec, w, h = step.system, step.spec, step.window, step.history
+        k, N, tail = step.k, step.problem.horizon, step.plans.tail
+        cont = continuation(sysm, step.memory.played, k - w.hp, k, N, h.us, h.ws, tail,
+                            w.x_start, w.past_w, spec.feedback)
+        if cont is not None:
+            yield Candidate.CONTINUED, "continued the last strategy", cont
+        v, K = fixed_rows(sysm, w.past_u, N, tail)
+        yield (Candidate.FEEDBACK, "the feedback law",
+               with_feedback(sysm, spec.feedback, v, K, w.x_start, w.past_w))
+
+
+class SearchTier:
+    """The affine strategy solver within what is left of the step's budget."""
+
+    decision = Decision.REACTIVE
+
+    def __init__(self) -> None:
+        self.solver = registry.for_game(GameKind.AFFINE, "affine")
+
+    def run(self, step: Step) -> Outcome:
+        if step.left() <= 0:
+            return Outcome((Failed(self.decision, Failure.TIME, "no time left"),))
+        cfg = step.config
+        # a winning strategy is all the step needs (the open-loop tier has its own solver)
+        options = self.solver.options_from(Offer(max_calls=cfg.max_calls, winner_only=True))
+        res = self.solver.solve(step.problem, GameKind.AFFINE, cfg.eps, timeout_s=step.left(),
+                                options=options)
+        step.calls += res.oracle_calls
+        if res.tree is None:
+            return Outcome((Failed(self.decision, Failure.of_result(res),
+                                   f"{res.verdict} ({res.reason})"),))
+        attempt = (Candidate.AFFINE, f"affine strategy, {res.verdict}",
+                   strategy_rows(res.tree, step.system.n_w))
+        return certify_attempts(step, [attempt])
+
+
+def certify_attempts(step: Step, attempts: Iterable[Attempt]) -> Outcome:
+    """The first attempt whose strategy passes the exact check (one oracle call each), and
+    the failures before it."""
+    failures = []
+    w, cfg = step.window, step.config
+    for candidate, label, (v, K) in attempts:
+        step.calls += 1
+        try:
+            got = certify_strategy(step.problem, step.assumption, v, K, w.past_w,
+                                   step.system.n_u, step.plans.clip, step.verify_timeout)
+        except synth.SolverTimeout as exc:
+            failures.append(Failed(Decision.REACTIVE, Failure.of_stop(exc.stop),
+                                   f"exact check timed out ({exc})", candidate=candidate,
+                                   label=label))
+            continue
+        if isinstance(got, Rejected):
+            failures.append(Failed(Decision.REACTIVE, got.failure, got.detail,
+                                   candidate=candidate, label=label))
+            continue
+        (v, K), sat = got
+        cert = Certificate.of(w.x_start, w.past_u, w.past_w, controls=None,
+                              assumption_satisfiable=sat, strategy=strategy_json(v, K))
+        plan = np.array([[float(c) for c in row] for row in v[w.hp:w.hp + cfg.horizon]])
+        return Outcome(tuple(failures), Won(candidate, plan[0].copy(), plan, cert, note=label,
+                                            played=Played(step.k - w.hp, v, K)))
+    return Outcome(tuple(failures))
+
+
+__all__ = ["FeedbackTier", "SearchTier", "certify_attempts"]
