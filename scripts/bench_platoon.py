@@ -34,7 +34,8 @@ import numpy as np
 
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 
-from mpc.loop import window_problem  # noqa: E402
+from mpc.loop import Decision, window_problem  # noqa: E402
+from mpc.tiers.base import Candidate  # noqa: E402
 from scenarios.episode import adversary_names, run_episode  # noqa: E402
 from scenarios.library import get_scenario  # noqa: E402
 from scripts.audit import audit_run  # noqa: E402
@@ -64,7 +65,7 @@ def run_one(adversary: str, seed: int, reactive: bool, steps: int, plant: str,
         res.write(Path(d))
         report = audit_run(d)
     lat = np.asarray(res.latency_ms, float)
-    sources = Counter(r.note for r in res.records if r.verdict == "reactive")
+    sources = Counter(r.candidate for r in res.records if r.verdict == Decision.REACTIVE)
     return {"adversary": adversary, "seed": seed, "reactive": reactive, "steps": s["steps"],
             "start": "off-centre" if start else "default",
             "verdicts": s["verdicts"], "violations": violations, "rho": s["robustness"],
@@ -89,9 +90,8 @@ def table(rows: list[dict]) -> str:
         src = Counter()
         for r in rs:
             src.update(r["sources"])
-        affine = sum(n for k, n in src.items() if k.startswith("affine strategy"))
-        how = (f" ({src['continued the last strategy']} / {src['the feedback law']} / {affine})"
-               if on else "")
+        how = (f" ({src[Candidate.CONTINUED]} / {src[Candidate.FEEDBACK]} / "
+               f"{src[Candidate.AFFINE]})" if on else "")
         lines.append(
             f"| {adv} | {'on' if on else 'off'} | {len(rs)} | {sum(r['steps'] for r in rs)} "
             f"| {v.get('dominant', 0)} | {v.get('reactive', 0)}{how} | {v.get('shifted', 0)} "
@@ -124,8 +124,13 @@ def windows(rows: list[dict], every: int, timeout: float) -> list[dict]:
             out.append({"adversary": r["adversary"], "k": k, "affine": a.verdict,
                         "t_affine": t_aff, "nested": n, "t_nested": t_nest,
                         "t_loop": float(res.latency_ms[k]) / 1000,
-                        "loop_source": res.records[k].note or res.records[k].verdict})
+                        "loop_source": _source(res.records[k])})
     return out
+
+
+def _source(rec) -> str:
+    """What certified a step: the reactive candidate, else the verdict."""
+    return str(rec.candidate) if rec.verdict == Decision.REACTIVE else str(rec.verdict)
 
 
 def window_table(ws: list[dict]) -> str:

@@ -11,9 +11,13 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
-from mpc.loop import RecedingHorizon, RHCConfig, Spec
+from mpc.loop import Decision, RecedingHorizon, RHCConfig, Spec
+from mpc.tiers.base import Candidate, Failure
 from scenarios.library import get_scenario
 from synth import SynthError, parse, verify_dominant
+from synth.results import GameKind, SolveOptions, SynthResult
+from synth.solvers import registry
+from synth.solvers.base import Solver
 from synth.systems import Box, LinearSystem
 
 SC = get_scenario("follow")
@@ -46,7 +50,7 @@ def test_window_fixes_the_executed_past():
     for t, w in enumerate(ws):
         st = p.set_at("al", t)
         assert float(st.lo) == float(st.hi) == pytest.approx(w)
-        assert float(p.set_at("a", t).lo) == pytest.approx(float(rhc.us[t][0]))
+        assert float(p.set_at("a", t).lo) == pytest.approx(float(rhc.estimator.us[t][0]))
     assert p.set_at("al", 3) == Box(-6, 3)
 
 
@@ -86,7 +90,7 @@ def test_float_noise_in_the_past_never_makes_a_window_vacuous(history):
     w = rhc.observe(u, x1)
     assert w[0] < 0  # the float noise is there: the model's past lead speed is negative
     p = rhc.window_problem()
-    hp = rhc._hp()
+    hp = rhc.window().hp
     M = SC.spec().lookahead(sysm)
     throttle = [[u[0]]] * hp + [[3.0]] * 10 + [[-6.0]] * M
     assert not verify_dominant(p, throttle)
@@ -114,28 +118,48 @@ def test_a_vacuous_window_is_never_certified():
     rhc.reset(np.array([0.0]))
     u, rec = rhc.act(np.array([0.0]))
     assert rec.verdict == "fallback" and rec.certificate is None
-    assert any("vacuous" in t for t in rec.tiers), rec.tiers
+    assert rec.candidate == Candidate.SAFE_ACTION
+    assert any(t.failure == Failure.VACUOUS for t in rec.tiers), rec.tiers
 
 
-def test_a_float_that_fails_the_exact_check_is_not_executed_as_certified(monkeypatch):
+class _Answers(Solver):
+    """A method that answers every window with one fixed result (registered for a test)."""
+
+    name, games, options_type = "fixed-answer", (GameKind.DOMINANT,), SolveOptions
+
+    def __init__(self, result: SynthResult):
+        self.result = result
+
+    def solve(self, problem, game, eps=None, *, timeout_s=None, options=None, seed=0):
+        return self.result
+
+    def options_from(self, offer):
+        return SolveOptions()
+
+
+def test_a_float_that_fails_the_exact_check_is_not_executed_as_certified():
     # x' = x + u, w = 0: the only plan keeping x = 5/6 at step 1 starts with u = 5/6. A
     # synthesizer returning that exact rational is right, but the loop executes a float, and
     # 0.8333333333333334 does not keep x = 5/6: the step must not count as certified.
-    import synth as synth_pkg
-
     sysm = LinearSystem([[1]], [[1]], [[1]], states=["x"], inputs=["u"], disturbances=["w"])
     spec = Spec(guarantee=parse("x <= 5/6 & x >= 0"), terminal=parse("x >= 5/6"),
                 bounds={"u": [-1, 1], "w": [0, 0]}, safe_action=lambda x: np.array([0.0]))
-    rhc = RecedingHorizon(sysm, spec, RHCConfig(horizon=1, eps=0.05, budget=5.0))
-    rhc.reset(np.array([0.0]))
-    exact = synth_pkg.SynthResult(verdict="dominant", method="eps-cegis", game="dominant",
-                                  controls=np.array([[5 / 6]]),
-                                  controls_exact=((Fraction(5, 6),),))
-    assert verify_dominant(rhc.window_problem(), [[Fraction(5, 6)]])  # the rational wins
-    monkeypatch.setattr(synth_pkg, "solve", lambda *a, **k: exact)
-    u, rec = rhc.act(np.array([0.0]))
+    exact = SynthResult(verdict="dominant", method="fixed-answer", game="dominant",
+                        controls=np.array([[5 / 6]]), controls_exact=((Fraction(5, 6),),))
+    registry.register(_Answers(exact))  # a new method is one registration
+    try:
+        rhc = RecedingHorizon(sysm, spec, RHCConfig(horizon=1, eps=0.05, budget=5.0,
+                                                    method="fixed-answer"))
+        rhc.reset(np.array([0.0]))
+        assert verify_dominant(rhc.window_problem(), [[Fraction(5, 6)]])  # the rational wins
+        u, rec = rhc.act(np.array([0.0]))
+    finally:
+        registry.unregister("fixed-answer")
     assert rec.verdict == "fallback" and rec.certificate is None
-    assert any("fails the exact check" in t for t in rec.tiers), rec.tiers
+    first = rec.tiers[0]
+    assert (first.tier, first.failure) == (Decision.DOMINANT, Failure.NOT_CERTIFIED), rec.tiers
+    assert str(first) == "dominant: the executed float (7505999378950827/9007199254740992) " \
+        "fails the exact check"
 
 
 def test_the_shifted_plan_with_the_safe_maneuver_appended_is_certified():
@@ -158,7 +182,7 @@ def test_the_shifted_plan_with_the_safe_maneuver_appended_is_certified():
             x = sysm.A @ x + sysm.B @ u + sysm.C @ np.array([w])
             x[2] = max(x[2], 0.0)
             rhc.observe(u, x)
-            shifted, _ = rhc._shifted(x)
+            shifted, _ = rhc.shifted_plan(x)
             M = SC.spec().lookahead(sysm)
             controls = [list(r) for r in shifted] + [[-6]] * M
             assert verify_dominant(rhc.window_problem(), controls), (H, x)
@@ -171,7 +195,7 @@ def test_history_is_cut_when_the_model_does_not_explain_the_observation():
     u, _ = rhc.act(x)
     jumped = np.array([12.0, 25.0, 25.0])  # a cut-in: the gap jumps by 18 m
     rhc.observe(u, jumped)
-    assert rhc.anchor == 1
+    assert rhc.estimator.anchor == 1
     p = rhc.window_problem()
     assert p.horizon == 5 + SC.tail_steps and p.x0 == tuple(pytest.approx(v) for v in jumped)
 
@@ -184,7 +208,11 @@ def test_budgets_give_a_fallback_not_a_stall():
     u, rec = rhc.act(x)
     assert rec.verdict == "fallback" and "time budget" in rec.note
     assert rec.clock_bound  # the run says its outcome depended on the machine
-    assert rec.tiers[0].startswith("dominant: unknown") and "reactive: no time left" in rec.tiers
+    assert [(t.tier, t.failure) for t in rec.tiers] == [
+        (Decision.DOMINANT, Failure.TIME), (Decision.REACTIVE, Failure.TIME),
+        (Decision.SHIFTED, Failure.NOTHING)]
+    assert rec.note == "; ".join(rec.tiers)  # the human text: each failure's own words
+    assert rec.tiers[1] == "reactive: no time left"
     assert u[0] == pytest.approx(-6.0)
     # the deterministic budget: never more oracle calls than allowed
     for calls in (1, 2, 3):

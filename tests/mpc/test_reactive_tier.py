@@ -17,6 +17,7 @@ import pytest
 import z3
 
 from mpc.loop import Decision
+from mpc.tiers.base import Candidate
 from scenarios.episode import run_episode
 from scenarios.library import get_scenario
 from scripts.audit import audit_run
@@ -123,10 +124,10 @@ def test_reactive_off_makes_platoon_worse(runs):
 def test_a_certified_reactive_step_makes_the_next_one_certifiable(runs):
     # mpc.loop's claim for the reactive tier, in the model-exact world: after the first
     # step every step is the last strategy continued, one exact check
-    notes = [r.note for r in runs[True].records]
-    assert notes[0] in ("the feedback law", "continued the last strategy") \
-        or notes[0].startswith("affine strategy")
-    assert all(n == "continued the last strategy" for n in notes[1:]), notes
+    won = [r.candidate for r in runs[True].records]
+    assert won[0] in (Candidate.FEEDBACK, Candidate.AFFINE)  # no strategy to continue yet
+    assert all(c == Candidate.CONTINUED for c in won[1:]), won
+    assert runs[True].records[1].note == "continued the last strategy"  # the human text
 
 
 def test_every_reactive_certificate_is_the_executed_move_and_exact(runs):
@@ -156,8 +157,9 @@ def test_the_synthesizer_certifies_a_start_the_feedback_law_cannot():
                                 "ego_speed0": "22", "budget": "10"})
     rec = run_episode(sc, 0, adversary="worst-case").records[0]
     assert rec.verdict == Decision.REACTIVE, rec.tiers
-    assert rec.note.startswith("affine strategy"), rec.note
-    assert any(t.startswith("reactive (the feedback law)") for t in rec.tiers)
+    assert rec.candidate == Candidate.AFFINE, rec.candidate
+    assert any(t.tier == Decision.REACTIVE and t.candidate == Candidate.FEEDBACK
+               for t in rec.tiers), rec.tiers
 
 
 @pytest.fixture(scope="module")
@@ -220,6 +222,6 @@ def test_the_continuation_carries_over_a_window_with_executed_past():
         u, rec = rhc.act(x)
         assert rec.verdict == Decision.REACTIVE, rec.tiers
         assert len(rec.certificate.past_u) == min(k, 2)
-        assert rec.note == ("the feedback law" if k == 0 else "continued the last strategy")
+        assert rec.candidate == (Candidate.FEEDBACK if k == 0 else Candidate.CONTINUED)
         x = sysm.A @ x + sysm.B @ u + sysm.C @ np.array([rng.uniform(-2, 2)]) + sysm.c
         rhc.observe(u, x)
