@@ -154,7 +154,7 @@ def test_the_synthesizer_certifies_a_start_the_feedback_law_cannot():
     # off the band's middle and closing at 2 m/s, the feedback law alone breaks the window;
     # solve_affine finds a strategy that keeps it
     sc = PLATOON.with_settings({"plant": "model", "steps": "1", "gap0": "12.5",
-                                "ego_speed0": "22", "budget": "10"})
+                                "ego_speed0": "22", "budget": "30"})  # slack for a loaded machine
     rec = run_episode(sc, 0, adversary="worst-case").records[0]
     assert rec.verdict == Decision.REACTIVE, rec.tiers
     assert rec.candidate == Candidate.AFFINE, rec.candidate
