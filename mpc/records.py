@@ -1,4 +1,5 @@
-"""What the loop applied at each step and what it rests on: :class:`Decision`,
+"""What the loop applied at each step and what it rests on: :class:`Decision`, the typed
+outcome of a tier's attempt (:class:`Failure`, :class:`Candidate`, :class:`Failed`),
 :class:`Certificate`, :class:`StepRecord`."""
 
 from __future__ import annotations
@@ -6,12 +7,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from enum import StrEnum
 from fractions import Fraction
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from .tiers.base import Candidate, Failed
+from synth.results import Stop, SynthResult, Verdict
 
 
 class Decision(StrEnum):
@@ -26,6 +25,79 @@ class Decision(StrEnum):
 
 VERDICTS: tuple[Decision, ...] = tuple(Decision)
 CERTIFIED: tuple[Decision, ...] = (Decision.DOMINANT, Decision.REACTIVE, Decision.SHIFTED)
+
+
+class Failure(StrEnum):
+    """Why a tier's attempt did not give the step's input."""
+
+    REFUTED = "refuted"            # the solver proved no candidate of the tier wins
+    CALLS = "calls"                # the oracle-call budget ran out (deterministic)
+    TIME = "time"                  # the wall-clock budget ran out, or there was none left
+    GAVE_UP = "gave-up"            # Z3 answered "unknown" for another reason
+    VACUOUS = "vacuous"            # it wins only because the assumption cannot hold
+    NOT_CERTIFIED = "not-certified"  # the executed float fails the exact check
+    NOTHING = "nothing-to-try"     # no candidate (no previous plan)
+    OFF = "off"                    # the tier is switched off (RHCConfig.reactive)
+
+    @classmethod
+    def of_stop(cls, stop: Stop | str) -> Failure:
+        """The failure of a solve that stopped for ``stop`` without a verdict."""
+        return {Stop.CALLS: cls.CALLS, Stop.TIME: cls.TIME}.get(Stop(stop), cls.GAVE_UP)
+
+    @classmethod
+    def of_result(cls, res: SynthResult) -> Failure:
+        """A solve without a winner: "none" is refuted, "unknown" its stop reason."""
+        return cls.REFUTED if res.verdict == Verdict.NONE else cls.of_stop(res.stop)
+
+    @property
+    def clock_bound(self) -> bool:
+        """Whether this failure depends on the machine (the wall clock decided it)."""
+        return self in (Failure.TIME, Failure.GAVE_UP)
+
+
+class Candidate(StrEnum):
+    """Which candidate of a tier gave the step's input."""
+
+    GOAL = "goal hint"            # dominant: the preferred first input, then the safe maneuver
+    BLEND = "blend hint"          # dominant: its blend with the safe input, then safe
+    SHIFTED_HINT = "shifted hint"  # dominant: the previous plan shifted, as a hint
+    SAFE_PLAN = "safe plan"       # dominant: the safe maneuver itself
+    SEARCH = "searched plan"      # dominant: the solver's own candidate (no hint)
+    CONTINUED = "continued strategy"  # reactive: the last strategy continued
+    FEEDBACK = "feedback law"     # reactive: Spec.feedback on every planned row
+    AFFINE = "affine search"      # reactive: solve_affine's strategy
+    SHIFTED = "shifted plan"      # shifted: the previous plan shifted, re-verified
+    SAFE_ACTION = "safe action"   # fallback: Spec.safe_action, uncertified
+
+
+class Failed(str):
+    """One failed attempt, typed (``tier``, ``failure``, ``candidate``) and, as a string, its
+    human-readable text ``"<tier> (<label>): <detail>"`` (what ``certificates.jsonl``
+    stores; :meth:`to_json`)."""
+
+    tier: Decision
+    failure: Failure
+    candidate: Candidate | None
+
+    def __new__(cls, tier: Decision, failure: Failure, detail: str, *,
+                candidate: Candidate | None = None, label: str = "") -> Failed:
+        head = f"{tier} ({label})" if label else str(tier)
+        self = super().__new__(cls, f"{head}: {detail}")
+        self.tier, self.failure, self.candidate = Decision(tier), Failure(failure), candidate
+        return self
+
+    def __reduce__(self):
+        return _failed, (str(self), self.tier, self.failure, self.candidate)
+
+    def to_json(self) -> str:
+        return str(self)
+
+
+def _failed(text: str, tier, failure, candidate) -> Failed:
+    """Unpickle a :class:`Failed` (its text kept as it was)."""
+    self = str.__new__(Failed, text)
+    self.tier, self.failure, self.candidate = tier, failure, candidate
+    return self
 
 
 @dataclass(frozen=True)
@@ -74,11 +146,11 @@ class StepRecord:
     """One control step: which option was used, at what cost, with what plan and proof.
 
     ``tiers`` lists, in order, every attempt that failed before the applied one, typed
-    (:class:`~mpc.tiers.base.Failed`: its tier, the :class:`~mpc.tiers.base.Failure` and the
+    (:class:`Failed`: its tier, the :class:`Failure` and the
     candidate); each is also its human-readable text (``"dominant: none (...)"``,
     ``"shifted: no previous plan"``), which is what ``certificates.jsonl`` stores.
     ``candidate`` says which candidate of the applied tier won
-    (:class:`~mpc.tiers.base.Candidate`); ``note`` is human text only (the winning reactive
+    (:class:`Candidate`); ``note`` is human text only (the winning reactive
     candidate, or why a fallback step fell back). ``clock_bound`` is True when the
     wall-clock guard changed the outcome (a tier ran out of time or was skipped for lack of
     it)."""
@@ -96,4 +168,5 @@ class StepRecord:
     candidate: Candidate | None = None
 
 
-__all__ = ["CERTIFIED", "VERDICTS", "Certificate", "Decision", "StepRecord"]
+__all__ = ["CERTIFIED", "VERDICTS", "Candidate", "Certificate", "Decision", "Failed", "Failure",
+           "StepRecord"]

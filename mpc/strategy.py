@@ -18,7 +18,7 @@ import numpy as np
 from synth.exact import certify_affine, exact_value
 from synth.systems import AffineExpr, LinearSystem, constant, step_affine_exact
 
-from .tiers.base import Failure
+from .records import Failure
 
 ROUND_BITS = 20  # a strategy's numbers are rounded to multiples of 2**-20
 

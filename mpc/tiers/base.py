@@ -1,7 +1,9 @@
 """What every tier of the loop shares: the :class:`Tier` protocol, the per-step context
 (:class:`Step`: the window, the budget and clock, the state kept across steps) and the typed
-outcome (:class:`Outcome`: the failed attempts, each a :class:`Failed` with its
-:class:`Failure`, then the winner, :class:`Won`, with its :class:`Candidate`).
+outcome (:class:`Outcome`: the failed attempts, each a :class:`~mpc.records.Failed` with its
+:class:`~mpc.records.Failure`, then the winner, :class:`Won`, with its
+:class:`~mpc.records.Candidate`; the three are defined with the record that keeps them and
+re-exported here).
 
 What is certified is what is executed: the applied input is a float, and the certificate of
 a plan is the plan whose first input is *that float's exact binary value*, checked by
@@ -13,7 +15,6 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from enum import StrEnum
 from fractions import Fraction
 from functools import cached_property
 from typing import TYPE_CHECKING, Any, Protocol
@@ -23,9 +24,8 @@ import numpy as np
 import synth
 from synth.exact import certify as exact_certify
 from synth.exact import exact_value
-from synth.results import Stop, SynthResult, Verdict
 
-from ..records import Certificate, Decision
+from ..records import Candidate, Certificate, Decision, Failed, Failure
 
 if TYPE_CHECKING:
     from ..config import RHCConfig
@@ -35,79 +35,6 @@ if TYPE_CHECKING:
     from ..strategy import Played
 
 VERIFY_TIMEOUT_FACTOR = 20  # exact re-checks get this many step budgets before giving up
-
-
-class Failure(StrEnum):
-    """Why a tier's attempt did not give the step's input."""
-
-    REFUTED = "refuted"            # the solver proved no candidate of the tier wins
-    CALLS = "calls"                # the oracle-call budget ran out (deterministic)
-    TIME = "time"                  # the wall-clock budget ran out, or there was none left
-    GAVE_UP = "gave-up"            # Z3 answered "unknown" for another reason
-    VACUOUS = "vacuous"            # it wins only because the assumption cannot hold
-    NOT_CERTIFIED = "not-certified"  # the executed float fails the exact check
-    NOTHING = "nothing-to-try"     # no candidate (no previous plan)
-    OFF = "off"                    # the tier is switched off (RHCConfig.reactive)
-
-    @classmethod
-    def of_stop(cls, stop: Stop | str) -> Failure:
-        """The failure of a solve that stopped for ``stop`` without a verdict."""
-        return {Stop.CALLS: cls.CALLS, Stop.TIME: cls.TIME}.get(Stop(stop), cls.GAVE_UP)
-
-    @classmethod
-    def of_result(cls, res: SynthResult) -> Failure:
-        """A solve without a winner: "none" is refuted, "unknown" its stop reason."""
-        return cls.REFUTED if res.verdict == Verdict.NONE else cls.of_stop(res.stop)
-
-    @property
-    def clock_bound(self) -> bool:
-        """Whether this failure depends on the machine (the wall clock decided it)."""
-        return self in (Failure.TIME, Failure.GAVE_UP)
-
-
-class Candidate(StrEnum):
-    """Which candidate of a tier gave the step's input."""
-
-    GOAL = "goal hint"            # dominant: the preferred first input, then the safe maneuver
-    BLEND = "blend hint"          # dominant: its blend with the safe input, then safe
-    SHIFTED_HINT = "shifted hint"  # dominant: the previous plan shifted, as a hint
-    SAFE_PLAN = "safe plan"       # dominant: the safe maneuver itself
-    SEARCH = "searched plan"      # dominant: the solver's own candidate (no hint)
-    CONTINUED = "continued strategy"  # reactive: the last strategy continued
-    FEEDBACK = "feedback law"     # reactive: Spec.feedback on every planned row
-    AFFINE = "affine search"      # reactive: solve_affine's strategy
-    SHIFTED = "shifted plan"      # shifted: the previous plan shifted, re-verified
-    SAFE_ACTION = "safe action"   # fallback: Spec.safe_action, uncertified
-
-
-class Failed(str):
-    """One failed attempt, typed (``tier``, ``failure``, ``candidate``) and, as a string, its
-    human-readable text ``"<tier> (<label>): <detail>"`` (what ``certificates.jsonl``
-    stores; :meth:`to_json`)."""
-
-    tier: Decision
-    failure: Failure
-    candidate: Candidate | None
-
-    def __new__(cls, tier: Decision, failure: Failure, detail: str, *,
-                candidate: Candidate | None = None, label: str = "") -> Failed:
-        head = f"{tier} ({label})" if label else str(tier)
-        self = super().__new__(cls, f"{head}: {detail}")
-        self.tier, self.failure, self.candidate = Decision(tier), Failure(failure), candidate
-        return self
-
-    def __reduce__(self):
-        return _failed, (str(self), self.tier, self.failure, self.candidate)
-
-    def to_json(self) -> str:
-        return str(self)
-
-
-def _failed(text: str, tier, failure, candidate) -> Failed:
-    """Unpickle a :class:`Failed` (its text kept as it was)."""
-    self = str.__new__(Failed, text)
-    self.tier, self.failure, self.candidate = tier, failure, candidate
-    return self
 
 
 @dataclass(frozen=True)

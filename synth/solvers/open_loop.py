@@ -23,6 +23,7 @@ from ..oracles import WORST_CASE_TIMEOUT_MS, verify_dominant, worst_case
 from ..problem import Problem
 from ..results import GameKind, Method, SolveOptions, Stop, SynthResult, Verdict
 from ..stl import to_fraction
+from . import registry
 from .base import Offer, Solver
 
 # The margin when neither the call nor the problem gives one.
@@ -84,9 +85,7 @@ def options_for(method: Method, options: SolveOptions | None) -> SolveOptions:
 
 
 def _solver(method: Method) -> OpenLoopSolver:
-    from .registry import get
-
-    solver = get(str(method))
+    solver = registry.get(str(method))
     if not isinstance(solver, OpenLoopSolver):
         raise InternalError(f"{method!r} is not an open-loop solver")
     return solver

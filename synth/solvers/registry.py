@@ -2,10 +2,11 @@
 
 :func:`synth.solve`, the open-loop games (:mod:`synth.solvers.open_loop`) and the
 receding-horizon loop (:mod:`mpc`) look methods up here; the command line lists
-:func:`names`. The built-in methods are registered on first use (:func:`_builtins`): the four
-open-loop algorithms of the paper's Sec. 3 and its baselines, and the affine strategy solver.
-Adding a method is its module plus one line in :func:`_builtins` (or one :func:`register`
-call from outside the package).
+:func:`names`. The built-in methods (the four open-loop algorithms of the paper's Sec. 3 and
+its baselines, and the affine strategy solver) are registered by the package,
+:mod:`synth.solvers` (its ``__init__``), before any of its modules is used: adding a method is
+its module plus one line there (or one :func:`register` call from outside the package). This
+module imports no solver, so solvers may look each other up here.
 """
 
 from __future__ import annotations
@@ -17,30 +18,7 @@ from .base import Solver, UnknownSolverError
 _SOLVERS: dict[str, Solver] = {}
 
 
-def _builtins() -> None:
-    """Register the built-in methods (imported here, not at import time: the open-loop
-    module looks its algorithms up in this registry)."""
-    from ..results import Method, SolveOptions
-    from .affine_entry import AffineSolver
-    from .eps_cegis import EpsCegisOptions, solve_eps_cegis
-    from .memoryless import MemorylessOptions, solve_memoryless
-    from .naive import solve_naive
-    from .open_loop import Margin, OpenLoopSolver
-    from .z3_direct import solve_z3_direct
-
-    for solver in (
-        OpenLoopSolver(Method.EPS_CEGIS, EpsCegisOptions, solve_eps_cegis, Margin.ALWAYS),
-        OpenLoopSolver(Method.NAIVE, SolveOptions, solve_naive, Margin.NEVER),
-        OpenLoopSolver(Method.MEMORYLESS, MemorylessOptions, solve_memoryless, Margin.NEVER),
-        OpenLoopSolver(Method.Z3_DIRECT, SolveOptions, solve_z3_direct, Margin.EXPLICIT),
-        AffineSolver(),
-    ):
-        _SOLVERS.setdefault(str(solver.name), solver)
-
-
 def _table() -> dict[str, Solver]:
-    if not _SOLVERS:
-        _builtins()
     return _SOLVERS
 
 
