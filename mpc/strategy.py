@@ -15,6 +15,7 @@ from fractions import Fraction
 
 import numpy as np
 
+from synth.errors import InputError
 from synth.exact import certify_affine, exact_value
 from synth.systems import AffineExpr, LinearSystem, constant, step_affine_exact
 
@@ -116,6 +117,23 @@ def continuation(system: LinearSystem, played: Played | None, start: int, k: int
     return with_feedback(system, feedback, v, K, x_start, past_w)
 
 
+def chain_rows(tree, n_w: int) -> tuple[list[list[Fraction]], list[list[list[Fraction]]]]:
+    """``(v, K)`` of a depth-0 strategy (a chain of affine nodes): ``v[k]`` the offsets of
+    step ``k``, ``K[k]`` its ``n_u`` gain rows over ``w_0 .. w_{k-1}`` (``k * n_w`` values;
+    zeros for a node without gains)."""
+    v, K, node, k = [], [], tree, 0
+    while True:
+        if len(node.branches) > 1:
+            raise InputError("chain_rows takes a depth-0 strategy (a chain of affine "
+                             "nodes); this tree branches")
+        v.append(list(node.u))
+        K.append([list(r) for r in node.gain] if node.gain is not None
+                 else [[Fraction(0)] * (k * n_w) for _ in node.u])
+        if not node.branches:
+            return v, K
+        node, k = node.branches[0].child, k + 1
+
+
 @dataclass(frozen=True)
 class Rejected:
     """Why a strategy was not certified: :class:`~mpc.tiers.base.Failure` and the text."""
@@ -173,5 +191,5 @@ def fmt(row: Sequence[Fraction]) -> str:
     return "(" + ", ".join(str(v) for v in row) + ")"
 
 
-__all__ = ["Played", "Rejected", "certify_strategy", "continuation", "fixed_rows",
+__all__ = ["Played", "Rejected", "certify_strategy", "chain_rows", "continuation", "fixed_rows",
            "with_feedback"]

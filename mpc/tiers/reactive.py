@@ -37,7 +37,6 @@ import numpy as np
 import synth
 from synth.results import GameKind
 from synth.solvers import registry
-from synth.solvers.affine_entry import strategy_rows
 from synth.solvers.base import Offer
 
 from ..records import Certificate, Decision
@@ -45,6 +44,7 @@ from ..strategy import (
     Played,
     Rejected,
     certify_strategy,
+    chain_rows,
     continuation,
     fixed_rows,
     strategy_json,
@@ -82,7 +82,7 @@ class SearchTier:
     decision = Decision.REACTIVE
 
     def __init__(self) -> None:
-        self.solver = registry.for_game(GameKind.AFFINE, "affine")
+        self.solver = registry.for_game(GameKind.AFFINE, "affine")  # the affine strategies
 
     def run(self, step: Step) -> Outcome:
         if step.left() <= 0:
@@ -97,7 +97,7 @@ class SearchTier:
             return Outcome((Failed(self.decision, Failure.of_result(res),
                                    f"{res.verdict} ({res.reason})"),))
         attempt = (Candidate.AFFINE, f"affine strategy, {res.verdict}",
-                   strategy_rows(res.tree, step.system.n_w))
+                   chain_rows(res.tree, step.system.n_w))
         return certify_attempts(step, [attempt])
 
 

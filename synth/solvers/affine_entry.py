@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from ..affine import AffineOptions, AffineStrategy, solve_affine_tree
-from ..errors import InputError, InputTypeError, SolverTimeout
+from ..errors import InputTypeError, SolverTimeout
 from ..problem import Problem
 from ..results import GameKind, SynthResult, Verdict
 from .base import Offer, Solver
@@ -96,21 +96,4 @@ def _result(problem: Problem, r: AffineStrategy, timeout_s, reverify: bool) -> S
     return out
 
 
-def strategy_rows(tree, n_w: int) -> tuple[list[list[Fraction]], list[list[list[Fraction]]]]:
-    """``(v, K)`` of a depth-0 strategy (a chain of affine nodes): ``v[k]`` the offsets of
-    step ``k``, ``K[k]`` its ``n_u`` gain rows over ``w_0 .. w_{k-1}`` (``k * n_w`` values;
-    zeros for a node without gains)."""
-    v, K, node, k = [], [], tree, 0
-    while True:
-        if len(node.branches) > 1:
-            raise InputError("strategy_rows takes a depth-0 strategy (a chain of affine "
-                             "nodes); this tree branches")
-        v.append(list(node.u))
-        K.append([list(r) for r in node.gain] if node.gain is not None
-                 else [[Fraction(0)] * (k * n_w) for _ in node.u])
-        if not node.branches:
-            return v, K
-        node, k = node.branches[0].child, k + 1
-
-
-__all__ = ["AffineSolveOptions", "AffineSolver", "strategy_rows"]
+__all__ = ["AffineSolveOptions", "AffineSolver"]
