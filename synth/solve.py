@@ -32,7 +32,8 @@ def solve(problem: Problem, method: Method | str = Method.EPS_CEGIS,
         phi``, end of Sec. 3); "reactive" builds a causal decision tree (Sec. 4,
         :mod:`synth.solvers.reactive`); "affine" a tree of affine nodes ``u_k = v + gain .
         w_seen`` of ``AffineOptions.depth`` bisection levels by Alg. 2 in the nodes'
-        parameters (:func:`synth.affine.solve_affine_game`; depth 0: one affine law per step;
+        parameters (the registry's ``"affine"`` solver,
+        :class:`synth.solvers.affine_entry.AffineSolver`; depth 0: one affine law per step;
         "none" is eps-complete for that class, Lemma 2). ``method`` is ignored.
     eps : float, optional
         Robustness margin (> 0); default ``problem.eps``, else 0.1. For ``z3-direct`` an
