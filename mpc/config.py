@@ -16,7 +16,8 @@ class RHCConfig:
     budgets -- ``max_calls`` oracle calls (deterministic: the same run on any machine) and
     ``budget`` seconds (a guard against stalls, which makes a run depend on the machine when
     it binds; such steps are marked) --, the per-step synthesizer and whether to try the
-    reactive tier (affine causal strategies) when no open-loop plan is certified."""
+    reactive tier (affine causal strategies) when no open-loop plan is certified. ``method``
+    is an open-loop method of :mod:`synth.solvers.registry` (``names("dominant")``)."""
 
     horizon: int = 10
     eps: float = 0.1
@@ -37,7 +38,6 @@ class RHCConfig:
             raise UnknownSolverError(self.method, registry.names(GameKind.DOMINANT))
         if self.history is not None and (not isinstance(self.history, int) or self.history < 0):
             raise synth.InputError(f"history must be an integer >= 0, got {self.history!r}")
-
 
 
 __all__ = ["RHCConfig"]
