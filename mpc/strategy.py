@@ -17,6 +17,7 @@ import numpy as np
 
 from synth.errors import InputError
 from synth.exact import certify_affine, exact_value
+from synth.linear import certify_linear_affine
 from synth.systems import AffineExpr, LinearSystem, constant, step_affine_exact
 
 from .records import Failure
@@ -147,8 +148,9 @@ def certify_strategy(problem, assumption, v, K, past_w, n_u: int,
                      timeout: float) -> tuple[tuple[list, list], bool | None] | Rejected:
     """The strategy ``(v, K)`` whose first planned move is a float (``clip``-ed into U):
     rounded to multiples of ``2**-20`` elsewhere, else exact with only that move rounded,
-    checked by :func:`synth.exact.certify_affine` (u in U and the window's formula for every
-    disturbance sequence, and the assumption satisfiable). ``((v, K), satisfiable)`` or
+    checked exactly -- by :func:`synth.linear.certify_linear_affine` where the window is in
+    the linear fragment, else by :func:`synth.exact.certify_affine` (u in U and the window's
+    formula for every disturbance sequence, and the assumption satisfiable). ``((v, K), satisfiable)`` or
     :class:`Rejected`; a timeout raises :class:`~synth.errors.SolverTimeout`."""
     hp = len(past_w)
     w_past = [exact_value(x) for row in past_w for x in row]
@@ -167,7 +169,8 @@ def certify_strategy(problem, assumption, v, K, past_w, n_u: int,
                                                     for Kk in K])
     failure, why = Failure.NOT_CERTIFIED, "fails the exact check"
     for cand in (with_move(*rounded), with_move(v, K)):
-        won, sat = certify_affine(problem, *cand, assumption, timeout_s=timeout)
+        won, sat = certify_linear_affine(problem, *cand, assumption) or \
+            certify_affine(problem, *cand, assumption, timeout_s=timeout)
         if won and sat is not False:
             return cand, sat
         if won:

@@ -7,8 +7,9 @@ re-exported here).
 
 What is certified is what is executed: the applied input is a float, and the certificate of
 a plan is the plan whose first input is *that float's exact binary value*, checked by
-:func:`synth.exact.certify` (an exact Z3 check sharing no encoding with the search, with the
-non-vacuity check; :meth:`Step.certify_plan`).
+:func:`synth.linear.certify_linear` (an exact proof by LP duality in integers, for windows in
+the linear fragment) or else :func:`synth.exact.certify` (an exact Z3 check); both share no
+encoding with the search and prove non-vacuity (:meth:`Step.certify_plan`).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import numpy as np
 import synth
 from synth.exact import certify as exact_certify
 from synth.exact import exact_value
+from synth.linear import certify_linear
 
 from ..records import Candidate, Certificate, Decision, Failed, Failure
 
@@ -141,9 +143,10 @@ class Step:
         u0 = tuple(Fraction(float(v)) for v in rows[0])
         rows = [u0, *rows[1:]]
         controls = self.full(rows)
-        try:
-            ok, sat = exact_certify(self.problem, controls, self.assumption,
-                                    timeout_s=self.verify_timeout)
+        try:  # the linear fragment's exact proof first (ms), Z3 where it has none
+            ok, sat = certify_linear(self.problem, controls, self.assumption) or \
+                exact_certify(self.problem, controls, self.assumption,
+                              timeout_s=self.verify_timeout)
         except synth.SolverTimeout as exc:
             return Failed(tier, Failure.of_stop(exc.stop), f"exact check timed out ({exc})")
         if not ok:
