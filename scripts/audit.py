@@ -1,4 +1,5 @@
-"""``rhsim audit RUN_DIR``: re-check every certified step of a recorded run, independently.
+"""Re-check every certified step of a recorded run, independently (``rhsim audit RUN_DIR``,
+:mod:`scripts.cli.audit`).
 
 The audit trusts nothing the run concluded. From ``summary.json`` it rebuilds the scenario
 (its model and spec); from ``trajectory.csv`` the executed states and inputs; from
@@ -239,22 +240,3 @@ def _check_strategy(data, problem, assumption, u, past_w) -> str | None:
                       "synth.exact.certify_affine refutes the strategy")
     except ProblemError as exc:
         return f"malformed strategy: {exc}"
-
-
-def register(sub) -> None:
-    p = sub.add_parser(
-        "audit", help="re-verify every certified step of a recorded run",
-        description="Rebuild each step's window from a run directory (summary.json, "
-        "trajectory.csv, certificates.jsonl) and re-check the applied input's certificate "
-        "exactly with synth.exact.verify, independently of the run. Exit 1 if a certified "
-        "step fails.")
-    p.add_argument("dir", metavar="RUN_DIR", help="a run directory written by `rhsim run`")
-    p.set_defaults(func=cmd_audit)
-
-
-def cmd_audit(args) -> int:
-    report = audit_run(args.dir)
-    status = "PASSED" if report.ok else "FAILED"
-    print(f"rhsim audit {args.dir}: {status}")
-    print("\n".join(report.lines()))
-    return 0 if report.ok else 1

@@ -1,7 +1,8 @@
 """Checks of command-line values, made before any work starts.
 
 Each raises a :class:`synth.errors.InputError` (a ``ValueError``) whose message starts with the
-flag at fault; ``rhsim`` prints it on one line and exits 2.
+flag at fault; ``rhsim`` prints it on one line and exits 2. A leaf module: the CLI
+(:mod:`scripts.cli`) and the sweep (:mod:`scripts.sweep`) both import it, it imports neither.
 """
 
 from __future__ import annotations
@@ -10,6 +11,11 @@ import os
 from pathlib import Path
 
 from synth.errors import InputError
+
+
+class UsageError(InputError):
+    """Bad command-line input: printed as one line on stderr, exit status 2."""
+
 
 #: Seeds are passed to numpy and gymnasium, which take non-negative integers; 2**32 - 1 is
 #: the largest seed every one of them accepts the same way.
@@ -108,3 +114,13 @@ def fresh_output_dir(value: str | Path, flag: str = "--out", *, force: bool = Fa
             if f.is_file():
                 f.unlink()
     return output_dir(p, flag)
+
+
+def check_user_code(scenario, controller: str, adversary: str) -> None:
+    """Load a user controller or adversary now, so a bad reference costs no episode."""
+    from scenarios.controllers import is_user_ref, make_user_adversary, make_user_controller
+
+    if is_user_ref(controller):
+        make_user_controller(controller, scenario)
+    if is_user_ref(adversary):
+        make_user_adversary(adversary, scenario, 0)

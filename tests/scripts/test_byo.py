@@ -321,7 +321,7 @@ def test_sweep_records_every_setting_keeps_trajectories_and_compares_controllers
 def test_animation_is_mp4_when_imageio_ffmpeg_is_installed_else_gif(tmp_path, monkeypatch):
     import numpy as np
 
-    from scripts import plots
+    from scripts.plots import animation as plots
 
     frames = [np.full((320, 1280, 3), 90, np.uint8) for _ in range(3)]
     caps = [[f"t = {k * 0.2:.1f} s", "gap 30.00 m", "verdict dominant"] for k in range(3)]
@@ -351,7 +351,7 @@ def test_run_renders_the_road_at_a_useful_size_with_an_overlay(tmp_path, monkeyp
     monkeypatch.delenv("SDL_VIDEODRIVER", raising=False)
     import imageio.v2 as imageio
 
-    from scripts import plots
+    from scripts.plots import animation as plots
 
     out = tmp_path / "vid"
     assert main(["run", "follow", "--controller", "idm", "--steps", "3", "--gif",

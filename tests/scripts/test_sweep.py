@@ -13,6 +13,7 @@ import pytest
 
 from scripts import sweep
 from scripts.cli import UsageError, main
+from scripts.sweep import backends
 
 TINY = ["--set", "steps=6", "--set", "horizon=3", "--set", "adversary_start=1"]
 ADVS = ["--adversary", "hard-brake,random"]
@@ -126,8 +127,8 @@ def test_resume_runs_only_the_missing_episodes(tmp_path, monkeypatch):
     lines = (out / "results.csv").read_text().splitlines(keepends=True)
     (out / "results.csv").write_text("".join(lines[:-3]) + lines[-3][:25])
     ran = []
-    real = sweep.run_one
-    monkeypatch.setattr(sweep, "run_one", lambda t: ran.append(t.key) or real(t))
+    real = backends.run_one
+    monkeypatch.setattr(backends, "run_one", lambda t: ran.append(t.key) or real(t))
     res = sweep.run_sweep(sweep.make_plan(
         "follow", seeds=[0, 1, 2], adversaries=["hard-brake", "random"], controller="idm",
         settings={"steps": "6", "horizon": "3", "adversary_start": "1"}), out, progress=False)

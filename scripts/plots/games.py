@@ -1,6 +1,6 @@
 """Draw the paper's game transition system D (Sec. 4) for a small horizon (matplotlib, Agg).
 
-    from scripts.games_plot import draw_games
+    from scripts.plots.games import draw_games
     draw_games(3, "D.png")
 
 Nodes are the order-preserving quantifier orders ``Q`` (``C(2H, H)`` of them), in columns by
@@ -16,12 +16,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-
-from synth.games import (  # noqa: E402
+from scripts.plots import pyplot
+from synth.games import (
     CAUSAL,
     Game,
     dominant,
@@ -56,8 +52,18 @@ def _layout(H: int, reach: dict) -> dict:
     return pos
 
 
+def _node(node):
+    """The position key of a node of D: its game, or its sink."""
+    return node.sink if node.sink else node.game
+
+
+def _label(t) -> str:
+    return f"{t.rule} ({'T' if t.label else 'F'})"
+
+
 def draw_games(H: int, path: str | Path, title: str | None = None) -> Path:
     """Write the drawing of D for horizon ``H`` to ``path`` (format from the suffix)."""
+    plt = pyplot()
     trans = transitions(H)
     reach = {t.src.game: t.src.k for t in trans}
     pos = _layout(H, reach)
@@ -66,18 +72,27 @@ def draw_games(H: int, path: str | Path, title: str | None = None) -> Path:
     if H > 3:
         ys.append(min(ys) - 1.6)
     span = max(ys) - min(ys) if len(ys) > 1 else 1.0
-    dom, full, a0 = dominant(H), fully_reactive(H), initial_game(H)
     fig, ax = plt.subplots(figsize=(3.6 * (H + 2) + 1, 2.0 + 0.45 * max(span, 3.0)))
-    small = 6 if H <= 3 else 4
+    arcs = _draw_edges(ax, trans, pos)
+    _draw_nodes(ax, H, pos, reach)
+    if H > 3:
+        _draw_unreached_counts(ax, H, pos, reach)
+    _style(plt, ax, H, pos, reach, ys, span, title)
+    fig.tight_layout()
+    _label_arcs(ax, arcs)  # after the layout: the labels sit in display coordinates
+    out = Path(path)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
 
-    def key(node):
-        return node.sink if node.sink else node.game
 
-    # edges between games (drawn first, under the boxes); each sink edge goes to a small copy
-    # of its sink next to its node (ℂ above right, ⊥ below right), so no edge crosses the plot
+def _draw_edges(ax, trans, pos: dict) -> list:
+    """The edges between games (under the boxes), and each sink edge to a small copy of its
+    sink next to its node (ℂ above right, ⊥ below right), so no edge crosses the plot.
+    Returns the arcs between games, to be labelled once the layout is final."""
     arcs = []
     for t in trans:
-        x0, y0 = pos[key(t.src)]
+        x0, y0 = pos[_node(t.src)]
         col = RULE_COLORS[t.rule]
         if t.dst.sink:
             up = t.dst.sink == CAUSAL
@@ -87,46 +102,58 @@ def draw_games(H: int, path: str | Path, title: str | None = None) -> Path:
                         zorder=1)
             ax.text(x1, y1, t.dst.sink, fontsize=11, ha="center", va="center", zorder=4,
                     color=col, bbox=dict(boxstyle="circle,pad=0.15", fc="white", ec=col))
-            ax.text(x1 + 0.07, y1, f"{t.rule} ({'T' if t.label else 'F'})", fontsize=7.5,
-                    color=col, ha="left", va="center", zorder=3)
+            ax.text(x1 + 0.07, y1, _label(t), fontsize=7.5, color=col, ha="left",
+                    va="center", zorder=3)
             continue
-        x1, y1 = pos[key(t.dst)]
+        x1, y1 = pos[_node(t.dst)]
         # long arcs bend less (they would leave the axes)
         rad = {"UpdateDom": 0.15, "UpdateReact": 0.3}[t.rule] / max(1.0, abs(x1 - x0)) ** 0.5
         ax.annotate("", xy=(x1, y1), xytext=(x0, y0),
                     arrowprops=dict(arrowstyle="-|>", color=col, lw=1.5, shrinkA=16, shrinkB=16,
                                     connectionstyle=f"arc3,rad={rad}"), zorder=1)
-        arcs.append(((x0, y0), (x1, y1), rad, f"{t.rule} ({'T' if t.label else 'F'})", col))
-    # nodes
+        arcs.append(((x0, y0), (x1, y1), rad, _label(t), col))
+    return arcs
+
+
+def _tags(H: int, g: Game) -> list[str]:
+    """What a node of D is: a0, the dominant game, the fully reactive one; causal or not."""
+    tags = [name for name, special in (("a0", initial_game(H)), ("dominant", dominant(H)),
+                                       ("fully reactive", fully_reactive(H))) if g == special]
+    return [*tags, "causal" if is_causal(g) else "non-causal"]
+
+
+def _draw_nodes(ax, H: int, pos: dict, reach: dict) -> None:
+    """The nodes of D as boxes (the dominant and the fully reactive game outlined); the
+    unreached orders as small grey labels for H <= 3 (beyond, they are counted)."""
+    dom, full = dominant(H), fully_reactive(H)
+    small = 6 if H <= 3 else 4
     for g, (x, y) in pos.items():
         if not isinstance(g, Game):
             continue
         if g not in reach:
-            if H <= 3:  # beyond, the unreached orders would crowd the picture: counted below
+            if H <= 3:
                 ax.text(x, y, str(g), fontsize=small, color="0.6", ha="center", va="center",
                         zorder=2)
             continue
-        tags = []
-        if g == a0:
-            tags.append("a0")
-        if g == dom:
-            tags.append("dominant")
-        if g == full:
-            tags.append("fully reactive")
-        tags.append("causal" if is_causal(g) else "non-causal")
         ec = ("tab:purple" if g == dom else "tab:green" if g == full else "black")
         lw = 2.6 if g in (dom, full) else 1.0
-        ax.text(x, y, f"(∃u{reach[g]}, {g})\n" + ", ".join(tags), fontsize=8.5, ha="center",
-                va="center", zorder=4, bbox=dict(boxstyle="round,pad=0.35",
-                                                 fc="#eef5ff" if is_causal(g) else "#f4f4f4",
-                                                 ec=ec, lw=lw))
-    if H > 3:
-        for c in range(H + 1):
-            n = sum(1 for g, (x, _y) in pos.items() if x == H - c and g not in reach)
-            if n:
-                y = min(yy for g, (x, yy) in pos.items() if x == H - c and g in reach)
-                ax.text(H - c, y - 1.2, f"+ {n} order-preserving games\nnot reached from a0",
-                        fontsize=8, color="0.5", ha="center", va="center")
+        ax.text(x, y, f"(∃u{reach[g]}, {g})\n" + ", ".join(_tags(H, g)), fontsize=8.5,
+                ha="center", va="center", zorder=4,
+                bbox=dict(boxstyle="round,pad=0.35",
+                          fc="#eef5ff" if is_causal(g) else "#f4f4f4", ec=ec, lw=lw))
+
+
+def _draw_unreached_counts(ax, H: int, pos: dict, reach: dict) -> None:
+    for c in range(H + 1):
+        n = sum(1 for g, (x, _y) in pos.items() if x == H - c and g not in reach)
+        if n:
+            y = min(yy for g, (x, yy) in pos.items() if x == H - c and g in reach)
+            ax.text(H - c, y - 1.2, f"+ {n} order-preserving games\nnot reached from a0",
+                    fontsize=8, color="0.5", ha="center", va="center")
+
+
+def _style(plt, ax, H: int, pos: dict, reach: dict, ys: list, span: float, title) -> None:
+    """Limits, the revealed-stages axis, the rules' legend and the title."""
     xs = [p[0] for p in pos.values()]
     ax.set_xlim(min(xs) - 0.6, max(xs) + 0.9)
     ax.set_ylim(min(ys) - 0.08 * span - 0.6, max(ys) + 0.15 * span + 1.8)
@@ -143,9 +170,11 @@ def draw_games(H: int, path: str | Path, title: str | None = None) -> Path:
     ax.set_title(title or f"The game transition system D for H = {H}: {len(reach)} nodes of D "
                  f"(boxes) among the {sum(1 for g in pos if isinstance(g, Game))} "
                  "order-preserving games", fontsize=11)
-    fig.tight_layout()
-    # each arc's label on the arc's midpoint: arc3 bends in display space, its quadratic
-    # Bezier's midpoint is the chord's midpoint + rad / 2 * (dy, -dx) (display coordinates)
+
+
+def _label_arcs(ax, arcs: list) -> None:
+    """Each arc's label on the arc's midpoint: arc3 bends in display space, its quadratic
+    Bezier's midpoint is the chord's midpoint + rad / 2 * (dy, -dx) (display coordinates)."""
     to_disp, to_data = ax.transData.transform, ax.transData.inverted().transform
     for a, b, rad, lab, col in arcs:
         (ax_, ay), (bx, by) = to_disp(a), to_disp(b)
@@ -153,10 +182,6 @@ def draw_games(H: int, path: str | Path, title: str | None = None) -> Path:
         mx, my = to_data(mid)
         ax.text(mx, my, lab, fontsize=7.5, color=col, ha="center", va="center", zorder=3,
                 bbox=dict(boxstyle="round,pad=0.12", fc="white", ec="none", alpha=0.9))
-    out = Path(path)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
 
 
 __all__ = ["draw_games"]

@@ -1,26 +1,17 @@
-"""The ``rhsim`` command: ``solve`` problem files, ``run`` driving scenarios, ``plot`` runs
-offline, ``sweep`` many episodes, ``audit`` a recorded run's certificates.
-
-Exit status: 0 on success (whatever the verdict), 2 on bad input (a one-line message on
-stderr, checked before any work starts), 1 on an internal error or, for ``sweep``, when
-episodes failed (their rows are kept).
-"""
+"""``rhsim solve PROBLEM.toml``: synthesize a controller for a problem file and print it
+(:func:`synth.solve`; ``--json`` one JSON object; ``--tree-png``/``--boxes-png`` figures)."""
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from fractions import Fraction
 
 import synth
+from scripts.checks import UsageError
 
 
-class UsageError(synth.InputError):
-    """Bad command-line input: printed as one line on stderr, exit status 2."""
-
-
-def _add_solve(sub) -> None:
+def register(sub) -> None:
     p = sub.add_parser("solve", help="synthesize a controller for a problem file (TOML)",
                        description="Synthesize a controller for a finite-horizon game "
                        "described by a TOML problem file.")
@@ -51,10 +42,28 @@ def _add_solve(sub) -> None:
 
 
 def cmd_solve(args) -> int:
-    from scripts import checks
+    _check_flags(args)  # the flags first (cheap, and a mistake there needs no file)
+    problem = synth.Problem.from_toml(args.problem)
+    opts = problem.options  # [synth] method, game, timeout: checked by from_toml
+    game = args.game or opts.get("game", "dominant")
+    method = args.method or opts.get("method")
+    timeout = args.timeout if args.timeout is not None else opts.get("timeout")
+    if game == "affine":
+        return _solve_affine(args, problem, method, timeout)
+    kw = _game_options(args, problem, game, method)
+    tree_png, boxes_png = _figure_files(args, game, kw)
+    res = synth.solve(problem, game=game, eps=args.eps, timeout_s=timeout, **kw)
+    _draw_figures(problem, res, tree_png, boxes_png)
+    if args.json:
+        return _print_json(res)
+    print(format_result(problem, res))
+    return 0
+
+
+def _check_flags(args) -> None:
+    """The flags' own ranges, before the problem file is read."""
     from synth.validate import check_eps, check_timeout
 
-    # the flags first (cheap, and a mistake there needs no file), then the file
     if args.eps is not None:
         check_eps(args.eps, key="--eps", err=synth.InputError)
     check_timeout(args.timeout, key="--timeout")
@@ -64,33 +73,36 @@ def cmd_solve(args) -> int:
     if args.reactivity is not None and args.reactivity < 0:
         raise UsageError(f"--reactivity: expected an integer in 0..H-1 (revealed stages), got "
                          f"{args.reactivity}")
-    problem = synth.Problem.from_toml(args.problem)
-    opts = problem.options  # [synth] method, game, timeout: checked by from_toml
-    game = args.game or opts.get("game", "dominant")
-    method = args.method or opts.get("method")
-    timeout = args.timeout if args.timeout is not None else opts.get("timeout")
-    if game == "affine":
-        return _solve_affine(args, problem, method, timeout)
+
+
+def _game_options(args, problem: synth.Problem, game: str, method) -> dict:
+    """``synth.solve``'s keyword arguments for a game other than affine: the method of an
+    open-loop game, the reactivity of the reactive one (each flag only where it applies)."""
     if args.depth is not None:
         raise UsageError(f"--depth: only game 'affine' builds trees of affine nodes (this is "
                          f"game {game!r}); add --game affine")
-    if game == synth.GameKind.REACTIVE:
-        if method is not None:
-            given = "--method" if args.method is not None else "[synth] method"
-            raise UsageError(f"{given}: game 'reactive' builds decision trees with its own "
-                             f"oracles; --method applies to games {', '.join(synth.GAMES)}")
-        kw = {}
+    if game != synth.GameKind.REACTIVE:
         if args.reactivity is not None:
-            H = problem.horizon
-            if args.reactivity > H - 1:
-                raise UsageError(f"--reactivity: expected an integer in 0..{H - 1} (H - 1 = "
-                                 f"fully causal for horizon {H}), got {args.reactivity}")
-            kw["options"] = synth.ReactiveOptions(reactivity=args.reactivity)
-    elif args.reactivity is not None:
-        raise UsageError(f"--reactivity: only game 'reactive' reveals stages (this is game "
-                         f"{game!r}); add --game reactive")
-    else:
-        kw = {"method": method or synth.Method.EPS_CEGIS}
+            raise UsageError(f"--reactivity: only game 'reactive' reveals stages (this is game "
+                             f"{game!r}); add --game reactive")
+        return {"method": method or synth.Method.EPS_CEGIS}
+    if method is not None:
+        given = "--method" if args.method is not None else "[synth] method"
+        raise UsageError(f"{given}: game 'reactive' builds decision trees with its own "
+                         f"oracles; --method applies to games {', '.join(synth.GAMES)}")
+    if args.reactivity is None:
+        return {}
+    H = problem.horizon
+    if args.reactivity > H - 1:
+        raise UsageError(f"--reactivity: expected an integer in 0..{H - 1} (H - 1 = "
+                         f"fully causal for horizon {H}), got {args.reactivity}")
+    return {"options": synth.ReactiveOptions(reactivity=args.reactivity)}
+
+
+def _figure_files(args, game: str, kw: dict):
+    """The checked ``--tree-png`` and ``--boxes-png`` paths (None when not asked for)."""
+    from scripts import checks
+
     tree_png = None
     if args.tree_png is not None:
         if game != "reactive":
@@ -103,25 +115,25 @@ def cmd_solve(args) -> int:
             raise UsageError(f"--boxes-png: only eps-cegis on game 'dominant' removes boxes "
                              f"(this is game {game!r}, method {kw.get('method')!r})")
         boxes_png = checks.output_file(args.boxes_png, "--boxes-png", "boxes.png")
-    res = synth.solve(problem, game=game, eps=args.eps, timeout_s=timeout, **kw)
+    return tree_png, boxes_png
+
+
+def _draw_figures(problem: synth.Problem, res: synth.SynthResult, tree_png, boxes_png) -> None:
     if boxes_png is not None:
-        from scripts.boxes_plot import draw_boxes
+        from scripts.plots.boxes import draw_boxes
 
         draw_boxes(problem, res, boxes_png)
-    if tree_png is not None:
-        if res.tree is None:
-            print(f"rhsim solve: no decision tree to draw (verdict {res.verdict}): "
-                  f"{tree_png} not written", file=sys.stderr)
-        else:
-            from scripts.tree_plot import draw_tree
+    if tree_png is None:
+        return
+    if res.tree is None:
+        print(f"rhsim solve: no decision tree to draw (verdict {res.verdict}): "
+              f"{tree_png} not written", file=sys.stderr)
+        return
+    from scripts.plots.tree import draw_tree
 
-            sysm = problem.system
-            draw_tree(res.tree, tree_png, names=(sysm.inputs, sysm.disturbances),
-                      title=f"{problem.source}: {res.verdict}")
-    if args.json:
-        return _print_json(res)
-    print(format_result(problem, res))
-    return 0
+    sysm = problem.system
+    draw_tree(res.tree, tree_png, names=(sysm.inputs, sysm.disturbances),
+              title=f"{problem.source}: {res.verdict}")
 
 
 def _print_json(res: synth.SynthResult) -> int:
@@ -212,51 +224,3 @@ def _num(n) -> str:
     if n < 10**6:
         return f"{n}"
     return f"{float(n):.3g}" if n < 10**300 else f"~1e+{len(str(n)) - 1}"
-
-
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="rhsim",
-        description="Tunable reactive synthesis from STL and receding-horizon driving runs.",
-    )
-    p.add_argument("--version", action="version", version=f"rhsim {synth.__version__}")
-    sub = p.add_subparsers(dest="command", metavar="COMMAND")
-    _add_solve(sub)
-    for extra in ("scripts.run_cli", "scripts.sweep", "scripts.audit", "scripts.list_cli",
-                  "scripts.games_cli"):
-        try:
-            mod = __import__(extra, fromlist=["register"])
-        except ModuleNotFoundError as exc:
-            if exc.name != extra:
-                raise
-            continue
-        mod.register(sub)
-    return p
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if args.command is None:
-        parser.print_help()
-        return 0
-    try:
-        return args.func(args)
-    except synth.InternalError as exc:
-        print(f"rhsim {args.command}: internal error (please report it): {exc}", file=sys.stderr)
-        return 1
-    except (synth.SynthError, UsageError, OSError) as exc:
-        msg = str(exc)
-        syntax = exc if isinstance(exc, synth.SpecSyntaxError) else exc.__cause__
-        if isinstance(syntax, synth.SpecSyntaxError):  # the caret needs lines: mark inline
-            msg = msg.replace(str(syntax), syntax.inline())
-        msg = " ".join(msg.split())
-        print(f"rhsim {args.command}: error: {msg}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"rhsim {args.command}: interrupted", file=sys.stderr)
-        return 130
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -31,9 +31,9 @@ from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
-
 from scripts.bench_synth import GAPS, car_following
 from scripts.benchmarks_md import machine, write_section
+
 from synth import solve
 from synth.arena import Arena
 from synth.oracles import worst_case

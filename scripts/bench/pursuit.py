@@ -35,6 +35,7 @@ import time
 from fractions import Fraction
 
 from scripts.benchmarks_md import BENCHMARKS, machine, write_section
+
 from synth.affine import nested_query, solve_affine
 from synth.problem import Problem
 from synth.systems import Box, LinearSystem

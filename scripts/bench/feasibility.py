@@ -26,11 +26,12 @@ import numpy as np
 
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 
+from scripts.bench_rhc import code_version  # noqa: E402
+from scripts.benchmarks_md import BENCHMARKS, machine, write_section  # noqa: E402
+
 from scenarios.episode import adversary_names, run_episode  # noqa: E402
 from scenarios.library import get_scenario  # noqa: E402
 from scripts.audit import audit_run  # noqa: E402
-from scripts.bench_rhc import code_version  # noqa: E402
-from scripts.benchmarks_md import BENCHMARKS, machine, write_section  # noqa: E402
 
 SECTION = "## Closed loop: recursive feasibility"
 CONFIGS = ((5, 5), (10, 5), (20, 5), (10, 10))  # (H, policy frequency [Hz])

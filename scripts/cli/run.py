@@ -1,4 +1,4 @@
-"""``rhsim run`` (one closed-loop episode) and ``rhsim plot`` (redraw a run's figures).
+"""``rhsim run``: one closed-loop episode.
 
 ``rhsim run SCENARIO`` (a bundled name or a scenario file) runs
 :func:`scenarios.episode.run_episode` with a progress bar on stderr and writes ``summary.json``,
@@ -7,9 +7,6 @@ into ``--out`` (default: a fresh ``runs/SCENARIO-SEED``, then ``runs/SCENARIO-SE
 an existing non-empty ``--out`` is refused unless ``--force``). ``--json`` prints the summary as
 one JSON object on stdout (plus ``"out"``, the directory); anything a library prints while the
 episode runs is sent to stderr, so stdout stays parseable.
-
-``rhsim plot DIR`` redraws ``DIR/trajectory.png`` from ``DIR/trajectory.csv`` and
-``DIR/summary.json``, without re-running anything.
 
 Bad input (an unknown scenario, adversary, controller or setting, a malformed ``KEY=VALUE``,
 missing or malformed run files) is a :class:`synth.errors.ProblemError`: exit status 2 with a
@@ -25,13 +22,14 @@ import os
 import sys
 from pathlib import Path
 
+from scripts import checks
 from synth.errors import ProblemError
 
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 
 
 def register(sub) -> None:
-    """Add the ``run`` and ``plot`` subcommands to the ``rhsim`` subparsers ``sub``."""
+    """Add the ``run`` subcommand to the ``rhsim`` subparsers ``sub``."""
     p = sub.add_parser(
         "run", help="run one closed-loop driving episode",
         description="Run one closed-loop episode of a driving scenario (the receding-horizon "
@@ -71,14 +69,6 @@ def register(sub) -> None:
                    help="no progress bar, and only the run directory on stdout")
     p.set_defaults(func=cmd_run)
 
-    q = sub.add_parser(
-        "plot", help="redraw a run's figures from its files",
-        description="Redraw DIR/trajectory.png from DIR/trajectory.csv and DIR/summary.json.")
-    q.add_argument("dir", metavar="DIR", help="a run directory written by `rhsim run`")
-    q.add_argument("--out", default=None, metavar="PNG",
-                   help="write the figure here instead of DIR/trajectory.png")
-    q.set_defaults(func=cmd_plot)
-
 
 # ============================================================================ run
 
@@ -109,6 +99,22 @@ def build_scenario(args):
 
 
 def cmd_run(args) -> int:
+    scenario, adversary = _resolve(args)
+    out = _out_dir(args, scenario)
+    result = _run_with_progress(scenario, args.seed, args.controller, adversary, args.gif,
+                                quiet=args.quiet)
+    summary, files = _write_run(result, out, scenario, args.gif)
+    if args.json:
+        print(json.dumps(_finite({**summary, "out": str(out)}), allow_nan=False, default=str))
+    elif args.quiet:
+        print(out)
+    else:
+        print(format_summary(summary, out, files))
+    return 0
+
+
+def _resolve(args):
+    """The scenario and the adversary's name, every name and user reference checked."""
     from scenarios.controllers import is_user_ref
     from scenarios.episode import CONTROLLERS, adversary_names
 
@@ -122,24 +128,27 @@ def cmd_run(args) -> int:
         raise ProblemError(f"unknown adversary {adversary!r}; known adversaries: "
                            f"{', '.join(adversary_names())}, or your own: module:attr or "
                            "path/to/file.py:attr")
-    check_user_code(scenario, args.controller, adversary)
+    checks.check_user_code(scenario, args.controller, adversary)
     if args.gif and os.environ.get("SDL_VIDEODRIVER") == "dummy":
         raise ProblemError("--gif: SDL_VIDEODRIVER=dummy makes highway-env render black "
                            "frames; unset it or set SDL_VIDEODRIVER=offscreen")
-    from scripts import checks
-
     checks.seed(args.seed)
+    return scenario, adversary
+
+
+def _out_dir(args, scenario) -> Path:
     if args.out is not None:
-        out = checks.fresh_output_dir(args.out, "--out", force=args.force,
-                                      clear=RUN_FILES)
-    else:  # a fresh folder per run: never a silent overwrite
-        out = checks.output_dir(checks.next_free_dir(Path("runs") /
-                                                     f"{scenario.name}-{args.seed}"), "--out")
+        return checks.fresh_output_dir(args.out, "--out", force=args.force, clear=RUN_FILES)
+    # a fresh folder per run: never a silent overwrite
+    return checks.output_dir(checks.next_free_dir(Path("runs") / f"{scenario.name}-{args.seed}"),
+                             "--out")
 
-    result = _run_with_progress(scenario, args.seed, args.controller, adversary, args.gif,
-                                quiet=args.quiet)
 
-    from scripts.plots import frame_captions, plot_trajectory, write_animation
+def _write_run(result, out: Path, scenario, gif: bool) -> tuple[dict, list[str]]:
+    """The run's files (summary, trajectory, certificates, figure, animation): the summary
+    and the names written."""
+    from scripts.plots.animation import frame_captions, write_animation
+    from scripts.plots.trajectory import plot_trajectory
 
     result.write(out)
     summary = result.summary()
@@ -147,52 +156,11 @@ def cmd_run(args) -> int:
     files = ["summary.json", "trajectory.csv", "trajectory.png"]
     if result.records:
         files.insert(2, "certificates.jsonl")
-    if args.gif:
+    if gif:
         anim = write_animation(result.frames, out / "episode", fps=scenario.policy_frequency,
                                captions=frame_captions(result))
         files.append(anim.name)
-    if args.json:
-        print(json.dumps(_finite({**summary, "out": str(out)}), allow_nan=False, default=str))
-    elif args.quiet:
-        print(out)
-    else:
-        print(format_summary(summary, out, files))
-    return 0
-
-
-def check_user_code(scenario, controller: str, adversary: str) -> None:
-    """Load a user controller or adversary now, so a bad reference costs no episode."""
-    from scenarios.controllers import is_user_ref, make_user_adversary, make_user_controller
-
-    if is_user_ref(controller):
-        make_user_controller(controller, scenario)
-    if is_user_ref(adversary):
-        make_user_adversary(adversary, scenario, 0)
-
-
-#: summary.json entries the figure reads, with the types it needs (None is allowed)
-_SUMMARY_NUMBERS = ("robustness", "min_gap")
-_CONFIG_NUMBERS = ("d_safe", "v_max", "v_target", "a_min", "a_max", "al_min", "al_max",
-                   "horizon", "eps")
-
-
-def _check_summary(summary: dict, path: Path) -> None:
-    """The entries of a summary.json that the figure reads must have the right types."""
-    cfg = summary.get("config")
-    if cfg is not None and not isinstance(cfg, dict):
-        raise ProblemError(f"{path}: \"config\" must be a JSON object, got "
-                           f"{type(cfg).__name__}", key="config")
-    for where, table, keys in (("", summary, _SUMMARY_NUMBERS),
-                               ("config.", cfg or {}, _CONFIG_NUMBERS)):
-        for k in keys:
-            v = table.get(k)
-            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
-                raise ProblemError(f"{path}: \"{where}{k}\" must be a number or null, got "
-                                   f"{v!r}", key=f"{where}{k}")
-    for k in ("collided", "feasible_start"):
-        v = summary.get(k)
-        if v is not None and not isinstance(v, bool):
-            raise ProblemError(f"{path}: \"{k}\" must be true or false, got {v!r}", key=k)
+    return summary, files
 
 
 def _finite(x):
@@ -261,35 +229,3 @@ def format_summary(s: dict, out: Path, files: list[str]) -> str:
                  f"max {lat['max']:.1f} ms per step  ({s.get('oracle_calls', 0)} oracle calls)")
     lines.append(f"  files       {out}/  ({', '.join(files)})")
     return "\n".join(lines)
-
-
-# ============================================================================ plot
-
-
-def cmd_plot(args) -> int:
-    from scripts.plots import plot_trajectory
-
-    d = Path(args.dir)
-    if not d.is_dir():
-        raise ProblemError(f"{d} is not a directory (expected a run directory written by "
-                           "`rhsim run`)")
-    summary_path = d / "summary.json"
-    if not summary_path.is_file():
-        raise ProblemError(f"{summary_path} not found (a run directory has summary.json and "
-                           "trajectory.csv)")
-    from synth.validate import read_text_file
-
-    try:
-        summary = json.loads(read_text_file(summary_path, "summary (JSON)"))
-    except json.JSONDecodeError as exc:
-        raise ProblemError(f"{summary_path} is not valid JSON: {exc}") from None
-    if not isinstance(summary, dict):
-        raise ProblemError(f"{summary_path}: expected a JSON object")
-    _check_summary(summary, summary_path)
-    from scripts import checks
-
-    png = checks.output_file(args.out, "--out", "trajectory.png") if args.out is not None \
-        else d / "trajectory.png"
-    png = plot_trajectory(d / "trajectory.csv", summary, png)
-    print(f"wrote {png}")
-    return 0

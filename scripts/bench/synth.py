@@ -24,8 +24,8 @@ import time
 from fractions import Fraction
 
 import numpy as np
-
 from scripts.benchmarks_md import machine, write_section
+
 from synth import EpsCegisOptions, solve
 from synth.problem import Problem
 from synth.stl import Always, And, Eventually, Formula, Not, Or, Pred

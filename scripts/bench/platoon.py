@@ -34,12 +34,13 @@ import numpy as np
 
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 
+from scripts.bench_rhc import code_version  # noqa: E402
+from scripts.benchmarks_md import BENCHMARKS, machine, write_section  # noqa: E402
+
 from mpc.loop import window_problem  # noqa: E402
 from scenarios.episode import adversary_names, run_episode  # noqa: E402
 from scenarios.library import get_scenario  # noqa: E402
 from scripts.audit import audit_run  # noqa: E402
-from scripts.bench_rhc import code_version  # noqa: E402
-from scripts.benchmarks_md import BENCHMARKS, machine, write_section  # noqa: E402
 from synth.affine import nested_query, solve_affine  # noqa: E402
 from synth.robustness import robustness  # noqa: E402
 

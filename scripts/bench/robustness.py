@@ -19,8 +19,8 @@ import time
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
-
 from scripts.benchmarks_md import BENCHMARKS, machine, write_section
+
 from synth.reference import robustness_naive
 from synth.robustness import (
     SHORT_WINDOW,

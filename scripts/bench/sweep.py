@@ -18,8 +18,9 @@ import os
 import sys
 import time
 
-from scripts import sweep
 from scripts.benchmarks_md import machine, write_section
+
+from scripts import sweep
 
 WORKLOADS = {
     "small": dict(seeds=range(16), adversaries=None, controller="rhc",

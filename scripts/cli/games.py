@@ -69,7 +69,7 @@ def cmd_games(args) -> int:
     if args.text or png is None:
         print("\n".join(lines(H)))
     if png is not None:
-        from scripts.games_plot import draw_games
+        from scripts.plots.games import draw_games
 
         draw_games(H, png)
         print(f"wrote {png}")

@@ -30,9 +30,10 @@ import numpy as np
 
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 
+from scripts.benchmarks_md import BENCHMARKS, machine, write_section  # noqa: E402
+
 from scenarios.episode import run_episode  # noqa: E402
 from scenarios.library import get_scenario  # noqa: E402
-from scripts.benchmarks_md import BENCHMARKS, machine, write_section  # noqa: E402
 from synth.errors import SynthError  # noqa: E402
 
 SECTION = "## Closed loop: per-step latency"

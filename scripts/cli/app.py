@@ -1,0 +1,54 @@
+"""The ``rhsim`` parser and its error handling: one subparser per subcommand module of
+:mod:`scripts.cli`, each adding itself with ``register(sub)``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import synth
+from scripts.checks import UsageError
+from scripts.cli import audit, games, listing, plot, run, solve, sweep
+
+#: The subcommands in the order ``rhsim --help`` lists them.
+COMMANDS = (solve, run, plot, sweep, audit, listing, games)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="rhsim",
+        description="Tunable reactive synthesis from STL and receding-horizon driving runs.",
+    )
+    p.add_argument("--version", action="version", version=f"rhsim {synth.__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    for command in COMMANDS:
+        command.register(sub)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 0
+    try:
+        return args.func(args)
+    except synth.InternalError as exc:
+        print(f"rhsim {args.command}: internal error (please report it): {exc}", file=sys.stderr)
+        return 1
+    except (synth.SynthError, UsageError, OSError) as exc:
+        print(f"rhsim {args.command}: error: {one_line(exc)}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"rhsim {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+def one_line(exc: BaseException) -> str:
+    """The message of ``exc`` on one line; a spec syntax error marks its caret inline."""
+    msg = str(exc)
+    syntax = exc if isinstance(exc, synth.SpecSyntaxError) else exc.__cause__
+    if isinstance(syntax, synth.SpecSyntaxError):  # the caret needs lines: mark inline
+        msg = msg.replace(str(syntax), syntax.inline())
+    return " ".join(msg.split())

@@ -1,0 +1,60 @@
+"""One episode of a sweep as one ``results.csv`` row: :func:`run_one` runs wherever the backend
+puts it (in-process, a pool worker, a Ray task) and never raises for the episode's own error."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from scripts.sweep.plan import Task
+from scripts.sweep.schema import SUMMARY_COLUMNS, VERDICT_COLUMNS, cell
+
+
+def run_one(task: Task) -> dict[str, str]:
+    """Run one episode and return its CSV row (strings). Never raises for an episode's own
+    error: a failed episode is a row with ``status=failed`` and ``error="Type: message"``."""
+    from scenarios.episode import run_episode
+
+    row = dict(task.params)
+    row["trajectory"] = ""
+    t0 = time.perf_counter()
+    try:
+        result = run_episode(task.scenario, task.seed, controller=task.controller,
+                             adversary=task.scenario.adversary)
+        s = result.summary()
+        if task.keep is not None:
+            result.write(Path(task.keep))  # summary.json, trajectory.csv (rhsim plot DIR)
+            row["trajectory"] = task.keep
+    except Exception as exc:  # noqa: BLE001 -- recorded in the row, the sweep goes on
+        row = failed_row(task, exc)
+        row["wall_s"] = cell(time.perf_counter() - t0)
+        return row
+    row.update(status="ok", error="")
+    row.update({k: cell(v) for k, v in summary_cells(s, time.perf_counter() - t0).items()})
+    return row
+
+
+def summary_cells(s: dict, wall_s: float) -> dict:
+    """An episode's summary flattened to the summary columns (latency and verdict counts as
+    columns of their own)."""
+    lat, verdicts = s["step_latency_ms"], s["verdicts"]
+    return {
+        "collided": s["collided"], "min_gap": s["min_gap"], "robustness": s["robustness"],
+        "satisfied": s["satisfied"], "steps": s["steps"], "feasible_start": s["feasible_start"],
+        "latency_median_ms": lat["median"], "latency_p95_ms": lat["p95"],
+        "latency_max_ms": lat["max"],
+        **{f"verdict_{v}": verdicts.get(v, 0) for v in VERDICT_COLUMNS},
+        "oracle_calls": s["oracle_calls"], "final_speed": s["final_speed"],
+        "mean_speed": s["mean_speed"], "wall_s": wall_s,
+    }
+
+
+def failed_row(task: Task, exc: BaseException) -> dict[str, str]:
+    """The row of an episode that raised, or whose worker died (the pool broke) or whose
+    result was lost."""
+    row = dict(task.params)
+    row["trajectory"] = ""
+    msg = " ".join(str(exc).split())
+    row.update(status="failed", error=f"{type(exc).__name__}: {msg}"[:500])
+    row.update({c: "" for c in SUMMARY_COLUMNS})
+    return row
