@@ -1,6 +1,6 @@
 """Benchmark: recursive feasibility in closed loop -- fallback steps in model-exact worlds.
 
-Run as ``python -m scripts.bench_feasibility`` (``--help`` for options). For the scenarios
+Run as ``python -m scripts.bench.feasibility`` (``--help`` for options). For the scenarios
 ``follow`` and ``stop-and-go``, every adversary, the horizons H = 5, 10, 20 at 5 Hz and H = 10
 at 10 Hz, it runs one episode in the model-exact world (``plant = "model"``: the plant is the
 controller's linear model, see :mod:`scenarios.model_world`) from the scenario's feasible
@@ -16,7 +16,6 @@ which matches the model to ~1e-13; other sections are left alone).
 
 from __future__ import annotations
 
-import argparse
 import os
 import tempfile
 import time
@@ -26,12 +25,17 @@ import numpy as np
 
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 
-from scripts.bench_rhc import code_version  # noqa: E402
-from scripts.benchmarks_md import BENCHMARKS, machine, write_section  # noqa: E402
-
 from scenarios.episode import adversary_names, run_episode  # noqa: E402
 from scenarios.library import get_scenario  # noqa: E402
 from scripts.audit import audit_run  # noqa: E402
+from scripts.bench.harness import (  # noqa: E402
+    code_version,
+    load_average,
+    machine,
+    parser,
+    publish,
+    table,
+)
 
 SECTION = "## Closed loop: recursive feasibility"
 CONFIGS = ((5, 5), (10, 5), (20, 5), (10, 10))  # (H, policy frequency [Hz])
@@ -66,25 +70,24 @@ def bench_one(name: str, adversary: str, H: int, hz: int, steps: int, seed: int,
             "fallback_notes": [n for n in res.notes if "fallback" in n][:2]}
 
 
-def table(rows: list[dict]) -> str:
-    lines = ["| scenario | adversary | H | rate | steps | dominant | reactive | shifted | "
-             "fallback | clock-bound | outcome | audit | median / p95 step |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        v = r["verdicts"]
-        ok = "collision" if r["collided"] else f"safe, rho {r['rho'] + 0.0:.3g}"
-        lines.append(f"| {r['scenario']} | {r['adversary']} | {r['H']} | {r['hz']} Hz "
-                     f"| {r['steps']} | {v.get('dominant', 0)} | {v.get('reactive', 0)} "
-                     f"| {v.get('shifted', 0)} "
-                     f"| {v.get('fallback', 0)} | {r['clock_bound']} | {ok} | {r['audit']} "
-                     f"| {r['median']:.0f} / {r['p95']:.0f} ms |")
-    return "\n".join(lines)
+HEAD = ("scenario", "adversary", "H", "rate", "steps", "dominant", "reactive", "shifted",
+        "fallback", "clock-bound", "outcome", "audit", "median / p95 step")
+
+
+def feasibility_cells(r: dict) -> list:
+    """One row of the table: a run's steps by verdict, outcome and audit."""
+    v = r["verdicts"]
+    ok = "collision" if r["collided"] else f"safe, rho {r['rho'] + 0.0:.3g}"
+    return [r["scenario"], r["adversary"], r["H"], f"{r['hz']} Hz", r["steps"],
+            v.get("dominant", 0), v.get("reactive", 0), v.get("shifted", 0),
+            v.get("fallback", 0), r["clock_bound"], ok, r["audit"],
+            f"{r['median']:.0f} / {r['p95']:.0f} ms"]
 
 
 def section(rows, args, version) -> str:
     fallbacks = sum(r["verdicts"].get("fallback", 0) for r in rows)
     total = sum(r["steps"] for r in rows)
-    cmd = "python -m scripts.bench_feasibility"
+    cmd = "python -m scripts.bench.feasibility"
     if args.steps != 80:
         cmd += f" --steps {args.steps}"
     if args.plant != "model":
@@ -92,7 +95,7 @@ def section(rows, args, version) -> str:
     if args.budget is not None:
         cmd += f" --budget {args.budget}"
     budget = rows[0]["budget"] if rows else "?"
-    load = " / ".join(f"{x:.1f}" for x in os.getloadavg())
+    load = load_average()
     return "\n".join([
         section_name(args.plant), "",
         f"`{cmd}` -- machine: {machine()}; {version}.", "",
@@ -104,20 +107,18 @@ def section(rows, args, version) -> str:
         "plans H steps and looks ahead over the braking tail of the terminal condition "
         "(`scenarios/library.py`). 'audit' is `rhsim audit` on the recorded run. Latency is "
         f"the controller's own clock (load average at the end: {load}).", "",
-        table(rows), "",
+        table(HEAD, map(feasibility_cells, rows)), "",
         f"Fallback steps in all: {fallbacks} of {total}.", ""])
 
 
 def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(prog="python -m scripts.bench_feasibility", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = parser("feasibility", __doc__)
     ap.add_argument("--steps", type=int, default=80)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--plant", default="model", choices=("model", "highway"))
     ap.add_argument("--scenarios", nargs="+", default=["follow", "stop-and-go"])
     ap.add_argument("--budget", type=float, default=None,
                     help="per-step wall-clock guard [s] (default: the scenario's, 0.5 s)")
-    ap.add_argument("--no-write", action="store_true", help="do not update BENCHMARKS.md")
     args = ap.parse_args(argv)
     version = code_version()
     rows = []
@@ -129,12 +130,7 @@ def main(argv=None) -> None:
                 print(f"{name:<12} {adv:<12} H={H:>2} {hz:>2} Hz  {r['verdicts']}  "
                       f"audit {r['audit']}  {r['wall']:.0f} s  {r['fallback_notes']}",
                       flush=True)
-    text = section(rows, args, version)
-    print()
-    print(text)
-    if not args.no_write:
-        write_section(section_name(args.plant), text)
-        print(f"wrote section {section_name(args.plant)!r} of {BENCHMARKS}")
+    publish(section_name(args.plant), section(rows, args, version), args)
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """eps-cegis against z3-direct on random linear games and on car following (issue 10's targets).
 
-Run ``python -m scripts.bench_games`` (``--games N`` to size it, default 300; ``--no-write`` to
+Run ``python -m scripts.bench.games`` (``--games N`` to size it, default 300; ``--no-write`` to
 leave BENCHMARKS.md alone; ``--json PATH`` to keep the per-game rows). Both solvers run in this
 one process, interleaved per game (the order alternates from game to game), each with the same
 wall-clock budget (``--timeout``, default 30 s):
@@ -20,20 +20,18 @@ sets, and one of the shapes safety ``G``, reach ``F``, reach-avoid ``G & F``, ne
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import statistics
-import subprocess
 import sys
 import time
 from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
-from scripts.bench_synth import GAPS, car_following
-from scripts.benchmarks_md import machine, write_section
 
+from scripts.bench.harness import code_version, machine, parser, publish, table, timed
+from scripts.bench.problems import GAPS, car_following
 from synth import solve
 from synth.arena import Arena
 from synth.oracles import worst_case
@@ -114,9 +112,7 @@ def _run(problem: Problem, timeout: float, kw: dict) -> dict:
     eps = kw.pop("eps", None)
     opts = (EpsCegisOptions(worst_case_robustness=False, **kw) if method == "eps-cegis"
             else SolveOptions(worst_case_robustness=False))
-    t0 = time.perf_counter()
-    res = solve(problem, method=method, eps=eps, timeout_s=timeout, options=opts)
-    wall = time.perf_counter() - t0
+    res, wall = timed(solve, problem, method=method, eps=eps, timeout_s=timeout, options=opts)
     out = {"verdict": res.verdict, "seconds": min(wall, timeout) if res.verdict == "unknown"
            else wall, "calls": res.oracle_calls, "bound": res.oracle_call_bound}
     if res.verdict == "dominant":
@@ -185,28 +181,36 @@ def summarize(rows: list[dict], timeout: float) -> dict:
     }
 
 
-def _commit() -> str:
-    try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                             text=True, cwd=Path(__file__).resolve().parent, check=True)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True,
-                               cwd=Path(__file__).resolve().parent).stdout.strip()
-        return out.stdout.strip() + (" (with uncommitted changes)" if dirty else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
 def _ok(flag: bool) -> str:
     return "met" if flag else "**not met**"
+
+
+def targets_table(s: dict, timeout: float) -> str:
+    """Issue 10's targets on the random games, measured and met or not."""
+    return table(("target", "measured", ""), [
+        ["median time ratio <= 1.0",
+         f"{s['median_ratio']:.2f}x (p90 {s['p90_ratio']:.2f}x)", _ok(s["median_ratio"] <= 1.0)],
+        [f"no eps-cegis \"unknown\" within {timeout:g} s where z3-direct answers within 1 s",
+         f"{len(s['stalls'])} game(s)", _ok(not s["stalls"])],
+        [f"never > 3x slower where z3-direct needs >= 50 ms ({s['n_slow_z3']} games)",
+         f"worst {s['worst_ratio_slow']:.2f}x ({s['worst_slow_name']})",
+         _ok(not s["worst_ratio_slow"] > 3.0)],
+        [f">= 10x faster on z3-direct's slowest 5% ({len(s['tail'])} games)",
+         f"{s['tail_total']:.1f}x in total time (median per game {s['tail_median']:.1f}x)",
+         _ok(s["tail_total"] >= 10)],
+        [f"verdicts agree when both answer ({s['n_both']} games)",
+         f"{len(s['disagree'])} disagreement(s); {len(s['margin'])} eps-cegis dominant vs "
+         "z3-direct none with a worst-case robustness below eps (allowed: eps-cegis also finds "
+         "controllers winning with a smaller margin)", _ok(not s["disagree"])],
+    ])
 
 
 def report(s: dict, car: list[dict], args, total: float, cmd: str) -> str:
     lines = [
         SECTION, "",
-        f"Command: `{cmd}` ({total:.0f} s in all). Commit: {_commit()}. Machine: {machine()}.",
+        f"Command: `{cmd}` ({total:.0f} s in all); {code_version()}. Machine: {machine()}.",
         "",
-        f"{s['n']} random games of `scripts.bench_games.random_game(0..{args.games - 1})` "
+        f"{s['n']} random games of `scripts.bench.games.random_game(0..{args.games - 1})` "
         "(2-3 states, 1-2 inputs and disturbances, H = 3..6, box sets; shapes safety, reach, "
         "reach-avoid, nested, assume-guarantee in turn; eps 0.05 or 0.1). Per game, in one "
         "process and in alternating order: eps-cegis with its defaults"
@@ -215,22 +219,7 @@ def report(s: dict, car: list[dict], args, total: float, cmd: str) -> str:
         f"with a {args.timeout:g} s budget (a run out of budget counts as {args.timeout:g} s), "
         "both without the worst-case robustness statistic. Ratios are eps-cegis time / "
         "z3-direct time per game.", "",
-        "| target | measured | |",
-        "|---|---|---|",
-        f"| median time ratio <= 1.0 | {s['median_ratio']:.2f}x (p90 {s['p90_ratio']:.2f}x) "
-        f"| {_ok(s['median_ratio'] <= 1.0)} |",
-        f"| no eps-cegis \"unknown\" within {args.timeout:g} s where z3-direct answers within "
-        f"1 s | {len(s['stalls'])} game(s) | {_ok(not s['stalls'])} |",
-        f"| never > 3x slower where z3-direct needs >= 50 ms ({s['n_slow_z3']} games) | worst "
-        f"{s['worst_ratio_slow']:.2f}x ({s['worst_slow_name']}) "
-        f"| {_ok(not s['worst_ratio_slow'] > 3.0)} |",
-        f"| >= 10x faster on z3-direct's slowest 5% ({len(s['tail'])} games) | "
-        f"{s['tail_total']:.1f}x in total time (median per game {s['tail_median']:.1f}x) "
-        f"| {_ok(s['tail_total'] >= 10)} |",
-        f"| verdicts agree when both answer ({s['n_both']} games) | {len(s['disagree'])} "
-        f"disagreement(s); {len(s['margin'])} eps-cegis dominant vs z3-direct none with a "
-        "worst-case robustness below eps (allowed: eps-cegis also finds controllers winning "
-        f"with a smaller margin) | {_ok(not s['disagree'])} |",
+        targets_table(s, args.timeout),
         "", f"Total time: eps-cegis {s['cegis_total']:.1f} s, z3-direct {s['z3_total']:.1f} s; "
         f"unknown: eps-cegis {s['cegis_unknown']}, z3-direct {s['z3_unknown']}; oracle calls "
         f"above `oracle_call_bound`: {len(s['over_bound'])}. Verdicts (eps-cegis/z3-direct): "
@@ -248,14 +237,13 @@ def report(s: dict, car: list[dict], args, total: float, cmd: str) -> str:
             f"{r['name']} eps-cegis {r['cegis']['verdict']} vs z3 {r['z3']['verdict']}"
             for r in s["disagree"]) + "."]
     if car:
-        lines += ["", "Car following (`scripts.bench_synth.car_following`, eps = 0.1, gap0 in "
+        lines += ["", "Car following (`scripts.bench.problems.car_following`, eps = 0.1, gap0 in "
                   f"{{{', '.join(map(str, GAPS))}}}), same pairing; ratio = total eps-cegis time "
                   "/ total z3-direct time over the gaps (target <= 1.0 at every H):", "",
-                  "| H | eps-cegis [s] | z3-direct [s] | ratio | verdicts (cegis/z3) | |",
-                  "|---|---|---|---|---|---|"]
-        for c in car:
-            lines.append(f"| {c['H']} | {c['cegis']:.3f} | {c['z3']:.3f} | {c['ratio']:.2f}x "
-                         f"| {c['verdicts']} | {_ok(c['ratio'] <= 1.0)} |")
+                  table(("H", "eps-cegis [s]", "z3-direct [s]", "ratio", "verdicts (cegis/z3)",
+                         ""),
+                        ([c["H"], f"{c['cegis']:.3f}", f"{c['z3']:.3f}", f"{c['ratio']:.2f}x",
+                          c["verdicts"], _ok(c["ratio"] <= 1.0)] for c in car))]
     lines += ["", GAPS_TEXT]
     return "\n".join(lines) + "\n"
 
@@ -270,35 +258,28 @@ GAPS_TEXT = (
     "the guards and the re-verification, against z3-direct's single query.")
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m scripts.bench_games", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--games", type=int, default=300, help="how many random games")
-    ap.add_argument("--timeout", type=float, default=30.0, help="per-run budget [s]")
-    ap.add_argument("--car", type=int, nargs="*", default=list(CAR_HORIZONS),
-                    help="car-following horizons (none: skip)")
-    ap.add_argument("--cegis", nargs="*", default=[], metavar="KEY=VALUE",
-                    help="eps-cegis options (default: its defaults)")
-    ap.add_argument("--json", type=Path, help="write the per-game rows here")
-    ap.add_argument("--no-write", action="store_true", help="do not update BENCHMARKS.md")
-    args = ap.parse_args(argv)
-    cegis_kw = dict(kv.split("=", 1) for kv in args.cegis)
-    t_start = time.perf_counter()
+def random_rows(n: int, timeout: float, cegis_kw: dict) -> list[dict]:
+    """Both solvers on the random games ``0 .. n-1``, the order alternating per game."""
     rows = []
-    for seed in range(args.games):
+    for seed in range(n):
         P = random_game(seed)
-        r = run_pair(P, args.timeout, cegis_kw, flip=bool(seed % 2))
+        r = run_pair(P, timeout, cegis_kw, flip=bool(seed % 2))
         r["name"] = f"#{seed} {SHAPES[seed % len(SHAPES)]} H={P.horizon} n_u={P.n_u}"
         rows.append(r)
         print(f"{r['name']:32s} cegis {r['cegis']['verdict'][0]} {r['cegis']['seconds']:7.3f} s "
               f"({r['cegis']['calls']:4d})  z3 {r['z3']['verdict'][0]} "
               f"{r['z3']['seconds']:7.3f} s", flush=True)
+    return rows
+
+
+def car_rows(horizons, timeout: float, cegis_kw: dict) -> list[dict]:
+    """Both solvers on car following per horizon: total times over the gaps, verdicts."""
     car = []
-    for H in args.car:
+    for H in horizons:
         tot = {"cegis": 0.0, "z3": 0.0}
         tags = {"cegis": "", "z3": ""}
         for i, gap in enumerate(GAPS):
-            r = run_pair(car_following(H, gap), args.timeout, cegis_kw, flip=bool(i % 2))
+            r = run_pair(car_following(H, gap), timeout, cegis_kw, flip=bool(i % 2))
             for k in tot:
                 tot[k] += r[k]["seconds"]
                 tags[k] += r[k]["verdict"][0]
@@ -306,18 +287,31 @@ def main(argv: list[str] | None = None) -> int:
                     "verdicts": f"{tags['cegis']}/{tags['z3']}"})
         print(f"car H={H}: cegis {tot['cegis']:.3f} s  z3 {tot['z3']:.3f} s  "
               f"{tags['cegis']}/{tags['z3']}", flush=True)
+    return car
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = parser("games", __doc__)
+    ap.add_argument("--games", type=int, default=300, help="how many random games")
+    ap.add_argument("--timeout", type=float, default=30.0, help="per-run budget [s]")
+    ap.add_argument("--car", type=int, nargs="*", default=list(CAR_HORIZONS),
+                    help="car-following horizons (none: skip)")
+    ap.add_argument("--cegis", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="eps-cegis options (default: its defaults)")
+    ap.add_argument("--json", type=Path, help="write the per-game rows here")
+    args = ap.parse_args(argv)
+    cegis_kw = dict(kv.split("=", 1) for kv in args.cegis)
+    t_start = time.perf_counter()
+    rows = random_rows(args.games, args.timeout, cegis_kw)
+    car = car_rows(args.car, args.timeout, cegis_kw)
     s = summarize(rows, args.timeout)
     total = time.perf_counter() - t_start
-    cmd = "python -m scripts.bench_games" + " ".join(
+    cmd = "python -m scripts.bench.games" + " ".join(
         [""] + [a for a in (argv if argv is not None else sys.argv[1:])
                 if not a.startswith("--json") and not str(a).endswith(".json")])
-    text = report(s, car, args, total, cmd)
-    print()
-    print(text)
     if args.json:
         args.json.write_text(json.dumps({"rows": rows, "car": car}, indent=1))
-    if not args.no_write:
-        write_section(SECTION, text)
+    publish(SECTION, report(s, car, args, total, cmd), args)
     return 0
 
 

@@ -1,7 +1,7 @@
 """Benchmark: the platoon scenario with the reactive tier on and off, and the tier's per-step
 cost against Z3's nested-quantifier query.
 
-Run as ``python -m scripts.bench_platoon`` (``--help`` for options). For every adversary and
+Run as ``python -m scripts.bench.platoon`` (``--help`` for options). For every adversary and
 seeds ``0 .. seeds-1`` it runs ``platoon`` in highway-env twice, ``reactive = true`` (the
 default) and ``reactive = false``, in one process, interleaved, and reports per
 configuration: the steps by verdict (fallback steps are uncertified), the steps where the
@@ -23,7 +23,6 @@ Both tables are written to the section "## Closed loop: platoon, reactive on vs 
 
 from __future__ import annotations
 
-import argparse
 import os
 import tempfile
 import time
@@ -34,13 +33,11 @@ import numpy as np
 
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 
-from scripts.bench_rhc import code_version  # noqa: E402
-from scripts.benchmarks_md import BENCHMARKS, machine, write_section  # noqa: E402
-
 from mpc.loop import window_problem  # noqa: E402
 from scenarios.episode import adversary_names, run_episode  # noqa: E402
 from scenarios.library import get_scenario  # noqa: E402
 from scripts.audit import audit_run  # noqa: E402
+from scripts.bench.harness import code_version, machine, parser, publish, table  # noqa: E402
 from synth.affine import nested_query, solve_affine  # noqa: E402
 from synth.robustness import robustness  # noqa: E402
 
@@ -74,7 +71,7 @@ def run_one(adversary: str, seed: int, reactive: bool, steps: int, plant: str,
             "scenario": sc}
 
 
-def table(rows: list[dict]) -> str:
+def verdict_table(rows: list[dict]) -> str:
     lines = ["| adversary | reactive | runs | steps | dominant | reactive (continued / feedback "
              "law / solve_affine) | shifted | fallback | violations | min rho | mean speed "
              "| median / p95 / max step | audit |",
@@ -130,14 +127,12 @@ def windows(rows: list[dict], every: int, timeout: float) -> list[dict]:
 
 
 def window_table(ws: list[dict]) -> str:
-    lines = ["| adversary | step | solve_affine | nested query | the loop's step (source) |",
-             "|---|---|---|---|---|"]
-    for w in ws:
-        nested = {True: "sat", False: "unsat", None: "unknown"}[w["nested"]]
-        lines.append(f"| {w['adversary']} | {w['k']} | {w['affine']}, {w['t_affine'] * 1000:.0f} "
-                     f"ms | {nested}, {w['t_nested'] * 1000:.0f} ms | "
-                     f"{w['t_loop'] * 1000:.0f} ms ({w['loop_source']}) |")
-    return "\n".join(lines)
+    nested = {True: "sat", False: "unsat", None: "unknown"}
+    return table(("adversary", "step", "solve_affine", "nested query",
+                  "the loop's step (source)"),
+                 ([w["adversary"], w["k"], f"{w['affine']}, {w['t_affine'] * 1000:.0f} ms",
+                   f"{nested[w['nested']]}, {w['t_nested'] * 1000:.0f} ms",
+                   f"{w['t_loop'] * 1000:.0f} ms ({w['loop_source']})"] for w in ws))
 
 
 def section(rows, ws, args, version) -> str:
@@ -154,7 +149,7 @@ def section(rows, ws, args, version) -> str:
     steps = sum(r["steps"] for r in on)
     t_aff = np.array([w["t_affine"] for w in ws]) * 1000
     t_nest = np.array([w["t_nested"] for w in ws]) * 1000
-    cmd = "python -m scripts.bench_platoon"
+    cmd = "python -m scripts.bench.platoon"
     if (args.seeds, args.steps, args.every, args.timeout, args.off_steps) != (5, 100, 20, 5.0,
                                                                                40):
         cmd += (f" --seeds {args.seeds} --steps {args.steps} --every {args.every} "
@@ -168,7 +163,7 @@ def section(rows, ws, args, version) -> str:
         "`--set reactive=false`, interleaved in one process. 'violations' counts the steps "
         "where `rho(phi, t) < 0` (the reference evaluator); 'audit' is `rhsim audit` on the "
         f"recorded run. Latency is the controller's own clock (load average at the end: {load}).",
-        "", table(rows), "",
+        "", verdict_table(rows), "",
         f"Reactive on: {fb_on} fallback steps of {steps}; off: {fb_off} of "
         f"{sum(r['steps'] for r in off)}. Violations: on "
         f"{sum(r['violations'] for r in on)}, off {sum(r['violations'] for r in off)}. "
@@ -200,8 +195,7 @@ def section(rows, ws, args, version) -> str:
 
 
 def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(prog="python -m scripts.bench_platoon", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = parser("platoon", __doc__)
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--every", type=int, default=20, help="window sample step (0: none)")
@@ -209,7 +203,6 @@ def main(argv=None) -> None:
     ap.add_argument("--off-steps", type=int, default=40,
                     help="steps of the off-centre runs (0: none)")
     ap.add_argument("--plant", default="highway", choices=("model", "highway"))
-    ap.add_argument("--no-write", action="store_true", help="do not update BENCHMARKS.md")
     args = ap.parse_args(argv)
     version = code_version()
     rows = []
@@ -225,12 +218,7 @@ def main(argv=None) -> None:
               f"median {np.median(r['lat']):.0f} ms audit {r['audit']} "
               f"{time.perf_counter() - t0:.0f} s", flush=True)
     ws = windows(rows, args.every, args.timeout) if args.every else []
-    text = section(rows, ws, args, version)
-    print()
-    print(text)
-    if not args.no_write:
-        write_section(SECTION, text)
-        print(f"wrote section {SECTION!r} of {BENCHMARKS}")
+    publish(SECTION, section(rows, ws, args, version), args)
 
 
 if __name__ == "__main__":

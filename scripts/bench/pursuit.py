@@ -1,6 +1,6 @@
 """Benchmark: affine causal strategies on the pursuit family (issue 11).
 
-Run as ``python -m scripts.bench_pursuit`` (``--help`` for options). The pursuit game: ``x' =
+Run as ``python -m scripts.bench.pursuit`` (``--help`` for options). The pursuit game: ``x' =
 x + u`` with ``u in [-1, 1]``, ``y' = y + w`` with ``w in [-r, r]``, keep ``|x - y| <= c`` at
 steps ``2..H`` from ``x = y = 0``, with ``r < c < 2r`` (no open-loop plan: ``y_2`` spreads over
 ``4r > 2c``; the causal ``u_k = w_{k-1}`` keeps ``|x - y| <= r``), eps = 1/40.
@@ -27,15 +27,12 @@ written to the section "## Reactive: affine causal strategies (pursuit family)" 
 
 from __future__ import annotations
 
-import argparse
 import inspect
-import os
 import statistics
 import time
 from fractions import Fraction
 
-from scripts.benchmarks_md import BENCHMARKS, machine, write_section
-
+from scripts.bench.harness import code_version, load_average, machine, parser, publish, table
 from synth.affine import nested_query, solve_affine
 from synth.problem import Problem
 from synth.systems import Box, LinearSystem
@@ -140,18 +137,20 @@ def bench_car(H: int, x0, repeats: int, reactive_timeout: float, seed: int) -> d
     return row
 
 
+CAR_HEAD = ("H", "start (gap, v, vl)", "affine verdict", "verified", "open loop excluded",
+            "oracle calls", "affine time", "nested query", "nested time", "solve_reactive")
+
+
+def car_cells(x: dict) -> list:
+    rv = "-" if "reactive" not in x else f"{x['reactive']}, {_t(x['reactive_s'])}"
+    start = ", ".join(f"{float(c):g}" for c in x["x0"])
+    return [x["H"], f"({start})", x["verdict"], "yes" if x["verified"] else "no",
+            x["open_loop_excluded"], x["calls"], _t(x["affine_s"]), x["nested"],
+            _t(x["nested_s"]), rv]
+
+
 def car_table(rows: list[dict]) -> str:
-    lines = ["| H | start (gap, v, vl) | affine verdict | verified | open loop excluded | "
-             "oracle calls | affine time | nested query | nested time | solve_reactive |",
-             "|---:|---|---|---|---|---:|---:|---|---:|---|"]
-    for x in rows:
-        rv = "-" if "reactive" not in x else f"{x['reactive']}, {_t(x['reactive_s'])}"
-        start = ", ".join(f"{float(c):g}" for c in x["x0"])
-        lines.append(f"| {x['H']} | ({start}) | {x['verdict']} | "
-                     f"{'yes' if x['verified'] else 'no'} | {x['open_loop_excluded']} | "
-                     f"{x['calls']} | {_t(x['affine_s'])} | {x['nested']} | "
-                     f"{_t(x['nested_s'])} | {rv} |")
-    return "\n".join(lines)
+    return table(CAR_HEAD, map(car_cells, rows), "rllllrrlrl")
 
 
 def car_summary(rows: list[dict]) -> list[str]:
@@ -180,22 +179,23 @@ def _t(s: float) -> str:
     return f"{s * 1000:.0f} ms" if s < 1 else f"{s:.2f} s"
 
 
-def table(rows: list[dict], reactive_timeout: float) -> str:
-    lines = ["| H | r | c | affine verdict | verified | rounds | oracle calls | affine time "
-             "| without impulses: rounds, time | nested query | nested time | solve_reactive "
-             "| reactive time |",
-             "|---:|---:|---:|---|---|---:|---:|---:|---:|---|---:|---|---:|"]
-    for x in rows:
-        rv = x.get("reactive", "-")
-        rt = "-" if "reactive_s" not in x else (
-            f"{_t(x['reactive_s'])}" + (" (budget)" if rv == "unknown" else ""))
-        lines.append(f"| {x['H']} | {x['r']} | {x['c']} | {x['verdict']} | "
-                     f"{'yes' if x['verified'] else 'no'} | {x['rounds']} | {x['calls']} | "
-                     f"{_t(x['affine_s'])} | {x['abl_rounds']}, {_t(x['abl_s'])}"
-                     f"{'' if x['abl_ok'] else ' (not verified)'} | "
-                     f"{x['nested']} | {_t(x['nested_s'])} | {rv} | "
-                     f"{rt} |")
-    return "\n".join(lines)
+PURSUIT_HEAD = ("H", "r", "c", "affine verdict", "verified", "rounds", "oracle calls",
+                "affine time", "without impulses: rounds, time", "nested query", "nested time",
+                "solve_reactive", "reactive time")
+
+
+def pursuit_cells(x: dict) -> list:
+    rv = x.get("reactive", "-")
+    rt = "-" if "reactive_s" not in x else (
+        f"{_t(x['reactive_s'])}" + (" (budget)" if rv == "unknown" else ""))
+    return [x["H"], x["r"], x["c"], x["verdict"], "yes" if x["verified"] else "no",
+            x["rounds"], x["calls"], _t(x["affine_s"]),
+            f"{x['abl_rounds']}, {_t(x['abl_s'])}" + ("" if x["abl_ok"] else " (not verified)"),
+            x["nested"], _t(x["nested_s"]), rv, rt]
+
+
+def pursuit_table(rows: list[dict]) -> str:
+    return table(PURSUIT_HEAD, map(pursuit_cells, rows), "rrrllrrrrlrlr")
 
 
 def summary(rows: list[dict], reactive_timeout: float) -> list[str]:
@@ -236,7 +236,7 @@ def summary(rows: list[dict], reactive_timeout: float) -> list[str]:
 
 
 def section(rows: list[dict], args, version: str, cars: list[dict] = ()) -> str:
-    cmd = "python -m scripts.bench_pursuit"
+    cmd = "python -m scripts.bench.pursuit"
     extra = []
     if args.horizons != list(range(2, 9)):
         extra.append("--horizons " + " ".join(map(str, args.horizons)))
@@ -248,7 +248,7 @@ def section(rows: list[dict], args, version: str, cars: list[dict] = ()) -> str:
         extra.append(f"--reactive-timeout {args.reactive_timeout:g}")
     if extra:
         cmd += " " + " ".join(extra)
-    load = " / ".join(f"{x:.1f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "?"
+    load = load_average()
     return "\n".join([
         SECTION, "",
         f"`{cmd}` -- machine: {machine()}; {version}; load average at the end {load}.", "",
@@ -263,9 +263,9 @@ def section(rows: list[dict], args, version: str, cars: list[dict] = ()) -> str:
         "one run. 'rounds' are CEGIS rounds after the free first counterexamples (a random "
         "point, the two corners of W and the 2H one-step impulses); 'oracle calls' include "
         "the exact check and the open-loop stage (one unsat query when no plan exists).", "",
-        table(rows, args.reactive_timeout), "",
+        pursuit_table(rows), "",
         *summary(rows, args.reactive_timeout), "",
-        *(["Car following with a goal that needs reaction (`scripts/bench_pursuit.py: car`): "
+        *(["Car following with a goal that needs reaction (`scripts/bench/pursuit.py: car`): "
            "the exact 5 Hz car model, keep the gap in [10, 12] m at steps 1..H against a lead "
            "with `al in [-2, 2]` assuming its speed stays in [10, 30] m/s, eps = 1/20, from "
            "three starts; the same tools and repeats (solve_reactive at H = 8 only).", "",
@@ -274,7 +274,7 @@ def section(rows: list[dict], args, version: str, cars: list[dict] = ()) -> str:
 
 
 def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = parser("pursuit", __doc__)
     ap.add_argument("--horizons", type=int, nargs="+", default=list(range(2, 9)))
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--reactive-timeout", type=float, default=10.0,
@@ -282,10 +282,7 @@ def main(argv=None) -> None:
     ap.add_argument("--car-horizons", type=int, nargs="*", default=list(range(6, 11)),
                     help="horizons of the car-following family (none: skip it)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--no-write", action="store_true", help="print only")
     args = ap.parse_args(argv)
-    from scripts.bench_rhc import code_version
-
     version = code_version()
     solve_affine(pursuit(2, *PAIRS[0]))  # warm up imports and Z3
     rows = []
@@ -293,18 +290,14 @@ def main(argv=None) -> None:
         for r, c in PAIRS:
             row = bench_one(H, r, c, args.repeats, args.reactive_timeout, args.seed)
             rows.append(row)
-            print(table([row], args.reactive_timeout).splitlines()[-1], flush=True)
+            print(pursuit_table([row]).splitlines()[-1], flush=True)
     cars = []
     for H in args.car_horizons:
         for x0 in CAR_STARTS:
             row = bench_car(H, x0, args.repeats, args.reactive_timeout, args.seed)
             cars.append(row)
             print(car_table([row]).splitlines()[-1], flush=True)
-    text = section(rows, args, version, cars)
-    print(text)
-    if not args.no_write:
-        write_section(SECTION, text, BENCHMARKS)
-        print(f"wrote {BENCHMARKS}")
+    publish(SECTION, section(rows, args, version, cars), args)
 
 
 if __name__ == "__main__":

@@ -2,7 +2,7 @@
 Z3's own nested-quantifier solving of ``∃u0 ∀w0 ∃u1 ∀w1 .. rho(phi) >= eps`` on car
 following.
 
-    python -m scripts.bench_reactive [--horizons 2-10] [--timeout 120] [--out BENCHMARKS.md]
+    python -m scripts.bench.reactive [--horizons 2-10] [--timeout 120] [--out BENCHMARKS.md]
 
 Model: states gap [m], v [m/s], vl [m/s]; ego acceleration a in [-6, 3], lead acceleration
 al in [-2, 2] [m/s^2]; A = [[1,-0.2,0.2],[0,1,0],[0,0,1]], B = [-0.0133, 0.2, 0],
@@ -30,6 +30,8 @@ import argparse
 import multiprocessing as mp
 import time
 from fractions import Fraction
+
+from scripts.bench.harness import machine, table
 
 EPS = Fraction(1, 20)
 
@@ -106,33 +108,33 @@ def isolated(fn, H: int, timeout: float) -> dict:
     return out
 
 
+HEAD = ("H", "solve_reactive", "tree size", "seconds", "oracle calls", "Z3 nested", "Z3 seconds")
+
+
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m scripts.bench.reactive", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--horizons", default="2-10")
     ap.add_argument("--timeout", type=float, default=120.0)
     ap.add_argument("--out", default=None, help="append the table to this markdown file")
     args = ap.parse_args(argv)
     lo, _, hi = args.horizons.partition("-")
-    Hs = range(int(lo), int(hi or lo) + 1)
     rows = []
-    print("| H | solve_reactive | tree size | seconds | oracle calls | Z3 nested | Z3 seconds |")
-    print("|---|---|---|---|---|---|---|")
+    print(table(HEAD, []))
     z3_dead = False
-    for H in Hs:
+    for H in range(int(lo), int(hi or lo) + 1):
         r = isolated(run_reactive, H, args.timeout)
         z = ({"verdict": "timeout (skipped)", "seconds": None} if z3_dead
              else isolated(run_z3, H, args.timeout))
         z3_dead = z3_dead or z["verdict"].startswith("timeout")
         zs = "-" if z["seconds"] is None else f"{z['seconds']:.2f}"
-        row = (f"| {H} | {r['verdict']} | {r['size'] or '-'} | "
-               f"{r['seconds']:.2f} | {r['calls'] or '-'} | {z['verdict']} | {zs} |")
+        row = table(HEAD, [[H, r["verdict"], r["size"] or "-", f"{r['seconds']:.2f}",
+                            r["calls"] or "-", z["verdict"], zs]]).splitlines()[-1]
         print(row, flush=True)
         rows.append(row)
     if args.out:
         with open(args.out, "a") as fh:
             fh.write("\n".join(rows) + "\n")
-    from scripts.benchmarks_md import machine
-
     print(f"# {machine()}, timeout {args.timeout} s")
     return 0
 

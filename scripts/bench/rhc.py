@@ -1,6 +1,6 @@
 """Benchmark: per-step latency of the receding-horizon controller in closed loop.
 
-Run as ``python -m scripts.bench_rhc`` (``--help`` for options). For each horizon H (default
+Run as ``python -m scripts.bench.rhc`` (``--help`` for options). For each horizon H (default
 5, 10, 20) and each per-step synthesizer (default ``eps-cegis`` and ``z3-direct``) it runs one
 episode of the ``follow`` scenario against the ``worst-case`` adversary (default 100 steps,
 seed 0) and reports the controller's per-step latency (median, p95, max; the controller's own
@@ -19,7 +19,6 @@ The table is printed and written to the section "## Closed loop: per-step latenc
 
 from __future__ import annotations
 
-import argparse
 import cProfile
 import io
 import os
@@ -30,10 +29,16 @@ import numpy as np
 
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 
-from scripts.benchmarks_md import BENCHMARKS, machine, write_section  # noqa: E402
-
 from scenarios.episode import run_episode  # noqa: E402
 from scenarios.library import get_scenario  # noqa: E402
+from scripts.bench.harness import (  # noqa: E402
+    code_version,
+    load_average,
+    machine,
+    parser,
+    publish,
+    table,
+)
 from synth.errors import SynthError  # noqa: E402
 
 SECTION = "## Closed loop: per-step latency"
@@ -95,40 +100,20 @@ def profile_step(scenario_name: str, adversary: str, horizon: int, step: int, se
     return buf.getvalue()
 
 
-def code_version() -> str:
-    """The commit benchmarked, and whether the code it runs had uncommitted changes."""
-    import subprocess
-
-    root = BENCHMARKS.parent
-    try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, text=True,
-                              capture_output=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--", "synth", "mpc",
-                                "scenarios"], cwd=root, text=True, capture_output=True,
-                               check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown commit"
-    return f"commit {head}" + (" with uncommitted changes in synth/mpc/scenarios" if dirty
-                               else "")
+HEAD = ("H", "per-step method", "median", "p95", "max", "dominant", "shifted", "reactive",
+        "fallback", "oracle calls", "adversary+sim median / p95", "outcome")
 
 
-def table(rows: list[dict]) -> str:
-    lines = ["| H | per-step method | median | p95 | max | dominant | shifted | reactive "
-             "| fallback | oracle calls | adversary+sim median / p95 | outcome |",
-             "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
-    for r in rows:
-        if "error" in r:
-            lines.append(f"| {r['H']} | {r['method']} | {' | '.join(['-'] * 9)} "
-                         f"| error at {r['error']} |")
-            continue
-        v = r["verdicts"]
-        ok = "collision" if r["collided"] else f"safe, rho {r['robustness'] + 0.0:.3g}"
-        lines.append(
-            f"| {r['H']} | {r['method']} | {r['median']:.0f} ms | {r['p95']:.0f} ms "
-            f"| {r['max']:.0f} ms | {v.get('dominant', 0)} | {v.get('shifted', 0)} "
-            f"| {v.get('reactive', 0)} | {v.get('fallback', 0)} | {r['oracle_calls']} "
-            f"| {r['rest_median']:.0f} / {r['rest_p95']:.0f} ms | {ok} |")
-    return "\n".join(lines)
+def latency_cells(r: dict) -> list:
+    """One row of the latency table."""
+    if "error" in r:
+        return [r["H"], r["method"], *["-"] * 9, f"error at {r['error']}"]
+    v = r["verdicts"]
+    ok = "collision" if r["collided"] else f"safe, rho {r['robustness'] + 0.0:.3g}"
+    return [r["H"], r["method"], f"{r['median']:.0f} ms", f"{r['p95']:.0f} ms",
+            f"{r['max']:.0f} ms", v.get("dominant", 0), v.get("shifted", 0),
+            v.get("reactive", 0), v.get("fallback", 0), r["oracle_calls"],
+            f"{r['rest_median']:.0f} / {r['rest_p95']:.0f} ms", ok]
 
 
 H20_MEDIAN_MS, H20_P95_MS = 20.0, 100.0
@@ -155,7 +140,7 @@ def h20_target(rows: list[dict]) -> str:
 
 
 def section(rows: list[dict], args, version: str = "unknown commit") -> str:
-    cmd = "python -m scripts.bench_rhc"
+    cmd = "python -m scripts.bench.rhc"
     extra = []
     if args.horizons != [5, 10, 20]:
         extra.append("--horizons " + " ".join(map(str, args.horizons)))
@@ -173,7 +158,7 @@ def section(rows: list[dict], args, version: str = "unknown commit") -> str:
         verdict.append(f"{r['method']} {'meets' if ok else 'misses'} it "
                        f"(median {r['median']:.0f} ms, p95 {r['p95']:.0f} ms)")
     budget = rows[0]["budget"] if rows else "?"
-    load = " / ".join(f"{x:.1f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "?"
+    load = load_average()
     return "\n".join([
         SECTION, "",
         f"`{cmd}` -- machine: {machine()}; {version}.", "",
@@ -188,7 +173,7 @@ def section(rows: list[dict], args, version: str = "unknown commit") -> str:
         "the budget's remaining time as its timeout, but Z3 checks it cooperatively and the "
         "Python-side encoding is not interruptible, so a step can overshoot it (see max).",
         "",
-        table(rows), "",
+        table(HEAD, map(latency_cells, rows), "rlrrrrrrrrrl"), "",
         f"Target (real time at 5 Hz): median <= {TARGET_MEDIAN_MS:.0f} ms and p95 <= "
         f"{TARGET_P95_MS:.0f} ms at H = 10: " + ("; ".join(verdict) or "not measured") + ".",
         "", h20_target(rows), "",
@@ -196,8 +181,7 @@ def section(rows: list[dict], args, version: str = "unknown commit") -> str:
 
 
 def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(prog="python -m scripts.bench_rhc", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = parser("rhc", __doc__)
     ap.add_argument("--horizons", type=int, nargs="+", default=[5, 10, 20])
     ap.add_argument("--methods", nargs="+", default=["eps-cegis", "z3-direct"])
     ap.add_argument("--steps", type=int, default=100)
@@ -207,7 +191,6 @@ def main(argv=None) -> None:
     ap.add_argument("--profile", action="store_true", help="cProfile one H=10 step")
     ap.add_argument("--profile-step", type=int, default=20, help="first profiled step")
     ap.add_argument("--profile-count", type=int, default=1, help="steps profiled")
-    ap.add_argument("--no-write", action="store_true", help="do not update BENCHMARKS.md")
     args = ap.parse_args(argv)
     version = code_version()  # at the start: the code the episodes import
 
@@ -222,12 +205,7 @@ def main(argv=None) -> None:
             print(f"H={H:>3} {method:<10} median {r['median']:7.1f} ms  p95 {r['p95']:7.1f} ms"
                   f"  max {r['max']:7.1f} ms  verdicts {r['verdicts']}  "
                   f"adversary+sim {r['rest_median']:.1f} ms  ({r['wall']:.0f} s)", flush=True)
-    text = section(rows, args, version)
-    print()
-    print(text)
-    if not args.no_write:
-        write_section(SECTION, text)
-        print(f"wrote section {SECTION!r} of {BENCHMARKS}")
+    publish(SECTION, section(rows, args, version), args)
     if args.profile:
         print(profile_step(args.scenario, args.adversary, 10, args.profile_step, args.seed,
                            args.profile_count))

@@ -1,6 +1,6 @@
 """Benchmark: vectorized STL robustness (synth.robustness) against the naive reference.
 
-Run as ``python -m scripts.bench_robustness`` (``--help`` for options). On a random trace of
+Run as ``python -m scripts.bench.robustness`` (``--help`` for options). On a random trace of
 100,000 steps it times :func:`synth.robustness.robustness_trace` (best of several runs) on
 formulas with nested G/F windows of 101 steps and an Until, and the naive per-step evaluator
 :func:`synth.reference.robustness_naive` on a sample of steps; the naive cost of the whole trace
@@ -14,13 +14,12 @@ The figures are printed and written to the section "## STL robustness (vectorize
 
 from __future__ import annotations
 
-import argparse
 import time
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
-from scripts.benchmarks_md import BENCHMARKS, machine, write_section
 
+from scripts.bench.harness import best_of, machine, parser, publish, table
 from synth.reference import robustness_naive
 from synth.robustness import (
     SHORT_WINDOW,
@@ -48,15 +47,6 @@ def formulas(w: int) -> dict[str, Formula]:
         f"(x >= -1) U[5,{w}] (y >= 2)": until,
         "conjunction of the three": conj(phi1, phi2, until),
     }
-
-
-def best_of(fn, repeat: int) -> float:
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
 
 
 def bench_formulas(trace, w: int, repeat: int, sample: int) -> list[dict]:
@@ -95,11 +85,28 @@ def bench_windows(T: int, widths, repeat: int) -> list[dict]:
     return rows
 
 
+FORMULA_HEAD = ("formula", "horizon", "t evaluated", "vectorized, all t",
+                "naive per t (sample)", "naive, all t (extrapolated)", "speed-up", "single t")
+WINDOW_HEAD = ("window", "van Herk/Gil-Werman", "offset loop", "sliding_window_view")
+
+
+def formula_cells(r: dict) -> list:
+    cell = r["name"].replace("|", "\\|")  # a literal | would end the table cell
+    return [f"`{cell}`", r["h"], f"{r['n']:,}", f"{r['vec'] * 1e3:.1f} ms",
+            f"{r['per_t'] * 1e3:.1f} ms (n={r['sample']})", f"{r['naive']:,.0f} s",
+            f"{r['speedup']:,.0f}x", f"{r['one'] * 1e3:.2f} ms"]
+
+
+def window_cells(r: dict) -> list:
+    return [r["w"], f"{r['herk'] * 1e3:.2f} ms", f"{r['offs'] * 1e3:.2f} ms",
+            f"{r['swv'] * 1e3:.2f} ms"]
+
+
 def render(rows, wrows, T: int, w: int, repeat: int) -> str:
-    lines = [
+    return "\n".join([
         SECTION,
         "",
-        f"`python -m scripts.bench_robustness` -- machine: {machine()}.",
+        f"`python -m scripts.bench.robustness` -- machine: {machine()}.",
         "",
         f"Random trace of T = {T:,} steps (x, y i.i.d. normal, seed 0); windows of {w + 1} steps.",
         f"Vectorized: `robustness_trace` over all t, best of {repeat}. Naive: "
@@ -109,49 +116,28 @@ def render(rows, wrows, T: int, w: int, repeat: int) -> str:
         "slice t..t+horizon). The 2 cores are shared with other jobs, so timings vary by up to "
         "~2x between runs.",
         "",
-        "| formula | horizon | t evaluated | vectorized, all t | naive per t (sample) "
-        "| naive, all t (extrapolated) | speed-up | single t |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|",
-    ]
-    for r in rows:
-        cell = r["name"].replace("|", "\\|")  # a literal | would end the table cell
-        lines.append(
-            f"| `{cell}` | {r['h']} | {r['n']:,} | {r['vec'] * 1e3:.1f} ms "
-            f"| {r['per_t'] * 1e3:.1f} ms (n={r['sample']}) | {r['naive']:,.0f} s "
-            f"| {r['speedup']:,.0f}x | {r['one'] * 1e3:.2f} ms |"
-        )
-    lines += [
+        table(FORMULA_HEAD, map(formula_cells, rows), "lrrrrrrr"),
         "",
         f"Sliding-window min over T = {T:,} (best of {repeat}); `robustness` uses the offset loop "
         f"for windows <= SHORT_WINDOW = {SHORT_WINDOW} steps and van Herk/Gil-Werman above.",
         "",
-        "| window | van Herk/Gil-Werman | offset loop | sliding_window_view |",
-        "|---:|---:|---:|---:|",
-    ]
-    for r in wrows:
-        lines.append(f"| {r['w']} | {r['herk'] * 1e3:.2f} ms | {r['offs'] * 1e3:.2f} ms "
-                     f"| {r['swv'] * 1e3:.2f} ms |")
-    return "\n".join(lines) + "\n"
+        table(WINDOW_HEAD, map(window_cells, wrows), "rrrr"),
+    ]) + "\n"
 
 
 def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = parser("robustness", __doc__)
     ap.add_argument("--steps", type=int, default=100_000, help="trace length T")
     ap.add_argument("--window", type=int, default=100, help="upper bound b of the windows")
     ap.add_argument("--repeat", type=int, default=7, help="runs per vectorized timing (best)")
     ap.add_argument("--sample", type=int, default=20, help="steps t timed for the naive one")
-    ap.add_argument("--no-write", action="store_true", help="do not update BENCHMARKS.md")
     args = ap.parse_args(argv)
 
     rng = np.random.default_rng(0)
     trace = {"x": rng.normal(size=args.steps), "y": rng.normal(size=args.steps)}
     rows = bench_formulas(trace, args.window, args.repeat, args.sample)
     wrows = bench_windows(args.steps, (4, 16, 32, 64, 101, 1001), args.repeat)
-    text = render(rows, wrows, args.steps, args.window, args.repeat)
-    print(text)
-    if not args.no_write:
-        write_section(SECTION, text)
-        print(f"wrote section {SECTION!r} of {BENCHMARKS}")
+    publish(SECTION, render(rows, wrows, args.steps, args.window, args.repeat), args)
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """Benchmark the synthesizers: eps-cegis (default and candidate="all") vs z3-direct vs memoryless.
 
-Run ``python -m scripts.bench_synth`` (``--quick`` for a smoke run, ``--no-write`` to leave
+Run ``python -m scripts.bench.synth`` (``--quick`` for a smoke run, ``--no-write`` to leave
 BENCHMARKS.md alone). Two families:
 
 * car following (the issue's example): horizons 5, 10, 20, 30 and initial gaps from easy to
@@ -17,39 +17,21 @@ decides).
 
 from __future__ import annotations
 
-import argparse
 import statistics
 import sys
 import time
 from fractions import Fraction
 
 import numpy as np
-from scripts.benchmarks_md import machine, write_section
 
+from scripts.bench.harness import machine, parser, publish, table, timed
+from scripts.bench.problems import GAPS, car_following
 from synth import EpsCegisOptions, solve
 from synth.problem import Problem
 from synth.stl import Always, And, Eventually, Formula, Not, Or, Pred
 from synth.systems import LinearSystem
 
-# --------------------------------------------------------------------------- problem families
-
-T_STEP = Fraction(1, 5)        # policy period [s]
-C_SUB = Fraction(1, 3)         # highway-env substep factor (N = 3)
-
-
-def car_following(horizon: int, gap0: float, v0: float = 25, vl0: float = 20,
-                  eps: float = 0.1) -> Problem:
-    """The longitudinal car-following game: states gap [m], v, vl [m/s]; ego acceleration a and
-    lead acceleration al in [-6, 3] [m/s^2]; the lead never reverses (assumption)."""
-    T, c = T_STEP, C_SUB
-    system = LinearSystem([[1, -T, T], [0, 1, 0], [0, 0, 1]], [[-c * T * T], [T], [0]],
-                          [[c * T * T], [0], [T]], states=["gap", "v", "vl"], inputs=["a"],
-                          disturbances=["al"])
-    H = horizon
-    formula = (f"G[1,{H}](vl >= 0) -> G[1,{H}](gap >= 5 & v >= 0 & v <= 40)")
-    return Problem(system=system, x0=(gap0, v0, vl0), bounds={"a": [-6, 3], "al": [-6, 3]},
-                   formula=formula, horizon=H, eps=eps)
-
+# --------------------------------------------------------------------------- random games
 
 _COEF = [Fraction(-1), Fraction(-1, 2), Fraction(0), Fraction(1, 2), Fraction(1)]
 
@@ -125,7 +107,6 @@ CONFIGS: list[tuple[str, dict]] = [
     ("memoryless", dict(method="memoryless")),
 ]
 
-GAPS = (30, 15, 8, 5, 3)
 HORIZONS = (5, 10, 20, 30)
 SECTION = "## Synthesis (eps-cegis vs z3-direct vs memoryless)"
 
@@ -134,9 +115,7 @@ def run_one(problem: Problem, kw: dict, timeout: float) -> dict:
     kw = dict(kw)
     if kw.get("eps") == "problem":
         kw["eps"] = problem.eps
-    t0 = time.perf_counter()
-    res = solve(problem, timeout_s=timeout, **kw)
-    wall = time.perf_counter() - t0
+    res, wall = timed(solve, problem, timeout_s=timeout, **kw)
     verdict = res.verdict
     if verdict == "unknown" and ("budget" in res.reason or "time" in res.reason):
         verdict = "timeout"
@@ -181,49 +160,44 @@ def _cell(rows: list[dict]) -> str:
     return f"{secs:.3g} s / {calls:.3g} [{tags}]"
 
 
-def table(groups: dict[str, dict[str, list[dict]]]) -> str:
+def family_table(groups: dict[str, dict[str, list[dict]]]) -> str:
     labels = [c[0] for c in CONFIGS]
-    head = "| family | " + " | ".join(labels) + " |"
-    sep = "|---|" + "---|" * len(labels)
-    lines = [head, sep]
-    for g, per in groups.items():
-        lines.append(f"| {g} | " + " | ".join(_cell(per[lb]) for lb in labels) + " |")
-    return "\n".join(lines)
+    return table(("family", *labels),
+                 ([g, *(_cell(per[lb]) for lb in labels)] for g, per in groups.items()))
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m scripts.bench_synth", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--timeout", type=float, default=60.0, help="per-run budget [s]")
-    ap.add_argument("--random", type=int, default=20, help="how many random games")
-    ap.add_argument("--horizons", type=int, nargs="*", default=list(HORIZONS))
-    ap.add_argument("--quick", action="store_true", help="H in {5, 10}, 5 random games, 10 s")
-    ap.add_argument("--no-write", action="store_true", help="do not update BENCHMARKS.md")
-    args = ap.parse_args(argv)
-    if args.quick:
-        args.horizons, args.random, args.timeout = [5, 10], 5, 10.0
-    t_start = time.perf_counter()
-    groups: dict[str, dict[str, list[dict]]] = {}
-    problems: list[tuple[str, str, Problem]] = []
-    for H in args.horizons:
-        for gap in GAPS:
-            problems.append((f"car H={H}", f"car H={H} gap0={gap}", car_following(H, gap)))
-    for seed in range(args.random):
+def problems(horizons, n_random: int) -> list[tuple[str, str, Problem]]:
+    """(family, name, problem): car following at each horizon and gap, then the random games."""
+    out = [(f"car H={H}", f"car H={H} gap0={gap}", car_following(H, gap))
+           for H in horizons for gap in GAPS]
+    for seed in range(n_random):
         P = random_game(seed)
-        problems.append(("random (1-4 steps)", f"random #{seed} H={P.horizon}", P))
+        out.append(("random (1-4 steps)", f"random #{seed} H={P.horizon}", P))
+    return out
+
+
+def run_all(probs, timeout: float):
+    """Every configuration on every problem: the runs per family and configuration, the
+    runs per problem, and the verdicts' disagreements."""
+    groups: dict[str, dict[str, list[dict]]] = {}
     issues: list[str] = []
     per_problem: list[tuple[str, dict[str, dict]]] = []
-    for group, name, P in problems:
+    for group, name, P in probs:
         runs = {}
         for label, kw in CONFIGS:
-            runs[label] = r = run_one(P, kw, args.timeout)
+            runs[label] = r = run_one(P, kw, timeout)
             groups.setdefault(group, {}).setdefault(label, []).append(r)
         per_problem.append((name, runs))
         issues += check_agreement(name, runs, float(P.eps))
         print(f"{name:28s} " + "  ".join(f"{lb.split()[-1].split('=')[-1][:10]}={r['verdict'][0]}"
                                          f"{r['seconds']:.2f}s/{r['calls']}"
                                          for lb, r in runs.items()), flush=True)
-    # targets from the issue
+    return groups, per_problem, issues
+
+
+def target_notes(groups, per_problem) -> list[str]:
+    """The issue's targets: eps-cegis no slower than z3-direct on car following; eps-cegis
+    decides where memoryless does not."""
     notes = []
     for group, per in groups.items():
         if not group.startswith("car"):
@@ -238,10 +212,12 @@ def main(argv: list[str] | None = None) -> int:
     notes.append(f"memoryless undecided on {len(mem_unknown)} problem(s); eps-cegis (default) "
                  f"undecided on {len(undecided)} of them" + (f": {', '.join(undecided)}"
                                                              if undecided else ""))
-    tab = table(groups)
-    total = time.perf_counter() - t_start
-    cmd = "python -m scripts.bench_synth" + (" --quick" if args.quick else "")
-    report = "\n".join([
+    return notes
+
+
+def section(args, groups, notes, issues, total: float) -> str:
+    cmd = "python -m scripts.bench.synth" + (" --quick" if args.quick else "")
+    return "\n".join([
         SECTION, "",
         f"Command: `{cmd}` (per-run budget {args.timeout:g} s; {total:.0f} s in all). "
         f"Machine: {machine()}.", "",
@@ -250,19 +226,31 @@ def main(argv: list[str] | None = None) -> int:
         "Car following: v = 25, vl = 20 m/s, a, al in [-6, 3], "
         "`G[1,H](vl >= 0) -> G[1,H](gap >= 5 & v >= 0 & v <= 40)`, eps = 0.1, "
         f"gap0 in {{{', '.join(map(str, GAPS))}}} (in that order). Random: "
-        f"`scripts.bench_synth.random_game(0..{args.random - 1})`, eps = 1/8. "
+        f"`scripts.bench.synth.random_game(0..{args.random - 1})`, eps = 1/8. "
         "z3-direct answers the exact question, z3-direct eps the eps-strengthened one "
         "(worst-case robustness >= eps).", "",
-        tab, "",
+        family_table(groups), "",
         "Targets:", "", *[f"- {n}" for n in notes], "",
         "Verdict cross-check: " + ("no disagreements." if not issues else
                                    f"{len(issues)} disagreement(s):"),
         *[f"- {i}" for i in issues], "",
     ])
-    print()
-    print(report)
-    if not args.no_write:
-        write_section(SECTION, report)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = parser("synth", __doc__)
+    ap.add_argument("--timeout", type=float, default=60.0, help="per-run budget [s]")
+    ap.add_argument("--random", type=int, default=20, help="how many random games")
+    ap.add_argument("--horizons", type=int, nargs="*", default=list(HORIZONS))
+    ap.add_argument("--quick", action="store_true", help="H in {5, 10}, 5 random games, 10 s")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.horizons, args.random, args.timeout = [5, 10], 5, 10.0
+    t_start = time.perf_counter()
+    groups, per_problem, issues = run_all(problems(args.horizons, args.random), args.timeout)
+    notes = target_notes(groups, per_problem)
+    total = time.perf_counter() - t_start
+    publish(SECTION, section(args, groups, notes, issues, total), args)
     return 0
 
 
