@@ -4,7 +4,11 @@
 Every ``import``/``from ... import`` of every module is read with :mod:`ast`, including the
 ones inside functions (a local import is still a dependency; it only hides a cycle from the
 interpreter). ``from pkg import name`` counts as an import of ``pkg.name`` when that is a
-module of the project, else of ``pkg``.
+module of the project, else of ``pkg``. So do the modules named by string literals in
+``__import__("pkg.mod", fromlist=[...])`` and ``importlib.import_module("pkg.mod")`` (or
+``import_module(".mod", "pkg")``) calls: a dynamic import is a dependency too. A call whose
+name is computed at run time cannot be read; only the modules in :data:`DYNAMIC_IMPORTERS`
+(user code, the docs builder) may make one.
 """
 
 from __future__ import annotations
@@ -16,6 +20,9 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 LAYERS = ("synth", "mpc", "scenarios", "scripts")  # lowest first
+#: Modules that import a module named at run time (not a literal): the user's own
+#: controllers and adversaries (``module:attr``), and the API docs builder's package list.
+DYNAMIC_IMPORTERS = {"scenarios.controllers", "scripts.apidocs"}
 
 
 def _modules(root: Path) -> dict[str, Path]:
@@ -31,6 +38,80 @@ def _modules(root: Path) -> dict[str, Path]:
 
 def _is_package(path: Path) -> bool:
     return path.name == "__init__.py"
+
+
+def _relative(here: str, level: int, module: str | None) -> str:
+    """The absolute name of ``from {'.' * level}{module} import ...`` in package ``here``."""
+    base_parts = here.split(".")
+    base_parts = base_parts[:len(base_parts) - (level - 1)]
+    return ".".join([*base_parts, *([module] if module else [])])
+
+
+def _literal(node: ast.AST | None) -> str | None:
+    return node.value if isinstance(node, ast.Constant) and isinstance(node.value, str) else None
+
+
+def _dynamic_call(node: ast.AST) -> str | None:
+    """``"__import__"`` or ``"import_module"`` when ``node`` calls one of them, else None."""
+    if not isinstance(node, ast.Call):
+        return None
+    f = node.func
+    name = f.id if isinstance(f, ast.Name) else f.attr if isinstance(f, ast.Attribute) else None
+    return name if name in ("__import__", "import_module") else None
+
+
+def loop_literals(tree: ast.AST) -> dict[str, list[str]]:
+    """Names bound by ``for NAME in ("a", "b", ...)`` over string literals, with the strings
+    (so ``for m in ("pkg.a", "pkg.b"): __import__(m)`` names its modules too)."""
+    out: dict[str, list[str]] = {}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.For) and isinstance(node.target, ast.Name) and \
+                isinstance(node.iter, (ast.Tuple, ast.List)):
+            names = [_literal(e) for e in node.iter.elts]
+            if names and all(names):
+                out.setdefault(node.target.id, []).extend(names)
+    return out
+
+
+def dynamic_targets(node: ast.Call, here: str,
+                    loops: dict[str, list[str]] | None = None) -> list[str] | None:
+    """The modules a ``__import__``/``import_module`` call names by string literals (with
+    ``__import__``'s ``fromlist`` entries as submodules; a loop variable over literals names
+    each of them), or None when the name is computed at run time."""
+    arg = node.args[0] if node.args else None
+    if isinstance(arg, ast.Name) and arg.id in (loops or {}):
+        return [t for name in loops[arg.id]
+                for t in dynamic_targets(ast.Call(node.func, [ast.Constant(name),
+                                                              *node.args[1:]],
+                                                  node.keywords), here) or ()]
+    kind = _dynamic_call(node)
+    name = _literal(arg)
+    if name is None:
+        return None
+    if kind == "import_module" and name.startswith("."):
+        pkg = _literal(node.args[1]) if len(node.args) > 1 else next(
+            (_literal(k.value) for k in node.keywords if k.arg == "package"), None)
+        if pkg is None:
+            return None
+        level = len(name) - len(name.lstrip("."))
+        return [_relative(pkg, level, name.lstrip(".") or None)]
+    fromlist = next((k.value for k in node.keywords if k.arg == "fromlist"), None)
+    if fromlist is None and kind == "__import__" and len(node.args) > 3:
+        fromlist = node.args[3]
+    subs = [_literal(e) for e in getattr(fromlist, "elts", [])]
+    return [name, *(f"{name}.{s}" for s in subs if s)]
+
+
+def _targets(node: ast.AST, here: str, mods: dict, loops: dict) -> list[str] | None:
+    """The names an import statement or a literal dynamic import brings in."""
+    if isinstance(node, ast.Import):
+        return [a.name for a in node.names]
+    if isinstance(node, ast.ImportFrom):
+        base = _relative(here, node.level, node.module) if node.level else node.module or ""
+        return [f"{base}.{a.name}" if f"{base}.{a.name}" in mods else base for a in node.names]
+    if _dynamic_call(node):
+        return dynamic_targets(node, here, loops) or []
+    return None
 
 
 def import_graph(root: Path = ROOT) -> dict[str, set[str]]:
@@ -51,26 +132,27 @@ def import_graph(root: Path = ROOT) -> dict[str, set[str]]:
         tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
         here = mod if _is_package(path) else mod.rpartition(".")[0]
         deps: set[str] = set()
+        loops = loop_literals(tree)
         for node in ast.walk(tree):
-            if isinstance(node, ast.Import):
-                targets = [a.name for a in node.names]
-            elif isinstance(node, ast.ImportFrom):
-                if node.level:
-                    base_parts = here.split(".")
-                    base_parts = base_parts[:len(base_parts) - (node.level - 1)]
-                    base = ".".join([*base_parts, *([node.module] if node.module else [])])
-                else:
-                    base = node.module or ""
-                targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in mods else base
-                           for a in node.names]
-            else:
-                continue
-            for t in targets:
+            for t in _targets(node, here, mods, loops) or ():
                 r = resolve(t)
                 if r is not None and r != mod:
                     deps.add(r)
         graph[mod] = deps
     return graph
+
+
+def computed_imports(root: Path = ROOT) -> set[str]:
+    """The modules with a ``__import__``/``import_module`` call whose name is not a literal."""
+    out = set()
+    for mod, path in _modules(root).items():
+        tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+        here = mod if _is_package(path) else mod.rpartition(".")[0]
+        loops = loop_literals(tree)
+        if any(_dynamic_call(n) and dynamic_targets(n, here, loops) is None
+               for n in ast.walk(tree)):
+            out.add(mod)
+    return out
 
 
 def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
@@ -126,6 +208,57 @@ def test_the_checks_can_fail(tmp_path):
     g = import_graph(tmp_path)
     assert find_cycle(g) == ["synth.a", "synth.b", "synth.a"]
     assert upward_imports(g) == [("mpc.c", "scripts")]
+
+
+def _project(root: Path, files: dict[str, str]) -> Path:
+    """A copy of the project's layout: the layer packages and ``files`` (path -> text)."""
+    for pkg in LAYERS:
+        (root / pkg).mkdir()
+        (root / pkg / "__init__.py").write_text("")
+    for rel, text in files.items():
+        (root / rel).parent.mkdir(parents=True, exist_ok=True)
+        (root / rel).write_text(text)
+    return root
+
+
+def test_a_cycle_through_a_dynamic_import_is_caught(tmp_path):
+    """A cycle closed only through ``__import__`` of a string literal (the old ``scripts.cli``
+    -> ``scripts.sweep`` -> ``scripts.cli``) is caught."""
+    g = import_graph(_project(tmp_path, {
+        "scripts/cli.py": "def build():\n"
+                          "    return __import__('scripts.sweep', fromlist=['register'])\n",
+        "scripts/sweep.py": "from scripts.cli import build\n"}))
+    assert g["scripts.cli"] == {"scripts.sweep"}
+    assert find_cycle(g) == ["scripts.cli", "scripts.sweep", "scripts.cli"]
+
+
+def test_a_loop_over_literal_module_names_is_read(tmp_path):
+    """``for m in ("synth.b", "synth.c"): __import__(m)``, the old ``build_parser``'s shape."""
+    g = import_graph(_project(tmp_path, {
+        "synth/a.py": "def load():\n    for m in ('synth.b', 'synth.c'):\n        __import__(m)\n",
+        "synth/b.py": "",
+        "synth/c.py": "import synth.a\n"}))
+    assert g["synth.a"] == {"synth.b", "synth.c"}
+    assert find_cycle(g) == ["synth.a", "synth.c", "synth.a"]
+
+
+def test_import_module_absolute_and_relative(tmp_path):
+    root = _project(tmp_path, {
+        "scripts/plots.py": "import importlib\n"
+                            "m = importlib.import_module('.sub', 'scripts.pkg')\n",
+        "scripts/pkg/__init__.py": "",
+        "scripts/pkg/sub.py": "from importlib import import_module\n"
+                              "import_module('scripts.plots')\n",
+        "mpc/m.py": "import importlib\nname = 'synth'\nimportlib.import_module(name)\n"})
+    g = import_graph(root)
+    assert g["scripts.plots"] == {"scripts.pkg.sub"}
+    assert g["scripts.pkg.sub"] == {"scripts.plots"}
+    assert g["mpc.m"] == set()  # a computed name is no edge ...
+    assert computed_imports(root) == {"mpc.m"}  # ... but it is reported
+
+
+def test_only_known_modules_import_computed_names():
+    assert computed_imports() == DYNAMIC_IMPORTERS
 
 
 @pytest.mark.parametrize("module", ["synth.games", "synth.trees", "synth.stl"])
