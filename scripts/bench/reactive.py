@@ -10,15 +10,10 @@ C = [0.0133, 0, 0.2] (T = 0.2 s). x0 = (gap 20, v 20, vl 21.5).
 
 Spec (H steps): ``G[1,H](vl >= 0) -> (G[1,H](gap >= 5) & F[1,H](v - vl >= -0.5 & v - vl <=
 0.5))``: keep 5 m and eventually match the lead's speed to 0.5 m/s, assuming the lead never
-reverses. Why not ``F(v >= 25 | gap >= 40)``: that goal and the safety are monotone in the
-lead's acceleration and ``v`` does not depend on it, so the worst lead is one fixed sequence
-and a dominant controller exists whenever a reactive one does (40 random initial states and
-lead-speed assumptions at H = 3 gave no reactive-only case). Matching the lead's speed is
-not monotone in the lead's acceleration, but an open-loop plan that accelerates through the
-window without jumping over it still wins once the horizon is long enough: on this instance
-no controller exists for H <= 5 and a dominant one (a chain) from H = 6 on. A reactive-only
-instance with a small tree was not found in the time available (tracking specs that need
-reaction make trees that grow exponentially with H).
+reverses. A monotone goal such as ``F(v >= 25 | gap >= 40)`` would have a dominant
+controller whenever it has a reactive one; on this instance no controller exists for H <= 5
+and a dominant one from H = 6 on (proof: docs/design.md, section 'Why the reactive benchmark
+has no reactive-only instance').
 
 Z3 answers only yes/no (and a u_0); solve_reactive returns the whole strategy (a verified
 tree). Each run is a fresh process, stopped at the timeout.
