@@ -261,6 +261,23 @@ def test_only_known_modules_import_computed_names():
     assert computed_imports() == DYNAMIC_IMPORTERS
 
 
+def test_nothing_below_the_cli_imports_it():
+    """``scripts.cli`` is the top: the sweep, the plots, the benchmarks do not import it."""
+    g = import_graph()
+    users = sorted(m for m, deps in g.items() if not m.startswith("scripts.cli") and
+                   any(d == "scripts.cli" or d.startswith("scripts.cli.") for d in deps))
+    assert users == []
+
+
+def test_no_benchmark_imports_another():
+    """Each benchmark imports only the shared harness and problem families of scripts.bench."""
+    shared = {"scripts.bench", "scripts.bench.harness", "scripts.bench.problems"}
+    g = import_graph()
+    benches = {m for m in g if m.startswith("scripts.bench.")} - shared
+    assert len(benches) >= 9
+    assert {m: sorted(g[m] & benches) for m in benches if g[m] & benches} == {}
+
+
 @pytest.mark.parametrize("module", ["synth.games", "synth.trees", "synth.stl"])
 def test_pure_modules_do_not_import_z3_or_the_printer(module):
     """The game graph D and the trees are data and logic without Z3; the STL AST does not
