@@ -21,8 +21,8 @@ PACKAGES = ["synth", "mpc", "scenarios", "scripts"]
 
 
 def modules() -> list[str]:
-    """The packages, and the submodules of those with an ``__all__`` (which would hide
-    them from pdoc)."""
+    """The packages, and the public submodules of every package with an ``__all__`` (which
+    would hide them from pdoc), at any depth."""
     import importlib
     import pkgutil
 
@@ -30,8 +30,10 @@ def modules() -> list[str]:
     for pkg in PACKAGES:
         mod = importlib.import_module(pkg)
         names.append(pkg)
-        if hasattr(mod, "__all__"):  # pdoc walks the others' submodules itself
-            names += [m.name for m in pkgutil.walk_packages(mod.__path__, prefix=pkg + ".")]
+        for m in pkgutil.walk_packages(mod.__path__, prefix=pkg + "."):
+            parent, _, leaf = m.name.rpartition(".")
+            if not leaf.startswith("_") and hasattr(importlib.import_module(parent), "__all__"):
+                names.append(m.name)
     return names
 
 
