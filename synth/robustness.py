@@ -26,7 +26,7 @@ which never reads past the end of the trace because ``n + horizon(node) <= T`` h
 Sliding-window min/max is the van Herk / Gil-Werman algorithm (O(n) per window whatever its
 length, with block-wise ``accumulate`` forwards and backwards); for short windows a loop over the
 window's *offsets* (``w - 1`` whole-array ``np.minimum`` calls) is faster and is used instead
-(see ``scripts/bench_robustness.py`` for the crossover measurement). Neither loops over windows.
+(see ``scripts/bench/robustness.py`` for the crossover measurement). Neither loops over windows.
 Until is a loop over the offsets ``k = a .. b`` with a running min of the lhs, O(b * n).
 
 The slow, obviously-correct per-``t`` oracle is :mod:`synth.reference`.

@@ -55,7 +55,7 @@ class EpsCegisOptions(SolveOptions):
         Which counterexamples the candidate query must beat with margin eps: "all" (the
         default; Raman et al.'s memory), "latest" (Alg. 2 line 6), "none" (the boxes alone).
         "latest" can prove "none" only by covering U with boxes, exponential in H * n_u (a
-        game z3-direct refutes in 0.02 s ran into every timeout); ``scripts/bench_games.py``
+        game z3-direct refutes in 0.02 s ran into every timeout); ``scripts/bench/games.py``
         measures "all" as the faster default (BENCHMARKS.md).
     hints : sequence of (H, n) arrays
         Controller sequences tried as the first candidates, in order (a receding-horizon loop
@@ -161,7 +161,7 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
     ``w`` is replaced by one whose *exact* robustness against the candidate is no larger, so
     it still refutes the candidate and its box is no smaller; soundness, eps-completeness and
     the bound below are unchanged (the snapping is evaluated exactly, outside Z3, and makes
-    no oracle call). Measured on 150 random games of ``scripts/bench_games.py``: half the
+    no oracle call). Measured on 150 random games of ``scripts/bench/games.py``: half the
     oracle calls of the oracle's own ``w``.
 
     Oracle-call bound (Lemma 1, Thm. 1, plus the hints). Call a box a *packing box* when its

@@ -1,6 +1,6 @@
 """eps-cegis on the games where it used to stall (issue 10), and its agreement with z3-direct.
 
-No timing assertions: speed is measured by ``scripts/bench_games.py`` only. Budgets here are
+No timing assertions: speed is measured by ``scripts/bench/games.py`` only. Budgets here are
 generous guards (an oracle-call limit or a wall-clock limit far above the measured times).
 """
 
@@ -11,7 +11,7 @@ from fractions import Fraction
 import pytest
 
 import synth
-from scripts.bench_games import random_game
+from scripts.bench.games import random_game
 from synth import solve
 from synth.arena import Arena
 from synth.oracles import worst_case

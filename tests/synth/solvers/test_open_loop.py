@@ -6,7 +6,7 @@ finite set is enumerated and the Boolean semantics evaluated exactly, or the neg
 built with ``synth.smt.holds`` over this file's own Z3 unrolling and shown unsatisfiable; and
 many sampled opponent sequences (the set's corners included) are evaluated numerically.
 
-Guarantees checked on random small linear games (scripts.bench_synth.random_game):
+Guarantees checked on random small linear games (scripts.bench.synth.random_game):
 soundness (every method and option combination sampled), eps-completeness (z3-direct with the
 same eps decides the eps-strengthened question), the oracle-call bound
 (``oracle_calls <= oracle_call_bound``) and the box radii the bound rests on (Lemma 1).
@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 import z3
 
-from scripts.bench_synth import car_following, random_game
+from scripts.bench.synth import car_following, random_game
 from synth import EpsCegisOptions, MemorylessOptions, solve
 from synth.errors import SynthError
 from synth.oracles import verify_dominant
