@@ -62,7 +62,7 @@ class ObjectiveError(ProblemError):
     def __init__(self, reason: str, text: str | None = None, pos: int | None = None,
                  source: str | None = None, key: str | None = None):
         self.reason, self.text, self.pos = reason, text, pos
-        msg = f"objective: {reason}"
+        msg = reason if key else f"objective: {reason}"  # a key already says "objective"
         if text is not None and pos is not None:
             msg += f" (at position {pos}: {text[:pos]}>>>{text[pos:]})"
         super().__init__(msg, source, key)

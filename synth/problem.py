@@ -30,6 +30,7 @@ from .errors import (
     SynthError,
 )
 from .lipschitz import LipschitzBounds, lipschitz_bounds
+from .objective import Objective, ObjectiveError, parse_objective
 from .parser import parse
 from .robustness import robustness
 from .stl import Formula, signals, to_fraction
@@ -37,7 +38,7 @@ from .systems import Box, Choices, LinearSystem, make_set
 
 SignalSet = Box | Choices
 
-_TOP_KEYS = {"system", "bounds", "spec", "synth", "description"}
+_TOP_KEYS = {"system", "bounds", "spec", "synth", "objective", "description"}
 _SYSTEM_KEYS = {"states", "inputs", "disturbances", "A", "B", "C", "c", "x0"}
 _SPEC_KEYS = {"horizon", "formula"}
 _SYNTH_KEYS = {"eps", "method", "game", "timeout"}
@@ -65,6 +66,12 @@ class Problem:
     step_bounds : mapping (name, t) -> set, optional
         Overrides of ``bounds`` at single steps (a degenerate ``Box(v, v)`` fixes a value, as the
         receding-horizon loop does for the executed past).
+    objective : Objective or str, optional
+        A convex piecewise-linear cost over the states and inputs (:mod:`synth.objective`),
+        e.g. ``"abs(v - 25) + 0.1*abs(a)"``, summed over the nominal run; eps-cegis then
+        returns a cost-optimal certified controller (:mod:`synth.solvers.eps_cegis`). A
+        problem file gives it as ``[objective]`` with ``minimize = "..."`` and optionally
+        ``nominal = { al = 0 }``.
     """
 
     system: LinearSystem
@@ -76,6 +83,7 @@ class Problem:
     step_bounds: Mapping[tuple[str, int], SignalSet] = field(default_factory=dict)
     source: str | None = None
     options: Mapping[str, Any] = field(default_factory=dict)
+    objective: Objective | str | None = None
 
     def __post_init__(self) -> None:
         src = self.source
@@ -150,7 +158,29 @@ class Problem:
         if not isinstance(self.options, Mapping):
             raise ProblemTypeError("options must be a mapping", src, "synth")
         self._check_formula_names(src)
+        set_(self, "objective", self._bound_objective(src))
         validate.check_problem(self)
+
+    def _bound_objective(self, src) -> Objective | None:
+        """The objective parsed and checked against the system's names and the
+        disturbances' bounds (``ObjectiveError`` at key ``objective``)."""
+        obj, sysm = self.objective, self.system
+        names = {"states": sysm.states, "inputs": sysm.inputs,
+                 "disturbances": sysm.disturbances}
+        try:
+            if isinstance(obj, str):
+                obj = parse_objective(obj, **names)
+            elif isinstance(obj, Objective):
+                obj.check_names(**names)
+            elif obj is not None:
+                raise ProblemTypeError(f"objective must be a synth.objective.Objective or text "
+                                       f"such as 'abs(v - 25) + 0.1*abs(a)', got "
+                                       f"{type(obj).__name__}", src, "objective")
+        except ObjectiveError as exc:
+            raise exc.located(src, "objective") from None
+        if obj is not None:
+            validate.check_objective(obj, self.bounds, src)
+        return obj
 
     def _check_formula_names(self, src) -> None:
         sysm, H = self.system, self.horizon
@@ -232,8 +262,10 @@ class Problem:
         if not isinstance(spec["formula"], str):
             raise ProblemError("formula must be a string", src, "spec.formula")
         options = {k: v for k, v in synth.items() if k != "eps"}
+        objective = _file_objective(data.get("objective"), system, src)
         return cls(system=system, x0=sysd["x0"], bounds=bounds, formula=spec["formula"],
-                   horizon=spec["horizon"], eps=synth.get("eps"), source=src, options=options)
+                   horizon=spec["horizon"], eps=synth.get("eps"), source=src, options=options,
+                   objective=objective)
 
     def replace(self, **changes) -> Problem:
         return dataclasses.replace(self, **changes)
@@ -321,6 +353,26 @@ def _check_file_values(sysd, bounds, spec, synth, src) -> None:
     if synth.get("game") == "reactive" and "method" in synth:
         raise ProblemError("game 'reactive' builds its own trees: it takes no method", src,
                            "synth.method")
+
+
+def _file_objective(table, system: LinearSystem, src) -> Objective | None:
+    """The ``[objective]`` table: ``minimize`` parsed against the system's names (errors
+    at ``objective.minimize``, the caret in the file's text), then ``nominal``."""
+    if table is None:
+        return None
+    validate.check_objective_table(table, src)
+    names = {"states": system.states, "inputs": system.inputs,
+             "disturbances": system.disturbances}
+    try:
+        obj = parse_objective(table["minimize"], **names)
+    except ObjectiveError as exc:
+        raise exc.located(src, "objective.minimize") from None
+    try:
+        obj = dataclasses.replace(obj, nominal=tuple(table.get("nominal", {}).items()))
+        obj.check_names(**names)
+    except ObjectiveError as exc:
+        raise exc.located(src, "objective.nominal") from None
+    return obj
 
 
 def _only(table: Mapping, allowed: set[str], src, section: str | None) -> None:

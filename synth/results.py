@@ -105,6 +105,10 @@ class SynthResult:
     queries); the final exact re-verification and the worst-case robustness are not search
     queries and are not counted. ``oracle_call_bound`` bounds ``oracle_calls`` (see
     :func:`synth.solvers.eps_cegis.eps_cegis` for its argument).
+
+    ``objective`` is the exact cost (:meth:`synth.objective.Objective.evaluate`) of
+    ``controls_exact`` when the problem has an objective and the solver optimizes it
+    (eps-cegis, the candidate oracle of optimal eps-CEGIS); ``None`` otherwise.
     """
 
     verdict: Verdict
@@ -127,6 +131,7 @@ class SynthResult:
     reason: str = ""
     tree: Any = None
     stop: Stop = Stop.DECIDED
+    objective: Fraction | None = None
 
     def to_json(self) -> dict:
         """A JSON-ready dict (the keys ``rhsim solve --json`` prints); every value is valid
@@ -142,6 +147,8 @@ class SynthResult:
           otherwise.
         * ``"oracle_call_bound"``: an integer, a float above ``10**15`` (an integer when even
           that overflows), or ``null``.
+        * ``"objective"``: the exact cost as a rational string (``"p/q"``, ``"3"``), or
+          ``null``.
         """
         bound = self.oracle_call_bound
         if bound is not None and bound > _JSON_INT_LIMIT:
@@ -173,6 +180,7 @@ class SynthResult:
             "boxes": len(self.boxes),
             "reason": self.reason,
             "stop": str(self.stop),
+            "objective": None if self.objective is None else str(self.objective),
         }
         if self.tree is not None:
             out["tree"] = self.tree.to_json()

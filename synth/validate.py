@@ -53,7 +53,7 @@ __all__ = [
     "MAX_AFFINE_BYTES", "MAX_EXACT_WORK", "MAX_FILE_BYTES", "MAX_HORIZON", "MAX_MAGNITUDE",
     "MAX_STATE", "MAX_TIMEOUT", "MAX_WINDOW", "MIN_EPS", "check_eps", "check_file_number",
     "check_horizon", "check_problem", "check_solve_args", "check_timeout", "is_int", "is_number",
-    "last_reads", "read_text_file",
+    "check_objective", "check_objective_table", "last_reads", "read_text_file",
 ]
 
 
@@ -335,3 +335,49 @@ def check_mapping(data: Any, src, what: str = "a problem") -> Mapping:
         raise ProblemTypeError(f"{what} must be a table (a mapping of sections), got "
                                f"{_tname(data)}", src)
     return data
+
+
+# --------------------------------------------------------------------------- objectives
+
+
+def check_objective_table(table: Any, src) -> None:
+    """A problem file's ``[objective]``: ``minimize`` (text) and optionally ``nominal`` (a
+    table disturbance -> number); nothing else."""
+    if not isinstance(table, Mapping):
+        raise ProblemTypeError(f"[objective] must be a table with minimize = \"...\", got "
+                               f"{_tname(table)}", src, "objective")
+    extra = sorted(set(table) - {"minimize", "nominal"})
+    if extra:
+        raise ProblemError(f"unknown key(s) {', '.join(extra)}; expected minimize and "
+                           "optionally nominal", src, f"objective.{extra[0]}")
+    if "minimize" not in table:
+        raise ProblemError("missing key 'minimize': expected minimize = \"...\", for example "
+                           "minimize = \"abs(v - 25) + 0.1*abs(a)\"", src, "objective.minimize")
+    if not isinstance(table["minimize"], str):
+        raise ProblemTypeError(f"minimize must be a string, got {_tname(table['minimize'])}",
+                               src, "objective.minimize")
+    nominal = table.get("nominal", {})
+    if not isinstance(nominal, Mapping):
+        raise ProblemTypeError(f"nominal must be a table such as {{ al = 0 }}, got "
+                               f"{_tname(nominal)}", src, "objective.nominal")
+    for name, v in nominal.items():
+        check_file_number(v, src, "objective.nominal", where=f"nominal {name}")
+
+
+def check_objective(obj, bounds: Mapping, src) -> None:
+    """The objective's numbers at most ``MAX_MAGNITUDE`` in size, as every number of a
+    problem, and each nominal value within its disturbance's bounds (the hull of a finite
+    set): a nominal disturbance is one the environment may play."""
+    forms = [obj.linear, *(lin for _, lin in obj.abs_terms)]
+    for lin in forms:
+        for _, c in lin.terms:
+            _magnitude(c, src, "objective", "a coefficient ")
+        _magnitude(lin.const, src, "objective", "a constant ")
+    for w, _ in obj.abs_terms:
+        _magnitude(w, src, "objective", "an abs(...) weight ")
+    for name, v in obj.nominal:
+        s = bounds[name]
+        if not s.lo <= v <= s.hi:
+            raise ProblemError(f"nominal {name} = {float(v):g} is outside the bounds of {name}, "
+                               f"[{float(s.lo):g}, {float(s.hi):g}]: expected a value the "
+                               "disturbance can take", src, "objective.nominal")

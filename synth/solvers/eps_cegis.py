@@ -16,6 +16,12 @@ eps-complete, terminating:
   apart in the bounded ``U^H``: at most ``N_U`` of them, the packing number;
   ``SynthResult.oracle_call_bound`` states the resulting bound on oracle calls, plus a few
   calls per hint (see :func:`eps_cegis`).
+* **Optimality** (optimal eps-CEGIS, issue 18): with an objective ``J``
+  (:mod:`synth.objective`), the candidate oracle is a minimization (Z3 ``Optimize``, exact in
+  linear real arithmetic) of ``J`` over the same constraints. A "dominant" answer then has
+  ``J(u) <= OPT_eps``, the least cost of a controller with worst-case robustness ``>= eps``;
+  soundness, eps-completeness and the oracle-call bound are unchanged. Proof: docs/design.md,
+  section "Optimal eps-CEGIS".
 """
 
 from __future__ import annotations
@@ -38,7 +44,7 @@ from ..arena import set_dominant as _set_dominant
 from ..errors import InputError, SynthError
 from ..oracles import Adversary
 from ..results import SolveOptions, SynthResult, Verdict
-from ..smt import at_least, q
+from ..smt import at_least, in_set, q
 from ..systems import Choices
 from ..validate import check_options_int, check_options_seq
 
@@ -114,6 +120,18 @@ class _Lazy:
             self._solver = self._build()
             self._solver.add(*self._pending)
         return getattr(self._solver, name)
+
+
+def _optimizing_solver(arena: Arena, objective):
+    """The candidate solver of optimal eps-CEGIS: the inputs' sets, the objective's terms
+    over the nominal run (``|l| <= t``, :meth:`~synth.objective.Objective.encode_nominal`)
+    and ``minimize J``; guards and boxes are added as to the plain candidate solver."""
+    opt = z3.Optimize()
+    opt.add(*in_set(arena.ctrl_flat, arena.ctrl_sets))
+    cost, side = objective.encode_nominal(arena.problem, arena.u_vars)
+    opt.add(*side)
+    opt.minimize(cost)
+    return opt
 
 
 def _snap_to_corner(arena: Arena, u, w: list[Fraction]) -> list[Fraction]:
@@ -207,7 +225,23 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
             own.append(Adversary(arena, shared=False, trace=full_trace()))
         return own[0](u, budget, res)
 
-    cand = _Lazy(lambda: _candidate_solver(arena))  # built when a candidate is first asked for
+    # With an objective (of the system's inputs only: not for env-dominant) the candidate
+    # query minimizes it (optimal eps-CEGIS); a winning hint is then only an incumbent that
+    # ends the search when no candidate is cheaper (docs/design.md, "Optimal eps-CEGIS").
+    objective = arena.problem.objective if arena.controller == "u" else None
+    cand = _Lazy(lambda: _optimizing_solver(arena, objective) if objective is not None
+                 else _candidate_solver(arena))  # built when a candidate is first asked for
+    incumbent: list = []  # [(u, J(u))]: the cheapest dominant hint so far
+
+    def cost(u):
+        return objective.evaluate(arena.problem, u)
+
+    def win(u, why: str = "") -> None:
+        _set_dominant(arena, res, u)
+        if objective is not None:
+            res.objective = cost(u)
+            res.reason = why or (f"cost {res.objective} is the least over the candidate region, "
+                                 "which holds every controller of worst-case robustness >= eps")
     counter: list[list[Fraction]] = []      # counterexamples w*, exact
     guards: list[z3.BoolRef] = []           # guard j: rho(u, w*_j) >= eps
     encoded: set[int] = set()
@@ -264,6 +298,10 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
             encode_guards(active)
             res.oracle_calls += 1
             if _check(cand, budget, *(guards[j] for j in active)) == z3.unsat:
+                if incumbent:
+                    win(incumbent[0][0], "the cheapest winning hint: no candidate remains, so "
+                                         "no controller has worst-case robustness >= eps")
+                    return
                 res.verdict = Verdict.NONE
                 which = {"all": f"all {len(active)} counterexamples",
                          "latest": "the latest counterexample"}.get(
@@ -273,6 +311,12 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
                               f"worst-case robustness >= eps (Lemma 2)")
                 return
             u = _model_ctrl(arena, cand)
+            if incumbent and incumbent[0][1] <= cost(u):
+                win(incumbent[0][0], f"the winning hint's cost {incumbent[0][1]} is at most the "
+                                     "least cost over the candidate region")
+                return
+        elif incumbent and cost(u) >= incumbent[0][1]:
+            continue  # a hint no cheaper than a winning one cannot improve on it
         res.iterations += 1
         # Lazy WithoutRefuted: a stored counterexample that already refutes u (up to eps) gives
         # its box without an oracle call. A hint is dropped only when it is refuted outright
@@ -294,8 +338,11 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
                     add_box(u, rho_j, counter[j])
                     continue
         w = adv(u, from_hint)
+        if w is None and objective is not None and from_hint:
+            incumbent[:] = [(u, cost(u))]  # cheaper than any earlier one (see above)
+            continue
         if w is None:
-            _set_dominant(arena, res, u)
+            win(u)
             return
         w = _snap_to_corner(arena, u, w)
         add_counterexample(w)
