@@ -89,7 +89,8 @@ def _num(x: Any, what: str) -> Fraction:
 
 @dataclass(frozen=True)
 class Linear:
-    """``sum_i c_i * name_i + const`` (terms in order of first appearance, no zero terms)."""
+    """``sum_i c_i * name_i + const`` (terms sorted by name, no zero terms: equal forms are
+    equal objects, so ``|v - a|`` and ``|a - v|`` normalize alike)."""
 
     terms: tuple[tuple[str, Fraction], ...] = ()
     const: Fraction = Fraction(0)
@@ -97,14 +98,16 @@ class Linear:
     @staticmethod
     def of(coeffs: Mapping[str, Any] | Sequence[tuple[str, Any]] = (), const: Any = 0,
            what: str = "a coefficient") -> Linear:
-        """A normalized form: like names summed, zeros dropped, numbers exact and finite."""
+        """A normalized form: like names summed, zeros dropped, terms sorted by name, numbers
+        exact and finite."""
         items = coeffs.items() if isinstance(coeffs, Mapping) else coeffs
         acc: dict[str, Fraction] = {}
         for name, c in items:
             if not isinstance(name, str):
                 raise ObjectiveError(f"signal names must be strings, got {name!r}")
             acc[name] = acc.get(name, Fraction(0)) + _num(c, what)
-        return Linear(tuple((n, c) for n, c in acc.items() if c != 0), _num(const, what))
+        return Linear(tuple(sorted((n, c) for n, c in acc.items() if c != 0)),
+                      _num(const, what))
 
     def names(self) -> list[str]:
         return [n for n, _ in self.terms]
