@@ -194,6 +194,15 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
     center, so there are at most ``N_U - 1`` boxes then). Hence ``oracle_calls <= 2 N_U + 1 +
     len(hints)``; this is ``res.oracle_call_bound``.
 
+    Optimal eps-CEGIS: with an objective ``J`` the candidate query minimizes ``J`` over the
+    same guards and boxes (:func:`_optimizing_solver`) and a winning hint is only an
+    incumbent, returned when the query's optimum is no cheaper or the query is infeasible.
+    A "dominant" answer then has ``J(u) <= OPT_eps``, the least cost of a controller of
+    worst-case robustness ``>= eps``: such a controller satisfies every guard and lies in no
+    box (the argument above), so it is feasible for every candidate query. "none" and the
+    bound are unchanged (the packing argument does not depend on which feasible point a query
+    returns). Proof: docs/design.md, section "Optimal eps-CEGIS".
+
     (WithoutRefuted is run lazily: a box only around each refuted candidate, from the stored
     counterexamples before the oracle is asked. Running Alg. 3 to completion per
     counterexample, an optimizing adversary and box growth were measured slower everywhere
@@ -240,8 +249,9 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
         _set_dominant(arena, res, u)
         if objective is not None:
             res.objective = cost(u)
-            res.reason = why or (f"cost {res.objective} is the least over the candidate region, "
-                                 "which holds every controller of worst-case robustness >= eps")
+            res.reason = why or (f"objective {res.objective}: the least over the candidate "
+                                 "region, so no more than that of any controller of "
+                                 "worst-case robustness >= eps (optimal eps-CEGIS)")
     counter: list[list[Fraction]] = []      # counterexamples w*, exact
     guards: list[z3.BoolRef] = []           # guard j: rho(u, w*_j) >= eps
     encoded: set[int] = set()
@@ -299,8 +309,8 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
             res.oracle_calls += 1
             if _check(cand, budget, *(guards[j] for j in active)) == z3.unsat:
                 if incumbent:
-                    win(incumbent[0][0], "the cheapest winning hint: no candidate remains, so "
-                                         "no controller has worst-case robustness >= eps")
+                    win(incumbent[0][0], "the cheapest winning hint; no candidate remains, so no "
+                                         "controller has worst-case robustness >= eps")
                     return
                 res.verdict = Verdict.NONE
                 which = {"all": f"all {len(active)} counterexamples",
@@ -312,8 +322,9 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
                 return
             u = _model_ctrl(arena, cand)
             if incumbent and incumbent[0][1] <= cost(u):
-                win(incumbent[0][0], f"the winning hint's cost {incumbent[0][1]} is at most the "
-                                     "least cost over the candidate region")
+                win(incumbent[0][0], f"objective {incumbent[0][1]} of a winning hint: at most the "
+                                     "least over the candidate region, so optimal (optimal "
+                                     "eps-CEGIS)")
                 return
         elif incumbent and cost(u) >= incumbent[0][1]:
             continue  # a hint no cheaper than a winning one cannot improve on it

@@ -13,6 +13,7 @@ from __future__ import annotations
 import itertools
 import json
 from fractions import Fraction as Fr
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -30,7 +31,7 @@ from synth.solve import solve
 from synth.solvers.eps_cegis import EpsCegisOptions
 from synth.systems import LinearSystem
 
-GAMES = "scenarios/games"
+GAMES = Path(__file__).resolve().parents[2] / "scenarios" / "games"
 STATES, INPUTS, DISTS = ["v", "gap"], ["a"], ["al"]
 
 
