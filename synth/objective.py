@@ -270,10 +270,8 @@ class Objective:
     def evaluate(self, problem, controls) -> Fraction:
         """The exact cost ``J(u)`` of ``controls`` ((H, n_u) numbers, read exactly: floats
         at their shortest repr, as everywhere in rhsim) for ``problem``."""
-        from .arena import exact_trace
-
         u = _exact_rows(problem, controls)
-        tr = exact_trace(problem.system, problem.x0, u, self.nominal_disturbances(problem))
+        tr = _exact_run(problem, u, self.nominal_disturbances(problem))
         return self.evaluate_trace(tr, problem.horizon)
 
     # ------------------------------------------------------------ Z3
@@ -391,6 +389,26 @@ def _exact_rows(problem, controls) -> list[list[Fraction]]:
     ex = [_num(v, "a control value") for v in vals]
     n = problem.n_u
     return [ex[t * n:(t + 1) * n] for t in range(problem.horizon)]
+
+
+def _exact_run(problem, u, w) -> dict[str, list[Fraction]]:
+    """``x_{k+1} = A x_k + B u_k + C w_k + c`` in Fractions: states at 0..H, inputs at
+    0..H-1 (``synth.arena.exact_trace`` computes the same in integers; not imported here,
+    the arena builds on problems)."""
+    sysm = problem.system
+    A, B, C, c = sysm.A_exact, sysm.B_exact, sysm.C_exact, sysm.c_exact
+    x = list(problem.x0)
+    out: dict[str, list] = {s: [v] for s, v in zip(sysm.states, x, strict=True)}
+    for ut, wt in zip(u, w, strict=True):
+        x = [sum((a * v for a, v in zip(A[r], x, strict=True)), Fraction(0))
+             + sum((b * v for b, v in zip(B[r], ut, strict=True)), Fraction(0))
+             + sum((g * v for g, v in zip(C[r], wt, strict=True)), Fraction(0)) + c[r]
+             for r in range(len(x))]
+        for s, v in zip(sysm.states, x, strict=True):
+            out[s].append(v)
+    for i, name in enumerate(sysm.inputs):
+        out[name] = [row[i] for row in u]
+    return out
 
 
 def _affine_run(problem, w_nom):
