@@ -147,8 +147,9 @@ class SynthResult:
           otherwise.
         * ``"oracle_call_bound"``: an integer, a float above ``10**15`` (an integer when even
           that overflows), or ``null``.
-        * ``"objective"``: the exact cost as a rational string (``"p/q"``, ``"3"``), or
-          ``null``.
+        * ``"objective"``: the exact cost of ``"controls_exact"`` as a rational string
+          (``"p/q"``, ``"3"``); ``null`` without an objective or without controls (a
+          re-verification that timed out drops the controls).
         """
         bound = self.oracle_call_bound
         if bound is not None and bound > _JSON_INT_LIMIT:
@@ -180,7 +181,8 @@ class SynthResult:
             "boxes": len(self.boxes),
             "reason": self.reason,
             "stop": str(self.stop),
-            "objective": None if self.objective is None else str(self.objective),
+            "objective": None if self.objective is None or self.controls_exact is None
+            else str(self.objective),
         }
         if self.tree is not None:
             out["tree"] = self.tree.to_json()

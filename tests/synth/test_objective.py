@@ -192,6 +192,67 @@ def test_z3_encoding_and_lp_form_give_the_cost(raw, seed):
     assert lp.value([Fr(r[0]) for r in u]) == want
 
 
+def test_lp_form_arrays_solve_the_lp():
+    """linprog over the LP form's arrays and Z3's Optimize over the Z3 terms find the same
+    minimum of J over the input box (no spec)."""
+    p = Problem.from_toml(GAMES / "car_following.toml").replace(
+        horizon=3, formula="G[1,3](gap >= -1000)", objective="abs(v - 21) + 0.1*abs(a) - 0.01*gap")
+    c, A, b, const = p.objective.lp_form(p).arrays()
+    n = p.horizon * p.n_u
+    lp = linprog(c, A_ub=A, b_ub=b, bounds=[(-6, 3)] * n + [(None, None)] * (len(c) - n),
+                 method="highs")
+    u = [[z3.Real(f"a{k}")] for k in range(p.horizon)]
+    opt = z3.Optimize()
+    opt.add(*[x for row in u for x in (row[0] >= -6, row[0] <= 3)])
+    cost, side = p.objective.encode_nominal(p, u)
+    opt.add(*side)
+    opt.minimize(cost)
+    assert opt.check() == z3.sat
+    best = value_of(opt.model(), cost)
+    assert lp.fun + const == pytest.approx(float(best), abs=1e-9)
+    assert p.objective.evaluate(p, [[value_of(opt.model(), r[0])] for r in u]) == best
+
+
+def test_affine_strategy_cost_is_linear_in_v_and_k():
+    """Over the nominal run the inputs v_k + K_k . w_nom are linear in (v, K), and so are the
+    objective's terms: the query is in QF_LRA (what the affine candidate query needs)."""
+    p = Problem.from_toml(GAMES / "car_following.toml").replace(
+        horizon=3, formula="G[1,3](gap >= 5)", objective="abs(v - 25) + 0.1*abs(a) + abs(vl - gap)")
+    w = p.objective.nominal_disturbances(p)
+    assert w[0] == [Fr(-3, 2)]
+    v = [z3.Real(f"v{k}") for k in range(3)]
+    K = [[z3.Real(f"K{k}_{j}") for j in range(k)] for k in range(3)]
+    u = [[v[k] + sum((K[k][j] * z3.RealVal(str(w[j][0])) for j in range(k)), z3.RealVal(0))]
+         for k in range(3)]
+    cost, side = p.objective.encode_nominal(p, u)
+    goal = z3.Goal()
+    goal.add(*side, cost <= 100)
+    lra = z3.Probe("is-qflra")  # after simplify (the probe wants monomials in normal form)
+    assert lra(z3.Tactic("simplify")(goal)[0]) == 1.0
+    bad = z3.Goal()
+    bad.add(v[0] * K[1][0] <= 1)  # the probe does reject a product of parameters
+    assert lra(z3.Tactic("simplify")(bad)[0]) == 0.0
+    # at fixed parameters the minimum over the auxiliaries is the exact cost
+    vals = {v[0]: Fr(1), v[1]: Fr(-2), v[2]: Fr(3, 2), K[1][0]: Fr(1, 3), K[2][0]: Fr(2),
+            K[2][1]: Fr(-1)}
+    opt = z3.Optimize()
+    opt.add(*side, *[x == z3.RealVal(str(c)) for x, c in vals.items()])
+    opt.minimize(cost)
+    assert opt.check() == z3.sat
+    nominal_u = [[Fr(1)], [Fr(-2) + Fr(1, 3) * w[0][0]], [Fr(3, 2) + 2 * w[0][0] - w[1][0]]]
+    assert value_of(opt.model(), cost) == p.objective.evaluate(p, nominal_u)
+
+
+def test_json_objective_needs_controls():
+    from synth.results import SynthResult, Verdict
+
+    r = SynthResult(verdict=Verdict.UNKNOWN, method="eps-cegis", game="dominant",
+                    objective=Fr(1, 3))
+    assert r.to_json()["objective"] is None
+    r.controls_exact = ((Fr(0),),)
+    assert r.to_json()["objective"] == "1/3"
+
+
 def test_nominal_disturbance_is_the_midpoint_or_given():
     p = Problem.from_toml(f"{GAMES}/car_following.toml")
     q = p.replace(objective="gap")
