@@ -124,17 +124,14 @@ class Linear:
         return sum((c * read(n) for n, c in self.terms), self.const)
 
     def text(self) -> str:
-        parts: list[str] = []
-        for n, c in self.terms:
-            mag = abs(c)
-            body = n if mag == 1 else f"{format_number(mag)}*{n}"
-            parts.append(("- " if c < 0 else "+ ") + body if parts else ("-" if c < 0 else "")
-                         + body)
-        if self.const != 0 or not parts:
-            k = self.const
-            parts.append(format_number(k) if not parts else
-                         ("- " if k < 0 else "+ ") + format_number(abs(k)))
-        return " ".join(parts)
+        """The form as the parser reads it back: ``v - 1/3*gap + 2``, ``0`` when empty."""
+        items = [(f"{format_number(abs(c))}*{n}" if abs(c) != 1 else n, c < 0)
+                 for n, c in self.terms]
+        if self.const != 0 or not items:
+            items.append((format_number(abs(self.const)), self.const < 0))
+        (first, neg), rest = items[0], items[1:]
+        return " ".join([("-" if neg else "") + first,
+                         *((f"- {b}" if ng else f"+ {b}") for b, ng in rest)])
 
 
 def _normalize_abs(weight: Fraction, lin: Linear) -> tuple[Fraction, Linear] | Fraction:
@@ -227,8 +224,11 @@ class Objective:
                     disturbances: Sequence[str] = ()) -> None:
         """Every name a state or an input, every nominal name a disturbance (the error marks
         the first bad name in ``str(self)``)."""
-        if set(self.names()) - set(states) - set(inputs):
+        unknown = sorted(set(self.names()) - set(states) - set(inputs))
+        if unknown:  # parsed again for the error that marks the name in the text
             parse_objective(str(self), states=states, inputs=inputs, disturbances=disturbances)
+            raise ObjectiveError(f"unknown name(s) {', '.join(unknown)}: expected states and "
+                                 f"inputs ({_listing([*states, *inputs])})")
         for n, _ in self.nominal:
             if n not in disturbances:
                 raise ObjectiveError(f"nominal value for {n!r}, which is not a disturbance; "
