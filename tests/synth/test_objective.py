@@ -590,3 +590,35 @@ def test_env_dominant_ignores_the_objective():
     p = Problem.from_toml(f"{GAMES}/rps_continuous.toml").replace(objective="abs(u)")
     r = solve(p, game="env-dominant")
     assert r.objective is None
+
+
+# --------------------------------------------------------------------------- rhsim solve
+
+
+def test_rhsim_solve_prints_the_exact_objective(capsys):
+    from scripts.cli import main
+
+    path = str(GAMES / "car_following_objective.toml")
+    assert main(["solve", path, "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    p = Problem.from_toml(path)
+    assert out["verdict"] == "dominant"
+    rows = [[Fr(c) for c in row] for row in out["controls_exact"]]
+    assert Fr(out["objective"]) == p.objective.evaluate(p, rows)
+    assert synth.exact.verify(p, rows)
+
+
+@pytest.mark.parametrize("text, words", [
+    ("-abs(v)", "not convex"), ("abs(speed)", "unknown name 'speed'"),
+    ("nan*abs(v)", "not a finite number"), ("abs(v)*abs(a)", "not convex"),
+])
+def test_rhsim_solve_bad_objective_is_one_line_exit_2(tmp_path, capsys, text, words):
+    from scripts.cli import main
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text((GAMES / "car_following.toml").read_text()
+                   + f'\n[objective]\nminimize = "{text}"\n')
+    assert main(["solve", str(bad)]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err.count("\n") == 1 and words in err
+    assert "[objective.minimize]" in err and str(bad) in err
