@@ -151,7 +151,8 @@ def certify_strategy(problem, assumption, v, K, past_w, n_u: int,
     checked exactly -- by :func:`synth.linear.certify_linear_affine` where the window is in
     the linear fragment, else by :func:`synth.exact.certify_affine` (u in U and the window's
     formula for every disturbance sequence, and the assumption satisfiable).
-    ``((v, K), satisfiable)`` or :class:`Rejected`; a timeout raises :class:`~synth.errors.SolverTimeout`."""
+    ``((v, K), satisfiable)`` or :class:`Rejected`; a timeout raises
+    :class:`~synth.errors.SolverTimeout`."""
     hp = len(past_w)
     w_past = [exact_value(x) for row in past_w for x in row]
     move = [v[hp][i] + sum((g * x for g, x in zip(K[hp][i], w_past, strict=True)),
