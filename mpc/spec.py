@@ -24,6 +24,7 @@ import numpy as np
 
 import synth
 from synth.exact import exact_value
+from synth.objective import Objective
 from synth.stl import Always, Formula, Implies, conj, read_times
 from synth.systems import Box, LinearSystem
 
@@ -68,6 +69,11 @@ class Spec:
         (:mod:`mpc.tiers.reactive`). With a terminal set that is robustly invariant under it (the
         platoon's, :mod:`scenarios.library`), a certified reactive step makes the next one
         certifiable.
+    objective : synth.objective.Objective, optional
+        What the loop optimizes: each window minimizes it over its planned steps along the
+        nominal run (:func:`window_problem`), and the dominant tier applies the first input
+        of the objective-best certified plan (optimal eps-CEGIS, ``synth.solvers.eps_cegis``);
+        ``preferred`` is then only a warm start. ``None``: the first certified hint is applied.
     """
 
     guarantee: Formula
@@ -79,6 +85,7 @@ class Spec:
     judge: Formula | None = None
     tail: tuple[float, ...] | None = None
     feedback: tuple | None = None
+    objective: Objective | None = None
 
     @property
     def phi(self) -> Formula:
@@ -149,9 +156,11 @@ def window_problem(system: LinearSystem, spec: Spec, horizon: int, eps, x_start,
     for t in range(hp + horizon, hp + horizon + M):
         for i, n in enumerate(system.inputs):
             fixed[(n, t)] = point(spec.tail[i])
+    objective = None if spec.objective is None else spec.objective.over(hp, hp + horizon)
     return synth.Problem(system=system, x0=[exact_value(v) for v in x_start], bounds=spec.bounds,
                          formula=spec.window_formula(system, hp, horizon),
-                         horizon=hp + horizon + M, eps=eps, step_bounds=fixed)
+                         horizon=hp + horizon + M, eps=eps, step_bounds=fixed,
+                         objective=objective)
 
 
 def _reads_players(phi: Formula, system: LinearSystem) -> int:

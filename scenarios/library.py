@@ -90,6 +90,7 @@ class Scenario:
     plant: str = "highway"  # the world: "highway" (highway-env) or "model" (the linear model)
     guarantee: str = ""  # STL over gap, v, vl, a, al; "" = gap >= d_safe & 0 <= v <= v_max
     assume: str = ""  # STL over the same signals; "" = the lead never reverses (vl >= 0)
+    objective: str = ""  # cost the loop minimizes, e.g. abs(v - 30) + 0.1*abs(a); "" = none
 
     def __post_init__(self) -> None:
         check_settings(self)  # each setting's type and range

@@ -71,6 +71,7 @@ import numpy as np
 from mpc.loop import Spec
 from synth import parse
 from synth.errors import ProblemError
+from synth.objective import Objective, parse_objective
 from synth.stl import Formula, G, Implies, conj, pred, to_fraction, var
 
 from .highway import longitudinal_model
@@ -140,6 +141,7 @@ class SpecFamily(ABC):
     assume_margin: float = 1.0  # [m/s] the run is judged assuming vl >= vl_min - margin
     guarantee: str = ""  # STL over gap, v, vl, a, al; "" = the family's
     assume: str = ""  # STL over the same signals; "" = the lead's speed limits
+    objective: str = ""  # cost the loop minimizes, e.g. abs(v - 30) + 0.1*abs(a); "" = none
 
     # ------------------------------------------------------------ the family's formulas
 
@@ -201,9 +203,19 @@ class SpecFamily(ABC):
             a_text = f"({a_text})"
         return Implies(a, g), f"{a_text} -> ({g_text})"
 
+    def objective_spec(self) -> Objective | None:
+        """The cost the loop minimizes over each window's planned steps (``None``: none), a
+        convex piecewise-linear sum over ``gap, v, vl, a`` (:mod:`synth.objective`) along the
+        nominal run, the lead holding its speed (``al = 0``)."""
+        if not self.objective:
+            return None
+        return parse_objective(self.objective, {"al": 0}, states=("gap", "v", "vl"),
+                               inputs=("a",), disturbances=("al",))
+
     def _common(self, dyn: Dynamics) -> dict:
         return dict(guarantee=self.guarantee_spec()[0], assume=self.planned_assumption(dyn),
-                    judge=self.phi(dyn)[0], bounds=dyn.bounds())
+                    judge=self.phi(dyn)[0], bounds=dyn.bounds(),
+                    objective=self.objective_spec())
 
 
 def _g(x) -> str:

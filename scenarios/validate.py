@@ -97,6 +97,16 @@ def check_cross(sc) -> None:
     if sc.method not in METHODS:
         raise ProblemError(f"unknown method {sc.method!r}; expected one of {', '.join(METHODS)}",
                            key="method")
+    if sc.method == "naive":
+        raise ProblemError("method 'naive' (Alg. 1) needs finite input sets, and the ego's "
+                           "acceleration is an interval: use eps-cegis, memoryless or z3-direct",
+                           key="method")
+    from synth.objective import ObjectiveError
+
+    try:
+        sc.parts.spec.objective_spec()
+    except ObjectiveError as exc:
+        raise exc.located(None, "objective") from None
     from .adversaries import ADVERSARIES
 
     if sc.adversary not in ADVERSARIES and ":" not in sc.adversary:  # ":" = user code

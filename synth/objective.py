@@ -161,11 +161,16 @@ class Objective:
         that is an :class:`ObjectiveError` (not convex).
     nominal : mapping disturbance name -> number
         The nominal disturbance values (default: the midpoint of each step's set).
+    steps : (first, stop), optional
+        Sum only the steps ``first <= k < stop`` (states at ``k + 1``, inputs at ``k``); the
+        default is every step ``0 .. H-1``. A receding-horizon window prices its planned part
+        only (:meth:`over`): its executed past is fixed and its look-ahead is a maneuver.
     """
 
     linear: Linear = field(default_factory=Linear)
     abs_terms: tuple[tuple[Fraction, Linear], ...] = ()
     nominal: tuple[tuple[str, Fraction], ...] = ()
+    steps: tuple[int, int] | None = None
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -193,6 +198,20 @@ class Objective:
         set_(self, "abs_terms", tuple((w, lin) for lin, w in merged.items() if w != 0))
         nom = self.nominal.items() if isinstance(self.nominal, Mapping) else self.nominal
         set_(self, "nominal", tuple((str(n), _num(v, f"nominal value of {n}")) for n, v in nom))
+
+    def over(self, first: int, stop: int) -> Objective:
+        """The same cost summed over the steps ``first <= k < stop`` only."""
+        from dataclasses import replace
+
+        if not 0 <= first <= stop:
+            raise ObjectiveError(f"steps must satisfy 0 <= first <= stop, got ({first}, {stop})")
+        return replace(self, steps=(int(first), int(stop)))
+
+    def _ks(self, horizon: int) -> range:
+        """The steps summed over a run of ``horizon`` steps."""
+        if self.steps is None:
+            return range(horizon)
+        return range(min(self.steps[0], horizon), min(self.steps[1], horizon))
 
     # ------------------------------------------------------------ text
 
@@ -262,7 +281,7 @@ class Objective:
         exact for Fraction traces, float for float ones."""
         states = _state_names(trace, horizon)
         total: Any = Fraction(0)
-        for k in range(horizon):
+        for k in self._ks(horizon):
             total = total + self.step_cost(
                 lambda n, k=k: trace[n][k + 1] if n in states else trace[n][k])
         return total
@@ -287,7 +306,7 @@ class Objective:
         states = _state_names(trace, horizon)
         cost: Any = z3.RealVal(0)
         side = []
-        for k in range(horizon):
+        for k in self._ks(horizon):
             def read(n, k=k):
                 return lift(trace[n][k + 1] if n in states else trace[n][k])
 
@@ -321,7 +340,7 @@ class Objective:
         n = problem.horizon * problem.n_u
         cost, c0 = [Fraction(0)] * n, Fraction(0)
         rows = []
-        for k in range(problem.horizon):
+        for k in self._ks(problem.horizon):
             at = {**{s: f[k + 1] for s, f in states.items()},
                   **{i: f[k] for i, f in inputs.items()}}
             g, g0 = _affine_value(self.linear, at, n)
