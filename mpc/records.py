@@ -63,6 +63,7 @@ class Candidate(StrEnum):
     SHIFTED_HINT = "shifted hint"  # dominant: the previous plan shifted, as a hint
     SAFE_PLAN = "safe plan"       # dominant: the safe maneuver itself
     SEARCH = "searched plan"      # dominant: the solver's own candidate (no hint)
+    OPTIMAL = "objective-best plan"  # dominant: Spec.objective minimized (synth.linear)
     CONTINUED = "continued strategy"  # reactive: the last strategy continued
     FEEDBACK = "feedback law"     # reactive: Spec.feedback on every planned row
     AFFINE = "affine search"      # reactive: solve_affine's strategy

@@ -41,7 +41,7 @@ from .stl import Always, And, BoolConst, Eventually, Formula, Implies, Not, Or, 
 from .systems import Box, Choices
 from .visitor import FormulaVisitor
 
-__all__ = ["certify_linear", "certify_linear_affine"]
+__all__ = ["certify_linear", "certify_linear_affine", "robust_plan"]
 
 _DUAL_BITS = 24  # LP multipliers are rounded to multiples of 2**-24 (any y >= 0 is valid)
 
@@ -328,6 +328,27 @@ class _Prover:
             return True
         return False
 
+    def lower_bound(self, g) -> Fraction:
+        """An exact lower bound of ``min g . w_V`` over the box and the assumption rows
+        (whose ``f`` must not depend on the plan): the box's, or LP duality's when better."""
+        lo, hi = self.win.lo_i, self.win.hi_i
+        best = Fraction(_box_min(g, lo, hi))
+        if not self.rows:
+            return best
+        for ys in (self.last, self._duals(g)):
+            if not ys:
+                continue
+            scale = 1 << _DUAL_BITS
+            red, const = g * scale, 0
+            for i, y in ys:
+                a, b, _ = self.rows[i]
+                red = red - y * a
+                const -= y * b
+            bound = Fraction(_box_min(red, lo, hi) + const, scale)
+            if bound > best:
+                best, self.last = bound, ys
+        return best
+
     def _with(self, g, f, strict, ys) -> bool:
         scale = 1 << _DUAL_BITS
         red, const = g * scale, f * scale
@@ -476,3 +497,236 @@ def _has(st, x: Fraction) -> bool:
 
 def _low(st) -> Fraction:
     return min(st.values) if isinstance(st, Choices) else st.lo
+
+
+# --------------------------------------------------------------------------- optimal plans
+
+
+def robust_plan(problem, warm, *, rounds: int = 3) -> list[list[Fraction]] | None:
+    """The objective-best open-loop plan of ``problem`` within the convex region that the
+    warm start ``warm`` (H rows of n_u numbers, in U) selects: each disjunction of the window
+    formula is replaced by its first disjunct that is provably true at the warm start (for an
+    implication, its conclusion before the negated premise), every remaining instance that a
+    disturbance moves by its *exact* worst case over ``W`` and the assumption (the bound of
+    the module docstring, which for a plan does not depend on the plan: the disturbance's
+    gain does not), so the region is a polytope in ``u`` containing the warm start, and
+    ``problem.objective`` (or, without one, 0) is minimized over it by HiGHS's LP. The region
+    is re-selected at the optimum up to ``rounds`` times (each round's plan is feasible for
+    the next, so the cost never rises).
+
+    Returns the plan as exact rationals (the floats HiGHS gave, clipped into U), or ``None``
+    when the window is outside the fragment, the assumption reads an input, or the warm
+    start is not provably winning. The answer is a candidate: the caller certifies it
+    exactly (:func:`certify_linear`), so a float-rounding miss at a tight row is never
+    executed. With no disjunction that the plan decides, the region is the whole set of
+    plans that win by this bound, and the plan is the optimum over it (up to HiGHS's
+    tolerance)."""
+    win = _Window.of(problem)
+    if win is None:
+        return None
+    u = [Fraction(v) for row in warm for v in row]
+    if len(u) != win.lin.H * win.lin.n_u or not _inputs_in_sets(problem, u):
+        return None
+    best = None
+    for _ in range(max(1, rounds)):
+        region = _Region.select(win, u)
+        got = None if region is None else region.minimize(problem)
+        if got is None:
+            break
+        stop, best, u = got == u, got, got
+        if stop:
+            break
+    n_u = win.lin.n_u
+    return None if best is None else [best[t * n_u:(t + 1) * n_u] for t in range(win.lin.H)]
+
+
+class _Region:
+    """A polytope of plans, ``G u >= h`` (exact rows over the flat inputs), that win the
+    window by the exact worst-case bound: the rows of the disjuncts true at a warm start."""
+
+    def __init__(self, rows):
+        self.rows = rows  # (gu: int object array, rhs: Fraction, strict)
+
+    @classmethod
+    def select(cls, win: _Window, u0: list[Fraction]) -> _Region | None:
+        win._scale([])  # units of x0 and the sets only: the bounds do not depend on u
+        phi = win.problem.formula
+        lhs, rhs = (phi.lhs, phi.rhs) if isinstance(phi, Implies) else (BoolConst(True), phi)
+        zero = _Controls(_ints([Fraction(0)] * len(u0), win.V), None, 1)
+        A = win.linearize(lhs, zero)  # assumption rows must not read the plan
+        if A is None or A is False:
+            return None
+        assume = [] if A is True else A
+        if any(s for *_, s in assume):
+            return None
+        walker = _Select(win, u0, _Prover(assume, win), assume)
+        if not _assumption_free_of_u(win, lhs):
+            return None
+        rows = walker.visit(rhs, 0)
+        return None if rows is None else cls(rows)
+
+    def minimize(self, problem) -> list[Fraction] | None:
+        """The flat plan (time-major) minimizing the objective over the region (HiGHS)."""
+        import highspy
+
+        H, n_u = problem.horizon, problem.system.n_u
+        sets = [problem.set_at(problem.system.inputs[i], t) for t in range(H) for i in range(n_u)]
+        if not all(isinstance(s, Box) for s in sets):
+            return None
+        h = highspy.Highs()
+        h.setOptionValue("output_flag", False)
+        inf = highspy.kHighsInf
+        n = len(sets)
+        for s in sets:
+            h.addVar(float(s.lo), float(s.hi))
+        cost, abs_rows = _objective_float(problem)
+        for gu, rhs, strict in self.rows:
+            idx = np.array([j for j in range(n) if gu[j]], dtype=np.int32)
+            norm = max(abs(int(gu[j])) for j in idx)
+            val = np.array([int(gu[j]) / norm for j in idx])
+            margin = 1e-9 * (1 + abs(float(rhs) / norm))  # a float miss fails the exact check
+            h.addRow(float(rhs) / norm + margin * (2 if strict else 1), inf, len(idx), idx, val)
+        for w, a, b in abs_rows:  # t >= |a . u + b|:  t - a.u >= b,  t + a.u >= -b
+            h.addVar(0.0, inf)
+            t = h.getNumCol() - 1
+            cost = np.append(cost, w)
+            nz = np.flatnonzero(a)
+            idx = np.append(nz, t).astype(np.int32)
+            h.addRow(b, inf, len(idx), idx, np.append(-a[nz], 1.0))
+            h.addRow(-b, inf, len(idx), idx, np.append(a[nz], 1.0))
+        h.changeColsCost(len(cost), np.arange(len(cost), dtype=np.int32), cost)
+        h.run()
+        if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
+            return None
+        x = h.getSolution().col_value[:n]
+        plan = [Fraction(float(min(max(v, float(s.lo)), float(s.hi)))) for v, s in
+                zip(x, sets, strict=True)]
+        # fixed steps (degenerate boxes) keep their exact values
+        return [s.lo if s.lo == s.hi else v for v, s in zip(plan, sets, strict=True)]
+
+
+def _objective_float(problem) -> tuple[np.ndarray, list[tuple[float, np.ndarray, float]]]:
+    """``problem.objective`` over the flat inputs in floats: ``cost . u + sum w |a . u + b|``
+    (+ a constant), from the nominal run's float affine form. Only the optimizer reads it:
+    the plan it picks is certified exactly, and its exact cost is
+    :meth:`synth.objective.Objective.evaluate`'s."""
+    sysm, H = problem.system, problem.horizon
+    n = H * sysm.n_u
+    obj = problem.objective
+    if obj is None:
+        return np.zeros(n), []
+    aff = sysm.affine(H)
+    w_nom = np.array([float(v) for row in obj.nominal_disturbances(problem) for v in row])
+    x0 = np.array([float(v) for v in problem.x0])
+    where = {s: ("x", i) for i, s in enumerate(sysm.states)}
+    where.update({s: ("u", i) for i, s in enumerate(sysm.inputs)})
+
+    def form(lin, k):  # the Linear at step k: states at k + 1, inputs at k
+        a, b = np.zeros(n), float(lin.const)
+        for name, coeff in lin.terms:
+            kind, i = where[name]
+            c = float(coeff)
+            if kind == "x":
+                a += c * aff.Gu[k + 1, i]
+                b += c * (aff.Phi[k + 1, i] @ x0 + (aff.Gw[k + 1, i] @ w_nom if len(w_nom) else 0)
+                          + aff.d[k + 1, i])
+            else:
+                a[k * sysm.n_u + i] += c
+        return a, b
+
+    cost, rows = np.zeros(n), []
+    for k in obj._ks(H):
+        cost += form(obj.linear, k)[0]
+        for w, lin in obj.abs_terms:
+            a, b = form(lin, k)
+            rows.append((float(w), a, b))
+    return cost, rows
+
+
+def _assumption_free_of_u(win: _Window, lhs: Formula) -> bool:
+    """The assumption's instances read no input (their bound must not depend on the plan)."""
+    reads: list = []
+    _collect_preds(lhs, 0, reads)
+    for p, t in reads:
+        inst = win.lin.instance(p, t)
+        if inst is None or any(inst[1]):
+            return False
+    return True
+
+
+def _collect_preds(phi: Formula, t: int, out: list) -> None:
+    if isinstance(phi, Pred):
+        out.append((phi, t))
+    elif isinstance(phi, (Always, Eventually)):
+        for s in range(phi.a, phi.b + 1):
+            _collect_preds(phi.arg, t + s, out)
+    else:
+        for child in phi.children():
+            _collect_preds(child, t, out)
+
+
+class _Select(FormulaVisitor):
+    """The rows of :class:`_Region` for one formula at a step, or ``None`` when it is not
+    provably true at the warm start."""
+
+    __slots__ = ("win", "u0", "Vu", "prover", "assume")
+
+    def __init__(self, win: _Window, u0, prover: _Prover, assume):
+        self.win, self.prover, self.assume = win, prover, assume
+        self.Vu = _lcm_den(u0)
+        self.u0 = _ints(u0, self.Vu)  # the warm start in integer units: u0 = u0_i / Vu
+
+    def visit_pred(self, phi: Pred, t: int):
+        inst = self.win.lin.instance(phi, t)
+        if inst is None:
+            return None
+        gx, gu, gw, c, strict = inst
+        V = self.win.V
+        fixed = Fraction(int(np.dot(gx, self.win.x0_i)) if len(gx) else 0, V) + c
+        m = Fraction(self.prover.lower_bound(gw), V) if any(gw) else Fraction(0)
+        # gu . u + fixed + m >= 0 (> 0) wins the instance against every w
+        rhs = -(fixed + m)
+        at_u0 = Fraction(int(np.dot(gu, self.u0)), self.Vu) if len(gu) else Fraction(0)
+        if not _holds(at_u0 - rhs, strict):
+            return None
+        return [(gu, rhs, strict)] if any(gu) else []
+
+    def visit_bool_const(self, phi: BoolConst, t: int):
+        return [] if phi.value else None
+
+    def visit_not(self, phi: Not, t: int):
+        return self.visit(phi.arg.negated(), t) if isinstance(phi.arg, Pred) else None
+
+    def visit_and(self, phi: And, t: int):
+        return self._all(self.visit(f, t) for f in phi.args)
+
+    def visit_always(self, phi: Always, t: int):
+        return self._all(self.visit(phi.arg, t + s) for s in range(phi.a, phi.b + 1))
+
+    def visit_or(self, phi: Or, t: int):
+        return self._first(self.visit(f, t) for f in phi.args)
+
+    def visit_implies(self, phi: Implies, t: int):
+        return self._first(self.visit(f, t) for f in (phi.rhs, Not(phi.lhs)))
+
+    def visit_eventually(self, phi: Eventually, t: int):
+        return self._first(self.visit(phi.arg, t + s) for s in range(phi.a, phi.b + 1))
+
+    def visit_formula(self, phi: Formula, t: int):
+        return None
+
+    @staticmethod
+    def _all(parts):
+        rows: list = []
+        for got in parts:
+            if got is None:
+                return None
+            rows.extend(got)
+        return rows
+
+    @staticmethod
+    def _first(parts):
+        for got in parts:
+            if got is not None:
+                return got
+        return None

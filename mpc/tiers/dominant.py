@@ -9,6 +9,13 @@ goal's first input (``Spec.preferred``), its blend with the safe input, the prev
 shifted with the safe maneuver appended, and the safe maneuver itself. The solver neither
 re-verifies nor computes the worst-case robustness (``Offer.winner_only``): the certificate
 re-checks the executed numbers. The last counterexamples of a win warm the next step's solve.
+
+With an objective (``Spec.objective``) the tier first *chooses*: from each hint in turn as a
+warm start, :func:`synth.linear.robust_plan` minimizes the objective over the plans that win
+the window by the exact worst-case bound in the region that warm start selects (one LP), and
+the optimum is certified exactly like any plan (the hints only warm-start it). Where that
+finds nothing (the window outside the linear fragment, no provably winning hint), the solver
+runs as above without the objective.
 """
 
 from __future__ import annotations
@@ -17,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from synth.linear import robust_plan
 from synth.results import GameKind, Verdict
 from synth.solvers import registry
 from synth.solvers.base import Offer, Solver
@@ -43,6 +51,10 @@ class DominantTier:
 
     def run(self, step: Step) -> Outcome:
         hints = self.hints(step)
+        if step.problem.objective is not None:
+            best = self.optimize(step, hints)
+            if best is not None:
+                return best
         res = self.solve(step, hints)
         step.calls += res.oracle_calls
         if res.verdict != Verdict.DOMINANT:
@@ -61,6 +73,22 @@ class DominantTier:
         return Outcome(won=Won.of_rows(
             first.candidate if first else Candidate.SEARCH, rows, cert,
             safe_from=first.safe_from if first else H))
+
+    def optimize(self, step: Step, hints: list[Hint]) -> Outcome | None:
+        """The objective-best certified plan from the first hint that warm-starts one (module
+        docstring), or ``None``."""
+        hp, H = step.window.hp, step.config.horizon
+        for h in hints:
+            step.calls += 1
+            plan = robust_plan(step.problem, h.rows)
+            if plan is None:
+                continue
+            got = step.certify_plan([tuple(r) for r in plan[hp:hp + H]], self.decision)
+            if isinstance(got, Failed):
+                continue
+            cert, rows = got
+            return Outcome(won=Won.of_rows(Candidate.OPTIMAL, rows, cert, safe_from=H))
+        return None
 
     def hints(self, step: Step) -> list[Hint]:
         """The hints, most preferred first (module docstring)."""
@@ -85,7 +113,9 @@ class DominantTier:
         offer = Offer(hints=[h.rows for h in hints], warm=[np.vstack([w.past_w, c])
                                                            for c in m.warm],
                       max_calls=cfg.max_calls, cache=m.cache, winner_only=True)
-        res = self.solver.solve(step.problem, GameKind.DOMINANT, cfg.eps, timeout_s=cfg.budget,
+        problem = step.problem if step.problem.objective is None else \
+            step.problem.replace(objective=None)  # the objective had its chance (optimize)
+        res = self.solver.solve(problem, GameKind.DOMINANT, cfg.eps, timeout_s=cfg.budget,
                                 options=self.solver.options_from(offer))
         if res.verdict == Verdict.DOMINANT:
             n_w = step.system.n_w
