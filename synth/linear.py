@@ -187,6 +187,7 @@ class _Window:
         self.x0 = [Fraction(v) for v in problem.x0]
         self.lo, self.hi = lo, hi
         self.sets = problem.flat_sets("w")
+        self.prover: _Prover | None = None  # robust_plan's, kept across its rounds
 
     @classmethod
     def of(cls, problem) -> _Window | None:
@@ -313,6 +314,7 @@ class _Prover:
         self.rows, self.win = rows, win
         self.last: list[tuple[int, int]] = []  # (row index, integer multiplier), scale 2**bits
         self.h = None
+        self.bounds: dict[tuple, Fraction] = {}
 
     def proves(self, g, f, strict: bool) -> bool:
         lo, hi = self.win.lo_i, self.win.hi_i
@@ -330,7 +332,14 @@ class _Prover:
 
     def lower_bound(self, g) -> Fraction:
         """An exact lower bound of ``min g . w_V`` over the box and the assumption rows
-        (whose ``f`` must not depend on the plan): the box's, or LP duality's when better."""
+        (whose ``f`` must not depend on the plan): the box's, or LP duality's when better.
+        Cached per ``g`` (the instances of a window share few disturbance gains)."""
+        key = tuple(g)
+        if key not in self.bounds:
+            self.bounds[key] = self._lower_bound(g)
+        return self.bounds[key]
+
+    def _lower_bound(self, g) -> Fraction:
         lo, hi = self.win.lo_i, self.win.hi_i
         best = Fraction(_box_min(g, lo, hi))
         if not self.rows:
@@ -559,7 +568,9 @@ class _Region:
         assume = [] if A is True else A
         if any(s for *_, s in assume):
             return None
-        walker = _Select(win, u0, _Prover(assume, win), assume)
+        if win.prover is None:  # one per window: its bounds do not depend on the plan
+            win.prover = _Prover(assume, win)
+        walker = _Select(win, u0, win.prover, assume)
         if not _assumption_free_of_u(win, lhs):
             return None
         rows = walker.visit(rhs, 0)
