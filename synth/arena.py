@@ -328,8 +328,10 @@ class Budget:
 
     def __init__(self, seconds: float | None, max_calls: int | None = None):
         self.t0 = time.perf_counter()
+        self.seconds = seconds
         self.deadline = None if seconds is None else self.t0 + seconds
         self.max_calls = max_calls
+        self.calls = 0  # the oracle calls charged by :meth:`take`
 
     def elapsed(self) -> float:
         return time.perf_counter() - self.t0
@@ -341,6 +343,21 @@ class Budget:
 
     def expired(self) -> bool:
         return self.deadline is not None and time.perf_counter() >= self.deadline
+
+    def take(self) -> int | None:
+        """Charge one oracle call to the budget's own count ``calls`` and return the
+        milliseconds left for it (at least 1; ``None`` without a clock). Raises
+        :class:`~synth.errors.SolverTimeout` with ``stop="calls"`` when ``max_calls`` are
+        spent, with ``stop="time"`` when the clock has run out."""
+        if self.max_calls is not None and self.calls >= self.max_calls:
+            raise SolverTimeout(f"oracle-call limit {self.max_calls} reached", stop="calls")
+        self.calls += 1
+        if self.deadline is None:
+            return None
+        left = self.deadline - time.perf_counter()
+        if left <= 0:
+            raise SolverTimeout(f"time budget of {self.seconds} s used up")
+        return max(1, math.ceil(left * 1000))
 
     def charge(self, res: SynthResult) -> None:
         """Raise the timeout when the next oracle call would exceed a limit."""

@@ -42,7 +42,7 @@ from .stl import (
     signals,
     to_fraction,
 )
-from .systems import Box, Choices, LinearSystem, count_noun, exact_entry
+from .systems import Box, Choices, LinearSystem, count_noun, exact_entry, single_value
 
 SymTrace = Mapping[str, Sequence]
 
@@ -81,33 +81,49 @@ def value_of(model: z3.ModelRef, expr) -> Fraction:
     raise SynthError(f"model gave a non-numeric value {v} for {expr}")
 
 
-def in_set(vars_: Sequence, sets: Sequence[Box | Choices]) -> list[z3.BoolRef]:
+def in_set(vars_: Sequence, sets: Sequence[Box | Choices], terms: Terms | None = None
+           ) -> list[z3.BoolRef]:
     """Constraints putting each variable in its set: a finite set as a disjunction of
     equalities (one equality for one value), a degenerate box as an equality, a box as two
-    bounds. The one encoding of input and disturbance sets every solver and check uses."""
+    bounds. The one encoding of input and disturbance sets every solver and check uses;
+    ``terms`` builds the constants (default :data:`TERMS`)."""
+    terms = TERMS if terms is None else terms
     out = []
     for v, s in zip(vars_, sets, strict=True):
-        if isinstance(s, Choices):
-            out.append(z3.Or([v == q(c) for c in s.values]) if len(s.values) > 1
-                       else v == q(s.values[0]))
-        elif s.lo == s.hi:
-            out.append(v == q(s.lo))
+        point = single_value(s)
+        if point is not None:
+            out.append(v == terms.const(point))
         else:
-            out.extend([v >= q(s.lo), v <= q(s.hi)])
+            out.extend(set_bounds(v, s, terms))
     return out
+
+
+def set_bounds(v: z3.ArithRef, s: Box | Choices, terms: Terms | None = None
+               ) -> list[z3.BoolRef]:
+    """``v`` in ``s`` by the set's own bounds, a one-point set included: a finite set as the
+    disjunction of one equality per value, a box as ``lo <= v``, ``v <= hi``."""
+    terms = TERMS if terms is None else terms
+    if isinstance(s, Choices):
+        return [z3.Or([v == terms.const(c) for c in s.values])]
+    return [v >= terms.const(s.lo), v <= terms.const(s.hi)]
 
 
 def symbolic_trace(system: LinearSystem, x0: Sequence[Any],
                    u_vars: Sequence[Sequence[Any]] | None,
-                   w_vars: Sequence[Sequence[Any]] | None = None) -> dict[str, list]:
+                   w_vars: Sequence[Sequence[Any]] | None = None, *,
+                   numbers: bool = False, terms: Terms | None = None) -> dict[str, list]:
     """The run of ``system`` as Z3 expressions, built exactly by the step-wise recursion.
 
     Parameters
     ----------
     x0 : n_x numbers (int/float/Fraction/str) or Z3 arithmetic expressions
     u_vars : H lists of n_u Z3 Real expressions or numbers (fixed values); ``None`` when
-        ``n_u == 0`` (then H comes from ``w_vars``)
+        ``n_u == 0`` (then H comes from ``w_vars``). An input may be any linear term, such
+        as a strategy's affine form of the disturbances.
     w_vars : H lists of n_w expressions or numbers; ``None`` when ``n_w == 0``
+    numbers : keep every entry that is a constant as its exact ``Fraction`` instead of a Z3
+        rational (the encoders fold both; a Fraction costs no Z3 term)
+    terms : the term builder (default :data:`TERMS`, what the Python operators build)
 
     Returns
     -------
@@ -119,6 +135,34 @@ def symbolic_trace(system: LinearSystem, x0: Sequence[Any],
     if x0 is None or len(x0) != system.n_x:
         raise ShapeError(f"x0 has {0 if x0 is None else len(x0)} entries but expected "
                          f"{system.n_x}: {count_noun(system.n_x, 'state')}")
+    U, W = _steps(system, u_vars, w_vars)
+    x_parts = [_split(v, f"x0[{j}]") for j, v in enumerate(x0)]
+    u_parts = [[_split(v, f"u_vars[{t}][{i}]") for i, v in enumerate(row)]
+               for t, row in enumerate(U)]
+    w_parts = [[_split(v, f"w_vars[{t}][{i}]") for i, v in enumerate(row)]
+               for t, row in enumerate(W)]
+    terms = TERMS if terms is None else terms
+    rows = unroll(system, x_parts, u_parts, w_parts, terms)
+
+    def entry(part: Part):
+        num, expr = part
+        return expr if expr is not None else num if numbers else terms.const(num)
+
+    out: dict[str, list] = {nm: [entry(row[r]) for row in rows]
+                            for r, nm in enumerate(system.states)}
+    for names, parts in ((system.inputs, u_parts), (system.disturbances, w_parts)):
+        for i, nm in enumerate(names):
+            out[nm] = [entry(row[i]) for row in parts]
+    return out
+
+
+# A trace entry while unrolling: (exact constant, None) or (None, a Z3 term).
+Part = tuple[Fraction | None, Any]
+
+
+def _steps(system: LinearSystem, u_vars, w_vars) -> tuple[list, list]:
+    """``u_vars`` and ``w_vars`` as H rows each (empty rows for a missing player), their
+    shapes checked against the system; ShapeError names what is wrong."""
     H = None
     seqs = []
     for name, V, n, what in (("u_vars", u_vars, system.n_u, "input"),
@@ -140,75 +184,168 @@ def symbolic_trace(system: LinearSystem, x0: Sequence[Any],
     if H is None:
         raise ShapeError("give u_vars or w_vars (lists of H steps) so the horizon is known")
     U, W = (V if V is not None else [[] for _ in range(H)] for V in seqs)
+    return U, W
 
-    def split(v: Any, where: str) -> tuple[Fraction | None, Any]:
-        if isinstance(v, z3.ExprRef):
-            if not z3.is_arith(v):
-                raise ShapeError(f"{where} is a Z3 expression of sort {v.sort()}, expected "
-                                 "an arithmetic (Real/Int) expression")
-            return None, v
-        return exact_entry(where, "", v), None
 
-    x_parts = [split(v, f"x0[{j}]") for j, v in enumerate(x0)]
-    u_flat = [split(v, f"u_vars[{t}][{i}]") for t, row in enumerate(U)
-              for i, v in enumerate(row)]
-    w_flat = [split(v, f"w_vars[{t}][{i}]") for t, row in enumerate(W)
-              for i, v in enumerate(row)]
-    # Step-wise recursion x_{t+1} = A x_t + B u_t + C w_t + c over (constant, expression)
-    # pairs: numeric parts fold into one exact constant, zero coefficients are skipped, and
-    # each x_{t+1} refers to the expressions of x_t (a DAG that Z3 shares), so the Python
-    # cost is O(H * nnz) instead of the O(H^2) of expanding the affine form.
+def _split(v: Any, where: str) -> Part:
+    """A trace entry as (exact number, None) or (None, Z3 arithmetic term)."""
+    if isinstance(v, Fraction):
+        return v, None
+    if isinstance(v, z3.ExprRef):
+        if not z3.is_arith(v):
+            raise ShapeError(f"{where} is a Z3 expression of sort {v.sort()}, expected "
+                             "an arithmetic (Real/Int) expression")
+        return None, z3.ToReal(v) if v.is_int() else v
+    return exact_entry(where, "", v), None
+
+
+def unroll(system: LinearSystem, x0: list[Part], u: list[list[Part]],
+           w: list[list[Part]], terms: Terms) -> list[list[Part]]:
+    """The states ``x_0 .. x_H`` by the step-wise recursion ``x_{t+1} = A x_t + B u_t + C w_t
+    + c`` over :data:`Part` pairs: numeric parts fold into one exact constant, zero
+    coefficients are skipped, and each ``x_{t+1}`` refers to the terms of ``x_t`` (a DAG that
+    Z3 shares), so the Python cost is O(H nnz) instead of the O(H^2) of expanding the affine
+    form (:meth:`~synth.systems.LinearSystem.affine`)."""
     A, B, C, c = system.A_exact, system.B_exact, system.C_exact, system.c_exact
-    rows = [x_parts]
-    for t in range(H):
+    rows = [x0]
+    for ut, wt in zip(u, w, strict=True):
         prev = rows[-1]
-        nxt = []
-        for r in range(system.n_x):
-            const = c[r]
-            terms = []
-            for coeffs, parts in ((A[r], prev), (B[r] if system.n_u else (),
-                                  u_flat[t * system.n_u:(t + 1) * system.n_u]),
-                                  (C[r] if system.n_w else (),
-                                   w_flat[t * system.n_w:(t + 1) * system.n_w])):
-                for a, (num, expr) in zip(coeffs, parts, strict=False):
-                    if not a:
-                        continue
-                    if expr is None:
-                        const += a * num
-                    else:
-                        terms.append(_scaled(a, expr))
-            if not terms:
-                nxt.append((const, None))
+        blocks = [((A[r], prev), (B[r] if system.n_u else (), ut),
+                   (C[r] if system.n_w else (), wt)) for r in range(system.n_x)]
+        rows.append([_affine_part(c[r], b, terms) for r, b in enumerate(blocks)])
+    return rows
+
+
+def _affine_part(const: Fraction, blocks, terms: Terms) -> Part:
+    """``const + sum a * p`` over the (coefficients, parts) ``blocks``, as a :data:`Part`."""
+    out = []
+    for coeffs, parts in blocks:
+        for a, (num, expr) in zip(coeffs, parts, strict=False):
+            if not a:
+                continue
+            if expr is None:
+                const += a * num
             else:
-                if const:
-                    terms.append(_rational(const))
-                nxt.append((None, terms[0] if len(terms) == 1 else z3.Sum(terms)))
-        rows.append(nxt)
+                out.append(terms.scaled(a, expr))
+    if not out:
+        return const, None
+    if const:
+        out.append(terms.const(const))
+    return None, out[0] if len(out) == 1 else add(out)
 
-    def build(t: int, r: int) -> z3.ArithRef:
-        num, expr = rows[t][r]
-        return _rational(num) if expr is None else expr
 
-    out: dict[str, list] = {nm: [build(t, r) for t in range(H + 1)]
-                            for r, nm in enumerate(system.states)}
-    for names, parts, n in ((system.inputs, u_flat, system.n_u),
-                            (system.disturbances, w_flat, system.n_w)):
-        for i, nm in enumerate(names):
-            out[nm] = [parts[t * n + i][1] if parts[t * n + i][1] is not None
-                       else _rational(parts[t * n + i][0]) for t in range(H)]
-    return out
+# --------------------------------------------------------------------------- term builders
+# Real-sorted terms are built through Z3's C API directly: the Python wrappers' operator
+# coercions (sort checks per argument) cost more than the solver on small queries. The
+# terms are the ones the operators build (``a * x``, ``-x``, ``z3.Sum``).
 
 
 def _rational(f: Fraction) -> z3.ArithRef:
     return z3.RealVal(f"{f.numerator}/{f.denominator}")
 
 
-def _scaled(a: Fraction, expr):
-    if a == 1:
-        return expr
-    if a == -1:
-        return -expr
-    return _rational(a) * expr
+def _mk(fn, args: Sequence[z3.ExprRef], wrap=z3.ArithRef):
+    ctx = args[0].ctx
+    arr = (z3.Ast * len(args))()
+    for i, a in enumerate(args):
+        arr[i] = a.as_ast()
+    return wrap(fn(ctx.ref(), len(args), arr), ctx)
+
+
+def add(terms: Sequence[z3.ArithRef]) -> z3.ArithRef:
+    """``z3.Sum(terms)`` (two or more Real terms) without the Python API's coercions."""
+    return _mk(z3.z3core.Z3_mk_add, terms)
+
+
+class Terms:
+    """How the encodings build linear terms: the Z3 numeral of an exact constant
+    (:meth:`const`) and the product ``a * x`` (:meth:`scaled`).
+
+    Z3's search depends on the identities of the terms it sees (:func:`fresh_context`), so a
+    solver's measured behaviour rests on its builder. :data:`TERMS` builds what the Python
+    operators build: a fresh numeral per constant, ``x`` for ``a = 1`` and ``-x`` for ``a =
+    -1``. :data:`CACHED` (the affine solvers' builder) keeps every numeral in a cache of the
+    current default context, alive for later queries, and builds every other product as one
+    (``-1 * x``, ``0 * x``)."""
+
+    def __init__(self, cached: bool):
+        self.cached = cached
+        self._cache: dict[Fraction, z3.ArithRef] = {}
+        self._ctx = None  # the context the cache belongs to (a new default context clears it)
+
+    def const(self, f: Fraction) -> z3.ArithRef:
+        """The exact Z3 rational of ``f`` (as :func:`q`; cached when the builder caches)."""
+        if not self.cached:
+            return _rational(f)
+        ctx = z3.main_ctx()
+        if self._ctx is not ctx or len(self._cache) > 50000:
+            self._cache.clear()
+            self._ctx = ctx
+        hit = self._cache.get(f)
+        if hit is None:
+            hit = self._cache[f] = q(f)
+        return hit
+
+    def scaled(self, a: Fraction, x):
+        """``a * x`` for an exact ``a`` and a term ``x`` (a number ``x``: the number)."""
+        if isinstance(x, Fraction):
+            return a * x
+        if a == 1:
+            return x
+        if a == -1 and not self.cached:
+            return z3.ArithRef(z3.z3core.Z3_mk_unary_minus(x.ctx.ref(), x.as_ast()), x.ctx)
+        return _mk(z3.z3core.Z3_mk_mul, [self.const(a), x])
+
+    def linear(self, parts: Sequence) -> Fraction | z3.ArithRef:
+        """The sum of exact numbers and Z3 terms: a Fraction when every part is one, else one
+        term with the numbers folded into a last constant."""
+        const = Fraction(0)
+        out = []
+        for x in parts:
+            if isinstance(x, Fraction):
+                const += x
+            else:
+                out.append(x)
+        if not out:
+            return const
+        if const:
+            out.append(self.const(const))
+        return out[0] if len(out) == 1 else add(out)
+
+    def equal(self, x: z3.ArithRef, y) -> z3.BoolRef:
+        """``x == y`` for a term ``x`` and a term or an exact number ``y``."""
+        y = self.const(y) if isinstance(y, Fraction) else y
+        return z3.BoolRef(z3.z3core.Z3_mk_eq(x.ctx.ref(), x.as_ast(), y.as_ast()), x.ctx)
+
+
+TERMS = Terms(cached=False)
+CACHED = Terms(cached=True)
+
+
+def conjunction(xs: Sequence[z3.BoolRef]) -> z3.BoolRef:
+    """``z3.And(xs)`` (``True`` for none, the term itself for one) without coercions."""
+    if not xs:
+        return z3.BoolVal(True)
+    return xs[0] if len(xs) == 1 else _mk(z3.z3core.Z3_mk_and, xs, z3.BoolRef)
+
+
+def disjunction(xs: Sequence[z3.BoolRef]) -> z3.BoolRef:
+    """``z3.Or(xs)`` (``False`` for none, the term itself for one) without coercions."""
+    if not xs:
+        return z3.BoolVal(False)
+    return xs[0] if len(xs) == 1 else _mk(z3.z3core.Z3_mk_or, xs, z3.BoolRef)
+
+
+def model_value(m: z3.ModelRef, x: z3.ArithRef) -> Fraction:
+    """:func:`value_of` for a variable, through the C API (one evaluation and one numeral
+    string per value; the exact rational, never a decimal approximation)."""
+    ctx = m.ctx
+    out = (z3.Ast * 1)()
+    if z3.z3core.Z3_model_eval(ctx.ref(), m.model, x.as_ast(), True, out):
+        a = out[0]
+        if z3.z3core.Z3_get_ast_kind(ctx.ref(), a) == z3.Z3_NUMERAL_AST:
+            return Fraction(z3.z3core.Z3_get_numeral_string(ctx.ref(), a))
+    return value_of(m, x)
 
 
 class VarStore:

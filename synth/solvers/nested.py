@@ -1,0 +1,72 @@
+"""The baseline of the affine solvers: Z3's nested-quantifier query ``exists u_0 forall w_0
+exists u_1 ... rho(phi) >= eps`` in one formula (the paper's Sec. 4 question asked directly of
+Z3; a yes/no answer, no strategy comes back)."""
+
+from __future__ import annotations
+
+import math
+from fractions import Fraction
+
+import z3
+
+from ..errors import InputError
+from ..problem import Problem
+from ..smt import at_least, holds, in_set, symbolic_trace
+from ..stl import to_fraction
+from ..systems import single_value
+from .open_loop import DEFAULT_EPS
+
+__all__ = ["nested_query"]
+
+
+def nested_query(problem: Problem, eps=None, timeout_s: float | None = None) -> bool | None:
+    """Z3's nested-quantifier yes/no query ``exists u_0 forall w_0 exists u_1 forall w_1 ...
+    rho(phi) >= eps`` in one formula (``eps = 0``: the Boolean ``phi``): True iff a causal
+    strategy (any, not only affine) wins with margin ``eps``. None when Z3 gives up or
+    ``timeout_s`` runs out. ``eps=None`` takes the problem's eps (else
+    :data:`~synth.solvers.open_loop.DEFAULT_EPS`)."""
+    if eps is None:
+        eps = problem.eps if problem.eps is not None else DEFAULT_EPS
+    eps = to_fraction(eps)
+    if eps < 0:
+        raise InputError(f"eps must be >= 0, got {eps}")
+    H = problem.horizon
+    u, udom = _players(problem, "u", problem.system.inputs)
+    w, wdom = _players(problem, "w", problem.system.disturbances)
+    tr = symbolic_trace(problem.system, problem.x0, u, w, numbers=True)
+    body = holds(problem.formula, tr) if eps == 0 else at_least(problem.formula, tr, eps)
+    for t in reversed(range(H)):
+        wv = [x for x in w[t] if not isinstance(x, Fraction)]
+        if wv:
+            body = z3.ForAll(wv, z3.Implies(z3.And(wdom[t]), body))
+        uv = [x for x in u[t] if not isinstance(x, Fraction)]
+        if uv and t > 0:
+            body = z3.Exists(uv, z3.And(*udom[t], body))
+        elif t == 0:
+            body = z3.And(*udom[0], body) if udom[0] else body
+    s = z3.Solver()
+    if timeout_s is not None:
+        s.set("timeout", max(1, math.ceil(timeout_s * 1000)))
+    s.add(body)
+    r = s.check()
+    return None if r == z3.unknown else r == z3.sat
+
+
+def _players(problem: Problem, tag: str, names) -> tuple[list[list], list[list]]:
+    """One player's values per step (a point set's value, else a fresh variable) and the
+    set constraints of the variables per step."""
+    vals, doms = [], []
+    for t in range(problem.horizon):
+        row, dom = [], []
+        for i, n in enumerate(names):
+            s = problem.set_at(n, t)
+            p = single_value(s)
+            if p is not None:
+                row.append(p)
+            else:
+                x = z3.Real(f"n{tag}!{t}!{i}")
+                row.append(x)
+                dom += in_set([x], [s])
+        vals.append(row)
+        doms.append(dom)
+    return vals, doms
