@@ -14,9 +14,9 @@ A second table starts off the band's middle (``OFF_CENTRE``), where the feedback
 often breaks the first windows and ``solve_affine`` has to answer within the step's budget.
 
 The last table takes windows of the reactive runs (every ``--every``-th step of seed 0)
-and times, on the same window in the same process: ``synth.affine.solve_affine`` (a strategy
+and times, on the same window in the same process: ``synth.solvers.affine.solve_affine`` (a strategy
 the loop can play and continue), Z3's nested query ``exists u_0 forall w_0 exists u_1 ...``
-(:func:`synth.affine.nested_query`: yes/no, no strategy), and what the loop's tier spent.
+(:func:`synth.solvers.nested.nested_query`: yes/no, no strategy), and what the loop's tier spent.
 Both tables are written to the section "## Closed loop: platoon, reactive on vs off" of
 ``BENCHMARKS.md`` (other sections are left alone).
 """
@@ -40,8 +40,9 @@ from scenarios.library import get_scenario  # noqa: E402
 from scripts.audit import audit_run  # noqa: E402
 from scripts.bench_rhc import code_version  # noqa: E402
 from scripts.benchmarks_md import BENCHMARKS, machine, write_section  # noqa: E402
-from synth.affine import nested_query, solve_affine  # noqa: E402
 from synth.robustness import robustness  # noqa: E402
+from synth.solvers.affine import solve_affine  # noqa: E402
+from synth.solvers.nested import nested_query  # noqa: E402
 
 SECTION = "## Closed loop: platoon, reactive on vs off"
 

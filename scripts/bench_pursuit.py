@@ -7,7 +7,7 @@ steps ``2..H`` from ``x = y = 0``, with ``r < c < 2r`` (no open-loop plan: ``y_2
 
 For each H (default 2..8) and each ``(r, c)`` pair it measures, side by side in one process:
 
-* ``solve_affine`` (:mod:`synth.affine`): verdict, time (median of ``--repeats`` runs; the
+* ``solve_affine`` (:mod:`synth.solvers.affine`): verdict, time (median of ``--repeats`` runs; the
   search *and* the exact check ``synth.exact.verify_affine`` of the returned strategy),
   whether the strategy was verified, rounds and oracle calls; and, as an ablation, the same
   without the one-step impulses among its first counterexamples;
@@ -35,8 +35,9 @@ import time
 from fractions import Fraction
 
 from scripts.benchmarks_md import BENCHMARKS, machine, write_section
-from synth.affine import nested_query, solve_affine
 from synth.problem import Problem
+from synth.solvers.affine import solve_affine
+from synth.solvers.nested import nested_query
 from synth.systems import Box, LinearSystem
 
 SECTION = "## Reactive: affine causal strategies (pursuit family)"
@@ -104,18 +105,19 @@ def bench_one(H: int, r: Fraction, c: Fraction, repeats: int, reactive_timeout: 
     p = pursuit(H, r, c)
     res, a_times, nested, n_times = _side_by_side(p, repeats, seed)
     # ablation: the same search without the 2H one-step impulses among its first
-    # counterexamples (synth.affine._STEPS), to show what that heuristic buys
-    import synth.affine as affine_mod
+    # counterexamples (synth.solvers.affine.impulses), to show what that heuristic buys
+    import synth.solvers.affine as affine_mod
 
     abl_times, abl = [], None
-    affine_mod._STEPS = False
+    impulses = affine_mod.impulses
+    affine_mod.impulses = lambda enc: []
     try:
         for _ in range(repeats):
             t0 = time.perf_counter()
             abl = solve_affine(p, timeout_s=60, seed=seed)
             abl_times.append(time.perf_counter() - t0)
     finally:
-        affine_mod._STEPS = True
+        affine_mod.impulses = impulses
     row = {"H": H, "r": r, "c": c, "verdict": res.verdict, "verified": res.verified,
            "abl_s": statistics.median(abl_times), "abl_rounds": abl.iterations,
            "abl_ok": abl.verdict == "reactive" and abl.verified,
@@ -253,11 +255,11 @@ def section(rows: list[dict], args, version: str, cars: list[dict] = ()) -> str:
         f"`{cmd}` -- machine: {machine()}; {version}; load average at the end {load}.", "",
         "Pursuit: `x' = x + u`, `u in [-1, 1]`, `y' = y + w`, `w in [-r, r]`, keep `|x - y| <= "
         "c` at steps 2..H, eps = 1/40 (no open-loop plan exists since c < 2r). 'affine' is "
-        "`synth.affine.solve_affine` (eps-complete CEGIS over theta = (v, K) of `u_k = v_k + "
-        "K_k w_<k`; the time includes the exact check `synth.exact.verify_affine` of the "
-        f"strategy), median of {args.repeats} runs; 'nested query' is "
-        "`synth.affine.nested_query` (Z3's `exists u_0 forall w_0 exists u_1 ... rho >= eps` "
-        f"in one formula, yes/no only), median of {args.repeats} runs; 'solve_reactive' is "
+        "`synth.solvers.affine.solve_affine` (eps-complete CEGIS over theta = (v, K) of "
+        "`u_k = v_k + K_k w_<k`; the time includes the exact check `synth.exact.verify_affine` "
+        f"of the strategy), median of {args.repeats} runs; 'nested query' is "
+        "`synth.solvers.nested.nested_query` (Z3's `exists u_0 forall w_0 exists u_1 ... rho "
+        f">= eps` in one formula, yes/no only), median of {args.repeats} runs; 'solve_reactive' is "
         f"`synth.solve(problem, game=\"reactive\")` with a {args.reactive_timeout:g} s budget, "
         "one run. 'rounds' are CEGIS rounds after the free first counterexamples (a random "
         "point, the two corners of W and the 2H one-step impulses); 'oracle calls' include "

@@ -1,4 +1,4 @@
-"""Affine causal strategies (synth.affine, issue 11): soundness through the exact check
+"""Affine causal strategies (synth.solvers.affine, issue 11): soundness through the exact check
 synth.exact.verify_affine, eps-completeness relative to the affine class (against a brute-force
 grid over theta and Z3's nested-quantifier query), the verdicts, the tree JSON, and the
 checker's own rejections."""
@@ -12,13 +12,16 @@ import numpy as np
 import pytest
 import z3
 
-from synth.affine import AffineStrategy, _ge, nested_query, solve_affine
 from synth.errors import InputError
 from synth.exact import verify_affine
 from synth.parser import parse
 from synth.problem import Problem
 from synth.robustness import robustness
-from synth.smt import at_least
+from synth.smt import CACHED, at_least, symbolic_trace
+from synth.solvers.affine import solve_affine
+from synth.solvers.affine_guard import guard
+from synth.solvers.affine_result import AffineStrategy, json_bound
+from synth.solvers.nested import nested_query
 from synth.systems import Box, Choices, LinearSystem
 
 EPS = Fr(1, 40)
@@ -195,7 +198,7 @@ def test_json_tree_format_and_policy():
     with pytest.raises(InputError):
         res.policy([0, 0, 0])
     with pytest.raises(InputError):
-        AffineStrategy("none", EPS, H, 1, 1).policy([])
+        AffineStrategy(verdict="none", eps_exact=EPS, horizon=H, n_u=1, n_w=1).policy([])
 
 
 def test_budget_gives_unknown():
@@ -206,8 +209,9 @@ def test_budget_gives_unknown():
 
 
 def test_margin_encoding_matches_at_least():
-    """The candidate heuristic's threshold encoding _ge agrees with synth.smt.at_least and
-    with the numeric robustness on random traces."""
+    """The candidate query's guard encoding (synth.solvers.affine_guard) agrees with
+    synth.smt.at_least and with the numeric robustness on random traces, on folded traces
+    (numbers) and on symbolic ones (the trace of the shared unrolling)."""
     rng = np.random.default_rng(5)
     phi = parse("F[0,2](x >= 1) & G[0,2](x <= 3 | !(y >= 0)) & (x >= 0 U[1,2] y >= 1)")
     m = z3.Real("m")
@@ -218,11 +222,36 @@ def test_margin_encoding_matches_at_least():
         for c in (rho, rho + Fr(1, 8), rho - Fr(1, 8)):
             want = c <= rho
             s = z3.Solver()
-            s.add(_ge(phi, tr, 0, m, 1, {}), m == z3.RealVal(str(c)))
+            s.add(guard(phi, tr, m, {}), m == z3.RealVal(str(c)))
             assert (s.check() == z3.sat) == want
-            assert z3.is_true(z3.simplify(_ge(phi, tr, 0, c, 1, {}))) == want  # constant c
-            assert z3.is_true(z3.simplify(_ge(phi, tr, 0, -c, -1, {}))) == (rho <= c)
+            assert z3.is_true(z3.simplify(guard(phi, tr, c, {}))) == want  # constant c
             assert z3.is_true(z3.simplify(at_least(phi, tr, c))) == want
+
+
+def test_guard_on_the_shared_trace_matches_at_least():
+    """The guard over the shared unrolling's symbolic trace (inputs Z3 variables, the
+    affine builder's terms) is satisfiable with the inputs fixed exactly when
+    synth.smt.at_least is, at margins on both sides of the true robustness."""
+    sysm = LinearSystem([[1, 0], [0, 1]], [[1], [0]], [[0], [-1]], states=["x", "y"],
+                        inputs=["u"], disturbances=["w"])
+    phi = parse("G[1,3](x - y <= 1) & F[0,3](!(y >= 1) -> x >= -1/2)")
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        us = [Fr(int(rng.integers(-4, 5)), 4) for _ in range(3)]
+        ws = [[Fr(int(rng.integers(-4, 5)), 4)] for _ in range(3)]
+        uv = [[z3.Real(f"gu{t}")] for t in range(3)]
+        tr = symbolic_trace(sysm, (0, 0), uv, ws, numbers=True, terms=CACHED)
+        exact = symbolic_trace(sysm, (0, 0), [[u] for u in us], ws, numbers=True)
+        rho = Fr(robustness(phi, {n: np.array([float(x) for x in v])
+                                  for n, v in exact.items()}, 0))
+        fix = [x[0] == z3.RealVal(str(u)) for x, u in zip(uv, us, strict=True)]
+        for c in (rho, rho + Fr(1, 8), rho - Fr(1, 8)):
+            m = z3.Real("gm")
+            s = z3.Solver()
+            s.add(guard(phi, tr, m, {}), m == z3.RealVal(str(c)), *fix)
+            t = z3.Solver()
+            t.add(at_least(phi, tr, c), *fix)
+            assert (s.check() == z3.sat) == (t.check() == z3.sat) == (c <= rho)
 
 
 @pytest.mark.parametrize("candidate, batch", [("margin", 1), ("any", 2), ("probe", 3)])
@@ -279,9 +308,8 @@ def test_lipschitz_theta_is_sound_on_samples():
 
 
 def test_json_bound_and_no_disturbance_policy():
-    from synth.affine import _json_bound
-    assert _json_bound(10) == 10 and _json_bound(10**20) == 1e20
-    assert _json_bound(10**400) == "1e+400"
+    assert json_bound(10) == 10 and json_bound(10**20) == 1e20
+    assert json_bound(10**400) == "1e+400"
     sysm = LinearSystem([[1]], [[1]], states=["x"], inputs=["u"])
     p = Problem(sysm, (0,), {"u": Box(-1, 1)}, "F[1,2](x >= 1)", 2, eps=EPS)
     res = solve_affine(p)

@@ -1,7 +1,7 @@
-"""Trees of affine nodes of a fixed depth (synth.affine.solve_affine_tree, the class T_d of issue
-11): eps-completeness against Z3's quantified query over the class itself, soundness through
-synth.exact.verify_affine_tree, which is checked against a brute-force vertex oracle and with
-deliberately broken trees; the DecisionTree gain extension (policy, JSON), and the dispatch
+"""Trees of affine nodes of a fixed depth (synth.solvers.affine.solve_affine_tree, the class T_d
+of issue 11): eps-completeness against Z3's quantified query over the class itself, soundness
+through synth.exact.verify_affine_tree, which is checked against a brute-force vertex oracle and
+with deliberately broken trees; the DecisionTree gain extension (policy, JSON), and the dispatch
 synth.solve(game="affine")."""
 
 from __future__ import annotations
@@ -18,11 +18,11 @@ import pytest
 import z3
 
 import synth
-from synth.affine import MAX_DEPTH, AffineOptions, solve_affine, solve_affine_tree
 from synth.errors import InputError, InputTypeError
 from synth.exact import verify_affine_tree
 from synth.problem import Problem
 from synth.smt import at_least, symbolic_trace
+from synth.solvers.affine import MAX_DEPTH, AffineOptions, solve_affine, solve_affine_tree
 from synth.systems import Box, LinearSystem
 from synth.trees import Branch, DecisionTree, PolicyError, TreeError
 
