@@ -248,73 +248,93 @@ def verify_affine_tree(problem, tree, *, timeout_s: float | None = None,
     """
     from .trees import DecisionTree
 
-    def fail(msg: str) -> bool:
-        if reason is not None:
-            reason.append(msg)
-        return False
-
     if not isinstance(tree, DecisionTree):
         raise ProblemError(f"tree must be a synth.trees.DecisionTree, got {type(tree).__name__}")
     ms = _timeout_ms(timeout_s)
-    H, n_u, n_w = problem.horizon, problem.n_u, problem.n_w
     sysm = problem.system
-    W = [[problem.set_at(n, t) for n in sysm.disturbances] for t in range(H)]
-    # shape and coverage, node by node
+    W = [[problem.set_at(n, t) for n in sysm.disturbances] for t in range(problem.horizon)]
+    why = _tree_shape_error(problem, tree, W)
+    if why is None:
+        for nodes, cells in _tree_paths(tree):
+            why = _path_error(problem, nodes, cells, W, ms)
+            if why is not None:
+                break
+    if why is None:
+        return True
+    if reason is not None:
+        reason.append(why)
+    return False
+
+
+def _tree_shape_error(problem, tree, W) -> str | None:
+    """What is wrong with the tree's shape or its coverage of each node's ``W_k``, or None.
+    Coverage is decided by coordinate compression (:func:`_uncovered_point`)."""
+    H, n_u, n_w = problem.horizon, problem.n_u, problem.n_w
     stack = [(tree, 0)]
     while stack:
         node, k = stack.pop()
         if len(node.u) != n_u:
-            return fail(f"a node at step {k} has {len(node.u)} inputs, expected {n_u}")
+            return f"a node at step {k} has {len(node.u)} inputs, expected {n_u}"
         if node.gain is not None and (len(node.gain) != n_u or
                                       any(len(r) != k * n_w for r in node.gain)):
-            return fail(f"a node at step {k} has gain rows of lengths "
-                        f"{[len(r) for r in node.gain]}, expected {n_u} rows of k n_w = "
-                        f"{k * n_w}")
+            return (f"a node at step {k} has gain rows of lengths "
+                    f"{[len(r) for r in node.gain]}, expected {n_u} rows of k n_w = "
+                    f"{k * n_w}")
         if k == H - 1:
             if node.branches:
-                return fail(f"a node at step {H - 1} (the last step) has branches")
+                return f"a node at step {H - 1} (the last step) has branches"
             continue
         if not node.branches:
-            return fail(f"a node at step {k} has no branches; the tree must have depth {H}")
+            return f"a node at step {k} has no branches; the tree must have depth {H}"
         cells = [(b.lo, b.hi) for b in node.branches]
         if any(len(lo) != n_w for lo, _ in cells):
-            return fail(f"a cell at step {k} does not have n_w = {n_w} coordinates")
+            return f"a cell at step {k} does not have n_w = {n_w} coordinates"
         gap = _uncovered_point(cells, W[k])
         if gap is not None:
-            return fail(f"the cells of a node at step {k} do not cover W_{k}: w_{k} = "
-                        f"{[str(x) for x in gap]} lies in no cell")
+            return (f"the cells of a node at step {k} do not cover W_{k}: w_{k} = "
+                    f"{[str(x) for x in gap]} lies in no cell")
         stack.extend((b.child, k + 1) for b in node.branches)
-    # path by path
-    for nodes, cells in _tree_paths(tree):
-        sets = []
-        for t in range(H):
-            if t == H - 1:
-                sets.append(W[t])
-                continue
-            row = [_restrict(s, lo, hi) for s, lo, hi in zip(W[t], *cells[t], strict=True)]
-            if any(r is None for r in row):
-                break  # no disturbance reaches this path
-            sets.append(row)
-        else:
-            u = [list(n.u) for n in nodes]
-            gain = [[list(r) for r in n.gain] if n.gain is not None else
-                    [[Fraction(0)] * (t * n_w) for _ in range(n_u)]
-                    for t, n in enumerate(nodes)]
-            enc = _Encoder(problem, u, gain, w_sets=sets)
-            where = "; ".join(f"w_{t} in {[f'[{a}, {b}]' for a, b in zip(*c, strict=True)]}"
-                              for t, c in enumerate(cells)) or "the whole of W"
-            for t, row in enumerate(enc.inputs):
-                for name, (lin, k0) in zip(sysm.inputs, row, strict=True):
-                    if not _input_form_ok(enc, problem.set_at(name, t), lin, k0, ms):
-                        return fail(f"input {name} at step {t} leaves its set "
-                                    f"{problem.set_at(name, t)} on the path {where}")
-            phi = enc.at(problem.formula, 0)
-            if phi is True:
-                continue
-            if phi is False or _check(enc, f"(not {phi})", ms,
-                                      "verify_affine_tree") == z3.sat:
-                return fail(f"the formula fails for some w on the path {where}")
-    return True
+    return None
+
+
+def _path_cells(W, cells) -> list | None:
+    """The disturbance sets of one path: each ``W_t`` (``t < H - 1``) intersected with the
+    path's closed cell, ``W_{H-1}`` whole; None when no disturbance follows the path."""
+    H = len(W)
+    sets = []
+    for t in range(H - 1):
+        row = [_restrict(s, lo, hi) for s, lo, hi in zip(W[t], *cells[t], strict=True)]
+        if any(r is None for r in row):
+            return None
+        sets.append(row)
+    return sets + [W[H - 1]]
+
+
+def _path_error(problem, nodes, cells, W, ms: int | None) -> str | None:
+    """Does the path's affine law keep ``u`` in U and win for every ``w`` of its cells (the
+    exact unrolling of :func:`verify`, one Z3 query)? What fails, or None."""
+    n_u, n_w = problem.n_u, problem.n_w
+    sets = _path_cells(W, cells)
+    if sets is None:
+        return None  # vacuous: no disturbance reaches this path
+    u = [list(n.u) for n in nodes]
+    gain = [[list(r) for r in n.gain] if n.gain is not None else
+            [[Fraction(0)] * (t * n_w) for _ in range(n_u)]
+            for t, n in enumerate(nodes)]
+    enc = _Encoder(problem, u, gain, w_sets=sets)
+    where = "; ".join(f"w_{t} in {[f'[{a}, {b}]' for a, b in zip(*c, strict=True)]}"
+                      for t, c in enumerate(cells)) or "the whole of W"
+    for t, row in enumerate(enc.inputs):
+        for name, (lin, k0) in zip(problem.system.inputs, row, strict=True):
+            if not _input_form_ok(enc, problem.set_at(name, t), lin, k0, ms):
+                return (f"input {name} at step {t} leaves its set "
+                        f"{problem.set_at(name, t)} on the path {where}")
+    phi = enc.at(problem.formula, 0)
+    if phi is True:
+        return None
+    if phi is False or _check(enc, f"(not {phi})", ms, "verify_affine_tree") == z3.sat:
+        return f"the formula fails for some w on the path {where}"
+    return None
 
 
 def _tree_paths(tree):
@@ -569,13 +589,30 @@ class _Encoder:
                             ("disturbance", sysm.disturbances)):
             for n in names:
                 self.kind[n] = kind
-        # free disturbance variables: one per (name, step) whose set has more than one point
         self.vars: list[str] = []  # SMT-LIB symbols: disturbances first, then states
         self.sets: list = []
+        w = self._disturbances(w_sets)
+        uf = self.inputs = self._inputs(u, gain, [f for row in w for f in row])
+        self.defs: list[str] = []
+        x = self._states(uf, w)
+        self.signal: dict[str, list[Affine]] = {}
+        for i, n in enumerate(sysm.states):
+            self.signal[n] = [x[t][i] for t in range(H + 1)]
+        for i, n in enumerate(sysm.inputs):
+            self.signal[n] = [uf[t][i] for t in range(H)]
+        for i, n in enumerate(sysm.disturbances):
+            self.signal[n] = [w[t][i] for t in range(H)]
+        self._memo: dict[tuple[int, int], Truth] = {}
+        self._keep: list[Formula] = []  # keeps memoized nodes alive so their ids stay unique
+
+    def _disturbances(self, w_sets) -> list[list[Affine]]:
+        """One free variable per (name, step) whose set has more than one point, a constant
+        otherwise."""
+        problem = self.problem
         w: list[list[Affine]] = []
-        for t in range(H):
+        for t in range(self.H):
             row = []
-            for i_w, n in enumerate(sysm.disturbances):
+            for i_w, n in enumerate(problem.system.disturbances):
                 s = problem.set_at(n, t) if w_sets is None else w_sets[t][i_w]
                 p = single_value(s)
                 if p is not None:
@@ -586,50 +623,47 @@ class _Encoder:
                     self.sets.append(s)
                     row.append(({k: Fraction(1)}, Fraction(0)))
             w.append(row)
-        # inputs: exact constants, or affine forms of the disturbances already seen
-        w_flat = [f for row in w for f in row]
+        return w
+
+    def _inputs(self, u, gain, w_flat: list[Affine]) -> list[list[Affine]]:
+        """The inputs: exact constants, or affine forms of the disturbances already seen."""
+        n_w = len(self.problem.system.disturbances)
         uf: list[list[Affine]] = []
-        for t in range(H):
+        for t in range(self.H):
             row = []
-            for i in range(len(sysm.inputs)):
+            for i in range(len(self.problem.system.inputs)):
                 lin: dict[int, Fraction] = {}
                 const = u[t][i]
                 if gain is not None:
-                    for g, (form, k0) in zip(gain[t][i], w_flat[:t * len(sysm.disturbances)],
-                                             strict=True):
+                    for g, (form, k0) in zip(gain[t][i], w_flat[:t * n_w], strict=True):
                         if g:
                             _add(lin, form, g)
                             const += g * k0
                 row.append((lin, const))
             uf.append(row)
-        self.inputs = uf
-        # x_{t+1} = A x_t + B u_t + C w_t + c, in exact affine forms over the *previous*
-        # step: a state component that depends on a disturbance gets a variable of its own,
-        # defined by its one-step equation (``self.defs``), so every form has at most
-        # nnz(A row) + nnz(C row) terms and the encoding is O(H * nnz) (a dense unrolled
-        # form has O(H) terms per component: O(H^2) per predicate, measured 5x slower on
-        # a 40-step car window); components free of disturbances stay exact constants
+        return uf
+
+    def _states(self, uf: list[list[Affine]], w: list[list[Affine]]) -> list[list[Affine]]:
+        """``x_{t+1} = A x_t + B u_t + C w_t + c`` in exact affine forms over the *previous*
+        step: a state component that depends on a disturbance gets a variable of its own,
+        defined by its one-step equation (``self.defs``), so every form has at most nnz(A
+        row) + nnz(C row) terms and the encoding is O(H * nnz) (a dense unrolled form has
+        O(H) terms per component: O(H^2) per predicate, measured 5x slower on a 40-step car
+        window); components free of disturbances stay exact constants."""
+        sysm = self.problem.system
         A, B, C, c = sysm.A_exact, sysm.B_exact, sysm.C_exact, sysm.c_exact
-        self.defs: list[str] = []
-        x: list[list[Affine]] = [[({}, Fraction(v)) for v in problem.x0]]
-        for t in range(H):
+        x: list[list[Affine]] = [[({}, Fraction(v)) for v in self.problem.x0]]
+        for t in range(self.H):
             prev = x[-1]
             nxt = []
             for r in range(len(sysm.states)):
                 lin: dict[int, Fraction] = {}
                 const = c[r]
-                for a, (form, k0) in zip(A[r], prev, strict=True):
-                    if a:
-                        _add(lin, form, a)
-                        const += a * k0
-                for b, (form, k0) in zip(B[r], uf[t], strict=True):
-                    if b:
-                        _add(lin, form, b)
-                        const += b * k0
-                for cw, (form, k0) in zip(C[r], w[t], strict=True):
-                    if cw:
-                        _add(lin, form, cw)
-                        const += cw * k0
+                for M, parts in ((A[r], prev), (B[r], uf[t]), (C[r], w[t])):
+                    for a, (form, k0) in zip(M, parts, strict=True):
+                        if a:
+                            _add(lin, form, a)
+                            const += a * k0
                 if lin:
                     k = len(self.vars)
                     self.vars.append(f"x{k}")
@@ -639,15 +673,7 @@ class _Encoder:
                 else:
                     nxt.append(({}, const))
             x.append(nxt)
-        self.signal: dict[str, list[Affine]] = {}
-        for i, n in enumerate(sysm.states):
-            self.signal[n] = [x[t][i] for t in range(H + 1)]
-        for i, n in enumerate(sysm.inputs):
-            self.signal[n] = [uf[t][i] for t in range(H)]
-        for i, n in enumerate(sysm.disturbances):
-            self.signal[n] = [w[t][i] for t in range(H)]
-        self._memo: dict[tuple[int, int], Truth] = {}
-        self._keep: list[Formula] = []  # keeps memoized nodes alive so their ids stay unique
+        return x
 
     # ---------------------------------------------------------------- signals
 

@@ -243,40 +243,62 @@ def solve_reactive(problem: Problem, eps=None, *, timeout_s: float | None = None
     down to ``R_min``; a level that fails without refusing a split is final (so the
     guarantees above are unchanged). ``options.method`` overrides the sub-query method.
     """
-    options = ReactiveOptions() if options is None else options
-    if not isinstance(options, ReactiveOptions):
-        raise InputTypeError(f"game 'reactive' takes options of type ReactiveOptions, got "
-                             f"{type(options).__name__}")
-    cells, method, deepen = options.cells, options.method, options.deepen
-    timeout = timeout_s
+    options = _checked_options(options)
     eps = margin_and_budget(problem, eps, timeout_s)
-    H, sysm = problem.horizon, problem.system
+    H = problem.horizon
     reactivity = H - 1 if options.reactivity is None else options.reactivity
     if reactivity > H - 1:
         raise InputError(f"reactivity must be in 0..{H - 1} (H - 1 = fully causal) for "
                          f"horizon {H}, got {reactivity}")
-    nu, nw = sysm.n_u, sysm.n_w
-    all_sets = [problem.set_at(n, t) for t in range(H)
-                for n in (*sysm.inputs, *sysm.disturbances)]
-    exact = all(_is_finite(s) for s in all_sets)
+    exact = all(_is_finite(problem.set_at(n, t)) for t in range(H)
+                for n in (*problem.system.inputs, *problem.system.disturbances))
+    method = options.method
     if method is None:
         method = "naive" if exact else "eps-cegis"
-    budget = Budget(timeout)
+    budget = Budget(timeout_s)
     res = SynthResult(verdict=Verdict.UNKNOWN, method=f"reactive/{method}", game="reactive",
                       lipschitz=float(problem.lipschitz.L_w))
     lu, lw = _block_lipschitz(problem)
-    if H == 1:
-        m = eps
-        delta = Fraction(0)
+    m, r_u, R_w, complete_for = _cell_sizes(problem, eps, options.cells, lu, lw, exact)
+    res.eps = None if exact else float(complete_for)
+    ctx = _Ctx(problem, eps, m, exact, budget, method, lu, lw, r_u, R_w,
+               _sub_options(method), res, reactivity=reactivity)
+    try:
+        tree, why = _search(ctx, options.deepen)
+    except SolverTimeout as exc:
+        res.verdict, res.reason = (Verdict.UNKNOWN,
+                                   f"{exc} (budget {timeout_s} s); {_stats(ctx)}")
+        res.stop = Stop(exc.stop)
     else:
-        m = eps / 2
-        delta = eps / (4 * (H - 1))
+        if tree is None:
+            _none(ctx, why, complete_for)
+        else:
+            _verified(ctx, tree)
+    res.seconds = budget.elapsed()
+    return res
+
+
+def _checked_options(options) -> ReactiveOptions:
+    options = ReactiveOptions() if options is None else options
+    if not isinstance(options, ReactiveOptions):
+        raise InputTypeError(f"game 'reactive' takes options of type ReactiveOptions, got "
+                             f"{type(options).__name__}")
+    return options
+
+
+def _cell_sizes(problem: Problem, eps: Fraction, cells: str, lu, lw, exact: bool):
+    """``(m, r_u, R_w, complete_for)``: the sub-queries' margin, the exclusion radius per
+    stage, the smallest cell width per coordinate and the margin a "none" is complete for,
+    ``m + sum_k (L_{u_k} r_k + sum_i L_{w_k,i} R_{k,i} / 2)`` (proof: docs/design.md,
+    section 'Reactive cell sizes and eps-completeness')."""
+    H, nw = problem.horizon, problem.system.n_w
+    m, delta = (eps, Fraction(0)) if H == 1 else (eps / 2, eps / (4 * (H - 1)))
     r_u: list[Fraction | None] = []
     R_w: list[list[Fraction | None]] = []
     complete_for = m
     for k in range(H):
         r_u.append(None if lu[k] == 0 else delta / lu[k])
-        row = []
+        row: list[Fraction | None] = []
         for i in range(nw):
             if lw[k][i] == 0:
                 row.append(None)
@@ -288,65 +310,75 @@ def solve_reactive(problem: Problem, eps=None, *, timeout_s: float | None = None
         if k < H - 1 and not exact:
             complete_for += delta + sum((lw[k][i] * R / 2 for i, R in enumerate(row)
                                          if R is not None), Fraction(0))
-    res.eps = None if exact else float(complete_for)
-    # every sub-query: candidate memory "all" (eps-cegis), no worst-case robustness (unused)
-    sub_options = (EpsCegisOptions(candidate="all", worst_case_robustness=False)
-                   if method == Method.EPS_CEGIS else SolveOptions(worst_case_robustness=False)
-                   if method != Method.MEMORYLESS else
-                   MemorylessOptions(worst_case_robustness=False))
-    ctx = _Ctx(problem, eps, m, exact, budget, method, lu, lw, r_u, R_w, sub_options, res,
-               reactivity=reactivity)
-    try:
-        # The paper's order (Sec. 4 opens with "Failing to find a dominant strategy"): one
-        # dominant query first -- a winning open-loop controller is the chain, found without
-        # the pruning games of the walk (measured: car following H = 6..10, 0.1-0.3 s
-        # instead of 1.5-6 s).
-        tree = None
-        why = ""
-        dom = ctx.query(problem, GameKind.DOMINANT)
-        ctx.log.append((0, str(dominant(H)), dom.verdict == Verdict.DOMINANT,
-                        "PathToCont" if dom.verdict == Verdict.DOMINANT else "DominantFirst"))
-        if dom.verdict == Verdict.DOMINANT:
-            W = [[problem.set_at(n, k) for n in sysm.disturbances] for k in range(H)]
-            tree = DecisionTree.chain(dom.controls_exact, W)
-        elif reactivity == 0:
-            # the open loop: the dominant game is the whole level, no walk of D
-            ctx.log[-1] = (0, str(dominant(H)), False, "PathToBot")
-            why = "no open-loop (dominant) controller, and reactivity 0 asks for no reveal"
-        # iterative deepening on the splitting resolution: a coarse tree is found without
-        # first refining a hopeless cell down to R_min; a failure at a level where no split
-        # was refused is final, and the last level has no limit (the complete search)
-        level = 1 if deepen else None
-        while tree is None and reactivity > 0:
-            ctx.level, ctx.blocked = level, False
-            tree, why = _stage(ctx, [], [], 0)
-            if tree is not None or not ctx.blocked:
-                break
-            level = level + 1 if level < MAX_DEEPENING_LEVEL else None
-    except SolverTimeout as exc:
-        res.verdict, res.reason = Verdict.UNKNOWN, f"{exc} (budget {timeout} s); {_stats(ctx)}"
-        res.stop = Stop(exc.stop)
-        res.seconds = budget.elapsed()
-        return res
-    if tree is None:
-        res.verdict = Verdict.NONE
-        claim = ("exactly (finite sets, Boolean oracles, exhaustive search)" if exact else
-                 f"for margin {float(complete_for):g}: no causal strategy has worst-case "
-                 f"robustness >= {float(complete_for):g}")
-        if reactivity < H - 1:
-            claim += (f", among the strategies with at most {reactivity} revealed stages "
-                      f"(the game {k_reactive(H, reactivity)}; more reactivity may win)")
-        res.reason = f"{why}; complete {claim}; {_stats(ctx)}"
-        res.seconds = budget.elapsed()
-        return res
+    return m, r_u, R_w, complete_for
+
+
+def _sub_options(method) -> SolveOptions:
+    """Every sub-query's options: candidate memory "all" (eps-cegis), no worst-case
+    robustness (unused)."""
+    if method == Method.EPS_CEGIS:
+        return EpsCegisOptions(candidate="all", worst_case_robustness=False)
+    if method == Method.MEMORYLESS:
+        return MemorylessOptions(worst_case_robustness=False)
+    return SolveOptions(worst_case_robustness=False)
+
+
+def _search(ctx: _Ctx, deepen: bool):
+    """The dominant query first, then the walk of D with iterative deepening: ``(tree or
+    None, why not)``.
+
+    The paper's order (Sec. 4 opens with "Failing to find a dominant strategy"): a winning
+    open-loop controller is the chain, found without the pruning games of the walk
+    (measured: car following H = 6..10, 0.1-0.3 s instead of 1.5-6 s). Deepening on the
+    splitting resolution finds a coarse tree without first refining a hopeless cell down to
+    R_min; a failure at a level where no split was refused is final, and the last level has
+    no limit (the complete search)."""
+    problem, H = ctx.problem, ctx.problem.horizon
+    dom = ctx.query(problem, GameKind.DOMINANT)
+    won = dom.verdict == Verdict.DOMINANT
+    ctx.log.append((0, str(dominant(H)), won, "PathToCont" if won else "DominantFirst"))
+    if won:
+        W = [[problem.set_at(n, k) for n in problem.system.disturbances] for k in range(H)]
+        return DecisionTree.chain(dom.controls_exact, W), ""
+    if ctx.reactivity == 0:
+        # the open loop: the dominant game is the whole level, no walk of D
+        ctx.log[-1] = (0, str(dominant(H)), False, "PathToBot")
+        return None, "no open-loop (dominant) controller, and reactivity 0 asks for no reveal"
+    tree, why = None, ""
+    level = 1 if deepen else None
+    while tree is None:
+        ctx.level, ctx.blocked = level, False
+        tree, why = _stage(ctx, [], [], 0)
+        if tree is not None or not ctx.blocked:
+            break
+        level = level + 1 if level < MAX_DEEPENING_LEVEL else None
+    return tree, why
+
+
+def _none(ctx: _Ctx, why: str, complete_for: Fraction) -> None:
+    """Verdict "none" with the claim it is complete for."""
+    res, H, reactivity = ctx.res, ctx.problem.horizon, ctx.reactivity
+    res.verdict = Verdict.NONE
+    claim = ("exactly (finite sets, Boolean oracles, exhaustive search)" if ctx.exact else
+             f"for margin {float(complete_for):g}: no causal strategy has worst-case "
+             f"robustness >= {float(complete_for):g}")
+    if reactivity < H - 1:
+        claim += (f", among the strategies with at most {reactivity} revealed stages "
+                  f"(the game {k_reactive(H, reactivity)}; more reactivity may win)")
+    res.reason = f"{why}; complete {claim}; {_stats(ctx)}"
+
+
+def _verified(ctx: _Ctx, tree: DecisionTree) -> None:
+    """The tree checked exactly (:func:`synth.oracles.verify_tree`) and returned: verdict
+    "dominant" for a chain (re-verified as controls), else "reactive"; "unknown" when the
+    check runs out of time."""
+    problem, res, budget = ctx.problem, ctx.res, ctx.budget
     why_not: list[str] = []
-    ms = budget.ms_left()
-    if not verify_tree(tree, problem, timeout_ms=ms, reason=why_not):
+    if not verify_tree(tree, problem, timeout_ms=budget.ms_left(), reason=why_not):
         if budget.expired():
             res.verdict, res.stop = Verdict.UNKNOWN, Stop.TIME
             res.reason = "time budget exhausted while verifying the tree"
-            res.seconds = budget.elapsed()
-            return res
+            return
         raise InternalError(f"a synthesized tree failed verification: {why_not}")
     res.tree = tree
     if tree.is_chain():
@@ -355,13 +387,11 @@ def solve_reactive(problem: Problem, eps=None, *, timeout_s: float | None = None
         if not verify_dominant(problem, res.controls_exact, "u", timeout_ms=budget.ms_left()):
             raise InternalError("a dominant chain failed its exact re-verification")
         res.controls = np.array([[float(v) for v in row] for row in res.controls_exact],
-                                float).reshape(H, nu)
+                                float).reshape(problem.horizon, problem.n_u)
     else:
         res.verdict = Verdict.REACTIVE
     res.reason = (f"causal decision tree with {tree.size} nodes, {tree.leaves} leaves, verified "
                   f"exactly; {_stats(ctx)}")
-    res.seconds = budget.elapsed()
-    return res
 
 
 def _stats(ctx: _Ctx) -> str:
@@ -394,56 +424,26 @@ def _stage(ctx: _Ctx, fixed_u: list, cells: list, k: int):
     ctx.stages += 1
     sub = ctx.sub_problem(fixed_u, cells)
     if k == H - 1 or k >= ctx.reactivity:
-        # the last stage (w_{H-1} is never seen), or the knob: no reveal from stage k on, the
-        # rest is one dominant query (a causal game: ⟦q⟧ true is PathToCont, false PathToBot)
-        r = ctx.query(sub, GameKind.DOMINANT)
-        won = r.verdict == Verdict.DOMINANT
-        ctx.log.append((k, _rest_dominant(k, H), won, "PathToCont" if won else "PathToBot"))
-        if won:
-            W = [[p.set_at(n, t) for n in sysm.disturbances] for t in range(H)]
-            return DecisionTree.chain(r.controls_exact[k:], W[k:]), ""
-        if k == H - 1:
-            return None, f"no u{k} wins the last step under the prefix"
-        return None, (f"no open-loop continuation u{k}..u{H - 1} under the prefix, and "
-                      f"reactivity {ctx.reactivity} reveals no w_j with j >= {ctx.reactivity}")
+        return _last_stage(ctx, sub, k)
     u_sets = [p.set_at(n, k) for n in sysm.inputs]
     u_vars = [z3.Real(f"s{ctx.stages}_u{k}_{n}") for n in sysm.inputs]
     cand = z3.Solver()
     cand.add(*in_set(u_vars, u_sets))
-    later = [[p.set_at(n, t) for n in sysm.inputs] for t in range(k + 1, H)]
     n_cex = 0
     dominant_checked = False
     while True:
-        ctx.remaining()
-        ms = ctx.budget.ms_left()
-        if ms is not None:
-            cand.set("timeout", ms)
-        ctx.res.oracle_calls += 1
-        r = cand.check()
-        if r == z3.unknown:
-            raise SolverTimeout.from_z3(f"candidate query gave up: {cand.reason_unknown()}",
-                                        cand.reason_unknown())
-        if r == z3.unsat:
+        a = _candidate(ctx, cand, u_vars, k)
+        if a is None:
             ctx.log.append((k, _rest_a0(k, H), False, "PathToBot"))
             return None, (f"no u{k} survives the non-causal game ∃u{k} ∀w ∃u{k + 1}.. and the "
                           f"branching search (stage {k})" if k else
                           "no u0 survives the non-causal game ∃u0 ∀w0.. ∃u1.. and the "
                           "branching search")
-        mdl = cand.model()
-        a = tuple(value_of(mdl, v) for v in u_vars)
         # the response game with u_k = a fixed: ∀w ∃u_{k+1}.. phi, via env-dominant "none"
         env = ctx.query(ctx.sub_problem([*fixed_u, a], cells), GameKind.ENV_DOMINANT)
         if env.verdict == Verdict.DOMINANT:
             n_cex += 1
-            w_star = env.controls_exact
-            ctx.res.counterexamples.append(np.array([[float(x) for x in row] for row in w_star]))
-            copies = [[z3.Real(f"s{ctx.stages}_c{n_cex}_u{t}_{n}") for n in sysm.inputs]
-                      for t in range(k + 1, H)]
-            for row, sets in zip(copies, later, strict=True):
-                cand.add(*in_set(row, sets))
-            U = [list(r_) for r_ in fixed_u] + [u_vars] + copies
-            tr = symbolic_trace(sysm, list(p.x0), U, [list(r_) for r_ in w_star])
-            cand.add(holds(p.formula, tr) if ctx.exact else at_least(p.formula, tr, ctx.m))
+            _generalize(ctx, cand, fixed_u, u_vars, env.controls_exact, k, n_cex)
             continue
         ctx.log.append((k, _rest_a0(k, H), True, "UpdateDom"))
         if not dominant_checked:
@@ -459,6 +459,57 @@ def _stage(ctx: _Ctx, fixed_u: list, cells: list, k: int):
             return DecisionTree(a, tuple(branches)), ""
         # the candidate failed on a smallest cell: remove it (finite: the point) and go on
         cand.add(_outside(u_vars, u_sets, a, ctx.r_u[k]))
+
+
+def _last_stage(ctx: _Ctx, sub: Problem, k: int):
+    """The last stage (``w_{H-1}`` is never seen), or the knob: no reveal from stage ``k``
+    on, the rest is one dominant query (a causal game: ⟦q⟧ true is PathToCont, false
+    PathToBot)."""
+    p, H = ctx.problem, ctx.problem.horizon
+    r = ctx.query(sub, GameKind.DOMINANT)
+    won = r.verdict == Verdict.DOMINANT
+    ctx.log.append((k, _rest_dominant(k, H), won, "PathToCont" if won else "PathToBot"))
+    if won:
+        W = [[p.set_at(n, t) for n in p.system.disturbances] for t in range(H)]
+        return DecisionTree.chain(r.controls_exact[k:], W[k:]), ""
+    if k == H - 1:
+        return None, f"no u{k} wins the last step under the prefix"
+    return None, (f"no open-loop continuation u{k}..u{H - 1} under the prefix, and "
+                  f"reactivity {ctx.reactivity} reveals no w_j with j >= {ctx.reactivity}")
+
+
+def _candidate(ctx: _Ctx, cand, u_vars, k: int) -> tuple[Fraction, ...] | None:
+    """The next candidate ``u_k`` (one oracle call), or None when none is left."""
+    ctx.remaining()
+    ms = ctx.budget.ms_left()
+    if ms is not None:
+        cand.set("timeout", ms)
+    ctx.res.oracle_calls += 1
+    r = cand.check()
+    if r == z3.unknown:
+        raise SolverTimeout.from_z3(f"candidate query gave up: {cand.reason_unknown()}",
+                                    cand.reason_unknown())
+    if r == z3.unsat:
+        return None
+    mdl = cand.model()
+    return tuple(value_of(mdl, v) for v in u_vars)
+
+
+def _generalize(ctx: _Ctx, cand, fixed_u, u_vars, w_star, k: int, n_cex: int) -> None:
+    """A dominant ``w*`` of the environment refutes the candidate: later candidates must
+    have a continuation (fresh copies ``u'`` of ``u_{k+1}..``) that wins against ``w*`` with
+    margin ``m``, which removes at least the open box of radius ``m / L_{u_k}`` around it."""
+    p = ctx.problem
+    H, sysm = p.horizon, p.system
+    ctx.res.counterexamples.append(np.array([[float(x) for x in row] for row in w_star]))
+    later = [[p.set_at(n, t) for n in sysm.inputs] for t in range(k + 1, H)]
+    copies = [[z3.Real(f"s{ctx.stages}_c{n_cex}_u{t}_{n}") for n in sysm.inputs]
+              for t in range(k + 1, H)]
+    for row, sets in zip(copies, later, strict=True):
+        cand.add(*in_set(row, sets))
+    U = [list(r_) for r_ in fixed_u] + [u_vars] + copies
+    tr = symbolic_trace(sysm, list(p.x0), U, [list(r_) for r_ in w_star])
+    cand.add(holds(p.formula, tr) if ctx.exact else at_least(p.formula, tr, ctx.m))
 
 
 def _branch(ctx: _Ctx, fixed_u: list, cells: list, k: int):
