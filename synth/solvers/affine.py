@@ -9,8 +9,9 @@ for every stored ``w*`` and ``u(theta, w) in U`` for every ``w`` is linear in th
 theta the verifier "exists ``w``: not phi" is linear in ``w`` (one query per path of a tree).
 A refuted candidate is the centre of Alg. 3's box of radius ``eps / L_theta`` (Lemma 2) that
 its guard already excludes. Proofs: docs/design.md, sections 'The affine class and its
-normalization', 'Lipschitz bound in theta', "Theta's set, the packing number and the
-oracle-call bound" and 'What the affine search guarantees'.
+normalization', "The affine search: Alg. 2 with Alg. 3's boxes in theta-space", 'Lipschitz
+bound in theta', "Theta's set, the packing number and the oracle-call bound" and 'What the
+affine search guarantees'.
 
 Guarantees: every returned strategy passed the independent exact check
 (:func:`synth.exact.verify_affine`, :func:`synth.exact.verify_affine_tree`; Thm.

@@ -201,21 +201,13 @@ def solve_reactive(problem: Problem, eps=None, *, timeout_s: float | None = None
 
     Cell sizes and eps-completeness
     -------------------------------
-    Why cells of width ``R`` keep eps-completeness (one stage): if a continuation strategy has
-    margin ``mu`` at a cell's centre ``c``, playing the same continuation for every ``w_k`` in
-    the cell changes ``rho`` by at most ``L_{w_k,i} |w_{k,i} - c_i| <= L_{w_k,i} R / 2`` per
-    coordinate (the Lipschitz constant w.r.t. the single coordinate being split, sound since
-    the rest of the run is held fixed, and larger cells than the whole-sequence ``L_w``
-    gives). With the paper's ``R_min = eps / L_{w_k,i}`` a margin ``eps`` at the centre keeps
-    ``eps / 2 > 0`` on the whole cell. Likewise a removed candidate box of radius ``r`` costs
-    ``L_{u_k} r``. These losses add up over the ``H - 1`` branching stages, so by default
-    (``cells="complete"``) the budget is split: sub-queries use ``m = eps / 2`` and each
-    stage may lose ``eps / (4 (H - 1))`` to the ``u_k`` box and as much to the cells, i.e.
-    ``R_{k,i} = eps / (2 (H-1) n_w L_{w_k,i})`` and ``r_k = eps / (4 (H-1) L_{u_k})``.
+    By default (``cells="complete"``) sub-queries use ``m = eps / 2`` and each branching
+    stage may lose ``eps / (4 (H - 1))`` to the removed ``u_k`` box and as much to the cells:
+    ``R_{k,i} = eps / (2 (H-1) n_w L_{w_k,i})``, ``r_k = eps / (4 (H-1) L_{u_k})``;
     ``cells="paper"`` uses the paper's ``R_{k,i} = eps / L_{w_k,i}`` (fewer splits, weaker
-    completeness). The margin a "none" is complete for is computed from the sizes actually
-    used, ``m + sum_k (L_{u_k} r_k + sum_i L_{w_k,i} R_{k,i} / 2)``, and reported as
-    ``SynthResult.eps``: it equals ``eps`` by default.
+    completeness). The margin a "none" is complete for, ``m + sum_k (L_{u_k} r_k + sum_i
+    L_{w_k,i} R_{k,i} / 2)``, is reported as ``SynthResult.eps`` (``eps`` by default). Proof:
+    docs/design.md, section 'Reactive cell sizes and eps-completeness'.
 
     Guarantees
     ----------
@@ -224,13 +216,8 @@ def solve_reactive(problem: Problem, eps=None, *, timeout_s: float | None = None
     * **"none", finite sets (exact).** All oracles are Boolean and the search exhausts every
       choice and every cell: no causal controller exists at all.
     * **"none", boxes (eps-approximate).** No causal strategy (``u_k`` any function of
-      ``w_0..w_{k-1}``) has worst-case robustness ``>= SynthResult.eps``. By induction over the
-      stages: a continuation with margin ``m + loss_k`` is never pruned (a refuting ``w*`` only
-      removes inputs with robustness ``< m``), no removed box contains its ``u_k`` or a
-      neighbour that would have worked, and on every smallest cell the centre's continuation
-      keeps margin ``m + loss_{k+1}``; the last stage's eps-cegis is complete for ``m``. When
-      the root's non-causal game already fails, the "none" holds even for controllers that
-      know the future disturbances (with margin ``m``).
+      ``w_0..w_{k-1}``) has worst-case robustness ``>= SynthResult.eps`` (proof: docs/design.md,
+      section 'Reactive cell sizes and eps-completeness').
     * **Termination.** Candidates at a stage are pairwise ``min(m / L_{u_k}, r_k)`` apart and
       cells have a smallest width, so each stage asks finitely many sub-queries; each
       sub-query terminates (Thm. 1). The walk of D within a stage takes at most ``2(H - k)``
