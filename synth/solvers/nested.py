@@ -11,7 +11,7 @@ import z3
 
 from ..errors import InputError
 from ..problem import Problem
-from ..smt import at_least, holds, in_set, symbolic_trace
+from ..smt import CACHED, at_least, holds, set_bounds, symbolic_trace
 from ..stl import to_fraction
 from ..systems import single_value
 from .open_loop import DEFAULT_EPS
@@ -30,15 +30,22 @@ def nested_query(problem: Problem, eps=None, timeout_s: float | None = None) -> 
     eps = to_fraction(eps)
     if eps < 0:
         raise InputError(f"eps must be >= 0, got {eps}")
-    H = problem.horizon
-    u, udom = _players(problem, "u", problem.system.inputs)
-    w, wdom = _players(problem, "w", problem.system.disturbances)
-    tr = symbolic_trace(problem.system, problem.x0, u, w, numbers=True)
+    H, n_w = problem.horizon, problem.n_w
+    sysm = problem.system
+    u, udom = _inputs(problem)
+    W = [problem.set_at(n, t) for t in range(H) for n in sysm.disturbances]
+    w_point = [single_value(s) for s in W]
+    w: list = [p if p is not None else z3.Real(f"nw!{j}") for j, p in enumerate(w_point)]
+    tr = symbolic_trace(sysm, problem.x0, u, [w[t * n_w:(t + 1) * n_w] for t in range(H)],
+                        numbers=True, terms=CACHED)
     body = holds(problem.formula, tr) if eps == 0 else at_least(problem.formula, tr, eps)
+    # the quantifiers from the inside out (the terms in the order the baseline was measured)
     for t in reversed(range(H)):
-        wv = [x for x in w[t] if not isinstance(x, Fraction)]
+        wv = [x for x in w[t * n_w:(t + 1) * n_w] if not isinstance(x, Fraction)]
         if wv:
-            body = z3.ForAll(wv, z3.Implies(z3.And(wdom[t]), body))
+            wdom = [c for j in range(t * n_w, (t + 1) * n_w) if w_point[j] is None
+                    for c in set_bounds(w[j], W[j], CACHED)]
+            body = z3.ForAll(wv, z3.Implies(z3.And(wdom), body))
         uv = [x for x in u[t] if not isinstance(x, Fraction)]
         if uv and t > 0:
             body = z3.Exists(uv, z3.And(*udom[t], body))
@@ -52,21 +59,21 @@ def nested_query(problem: Problem, eps=None, timeout_s: float | None = None) -> 
     return None if r == z3.unknown else r == z3.sat
 
 
-def _players(problem: Problem, tag: str, names) -> tuple[list[list], list[list]]:
-    """One player's values per step (a point set's value, else a fresh variable) and the
-    set constraints of the variables per step."""
+def _inputs(problem: Problem) -> tuple[list[list], list[list]]:
+    """The inputs per step (a point set's value, else a fresh variable) and the set
+    constraints of the variables per step."""
     vals, doms = [], []
     for t in range(problem.horizon):
         row, dom = [], []
-        for i, n in enumerate(names):
+        for i, n in enumerate(problem.system.inputs):
             s = problem.set_at(n, t)
             p = single_value(s)
             if p is not None:
                 row.append(p)
             else:
-                x = z3.Real(f"n{tag}!{t}!{i}")
+                x = z3.Real(f"nu!{t}!{i}")
                 row.append(x)
-                dom += in_set([x], [s])
+                dom += set_bounds(x, s, CACHED)
         vals.append(row)
         doms.append(dom)
     return vals, doms
