@@ -14,7 +14,7 @@ assumption is not vacuous given the executed past).
 ``verify_affine(problem, v, K)`` checks a causal strategy instead of a sequence: the inputs
 are the exact affine forms ``u_k = v_k + K_k . (w_0 .. w_{k-1})`` of the disturbance
 variables, ``u_k`` must lie in U for every ``w`` (extremes computed exactly) and ``phi`` must
-hold for every ``w`` (the affine class of :mod:`synth.affine`, the paper's Sec. 4).
+hold for every ``w`` (the affine class of :mod:`synth.solvers.affine`, the paper's Sec. 4).
 
 It is exact
 -----------
@@ -195,7 +195,7 @@ def verify_affine(problem, v: Any, K: Any, *, timeout_s: float | None = None) ->
     disturbance values ``w_0 .. w_{k-1}`` flattened in time order, ``n_w`` per step) keeps
     ``u_k`` in U at every step for *every* ``w`` in ``W^H`` and makes ``problem.formula`` hold
     at ``t = 0`` for every ``w`` (exactly; the paper's Sec. 4 causal strategies, here in the
-    affine class of ``synth.affine``).
+    affine class of ``synth.solvers.affine``).
 
     The same exact unrolling as :func:`verify`, with each input an exact affine form of the
     disturbance variables (not of the search's encoding). ``u in U for every w``: for a Box
@@ -222,7 +222,7 @@ def verify_affine_tree(problem, tree, *, timeout_s: float | None = None,
                        reason: list | None = None) -> bool:
     """True iff the decision tree ``tree`` (:class:`synth.trees.DecisionTree`, constant or
     affine nodes) wins ``problem`` for *every* disturbance sequence, checked exactly path by
-    path (the trees of affine nodes of :mod:`synth.affine`, the paper's Sec. 4 causal
+    path (the trees of affine nodes of :mod:`synth.solvers.affine`, the paper's Sec. 4 causal
     strategies; a constant node is one with gain 0).
 
     What is checked, each part exactly:
