@@ -269,6 +269,9 @@ def _solve(problem: Problem, eps, depth: int, timeout_s, max_calls, seed: int,
 
 
 def _first_counterexamples(enc: AffineEncoder, seed: int) -> list[Counterexample]:
+    """:func:`initial_counterexamples` with their paths. (Its own function, so that the
+    encoder is no closure variable of ``_solve``: it is then freed with the search, in the
+    order Z3's later models were measured with.)"""
     return [(w, enc.path_of(w)) for w in initial_counterexamples(enc, seed)]
 
 

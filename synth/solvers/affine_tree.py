@@ -35,7 +35,6 @@ from ..trees import Branch, DecisionTree
 
 Num = Fraction | z3.ArithRef
 Node = tuple[int, ...]          # the bits of the split coordinates seen (a prefix of a path)
-Theta = tuple[list, list]       # (v, K): per step, dicts node -> v row / gain dicts {j: k}
 Counterexample = tuple[list[Fraction], Node]  # a disturbance sequence and the path it takes
 
 
@@ -58,7 +57,13 @@ class AffineEncoder:
 
     Nodes are keyed by the bits of the split coordinates already seen (``()`` at the root
     and everywhere when ``depth = 0``); a path is the tuple of all ``depth`` bits; bit ``1``
-    means the upper half ``[mid, hi]``."""
+    means the upper half ``[mid, hi]``.
+
+    Z3's models depend on the identities of the terms it is given, and so on the order in
+    which terms are made and freed; the receding-horizon loop's recorded trajectories
+    (``tests/test_behaviour_unchanged.py``) rest on this search's models. The encodings
+    therefore build their terms with :data:`synth.smt.CACHED` and in a fixed order, and
+    keep the lifetimes noted where they matter."""
 
     def __init__(self, problem: Problem, depth: int = 0):
         self.problem = problem
