@@ -1,7 +1,7 @@
 """Affine causal strategies over a window, ``u_t = v_t + K_t . w_<t`` (Sec. 4's causal
-strategies in the affine class of :mod:`synth.affine`), as the reactive tier builds and checks
-them: the rows a window fixes, the feedback law's rows, the last strategy continued one step
-later, and the exact check of the rounded strategy whose first move is the applied float.
+strategies in the affine class of :mod:`synth.solvers.affine`), as the reactive tier builds
+and checks them: the rows a window fixes, the feedback law's rows, the last strategy continued
+one step later, and the exact check of the rounded strategy whose first move is the applied float.
 
 ``v`` is a list of rows (n_u exact rationals) and ``K`` a list of ``n_u`` gain rows per step
 (``t * n_w`` rationals at step ``t``, over the window's disturbances flattened in time order).

@@ -66,7 +66,6 @@ __all__ = [
 # encoding with the search, ``synth.verify(problem, controls)`` and
 # ``synth.satisfiable(problem, controls, phi)``, lives in ``synth.exact`` (no submodule is
 # shadowed).
-from .affine import AffineOptions, AffineStrategy, solve_affine, solve_affine_tree  # noqa: E402
 from .exact import satisfiable, verify, verify_affine, verify_affine_tree  # noqa: E402
 from .oracles import verify_dominant, verify_tree  # noqa: E402
 from .problem import Problem  # noqa: E402
@@ -81,6 +80,8 @@ from .results import (  # noqa: E402
 )
 from .robustness import robustness, robustness_trace  # noqa: E402
 from .solve import solve  # noqa: E402
+from .solvers.affine import AffineOptions, solve_affine, solve_affine_tree  # noqa: E402
+from .solvers.affine_result import AffineStrategy  # noqa: E402
 from .solvers.eps_cegis import EpsCegisOptions  # noqa: E402
 from .solvers.memoryless import MemorylessOptions  # noqa: E402
 from .solvers.reactive import ReactiveOptions  # noqa: E402

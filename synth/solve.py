@@ -5,11 +5,11 @@ with one of the methods of :mod:`synth.solvers.registry` (the reactive hierarchy
 from __future__ import annotations
 
 from . import validate
-from .affine import AffineOptions
 from .errors import InputTypeError
 from .problem import Problem
 from .results import ALL_GAMES, GameKind, Method, SolveOptions, SynthResult
 from .solvers import registry
+from .solvers.affine import AffineOptions
 from .solvers.reactive import ReactiveOptions, solve_reactive
 
 
@@ -45,7 +45,7 @@ def solve(problem: Problem, method: Method | str = Method.EPS_CEGIS,
         :class:`~synth.solvers.memoryless.MemorylessOptions`,
         :class:`~synth.results.SolveOptions` (naive, z3-direct) or
         :class:`~synth.solvers.reactive.ReactiveOptions` (``game="reactive"``),
-        :class:`~synth.affine.AffineOptions` (``game="affine"``); default: that type's
+        :class:`~synth.solvers.affine.AffineOptions` (``game="affine"``); default: that type's
         defaults.
     seed : int
         Seeds the initial counterexample (Alg. 2 line 4, ``w* ~ W``).

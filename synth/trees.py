@@ -8,9 +8,9 @@ the subtree to follow when ``w_k`` lies in it. Nodes at depth ``H - 1`` have no 
 (open-loop) stretch is a chain: one branch whose cell is the whole set.
 
 A node may also carry an affine law of the disturbances already seen (the trees of affine
-nodes of :mod:`synth.affine`, issue 11): ``gain`` holds one row per input, one coefficient per
-value of ``w_0 .. w_{k-1}`` flattened in time order, and the node plays ``u + gain . w_seen``.
-``gain=None`` (the default) is a constant node.
+nodes of :mod:`synth.solvers.affine`, issue 11): ``gain`` holds one row per input, one
+coefficient per value of ``w_0 .. w_{k-1}`` flattened in time order, and the node plays
+``u + gain . w_seen``. ``gain=None`` (the default) is a constant node.
 
 JSON form (``to_json``/``from_json`` round-trip exactly)::
 

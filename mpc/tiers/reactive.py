@@ -1,6 +1,6 @@
 """The reactive tier (verdict "reactive"): the first move of a verified affine causal strategy
 ``u_k = v_k + K_k . w_<k`` over the window (Sec. 4's causal strategies in the affine class of
-:mod:`synth.affine`). The loop applies only the first move; the rest of the strategy is the
+:mod:`synth.solvers.affine`). The loop applies only the first move; the rest of the strategy is the
 proof that a causal continuation exists. Its candidates, cheapest first, sit at two places of
 the tier order (:func:`mpc.tiers.order.tier_order`):
 
@@ -11,7 +11,7 @@ the tier order (:func:`mpc.tiers.order.tier_order`):
   predicted state (the causal analogue of the shifted plan, one exact check); (2) the
   feedback law on every planned row (the reactive analogue of the safe plan);
 * :class:`SearchTier`, after the open-loop tier: the registry's affine strategy solver
-  (:func:`synth.affine.solve_affine`, eps-complete CEGIS over the strategy's parameters)
+  (:func:`synth.solvers.affine.solve_affine`, eps-complete CEGIS over the strategy's parameters)
   within the step's call and time budget.
 
 A strategy's numbers are rounded to multiples of ``2**-20`` (short denominators: the exact
@@ -23,8 +23,8 @@ next step. With a terminal set robustly invariant under the feedback law, a cert
 step makes the continuation certifiable at the next step (proof: docs/design.md, section
 'Recursive feasibility of the reactive tier').
 
-Z3's nested-quantifier query (:func:`synth.affine.nested_query`) would also prove that a first
-move has a causal continuation, but it is several times slower on the platoon windows
+Z3's nested-quantifier query (:func:`synth.solvers.nested.nested_query`) would also prove
+that a first move has a causal continuation, but it is several times slower on the platoon windows
 (BENCHMARKS.md) and returns no strategy to continue, so the loop does not use it.
 """
 

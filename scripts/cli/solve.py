@@ -20,7 +20,7 @@ def register(sub) -> None:
                    help="synthesizer (default: the file's [synth] method, else eps-cegis)")
     p.add_argument("--game", default=None, choices=synth.GAMES + ("reactive", "affine"),
                    help="game (default: the file's [synth] game, else dominant); 'affine': an "
-                   "affine causal strategy u_k = v_k + K_k w_<k (synth.affine)")
+                   "affine causal strategy u_k = v_k + K_k w_<k (synth.solvers.affine)")
     p.add_argument("--eps", type=float, default=None, help="robustness margin (> 0)")
     p.add_argument("--timeout", type=float, default=None,
                    help="wall-clock budget [s] for the whole call (default: the file's "
@@ -31,7 +31,7 @@ def register(sub) -> None:
     p.add_argument("--depth", type=int, default=None, metavar="D",
                    help="with --game affine: a tree of affine nodes of D bisection levels "
                    "(0, the default: one affine law per step; at most "
-                   f"{synth.affine.MAX_DEPTH})")
+                   f"{synth.solvers.affine.MAX_DEPTH})")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--tree-png", metavar="PNG", default=None,
                    help="with --game reactive: draw the decision tree into PNG")
@@ -67,8 +67,8 @@ def _check_flags(args) -> None:
     if args.eps is not None:
         check_eps(args.eps, key="--eps", err=synth.InputError)
     check_timeout(args.timeout, key="--timeout")
-    if args.depth is not None and not 0 <= args.depth <= synth.affine.MAX_DEPTH:
-        raise UsageError(f"--depth: expected an integer in 0..{synth.affine.MAX_DEPTH} "
+    if args.depth is not None and not 0 <= args.depth <= synth.solvers.affine.MAX_DEPTH:
+        raise UsageError(f"--depth: expected an integer in 0..{synth.solvers.affine.MAX_DEPTH} "
                          f"(bisection levels of the tree of affine nodes), got {args.depth}")
     if args.reactivity is not None and args.reactivity < 0:
         raise UsageError(f"--reactivity: expected an integer in 0..H-1 (revealed stages), got "
@@ -148,7 +148,7 @@ def _print_json(res: synth.SynthResult) -> int:
 
 
 def _solve_affine(args, problem: synth.Problem, method, timeout) -> int:
-    """``--game affine [--depth D]``: ``synth.solve(game="affine")`` (:mod:`synth.affine`),
+    """``--game affine [--depth D]``: ``synth.solve(game="affine")`` (:mod:`synth.solvers.affine`),
     printed like the other games (``--json``: the tree of affine nodes with ``gain``)."""
     for flag, given in (("--method", method), ("--tree-png", args.tree_png),
                         ("--boxes-png", args.boxes_png), ("--reactivity", args.reactivity)):

@@ -9,7 +9,7 @@ budget with a typed stop reason) and one registry (:mod:`~synth.solvers.registry
 * :mod:`~synth.solvers.z3_direct` -- the whole question as one quantified Z3 query;
 * :mod:`~synth.solvers.open_loop` -- the open-loop games: runs one of the four above,
   re-verifies a dominant answer;
-* :mod:`~synth.solvers.affine_entry` -- the affine strategy solver (:mod:`synth.affine`)
+* :mod:`~synth.solvers.affine_entry` -- the affine strategy solver (:mod:`synth.solvers.affine`)
   under the contract;
 * :mod:`~synth.solvers.reactive` -- the reactive hierarchy of Sec. 4 (causal decision trees).
 

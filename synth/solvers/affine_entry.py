@@ -1,5 +1,5 @@
 """The affine strategy solver under the solver contract (:mod:`synth.solvers.base`):
-:func:`synth.affine.solve_affine_tree` (Alg. 2 in the parameters of a tree of affine nodes;
+:func:`synth.solvers.affine.solve_affine_tree` (Alg. 2 in the parameters of a tree of affine nodes;
 depth 0: one affine causal law ``u_k = v_k + K_k . w_<k`` per step) as a
 :class:`~synth.results.SynthResult` with a typed ``stop``, registered as ``"affine"`` for the
 game "affine".
@@ -17,19 +17,20 @@ from typing import Any
 
 import numpy as np
 
-from ..affine import AffineOptions, AffineStrategy, solve_affine_tree
 from ..errors import InputTypeError, SolverTimeout
 from ..problem import Problem
 from ..results import GameKind, SynthResult, Verdict
+from .affine import AffineOptions, solve_affine_tree
+from .affine_result import AffineStrategy
 from .base import Offer, Solver
 
 
 @dataclass(frozen=True, kw_only=True)
 class AffineSolveOptions(AffineOptions):
-    """:class:`~synth.affine.AffineOptions` plus what a caller that checks the answer itself
-    may skip: ``open_loop_stage`` (ask whether a plan without gains also wins, see
-    :func:`synth.affine.solve_affine`) and ``reverify`` (check the floats of a dominant plan,
-    ``float_certified``)."""
+    """:class:`~synth.solvers.affine.AffineOptions` plus what a caller that checks the answer
+    itself may skip: ``open_loop_stage`` (ask whether a plan without gains also wins, see
+    :func:`synth.solvers.affine.solve_affine`) and ``reverify`` (check the floats of a
+    dominant plan, ``float_certified``)."""
 
     open_loop_stage: bool = True
     reverify: bool = True
