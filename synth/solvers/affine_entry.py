@@ -12,16 +12,12 @@ depth 0 a chain whose node ``k`` plays ``v_k + K_k . w_<k``, :func:`strategy_row
 from __future__ import annotations
 
 from dataclasses import dataclass
-from fractions import Fraction
 from typing import Any
 
-import numpy as np
-
-from ..errors import InputTypeError, SolverTimeout
+from ..errors import InputTypeError
 from ..problem import Problem
-from ..results import GameKind, SynthResult, Verdict
-from .affine import AffineOptions, solve_affine_tree
-from .affine_result import AffineStrategy
+from ..results import GameKind, SynthResult
+from .affine import AffineOptions, _float_certified, solve_affine_tree
 from .base import Offer, Solver
 
 
@@ -67,34 +63,9 @@ class AffineSolver(Solver):
                               max_calls=o.max_calls, seed=seed, candidate=o.candidate,
                               batch=o.batch,
                               open_loop_stage=getattr(o, "open_loop_stage", True))
-        return _result(problem, r, timeout_s, getattr(o, "reverify", True))
-
-
-def _result(problem: Problem, r: AffineStrategy, timeout_s, reverify: bool) -> SynthResult:
-    """``r`` as a :class:`~synth.results.SynthResult` (the module docstring)."""
-    from ..exact import verify
-
-    H, n_w = r.horizon, r.n_w
-    out = SynthResult(verdict=Verdict(r.verdict), method="affine-cegis", game="affine",
-                      iterations=r.iterations, oracle_calls=r.oracle_calls,
-                      seconds=r.seconds, oracle_call_bound=r.oracle_call_bound,
-                      eps=float(r.eps), reason=r.reason, tree=r.tree, stop=r.stop,
-                      lipschitz=None if r.lipschitz_theta is None else float(r.lipschitz_theta))
-    out.counterexamples = [np.array([[float(x) for x in w[t * n_w:(t + 1) * n_w]]
-                                     for t in range(H)], float).reshape(H, n_w)
-                           for w in r.counterexamples]
-    if r.verdict == "dominant" and r.v is not None:
-        out.controls_exact = r.v
-        out.controls = np.array([[float(x) for x in row] for row in r.v],
-                                float).reshape(H, r.n_u)
-        if all(Fraction(float(x)) == x for row in r.v for x in row):
-            out.float_certified = True
-        elif reverify:
-            try:
-                out.float_certified = verify(problem, out.controls, timeout_s=timeout_s)
-            except SolverTimeout:
-                out.float_certified = None
-    return out
+        if getattr(o, "reverify", True) and r.controls_exact is not None:
+            r.float_certified = _float_certified(problem, r, timeout_s)
+        return r.result()
 
 
 __all__ = ["AffineSolveOptions", "AffineSolver"]
