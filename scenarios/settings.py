@@ -120,6 +120,7 @@ TABLE_KEYS: dict[str, dict[str, str]] = {
     "spec": {**flat_names(GapSpec), **flat_names(BandSpec)},
     "controller": flat_names(ControllerSettings),
     "adversary": flat_names(AdversarySettings),
+    "objective": {"minimize": "objective"},  # as in problem files: [objective] minimize = "..."
 }
 
 
