@@ -25,6 +25,7 @@ from mpc.loop import VERDICTS, Decision
 from synth.errors import ProblemError
 from synth.robustness import robustness_trace
 from synth.smt import fresh_context
+from synth.stl import horizon
 
 from .adversaries import ADVERSARIES, V_MAX, make_adversary
 from .controllers import CONTROLLERS, IdmController, check_controller, make_controller
@@ -320,16 +321,27 @@ def _ranges(ks: list[int]) -> str:
 
 
 def robustness_per_step(phi, states, u, w) -> np.ndarray:
-    """``rho(phi, t)`` at every state ``t`` of an executed run (``states`` one row more than
-    the inputs; the last state reads the inputs padded by their last values)."""
+    """``rho(phi, t)`` at every state ``t`` of an executed run whose reads fit in the run
+    (``t <= N - horizon(phi)``; ``states`` has one row more than the inputs, and the last
+    state reads the inputs padded by their last values)."""
     trace = {"gap": states[:, 0], "v": states[:, 1], "vl": states[:, 2],
              "a": np.append(u, u[-1]), "al": np.append(w, w[-1])}
+    if len(states) <= horizon(phi):
+        return np.zeros(0)  # a temporal phi: no instance's window fits in the run yet
     return robustness_trace(phi, trace)
 
 
 def _robustness_so_far(phi, states, u, w) -> np.ndarray:
     """min over executed steps t <= k+1 of rho(phi, t), for k = 0..N-1: the state after the
-    last step is checked too."""
-    if len(u) == 0:
+    last step is checked too. A temporal ``phi`` (horizon h) is decided at t only when its
+    window fits in the run (t <= N - h); later steps carry the minimum over the decided
+    instances (the judged prefix), and +inf before any instance is decided."""
+    n = len(u)
+    if n == 0:
         return np.zeros(0)
-    return np.minimum.accumulate(robustness_per_step(phi, states, u, w))[1:]
+    rho = np.minimum.accumulate(robustness_per_step(phi, states, u, w))
+    out = np.full(n + 1, np.inf)
+    out[:len(rho)] = rho
+    if 0 < len(rho) <= n:
+        out[len(rho):] = rho[-1]
+    return out[1:]

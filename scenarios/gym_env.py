@@ -165,6 +165,8 @@ class ScenarioEnv(gym.Env):
 
         rho = robustness_per_step(self.phi, np.array(self._states), np.array(self._us),
                                   np.array(self._ws))
+        if len(rho) == 0:  # a temporal phi: no instance's window fits in the run yet
+            return math.inf, math.inf
         return float(np.min(rho)), float(rho[-1])
 
     def _info(self, x, rho_so_far: float, rho_step: float, w: float) -> dict:

@@ -285,8 +285,8 @@ def _robustness_panel(ax, tr, summary: Mapping) -> None:
     """``rho(phi, t)`` of each state and the run's robustness so far, 0 marked."""
     t, n = tr["time"], len(tr["u"])
     rho_t = _step_robustness(summary.get("phi"), tr)
-    if rho_t is not None:
-        ax.plot(t, rho_t, color="#8c564b", lw=1.6, alpha=0.9, label="rho(phi, t)")
+    if rho_t is not None:  # a temporal phi is decided only where its window fits in the run
+        ax.plot(t[:len(rho_t)], rho_t, color="#8c564b", lw=1.6, alpha=0.9, label="rho(phi, t)")
     so_far = tr.get("robustness_so_far")
     if so_far is not None and np.any(np.isfinite(so_far)):
         ax.plot(t[1:n + 1], so_far, color="black", lw=2.2, label="robustness so far")
