@@ -12,15 +12,6 @@ ROOT = Path(__file__).resolve().parent.parent
 DESIGN = ROOT / "docs" / "design.md"
 PACKAGES = ("synth", "mpc", "scenarios", "scripts")
 
-# Modules of the affine branch (issue 17), named by the module map before that branch is
-# merged. The lead removes this set after merging it (then every path must exist).
-PENDING_PATHS = {
-    "synth/solvers/affine.py",
-    "synth/solvers/affine_tree.py",
-    "synth/solvers/affine_guard.py",
-    "synth/solvers/affine_result.py",
-    "synth/solvers/nested.py",
-}
 
 # A citation: "docs/design.md" then optionally "," / ":" / "(" and "section(s)", then a quote.
 _CITE = re.compile(r"docs/design\.md[,:]?\s*\(?\s*(?:sections?\s+)?(?=['\"])")
@@ -111,7 +102,7 @@ def test_citations_are_found_at_all():
 def test_every_module_map_path_exists():
     paths = set(_PATH.findall(_module_map(DESIGN.read_text(encoding="utf-8"))))
     assert len(paths) > 50, "the module map names the modules"
-    missing = sorted(p for p in paths - PENDING_PATHS if not (ROOT / p).exists())
+    missing = sorted(p for p in paths if not (ROOT / p).exists())
     assert not missing, f"docs/design.md's module map names paths that do not exist: {missing}"
 
 
