@@ -86,6 +86,24 @@ def choosing_rows(steps: int, seeds: int) -> list[list]:
     return rows
 
 
+def horizon_rows(steps: int, seeds: int, horizons=(5, 10, 20)) -> list[list]:
+    """Mean speed / minimum gap of the loop with the objective for each horizon (the
+    hard-brake and stop-and-go leads, which do not change with H)."""
+    rows = []
+    for name, adversary in (("follow", "hard-brake"), ("stop-and-go", "stop-and-go")):
+        cells = [name, adversary]
+        for H in horizons:
+            sc = get_scenario(name).with_settings({"steps": str(steps), "horizon": str(H),
+                                                   "objective": OBJECTIVE})
+            outs = [run_episode(sc, seed, adversary=adversary) for seed in range(seeds)]
+            certified = sum(1 for r in outs for rec in r.records if rec.certificate is not None)
+            cells.append(f"{np.mean([r.states[:, 1].mean() for r in outs]):.2f} / "
+                         f"{min(r.states[:, 0].min() for r in outs):.2f} "
+                         f"({certified}/{sum(r.steps for r in outs)})")
+        rows.append(cells)
+    return rows
+
+
 def _ms(xs) -> str:
     return f"{statistics.median(xs):.1f} / {np.percentile(xs, 95):.1f}"
 
@@ -101,6 +119,8 @@ def main(argv=None) -> None:
     choose = table(["scenario", "objective", "mean speed [m/s]", "min gap [m]",
                     "robustness", "certified steps", "latency median [ms]", "p95 [ms]"],
                    choosing_rows(args.steps, args.seeds), "llrrrrrr")
+    hz = table(["scenario", "lead", "H = 5", "H = 10", "H = 20"],
+               horizon_rows(args.steps, args.seeds), "llrrr")
     text = "\n".join([
         SECTION, "",
         f"`python -m scripts.bench.choose --steps {args.steps} --seeds {args.seeds}` "
@@ -109,7 +129,9 @@ def main(argv=None) -> None:
         "wall clock decides nothing), both checkers on the same windows in the same process; "
         "every proof of synth.linear agreed with Z3:", "", cert, "",
         "The loop with and without an objective (the default 0.5 s step budget), the same "
-        f"seeds 0..{args.seeds - 1} and adversaries:", "", choose, ""])
+        f"seeds 0..{args.seeds - 1} and adversaries:", "", choose, "",
+        f"What the horizon buys with the objective `{OBJECTIVE}`: mean speed [m/s] / minimum "
+        "gap [m] (certified steps):", "", hz, ""])
     publish(SECTION, text, args)
 
 
