@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from .stl import Always, And, BoolConst, Eventually, Formula, Implies, Not, Or, Pred
+from .stl import Always, And, BoolConst, Eventually, Formula, Implies, Not, Or, Pred, read_times
 from .systems import Box, Choices
 from .visitor import FormulaVisitor
 
@@ -656,24 +656,12 @@ def _objective_float(problem) -> tuple[np.ndarray, list[tuple[float, np.ndarray,
 
 def _assumption_free_of_u(win: _Window, lhs: Formula) -> bool:
     """The assumption's instances read no input (their bound must not depend on the plan)."""
-    reads: list = []
-    _collect_preds(lhs, 0, reads)
-    for p, t in reads:
-        inst = win.lin.instance(p, t)
-        if inst is None or any(inst[1]):
-            return False
+    for p, ts in read_times(lhs).items():
+        for t in ts:
+            inst = win.lin.instance(p, t)
+            if inst is None or any(inst[1]):
+                return False
     return True
-
-
-def _collect_preds(phi: Formula, t: int, out: list) -> None:
-    if isinstance(phi, Pred):
-        out.append((phi, t))
-    elif isinstance(phi, (Always, Eventually)):
-        for s in range(phi.a, phi.b + 1):
-            _collect_preds(phi.arg, t + s, out)
-    else:
-        for child in phi.children():
-            _collect_preds(child, t, out)
 
 
 class _Select(FormulaVisitor):
