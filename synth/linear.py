@@ -193,14 +193,10 @@ class _Window:
     def of(cls, problem) -> _Window | None:
         lo, hi = [], []
         for st in problem.flat_sets("w"):
-            if isinstance(st, Box):
-                lo.append(st.lo)
-                hi.append(st.hi)
-            elif isinstance(st, Choices):  # the hull: a lower bound over it holds on the set
-                lo.append(min(st.values))
-                hi.append(max(st.values))
-            else:
+            if not isinstance(st, (Box, Choices)):
                 return None
+            lo.append(st.lo)  # a finite set's hull: a lower bound over it holds on the set
+            hi.append(st.hi)
         return cls(problem, _Lin.of(problem.system, problem.horizon), lo, hi)
 
     # the controls, in integer units ------------------------------------------------------
@@ -294,9 +290,9 @@ class _Window:
         got = self.linearize(assumption, c)
         if not isinstance(got, list):
             return got is True
-        candidates = [[Fraction(0) if _has(st, Fraction(0)) else _low(st) for st in self.sets]]
+        candidates = [[Fraction(0) if st.contains(0) else st.lo for st in self.sets]]
         pt = prover.point()
-        if pt is not None and all(_has(st, x) for st, x in zip(self.sets, pt, strict=True)):
+        if pt is not None and all(st.contains(x) for st, x in zip(self.sets, pt, strict=True)):
             candidates.append(pt)
         for w in candidates:  # g . (V w) + f >= 0  <=>  V g . (L w) + L f >= 0
             L = _lcm_den(w)
@@ -347,25 +343,25 @@ class _Prover:
         for ys in (self.last, self._duals(g)):
             if not ys:
                 continue
-            scale = 1 << _DUAL_BITS
-            red, const = g * scale, 0
-            for i, y in ys:
-                a, b, _ = self.rows[i]
-                red = red - y * a
-                const -= y * b
-            bound = Fraction(_box_min(red, lo, hi) + const, scale)
+            bound = self._dual_bound(g, ys)
             if bound > best:
                 best, self.last = bound, ys
         return best
 
     def _with(self, g, f, strict, ys) -> bool:
+        return _holds(self._dual_bound(g, ys) + f, strict)
+
+    def _dual_bound(self, g, ys) -> Fraction:
+        """The exact lower bound of ``g . w_V`` that the multipliers ``ys`` (integers over
+        ``2**bits``) prove (module docstring): the box's minimum of ``g - sum y_i a_i``
+        plus ``-sum y_i b_i``."""
         scale = 1 << _DUAL_BITS
-        red, const = g * scale, f * scale
+        red, const = g * scale, 0
         for i, y in ys:
             a, b, _ = self.rows[i]
             red = red - y * a
             const -= y * b
-        return _holds(_box_min(red, self.win.lo_i, self.win.hi_i) + const, strict)
+        return Fraction(_box_min(red, self.win.lo_i, self.win.hi_i) + const, scale)
 
     def _duals(self, g) -> list[tuple[int, int]]:
         """Integer multipliers ``round(y_i 2**bits * |g| / |a_i|)`` from the float LP."""
@@ -495,17 +491,9 @@ def _inputs_in_sets(problem, u: list[Fraction]) -> bool:
     n_u = problem.system.n_u
     for idx, val in enumerate(u):
         t, i = divmod(idx, n_u)
-        if not _has(problem.set_at(problem.system.inputs[i], t), val):
+        if not problem.set_at(problem.system.inputs[i], t).contains(val):
             return False
     return True
-
-
-def _has(st, x: Fraction) -> bool:
-    return x in st.values if isinstance(st, Choices) else st.lo <= x <= st.hi
-
-
-def _low(st) -> Fraction:
-    return min(st.values) if isinstance(st, Choices) else st.lo
 
 
 # --------------------------------------------------------------------------- optimal plans
