@@ -44,6 +44,9 @@ from .visitor import FormulaVisitor
 __all__ = ["certify_linear", "certify_linear_affine", "robust_plan"]
 
 _DUAL_BITS = 24  # LP multipliers are rounded to multiples of 2**-24 (any y >= 0 is valid)
+_SNAP_DEN = 10**6  # or read as rationals of at most this denominator (Prover.tighten)
+_SELECT_TOL = 1e-7  # relative slack of a warm start's rows in floats (robust_plan)
+_PLAN_MARGIN = 1e-8  # relative margin of the optimal plan's rows (robust_plan)
 
 
 def certify_linear(problem, controls: Any, assumption: Formula | None = None
@@ -141,6 +144,23 @@ class _Lin:
             got = self._inst[key] = (p, self._build(p, t))
         return got[1]
 
+    def instance_float(self, p: Pred, t: int):
+        """The instance of :meth:`instance` in floats, divided by its largest coefficient:
+        ``(gx, gu, c, n)`` with ``n`` that divisor (the disturbance part stays the exact
+        ``gw``, the key of the worst-case bound). Only the plan search reads it."""
+        key = (id(p), t, "f")
+        got = self._inst.get(key)
+        if got is None or got[0] is not p:
+            inst = self.instance(p, t)
+            val = None
+            if inst is not None:
+                gx, gu, gw, c, _ = inst
+                n = float(max([1, abs(c), *(abs(x) for x in (*gx, *gu, *gw))]))
+                val = (np.array([float(x) / n for x in gx]),
+                       np.array([float(x) / n for x in gu]), float(c) / n, n)
+            got = self._inst[key] = (p, val)
+        return got[1]
+
     def _build(self, p: Pred, t: int):
         H, D = self.H, self.D
         Dp = _lcm_den([p.const, *(k for _, k in p.terms)])  # c below is then an integer
@@ -188,9 +208,25 @@ class _Window:
         self.lo, self.hi = lo, hi
         self.sets = problem.flat_sets("w")
         self.prover: _Prover | None = None  # robust_plan's, kept across its rounds
+        self.no_prover = False  # the assumption has no rows a prover takes
+
+    _recent: dict[int, tuple[Any, _Window | None]] = {}
 
     @classmethod
     def of(cls, problem) -> _Window | None:
+        """The window of ``problem``, shared by the calls on the same problem object (a
+        loop step's plan search and its certificate reuse one prover's exact bounds)."""
+        got = cls._recent.get(id(problem))
+        if got is not None and got[0] is problem:  # the problem kept in the value: id unique
+            return got[1]
+        win = cls._build(problem)
+        if len(cls._recent) >= 8:
+            cls._recent.clear()
+        cls._recent[id(problem)] = (problem, win)
+        return win
+
+    @classmethod
+    def _build(cls, problem) -> _Window | None:
         lo, hi = [], []
         for st in problem.flat_sets("w"):
             if not isinstance(st, (Box, Choices)):
@@ -269,7 +305,9 @@ class _Window:
         rows = [] if A is True else A
         if any(strict for *_, strict in rows):
             return None  # the LP's closed rows would relax a strict assumption row
-        prover = _Prover(rows, self)
+        # the plan search's prover when it has one: its rows are the assumption's with no
+        # input read (_Region.select), so they are these rows in other units
+        prover = self.prover or _Prover(rows, self)
         for g, f, strict in ([] if G is True else G):
             if not prover.proves(g, f, strict):
                 return None
@@ -307,37 +345,41 @@ class _Prover:
     docstring): the box alone, the multipliers that proved the last row, then HiGHS's duals."""
 
     def __init__(self, rows, win: _Window):
+        # the rows and the box in the window's units at creation (``V0``); the bounds are
+        # kept in real units, so a window re-scaled for other controls reuses them
         self.rows, self.win = rows, win
-        self.last: list[tuple[int, int]] = []  # (row index, integer multiplier), scale 2**bits
+        self.V0, self.lo0, self.hi0 = win.V, win.lo_i, win.hi_i
+        self.last: tuple[int, list[tuple[int, int]]] | None = None  # multipliers (_dual_bound)
         self.h = None
         self.bounds: dict[tuple, Fraction] = {}
+        self.tightened: set[tuple] = set()
+        self.lps: dict[tuple, tuple[float, list] | None] = {}
 
     def proves(self, g, f, strict: bool) -> bool:
-        lo, hi = self.win.lo_i, self.win.hi_i
-        if _holds(_box_min(g, lo, hi) + f, strict):
+        """``g . w_V + f >= 0`` (``> 0``) for every ``w`` in the box and the assumption rows,
+        in the window's *current* units."""
+        V = self.win.V
+        if _holds(_box_min(g, self.win.lo_i, self.win.hi_i) + f, strict):
             return True
         if not self.rows:
             return False
-        if self.last and self._with(g, f, strict, self.last):
+        if tuple(g) not in self.bounds and self.last and \
+                _holds(V * self._dual_bound(g, self.last) + f, strict):
             return True
-        ys = self._duals(g)
-        if ys and self._with(g, f, strict, ys):
-            self.last = ys
-            return True
-        return False
+        return _holds(V * self.lower_bound(g) + f, strict) or \
+            _holds(V * self.tighten(g) + f, strict)
 
     def lower_bound(self, g) -> Fraction:
-        """An exact lower bound of ``min g . w_V`` over the box and the assumption rows
-        (whose ``f`` must not depend on the plan): the box's, or LP duality's when better.
-        Cached per ``g`` (the instances of a window share few disturbance gains)."""
+        """An exact lower bound of ``min g . w`` (real units) over the box and the assumption
+        rows (whose ``f`` must not depend on the plan): the box's, or LP duality's when
+        better. Cached per ``g`` (the instances of a window share few disturbance gains)."""
         key = tuple(g)
         if key not in self.bounds:
             self.bounds[key] = self._lower_bound(g)
         return self.bounds[key]
 
     def _lower_bound(self, g) -> Fraction:
-        lo, hi = self.win.lo_i, self.win.hi_i
-        best = Fraction(_box_min(g, lo, hi))
+        best = Fraction(_box_min(g, self.lo0, self.hi0), self.V0)
         if not self.rows:
             return best
         for ys in (self.last, self._duals(g)):
@@ -348,40 +390,81 @@ class _Prover:
                 best, self.last = bound, ys
         return best
 
-    def _with(self, g, f, strict, ys) -> bool:
-        return _holds(self._dual_bound(g, ys) + f, strict)
+    def tighten(self, g) -> Fraction:
+        """:meth:`lower_bound` with the LP's multipliers also read as the nearest rationals
+        of small denominator (the exact optimal duals whenever theirs are small: the bound
+        is then the exact worst case, where the rounding to ``2**-bits`` loses ~1e-8 that a
+        tight plan lacks). Asked only when the bound falls short; any ``y >= 0`` is sound."""
+        key = tuple(g)
+        best = self.lower_bound(g)
+        if key in self.tightened:
+            return best
+        self.tightened.add(key)
+        if self.rows:
+            ys = self._duals(g, snap=True)
+            if ys:
+                best = max(best, self._dual_bound(g, ys))
+        self.bounds[key] = best
+        return best
 
     def _dual_bound(self, g, ys) -> Fraction:
-        """The exact lower bound of ``g . w_V`` that the multipliers ``ys`` (integers over
-        ``2**bits``) prove (module docstring): the box's minimum of ``g - sum y_i a_i``
-        plus ``-sum y_i b_i``."""
-        scale = 1 << _DUAL_BITS
+        """The exact lower bound of ``g . w`` (real units) that the multipliers ``ys``
+        (``(scale, [(i, y_i scale)])``: integers over ``scale``) prove (module docstring):
+        the box's minimum of ``g - sum y_i a_i`` plus ``-sum y_i b_i``, in the units ``V0``
+        of the rows."""
+        scale, pairs = ys
         red, const = g * scale, 0
-        for i, y in ys:
+        for i, y in pairs:
             a, b, _ = self.rows[i]
             red = red - y * a
             const -= y * b
-        return Fraction(_box_min(red, self.win.lo_i, self.win.hi_i) + const, scale)
+        return Fraction(_box_min(red, self.lo0, self.hi0) + const, scale * self.V0)
 
-    def _duals(self, g) -> list[tuple[int, int]]:
-        """Integer multipliers ``round(y_i 2**bits * |g| / |a_i|)`` from the float LP."""
+    def float_bound(self, g) -> float:
+        """``min g . w`` (real units) over the box and the assumption rows, as HiGHS's LP
+        finds it in floats (a candidate's number, never a proof)."""
+        got = self._lp(g)
+        if got is None:
+            return float(_box_min(g, self.lo0, self.hi0)) / float(self.V0)
+        return got[0]
+
+    def _lp(self, g) -> tuple[float, list[tuple[int, float]]] | None:
+        """The float LP ``min g . w`` over the box and the rows: its value (real units) and
+        its multipliers ``y_i`` for the integer rows ``a_i`` (cached per ``g``)."""
         import highspy
 
+        key = tuple(g)
+        if key in self.lps:
+            return self.lps[key]
         h = self._model()
         norm_g = max(abs(int(x)) for x in g) or 1
         cost = np.array([int(x) / norm_g for x in g], dtype=float)
         h.changeColsCost(len(cost), np.arange(len(cost), dtype=np.int32), cost)
         h.run()
-        if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
-            return []
-        out = []
-        for i, y in enumerate(h.getSolution().row_dual):
-            if y > 1e-12:
-                # the LP row i is a_i / norm_i: y_i (g / norm_g) ~ (y_i / norm_i) a_i
-                yi = round(y * norm_g / self.norms[i] * (1 << _DUAL_BITS))
-                if yi > 0:
-                    out.append((i, yi))
-        return out
+        got = None
+        if h.getModelStatus() == highspy.HighsModelStatus.kOptimal:
+            # the LP row i is a_i / norm_i: y_i (g / norm_g) ~ (y_i / norm_i) a_i
+            ys = [(i, y * norm_g / self.norms[i])
+                  for i, y in enumerate(h.getSolution().row_dual) if y > 1e-12]
+            got = (h.getInfo().objective_function_value * norm_g, ys)
+        self.lps[key] = got
+        return got
+
+    def _duals(self, g, snap: bool = False) -> tuple[int, list[tuple[int, int]]] | None:
+        """Multipliers from the float LP: ``round(y_i 2**bits * |g| / |a_i|)`` over
+        ``2**bits``, or (``snap``) each the nearest rational of denominator at most
+        ``_SNAP_DEN``, over their common denominator."""
+        got = self._lp(g)
+        if got is None:
+            return None
+        ys = got[1]
+        if snap:
+            fr = [(i, Fraction(y).limit_denominator(_SNAP_DEN)) for i, y in ys]
+            fr = [(i, y) for i, y in fr if y > 0]
+            L = _lcm_den(y for _, y in fr)
+            return L, [(i, y.numerator * (L // y.denominator)) for i, y in fr]
+        scale = 1 << _DUAL_BITS
+        return scale, [(i, yi) for i, y in ys if (yi := round(y * scale)) > 0]
 
     def _model(self):
         if self.h is not None:
@@ -390,8 +473,10 @@ class _Prover:
 
         h = highspy.Highs()
         h.setOptionValue("output_flag", False)
+        for opt in ("primal_feasibility_tolerance", "dual_feasibility_tolerance"):
+            h.setOptionValue(opt, 1e-10)  # near-exact duals: their rounding rarely loses
         win = self.win
-        V = win.V
+        V = self.V0
         for lo, hi in zip(win.lo, win.hi, strict=True):
             h.addVar(float(lo), float(hi))
         self.norms = []
@@ -502,22 +587,24 @@ def _inputs_in_sets(problem, u: list[Fraction]) -> bool:
 def robust_plan(problem, warm, *, rounds: int = 3) -> list[list[Fraction]] | None:
     """The objective-best open-loop plan of ``problem`` within the convex region that the
     warm start ``warm`` (H rows of n_u numbers, in U) selects: each disjunction of the window
-    formula is replaced by its first disjunct that is provably true at the warm start (for an
+    formula is replaced by its first disjunct that holds at the warm start (for an
     implication, its conclusion before the negated premise), every remaining instance that a
-    disturbance moves by its *exact* worst case over ``W`` and the assumption (the bound of
-    the module docstring, which for a plan does not depend on the plan: the disturbance's
-    gain does not), so the region is a polytope in ``u`` containing the warm start, and
+    disturbance moves by its worst case over ``W`` and the assumption (one small LP per
+    disturbance gain, cached for the window: for a plan the bound does not depend on the
+    plan), so the region is a polytope in ``u`` containing the warm start, and
     ``problem.objective`` (or, without one, 0) is minimized over it by HiGHS's LP. The region
     is re-selected at the optimum up to ``rounds`` times (each round's plan is feasible for
-    the next, so the cost never rises).
+    the next, so the cost never rises); it is not when every disjunction took its first
+    disjunct (that one holds at the optimum too).
 
-    Returns the plan as exact rationals (the floats HiGHS gave, clipped into U), or ``None``
-    when the window is outside the fragment, the assumption reads an input, or the warm
-    start is not provably winning. The answer is a candidate: the caller certifies it
-    exactly (:func:`certify_linear`), so a float-rounding miss at a tight row is never
-    executed. With no disjunction that the plan decides, the region is the whole set of
-    plans that win by this bound, and the plan is the optimum over it (up to HiGHS's
-    tolerance)."""
+    The search is in floats: it proposes, it proves nothing. Returns the plan as exact
+    rationals (the floats HiGHS gave, clipped into U), or ``None`` when the LP finds no
+    optimum (a region thinner than its margin), the window is outside the fragment, the
+    assumption reads an input, or the warm start does not win by the bound. The caller certifies the
+    answer exactly (:func:`certify_linear`, whose bounds reuse these LPs' multipliers): a
+    float miss at a tight row is never executed. With no disjunction that the plan decides,
+    the region is the whole set of plans that win by the worst-case bound, and the plan is
+    the optimum over it (up to HiGHS's tolerance and the margin ``_PLAN_MARGIN``)."""
     win = _Window.of(problem)
     if win is None:
         return None
@@ -527,10 +614,14 @@ def robust_plan(problem, warm, *, rounds: int = 3) -> list[list[Fraction]] | Non
     best = None
     for _ in range(max(1, rounds)):
         region = _Region.select(win, u)
-        got = None if region is None else region.minimize(problem)
-        if got is None:
+        if region is None:
             break
-        stop, best, u = got == u, got, got
+        got = region.minimize(problem)
+        if got is None:  # no optimum in floats (a region thinner than the LP's margin)
+            break
+        stop, best, u = got == u or not region.chose, got, got
+        # the same plan, or every disjunction took its first disjunct, which holds at the
+        # optimum too (it lies in the region): re-selecting there gives the same region
         if stop:
             break
     n_u = win.lin.n_u
@@ -538,31 +629,46 @@ def robust_plan(problem, warm, *, rounds: int = 3) -> list[list[Fraction]] | Non
 
 
 class _Region:
-    """A polytope of plans, ``G u >= h`` (exact rows over the flat inputs), that win the
-    window by the exact worst-case bound: the rows of the disjuncts true at a warm start."""
+    """A polytope of plans, ``G u >= h`` (float rows over the flat inputs), that win the
+    window by the worst-case bound as HiGHS's LP computes it: the rows of the disjuncts
+    true at a warm start. A candidate's region: the plan chosen in it is certified exactly."""
 
-    def __init__(self, rows):
-        self.rows = rows  # (gu: int object array, rhs: Fraction, strict)
+    def __init__(self, rows, chose: bool):
+        self.rows = rows  # (gu: float array, rhs: float, strict), each row divided by a norm
+        self.chose = chose  # a disjunct after the first was chosen: re-selecting may differ
 
     @classmethod
     def select(cls, win: _Window, u0: list[Fraction]) -> _Region | None:
-        win._scale([])  # units of x0 and the sets only: the bounds do not depend on u
         phi = win.problem.formula
-        lhs, rhs = (phi.lhs, phi.rhs) if isinstance(phi, Implies) else (BoolConst(True), phi)
-        zero = _Controls(_ints([Fraction(0)] * len(u0), win.V), None, 1)
+        rhs = phi.rhs if isinstance(phi, Implies) else phi
+        prover = cls._prover(win)
+        if prover is None:
+            return None
+        walker = _Select(win, u0, prover)
+        rows = walker.visit(rhs, 0)
+        return None if rows is None else cls(rows, walker.chose)
+
+    @staticmethod
+    def _prover(win: _Window) -> _Prover | None:
+        """The window's prover over its assumption's rows, built once (the rows, and so
+        the worst-case bounds, do not depend on the plan), or ``None`` when the assumption
+        is outside the fragment, reads an input or has a strict row."""
+        if win.prover is not None or win.no_prover:
+            return win.prover
+        win.no_prover = True
+        phi = win.problem.formula
+        lhs = phi.lhs if isinstance(phi, Implies) else BoolConst(True)
+        win._scale([])  # units of x0 and the sets only: the bounds do not depend on u
+        zero = _Controls(_ints([Fraction(0)] * (win.lin.H * win.lin.n_u), win.V), None, 1)
         A = win.linearize(lhs, zero)  # assumption rows must not read the plan
-        if A is None or A is False:
+        if A is None or A is False or not _assumption_free_of_u(win, lhs):
             return None
         assume = [] if A is True else A
         if any(s for *_, s in assume):
             return None
-        if win.prover is None:  # one per window: its bounds do not depend on the plan
-            win.prover = _Prover(assume, win)
-        walker = _Select(win, u0, win.prover, assume)
-        if not _assumption_free_of_u(win, lhs):
-            return None
-        rows = walker.visit(rhs, 0)
-        return None if rows is None else cls(rows)
+        win.no_prover = False
+        win.prover = _Prover(assume, win)
+        return win.prover
 
     def minimize(self, problem) -> list[Fraction] | None:
         """The flat plan (time-major) minimizing the objective over the region (HiGHS)."""
@@ -580,11 +686,12 @@ class _Region:
             h.addVar(float(s.lo), float(s.hi))
         cost, abs_rows = _objective_float(problem)
         for gu, rhs, strict in self.rows:
-            idx = np.array([j for j in range(n) if gu[j]], dtype=np.int32)
-            norm = max(abs(int(gu[j])) for j in idx)
-            val = np.array([int(gu[j]) / norm for j in idx])
-            margin = 1e-9 * (1 + abs(float(rhs) / norm))  # a float miss fails the exact check
-            h.addRow(float(rhs) / norm + margin * (2 if strict else 1), inf, len(idx), idx, val)
+            idx = np.flatnonzero(gu).astype(np.int32)
+            norm = float(np.max(np.abs(gu[idx])))
+            # a margin against float misses (a plan that still misses fails the exact check)
+            margin = _PLAN_MARGIN * (1 + abs(rhs / norm))
+            h.addRow(rhs / norm + margin * (2 if strict else 1), inf, len(idx), idx,
+                     gu[idx] / norm)
         for w, a, b in abs_rows:  # t >= |a . u + b|:  t - a.u >= b,  t + a.u >= -b
             h.addVar(0.0, inf)
             t = h.getNumCol() - 1
@@ -656,27 +763,30 @@ class _Select(FormulaVisitor):
     """The rows of :class:`_Region` for one formula at a step, or ``None`` when it is not
     provably true at the warm start."""
 
-    __slots__ = ("win", "u0", "Vu", "prover", "assume")
+    __slots__ = ("win", "u0", "x0", "prover", "chose")
 
-    def __init__(self, win: _Window, u0, prover: _Prover, assume):
-        self.win, self.prover, self.assume = win, prover, assume
-        self.Vu = _lcm_den(u0)
-        self.u0 = _ints(u0, self.Vu)  # the warm start in integer units: u0 = u0_i / Vu
+    def __init__(self, win: _Window, u0, prover: _Prover):
+        self.win, self.prover = win, prover
+        self.chose = False  # a disjunct after the first was chosen somewhere
+        self.u0 = np.array([float(v) for v in u0])
+        self.x0 = np.array([float(v) for v in win.x0])
 
     def visit_pred(self, phi: Pred, t: int):
-        inst = self.win.lin.instance(phi, t)
+        lin = self.win.lin
+        inst = lin.instance(phi, t)
         if inst is None:
             return None
-        gx, gu, gw, c, strict = inst
-        V = self.win.V
-        fixed = Fraction(int(np.dot(gx, self.win.x0_i)) if len(gx) else 0, V) + c
-        m = Fraction(self.prover.lower_bound(gw), V) if any(gw) else Fraction(0)
-        # gu . u + fixed + m >= 0 (> 0) wins the instance against every w
+        gw, strict = inst[2], inst[4]
+        gx, gu, c, n = lin.instance_float(phi, t)
+        fixed = (gx @ self.x0 if len(gx) else 0.0) + c
+        m = self.prover.float_bound(gw) / n if any(gw) else 0.0
+        # gu . u + fixed + m >= 0 (> 0) wins the instance against every w (in floats: a
+        # warm start within _SELECT_TOL of a row still selects it; the plan is certified)
         rhs = -(fixed + m)
-        at_u0 = Fraction(int(np.dot(gu, self.u0)), self.Vu) if len(gu) else Fraction(0)
-        if not _holds(at_u0 - rhs, strict):
+        at_u0 = gu @ self.u0 if len(gu) else 0.0
+        if at_u0 - rhs < -_SELECT_TOL * (1.0 + abs(rhs)):
             return None
-        return [(gu, rhs, strict)] if any(gu) else []
+        return [(gu, rhs, strict)] if gu.any() else []
 
     def visit_bool_const(self, phi: BoolConst, t: int):
         return [] if phi.value else None
@@ -711,9 +821,9 @@ class _Select(FormulaVisitor):
             rows.extend(got)
         return rows
 
-    @staticmethod
-    def _first(parts):
-        for got in parts:
+    def _first(self, parts):
+        for i, got in enumerate(parts):
             if got is not None:
+                self.chose |= i > 0  # at the optimum an earlier disjunct may hold instead
                 return got
         return None

@@ -20,6 +20,7 @@ runs as above without the objective.
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,6 +44,9 @@ class Hint:
     safe_from: int
 
 
+MIN_SOLVE_S = 0.01  # [s] a solver's budget when the step's is spent: a quick last try
+
+
 class DominantTier:
     decision = Decision.DOMINANT
 
@@ -50,11 +54,12 @@ class DominantTier:
         self.solver: Solver = registry.get(method)
 
     def run(self, step: Step) -> Outcome:
-        hints = self.hints(step)
+        hints = _Lazy(self.hints(step))  # each built when first read: optimize needs few
         if step.problem.objective is not None:
             best = self.optimize(step, hints)
             if best is not None:
                 return best
+        hints = list(hints)
         res = self.solve(step, hints)
         step.calls += res.oracle_calls
         if res.verdict != Verdict.DOMINANT:
@@ -74,36 +79,44 @@ class DominantTier:
             first.candidate if first else Candidate.SEARCH, rows, cert,
             safe_from=first.safe_from if first else H))
 
-    def optimize(self, step: Step, hints: list[Hint]) -> Outcome | None:
+    def optimize(self, step: Step, hints: Iterable[Hint]) -> Outcome | None:
         """The objective-best certified plan from the first hint that warm-starts one (module
         docstring), or ``None``."""
         hp, H = step.window.hp, step.config.horizon
         for h in hints:
+            if step.left() <= 0:
+                return None
             step.calls += 1
             plan = robust_plan(step.problem, h.rows)
             if plan is None:
                 continue
             got = step.certify_plan([tuple(r) for r in plan[hp:hp + H]], self.decision)
-            if isinstance(got, Failed):
-                continue
-            cert, rows = got
-            return Outcome(won=Won.of_rows(Candidate.OPTIMAL, rows, cert, safe_from=H))
+            if not isinstance(got, Failed):
+                cert, rows = got
+                return Outcome(won=Won.of_rows(Candidate.OPTIMAL, rows, cert, safe_from=H))
+            # the optimum missed a tight row in floats: the warm start it improved on
+            warm_rows = [tuple(r) for r in h.rows[hp:hp + H]]
+            if plan[hp:hp + H] != [list(r) for r in warm_rows]:
+                got = step.certify_plan(warm_rows, self.decision)
+                if not isinstance(got, Failed):
+                    cert, rows = got
+                    return Outcome(won=Won.of_rows(h.candidate, rows, cert,
+                                                   safe_from=h.safe_from))
         return None
 
-    def hints(self, step: Step) -> list[Hint]:
+    def hints(self, step: Step) -> Iterator[Hint]:
         """The hints, most preferred first (module docstring)."""
-        x, H, plans, out = step.x, step.config.horizon, step.plans, []
+        x, H, plans = step.x, step.config.horizon, step.plans
         safe = plans.safe_plan(x, H)
         if step.spec.preferred is not None:
             goal0 = plans.clip(step.spec.preferred(x, H))[0]
             for first, what in ((goal0, Candidate.GOAL),
                                 (0.5 * (goal0 + safe[0]), Candidate.BLEND)):
-                out.append(Hint(step.full(plans.then_safe(x, first, H)), what, 1))
+                yield Hint(step.full(plans.then_safe(x, first, H)), what, 1)
         shifted, shifted_safe_from = step.shifted
         if shifted is not None:
-            out.append(Hint(step.full(shifted), Candidate.SHIFTED_HINT, shifted_safe_from))
-        out.append(Hint(step.full(safe), Candidate.SAFE_PLAN, 0))
-        return out
+            yield Hint(step.full(shifted), Candidate.SHIFTED_HINT, shifted_safe_from)
+        yield Hint(step.full(safe), Candidate.SAFE_PLAN, 0)
 
     def solve(self, step: Step, hints: list[Hint]):
         """The solver's answer for the window, with the hints, the warm counterexamples and
@@ -115,12 +128,27 @@ class DominantTier:
                       max_calls=cfg.max_calls, cache=m.cache, winner_only=True)
         problem = step.problem if step.problem.objective is None else \
             step.problem.replace(objective=None)  # the objective had its chance (optimize)
-        res = self.solver.solve(problem, GameKind.DOMINANT, cfg.eps, timeout_s=cfg.budget,
+        # the step's wall-clock guard: the solver gets what is left of it
+        res = self.solver.solve(problem, GameKind.DOMINANT, cfg.eps,
+                                timeout_s=max(step.left(), MIN_SOLVE_S),
                                 options=self.solver.options_from(offer))
         if res.verdict == Verdict.DOMINANT:
             n_w = step.system.n_w
             m.warm = [c.reshape(-1, n_w)[w.hp:] for c in res.counterexamples[-3:]]
         return res
+
+
+class _Lazy:
+    """An iterator's items, each computed when first read and kept for later passes."""
+
+    def __init__(self, items: Iterator[Hint]) -> None:
+        self._items, self._seen = items, []
+
+    def __iter__(self) -> Iterator[Hint]:
+        yield from self._seen
+        for item in self._items:
+            self._seen.append(item)
+            yield item
 
 
 __all__ = ["DominantTier", "Hint"]
