@@ -433,22 +433,23 @@ class _Prover:
         its multipliers ``y_i`` for the integer rows ``a_i`` (cached per ``g``)."""
         import highspy
 
-        key = tuple(g)
-        if key in self.lps:
-            return self.lps[key]
-        h = self._model()
-        norm_g = max(abs(int(x)) for x in g) or 1
-        cost = np.array([int(x) / norm_g for x in g], dtype=float)
-        h.changeColsCost(len(cost), np.arange(len(cost), dtype=np.int32), cost)
-        h.run()
-        got = None
-        if h.getModelStatus() == highspy.HighsModelStatus.kOptimal:
-            # the LP row i is a_i / norm_i: y_i (g / norm_g) ~ (y_i / norm_i) a_i
-            ys = [(i, y * norm_g / self.norms[i])
-                  for i, y in enumerate(h.getSolution().row_dual) if y > 1e-12]
-            got = (h.getInfo().objective_function_value * norm_g, ys)
-        self.lps[key] = got
-        return got
+        k = math.gcd(*(int(x) for x in g)) or 1  # one LP for the multiples of a gain
+        key = tuple(int(x) // k for x in g)
+        if key not in self.lps:
+            h = self._model()
+            norm_g = max(abs(x) for x in key) or 1
+            cost = np.array([x / norm_g for x in key], dtype=float)
+            h.changeColsCost(len(cost), np.arange(len(cost), dtype=np.int32), cost)
+            h.run()
+            got = None
+            if h.getModelStatus() == highspy.HighsModelStatus.kOptimal:
+                # the LP row i is a_i / norm_i: y_i (g / norm_g) ~ (y_i / norm_i) a_i
+                ys = [(i, y * norm_g / self.norms[i])
+                      for i, y in enumerate(h.getSolution().row_dual) if y > 1e-12]
+                got = (h.getInfo().objective_function_value * norm_g, ys)
+            self.lps[key] = got
+        got = self.lps[key]
+        return None if got is None else (got[0] * k, [(i, y * k) for i, y in got[1]])
 
     def _duals(self, g, snap: bool = False) -> tuple[int, list[tuple[int, int]]] | None:
         """Multipliers from the float LP: ``round(y_i 2**bits * |g| / |a_i|)`` over
@@ -634,7 +635,7 @@ class _Region:
     true at a warm start. A candidate's region: the plan chosen in it is certified exactly."""
 
     def __init__(self, rows, chose: bool):
-        self.rows = rows  # (gu: float array, rhs: float, strict), each row divided by a norm
+        self.rows = rows  # (gu: float array, rhs: float, strict, the warm start's slack)
         self.chose = chose  # a disjunct after the first was chosen: re-selecting may differ
 
     @classmethod
@@ -685,13 +686,14 @@ class _Region:
         for s in sets:
             h.addVar(float(s.lo), float(s.hi))
         cost, abs_rows = _objective_float(problem)
-        for gu, rhs, strict in self.rows:
+        for gu, rhs, strict, slack in self.rows:
             idx = np.flatnonzero(gu).astype(np.int32)
             norm = float(np.max(np.abs(gu[idx])))
-            # a margin against float misses (a plan that still misses fails the exact check)
-            margin = _PLAN_MARGIN * (1 + abs(rhs / norm))
-            h.addRow(rhs / norm + margin * (2 if strict else 1), inf, len(idx), idx,
-                     gu[idx] / norm)
+            # a margin against float misses (a plan that still misses fails the exact
+            # check), never more than the warm start's slack: the warm start stays feasible
+            margin = min(_PLAN_MARGIN * (1 + abs(rhs / norm)) * (2 if strict else 1),
+                         slack / norm)
+            h.addRow(rhs / norm + margin, inf, len(idx), idx, gu[idx] / norm)
         for w, a, b in abs_rows:  # t >= |a . u + b|:  t - a.u >= b,  t + a.u >= -b
             h.addVar(0.0, inf)
             t = h.getNumCol() - 1
@@ -784,9 +786,10 @@ class _Select(FormulaVisitor):
         # warm start within _SELECT_TOL of a row still selects it; the plan is certified)
         rhs = -(fixed + m)
         at_u0 = gu @ self.u0 if len(gu) else 0.0
-        if at_u0 - rhs < -_SELECT_TOL * (1.0 + abs(rhs)):
+        slack = at_u0 - rhs
+        if slack < -_SELECT_TOL * (1.0 + abs(rhs)):
             return None
-        return [(gu, rhs, strict)] if gu.any() else []
+        return [(gu, rhs, strict, max(slack, 0.0))] if gu.any() else []
 
     def visit_bool_const(self, phi: BoolConst, t: int):
         return [] if phi.value else None
