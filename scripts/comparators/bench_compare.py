@@ -5,7 +5,9 @@
 [--quick]`` sweeps the bundled scenarios x adversaries x seeds through
 :func:`scenarios.episode.run_episode` with the controllers
 
-- ``rhc``: rhsim's certified receding-horizon loop;
+- ``rhc``: rhsim's certified receding-horizon loop, with the scenario's objective;
+- ``rhc-shield``: the same loop with the objective off (``objective = ""``: the first
+  hint that certifies is applied, the loop before it chose by an objective);
 - ``idm``: highway-env's Intelligent Driver Model;
 - ``robust-mpc``: :class:`scripts.comparators.robust_mpc.RobustMPC` (one QP per step);
 - ``tube-mpc``: :class:`scripts.comparators.tube_mpc.TubeMPC` (band scenarios only),
@@ -14,8 +16,10 @@ and prints one markdown table per scenario: episodes, collisions, spec violation
 (episodes with robustness < 0), steps certified (rhc), steps where the QP was infeasible and
 steps where full braking was its only feasible plan (the MPCs), mean speed, the median and
 the minimum over episodes of the minimum gap, the band error (mean ``|gap - band centre|``,
-band scenarios) and the per-step latency median and p95 over all steps (run_episode measures
-a user controller's ``act`` the same way it records the loop's steps). A second table per
+band scenarios), the per-step latency median and p95 over all steps (run_episode measures
+a user controller's ``act`` the same way it records the loop's steps), the latency median as
+a multiple of the robust MPC's in the same run, and the steps whose latency overran the
+step's wall-clock budget (``budget``) by more than 20% (the loop's guard). A second table per
 scenario gives the mean speed and minimum gap for each horizon (rhc and the robust MPC,
 ``horizon`` set with ``Scenario.with_settings``).
 
@@ -127,8 +131,12 @@ def check_plans(scenario, plans, every: int) -> tuple[int, int]:
 
 def run_one(scenario, label: str, adversary: str, seed: int, verify_every: int = 0) -> Outcome:
     """One episode of ``label`` (module docstring) and its figures."""
-    rec = None if label in ("rhc", "idm") else _comparator(label, scenario)
-    ref = label if rec is None else _live_ref(rec)
+    if label == "rhc-shield":
+        scenario, label_run = scenario.with_settings({"objective": ""}), "rhc"
+    else:
+        label_run = label
+    rec = None if label_run in ("rhc", "idm") else _comparator(label, scenario)
+    ref = label_run if rec is None else _live_ref(rec)
     t0 = time.perf_counter()
     r = run_episode(scenario, seed, controller=ref, adversary=adversary)
     seconds = time.perf_counter() - t0
@@ -149,7 +157,8 @@ def run_one(scenario, label: str, adversary: str, seed: int, verify_every: int =
 
 
 def labels_for(scenario) -> tuple[str, ...]:
-    return ("rhc", "idm", "robust-mpc") + (("tube-mpc",) if scenario.band else ())
+    shield = ("rhc-shield",) if scenario.objective else ()
+    return ("rhc", *shield, "idm", "robust-mpc") + (("tube-mpc",) if scenario.band else ())
 
 
 def sweep(names, adversaries, seeds, steps: int, horizons, horizon_adversaries,
@@ -182,14 +191,19 @@ def table(outcomes: list[Outcome], name: str, horizon: int) -> str:
     rows = [o for o in outcomes if o.scenario == name and o.horizon == horizon]
     head = ("| controller | episodes | collisions | violations | certified steps | QP infeasible"
             " / braking-only steps | mean speed [m/s] | min gap median [m] | min gap min [m] "
-            "| band error [m] | latency median [ms] | latency p95 [ms] | QP plans passing exact "
-            "check |")
+            "| band error [m] | latency median [ms] | latency p95 [ms] | median / robust "
+            "MPC's | steps over budget +20% | QP plans passing exact check |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    mpc = [o.latency_ms for o in rows if o.label == "robust-mpc"]
+    mpc_median = float(np.median(np.concatenate(mpc))) if mpc else math.nan
+    budget_ms = 1000.0 * get_scenario(name).budget
     for lab in dict.fromkeys(o.label for o in rows):
         g = [o for o in rows if o.label == lab]
         lat = np.concatenate([o.latency_ms for o in g])
         steps = sum(o.steps for o in g)
-        cert = f"{sum(o.certified for o in g)}/{steps}" if lab == "rhc" else "n/a"
+        rhc = lab.startswith("rhc")
+        cert = f"{sum(o.certified for o in g)}/{steps}" if rhc else "n/a"
+        over = f"{int(np.sum(lat > 1.2 * budget_ms))}/{steps}" if rhc else "n/a"
         infe = (f"{sum(o.infeasible for o in g)} / {sum(o.braking for o in g)} of {steps}"
                 if lab.endswith("mpc") else "n/a")
         chk = sum(o.checked for o in g)
@@ -199,7 +213,8 @@ def table(outcomes: list[Outcome], name: str, horizon: int) -> str:
             f"| {lab} | {len(g)} | {sum(o.collided for o in g)} | {sum(o.violated for o in g)} "
             f"| {cert} | {infe} | {np.mean([o.mean_speed for o in g]):.2f} "
             f"| {np.median([o.min_gap for o in g]):.2f} | {min(o.min_gap for o in g):.2f} "
-            f"| {band} | {np.median(lat):.1f} | {np.percentile(lat, 95):.1f} | {ver} |")
+            f"| {band} | {np.median(lat):.1f} | {np.percentile(lat, 95):.1f} "
+            f"| {_f(float(np.median(lat)) / mpc_median, 1)}x | {over} | {ver} |")
     return "\n".join(lines)
 
 
