@@ -297,6 +297,12 @@ class Budget:
     def expired(self) -> bool:
         return self.deadline is not None and time.perf_counter() >= self.deadline
 
+    def check_clock(self, doing: str) -> None:
+        """Raise the timeout (``stop="time"``) when the clock has run out while ``doing``
+        work between oracle calls (an encoding), so the caller's guard holds there too."""
+        if self.expired():
+            raise SolverTimeout(f"time budget of {self.seconds} s used up ({doing})")
+
     def take(self) -> int | None:
         """Charge one oracle call to the budget's own count ``calls`` and return the
         milliseconds left for it (at least 1; ``None`` without a clock). Raises

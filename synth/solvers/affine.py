@@ -413,13 +413,15 @@ class _Search:
         self.encoded = 0
         self.shared: dict = {}  # what the guards share (the term -margin)
 
-    def encode(self, counter: list[Counterexample]) -> None:
+    def encode(self, counter: list[Counterexample], budget: Budget | None = None) -> None:
         """One guard ``rho(phi, u(theta, w*), w*) >= margin`` (``>= eps`` without a margin
         variable, which is ``>= eps`` itself) per new counterexample, on its path. (Z3's
         models depend on the order in which terms are made and freed, and the loop's
         trajectories on those models: keep the lifetimes of ``tr`` and ``memo``.)"""
         enc, problem = self.enc, self.enc.problem
         for w, path in counter[self.encoded:]:
+            if budget is not None:  # encoding many counterexamples outlasts a step's budget
+                budget.check_clock(f"encoding counterexample {self.encoded + 1}")
             tr = symbolic_trace(problem.system, problem.x0, enc.u_of(self.v, self.K, w, path),
                                 enc.rows(w), numbers=True, terms=CACHED)
             m = self.margin if self.margin is not None else self.eps
@@ -427,7 +429,7 @@ class _Search:
             self.cand.add(guard(problem.formula, tr, m, memo))
             if "-m" in memo:
                 self.shared["-m"] = memo["-m"]
-        self.encoded = len(counter)
+            self.encoded += 1
 
     def theta(self, m: z3.ModelRef, open_loop: bool):
         """theta's values in the model ``m`` (every gain 0 in the open-loop stage)."""
@@ -446,7 +448,7 @@ def _cegis(search: _Search, open_loop: bool, counter: list[Counterexample], budg
     cand = search.cand
     assume = [search.open_loop] if open_loop else []
     while True:
-        search.encode(counter)
+        search.encode(counter, budget)
         if _cand_check(cand, budget, *assume) == z3.unsat:
             return None
         m = cand.model()
