@@ -1,20 +1,34 @@
-"""Named driving scenarios: frozen configs with units, composed of typed parts.
+"""Named driving scenarios: frozen configs with units, stored as typed parts.
 
-A :class:`Scenario` is a world (:class:`~scenarios.settings.WorldSettings`: rates, length,
-start state, the ego's bounds, the plant, the cut-in), a spec family
-(:class:`~scenarios.specs.GapSpec` or :class:`~scenarios.specs.BandSpec`, which build the
-controller's :class:`mpc.loop.Spec`, the terminal sets and the text shown), the controller's
-settings (:class:`~scenarios.settings.ControllerSettings`) and the adversary's
-(:class:`~scenarios.settings.AdversarySettings`): :attr:`Scenario.parts`. Every scenario is the
-ego following a lead that an adversary drives (:mod:`scenarios.adversaries`); the spec ``phi``
-is checked at every step of the run (``G(phi)``) and enforced by the receding-horizon
-controller (the families, their terminal sets and their proofs: :mod:`scenarios.specs`).
+A :class:`Scenario` is its name and four parts (:mod:`scenarios.settings`):
 
-Its settings have flat names too (``gap0``, ``horizon``, ``d_max``, ...): the fields below,
-what ``--set KEY=VALUE``, a file's ``[scenario]`` table, ``rhsim list`` and ``summary.json``'s
-``config`` use. ``d_max > 0`` selects the band family (the bundled ``platoon``), else the gap
-family; the flat keys a family does not read (``v_cap`` and ``terminal_margin`` for the band)
-are kept and checked but unused.
+- ``world``: :class:`~scenarios.settings.WorldSettings` -- rates, length, start state, the
+  ego's bounds, the plant, the cut-in;
+- ``family``: the spec family, one class each -- :class:`~scenarios.specs.GapSpec` (every
+  bundled scenario but ``platoon``) or :class:`~scenarios.specs.BandSpec` (``platoon``), which
+  build the controller's :class:`mpc.loop.Spec`, the terminal sets and the text shown;
+- ``controller``: :class:`~scenarios.settings.ControllerSettings`;
+- ``lead``: :class:`~scenarios.settings.AdversarySettings` -- the lead's driver and limits.
+
+Every scenario is the ego following a lead that an adversary drives
+(:mod:`scenarios.adversaries`); the spec ``phi`` is checked at every step of the run
+(``G(phi)``) and enforced by the receding-horizon controller (the families, their terminal sets
+and their proofs: :mod:`scenarios.specs`).
+
+Flat settings
+-------------
+Every setting also has a flat name (``gap0``, ``horizon``, ``d_max``, ...;
+:data:`scenarios.settings.FLAT`), an alias of a part's field: ``--set KEY=VALUE``
+(:meth:`Scenario.with_settings`, also ``world.gap0``), a file's ``[scenario]`` table,
+:meth:`Scenario.replace`, :meth:`Scenario.from_dict` and :meth:`Scenario.to_dict`
+(``summary.json``'s ``config``, flat) take them, ``rhsim list`` shows them, and each reads as a
+read-only attribute (``sc.gap0`` is ``sc.world.gap0``, ``sc.adversary`` is ``sc.lead.name``).
+The flat ``d_max`` names the family: building a scenario from flat settings (once, in
+:meth:`Scenario.from_dict`) makes ``d_max > 0`` the band and ``d_max = 0`` the gap spec, so
+``--set d_max=14`` on ``follow`` or ``d_max = 0`` in a file based on ``platoon`` switches it.
+The flat keys a family does not read (``v_cap`` and ``terminal_margin`` for the band) are
+checked when given and then dropped; the flat view shows the gap spec's defaults for them
+(and ``d_max = 0`` for the gap spec).
 
 Scenario files
 --------------
@@ -29,10 +43,12 @@ STL text over ``gap, v, vl, a, al`` that replaces the family's guarantee and ass
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Iterator, Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
+from typing import Any
 
 from mpc.loop import RHCConfig, Spec
 from synth.errors import ProblemError, ProblemTypeError
@@ -40,168 +56,196 @@ from synth.stl import Formula
 
 from .highway import WorldConfig
 from .settings import (
+    FLAT,
+    PART_ATTRS,
+    PART_CLASSES,
     TABLE_KEYS,
     AdversarySettings,
     ControllerSettings,
-    ScenarioParts,
     WorldSettings,
     flat_names,
 )
-from .specs import BandSpec, spec_family
+from .specs import BandSpec, Dynamics, GapSpec, SpecFamily, spec_family
 from .validate import check_cross, check_settings
+
+#: A flat setting's value.
+FlatValue = int | float | bool | str
 
 
 @dataclass(frozen=True)
 class Scenario:
-    """One closed-loop driving scenario. Every setting can be changed with ``--set
-    KEY=VALUE``; the typed parts are :attr:`parts` (module docstring)."""
+    """One closed-loop driving scenario: its name and typed parts. Every setting can be changed
+    with ``--set KEY=VALUE`` and read as a flat attribute (module docstring)."""
 
     name: str = "follow"
-    steps: int = 100  # [-] policy steps (T = 1/policy_frequency each)
-    policy_frequency: int = 5  # [Hz] control rate (T = 1/policy_frequency)
-    simulation_frequency: int = 15  # [Hz] highway-env's Euler rate (a multiple of it)
-    gap0: float = 30.0  # [m] initial bumper-to-bumper gap
-    ego_speed0: float = 25.0  # [m/s] initial ego speed
-    lead_speed0: float = 25.0  # [m/s] initial lead speed
-    a_min: float = -6.0  # [m/s^2] ego braking limit
-    a_max: float = 3.0  # [m/s^2] ego acceleration limit
-    al_min: float = -6.0  # [m/s^2] lead braking limit (the adversary's bound)
-    al_max: float = 3.0  # [m/s^2] lead acceleration limit
-    d_safe: float = 5.0  # [m] the gap phi requires (the band's lower end with d_max)
-    d_max: float = 0.0  # [m] > 0: keep the gap in the band [d_safe, d_max] (platoon); 0: none
-    vl_min: float = 0.0  # [m/s] the lead's speed stays >= vl_min (adversaries keep it; assumed)
-    vl_max: float = 40.0  # [m/s] ... and <= vl_max (kept; assumed when the gap has a band)
-    assume_margin: float = 1.0  # [m/s] phi assumes vl >= -margin (see scenarios.specs)
-    v_max: float = 40.0  # [m/s] speed limit in phi
-    v_target: float = 30.0  # [m/s] the goal speed
-    v_cap: float = 35.0  # [m/s] speed bound used by the terminal condition
-    terminal_margin: float = 1.0  # [m] extra gap the terminal condition keeps beyond d_safe
-    horizon: int = 10  # [steps] H of G[-H,H] phi
-    eps: float = 0.1  # robustness margin of eps-cegis [m or m/s]
-    budget: float = 0.5  # [s] per-step wall-clock guard
-    max_calls: int = 30  # [-] per-step oracle-call budget (deterministic)
-    method: str = "eps-cegis"  # per-step synthesizer
-    reactive: bool = True  # try an affine causal strategy when no dominant plan exists
-    adversary: str = "worst-case"  # the lead's driver (rhsim list adversaries)
-    adversary_start: int = 10  # [steps] the lead is steady before this step
-    cut_in_time: float = -1.0  # [s] < 0: no cut-in; else earliest lane-change start
-    cut_in_offset: float = 25.0  # [m] cut-in car's x - ego's x at the start
-    cut_in_window: float = 4.0  # [s] the cut-in time is drawn from [time, time + window]
-    plant: str = "highway"  # the world: "highway" (highway-env) or "model" (the linear model)
-    guarantee: str = ""  # STL over gap, v, vl, a, al; "" = gap >= d_safe & 0 <= v <= v_max
-    assume: str = ""  # STL over the same signals; "" = the lead never reverses (vl >= 0)
-    objective: str = ""  # cost the loop minimizes, e.g. abs(v - 30) + 0.1*abs(a); "" = none
+    world: WorldSettings = WorldSettings()
+    family: SpecFamily = GapSpec()  # GapSpec or BandSpec
+    controller: ControllerSettings = ControllerSettings()
+    lead: AdversarySettings = AdversarySettings()
 
     def __post_init__(self) -> None:
-        check_settings(self)  # each setting's type and range
-        object.__setattr__(self, "_parts", _parts(self))
+        for attr, classes in PART_CLASSES.items():
+            part = getattr(self, attr)
+            if not isinstance(part, classes):
+                want = " or ".join(c.__name__ for c in classes)
+                raise ProblemTypeError(f"{attr} must be a {want}, got {type(part).__name__}",
+                                       key=attr)
+        check_settings(self.to_dict())  # each setting's type and range
         check_cross(self)  # the parts' sense together
 
-    @classmethod
-    def from_parts(cls, name: str, parts: ScenarioParts) -> Scenario:
-        """The scenario of ``parts`` (settings a spec family lacks keep their defaults)."""
-        return cls(name=name, **parts.flat())
+    # ------------------------------------------------------------ the flat aliases
 
-    # ----------------------------------------------------------------- parts
+    def __getattr__(self, key: str) -> FlatValue:
+        """The flat setting ``key``, read-only: its part's field
+        (:data:`scenarios.settings.FLAT`; ``sc.adversary_start`` is ``sc.lead.start``), or
+        for a spec key the family does not read, what the flat view shows
+        (:meth:`scenarios.specs.SpecFamily.unread`)."""
+        where = FLAT.get(key)
+        if where is None:  # also before the fields exist (copy, pickle): no recursion
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {key!r}")
+        part = getattr(self, where[0])
+        try:
+            return getattr(part, where[1])
+        except AttributeError:
+            return part.unread()[where[1]]
+
+    def __dir__(self) -> list[str]:
+        return sorted({*super().__dir__(), *FLAT})
+
+    def to_dict(self) -> dict[str, FlatValue]:
+        """The name and every flat setting, in :data:`~scenarios.settings.FLAT`'s order
+        (``summary.json``'s ``config``; :meth:`from_dict` reads it back)."""
+        return {"name": self.name, **{key: getattr(self, key) for key in FLAT}}
+
+    @classmethod
+    def from_dict(cls, settings: Mapping[str, Any]) -> Scenario:
+        """The scenario of flat settings (``name`` and any keys of
+        :data:`~scenarios.settings.FLAT`; the others take :class:`Scenario`'s defaults), as
+        :meth:`to_dict` writes them (``summary.json``'s ``config``). ``d_max`` picks the spec
+        family (module docstring). Raises ProblemError for an unknown key or a bad value
+        (ProblemTypeError for a wrong type), ``key`` naming it."""
+        unknown = [k for k in settings if k != "name" and k not in FLAT]
+        if unknown:
+            raise ProblemError(f"unknown setting(s) {', '.join(unknown)}; known: "
+                               f"{', '.join(FLAT)}", key=unknown[0])
+        flat = {**_defaults(), **settings}
+        check_settings(flat)  # before any part reads them (also the keys a family drops)
+        spec = {f: flat[key] for f, key in TABLE_KEYS["spec"].items() if key != "d_max"}
+
+        def part(cls):
+            return cls(**{f: flat[key] for f, key in flat_names(cls).items()})
+
+        return cls(name=flat["name"], world=part(WorldSettings),
+                   family=spec_family(flat["d_max"], **spec),
+                   controller=part(ControllerSettings), lead=part(AdversarySettings))
+
+    @classmethod
+    def from_parts(cls, name: str = "follow", *, world: WorldSettings | None = None,
+                   spec: SpecFamily | None = None, controller: ControllerSettings | None = None,
+                   adversary: AdversarySettings | None = None) -> Scenario:
+        """The scenario of its parts, named as a file's tables (omitted: the defaults)."""
+        given = {"world": world, "spec": spec, "controller": controller,
+                 "adversary": adversary}
+        return cls(name=name, **{PART_ATTRS[t]: p for t, p in given.items() if p is not None})
+
+    def replace(self, **settings: FlatValue) -> Scenario:
+        """A copy with flat settings changed (typed values: ``sc.replace(steps=3)``); a change
+        of ``d_max`` may switch the spec family (module docstring)."""
+        return type(self).from_dict({**self.to_dict(), **settings})
+
+    def with_settings(self, settings: Mapping[str, str]) -> Scenario:
+        """A copy with ``--set KEY=VALUE`` overrides, parsed by each setting's type. A key is
+        a flat name (``gap0``) or a part's (``world.gap0``, ``adversary.start``)."""
+        changes = {}
+        for key, text in settings.items():
+            flat = _flat_key(key)
+            if flat not in FLAT:
+                raise ProblemError(f"unknown setting {key!r}; known: {', '.join(FLAT)}",
+                                   key=key)
+            changes[flat] = _coerce(key, text, type(getattr(self, flat)))
+        return self.replace(**changes)
+
+    # ----------------------------------------------------------------- builders
 
     @property
-    def parts(self) -> ScenarioParts:
-        """The world, the spec family, the controller's and the adversary's settings."""
-        return self._parts
+    def dynamics(self) -> Dynamics:
+        """What the spec family reads of the world and the lead."""
+        w, a = self.world, self.lead
+        return Dynamics(w.policy_frequency, w.simulation_frequency, w.a_min, w.a_max,
+                        a.al_min, a.al_max, a.vl_min, a.vl_max)
 
     @property
     def period(self) -> float:
-        return self.parts.world.period
+        return self.world.period
 
-    def world(self, seed: int) -> WorldConfig:
+    def world_config(self, seed: int) -> WorldConfig:
         """The world for ``seed`` (the cut-in time is drawn from the seed)."""
-        return self.parts.world.config(seed, self.parts.adversary.bounds)
+        return self.world.config(seed, self.lead.bounds)
 
     def system(self):
-        return self.parts.world.system()
+        return self.world.system()
 
     def make_world(self, seed: int, *, render: bool = False):
         """The plant for ``seed`` (:meth:`scenarios.settings.WorldSettings.make`)."""
-        return self.parts.world.make(seed, self.parts.adversary.bounds, render=render)
+        return self.world.make(seed, self.lead.bounds, render=render)
 
     @property
     def band(self) -> bool:
         """True when the gap must stay in the band ``[d_safe, d_max]`` (platoon)."""
-        return isinstance(self.parts.spec, BandSpec)
+        return isinstance(self.family, BandSpec)
 
     @property
     def assume_text(self) -> str:
         """The assumption the run is judged with: the file's ``assume`` as written, else the
         lead's speed limits slackened by ``assume_margin``."""
-        return self.parts.spec.judged_assumption(self.parts.dynamics)[1]
+        return self.family.judged_assumption(self.dynamics)[1]
 
     @property
     def guarantee_text(self) -> str:
         """The step-wise guarantee: the file's ``guarantee``, else the family's."""
-        return self.parts.spec.guarantee_spec()[1]
+        return self.family.guarantee_spec()[1]
 
     @property
     def custom_spec(self) -> bool:
         """True when the guarantee or the assumption is the user's text."""
-        return self.parts.spec.custom
+        return self.family.custom
 
     @property
     def phi_text(self) -> str:
         """The step-wise spec the run is judged by: ``assume -> guarantee``."""
-        return self.parts.spec.phi(self.parts.dynamics)[1]
+        return self.family.phi(self.dynamics)[1]
 
     @property
     def tail_steps(self) -> int:
         """M: the steps of the terminal's virtual braking tail (0 for the band)."""
-        return self.parts.spec.tail_steps(self.parts.dynamics)
+        return self.family.tail_steps(self.dynamics)
 
     @property
     def terminal(self) -> Formula:
         """The terminal condition read at the end of each plan (:mod:`scenarios.specs`)."""
-        return self.parts.spec.terminal(self.parts.dynamics)
+        return self.family.terminal(self.dynamics)
 
     def spec(self) -> Spec:
         """The controller's view: phi, the sets, the goal-seeking and the safe actions."""
-        return self.parts.spec.build(self.parts.dynamics)
+        return self.family.build(self.dynamics)
 
     def band_invariant(self) -> tuple[tuple[tuple[Fraction, Fraction], ...],
                                       tuple[Fraction, ...]]:
         """The band's terminal set ``{|M (e, r)| <= zeta}``
         (:meth:`scenarios.specs.BandSpec.invariant`). Raises ProblemError without a band."""
-        fam = self.parts.spec
-        if not isinstance(fam, BandSpec):
+        if not isinstance(self.family, BandSpec):
             raise ProblemError(f"scenario {self.name!r} has no gap band (d_max = 0): no band "
                                "invariant", key="d_max")
-        return fam.invariant(self.parts.dynamics)
+        return self.family.invariant(self.dynamics)
 
     def rhc_config(self) -> RHCConfig:
-        return self.parts.controller.rhc_config()
-
-    def with_settings(self, settings: dict[str, str]) -> Scenario:
-        """A copy with ``--set KEY=VALUE`` overrides, parsed by each setting's type. A key is
-        a flat name (``gap0``) or a part's (``world.gap0``, ``adversary.start``)."""
-        known = {f.name: f for f in fields(self)}
-        changes = {}
-        for key, text in settings.items():
-            flat = _flat_key(key)
-            if flat not in known or flat == "name":
-                raise ProblemError(f"unknown setting {key!r}; known: "
-                                   f"{', '.join(k for k in known if k != 'name')}", key=key)
-            changes[flat] = _coerce(key, text, type(getattr(self, flat)))
-        return dataclasses.replace(self, **changes)
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        return self.controller.rhc_config()
 
 
-def _parts(sc: Scenario) -> ScenarioParts:
-    """The typed parts of ``sc``'s flat settings; ``d_max`` picks the spec family."""
-    def part(cls, **extra):
-        return cls(**{f: getattr(sc, flat) for f, flat in flat_names(cls).items()}, **extra)
-
-    spec_keys = {k: getattr(sc, k) for k in TABLE_KEYS["spec"] if k != "d_max"}
-    return ScenarioParts(world=part(WorldSettings), spec=spec_family(sc.d_max, **spec_keys),
-                         controller=part(ControllerSettings), adversary=part(AdversarySettings))
+@functools.cache
+def _defaults() -> dict[str, FlatValue]:
+    """The flat settings of the default parts (what :meth:`Scenario.from_dict` fills in)."""
+    return Scenario().to_dict()
 
 
 def _flat_key(key: str) -> str:
@@ -252,7 +296,7 @@ def load_scenario_file(path: str | Path) -> Scenario:
     base = _base(table.get("base"), path.stem, src)
     changes, where = _file_changes(data, base, src)
     try:
-        return dataclasses.replace(base, **changes)
+        return base.replace(**changes)
     except ProblemError as exc:
         key = exc.key or ""
         at = where.get(key, f"spec.{key}" if key in SPEC_KEYS else f"scenario.{key}") \
@@ -315,7 +359,7 @@ def _file_changes(data: dict, base: Scenario, src: str) -> tuple[dict, dict[str,
 
 def _table_key(table: str, key: str, src: str) -> str:
     """The flat name of ``key`` in ``[table]``; unknown keys list the known ones."""
-    known_flat = [f.name for f in fields(Scenario)]
+    known_flat = ["name", *FLAT]
     if table == "scenario":
         if key in known_flat and key not in SPEC_KEYS:
             return key

@@ -1,11 +1,15 @@
-"""The typed parts of a :class:`scenarios.library.Scenario`: the world, the controller and the
-adversary (the spec family is :mod:`scenarios.specs`), each a frozen dataclass with the
-builders that read it.
+"""The typed parts of a :class:`scenarios.library.Scenario` -- the world, the controller and the
+adversary (the spec family is :mod:`scenarios.specs`) -- each a frozen dataclass with the
+builders that read it, and the names of their settings.
 
-A scenario file names them as tables (``[world]``, ``[spec]``, ``[controller]``,
-``[adversary]``, keyed by the parts' field names); the flat ``[scenario]`` keys and
-``--set KEY=VALUE`` are aliases (:data:`FLAT_KEY` maps a part's field to its flat name where
-the two differ: ``[adversary] name`` is ``adversary``, ``start`` is ``adversary_start``).
+A scenario stores its parts (``Scenario.world``, ``.family``, ``.controller``, ``.lead``:
+:data:`PART_ATTRS`); a scenario file names them as tables (``[world]``, ``[spec]``,
+``[controller]``, ``[adversary]``), keyed by the parts' field names (:data:`TABLE_KEYS`). Every
+setting also has a flat name (:data:`FLAT`), the field's own name except where a part's field
+reads better short: ``[adversary] name`` is the flat ``adversary``, ``start`` is
+``adversary_start`` (a field's ``metadata["flat"]``). The flat names are aliases: what
+``--set KEY=VALUE``, a file's ``[scenario]`` table, ``summary.json``'s ``config`` and ``rhsim
+list`` use, and read-only attributes of a scenario (``sc.gap0`` is ``sc.world.gap0``).
 """
 
 from __future__ import annotations
@@ -17,10 +21,10 @@ import numpy as np
 from mpc.loop import RHCConfig
 
 from .highway import CutIn, WorldConfig
-from .specs import BandSpec, Dynamics, GapSpec, SpecFamily, model
+from .specs import BandSpec, GapSpec, model
 
-__all__ = ["AdversarySettings", "ControllerSettings", "ScenarioParts", "TABLE_KEYS",
-           "WorldSettings", "flat_names"]
+__all__ = ["FLAT", "PART_ATTRS", "PART_CLASSES", "TABLE_KEYS", "AdversarySettings",
+           "ControllerSettings", "WorldSettings", "flat_names"]
 
 
 def _flat(name: str) -> dict:
@@ -97,8 +101,8 @@ class ControllerSettings:
 class AdversarySettings:
     """The lead's driver and the limits it keeps: acceleration bounds and speed range."""
 
-    name: str = field(default="worst-case", metadata=_flat("adversary"))  # the driver
-    start: int = field(default=10, metadata=_flat("adversary_start"))  # [steps] steady before
+    name: str = field(default="worst-case", metadata=_flat("adversary"))  # the lead's driver
+    start: int = field(default=10, metadata=_flat("adversary_start"))  # [steps] lead steady before
     al_min: float = -6.0  # [m/s^2] lead braking limit
     al_max: float = 3.0  # [m/s^2] lead acceleration limit
     vl_min: float = 0.0  # [m/s] the lead's speed stays >= vl_min (kept; assumed)
@@ -114,7 +118,7 @@ def flat_names(cls) -> dict[str, str]:
     return {f.name: f.metadata.get("flat", f.name) for f in fields(cls)}
 
 
-#: Table -> (its key -> the flat setting name), for scenario files.
+#: Table -> (its key -> the flat setting name), for scenario files and dotted ``--set`` keys.
 TABLE_KEYS: dict[str, dict[str, str]] = {
     "world": flat_names(WorldSettings),
     "spec": {**flat_names(GapSpec), **flat_names(BandSpec)},
@@ -123,27 +127,29 @@ TABLE_KEYS: dict[str, dict[str, str]] = {
     "objective": {"minimize": "objective"},  # as in problem files: [objective] minimize = "..."
 }
 
+#: A part's table -> the :class:`~scenarios.library.Scenario` attribute that stores it (``spec``
+#: and ``adversary`` would clash with ``Scenario.spec()`` and the flat ``adversary`` name).
+PART_ATTRS: dict[str, str] = {"world": "world", "spec": "family", "controller": "controller",
+                              "adversary": "lead"}
 
-@dataclass(frozen=True)
-class ScenarioParts:
-    """A scenario as its typed parts."""
+#: A Scenario attribute -> the classes its part can be (the spec family is one of two).
+PART_CLASSES: dict[str, tuple[type, ...]] = {
+    "world": (WorldSettings,), "family": (GapSpec, BandSpec), "controller": (ControllerSettings,),
+    "lead": (AdversarySettings,)}
 
-    world: WorldSettings
-    spec: SpecFamily
-    controller: ControllerSettings
-    adversary: AdversarySettings
+# The flat settings in the order summary.json's ``config``, results.csv's columns and ``rhsim
+# list`` show them: the order of the flat fields Scenario once had (a sweep refuses to resume a
+# results.csv whose columns differ).
+_FLAT_ORDER = (
+    "steps", "policy_frequency", "simulation_frequency", "gap0", "ego_speed0", "lead_speed0",
+    "a_min", "a_max", "al_min", "al_max", "d_safe", "d_max", "vl_min", "vl_max",
+    "assume_margin", "v_max", "v_target", "v_cap", "terminal_margin", "horizon", "eps",
+    "budget", "max_calls", "method", "reactive", "adversary", "adversary_start", "cut_in_time",
+    "cut_in_offset", "cut_in_window", "plant", "guarantee", "assume", "objective")
+_WHERE = {flat: (PART_ATTRS[table], f) for table, keys in TABLE_KEYS.items()
+          if table in PART_ATTRS for f, flat in keys.items()}
 
-    @property
-    def dynamics(self) -> Dynamics:
-        """What the spec family reads of the world and the lead."""
-        w, a = self.world, self.adversary
-        return Dynamics(w.policy_frequency, w.simulation_frequency, w.a_min, w.a_max,
-                        a.al_min, a.al_max, a.vl_min, a.vl_max)
-
-    def flat(self) -> dict:
-        """The flat settings of these parts (keys a spec family lacks are left out)."""
-        out = {}
-        for part in (self.world, self.spec, self.controller, self.adversary):
-            names = flat_names(type(part))
-            out.update({names[f.name]: getattr(part, f.name) for f in fields(part)})
-        return out
+#: Flat setting name -> (the Scenario attribute of its part, the part's field), in order: what
+#: ``--set KEY=VALUE``, a file's ``[scenario]`` table, ``summary.json``'s ``config`` and
+#: ``rhsim list`` name (``adversary_start`` is ``("lead", "start")``).
+FLAT: dict[str, tuple[str, str]] = {key: _WHERE[key] for key in _FLAT_ORDER}

@@ -41,7 +41,7 @@ the guarantee holds at the next state (the premise of ``mpc.loop``'s recursive-f
 claim; ``tests/scenarios/test_terminal.py`` checks it exactly at the set's boundary).
 Proof: docs/design.md, section 'The braking terminal set is invariant'.
 
-:class:`BandSpec` (``platoon``, selected by ``d_max > 0``) keeps the gap in the band
+:class:`BandSpec` (``platoon``; flat settings with ``d_max > 0`` build it) keeps the gap in the band
 ``[d_safe, d_max]`` and ``0 <= v <= v_max`` under the assumption ``vl_min <= vl <= vl_max``
 (judged with ``assume_margin``): a lead that could stop or escape faster than the ego may drive
 would make the band unwinnable. There is no braking tail (braking leaves the band): the
@@ -63,7 +63,7 @@ from __future__ import annotations
 import functools
 import math
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from fractions import Fraction
 
 import numpy as np
@@ -164,6 +164,17 @@ class SpecFamily(ABC):
     def check(self, dyn: Dynamics, gap0: float) -> None:  # noqa: B027 -- none by default
         """Cross-field checks of the family against the rest of the scenario."""
 
+    def unread(self) -> dict:
+        """The flat spec settings this family does not read, as a scenario's flat view shows
+        them (:meth:`flat`)."""
+        return {}
+
+    def flat(self) -> dict:
+        """Every flat spec setting (``scenarios.settings.TABLE_KEYS["spec"]``): the family's
+        fields and, for the keys it does not read, :meth:`unread` (so ``spec_family(**flat)``
+        is this family again)."""
+        return {**self.unread(), **{f.name: getattr(self, f.name) for f in fields(self)}}
+
     @abstractmethod
     def build(self, dyn: Dynamics) -> Spec:
         """The controller's :class:`mpc.loop.Spec`."""
@@ -229,6 +240,16 @@ class GapSpec(SpecFamily):
 
     v_cap: float = 35.0  # [m/s] speed bound used by the terminal condition
     terminal_margin: float = 1.0  # [m] extra gap the terminal condition keeps beyond d_safe
+
+    def unread(self) -> dict:
+        """No band: the flat ``d_max`` is 0."""
+        return {"d_max": 0.0}
+
+    def check(self, dyn: Dynamics, gap0: float) -> None:
+        if self.v_cap > self.v_max:
+            raise ProblemError(f"v_cap ({_g(self.v_cap)} m/s) must be <= v_max "
+                               f"({_g(self.v_max)} m/s): the terminal condition's speed bound "
+                               "must keep the speed limit", key="v_cap")
 
     def default_guarantee(self) -> tuple[Formula, str]:
         ast = conj(var("gap") >= self.d_safe, var("v") >= 0, var("v") <= self.v_max)
@@ -296,7 +317,11 @@ class BandSpec(SpecFamily):
     """The gap in the band ``[d_safe, d_max]`` behind a lead whose speed stays in
     ``[vl_min, vl_max]``, with the feedback law's invariant terminal set (module docstring)."""
 
-    d_max: float = 14.0  # [m] the band's upper end (> d_safe)
+    d_max: float = 14.0  # [m] the band's upper end (> d_safe); a flat 0: no band (the gap spec)
+
+    def unread(self) -> dict:
+        """The gap spec's terminal keys, which the band does not read: their defaults."""
+        return {"v_cap": GapSpec.v_cap, "terminal_margin": GapSpec.terminal_margin}
 
     @property
     def mid(self) -> Fraction:
@@ -368,9 +393,9 @@ class BandSpec(SpecFamily):
 
 
 def spec_family(d_max: float, **settings) -> SpecFamily:
-    """The family the flat settings name: ``d_max > 0`` is the band, else the gap spec; the
-    keys the family does not have are dropped (``v_cap``, ``terminal_margin`` for the band,
-    ``d_max = 0`` for the gap spec)."""
+    """The family the flat spec settings name, decided once, when a scenario is built from
+    them: ``d_max > 0`` is the band, else the gap spec. The keys the family does not read are
+    dropped (``v_cap``, ``terminal_margin`` for the band; ``d_max = 0`` for the gap spec)."""
     if d_max > 0:
         for key in ("v_cap", "terminal_margin"):
             settings.pop(key, None)

@@ -1,15 +1,17 @@
 """The checks of a :class:`scenarios.library.Scenario`'s settings, made when it is built (so a
-bad ``--set KEY=VALUE`` is reported before an episode starts).
+bad ``--set KEY=VALUE`` is reported before an episode starts): :func:`check_settings` on the
+flat settings, :func:`check_cross` on the built parts.
 
-Each field has a type and a range; the ranges are what the models and highway-env can carry
+Each flat setting has a type and a range; the ranges are what the models and highway-env can carry
 (a car's speeds and accelerations, a road a few km long) and what fits in time (steps,
 horizon). Errors are :class:`~synth.errors.ProblemError` (``ValueError``) or
-:class:`~synth.errors.ProblemTypeError` (also ``TypeError``) with ``key`` the field.
+:class:`~synth.errors.ProblemTypeError` (also ``TypeError``) with ``key`` the flat setting.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 
 from synth.errors import ProblemError, ProblemTypeError
 from synth.validate import MAX_HORIZON, MIN_EPS
@@ -24,7 +26,7 @@ MAX_ACCEL = 100.0  # [m/s^2]
 MAX_SPEED = 1000.0  # [m/s]
 MAX_TIME = 100_000.0  # [s]
 
-# field -> (kind, lo, hi, lo_open, hi_open, unit): kind "int", "float", "bool" or "str"
+# flat setting -> (kind, lo, hi, lo_open, hi_open, unit): kind "int", "float", "bool" or "str"
 _RULES: dict[str, tuple] = {
     "steps": ("int", 1, MAX_STEPS, False, False, "steps"),
     "policy_frequency": ("int", 1, MAX_FREQUENCY, False, False, "Hz"),
@@ -68,14 +70,15 @@ PLANTS = ("highway", "model")
 
 def check_scenario(sc) -> None:
     """Every check of ``sc``: :func:`check_settings`, then :func:`check_cross`."""
-    check_settings(sc)
+    check_settings(sc.to_dict())
     check_cross(sc)
 
 
-def check_settings(sc) -> None:
-    """Types, finiteness and ranges of every setting of ``sc`` (the flat names)."""
+def check_settings(settings: Mapping) -> None:
+    """Types, finiteness and ranges of every flat setting (``Scenario.to_dict()``, or the flat
+    settings a scenario is about to be built from)."""
     for key, (kind, lo, hi, lo_open, hi_open, unit) in _RULES.items():
-        v = getattr(sc, key)
+        v = settings[key]
         _check_type(key, v, kind)
         if kind in ("int", "float"):
             if kind == "float" and not math.isfinite(v):
@@ -89,8 +92,8 @@ def check_settings(sc) -> None:
 
 
 def check_cross(sc) -> None:
-    """The names and the cross-field sense of ``sc``'s parts (``sc.parts``): the method, the
-    adversary, the plant, the speed ranges, the spec family against the rest
+    """The names and the cross-field sense of ``sc``'s parts: the method, the adversary, the
+    plant, the speed ranges, the spec family against the rest
     (:meth:`scenarios.specs.SpecFamily.check`), the rates, the file's formulas, the world."""
     from synth import METHODS
 
@@ -104,7 +107,7 @@ def check_cross(sc) -> None:
     from synth.objective import ObjectiveError
 
     try:
-        sc.parts.spec.objective_spec()
+        sc.family.objective_spec()
     except ObjectiveError as exc:
         raise exc.located(None, "objective") from None
     from .adversaries import ADVERSARIES
@@ -115,10 +118,6 @@ def check_cross(sc) -> None:
     if sc.plant not in PLANTS:
         raise ProblemError(f"unknown plant {sc.plant!r}; expected one of {', '.join(PLANTS)}",
                            key="plant")
-    if sc.v_cap > sc.v_max:
-        raise ProblemError(f"v_cap ({_g(sc.v_cap)} m/s) must be <= v_max ({_g(sc.v_max)} m/s): "
-                           "the terminal condition's speed bound must keep the speed limit",
-                           key="v_cap")
     if not sc.vl_min < sc.vl_max:
         raise ProblemError(f"vl_min ({_g(sc.vl_min)} m/s) must be < vl_max ({_g(sc.vl_max)} "
                            "m/s): the lead's speed range", key="vl_min")
@@ -126,7 +125,7 @@ def check_cross(sc) -> None:
         raise ProblemError(f"lead_speed0 ({_g(sc.lead_speed0)} m/s) must be in [vl_min, vl_max] "
                            f"= [{_g(sc.vl_min)}, {_g(sc.vl_max)}] m/s: the assumption must hold "
                            "from the start", key="lead_speed0")
-    sc.parts.spec.check(sc.parts.dynamics, sc.gap0)
+    sc.family.check(sc.dynamics, sc.gap0)  # GapSpec: v_cap <= v_max; BandSpec: the band
     if sc.simulation_frequency % sc.policy_frequency:
         raise ProblemError(f"simulation_frequency ({sc.simulation_frequency} Hz) must be a "
                            f"multiple of policy_frequency ({sc.policy_frequency} Hz)",
@@ -134,7 +133,7 @@ def check_cross(sc) -> None:
     for key in ("guarantee", "assume"):
         if getattr(sc, key):
             check_formula(getattr(sc, key), key, sc.horizon)
-    sc.world(0)  # the world's own checks (speeds within highway-env's, ...) before any episode
+    sc.world_config(0)  # the world's own checks (speeds within highway-env's, ...) up front
     if sc.v_target > sc.v_max:
         raise ProblemError(f"v_target ({_g(sc.v_target)} m/s) must be <= v_max "
                            f"({_g(sc.v_max)} m/s): the goal cannot break the speed limit",

@@ -29,7 +29,7 @@ from __future__ import annotations
 import csv
 import json
 from collections import Counter
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
 
@@ -107,13 +107,13 @@ def _uncertified_run(summary_path: Path) -> bool:
 
 def _scenario(config: dict):
     from scenarios.library import Scenario
+    from scenarios.settings import FLAT
 
-    known = {f.name for f in fields(Scenario)}
-    unknown = sorted(set(config) - known)
+    unknown = sorted(set(config) - {"name", *FLAT})
     if unknown:
         raise ProblemError(f"summary.json config has unknown setting(s) {', '.join(unknown)}")
     try:
-        return Scenario(**config)
+        return Scenario.from_dict(config)
     except TypeError as exc:
         raise ProblemError(f"summary.json config is not a scenario: {exc}") from None
 

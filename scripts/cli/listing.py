@@ -1,12 +1,12 @@
 """``rhsim list``: the bundled scenarios, the adversaries, the controllers and every scenario
-setting with its unit, default and meaning (read from :class:`scenarios.library.Scenario`'s
-field comments, so the list cannot drift from the code)."""
+setting with its unit, default and meaning (read from the field comments of the scenario's
+parts, :mod:`scenarios.settings` and :mod:`scenarios.specs`, so the list cannot drift from the
+code)."""
 
 from __future__ import annotations
 
 import inspect
 import re
-from dataclasses import fields
 
 SECTIONS = ("scenarios", "adversaries", "controllers", "settings", "envs")
 
@@ -14,29 +14,37 @@ _FIELD = re.compile(r"^\s+(\w+): [\w| ]+ = .*?(?:#\s*(.*))?$")
 _UNIT = re.compile(r"^\[([^\]]*)\]\s*(.*)$")
 
 
-def setting_docs() -> list[dict]:
-    """One dict per Scenario setting: ``name, type, default, unit, doc``."""
-    from scenarios.library import Scenario
-
+def _field_comments(cls) -> dict[str, str]:
+    """A dataclass's field -> its line comment, over its class tree (the subclass wins)."""
     comments: dict[str, str] = {}
-    try:
-        for line in inspect.getsource(Scenario).splitlines():
-            m = _FIELD.match(line)
-            if m:
-                comments[m.group(1)] = (m.group(2) or "").strip()
-    except (OSError, TypeError):  # no source (a frozen install): names and defaults only
-        pass
-    default = Scenario()
+    for c in reversed(cls.__mro__[:-1]):
+        try:
+            for line in inspect.getsource(c).splitlines():
+                m = _FIELD.match(line)
+                if m:
+                    comments[m.group(1)] = (m.group(2) or "").strip()
+        except (OSError, TypeError):  # no source (a frozen install): names and defaults only
+            pass
+    return comments
+
+
+def setting_docs() -> list[dict]:
+    """One dict per flat scenario setting (:data:`scenarios.settings.FLAT`, in its order):
+    ``name, type, default, unit, doc``; the default is :class:`~scenarios.library.Scenario`'s
+    flat view, the doc its part's field comment."""
+    from scenarios.library import Scenario
+    from scenarios.settings import FLAT, PART_CLASSES
+
+    comments = {attr: [_field_comments(c) for c in classes]
+                for attr, classes in PART_CLASSES.items()}
+    default = Scenario().to_dict()
     out = []
-    for f in fields(Scenario):
-        if f.name == "name":
-            continue
-        text = comments.get(f.name, "")
+    for key, (attr, field) in FLAT.items():
+        text = next((c[field] for c in comments[attr] if field in c), "")
         m = _UNIT.match(text)
         unit, doc = (m.group(1), m.group(2)) if m else ("", text)
-        out.append({"name": f.name, "type": type(getattr(default, f.name)).__name__,
-                    "default": getattr(default, f.name), "unit": "" if unit == "-" else unit,
-                    "doc": doc})
+        out.append({"name": key, "type": type(default[key]).__name__, "default": default[key],
+                    "unit": "" if unit == "-" else unit, "doc": doc})
     return out
 
 

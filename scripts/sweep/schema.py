@@ -20,13 +20,11 @@ TIMING_COLUMNS = ("latency_median_ms", "latency_p95_ms", "latency_max_ms", "wall
 
 
 def setting_columns() -> list[str]:
-    """One column per scenario setting (every field but ``name`` and ``adversary``, which
-    are key columns)."""
-    from dataclasses import fields
+    """One column per flat scenario setting (:data:`scenarios.settings.FLAT`, in its order)
+    but ``adversary``, a key column."""
+    from scenarios.settings import FLAT
 
-    from scenarios.library import Scenario
-
-    return [f.name for f in fields(Scenario) if f.name not in ("name", "adversary")]
+    return [key for key in FLAT if key != "adversary"]
 
 
 def columns(grid_keys: Sequence[str] = ()) -> list[str]:

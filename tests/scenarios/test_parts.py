@@ -9,6 +9,8 @@ user controller observes is what the run recorded).
 
 from __future__ import annotations
 
+import dataclasses
+import pickle
 import subprocess
 import sys
 from dataclasses import fields
@@ -26,7 +28,15 @@ from scenarios.controllers import (
 )
 from scenarios.episode import run_episode
 from scenarios.library import BUNDLED, Scenario, get_scenario, load_scenario_file
-from scenarios.settings import TABLE_KEYS, flat_names
+from scenarios.settings import (
+    FLAT,
+    PART_ATTRS,
+    TABLE_KEYS,
+    AdversarySettings,
+    ControllerSettings,
+    WorldSettings,
+    flat_names,
+)
 from scenarios.specs import BandSpec, GapSpec, number_text
 from synth import parse
 from synth.errors import ProblemError, ProblemTypeError
@@ -92,37 +102,85 @@ def test_an_implication_assumption_stays_whole():
 
 def test_d_max_selects_the_family():
     follow, platoon = get_scenario("follow"), get_scenario("platoon")
-    assert type(follow.parts.spec) is GapSpec and type(platoon.parts.spec) is BandSpec
+    assert type(follow.family) is GapSpec and type(platoon.family) is BandSpec
     assert follow.spec().tail == (follow.a_min,) and follow.spec().feedback is None
     assert platoon.spec().tail is None and platoon.spec().feedback is not None
     off = platoon.with_settings({"d_max": "0"})
-    assert type(off.parts.spec) is GapSpec and off.phi_text.startswith("vl >= 9 -> (gap >= 8 &")
+    assert type(off.family) is GapSpec and off.phi_text.startswith("vl >= 9 -> (gap >= 8 &")
+    assert off.d_max == 0.0 and off.v_cap == GapSpec.v_cap  # the gap spec's default
     with pytest.raises(ProblemError, match="no gap band"):
         follow.band_invariant()
+    on = follow.with_settings({"d_max": "12", "gap0": "8", "al_min": "-2", "al_max": "2",
+                               "vl_min": "10", "vl_max": "30", "lead_speed0": "20"})
+    assert type(on.family) is BandSpec and on.family.d_max == 12.0 == on.d_max
+    assert on.phi_text == "vl >= 9 & vl <= 31 -> (gap >= 5 & gap <= 12 & v >= 0 & v <= 40)"
+    # the keys the band does not read are checked, then dropped: the flat view shows defaults
+    assert follow.with_settings({"v_cap": "30", "d_max": "0"}).v_cap == 30.0
+    assert platoon.with_settings({"v_cap": "30"}) == platoon and platoon.v_cap == 35.0
+    with pytest.raises(ProblemError, match=r"v_cap must be in \(0"):
+        platoon.with_settings({"v_cap": "0"})
+    # the band reads no v_cap, so it does not bound v_max; the gap spec's does
+    assert platoon.with_settings({"v_max": "32"}).v_max == 32.0
+    with pytest.raises(ProblemError, match="v_cap .35 m/s. must be <= v_max") as exc:
+        platoon.with_settings({"v_max": "32", "d_max": "0"})
+    assert exc.value.key == "v_cap"
 
 
-@pytest.mark.parametrize("name", BUNDLED)
-def test_parts_and_flat_settings_name_the_same_scenario(name):
-    sc = get_scenario(name)
-    assert Scenario.from_parts(sc.name, sc.parts) == sc
+def test_a_file_based_on_platoon_can_drop_the_band(tmp_path):
+    f = _write(tmp_path, '[scenario]\nbase = "platoon"\n[spec]\nd_max = 0\nv_cap = 30\n')
+    sc = load_scenario_file(f)
+    assert type(sc.family) is GapSpec and sc.v_cap == 30.0 and sc.d_safe == 8.0
+    assert sc == get_scenario("platoon").with_settings({"d_max": "0", "v_cap": "30"}) \
+        .replace(name="mine")
+
+
+@pytest.mark.parametrize("name, settings", [*((n, {}) for n in BUNDLED), *VARIANTS])
+def test_parts_and_flat_settings_name_the_same_scenario(name, settings):
+    sc = get_scenario(name).with_settings(settings)
+    assert Scenario.from_parts(sc.name, world=sc.world, spec=sc.family,
+                               controller=sc.controller, adversary=sc.lead) == sc
     flat = sc.to_dict()
-    for part in (sc.parts.world, sc.parts.spec, sc.parts.controller, sc.parts.adversary):
+    assert list(flat) == ["name", *FLAT] and Scenario.from_dict(flat) == sc
+    assert pickle.loads(pickle.dumps(sc)) == sc
+    for table, attr in PART_ATTRS.items():
+        part = getattr(sc, attr)
         for f, key in flat_names(type(part)).items():
             assert getattr(part, f) == flat[key] == getattr(sc, key)
-    assert sc.parts.dynamics.period == sc.period
+            assert TABLE_KEYS[table][f] == key and FLAT[key] == (attr, f)
+    assert sc.dynamics.period == sc.period
+
+
+def test_flat_settings_are_read_only_aliases():
+    sc = get_scenario("follow")
+    assert sc.adversary == sc.lead.name == "worst-case" and sc.gap0 == sc.world.gap0
+    assert sc.adversary_start == sc.lead.start and sc.horizon == sc.controller.horizon
+    assert "gap0" in dir(sc)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        sc.gap0 = 3.0
+    with pytest.raises(AttributeError, match="'nope'"):
+        sc.nope  # noqa: B018
+    assert sc.replace(gap0=20.0) == sc.with_settings({"gap0": "20"})
+    with pytest.raises(ProblemError, match="unknown setting.s. nope") as exc:
+        Scenario.from_dict({"gap0": 20.0, "nope": 1})
+    assert exc.value.key == "nope"
+    with pytest.raises(ProblemTypeError, match="gap0 must be a number"):
+        Scenario.from_dict({"gap0": "20"})
+    with pytest.raises(ProblemTypeError, match="world must be a WorldSettings"):
+        Scenario(world=ControllerSettings())
+    with pytest.raises(ProblemError, match=r"\[gap0\].*gap0 must be in"):
+        Scenario(world=WorldSettings(gap0=-1.0))
+    assert Scenario.from_parts("x", adversary=AdversarySettings(start=3)).adversary_start == 3
 
 
 def test_part_defaults_are_the_scenarios():
     default = Scenario()
-    for cls in (GapSpec, BandSpec, *(type(p) for p in (default.parts.world,
-                                                       default.parts.controller,
-                                                       default.parts.adversary))):
+    for cls in (GapSpec, BandSpec, WorldSettings, ControllerSettings, AdversarySettings):
         for f in fields(cls):
             key = flat_names(cls)[f.name]
             if key != "d_max":  # the band's own default; a Scenario's 0 is "no band"
                 assert f.default == getattr(default, key), (cls.__name__, f.name)
-    flat = {f.name for f in fields(Scenario)} - {"name"}
-    assert flat == {k for keys in TABLE_KEYS.values() for k in keys.values()}
+    assert set(FLAT) == {k for keys in TABLE_KEYS.values() for k in keys.values()}
+    assert [f.name for f in fields(Scenario)] == ["name", *PART_ATTRS.values()]
 
 
 def test_dotted_settings_are_the_flat_ones():
@@ -149,7 +207,7 @@ def test_file_tables_are_the_flat_keys(tmp_path):
         "gap0": "20", "steps": "7", "horizon": "5", "adversary": "hard-brake",
         "adversary_start": "3", "d_safe": "6"})
     got = load_scenario_file(tables)
-    assert got == Scenario(**{**flat.to_dict(), "name": "mine", "guarantee": "gap >= 6"})
+    assert got == Scenario.from_dict({**flat.to_dict(), "name": "mine", "guarantee": "gap >= 6"})
 
 
 @pytest.mark.parametrize("text, key, err", [

@@ -292,7 +292,7 @@ def test_sweep_records_every_setting_keeps_trajectories_and_compares_controllers
                                                                                   capsys):
     import csv
 
-    from scenarios.library import Scenario
+    from scenarios.settings import FLAT
 
     out = tmp_path / "sw"
     assert main(["sweep", "follow", "--seeds", "0:1", "--workers", "1", "--quiet",
@@ -301,7 +301,7 @@ def test_sweep_records_every_setting_keeps_trajectories_and_compares_controllers
                  "--keep-trajectories", "--out", str(out)]) == 0
     rows = list(csv.DictReader((out / "results.csv").open()))
     assert sorted(r["controller"] for r in rows) == ["idm", "rhc"]
-    settings = {f.name for f in __import__("dataclasses").fields(Scenario)} - {"name"}
+    settings = set(FLAT)  # every flat setting is a column
     assert settings <= set(rows[0]) and "config_hash" not in rows[0]
     assert {r["gap0"] for r in rows} == {"22.0"} and {r["horizon"] for r in rows} == {"3"}
     report = (out / "report.md").read_text()
