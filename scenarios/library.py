@@ -42,7 +42,6 @@ STL text over ``gap, v, vl, a, al`` that replaces the family's guarantee and ass
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
@@ -335,7 +334,7 @@ def _base(base_name, stem: str, src: str) -> Scenario:
     if not isinstance(base_name, str) or base_name not in BUNDLED:
         raise ProblemError(f"unknown base {base_name!r}; bundled scenarios: "
                            f"{', '.join(BUNDLED)}", src, key="scenario.base")
-    return dataclasses.replace(get_scenario(base_name), name=stem)
+    return get_scenario(base_name).replace(name=stem)
 
 
 def _file_changes(data: dict, base: Scenario, src: str) -> tuple[dict, dict[str, str]]:
