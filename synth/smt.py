@@ -378,6 +378,19 @@ def _const(x) -> Fraction | None:
     return to_fraction(x)
 
 
+def _entry(trace: SymTrace, name: str, t: int):
+    """``trace[name][t]``, or a TraceError naming the missing signal or step."""
+    try:
+        seq = trace[name]
+    except KeyError:
+        raise TraceError(
+            f"signal {name!r} is not in the symbolic trace (has: {', '.join(sorted(trace))})"
+        ) from None
+    if t >= len(seq):
+        raise TraceError(f"signal {name!r} has no value at step {t} (length {len(seq)})")
+    return seq[t]
+
+
 def linear_value(p: Pred, trace: SymTrace, t: int):
     """``sum c_i s_i(t) - const``: the signed quantity of a predicate before its sign.
 
@@ -386,15 +399,7 @@ def linear_value(p: Pred, trace: SymTrace, t: int):
     parts = []
     folded = -p.const
     for name, c in p.terms:
-        try:
-            seq = trace[name]
-        except KeyError:
-            raise TraceError(
-                f"signal {name!r} is not in the symbolic trace (has: {', '.join(sorted(trace))})"
-            ) from None
-        if t >= len(seq):
-            raise TraceError(f"signal {name!r} has no value at step {t} (length {len(seq)})")
-        s = seq[t]
+        s = _entry(trace, name, t)
         k = _const(s)
         if k is not None:
             folded += c * k
@@ -557,62 +562,146 @@ class _Holds(_Encoding, FormulaVisitor):
 # --------------------------------------------------------------------------- thresholds
 
 
-def at_least(phi: Formula, trace: SymTrace, c=0, t: int = 0, strict: bool = False) -> z3.BoolRef:
+def at_least(phi: Formula, trace: SymTrace, c=0, t: int = 0, strict: bool = False, *,
+             terms: Terms | None = None) -> z3.BoolRef:
     """Z3 formula true iff ``rho(phi, t) >= c`` (``> c`` when ``strict``).
 
     With ``c = eps > 0`` this is the eps-strengthened formula of the paper's eps-completeness
     argument (Thm. "eps-Completeness"): it ignores the predicates' own strictness, which only
     matters at robustness exactly 0. ``c`` may be a :class:`Threshold` (a Z3 variable).
+
+    ``terms`` chooses the form of the (equivalent) terms; Z3's models depend on it
+    (:class:`Terms`), so each solver keeps the form it was measured with:
+
+    * ``None`` (default): each predicate's robustness on one side of its comparison and the
+      threshold on the other (``-(x - 3) >= c``), negation as ``Not`` with the strictness
+      flipped, ``true``/``false`` folded out of conjunctions and disjunctions;
+    * a builder (the affine solvers pass :data:`CACHED`): negation pushed into the
+      predicates (``rho(!f) >= c`` is ``rho(f) <= -c``), each predicate one comparison of its
+      symbolic part with one constant built by ``terms`` (``S >= c - c0``, ``S <= -c - c0``;
+      a threshold variable joins ``S``: ``S - m >= -c0``), and/or nodes not folded.
     """
     _check(phi, trace, t)
-    return _AtLeast(trace).visit(phi, t, c if isinstance(c, Threshold) else to_fraction(c),
-                                 strict)
+    return _AtLeast(trace, terms).visit(
+        phi, t, c if isinstance(c, Threshold) else to_fraction(c), strict, False)
 
 
 class _AtLeast(_Encoding, FormulaVisitor):
-    """``visit(phi, t, c, strict)``: ``rho(phi, t) >= c`` (``> c`` when ``strict``) as a
-    Boolean formula over the predicates shifted by ``c`` (min/max commute with thresholds)."""
+    """``visit(phi, t, c, strict, up)``: ``rho(phi, t) >= c`` (``<= c`` when ``up``; ``>`` or
+    ``<`` when ``strict``) as a Boolean formula over the predicates shifted by ``c`` (min/max
+    commute with thresholds, and swap under ``up``). ``up`` is only ever set with a builder
+    (:func:`at_least`), which pushes negation into the predicates."""
 
-    __slots__ = ()
+    __slots__ = ("terms", "moved")
 
-    def visit_bool_const(self, phi: BoolConst, t: int, c, strict: bool):
-        # rho(true) = +inf >= c always; rho(false) = -inf never
-        return z3.BoolVal(phi.value)
+    def __init__(self, trace: SymTrace, terms: Terms | None):
+        super().__init__(trace)
+        self.terms = terms
+        self.moved: dict[int, z3.ArithRef] = {}
 
-    def visit_pred(self, phi: Pred, t: int, c, strict: bool):
+    def _join(self, xs, conj: bool) -> z3.BoolRef:
+        if self.terms is None:  # folds constants (and stops at an absorbing one)
+            return _and(xs) if conj else _or(xs)
+        xs = list(xs)
+        return conjunction(xs) if conj else disjunction(xs)
+
+    def _negated(self, f: Formula, t: int, c, strict: bool, up: bool) -> z3.BoolRef:
+        """``rho(!f, t) >= c`` (``<= c`` when ``up``)."""
+        if self.terms is None:
+            # rho(!f) >= c <=> !(rho(f) > -c);   rho(!f) > c <=> !(rho(f) >= -c)
+            return _not(self.visit(f, t, -c, not strict, up))
+        return self.visit(f, t, -c, strict, not up)  # rho(!f) >= c <=> rho(f) <= -c
+
+    def visit_bool_const(self, phi: BoolConst, t: int, c, strict: bool, up: bool):
+        # rho(true) = +inf >= c always; rho(false) = -inf never (and the reverse for <= c)
+        return z3.BoolVal(phi.value != up)
+
+    def visit_pred(self, phi: Pred, t: int, c, strict: bool, up: bool):
+        if self.terms is not None:
+            return self._compare(phi, t, c, strict, up)
         v = linear_value(phi, self.trace, t)
         r = v if phi.sign > 0 else -v
         return _cmp(r, ">" if strict else ">=", c)
 
-    def visit_not(self, phi: Not, t: int, c, strict: bool):
-        # rho(!f) >= c  <=>  rho(f) <= -c  <=>  !(rho(f) > -c);   rho(!f) > c <=> !(rho(f) >= -c)
-        return _not(self.visit(phi.arg, t, -c, not strict))
+    def _compare(self, p: Pred, t: int, c, strict: bool, up: bool) -> z3.BoolRef:
+        """``k (S + c0) >= d`` for ``rho(p, t) >= c`` (``k = sign``, ``d = c``) or ``<= c``
+        (``k = -sign``, ``d = -c``), with ``S + c0`` the predicate's linear value (``S`` its
+        symbolic part): one comparison ``S >= d - c0`` (``k = 1``) or ``S <= -d - c0`` for a
+        number ``d``, ``S - d >= -c0`` or ``S + d <= -c0`` for a threshold variable."""
+        b = self.terms
+        k, d = (-p.sign, -c) if up else (p.sign, c)
+        lhs: list[z3.ArithRef] = []
+        c0 = -p.const
+        tr = self.trace
+        for name, a in p.terms:
+            try:
+                x = tr[name][t]
+            except (KeyError, IndexError):
+                x = _entry(tr, name, t)  # raises the TraceError naming what is missing
+            if isinstance(x, Fraction):
+                c0 += a * x
+            elif isinstance(x, z3.ExprRef):
+                lhs.append(b.scaled(a, x))
+            else:
+                c0 += a * to_fraction(x)
+        if isinstance(d, Threshold):
+            lhs.append(self._moved(d, k))
+            rhs = -c0
+        else:
+            if not lhs:
+                return z3.BoolVal(k * c0 > d if strict else k * c0 >= d)
+            rhs = k * d - c0
+        s = lhs[0] if len(lhs) == 1 else add(lhs)
+        core = z3.z3core
+        mk = ((core.Z3_mk_gt if strict else core.Z3_mk_ge) if k > 0
+              else (core.Z3_mk_lt if strict else core.Z3_mk_le))
+        return z3.BoolRef(mk(s.ctx.ref(), s.as_ast(), b.const(rhs).as_ast()), s.ctx)
 
-    def visit_and(self, phi: And, t: int, c, strict: bool):
-        return _and(self.visit(a, t, c, strict) for a in phi.args)
+    def _moved(self, d: Threshold, k: int) -> z3.ArithRef:
+        """The threshold's term moved to the predicate's side: ``-d`` (``k > 0``) or ``d``,
+        built once per call (one variable per call: ``d`` is ``+-`` the top-level one)."""
+        key = k * d.sign
+        hit = self.moved.get(key)
+        if hit is None:
+            hit = self.moved[key] = (-d).term() if k > 0 else d.term()
+        return hit
 
-    def visit_or(self, phi: Or, t: int, c, strict: bool):
-        return _or(self.visit(a, t, c, strict) for a in phi.args)
+    def visit_not(self, phi: Not, t: int, c, strict: bool, up: bool):
+        return self._negated(phi.arg, t, c, strict, up)
 
-    def visit_implies(self, phi: Implies, t: int, c, strict: bool):
-        return _or([_not(self.visit(phi.lhs, t, -c, not strict)),
-                    self.visit(phi.rhs, t, c, strict)])
+    def visit_and(self, phi: And, t: int, c, strict: bool, up: bool):
+        return self._join((self.visit(a, t, c, strict, up) for a in phi.args), not up)
+
+    def visit_or(self, phi: Or, t: int, c, strict: bool, up: bool):
+        return self._join((self.visit(a, t, c, strict, up) for a in phi.args), up)
+
+    def visit_implies(self, phi: Implies, t: int, c, strict: bool, up: bool):
+        return self._join([self._negated(phi.lhs, t, c, strict, up),
+                           self.visit(phi.rhs, t, c, strict, up)], up)
 
     @memoized
-    def visit_always(self, phi: Always, t: int, c, strict: bool):
-        return _and(self.visit(phi.arg, k, c, strict) for k in range(t + phi.a, t + phi.b + 1))
+    def visit_always(self, phi: Always, t: int, c, strict: bool, up: bool):
+        return self._join((self.visit(phi.arg, k, c, strict, up)
+                           for k in range(t + phi.a, t + phi.b + 1)), not up)
 
     @memoized
-    def visit_eventually(self, phi: Eventually, t: int, c, strict: bool):
-        return _or(self.visit(phi.arg, k, c, strict) for k in range(t + phi.a, t + phi.b + 1))
+    def visit_eventually(self, phi: Eventually, t: int, c, strict: bool, up: bool):
+        return self._join((self.visit(phi.arg, k, c, strict, up)
+                           for k in range(t + phi.a, t + phi.b + 1)), up)
 
     @memoized
-    def visit_until(self, phi: Until, t: int, c, strict: bool):
+    def visit_until(self, phi: Until, t: int, c, strict: bool, up: bool):
+        # Each form encodes the operands in its measured order (the order fixes the new
+        # terms' ids, on which Z3's search depends): lhs first by default, rhs with a builder.
+        rhs_first = self.terms is not None
         options = []
         for k in range(t + phi.a, t + phi.b + 1):
-            before = [self.visit(phi.lhs, j, c, strict) for j in range(t, k)]
-            options.append(_and([self.visit(phi.rhs, k, c, strict), *before]))
-        return _or(options)
+            head = self.visit(phi.rhs, k, c, strict, up) if rhs_first else None
+            before = [self.visit(phi.lhs, j, c, strict, up) for j in range(t, k)]
+            if not rhs_first:
+                head = self.visit(phi.rhs, k, c, strict, up)
+            options.append(self._join([head, *before], not up))
+        return self._join(options, up)
 
 
 # --------------------------------------------------------------------------- robustness term

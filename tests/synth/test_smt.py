@@ -5,7 +5,9 @@ For random formulas (every node type) and random traces with dyadic values (exac
 * ``robustness_term`` over Z3 variables, with the trace's values substituted and simplified,
   is the rational ``synth.robustness.robustness`` computes (and is +-inf exactly when the term
   cannot be built);
-* ``at_least(phi, tr, c)`` is ``rho >= c`` (``> c`` when strict), including at ``rho == c``;
+* ``at_least(phi, tr, c)`` is ``rho >= c`` (``> c`` when strict), including at ``rho == c``,
+  in both of its forms (the default and the builder form ``terms=CACHED``), for a number and
+  for a threshold variable ``c``, on symbolic traces and on traces mixing numbers and terms;
 * ``holds`` is the Boolean semantics ``synth.reference.satisfied_naive``.
 """
 
@@ -22,7 +24,7 @@ from hypothesis import strategies as st
 from synth.errors import SynthError, TraceError
 from synth.reference import satisfied_naive
 from synth.robustness import robustness
-from synth.smt import VarStore, at_least, holds, q, robustness_term
+from synth.smt import CACHED, Threshold, VarStore, at_least, holds, q, robustness_term
 from synth.stl import (
     FALSE,
     OPS,
@@ -131,6 +133,33 @@ def test_at_least_is_the_robustness_threshold(phi, trace, data):
             assert z3.is_true(enc) or z3.is_false(enc), enc
             want = rho > c if strict else rho >= c
             assert z3.is_true(enc) == want, (str(phi), t, c, strict, rho)
+
+
+@settings(SETTINGS, max_examples=40)
+@given(formulas, traces, st.data())
+def test_the_builder_form_is_the_robustness_threshold(phi, trace, data):
+    """``at_least(..., terms=CACHED)`` (negation pushed into the predicates, one comparison
+    per predicate) decides the same threshold: for a number, for a threshold variable bound
+    to the number, and on a trace whose entries are partly numbers (folded) and partly Z3
+    variables."""
+    t = data.draw(st.sampled_from(list(_t_values(phi))))
+    rho = robustness(phi, {n: [float(v) for v in vs] for n, vs in trace.items()}, t)
+    r = Fraction(0) if math.isinf(rho) else Fraction(rho)
+    store, sym = _symbolic()
+    fixed = data.draw(st.lists(st.booleans(), min_size=T_LEN, max_size=T_LEN))
+    mixed = {n: [Fraction(trace[n][k]) if fixed[k] else v for k, v in enumerate(vs)]
+             for n, vs in sym.items()}
+    m = z3.Real("m")
+    for c in (r, r - Fraction(1, 8), r + Fraction(1, 8)):
+        for strict in (False, True):
+            want = rho > c if strict else rho >= c
+            for tr in (sym, mixed):
+                enc = _substitute(at_least(phi, tr, c, t, strict=strict, terms=CACHED),
+                                  store, trace)
+                assert z3.is_true(enc) == want, (str(phi), t, c, strict, rho)
+                var = at_least(phi, tr, Threshold(m), t, strict=strict, terms=CACHED)
+                enc = _substitute(z3.substitute(var, (m, q(c))), store, trace)
+                assert z3.is_true(enc) == want, (str(phi), t, c, strict, rho, "variable")
 
 
 @SETTINGS
