@@ -209,9 +209,10 @@ def test_budget_gives_unknown():
 
 
 def test_margin_encoding_matches_at_least():
-    """The candidate query's guard encoding (synth.solvers.affine_guard) agrees with
-    synth.smt.at_least and with the numeric robustness on random traces, on folded traces
-    (numbers) and on symbolic ones (the trace of the shared unrolling)."""
+    """The candidate query's guards (synth.solvers.affine_guard: at_least's builder form,
+    terms=CACHED) agree with at_least's default form and with the numeric robustness on
+    random traces, on folded traces (numbers) and on symbolic ones (the trace of the shared
+    unrolling)."""
     rng = np.random.default_rng(5)
     phi = parse("F[0,2](x >= 1) & G[0,2](x <= 3 | !(y >= 0)) & (x >= 0 U[1,2] y >= 1)")
     m = z3.Real("m")

@@ -176,6 +176,28 @@ def test_holds_is_the_boolean_semantics(phi, trace, data):
     assert z3.is_true(direct) == want
 
 
+def test_the_builder_form_makes_one_comparison_per_predicate():
+    """The terms of at_least's builder form, derived by hand (Z3's models depend on them):
+    numbers fold into one constant on the right, a threshold variable joins the symbolic side,
+    negation reaches the predicate as the opposite comparison, connectives stay unfolded."""
+    x, m = z3.Real("x"), z3.Real("m")
+    tr = {"x": [x], "y": [Fraction(1, 2)]}
+    p = pred({"x": 1, "y": -1}, "<=", Fraction(3, 4))  # rho = 3/4 - x + 1/2
+    cases = [
+        (p, Threshold(m), "(<= (+ x m) (/ 5.0 4.0))"),  # 5/4 - x >= m
+        (p, Fraction(1, 40), "(<= x (/ 49.0 40.0))"),
+        (Not(p), Threshold(m), "(>= (+ x (- m)) (/ 5.0 4.0))"),  # x - 5/4 >= m
+        (Not(p), Fraction(1, 40), "(>= x (/ 51.0 40.0))"),
+        (Implies(pred({"y": 1}, ">=", 0), p), Fraction(0),  # rho(y >= 0) = 1/2: lhs false
+         "(or false (<= x (/ 5.0 4.0)))"),
+        (Always(0, 0, Not(p)), Fraction(0), "(>= x (/ 5.0 4.0))"),
+    ]
+    for phi, c, want in cases:
+        assert at_least(phi, tr, c, terms=CACHED).sexpr() == want, (phi, c)
+        assert at_least(phi, tr, c, strict=True, terms=CACHED).sexpr() == want.replace(
+            "(<=", "(<").replace("(>=", "(>"), (phi, c)
+
+
 def test_strictness_matters_only_to_holds():
     # x > 1 at x = 1: robustness 0, Boolean false; at_least(., 0) is rho >= 0: true
     tr = {"x": [Fraction(1)]}
