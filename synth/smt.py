@@ -9,7 +9,9 @@ per step within one call):
 * :func:`holds` -- the Boolean semantics (each predicate with its own strictness);
 * :func:`at_least` -- the threshold form ``rho(phi, t) >= c`` (or ``> c`` with ``strict``).
   Because min/max commute with thresholds, this is a plain Boolean formula over the
-  predicates shifted by ``c``; it is how the eps-strengthened formula reaches the solver;
+  predicates shifted by ``c``; it is how the eps-strengthened formula reaches every solver
+  (the affine solvers ask for its builder form, ``terms=CACHED``: one comparison per
+  predicate, negation pushed into the predicates);
 * :func:`robustness_term` -- the robustness value itself as a Z3 term (``If``-trees for min and
   max), for optimization oracles and for checking the numeric evaluator.
 
