@@ -5,7 +5,9 @@ For random formulas (every node type) and random traces with dyadic values (exac
 * ``robustness_term`` over Z3 variables, with the trace's values substituted and simplified,
   is the rational ``synth.robustness.robustness`` computes (and is +-inf exactly when the term
   cannot be built);
-* ``at_least(phi, tr, c)`` is ``rho >= c`` (``> c`` when strict), including at ``rho == c``;
+* ``at_least(phi, tr, c)`` is ``rho >= c`` (``> c`` when strict), including at ``rho == c``,
+  in both of its forms (the default and the builder form ``terms=CACHED``), for a number and
+  for a threshold variable ``c``, on symbolic traces and on traces mixing numbers and terms;
 * ``holds`` is the Boolean semantics ``synth.reference.satisfied_naive``.
 """
 
@@ -22,7 +24,7 @@ from hypothesis import strategies as st
 from synth.errors import SynthError, TraceError
 from synth.reference import satisfied_naive
 from synth.robustness import robustness
-from synth.smt import VarStore, at_least, holds, q, robustness_term
+from synth.smt import CACHED, Threshold, VarStore, at_least, holds, q, robustness_term
 from synth.stl import (
     FALSE,
     OPS,
@@ -133,6 +135,33 @@ def test_at_least_is_the_robustness_threshold(phi, trace, data):
             assert z3.is_true(enc) == want, (str(phi), t, c, strict, rho)
 
 
+@settings(SETTINGS, max_examples=40)
+@given(formulas, traces, st.data())
+def test_the_builder_form_is_the_robustness_threshold(phi, trace, data):
+    """``at_least(..., terms=CACHED)`` (negation pushed into the predicates, one comparison
+    per predicate) decides the same threshold: for a number, for a threshold variable bound
+    to the number, and on a trace whose entries are partly numbers (folded) and partly Z3
+    variables."""
+    t = data.draw(st.sampled_from(list(_t_values(phi))))
+    rho = robustness(phi, {n: [float(v) for v in vs] for n, vs in trace.items()}, t)
+    r = Fraction(0) if math.isinf(rho) else Fraction(rho)
+    store, sym = _symbolic()
+    fixed = data.draw(st.lists(st.booleans(), min_size=T_LEN, max_size=T_LEN))
+    mixed = {n: [Fraction(trace[n][k]) if fixed[k] else v for k, v in enumerate(vs)]
+             for n, vs in sym.items()}
+    m = z3.Real("m")
+    for c in (r, r - Fraction(1, 8), r + Fraction(1, 8)):
+        for strict in (False, True):
+            want = rho > c if strict else rho >= c
+            for tr in (sym, mixed):
+                enc = _substitute(at_least(phi, tr, c, t, strict=strict, terms=CACHED),
+                                  store, trace)
+                assert z3.is_true(enc) == want, (str(phi), t, c, strict, rho)
+                var = at_least(phi, tr, Threshold(m), t, strict=strict, terms=CACHED)
+                enc = _substitute(z3.substitute(var, (m, q(c))), store, trace)
+                assert z3.is_true(enc) == want, (str(phi), t, c, strict, rho, "variable")
+
+
 @SETTINGS
 @given(formulas, traces, st.data())
 def test_holds_is_the_boolean_semantics(phi, trace, data):
@@ -145,6 +174,28 @@ def test_holds_is_the_boolean_semantics(phi, trace, data):
     # and directly on numbers
     direct = z3.simplify(holds(phi, trace, t))
     assert z3.is_true(direct) == want
+
+
+def test_the_builder_form_makes_one_comparison_per_predicate():
+    """The terms of at_least's builder form, derived by hand (Z3's models depend on them):
+    numbers fold into one constant on the right, a threshold variable joins the symbolic side,
+    negation reaches the predicate as the opposite comparison, connectives stay unfolded."""
+    x, m = z3.Real("x"), z3.Real("m")
+    tr = {"x": [x], "y": [Fraction(1, 2)]}
+    p = pred({"x": 1, "y": -1}, "<=", Fraction(3, 4))  # rho = 3/4 - x + 1/2
+    cases = [
+        (p, Threshold(m), "(<= (+ x m) (/ 5.0 4.0))"),  # 5/4 - x >= m
+        (p, Fraction(1, 40), "(<= x (/ 49.0 40.0))"),
+        (Not(p), Threshold(m), "(>= (+ x (- m)) (/ 5.0 4.0))"),  # x - 5/4 >= m
+        (Not(p), Fraction(1, 40), "(>= x (/ 51.0 40.0))"),
+        (Implies(pred({"y": 1}, ">=", 0), p), Fraction(0),  # rho(y >= 0) = 1/2: lhs false
+         "(or false (<= x (/ 5.0 4.0)))"),
+        (Always(0, 0, Not(p)), Fraction(0), "(>= x (/ 5.0 4.0))"),
+    ]
+    for phi, c, want in cases:
+        assert at_least(phi, tr, c, terms=CACHED).sexpr() == want, (phi, c)
+        assert at_least(phi, tr, c, strict=True, terms=CACHED).sexpr() == want.replace(
+            "(<=", "(<").replace("(>=", "(>"), (phi, c)
 
 
 def test_strictness_matters_only_to_holds():
