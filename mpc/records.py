@@ -67,6 +67,7 @@ class Candidate(StrEnum):
     CONTINUED = "continued strategy"  # reactive: the last strategy continued
     FEEDBACK = "feedback law"     # reactive: Spec.feedback on every planned row
     AFFINE = "affine search"      # reactive: solve_affine's strategy
+    OPTIMAL_STRATEGY = "objective-best strategy"  # reactive: Spec.objective minimized
     SHIFTED = "shifted plan"      # shifted: the previous plan shifted, re-verified
     SAFE_ACTION = "safe action"   # fallback: Spec.safe_action, uncertified
 

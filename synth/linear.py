@@ -41,7 +41,7 @@ from .stl import Always, And, BoolConst, Eventually, Formula, Implies, Not, Or, 
 from .systems import Box, Choices
 from .visitor import FormulaVisitor
 
-__all__ = ["certify_linear", "certify_linear_affine", "robust_plan"]
+__all__ = ["certify_linear", "certify_linear_affine", "robust_affine", "robust_plan"]
 
 _DUAL_BITS = 24  # LP multipliers are rounded to multiples of 2**-24 (any y >= 0 is valid)
 
@@ -717,3 +717,339 @@ class _Select(FormulaVisitor):
             if got is not None:
                 return got
         return None
+
+
+# --------------------------------------------------------------------------- optimal strategies
+
+
+def robust_affine(problem, eps: Any = 0, *, slack: float = 1e-6):
+    """The objective-best affine causal strategy ``u_t = v_t + K_t . w_<t`` of ``problem`` by
+    one HiGHS LP over ``theta = (v, K)`` for the *whole* disturbance set (issue 18; the
+    disturbance-feedback robust MPC of Goulart et al., Automatica 2006, in the paper's class
+    ``A`` of Sec. 4): ``(v, K)`` as exact rationals (the LP's floats), or ``None`` when the
+    window is outside the fragment below or the LP is infeasible, unbounded or failed.
+
+    *Fragment.* ``problem.formula`` is ``[A ->] G`` with ``A`` and ``G`` conjunctions of
+    linear predicates (``&``, ``G[a,b]``, negated predicates, ``true``), ``A`` reading no
+    input, ``W`` a box (a finite set: its hull) and every ``U`` a box.
+
+    *The LP.* With ``u = v + K w`` a predicate instance of ``G`` is ``g(theta) . w + f(theta)``
+    with ``g``, ``f`` affine in ``theta``. Over the box ``W = c +- r`` cut by the assumption
+    rows ``a_i . w + b_i >= 0`` (which do not depend on theta), LP duality makes "the row is
+    ``>= m`` for every such ``w``" equivalent, when the cut box is nonempty, to: some ``y >=
+    0`` has ``f + c . (g - sum_i y_i a_i) - r . |g - sum_i y_i a_i| - sum_i y_i b_i >= m``
+    (the module docstring's bound, which strong duality makes tight), linear in ``(theta, y,
+    s)`` with ``s >= |g - sum y_i a_i|``. ``u in U`` for every ``w`` in the box is ``v + K .
+    c +- |K| . r`` within ``U`` (auxiliaries ``a >= |K|``). Each row that depends on theta or
+    a free disturbance gets the margin ``eps`` (plus ``slack``, and ``u in U`` ``slack``
+    relative to the bound, against the solver's feasibility tolerance); a row neither moves
+    is checked (to ``-1e-9``) and dropped. The cost is ``problem.objective`` (0 without one)
+    along its nominal run, ``u_nom = v + K w_nom``: linear in theta plus weighted ``|.|``
+    terms (auxiliaries ``t``).
+
+    *What it guarantees.* Let ``OPT_eps`` be the least nominal cost of a strategy of the
+    class with worst-case robustness ``>= eps``. Such a strategy has every row of ``G``
+    ``>= eps`` wherever ``A`` holds (``rho(A -> G) = max(-rho(A), rho(G)) >= eps`` and
+    ``rho(A) >= 0`` force ``rho(G) >= eps``; ``rho`` of a conjunction is the least row), and
+    its inputs in U: it is feasible for the LP, whose optimum is therefore ``<= OPT_eps``
+    (for a conjunction ``G`` without an assumption, the LP's feasible set with ``slack = 0``
+    *is* the set of those strategies, so the optimum is ``OPT_eps``). The strategy returned is
+    HiGHS's float optimum: its cost is within the solver's tolerances (and the ``slack``
+    tightening) of the LP's, and it is *a candidate only*: the caller certifies it exactly
+    (:func:`certify_linear_affine`, or :func:`synth.exact.certify_affine`) before it is used.
+    """
+    from .stl import to_fraction
+
+    lp = _AffineLP.build(problem, float(to_fraction(eps)), slack)
+    return None if lp is None else lp.solve()
+
+
+def _conj_instances(phi: Formula, t: int, out: list) -> bool:
+    """The predicate instances ``(Pred, t)`` of a conjunction, appended to ``out``; False
+    outside the fragment (a disjunction, an implication, ``F``, ``U``, ``false``)."""
+    if isinstance(phi, Pred):
+        out.append((phi, t))
+        return True
+    if isinstance(phi, Not) and isinstance(phi.arg, Pred):
+        out.append((phi.arg.negated(), t))
+        return True
+    if isinstance(phi, BoolConst):
+        return phi.value
+    if isinstance(phi, And):
+        return all(_conj_instances(f, t, out) for f in phi.args)
+    if isinstance(phi, Always):
+        return all(_conj_instances(phi.arg, t + s, out) for s in range(phi.a, phi.b + 1))
+    return False
+
+
+class _AffineLP:
+    """The LP of :func:`robust_affine`, built in floats from the system's float unrolling
+    (the LP only proposes; the certificate is exact)."""
+
+    @classmethod
+    def build(cls, problem, eps: float, slack: float) -> _AffineLP | None:
+        sysm, H = problem.system, problem.horizon
+        U = [problem.set_at(n, t) for t in range(H) for n in sysm.inputs]
+        W = problem.flat_sets("w")
+        if not all(isinstance(s, Box) for s in U) or \
+                not all(isinstance(s, (Box, Choices)) for s in W):
+            return None
+        phi = problem.formula
+        lhs, rhs = (phi.lhs, phi.rhs) if isinstance(phi, Implies) else (BoolConst(True), phi)
+        a_inst: list = []
+        g_inst: list = []
+        if not _conj_instances(lhs, 0, a_inst) or not _conj_instances(rhs, 0, g_inst):
+            return None
+        return cls(problem, U, W, a_inst, g_inst, eps, slack)._setup()
+
+    def __init__(self, problem, U, W, a_inst, g_inst, eps, slack):
+        self.problem, self.U, self.W = problem, U, W
+        self.a_inst, self.g_inst, self.eps, self.slack = a_inst, g_inst, eps, slack
+        sysm = problem.system
+        self.H, self.n_u, self.n_w = problem.horizon, sysm.n_u, sysm.n_w
+        self.aff = sysm.affine(self.H)
+        self.x0 = np.array([float(v) for v in problem.x0])
+        self.lo = np.array([float(s.lo) for s in W])
+        self.hi = np.array([float(s.hi) for s in W])
+        self.free = [j for j in range(len(W)) if W[j].lo != W[j].hi]
+        self.kind = {n: ("x", i) for i, n in enumerate(sysm.states)}
+        self.kind.update({n: ("u", i) for i, n in enumerate(sysm.inputs)})
+        self.kind.update({n: ("w", i) for i, n in enumerate(sysm.disturbances)})
+        self.cols_lb: list[float] = []
+        self.cols_ub: list[float] = []
+        self.cost: list[float] = []
+        self.rows: list[tuple[float, float, dict]] = []
+        self.abs_cols: dict = {}  # shared s_j >= |g_j(theta)| columns
+
+    def col(self, lb=-np.inf, ub=np.inf, cost=0.0) -> int:
+        self.cols_lb.append(lb)
+        self.cols_ub.append(ub)
+        self.cost.append(cost)
+        return len(self.cost) - 1
+
+    def row(self, coef: dict, lo: float, hi: float = np.inf) -> None:
+        self.rows.append((lo, hi, coef))
+
+    def pred_row(self, p: Pred, t: int):
+        """``(alpha, beta, gamma)``: the instance's robustness is ``alpha . u + beta . w +
+        gamma`` (floats), or ``None`` when it reads outside the run."""
+        aff, H = self.aff, self.H
+        alpha = np.zeros(H * self.n_u)
+        beta = np.zeros(H * self.n_w)
+        gamma = -float(p.const)
+        for name, k in p.terms:
+            what, i = self.kind[name]
+            c = float(k)
+            if what == "x":
+                if not 0 <= t <= H:
+                    return None
+                alpha += c * aff.Gu[t, i]
+                beta += c * aff.Gw[t, i]
+                gamma += c * (aff.Phi[t, i] @ self.x0 + aff.d[t, i])
+            elif not 0 <= t < H:
+                return None
+            elif what == "u":
+                alpha[t * self.n_u + i] += c
+            else:
+                beta[t * self.n_w + i] += c
+        s = p.sign
+        return s * alpha, s * beta, s * gamma
+
+    def _setup(self) -> _AffineLP | None:
+        n_u, n_w = self.n_u, self.n_w
+        # theta: per input row a v column (or its fixed value) and gains on free w before t
+        self.v_col: list[int | None] = []
+        self.u0: list[float] = []
+        self.K_col: list[dict[int, int]] = []
+        for idx, s in enumerate(self.U):
+            t = idx // n_u
+            if s.lo == s.hi:
+                self.v_col.append(None)
+                self.u0.append(float(s.lo))
+                self.K_col.append({})
+                continue
+            self.v_col.append(self.col())
+            self.u0.append(0.0)
+            self.K_col.append({j: self.col() for j in self.free if j < t * n_w})
+        c = (self.lo + self.hi) / 2
+        r = (self.hi - self.lo) / 2
+        # the assumption: rows over the free disturbances, theta-free
+        assume = []
+        for p, t in self.a_inst:
+            got = self.pred_row(p, t)
+            if got is None or any(got[0]) or p.strict:
+                return None
+            _, beta, gamma = got
+            b = gamma + sum(beta[j] * c[j] for j in range(len(c)) if j not in self.free)
+            a = {j: beta[j] for j in self.free if beta[j]}
+            box_min = b + sum(x * (self.lo[j] if x > 0 else self.hi[j]) for j, x in a.items())
+            if not a and b < -1e-9:
+                return None  # the assumption fails: vacuous
+            if box_min >= 0:
+                continue  # every w of the box meets it: y_i = 0 loses nothing
+            assume.append((a, b))
+        self.u_rows(c, r)
+        for p, t in self.g_inst:
+            got = self.pred_row(p, t)
+            if got is None:
+                return None
+            if not self.g_row(*got, c, r, assume, p.strict):
+                return None
+        self.objective()
+        return self
+
+    def u_rows(self, c, r) -> None:
+        """``u in U`` for every ``w`` in the box."""
+        for idx, s in enumerate(self.U):
+            vc = self.v_col[idx]
+            if vc is None:
+                continue
+            lo, hi = float(s.lo), float(s.hi)
+            mid: dict = {vc: 1.0}
+            spread: dict = {}
+            for j, kc in self.K_col[idx].items():
+                a = self.col(0.0)
+                self.row({a: 1.0, kc: -1.0}, 0.0)
+                self.row({a: 1.0, kc: 1.0}, 0.0)
+                if c[j]:
+                    mid[kc] = c[j]
+                spread[a] = r[j]
+            up = {**mid, **{a: -x for a, x in spread.items()}}
+            dn = {**mid, **spread}
+            self.row(up, lo + self.slack * (1 + abs(lo)))
+            self.row(dn, -np.inf, hi - self.slack * (1 + abs(hi)))
+
+    def g_row(self, alpha, beta, gamma, c, r, assume, strict: bool) -> bool:
+        """One row of ``G`` (see :func:`robust_affine`); False when a row nothing moves
+        fails."""
+        f: dict = {}
+        const = gamma + float(np.dot(alpha, self.u0))
+        g: dict[int, dict] = {j: ({}, beta[j]) for j in self.free}
+        for idx in np.flatnonzero(alpha):
+            a = float(alpha[idx])
+            vc = self.v_col[idx]
+            if vc is not None:
+                f[vc] = f.get(vc, 0.0) + a
+            for j, kc in self.K_col[idx].items():
+                g[j][0][kc] = g[j][0].get(kc, 0.0) + a
+        for j in range(len(c)):
+            if j not in g:
+                const += beta[j] * c[j]
+        g = {j: gj for j, gj in g.items() if gj[0] or gj[1]}
+        if not f and not g:
+            return const > -1e-9  # checked loosely here, exactly by the certificate
+        if not g:  # no disturbance moves it: a plain constraint on theta
+            self.row(f, self.eps + self.slack - const)
+            return True
+        ys = {i: self.col(0.0) for i, (a, _) in enumerate(assume)
+              if any(j in a for j in g)}
+        main = dict(f)
+        lhs_const = const
+        for j, (gk, gb) in g.items():
+            # main: c_j g_j - r_j s_j (- c_j sum_i y_i a_ij below)
+            for kc, x in gk.items():
+                main[kc] = main.get(kc, 0.0) + c[j] * x
+            lhs_const += c[j] * gb
+            key = None
+            if not ys:  # s_j >= |g_j| is shared by the rows whose g_j is +-this one
+                items = tuple(sorted(gk.items()))
+                lead = items[0][1] if items else gb
+                sg = 1.0 if lead > 0 else -1.0
+                key = (j, tuple((k, sg * x) for k, x in items), sg * gb)
+                got = self.abs_cols.get(key)
+                if got is not None:
+                    main[got] = main.get(got, 0.0) - r[j]
+                    continue
+            s = self.col(0.0)
+            if key is not None:
+                self.abs_cols[key] = s
+            main[s] = main.get(s, 0.0) - r[j]
+            # s_j >= +-(g_j - sum_i y_i a_ij)
+            plus = {s: 1.0, **{kc: -x for kc, x in gk.items()}}
+            minus = {s: 1.0, **dict(gk)}
+            for i, yc in ys.items():
+                aij = assume[i][0].get(j, 0.0)
+                if aij:
+                    plus[yc] = aij
+                    minus[yc] = -aij
+            self.row(plus, gb)
+            self.row(minus, -gb)
+        for i, yc in ys.items():
+            a, b = assume[i]
+            main[yc] = main.get(yc, 0.0) - (sum(a[j] * c[j] for j in a) + b)
+        self.row(main, self.eps + self.slack - lhs_const)
+        return True
+
+    def objective(self) -> None:
+        """The nominal cost over theta: ``u_nom = u0 + v + K w_nom``."""
+        obj = self.problem.objective
+        if obj is None:
+            return
+        lin_cost, abs_rows = _objective_float(self.problem)  # the optimizer's floats
+        w_nom = [float(x) for row in obj.nominal_disturbances(self.problem) for x in row]
+
+        def u_nom(coefs) -> tuple[dict, float]:  # sum_idx coefs[idx] u_nom[idx]
+            out: dict = {}
+            const = 0.0
+            for idx, a in enumerate(coefs):
+                if not a:
+                    continue
+                a = float(a)
+                const += a * self.u0[idx]
+                vc = self.v_col[idx]
+                if vc is not None:
+                    out[vc] = out.get(vc, 0.0) + a
+                for j, kc in self.K_col[idx].items():
+                    if w_nom[j]:
+                        out[kc] = out.get(kc, 0.0) + a * w_nom[j]
+            return out, const
+
+        lin, _ = u_nom(lin_cost)
+        for col, x in lin.items():
+            self.cost[col] += x
+        for w, a, b in abs_rows:
+            e, e0 = u_nom(a)
+            e0 += float(b)
+            tcol = self.col(0.0, np.inf, float(w))
+            self.row({tcol: 1.0, **{k: -x for k, x in e.items()}}, e0)
+            self.row({tcol: 1.0, **e}, -e0)
+
+    def solve(self):
+        import highspy
+
+        h = highspy.Highs()
+        h.setOptionValue("output_flag", False)
+        n = len(self.cost)
+        h.addVars(n, np.array(self.cols_lb, float), np.array(self.cols_ub, float))
+        starts, index, value, lower, upper = [], [], [], [], []
+        for lo, hi, coef in self.rows:
+            starts.append(len(index))
+            index.extend(coef.keys())
+            value.extend(coef.values())
+            lower.append(lo)
+            upper.append(hi)
+        m = len(self.rows)
+        h.addRows(m, np.array(lower, float), np.array(upper, float), len(index),
+                  np.array(starts, np.int32), np.array(index, np.int32),
+                  np.array(value, float))
+        h.changeColsCost(n, np.arange(n, dtype=np.int32), np.array(self.cost, float))
+        h.run()
+        if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
+            return None
+        x = h.getSolution().col_value
+        H, n_u, n_w = self.H, self.n_u, self.n_w
+        v: list[list[Fraction]] = []
+        K: list[list[list[Fraction]]] = []
+        for t in range(H):
+            vt, Kt = [], []
+            for i in range(n_u):
+                idx = t * n_u + i
+                vc = self.v_col[idx]
+                vt.append(self.U[idx].lo if vc is None else Fraction(float(x[vc])))
+                row = [Fraction(0)] * (t * n_w)
+                for j, kc in self.K_col[idx].items():
+                    row[j] = Fraction(float(x[kc]))
+                Kt.append(row)
+            v.append(vt)
+            K.append(Kt)
+        return v, K

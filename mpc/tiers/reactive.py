@@ -23,6 +23,19 @@ next step. With a terminal set robustly invariant under the feedback law, a cert
 step makes the continuation certifiable at the next step (proof: docs/design.md, section
 'Recursive feasibility of the reactive tier').
 
+With an objective (``step.problem.objective``, the spec's ``Spec.objective`` over the
+window's planned steps) the reactive tiers *choose*: :class:`FeedbackTier` first asks
+:func:`synth.linear.robust_affine` for the objective-best affine strategy over the whole
+disturbance set (one HiGHS LP over ``(v, K)`` by LP duality, margin ``eps``; its optimum is no
+worse than any affine strategy of worst-case robustness ``>= eps``, up to the LP's
+tolerance) and certifies it exactly like any strategy; only when that finds nothing
+certifiable (the window outside the LP's fragment, the LP infeasible, the floats failing the
+exact check) are the continuation and the feedback law tried -- an infeasible LP means no
+affine strategy has margin ``eps``, so they are then the incumbents that eps-CEGIS would
+return too. :class:`SearchTier` passes them as warm starts (incumbents) to the objective's
+affine search (:func:`synth.solvers.affine.solve_affine`: the same LP fast path, then optimal
+eps-CEGIS in theta). Without an objective nothing changes.
+
 Z3's nested-quantifier query (:func:`synth.solvers.nested.nested_query`) would also prove
 that a first move has a causal continuation, but it is several times slower on the platoon windows
 (BENCHMARKS.md) and returns no strategy to continue, so the loop does not use it.
@@ -30,11 +43,14 @@ that a first move has a causal continuation, but it is several times slower on t
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
 from collections.abc import Iterable, Iterator
 
 import numpy as np
 
 import synth
+from synth.linear import robust_affine
 from synth.results import GameKind
 from synth.solvers import registry
 from synth.solvers.base import Offer
@@ -62,7 +78,10 @@ class FeedbackTier:
     decision = Decision.REACTIVE
 
     def run(self, step: Step) -> Outcome:
-        return certify_attempts(step, self.attempts(step))
+        attempts = self.attempts(step)
+        if step.problem.objective is not None:
+            attempts = itertools.chain(optimal_attempt(step), attempts)
+        return certify_attempts(step, attempts)
 
     def attempts(self, step: Step) -> Iterator[Attempt]:
         sysm, spec, w, h = step.system, step.spec, step.window, step.history
@@ -74,6 +93,15 @@ class FeedbackTier:
         v, K = fixed_rows(sysm, w.past_u, N, tail)
         yield (Candidate.FEEDBACK, "the feedback law",
                with_feedback(sysm, spec.feedback, v, K, w.x_start, w.past_w))
+
+
+def optimal_attempt(step: Step) -> Iterator[Attempt]:
+    """The objective-best affine strategy of the window by :func:`synth.linear.robust_affine`
+    (one LP; nothing when the window is outside its fragment or the LP is infeasible)."""
+    step.calls += 1
+    got = robust_affine(step.problem, step.config.eps)
+    if got is not None:
+        yield Candidate.OPTIMAL_STRATEGY, "the objective-best affine strategy", got
 
 
 class SearchTier:
@@ -90,6 +118,10 @@ class SearchTier:
         cfg = step.config
         # a winning strategy is all the step needs (the open-loop tier has its own solver)
         options = self.solver.options_from(Offer(max_calls=cfg.max_calls, winner_only=True))
+        if step.problem.objective is not None and step.spec.feedback is not None:
+            # the continuation and the feedback law warm-start the objective's search
+            hints = tuple((v, K) for _, _, (v, K) in FeedbackTier().attempts(step))
+            options = dataclasses.replace(options, hints=hints)
         res = self.solver.solve(step.problem, GameKind.AFFINE, cfg.eps, timeout_s=step.left(),
                                 options=options)
         step.calls += res.oracle_calls

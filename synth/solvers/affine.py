@@ -41,6 +41,7 @@ Heuristics that keep the guarantees (every model they return satisfies the candi
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from fractions import Fraction
 
@@ -54,6 +55,7 @@ from ..results import Stop, SynthResult, Verdict
 from ..smt import CACHED, model_value, symbolic_trace
 from ..stl import to_fraction
 from ..systems import Choices
+from ..validate import check_options_seq
 from .affine_guard import guard
 from .affine_result import AffineStrategy
 from .affine_tree import AffineEncoder, Counterexample
@@ -75,7 +77,8 @@ _MARGIN_CAP = Fraction(10**6)
 def solve_affine(problem: Problem, eps=None, *, timeout_s: float | None = None,
                  max_calls: int | None = None, seed: int = 0,
                  candidate: str = "probe", batch: int = 1,
-                 open_loop_stage: bool = True) -> AffineStrategy:
+                 open_loop_stage: bool = True, hints: Sequence = (),
+                 lp: bool = True) -> AffineStrategy:
     """Synthesize an affine causal strategy ``u_k = v_k + K_k . w_<k`` for ``problem`` with
     eps-complete CEGIS in theta-space (Alg. 2 with Alg. 3's boxes; the module docstring says
     what is guaranteed). The depth-0 case of :func:`solve_affine_tree` (one shared loop).
@@ -91,15 +94,24 @@ def solve_affine(problem: Problem, eps=None, *, timeout_s: float | None = None,
     strategy, such as the receding-horizon loop): a winner with a gain is then "reactive" with
     ``open_loop_excluded`` None (not asked). ``eps=None`` takes the problem's eps, else
     :data:`synth.solvers.open_loop.DEFAULT_EPS`.
+
+    With an objective (``problem.objective``) the search is *optimal eps-CEGIS in theta*
+    (module docstring, "Optimality"): the answer's nominal cost (``objective``) is no worse
+    than that of any affine strategy of worst-case robustness ``>= eps``. ``hints`` are
+    strategies ``(v, K)`` (the shapes of :func:`synth.exact.verify_affine`) tried first: with
+    an objective a winning hint is an incumbent, returned only when no candidate is cheaper;
+    without one, the first winning hint is returned. ``lp`` (objective only, depth 0) allows
+    the fast path: :func:`synth.linear.robust_affine`'s LP optimum, certified exactly.
     """
     return _solve(problem, eps, 0, timeout_s, max_calls, seed, candidate, batch,
-                  open_loop_stage)
+                  open_loop_stage, hints, lp)
 
 
 def solve_affine_tree(problem: Problem, depth: int = 1, eps=None, *,
                       timeout_s: float | None = None, max_calls: int | None = None,
                       seed: int = 0, candidate: str = "probe", batch: int = 1,
-                      open_loop_stage: bool = True) -> AffineStrategy:
+                      open_loop_stage: bool = True, hints: Sequence = (),
+                      lp: bool = True) -> AffineStrategy:
     """Synthesize a tree of affine nodes of ``depth`` bisection levels (the class ``T_d`` of
     :mod:`synth.solvers.affine_tree`) with the same eps-complete CEGIS in theta-space (Alg. 2
     with Alg. 3's boxes, Lemma 1/2, Thm. 1): theta is every node's ``(v, gain)``.
@@ -114,10 +126,11 @@ def solve_affine_tree(problem: Problem, depth: int = 1, eps=None, *,
 
     Raises InputError for a depth that is not an integer in ``0 .. min(MAX_DEPTH, n)``,
     ``n`` the number of splittable coordinates of ``problem``. Other arguments as in
-    :func:`solve_affine`.
+    :func:`solve_affine` (with an objective, optimal eps-CEGIS over ``T_d``; a hint, a
+    depth-0 strategy, is played by every node of its step).
     """
     return _solve(problem, eps, depth, timeout_s, max_calls, seed, candidate, batch,
-                  open_loop_stage)
+                  open_loop_stage, hints, lp)
 
 
 def check_depth(depth) -> int:
@@ -149,14 +162,21 @@ class AffineOptions:
         Vertex counterexamples per round (>= 1).
     max_calls : int, optional
         Oracle-call budget (verdict "unknown" when it runs out).
+    hints : sequence of (v, K)
+        Strategies tried first (with an objective: incumbents; :func:`solve_affine`).
+    lp : bool
+        With an objective at depth 0, allow the LP fast path (:func:`solve_affine`).
     """
 
     depth: int = 0
     candidate: str = "probe"
     batch: int = 1
     max_calls: int | None = None
+    hints: Sequence = ()
+    lp: bool = True
 
     def __post_init__(self) -> None:
+        check_options_seq("hints", self.hints)
         check_depth(self.depth)
         _check_heuristics(self.candidate, self.batch)
         _check_max_calls(self.max_calls)
@@ -182,7 +202,8 @@ def solve_affine_game(problem: Problem, eps=None, *, timeout_s: float | None = N
                              f"{type(options).__name__}")
     r = solve_affine_tree(problem, options.depth, eps, timeout_s=timeout_s,
                           max_calls=options.max_calls, seed=seed,
-                          candidate=options.candidate, batch=options.batch)
+                          candidate=options.candidate, batch=options.batch,
+                          hints=options.hints, lp=options.lp)
     if r.controls_exact is not None:
         r.float_certified = _float_certified(problem, r, timeout_s)
     return r.result()
@@ -251,21 +272,119 @@ def _encoder(problem: Problem, depth: int) -> AffineEncoder:
 
 
 def _solve(problem: Problem, eps, depth: int, timeout_s, max_calls, seed: int,
-           candidate: str, batch: int, open_loop_stage: bool = True) -> AffineStrategy:
+           candidate: str, batch: int, open_loop_stage: bool = True, hints: Sequence = (),
+           lp: bool = True) -> AffineStrategy:
     eps = _check_args(problem, eps, timeout_s, max_calls, candidate, batch)
     enc = _encoder(problem, depth)
+    objective = problem.objective
+    if objective is not None:
+        candidate = "any"  # the query must return its minimizer (module docstring)
+    thetas = [_hint_theta(enc, h, n) for n, h in enumerate(hints)]
+    fast = objective is not None and lp and depth == 0
     budget = Budget(timeout_s, max_calls)
-    res = _new_result(enc, eps, candidate, batch)
+    res = _new_result(enc, eps, candidate, batch, len(thetas) + int(fast))
+    if fast:
+        try:
+            won = _lp_path(enc, eps, budget)
+        except SolverTimeout as exc:
+            won = None
+            res.verdict, res.reason, res.stop = Verdict.UNKNOWN, f"budget: {exc}", Stop(exc.stop)
+            res.oracle_calls, res.seconds = budget.calls, budget.elapsed()
+            return res
+        if won is not None:
+            res.oracle_calls, res.seconds = budget.calls, budget.elapsed()
+            _conclude(enc, res, won, 0, False)
+            res.objective = _cost(enc, *won)
+            res.reason = (f"objective {res.objective}: the LP optimum over the affine "
+                          f"strategies of margin eps (synth.linear.robust_affine, within "
+                          f"HiGHS's tolerance), certified exactly ({res.verdict})")
+            return res
     counter = _first_counterexamples(enc, seed)
     n_first = len(counter)
-    search = _Search(enc, eps, seed, candidate)
-    decided, found = _stages(search, counter, budget, res, batch, open_loop_stage)
+    search = _Search(enc, eps, seed, candidate, objective is not None)
+    decided, found = _stages(search, counter, budget, res, batch, open_loop_stage,
+                             [t for t in thetas if t is not None])
     res.oracle_calls = budget.calls
     res.add_counterexamples([w for w, _ in counter[n_first:]])
     res.seconds = budget.elapsed()
     if decided:
         _conclude(enc, res, found, len(counter), open_loop_stage)
+        if objective is not None and found is not None:
+            res.objective = _cost(enc, *found)
+            res.reason += (f"; objective {res.objective}, no more than that of any "
+                           f"{'affine strategy' if depth == 0 else 'tree of T_d'} of "
+                           f"worst-case robustness >= eps (optimal eps-CEGIS)")
     return res
+
+
+def _nominal_w(enc: AffineEncoder) -> list[Fraction]:
+    """The objective's nominal disturbances, flat in time order."""
+    return [x for row in enc.problem.objective.nominal_disturbances(enc.problem) for x in row]
+
+
+def _cost(enc: AffineEncoder, v, K) -> Fraction:
+    """The exact nominal cost of theta (numbers): its inputs along the nominal disturbances,
+    on the path whose cell holds them."""
+    w = _nominal_w(enc)
+    return enc.problem.objective.evaluate(enc.problem, enc.u_of(v, K, w, enc.path_of(w)))
+
+
+def _hint_theta(enc: AffineEncoder, hint, n: int):
+    """A hint ``(v, K)`` (the shapes of :func:`synth.exact.verify_affine`) as theta of the
+    encoder's class (every node of a step plays it), exactly; gains on one-point
+    disturbances fold into ``v``. ``None`` when it is not in the normalized class (a gain the
+    class fixes at 0); InputError for bad shapes."""
+    try:
+        hv, hK = hint
+        hv = [[to_fraction(x) for x in row] for row in hv]
+        hK = [[[to_fraction(g) for g in r] for r in Kt] for Kt in hK]
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"hint {n} must be a pair (v, K) of numbers: {exc}") from None
+    H, n_u, n_w = enc.H, enc.n_u, enc.n_w
+    if len(hv) != H or len(hK) != H or any(len(r) != n_u for r in hv) or any(
+            len(Kt) != n_u or any(len(r) != t * n_w for r in Kt) for t, Kt in enumerate(hK)):
+        raise InputError(f"hint {n}: expected v as {H} rows of {n_u} values and K[t] as "
+                         f"{n_u} rows of t * {n_w} values")
+    v, K = [], []
+    for t in range(H):
+        vrow = list(hv[t])
+        krows = []
+        for i in range(n_u):
+            allowed = set(enc.gains[t][i])
+            kv = {j: Fraction(0) for j in enc.gains[t][i]}
+            for j, g in enumerate(hK[t][i]):
+                if not g:
+                    continue
+                if j in allowed:
+                    kv[j] = g
+                elif enc.w_point[j] is not None:
+                    vrow[i] += g * enc.w_point[j]
+                else:
+                    return None
+            krows.append(kv)
+        v.append({node: list(vrow) for node in enc.nodes[t]})
+        K.append({node: [dict(kv) for kv in krows] for node in enc.nodes[t]})
+    return v, K
+
+
+def _lp_path(enc: AffineEncoder, eps: Fraction, budget: Budget):
+    """The fast path with an objective: :func:`synth.linear.robust_affine`'s LP optimum as
+    theta, if the exact check passes (one oracle call: :func:`synth.linear.
+    certify_linear_affine`, else :func:`synth.exact.verify_affine`); else ``None``."""
+    from ..linear import robust_affine
+
+    got = robust_affine(enc.problem, eps)
+    if got is None:
+        return None
+    from ..linear import certify_linear_affine
+
+    theta = _hint_theta(enc, got, 0)
+    if theta is None:
+        return None
+    if certify_linear_affine(enc.problem, *got):
+        budget.take()  # the exact proof by LP duality in integers: one oracle call
+        return theta
+    return theta if enc._exact_check(*theta, budget) else None
 
 
 def _first_counterexamples(enc: AffineEncoder, seed: int) -> list[Counterexample]:
@@ -276,10 +395,11 @@ def _first_counterexamples(enc: AffineEncoder, seed: int) -> list[Counterexample
 
 
 def _new_result(enc: AffineEncoder, eps: Fraction, candidate: str,
-                batch: int) -> AffineStrategy:
+                batch: int, n_hints: int = 0) -> AffineStrategy:
     """The result before the search: the sets' bounds and the constants of Thm. 1's bound
     (``L_theta``, the packing number ``N`` per stage, ``c N + 1`` calls per stage with ``c =
-    2 + P + max(batch + n_p, 2 n_p)`` per round for ``n_p`` paths and ``P`` probes)."""
+    2 + P + max(batch + n_p, 2 n_p)`` per round for ``n_p`` paths and ``P`` probes, plus
+    ``1 + max(batch + n_p, 2 n_p)`` per hint, the LP's candidate counted as one)."""
     H, n_w = enc.H, enc.n_w
     res = AffineStrategy(eps_exact=eps, horizon=H, n_u=enc.n_u, n_w=n_w, depth=enc.depth,
                          w_lo=tuple(tuple(s.lo for s in enc.W[t * n_w:(t + 1) * n_w])
@@ -296,7 +416,8 @@ def _new_result(enc: AffineEncoder, eps: Fraction, candidate: str,
     res.lipschitz_theta = L_by[stages[0]]
     res.lipschitz = float(res.lipschitz_theta)
     res.packing_number = N_by[stages[0]]
-    res.oracle_call_bound = sum(per_round * N_by[a] + 1 for a in stages)
+    res.oracle_call_bound = sum(per_round * N_by[a] + 1 for a in stages) + \
+        n_hints * (1 + max(batch + n_paths, 2 * n_paths))
     return res
 
 
@@ -306,14 +427,18 @@ def _reacts(enc: AffineEncoder) -> bool:
 
 
 def _stages(search: _Search, counter: list[Counterexample], budget: Budget,
-            res: AffineStrategy, batch: int, open_loop_stage: bool):
+            res: AffineStrategy, batch: int, open_loop_stage: bool, hints: list = ()):
     """The affine stage, then (for a winner that reacts, when asked) the open-loop stage:
     ``(decided, winner)``, the winner ``(v, K)`` or None. A budget that runs out in the first
     stage leaves the search undecided (verdict "unknown"), in the second leaves
     ``open_loop_excluded`` None."""
     enc = search.enc
     try:
-        found = _cegis(search, not _reacts(enc), counter, budget, res, batch)
+        incumbent = _try_hints(search, hints, counter, budget, res, batch)
+        if incumbent is not None and not search.optimal:
+            found = incumbent[0]  # without an objective the first winning hint is the answer
+        else:
+            found = _cegis(search, not _reacts(enc), counter, budget, res, batch, incumbent)
     except SolverTimeout as exc:
         res.verdict, res.reason, res.stop = Verdict.UNKNOWN, f"budget: {exc}", Stop(exc.stop)
         return False, None
@@ -327,7 +452,28 @@ def _stages(search: _Search, counter: list[Counterexample], budget: Budget,
         res.open_loop_excluded = None
         return True, found
     res.open_loop_excluded = plan is None
+    if plan is not None and search.optimal and _cost(enc, *plan) > _cost(enc, *found):
+        return True, found  # a plan wins too, but the reactive winner is cheaper
     return True, (found if plan is None else plan)
+
+
+def _try_hints(search: _Search, hints: list, counter: list[Counterexample], budget: Budget,
+               res: AffineStrategy, batch: int):
+    """The hints in order, each refuted or kept (one exact check, then its counterexamples,
+    which join ``counter``): ``(theta, cost)`` of the cheapest winning one (without an
+    objective, the first), or ``None``."""
+    best = None
+    for theta in hints:
+        cost = _cost(search.enc, *theta) if search.optimal else None
+        if best is not None and (not search.optimal or cost >= best[1]):
+            continue
+        res.iterations += 1
+        ws = search.enc.refute(*theta, budget, batch)
+        if not ws:
+            best = (theta, cost)
+        else:
+            counter.extend(ws)
+    return best
 
 
 def _conclude(enc: AffineEncoder, res: AffineStrategy, found, n_counter: int,
@@ -391,10 +537,17 @@ class _Search:
     same solver under the assumption "every gain 0 and one ``v`` per step", so its guards
     are the first stage's."""
 
-    def __init__(self, enc: AffineEncoder, eps: Fraction, seed: int, candidate: str):
-        self.enc, self.eps, self.candidate = enc, eps, candidate
-        optimize = candidate == "margin"
+    def __init__(self, enc: AffineEncoder, eps: Fraction, seed: int, candidate: str,
+                 optimal: bool = False):
+        self.enc, self.eps, self.candidate, self.optimal = enc, eps, candidate, optimal
+        optimize = candidate == "margin" or optimal
         self.cand, self.v, self.K = enc.candidate_solver(seed, optimize)
+        if optimal:  # optimal eps-CEGIS: minimize the nominal cost (candidate is "any")
+            problem, w = enc.problem, _nominal_w(enc)
+            cost, side = problem.objective.encode_nominal(
+                problem, enc.u_of(self.v, self.K, w, enc.path_of(w)), prefix="obj")
+            self.cand.add(*side)
+            self.cand.minimize(cost)
         self.margin = None
         if candidate in ("margin", "probe"):
             self.margin = z3.Real("margin!")
@@ -438,18 +591,23 @@ class _Search:
 
 
 def _cegis(search: _Search, open_loop: bool, counter: list[Counterexample], budget: Budget,
-           res: AffineStrategy, batch: int):
+           res: AffineStrategy, batch: int, incumbent=None):
     """Alg. 2 in theta-space for one stage (``open_loop``: gains fixed at 0, one ``v`` per
     step); appends the counterexamples it finds (with their paths) to ``counter`` (shared
     with the other stage) and returns ``(v, K)`` exact (per step, dicts keyed by node), or
-    None when the candidate query is unsat."""
+    None when the candidate query is unsat. With an objective (``search.optimal``) each
+    query returns its minimizer, and the ``incumbent`` ``(theta, cost)`` (a winning hint) is
+    returned when the query is unsat or its optimum is no cheaper."""
     cand = search.cand
     assume = [search.open_loop] if open_loop else []
     while True:
         search.encode(counter)
         if _cand_check(cand, budget, *assume) == z3.unsat:
-            return None
+            return None if incumbent is None else incumbent[0]
         m = cand.model()
+        if incumbent is not None and incumbent[1] <= _cost(
+                search.enc, *search.theta(m, open_loop)):
+            return incumbent[0]
         if search.candidate == "probe" and res.iterations >= _PROBE_FROM:
             # only once the search needs several rounds (the first candidates often win
             # outright: probing them would be wasted)

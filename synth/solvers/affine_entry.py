@@ -62,7 +62,8 @@ class AffineSolver(Solver):
         r = solve_affine_tree(problem, o.depth, eps, timeout_s=timeout_s,
                               max_calls=o.max_calls, seed=seed, candidate=o.candidate,
                               batch=o.batch,
-                              open_loop_stage=getattr(o, "open_loop_stage", True))
+                              open_loop_stage=getattr(o, "open_loop_stage", True),
+                              hints=o.hints, lp=o.lp)
         if getattr(o, "reverify", True) and r.controls_exact is not None:
             r.float_certified = _float_certified(problem, r, timeout_s)
         return r.result()
