@@ -783,8 +783,13 @@ def _conj_instances(phi: Formula, t: int, out: list) -> bool:
 
 
 class _AffineLP:
-    """The LP of :func:`robust_affine`, built in floats from the system's float unrolling
-    (the LP only proposes; the certificate is exact)."""
+    """The LP of :func:`robust_affine`, built in floats (numpy blocks, one sparse matrix)
+    from the system's float unrolling: the LP only proposes, the certificate is exact.
+
+    Columns: theta (a ``v`` per input row whose set is not a point, a gain per free
+    disturbance before it), then the auxiliaries (``|K|`` per gain, ``s`` per row and free
+    disturbance -- shared by the rows whose ``g_j`` is the same up to sign when no
+    assumption row needs multipliers -- the multipliers ``y``, the objective's ``t``)."""
 
     @classmethod
     def build(cls, problem, eps: float, slack: float) -> _AffineLP | None:
@@ -800,243 +805,298 @@ class _AffineLP:
         g_inst: list = []
         if not _conj_instances(lhs, 0, a_inst) or not _conj_instances(rhs, 0, g_inst):
             return None
-        return cls(problem, U, W, a_inst, g_inst, eps, slack)._setup()
+        lp = cls(problem, U, W, eps, slack)
+        return lp if lp._setup(a_inst, g_inst) else None
 
-    def __init__(self, problem, U, W, a_inst, g_inst, eps, slack):
-        self.problem, self.U, self.W = problem, U, W
-        self.a_inst, self.g_inst, self.eps, self.slack = a_inst, g_inst, eps, slack
+    def __init__(self, problem, U, W, eps: float, slack: float):
+        self.problem, self.U, self.W, self.eps, self.slack = problem, U, W, eps, slack
         sysm = problem.system
         self.H, self.n_u, self.n_w = problem.horizon, sysm.n_u, sysm.n_w
         self.aff = sysm.affine(self.H)
         self.x0 = np.array([float(v) for v in problem.x0])
-        self.lo = np.array([float(s.lo) for s in W])
-        self.hi = np.array([float(s.hi) for s in W])
-        self.free = [j for j in range(len(W)) if W[j].lo != W[j].hi]
+        lo = np.array([float(s.lo) for s in W])
+        hi = np.array([float(s.hi) for s in W])
+        self.lo, self.hi, self.c, self.r = lo, hi, (lo + hi) / 2, (hi - lo) / 2
+        self.free = np.array([j for j in range(len(W)) if W[j].lo != W[j].hi], dtype=int)
+        self.fixed = np.array([j for j in range(len(W)) if W[j].lo == W[j].hi], dtype=int)
         self.kind = {n: ("x", i) for i, n in enumerate(sysm.states)}
         self.kind.update({n: ("u", i) for i, n in enumerate(sysm.inputs)})
         self.kind.update({n: ("w", i) for i, n in enumerate(sysm.disturbances)})
-        self.cols_lb: list[float] = []
-        self.cols_ub: list[float] = []
-        self.cost: list[float] = []
-        self.rows: list[tuple[float, float, dict]] = []
-        self.abs_cols: dict = {}  # shared s_j >= |g_j(theta)| columns
+        self.n_cols = 0
+        self.lb: list[np.ndarray] = []
+        self.ub: list[np.ndarray] = []
+        self.entries: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # COO blocks
+        self.row_lo: list[np.ndarray] = []
+        self.row_hi: list[np.ndarray] = []
+        self.n_rows = 0
 
-    def col(self, lb=-np.inf, ub=np.inf, cost=0.0) -> int:
-        self.cols_lb.append(lb)
-        self.cols_ub.append(ub)
-        self.cost.append(cost)
-        return len(self.cost) - 1
+    # ------------------------------------------------------------ building blocks
 
-    def row(self, coef: dict, lo: float, hi: float = np.inf) -> None:
-        self.rows.append((lo, hi, coef))
+    def cols(self, n: int, lb: float = -np.inf) -> np.ndarray:
+        idx = np.arange(self.n_cols, self.n_cols + n)
+        self.n_cols += n
+        self.lb.append(np.full(n, lb))
+        self.ub.append(np.full(n, np.inf))
+        return idx
 
-    def pred_row(self, p: Pred, t: int):
-        """``(alpha, beta, gamma)``: the instance's robustness is ``alpha . u + beta . w +
-        gamma`` (floats), or ``None`` when it reads outside the run."""
-        aff, H = self.aff, self.H
-        alpha = np.zeros(H * self.n_u)
-        beta = np.zeros(H * self.n_w)
-        gamma = -float(p.const)
-        for name, k in p.terms:
-            what, i = self.kind[name]
-            c = float(k)
-            if what == "x":
-                if not 0 <= t <= H:
+    def rows(self, M: np.ndarray, col_idx: np.ndarray, lo, hi=np.inf) -> None:
+        """Rows ``lo <= M z[col_idx] <= hi`` (``M`` dense, rows x len(col_idx))."""
+        m = M.shape[0]
+        if m == 0:
+            return
+        r, k = np.nonzero(M)
+        self.entries.append((r + self.n_rows, col_idx[k], M[r, k]))
+        self.row_lo.append(np.broadcast_to(np.asarray(lo, float), (m,)).copy())
+        self.row_hi.append(np.broadcast_to(np.asarray(hi, float), (m,)).copy())
+        self.n_rows += m
+
+    def pred_rows(self, insts):
+        """``(alpha, beta, gamma)`` of the instances (robustness ``alpha . u + beta . w +
+        gamma``, floats), or ``None`` when one reads outside the run."""
+        aff, H, n_u, n_w = self.aff, self.H, self.n_u, self.n_w
+        R = len(insts)
+        alpha = np.zeros((R, H * n_u))
+        beta = np.zeros((R, H * n_w))
+        gamma = np.zeros(R)
+        for q, (p, t) in enumerate(insts):
+            gamma[q] = -float(p.const)
+            for name, k in p.terms:
+                what, i = self.kind[name]
+                c = float(k)
+                if what == "x":
+                    if not 0 <= t <= H:
+                        return None
+                    alpha[q] += c * aff.Gu[t, i]
+                    beta[q] += c * aff.Gw[t, i]
+                    gamma[q] += c * (aff.Phi[t, i] @ self.x0 + aff.d[t, i])
+                elif not 0 <= t < H:
                     return None
-                alpha += c * aff.Gu[t, i]
-                beta += c * aff.Gw[t, i]
-                gamma += c * (aff.Phi[t, i] @ self.x0 + aff.d[t, i])
-            elif not 0 <= t < H:
-                return None
-            elif what == "u":
-                alpha[t * self.n_u + i] += c
-            else:
-                beta[t * self.n_w + i] += c
-        s = p.sign
-        return s * alpha, s * beta, s * gamma
+                elif what == "u":
+                    alpha[q, t * n_u + i] += c
+                else:
+                    beta[q, t * n_w + i] += c
+            if p.sign < 0:
+                alpha[q], beta[q], gamma[q] = -alpha[q], -beta[q], -gamma[q]
+        return alpha, beta, gamma
 
-    def _setup(self) -> _AffineLP | None:
+    # ------------------------------------------------------------ the LP
+
+    def _setup(self, a_inst, g_inst) -> bool:
         n_u, n_w = self.n_u, self.n_w
+        N = len(self.U)
         # theta: per input row a v column (or its fixed value) and gains on free w before t
-        self.v_col: list[int | None] = []
-        self.u0: list[float] = []
+        self.u0 = np.array([float(s.lo) if s.lo == s.hi else 0.0 for s in self.U])
+        self.v_col = np.full(N, -1)
         self.K_col: list[dict[int, int]] = []
+        gains: list[tuple[int, int, int]] = []  # (input row, w coordinate, column)
         for idx, s in enumerate(self.U):
-            t = idx // n_u
             if s.lo == s.hi:
-                self.v_col.append(None)
-                self.u0.append(float(s.lo))
                 self.K_col.append({})
                 continue
-            self.v_col.append(self.col())
-            self.u0.append(0.0)
-            self.K_col.append({j: self.col() for j in self.free if j < t * n_w})
-        c = (self.lo + self.hi) / 2
-        r = (self.hi - self.lo) / 2
-        # the assumption: rows over the free disturbances, theta-free
-        assume = []
-        for p, t in self.a_inst:
-            got = self.pred_row(p, t)
-            if got is None or any(got[0]) or p.strict:
-                return None
-            _, beta, gamma = got
-            b = gamma + sum(beta[j] * c[j] for j in range(len(c)) if j not in self.free)
-            a = {j: beta[j] for j in self.free if beta[j]}
-            box_min = b + sum(x * (self.lo[j] if x > 0 else self.hi[j]) for j, x in a.items())
-            if not a and b < -1e-9:
-                return None  # the assumption fails: vacuous
-            if box_min >= 0:
-                continue  # every w of the box meets it: y_i = 0 loses nothing
-            assume.append((a, b))
-        self.u_rows(c, r)
-        for p, t in self.g_inst:
-            got = self.pred_row(p, t)
-            if got is None:
-                return None
-            if not self.g_row(*got, c, r, assume, p.strict):
-                return None
-        self.objective()
-        return self
-
-    def u_rows(self, c, r) -> None:
-        """``u in U`` for every ``w`` in the box."""
-        for idx, s in enumerate(self.U):
-            vc = self.v_col[idx]
-            if vc is None:
-                continue
-            lo, hi = float(s.lo), float(s.hi)
-            mid: dict = {vc: 1.0}
-            spread: dict = {}
-            for j, kc in self.K_col[idx].items():
-                a = self.col(0.0)
-                self.row({a: 1.0, kc: -1.0}, 0.0)
-                self.row({a: 1.0, kc: 1.0}, 0.0)
-                if c[j]:
-                    mid[kc] = c[j]
-                spread[a] = r[j]
-            up = {**mid, **{a: -x for a, x in spread.items()}}
-            dn = {**mid, **spread}
-            self.row(up, lo + self.slack * (1 + abs(lo)))
-            self.row(dn, -np.inf, hi - self.slack * (1 + abs(hi)))
-
-    def g_row(self, alpha, beta, gamma, c, r, assume, strict: bool) -> bool:
-        """One row of ``G`` (see :func:`robust_affine`); False when a row nothing moves
-        fails."""
-        f: dict = {}
-        const = gamma + float(np.dot(alpha, self.u0))
-        g: dict[int, dict] = {j: ({}, beta[j]) for j in self.free}
-        for idx in np.flatnonzero(alpha):
-            a = float(alpha[idx])
-            vc = self.v_col[idx]
-            if vc is not None:
-                f[vc] = f.get(vc, 0.0) + a
-            for j, kc in self.K_col[idx].items():
-                g[j][0][kc] = g[j][0].get(kc, 0.0) + a
-        for j in range(len(c)):
-            if j not in g:
-                const += beta[j] * c[j]
-        g = {j: gj for j, gj in g.items() if gj[0] or gj[1]}
-        if not f and not g:
-            return const > -1e-9  # checked loosely here, exactly by the certificate
-        if not g:  # no disturbance moves it: a plain constraint on theta
-            self.row(f, self.eps + self.slack - const)
-            return True
-        ys = {i: self.col(0.0) for i, (a, _) in enumerate(assume)
-              if any(j in a for j in g)}
-        main = dict(f)
-        lhs_const = const
-        for j, (gk, gb) in g.items():
-            # main: c_j g_j - r_j s_j (- c_j sum_i y_i a_ij below)
-            for kc, x in gk.items():
-                main[kc] = main.get(kc, 0.0) + c[j] * x
-            lhs_const += c[j] * gb
-            key = None
-            if not ys:  # s_j >= |g_j| is shared by the rows whose g_j is +-this one
-                items = tuple(sorted(gk.items()))
-                lead = items[0][1] if items else gb
-                sg = 1.0 if lead > 0 else -1.0
-                key = (j, tuple((k, sg * x) for k, x in items), sg * gb)
-                got = self.abs_cols.get(key)
-                if got is not None:
-                    main[got] = main.get(got, 0.0) - r[j]
-                    continue
-            s = self.col(0.0)
-            if key is not None:
-                self.abs_cols[key] = s
-            main[s] = main.get(s, 0.0) - r[j]
-            # s_j >= +-(g_j - sum_i y_i a_ij)
-            plus = {s: 1.0, **{kc: -x for kc, x in gk.items()}}
-            minus = {s: 1.0, **dict(gk)}
-            for i, yc in ys.items():
-                aij = assume[i][0].get(j, 0.0)
-                if aij:
-                    plus[yc] = aij
-                    minus[yc] = -aij
-            self.row(plus, gb)
-            self.row(minus, -gb)
-        for i, yc in ys.items():
-            a, b = assume[i]
-            main[yc] = main.get(yc, 0.0) - (sum(a[j] * c[j] for j in a) + b)
-        self.row(main, self.eps + self.slack - lhs_const)
+            self.v_col[idx] = self.cols(1)[0]
+            t = idx // n_u
+            row = {}
+            for j in self.free[self.free < t * n_w]:
+                row[int(j)] = self.cols(1)[0]
+                gains.append((idx, int(j), row[int(j)]))
+            self.K_col.append(row)
+        self.n_theta = self.n_cols
+        nt = self.n_theta
+        Vsel = np.zeros((N, nt))
+        for idx in np.flatnonzero(self.v_col >= 0):
+            Vsel[idx, self.v_col[idx]] = 1.0
+        Ksel = {int(j): np.zeros((N, nt)) for j in self.free}
+        for idx, j, col in gains:
+            Ksel[j][idx, col] = 1.0
+        self.Vsel, self.Ksel, self.gains = Vsel, Ksel, gains
+        theta = np.arange(nt)
+        assume = self.assumption(a_inst)
+        if assume is None:
+            return False
+        self.u_rows(theta)
+        got = self.pred_rows(g_inst)
+        if got is None:
+            return False
+        if not self.g_rows(*got, assume, theta):
+            return False
+        self.objective(theta)
         return True
 
-    def objective(self) -> None:
-        """The nominal cost over theta: ``u_nom = u0 + v + K w_nom``."""
+    def assumption(self, a_inst):
+        """The assumption rows ``a . w_free + b >= 0`` that the box does not already imply
+        (those need no multiplier: ``y_i = 0`` loses nothing); ``None`` outside the fragment
+        or when a row nothing moves fails (vacuous)."""
+        if not a_inst:
+            return (np.zeros((0, len(self.free))), np.zeros(0))
+        got = self.pred_rows(a_inst)
+        if got is None or any(p.strict for p, _ in a_inst):
+            return None
+        alpha, beta, gamma = got
+        if alpha.any():
+            return None  # the assumption reads an input
+        b = gamma + beta[:, self.fixed] @ self.c[self.fixed]
+        a = beta[:, self.free]
+        box_min = b + np.where(a > 0, a * self.lo[self.free], a * self.hi[self.free]).sum(axis=1)
+        if np.any(~a.any(axis=1) & (b < -1e-9)):
+            return None
+        keep = box_min < 0
+        return a[keep], b[keep]
+
+    def u_rows(self, theta) -> None:
+        """``u in U`` for every ``w`` in the box: ``v + K . c +- |K| . r`` within U."""
+        if self.gains:
+            acol = self.cols(len(self.gains), 0.0)
+            G = len(self.gains)
+            kcols = np.array([col for _, _, col in self.gains])
+            eye = np.eye(G)
+            both = np.concatenate([acol, kcols])
+            self.rows(np.hstack([eye, -eye]), both, 0.0)
+            self.rows(np.hstack([eye, eye]), both, 0.0)
+        idxs = np.flatnonzero(self.v_col >= 0)
+        if not len(idxs):
+            return
+        nt = self.n_theta
+        mid = np.zeros((len(idxs), nt))
+        spread = np.zeros((len(idxs), len(self.gains)))
+        for q, idx in enumerate(idxs):
+            mid[q, self.v_col[idx]] = 1.0
+        pos = {idx: q for q, idx in enumerate(idxs)}
+        for g, (idx, j, col) in enumerate(self.gains):
+            mid[pos[idx], col] += self.c[j]
+            spread[pos[idx], g] = self.r[j]
+        lo = np.array([float(self.U[i].lo) for i in idxs])
+        hi = np.array([float(self.U[i].hi) for i in idxs])
+        cols = np.arange(nt) if not self.gains else np.concatenate([np.arange(nt), acol])
+        s = self.slack
+        self.rows(np.hstack([mid, -spread]) if self.gains else mid, cols,
+                  lo + s * (1 + np.abs(lo)))
+        self.rows(np.hstack([mid, spread]) if self.gains else mid, cols, -np.inf,
+                  hi - s * (1 + np.abs(hi)))
+
+    def g_rows(self, alpha, beta, gamma, assume, theta) -> bool:
+        """The rows of ``G`` (:func:`robust_affine`); False when a row nothing moves fails."""
+        F = alpha @ self.Vsel
+        const = gamma + alpha @ self.u0 + beta[:, self.fixed] @ self.c[self.fixed]
+        free = [int(j) for j in self.free]
+        Gj = {j: alpha @ self.Ksel[j] for j in free}
+        bj = {j: beta[:, j] for j in free}
+        moved = np.zeros(len(gamma), bool)
+        for j in free:
+            moved |= Gj[j].any(axis=1) | (bj[j] != 0)
+        plain = ~moved & F.any(axis=1)
+        if np.any(~moved & ~plain & (const < -1e-9)):
+            return False  # checked loosely here, exactly by the certificate
+        m = self.eps + self.slack
+        self.rows(F[plain], theta, m - const[plain])
+        R = np.flatnonzero(moved)
+        if not len(R):
+            return True
+        A, b = assume
+        n_a = len(b)
+        main = F[R] + sum(self.c[j] * Gj[j][R] for j in free)
+        rhs = m - const[R] - sum(self.c[j] * bj[j][R] for j in free)
+        # s columns: one per (row, j) with g_j not 0, shared up to sign without multipliers
+        s_of = np.full((len(R), len(free)), -1)
+        blocks = []
+        for q, j in enumerate(free):
+            M = np.hstack([Gj[j][R], bj[j][R][:, None]])
+            nz = M.any(axis=1)
+            if n_a == 0:
+                lead = M[np.arange(len(R)), np.argmax(M != 0, axis=1)]
+                canon = M * np.where(lead < 0, -1.0, 1.0)[:, None]
+                rows_c = canon[nz] + 0.0  # -0.0 to 0.0: the bytes are the key
+                seen: dict[bytes, int] = {}
+                inv = np.array([seen.setdefault(row.tobytes(), len(seen)) for row in rows_c],
+                               dtype=int)
+                first = np.unique(inv, return_index=True)[1]
+                keys = rows_c[first] if len(rows_c) else rows_c
+                scol = self.cols(len(keys), 0.0)
+                s_of[np.flatnonzero(nz), q] = scol[inv]
+                blocks.append((keys[:, :-1], keys[:, -1], scol, None, j))
+            else:
+                rows_nz = np.flatnonzero(nz)
+                scol = self.cols(len(rows_nz), 0.0)
+                s_of[rows_nz, q] = scol
+                blocks.append((M[rows_nz, :-1], M[rows_nz, -1], scol, rows_nz, j))
+        ycol = self.cols(len(R) * n_a, 0.0).reshape(len(R), n_a) if n_a else None
+        # main rows: theta, the s columns (-r_j) and the multipliers (-(a_i . c + b_i))
+        S = np.zeros((len(R), self.n_cols))
+        S[:, :self.n_theta] = main
+        for q, j in enumerate(free):
+            has = s_of[:, q] >= 0
+            np.add.at(S, (np.flatnonzero(has), s_of[has, q]), -self.r[j])
+        if n_a:
+            ay = A @ self.c[self.free] + b
+            for q in range(len(R)):
+                S[q, ycol[q]] = -ay
+        used = np.flatnonzero(S.any(axis=0))
+        self.rows(S[:, used], used, rhs)
+        # s >= +-(g_j - sum_i y_i a_ij)
+        jpos = {j: q for q, j in enumerate(free)}
+        for Gk, gb, scol, rows_nz, j in blocks:
+            k = len(scol)
+            eye = np.eye(k)
+            if rows_nz is None:
+                cols = np.concatenate([scol, np.arange(self.n_theta)])
+                self.rows(np.hstack([eye, -Gk]), cols, gb)
+                self.rows(np.hstack([eye, Gk]), cols, -gb)
+                continue
+            aj = A[:, jpos[j]]
+            Y = np.zeros((k, len(R) * n_a))
+            for q, rr in enumerate(rows_nz):
+                Y[q, rr * n_a:(rr + 1) * n_a] = aj
+            cols = np.concatenate([scol, np.arange(self.n_theta), ycol.reshape(-1)])
+            self.rows(np.hstack([eye, -Gk, Y]), cols, gb)
+            self.rows(np.hstack([eye, Gk, -Y]), cols, -gb)
+        return True
+
+    def objective(self, theta) -> None:
+        """The nominal cost over theta: ``u_nom = u0 + (Vsel + sum_j w_nom_j Ksel_j) theta``."""
         obj = self.problem.objective
+        self.cost = np.zeros(self.n_cols)
         if obj is None:
             return
         lin_cost, abs_rows = _objective_float(self.problem)  # the optimizer's floats
-        w_nom = [float(x) for row in obj.nominal_disturbances(self.problem) for x in row]
-
-        def u_nom(coefs) -> tuple[dict, float]:  # sum_idx coefs[idx] u_nom[idx]
-            out: dict = {}
-            const = 0.0
-            for idx, a in enumerate(coefs):
-                if not a:
-                    continue
-                a = float(a)
-                const += a * self.u0[idx]
-                vc = self.v_col[idx]
-                if vc is not None:
-                    out[vc] = out.get(vc, 0.0) + a
-                for j, kc in self.K_col[idx].items():
-                    if w_nom[j]:
-                        out[kc] = out.get(kc, 0.0) + a * w_nom[j]
-            return out, const
-
-        lin, _ = u_nom(lin_cost)
-        for col, x in lin.items():
-            self.cost[col] += x
-        for w, a, b in abs_rows:
-            e, e0 = u_nom(a)
-            e0 += float(b)
-            tcol = self.col(0.0, np.inf, float(w))
-            self.row({tcol: 1.0, **{k: -x for k, x in e.items()}}, e0)
-            self.row({tcol: 1.0, **e}, -e0)
+        w_nom = np.array([float(x) for row in obj.nominal_disturbances(self.problem)
+                          for x in row])
+        T = self.Vsel + sum((w_nom[j] * Ks for j, Ks in self.Ksel.items() if w_nom[j]),
+                            np.zeros_like(self.Vsel))
+        cost = np.zeros(self.n_cols)
+        cost[:self.n_theta] = lin_cost @ T
+        if abs_rows:
+            a = np.array([row[1] for row in abs_rows])
+            e = a @ T
+            e0 = a @ self.u0 + np.array([row[2] for row in abs_rows])
+            tcol = self.cols(len(abs_rows), 0.0)
+            eye = np.eye(len(abs_rows))
+            cols = np.concatenate([tcol, theta])
+            self.rows(np.hstack([eye, -e]), cols, e0)
+            self.rows(np.hstack([eye, e]), cols, -e0)
+            cost = np.concatenate([cost, [row[0] for row in abs_rows]])
+        self.cost = cost
 
     def solve(self):
         import highspy
 
         h = highspy.Highs()
         h.setOptionValue("output_flag", False)
-        n = len(self.cost)
-        h.addVars(n, np.array(self.cols_lb, float), np.array(self.cols_ub, float))
-        starts, index, value, lower, upper = [], [], [], [], []
-        for lo, hi, coef in self.rows:
-            starts.append(len(index))
-            index.extend(coef.keys())
-            value.extend(coef.values())
-            lower.append(lo)
-            upper.append(hi)
-        m = len(self.rows)
-        h.addRows(m, np.array(lower, float), np.array(upper, float), len(index),
-                  np.array(starts, np.int32), np.array(index, np.int32),
-                  np.array(value, float))
-        h.changeColsCost(n, np.arange(n, dtype=np.int32), np.array(self.cost, float))
+        n = self.n_cols
+        h.addVars(n, np.concatenate(self.lb), np.concatenate(self.ub))
+        r = np.concatenate([e[0] for e in self.entries])
+        k = np.concatenate([e[1] for e in self.entries])
+        x = np.concatenate([e[2] for e in self.entries])
+        order = np.lexsort((k, r))
+        r, k, x = r[order], k[order], x[order]
+        starts = np.searchsorted(r, np.arange(self.n_rows)).astype(np.int32)
+        h.addRows(self.n_rows, np.concatenate(self.row_lo), np.concatenate(self.row_hi),
+                  len(x), starts, k.astype(np.int32), x.astype(float))
+        cost = np.zeros(n)
+        cost[:len(self.cost)] = self.cost
+        h.changeColsCost(n, np.arange(n, dtype=np.int32), cost)
         h.run()
         if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
             return None
-        x = h.getSolution().col_value
+        z = h.getSolution().col_value
         H, n_u, n_w = self.H, self.n_u, self.n_w
         v: list[list[Fraction]] = []
         K: list[list[list[Fraction]]] = []
@@ -1045,10 +1105,10 @@ class _AffineLP:
             for i in range(n_u):
                 idx = t * n_u + i
                 vc = self.v_col[idx]
-                vt.append(self.U[idx].lo if vc is None else Fraction(float(x[vc])))
+                vt.append(self.U[idx].lo if vc < 0 else Fraction(float(z[vc])))
                 row = [Fraction(0)] * (t * n_w)
                 for j, kc in self.K_col[idx].items():
-                    row[j] = Fraction(float(x[kc]))
+                    row[j] = Fraction(float(z[kc]))
                 Kt.append(row)
             v.append(vt)
             K.append(Kt)

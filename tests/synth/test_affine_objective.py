@@ -183,3 +183,38 @@ def test_registry_passes_hints_and_the_lp_switch():
     assert exact.objective == oracle(2, Fr(1, 2), Fr(3, 4), Fr(1, 2), Fr(1, 10), EPS)
     with pytest.raises(Exception, match="hint 0"):
         solve_affine(p, hints=[([[1]], [])])
+
+
+def test_lp_with_an_assumption_that_cuts_the_box():
+    """The multipliers of LP duality: with ``A = (y_2 >= -1/4)`` the disturbances range over
+    the polygon ``{|w_0|, |w_1| <= 1/2, w_0 + w_1 >= -1/4}``; the LP's optimum must match the
+    optimum with the rows imposed at the polygon's five vertices (and u in U at the box's)."""
+    r, c, a = Fr(1, 2), Fr(3, 4), Fr(-1, 4)
+    sysm = LinearSystem([[1, 0], [0, 1]], [[1], [0]], [[0], [1]], states=["x", "y"],
+                        inputs=["u"], disturbances=["w"])
+    p = Problem(sysm, (0, 0), {"u": Box(-1, 1), "w": Box(-r, r)},
+                f"G[2,2](y >= {a}) -> G[2,2](x - y <= {c} & y - x <= {c})", 2, eps=EPS,
+                objective="abs(x - 1) + abs(u)")
+    v, K = robust_affine(p, EPS)
+    assert certify_linear_affine(p, v, K) == (True, None) and verify_affine(p, v, K)
+    polygon = [(r, r), (-r, r), (-r, a + r), (a + r, -r), (r, -r)]
+    opt = z3.Optimize()
+    v0, v1, k = z3.Real("v0"), z3.Real("v1"), z3.Real("k")
+    for w0 in (-r, r):
+        opt.add(v1 + k * w0 <= 1, v1 + k * w0 >= -1)
+    opt.add(v0 <= 1, v0 >= -1)
+    for w0, w1 in polygon:
+        e = v0 + v1 + k * w0 - w0 - w1
+        opt.add(c - e >= EPS, c + e >= EPS)
+    t = [z3.Real(f"t{i}") for i in range(4)]
+    opt.add(t[0] >= v0 - 1, t[0] >= 1 - v0, t[1] >= v0 + v1 - 1, t[1] >= 1 - v0 - v1,
+            t[2] >= v0, t[2] >= -v0, t[3] >= v1, t[3] >= -v1)
+    h = opt.minimize(sum(t))
+    assert opt.check() == z3.sat
+    best = Fr(opt.lower(h).numerator_as_long(), opt.lower(h).denominator_as_long())
+    cost = p.objective.evaluate(p, v)
+    assert abs(cost - best) <= LP_TOL, (float(cost), float(best))
+    # the box alone (no multipliers) is strictly more conservative here
+    box_only = pursuit(2, r, c, "abs(x - 1) + abs(u)")
+    got = robust_affine(box_only, EPS)
+    assert got is None or box_only.objective.evaluate(box_only, got[0]) > best + LP_TOL
