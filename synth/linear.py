@@ -760,7 +760,7 @@ def robust_affine(problem, eps: Any = 0, *, slack: float = 1e-6):
     """
     from .stl import to_fraction
 
-    lp = _AffineLP.build(problem, float(to_fraction(eps)), slack)
+    lp = _AffineLP.of(problem, float(to_fraction(eps)), slack)
     return None if lp is None else lp.solve()
 
 
@@ -791,6 +791,39 @@ class _AffineLP:
     disturbance -- shared by the rows whose ``g_j`` is the same up to sign when no
     assumption row needs multipliers -- the multipliers ``y``, the objective's ``t``)."""
 
+    _last: dict = {}  # (id(system), H) -> the last LP: its matrix and its solver, reused
+
+    @classmethod
+    def of(cls, problem, eps: float, slack: float) -> _AffineLP | None:
+        """The LP of ``problem``: the last one built for the same system and horizon when
+        only the data differ (``x0``, the fixed inputs and disturbances: a receding-horizon
+        window once its past has its full length), with its row bounds updated and HiGHS
+        warm-started from its last basis; else a new one."""
+        key = (id(problem.system), problem.horizon)
+        old = cls._last.get(key)
+        if old is not None and old.same_structure(problem, eps, slack) and old.update(problem):
+            return old
+        lp = cls.build(problem, eps, slack)
+        if len(cls._last) > 8:
+            cls._last.clear()
+        if lp is not None and lp.cacheable:
+            cls._last[key] = lp
+        return lp
+
+    def same_structure(self, problem, eps: float, slack: float) -> bool:
+        """Is ``problem`` this LP's problem up to the data (the matrix is then the same)?"""
+        return (problem.system is self.problem.system and eps == self.eps
+                and slack == self.slack and problem.horizon == self.H
+                and self.pattern == _AffineLP.pattern_of(problem)
+                and problem.objective == self.problem.objective
+                and problem.formula == self.problem.formula)
+
+    @staticmethod
+    def pattern_of(problem) -> tuple:
+        """The sets as the matrix sees them: which are points, and the others' bounds."""
+        return tuple(None if s.lo == s.hi else (type(s), s.lo, s.hi)
+                     for side in ("u", "w") for s in problem.flat_sets(side))
+
     @classmethod
     def build(cls, problem, eps: float, slack: float) -> _AffineLP | None:
         sysm, H = problem.system, problem.horizon
@@ -806,7 +839,10 @@ class _AffineLP:
         if not _conj_instances(lhs, 0, a_inst) or not _conj_instances(rhs, 0, g_inst):
             return None
         lp = cls(problem, U, W, eps, slack)
-        return lp if lp._setup(a_inst, g_inst) else None
+        if not lp._setup(a_inst, g_inst):
+            return None
+        lp.pattern = cls.pattern_of(problem)
+        return lp
 
     def __init__(self, problem, U, W, eps: float, slack: float):
         self.problem, self.U, self.W, self.eps, self.slack = problem, U, W, eps, slack
@@ -829,6 +865,8 @@ class _AffineLP:
         self.row_lo: list[np.ndarray] = []
         self.row_hi: list[np.ndarray] = []
         self.n_rows = 0
+        self.h = None  # the HiGHS model, kept for a warm start
+        self.cacheable = True
 
     # ------------------------------------------------------------ building blocks
 
@@ -858,6 +896,7 @@ class _AffineLP:
         alpha = np.zeros((R, H * n_u))
         beta = np.zeros((R, H * n_w))
         gamma = np.zeros(R)
+        gx = np.zeros((R, len(self.x0)))  # gamma's part gx . x0 (the data)
         for q, (p, t) in enumerate(insts):
             gamma[q] = -float(p.const)
             for name, k in p.terms:
@@ -868,7 +907,8 @@ class _AffineLP:
                         return None
                     alpha[q] += c * aff.Gu[t, i]
                     beta[q] += c * aff.Gw[t, i]
-                    gamma[q] += c * (aff.Phi[t, i] @ self.x0 + aff.d[t, i])
+                    gamma[q] += c * aff.d[t, i]
+                    gx[q] += c * aff.Phi[t, i]
                 elif not 0 <= t < H:
                     return None
                 elif what == "u":
@@ -876,8 +916,9 @@ class _AffineLP:
                 else:
                     beta[q, t * n_w + i] += c
             if p.sign < 0:
-                alpha[q], beta[q], gamma[q] = -alpha[q], -beta[q], -gamma[q]
-        return alpha, beta, gamma
+                alpha[q], beta[q], gamma[q], gx[q] = -alpha[q], -beta[q], -gamma[q], -gx[q]
+        self.gx_last = gx
+        return alpha, beta, gamma + gx @ self.x0
 
     # ------------------------------------------------------------ the LP
 
@@ -934,12 +975,19 @@ class _AffineLP:
         alpha, beta, gamma = got
         if alpha.any():
             return None  # the assumption reads an input
+        self.a_data = (beta, gamma - self.gx_last @ self.x0, self.gx_last)
+        return self.assumption_rows(beta, gamma)
+
+    def assumption_rows(self, beta, gamma):
+        """The assumption rows the box does not imply (:meth:`assumption`)."""
         b = gamma + beta[:, self.fixed] @ self.c[self.fixed]
         a = beta[:, self.free]
         box_min = b + np.where(a > 0, a * self.lo[self.free], a * self.hi[self.free]).sum(axis=1)
         if np.any(~a.any(axis=1) & (b < -1e-9)):
             return None
         keep = box_min < 0
+        if keep.any():
+            self.cacheable = False  # the multipliers' coefficients hold the data
         return a[keep], b[keep]
 
     def u_rows(self, theta) -> None:
@@ -984,17 +1032,23 @@ class _AffineLP:
         for j in free:
             moved |= Gj[j].any(axis=1) | (bj[j] != 0)
         plain = ~moved & F.any(axis=1)
+        self.g_data = (alpha, beta[:, self.fixed], gamma - self.gx_last @ self.x0,
+                       self.gx_last, ~moved & ~plain)
         if np.any(~moved & ~plain & (const < -1e-9)):
             return False  # checked loosely here, exactly by the certificate
         m = self.eps + self.slack
+        self.plain_rows = (self.n_rows, plain)
         self.rows(F[plain], theta, m - const[plain])
         R = np.flatnonzero(moved)
+        self.main_rows = None
         if not len(R):
             return True
         A, b = assume
         n_a = len(b)
         main = F[R] + sum(self.c[j] * Gj[j][R] for j in free)
-        rhs = m - const[R] - sum(self.c[j] * bj[j][R] for j in free)
+        cb = sum((self.c[j] * bj[j][R] for j in free), np.zeros(len(R)))
+        rhs = m - const[R] - cb
+        self.main_rows = (self.n_rows, R, cb)
         # s columns: one per (row, j) with g_j not 0, shared up to sign without multipliers
         s_of = np.full((len(R), len(free)), -1)
         blocks = []
@@ -1063,6 +1117,7 @@ class _AffineLP:
                             np.zeros_like(self.Vsel))
         cost = np.zeros(self.n_cols)
         cost[:self.n_theta] = lin_cost @ T
+        self.obj_rows = None
         if abs_rows:
             a = np.array([row[1] for row in abs_rows])
             e = a @ T
@@ -1070,14 +1125,66 @@ class _AffineLP:
             tcol = self.cols(len(abs_rows), 0.0)
             eye = np.eye(len(abs_rows))
             cols = np.concatenate([tcol, theta])
+            self.obj_rows = (self.n_rows, a)
             self.rows(np.hstack([eye, -e]), cols, e0)
             self.rows(np.hstack([eye, e]), cols, -e0)
             cost = np.concatenate([cost, [row[0] for row in abs_rows]])
         self.cost = cost
 
+    def update(self, problem) -> bool:
+        """Take the data of ``problem`` (same structure): the row bounds that depend on
+        ``x0``, the fixed inputs and the fixed disturbances. False when the new data need
+        another structure (an assumption row the box no longer implies) or a row nothing
+        moves fails."""
+        self.problem = problem
+        self.x0 = np.array([float(v) for v in problem.x0])
+        self.U = [problem.set_at(n, t) for t in range(self.H) for n in problem.system.inputs]
+        self.W = problem.flat_sets("w")
+        lo = np.array([float(s.lo) for s in self.W])
+        hi = np.array([float(s.hi) for s in self.W])
+        self.lo, self.hi, self.c = lo, hi, (lo + hi) / 2
+        self.u0 = np.array([float(s.lo) if s.lo == s.hi else 0.0 for s in self.U])
+        if not self.cacheable:
+            return False
+        if hasattr(self, "a_data"):
+            beta, g0, gx = self.a_data
+            A, _ = self.assumption_rows(beta, g0 + gx @ self.x0)
+            self.cacheable = True  # this LP stays reusable for data that need no multiplier
+            if len(A):
+                return False
+        alpha, beta_f, g0, gx, fixed_rows = self.g_data
+        const = g0 + gx @ self.x0 + alpha @ self.u0 + beta_f @ self.c[self.fixed]
+        if np.any(fixed_rows & (const < -1e-9)):
+            return False
+        m = self.eps + self.slack
+        idx, lows = [], []
+        start, plain = self.plain_rows
+        idx.append(np.arange(start, start + plain.sum()))
+        lows.append(m - const[plain])
+        if self.main_rows is not None:
+            start, R, cb = self.main_rows
+            idx.append(np.arange(start, start + len(R)))
+            lows.append(m - const[R] - cb)
+        if self.obj_rows is not None:
+            start, a = self.obj_rows
+            _, abs_rows = _objective_float(problem)
+            e0 = a @ self.u0 + np.array([row[2] for row in abs_rows])
+            k = len(e0)
+            idx += [np.arange(start, start + k), np.arange(start + k, start + 2 * k)]
+            lows += [e0, -e0]
+        self.new_lows = (np.concatenate(idx).astype(np.int32), np.concatenate(lows))
+        return True
+
     def solve(self):
         import highspy
 
+        if self.h is not None and getattr(self, "new_lows", None) is not None:
+            h = self.h  # warm: the same matrix, new row bounds, the last basis
+            idx, lows = self.new_lows
+            self.new_lows = None
+            h.changeRowsBounds(len(idx), idx, lows, np.full(len(idx), highspy.kHighsInf))
+            h.run()
+            return self.result(h)
         h = highspy.Highs()
         h.setOptionValue("output_flag", False)
         n = self.n_cols
@@ -1094,6 +1201,14 @@ class _AffineLP:
         cost[:len(self.cost)] = self.cost
         h.changeColsCost(n, np.arange(n, dtype=np.int32), cost)
         h.run()
+        if self.cacheable:
+            self.h = h
+        return self.result(h)
+
+    def result(self, h):
+        """``(v, K)`` exact from HiGHS's optimum, or ``None``."""
+        import highspy
+
         if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
             return None
         z = h.getSolution().col_value

@@ -68,6 +68,8 @@ from ..strategy import (
 )
 from .base import Candidate, Failed, Failure, Outcome, Step, Won
 
+ROUNDING_SLACK = 2.0**-13
+
 #: A strategy to check: what it is, its label in the record's text, and ``(v, K)``.
 Attempt = tuple[Candidate, str, tuple[list, list]]
 
@@ -99,7 +101,9 @@ def optimal_attempt(step: Step) -> Iterator[Attempt]:
     """The objective-best affine strategy of the window by :func:`synth.linear.robust_affine`
     (one LP; nothing when the window is outside its fragment or the LP is infeasible)."""
     step.calls += 1
-    got = robust_affine(step.problem, step.config.eps)
+    # slack 2**-13 (~1e-4) on every row: the strategy rounded to multiples of 2**-20 (the
+    # certificate's short denominators, mpc.strategy.certify_strategy) then still passes
+    got = robust_affine(step.problem, step.config.eps, slack=ROUNDING_SLACK)
     if got is not None:
         yield Candidate.OPTIMAL_STRATEGY, "the objective-best affine strategy", got
 
