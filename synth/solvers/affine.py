@@ -22,6 +22,20 @@ Thm. 1). Verdicts: "dominant" (``K = 0`` suffices), "reactive" (``open_loop_excl
 when the open-loop stage proved that no plan has margin eps), "none", "unknown" (a budget ran
 out; ``stop`` says which).
 
+Optimality (optimal eps-CEGIS in theta, issue 18): with an objective ``J``
+(:mod:`synth.objective`, evaluated along the nominal disturbances, where the nominal inputs
+``v_k + K_k . w_nom`` are linear in theta) the candidate query is Z3's ``Optimize``
+minimizing ``J`` over the same guards and ``u in U`` constraints, the margin heuristics off
+(it must return its minimizer), and winning hints are only incumbents, returned when the
+query is unsat or its optimum is no cheaper. A returned strategy then has ``J(theta) <=
+OPT_eps``, the least cost of a strategy of the class (``A``, or ``T_d``) with worst-case
+robustness ``>= eps``; "none" stays eps-complete (Lemma 2) and the oracle-call bound holds
+(Lemma 1, Thm. 1; a hint adds one exact check and its verifier's queries). At depth 0 the
+LP fast path (``lp=True``) returns :func:`synth.linear.robust_affine`'s optimum if it passes
+the exact check: cost ``<= OPT_eps`` up to HiGHS's tolerance. ``SynthResult.objective`` is the
+exact cost. Proofs: docs/design.md, sections "Optimal eps-CEGIS in theta: affine strategies
+and trees" and "The robust affine LP".
+
 Heuristics that keep the guarantees (every model they return satisfies the candidate query):
 
 * candidates (``candidate="probe"``, default): from the third round on, up to ``_PROBES``
