@@ -116,7 +116,8 @@ class AffineStrategy(SynthResult):
         ``w_0 .. w_{k-1}`` flattened in time order); nodes at the last step have no branches.
         At depth 0 it is a chain (one branch per node, the whole of ``W_k``). Numbers are
         ints, exact floats, or ``"n/d"`` strings. The verdict and statistics ride along at
-        the top (``"verdict"``, ``"tree"``: ``None`` without a strategy). :meth:`result`
+        the top (``"verdict"``, ``"tree"``: ``None`` without a strategy; ``"objective"``: the
+        strategy's exact nominal cost as a rational string, ``None`` without an objective). :meth:`result`
         gives the :class:`~synth.results.SynthResult` view (its ``to_json`` keys)."""
         tree = None
         if self.tree is not None:
@@ -127,7 +128,8 @@ class AffineStrategy(SynthResult):
                 "verified": self.verified, "depth": self.depth, "tree": tree,
                 "iterations": self.iterations, "oracle_calls": self.oracle_calls,
                 "oracle_call_bound": json_bound(self.oracle_call_bound),
-                "seconds": self.seconds, "reason": self.reason}
+                "seconds": self.seconds, "reason": self.reason,
+                "objective": None if self.objective is None else str(self.objective)}
 
     def result(self) -> SynthResult:
         """This outcome as a plain :class:`~synth.results.SynthResult` (what

@@ -85,6 +85,7 @@ def test_optimal_cegis_matches_the_exact_optimum(H, r, c, target, weight):
     # the best strategy of margin 0
     assert opt_0 <= res.objective <= opt_eps
     assert res.objective == p.objective.evaluate(p, [[x] for x in _nominal_u(res)])
+    assert Fr(res.to_json()["objective"]) == res.objective  # exact, as a rational string
     if opt_0 == opt_eps:  # the margin does not bind: the gap to the optimum is exactly 0
         assert res.objective == opt_eps
 
