@@ -93,3 +93,29 @@ def test_when_the_lp_finds_nothing_the_continuation_and_law_are_tried(monkeypatc
     assert [r.verdict for r in recs] == [Decision.REACTIVE] * 3
     assert recs[0].candidate == Candidate.FEEDBACK
     assert all(r.candidate == Candidate.CONTINUED for r in recs[1:])
+
+
+def test_the_search_tier_optimizes_with_the_feedback_law_as_incumbent(monkeypatch):
+    # the LP fast path off and the tiers before the search failing: the search tier runs
+    # optimal eps-CEGIS (synth.solvers.affine, exact) with the continuation and the feedback
+    # law as warm starts; its strategy costs no more than the feedback law's
+    import synth.linear
+    from mpc.tiers.base import Outcome
+    from mpc.tiers.dominant import DominantTier
+    from mpc.tiers.reactive import FeedbackTier
+
+    monkeypatch.setattr(FeedbackTier, "run", lambda self, step: Outcome())
+    monkeypatch.setattr(DominantTier, "run", lambda self, step: Outcome())
+    monkeypatch.setattr(synth.linear, "robust_affine", lambda *a, **k: None)
+    sc = _platoon(steps="1", gap0="10.5", horizon="4")
+    rec = run_episode(sc, 0, adversary="worst-case").records[0]
+    assert rec.verdict == Decision.REACTIVE and rec.candidate == Candidate.AFFINE, rec.tiers
+    sysm, spec = sc.system(), sc.spec()
+    x = [10.5, 20.0, 20.0]
+    problem = window_problem(sysm, spec, sc.horizon, sc.eps, x)
+    v0, K0 = fixed_rows(sysm, [], problem.horizon, [])
+    fv, fK = with_feedback(sysm, spec.feedback, v0, K0, x, [])
+    v, K = _strategy(rec)
+    assert certify_affine(problem, v, K)[0]
+    # strictly: the search found a cheaper strategy than its incumbent (1.72 against 1.82)
+    assert problem.objective.evaluate(problem, v) < problem.objective.evaluate(problem, fv)
