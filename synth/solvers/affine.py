@@ -518,6 +518,9 @@ def _conclude(enc: AffineEncoder, res: AffineStrategy, found, n_counter: int,
     elif res.open_loop_excluded:
         res.reason = (f"no open-loop plan has worst-case robustness >= eps; a reactive {what} "
                       f"wins")
+    elif res.open_loop_excluded is False:
+        res.reason = (f"a reactive {what} wins, cheaper than the best open-loop plan of margin "
+                      f"eps")
     elif not open_loop_stage:
         res.reason = f"a reactive {what} wins (open-loop plans not asked: open_loop_stage=False)"
     else:

@@ -117,8 +117,8 @@ class AffineStrategy(SynthResult):
         At depth 0 it is a chain (one branch per node, the whole of ``W_k``). Numbers are
         ints, exact floats, or ``"n/d"`` strings. The verdict and statistics ride along at
         the top (``"verdict"``, ``"tree"``: ``None`` without a strategy; ``"objective"``: the
-        strategy's exact nominal cost as a rational string, ``None`` without an objective). :meth:`result`
-        gives the :class:`~synth.results.SynthResult` view (its ``to_json`` keys)."""
+        strategy's exact nominal cost as a rational string, ``None`` without an objective).
+        :meth:`result` gives the :class:`~synth.results.SynthResult` view (its ``to_json`` keys)."""
         tree = None
         if self.tree is not None:
             tree = self.tree.to_json()
