@@ -6,7 +6,11 @@ game "affine".
 
 ``SynthResult.tree`` is the strategy (a :class:`~synth.trees.DecisionTree` of affine nodes; at
 depth 0 a chain whose node ``k`` plays ``v_k + K_k . w_<k``, :func:`strategy_rows`); for
-"dominant" ``controls_exact``/``controls`` hold the open-loop plan.
+"dominant" ``controls_exact``/``controls`` hold the open-loop plan. With an objective the
+solve is optimal eps-CEGIS in theta (``SynthResult.objective`` the exact nominal cost; at
+depth 0 first the LP fast path unless ``AffineOptions.lp`` is False), and
+``AffineOptions.hints`` are its incumbents (docs/design.md, section "Optimal eps-CEGIS in
+theta: affine strategies and trees").
 """
 
 from __future__ import annotations
