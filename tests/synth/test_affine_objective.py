@@ -219,3 +219,52 @@ def test_lp_with_an_assumption_that_cuts_the_box():
     box_only = pursuit(2, r, c, "abs(x - 1) + abs(u)")
     got = robust_affine(box_only, EPS)
     assert got is None or box_only.objective.evaluate(box_only, got[0]) > best + LP_TOL
+
+
+def alternating(H, r, c, objective) -> Problem:
+    """x' = x + u, y' = -y + w: keep |x + y| <= c at 2..H. The worst disturbances alternate
+    in sign, so the first counterexamples (corners, impulses) do not settle the search."""
+    sysm = LinearSystem([[1, 0], [0, -1]], [[1], [0]], [[0], [1]], states=["x", "y"],
+                        inputs=["u"], disturbances=["w"])
+    return Problem(sysm, (0, 0), {"u": Box(-1, 1), "w": Box(-r, r)},
+                   f"G[2,{H}](x + y <= {c} & -x - y <= {c})", H, eps=EPS, objective=objective)
+
+
+def alternating_oracle(H, r, c, target, weight, margin):
+    """:func:`oracle` for :func:`alternating` (``y_k = sum_t (-1)^(k-1-t) w_t``)."""
+    opt = z3.Optimize()
+    v = [z3.Real(f"v{t}") for t in range(H)]
+    K = [[z3.Real(f"k{t}_{j}") for j in range(t)] for t in range(H)]
+    for w in itertools.product((-r, r), repeat=H):
+        u = [v[t] + sum((K[t][j] * w[j] for j in range(t)), z3.RealVal(0)) for t in range(H)]
+        for t in range(H):
+            opt.add(u[t] <= 1, u[t] >= -1)
+        for k in range(2, H + 1):
+            e = sum(u[:k], z3.RealVal(0)) + sum((-1) ** (k - 1 - t) * w[t] for t in range(k))
+            opt.add(c - e >= margin, c + e >= margin)
+    cost = z3.RealVal(0)
+    for k in range(H):
+        a, b = z3.Real(f"a{k}"), z3.Real(f"b{k}")
+        x = sum(v[:k + 1], z3.RealVal(0))
+        opt.add(a >= x - target, a >= target - x, b >= v[k], b >= -v[k])
+        cost = cost + a + weight * b
+    h = opt.minimize(cost)
+    assert opt.check() == z3.sat
+    val = opt.lower(h)
+    return Fr(val.numerator_as_long(), val.denominator_as_long())
+
+
+@pytest.mark.parametrize("H, r, c, seed", [(4, Fr(1, 2), Fr(3, 2), 0), (5, Fr(1, 4), Fr(1), 2)])
+def test_optimal_cegis_over_several_rounds(H, r, c, seed):
+    target, weight = Fr(2), Fr(1, 10)
+    p = alternating(H, r, c, text(target, weight))
+    res = solve_affine(p, timeout_s=60, lp=False, seed=seed)
+    assert res.found and verify_affine(p, res.v, res.K)
+    assert res.iterations >= 2  # the minimizer was refuted at least once
+    assert res.oracle_calls <= res.oracle_call_bound
+    opt_eps = alternating_oracle(H, r, c, target, weight, EPS)
+    opt_0 = alternating_oracle(H, r, c, target, weight, 0)
+    assert opt_0 <= res.objective <= opt_eps
+    v, K = robust_affine(p, EPS)
+    assert certify_linear_affine(p, v, K) == (True, None)
+    assert abs(p.objective.evaluate(p, v) - opt_eps) <= LP_TOL
