@@ -41,7 +41,7 @@ from .stl import Always, And, BoolConst, Eventually, Formula, Implies, Not, Or, 
 from .systems import Box, Choices
 from .visitor import FormulaVisitor
 
-__all__ = ["certify_linear", "certify_linear_affine", "robust_plan"]
+__all__ = ["certify_linear", "certify_linear_affine", "robust_affine", "robust_plan"]
 
 _DUAL_BITS = 24  # LP multipliers are rounded to multiples of 2**-24 (any y >= 0 is valid)
 _SNAP_DEN = 10**6  # or read as rationals of at most this denominator (Prover.tighten)
@@ -830,3 +830,514 @@ class _Select(FormulaVisitor):
                 self.chose |= i > 0  # at the optimum an earlier disjunct may hold instead
                 return got
         return None
+
+
+# --------------------------------------------------------------------------- optimal strategies
+
+
+def robust_affine(problem, eps: Any = 0, *, slack: float = 1e-6):
+    """The objective-best affine causal strategy ``u_t = v_t + K_t . w_<t`` of ``problem`` by
+    one HiGHS LP over ``theta = (v, K)`` for the *whole* disturbance set (issue 18; the
+    disturbance-feedback robust MPC of Goulart et al., Automatica 2006, in the paper's class
+    ``A`` of Sec. 4): ``(v, K)`` as exact rationals (the LP's floats), or ``None`` when the
+    window is outside the fragment below or the LP is infeasible, unbounded or failed.
+
+    *Fragment.* ``problem.formula`` is ``[A ->] G`` with ``A`` and ``G`` conjunctions of
+    linear predicates (``&``, ``G[a,b]``, negated predicates, ``true``), ``A`` reading no
+    input, ``W`` a box (a finite set: its hull) and every ``U`` a box.
+
+    *The LP.* With ``u = v + K w`` a predicate instance of ``G`` is ``g(theta) . w + f(theta)``
+    with ``g``, ``f`` affine in ``theta``. Over the box ``W = c +- r`` cut by the assumption
+    rows ``a_i . w + b_i >= 0`` (which do not depend on theta), LP duality makes "the row is
+    ``>= m`` for every such ``w``" equivalent, when the cut box is nonempty, to: some ``y >=
+    0`` has ``f + c . (g - sum_i y_i a_i) - r . |g - sum_i y_i a_i| - sum_i y_i b_i >= m``
+    (the module docstring's bound, which strong duality makes tight), linear in ``(theta, y,
+    s)`` with ``s >= |g - sum y_i a_i|``. ``u in U`` for every ``w`` in the box is ``v + K .
+    c +- |K| . r`` within ``U`` (auxiliaries ``a >= |K|``). Each row that depends on theta or
+    a free disturbance gets the margin ``eps`` (plus ``slack``, and ``u in U`` ``slack``
+    relative to the bound, against the solver's feasibility tolerance); a row neither moves
+    is checked (to ``-1e-9``) and dropped. The cost is ``problem.objective`` (0 without one)
+    along its nominal run, ``u_nom = v + K w_nom``: linear in theta plus weighted ``|.|``
+    terms (auxiliaries ``t``).
+
+    *What it guarantees.* Let ``OPT_eps`` be the least nominal cost of a strategy of the
+    class with worst-case robustness ``>= eps``. Such a strategy has every row of ``G``
+    ``>= eps`` wherever ``A`` holds (``rho(A -> G) = max(-rho(A), rho(G)) >= eps`` and
+    ``rho(A) >= 0`` force ``rho(G) >= eps``; ``rho`` of a conjunction is the least row), and
+    its inputs in U: it is feasible for the LP, whose optimum is therefore ``<= OPT_eps``
+    (for a conjunction ``G`` without an assumption, the LP's feasible set with ``slack = 0``
+    *is* the set of those strategies, so the optimum is ``OPT_eps``). The strategy returned is
+    HiGHS's float optimum: its cost is within the solver's tolerances (and the ``slack``
+    tightening) of the LP's, and it is *a candidate only*: the caller certifies it exactly
+    (:func:`certify_linear_affine`, or :func:`synth.exact.certify_affine`) before it is used.
+    """
+    from .stl import to_fraction
+
+    lp = _AffineLP.of(problem, float(to_fraction(eps)), slack)
+    return None if lp is None else lp.solve()
+
+
+def _conj_instances(phi: Formula, t: int, out: list) -> bool:
+    """The predicate instances ``(Pred, t)`` of a conjunction, appended to ``out``; False
+    outside the fragment (a disjunction, an implication, ``F``, ``U``, ``false``)."""
+    if isinstance(phi, Pred):
+        out.append((phi, t))
+        return True
+    if isinstance(phi, Not) and isinstance(phi.arg, Pred):
+        out.append((phi.arg.negated(), t))
+        return True
+    if isinstance(phi, BoolConst):
+        return phi.value
+    if isinstance(phi, And):
+        return all(_conj_instances(f, t, out) for f in phi.args)
+    if isinstance(phi, Always):
+        return all(_conj_instances(phi.arg, t + s, out) for s in range(phi.a, phi.b + 1))
+    return False
+
+
+class _AffineLP:
+    """The LP of :func:`robust_affine`, built in floats (numpy blocks, one sparse matrix)
+    from the system's float unrolling: the LP only proposes, the certificate is exact.
+
+    Columns: theta (a ``v`` per input row whose set is not a point, a gain per free
+    disturbance before it), then the auxiliaries (``|K|`` per gain, ``s`` per row and free
+    disturbance -- shared by the rows whose ``g_j`` is the same up to sign when no
+    assumption row needs multipliers -- the multipliers ``y``, the objective's ``t``)."""
+
+    _last: dict = {}  # (id(system), H) -> the last LP: its matrix and its solver, reused
+
+    @classmethod
+    def of(cls, problem, eps: float, slack: float) -> _AffineLP | None:
+        """The LP of ``problem``: the last one built for the same system and horizon when
+        only the data differ (``x0``, the fixed inputs and disturbances: a receding-horizon
+        window once its past has its full length), with its row bounds updated and HiGHS
+        warm-started from its last basis; else a new one."""
+        key = (id(problem.system), problem.horizon)
+        old = cls._last.get(key)
+        if old is not None and old.same_structure(problem, eps, slack) and old.update(problem):
+            return old
+        lp = cls.build(problem, eps, slack)
+        if len(cls._last) > 8:
+            cls._last.clear()
+        if lp is not None and lp.cacheable:
+            cls._last[key] = lp
+        return lp
+
+    def same_structure(self, problem, eps: float, slack: float) -> bool:
+        """Is ``problem`` this LP's problem up to the data (the matrix is then the same)?"""
+        return (problem.system is self.problem.system and eps == self.eps
+                and slack == self.slack and problem.horizon == self.H
+                and self.pattern == _AffineLP.pattern_of(problem)
+                and problem.objective == self.problem.objective
+                and problem.formula == self.problem.formula)
+
+    @staticmethod
+    def pattern_of(problem) -> tuple:
+        """The sets as the matrix sees them: which are points, and the others' bounds."""
+        return tuple(None if s.lo == s.hi else (type(s), s.lo, s.hi)
+                     for side in ("u", "w") for s in problem.flat_sets(side))
+
+    @classmethod
+    def build(cls, problem, eps: float, slack: float) -> _AffineLP | None:
+        sysm, H = problem.system, problem.horizon
+        U = [problem.set_at(n, t) for t in range(H) for n in sysm.inputs]
+        W = problem.flat_sets("w")
+        if not all(isinstance(s, Box) for s in U) or \
+                not all(isinstance(s, (Box, Choices)) for s in W):
+            return None
+        phi = problem.formula
+        lhs, rhs = (phi.lhs, phi.rhs) if isinstance(phi, Implies) else (BoolConst(True), phi)
+        a_inst: list = []
+        g_inst: list = []
+        if not _conj_instances(lhs, 0, a_inst) or not _conj_instances(rhs, 0, g_inst):
+            return None
+        lp = cls(problem, U, W, eps, slack)
+        if not lp._setup(a_inst, g_inst):
+            return None
+        lp.pattern = cls.pattern_of(problem)
+        return lp
+
+    def __init__(self, problem, U, W, eps: float, slack: float):
+        self.problem, self.U, self.W, self.eps, self.slack = problem, U, W, eps, slack
+        sysm = problem.system
+        self.H, self.n_u, self.n_w = problem.horizon, sysm.n_u, sysm.n_w
+        self.aff = sysm.affine(self.H)
+        self.x0 = np.array([float(v) for v in problem.x0])
+        lo = np.array([float(s.lo) for s in W])
+        hi = np.array([float(s.hi) for s in W])
+        self.lo, self.hi, self.c, self.r = lo, hi, (lo + hi) / 2, (hi - lo) / 2
+        self.free = np.array([j for j in range(len(W)) if W[j].lo != W[j].hi], dtype=int)
+        self.fixed = np.array([j for j in range(len(W)) if W[j].lo == W[j].hi], dtype=int)
+        self.kind = {n: ("x", i) for i, n in enumerate(sysm.states)}
+        self.kind.update({n: ("u", i) for i, n in enumerate(sysm.inputs)})
+        self.kind.update({n: ("w", i) for i, n in enumerate(sysm.disturbances)})
+        self.n_cols = 0
+        self.lb: list[np.ndarray] = []
+        self.ub: list[np.ndarray] = []
+        self.entries: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # COO blocks
+        self.row_lo: list[np.ndarray] = []
+        self.row_hi: list[np.ndarray] = []
+        self.n_rows = 0
+        self.h = None  # the HiGHS model, kept for a warm start
+        self.cacheable = True
+
+    # ------------------------------------------------------------ building blocks
+
+    def cols(self, n: int, lb: float = -np.inf) -> np.ndarray:
+        idx = np.arange(self.n_cols, self.n_cols + n)
+        self.n_cols += n
+        self.lb.append(np.full(n, lb))
+        self.ub.append(np.full(n, np.inf))
+        return idx
+
+    def rows(self, M: np.ndarray, col_idx: np.ndarray, lo, hi=np.inf) -> None:
+        """Rows ``lo <= M z[col_idx] <= hi`` (``M`` dense, rows x len(col_idx))."""
+        m = M.shape[0]
+        if m == 0:
+            return
+        r, k = np.nonzero(M)
+        self.entries.append((r + self.n_rows, col_idx[k], M[r, k]))
+        self.row_lo.append(np.broadcast_to(np.asarray(lo, float), (m,)).copy())
+        self.row_hi.append(np.broadcast_to(np.asarray(hi, float), (m,)).copy())
+        self.n_rows += m
+
+    def pred_rows(self, insts):
+        """``(alpha, beta, gamma)`` of the instances (robustness ``alpha . u + beta . w +
+        gamma``, floats), or ``None`` when one reads outside the run."""
+        aff, H, n_u, n_w = self.aff, self.H, self.n_u, self.n_w
+        R = len(insts)
+        alpha = np.zeros((R, H * n_u))
+        beta = np.zeros((R, H * n_w))
+        gamma = np.zeros(R)
+        gx = np.zeros((R, len(self.x0)))  # gamma's part gx . x0 (the data)
+        for q, (p, t) in enumerate(insts):
+            gamma[q] = -float(p.const)
+            for name, k in p.terms:
+                what, i = self.kind[name]
+                c = float(k)
+                if what == "x":
+                    if not 0 <= t <= H:
+                        return None
+                    alpha[q] += c * aff.Gu[t, i]
+                    beta[q] += c * aff.Gw[t, i]
+                    gamma[q] += c * aff.d[t, i]
+                    gx[q] += c * aff.Phi[t, i]
+                elif not 0 <= t < H:
+                    return None
+                elif what == "u":
+                    alpha[q, t * n_u + i] += c
+                else:
+                    beta[q, t * n_w + i] += c
+            if p.sign < 0:
+                alpha[q], beta[q], gamma[q], gx[q] = -alpha[q], -beta[q], -gamma[q], -gx[q]
+        self.gx_last = gx
+        return alpha, beta, gamma + gx @ self.x0
+
+    # ------------------------------------------------------------ the LP
+
+    def _setup(self, a_inst, g_inst) -> bool:
+        n_u, n_w = self.n_u, self.n_w
+        N = len(self.U)
+        # theta: per input row a v column (or its fixed value) and gains on free w before t
+        self.u0 = np.array([float(s.lo) if s.lo == s.hi else 0.0 for s in self.U])
+        self.v_col = np.full(N, -1)
+        self.K_col: list[dict[int, int]] = []
+        gains: list[tuple[int, int, int]] = []  # (input row, w coordinate, column)
+        for idx, s in enumerate(self.U):
+            if s.lo == s.hi:
+                self.K_col.append({})
+                continue
+            self.v_col[idx] = self.cols(1)[0]
+            t = idx // n_u
+            row = {}
+            for j in self.free[self.free < t * n_w]:
+                row[int(j)] = self.cols(1)[0]
+                gains.append((idx, int(j), row[int(j)]))
+            self.K_col.append(row)
+        self.n_theta = self.n_cols
+        nt = self.n_theta
+        Vsel = np.zeros((N, nt))
+        for idx in np.flatnonzero(self.v_col >= 0):
+            Vsel[idx, self.v_col[idx]] = 1.0
+        Ksel = {int(j): np.zeros((N, nt)) for j in self.free}
+        for idx, j, col in gains:
+            Ksel[j][idx, col] = 1.0
+        self.Vsel, self.Ksel, self.gains = Vsel, Ksel, gains
+        theta = np.arange(nt)
+        assume = self.assumption(a_inst)
+        if assume is None:
+            return False
+        self.u_rows(theta)
+        got = self.pred_rows(g_inst)
+        if got is None:
+            return False
+        if not self.g_rows(*got, assume, theta):
+            return False
+        self.objective(theta)
+        return True
+
+    def assumption(self, a_inst):
+        """The assumption rows ``a . w_free + b >= 0`` that the box does not already imply
+        (those need no multiplier: ``y_i = 0`` loses nothing); ``None`` outside the fragment
+        or when a row nothing moves fails (vacuous)."""
+        if not a_inst:
+            return (np.zeros((0, len(self.free))), np.zeros(0))
+        got = self.pred_rows(a_inst)
+        if got is None or any(p.strict for p, _ in a_inst):
+            return None
+        alpha, beta, gamma = got
+        if alpha.any():
+            return None  # the assumption reads an input
+        self.a_data = (beta, gamma - self.gx_last @ self.x0, self.gx_last)
+        return self.assumption_rows(beta, gamma)
+
+    def assumption_rows(self, beta, gamma):
+        """The assumption rows the box does not imply (:meth:`assumption`)."""
+        b = gamma + beta[:, self.fixed] @ self.c[self.fixed]
+        a = beta[:, self.free]
+        box_min = b + np.where(a > 0, a * self.lo[self.free], a * self.hi[self.free]).sum(axis=1)
+        if np.any(~a.any(axis=1) & (b < -1e-9)):
+            return None
+        keep = box_min < 0
+        if keep.any():
+            self.cacheable = False  # the multipliers' coefficients hold the data
+        return a[keep], b[keep]
+
+    def u_rows(self, theta) -> None:
+        """``u in U`` for every ``w`` in the box: ``v + K . c +- |K| . r`` within U."""
+        if self.gains:
+            acol = self.cols(len(self.gains), 0.0)
+            G = len(self.gains)
+            kcols = np.array([col for _, _, col in self.gains])
+            eye = np.eye(G)
+            both = np.concatenate([acol, kcols])
+            self.rows(np.hstack([eye, -eye]), both, 0.0)
+            self.rows(np.hstack([eye, eye]), both, 0.0)
+        idxs = np.flatnonzero(self.v_col >= 0)
+        if not len(idxs):
+            return
+        nt = self.n_theta
+        mid = np.zeros((len(idxs), nt))
+        spread = np.zeros((len(idxs), len(self.gains)))
+        for q, idx in enumerate(idxs):
+            mid[q, self.v_col[idx]] = 1.0
+        pos = {idx: q for q, idx in enumerate(idxs)}
+        for g, (idx, j, col) in enumerate(self.gains):
+            mid[pos[idx], col] += self.c[j]
+            spread[pos[idx], g] = self.r[j]
+        lo = np.array([float(self.U[i].lo) for i in idxs])
+        hi = np.array([float(self.U[i].hi) for i in idxs])
+        cols = np.arange(nt) if not self.gains else np.concatenate([np.arange(nt), acol])
+        s = self.slack
+        self.rows(np.hstack([mid, -spread]) if self.gains else mid, cols,
+                  lo + s * (1 + np.abs(lo)))
+        self.rows(np.hstack([mid, spread]) if self.gains else mid, cols, -np.inf,
+                  hi - s * (1 + np.abs(hi)))
+
+    def g_rows(self, alpha, beta, gamma, assume, theta) -> bool:
+        """The rows of ``G`` (:func:`robust_affine`); False when a row nothing moves fails."""
+        F = alpha @ self.Vsel
+        const = gamma + alpha @ self.u0 + beta[:, self.fixed] @ self.c[self.fixed]
+        free = [int(j) for j in self.free]
+        Gj = {j: alpha @ self.Ksel[j] for j in free}
+        bj = {j: beta[:, j] for j in free}
+        moved = np.zeros(len(gamma), bool)
+        for j in free:
+            moved |= Gj[j].any(axis=1) | (bj[j] != 0)
+        plain = ~moved & F.any(axis=1)
+        self.g_data = (alpha, beta[:, self.fixed], gamma - self.gx_last @ self.x0,
+                       self.gx_last, ~moved & ~plain)
+        if np.any(~moved & ~plain & (const < -1e-9)):
+            return False  # checked loosely here, exactly by the certificate
+        m = self.eps + self.slack
+        self.plain_rows = (self.n_rows, plain)
+        self.rows(F[plain], theta, m - const[plain])
+        R = np.flatnonzero(moved)
+        self.main_rows = None
+        if not len(R):
+            return True
+        A, b = assume
+        n_a = len(b)
+        main = F[R] + sum(self.c[j] * Gj[j][R] for j in free)
+        cb = sum((self.c[j] * bj[j][R] for j in free), np.zeros(len(R)))
+        rhs = m - const[R] - cb
+        self.main_rows = (self.n_rows, R, cb)
+        # s columns: one per (row, j) with g_j not 0, shared up to sign without multipliers
+        s_of = np.full((len(R), len(free)), -1)
+        blocks = []
+        for q, j in enumerate(free):
+            M = np.hstack([Gj[j][R], bj[j][R][:, None]])
+            nz = M.any(axis=1)
+            if n_a == 0:
+                lead = M[np.arange(len(R)), np.argmax(M != 0, axis=1)]
+                canon = M * np.where(lead < 0, -1.0, 1.0)[:, None]
+                rows_c = canon[nz] + 0.0  # -0.0 to 0.0: the bytes are the key
+                seen: dict[bytes, int] = {}
+                inv = np.array([seen.setdefault(row.tobytes(), len(seen)) for row in rows_c],
+                               dtype=int)
+                first = np.unique(inv, return_index=True)[1]
+                keys = rows_c[first] if len(rows_c) else rows_c
+                scol = self.cols(len(keys), 0.0)
+                s_of[np.flatnonzero(nz), q] = scol[inv]
+                blocks.append((keys[:, :-1], keys[:, -1], scol, None, j))
+            else:
+                rows_nz = np.flatnonzero(nz)
+                scol = self.cols(len(rows_nz), 0.0)
+                s_of[rows_nz, q] = scol
+                blocks.append((M[rows_nz, :-1], M[rows_nz, -1], scol, rows_nz, j))
+        ycol = self.cols(len(R) * n_a, 0.0).reshape(len(R), n_a) if n_a else None
+        # main rows: theta, the s columns (-r_j) and the multipliers (-(a_i . c + b_i))
+        S = np.zeros((len(R), self.n_cols))
+        S[:, :self.n_theta] = main
+        for q, j in enumerate(free):
+            has = s_of[:, q] >= 0
+            np.add.at(S, (np.flatnonzero(has), s_of[has, q]), -self.r[j])
+        if n_a:
+            ay = A @ self.c[self.free] + b
+            for q in range(len(R)):
+                S[q, ycol[q]] = -ay
+        used = np.flatnonzero(S.any(axis=0))
+        self.rows(S[:, used], used, rhs)
+        # s >= +-(g_j - sum_i y_i a_ij)
+        jpos = {j: q for q, j in enumerate(free)}
+        for Gk, gb, scol, rows_nz, j in blocks:
+            k = len(scol)
+            eye = np.eye(k)
+            if rows_nz is None:
+                cols = np.concatenate([scol, np.arange(self.n_theta)])
+                self.rows(np.hstack([eye, -Gk]), cols, gb)
+                self.rows(np.hstack([eye, Gk]), cols, -gb)
+                continue
+            aj = A[:, jpos[j]]
+            Y = np.zeros((k, len(R) * n_a))
+            for q, rr in enumerate(rows_nz):
+                Y[q, rr * n_a:(rr + 1) * n_a] = aj
+            cols = np.concatenate([scol, np.arange(self.n_theta), ycol.reshape(-1)])
+            self.rows(np.hstack([eye, -Gk, Y]), cols, gb)
+            self.rows(np.hstack([eye, Gk, -Y]), cols, -gb)
+        return True
+
+    def objective(self, theta) -> None:
+        """The nominal cost over theta: ``u_nom = u0 + (Vsel + sum_j w_nom_j Ksel_j) theta``."""
+        obj = self.problem.objective
+        self.cost = np.zeros(self.n_cols)
+        if obj is None:
+            return
+        lin_cost, abs_rows = _objective_float(self.problem)  # the optimizer's floats
+        w_nom = np.array([float(x) for row in obj.nominal_disturbances(self.problem)
+                          for x in row])
+        T = self.Vsel + sum((w_nom[j] * Ks for j, Ks in self.Ksel.items() if w_nom[j]),
+                            np.zeros_like(self.Vsel))
+        cost = np.zeros(self.n_cols)
+        cost[:self.n_theta] = lin_cost @ T
+        self.obj_rows = None
+        if abs_rows:
+            a = np.array([row[1] for row in abs_rows])
+            e = a @ T
+            e0 = a @ self.u0 + np.array([row[2] for row in abs_rows])
+            tcol = self.cols(len(abs_rows), 0.0)
+            eye = np.eye(len(abs_rows))
+            cols = np.concatenate([tcol, theta])
+            self.obj_rows = (self.n_rows, a)
+            self.rows(np.hstack([eye, -e]), cols, e0)
+            self.rows(np.hstack([eye, e]), cols, -e0)
+            cost = np.concatenate([cost, [row[0] for row in abs_rows]])
+        self.cost = cost
+
+    def update(self, problem) -> bool:
+        """Take the data of ``problem`` (same structure): the row bounds that depend on
+        ``x0``, the fixed inputs and the fixed disturbances. False when the new data need
+        another structure (an assumption row the box no longer implies) or a row nothing
+        moves fails."""
+        self.problem = problem
+        self.x0 = np.array([float(v) for v in problem.x0])
+        self.U = [problem.set_at(n, t) for t in range(self.H) for n in problem.system.inputs]
+        self.W = problem.flat_sets("w")
+        lo = np.array([float(s.lo) for s in self.W])
+        hi = np.array([float(s.hi) for s in self.W])
+        self.lo, self.hi, self.c = lo, hi, (lo + hi) / 2
+        self.u0 = np.array([float(s.lo) if s.lo == s.hi else 0.0 for s in self.U])
+        if not self.cacheable:
+            return False
+        if hasattr(self, "a_data"):
+            beta, g0, gx = self.a_data
+            A, _ = self.assumption_rows(beta, g0 + gx @ self.x0)
+            self.cacheable = True  # this LP stays reusable for data that need no multiplier
+            if len(A):
+                return False
+        alpha, beta_f, g0, gx, fixed_rows = self.g_data
+        const = g0 + gx @ self.x0 + alpha @ self.u0 + beta_f @ self.c[self.fixed]
+        if np.any(fixed_rows & (const < -1e-9)):
+            return False
+        m = self.eps + self.slack
+        idx, lows = [], []
+        start, plain = self.plain_rows
+        idx.append(np.arange(start, start + plain.sum()))
+        lows.append(m - const[plain])
+        if self.main_rows is not None:
+            start, R, cb = self.main_rows
+            idx.append(np.arange(start, start + len(R)))
+            lows.append(m - const[R] - cb)
+        if self.obj_rows is not None:
+            start, a = self.obj_rows
+            _, abs_rows = _objective_float(problem)
+            e0 = a @ self.u0 + np.array([row[2] for row in abs_rows])
+            k = len(e0)
+            idx += [np.arange(start, start + k), np.arange(start + k, start + 2 * k)]
+            lows += [e0, -e0]
+        self.new_lows = (np.concatenate(idx).astype(np.int32), np.concatenate(lows))
+        return True
+
+    def solve(self):
+        import highspy
+
+        if self.h is not None and getattr(self, "new_lows", None) is not None:
+            h = self.h  # warm: the same matrix, new row bounds, the last basis
+            idx, lows = self.new_lows
+            self.new_lows = None
+            h.changeRowsBounds(len(idx), idx, lows, np.full(len(idx), highspy.kHighsInf))
+            h.run()
+            return self.result(h)
+        h = highspy.Highs()
+        h.setOptionValue("output_flag", False)
+        n = self.n_cols
+        h.addVars(n, np.concatenate(self.lb), np.concatenate(self.ub))
+        r = np.concatenate([e[0] for e in self.entries])
+        k = np.concatenate([e[1] for e in self.entries])
+        x = np.concatenate([e[2] for e in self.entries])
+        order = np.lexsort((k, r))
+        r, k, x = r[order], k[order], x[order]
+        starts = np.searchsorted(r, np.arange(self.n_rows)).astype(np.int32)
+        h.addRows(self.n_rows, np.concatenate(self.row_lo), np.concatenate(self.row_hi),
+                  len(x), starts, k.astype(np.int32), x.astype(float))
+        cost = np.zeros(n)
+        cost[:len(self.cost)] = self.cost
+        h.changeColsCost(n, np.arange(n, dtype=np.int32), cost)
+        h.run()
+        if self.cacheable:
+            self.h = h
+        return self.result(h)
+
+    def result(self, h):
+        """``(v, K)`` exact from HiGHS's optimum, or ``None``."""
+        import highspy
+
+        if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
+            return None
+        z = h.getSolution().col_value
+        H, n_u, n_w = self.H, self.n_u, self.n_w
+        v: list[list[Fraction]] = []
+        K: list[list[list[Fraction]]] = []
+        for t in range(H):
+            vt, Kt = [], []
+            for i in range(n_u):
+                idx = t * n_u + i
+                vc = self.v_col[idx]
+                vt.append(self.U[idx].lo if vc < 0 else Fraction(float(z[vc])))
+                row = [Fraction(0)] * (t * n_w)
+                for j, kc in self.K_col[idx].items():
+                    row[j] = Fraction(float(z[kc]))
+                Kt.append(row)
+            v.append(vt)
+            K.append(Kt)
+        return v, K
