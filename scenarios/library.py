@@ -102,6 +102,20 @@ class Scenario:
         """The scenario of ``parts`` (settings a spec family lacks keep their defaults)."""
         return cls(name=name, **parts.flat())
 
+    @classmethod
+    def from_dict(cls, d: Mapping) -> Scenario:
+        """The scenario of flat settings (:meth:`to_dict`, ``summary.json``'s ``config``),
+        with the same checks as ``Scenario(**d)``; unknown keys and a non-table are refused
+        (ProblemError / ProblemTypeError naming the key)."""
+        if not isinstance(d, Mapping):
+            raise ProblemTypeError(f"expected a table of settings, got {type(d).__name__}")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(str(k) for k in d if k not in known)
+        if unknown:
+            raise ProblemError(f"unknown setting(s) {', '.join(unknown)}; known: "
+                               f"{', '.join(sorted(known))}", key=unknown[0])
+        return cls(**d)
+
     # ----------------------------------------------------------------- parts
 
     @property

@@ -1,178 +1,591 @@
-"""Re-check every certified step of a recorded run, independently (``rhsim audit RUN_DIR``,
-:mod:`scripts.cli.audit`).
+"""Re-check a recorded run from its files alone (``rhsim audit RUN_DIR``, :mod:`scripts.cli.audit`).
 
-The audit trusts nothing the run concluded. From ``summary.json`` it rebuilds the scenario
-(its model and spec); from ``trajectory.csv`` the executed states and inputs; from
-``certificates.jsonl`` each step's window and plan. For every step the run counted as
-certified it checks that
+The audit trusts nothing the run concluded: not ``summary.json``'s outcome, not its
+``"certified"`` or ``"controller"`` fields, not a verdict column. It rebuilds the scenario
+from ``summary.json``'s ``config`` (:meth:`scenarios.library.Scenario.from_dict`: its model,
+its sets and its spec), reads the executed states, inputs and disturbances from
+``trajectory.csv`` and each step's window and plan from ``certificates.jsonl``, and checks
+(docs/design.md, section "What the audit checks"):
 
-1. the window is the run's: its start state is the recorded state ``hp`` steps back, its past
-   inputs are the recorded ones, and its past disturbances reproduce the recorded states
-   through the model (to the loop's tolerance);
-2. the certificate covers what was executed: the plan's first input is exactly the recorded
-   applied input (a float, compared as the binary number it is), the past rows are the past
-   inputs and the look-ahead rows the spec's tail;
-3. the proof holds: :func:`synth.exact.certify` (exact Z3 checks that share no encoding
-   with the search) accepts the plan on the window rebuilt by
-   :func:`mpc.loop.window_problem` and shows the window's assumption can hold (the
-   certificate is not vacuous). Reactive steps re-check their affine causal strategy with
-   :func:`synth.exact.certify_affine` (u in U and the window's formula for every
-   disturbance sequence, the assumption satisfiable), after checking that its move at the
-   first planned step, given the recorded past disturbances, is exactly the applied input.
+1. **The files.** The run directory holds ``summary.json``, ``trajectory.csv`` and, when the
+   verdict column is the receding-horizon controller's, ``certificates.jsonl``; besides them
+   only the pictures ``rhsim run`` writes (:data:`OPTIONAL_FILES`). A missing or extra file,
+   a non-regular file (a FIFO, a symlink), a file over :data:`MAX_FILE_BYTES`, a line that is
+   not what the writer writes (``42``, ``[1,2]``, a row cut mid-way), a number that is not a
+   finite float of at most :data:`MAX_NUMBER_CHARS` characters (``1e999``), or a rational
+   that is not ``a/b`` with at most :data:`MAX_DIGITS` digits (``"1e999999999"``) is refused
+   before any arithmetic: :class:`synth.errors.ProblemError`, naming the file and line (exit
+   status 2 from the CLI).
+2. **Every transition against the model.** For each recorded step ``k``, in exact rationals
+   from the floats' binary values, ``|x_{k+1} - (A x_k + B u_k + C w_k + c)|_inf <=
+   TRANSITION_TOL (1 + |x_{k+1}|_inf)`` (:data:`TRANSITION_TOL` = 1e-9; highway-env's Euler
+   substeps are the linear model exactly and its float simulation differs by at most 2e-15
+   of that scale on the bundled scenarios, the model plant by 0). Each ``w_k`` is in W and
+   each ``u_k`` in U (exactly), the spec's assumption holds on the recorded trace, the time
+   column is ``k T``. Two steps may leave the model, as the world does: the last step of a
+   run that collided in highway-env (crash dynamics), when the model's own substeps reach
+   ``gap <= 0`` in it; and in a cut-in run, the step into ``cut_in_step`` (the lead changes),
+   after which the gap row is held to :data:`CUT_IN_GAP_TOL` (the cut-in car's residual
+   heading), the speed rows to the model tolerance.
+3. **The certificates** (receding-horizon runs): one record per step, with the step's index,
+   verdict and applied input. A certified step (dominant, reactive, shifted) must have a
+   certificate whose window is the run's (its start is the recorded state ``hp`` steps back,
+   its past inputs the executed ones, its past disturbances reproduce the recorded states)
+   and whose plan's first input is exactly the applied float, and the proof must hold:
+   :func:`synth.exact.certify` (exact Z3 checks sharing no encoding with the search)
+   accepts the plan on the window rebuilt by :func:`mpc.loop.window_problem`, and shows the
+   window's assumption can hold (not vacuous); a reactive step's affine strategy is
+   re-checked by :func:`synth.exact.certify_affine` after checking that its move, given the
+   recorded past disturbances, is the applied input. A fallback step has no certificate and
+   its input must be exactly ``Spec.safe_action`` at the recorded state (so relabelling a
+   certified step as fallback, or the reverse, fails).
+4. **The outcome, re-derived.** From the recorded states and inputs: the collision, the
+   minimum gap, the robustness of ``phi`` per step (the ``robustness_so_far`` column) and
+   overall, ``satisfied``, the verdict counts, the certified steps, the oracle calls, the
+   latencies, the speeds, the feasible start, the reproducibility, the controller kind (the
+   verdict column and ``certificates.jsonl`` decide it: ``"certified": false`` or
+   ``"controller": "idm"`` on a receding-horizon run is a disagreement), ``phi`` and the
+   steps; each must equal ``summary.json``'s field (floats exactly: the run writes
+   ``repr``).
+5. **The settings.** When ``config.name`` is a bundled scenario, every setting that differs
+   from the bundled one is said plainly (:attr:`AuditReport.differences`); those that change
+   what is guaranteed (:data:`GUARANTEE_KEYS`: the spec, eps, the sets, the horizon, the
+   model's rates and plant) are failures with ``strict``.
 
-It prints the counts per verdict and exits 1 when any certified step fails, 0 otherwise
-(2 on unreadable input). Fallback steps are uncertified by definition and only counted.
+It prints what it checked and exits 0 when every check holds (PASSED), 1 when one fails
+(FAILED, each failure named), 2 when the input is refused (unreadable, missing or extra
+files).
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import json
+import math
+import os
+import re
+import stat
 from collections import Counter
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
 
-from mpc.loop import CERTIFIED, MODEL_TOL, window_problem
-from synth.errors import ProblemError, SolverTimeout
-from synth.exact import certify
+from mpc.loop import CERTIFIED, VERDICTS, window_problem
+from synth.errors import ProblemError, ProblemTypeError, SolverTimeout
+from synth.exact import certify, exact_value
+from synth.systems import make_set
+
+#: Relative tolerance of a recorded transition against the exact model (module docstring).
+TRANSITION_TOL = Fraction(1, 10**9)
+#: [m] After a cut-in car became the lead, the gap row's tolerance per step: its heading
+#: still settles, so its x-velocity differs from its speed (at most 0.03 m per step measured
+#: on the bundled cut-in, seeds 0 and 3).
+CUT_IN_GAP_TOL = Fraction(1, 10)
+#: The largest run file read [bytes].
+MAX_FILE_BYTES = 256 * 2**20
+#: The longest float literal accepted (``repr`` of a float has at most 24 characters).
+MAX_NUMBER_CHARS = 40
+#: The most digits of a numerator or denominator of an exact rational (a float's binary value
+#: needs at most 1074 + 309).
+MAX_DIGITS = 1500
+#: The files a run directory may hold besides the audited ones.
+OPTIONAL_FILES = ("trajectory.png", "episode.gif", "episode.mp4")
+RUN_FILES = ("summary.json", "trajectory.csv", "certificates.jsonl", *OPTIONAL_FILES)
+#: The settings that change what a certificate guarantees.
+GUARANTEE_KEYS = ("policy_frequency", "simulation_frequency", "a_min", "a_max", "plant",
+                  "d_safe", "d_max", "v_max", "assume_margin", "v_cap", "terminal_margin",
+                  "guarantee", "assume", "horizon", "eps", "al_min", "al_max", "vl_min",
+                  "vl_max")
+IDM_VERDICT, USER_VERDICT = "idm", "user"
+
+_FLOAT = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d{1,3})?")
+_RATIONAL = re.compile(r"-?\d{1,%d}(?:/\d{1,%d})?" % (MAX_DIGITS, MAX_DIGITS))
 
 
 @dataclass
 class AuditReport:
-    """Per-verdict counts of passed and failed certified steps, and the failures' reasons."""
+    """What the audit found: per-verdict counts of re-verified and failed certified steps, the
+    uncertified steps, every failure (one line each), what was checked, and the settings that
+    differ from the bundled scenario of the same name."""
 
     passed: Counter = field(default_factory=Counter)
     failed: Counter = field(default_factory=Counter)
     uncertified: Counter = field(default_factory=Counter)
     failures: list[str] = field(default_factory=list)
+    checked: list[str] = field(default_factory=list)
+    differences: list[str] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
-        return not self.failed
+        return not self.failures
+
+    def fail(self, what: str, verdict: str | None = None) -> None:
+        self.failures.append(what)
+        if verdict is not None:
+            self.failed[verdict] += 1
 
     def lines(self) -> list[str]:
-        out = []
+        out = [f"  checked: {c}" for c in self.checked]
         for v in sorted(set(self.passed) | set(self.failed)):
             out.append(f"  {v}: {self.passed[v]} re-verified, {self.failed[v]} failed")
         for v, n in sorted(self.uncertified.items()):
-            out.append(f"  {v}: {n} uncertified (nothing to check)")
+            out.append(f"  {v}: {n} uncertified (its input checked, no proof to re-check)")
+        out += [f"  settings: {d}" for d in self.differences]
         out += [f"  FAILED {f}" for f in self.failures[:20]]
         if len(self.failures) > 20:
             out.append(f"  ... and {len(self.failures) - 20} more failures")
         return out
 
 
-def _load(run_dir: Path):
+# ============================================================================ reading
+
+
+def _refuse(msg: str, src: Path | str, key: str | None = None) -> ProblemError:
+    return ProblemError(msg, str(src), key=key)
+
+
+def _read_text(path: Path) -> str:
+    """A run file's text: a regular file (not a symlink, FIFO or folder), at most
+    :data:`MAX_FILE_BYTES`, UTF-8."""
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        raise _refuse("not found", path) from None
+    if not stat.S_ISREG(st.st_mode):
+        raise _refuse("not a regular file (a symlink, FIFO or folder is refused)", path)
+    if st.st_size > MAX_FILE_BYTES:
+        raise _refuse(f"{st.st_size} bytes, more than a run file may have "
+                      f"({MAX_FILE_BYTES})", path)
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0))
+    with os.fdopen(fd, "rb") as fh:
+        data = fh.read(MAX_FILE_BYTES + 1)
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise _refuse(f"not UTF-8 text ({exc.reason} at byte {exc.start})", path) from None
+
+
+def parse_float(text: str, where: str, *, allow_inf: bool = False) -> float:
+    """A float literal of at most :data:`MAX_NUMBER_CHARS` characters with an exponent of at
+    most 3 digits, finite unless ``allow_inf`` (then also ``inf``): else ProblemError naming
+    ``where``. Never evaluates anything longer (no ``1e999999999``)."""
+    if not isinstance(text, str):
+        raise ProblemTypeError(f"{where}: expected a number, got {type(text).__name__}")
+    t = text.strip()
+    if allow_inf and t in ("inf", "Infinity"):
+        return math.inf
+    if len(t) > MAX_NUMBER_CHARS or not _FLOAT.fullmatch(t):
+        raise ProblemError(f"{where}: expected a float (at most {MAX_NUMBER_CHARS} characters, "
+                           f"exponent at most 3 digits), got {_short(t)}")
+    v = float(t)
+    if not math.isfinite(v):
+        raise ProblemError(f"{where}: expected a finite number, got {_short(t)}")
+    return v
+
+
+def parse_rational(text, where: str) -> Fraction:
+    """An exact rational as ``certificates.jsonl`` writes it (``str(Fraction)``: ``"a"`` or
+    ``"a/b"``, at most :data:`MAX_DIGITS` digits each): else ProblemError naming ``where``."""
+    if not isinstance(text, str) or not _RATIONAL.fullmatch(text):
+        raise ProblemError(f"{where}: expected an exact rational 'a/b' (at most {MAX_DIGITS} "
+                           f"digits each), got {_short(repr(text))}")
+    num, _, den = text.partition("/")
+    if den and int(den) == 0:
+        raise ProblemError(f"{where}: zero denominator in {_short(text)}")
+    return Fraction(int(num), int(den) if den else 1)
+
+
+def _short(t: str) -> str:
+    return t if len(t) <= 40 else t[:37] + "..."
+
+
+def _json(text: str, where: str, *, allow_inf: bool = False):
+    """JSON with every number bounded before it is converted (module docstring)."""
+    def num(s):
+        return parse_float(s, where)
+
+    def integer(s):
+        if len(s) > 20:
+            raise ProblemError(f"{where}: integer of {len(s)} digits")
+        return int(s)
+
+    def const(s):
+        if allow_inf and s in ("Infinity", "-Infinity"):
+            return math.inf if s[0] == "I" else -math.inf
+        raise ProblemError(f"{where}: {s} is not a number the run writes")
+
+    try:
+        return json.loads(text, parse_float=num, parse_int=integer, parse_constant=const)
+    except json.JSONDecodeError as exc:
+        raise ProblemError(f"{where}: not valid JSON ({exc.msg} at line {exc.lineno} column "
+                           f"{exc.colno})") from None
+    except RecursionError:
+        raise ProblemError(f"{where}: JSON nested too deeply") from None
+
+
+@dataclass
+class _Trajectory:
+    """``trajectory.csv`` parsed: N steps, N + 1 states."""
+
+    states: np.ndarray  # (N+1, 3)
+    times: list[float]  # (N+1,)
+    u: np.ndarray  # (N,)
+    w: np.ndarray  # (N,)
+    verdicts: list[str]
+    latency: list[float] | None
+    calls: list[int]
+    rho: list[float]
+
+    @property
+    def n(self) -> int:
+        return len(self.u)
+
+
+def _read_trajectory(path: Path) -> _Trajectory:
+    from scenarios.episode import CSV_COLUMNS
+
+    text = _read_text(path)
+    rows = list(csv.reader(io.StringIO(text, newline=""), strict=True)) if text else []
+    if not rows or tuple(rows[0]) != tuple(CSV_COLUMNS):
+        raise _refuse(f"line 1: expected the header {','.join(CSV_COLUMNS)}", path)
+    cols = {c: i for i, c in enumerate(CSV_COLUMNS)}
+    body = rows[1:]
+    if not body:
+        raise _refuse("no rows (expected one per step and the final state)", path)
+    states, times, u, w, verdicts, latency, calls, rho = [], [], [], [], [], [], [], []
+    for i, row in enumerate(body):
+        line = i + 2
+        if len(row) != len(CSV_COLUMNS):
+            raise _refuse(f"line {line}: {len(row)} fields, expected {len(CSV_COLUMNS)} (a row "
+                          "cut mid-way?)", path)
+        where = f"{path}: line {line}"
+        if row[cols["k"]] != str(i):
+            raise _refuse(f"line {line}: k is {_short(row[cols['k']])!r}, expected {i}", path)
+        last = i == len(body) - 1
+        times.append(parse_float(row[cols["time"]], f"{where}, time"))
+        states.append([parse_float(row[cols[c]], f"{where}, {c}") for c in ("gap", "v", "vl")])
+        rest = [row[cols[c]] for c in CSV_COLUMNS[cols["u"]:]]
+        if last:
+            if any(rest):
+                raise _refuse(f"line {line}: the last row (the final state) has no input, "
+                              "verdict or timing; the file ends mid-run?", path)
+            break
+        u.append(parse_float(row[cols["u"]], f"{where}, u"))
+        w.append(parse_float(row[cols["w"]], f"{where}, w"))
+        verdicts.append(row[cols["verdict"]])
+        if "latency_ms" in cols:
+            latency.append(parse_float(row[cols["latency_ms"]], f"{where}, latency_ms"))
+        c = row[cols["oracle_calls"]]
+        if not re.fullmatch(r"\d{1,12}", c):
+            raise _refuse(f"line {line}: oracle_calls {_short(c)!r} is not a count", path)
+        calls.append(int(c))
+        rho.append(parse_float(row[cols["robustness_so_far"]], f"{where}, robustness_so_far",
+                               allow_inf=True))
+    return _Trajectory(np.array(states, float), times, np.array(u, float), np.array(w, float),
+                       verdicts, latency if "latency_ms" in cols else None, calls, rho)
+
+
+def _read_certificates(path: Path) -> list[dict]:
+    text = _read_text(path)
+    lines = text.split("\n")
+    if lines and lines[-1] == "":
+        lines.pop()
+    out = []
+    for i, line in enumerate(lines):
+        rec = _json(line, f"{path}: line {i + 1}")
+        if not isinstance(rec, dict):
+            raise _refuse(f"line {i + 1}: expected a JSON object (one step's record), got "
+                          f"{type(rec).__name__}", path)
+        missing = sorted({"k", "verdict", "u", "certificate"} - set(rec))
+        if missing:
+            raise _refuse(f"line {i + 1}: the record has no {', '.join(missing)}", path)
+        out.append(rec)
+    return out
+
+
+def _scenario(config: dict, src: Path):
+    from scenarios.library import Scenario
+
+    try:
+        return Scenario.from_dict(config)
+    except ProblemError as exc:
+        raise ProblemError(str(exc), str(src), key="config") from None
+
+
+# ============================================================================ the audit
+
+
+def audit_run(run_dir: str | Path, *, strict: bool = False) -> AuditReport:
+    """Audit the run in ``run_dir`` (module docstring). Raises ProblemError when the input
+    is refused (missing, extra or malformed files); ``strict`` also fails settings that
+    differ from the bundled scenario's in what is guaranteed (:data:`GUARANTEE_KEYS`)."""
+    run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise ProblemError(f"{run_dir} is not a directory (expected a run directory written by "
                            "`rhsim run`)")
-    paths = {n: run_dir / n for n in ("summary.json", "trajectory.csv", "certificates.jsonl")}
-    uncertified = _uncertified_run(paths["summary.json"])
-    for name, p in paths.items():
-        if uncertified and name == "certificates.jsonl":
-            continue
-        if not p.is_file():
-            raise ProblemError(f"{p} not found: an auditable run directory has summary.json, "
-                               "trajectory.csv and certificates.jsonl (written by `rhsim run` "
-                               "with the rhc controller)")
-    try:
-        summary = json.loads(paths["summary.json"].read_text(encoding="utf-8"))
-        with paths["trajectory.csv"].open(newline="", encoding="utf-8") as fh:
-            rows = list(csv.DictReader(fh))
-        certs = None if uncertified else [
-            json.loads(line) for line in
-            paths["certificates.jsonl"].read_text(encoding="utf-8").splitlines() if line]
-    except (json.JSONDecodeError, UnicodeDecodeError, csv.Error) as exc:
-        raise ProblemError(f"{run_dir}: unreadable run files: {exc}") from None
+    names = sorted(os.listdir(run_dir))
+    extra = [n for n in names if n not in RUN_FILES]
+    if extra:
+        raise _refuse(f"unexpected file(s) {', '.join(extra)}: a run directory holds only "
+                      f"{', '.join(RUN_FILES)}", run_dir)
+    for n in ("summary.json", "trajectory.csv"):
+        if n not in names:
+            raise _refuse(f"{n} not found: a run directory written by `rhsim run` has "
+                          "summary.json and trajectory.csv (and certificates.jsonl for the "
+                          "rhc controller)", run_dir)
+    summary_path = run_dir / "summary.json"
+    summary = _json(_read_text(summary_path), str(summary_path), allow_inf=True)
     if not isinstance(summary, dict) or not isinstance(summary.get("config"), dict):
-        raise ProblemError(f"{paths['summary.json']}: expected a JSON object with a 'config' "
-                           "table")
-    return summary, rows, certs
+        raise _refuse("expected a JSON object with a 'config' table", summary_path)
+    traj = _read_trajectory(run_dir / "trajectory.csv")
+    kind = _controller_kind(traj.verdicts, run_dir / "trajectory.csv")
+    cert_path = run_dir / "certificates.jsonl"
+    certs = None
+    if kind == "rhc":
+        if "certificates.jsonl" not in names:
+            raise _refuse("certificates.jsonl not found, but trajectory.csv's verdicts are the "
+                          "rhc controller's (dominant/reactive/shifted/fallback): its "
+                          "certificates are what the audit re-checks", run_dir)
+        certs = _read_certificates(cert_path)
+    elif "certificates.jsonl" in names:
+        raise _refuse(f"certificates.jsonl present, but trajectory.csv's verdicts are "
+                      f"{kind!r}'s, which certify nothing", run_dir)
+    sc = _scenario(summary["config"], summary_path)
 
-
-def _uncertified_run(summary_path: Path) -> bool:
-    """A run whose controller certifies nothing (idm or the user's own): its summary says
-    ``"certified": false`` or names another controller than rhc."""
-    try:
-        s = json.loads(summary_path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
-        return False  # reported by _load
-    if not isinstance(s, dict):
-        return False
-    return s.get("certified") is False or s.get("controller", "rhc") != "rhc"
-
-
-def _scenario(config: dict):
-    from scenarios.library import Scenario
-
-    known = {f.name for f in fields(Scenario)}
-    unknown = sorted(set(config) - known)
-    if unknown:
-        raise ProblemError(f"summary.json config has unknown setting(s) {', '.join(unknown)}")
-    try:
-        return Scenario(**config)
-    except TypeError as exc:
-        raise ProblemError(f"summary.json config is not a scenario: {exc}") from None
-
-
-def audit_run(run_dir: str | Path) -> AuditReport:
-    """Audit the run in ``run_dir`` (see the module docstring)."""
-    run_dir = Path(run_dir)
-    summary, rows, certs = _load(run_dir)
-    sc = _scenario(summary["config"])
-    if certs is None:  # idm or a user controller: every step is uncertified
-        report = AuditReport()
-        for r in rows:
-            if r.get("u", "") != "":
-                report.uncertified[r.get("verdict") or "?"] += 1
-        return report
-    spec, system = sc.spec(), sc.system()
-    H = sc.horizon
-    M = spec.lookahead(system)
-    try:
-        states = np.array([[float(r[c]) for c in ("gap", "v", "vl")] for r in rows])
-        us = [float(r["u"]) for r in rows if r["u"] != ""]
-        verdicts = [r["verdict"] for r in rows if r["u"] != ""]
-    except (KeyError, ValueError) as exc:
-        raise ProblemError(f"{run_dir / 'trajectory.csv'}: malformed row: {exc}") from None
     report = AuditReport()
-    if len(certs) != len(us):
-        report.failures.append(f"certificates.jsonl has {len(certs)} steps, trajectory.csv "
-                               f"{len(us)}")
-        report.failed["run"] += 1
-    tail = [tuple(Fraction(float(v)) for v in spec.tail)] * M if M else []
-    for k, (rec, u, verdict) in enumerate(zip(certs, us, verdicts, strict=False)):
-        if rec.get("verdict") != verdict or rec.get("k") != k:
-            report.failed[verdict] += 1
-            report.failures.append(f"step {k}: the record says {rec.get('verdict')!r} at step "
-                                   f"{rec.get('k')}, the trajectory {verdict!r}")
+    _settings(report, sc, strict)
+    _transitions(report, sc, traj, summary)
+    if certs is not None:
+        _certificates(report, sc, traj, certs)
+    else:
+        report.uncertified[kind] += traj.n
+    _outcome(report, sc, traj, summary, kind, certs)
+    return report
+
+
+def _controller_kind(verdicts: list[str], src: Path) -> str:
+    """Which controller wrote the verdict column: ``rhc`` (its verdicts), ``idm`` or ``user``."""
+    kinds = {"rhc" if v in VERDICTS else v if v in (IDM_VERDICT, USER_VERDICT) else None
+             for v in verdicts}
+    if None in kinds:
+        bad = next(v for v in verdicts if v not in VERDICTS and v not in (IDM_VERDICT,
+                                                                         USER_VERDICT))
+        raise _refuse(f"unknown verdict {_short(bad)!r}; known: "
+                      f"{', '.join((*VERDICTS, IDM_VERDICT, USER_VERDICT))}", src)
+    if len(kinds) > 1:
+        raise _refuse(f"the verdict column mixes controllers ({', '.join(sorted(kinds))})", src)
+    return kinds.pop() if kinds else "rhc"
+
+
+def _settings(report: AuditReport, sc, strict: bool) -> None:
+    """Say which settings differ from the bundled scenario of the same name (module
+    docstring, 5)."""
+    from scenarios.library import BUNDLED, get_scenario
+
+    if sc.name not in BUNDLED:
+        report.differences.append(f"scenario {sc.name!r} is not bundled: its recorded settings "
+                                  "are audited as they are, against no reference")
+        return
+    ref = get_scenario(sc.name).to_dict()
+    mine = sc.to_dict()
+    diff = [k for k in ref if mine[k] != ref[k]]
+    weak = [k for k in diff if k in GUARANTEE_KEYS]
+    if weak:
+        report.differences.append(
+            f"WARNING the guarantee is not the bundled {sc.name!r}'s: "
+            + ", ".join(f"{k} = {mine[k]!r} (bundled {ref[k]!r})" for k in weak)
+            + "; the certificates are checked for the recorded settings")
+        if strict:
+            report.fail(f"settings: {', '.join(weak)} differ from the bundled {sc.name!r} "
+                        "(--strict)")
+    other = [k for k in diff if k not in GUARANTEE_KEYS]
+    if other:
+        report.differences.append(
+            f"run settings differ from the bundled {sc.name!r}: "
+            + ", ".join(f"{k} = {mine[k]!r} (bundled {ref[k]!r})" for k in other))
+    if not diff:
+        report.differences.append(f"the bundled {sc.name!r}'s, unchanged")
+
+
+# ------------------------------------------------------------------- transitions
+
+
+def _transitions(report: AuditReport, sc, traj: _Trajectory, summary: dict) -> None:
+    """Every recorded step against the exact model, W, U and the assumption (module
+    docstring, 2)."""
+    system, spec = sc.system(), sc.spec()
+    A, B, C, c = (np.array(m, dtype=object) for m in
+                  (system.A_exact, system.B_exact, system.C_exact, system.c_exact))
+    U = make_set(spec.bounds[system.inputs[0]])
+    W = make_set(spec.bounds[system.disturbances[0]])
+    n, T = traj.n, sc.period
+    times = np.arange(n + 1) * T
+    for k in range(n + 1):
+        if traj.times[k] != float(times[k]):
+            report.fail(f"trajectory.csv step {k}: time {traj.times[k]!r}, expected k T = "
+                        f"{float(times[k])!r}")
+            break
+    cut = summary.get("cut_in_step")
+    cut_ok = _cut_in_range(sc, summary)
+    collided = bool(traj.n and traj.states[-1, 0] <= 0) or summary.get("collided") is True
+    off = []
+    for k in range(n):
+        u, w = traj.u[k], traj.w[k]
+        if not U.contains(exact_value(u)):
+            report.fail(f"step {k}: the applied input u = {u!r} is outside U = {U}")
+        if not W.contains(exact_value(w)):
+            report.fail(f"step {k}: the recorded disturbance w = {w!r} is outside W = {W}")
+        x = [exact_value(v) for v in traj.states[k]]
+        xn = [exact_value(v) for v in traj.states[k + 1]]
+        pred = A.dot(x) + B.dot([exact_value(u)]) + C.dot([exact_value(w)]) + c
+        err = [abs(a - b) for a, b in zip(xn, pred, strict=True)]
+        scale = 1 + max(abs(v) for v in xn)
+        tol = TRANSITION_TOL * scale
+        if max(err) <= tol:
             continue
-        if verdict not in CERTIFIED:
-            report.uncertified[verdict] += 1
+        if k == n - 1 and collided and sc.plant == "highway" and _crashes(sc, x, u, w):
+            off.append(f"{k}->{k + 1} (the collision)")
             continue
-        why = _check_step(k, rec.get("certificate"), u, states, us, system, spec, H, sc, tail)
+        if cut_ok and isinstance(cut, int) and k + 1 >= cut:
+            if k + 1 == cut and err[1] <= tol:
+                off.append(f"{k}->{k + 1} (the cut-in car becomes the lead)")
+                continue
+            if k + 1 > cut and err[0] <= CUT_IN_GAP_TOL and max(err[1:]) <= tol:
+                off.append(f"{k}->{k + 1} (the cut-in car settles, gap off by "
+                           f"{float(err[0]):.1e} m)")
+                continue
+        worst = max(range(len(err)), key=lambda i: err[i])
+        report.fail(f"step {k}->{k + 1}: the recorded state contradicts the model: "
+                    f"{system.states[worst]} = {float(xn[worst])!r}, the model gives "
+                    f"{float(pred[worst])!r} from the recorded x_{k}, u_{k}, w_{k} (off by "
+                    f"{float(err[worst]):.3g}, tolerance {float(tol):.3g})")
+    checked = f"{n} transitions x' = A x + B u + C w against the exact model (tolerance " \
+              f"{float(TRANSITION_TOL):g} (1 + |x'|)), u in U = {U}, w in W = {W}"
+    if off:
+        checked += f"; outside the model, as the world is: {', '.join(off[:4])}" + \
+            (f" and {len(off) - 4} more" if len(off) > 4 else "")
+    report.checked.append(checked)
+    _assumption(report, spec, traj)
+
+
+def _cut_in_range(sc, summary: dict) -> bool:
+    """Whether the recorded ``cut_in_step`` can be the cut-in: the scenario has a cut-in
+    (highway) and the step comes after the lane change the seed draws."""
+    cut = summary.get("cut_in_step")
+    if cut is None:
+        return False
+    seed = summary.get("seed")
+    if sc.cut_in_time < 0 or not isinstance(seed, int) or isinstance(cut, bool) or \
+            not isinstance(cut, int):
+        return False
+    start = sc.world(seed).cut_in.time  # the lane change starts at the first k T >= start
+    return cut > math.ceil(start * sc.policy_frequency - 1e-9)
+
+
+def _crashes(sc, x, u, w) -> bool:
+    """Whether the model's own Euler substeps (highway-env's) reach ``gap <= 0`` in the step
+    from ``x`` under ``u, w``: a collision the crash dynamics then took over from."""
+    N = sc.simulation_frequency // sc.policy_frequency
+    dt = Fraction(1, sc.simulation_frequency)
+    g, v, vl = x
+    u, w = exact_value(u), exact_value(w)
+    for _ in range(N):
+        g += dt * (vl - v)
+        v, vl = v + dt * u, vl + dt * w
+        if g <= 0:
+            return True
+    return False
+
+
+def _assumption(report: AuditReport, spec, traj: _Trajectory) -> None:
+    """The spec's assumption (what every certificate assumed of the environment) on the
+    recorded trace, at every state its reads fit in."""
+    from scenarios.episode import robustness_per_step
+
+    if spec.assume is None or traj.n == 0:
+        return
+    rho = robustness_per_step(spec.assume, traj.states, traj.u, traj.w)
+    scale = 1 + float(np.max(np.abs(traj.states)))
+    bad = [t for t, r in enumerate(rho) if not r >= -float(TRANSITION_TOL) * scale]
+    if bad:
+        t = bad[0]
+        report.fail(f"step {t}: the recorded trace breaks the assumption {spec.assume} "
+                    f"(robustness {rho[t]:.6g}; {len(bad)} step(s)): no certificate covers it")
+    else:
+        report.checked.append(f"the assumption {spec.assume} holds on the recorded trace "
+                              f"({len(rho)} states)")
+
+
+# ------------------------------------------------------------------- certificates
+
+
+def _certificates(report: AuditReport, sc, traj: _Trajectory, certs: list[dict]) -> None:
+    """Each step's record against the trajectory, each certified step's proof, each
+    fallback's safe action (module docstring, 3)."""
+    from mpc.plans import Plans
+
+    spec, system = sc.spec(), sc.system()
+    H, M = sc.horizon, spec.lookahead(system)
+    plans = Plans(system, spec)
+    if len(certs) != traj.n:
+        report.fail(f"certificates.jsonl has {len(certs)} steps, trajectory.csv {traj.n}",
+                    "run")
+    tail = [tuple(exact_value(v) for v in spec.tail)] * M if M else []
+    for k, (rec, verdict) in enumerate(zip(certs, traj.verdicts, strict=False)):
+        u = traj.u[k]
+        if rec.get("k") != k or rec.get("verdict") != verdict:
+            report.fail(f"step {k}: the record says {_short(repr(rec.get('verdict')))} at step "
+                        f"{_short(repr(rec.get('k')))}, trajectory.csv {verdict!r} at {k}",
+                        verdict)
+            continue
+        if rec.get("u") != [u]:
+            report.fail(f"step {k}: the record's input {_short(repr(rec.get('u')))} is not the "
+                        f"applied u = {u!r}", verdict)
+            continue
+        if not isinstance(rec.get("clock_bound", False), bool):
+            report.fail(f"step {k}: clock_bound must be true or false", verdict)
+            continue
+        cert = rec["certificate"]
+        if verdict not in CERTIFIED:  # fallback: no proof, the safe action exactly
+            safe = float(plans.safe_action(traj.states[k])[0])
+            if cert is not None:
+                report.fail(f"step {k} (fallback): the record has a certificate, a fallback "
+                            "step has none (relabelled?)", verdict)
+            elif u != safe:
+                report.fail(f"step {k} (fallback): the applied input {u!r} is not the safe "
+                            f"action {safe!r} at the recorded state", verdict)
+            else:
+                report.uncertified[verdict] += 1
+            continue
+        try:
+            why = _check_step(k, cert, u, traj.states, traj.u, system, spec, H, sc, tail)
+        except ProblemError as exc:
+            why = f"malformed certificate: {exc}"
         if why is None:
             report.passed[verdict] += 1
         else:
-            report.failed[verdict] += 1
-            report.failures.append(f"step {k} ({verdict}): {why}")
-    return report
+            report.fail(f"step {k} ({verdict}): {why}", verdict)
 
 
 def _check_step(k, cert, u, states, us, system, spec, H, sc, tail) -> str | None:
     """``None`` when step ``k``'s certificate holds, else why not."""
     if not isinstance(cert, dict):
-        return "no certificate recorded"
+        return "no certificate recorded for a certified verdict"
+    where = f"step {k}"
     try:
-        x_start = np.array(cert["x_start"], float)
-        past_u = np.array(cert["past_u"], float).reshape(-1, system.n_u)
-        past_w = np.array(cert["past_w"], float).reshape(-1, system.n_w)
+        x_start = np.array([_num(v, where) for v in cert["x_start"]], float)
+        past_u = np.array([[_num(v, where) for v in r] for r in cert["past_u"]],
+                          float).reshape(-1, system.n_u)
+        past_w = np.array([[_num(v, where) for v in r] for r in cert["past_w"]],
+                          float).reshape(-1, system.n_w)
     except (KeyError, TypeError, ValueError) as exc:
         return f"malformed window: {exc}"
     hp = len(past_u)
+    if x_start.shape != (system.n_x,):
+        return f"malformed window: x_start has {x_start.size} entries, not {system.n_x}"
     if hp > k or not np.array_equal(x_start, states[k - hp]):
         return f"the window starts at {x_start.tolist()}, not at the recorded state {k - hp}"
     if not np.array_equal(past_u[:, 0], np.array(us[k - hp:k])):
@@ -180,27 +593,34 @@ def _check_step(k, cert, u, states, us, system, spec, H, sc, tail) -> str | None
     x = x_start
     for t in range(hp):
         x = system.A @ x + system.B @ past_u[t] + system.C @ past_w[t] + system.c
-        if np.max(np.abs(x - states[k - hp + t + 1])) > MODEL_TOL * (1 + np.max(np.abs(x))):
+        if np.max(np.abs(x - states[k - hp + t + 1])) > \
+                float(TRANSITION_TOL) * (1 + np.max(np.abs(x))):
             return f"the window's past disturbances do not reproduce recorded state {k-hp+t+1}"
     problem = window_problem(system, spec, H, sc.eps, x_start, past_u, past_w)
     assumption = spec.window_assumption(system, hp, H)
     if cert.get("strategy") is not None:
-        return _check_strategy(cert["strategy"], problem, assumption, u, past_w)
-    try:
-        controls = [tuple(Fraction(v) for v in row) for row in cert["controls"]]
-    except (KeyError, TypeError, ValueError, ZeroDivisionError) as exc:
-        return f"malformed plan: {exc}"
-    if len(controls) != problem.horizon:
+        return _check_strategy(cert["strategy"], problem, assumption, u, past_w, where)
+    rows = cert.get("controls")
+    if not isinstance(rows, list) or not all(isinstance(r, list) for r in rows):
+        return "malformed plan: controls must be a list of rows"
+    controls = [tuple(parse_rational(v, f"{where} controls") for v in row) for row in rows]
+    if len(controls) != problem.horizon or any(len(r) != system.n_u for r in controls):
         return f"the plan has {len(controls)} rows, the window {problem.horizon}"
-    if controls[:hp] != [tuple(Fraction(v) for v in r) for r in past_u]:
+    if controls[:hp] != [tuple(exact_value(v) for v in r) for r in past_u]:
         return "the plan's past rows are not the executed inputs"
-    if controls[hp][0] != Fraction(u):
+    if controls[hp][0] != exact_value(u):
         return (f"the applied input {u!r} is not the certified first input "
                 f"{controls[hp][0]} (exactly)")
     if tail and controls[hp + H:] != tail:
         return "the plan's look-ahead is not the spec's tail"
     return _proof(lambda: certify(problem, controls, assumption),
-                  "synth.exact.verify refutes the plan")
+                  "synth.exact.certify refutes the plan")
+
+
+def _num(v, where: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ValueError(f"{where}: expected a finite number, got {_short(repr(v))}")
+    return float(v)
 
 
 def _proof(check, refuted: str) -> str | None:
@@ -217,7 +637,7 @@ def _proof(check, refuted: str) -> str | None:
     return None
 
 
-def _check_strategy(data, problem, assumption, u, past_w) -> str | None:
+def _check_strategy(data, problem, assumption, u, past_w, where) -> str | None:
     """A reactive step: the affine causal strategy's move at the first planned step (the
     past disturbances known) is the applied float, and synth.exact.certify_affine proves it
     over the window (u in U and phi for every w, the assumption satisfiable)."""
@@ -225,14 +645,15 @@ def _check_strategy(data, problem, assumption, u, past_w) -> str | None:
 
     hp = len(past_w)
     try:
-        v = [[Fraction(c) for c in row] for row in data["v"]]
-        K = [[[Fraction(g) for g in r] for r in Kk] for Kk in data["K"]]
-        w_seen = [Fraction(float(c)) for row in past_w for c in row]
+        v = [[parse_rational(c, f"{where} strategy v") for c in row] for row in data["v"]]
+        K = [[[parse_rational(g, f"{where} strategy K") for g in r] for r in Kk]
+             for Kk in data["K"]]
+        w_seen = [exact_value(float(c)) for row in past_w for c in row]
         move = [v[hp][i] + sum((g * c for g, c in zip(K[hp][i], w_seen, strict=True)),
                                Fraction(0)) for i in range(len(v[hp]))]
-    except (KeyError, TypeError, ValueError, ZeroDivisionError, IndexError) as exc:
-        return f"malformed strategy: {exc!r}"
-    if move[0] != Fraction(u):
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        return f"malformed strategy: {exc}"
+    if move[0] != exact_value(u):
         return (f"the applied input {u!r} is not the strategy's first move {move[0]} "
                 "(exactly)")
     try:
@@ -240,3 +661,135 @@ def _check_strategy(data, problem, assumption, u, past_w) -> str | None:
                       "synth.exact.certify_affine refutes the strategy")
     except ProblemError as exc:
         return f"malformed strategy: {exc}"
+
+
+# ------------------------------------------------------------------- the outcome
+
+
+def robustness_so_far(phi, states, u, w) -> np.ndarray:
+    """``min`` over executed ``t <= k + 1`` of ``rho(phi, t)`` for ``k = 0..N-1`` (the run's
+    ``robustness_so_far`` column, re-derived by the definition in
+    :mod:`scenarios.episode`): instances whose reads do not fit in the run carry the last
+    decided minimum, ``+inf`` before any is decided."""
+    from scenarios.episode import robustness_per_step
+
+    n = len(u)
+    if n == 0:
+        return np.zeros(0)
+    rho = np.minimum.accumulate(robustness_per_step(phi, states, u, w))
+    out = np.full(n + 1, np.inf)
+    out[:len(rho)] = rho[:n + 1]
+    if 0 < len(rho) <= n:
+        out[len(rho):] = rho[-1]
+    return out[1:]
+
+
+def _outcome(report: AuditReport, sc, traj: _Trajectory, summary: dict, kind: str,
+             certs) -> None:
+    """Re-derive the outcome from the recorded states and compare it with summary.json and
+    the trajectory's columns (module docstring, 4)."""
+    spec = sc.spec()
+    n, states = traj.n, traj.states
+    rho = robustness_so_far(spec.phi, states, traj.u, traj.w)
+    bad = [k for k in range(n) if rho[k] != traj.rho[k]]
+    if bad:
+        k = bad[0]
+        report.fail(f"trajectory.csv step {k}: robustness_so_far is {traj.rho[k]!r}, the "
+                    f"recorded states give {float(rho[k])!r} ({len(bad)} step(s) differ)")
+    gaps = states[:, 0]
+    early = [k for k in range(n) if gaps[k] <= 0]
+    if early:
+        report.fail(f"step {early[0]}: the recorded gap is {gaps[early[0]]!r} <= 0 (a "
+                    "collision), but the run goes on")
+    collided = bool(gaps[-1] <= 0)
+    if summary.get("collided") is True and not collided and sc.cut_in_time >= 0:
+        collided = True  # the cut-in car can hit the ego while the gap is the old lead's
+    if not collided and n != sc.steps:
+        report.fail(f"trajectory.csv has {n} steps, the config {sc.steps}, and no collision "
+                    "ends the run early")
+    robustness = float(rho[-1]) if n else math.inf
+    verdict_counts = {str(v): traj.verdicts.count(v) for v in (*VERDICTS, IDM_VERDICT,
+                                                                  USER_VERDICT)
+                      if v in traj.verdicts or v in VERDICTS}
+    clock = [r.get("clock_bound") is True for r in certs] if certs is not None else []
+    expect = {
+        "scenario": sc.name,
+        "collided": collided,
+        "min_gap": float(np.min(gaps)),
+        "robustness": robustness,
+        "satisfied": bool(robustness >= 0 and not collided),
+        "steps": n,
+        "feasible_start": not (n and traj.verdicts[0] == "fallback"),
+        "verdicts": verdict_counts,
+        "oracle_calls": int(sum(traj.calls)),
+        "final_speed": float(states[-1, 1]),
+        "mean_speed": float(np.mean(states[:, 1])),
+        "certified": kind == "rhc",
+        "certified_steps": sum(1 for r in certs or () if r.get("certificate") is not None),
+        "reproducible": not any(clock),
+        "phi": sc.phi_text,
+    }
+    if kind == "rhc":
+        expect["controller"] = "rhc"
+    if kind in ("rhc", IDM_VERDICT):
+        expect["controller_kind"] = kind
+    else:
+        expect["controller_kind"] = "user"
+        ctrl = summary.get("controller")
+        if not (isinstance(ctrl, str) and ":" in ctrl):
+            report.fail(f"summary.json: controller {_short(repr(ctrl))} is not user code "
+                        "(module:attr), but trajectory.csv's verdicts are 'user'")
+    if kind == IDM_VERDICT:
+        expect["controller"] = "idm"
+    adv = summary.get("adversary")
+    if not isinstance(adv, str):
+        report.fail(f"summary.json: adversary {_short(repr(adv))} is not a name")
+    else:
+        expect["adversary_kind"] = "user" if ":" in adv else "bundled"
+    if traj.latency is not None:
+        lat = np.array(traj.latency)
+        expect["step_latency_ms"] = {
+            "median": float(np.median(lat)) if n else 0.0,
+            "p95": float(np.percentile(lat, 95)) if n else 0.0,
+            "max": float(np.max(lat)) if n else 0.0}
+    cut = summary.get("cut_in_step")
+    if cut is not None and not _cut_in_range(sc, summary):
+        report.fail(f"summary.json: cut_in_step {_short(repr(cut))}, but the scenario has no "
+                    "cut-in then (cut_in_time, the seed's lane change)")
+    elif cut is not None and cut <= n:
+        expect["cut_in_time"] = float(np.arange(n + 1)[cut] * sc.period)
+    elif cut is not None:
+        report.fail(f"summary.json: cut_in_step {cut} is after the run's {n} steps")
+    else:
+        expect["cut_in_time"] = None
+    if not isinstance(summary.get("seed"), int) or isinstance(summary.get("seed"), bool):
+        report.fail(f"summary.json: seed {_short(repr(summary.get('seed')))} is not an integer")
+    if summary.get("config") != sc.to_dict():
+        report.fail("summary.json: config is not a scenario's own settings (as written by "
+                    "the run)")
+    for key, want in expect.items():
+        got = summary.get(key, "(missing)")
+        if not _same(got, want):
+            report.fail(f"summary.json: {key} is {_short(repr(got))}, the recorded run gives "
+                        f"{_short(repr(want))}")
+    text = summary.get("reproducibility")
+    if not isinstance(text, str) or text.startswith("deterministic") != (not any(clock)):
+        report.fail(f"summary.json: reproducibility {_short(repr(text))} disagrees with the "
+                    "records' clock_bound flags")
+    report.checked.append(
+        f"the outcome re-derived from the recorded states: collided {collided}, min gap "
+        f"{float(np.min(gaps)):.6g} m, robustness {robustness:.6g} per step and overall, "
+        f"verdicts {verdict_counts}, against summary.json and trajectory.csv")
+
+
+def _same(got, want) -> bool:
+    """Equal as written: floats exactly, bools as bools (``1 == True`` is not agreement)."""
+    if isinstance(want, bool) or isinstance(got, bool):
+        return type(got) is type(want) and got == want
+    if isinstance(want, dict):
+        return isinstance(got, dict) and set(got) == set(want) and \
+            all(_same(got[k], want[k]) for k in want)
+    if isinstance(want, float):
+        return isinstance(got, (int, float)) and not isinstance(got, bool) and \
+            (got == want or (math.isnan(want) and math.isnan(got)))
+    return type(got) is type(want) and got == want
