@@ -433,7 +433,7 @@ def _transitions(report: AuditReport, sc, traj: _Trajectory, summary: dict) -> N
     collided = bool(traj.n and traj.states[-1, 0] <= 0) or summary.get("collided") is True
     off = []
     for k in range(n):
-        u, w = traj.u[k], traj.w[k]
+        u, w = float(traj.u[k]), float(traj.w[k])
         if not U.contains(exact_value(u)):
             report.fail(f"step {k}: the applied input u = {u!r} is outside U = {U}")
         if not W.contains(exact_value(w)):
@@ -535,15 +535,15 @@ def _certificates(report: AuditReport, sc, traj: _Trajectory, certs: list[dict])
                     "run")
     tail = [tuple(exact_value(v) for v in spec.tail)] * M if M else []
     for k, (rec, verdict) in enumerate(zip(certs, traj.verdicts, strict=False)):
-        u = traj.u[k]
+        u = float(traj.u[k])
         if rec.get("k") != k or rec.get("verdict") != verdict:
             report.fail(f"step {k}: the record says {_short(repr(rec.get('verdict')))} at step "
                         f"{_short(repr(rec.get('k')))}, trajectory.csv {verdict!r} at {k}",
                         verdict)
             continue
         if rec.get("u") != [u]:
-            report.fail(f"step {k}: the record's input {_short(repr(rec.get('u')))} is not the "
-                        f"applied u = {u!r}", verdict)
+            report.fail(f"step {k}: the applied input u = {u!r} (trajectory.csv) is not the "
+                        f"record's {_short(repr(rec.get('u')))} (certificates.jsonl)", verdict)
             continue
         if not isinstance(rec.get("clock_bound", False), bool):
             report.fail(f"step {k}: clock_bound must be true or false", verdict)
@@ -560,10 +560,7 @@ def _certificates(report: AuditReport, sc, traj: _Trajectory, certs: list[dict])
             else:
                 report.uncertified[verdict] += 1
             continue
-        try:
-            why = _check_step(k, cert, u, traj.states, traj.u, system, spec, H, sc, tail)
-        except ProblemError as exc:
-            why = f"malformed certificate: {exc}"
+        why = _check_step(k, cert, u, traj.states, traj.u, system, spec, H, sc, tail)
         if why is None:
             report.passed[verdict] += 1
         else:
@@ -574,7 +571,7 @@ def _check_step(k, cert, u, states, us, system, spec, H, sc, tail) -> str | None
     """``None`` when step ``k``'s certificate holds, else why not."""
     if not isinstance(cert, dict):
         return "no certificate recorded for a certified verdict"
-    where = f"step {k}"
+    where = f"certificates.jsonl line {k + 1} (step {k})"
     try:
         x_start = np.array([_num(v, where) for v in cert["x_start"]], float)
         past_u = np.array([[_num(v, where) for v in r] for r in cert["past_u"]],
