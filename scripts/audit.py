@@ -102,7 +102,7 @@ GUARANTEE_KEYS = ("policy_frequency", "simulation_frequency", "a_min", "a_max", 
 IDM_VERDICT, USER_VERDICT = "idm", "user"
 
 _FLOAT = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d{1,3})?")
-_RATIONAL = re.compile(r"-?\d{1,%d}(?:/\d{1,%d})?" % (MAX_DIGITS, MAX_DIGITS))
+_RATIONAL = re.compile(rf"-?\d{{1,{MAX_DIGITS}}}(?:/\d{{1,{MAX_DIGITS}}})?")
 
 
 @dataclass
@@ -596,7 +596,8 @@ def _check_step(k, cert, u, states, us, system, spec, H, sc, tail) -> str | None
     problem = window_problem(system, spec, H, sc.eps, x_start, past_u, past_w)
     assumption = spec.window_assumption(system, hp, H)
     if cert.get("strategy") is not None:
-        return _check_strategy(cert["strategy"], problem, assumption, u, past_w, where)
+        return _check_strategy(cert["strategy"], problem, assumption, u, past_w, where,
+                               cert.get("assumption_satisfiable"))
     rows = cert.get("controls")
     if not isinstance(rows, list) or not all(isinstance(r, list) for r in rows):
         return "malformed plan: controls must be a list of rows"
@@ -611,7 +612,7 @@ def _check_step(k, cert, u, states, us, system, spec, H, sc, tail) -> str | None
     if tail and controls[hp + H:] != tail:
         return "the plan's look-ahead is not the spec's tail"
     return _proof(lambda: certify(problem, controls, assumption),
-                  "synth.exact.certify refutes the plan")
+                  "synth.exact.certify refutes the plan", cert.get("assumption_satisfiable"))
 
 
 def _num(v, where: str) -> float:
@@ -620,9 +621,10 @@ def _num(v, where: str) -> float:
     return float(v)
 
 
-def _proof(check, refuted: str) -> str | None:
-    """``None`` when the exact check ``check() -> (won, assumption satisfiable)`` holds and is
-    not vacuous, else why not (``refuted`` when it does not win)."""
+def _proof(check, refuted: str, recorded) -> str | None:
+    """``None`` when the exact check ``check() -> (won, assumption satisfiable)`` holds, is
+    not vacuous and agrees with the record's ``assumption_satisfiable`` (``recorded``), else
+    why not (``refuted`` when it does not win)."""
     try:
         won, sat = check()
     except SolverTimeout as exc:
@@ -631,10 +633,13 @@ def _proof(check, refuted: str) -> str | None:
         return refuted
     if sat is False:
         return "vacuous: the window's assumption cannot hold"
+    if recorded is not sat:
+        return (f"the record says assumption_satisfiable {recorded!r}, the exact check "
+                f"{sat!r}")
     return None
 
 
-def _check_strategy(data, problem, assumption, u, past_w, where) -> str | None:
+def _check_strategy(data, problem, assumption, u, past_w, where, recorded) -> str | None:
     """A reactive step: the affine causal strategy's move at the first planned step (the
     past disturbances known) is the applied float, and synth.exact.certify_affine proves it
     over the window (u in U and phi for every w, the assumption satisfiable)."""
@@ -655,7 +660,7 @@ def _check_strategy(data, problem, assumption, u, past_w, where) -> str | None:
                 "(exactly)")
     try:
         return _proof(lambda: certify_affine(problem, v, K, assumption),
-                      "synth.exact.certify_affine refutes the strategy")
+                      "synth.exact.certify_affine refutes the strategy", recorded)
     except ProblemError as exc:
         return f"malformed strategy: {exc}"
 

@@ -24,9 +24,21 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
-from scripts.audit import RUN_FILES, TRANSITION_TOL, audit_run
+from scripts.audit import (
+    RUN_FILES,
+    TRANSITION_TOL,
+    AuditReport,
+    _read_trajectory,
+    _transitions,
+    audit_run,
+    parse_float,
+    parse_rational,
+)
 from scripts.cli import main
+from synth.errors import ProblemError
 
 # budget=10: every step decided by its oracle-call budget, not the clock (reproducible)
 FAST = ["--steps", "8", "--horizon", "5", "--set", "budget=10"]
@@ -35,8 +47,9 @@ FAST = ["--steps", "8", "--horizon", "5", "--set", "budget=10"]
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory) -> dict[str, Path]:
     """Four short runs recorded once: `rhc` (all dominant, the worst-case lead braking at
-    -6 from step 1), `fallback` (an infeasible start: fallback steps, then a collision), `reactive` (the
-    platoon, reactive strategies) and `idm` (the baseline, nothing certified)."""
+    -6 from step 1), `fallback` (an infeasible start: fallback steps, then a collision),
+    `reactive` (the platoon, reactive strategies) and `idm` (the baseline, nothing
+    certified)."""
     base = tmp_path_factory.mktemp("audit")
     spec = {
         "rhc": ["follow", *FAST, "--seed", "3", "--set", "adversary_start=1"],
@@ -264,6 +277,10 @@ def t_lookahead_not_the_tail(r: Run):
     r.certs[1]["certificate"]["controls"][-1] = ["3"]
 
 
+def t_vacuity_claim_flipped(r: Run):
+    r.certs[3]["certificate"]["assumption_satisfiable"] = False
+
+
 def t_clock_bound_flipped(r: Run):
     r.certs[2]["clock_bound"] = True
 
@@ -417,6 +434,7 @@ TAMPERINGS: list[tuple[str, Callable, str]] = [
     ("rhc", t_record_step_renumbered, "step 3: the record says 'dominant' at step 4"),
     ("rhc", t_record_dropped, "certificates.jsonl has 7 steps, trajectory.csv 8"),
     ("rhc", t_lookahead_not_the_tail, "step 1 (dominant): the plan's look-ahead"),
+    ("rhc", t_vacuity_claim_flipped, "step 3 (dominant): the record says assumption_satisfiable"),
     ("rhc", t_clock_bound_flipped, "summary.json: reproducible"),
     ("rhc", t_summary_certified_false, "summary.json: certified is False"),
     ("rhc", t_summary_controller_idm, "summary.json: controller is 'idm'"),
@@ -705,3 +723,64 @@ def test_a_binding_wall_clock_guard_is_reported_as_not_reproducible(tmp_path, ca
     assert "wall-clock guard" in summary["reproducibility"]
     assert "WARNING" in capsys.readouterr().out
     assert audit_run(out).ok  # the clock_bound records and the summary agree
+
+
+# ============================================================================ properties
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.one_of(st.text(max_size=60), st.from_regex(r"[+-]?\d{0,5}\.?\d{0,5}[eE][+-]?\d{1,12}",
+                                                     fullmatch=True)))
+def test_a_number_is_a_bounded_finite_float_or_refused(text):
+    try:
+        v = parse_float(text, "cell")
+    except ProblemError:
+        return
+    assert np.isfinite(v) and v == float(text) and len(text.strip()) <= 40
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.floats(allow_nan=False, allow_infinity=False))
+def test_every_float_the_run_writes_reads_back_exactly(x):
+    assert parse_float(repr(x), "cell") == x
+    assert parse_rational(str(Fraction(x)), "plan") == Fraction(x)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.one_of(st.text(max_size=40), st.integers(), st.floats(), st.none(), st.lists(
+    st.integers(), max_size=2), st.from_regex(r"-?\d{1,3}[eE/]\d{1,12}", fullmatch=True)))
+def test_a_rational_is_a_over_b_or_refused(value):
+    try:
+        f = parse_rational(value, "plan")
+    except ProblemError:
+        return
+    assert isinstance(value, str) and f == Fraction(value)
+
+
+@pytest.fixture(scope="module")
+def recorded(runs):
+    from scenarios.library import Scenario
+
+    summary = json.loads((runs["rhc"] / "summary.json").read_text())
+    return Scenario.from_dict(summary["config"]), _read_trajectory(
+        runs["rhc"] / "trajectory.csv"), summary
+
+
+@settings(max_examples=60, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(k=st.integers(1, 8), i=st.integers(0, 2), rel=st.floats(1e-8, 1.0),
+       sign=st.sampled_from([-1, 1]))
+def test_any_recorded_state_moved_beyond_the_tolerance_contradicts_the_model(recorded, k, i,
+                                                                             rel, sign):
+    import dataclasses
+
+    sc, traj, summary = recorded
+    states = traj.states.copy()
+    states[k, i] += sign * rel * (1 + np.max(np.abs(states[k])))
+    report = AuditReport()
+    _transitions(report, sc, dataclasses.replace(traj, states=states), summary)
+    assert any(f"{k - 1}->{k}: the recorded state contradicts the model" in f
+               for f in report.failures), report.failures
+    untouched = AuditReport()
+    _transitions(untouched, sc, traj, summary)
+    assert untouched.ok
