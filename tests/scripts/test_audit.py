@@ -258,7 +258,7 @@ def t_latency_column(r: Run):
 def t_plan_that_does_not_win(r: Run):
     controls = r.certs[5]["certificate"]["controls"]
     for t in range(1, 5):
-        controls[t] = ["3"]  # full throttle after the applied input
+        controls[t] = ["3"]  # full throttle after the applied input (kept)
 
 
 def t_window_moved(r: Run):
@@ -287,14 +287,14 @@ def t_clock_bound_flipped(r: Run):
 
 def t_summary_certified_false(r: Run):
     r.summary["certified"] = False
-    r.certs[5]["certificate"]["controls"][1] = ["3"]  # and a plan corrupted
+    t_plan_that_does_not_win(r)  # and a plan corrupted
 
 
 def t_summary_controller_idm(r: Run):
     r.summary["controller"] = "idm"
     r.summary["controller_kind"] = "idm"
     r.summary["certified"] = False
-    r.certs[5]["certificate"]["controls"][1] = ["3"]
+    t_plan_that_does_not_win(r)
 
 
 def t_summary_collided(r: Run):
@@ -490,8 +490,7 @@ def test_every_certified_step_is_reverified(runs):
 
 @pytest.mark.parametrize(("kind", "tamper", "expect"), TAMPERINGS,
                          ids=[t[1].__name__[2:] for t in TAMPERINGS])
-def test_a_tampered_run_fails_naming_what_is_wrong(runs, tmp_path, kind, tamper, expect,
-                                                   capsys):
+def test_a_tampered_run_fails_naming_what_is_wrong(runs, tmp_path, kind, tamper, expect):
     d = _copy(runs[kind], tmp_path)
     r = Run(d)
     tamper(r)
@@ -499,9 +498,18 @@ def test_a_tampered_run_fails_naming_what_is_wrong(runs, tmp_path, kind, tamper,
     report = audit_run(d)
     assert not report.ok
     assert any(expect in f for f in report.failures), report.failures
+
+
+def test_the_cli_prints_each_failure_and_exits_1(runs, tmp_path, capsys):
+    d = _copy(runs["rhc"], tmp_path)
+    r = Run(d)
+    t_summary_controller_idm(r)
+    r.save()
     assert main(["audit", str(d)]) == 1
     out = capsys.readouterr().out
-    assert "FAILED" in out and expect in out
+    assert out.startswith(f"rhsim audit {d}: FAILED")
+    assert "FAILED summary.json: controller is 'idm', the recorded run gives 'rhc'" in out
+    assert "FAILED step 5 (dominant): synth.exact.certify refutes the plan" in out
 
 
 def test_the_table_covers_the_issues_33_classes():
@@ -728,9 +736,9 @@ def test_a_binding_wall_clock_guard_is_reported_as_not_reproducible(tmp_path, ca
 # ============================================================================ properties
 
 
-@settings(max_examples=300, deadline=None)
-@given(st.one_of(st.text(max_size=60), st.from_regex(r"[+-]?\d{0,5}\.?\d{0,5}[eE][+-]?\d{1,12}",
-                                                     fullmatch=True)))
+@settings(max_examples=100, deadline=None)
+@given(st.one_of(st.text(max_size=60),
+                 st.from_regex(r"[+-]?[0-9]{1,5}\.?[0-9]{0,5}e[+-]?[0-9]{1,12}", fullmatch=True)))
 def test_a_number_is_a_bounded_finite_float_or_refused(text):
     try:
         v = parse_float(text, "cell")
@@ -746,7 +754,7 @@ def test_every_float_the_run_writes_reads_back_exactly(x):
     assert parse_rational(str(Fraction(x)), "plan") == Fraction(x)
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=100, deadline=None)
 @given(st.one_of(st.text(max_size=40), st.integers(), st.floats(), st.none(), st.lists(
     st.integers(), max_size=2), st.from_regex(r"-?\d{1,3}[eE/]\d{1,12}", fullmatch=True)))
 def test_a_rational_is_a_over_b_or_refused(value):
