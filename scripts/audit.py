@@ -560,14 +560,14 @@ def _certificates(report: AuditReport, sc, traj: _Trajectory, certs: list[dict])
             else:
                 report.uncertified[verdict] += 1
             continue
-        why = _check_step(k, cert, u, traj.states, traj.u, system, spec, H, sc, tail)
+        why = _check_step(k, verdict, cert, u, traj.states, traj.u, system, spec, H, sc, tail)
         if why is None:
             report.passed[verdict] += 1
         else:
             report.fail(f"step {k} ({verdict}): {why}", verdict)
 
 
-def _check_step(k, cert, u, states, us, system, spec, H, sc, tail) -> str | None:
+def _check_step(k, verdict, cert, u, states, us, system, spec, H, sc, tail) -> str | None:
     """``None`` when step ``k``'s certificate holds, else why not."""
     if not isinstance(cert, dict):
         return "no certificate recorded for a certified verdict"
@@ -595,6 +595,9 @@ def _check_step(k, cert, u, states, us, system, spec, H, sc, tail) -> str | None
             return f"the window's past disturbances do not reproduce recorded state {k-hp+t+1}"
     problem = window_problem(system, spec, H, sc.eps, x_start, past_u, past_w)
     assumption = spec.window_assumption(system, hp, H)
+    if (cert.get("strategy") is not None) != (verdict == "reactive"):
+        return ("a reactive step's certificate is an affine strategy, a dominant or shifted "
+                "step's a plan: this one is not its verdict's")
     if cert.get("strategy") is not None:
         return _check_strategy(cert["strategy"], problem, assumption, u, past_w, where,
                                cert.get("assumption_satisfiable"))
@@ -706,7 +709,9 @@ def _outcome(report: AuditReport, sc, traj: _Trajectory, summary: dict, kind: st
     collided = bool(gaps[-1] <= 0)
     if summary.get("collided") is True and not collided and sc.cut_in_time >= 0:
         collided = True  # the cut-in car can hit the ego while the gap is the old lead's
-    if not collided and n != sc.steps:
+    if n > sc.steps:
+        report.fail(f"trajectory.csv has {n} steps, more than the config's {sc.steps}")
+    elif not collided and n != sc.steps:
         report.fail(f"trajectory.csv has {n} steps, the config {sc.steps}, and no collision "
                     "ends the run early")
     robustness = float(rho[-1]) if n else math.inf

@@ -364,6 +364,20 @@ def t_config_steps(r: Run):
     r.summary["config"]["steps"] = 9
 
 
+def t_dominant_relabelled_reactive(r: Run):
+    r.set(3, "verdict", "reactive")
+    r.certs[3]["verdict"] = "reactive"
+    r.summary["verdicts"]["dominant"] -= 1
+    r.summary["verdicts"]["reactive"] += 1
+
+
+def t_reactive_relabelled_dominant(r: Run):
+    r.set(1, "verdict", "dominant")
+    r.certs[1]["verdict"] = "dominant"
+    r.summary["verdicts"]["reactive"] -= 1
+    r.summary["verdicts"]["dominant"] += 1
+
+
 def t_fallback_relabelled_dominant(r: Run):
     r.set(0, "verdict", "dominant")
     r.certs[0]["verdict"] = "dominant"
@@ -453,6 +467,9 @@ TAMPERINGS: list[tuple[str, Callable, str]] = [
     ("rhc", t_config_w_narrowed, "is outside W = [-3, 3]"),
     ("rhc", t_config_a_min_changed, "the plan has 35 rows, the window 27"),
     ("rhc", t_config_steps, "trajectory.csv has 8 steps, the config 9"),
+    ("rhc", t_dominant_relabelled_reactive, "step 3 (reactive): a reactive step's certificate"),
+    ("reactive", t_reactive_relabelled_dominant,
+     "step 1 (dominant): a reactive step's certificate is an affine strategy"),
     ("fallback", t_fallback_relabelled_dominant,
      "step 0 (dominant): no certificate recorded for a certified verdict"),
     ("fallback", t_fallback_input_changed, "step 0 (fallback): the applied input"),
