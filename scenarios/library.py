@@ -76,6 +76,7 @@ class Scenario:
     v_target: float = 30.0  # [m/s] the goal speed
     v_cap: float = 35.0  # [m/s] speed bound used by the terminal condition
     terminal_margin: float = 1.0  # [m] extra gap the terminal condition keeps beyond d_safe
+    terminal_set: str = "tail"  # "tail" (braking tail), "linear" or "tail:K" (scenarios.specs)
     horizon: int = 10  # [steps] H of G[-H,H] phi
     eps: float = 0.1  # robustness margin of eps-cegis [m or m/s]
     budget: float = 0.5  # [s] per-step wall-clock guard

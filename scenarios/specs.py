@@ -229,19 +229,34 @@ class GapSpec(SpecFamily):
 
     v_cap: float = 35.0  # [m/s] speed bound used by the terminal condition
     terminal_margin: float = 1.0  # [m] extra gap the terminal condition keeps beyond d_safe
+    terminal_set: str = "tail"  # "tail" (M braking steps), "linear" (none) or "tail:K"
 
     def default_guarantee(self) -> tuple[Formula, str]:
         ast = conj(var("gap") >= self.d_safe, var("v") >= 0, var("v") <= self.v_max)
         return ast, (f"gap >= {number_text(self.d_safe)} & v >= 0 & "
                      f"v <= {number_text(self.v_max)}")
 
-    def tail_steps(self, dyn: Dynamics) -> int:
-        """M: the braking tail the terminal looks ahead over (the virtual ego from ``v_cap``
-        is reversing at ``-b T`` by its end)."""
+    def full_tail(self, dyn: Dynamics) -> int:
+        """M: the braking tail after which the virtual ego from ``v_cap`` is reversing at
+        ``-b T``."""
         return math.floor(self.v_cap / (-dyn.a_min * dyn.period)) + 1
 
+    def tail_steps(self, dyn: Dynamics) -> int:
+        """The look-ahead steps of the terminal set: ``M`` for ``"tail"``, ``0`` for
+        ``"linear"``, ``K`` for ``"tail:K"``."""
+        kind, k = _terminal_kind(self.terminal_set)
+        return self.full_tail(dyn) if kind == "tail" else k
+
+    def check(self, dyn: Dynamics, gap0: float) -> None:
+        kind, k = _terminal_kind(self.terminal_set)
+        if kind == "tail:K" and not 0 <= k <= self.full_tail(dyn):
+            raise ProblemError(f"terminal_set {self.terminal_set!r}: K must be in [0, "
+                               f"{self.full_tail(dyn)}] (the braking tail from v_cap at this "
+                               "rate)", key="terminal_set")
+
     def terminal(self, dyn: Dynamics) -> Formula:
-        """The braking terminal set (module docstring)."""
+        """The braking terminal set (module docstring): the tail's rows over its ``K`` steps
+        and, unless ``K = M`` (``"tail"``), the stopping-distance rows at its end."""
         T = Fraction(1, dyn.policy_frequency)
         cT = -dyn.system().B_exact[0][0] / T
         bT = -to_fraction(dyn.a_min) * T
@@ -249,7 +264,29 @@ class GapSpec(SpecFamily):
         v, gap, k = var("v"), var("gap"), KAPPA
         moving = Implies(v >= 0, gap >= D)
         stopping = Implies(conj(v >= -bT, v < 0), pred({"gap": 1, "v": cT - k}, ">=", D + k * bT))
-        return conj(v <= self.v_cap, G(0, self.tail_steps(dyn), conj(moving, stopping)))
+        K = self.tail_steps(dyn)
+        parts = [v <= self.v_cap, G(0, K, conj(moving, stopping))]
+        if _terminal_kind(self.terminal_set)[0] != "tail":
+            parts.append(G(K, K, Implies(v >= 0, conj(*self._stopping_rows(dyn, K)))))
+        return conj(*parts)
+
+    def _stopping_rows(self, dyn: Dynamics, K: int) -> list[Formula]:
+        """``gap + (1 - c) T vl >= D + E_n(v) + kappa v`` for the pieces ``n`` of the ego's
+        braking travel ``E`` over ``[0, v_cap - K b T]`` (convex, piecewise linear with knots at
+        ``n b T``: ``E = max_n E_n``); the lead is credited the least it travels in one step,
+        ``(1 - c) T vl`` (module docstring)."""
+        T = Fraction(1, dyn.policy_frequency)
+        c = -dyn.system().B_exact[0][0] / T**2
+        b = -to_fraction(dyn.a_min)
+        bT, D = b * T, to_fraction(self.d_safe) + to_fraction(self.terminal_margin)
+        rows = []
+        for n in range(math.floor((to_fraction(self.v_cap) - K * bT) / bT) + 1):
+            slope = n * T + (1 - c) * T
+            at_knot = b * T**2 * (Fraction(n * (n + 1), 2) - n * c)  # E(n b T)
+            # gap + (1-c) T vl - (slope + kappa) v >= D + at_knot - slope n bT
+            rows.append(pred({"gap": 1, "vl": (1 - c) * T, "v": -(slope + KAPPA)}, ">=",
+                             D + at_knot - slope * n * bT))
+        return rows
 
     def safe_action(self, dyn: Dynamics):
         """Full braking while ``v >= bT``, then the stopping input scaled by ``1 - delta``, so
@@ -367,12 +404,24 @@ class BandSpec(SpecFamily):
                     preferred=lambda x, H: dyn.nominal(law, x, H), feedback=feedback)
 
 
+def _terminal_kind(text: str) -> tuple[str, int]:
+    """``terminal_set`` parsed: ``("tail", 0)``, ``("linear", 0)`` or ``("tail:K", K)``."""
+    if text in ("tail", "linear"):
+        return text, 0
+    head, colon, k = text.partition(":")
+    if head == "tail" and colon and k.strip().isdigit():
+        return "tail:K", int(k)
+    raise ProblemError(f"terminal_set must be 'tail' (the braking tail), 'linear' (no "
+                       f"look-ahead) or 'tail:K' (K braking steps, then the stopping-distance "
+                       f"rows), got {text!r}", key="terminal_set")
+
+
 def spec_family(d_max: float, **settings) -> SpecFamily:
     """The family the flat settings name: ``d_max > 0`` is the band, else the gap spec; the
     keys the family does not have are dropped (``v_cap``, ``terminal_margin`` for the band,
     ``d_max = 0`` for the gap spec)."""
     if d_max > 0:
-        for key in ("v_cap", "terminal_margin"):
+        for key in ("v_cap", "terminal_margin", "terminal_set"):
             settings.pop(key, None)
         return BandSpec(d_max=d_max, **settings)
     return GapSpec(**settings)

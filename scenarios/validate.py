@@ -45,6 +45,7 @@ _RULES: dict[str, tuple] = {
     "v_target": ("float", 0.0, MAX_SPEED, False, False, "m/s"),
     "v_cap": ("float", 0.0, MAX_SPEED, True, False, "m/s"),
     "terminal_margin": ("float", 0.0, MAX_DISTANCE, False, False, "m"),
+    "terminal_set": ("str", None, None, False, False, ""),
     "horizon": ("int", 1, MAX_SCENARIO_HORIZON, False, False, "steps"),
     "eps": ("float", MIN_EPS, 1000.0, False, False, ""),
     "budget": ("float", 0.0, 3600.0, True, False, "s"),

@@ -9,9 +9,19 @@ start, and counts the steps by verdict. The recursive-feasibility claim of :mod:
 makes the next one certifiable, so the expected number of fallback steps is zero everywhere.
 Each run is also audited (``rhsim audit``'s check on the recorded certificates).
 
+The premise of that claim -- the terminal set's invariance under the safe action -- is
+decided for each (scenario, rate) by :func:`scenarios.terminal.prove_terminal_invariant`
+(Z3 over the whole set) and reported with the table.
+
 The table is printed and written to the section "## Closed loop: recursive feasibility" of
 ``BENCHMARKS.md`` (``--plant highway``: "... in highway", the same runs in the simulator,
 which matches the model to ~1e-13; other sections are left alone).
+
+``--compare-terminals`` instead runs the terminal sets of :class:`scenarios.specs.GapSpec`
+(``terminal_set = "tail"``, ``"tail:K"``, ``"linear"``) side by side at H = 10 (5 and 10 Hz)
+in the model-exact world: each set's proof, its window length (H + look-ahead), per-step
+latency, mean speed, minimum gap and fallback steps; section "## Terminal sets: look-ahead
+against conservatism".
 """
 
 from __future__ import annotations
@@ -27,6 +37,7 @@ os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 
 from scenarios.episode import adversary_names, run_episode  # noqa: E402
 from scenarios.library import get_scenario  # noqa: E402
+from scenarios.terminal import prove_terminal_invariant  # noqa: E402
 from scripts.audit import audit_run  # noqa: E402
 from scripts.bench.harness import (  # noqa: E402
     code_version,
@@ -38,7 +49,33 @@ from scripts.bench.harness import (  # noqa: E402
 )
 
 SECTION = "## Closed loop: recursive feasibility"
+COMPARE_SECTION = "## Terminal sets: look-ahead against conservatism"
 CONFIGS = ((5, 5), (10, 5), (20, 5), (10, 10))  # (H, policy frequency [Hz])
+TERMINALS = ("tail", "tail:15", "tail:5", "linear")  # GapSpec.terminal_set, compared
+COMPARE_RUNS = (("follow", "worst-case"), ("follow", "hard-brake"),
+                ("stop-and-go", "stop-and-go"))
+_PROOFS: dict = {}
+
+
+def rate_settings(name: str, hz: int) -> dict:
+    """The settings that run ``name`` at ``hz`` (the same time span of steady lead)."""
+    return {"policy_frequency": str(hz), "simulation_frequency": str(3 * hz),
+            "adversary_start": str(get_scenario(name).adversary_start * hz // 5)}
+
+
+def proof_of(name: str, hz: int, terminal: str = "tail"):
+    """The terminal set's invariance proof for ``name`` at ``hz`` (memoized: it depends on
+    neither the horizon nor the adversary)."""
+    key = (name, hz, terminal)
+    if key not in _PROOFS:
+        extra = {} if terminal == "tail" else {"terminal_set": terminal}
+        sc = get_scenario(name).with_settings({**rate_settings(name, hz), **extra})
+        _PROOFS[key] = prove_terminal_invariant(sc)
+    return _PROOFS[key]
+
+
+def proof_cell(r) -> str:
+    return f"{r.status} ({r.seconds:.1f} s)"
 
 
 def section_name(plant: str) -> str:
@@ -46,14 +83,13 @@ def section_name(plant: str) -> str:
 
 
 def bench_one(name: str, adversary: str, H: int, hz: int, steps: int, seed: int,
-              plant: str, budget: float | None) -> dict:
+              plant: str, budget: float | None, terminal: str = "tail") -> dict:
     extra = {} if budget is None else {"budget": str(budget)}
+    if terminal != "tail":
+        extra["terminal_set"] = terminal
     sc = get_scenario(name).with_settings({
-        **extra,
-        "horizon": str(H), "policy_frequency": str(hz), "simulation_frequency": str(3 * hz),
-        "steps": str(steps), "plant": plant,
-        # the same time span of steady lead at both frequencies
-        "adversary_start": str(get_scenario(name).adversary_start * hz // 5)})
+        **extra, **rate_settings(name, hz),
+        "horizon": str(H), "steps": str(steps), "plant": plant})
     t0 = time.perf_counter()
     res = run_episode(sc, seed, adversary=adversary)
     wall = time.perf_counter() - t0
@@ -63,6 +99,8 @@ def bench_one(name: str, adversary: str, H: int, hz: int, steps: int, seed: int,
         report = audit_run(d)
     lat = np.asarray(res.latency_ms, float)
     return {"scenario": name, "adversary": adversary, "H": H, "hz": hz, "steps": s["steps"],
+            "terminal": terminal, "window": H + sc.spec().lookahead(sc.system()),
+            "mean_speed": s["mean_speed"], "min_gap": s["min_gap"],
             "verdicts": s["verdicts"], "collided": s["collided"], "rho": s["robustness"],
             "median": float(np.median(lat)), "p95": float(np.percentile(lat, 95)),
             "audit": "passed" if report.ok else f"FAILED {report.failures[:1]}",
@@ -72,6 +110,9 @@ def bench_one(name: str, adversary: str, H: int, hz: int, steps: int, seed: int,
 
 HEAD = ("scenario", "adversary", "H", "rate", "steps", "dominant", "reactive", "shifted",
         "fallback", "clock-bound", "outcome", "audit", "median / p95 step")
+PROOF_HEAD = ("scenario", "rate", "family", "look-ahead M", "invariance (Z3, whole set)")
+COMPARE_HEAD = ("scenario", "adversary", "rate", "terminal_set", "window H+M", "proof",
+                "median / p95 step", "mean speed", "min gap", "fallback", "outcome")
 
 
 def feasibility_cells(r: dict) -> list:
@@ -82,6 +123,59 @@ def feasibility_cells(r: dict) -> list:
             v.get("dominant", 0), v.get("reactive", 0), v.get("shifted", 0),
             v.get("fallback", 0), r["clock_bound"], ok, r["audit"],
             f"{r['median']:.0f} / {r['p95']:.0f} ms"]
+
+
+def proof_rows(rows) -> list[list]:
+    out = []
+    for name, hz in dict.fromkeys((r["scenario"], r["hz"]) for r in rows):
+        p = proof_of(name, hz)
+        out.append([name, f"{hz} Hz", p.family, p.lookahead, proof_cell(p)])
+    return out
+
+
+def compare_cells(r: dict) -> list:
+    p = proof_of(r["scenario"], r["hz"], r["terminal"])
+    ok = "collision" if r["collided"] else f"safe, rho {r['rho'] + 0.0:.3g}"
+    return [r["scenario"], r["adversary"], f"{r['hz']} Hz", f"`{r['terminal']}`", r["window"],
+            proof_cell(p), f"{r['median']:.0f} / {r['p95']:.0f} ms",
+            f"{r['mean_speed']:.2f} m/s", f"{r['min_gap']:.2f} m",
+            r["verdicts"].get("fallback", 0), ok]
+
+
+def compare_section(rows, args, version) -> str:
+    cmd = f"python -m scripts.bench.feasibility --compare-terminals --steps {args.steps}"
+    return "\n".join([
+        COMPARE_SECTION, "",
+        f"`{cmd}` -- machine: {machine()}; {version}.", "",
+        "The gap family's terminal sets (`scenarios/specs.py`, setting `terminal_set`; proofs: "
+        "docs/design.md, sections 'The braking terminal set is invariant' and 'The shorter "
+        "terminal sets'), each proved invariant by `scenarios.terminal.prove_terminal_invariant`"
+        " (Z3, the whole set), run side by side in the model-exact world at H = 10: `tail` "
+        "(today's default: M braking steps), `tail:K` (K braking steps, then the "
+        "stopping-distance rows) and `linear` (no look-ahead: the stopping-distance rows at the "
+        f"end of the plan). Seed {args.seed}, {args.steps} policy steps (the same time span at "
+        "10 Hz: twice the steps), the scenario's 0.5 s wall-clock guard. Latency is the "
+        f"controller's own clock (load average at the end: {load_average()}).", "",
+        table(COMPARE_HEAD, map(compare_cells, rows)), ""])
+
+
+def compare_main(args) -> None:
+    version = code_version()
+    rows = []
+    for hz in (5, 10):
+        for name, adv in COMPARE_RUNS:
+            for terminal in TERMINALS:
+                if hz == 10 and terminal == "tail:15":
+                    terminal = "tail:30"  # the same braking time at 10 Hz
+                if hz == 10 and terminal == "tail:5":
+                    terminal = "tail:10"
+                r = bench_one(name, adv, 10, hz, args.steps * hz // 5, args.seed, "model",
+                              args.budget, terminal)
+                rows.append(r)
+                print(f"{name:<12} {adv:<12} {hz:>2} Hz {terminal:<8} window {r['window']:>3} "
+                      f"{r['median']:.0f}/{r['p95']:.0f} ms  v {r['mean_speed']:.2f}  gap "
+                      f"{r['min_gap']:.2f}  {r['verdicts']}", flush=True)
+    publish(COMPARE_SECTION, compare_section(rows, args, version), args)
 
 
 def section(rows, args, version) -> str:
@@ -108,7 +202,11 @@ def section(rows, args, version) -> str:
         "(`scenarios/library.py`). 'audit' is `rhsim audit` on the recorded run. Latency is "
         f"the controller's own clock (load average at the end: {load}).", "",
         table(HEAD, map(feasibility_cells, rows)), "",
-        f"Fallback steps in all: {fallbacks} of {total}.", ""])
+        f"Fallback steps in all: {fallbacks} of {total}.", "",
+        "The claim's premise, the terminal set's invariance under the safe action against "
+        "every admissible lead, decided by `scenarios.terminal.prove_terminal_invariant` (Z3, "
+        "exact rationals, over the whole set; docs/design.md, 'Proofs: scenarios'):", "",
+        table(PROOF_HEAD, proof_rows(rows)), ""])
 
 
 def main(argv=None) -> None:
@@ -119,7 +217,12 @@ def main(argv=None) -> None:
     ap.add_argument("--scenarios", nargs="+", default=["follow", "stop-and-go"])
     ap.add_argument("--budget", type=float, default=None,
                     help="per-step wall-clock guard [s] (default: the scenario's, 0.5 s)")
+    ap.add_argument("--compare-terminals", action="store_true",
+                    help="compare the gap family's terminal sets instead (own section)")
     args = ap.parse_args(argv)
+    if args.compare_terminals:
+        compare_main(args)
+        return
     version = code_version()
     rows = []
     for name in args.scenarios:

@@ -151,3 +151,45 @@ def test_sampled_boundary_states_stay_terminal():
             x1 = A.dot(x) + B[:, 0] * s + C[:, 0] * al
             assert x1[0] >= 5 and 0 <= x1[1] <= 40  # the guarantee at the next step
             assert _in_terminal(spec, sysm, tuple(x1)), (x, al, x1)
+
+
+# ------------------------------------------------------------------ the shorter terminal sets
+
+
+@pytest.mark.parametrize("terminal", ["linear", "tail:5", "tail:15"])
+def test_the_shorter_terminal_sets_are_proved_invariant(terminal):
+    sc = get_scenario("follow").with_settings({"terminal_set": terminal})
+    r = prove_terminal_invariant(sc)
+    assert r.status == "proved", r.summary()
+    assert r.lookahead == (0 if terminal == "linear" else int(terminal[5:]))
+
+
+def test_the_linear_set_at_10_hz_is_proved_invariant():
+    r = prove_terminal_invariant(_at("follow", 10).with_settings({"terminal_set": "linear"}))
+    assert r.status == "proved", r.summary()
+
+
+def test_crediting_the_lead_more_than_one_step_of_travel_is_refuted(monkeypatch):
+    # the stopping-distance rows may credit the lead (1 - c) T vl, the least it travels in one
+    # step; twice that is not invariant (a lead that stops within the step)
+    rows = specs.GapSpec._stopping_rows
+
+    def greedy(self, dyn, K):
+        out = []
+        for p in rows(self, dyn, K):
+            terms = {n: (2 * c if n == "vl" else c) for n, c in p.terms}
+            out.append(specs.pred(terms, p.op, p.const))
+        return out
+    monkeypatch.setattr(specs.GapSpec, "_stopping_rows", greedy)
+    sc = get_scenario("follow").with_settings({"terminal_set": "linear"})
+    r = prove_terminal_invariant(sc)
+    _confirmed(r, sc)
+    assert r.state[2] < Fraction(6, 5)  # vl < b T: the lead stops within the step
+
+
+def test_a_bad_terminal_set_is_a_clear_error():
+    from synth.errors import ProblemError
+    for bad, what in (("short", "must be 'tail'"), ("tail:x", "must be 'tail'"),
+                      ("tail:31", r"K must be in \[0, 30\]")):
+        with pytest.raises(ProblemError, match=what):
+            get_scenario("follow").with_settings({"terminal_set": bad})
