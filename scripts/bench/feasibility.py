@@ -112,7 +112,8 @@ HEAD = ("scenario", "adversary", "H", "rate", "steps", "dominant", "reactive", "
         "fallback", "clock-bound", "outcome", "audit", "median / p95 step")
 PROOF_HEAD = ("scenario", "rate", "family", "look-ahead M", "invariance (Z3, whole set)")
 COMPARE_HEAD = ("scenario", "adversary", "rate", "terminal_set", "window H+M", "proof",
-                "median / p95 step", "mean speed", "min gap", "fallback", "outcome")
+                "median / p95 step", "mean speed", "min gap", "fallback", "clock-bound",
+                "outcome")
 
 
 def feasibility_cells(r: dict) -> list:
@@ -139,7 +140,7 @@ def compare_cells(r: dict) -> list:
     return [r["scenario"], r["adversary"], f"{r['hz']} Hz", f"`{r['terminal']}`", r["window"],
             proof_cell(p), f"{r['median']:.0f} / {r['p95']:.0f} ms",
             f"{r['mean_speed']:.2f} m/s", f"{r['min_gap']:.2f} m",
-            r["verdicts"].get("fallback", 0), ok]
+            r["verdicts"].get("fallback", 0), r["clock_bound"], ok]
 
 
 def compare_section(rows, args, version) -> str:
@@ -148,9 +149,9 @@ def compare_section(rows, args, version) -> str:
         COMPARE_SECTION, "",
         f"`{cmd}` -- machine: {machine()}; {version}.", "",
         "The gap family's terminal sets (`scenarios/specs.py`, setting `terminal_set`; proofs: "
-        "docs/design.md, sections 'The braking terminal set is invariant' and 'The shorter "
-        "terminal sets'), each proved invariant by `scenarios.terminal.prove_terminal_invariant`"
-        " (Z3, the whole set), run side by side in the model-exact world at H = 10: `tail` "
+        "docs/design.md, section 'The shorter terminal sets'), "
+        "each proved invariant by `scenarios.terminal.prove_terminal_invariant` "
+        "(Z3, the whole set), run side by side in the model-exact world at H = 10: `tail` "
         "(today's default: M braking steps), `tail:K` (K braking steps, then the "
         "stopping-distance rows) and `linear` (no look-ahead: the stopping-distance rows at the "
         f"end of the plan). Seed {args.seed}, {args.steps} policy steps (the same time span at "
