@@ -38,8 +38,16 @@ The safe action is full braking ``-b`` while ``v >= bT``, otherwise the stopping
 ``-(1 - delta) v / T`` (``delta = 1e-9``: float rounding must never reverse the car). Claim: the
 terminal set is invariant under the safe action against every lead that does not reverse, and
 the guarantee holds at the next state (the premise of ``mpc.loop``'s recursive-feasibility
-claim; ``tests/scenarios/test_terminal.py`` checks it exactly at the set's boundary).
-Proof: docs/design.md, section 'The braking terminal set is invariant'.
+claim). Proof: docs/design.md, section 'The braking terminal set is invariant'; decided by Z3
+over the whole set by :func:`scenarios.terminal.prove_terminal_invariant`.
+
+``terminal_set`` chooses a shorter look-ahead (docs/design.md, section 'The shorter terminal
+sets'): ``"tail:K"`` keeps ``K`` of the braking steps and adds at their end, for ``v >= 0``,
+the stopping-distance rows ``gap + (1 - c) T vl >= D + E_n(v) + kappa v`` over the pieces
+``E_n`` of the ego's braking travel ``E`` (convex, piecewise linear, knots at ``n b T``;
+``c = cT / T``); ``"linear"`` is ``K = 0``, no look-ahead at all. The lead is credited only
+the least it travels in one step, so these sets ask for more gap behind a fast lead; the
+default ``"tail"`` is the set above.
 
 :class:`BandSpec` (``platoon``, selected by ``d_max > 0``) keeps the gap in the band
 ``[d_safe, d_max]`` and ``0 <= v <= v_max`` under the assumption ``vl_min <= vl <= vl_max``
@@ -49,7 +57,8 @@ terminal set is a parallelogram ``{|M (e, r)| <= zeta}`` in ``e = gap - d_mid``,
 robustly invariant under the feedback law ``a = kp e + kv r`` (``kp = 2``, ``kv = 4``,
 ``Spec.feedback``), inside the band, the input bounds and the speed limits
 (:meth:`BandSpec.invariant`, checked exactly on the vertices; ``tests/mpc/test_reactive_tier.py``
-decides the invariance with Z3). Proof: docs/design.md, section 'The band invariant'.
+and :func:`scenarios.terminal.prove_terminal_invariant` decide the invariance with Z3). Proof:
+docs/design.md, section 'The band invariant'.
 
 A scenario file's ``[spec] guarantee`` / ``assume`` (STL text over ``gap, v, vl, a, al``)
 replace the family's guarantee / assumption (then the run is judged by ``assume -> guarantee``

@@ -35,6 +35,7 @@ import numpy as np
 
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 
+from mpc.loop import window_problem  # noqa: E402
 from scenarios.episode import adversary_names, run_episode  # noqa: E402
 from scenarios.library import get_scenario  # noqa: E402
 from scenarios.terminal import prove_terminal_invariant  # noqa: E402
@@ -46,7 +47,10 @@ from scripts.bench.harness import (  # noqa: E402
     parser,
     publish,
     table,
+    timed,
 )
+from synth.exact import certify  # noqa: E402
+from synth.linear import certify_linear  # noqa: E402
 
 SECTION = "## Closed loop: recursive feasibility"
 COMPARE_SECTION = "## Terminal sets: look-ahead against conservatism"
@@ -82,8 +86,30 @@ def section_name(plant: str) -> str:
     return SECTION if plant == "model" else f"{SECTION} in {plant}"
 
 
+def certify_times(sc, res, n: int = 8) -> tuple[float, float]:
+    """Median time [ms] to re-certify the first ``n`` certified plans of a run: the exact
+    LP-duality proof (``synth.linear``) and Z3 (``synth.exact.certify``)."""
+    spec, sysm = sc.spec(), sc.system()
+    lin, z3t = [], []
+    for rec in res.records:
+        c = rec.certificate
+        if c is None or c.controls is None or len(lin) >= n:
+            continue
+        p = window_problem(sysm, spec, sc.horizon, sc.rhc_config().eps, c.x_start, c.past_u,
+                           c.past_w)
+        a = spec.window_assumption(sysm, len(c.past_u), sc.horizon)
+        lin.append(timed(certify_linear, p, c.controls, a)[1])
+        z3t.append(timed(certify, p, c.controls, a)[1])
+    return _median_ms(lin), _median_ms(z3t)
+
+
+def _median_ms(xs) -> float:
+    return 1e3 * float(np.median(xs)) if xs else float("nan")
+
+
 def bench_one(name: str, adversary: str, H: int, hz: int, steps: int, seed: int,
-              plant: str, budget: float | None, terminal: str = "tail") -> dict:
+              plant: str, budget: float | None, terminal: str = "tail",
+              certify_cost: bool = False) -> dict:
     extra = {} if budget is None else {"budget": str(budget)}
     if terminal != "tail":
         extra["terminal_set"] = terminal
@@ -98,7 +124,9 @@ def bench_one(name: str, adversary: str, H: int, hz: int, steps: int, seed: int,
         res.write(Path(d))
         report = audit_run(d)
     lat = np.asarray(res.latency_ms, float)
-    return {"scenario": name, "adversary": adversary, "H": H, "hz": hz, "steps": s["steps"],
+    cert = certify_times(sc, res) if certify_cost else (float("nan"),) * 2
+    return {"certify_linear": cert[0], "certify_z3": cert[1],
+            "scenario": name, "adversary": adversary, "H": H, "hz": hz, "steps": s["steps"],
             "terminal": terminal, "window": H + sc.spec().lookahead(sc.system()),
             "mean_speed": s["mean_speed"], "min_gap": s["min_gap"],
             "verdicts": s["verdicts"], "collided": s["collided"], "rho": s["robustness"],
@@ -112,8 +140,8 @@ HEAD = ("scenario", "adversary", "H", "rate", "steps", "dominant", "reactive", "
         "fallback", "clock-bound", "outcome", "audit", "median / p95 step")
 PROOF_HEAD = ("scenario", "rate", "family", "look-ahead M", "invariance (Z3, whole set)")
 COMPARE_HEAD = ("scenario", "adversary", "rate", "terminal_set", "window H+M", "proof",
-                "median / p95 step", "mean speed", "min gap", "fallback", "clock-bound",
-                "outcome")
+                "median / p95 step", "certify LP / Z3", "mean speed", "min gap",
+                "fallback", "clock-bound", "outcome")
 
 
 def feasibility_cells(r: dict) -> list:
@@ -139,12 +167,16 @@ def compare_cells(r: dict) -> list:
     ok = "collision" if r["collided"] else f"safe, rho {r['rho'] + 0.0:.3g}"
     return [r["scenario"], r["adversary"], f"{r['hz']} Hz", f"`{r['terminal']}`", r["window"],
             proof_cell(p), f"{r['median']:.0f} / {r['p95']:.0f} ms",
+            f"{r['certify_linear']:.0f} / {r['certify_z3']:.0f} ms",
             f"{r['mean_speed']:.2f} m/s", f"{r['min_gap']:.2f} m",
             r["verdicts"].get("fallback", 0), r["clock_bound"], ok]
 
 
 def compare_section(rows, args, version) -> str:
     cmd = f"python -m scripts.bench.feasibility --compare-terminals --steps {args.steps}"
+    if args.budget is not None:
+        cmd += f" --budget {args.budget}"
+    guard = f"a {args.budget} s" if args.budget is not None else "the scenario's 0.5 s"
     return "\n".join([
         COMPARE_SECTION, "",
         f"`{cmd}` -- machine: {machine()}; {version}.", "",
@@ -155,8 +187,10 @@ def compare_section(rows, args, version) -> str:
         "(today's default: M braking steps), `tail:K` (K braking steps, then the "
         "stopping-distance rows) and `linear` (no look-ahead: the stopping-distance rows at the "
         f"end of the plan). Seed {args.seed}, {args.steps} policy steps (the same time span at "
-        "10 Hz: twice the steps), the scenario's 0.5 s wall-clock guard. Latency is the "
-        f"controller's own clock (load average at the end: {load_average()}).", "",
+        f"10 Hz: twice the steps), {guard} wall-clock guard. Latency is the "
+        "controller's own clock; 'certify LP / Z3' is the median time to re-check the run's "
+        "first 8 certified plans by `synth.linear.certify_linear` and `synth.exact.certify` "
+        f"(load average at the end: {load_average()}).", "",
         table(COMPARE_HEAD, map(compare_cells, rows)), ""])
 
 
@@ -171,11 +205,12 @@ def compare_main(args) -> None:
                 if hz == 10 and terminal == "tail:5":
                     terminal = "tail:10"
                 r = bench_one(name, adv, 10, hz, args.steps * hz // 5, args.seed, "model",
-                              args.budget, terminal)
+                              args.budget, terminal, certify_cost=True)
                 rows.append(r)
                 print(f"{name:<12} {adv:<12} {hz:>2} Hz {terminal:<8} window {r['window']:>3} "
                       f"{r['median']:.0f}/{r['p95']:.0f} ms  v {r['mean_speed']:.2f}  gap "
-                      f"{r['min_gap']:.2f}  {r['verdicts']}", flush=True)
+                      f"{r['min_gap']:.2f}  {r['verdicts']}  certify {r['certify_linear']:.0f}/"
+                      f"{r['certify_z3']:.0f} ms", flush=True)
     publish(COMPARE_SECTION, compare_section(rows, args, version), args)
 
 

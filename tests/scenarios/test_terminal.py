@@ -193,3 +193,9 @@ def test_a_bad_terminal_set_is_a_clear_error():
                       ("tail:31", r"K must be in \[0, 30\]")):
         with pytest.raises(ProblemError, match=what):
             get_scenario("follow").with_settings({"terminal_set": bad})
+
+
+def test_a_guarantee_that_reads_the_input_is_unknown_not_proved():
+    sc = get_scenario("follow").with_settings({"guarantee": "gap >= 5 & v >= 0 & a >= -6"})
+    r = prove_terminal_invariant(sc)
+    assert r.status == "unknown" and "the guarantee reads an input" in r.reason, r.summary()
