@@ -18,7 +18,8 @@ The table is printed and written to the section "## Closed loop: recursive feasi
 which matches the model to ~1e-13; other sections are left alone).
 
 ``--compare-terminals`` instead runs the terminal sets of :class:`scenarios.specs.GapSpec`
-(``terminal_set = "tail"``, ``"tail:K"``, ``"linear"``) side by side at H = 10 (5 and 10 Hz)
+(``terminal_set = "tail"``, ``"tail:K"``, ``"linear"``) side by side (H = 10 and 5 at 5 Hz,
+H = 10 at 10 Hz)
 in the model-exact world: each set's proof, its window length (H + look-ahead), per-step
 latency, mean speed, minimum gap and fallback steps; section "## Terminal sets: look-ahead
 against conservatism".
@@ -139,7 +140,7 @@ def bench_one(name: str, adversary: str, H: int, hz: int, steps: int, seed: int,
 HEAD = ("scenario", "adversary", "H", "rate", "steps", "dominant", "reactive", "shifted",
         "fallback", "clock-bound", "outcome", "audit", "median / p95 step")
 PROOF_HEAD = ("scenario", "rate", "family", "look-ahead M", "invariance (Z3, whole set)")
-COMPARE_HEAD = ("scenario", "adversary", "rate", "terminal_set", "window H+M", "proof",
+COMPARE_HEAD = ("scenario", "adversary", "H", "rate", "terminal_set", "window H+M", "proof",
                 "median / p95 step", "certify LP / Z3", "mean speed", "min gap",
                 "fallback", "clock-bound", "outcome")
 
@@ -165,7 +166,8 @@ def proof_rows(rows) -> list[list]:
 def compare_cells(r: dict) -> list:
     p = proof_of(r["scenario"], r["hz"], r["terminal"])
     ok = "collision" if r["collided"] else f"safe, rho {r['rho'] + 0.0:.3g}"
-    return [r["scenario"], r["adversary"], f"{r['hz']} Hz", f"`{r['terminal']}`", r["window"],
+    return [r["scenario"], r["adversary"], r["H"], f"{r['hz']} Hz", f"`{r['terminal']}`",
+            r["window"],
             proof_cell(p), f"{r['median']:.0f} / {r['p95']:.0f} ms",
             f"{r['certify_linear']:.0f} / {r['certify_z3']:.0f} ms",
             f"{r['mean_speed']:.2f} m/s", f"{r['min_gap']:.2f} m",
@@ -183,7 +185,8 @@ def compare_section(rows, args, version) -> str:
         "The gap family's terminal sets (`scenarios/specs.py`, setting `terminal_set`; proofs: "
         "docs/design.md, section 'The shorter terminal sets'), "
         "each proved invariant by `scenarios.terminal.prove_terminal_invariant` "
-        "(Z3, the whole set), run side by side in the model-exact world at H = 10: `tail` "
+        "(Z3, the whole set), run side by side in the model-exact world (H = 10 and 5 at 5 Hz, "
+        "H = 10 at 10 Hz): `tail` "
         "(today's default: M braking steps), `tail:K` (K braking steps, then the "
         "stopping-distance rows) and `linear` (no look-ahead: the stopping-distance rows at the "
         f"end of the plan). Seed {args.seed}, {args.steps} policy steps (the same time span at "
@@ -197,17 +200,18 @@ def compare_section(rows, args, version) -> str:
 def compare_main(args) -> None:
     version = code_version()
     rows = []
-    for hz in (5, 10):
+    for H, hz in ((10, 5), (5, 5), (10, 10)):
         for name, adv in COMPARE_RUNS:
             for terminal in TERMINALS:
                 if hz == 10 and terminal == "tail:15":
                     terminal = "tail:30"  # the same braking time at 10 Hz
                 if hz == 10 and terminal == "tail:5":
                     terminal = "tail:10"
-                r = bench_one(name, adv, 10, hz, args.steps * hz // 5, args.seed, "model",
+                r = bench_one(name, adv, H, hz, args.steps * hz // 5, args.seed, "model",
                               args.budget, terminal, certify_cost=True)
                 rows.append(r)
-                print(f"{name:<12} {adv:<12} {hz:>2} Hz {terminal:<8} window {r['window']:>3} "
+                print(f"{name:<12} {adv:<12} H={H:>2} {hz:>2} Hz {terminal:<8} "
+                      f"window {r['window']:>3} "
                       f"{r['median']:.0f}/{r['p95']:.0f} ms  v {r['mean_speed']:.2f}  gap "
                       f"{r['min_gap']:.2f}  {r['verdicts']}  certify {r['certify_linear']:.0f}/"
                       f"{r['certify_z3']:.0f} ms", flush=True)
