@@ -28,7 +28,8 @@ sequence ``w'`` is constrained to meet the assumption; the lead that holds its s
 (``w' = 0``) always does for the families' assumptions (checked: :func:`_zero_lead_admissible`),
 so no violation of ``phi`` at ``x'`` is hidden by that constraint.
 
-The safe actions are modelled as the code computes them: for :class:`~scenarios.specs.GapSpec`
+The negated claim is decided once per branch of the safe action (the branches cover every
+state). The safe actions are modelled as the code computes them: for :class:`~scenarios.specs.GapSpec`
 full braking ``a_min`` while ``v >= bT`` (the branch is taken on the exact value), otherwise
 any input leaving the speed ``rho`` with ``delta v / 2 <= rho <= 2 delta v`` -- the float
 rounding of ``-(1 - delta) v / T`` moves ``rho`` from ``delta v`` by at most ``5e-16 v``
@@ -124,38 +125,49 @@ def prove_terminal_invariant(scenario, *, timeout_s: float = 120.0, rounds: int 
     ctx = z3.Context()
     with _in_context(ctx):
         enc = _Query(scenario, spec, sysm, M)
-        solver = z3.Solver()
-        solver.set("timeout", int(timeout_s * 1000))
-        solver.add(*enc.hypotheses, z3.Not(enc.conclusion))
-        smt2 = solver.to_smt2()
         vacuity = z3.Solver()
         vacuity.add(*enc.hypotheses)
         if vacuity.check() != z3.sat:  # a claim about no state at all proves nothing
             return done("unknown", reason="the hypotheses are unsatisfiable: the set is empty "
-                                          "or the model of the safe action admits no input",
-                        query=smt2)
+                                          "or the model of the safe action admits no input")
         if not _zero_lead_admissible(enc, timeout_s):
             return done("unknown", reason="the lead holding its speed does not meet the "
                                           "assumption: the query's constraint on w' may hide "
-                                          "a violation", query=smt2)
-        for _ in range(rounds):
-            answer = solver.check()
-            if answer == z3.unsat:
-                return done("proved", query=smt2)
-            if answer == z3.unknown:
-                return done("unknown", reason=f"Z3: {solver.reason_unknown()}", query=smt2)
-            m = solver.model()
-            x = tuple(value_of(m, xi) for xi in enc.x)
-            w_star = _lead_outside(enc, x, timeout_s)
-            if w_star is None:  # x is in the set: confirm independently, then report
-                return _counterexample(enc, m, done, smt2)
-            # x is not in S: strengthen the hypothesis by an instance of S that excludes it
-            # (the hardest-braking lead first, then the look-ahead w* that shows it)
-            solver.add(enc.refinements.pop() if enc.refinements
-                       else holds(enc.window, enc.tail_trace(enc.x, w_star)))
-            smt2 = solver.to_smt2()
-        return done("unknown", reason=f"no decision after {rounds} refinements of the set's "
-                                      "instances", query=smt2)
+                                          "a violation")
+        queries = []
+        for case in enc.cases:  # the safe action's branches, which cover every state
+            answer = _decide(enc, case, timeout_s, rounds, done, queries)
+            if answer is not None:
+                return answer
+        return done("proved", query="\n".join(queries))
+
+
+def _decide(enc: _Query, case, timeout_s: float, rounds: int, done, queries: list):
+    """The negated claim restricted to ``case``: ``None`` when Z3 proves it unsatisfiable
+    (its SMT-LIB text appended to ``queries``), else the counterexample or "unknown"."""
+    solver = z3.Solver()
+    solver.set("timeout", int(timeout_s * 1000))
+    solver.add(*enc.hypotheses, case, z3.Not(enc.conclusion))
+    pending = list(enc.refinements)
+    for _ in range(rounds):
+        smt2 = solver.to_smt2()
+        answer = solver.check()
+        if answer == z3.unsat:
+            queries.append(smt2)
+            return None
+        if answer == z3.unknown:
+            return done("unknown", reason=f"Z3: {solver.reason_unknown()}", query=smt2)
+        m = solver.model()
+        x = tuple(value_of(m, xi) for xi in enc.x)
+        w_star = _lead_outside(enc, x, timeout_s)
+        if w_star is None:  # x is in the set: confirm independently, then report
+            return _counterexample(enc, m, done, smt2)
+        # x is not in S: strengthen the hypothesis by an instance of S that excludes it
+        # (the hardest-braking lead first, then the look-ahead w* that shows it)
+        solver.add(pending.pop()() if pending
+                   else holds(enc.window, enc.tail_trace(enc.x, w_star)))
+    return done("unknown", reason=f"no decision after {rounds} refinements of the set's "
+                                  "instances", query=solver.to_smt2())
 
 
 # ----------------------------------------------------------------------------- the query
@@ -173,7 +185,7 @@ class _Query:
         self.al = z3.Real("al")
         self.w = [z3.Real(f"w_{t}") for t in range(M)]  # the new look-ahead's lead moves
         self.tail = [[Fraction(v) for v in spec.tail]] * M if M else []
-        self.a, action_facts = _safe_action(fam, dyn, spec, self.x)
+        self.a, action_facts, self.cases = _safe_action(fam, dyn, spec, self.x)
         step = symbolic_trace(sysm, self.x, [[self.a]], [[self.al]])
         self.x1 = [step[n][1] for n in sysm.states]
         self.window = window = spec.window_formula(sysm, 0, 0)  # the loop's, for x_H
@@ -182,7 +194,7 @@ class _Query:
         old = self.tail_trace(self.x, [self.al] + self.w[:-1])
         new = self.tail_trace(self.x1, self.w)
         assume = spec.assume
-        self.refinements = []  # instances of S added only when a sat answer needs them
+        self.refinements = []  # instances of S, built and added when a sat answer needs them
         self.hypotheses = [
             *in_set([self.al], [self.W]), *in_set(self.w, [self.W] * M), *action_facts,
             *([holds(Always(0, 1, assume), step)] if assume is not None else []),
@@ -194,7 +206,8 @@ class _Query:
             # x in S, at the lead braking as hard as W and vl >= vl_min allow: every gap row
             # is increasing in the lead's partial sums, which this sequence minimizes at
             # every step at once (so with it, a sat answer's state is in S)
-            self.refinements.append(holds(window, self.tail_trace(self.x, self._hardest(dyn))))
+            self.refinements.append(
+                lambda: holds(window, self.tail_trace(self.x, self._hardest(dyn))))
         self.premise = premise
         self.conclusion = z3.And(*in_set([self.a], [self.U]), holds(spec.phi, step, 0),
                                  holds(spec.phi, step, 1), holds(body, new))
@@ -221,12 +234,13 @@ class _Query:
         return symbolic_trace(self.sysm, x0, self.tail, [[wi] for wi in w])
 
 
-def _safe_action(fam, dyn, spec, x) -> tuple[z3.ArithRef, list]:
-    """The safe action as a Z3 term of the state, and the facts that bound its rounding."""
+def _safe_action(fam, dyn, spec, x) -> tuple[z3.ArithRef, list, list]:
+    """The safe action as a Z3 term of the state, the facts that bound its rounding, and its
+    branches as conditions that cover every state (decided one by one: faster)."""
     if isinstance(fam, BandSpec):
         (F,), (f,) = spec.feedback
         return z3.Sum([q(Fraction(c)) * xi for c, xi in zip(F, x, strict=True)]) \
-            + q(Fraction(f)), []
+            + q(Fraction(f)), [], [z3.BoolVal(True)]
     if isinstance(fam, GapSpec):
         T = Fraction(1, dyn.policy_frequency)
         a_min = Fraction(dyn.a_min)
@@ -236,7 +250,7 @@ def _safe_action(fam, dyn, spec, x) -> tuple[z3.ArithRef, list]:
         a = z3.If(v >= q(bT), q(a_min), z3.If(v >= 0, (rho - v) / q(T), z3.RealVal(0)))
         facts = [z3.Implies(z3.And(v >= 0, v < q(bT)),
                             z3.And(rho >= q(d / 2) * v, rho <= q(2 * d) * v))]
-        return a, facts
+        return a, facts, [v >= q(bT), z3.And(v >= 0, v < q(bT)), v < 0]
     raise TypeError(f"no safe-action model for the spec family {type(fam).__name__}")
 
 
