@@ -174,6 +174,46 @@ def compare_cells(r: dict) -> list:
             r["verdicts"].get("fallback", 0), r["clock_bound"], ok]
 
 
+GAP_SPEEDS = (10, 20, 30)  # [m/s] v = vl at which the smallest terminal gap is reported
+
+
+def smallest_terminal_gap(terminal: str, speed: int, hz: int = 5) -> float:
+    """The smallest gap [m] of a terminal state with ``v = vl = speed`` (exact membership,
+    :func:`synth.exact.verify` on a window with no planned steps; bisection to 1 mm)."""
+    from fractions import Fraction
+
+    import z3
+
+    from synth.exact import verify
+    from synth.smt import holds
+
+    extra = {} if terminal == "tail" else {"terminal_set": terminal}
+    sc = get_scenario("follow").with_settings({**rate_settings("follow", hz), **extra})
+    spec, sysm = sc.spec(), sc.system()
+    M = spec.lookahead(sysm)
+
+    def member(gap) -> bool:
+        x = [gap, Fraction(speed), Fraction(speed)]
+        if M:
+            return verify(window_problem(sysm, spec, 0, None, x), [list(spec.tail)] * M)
+        trace = {n: [x[i]] for i, n in enumerate(sysm.states)}  # no look-ahead: evaluate
+        return z3.is_true(z3.simplify(holds(spec.window_formula(sysm, 0, 0), trace)))
+
+    lo, hi = Fraction(0), Fraction(400)
+    while hi - lo > Fraction(1, 1000):
+        mid = (lo + hi) / 2
+        lo, hi = (lo, mid) if member(mid) else (mid, hi)
+    return float(hi)
+
+
+def gap_rows() -> list[list]:
+    out = []
+    for terminal in TERMINALS:
+        out.append([f"`{terminal}`", *(f"{smallest_terminal_gap(terminal, v):.2f} m"
+                                       for v in GAP_SPEEDS)])
+    return out
+
+
 def compare_section(rows, args, version) -> str:
     cmd = f"python -m scripts.bench.feasibility --compare-terminals --steps {args.steps}"
     if args.budget is not None:
@@ -194,7 +234,12 @@ def compare_section(rows, args, version) -> str:
         "controller's own clock; 'certify LP / Z3' is the median time to re-check the run's "
         "first 8 certified plans by `synth.linear.certify_linear` and `synth.exact.certify` "
         f"(load average at the end: {load_average()}).", "",
-        table(COMPARE_HEAD, map(compare_cells, rows)), ""])
+        table(COMPARE_HEAD, map(compare_cells, rows)), "",
+        "What each set asks for (5 Hz, follow's bounds): the smallest gap of a terminal state "
+        "with the ego and the lead at the same speed (exact membership, bisection to 1 mm). "
+        "The braking tail asks for `d_safe + terminal_margin` = 6 m at any speed (both brake "
+        "alike); the stopping-distance rows credit the lead only one step of travel.", "",
+        table(("terminal_set", *(f"v = vl = {v} m/s" for v in GAP_SPEEDS)), gap_rows()), ""])
 
 
 def compare_main(args) -> None:
