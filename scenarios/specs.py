@@ -275,8 +275,10 @@ class GapSpec(SpecFamily):
         stopping = Implies(conj(v >= -bT, v < 0), pred({"gap": 1, "v": cT - k}, ">=", D + k * bT))
         K = self.tail_steps(dyn)
         parts = [v <= self.v_cap, G(0, K, conj(moving, stopping))]
-        if _terminal_kind(self.terminal_set)[0] != "tail":
-            parts.append(G(K, K, Implies(v >= 0, conj(*self._stopping_rows(dyn, K)))))
+        rows = self._stopping_rows(dyn, K) if _terminal_kind(self.terminal_set)[0] != "tail" \
+            else []
+        if rows:  # none when the tail already stops the ego from v_cap (K = M)
+            parts.append(G(K, K, Implies(v >= 0, conj(*rows))))
         return conj(*parts)
 
     def _stopping_rows(self, dyn: Dynamics, K: int) -> list[Formula]:
