@@ -129,6 +129,7 @@ def bench_one(name: str, adversary: str, H: int, hz: int, steps: int, seed: int,
     return {"certify_linear": cert[0], "certify_z3": cert[1],
             "scenario": name, "adversary": adversary, "H": H, "hz": hz, "steps": s["steps"],
             "terminal": terminal, "window": H + sc.spec().lookahead(sc.system()),
+            "fallback_at": [i for i, v in enumerate(res.verdicts) if v == "fallback"],
             "mean_speed": s["mean_speed"], "min_gap": s["min_gap"],
             "verdicts": s["verdicts"], "collided": s["collided"], "rho": s["robustness"],
             "median": float(np.median(lat)), "p95": float(np.percentile(lat, 95)),
@@ -171,7 +172,16 @@ def compare_cells(r: dict) -> list:
             proof_cell(p), f"{r['median']:.0f} / {r['p95']:.0f} ms",
             f"{r['certify_linear']:.0f} / {r['certify_z3']:.0f} ms",
             f"{r['mean_speed']:.2f} m/s", f"{r['min_gap']:.2f} m",
-            r["verdicts"].get("fallback", 0), r["clock_bound"], ok]
+            _fallback_cell(r), r["clock_bound"], ok]
+
+
+def _fallback_cell(r: dict) -> str:
+    """The fallback steps: how many, and which (a start outside the set's feasible region
+    shows as the first steps)."""
+    at = r["fallback_at"]
+    if not at:
+        return "0"
+    return f"{len(at)} (step {at[0]})" if len(at) == 1 else f"{len(at)} (steps {at[0]}-{at[-1]})"
 
 
 GAP_SPEEDS = (10, 20, 30)  # [m/s] v = vl at which the smallest terminal gap is reported
