@@ -129,7 +129,8 @@ def bench_one(name: str, adversary: str, H: int, hz: int, steps: int, seed: int,
     return {"certify_linear": cert[0], "certify_z3": cert[1],
             "scenario": name, "adversary": adversary, "H": H, "hz": hz, "steps": s["steps"],
             "terminal": terminal, "window": H + sc.spec().lookahead(sc.system()),
-            "fallback_at": [i for i, v in enumerate(res.verdicts) if v == "fallback"],
+            "fallback_at": [i for i, v in enumerate(res.verdicts)
+                            if getattr(v, "value", v) == "fallback"],
             "mean_speed": s["mean_speed"], "min_gap": s["min_gap"],
             "verdicts": s["verdicts"], "collided": s["collided"], "rho": s["robustness"],
             "median": float(np.median(lat)), "p95": float(np.percentile(lat, 95)),
@@ -243,7 +244,9 @@ def compare_section(rows, args, version) -> str:
         f"10 Hz: twice the steps), {guard} wall-clock guard. Latency is the "
         "controller's own clock; 'certify LP / Z3' is the median time to re-check the run's "
         "first 8 certified plans by `synth.linear.certify_linear` and `synth.exact.certify` "
-        f"(load average at the end: {load_average()}).", "",
+        f"(load average at the end: {load_average()}). 'fallback' names the steps: a start "
+        "outside a set's feasible region (the scenario's start gap is smaller than the set asks "
+        "for, table below) falls back until the ego has braked into it.", "",
         table(COMPARE_HEAD, map(compare_cells, rows)), "",
         "What each set asks for (5 Hz, follow's bounds): the smallest gap of a terminal state "
         "with the ego and the lead at the same speed (exact membership, bisection to 1 mm). "
