@@ -29,12 +29,12 @@ sequence ``w'`` is constrained to meet the assumption; the lead that holds its s
 so no violation of ``phi`` at ``x'`` is hidden by that constraint.
 
 The negated claim is decided once per branch of the safe action (the branches cover every
-state). The safe actions are modelled as the code computes them: for :class:`~scenarios.specs.GapSpec`
-full braking ``a_min`` while ``v >= bT`` (the branch is taken on the exact value), otherwise
-any input leaving the speed ``rho`` with ``delta v / 2 <= rho <= 2 delta v`` -- the float
-rounding of ``-(1 - delta) v / T`` moves ``rho`` from ``delta v`` by at most ``5e-16 v``
-(``tests/scenarios/test_terminal.py`` checks the float action against this model); for
-:class:`~scenarios.specs.BandSpec` the feedback law ``a = F x + f`` exactly
+state). The safe actions are modelled as the code computes them: for
+:class:`~scenarios.specs.GapSpec` full braking ``a_min`` while ``v >= bT`` (the branch is taken
+on the exact value), otherwise any input leaving the speed ``rho`` with ``delta v / 2 <= rho <=
+2 delta v`` -- the float rounding of ``-(1 - delta) v / T`` moves ``rho`` from ``delta v`` by
+at most ``5e-16 v`` (``tests/scenarios/test_terminal.py`` checks the float action against this
+model); for :class:`~scenarios.specs.BandSpec` the feedback law ``a = F x + f`` exactly
 (``Spec.feedback``), which equals the clipped law ``BandSpec.law`` wherever it is in ``U`` and
 does not reverse the car -- both of which the query proves. Float rounding of the band's law
 and of the world is outside the claim, as in docs/design.md.
