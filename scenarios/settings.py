@@ -143,9 +143,9 @@ PART_CLASSES: dict[str, tuple[type, ...]] = {
 _FLAT_ORDER = (
     "steps", "policy_frequency", "simulation_frequency", "gap0", "ego_speed0", "lead_speed0",
     "a_min", "a_max", "al_min", "al_max", "d_safe", "d_max", "vl_min", "vl_max",
-    "assume_margin", "v_max", "v_target", "v_cap", "terminal_margin", "horizon", "eps",
-    "budget", "max_calls", "method", "reactive", "adversary", "adversary_start", "cut_in_time",
-    "cut_in_offset", "cut_in_window", "plant", "guarantee", "assume", "objective")
+    "assume_margin", "v_max", "v_target", "v_cap", "terminal_margin", "terminal_set", "horizon",
+    "eps", "budget", "max_calls", "method", "reactive", "adversary", "adversary_start",
+    "cut_in_time", "cut_in_offset", "cut_in_window", "plant", "guarantee", "assume", "objective")
 _WHERE = {flat: (PART_ATTRS[table], f) for table, keys in TABLE_KEYS.items()
           if table in PART_ATTRS for f, flat in keys.items()}
 

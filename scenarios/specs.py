@@ -38,8 +38,16 @@ The safe action is full braking ``-b`` while ``v >= bT``, otherwise the stopping
 ``-(1 - delta) v / T`` (``delta = 1e-9``: float rounding must never reverse the car). Claim: the
 terminal set is invariant under the safe action against every lead that does not reverse, and
 the guarantee holds at the next state (the premise of ``mpc.loop``'s recursive-feasibility
-claim; ``tests/scenarios/test_terminal.py`` checks it exactly at the set's boundary).
-Proof: docs/design.md, section 'The braking terminal set is invariant'.
+claim). Proof: docs/design.md, section 'The braking terminal set is invariant'; decided by Z3
+over the whole set by :func:`scenarios.terminal.prove_terminal_invariant`.
+
+``terminal_set`` chooses a shorter look-ahead (docs/design.md, section 'The shorter terminal
+sets'): ``"tail:K"`` keeps ``K`` of the braking steps and adds at their end, for ``v >= 0``,
+the stopping-distance rows ``gap + (1 - c) T vl >= D + E_n(v) + kappa v`` over the pieces
+``E_n`` of the ego's braking travel ``E`` (convex, piecewise linear, knots at ``n b T``;
+``c = cT / T``); ``"linear"`` is ``K = 0``, no look-ahead at all. The lead is credited only
+the least it travels in one step, so these sets ask for more gap behind a fast lead; the
+default ``"tail"`` is the set above.
 
 :class:`BandSpec` (``platoon``; flat settings with ``d_max > 0`` build it) keeps the gap in the band
 ``[d_safe, d_max]`` and ``0 <= v <= v_max`` under the assumption ``vl_min <= vl <= vl_max``
@@ -49,7 +57,8 @@ terminal set is a parallelogram ``{|M (e, r)| <= zeta}`` in ``e = gap - d_mid``,
 robustly invariant under the feedback law ``a = kp e + kv r`` (``kp = 2``, ``kv = 4``,
 ``Spec.feedback``), inside the band, the input bounds and the speed limits
 (:meth:`BandSpec.invariant`, checked exactly on the vertices; ``tests/mpc/test_reactive_tier.py``
-decides the invariance with Z3). Proof: docs/design.md, section 'The band invariant'.
+and :func:`scenarios.terminal.prove_terminal_invariant` decide the invariance with Z3). Proof:
+docs/design.md, section 'The band invariant'.
 
 A scenario file's ``[spec] guarantee`` / ``assume`` (STL text over ``gap, v, vl, a, al``)
 replace the family's guarantee / assumption (then the run is judged by ``assume -> guarantee``
@@ -240,29 +249,42 @@ class GapSpec(SpecFamily):
 
     v_cap: float = 35.0  # [m/s] speed bound used by the terminal condition
     terminal_margin: float = 1.0  # [m] extra gap the terminal condition keeps beyond d_safe
+    terminal_set: str = "tail"  # "tail" (M braking steps), "linear" (none) or "tail:K"
 
     def unread(self) -> dict:
         """No band: the flat ``d_max`` is 0."""
         return {"d_max": 0.0}
-
-    def check(self, dyn: Dynamics, gap0: float) -> None:
-        if self.v_cap > self.v_max:
-            raise ProblemError(f"v_cap ({_g(self.v_cap)} m/s) must be <= v_max "
-                               f"({_g(self.v_max)} m/s): the terminal condition's speed bound "
-                               "must keep the speed limit", key="v_cap")
 
     def default_guarantee(self) -> tuple[Formula, str]:
         ast = conj(var("gap") >= self.d_safe, var("v") >= 0, var("v") <= self.v_max)
         return ast, (f"gap >= {number_text(self.d_safe)} & v >= 0 & "
                      f"v <= {number_text(self.v_max)}")
 
-    def tail_steps(self, dyn: Dynamics) -> int:
-        """M: the braking tail the terminal looks ahead over (the virtual ego from ``v_cap``
-        is reversing at ``-b T`` by its end)."""
+    def full_tail(self, dyn: Dynamics) -> int:
+        """M: the braking tail after which the virtual ego from ``v_cap`` is reversing at
+        ``-b T``."""
         return math.floor(self.v_cap / (-dyn.a_min * dyn.period)) + 1
 
+    def tail_steps(self, dyn: Dynamics) -> int:
+        """The look-ahead steps of the terminal set: ``M`` for ``"tail"``, ``0`` for
+        ``"linear"``, ``K`` for ``"tail:K"``."""
+        kind, k = _terminal_kind(self.terminal_set)
+        return self.full_tail(dyn) if kind == "tail" else k
+
+    def check(self, dyn: Dynamics, gap0: float) -> None:
+        if self.v_cap > self.v_max:
+            raise ProblemError(f"v_cap ({_g(self.v_cap)} m/s) must be <= v_max "
+                               f"({_g(self.v_max)} m/s): the terminal condition's speed bound "
+                               "must keep the speed limit", key="v_cap")
+        kind, k = _terminal_kind(self.terminal_set)
+        if kind == "tail:K" and not 0 <= k <= self.full_tail(dyn):
+            raise ProblemError(f"terminal_set {self.terminal_set!r}: K must be in [0, "
+                               f"{self.full_tail(dyn)}] (the braking tail from v_cap at this "
+                               "rate)", key="terminal_set")
+
     def terminal(self, dyn: Dynamics) -> Formula:
-        """The braking terminal set (module docstring)."""
+        """The braking terminal set (module docstring): the tail's rows over its ``K`` steps
+        and, unless ``K = M`` (``"tail"``), the stopping-distance rows at its end."""
         T = Fraction(1, dyn.policy_frequency)
         cT = -dyn.system().B_exact[0][0] / T
         bT = -to_fraction(dyn.a_min) * T
@@ -270,7 +292,31 @@ class GapSpec(SpecFamily):
         v, gap, k = var("v"), var("gap"), KAPPA
         moving = Implies(v >= 0, gap >= D)
         stopping = Implies(conj(v >= -bT, v < 0), pred({"gap": 1, "v": cT - k}, ">=", D + k * bT))
-        return conj(v <= self.v_cap, G(0, self.tail_steps(dyn), conj(moving, stopping)))
+        K = self.tail_steps(dyn)
+        parts = [v <= self.v_cap, G(0, K, conj(moving, stopping))]
+        rows = self._stopping_rows(dyn, K) if _terminal_kind(self.terminal_set)[0] != "tail" \
+            else []
+        if rows:  # none when the tail already stops the ego from v_cap (K = M)
+            parts.append(G(K, K, Implies(v >= 0, conj(*rows))))
+        return conj(*parts)
+
+    def _stopping_rows(self, dyn: Dynamics, K: int) -> list[Formula]:
+        """``gap + (1 - c) T vl >= D + E_n(v) + kappa v`` for the pieces ``n`` of the ego's
+        braking travel ``E`` over ``[0, v_cap - K b T]`` (convex, piecewise linear with knots at
+        ``n b T``: ``E = max_n E_n``); the lead is credited the least it travels in one step,
+        ``(1 - c) T vl`` (module docstring)."""
+        T = Fraction(1, dyn.policy_frequency)
+        c = -dyn.system().B_exact[0][0] / T**2
+        b = -to_fraction(dyn.a_min)
+        bT, D = b * T, to_fraction(self.d_safe) + to_fraction(self.terminal_margin)
+        rows = []
+        for n in range(math.floor((to_fraction(self.v_cap) - K * bT) / bT) + 1):
+            slope = n * T + (1 - c) * T
+            at_knot = b * T**2 * (Fraction(n * (n + 1), 2) - n * c)  # E(n b T)
+            # gap + (1-c) T vl - (slope + kappa) v >= D + at_knot - slope n bT
+            rows.append(pred({"gap": 1, "vl": (1 - c) * T, "v": -(slope + KAPPA)}, ">=",
+                             D + at_knot - slope * n * bT))
+        return rows
 
     def safe_action(self, dyn: Dynamics):
         """Full braking while ``v >= bT``, then the stopping input scaled by ``1 - delta``, so
@@ -321,7 +367,8 @@ class BandSpec(SpecFamily):
 
     def unread(self) -> dict:
         """The gap spec's terminal keys, which the band does not read: their defaults."""
-        return {"v_cap": GapSpec.v_cap, "terminal_margin": GapSpec.terminal_margin}
+        return {"v_cap": GapSpec.v_cap, "terminal_margin": GapSpec.terminal_margin,
+                "terminal_set": GapSpec.terminal_set}
 
     @property
     def mid(self) -> Fraction:
@@ -392,12 +439,24 @@ class BandSpec(SpecFamily):
                     preferred=lambda x, H: dyn.nominal(law, x, H), feedback=feedback)
 
 
+def _terminal_kind(text: str) -> tuple[str, int]:
+    """``terminal_set`` parsed: ``("tail", 0)``, ``("linear", 0)`` or ``("tail:K", K)``."""
+    if text in ("tail", "linear"):
+        return text, 0
+    head, colon, k = text.partition(":")
+    if head == "tail" and colon and k.strip().isdigit():
+        return "tail:K", int(k)
+    raise ProblemError(f"terminal_set must be 'tail' (the braking tail), 'linear' (no "
+                       f"look-ahead) or 'tail:K' (K braking steps, then the stopping-distance "
+                       f"rows), got {text!r}", key="terminal_set")
+
+
 def spec_family(d_max: float, **settings) -> SpecFamily:
     """The family the flat spec settings name, decided once, when a scenario is built from
     them: ``d_max > 0`` is the band, else the gap spec. The keys the family does not read are
     dropped (``v_cap``, ``terminal_margin`` for the band; ``d_max = 0`` for the gap spec)."""
     if d_max > 0:
-        for key in ("v_cap", "terminal_margin"):
+        for key in ("v_cap", "terminal_margin", "terminal_set"):
             settings.pop(key, None)
         return BandSpec(d_max=d_max, **settings)
     return GapSpec(**settings)
