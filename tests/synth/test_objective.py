@@ -622,3 +622,45 @@ def test_rhsim_solve_bad_objective_is_one_line_exit_2(tmp_path, capsys, text, wo
     out, err = capsys.readouterr()
     assert out == "" and err.count("\n") == 1 and words in err
     assert "[objective.minimize]" in err and str(bad) in err
+
+
+# --------------------------------------------------------------------------- the benchmark's oracle
+# scripts/bench/optimal.py computes the exact optimum by Z3's quantifier elimination and
+# Optimize, proved afterwards; here it is checked against the float LP above (an independent
+# method) and against optimal eps-CEGIS on tiny games of the random-games benchmark.
+
+
+@pytest.mark.parametrize("seed", [1, 4, 5, 8])
+def test_bench_oracle_agrees_with_the_lp_optimum(seed):
+    from scripts.bench.optimal import exact_optimum
+
+    base = small_game(seed)
+    terms, text = random_objective(seed, base)
+    p = base.replace(objective=text)
+    for eps, threshold in ((Fr(p.eps), float(p.eps)), (None, 0.0)):
+        got, want = exact_optimum(p, terms, eps), lp_optimum(p, terms, threshold)
+        if want is None:
+            assert got.status == "infeasible"
+            continue
+        assert got.status == "optimal" and got.proved is True
+        assert float(got.value) == pytest.approx(want, abs=1e-7)
+        assert p.objective.evaluate(p, got.controls) == got.value
+
+
+@pytest.mark.parametrize("seed", [10, 32, 36, 39])
+def test_optimal_eps_cegis_against_the_bench_oracle(seed):
+    """OPT_0 <= J <= OPT_eps exactly (tolerance 0), "none" iff no eps-robust controller,
+    on random games with disjunctive specs (the LP oracle above needs conjunctions)."""
+    from scripts.bench.optimal import compare
+
+    fresh_context()
+    row = compare(seed, timeout_s=60)
+    e, z = row["opt_eps"], row["opt_0"]
+    assert e.status in ("optimal", "infeasible") and z.status in ("optimal", "infeasible")
+    assert e.proved in (True, None) and z.proved in (True, None)
+    if e.status == "optimal":
+        assert row["verdict"] == "dominant" and row["z3_verdict"] == "dominant"
+        assert z.value <= row["J"] <= e.value
+    elif z.status == "infeasible":
+        assert row["verdict"] == "none" and row["z3_verdict"] == "none"
+    assert row["agree"], row["problems"]
