@@ -524,10 +524,12 @@ def robust_plan(problem, warm, *, rounds: int = 3) -> list[list[Fraction]] | Non
     u = [Fraction(v) for row in warm for v in row]
     if len(u) != win.lin.H * win.lin.n_u or not _inputs_in_sets(problem, u):
         return None
-    best = None
+    best, objective = None, None
     for _ in range(max(1, rounds)):
         region = _Region.select(win, u)
-        got = None if region is None else region.minimize(problem)
+        if region is not None and objective is None:  # once: the rounds share it
+            objective = _objective_float(problem)
+        got = None if region is None else region.minimize(problem, objective)
         if got is None:
             break
         stop, best, u = got == u, got, got
@@ -564,8 +566,9 @@ class _Region:
         rows = walker.visit(rhs, 0)
         return None if rows is None else cls(rows)
 
-    def minimize(self, problem) -> list[Fraction] | None:
-        """The flat plan (time-major) minimizing the objective over the region (HiGHS)."""
+    def minimize(self, problem, objective=None) -> list[Fraction] | None:
+        """The flat plan (time-major) minimizing the objective over the region (HiGHS);
+        ``objective`` is :func:`_objective_float` of ``problem`` (computed when not given)."""
         import highspy
 
         H, n_u = problem.horizon, problem.system.n_u
@@ -578,7 +581,7 @@ class _Region:
         n = len(sets)
         for s in sets:
             h.addVar(float(s.lo), float(s.hi))
-        cost, abs_rows = _objective_float(problem)
+        cost, abs_rows = objective if objective is not None else _objective_float(problem)
         for gu, rhs, strict in self.rows:
             idx = np.array([j for j in range(n) if gu[j]], dtype=np.int32)
             norm = max(abs(int(gu[j])) for j in idx)
@@ -606,40 +609,18 @@ class _Region:
 
 def _objective_float(problem) -> tuple[np.ndarray, list[tuple[float, np.ndarray, float]]]:
     """``problem.objective`` over the flat inputs in floats: ``cost . u + sum w |a . u + b|``
-    (+ a constant), from the nominal run's float affine form. Only the optimizer reads it:
-    the plan it picks is certified exactly, and its exact cost is
-    :meth:`synth.objective.Objective.evaluate`'s."""
-    sysm, H = problem.system, problem.horizon
-    n = H * sysm.n_u
+    (+ a constant), the floats of :meth:`synth.objective.Objective.lp_form` (the one exact
+    form). Only the optimizer reads it: the plan it picks is certified exactly, and its exact
+    cost is :meth:`synth.objective.Objective.evaluate`'s."""
     obj = problem.objective
     if obj is None:
-        return np.zeros(n), []
-    aff = sysm.affine(H)
-    w_nom = np.array([float(v) for row in obj.nominal_disturbances(problem) for v in row])
-    x0 = np.array([float(v) for v in problem.x0])
-    where = {s: ("x", i) for i, s in enumerate(sysm.states)}
-    where.update({s: ("u", i) for i, s in enumerate(sysm.inputs)})
+        return np.zeros(problem.horizon * problem.system.n_u), []
+    lp = obj.lp_form(problem)
 
-    def form(lin, k):  # the Linear at step k: states at k + 1, inputs at k
-        a, b = np.zeros(n), float(lin.const)
-        for name, coeff in lin.terms:
-            kind, i = where[name]
-            c = float(coeff)
-            if kind == "x":
-                a += c * aff.Gu[k + 1, i]
-                b += c * (aff.Phi[k + 1, i] @ x0 + (aff.Gw[k + 1, i] @ w_nom if len(w_nom) else 0)
-                          + aff.d[k + 1, i])
-            else:
-                a[k * sysm.n_u + i] += c
-        return a, b
+    def floats(xs) -> np.ndarray:
+        return np.array([float(x) if x else 0.0 for x in xs], dtype=float)
 
-    cost, rows = np.zeros(n), []
-    for k in obj._ks(H):
-        cost += form(obj.linear, k)[0]
-        for w, lin in obj.abs_terms:
-            a, b = form(lin, k)
-            rows.append((float(w), a, b))
-    return cost, rows
+    return floats(lp.cost), [(float(w), floats(a), float(b)) for w, a, b in lp.rows]
 
 
 def _assumption_free_of_u(win: _Window, lhs: Formula) -> bool:

@@ -334,22 +334,66 @@ class Objective:
     # ------------------------------------------------------------ LP
 
     def lp_form(self, problem) -> ObjectiveLP:
-        """The LP of ``min J(u)`` over ``z = (u_flat, t)`` (see :class:`ObjectiveLP`), from
-        the nominal states as exact affine functions of the flat inputs (time-major)."""
-        states, inputs = _affine_run(problem, self.nominal_disturbances(problem))
-        n = problem.horizon * problem.n_u
-        cost, c0 = [Fraction(0)] * n, Fraction(0)
+        """The LP of ``min J(u)`` over ``z = (u_flat, t)`` (see :class:`ObjectiveLP`), exact:
+        the nominal states are read off the system's exact unrolling
+        (:meth:`synth.systems.LinearSystem.affine`, ``x_t = Phi_t x0 + Gu_t u + Gw_t w +
+        d_t``) with ``w`` at its nominal values. The one source of the objective over the
+        flat inputs: ``synth.linear``'s optimizer takes its floats from here."""
+        sysm, H, nu = problem.system, problem.horizon, problem.n_u
+        n = H * nu
+        aff = sysm.affine(H, exact=True)
+        x0 = [Fraction(v) for v in problem.x0]
+        w = [v for row in self.nominal_disturbances(problem) for v in row]
+        index = {s: i for i, s in enumerate(sysm.states)}
+        inputs = {s: i for i, s in enumerate(sysm.inputs)}
+        rows_of: dict[tuple[int, int], tuple[list, Fraction]] = {}
+        zero = Fraction(0)
+        sparse = _sparse(aff)
+
+        def state(t: int, i: int) -> tuple[list, Fraction]:
+            """``x_t[i]`` as (the nonzero ``(j, Gu_t[i, j])``, ``Phi_t[i] x0 + Gw_t[i] w +
+            d_t[i]``)."""
+            if (t, i) not in rows_of:
+                gu, phi, gw = sparse[t][i]
+                const = aff.d[t, i] + sum((a * x0[j] for j, a in phi if x0[j]), zero) + sum(
+                    (g * w[j] for j, g in gw if w[j]), zero)
+                rows_of[t, i] = (gu, const)
+            return rows_of[t, i]
+
+        def form(lin: Linear, k: int) -> tuple[dict[int, Fraction], Fraction]:
+            """``lin`` at cost step ``k`` (states at ``k + 1``, inputs at ``k``): its nonzero
+            coefficients over the flat inputs and its constant."""
+            coef: dict[int, Fraction] = {}
+            const = lin.const
+            for name, c in lin.terms:
+                if name in index:
+                    nz, x_const = state(k + 1, index[name])
+                    for j, g in nz:
+                        coef[j] = coef.get(j, zero) + c * g
+                    const += c * x_const
+                else:
+                    j = k * nu + inputs[name]
+                    coef[j] = coef.get(j, zero) + c
+            return coef, const
+
+        def dense(coef: dict[int, Fraction]) -> list[Fraction]:
+            out = [zero] * n
+            for j, v in coef.items():
+                out[j] = v
+            return out
+
+        cost: dict[int, Fraction] = {}
+        c0 = zero
         rows = []
-        for k in self._ks(problem.horizon):
-            at = {**{s: f[k + 1] for s, f in states.items()},
-                  **{i: f[k] for i, f in inputs.items()}}
-            g, g0 = _affine_value(self.linear, at, n)
-            cost = [a + b for a, b in zip(cost, g, strict=True)]
+        for k in self._ks(H):
+            g, g0 = form(self.linear, k)
+            for j, v in g.items():
+                cost[j] = cost.get(j, zero) + v
             c0 += g0
-            for w, lin in self.abs_terms:
-                a, b = _affine_value(lin, at, n)
-                rows.append((w, tuple(a), b))
-        return ObjectiveLP(tuple(cost), c0, tuple(rows))
+            for wt, lin in self.abs_terms:
+                a, b = form(lin, k)
+                rows.append((wt, tuple(dense(a)), b))
+        return ObjectiveLP(tuple(dense(cost)), c0, tuple(rows))
 
 
 @dataclass(frozen=True)
@@ -398,6 +442,28 @@ def _state_names(trace: Mapping[str, Sequence], horizon: int) -> set[str]:
     return {n for n, seq in trace.items() if len(seq) == horizon + 1}
 
 
+_SPARSE: dict[int, tuple[Any, list]] = {}  # id(AffineForm) -> (the form, its nonzeros)
+
+
+def _sparse(aff) -> list[list[tuple[list, list, list]]]:
+    """The nonzero entries ``(j, value)`` of each row of ``Gu``, ``Phi`` and ``Gw`` of an
+    exact :class:`synth.systems.AffineForm`, per ``[t][i]`` (a Fraction's product costs even
+    at zero). Kept for the last few forms (a loop's windows share one)."""
+    got = _SPARSE.get(id(aff))
+    if got is not None and got[0] is aff:
+        return got[1]
+
+    def nz(row) -> list:
+        return [(j, v) for j, v in enumerate(row) if v]
+
+    rows = [[(nz(aff.Gu[t, i]), nz(aff.Phi[t, i]), nz(aff.Gw[t, i]))
+             for i in range(aff.Phi.shape[1])] for t in range(aff.H + 1)]
+    if len(_SPARSE) >= 8:
+        _SPARSE.pop(next(iter(_SPARSE)))
+    _SPARSE[id(aff)] = (aff, rows)
+    return rows
+
+
 def _exact_rows(problem, controls) -> list[list[Fraction]]:
     import numpy as np
 
@@ -428,43 +494,6 @@ def _exact_run(problem, u, w) -> dict[str, list[Fraction]]:
     for i, name in enumerate(sysm.inputs):
         out[name] = [row[i] for row in u]
     return out
-
-
-def _affine_run(problem, w_nom):
-    """The nominal run as exact affine functions ``(coefficients, constant)`` of the flat
-    inputs: a dict state -> H+1 forms and a dict input -> H forms."""
-    sysm, H, nu = problem.system, problem.horizon, problem.n_u
-    n = H * nu
-    A, B, C, c = sysm.A_exact, sysm.B_exact, sysm.C_exact, sysm.c_exact
-    x = [([Fraction(0)] * n, Fraction(v)) for v in problem.x0]
-    states: dict[str, list] = {s: [x[i]] for i, s in enumerate(sysm.states)}
-    inputs = {name: [([Fraction(int(j == t * nu + i)) for j in range(n)], Fraction(0))
-                     for t in range(H)] for i, name in enumerate(sysm.inputs)}
-    nx = len(x)
-    for t in range(H):
-        nxt = []
-        for r in range(nx):
-            coef = [sum((A[r][s] * x[s][0][j] for s in range(nx)), Fraction(0))
-                    for j in range(n)]
-            for i in range(nu):
-                coef[t * nu + i] += B[r][i]
-            const = sum((A[r][s] * x[s][1] for s in range(nx)), Fraction(0)) + c[r] + sum(
-                (C[r][i] * w_nom[t][i] for i in range(len(w_nom[t]))), Fraction(0))
-            nxt.append((coef, const))
-        x = nxt
-        for i, s in enumerate(sysm.states):
-            states[s].append(x[i])
-    return states, inputs
-
-
-def _affine_value(lin: Linear, at, n: int) -> tuple[list[Fraction], Fraction]:
-    """``lin`` at one step as an affine form, ``at`` giving each signal's form there."""
-    coef, const = [Fraction(0)] * n, lin.const
-    for name, c in lin.terms:
-        a, b = at[name]
-        coef = [x + c * y for x, y in zip(coef, a, strict=True)]
-        const += c * b
-    return coef, const
 
 
 # --------------------------------------------------------------------------- the parser
