@@ -129,6 +129,14 @@ def _tname(x: Any) -> str:
         type(x), f"a {type(x).__name__}")
 
 
+def _value_and_type(x: Any) -> str:
+    """``3 (an integer)``, ``['a'] (a list)``, ``{...} (a table)``: a wrong value, named."""
+    kind = {bool: "a boolean", int: "an integer", float: "a float", list: "a list",
+            dict: "a table"}.get(type(x), f"a {type(x).__name__}")
+    text = repr(x) if len(repr(x)) <= 40 else repr(x)[:37] + "..."
+    return f"{text} ({kind})"
+
+
 def _magnitude(x: Any, src, key: str, pre: str = "") -> None:
     try:
         xf = float(x)
@@ -338,7 +346,8 @@ def check_objective_table(table: Any, src) -> None:
         raise ProblemError("missing key 'minimize': expected minimize = \"...\", for example "
                            "minimize = \"abs(v - 25) + 0.1*abs(a)\"", src, "objective.minimize")
     if not isinstance(table["minimize"], str):
-        raise ProblemTypeError(f"minimize must be a string, got {_tname(table['minimize'])}",
+        raise ProblemTypeError("minimize must be text such as \"abs(v - 25) + 0.1*abs(a)\", "
+                               f"got {_value_and_type(table['minimize'])}",
                                src, "objective.minimize")
     nominal = table.get("nominal", {})
     if not isinstance(nominal, Mapping):

@@ -79,7 +79,10 @@ def parse_settings(items: list[str]) -> dict[str, str]:
     for item in items:
         key, sep, value = item.partition("=")
         key = key.strip()
-        if not sep or not key or not value.strip():
+        if sep and key and not value.strip():
+            raise ProblemError(f"--set {item!r}: the value of {key!r} is empty; expected "
+                               f"KEY=VALUE with a value, e.g. gap0=20")
+        if not sep or not key:
             raise ProblemError(f"malformed --set {item!r}: expected KEY=VALUE, e.g. gap0=20")
         out[key] = value.strip()
     return out

@@ -79,6 +79,26 @@ FILES = [
     ("unstable growth", dict(A="[[1e3, 0, 0], [0, 1, 0], [0, 0, 1]]", horizon="40",
                               formula='"G[1,40](gap >= 5)"'), "",
      ["[system.A]", "grow past 1e+100"]),
+    # bad objectives (issue 18): not convex, unknown names, NaN weights, empty, wrong type
+    *((f"objective {text}", {}, f"\n[objective]\nminimize = {text}\n",
+       ["[objective.minimize]", *words]) for text, words in [
+        ('"abs(v)*abs(a)"', ["not convex", "abs(linear)"]),
+        ('"-abs(v)"', ["not convex", "negative weight", "nonnegative multiples"]),
+        ('"abs(speed)"', ["unknown name 'speed'", "state (gap, v, vl)", "input (a)"]),
+        ('"abs(al)"', ["'al' is a disturbance", "nominal"]),
+        ('"nan*abs(v)"', ["'nan' is not a finite number"]),
+        ('"inf + abs(v)"', ["'inf' is not a finite number"]),
+        ('""', ["empty objective", "abs(v - 25) + 0.1*abs(a)"]),
+        ('"v^2"', ["powers are not supported"]),
+        ('"max(v, a)"', ["unknown function 'max'"]),
+        ("3", ["must be text such as", "got 3 (an integer)"]),
+        ('["abs(v)"]', ["must be text such as", "(a list)"]),
+    ]),
+    ("objective nominal outside W", {},
+     '\n[objective]\nminimize = "abs(v)"\nnominal = { al = 10 }\n',
+     ["[objective", "nominal"]),
+    ("objective unknown key", {}, '\n[objective]\nminimise = "abs(v)"\n',
+     ["[objective.minimise]", "expected minimize"]),
 ]
 
 
@@ -181,6 +201,16 @@ RUN = [
     (["--set", "adversary=bogus"], "[adversary]"),
     (["--set", "v_target=50"], "[v_target]"),
     (["--set", "ego_speed0=100"], "[ego_speed0]"),
+    # bad objectives (issue 18), named by their key
+    (["--set", "objective=abs(v)*abs(a)"], "[objective]: not convex"),
+    (["--set", "objective=-abs(v)"], "[objective]: not convex"),
+    (["--set", "objective=abs(speed)"], "[objective]: unknown name 'speed'"),
+    (["--set", "objective=abs(al)"], "[objective]: 'al' is a disturbance"),
+    (["--set", "objective=nan*abs(v)"], "[objective]: 'nan' is not a finite number"),
+    (["--set", "objective=abs(v"], "[objective]: expected ')'"),
+    (["--set", "objective=v <= 3"], "[objective]: expected '+'"),
+    (["--set", "objective="], "the value of 'objective' is empty"),
+    (["--set", "objective= "], "the value of 'objective' is empty"),
 ]
 
 
@@ -190,6 +220,22 @@ def test_run_bad_input(tmp_path, capsys, monkeypatch, flags, phrase):
     line = cli_error(capsys, ["run", "follow", "--controller", "idm", *flags])
     assert phrase in line, line
     assert not (tmp_path / "runs").exists()  # checked before any episode or file
+
+
+@pytest.mark.parametrize("value, phrase", [
+    ("3", "expected a str"), ('"-abs(v)"', "not convex"),
+    ('"abs(speed)"', "unknown name 'speed'"), ('"nan*abs(v)"', "not a finite number"),
+])
+def test_run_scenario_file_bad_objective(tmp_path, capsys, monkeypatch, value, phrase):
+    """A scenario file's [objective] minimize: the same one-line errors as --set."""
+    monkeypatch.chdir(tmp_path)
+    follow = Path(__file__).resolve().parents[2] / "scenarios" / "bundled" / "follow.toml"
+    text = re.sub(r"^\[objective\].*?(?=^\[|\Z)", "", follow.read_text(), flags=re.M | re.S)
+    path = tmp_path / "s.toml"
+    path.write_text(text + f"\n[objective]\nminimize = {value}\n")
+    line = cli_error(capsys, ["run", str(path), "--controller", "idm"])
+    assert "[objective.minimize]" in line and phrase in line, line
+    assert not (tmp_path / "runs").exists()
 
 
 def test_run_unusable_out_is_reported_before_the_episode(tmp_path, capsys, monkeypatch):

@@ -295,7 +295,7 @@ def test_problem_file_objective(tmp_path):
     ('[objective]\nminimize = "-abs(v)"', "objective.minimize", "not convex"),
     ('[objective]\nminimize = "abs(vv)"', "objective.minimize", "unknown name 'vv'"),
     ('[objective]\nminimize = ""', "objective.minimize", "empty objective"),
-    ('[objective]\nminimize = 3', "objective.minimize", "must be a string"),
+    ('[objective]\nminimize = 3', "objective.minimize", "must be text such as"),
     ('[objective]\nnominal = { al = 0 }', "objective.minimize", "missing key 'minimize'"),
     ('[objective]\nminimize = "v"\nmaximize = "v"', "objective.maximize", "unknown key"),
     ('[objective]\nminimize = "v"\nnominal = { a = 0 }', "objective.nominal", "not a disturb"),
