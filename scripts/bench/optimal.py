@@ -387,6 +387,7 @@ def size_rows(rows: list[dict]) -> list[list]:
             f"{proved}/{optimal}",
             _ms([r["t_cegis"] for r in rs]), _ms([r["opt_eps"].seconds for r in rs]),
             _ms([r["t_z3"] for r in rs]),
+            f"{statistics.median(r['t_cegis'] / r['t_z3'] for r in rs):.2f}x",
         ])
     return out
 
@@ -394,17 +395,18 @@ def size_rows(rows: list[dict]) -> list[list]:
 HEAD = ("H", "games", "verdicts cegis/OPT_eps/Z3", "all checks pass", "J <= OPT_eps",
         "max J - OPT_eps", "J = OPT_eps", "max J - OPT_0", "oracle optima proved",
         "eps-CEGIS median / p95 [ms]", "oracle (OPT_eps) median / p95 [ms]",
-        "plain Z3 exists-forall median / p95 [ms]")
+        "plain Z3 exists-forall median / p95 [ms]", "median eps-CEGIS / plain Z3")
 
 
-def report(rows: list[dict], args, total: float, cmd: str, load: str) -> str:
+def report(rows: list[dict], args, total: float, cmd: str, load: str, load_end: str) -> str:
     t_c = [r["t_cegis"] for r in rows]
     t_z = [r["t_z3"] for r in rows]
     bad = [r for r in rows if not r["agree"]]
     lines = [
         SECTION, "",
-        f"Command: `{cmd}` ({total:.0f} s in all); {code_version()}. Machine: {machine()}; "
-        f"load average (1 / 5 / 15 min) {load} at the start.", "",
+        f"Command: `{cmd}` ({total:.0f} s in all); {code_version()}. Machine: {machine()} "
+        "(machine kind `python`: 2 cores, 24 GiB, shared); load average (1 / 5 / 15 min) "
+        f"{load} at the start, {load_end} at the end.", "",
         f"{len(rows)} random games `scripts.bench.problems.random_game(0..{args.games - 1})` (the "
         "random-games benchmark's generator: 2-3 states, 1-2 inputs and disturbances, H = "
         "3..6, box sets, safety / reach / reach-avoid / nested / assume-guarantee), each with "
@@ -420,7 +422,8 @@ def report(rows: list[dict], args, total: float, cmd: str, load: str) -> str:
         "evaluate(u*)` equals it, and \"a controller with cost < OPT\" is unsat in Z3's "
         "exists-forall solver); plain Z3 exists-forall, the eps-strengthened question as one "
         "`z3.Solver` query without objective, encoding included (module docstring: why this "
-        "oracle).", "",
+        "oracle). The oracle's time is the elimination and the optimization of `OPT_eps`, "
+        "its proofs not included.", "",
         "The guarantee is the sandwich `OPT_0 <= J <= OPT_eps` for the returned cost `J`, "
         "\"dominant\" whenever `OPT_eps` exists, \"none\" only when it does not. All costs are "
         "exact rationals: the tolerance is **0** (the cost gap `J - OPT_eps` must be <= 0 "
@@ -465,7 +468,7 @@ def main(argv: list[str] | None = None) -> int:
     total = time.perf_counter() - t_start
     cmd = "python -m scripts.bench.optimal" + "".join(
         f" {a}" for a in (argv if argv is not None else sys.argv[1:]))
-    publish(SECTION, report(rows, args, total, cmd, load), args)
+    publish(SECTION, report(rows, args, total, cmd, load, load_average()), args)
     return 0
 
 
