@@ -292,7 +292,8 @@ def plain_exists_forall(problem: Problem, timeout_s: float) -> tuple[str, float]
 
 
 def run_cegis(problem: Problem, timeout_s: float):
-    """Optimal eps-CEGIS on ``problem``: (result, seconds)."""
+    """Optimal eps-CEGIS on ``problem`` (plain eps-CEGIS when it has no objective): (result,
+    seconds)."""
     t0 = time.perf_counter()
     r = solve(problem, method="eps-cegis", timeout_s=timeout_s,
               options=EpsCegisOptions(worst_case_robustness=False))
@@ -311,12 +312,16 @@ def compare(seed: int, timeout_s: float, flip: bool = False, prove: bool = True)
     jobs = [("cegis", lambda: run_cegis(p, timeout_s)),
             ("opt_eps", lambda: exact_optimum(p, terms, eps, timeout_s, prove)),
             ("opt_0", lambda: exact_optimum(p, terms, None, timeout_s, prove)),
-            ("z3", lambda: plain_exists_forall(p, timeout_s))]
+            ("z3", lambda: plain_exists_forall(p, timeout_s)),
+            ("plain", lambda: run_cegis(p.replace(objective=None), timeout_s))]
     for name, job in (jobs[::-1] if flip else jobs):
         row[name] = job()
     r, row["t_cegis"] = row.pop("cegis")
     row["verdict"] = str(r.verdict)
     row["J"] = r.objective
+    row["calls"] = r.oracle_calls
+    plain, row["t_plain"] = row.pop("plain")
+    row["plain_verdict"] = str(plain.verdict)
     row["z3_verdict"], row["t_z3"] = row.pop("z3")
     return judge(row, p)
 
@@ -386,7 +391,7 @@ def size_rows(rows: list[dict]) -> list[list]:
             _f(max(above)) if above else "-",
             f"{proved}/{optimal}",
             _ms([r["t_cegis"] for r in rs]), _ms([r["opt_eps"].seconds for r in rs]),
-            _ms([r["t_z3"] for r in rs]),
+            _ms([r["t_plain"] for r in rs]), _ms([r["t_z3"] for r in rs]),
             f"{statistics.median(r['t_cegis'] / r['t_z3'] for r in rs):.2f}x",
         ])
     return out
@@ -395,13 +400,16 @@ def size_rows(rows: list[dict]) -> list[list]:
 HEAD = ("H", "games", "verdicts cegis/OPT_eps/Z3", "all checks pass", "J <= OPT_eps",
         "max J - OPT_eps", "J = OPT_eps", "max J - OPT_0", "oracle optima proved",
         "eps-CEGIS median / p95 [ms]", "oracle (OPT_eps) median / p95 [ms]",
+        "eps-CEGIS without objective median / p95 [ms]",
         "plain Z3 exists-forall median / p95 [ms]", "median eps-CEGIS / plain Z3")
 
 
 def report(rows: list[dict], args, total: float, cmd: str, load: str, load_end: str) -> str:
     t_c = [r["t_cegis"] for r in rows]
     t_z = [r["t_z3"] for r in rows]
+    t_p = [r["t_plain"] for r in rows]
     bad = [r for r in rows if not r["agree"]]
+    slow = sorted(rows, key=lambda r: r["t_cegis"], reverse=True)[:3]
     lines = [
         SECTION, "",
         f"Command: `{cmd}` ({total:.0f} s in all); {code_version()}. Machine: {machine()} "
@@ -415,7 +423,8 @@ def report(rows: list[dict], args, total: float, cmd: str, load: str, load_end: 
         "of either sign, a third with a nominal disturbance). Per game, in one process, in "
         "alternating order, each with a "
         f"{args.timeout:g} s budget: optimal eps-CEGIS (`synth.solve(..., method=\"eps-cegis\")`,"
-        " no worst-case robustness statistic); the exact optima `OPT_eps` (worst-case "
+        " no worst-case robustness statistic), and for reference the same without the "
+        "objective; the exact optima `OPT_eps` (worst-case "
         "robustness >= eps) and `OPT_0` (dominant), by Z3's quantifier elimination `qe2` and "
         "`Optimize` over the quantifier-free union of polyhedra, each proved afterwards (its "
         "`u*` passes `synth.exact.verify` and a forall-w check of rho >= eps, `Objective."
@@ -434,7 +443,13 @@ def report(rows: list[dict], args, total: float, cmd: str, load: str, load_end: 
         f"In all: {len(rows) - len(bad)}/{len(rows)} games pass every check; eps-CEGIS "
         f"{_ms(t_c)} ms, plain Z3 exists-forall {_ms(t_z)} ms (median / p95); median of the "
         f"per-game ratio eps-CEGIS / plain Z3: "
-        f"{statistics.median(c / z for c, z in zip(t_c, t_z, strict=True)):.2f}x. "
+        f"{statistics.median(c / z for c, z in zip(t_c, t_z, strict=True)):.2f}x; "
+        f"eps-CEGIS without the objective {_ms(t_p)} ms (median of optimal / plain eps-CEGIS "
+        f"per game {statistics.median(c / q for c, q in zip(t_c, t_p, strict=True)):.2f}x). "
+        "The slowest optimal eps-CEGIS runs: " + "; ".join(
+            f"#{r['seed']} (H = {r['H']}, n_u = {r['n_u']}) {r['t_cegis']:.2f} s, {r['calls']} "
+            f"oracle calls, against {r['opt_eps'].seconds:.2f} s for the oracle and "
+            f"{r['t_z3']:.2f} s for plain Z3" for r in slow) + ". "
         "`J = OPT_eps` counts the games where the answer costs exactly `OPT_eps`; where it "
         "costs less, eps-CEGIS returned a dominant controller whose margin is below eps "
         "(allowed: it is no worse than the best eps-robust one, and no better than the best "

@@ -4,8 +4,11 @@ Oracles: a direct numpy evaluation of the generated terms (not the parser's norm
 the exact optimum among controllers of worst-case robustness >= eps, computed independently
 for conjunctions of linear predicates under box disturbances (the worst case of each
 predicate is at a vertex: an LP in floats, ``scipy.optimize.linprog``), and by brute force
-over a grid for a disjunctive spec under a finite disturbance set; ``synth.exact.verify``
-for dominance; and results of eps-cegis recorded before the objective existed.
+over a grid for a disjunctive spec under a finite disturbance set; the exact optimum of
+``scripts/bench/optimal.py`` (Z3's quantifier elimination, then ``Optimize``, each answer
+proved; itself checked against the LP) on random games with disjunctive specs;
+``synth.exact.verify`` for dominance; and results of eps-cegis recorded before the
+objective existed.
 """
 
 from __future__ import annotations
