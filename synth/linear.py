@@ -209,6 +209,7 @@ class _Window:
         self.sets = problem.flat_sets("w")
         self.prover: _Prover | None = None  # robust_plan's, kept across its rounds
         self.no_prover = False  # the assumption has no rows a prover takes
+        self.objective = None  # robust_plan's float objective (_objective_float), once
 
     _recent: dict[int, tuple[Any, _Window | None]] = {}
 
@@ -617,7 +618,9 @@ def robust_plan(problem, warm, *, rounds: int = 3) -> list[list[Fraction]] | Non
         region = _Region.select(win, u)
         if region is None:
             break
-        got = region.minimize(problem)
+        if win.objective is None:  # once per window: its hints and rounds share it
+            win.objective = _objective_float(problem)
+        got = region.minimize(problem, win.objective)
         if got is None:  # no optimum in floats (a region thinner than the LP's margin)
             break
         stop, best, u = got == u or not region.chose, got, got
@@ -671,8 +674,9 @@ class _Region:
         win.prover = _Prover(assume, win)
         return win.prover
 
-    def minimize(self, problem) -> list[Fraction] | None:
-        """The flat plan (time-major) minimizing the objective over the region (HiGHS)."""
+    def minimize(self, problem, objective=None) -> list[Fraction] | None:
+        """The flat plan (time-major) minimizing the objective over the region (HiGHS);
+        ``objective`` is :func:`_objective_float` of ``problem`` (computed when not given)."""
         import highspy
 
         H, n_u = problem.horizon, problem.system.n_u
@@ -685,7 +689,7 @@ class _Region:
         n = len(sets)
         for s in sets:
             h.addVar(float(s.lo), float(s.hi))
-        cost, abs_rows = _objective_float(problem)
+        cost, abs_rows = objective if objective is not None else _objective_float(problem)
         for gu, rhs, strict, slack in self.rows:
             idx = np.flatnonzero(gu).astype(np.int32)
             norm = float(np.max(np.abs(gu[idx])))
@@ -715,40 +719,18 @@ class _Region:
 
 def _objective_float(problem) -> tuple[np.ndarray, list[tuple[float, np.ndarray, float]]]:
     """``problem.objective`` over the flat inputs in floats: ``cost . u + sum w |a . u + b|``
-    (+ a constant), from the nominal run's float affine form. Only the optimizer reads it:
-    the plan it picks is certified exactly, and its exact cost is
-    :meth:`synth.objective.Objective.evaluate`'s."""
-    sysm, H = problem.system, problem.horizon
-    n = H * sysm.n_u
+    (+ a constant), the floats of :meth:`synth.objective.Objective.lp_form` (the one exact
+    form). Only the optimizer reads it: the plan it picks is certified exactly, and its exact
+    cost is :meth:`synth.objective.Objective.evaluate`'s."""
     obj = problem.objective
     if obj is None:
-        return np.zeros(n), []
-    aff = sysm.affine(H)
-    w_nom = np.array([float(v) for row in obj.nominal_disturbances(problem) for v in row])
-    x0 = np.array([float(v) for v in problem.x0])
-    where = {s: ("x", i) for i, s in enumerate(sysm.states)}
-    where.update({s: ("u", i) for i, s in enumerate(sysm.inputs)})
+        return np.zeros(problem.horizon * problem.system.n_u), []
+    lp = obj.lp_form(problem)
 
-    def form(lin, k):  # the Linear at step k: states at k + 1, inputs at k
-        a, b = np.zeros(n), float(lin.const)
-        for name, coeff in lin.terms:
-            kind, i = where[name]
-            c = float(coeff)
-            if kind == "x":
-                a += c * aff.Gu[k + 1, i]
-                b += c * (aff.Phi[k + 1, i] @ x0 + (aff.Gw[k + 1, i] @ w_nom if len(w_nom) else 0)
-                          + aff.d[k + 1, i])
-            else:
-                a[k * sysm.n_u + i] += c
-        return a, b
+    def floats(xs) -> np.ndarray:
+        return np.array([float(x) if x else 0.0 for x in xs], dtype=float)
 
-    cost, rows = np.zeros(n), []
-    for k in obj._ks(H):
-        cost += form(obj.linear, k)[0]
-        for w, lin in obj.abs_terms:
-            a, b = form(lin, k)
-            rows.append((float(w), a, b))
-    return cost, rows
+    return floats(lp.cost), [(float(w), floats(a), float(b)) for w, a, b in lp.rows]
 
 
 def _assumption_free_of_u(win: _Window, lhs: Formula) -> bool:

@@ -4,8 +4,11 @@ Oracles: a direct numpy evaluation of the generated terms (not the parser's norm
 the exact optimum among controllers of worst-case robustness >= eps, computed independently
 for conjunctions of linear predicates under box disturbances (the worst case of each
 predicate is at a vertex: an LP in floats, ``scipy.optimize.linprog``), and by brute force
-over a grid for a disjunctive spec under a finite disturbance set; ``synth.exact.verify``
-for dominance; and results of eps-cegis recorded before the objective existed.
+over a grid for a disjunctive spec under a finite disturbance set; the exact optimum of
+``scripts/bench/optimal.py`` (Z3's quantifier elimination, then ``Optimize``, each answer
+proved; itself checked against the LP) on random games with disjunctive specs;
+``synth.exact.verify`` for dominance; and results of eps-cegis recorded before the
+objective existed.
 """
 
 from __future__ import annotations
@@ -295,7 +298,7 @@ def test_problem_file_objective(tmp_path):
     ('[objective]\nminimize = "-abs(v)"', "objective.minimize", "not convex"),
     ('[objective]\nminimize = "abs(vv)"', "objective.minimize", "unknown name 'vv'"),
     ('[objective]\nminimize = ""', "objective.minimize", "empty objective"),
-    ('[objective]\nminimize = 3', "objective.minimize", "must be a string"),
+    ('[objective]\nminimize = 3', "objective.minimize", "must be text such as"),
     ('[objective]\nnominal = { al = 0 }', "objective.minimize", "missing key 'minimize'"),
     ('[objective]\nminimize = "v"\nmaximize = "v"', "objective.maximize", "unknown key"),
     ('[objective]\nminimize = "v"\nnominal = { a = 0 }', "objective.nominal", "not a disturb"),
@@ -622,3 +625,45 @@ def test_rhsim_solve_bad_objective_is_one_line_exit_2(tmp_path, capsys, text, wo
     out, err = capsys.readouterr()
     assert out == "" and err.count("\n") == 1 and words in err
     assert "[objective.minimize]" in err and str(bad) in err
+
+
+# --------------------------------------------------------------------------- the benchmark's oracle
+# scripts/bench/optimal.py computes the exact optimum by Z3's quantifier elimination and
+# Optimize, proved afterwards; here it is checked against the float LP above (an independent
+# method) and against optimal eps-CEGIS on tiny games of the random-games benchmark.
+
+
+@pytest.mark.parametrize("seed", [1, 4, 5, 8])
+def test_bench_oracle_agrees_with_the_lp_optimum(seed):
+    from scripts.bench.optimal import exact_optimum
+
+    base = small_game(seed)
+    terms, text = random_objective(seed, base)
+    p = base.replace(objective=text)
+    for eps, threshold in ((Fr(p.eps), float(p.eps)), (None, 0.0)):
+        got, want = exact_optimum(p, terms, eps), lp_optimum(p, terms, threshold)
+        if want is None:
+            assert got.status == "infeasible"
+            continue
+        assert got.status == "optimal" and got.proved is True
+        assert float(got.value) == pytest.approx(want, abs=1e-7)
+        assert p.objective.evaluate(p, got.controls) == got.value
+
+
+@pytest.mark.parametrize("seed", [10, 32, 36, 39])
+def test_optimal_eps_cegis_against_the_bench_oracle(seed):
+    """OPT_0 <= J <= OPT_eps exactly (tolerance 0), "none" iff no eps-robust controller,
+    on random games with disjunctive specs (the LP oracle above needs conjunctions)."""
+    from scripts.bench.optimal import compare
+
+    fresh_context()
+    row = compare(seed, timeout_s=60)
+    e, z = row["opt_eps"], row["opt_0"]
+    assert e.status in ("optimal", "infeasible") and z.status in ("optimal", "infeasible")
+    assert e.proved in (True, None) and z.proved in (True, None)
+    if e.status == "optimal":
+        assert row["verdict"] == "dominant" and row["z3_verdict"] == "dominant"
+        assert z.value <= row["J"] <= e.value
+    elif z.status == "infeasible":
+        assert row["verdict"] == "none" and row["z3_verdict"] == "none"
+    assert row["agree"], row["problems"]
