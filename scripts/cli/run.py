@@ -73,15 +73,22 @@ def register(sub) -> None:
 # ============================================================================ run
 
 
+#: The settings whose empty text means something: no objective, the family's guarantee or
+#: assumption (``--set objective=`` turns a bundled scenario's objective off).
+EMPTY_MEANS = {"objective": "no objective", "minimize": "no objective",
+               "guarantee": "the family's guarantee", "assume": "the family's assumption"}
+
+
 def parse_settings(items: list[str]) -> dict[str, str]:
     """``["KEY=VALUE", ...]`` as a dict (later items win); malformed items are errors."""
     out: dict[str, str] = {}
     for item in items:
         key, sep, value = item.partition("=")
         key = key.strip()
-        if sep and key and not value.strip():
+        if sep and key and not value.strip() and key.rpartition(".")[2] not in EMPTY_MEANS:
             raise ProblemError(f"--set {item!r}: the value of {key!r} is empty; expected "
-                               f"KEY=VALUE with a value, e.g. gap0=20")
+                               f"KEY=VALUE with a value, e.g. gap0=20 (an empty value is "
+                               f"allowed for {', '.join(EMPTY_MEANS)} only)")
         if not sep or not key:
             raise ProblemError(f"malformed --set {item!r}: expected KEY=VALUE, e.g. gap0=20")
         out[key] = value.strip()

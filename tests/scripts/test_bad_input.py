@@ -209,8 +209,7 @@ RUN = [
     (["--set", "objective=nan*abs(v)"], "[objective]: 'nan' is not a finite number"),
     (["--set", "objective=abs(v"], "[objective]: expected ')'"),
     (["--set", "objective=v <= 3"], "[objective]: expected '+'"),
-    (["--set", "objective="], "the value of 'objective' is empty"),
-    (["--set", "objective= "], "the value of 'objective' is empty"),
+    (["--set", "gap0="], "the value of 'gap0' is empty"),
 ]
 
 
@@ -445,3 +444,16 @@ def test_fuzz_scenario_settings(key, value):
         get_scenario("follow").with_settings({key: value})
     except ProblemError:
         pass
+
+
+def test_an_empty_objective_turns_the_bundled_one_off():
+    """``--set objective=`` is the one way to run a bundled scenario without its objective:
+    the empty text is the setting's "none" (scenarios.library), not a malformed item."""
+    from scenarios.library import get_scenario
+    from scripts.cli.run import parse_settings
+
+    sc = get_scenario("follow")
+    assert sc.objective and sc.spec().objective is not None
+    off = sc.with_settings(parse_settings(["objective="]))
+    assert off.objective == "" and off.spec().objective is None
+
