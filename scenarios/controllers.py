@@ -38,13 +38,17 @@ and ``adversary`` are the references as given).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib
 import importlib.util
 import inspect
 import math
+import signal
 import sys
+import threading
 import time
+import traceback
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
@@ -54,7 +58,8 @@ import numpy as np
 from synth.errors import ProblemError
 
 __all__ = ["Action", "Controller", "EgoController", "IdmController", "RhcController",
-           "UserController", "is_user_ref", "load_object", "make_controller",
+           "USER_TIMEOUT_S", "UserCodeError", "UserCodeTypeError", "UserController",
+           "call_user", "check_user_timeout", "is_user_ref", "load_object", "make_controller",
            "make_user_adversary", "make_user_controller"]
 
 #: The verdict of every step a user controller decides (uncertified).
@@ -116,51 +121,223 @@ def is_user_ref(name: str) -> bool:
     return isinstance(name, str) and ":" in name
 
 
-def _module_from_file(path: Path, flag: str):
+#: The default wall-clock limit [s] of one call into user code (the import of its file, building
+#: it, ``reset``, ``act``, ``observe``, the adversary's call); ``--user-timeout`` sets another.
+USER_TIMEOUT_S = 5.0
+#: The largest time guard accepted [s].
+MAX_USER_TIMEOUT_S = 3600.0
+
+
+class UserCodeError(ProblemError):
+    """User code (a ``--controller`` or ``--adversary`` object) failed: it raised, called
+    ``sys.exit``, overran its time guard or returned something that is not an acceleration.
+    The message is one line naming the object, the call and, for an exception, the file and
+    line it was raised at; ``traceback_text`` holds the full traceback (``rhsim run
+    --debug`` prints it)."""
+
+    def __init__(self, message: str, key: str, traceback_text: str = ""):
+        super().__init__(message, key=key)
+        self.traceback_text = traceback_text
+
+
+class UserCodeTypeError(UserCodeError, TypeError):
+    """User code returned a value of the wrong type or shape (also a ``TypeError``)."""
+
+
+class _Overrun(BaseException):
+    """Raised inside user code by the time guard's alarm (a BaseException, so that the user's
+    ``except Exception`` does not swallow it)."""
+
+
+def check_user_timeout(value, flag: str = "--user-timeout") -> float:
+    """A time guard [s]: a finite number in (0, :data:`MAX_USER_TIMEOUT_S`]."""
+    try:
+        t = float(value)
+    except (TypeError, ValueError):
+        raise ProblemError(f"{flag}: expected a number of seconds, got {value!r}",
+                           key=flag.lstrip("-")) from None
+    if not (math.isfinite(t) and 0 < t <= MAX_USER_TIMEOUT_S):
+        raise ProblemError(f"{flag}: must be in (0, {MAX_USER_TIMEOUT_S:g}] s, got {value!r}",
+                           key=flag.lstrip("-"))
+    return t
+
+
+def call_user(what: str, key: str, timeout: float, fn, *args, user_file: str | None = None):
+    """``fn(*args)`` -- a call into user code -- with its stdout sent to stderr (so ``--json``
+    output stays one object) and every way out of it made a :class:`UserCodeError` naming
+    ``what`` (``"--controller 'x.py:C': act()"``): an exception (with the file and line it
+    came from, preferring the frames of ``user_file``), ``SystemExit`` (``sys.exit`` in user
+    code is not the end of rhsim) and a call longer than ``timeout`` seconds.
+
+    The time guard is ``signal.setitimer`` on the main thread: the alarm raises inside the
+    user's own code, so nothing of it keeps running after the error (a thread with a join
+    timeout would leave the call running, still mutating the user's object and holding a
+    CPU core a sweep worker needs). A running alarm of the caller (pytest-timeout's, say) is
+    restored afterwards with its remaining time. The limit of the alarm: a single long call
+    into C (one huge numpy operation) is interrupted only when it returns to Python. Off the
+    main thread (where signals cannot be set: a gymnasium env driven from a thread) the call
+    runs in a daemon thread joined with the timeout; on an overrun that thread is abandoned.
+    ``KeyboardInterrupt`` passes through."""
+    with contextlib.redirect_stdout(sys.stderr):
+        try:
+            if threading.current_thread() is threading.main_thread():
+                return _call_with_alarm(timeout, fn, args)
+            return _call_in_thread(timeout, fn, args)
+        except _Overrun:
+            raise UserCodeError(f"{what} took longer than {timeout:g} s (the time guard on "
+                                "each call of user code; --user-timeout SECONDS sets it)",
+                                key=key) from None
+        except SystemExit as exc:
+            raise UserCodeError(f"{what} called sys.exit({exc.code!r}); user code must return "
+                                "(or raise), not exit", key=key,
+                                traceback_text=traceback.format_exc()) from None
+        except UserCodeError:
+            raise
+        except Exception as exc:  # noqa: BLE001 -- reported as the user's error
+            msg = " ".join(str(exc).split())[:300]
+            at = _where(exc, user_file)
+            raise UserCodeError(f"{what} raised {type(exc).__name__}"
+                                f"{': ' + msg if msg else ''}{' (at ' + at + ')' if at else ''}",
+                                key=key, traceback_text=traceback.format_exc()) from None
+
+
+def _call_with_alarm(timeout: float, fn, args):
+    def alarm(signum, frame):
+        raise _Overrun
+
+    old_handler = signal.signal(signal.SIGALRM, alarm)
+    old_delay, old_interval = signal.setitimer(signal.ITIMER_REAL, timeout)
+    t0 = time.monotonic()
+    try:
+        return fn(*args)
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old_handler)
+        if old_delay > 0:  # the caller's alarm, re-armed with what was left of it
+            left = old_delay - (time.monotonic() - t0)
+            signal.setitimer(signal.ITIMER_REAL, max(left, 1e-3), old_interval)
+
+
+def _call_in_thread(timeout: float, fn, args):
+    box: dict = {}
+
+    def target():
+        try:
+            box["value"] = fn(*args)
+        except BaseException as exc:  # noqa: BLE001 -- re-raised in the caller's thread
+            box["error"] = exc
+
+    t = threading.Thread(target=target, name="rhsim-user-code", daemon=True)
+    t.start()
+    t.join(timeout)
+    if t.is_alive():
+        raise _Overrun
+    if "error" in box:
+        raise box["error"]
+    return box.get("value")
+
+
+def _where(exc: BaseException, user_file: str | None) -> str:
+    """``file:line`` where ``exc`` was raised: the deepest frame in ``user_file`` if any, else
+    the deepest frame outside this module."""
+    frames = [f for f in traceback.extract_tb(exc.__traceback__) if f.filename != __file__]
+    if user_file is not None:
+        mine = [f for f in frames if _same_file(f.filename, user_file)]
+        frames = mine or frames
+    return f"{frames[-1].filename}:{frames[-1].lineno}" if frames else ""
+
+
+def _same_file(a: str, b: str) -> bool:
+    try:
+        return Path(a).resolve() == Path(b).resolve()
+    except (OSError, ValueError):
+        return a == b
+
+
+def _acceleration(value, what: str, key: str) -> float:
+    """``value`` -- what user code returned -- as one finite acceleration [m/s^2]: a real
+    number (int, float, a numpy real scalar) or a numpy array or list of exactly one real
+    number (shape ``()`` or ``(1,)``). Anything else is a :class:`UserCodeTypeError` naming
+    what was returned; NaN and infinities a :class:`UserCodeError`."""
+    shown = _show(value)
+    expected = "a finite real number [m/s^2] (or an array of shape (1,) holding one)"
+    if isinstance(value, (list, tuple, np.ndarray)):
+        arr = np.asarray(value, dtype=object) if not isinstance(value, np.ndarray) else value
+        if arr.shape not in ((), (1,)):
+            raise UserCodeTypeError(f"{what} returned {shown} of shape {arr.shape}; expected "
+                                    f"{expected}", key=key)
+        value = arr.reshape(-1)[0] if arr.shape else arr[()]
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer,
+                                                                     np.floating)):
+        raise UserCodeTypeError(f"{what} returned {shown} ({type(value).__name__}); expected "
+                                f"{expected}", key=key)
+    try:
+        a = float(value)
+    except OverflowError:
+        a = math.inf
+    if not math.isfinite(a):
+        raise UserCodeError(f"{what} returned {shown}; expected {expected}", key=key)
+    return a
+
+
+def _show(value) -> str:
+    text = " ".join(repr(value).split())
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def _module_from_file(path: Path, flag: str, timeout: float):
     path = path.resolve()
+    key = flag.lstrip("-")
     if not path.is_file():
-        raise ProblemError(f"{flag}: {path} is not a file", key=flag.lstrip("-"))
+        raise ProblemError(f"{flag}: {path} is not a file", key=key)
     digest = hashlib.sha256(str(path).encode()).hexdigest()[:12]
     name = f"rhsim_user_{path.stem}_{digest}"
     if name in sys.modules:
         return sys.modules[name]
     spec = importlib.util.spec_from_file_location(name, path)
     if spec is None or spec.loader is None:
-        raise ProblemError(f"{flag}: cannot load {path} as Python", key=flag.lstrip("-"))
+        raise ProblemError(f"{flag}: cannot load {path} as Python", key=key)
     mod = importlib.util.module_from_spec(spec)
     sys.modules[name] = mod  # so the user's classes pickle (sweep workers load it the same)
     try:
-        spec.loader.exec_module(mod)
-    except Exception as exc:
+        call_user(f"{flag}: importing {path}", key, timeout, spec.loader.exec_module, mod,
+                  user_file=str(path))
+    except BaseException:
         del sys.modules[name]
-        raise ProblemError(f"{flag}: importing {path} failed: {type(exc).__name__}: {exc}",
-                           key=flag.lstrip("-")) from exc
+        raise
     return mod
 
 
-def load_object(ref: str, flag: str = "--controller") -> Any:
-    """The attribute ``attr`` of ``module:attr`` or ``path/to/file.py:attr``."""
+def load_object(ref: str, flag: str = "--controller", timeout: float = USER_TIMEOUT_S
+                ) -> tuple[Any, str | None]:
+    """The attribute ``attr`` of ``module:attr`` or ``path/to/file.py:attr`` and the file it
+    was loaded from (importing runs under :func:`call_user`)."""
     where, sep, attr = str(ref).rpartition(":")
     key = flag.lstrip("-")
     if not sep or not where or not attr.isidentifier():
         raise ProblemError(f"{flag} {ref!r}: expected module:attr or path/to/file.py:attr",
                            key=key)
     if where.endswith(".py") or "/" in where or Path(where).is_file():
-        mod = _module_from_file(Path(where), flag)
+        mod = _module_from_file(Path(where), flag, timeout)
     else:
         try:
-            mod = importlib.import_module(where)
-        except ImportError as exc:
+            found = importlib.util.find_spec(where)
+        except (ImportError, ValueError) as exc:
             raise ProblemError(f"{flag} {ref!r}: cannot import {where!r}: {exc}",
                                key=key) from None
+        if found is None:
+            raise ProblemError(f"{flag} {ref!r}: cannot import {where!r}: no module named "
+                               f"{where!r}", key=key)
+        mod = call_user(f"{flag} {ref!r}: importing {where}", key, timeout,
+                        importlib.import_module, where, user_file=found.origin)
     try:
-        return getattr(mod, attr)
+        return getattr(mod, attr), getattr(mod, "__file__", None)
     except AttributeError:
         raise ProblemError(f"{flag} {ref!r}: {where} has no attribute {attr!r}",
                            key=key) from None
 
 
-def _instantiate(obj, scenario, flag: str):
+def _instantiate(obj, scenario, flag: str, timeout: float, user_file: str | None):
     """Call a class or factory with ``(scenario)`` or ``()``; return anything else as is."""
     if not (inspect.isclass(obj) or inspect.isfunction(obj) or inspect.ismethod(obj)):
         return obj
@@ -172,11 +349,8 @@ def _instantiate(obj, scenario, flag: str):
         args = ()
     except ValueError:  # no signature (a builtin): try without arguments
         args = ()
-    try:
-        return obj(*args)
-    except Exception as exc:
-        raise ProblemError(f"{flag}: building {getattr(obj, '__name__', obj)!r} failed: "
-                           f"{type(exc).__name__}: {exc}", key=flag.lstrip("-")) from exc
+    return call_user(f"{flag}: building {getattr(obj, '__name__', obj)!r}", flag.lstrip("-"),
+                     timeout, obj, *args, user_file=user_file)
 
 
 def _timed(fn, x) -> tuple[float, float]:
@@ -243,30 +417,32 @@ class IdmController:
 
 class UserController:
     """A loaded :class:`Controller` as an :class:`EgoController`, with the loop's checks:
-    reset, clip, finite."""
+    every call through :func:`call_user` (stdout to stderr, exits and exceptions as
+    :class:`UserCodeError`, the time guard ``timeout`` [s]), the command one finite number
+    (:func:`_acceleration`), clipped to the bounds."""
 
-    def __init__(self, ref: str, scenario):
+    def __init__(self, ref: str, scenario, timeout: float = USER_TIMEOUT_S):
         self.ref, self.scenario = ref, scenario
-        self.inner = _instantiate(load_object(ref, "--controller"), scenario, "--controller")
+        self.timeout = check_user_timeout(timeout)
+        obj, self.file = load_object(ref, "--controller", self.timeout)
+        self.inner = _instantiate(obj, scenario, "--controller", self.timeout, self.file)
         if not callable(getattr(self.inner, "act", None)):
             raise ProblemError(f"--controller {ref!r}: the object "
                                f"({type(self.inner).__name__}) has no act(observation) method "
                                "(see scenarios.controllers.Controller)", key="controller")
 
+    def _call(self, name: str, fn, *args):
+        return call_user(f"--controller {self.ref!r}: {name}", "controller", self.timeout, fn,
+                         *args, user_file=self.file)
+
     def reset(self, x0, seed: int) -> None:
         reset = getattr(self.inner, "reset", None)
         if callable(reset):
-            reset(seed)
+            self._call("reset()", reset, seed)
 
     def _accel(self, x) -> float:
-        try:
-            a = float(np.asarray(self.inner.act(np.array(x, dtype=float))).reshape(-1)[0])
-        except (TypeError, ValueError, IndexError) as exc:
-            raise ProblemError(f"--controller {self.ref!r}: act() must return a number [m/s^2]"
-                               f": {exc}", key="controller") from None
-        if not math.isfinite(a):
-            raise ProblemError(f"--controller {self.ref!r}: act() returned {a!r}",
-                               key="controller")
+        a = _acceleration(self._call("act()", self.inner.act, np.array(x, dtype=float)),
+                          f"--controller {self.ref!r}: act()", "controller")
         return float(np.clip(a, self.scenario.a_min, self.scenario.a_max))
 
     def act(self, x) -> Action:
@@ -276,12 +452,14 @@ class UserController:
     def observe(self, u_applied: float, x_next) -> None:
         observe = getattr(self.inner, "observe", None)
         if callable(observe):
-            observe(u_applied, np.array(x_next, dtype=float))
+            self._call("observe()", observe, u_applied, np.array(x_next, dtype=float))
 
 
-def make_user_controller(ref: str, scenario) -> UserController:
-    """Load and build the controller ``ref`` for ``scenario`` (module docstring)."""
-    return UserController(ref, scenario)
+def make_user_controller(ref: str, scenario, timeout: float = USER_TIMEOUT_S
+                         ) -> UserController:
+    """Load and build the controller ``ref`` for ``scenario`` (module docstring), each call
+    into it guarded by ``timeout`` seconds."""
+    return UserController(ref, scenario, timeout)
 
 
 def check_controller(name: str, scenario) -> None:
@@ -296,12 +474,14 @@ def check_controller(name: str, scenario) -> None:
                            "'highway'", key="controller")
 
 
-def make_controller(name: str, scenario, world, spec=None) -> EgoController:
+def make_controller(name: str, scenario, world, spec=None,
+                    user_timeout: float = USER_TIMEOUT_S) -> EgoController:
     """The controller ``name`` (:func:`check_controller`) for one episode of ``scenario`` in
-    ``world``; ``spec`` is the receding-horizon loop's (default ``scenario.spec()``)."""
+    ``world``; ``spec`` is the receding-horizon loop's (default ``scenario.spec()``), and
+    ``user_timeout`` [s] the time guard of each call into user code."""
     check_controller(name, scenario)
     if is_user_ref(name):
-        return make_user_controller(name, scenario)
+        return make_user_controller(name, scenario, user_timeout)
     if name == "idm":
         return IdmController(scenario, world)
     spec = spec if spec is not None else scenario.spec()
@@ -309,36 +489,41 @@ def make_controller(name: str, scenario, world, spec=None) -> EgoController:
 
 
 class _UserAdversary:
-    """A loaded adversary with the loop's checks: finite, clipped, never reversing."""
+    """A loaded adversary with the loop's checks: every call through :func:`call_user`, the
+    command one finite number (:func:`_acceleration`), clipped, never reversing."""
 
-    def __init__(self, ref: str, scenario):
+    def __init__(self, ref: str, scenario, timeout: float = USER_TIMEOUT_S):
         self.ref, self.scenario = ref, scenario
-        self.inner = _instantiate(load_object(ref, "--adversary"), scenario, "--adversary")
+        self.timeout = check_user_timeout(timeout)
+        obj, self.file = load_object(ref, "--adversary", self.timeout)
+        self.inner = _instantiate(obj, scenario, "--adversary", self.timeout, self.file)
         if not callable(self.inner) or not callable(getattr(self.inner, "reset", None)):
             raise ProblemError(f"--adversary {ref!r}: the object ({type(self.inner).__name__})"
                                " needs reset(seed) and __call__(k, obs, plan) (see "
                                "scenarios.adversaries.Adversary)", key="adversary")
 
+    def _call(self, name: str, fn, *args):
+        return call_user(f"--adversary {self.ref!r}: {name}", "adversary", self.timeout, fn,
+                         *args, user_file=self.file)
+
     def reset(self, seed: int) -> None:
-        self.inner.reset(seed)
+        self._call("reset()", self.inner.reset, seed)
 
     def __call__(self, k, obs, plan) -> float:
         from .adversaries import feasible_accel
 
-        try:
-            w = float(self.inner(k, np.array(obs, dtype=float), plan))
-        except (TypeError, ValueError) as exc:
-            raise ProblemError(f"--adversary {self.ref!r}: it must return a number [m/s^2]: "
-                               f"{exc}", key="adversary") from None
-        if not math.isfinite(w):
-            raise ProblemError(f"--adversary {self.ref!r}: returned {w!r}", key="adversary")
+        w = _acceleration(self._call("__call__()", self.inner, k, np.array(obs, dtype=float),
+                                     plan), f"--adversary {self.ref!r}: __call__()",
+                          "adversary")
         sc = self.scenario
         return feasible_accel(w, obs[2], (sc.al_min, sc.al_max), sc.period)
 
 
-def make_user_adversary(ref: str, scenario, seed: int | None = None):
-    """Load and build the adversary ``ref`` for ``scenario``, reset to ``seed`` if given."""
-    adv = _UserAdversary(ref, scenario)
+def make_user_adversary(ref: str, scenario, seed: int | None = None,
+                        timeout: float = USER_TIMEOUT_S):
+    """Load and build the adversary ``ref`` for ``scenario``, reset to ``seed`` if given, each
+    call into it guarded by ``timeout`` seconds."""
+    adv = _UserAdversary(ref, scenario, timeout)
     if seed is not None:
         adv.reset(seed)
     return adv

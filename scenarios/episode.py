@@ -28,7 +28,14 @@ from synth.smt import fresh_context
 from synth.stl import horizon
 
 from .adversaries import ADVERSARIES, V_MAX, make_adversary
-from .controllers import CONTROLLERS, IdmController, check_controller, make_controller
+from .controllers import (
+    CONTROLLERS,
+    USER_TIMEOUT_S,
+    IdmController,
+    UserCodeError,
+    check_controller,
+    make_controller,
+)
 from .library import Scenario
 
 __all__ = ["CONTROLLERS", "CSV_COLUMNS", "EpisodeResult", "IdmController", "adversary_names",
@@ -78,15 +85,16 @@ def adversary_names() -> list[str]:
     return sorted(ADVERSARIES)
 
 
-def episode_adversary(scenario: Scenario, name: str, seed: int):
+def episode_adversary(scenario: Scenario, name: str, seed: int,
+                      user_timeout: float = USER_TIMEOUT_S):
     """The adversary ``name`` for ``scenario`` seeded with ``seed``: a bundled one
-    (:func:`build_adversary`) or user code ``module:attr``; unknown names list the known
-    ones."""
+    (:func:`build_adversary`) or user code ``module:attr`` (each call guarded by
+    ``user_timeout`` seconds); unknown names list the known ones."""
     from .controllers import is_user_ref, make_user_adversary
 
     check_adversary(name)
     if is_user_ref(name):
-        return make_user_adversary(name, scenario, seed)
+        return make_user_adversary(name, scenario, seed, user_timeout)
     return build_adversary(scenario, name, seed)
 
 
@@ -125,6 +133,8 @@ class EpisodeResult:
     frames: list = field(default_factory=list, repr=False)
     records: list = field(default_factory=list, repr=False)  # mpc.loop.StepRecord per step
     cut_in_step: int | None = None  # first state observed of the cut-in car as the lead
+    failure: str | None = None  # why the episode stopped early (user code failed), if it did
+    failure_traceback: str = field(default="", repr=False)  # the user code's traceback
 
     @property
     def clock_bound_steps(self) -> list[int]:
@@ -140,10 +150,14 @@ class EpisodeResult:
         return float(self.robustness_so_far[-1]) if len(self.robustness_so_far) else math.inf
 
     def summary(self) -> dict:
+        """The run's outcome as ``summary.json`` holds it; a failed run (user code failed
+        mid-episode) also has ``"status": "failed"`` and ``"failure"`` (why), its outcome
+        being that of the steps it ran, and it is never ``satisfied``."""
         lat = self.latency_ms
         counts = {str(v): self.verdicts.count(v) for v in (*VERDICTS, "idm", "user")
                   if v in self.verdicts or v in VERDICTS}
-        return {
+        failed = {} if self.failure is None else {"status": "failed", "failure": self.failure}
+        return {**failed,
             "scenario": self.scenario.name,
             "seed": self.seed,
             "controller": self.controller,
@@ -151,7 +165,8 @@ class EpisodeResult:
             "collided": self.collided,
             "min_gap": float(np.min(self.states[:, 0])),
             "robustness": self.robustness,
-            "satisfied": bool(self.robustness >= 0 and not self.collided),
+            "satisfied": bool(self.robustness >= 0 and not self.collided
+                              and self.failure is None),
             "steps": self.steps,
             "feasible_start": self.feasible_start,
             "step_latency_ms": {
@@ -230,6 +245,8 @@ class _Log:
     feasible: bool = True
     collided: bool = False
     cut_in_step: int | None = None
+    failure: str | None = None
+    failure_traceback: str = ""
 
     def decided(self, k: int, act) -> None:
         self.verdicts.append(act.verdict)
@@ -249,8 +266,15 @@ class _Log:
 
 def run_episode(scenario: Scenario, seed: int, *, controller: str = "rhc",
                 adversary: str | None = None, gif: bool = False,
-                progress: Callable[[int], None] | None = None) -> EpisodeResult:
-    """Run one closed-loop episode (see the module docstring)."""
+                progress: Callable[[int], None] | None = None,
+                user_timeout: float = USER_TIMEOUT_S) -> EpisodeResult:
+    """Run one closed-loop episode (see the module docstring).
+
+    User code (a ``module:attr`` controller or adversary) is called under
+    :func:`scenarios.controllers.call_user` with the time guard ``user_timeout`` [s]. If it
+    fails while being built, that :class:`~scenarios.controllers.UserCodeError` is raised;
+    if it fails during the episode, the episode stops there and the result holds the steps
+    that were executed and ``failure`` (the one-line reason)."""
     adv_name = adversary or scenario.adversary
     check_controller(controller, scenario)
     check_adversary(adv_name)
@@ -258,38 +282,50 @@ def run_episode(scenario: Scenario, seed: int, *, controller: str = "rhc",
     spec = scenario.spec()
     world = scenario.make_world(seed, render=gif)
     try:
-        ctrl = make_controller(controller, scenario, world, spec)
-        adv = episode_adversary(scenario, adv_name, seed)
+        ctrl = make_controller(controller, scenario, world, spec, user_timeout)
+        adv = episode_adversary(scenario, adv_name, seed, user_timeout)
         x = world.reset()
-        ctrl.reset(x, seed)
         log = _Log(states=[x])
-        for k in range(scenario.steps):
-            if gif:
-                log.frames.append(world.frame())
-            act = ctrl.act(x)
-            log.decided(k, act)
-            w = float(adv(k, x, act.plan))
-            x = world.step(act.u, w)
-            # the command as applied (clipped to the bounds); highway-env's own action record
-            # turns into its crash deceleration on a collision step
-            u_applied = float(np.clip(act.u, scenario.a_min, scenario.a_max))
-            ctrl.observe(u_applied, x)
-            log.u.append(u_applied)
-            log.w.append(world.applied[1])
-            log.states.append(x)
-            if log.cut_in_step is None and world.lead_switched:
-                log.cut_in_step = k + 1  # the observation after step k is the new lead's
-            if progress is not None:
-                progress(k + 1)
-            if world.collided:
-                log.collided = True
-                log.notes.append(f"step {k}: collision (gap {x[0]:.2f} m)")
-                break
+        try:
+            ctrl.reset(x, seed)
+            _steps(scenario, world, ctrl, adv, x, log, gif, progress)
+        except UserCodeError as exc:  # keep what was executed; say why it stopped
+            log.failure = f"step {len(log.u)}: {exc}"
+            log.failure_traceback = exc.traceback_text
+            log.notes.append(log.failure)
         if gif:
             log.frames.append(world.frame())
     finally:
         world.close()
     return _result(scenario, seed, controller, adv_name, spec.phi, log)
+
+
+def _steps(scenario, world, ctrl, adv, x, log: _Log, gif: bool, progress) -> None:
+    """The policy steps of :func:`run_episode`, logged into ``log`` as each one completes (a
+    step whose controller or adversary fails is not logged; an ``observe`` failing after the
+    world moved leaves the step logged)."""
+    for k in range(scenario.steps):
+        if gif:
+            log.frames.append(world.frame())
+        act = ctrl.act(x)
+        w = float(adv(k, x, act.plan))
+        log.decided(k, act)
+        x = world.step(act.u, w)
+        # the command as applied (clipped to the bounds); highway-env's own action record
+        # turns into its crash deceleration on a collision step
+        u_applied = float(np.clip(act.u, scenario.a_min, scenario.a_max))
+        log.u.append(u_applied)
+        log.w.append(world.applied[1])
+        log.states.append(x)
+        ctrl.observe(u_applied, x)
+        if log.cut_in_step is None and world.lead_switched:
+            log.cut_in_step = k + 1  # the observation after step k is the new lead's
+        if progress is not None:
+            progress(k + 1)
+        if world.collided:
+            log.collided = True
+            log.notes.append(f"step {k}: collision (gap {x[0]:.2f} m)")
+            break
 
 
 def _result(scenario, seed, controller, adv_name, phi, log: _Log) -> EpisodeResult:
@@ -301,7 +337,8 @@ def _result(scenario, seed, controller, adv_name, phi, log: _Log) -> EpisodeResu
                          latency_ms=np.array(log.latency), oracle_calls=np.array(log.calls),
                          robustness_so_far=rho, collided=log.collided,
                          feasible_start=log.feasible, notes=log.notes, frames=log.frames,
-                         records=log.records, cut_in_step=log.cut_in_step)
+                         records=log.records, cut_in_step=log.cut_in_step,
+                         failure=log.failure, failure_traceback=log.failure_traceback)
 
 
 def step_json(r) -> dict:

@@ -116,11 +116,19 @@ def fresh_output_dir(value: str | Path, flag: str = "--out", *, force: bool = Fa
     return output_dir(p, flag)
 
 
-def check_user_code(scenario, controller: str, adversary: str) -> None:
-    """Load a user controller or adversary now, so a bad reference costs no episode."""
-    from scenarios.controllers import is_user_ref, make_user_adversary, make_user_controller
+def check_user_code(scenario, controller: str, adversary: str, timeout: float | None = None
+                    ) -> None:
+    """Load a user controller or adversary now, so a bad reference costs no episode (each call
+    into it guarded by ``timeout`` seconds, default ``scenarios.controllers.USER_TIMEOUT_S``)."""
+    from scenarios.controllers import (
+        USER_TIMEOUT_S,
+        is_user_ref,
+        make_user_adversary,
+        make_user_controller,
+    )
 
+    timeout = USER_TIMEOUT_S if timeout is None else timeout
     if is_user_ref(controller):
-        make_user_controller(controller, scenario)
+        make_user_controller(controller, scenario, timeout)
     if is_user_ref(adversary):
-        make_user_adversary(adversary, scenario, 0)
+        make_user_adversary(adversary, scenario, 0, timeout)

@@ -38,6 +38,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"rhsim {args.command}: internal error (please report it): {exc}", file=sys.stderr)
         return 1
     except (synth.SynthError, UsageError, OSError) as exc:
+        if getattr(args, "debug", False) and getattr(exc, "traceback_text", ""):
+            print(exc.traceback_text, file=sys.stderr, end="")  # user code's, on --debug
         print(f"rhsim {args.command}: error: {one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -9,17 +9,32 @@ one JSON object on stdout (plus ``"out"``, the directory); anything a library pr
 episode runs is sent to stderr, so stdout stays parseable.
 
 Bad input (an unknown scenario, adversary, controller or setting, a malformed ``KEY=VALUE``,
-missing or malformed run files) is a :class:`synth.errors.ProblemError`: exit status 2 with a
-one-line message that lists what is known.
+missing or malformed run files, user code that fails while it is imported or built) is a
+:class:`synth.errors.ProblemError`: exit status 2 with a one-line message that lists what is
+known. User code that fails during the episode (raises, calls ``sys.exit``, overruns
+``--user-timeout`` or returns something that is not an acceleration) makes a **failed run**:
+exit status 1, one line naming the object, the call and the file and line, and the steps it
+ran written as a run whose ``summary.json`` has ``"status": "failed"`` and ``"failure"``.
+``--debug`` also prints the user code's traceback.
+
+Nothing is lost (:class:`RunDir`): the run directory is locked while a run writes it (a
+second ``rhsim run`` into it is refused), the default ``runs/SCENARIO-SEED`` is claimed under
+that lock (concurrent runs take different folders), and the files are written into a hidden
+sibling folder first and moved into place only once all are written, so ``--force`` replaces
+an old run only when the new one succeeded.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
+import fcntl
 import json
 import math
 import os
+import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 from scripts import checks
@@ -58,7 +73,9 @@ def register(sub) -> None:
                    "runs/SCENARIO-SEED-1, ...); an existing non-empty DIR is refused unless "
                    "--force")
     p.add_argument("--force", action="store_true",
-                   help="write into an existing non-empty --out (its run files are replaced)")
+                   help="write into an existing non-empty --out: its run files are replaced "
+                   "once the new run succeeded (a failed new run leaves the old one intact and "
+                   "its own files in DIR.failed)")
     p.add_argument("--gif", "--video", dest="gif", action="store_true",
                    help="also render the road as an animation: episode.mp4 when imageio-ffmpeg "
                    "is installed (pip install 'rhsim[video]'), else episode.gif (needs "
@@ -67,7 +84,19 @@ def register(sub) -> None:
                    help="print the summary as one JSON object on stdout")
     p.add_argument("--quiet", action="store_true",
                    help="no progress bar, and only the run directory on stdout")
+    p.add_argument("--user-timeout", type=float, default=None, metavar="SECONDS",
+                   help="wall-clock limit of each call into a user controller or adversary "
+                   "(import, build, reset, act, ...; default 5 s, scenarios.controllers."
+                   "USER_TIMEOUT_S)")
+    p.add_argument("--debug", action="store_true",
+                   help="on an error in user code, also print its traceback")
     p.set_defaults(func=cmd_run)
+
+
+def _default_timeout() -> float:
+    from scenarios.controllers import USER_TIMEOUT_S
+
+    return USER_TIMEOUT_S
 
 
 # ============================================================================ run
@@ -98,22 +127,40 @@ def build_scenario(args):
     return scenario.with_settings(settings) if settings else scenario
 
 
+#: Exit status of a run that started but failed (user code failed mid-episode); bad input
+#: is 2 (scripts.cli.app).
+EXIT_FAILED_RUN = 1
+
+
 def cmd_run(args) -> int:
-    scenario, adversary = _resolve(args)
-    out = _out_dir(args, scenario)
-    result = _run_with_progress(scenario, args.seed, args.controller, adversary, args.gif,
-                                quiet=args.quiet)
-    summary, files = _write_run(result, out, scenario, args.gif)
+    from scenarios.controllers import check_user_timeout
+
+    timeout = check_user_timeout(args.user_timeout if args.user_timeout is not None
+                                 else _default_timeout())
+    scenario, adversary = _resolve(args, timeout)
+    with _out_dir(args, scenario) as rundir:
+        result = _run_with_progress(scenario, args.seed, args.controller, adversary, args.gif,
+                                    quiet=args.quiet, user_timeout=timeout)
+        summary, files = _write_run(result, rundir.staging(), scenario, args.gif)
+        out = rundir.commit(failed=result.failure is not None)
     if args.json:
         print(json.dumps(_finite({**summary, "out": str(out)}), allow_nan=False, default=str))
     elif args.quiet:
         print(out)
-    else:
+    elif result.failure is None:
         print(format_summary(summary, out, files))
+    if result.failure is not None:
+        if args.debug and result.failure_traceback:
+            print(result.failure_traceback, file=sys.stderr, end="")
+        kept = (f"the old run in {rundir.out} is kept, " if out != rundir.out else "")
+        print(f"rhsim run: error: the run failed at {result.failure}; {kept}the "
+              f"{result.steps} step(s) it ran are in {out} (summary.json: status failed)",
+              file=sys.stderr)
+        return EXIT_FAILED_RUN
     return 0
 
 
-def _resolve(args):
+def _resolve(args, timeout: float):
     """The scenario and the adversary's name, every name and user reference checked."""
     from scenarios.controllers import is_user_ref
     from scenarios.episode import CONTROLLERS, adversary_names
@@ -128,7 +175,7 @@ def _resolve(args):
         raise ProblemError(f"unknown adversary {adversary!r}; known adversaries: "
                            f"{', '.join(adversary_names())}, or your own: module:attr or "
                            "path/to/file.py:attr")
-    checks.check_user_code(scenario, args.controller, adversary)
+    checks.check_user_code(scenario, args.controller, adversary, timeout)
     if args.gif and os.environ.get("SDL_VIDEODRIVER") == "dummy":
         raise ProblemError("--gif: SDL_VIDEODRIVER=dummy makes highway-env render black "
                            "frames; unset it or set SDL_VIDEODRIVER=offscreen")
@@ -136,12 +183,188 @@ def _resolve(args):
     return scenario, adversary
 
 
-def _out_dir(args, scenario) -> Path:
+def _out_dir(args, scenario) -> RunDir:
+    """The run's directory, locked: ``--out`` (refused if another run holds it, or if it is
+    not empty without ``--force``), else the first free ``runs/SCENARIO-SEED[-i]``."""
     if args.out is not None:
-        return checks.fresh_output_dir(args.out, "--out", force=args.force, clear=RUN_FILES)
+        return RunDir.explicit(Path(args.out), force=args.force)
     # a fresh folder per run: never a silent overwrite
-    return checks.output_dir(checks.next_free_dir(Path("runs") / f"{scenario.name}-{args.seed}"),
-                             "--out")
+    return RunDir.fresh(Path("runs") / f"{scenario.name}-{args.seed}")
+
+
+class RunDir:
+    """A run's output directory, held for the duration of one run; a context manager.
+
+    **Lock.** ``.NAME.lock`` beside the directory is ``flock``-ed (exclusive, non-blocking)
+    from before the directory is checked until the run's files are in place, so a second run
+    into the same directory is refused instead of both writing it; the OS releases the lock
+    of a killed run. The file is removed afterwards, and a lock taken on a file that was
+    removed meanwhile is retaken (its inode is compared with the path's).
+
+    **Staging.** The files are written into a fresh hidden sibling ``.NAME.partial-XXXX``
+    (:meth:`staging`), on the same file system. :meth:`commit` then moves each into the
+    directory with ``os.replace`` (atomic per file) and removes the old run's files the new
+    run did not write (an animation, certificates); files that are not a run's are never
+    touched. So until a run has written all its files, an old run in the directory is intact.
+    A run that *failed* (user code failed mid-episode) over an old run leaves the old run as
+    it is and moves its own partial files to the sibling ``NAME.failed`` (``NAME.failed-1``,
+    ...); into an empty directory it is committed like any run (its ``summary.json`` says
+    failed). An exception (an internal error, Ctrl-C) removes the staging folder, and the
+    directory too if this run created it.
+    """
+
+    def __init__(self, out: Path, lock: _Lock, created: bool, had_run: bool):
+        self.out, self._lock, self.created, self.had_run = out, lock, created, had_run
+        self._staging: Path | None = None
+        self.committed = False
+
+    @classmethod
+    def explicit(cls, out: Path, force: bool) -> RunDir:
+        if not str(out).strip():
+            raise checks.InputError("--out: expected a directory, got an empty string")
+        if out.exists() and not out.is_dir():
+            raise checks.InputError(f"--out: {out} exists and is not a directory")
+        _make_parent(out)
+        lock = _Lock.take(out)
+        if lock is None:
+            raise checks.InputError(f"--out: {out} is being written by another rhsim run (it "
+                                    f"holds {_Lock.path(out)}); wait for it to finish or "
+                                    "choose another directory")
+        try:
+            existed = out.is_dir()
+            had_run = existed and any(out.iterdir())
+            checks.fresh_output_dir(out, "--out", force=force)  # refuses, or creates it
+        except BaseException:
+            lock.release()
+            raise
+        return cls(out, lock, not existed, had_run)
+
+    @classmethod
+    def fresh(cls, base: Path) -> RunDir:
+        """The first of ``base``, ``base-1``, ... that is free (missing or an empty
+        directory) and not held by another run; claimed under its lock, so concurrent runs
+        take different folders."""
+        _make_parent(base)
+        for i in range(100_000):
+            candidate = base if i == 0 else base.with_name(f"{base.name}-{i}")
+            if candidate.exists() and (not candidate.is_dir() or any(candidate.iterdir())):
+                continue
+            lock = _Lock.take(candidate)
+            if lock is None:
+                continue  # another run is using it
+            if candidate.exists() and (not candidate.is_dir() or any(candidate.iterdir())):
+                lock.release()  # filled between our look and our lock
+                continue
+            try:
+                existed = candidate.is_dir()
+                checks.output_dir(candidate, "--out")
+            except BaseException:
+                lock.release()
+                raise
+            return cls(candidate, lock, not existed, False)
+        raise checks.InputError(f"--out: no free directory {base}-N in 100000 tries; pass "
+                                "--out DIR")
+
+    def staging(self) -> Path:
+        """The hidden sibling folder the run writes its files into (created on first use)."""
+        if self._staging is None:
+            self._staging = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.partial-",
+                                                  dir=self.out.parent))
+        return self._staging
+
+    def commit(self, failed: bool = False) -> Path:
+        """Move the staged files into place (class docstring); the directory they are in."""
+        staged = self.staging()
+        if failed and self.had_run:
+            dest = _free_sibling(self.out, "failed")
+            os.rename(staged, dest)
+            self._staging, self.committed = None, True
+            return dest
+        written = [name for name in RUN_FILES if (staged / name).exists()]
+        for name in written:
+            os.replace(staged / name, self.out / name)
+        for name in set(RUN_FILES) - set(written):  # the old run's files this run did not write
+            if (self.out / name).is_file():
+                (self.out / name).unlink()
+        shutil.rmtree(staged, ignore_errors=True)
+        self._staging, self.committed = None, True
+        return self.out
+
+    def __enter__(self) -> RunDir:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        try:
+            if self._staging is not None:
+                shutil.rmtree(self._staging, ignore_errors=True)
+            if not self.committed and self.created:
+                with contextlib.suppress(OSError):
+                    self.out.rmdir()  # only if empty
+        finally:
+            self._lock.release()
+
+
+class _Lock:
+    """An exclusive ``flock`` on ``.NAME.lock`` beside a directory (:class:`RunDir`)."""
+
+    def __init__(self, fd: int, path: Path):
+        self.fd, self.lock_path = fd, path
+
+    @staticmethod
+    def path(d: Path) -> Path:
+        return d.parent / f".{d.name}.lock"
+
+    @classmethod
+    def take(cls, d: Path) -> _Lock | None:
+        """The lock of ``d``, or None if another process holds it."""
+        path = cls.path(d)
+        while True:
+            try:
+                fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+            except OSError as exc:
+                raise checks.InputError(f"--out: cannot create the lock file {path}: "
+                                        f"{exc.strerror or exc}") from None
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError as exc:
+                os.close(fd)
+                if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                    return None
+                raise
+            try:
+                same = os.fstat(fd).st_ino == os.stat(path).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                return cls(fd, path)
+            os.close(fd)  # the holder removed it while we waited: take the new one
+
+    def release(self) -> None:
+        if self.fd < 0:
+            return
+        with contextlib.suppress(OSError):
+            self.lock_path.unlink()
+        os.close(self.fd)
+        self.fd = -1
+
+
+def _make_parent(out: Path) -> None:
+    parent = out.parent if str(out.parent) else Path(".")
+    if parent.exists() and not parent.is_dir():
+        raise checks.InputError(f"--out: cannot create {out}: {parent} is not a directory")
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise checks.InputError(f"--out: cannot create the directory {parent}: "
+                                f"{exc.strerror or exc}") from None
+
+
+def _free_sibling(out: Path, suffix: str) -> Path:
+    for i in range(100_000):
+        cand = out.with_name(f"{out.name}.{suffix}" + (f"-{i}" if i else ""))
+        if not cand.exists():
+            return cand
+    raise checks.InputError(f"--out: no free name {out}.{suffix}-N")
 
 
 def _write_run(result, out: Path, scenario, gif: bool) -> tuple[dict, list[str]]:
@@ -152,8 +375,10 @@ def _write_run(result, out: Path, scenario, gif: bool) -> tuple[dict, list[str]]
 
     result.write(out)
     summary = result.summary()
-    plot_trajectory(out / "trajectory.csv", summary, out / "trajectory.png")
-    files = ["summary.json", "trajectory.csv", "trajectory.png"]
+    files = ["summary.json", "trajectory.csv"]
+    if result.steps:  # a failed run may have no step to draw
+        plot_trajectory(out / "trajectory.csv", summary, out / "trajectory.png")
+        files.append("trajectory.png")
     if result.records:
         files.insert(2, "certificates.jsonl")
     if gif:
@@ -179,7 +404,8 @@ RUN_FILES = ("summary.json", "trajectory.csv", "certificates.jsonl", "trajectory
              "episode.gif", "episode.mp4")
 
 
-def _run_with_progress(scenario, seed, controller, adversary, gif, quiet=False):
+def _run_with_progress(scenario, seed, controller, adversary, gif, quiet=False,
+                       user_timeout=None):
     from tqdm import tqdm
 
     from scenarios.episode import run_episode
@@ -194,7 +420,8 @@ def _run_with_progress(scenario, seed, controller, adversary, gif, quiet=False):
         # keep stdout for our own output (--json): whatever a library prints goes to stderr
         with contextlib.redirect_stdout(sys.stderr):
             return run_episode(scenario, seed, controller=controller, adversary=adversary,
-                               gif=gif, progress=progress)
+                               gif=gif, progress=progress,
+                               user_timeout=user_timeout or _default_timeout())
 
 
 def format_summary(s: dict, out: Path, files: list[str]) -> str:

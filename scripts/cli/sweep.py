@@ -46,6 +46,9 @@ def register(sub) -> None:
                    help="output directory (default runs/sweep-SCENARIO); re-running into the "
                    "same directory resumes the sweep")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--user-timeout", type=float, default=None, metavar="SECONDS",
+                   help="wall-clock limit of each call into a user controller or adversary "
+                   "(default 5 s; an overrun fails that episode)")
     p.set_defaults(func=cmd_sweep)
 
 
@@ -61,6 +64,8 @@ def canonical_command(args) -> str:
               "--backend", args.backend]
     if args.keep_trajectories:
         parts += ["--keep-trajectories"]
+    if args.user_timeout is not None:
+        parts += ["--user-timeout", f"{args.user_timeout:g}"]
     if args.address:
         parts += ["--address", args.address]
     parts += ["--out", str(args.out or default_out(args.scenario))]
@@ -82,7 +87,7 @@ def cmd_sweep(args) -> int:
     keep = Path(out_text) / "episodes" if args.keep_trajectories else None
     plan = make_plan(args.scenario, seeds=parse_seeds(args.seeds), adversaries=advs, grid=grid,
                      settings=parse_assignments(args.settings, "--set"),
-                     controller=args.controller, keep=keep)
+                     controller=args.controller, keep=keep, user_timeout=args.user_timeout)
     out = checks.output_dir(out_text)
     res = run_sweep(plan, out, workers=args.workers, backend=args.backend,
                     address=args.address, progress=not args.quiet,

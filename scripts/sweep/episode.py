@@ -12,20 +12,26 @@ from scripts.sweep.schema import SUMMARY_COLUMNS, VERDICT_COLUMNS, cell
 
 def run_one(task: Task) -> dict[str, str]:
     """Run one episode and return its CSV row (strings). Never raises for an episode's own
-    error: a failed episode is a row with ``status=failed`` and ``error="Type: message"``."""
+    error: a failed episode is a row with ``status=failed`` and ``error="Type: message"`` --
+    an exception, a ``sys.exit``, or user code that failed mid-episode
+    (:class:`scenarios.controllers.UserCodeError`; its kept trajectory holds the steps run)."""
+    from scenarios.controllers import USER_TIMEOUT_S, UserCodeError
     from scenarios.episode import run_episode
 
     row = dict(task.params)
     row["trajectory"] = ""
     t0 = time.perf_counter()
+    timeout = USER_TIMEOUT_S if task.user_timeout is None else task.user_timeout
     try:
         result = run_episode(task.scenario, task.seed, controller=task.controller,
-                             adversary=task.scenario.adversary)
+                             adversary=task.scenario.adversary, user_timeout=timeout)
         s = result.summary()
         if task.keep is not None:
             result.write(Path(task.keep))  # summary.json, trajectory.csv (rhsim plot DIR)
             row["trajectory"] = task.keep
-    except Exception as exc:  # noqa: BLE001 -- recorded in the row, the sweep goes on
+        if result.failure is not None:
+            raise UserCodeError(result.failure, key=None)
+    except (Exception, SystemExit) as exc:  # noqa: BLE001 -- recorded in the row
         row = failed_row(task, exc)
         row["wall_s"] = cell(time.perf_counter() - t0)
         return row

@@ -74,6 +74,7 @@ class Task:
     controller: str
     params: dict  # the key columns and every setting (canonical text)
     keep: str | None = None  # the episode's run directory (--keep-trajectories)
+    user_timeout: float | None = None  # [s] the time guard of user code (None: the default)
 
     @property
     def key(self) -> tuple[str, ...]:
@@ -118,21 +119,29 @@ class Plan:
 
 def make_plan(scenario_name: str, *, seeds: Sequence[int], adversaries: Sequence[str] | None,
               grid: dict[str, list[str]] | None = None, settings: dict[str, str] | None = None,
-              controller: str | Sequence[str] = "rhc", keep: str | Path | None = None) -> Plan:
+              controller: str | Sequence[str] = "rhc", keep: str | Path | None = None,
+              user_timeout: float | None = None) -> Plan:
     """Validate everything up front (bad input raises ProblemError/UsageError, exit 2) and
-    list the episodes: seeds x adversaries x grid points (grid keys in the order given)."""
+    list the episodes: seeds x adversaries x grid points (grid keys in the order given).
+    ``user_timeout`` [s] is the time guard of each call into user code (default
+    ``scenarios.controllers.USER_TIMEOUT_S``)."""
     from scenarios.library import resolve_scenario
 
     grid, settings = dict(grid or {}), dict(settings or {})
+    from scenarios.controllers import check_user_timeout
+
+    if user_timeout is not None:
+        user_timeout = check_user_timeout(user_timeout)
     ctrls = _controllers(controller)
     base = resolve_scenario(scenario_name).with_settings(settings)
     advs = _adversaries(adversaries, base.adversary)
     for c in ctrls:
         for a in advs:
-            check_user_code(base, c, a)  # a bad reference fails now, not in every episode
+            # a bad reference fails now, not in every episode
+            check_user_code(base, c, a, user_timeout)
     canon = _grid(base, grid, settings)
     _check_size(len(seeds), len(advs), canon, len(ctrls))
-    tasks = _tasks(base, seeds, ctrls, advs, canon, keep)
+    tasks = _tasks(base, seeds, ctrls, advs, canon, keep, user_timeout)
     return Plan(base.name, list(canon), canon, advs, list(seeds), ",".join(ctrls), tasks,
                 ctrls)
 
@@ -204,7 +213,7 @@ def _check_size(n_seeds: int, n_advs: int, canon: dict[str, list[str]], n_ctrls:
                          f"{MAX_EPISODES} per sweep")
 
 
-def _tasks(base, seeds, ctrls, advs, canon, keep) -> list[Task]:
+def _tasks(base, seeds, ctrls, advs, canon, keep, user_timeout=None) -> list[Task]:
     """Every episode in key order: seed, controller, adversary, grid point."""
     keys = list(canon)
     tasks = []
@@ -217,7 +226,7 @@ def _tasks(base, seeds, ctrls, advs, canon, keep) -> list[Task]:
                     params = {"scenario": base.name, "seed": str(seed), "adversary": adv,
                               "controller": ctrl, **setting_params(sc)}
                     kdir = None if keep is None else str(Path(keep) / episode_dir(params))
-                    tasks.append(Task(sc, int(seed), ctrl, params, kdir))
+                    tasks.append(Task(sc, int(seed), ctrl, params, kdir, user_timeout))
     return tasks
 
 
