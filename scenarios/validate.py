@@ -77,6 +77,8 @@ def check_settings(sc) -> None:
     for key, (kind, lo, hi, lo_open, hi_open, unit) in _RULES.items():
         v = getattr(sc, key)
         _check_type(key, v, kind)
+        if key == "name":
+            check_name(v)
         if kind in ("int", "float"):
             if kind == "float" and not math.isfinite(v):
                 raise ProblemError(f"{key} must be finite, got {v}", key=key)
@@ -133,12 +135,51 @@ def check_cross(sc) -> None:
                            key="simulation_frequency")
     for key in ("guarantee", "assume"):
         if getattr(sc, key):
-            check_formula(getattr(sc, key), key, sc.horizon)
+            _check_fits_the_run(check_formula(getattr(sc, key), key, sc.horizon), key, sc.steps)
     sc.world(0)  # the world's own checks (speeds within highway-env's, ...) before any episode
     if sc.v_target > sc.v_max:
         raise ProblemError(f"v_target ({_g(sc.v_target)} m/s) must be <= v_max "
                            f"({_g(sc.v_max)} m/s): the goal cannot break the speed limit",
                            key="v_target")
+
+
+#: The longest scenario name (it names the run's folder ``runs/NAME-SEED``).
+MAX_NAME = 100
+
+
+def check_name(name: str) -> None:
+    """A scenario's ``name`` names its run folder ``runs/NAME-SEED``, so it must be one
+    plain folder name: not empty, at most :data:`MAX_NAME` characters, no path separator
+    (``/``, ``\\``), no NUL or other control character, not starting with ``.`` (so neither
+    ``..`` nor a hidden folder) -- a name like ``../../escaped`` or ``/etc`` would write
+    outside ``runs/``."""
+    bad = None
+    if not name.strip():
+        bad = "is empty"
+    elif len(name) > MAX_NAME:
+        bad = f"is {len(name)} characters long (at most {MAX_NAME})"
+    elif any(c in name for c in "/\\"):
+        bad = "contains a path separator"
+    elif any(ord(c) < 32 or ord(c) == 127 for c in name):
+        bad = "contains a control character (NUL, newline, ...)"
+    elif name.startswith("."):
+        bad = "starts with '.'"
+    if bad:
+        raise ProblemError(f"name {name!r} {bad}; a scenario name names its run folder "
+                           "runs/NAME-SEED: use letters, digits and - _ (e.g. my-follow)",
+                           key="name")
+
+
+def _check_fits_the_run(phi, key: str, steps: int) -> None:
+    """A temporal formula is judged at a state only where its window fits in the run (see
+    :func:`scenarios.episode.robustness_per_step`): one whose window is longer than the
+    run's ``steps`` could never be judged, and the run would report it held."""
+    from synth import horizon as reach
+
+    if reach(phi) > steps:
+        raise ProblemError(f"{key} looks {reach(phi)} steps ahead, more than the run's "
+                           f"{steps} steps (steps): no instance of it could be judged; raise "
+                           "steps or shorten its window", key=key)
 
 
 def _check_type(key: str, v, kind: str) -> None:
