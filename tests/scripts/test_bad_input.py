@@ -7,6 +7,7 @@ of an episode.
 
 from __future__ import annotations
 
+import csv
 import json
 import re
 from pathlib import Path
@@ -399,3 +400,253 @@ def test_fuzz_scenario_settings(key, value):
         get_scenario("follow").with_settings({key: value})
     except ProblemError:
         pass
+
+
+# ============================================================================ user code (issue 19)
+#
+# Every way out of a user controller or adversary is caught and reported on one line: at
+# import or while it is built (before the episode) exit 2; during the episode exit 1, the
+# steps it ran written as a run whose summary says failed. Tiny modules written per test;
+# the plant is the model and runs are 4 steps.
+
+USER = ["--steps", "4", "--horizon", "3", "--set", "plant=model"]
+
+#: (case, module source, exit status, steps kept (None: no run), phrases of the error line)
+USER_CASES = [
+    ("exit 3 at import", "import sys\nsys.exit(3)\n", 2, None,
+     ["importing", "called sys.exit(3)"]),
+    ("exit 0 at import", "import sys\nsys.exit(0)\n", 2, None, ["called sys.exit(0)"]),
+    ("raise at import", "x = 1\nraise ValueError('bad module')\n", 2, None,
+     ["importing", "raised ValueError: bad module", "c.py:2)"]),
+    ("exit 0 in __init__", "import sys\nclass C:\n    def __init__(self):\n        sys.exit(0)\n"
+     "    def act(self, obs):\n        return 0.0\n", 2, None, ["building 'C'", "sys.exit(0)"]),
+    ("exit 0 in act", "import sys\nclass C:\n    k = 0\n    def act(self, obs):\n"
+     "        C.k += 1\n        if C.k == 3:\n            sys.exit(0)\n        return -1.0\n",
+     1, 2, ["act() called sys.exit(0)"]),
+    ("exit 3 in act", "import sys\nclass C:\n    def act(self, obs):\n        sys.exit(3)\n",
+     1, 0, ["act() called sys.exit(3)"]),
+    ("raise in act", "class C:\n    k = 0\n    def act(self, obs):\n        C.k += 1\n"
+     "        if C.k == 2:\n            return 1 / 0\n        return -1.0\n", 1, 1,
+     ["act() raised ZeroDivisionError: division by zero", "c.py:6)"]),
+    ("raise in reset", "class C:\n    def reset(self, seed):\n        raise KeyError(seed)\n"
+     "    def act(self, obs):\n        return 0.0\n", 1, 0, ["reset() raised KeyError"]),
+    ("raise in observe", "class C:\n    def act(self, obs):\n        return -1.0\n"
+     "    def observe(self, u, obs):\n        raise RuntimeError('no')\n", 1, 1,
+     ["observe() raised RuntimeError: no"]),
+    ("returns a string", "class C:\n    def act(self, obs):\n        return '1.5'\n", 1, 0,
+     ["act() returned '1.5' (str); expected a finite real number"]),
+    ("returns complex", "class C:\n    def act(self, obs):\n        return 1.5 + 2j\n", 1, 0,
+     ["returned (1.5+2j) (complex)"]),
+    ("returns numpy complex", "import numpy as np\nclass C:\n    def act(self, obs):\n"
+     "        return np.array([1.5 + 0j])\n", 1, 0, ["(complex128)"]),
+    ("returns NaN", "class C:\n    def act(self, obs):\n        return float('nan')\n", 1, 0,
+     ["act() returned nan"]),
+    ("returns inf", "class C:\n    def act(self, obs):\n        return 1e999\n", 1, 0,
+     ["act() returned inf"]),
+    ("returns (2, 2)", "import numpy as np\nclass C:\n    def act(self, obs):\n"
+     "        return np.zeros((2, 2))\n", 1, 0, ["of shape (2, 2)"]),
+    ("returns (3,)", "class C:\n    def act(self, obs):\n        return [1.0, 2.0, 3.0]\n", 1, 0,
+     ["of shape (3,)"]),
+    ("returns []", "class C:\n    def act(self, obs):\n        return []\n", 1, 0,
+     ["returned [] of shape (0,)"]),
+    ("returns None", "class C:\n    def act(self, obs):\n        pass\n", 1, 0,
+     ["returned None (NoneType)"]),
+    ("returns a bool", "class C:\n    def act(self, obs):\n        return True\n", 1, 0,
+     ["returned True (bool)"]),
+]
+
+
+def user_module(tmp_path, source: str, name: str = "c.py") -> Path:
+    path = tmp_path / name
+    path.write_text(source)
+    return path
+
+
+def user_run(capsys, argv) -> tuple[int, str, list[str]]:
+    """Run the CLI; no traceback anywhere; the stderr lines (the error the last one)."""
+    code = main(argv)
+    out, err = capsys.readouterr()
+    assert "Traceback" not in err and "Traceback" not in out
+    return code, out, [ln.strip() for ln in err.replace("\r", "\n").splitlines() if ln.strip()]
+
+
+@pytest.mark.parametrize("case, source, status, kept, phrases", USER_CASES,
+                         ids=[c[0] for c in USER_CASES])
+def test_user_controller_failures(tmp_path, capsys, case, source, status, kept, phrases):
+    path = user_module(tmp_path, source)
+    out = tmp_path / "o"
+    code, stdout, err = user_run(capsys, ["run", "follow", *USER, "--controller", f"{path}:C",
+                                          "--out", str(out), "--json"])
+    assert code == status, err
+    line = err[-1]
+    assert line.startswith("rhsim run: error: ") and "--controller" in line, line
+    for phrase in phrases:
+        assert phrase in line, (phrase, line)
+    if kept is None:  # refused before the episode: no run, nothing on stdout
+        assert stdout == "" and not (out / "summary.json").exists()
+        return
+    summary = json.loads(stdout)  # --json: still exactly one object
+    written = json.loads((out / "summary.json").read_text())
+    assert summary["out"] == str(out) and summary["failure"] == written["failure"]
+    assert summary["status"] == "failed" and summary["satisfied"] is False
+    assert summary["failure"].startswith(f"step {kept}: ") and phrases[0] in summary["failure"]
+    assert summary["steps"] == kept
+    rows = list(csv.DictReader((out / "trajectory.csv").open()))
+    assert len(rows) == kept + 1  # the steps executed and the state they reached
+    assert [float(r["u"]) for r in rows[:-1]] == [-1.0] * kept
+
+
+def test_user_code_printing_does_not_corrupt_json(tmp_path, capsys):
+    path = user_module(tmp_path, "print('import says hi')\nclass C:\n"
+                       "    def __init__(self):\n        print('init says hi')\n"
+                       "    def reset(self, seed):\n        print('reset says hi')\n"
+                       "    def act(self, obs):\n        print('act says hi')\n"
+                       "        return -1.0\n")
+    code, stdout, err = user_run(capsys, ["run", "follow", *USER, "--controller", f"{path}:C",
+                                          "--out", str(tmp_path / "o"), "--json"])
+    assert code == 0
+    assert json.loads(stdout)["verdicts"]["user"] == 4  # one object, nothing else
+    for word in ("import", "init", "reset", "act"):
+        assert f"{word} says hi" in err
+
+
+@pytest.mark.parametrize("ok", ["np.float64(-1.0)", "np.array([-1.0])", "np.array(-1.0)", "-1",
+                                "np.int64(-1)", "[-1.0]"])
+def test_user_controller_numbers_that_are_accepted(tmp_path, capsys, ok):
+    path = user_module(tmp_path, f"import numpy as np\nclass C:\n    def act(self, obs):\n"
+                       f"        return {ok}\n")
+    out = tmp_path / "o"
+    code, _, err = user_run(capsys, ["run", "follow", *USER, "--controller", f"{path}:C",
+                                     "--out", str(out)])
+    assert code == 0, err
+    rows = list(csv.DictReader((out / "trajectory.csv").open()))
+    assert [float(r["u"]) for r in rows[:-1]] == [-1.0] * 4
+
+
+@pytest.mark.parametrize("where, source, status", [
+    ("act", "import time\nclass C:\n    def act(self, obs):\n        time.sleep(30)\n", 1),
+    ("act, a busy loop", "class C:\n    def act(self, obs):\n        while True:\n"
+     "            pass\n", 1),
+    ("import", "import time\ntime.sleep(30)\nclass C:\n    def act(self, obs):\n"
+     "        return 0.0\n", 2),
+    ("__init__", "class C:\n    def __init__(self):\n        while True:\n            pass\n"
+     "    def act(self, obs):\n        return 0.0\n", 2),
+])
+def test_user_code_time_guard(tmp_path, capsys, where, source, status):
+    path = user_module(tmp_path, source)
+    code, _, err = user_run(capsys, ["run", "follow", *USER, "--controller", f"{path}:C",
+                                     "--user-timeout", "0.3", "--out", str(tmp_path / "o")])
+    assert code == status
+    assert "took longer than 0.3 s" in err[-1] and "--user-timeout" in err[-1]
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "nan", "inf", "1e9"])
+def test_bad_user_timeout(tmp_path, capsys, value):
+    line = cli_error(capsys, ["run", "follow", *USER, "--controller", "idm", "--user-timeout",
+                              value, "--out", str(tmp_path / "o")])
+    assert "--user-timeout" in line
+
+
+def test_debug_prints_the_user_traceback(tmp_path, capsys):
+    path = user_module(tmp_path, "class C:\n    def act(self, obs):\n        return 1 / 0\n")
+    assert main(["run", "follow", *USER, "--controller", f"{path}:C", "--debug",
+                 "--out", str(tmp_path / "o")]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" in err and "ZeroDivisionError" in err and f'"{path}", line 3' in err
+
+
+@pytest.mark.parametrize("source, status, phrase", [
+    ("import sys\nsys.exit(0)\n", 2, "called sys.exit(0)"),
+    ("import sys\nclass A:\n    def reset(self, seed):\n        sys.exit(0)\n"
+     "    def __call__(self, k, obs, plan):\n        return 0.0\n", 2, "reset() called sys.exit"),
+    ("import sys\nclass A:\n    def reset(self, seed):\n        pass\n"
+     "    def __call__(self, k, obs, plan):\n        if k == 2:\n            sys.exit(0)\n"
+     "        return 0.0\n", 1, "__call__() called sys.exit(0)"),
+    ("class A:\n    def reset(self, seed):\n        pass\n"
+     "    def __call__(self, k, obs, plan):\n        return '1'\n", 1, "returned '1' (str)"),
+])
+def test_user_adversary_failures(tmp_path, capsys, source, status, phrase):
+    path = user_module(tmp_path, source, "a.py")
+    out = tmp_path / "o"
+    code, _, err = user_run(capsys, ["run", "follow", *USER, "--controller", "idm",
+                                     "--set", "plant=highway", "--adversary", f"{path}:A",
+                                     "--out", str(out)])
+    assert code == status
+    assert "--adversary" in err[-1] and phrase in err[-1], err[-1]
+    if status == 1:
+        assert json.loads((out / "summary.json").read_text())["status"] == "failed"
+
+
+def test_sweep_records_user_code_failures(tmp_path, capsys):
+    """An episode whose user code exits or raises is a failed row with the reason, the report
+    lists it, the other episodes run and the sweep exits 1 (never 0 with rows missing)."""
+    path = user_module(tmp_path, "import sys\nclass C:\n    def reset(self, seed):\n"
+                       "        self.seed = seed\n    def act(self, obs):\n"
+                       "        if self.seed == 1:\n            sys.exit(0)\n"
+                       "        if self.seed == 2:\n            raise OSError('disk')\n"
+                       "        return -1.0\n")
+    out = tmp_path / "sw"
+    code = main(["sweep", "follow", "--seeds", "0:3", "--set", "steps=4", "--set", "horizon=3",
+                 "--set", "plant=model", "--set", "adversary=hard-brake",
+                 "--controller", f"{path}:C", "--workers", "1", "--quiet", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 1 and "2 of 3 episodes failed" in err and "Traceback" not in err
+    rows = {r["seed"]: r for r in csv.DictReader((out / "results.csv").open())}
+    assert rows["0"]["status"] == "ok" and rows["0"]["steps"] == "4"
+    assert rows["1"]["status"] == "failed" and "act() called sys.exit(0)" in rows["1"]["error"]
+    assert rows["2"]["status"] == "failed" and "raised OSError: disk" in rows["2"]["error"]
+    report = (out / "report.md").read_text()
+    assert "## Failed episodes" in report and "sys.exit(0)" in report and "OSError" in report
+
+
+def test_time_guard_restores_the_callers_alarm():
+    """call_user arms its own SIGALRM and gives back the caller's (pytest-timeout's, say)
+    handler and remaining time."""
+    import signal
+
+    from scenarios.controllers import UserCodeError, call_user
+
+    fired = []
+    old = signal.signal(signal.SIGALRM, lambda *a: fired.append(1))
+    signal.setitimer(signal.ITIMER_REAL, 50.0)
+    try:
+        assert call_user("f", "controller", 1.0, lambda x: x + 1, 1) == 2
+        with pytest.raises(UserCodeError, match="took longer than 0.05 s"):
+            call_user("f", "controller", 0.05, lambda: [None for _ in iter(int, 1)])
+        left, _ = signal.getitimer(signal.ITIMER_REAL)
+        assert 40.0 < left <= 50.0 and not fired
+        assert signal.getsignal(signal.SIGALRM) is not signal.SIG_DFL
+        signal.setitimer(signal.ITIMER_REAL, 0.01)  # the caller's handler is back
+        import time
+        time.sleep(0.2)
+        assert fired
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
+
+
+def test_time_guard_off_the_main_thread():
+    """From another thread (no signals there) the call runs in a thread joined with the
+    timeout; exits and exceptions are reported the same way."""
+    import threading
+    import time
+
+    from scenarios.controllers import UserCodeError, call_user
+
+    errors = []
+
+    def body():
+        for fn in (lambda: time.sleep(5), lambda: exit(4), lambda: 1 / 0):
+            try:
+                call_user("g", "controller", 0.2, fn)
+            except UserCodeError as exc:
+                errors.append(str(exc))
+        errors.append(call_user("g", "controller", 1.0, lambda: "fine"))
+
+    t = threading.Thread(target=body)
+    t.start()
+    t.join(10)
+    assert "took longer than 0.2 s" in errors[0]
+    assert "called sys.exit(4)" in errors[1]
+    assert "raised ZeroDivisionError" in errors[2]
+    assert errors[3] == "fine"
