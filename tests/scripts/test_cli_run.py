@@ -158,3 +158,165 @@ def test_same_seed_same_trajectory(tmp_path):
         rows.append([{k: v for k, v in r.items() if k != "latency_ms"}
                      for r in read_rows(tmp_path / name / "trajectory.csv")])
     assert rows[0] == rows[1]
+
+
+# ======================================================================= no run lost (issue 19)
+
+TINY = ["--steps", "3", "--horizon", "3", "--set", "plant=model"]
+EXITS_AT_STEP_2 = ("import sys\nclass C:\n    k = 0\n    def act(self, obs):\n        C.k += 1\n"
+                   "        if C.k == 3:\n            sys.exit(0)\n        return -1.0\n")
+
+
+def snapshot(d: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(d.iterdir())}
+
+
+def no_leftovers(parent: Path) -> None:
+    """No staging folder or lock file is left beside the runs."""
+    left = [p.name for p in parent.iterdir() if ".partial-" in p.name or p.name.endswith(".lock")]
+    assert left == []
+
+
+def test_force_keeps_the_old_run_when_the_new_one_fails(tmp_path, capsys):
+    out = tmp_path / "r"
+    assert main(["run", "follow", *TINY, "--out", str(out)]) == 0
+    old = snapshot(out)
+    ctrl = tmp_path / "c.py"
+    ctrl.write_text(EXITS_AT_STEP_2)
+    # fails mid-episode: the old run stays as it was, the attempt goes to r.failed
+    code, _, err = run(capsys, "run", "follow", *TINY, "--out", str(out), "--force",
+                       "--controller", f"{ctrl}:C")
+    assert code == 1 and "Traceback" not in err
+    assert snapshot(out) == old
+    failed = tmp_path / "r.failed"
+    assert f"the old run in {out} is kept" in err and str(failed) in err
+    s = json.loads((failed / "summary.json").read_text())
+    assert s["status"] == "failed" and s["steps"] == 2 and "sys.exit(0)" in s["failure"]
+    assert len(read_rows(failed / "trajectory.csv")) == 3
+    # refused before the episode (bad input): nothing written anywhere
+    code, _, err = run(capsys, "run", "follow", *TINY, "--out", str(out), "--force",
+                       "--set", "gap0=-1")
+    assert code == 2 and snapshot(out) == old
+    # the episode crashes (an internal error): the old run stays too
+    import scenarios.episode as episode
+
+    def crash(*a, **k):
+        raise KeyboardInterrupt
+
+    real, episode.run_episode = episode.run_episode, crash
+    try:
+        assert main(["run", "follow", *TINY, "--out", str(out), "--force"]) == 130
+    finally:
+        episode.run_episode = real
+    assert snapshot(out) == old
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.py", "r", "r.failed"]
+
+
+def test_force_replaces_only_the_run_files_once_the_new_run_is_written(tmp_path):
+    out = tmp_path / "r"
+    assert main(["run", "follow", *TINY, "--seed", "1", "--out", str(out)]) == 0
+    (out / "episode.gif").write_bytes(b"GIF89a stale")  # an old run's animation
+    (out / "notes.txt").write_text("mine")  # not a run's file: never touched
+    assert main(["run", "follow", *TINY, "--seed", "2", "--out", str(out), "--force"]) == 0
+    assert json.loads((out / "summary.json").read_text())["seed"] == 2
+    assert not (out / "episode.gif").exists() and (out / "notes.txt").read_text() == "mine"
+    no_leftovers(tmp_path)
+
+
+def test_a_failed_run_into_a_fresh_folder_keeps_what_it_ran(tmp_path, capsys):
+    ctrl = tmp_path / "c.py"
+    ctrl.write_text(EXITS_AT_STEP_2)
+    out = tmp_path / "r"
+    code, stdout, err = run(capsys, "run", "follow", *TINY, "--out", str(out), "--quiet",
+                            "--controller", f"{ctrl}:C")
+    assert code == 1 and stdout.strip() == str(out)
+    assert sorted(p.name for p in out.iterdir()) == ["summary.json", "trajectory.csv",
+                                                      "trajectory.png"]
+    assert json.loads((out / "summary.json").read_text())["status"] == "failed"
+    no_leftovers(tmp_path)
+
+
+def test_a_run_holding_the_folder_refuses_a_second(tmp_path, capsys, monkeypatch):
+    """While one run holds --out (its flock), another is refused at once, before any work;
+    the default folder is skipped, so it takes the next free one."""
+    from scripts.cli.run import _Lock
+
+    out = tmp_path / "r"
+    lock = _Lock.take(out)
+    try:
+        code, _, err = run(capsys, "run", "follow", *TINY, "--out", str(out))
+        assert code == 2 and "being written by another rhsim run" in err
+        assert len(err.strip().splitlines()) == 1 and not out.exists()
+        monkeypatch.chdir(tmp_path)
+        (tmp_path / "runs" / "follow-0").mkdir(parents=True)  # empty: claimed, in use
+        held = _Lock.take(tmp_path / "runs" / "follow-0")
+        try:
+            code, stdout, _ = run(capsys, "run", "follow", *TINY, "--quiet")
+            assert code == 0 and stdout.strip() == str(Path("runs") / "follow-0-1")
+            assert not any((tmp_path / "runs" / "follow-0").iterdir())
+        finally:
+            held.release()
+    finally:
+        lock.release()
+    assert _Lock.take(out) is not None  # released
+
+
+def test_concurrent_runs_never_share_a_folder(tmp_path):
+    """Two processes into one --out: one runs, the other is refused (exit 2), never both
+    exiting 0 with one run lost. (Two runs taking the default folder at once:
+    test_a_run_holding_the_folder_refuses_a_second.)"""
+    env = {k: v for k, v in os.environ.items() if k != "SDL_VIDEODRIVER"}
+    repo = Path(__file__).resolve().parents[2]
+    env["PYTHONPATH"] = str(repo)
+
+    def start(*argv):
+        return subprocess.Popen([sys.executable, "-m", "scripts.cli", "run", "follow", *TINY,
+                                 "--quiet", *argv], cwd=tmp_path, env=env, text=True,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+    procs = [start("--out", "same"), start("--out", "same")]
+    done = [(p.communicate(timeout=120), p.returncode) for p in procs]
+    assert sorted(d[1] for d in done) == [0, 2], done
+    refused = [err for (_, err), code in done if code == 2][0]
+    assert "being written by another rhsim run" in refused or "not empty" in refused
+    assert json.loads((tmp_path / "same" / "summary.json").read_text())["steps"] == 3
+    no_leftovers(tmp_path)
+
+
+@pytest.mark.parametrize("name, why", [
+    ("../../escaped", "path separator"), ("/tmp/abs", "path separator"),
+    ("a\\u0000b", "control character"), ("..", "starts with '.'"), ("", "is empty"),
+])
+def test_a_scenario_name_cannot_leave_runs(tmp_path, capsys, monkeypatch, name, why):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "deep" / "er").mkdir(parents=True)
+    f = tmp_path / "deep" / "er" / "s.toml"
+    f.write_text(f'[scenario]\nbase = "follow"\nname = "{name}"\n')
+    code, _, err = run(capsys, "run", str(f), *TINY)
+    assert code == 2 and "[scenario.name]" in err and why in err, err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["deep", "er", "s.toml"]
+
+
+def test_a_window_longer_than_the_run_is_refused_before_it_runs(tmp_path, capsys, monkeypatch):
+    import scenarios.episode as episode
+
+    def boom(*a, **k):
+        raise AssertionError("the episode must not start")
+
+    monkeypatch.setattr(episode, "run_episode", boom)
+    for key, text in (("guarantee", "gap >= 5 & F[0,4](v >= 0)"), ("assume", "G[0,5](vl >= 0)")):
+        code, _, err = run(capsys, "run", "follow", *TINY, "--horizon", "5",
+                           "--set", f"{key}={text}", "--out", str(tmp_path / "o"))
+        assert code == 2 and f"[{key}]" in err and "more than the run's 3 steps" in err, err
+        assert not (tmp_path / "o").exists()
+    code, _, err = run(capsys, "sweep", "follow", "--seeds", "0:2", "--set", "steps=3",
+                       "--set", "horizon=5", "--set", "guarantee=F[0,4](v >= 0)",
+                       "--out", str(tmp_path / "sw"))
+    assert code == 2 and "[guarantee]" in err
+    import gymnasium as gym
+
+    from synth.errors import ProblemError
+
+    with pytest.raises(ProblemError, match=r"\[guarantee\].*more than the run's 3 steps"):
+        gym.make("rhsim/Follow-v0", steps=3, horizon=5, guarantee="F[0,4](v >= 0)")
