@@ -22,8 +22,14 @@ The object must satisfy :class:`Controller`: ``act(observation) -> acceleration`
 observation the numpy array ``(gap [m], v [m/s], vl [m/s])`` the ego sees and the acceleration
 in m/s^2; ``reset(seed)`` is optional and called at the start of each episode, and so is
 ``observe(u_applied, observation)``, called after each step with the command as applied and
-the next observation. The command is clipped to ``[a_min, a_max]``; a non-finite command is an
-error naming the controller.
+the next observation. The command is clipped to ``[a_min, a_max]``.
+
+Every call into user code goes through :func:`call_user`: its stdout goes to stderr, and an
+exception, a ``sys.exit``, a call longer than the time guard (:data:`USER_TIMEOUT_S`, 5 s per
+call; ``--user-timeout``) or a command that is not one finite real number
+(:func:`_acceleration`) is a :class:`UserCodeError` naming the object, the call and the file
+and line. ``rhsim run`` exits 2 on one raised while the code is imported or built, 1 on one
+raised during the episode (:func:`scenarios.episode.run_episode` then keeps the steps run).
 
 ``--adversary my_adv.py:Lead`` works the same way for the lead; the object satisfies
 :class:`scenarios.adversaries.Adversary`: ``reset(seed)`` and ``__call__(k, obs, plan) ->
