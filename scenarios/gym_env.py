@@ -25,8 +25,12 @@ speeds within ``[-V, V]`` with ``V = 40 + a_max T + 1`` (highway-env's soft spee
 ``[-2 V T - 10, gap0 + 2 V T steps + 10]``, what the two cars can reach in ``steps`` steps.
 
 An episode is **truncated** after the scenario's ``steps`` policy steps and **terminated** on
-a collision. ``info`` holds ``gap`` [m], ``robustness`` (the run's robustness so far: the
-minimum of ``rho(phi, t)`` over the executed steps, ``phi`` the scenario's
+a collision; ``step()`` after either raises ``RuntimeError`` until ``reset()``. An action of
+another shape than ``(1,)`` (or a scalar), a non-number or a non-finite number is a
+``ValueError`` (``TypeError`` for a non-number), never truncated.
+
+``info`` holds ``gap`` [m], ``robustness`` (the run's robustness so far: the minimum of
+``rho(phi, t)`` over the executed steps, ``phi`` the scenario's
 ``assume -> guarantee``), ``step_robustness`` (``rho(phi)`` at the new state), ``phi_held``
 (``robustness >= 0`` and no collision), ``collided``, ``lead_switched`` (the cut-in car is
 now the lead), ``lead_accel`` [m/s^2] (the adversary's command) and ``k`` (steps done).
@@ -60,6 +64,29 @@ def register_envs() -> None:
         if env_id not in gym.registry:
             gym.register(id=env_id, entry_point="scenarios.gym_env:ScenarioEnv",
                          kwargs={"scenario": name})
+
+
+def _action(action) -> float:
+    """The ego's acceleration from an action of the space ``Box(a_min, a_max, (1,))``: one
+    finite real number, of shape ``(1,)`` (or a scalar). Anything else is a ``ValueError``
+    (a ``TypeError`` for a non-number) naming what was given; it is never truncated."""
+    from synth.errors import InputError, InputTypeError
+
+    try:
+        arr = np.asarray(action)
+    except Exception as exc:  # noqa: BLE001 -- a ragged list, an object numpy refuses
+        raise InputError(f"action must be an array of shape (1,), got {action!r}: {exc}"
+                         ) from None
+    if arr.shape not in ((), (1,)):
+        raise InputError(f"action must have shape (1,) (the ego's acceleration [m/s^2]), got "
+                         f"shape {arr.shape}")
+    if arr.dtype.kind not in "iuf":
+        raise InputTypeError(f"action must be a real number [m/s^2], got {arr.dtype} "
+                             f"{action!r}")
+    u = float(arr.reshape(-1)[0])
+    if not np.isfinite(u):
+        raise InputError(f"action must be finite, got {u!r}")
+    return u
 
 
 class ScenarioEnv(gym.Env):
@@ -101,6 +128,7 @@ class ScenarioEnv(gym.Env):
         self.action_space = spaces.Box(np.float32(sc.a_min), np.float32(sc.a_max), shape=(1,),
                                        dtype=np.float32)
         self._world = None
+        self._done = ""  # why the episode is over (step() then refuses), "" while running
 
     # ------------------------------------------------------------------ gymnasium API
 
@@ -118,13 +146,17 @@ class ScenarioEnv(gym.Env):
         self._states, self._us, self._ws = [x], [], []
         self._k = 0
         self._x = x
+        self._done = ""
         return self._obs(x), self._info(x, math.inf, math.inf, 0.0)
 
     def step(self, action):
         if self._world is None:
             raise RuntimeError("call reset() before step()")
+        if self._done:
+            raise RuntimeError(f"the episode is over ({self._done}): call reset() before "
+                               "step()")
         sc = self.scenario
-        u = float(np.clip(np.asarray(action, dtype=float).reshape(-1)[0], sc.a_min, sc.a_max))
+        u = float(np.clip(_action(action), sc.a_min, sc.a_max))
         w = float(self._adv(self._k, self._x, None))
         x = self._world.step(u, w)
         self._us.append(float(self._world.applied[0]) if self._world.applied else u)
@@ -142,6 +174,9 @@ class ScenarioEnv(gym.Env):
         if collided:
             reward -= COLLISION_PENALTY
         truncated = self._k >= sc.steps and not collided
+        if collided or truncated:
+            self._done = (f"terminated by a collision at step {self._k}" if collided else
+                          f"truncated after {self._k} steps")
         return (self._obs(x), float(reward), collided, truncated,
                 self._info(x, rho_so_far, rho_step, w))
 

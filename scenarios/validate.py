@@ -121,6 +121,10 @@ def check_cross(sc) -> None:
         raise ProblemError(f"v_cap ({_g(sc.v_cap)} m/s) must be <= v_max ({_g(sc.v_max)} m/s): "
                            "the terminal condition's speed bound must keep the speed limit",
                            key="v_cap")
+    if not sc.al_min < sc.al_max:
+        raise ProblemError(f"al_min ({_g(sc.al_min)} m/s^2) must be < al_max "
+                           f"({_g(sc.al_max)} m/s^2): the lead's acceleration range",
+                           key="al_min")
     if not sc.vl_min < sc.vl_max:
         raise ProblemError(f"vl_min ({_g(sc.vl_min)} m/s) must be < vl_max ({_g(sc.vl_max)} "
                            "m/s): the lead's speed range", key="vl_min")
@@ -136,6 +140,7 @@ def check_cross(sc) -> None:
     for key in ("guarantee", "assume"):
         if getattr(sc, key):
             _check_fits_the_run(check_formula(getattr(sc, key), key, sc.horizon), key, sc.steps)
+    _check_window(sc)
     sc.world(0)  # the world's own checks (speeds within highway-env's, ...) before any episode
     if sc.v_target > sc.v_max:
         raise ProblemError(f"v_target ({_g(sc.v_target)} m/s) must be <= v_max "
@@ -168,6 +173,24 @@ def check_name(name: str) -> None:
         raise ProblemError(f"name {name!r} {bad}; a scenario name names its run folder "
                            "runs/NAME-SEED: use letters, digits and - _ (e.g. my-follow)",
                            key="name")
+
+
+def _check_window(sc) -> None:
+    """A window of the receding-horizon loop (:func:`mpc.spec.window_problem`) has ``hp + H
+    + M`` steps -- the executed past it keeps, the horizon, the terminal's look-ahead (the
+    steps braking to a stop takes, more at a higher ``policy_frequency``) -- and must fit in
+    the synthesizer's limit, or every step of the run would fail."""
+    spec, system = sc.spec(), sc.system()
+    history = sc.rhc_config().history
+    hp = history if history is not None else min(sc.horizon, spec.lookback(system))
+    M = spec.lookahead(system)
+    total = hp + sc.horizon + M
+    if total > MAX_HORIZON:
+        key = "policy_frequency" if M > MAX_HORIZON // 2 else "horizon"
+        raise ProblemError(f"a window of the loop would span {total} steps (past {hp} + "
+                           f"horizon {sc.horizon} + the terminal's look-ahead {M} at "
+                           f"policy_frequency {sc.policy_frequency} Hz), over the limit of "
+                           f"{MAX_HORIZON}: lower horizon or policy_frequency", key=key)
 
 
 def _check_fits_the_run(phi, key: str, steps: int) -> None:

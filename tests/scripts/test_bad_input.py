@@ -182,6 +182,10 @@ RUN = [
     (["--set", "adversary=bogus"], "[adversary]"),
     (["--set", "v_target=50"], "[v_target]"),
     (["--set", "ego_speed0=100"], "[ego_speed0]"),
+    (["--set", "al_min=0", "--set", "al_max=0"], "[al_min]: al_min (0 m/s^2) must be < al_max"),
+    (["--set", "policy_frequency=1000", "--set", "simulation_frequency=1000"],
+     "[policy_frequency]: a window of the loop would span 5844 steps"),
+    (["--set", "name=../x"], "[name]"),
 ]
 
 
@@ -650,3 +654,53 @@ def test_time_guard_off_the_main_thread():
     assert "called sys.exit(4)" in errors[1]
     assert "raised ZeroDivisionError" in errors[2]
     assert errors[3] == "fine"
+
+
+# ============================================================================ gymnasium actions
+
+
+@pytest.mark.parametrize("action, exc, phrase", [
+    (np.zeros((2, 2)), InputError, "shape (2, 2)"),
+    (np.zeros(3), InputError, "shape (3,)"),
+    ([], InputError, "shape (0,)"),
+    ([[1.0, 2.0], [3.0]], InputError, "shape (1,)"),
+    ("x", InputTypeError, "real number"),
+    (np.array([1 + 1j]), InputTypeError, "complex128"),
+    (np.array([np.nan]), InputError, "finite"),
+])
+def test_gym_refuses_actions_outside_its_space(action, exc, phrase):
+    import gymnasium as gym
+
+    env = gym.make("rhsim/Follow-v0", steps=3, plant="model").unwrapped
+    env.reset(seed=0)
+    with pytest.raises(exc) as info:
+        env.step(action)
+    assert phrase in str(info.value)
+    assert env._k == 0  # nothing moved
+    env.close()
+
+
+def test_gym_step_after_the_end_is_refused():
+    import gymnasium as gym
+
+    env = gym.make("rhsim/Follow-v0", steps=2, plant="model").unwrapped
+    env.reset(seed=0)
+    assert env.step(np.array([0.0], np.float32))[3] is False
+    assert env.step(np.float32(0.0))[3] is True  # a scalar is the same action
+    with pytest.raises(RuntimeError, match="truncated after 2 steps"):
+        env.step([0.0])
+    env.reset(seed=0)  # a new episode runs again
+    assert env.step([0.0])[3] is False
+    # a collision terminates, and then steps are refused too
+    env = gym.make("rhsim/Follow-v0", steps=20, plant="model", gap0=1, ego_speed0=30,
+                   lead_speed0=0, vl_min=0).unwrapped
+    env.reset(seed=0)
+    done = False
+    for _ in range(20):
+        _, _, terminated, truncated, info = env.step([env.scenario.a_max])
+        if terminated:
+            done = True
+            break
+    assert done and info["collided"]
+    with pytest.raises(RuntimeError, match="terminated by a collision"):
+        env.step([0.0])
