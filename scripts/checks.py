@@ -37,8 +37,8 @@ def figure_formats() -> dict[str, str]:
 
 def _writable_parent(p: Path, flag: str) -> None:
     anc = p.parent if str(p.parent) else Path(".")
-    while not anc.exists():
-        anc = anc.parent
+    if not anc.exists():  # refused now: the figure is drawn after the work
+        raise InputError(f"{flag}: cannot write {p}: the directory {anc} does not exist")
     if not anc.is_dir():
         raise InputError(f"{flag}: cannot write {p}: {anc} is not a directory")
     if not os.access(anc, os.W_OK | os.X_OK):

@@ -35,6 +35,10 @@ class ShapeError(SynthError, ValueError):
     """A matrix or vector has the wrong shape, or names do not match dimensions."""
 
 
+class ShapeTypeError(ShapeError, TypeError):
+    """A matrix or vector of the wrong type (a string, None, a number): also a TypeError."""
+
+
 class BoundsError(SynthError, ValueError):
     """An input or disturbance set is empty, unbounded or malformed."""
 

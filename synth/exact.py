@@ -61,7 +61,14 @@ from typing import Any
 import numpy as np
 import z3
 
-from .errors import ProblemError, ShapeError, SolverTimeout, SynthError
+from .errors import (
+    InputError,
+    ProblemError,
+    ProblemTypeError,
+    ShapeError,
+    SolverTimeout,
+    SynthError,
+)
 from .stl import (
     Always,
     And,
@@ -125,8 +132,8 @@ def satisfiable(problem, controls: Any, formula: Formula | str, *,
 
         formula = parse(formula)
     if not isinstance(formula, Formula):
-        raise ProblemError(f"formula must be an STL Formula or text, got "
-                           f"{type(formula).__name__}")
+        raise ProblemTypeError(f"formula must be an STL Formula or text, got "
+                               f"{type(formula).__name__}")
     u = _controls(problem, controls)
     bad = _first_input_outside(problem, u)
     if bad is not None:
@@ -469,8 +476,13 @@ def exact_value(v: Any, where: str = "value") -> Fraction:
             raise ProblemError(f"{where} must be a finite number, got {v!r}")
         return Fraction(v)
     if isinstance(v, str):
+        from .stl import _check_number_text
+
         try:
+            _check_number_text(v)  # no billion-digit integers ("1e999999999")
             return Fraction(v.strip())
+        except InputError as exc:
+            raise ProblemError(f"{where} must be a number: {exc}") from None
         except (ValueError, ZeroDivisionError) as exc:
             raise ProblemError(f"{where} must be a number, got the string {v!r}") from exc
     raise ProblemError(f"{where} must be a number (Fraction, int, float or a string such as "

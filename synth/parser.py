@@ -71,6 +71,7 @@ from fractions import Fraction
 from .errors import InputTypeError, SpecSyntaxError
 from .stl import (
     FALSE,
+    MAX_NUMBER_TEXT,
     TRUE,
     Always,
     Eventually,
@@ -145,7 +146,11 @@ def _tokenize(text: str) -> list[_Token]:
                 raise SpecSyntaxError(
                     f"a number cannot be followed directly by a name: write "
                     f"'{m.group()}*{text[j:k]}' for a product", text, j)
-            if m.group(1) is not None and abs(int(m.group(1))) > _MAX_EXPONENT:
+            if len(m.group()) > MAX_NUMBER_TEXT:
+                raise SpecSyntaxError(
+                    f"the number {m.group()[:20]}... has {len(m.group())} characters, more "
+                    f"than {MAX_NUMBER_TEXT}", text, i)
+            if m.group(1) is not None and abs(int(m.group(1)[:12])) > _MAX_EXPONENT:
                 raise SpecSyntaxError(
                     f"exponent of {m.group()!r} is too large (at most {_MAX_EXPONENT} in size)",
                     text, i)

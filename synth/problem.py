@@ -94,8 +94,8 @@ class Problem:
             except SpecSyntaxError as exc:
                 raise ProblemError(str(exc), src, "spec.formula") from exc
         if not isinstance(self.formula, Formula):
-            raise ProblemError(f"formula must be an STL Formula or text, got "
-                               f"{type(self.formula).__name__}", src, "spec.formula")
+            raise ProblemTypeError(f"formula must be an STL Formula or text, got "
+                                   f"{type(self.formula).__name__}", src, "spec.formula")
         H = validate.check_horizon(self.horizon, src)
         set_(self, "horizon", H)
         sysm = self.system

@@ -66,15 +66,43 @@ def to_fraction(x: Number) -> Fraction:
             raise InputError(f"expected a finite number, got {x!r}")
         return Fraction(repr(xf))
     if isinstance(x, str):
+        _check_number_text(x)
         try:
             return Fraction(x)
         except (ValueError, ZeroDivisionError) as exc:
-            raise InputError(f"expected a number, got {x!r}") from exc
+            raise InputError(f"expected a number, got {_short(x)}") from exc
     # numpy scalars and the like
     try:
         return to_fraction(float(x))
     except (TypeError, ValueError) as exc:
         raise InputTypeError(f"expected a number, got {type(x).__name__} {x!r}") from exc
+
+
+#: The longest number text :func:`to_fraction` reads, and the largest decimal exponent: far
+#: beyond every accepted magnitude (1e9) and resolution, and small enough that the exact
+#: rational is cheap (``Fraction("1e999999999")`` would build a billion-digit integer).
+MAX_NUMBER_TEXT = 1000
+MAX_EXPONENT = 400
+_EXPONENT = re.compile(r"[eE]\s*([+-]?\d+)\s*$")
+
+
+def _check_number_text(x: str) -> None:
+    """Refuse number text whose exact value would be too costly to build (a hang, not an
+    answer): longer than :data:`MAX_NUMBER_TEXT`, or a decimal exponent beyond
+    :data:`MAX_EXPONENT` in size."""
+    if len(x) > MAX_NUMBER_TEXT:
+        raise InputError(f"expected a number of at most {MAX_NUMBER_TEXT} characters, got "
+                         f"{len(x)} characters ({_short(x)})")
+    m = _EXPONENT.search(x)
+    if m and abs(int(m.group(1)[:12])) > MAX_EXPONENT:
+        big = not m.group(1).startswith("-")
+        raise InputError(f"expected a number, got {_short(x)}: its exponent is out of range "
+                         f"(|e| <= {MAX_EXPONENT}){'; too large' if big else ''}")
+
+
+def _short(x: str) -> str:
+    text = repr(x)
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 class Formula:

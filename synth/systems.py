@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import BoundsError, ProblemError, ShapeError, SynthError
+from .errors import BoundsError, ProblemError, ShapeError, ShapeTypeError, SynthError
 from .stl import _NAME, Formula, read_times, to_fraction
 
 __all__ = [
@@ -209,7 +209,8 @@ def _as_rows(name: str, M: Any) -> list[list[Any]] | list[Any]:
                              f"(shape {M.shape})")
         return M.tolist() if M.ndim > 0 else [M.item()]
     if isinstance(M, (str, bytes)) or not isinstance(M, Sequence):
-        raise ShapeError(f"{name} must be a matrix (a list of rows or a numpy array), got {M!r}")
+        raise ShapeTypeError(f"{name} must be a matrix (a list of rows or a numpy array), got "
+                             f"{type(M).__name__} {M!r}")
     rows = list(M)
     if any(isinstance(r, np.ndarray) or (isinstance(r, Sequence) and not isinstance(r, str))
            for r in rows):
@@ -333,7 +334,7 @@ class LinearSystem:
         w_names = _names("disturbance", disturbances, "w", None)
 
         if A is None:
-            raise ShapeError("A must be a square matrix, got None")
+            raise ShapeTypeError("A must be a square matrix, got None")
         rows = _as_rows("A", A)
         n_rows = len(rows)
         if rows and not isinstance(rows[0], list):

@@ -73,6 +73,7 @@ def is_number(x: Any) -> bool:
 def read_text_file(path, what: str = "file", limit: int = MAX_FILE_BYTES) -> str:
     """The UTF-8 text of ``path``, refusing non-regular files, files over ``limit`` bytes and
     bytes that are not UTF-8 (a :class:`ProblemError` naming the file)."""
+    import stat
     from pathlib import Path
 
     p = Path(path)
@@ -82,6 +83,10 @@ def read_text_file(path, what: str = "file", limit: int = MAX_FILE_BYTES) -> str
             raise ProblemError("no such file", src)
         if p.is_dir():
             raise ProblemError(f"is a directory, expected a {what}", src)
+        mode = p.stat().st_mode
+        if stat.S_ISFIFO(mode) or stat.S_ISSOCK(mode):  # reading would wait for a writer
+            kind = "a FIFO (named pipe)" if stat.S_ISFIFO(mode) else "a socket"
+            raise ProblemError(f"is {kind}, expected a {what} (a regular file)", src)
         with p.open("rb") as fh:  # a device such as /dev/zero is read only up to the limit
             data = fh.read(limit + 1)
     except OSError as exc:
@@ -286,6 +291,10 @@ def _check_growth(problem) -> None:
 # --------------------------------------------------------------------------- solve
 
 
+#: Seeds go to numpy's default_rng and Z3, which take non-negative integers.
+MAX_SEED = 2**32 - 1
+
+
 def check_solve_args(*, method, game, eps, timeout_s, seed, methods, games) -> None:
     """The arguments of :func:`synth.solve`, checked before anything is encoded (each
     solver's options check themselves when they are made; the caller checks that ``problem``
@@ -298,6 +307,8 @@ def check_solve_args(*, method, game, eps, timeout_s, seed, methods, games) -> N
     check_timeout(timeout_s, key="timeout_s")
     if not is_int(seed):
         raise InputTypeError(f"seed must be an integer, got {_tname(seed)}")
+    if not 0 <= seed <= MAX_SEED:
+        raise InputError(f"seed must be an integer in 0..{MAX_SEED}, got {seed}")
 
 
 def check_options_int(name: str, v: Any) -> None:

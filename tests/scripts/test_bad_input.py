@@ -704,3 +704,45 @@ def test_gym_step_after_the_end_is_refused():
     assert done and info["collided"]
     with pytest.raises(RuntimeError, match="terminated by a collision"):
         env.step([0.0])
+
+
+# ======================================================================= numbers, files (issue 19)
+
+
+@pytest.mark.parametrize("call, exc, phrase", [
+    (lambda: car_problem(eps="1e999999999"), ProblemError, "exponent is out of range"),
+    (lambda: car_problem(x0=["1e999999999", 20, 20]), ProblemError, "[system.x0]"),
+    (lambda: car_problem(x0=["1e-999999999", 20, 20]), ProblemError, "exponent"),
+    (lambda: car_problem(eps="1" * 2000), ProblemError, "at most 1000 characters"),
+    (lambda: car_problem(formula="G[1,3](gap >= " + "9" * 5000 + ")"), ProblemError,
+     "5000 characters"),
+    (lambda: synth.verify(car_problem(), [["1e999999999"]] * 10), ProblemError,
+     "controls[0][0]"),
+    (lambda: synth.solve(car_problem(), seed=-1), InputError, "seed must be an integer in 0.."),
+    (lambda: car_problem(formula=123), TypeError, "formula must be an STL Formula"),
+    (lambda: LinearSystem(A="abc", B=[[1]], C=[[1]]), TypeError, "A must be a matrix"),
+    (lambda: LinearSystem(A=None, B=[[1]], C=[[1]]), TypeError, "A must be a square matrix"),
+])
+def test_numbers_that_would_hang_and_wrong_types(call, exc, phrase):
+    with pytest.raises(exc) as info:
+        call()
+    assert isinstance(info.value, SynthError) and isinstance(info.value, ValueError)
+    assert phrase in str(info.value)
+
+
+def test_a_fifo_is_refused_without_waiting_for_a_writer(tmp_path, capsys):
+    import os
+
+    fifo = tmp_path / "p.toml"
+    os.mkfifo(fifo)
+    assert "is a FIFO" in cli_error(capsys, ["solve", str(fifo)])
+    assert "is a FIFO" in cli_error(capsys, ["run", str(fifo)])
+
+
+@pytest.mark.parametrize("argv", [
+    ["solve", str(CAR), "--boxes-png", "{tmp}/missing/b.png"],
+    ["games", "--horizon", "2", "--png", "{tmp}/missing/D.png"],
+])
+def test_a_figure_into_a_missing_folder_is_refused_first(tmp_path, capsys, argv):
+    line = cli_error(capsys, [a.format(tmp=tmp_path) for a in argv])
+    assert "does not exist" in line and "missing" in line
