@@ -35,10 +35,11 @@ def test_every_scenario_and_adversary_is_safe(name, adversary):
         if sc.band:  # platoon: the gap also stays below the band's top
             assert r.states[:, 0].max() <= sc.d_max
         # the run's robustness is G(phi) recomputed independently by the reference evaluator
-        trace = {"gap": r.states[:-1, 0], "v": r.states[:-1, 1], "vl": r.states[:-1, 2]}
+        # over every state, the final one included, and equal to it (not merely above it)
+        trace = {"gap": r.states[:, 0], "v": r.states[:, 1], "vl": r.states[:, 2]}
         phi = sc.spec().phi
-        direct = min(robustness(phi, trace, t) for t in range(len(r.u)))
-        assert direct >= r.robustness - 1e-9
+        direct = min(robustness(phi, trace, t) for t in range(len(r.states)))
+        assert abs(direct - r.robustness) <= 1e-9, (direct, r.robustness)
 
 
 def test_idm_baseline_violates_phi_where_rhc_is_safe():

@@ -65,9 +65,12 @@ def test_env_dominant_game(capsys):
 
 
 def test_tiny_timeout_is_unknown_not_an_error(capsys):
+    """Honoured: CAR is dominant without a budget; 1 us runs out before the first oracle
+    call on any machine, so the answer is unknown for time (exit 0, not an error)."""
     assert main(["solve", CAR, "--timeout", "1e-6", "--json"]) == 0
     obj = json.loads(capsys.readouterr().out)
-    assert obj["verdict"] in ("unknown", "dominant")
+    assert obj["verdict"] == "unknown" and obj["oracle_calls"] == 0
+    assert "time budget" in obj["reason"]
 
 
 def _one_line_error(capsys, argv) -> str:

@@ -163,6 +163,19 @@ def check_bound(res) -> None:
     if res.method == "eps-cegis" and res.lipschitz:
         r_min = res.eps / res.lipschitz
         assert all(r >= r_min * (1 - 1e-6) for _, r in res.boxes), "box below R_min (Lemma 1)"
+    check_packing(res)
+
+
+def check_packing(res) -> None:
+    """What Lemma 1's count rests on, checked on the run itself (the bound is often 1e17 or
+    more, which no run approaches): every removed box is centred outside the open boxes
+    removed before it (the candidate was chosen there), so the centres are a packing whose
+    size the volume argument bounds. A solver that re-proposed a removed candidate fails."""
+    boxes = res.boxes_exact
+    for j, (cj, _, _) in enumerate(boxes):
+        for i, (ci, ri, _) in enumerate(boxes[:j]):
+            assert max(abs(a - b) for a, b in zip(cj, ci, strict=True)) >= ri, (
+                f"box {j} is centred inside box {i} (radius {ri})")
 
 
 # =========================================================================== paper examples
@@ -361,7 +374,9 @@ def test_tiny_timeout_gives_unknown_with_statistics(method):
     assert res.verdict == "unknown"
     assert res.controls is None and res.controls_exact is None
     assert "budget" in res.reason or "time" in res.reason
-    assert res.seconds > 0 and res.oracle_calls >= 0 and res.iterations >= 0
+    # the budget stops the search at the first check: at most the call under way (unbudgeted,
+    # eps-cegis makes 48 calls here and memoryless 40)
+    assert res.seconds > 0 and res.oracle_calls <= 1 and res.iterations <= 1
     assert res.to_json()["verdict"] == "unknown"
 
 

@@ -209,6 +209,11 @@ def test_bad_arguments():
 
 
 def test_timeout_gives_unknown():
+    """The budget is honoured: the game is decided without one (14 oracle calls), and with
+    1 us -- spent before the first call, whatever the machine -- it is unknown for time."""
     p = random_game(24)
-    res = solve_reactive(p, timeout_s=0.01)
-    assert res.verdict in ("unknown", "reactive")
+    free = solve_reactive(p)
+    assert free.verdict != "unknown" and free.oracle_calls > 0
+    res = solve_reactive(p, timeout_s=1e-6)
+    assert res.verdict == "unknown" and "time budget" in res.reason
+    assert res.oracle_calls == 0
