@@ -232,8 +232,12 @@ class RunDir:
                                     "choose another directory")
         try:
             existed = out.is_dir()
-            had_run = existed and any(out.iterdir())
-            checks.fresh_output_dir(out, "--out", force=force)  # refuses, or creates it
+            had_run = existed and _has_files(out)
+            if had_run and not force:
+                raise checks.InputError(f"--out: {out} exists and is not empty; choose another "
+                                        "directory, leave out --out for a fresh one, or add "
+                                        "--force to replace its run files")
+            checks.output_dir(out, "--out")  # created now, so a bad one costs no episode
         except BaseException:
             lock.release()
             raise
@@ -247,12 +251,12 @@ class RunDir:
         _make_parent(base)
         for i in range(100_000):
             candidate = base if i == 0 else base.with_name(f"{base.name}-{i}")
-            if candidate.exists() and (not candidate.is_dir() or any(candidate.iterdir())):
+            if candidate.exists() and (not candidate.is_dir() or _has_files(candidate)):
                 continue
             lock = _Lock.take(candidate)
             if lock is None:
                 continue  # another run is using it
-            if candidate.exists() and (not candidate.is_dir() or any(candidate.iterdir())):
+            if candidate.exists() and (not candidate.is_dir() or _has_files(candidate)):
                 lock.release()  # filled between our look and our lock
                 continue
             try:
@@ -268,8 +272,8 @@ class RunDir:
     def staging(self) -> Path:
         """The hidden sibling folder the run writes its files into (created on first use)."""
         if self._staging is None:
-            self._staging = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.partial-",
-                                                  dir=self.out.parent))
+            where, stem = _side(self.out)
+            self._staging = Path(tempfile.mkdtemp(prefix=f"{stem}.partial-", dir=where))
         return self._staging
 
     def commit(self, failed: bool = False) -> Path:
@@ -312,7 +316,8 @@ class _Lock:
 
     @staticmethod
     def path(d: Path) -> Path:
-        return d.parent / f".{d.name}.lock"
+        where, stem = _side(d)
+        return where / f"{stem}.lock"
 
     @classmethod
     def take(cls, d: Path) -> _Lock | None:
@@ -346,6 +351,27 @@ class _Lock:
             self.lock_path.unlink()
         os.close(self.fd)
         self.fd = -1
+
+
+#: The names a run's lock and staging folder take inside its directory (:func:`_side`).
+INSIDE = ".rhsim-run"
+
+
+def _side(d: Path) -> tuple[Path, str]:
+    """Where the lock file and the staging folder of directory ``d`` go, and their name stem:
+    beside it (``.NAME.lock``, ``.NAME.partial-XXXX``, the path resolved, so ``.`` and a
+    symlink name the real folder), or inside it (``.rhsim-run.lock``, ...) when its parent is
+    not writable (``--out /output`` in a container) and ``d`` is an existing directory."""
+    real = d.resolve()
+    parent = real.parent
+    if real.is_dir() and (real == parent or not os.access(parent, os.W_OK | os.X_OK)):
+        return real, INSIDE
+    return parent, f".{real.name}"
+
+
+def _has_files(d: Path) -> bool:
+    """``d`` holds something other than a run's own lock or staging folder."""
+    return any(not p.name.startswith(INSIDE + ".") for p in d.iterdir())
 
 
 def _make_parent(out: Path) -> None:

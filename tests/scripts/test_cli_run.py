@@ -320,3 +320,27 @@ def test_a_window_longer_than_the_run_is_refused_before_it_runs(tmp_path, capsys
 
     with pytest.raises(ProblemError, match=r"\[guarantee\].*more than the run's 3 steps"):
         gym.make("rhsim/Follow-v0", steps=3, horizon=5, guarantee="F[0,4](v >= 0)")
+
+
+def test_a_folder_whose_parent_is_read_only_keeps_its_lock_inside(tmp_path, capsys,
+                                                                   monkeypatch):
+    """``--out /output`` (a container's volume; / not writable): the lock and the staging
+    folder go inside the directory, and do not count as its content."""
+    import scripts.cli.run as run_mod
+
+    out = tmp_path / "vol"
+    out.mkdir()
+    real_access = os.access
+    monkeypatch.setattr(run_mod.os, "access",
+                        lambda p, m: False if Path(p) == tmp_path else real_access(p, m))
+    lock = run_mod._Lock.take(out)
+    assert lock.lock_path == out / ".rhsim-run.lock"
+    try:  # held: refused, even though the folder holds only the lock
+        code, _, err = run(capsys, "run", "follow", *TINY, "--out", str(out))
+        assert code == 2 and "being written by another rhsim run" in err
+    finally:
+        lock.release()
+    assert main(["run", "follow", *TINY, "--out", str(out)]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["certificates.jsonl", "summary.json",
+                                                      "trajectory.csv", "trajectory.png"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["vol"]  # nothing beside it
