@@ -325,6 +325,8 @@ def load_object(ref: str, flag: str = "--controller", timeout: float = USER_TIME
                            key=key)
     if where.endswith(".py") or "/" in where or Path(where).is_file():
         mod = _module_from_file(Path(where), flag, timeout)
+    elif where in sys.modules:  # already imported (or registered by the caller): as it is
+        mod = sys.modules[where]
     else:
         try:
             found = importlib.util.find_spec(where)
@@ -335,7 +337,7 @@ def load_object(ref: str, flag: str = "--controller", timeout: float = USER_TIME
             raise ProblemError(f"{flag} {ref!r}: cannot import {where!r}: no module named "
                                f"{where!r}", key=key)
         mod = call_user(f"{flag} {ref!r}: importing {where}", key, timeout,
-                        importlib.import_module, where, user_file=found.origin)
+                        lambda: importlib.import_module(where), user_file=found.origin)
     try:
         return getattr(mod, attr), getattr(mod, "__file__", None)
     except AttributeError:

@@ -187,6 +187,8 @@ def _out_dir(args, scenario) -> RunDir:
     """The run's directory, locked: ``--out`` (refused if another run holds it, or if it is
     not empty without ``--force``), else the first free ``runs/SCENARIO-SEED[-i]``."""
     if args.out is not None:
+        if not str(args.out).strip():  # Path("") would be "."
+            raise checks.InputError("--out: expected a directory, got an empty string")
         return RunDir.explicit(Path(args.out), force=args.force)
     # a fresh folder per run: never a silent overwrite
     return RunDir.fresh(Path("runs") / f"{scenario.name}-{args.seed}")
