@@ -81,6 +81,8 @@ def check_settings(settings: Mapping) -> None:
     for key, (kind, lo, hi, lo_open, hi_open, unit) in _RULES.items():
         v = settings[key]
         _check_type(key, v, kind)
+        if key == "name":
+            check_name(v)
         if kind in ("int", "float"):
             if kind == "float" and not math.isfinite(v):
                 raise ProblemError(f"{key} must be finite, got {v}", key=key)
@@ -119,6 +121,10 @@ def check_cross(sc) -> None:
     if sc.plant not in PLANTS:
         raise ProblemError(f"unknown plant {sc.plant!r}; expected one of {', '.join(PLANTS)}",
                            key="plant")
+    if not sc.al_min < sc.al_max:
+        raise ProblemError(f"al_min ({_g(sc.al_min)} m/s^2) must be < al_max "
+                           f"({_g(sc.al_max)} m/s^2): the lead's acceleration range",
+                           key="al_min")
     if not sc.vl_min < sc.vl_max:
         raise ProblemError(f"vl_min ({_g(sc.vl_min)} m/s) must be < vl_max ({_g(sc.vl_max)} "
                            "m/s): the lead's speed range", key="vl_min")
@@ -133,12 +139,70 @@ def check_cross(sc) -> None:
                            key="simulation_frequency")
     for key in ("guarantee", "assume"):
         if getattr(sc, key):
-            check_formula(getattr(sc, key), key, sc.horizon)
+            _check_fits_the_run(check_formula(getattr(sc, key), key, sc.horizon), key, sc.steps)
+    _check_window(sc)
     sc.world_config(0)  # the world's own checks (speeds within highway-env's, ...) up front
     if sc.v_target > sc.v_max:
         raise ProblemError(f"v_target ({_g(sc.v_target)} m/s) must be <= v_max "
                            f"({_g(sc.v_max)} m/s): the goal cannot break the speed limit",
                            key="v_target")
+
+
+#: The longest scenario name (it names the run's folder ``runs/NAME-SEED``).
+MAX_NAME = 100
+
+
+def check_name(name: str) -> None:
+    """A scenario's ``name`` names its run folder ``runs/NAME-SEED``, so it must be one
+    plain folder name: not empty, at most :data:`MAX_NAME` characters, no path separator
+    (``/``, ``\\``), no NUL or other control character, not starting with ``.`` (so neither
+    ``..`` nor a hidden folder) -- a name like ``../../escaped`` or ``/etc`` would write
+    outside ``runs/``."""
+    bad = None
+    if not name.strip():
+        bad = "is empty"
+    elif len(name) > MAX_NAME:
+        bad = f"is {len(name)} characters long (at most {MAX_NAME})"
+    elif any(c in name for c in "/\\"):
+        bad = "contains a path separator"
+    elif any(ord(c) < 32 or ord(c) == 127 for c in name):
+        bad = "contains a control character (NUL, newline, ...)"
+    elif name.startswith("."):
+        bad = "starts with '.'"
+    if bad:
+        raise ProblemError(f"name {name!r} {bad}; a scenario name names its run folder "
+                           "runs/NAME-SEED: use letters, digits and - _ (e.g. my-follow)",
+                           key="name")
+
+
+def _check_window(sc) -> None:
+    """A window of the receding-horizon loop (:func:`mpc.spec.window_problem`) has ``hp + H
+    + M`` steps -- the executed past it keeps, the horizon, the terminal's look-ahead (the
+    steps braking to a stop takes, more at a higher ``policy_frequency``) -- and must fit in
+    the synthesizer's limit, or every step of the run would fail."""
+    spec, system = sc.spec(), sc.system()
+    history = sc.rhc_config().history
+    hp = history if history is not None else min(sc.horizon, spec.lookback(system))
+    M = spec.lookahead(system)
+    total = hp + sc.horizon + M
+    if total > MAX_HORIZON:
+        key = "policy_frequency" if M > MAX_HORIZON // 2 else "horizon"
+        raise ProblemError(f"a window of the loop would span {total} steps (past {hp} + "
+                           f"horizon {sc.horizon} + the terminal's look-ahead {M} at "
+                           f"policy_frequency {sc.policy_frequency} Hz), over the limit of "
+                           f"{MAX_HORIZON}: lower horizon or policy_frequency", key=key)
+
+
+def _check_fits_the_run(phi, key: str, steps: int) -> None:
+    """A temporal formula is judged at a state only where its window fits in the run (see
+    :func:`scenarios.episode.robustness_per_step`): one whose window is longer than the
+    run's ``steps`` could never be judged, and the run would report it held."""
+    from synth import horizon as reach
+
+    if reach(phi) > steps:
+        raise ProblemError(f"{key} looks {reach(phi)} steps ahead, more than the run's "
+                           f"{steps} steps (steps): no instance of it could be judged; raise "
+                           "steps or shorten its window", key=key)
 
 
 def _check_type(key: str, v, kind: str) -> None:
