@@ -40,6 +40,7 @@ import numpy as np
 
 import synth
 from synth.errors import InternalError
+from synth.linear import forget as forget_warm_lps
 from synth.systems import LinearSystem
 
 from .config import RHCConfig
@@ -67,7 +68,9 @@ class RecedingHorizon:
         self.reset(np.zeros(self.system.n_x))
 
     def reset(self, x0) -> None:
-        """Start a run at the observed state ``x0`` (forgets all history)."""
+        """Start a run at the observed state ``x0`` (forgets all history, and the warm LPs
+        of earlier runs: the same run chooses the same inputs in any process)."""
+        forget_warm_lps()
         self.estimator.reset(x0)
         self.memory = Memory()
         self.records: list[StepRecord] = []

@@ -41,7 +41,16 @@ from .stl import Always, And, BoolConst, Eventually, Formula, Implies, Not, Or, 
 from .systems import Box, Choices
 from .visitor import FormulaVisitor
 
-__all__ = ["certify_linear", "certify_linear_affine", "robust_affine", "robust_plan"]
+__all__ = ["certify_linear", "certify_linear_affine", "forget", "robust_affine", "robust_plan"]
+
+
+def forget() -> None:
+    """Drop the warm LPs and windows kept across calls (:class:`_AffineLP`, whose HiGHS basis
+    decides which of several optimal vertices a degenerate LP returns, and
+    :class:`_Window`): a run that calls this first chooses the same plans whatever ran
+    before it in the process (the receding-horizon loop does, at each reset)."""
+    _AffineLP._last.clear()
+    _Window._recent.clear()
 
 _DUAL_BITS = 24  # LP multipliers are rounded to multiples of 2**-24 (any y >= 0 is valid)
 _SNAP_DEN = 10**6  # or read as rationals of at most this denominator (Prover.tighten)

@@ -302,6 +302,7 @@ al_max = 2.0
 v_target = 20.0
 adversary = "worst-case"
 adversary_start = 5
+objective = "abs(gap - 11) + 0.1*abs(a)"
 """
 
 
