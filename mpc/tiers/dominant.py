@@ -44,7 +44,7 @@ class Hint:
     safe_from: int
 
 
-MIN_SOLVE_S = 0.01  # [s] a solver's budget when the step's is spent: a quick last try
+MIN_SOLVE_S = 1e-6  # [s] a solver's budget when the step's is spent: it stops at once
 
 
 class DominantTier:
@@ -130,7 +130,7 @@ class DominantTier:
             step.problem.replace(objective=None)  # the objective had its chance (optimize)
         # the step's wall-clock guard: the solver gets what is left of it
         res = self.solver.solve(problem, GameKind.DOMINANT, cfg.eps,
-                                timeout_s=max(step.left(), MIN_SOLVE_S),
+                                timeout_s=max(step.left(), MIN_SOLVE_S),  # spent: at once
                                 options=self.solver.options_from(offer))
         if res.verdict == Verdict.DOMINANT:
             n_w = step.system.n_w

@@ -37,7 +37,12 @@ def test_the_window_prices_its_planned_steps_along_the_nominal_run():
 
 
 def test_no_objective_by_default_and_bad_ones_name_the_setting():
-    assert get_scenario("follow").spec().objective is None
+    from scenarios.library import Scenario
+
+    assert Scenario().spec().objective is None  # a scenario has none unless it says so
+    for name in ("follow", "stop-and-go", "cut-in", "platoon"):  # the bundled ones do
+        assert get_scenario(name).spec().objective is not None, name
+    assert get_scenario("follow").with_settings({"objective": ""}).spec().objective is None
     for text, why in [("abs(v - 30) - abs(a)", "not convex"), ("abs(speed)", "unknown name"),
                       ("v * a", "nonlinear")]:
         with pytest.raises(ObjectiveError, match=why) as info:

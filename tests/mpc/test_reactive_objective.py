@@ -82,7 +82,7 @@ def test_cheaper_than_the_feedback_law_on_the_same_window(gap0):
 
 def test_without_an_objective_the_feedback_law_decides_as_before():
     sc = get_scenario("platoon").with_settings({"plant": "model", "steps": "3",
-                                                "budget": "30"})
+                                                "budget": "30", "objective": ""})
     recs = run_episode(sc, 0, adversary="worst-case").records
     assert [r.candidate for r in recs] == [Candidate.FEEDBACK] + [Candidate.CONTINUED] * 2
 

@@ -24,7 +24,9 @@ from scripts.audit import audit_run
 from scripts.cli import main
 from synth.robustness import robustness
 
-PLATOON = get_scenario("platoon")
+# the reactive tier without an objective: the feedback law and the affine search decide
+# (the bundled objective's objective-best strategies: tests/mpc/test_reactive_objective.py)
+PLATOON = get_scenario("platoon").with_settings({"objective": ""})
 
 
 def _invariance_counterexample(sc, scale: Fraction = Fraction(1)):
