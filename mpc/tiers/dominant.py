@@ -13,9 +13,13 @@ re-checks the executed numbers. The last counterexamples of a win warm the next 
 With an objective (``Spec.objective``) the tier first *chooses*: from each hint in turn as a
 warm start, :func:`synth.linear.robust_plan` minimizes the objective over the plans that win
 the window by the exact worst-case bound in the region that warm start selects (one LP), and
-the optimum is certified exactly like any plan (the hints only warm-start it). Where that
+the optimum is certified exactly like any plan (the hints only warm-start it). When the
+optimum misses a tight row in floats and fails its certificate, the warm start it improved
+on is certified instead (recorded as that hint's candidate, not as the optimum). Where that
 finds nothing (the window outside the linear fragment, no provably winning hint), the solver
-runs as above without the objective.
+runs as above without the objective. Every attempt reads the step's one clock: the hints stop
+when it is spent, and the solver gets only what is left of it (docs/design.md, "The step's
+wall-clock guard").
 """
 
 from __future__ import annotations
