@@ -44,8 +44,15 @@ def test_scenario_file_with_its_own_guarantee_runs_and_audits(tmp_path, capsys):
     assert s["phi"] == "vl >= -1 -> (gap >= 8 & v >= 0 & v <= 38)"
     assert s["config"]["guarantee"] == "gap >= 8 & v >= 0 & v <= 38"
     assert s["config"]["gap0"] == 20.0
-    # the robustness is the file's, gap - 8 with a steady gap of 20 (the default spec: 15)
-    assert 11.5 < s["robustness"] <= 12
+    # the robustness is the file's guarantee over the recorded states (the default spec's,
+    # gap - 5 and v <= 40, would be larger): recomputed here from trajectory.csv
+    import csv
+
+    with (out / "trajectory.csv").open() as fh:
+        rows = [{k: float(r[k]) for k in ("gap", "v")} for r in csv.DictReader(fh)]
+    mine = min(min(r["gap"] - 8, r["v"], 38 - r["v"]) for r in rows)
+    default = min(min(r["gap"] - 5, r["v"], 40 - r["v"]) for r in rows)
+    assert s["robustness"] == pytest.approx(mine, abs=1e-9) and mine < default
     assert main(["audit", str(out)]) == 0  # rebuilt from the config's spec text
     assert "PASSED" in capsys.readouterr().out
 
