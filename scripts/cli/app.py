@@ -8,10 +8,10 @@ import sys
 
 import synth
 from scripts.checks import UsageError
-from scripts.cli import audit, games, listing, plot, run, solve, sweep
+from scripts.cli import audit, check, games, listing, plot, run, solve, sweep
 
 #: The subcommands in the order ``rhsim --help`` lists them.
-COMMANDS = (solve, run, plot, sweep, audit, listing, games)
+COMMANDS = (solve, run, plot, sweep, audit, check, listing, games)
 
 
 def build_parser() -> argparse.ArgumentParser:
