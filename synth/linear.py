@@ -683,9 +683,9 @@ class _Region:
         win.prover = _Prover(assume, win)
         return win.prover
 
-    def minimize(self, problem, objective=None) -> list[Fraction] | None:
+    def minimize(self, problem, objective) -> list[Fraction] | None:
         """The flat plan (time-major) minimizing the objective over the region (HiGHS);
-        ``objective`` is :func:`_objective_float` of ``problem`` (computed when not given)."""
+        ``objective`` is :func:`_objective_float` of ``problem``."""
         import highspy
 
         H, n_u = problem.horizon, problem.system.n_u
@@ -698,7 +698,7 @@ class _Region:
         n = len(sets)
         for s in sets:
             h.addVar(float(s.lo), float(s.hi))
-        cost, abs_rows = objective if objective is not None else _objective_float(problem)
+        cost, abs_rows = objective
         for gu, rhs, strict, slack in self.rows:
             idx = np.flatnonzero(gu).astype(np.int32)
             norm = float(np.max(np.abs(gu[idx])))

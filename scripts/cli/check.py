@@ -47,19 +47,17 @@ def register(sub) -> None:
     p.set_defaults(func=cmd_check)
 
 
-def read_trace(path: str | Path, names=None) -> dict[str, list[float]]:
-    """The CSV file's columns by header name, as float lists: those in ``names`` (default
-    all; the others, such as a run's ``verdict``, may hold any text). Every row must be as
-    long as the header and every cell read a number (``inf`` allowed, NaN not)."""
+def read_csv(path: str | Path) -> tuple[list[str], list[list[str]]]:
+    """The CSV file's header (each column named once) and its data rows (each as long as
+    the header; blank lines dropped), read once."""
     path = Path(path)
     if not path.is_file():
         raise UsageError(f"{path}: no such file (expected a CSV trace with a header row)")
     with path.open(newline="", encoding="utf-8") as fh:
         try:
-            rows = list(csv.reader(fh))
+            rows = [r for r in csv.reader(fh) if r]  # blank lines carry nothing
         except (csv.Error, UnicodeDecodeError) as exc:
             raise UsageError(f"{path}: not a readable CSV file ({exc})") from None
-    rows = [r for r in rows if r]  # blank lines carry nothing
     if not rows:
         raise UsageError(f"{path}: empty (expected a header row of signal names)")
     header = [h.strip() for h in rows[0]]
@@ -68,16 +66,19 @@ def read_trace(path: str | Path, names=None) -> dict[str, list[float]]:
                          f"{', '.join(map(repr, header))}")
     if not rows[1:]:
         raise UsageError(f"{path}: no rows after the header")
-    wanted = [h for h in header if names is None or h in names]
-    cols: dict[str, list[float]] = {h: [] for h in wanted}
-    index = {h: header.index(h) for h in wanted}
     for line, row in enumerate(rows[1:], start=2):
         if len(row) != len(header):
             raise UsageError(f"{path}: line {line}: {len(row)} cells, the header has "
                              f"{len(header)} (a ragged row)")
-        for name in wanted:
-            cols[name].append(_number(row[index[name]], path, line, name))
-    return cols
+    return header, rows[1:]
+
+
+def columns(path: str | Path, header: list[str], rows: list[list[str]],
+            names) -> dict[str, list[float]]:
+    """The columns ``names`` as float lists (the others, such as a run's ``verdict``, may
+    hold any text); every cell read must be a number (``inf`` allowed, NaN not)."""
+    return {h: [_number(row[j], Path(path), line, h) for line, row in enumerate(rows, 2)]
+            for j, h in enumerate(header) if h in names}
 
 
 def _number(cell: str, path: Path, line: int, name: str) -> float:
@@ -118,12 +119,6 @@ def _step(at: str | None, n: int, times: list[float] | None,
     return hits[0], times[hits[0]]
 
 
-def _rows(path) -> int:
-    """The number of data rows (for a formula that reads no signal)."""
-    with Path(path).open(newline="", encoding="utf-8") as fh:
-        return sum(1 for r in csv.reader(fh) if r) - 1
-
-
 def _subformulas(phi):
     """``phi`` and every subformula below it, each once, outermost first."""
     seen, out, todo = set(), [], [phi]
@@ -143,19 +138,14 @@ def cmd_check(args) -> int:
     from synth.stl import signals
 
     phi = parse(args.spec)
-    with open(args.trace, newline="", encoding="utf-8", errors="replace") as fh:
-        header = next(csv.reader(fh), [])
-    if not header:
-        raise UsageError(f"{args.trace}: empty (expected a header row of signal names)")
-    has_time = args.time_column in [h.strip() for h in header]
+    header, rows = read_csv(args.trace)
     read = set(signals(phi))
-    unknown = sorted(read - {h.strip() for h in header})
+    unknown = sorted(read - set(header))
     if unknown:
         raise UsageError(f"{args.trace}: the formula reads {', '.join(map(repr, unknown))}, "
-                         f"not a column of the trace; its columns: "
-                         f"{', '.join(h.strip() for h in header)}")
-    cols = read_trace(args.trace, read | ({args.time_column} if has_time else set()))
-    n = max((len(v) for v in cols.values()), default=0) or _rows(args.trace)
+                         f"not a column of the trace; its columns: {', '.join(header)}")
+    cols = columns(args.trace, header, rows, read | {args.time_column})
+    n = len(rows)
     k, time = _step(args.at, n, cols.get(args.time_column), args.time_column)
     trace = {name: v for name, v in cols.items() if name in read}
     rho = robustness(phi, trace, k) if trace else robustness(phi, {"_": [0.0] * n}, k)

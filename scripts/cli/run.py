@@ -104,8 +104,7 @@ def _default_timeout() -> float:
 
 #: The settings whose empty text means something: no objective, the family's guarantee or
 #: assumption (``--set objective=`` turns a bundled scenario's objective off).
-EMPTY_MEANS = {"objective": "no objective", "minimize": "no objective",
-               "guarantee": "the family's guarantee", "assume": "the family's assumption"}
+EMPTY_MEANS = ("objective", "minimize", "guarantee", "assume")
 
 
 def parse_settings(items: list[str]) -> dict[str, str]:
