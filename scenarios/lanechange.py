@@ -32,8 +32,8 @@ the objective's (``abs(y - 4)``, minimized over each window along the nominal ru
 back to lane 0 is always allowed. ``summary.json`` says ``lane_changed`` (the ego's centre in
 lane 1, ``y >= 2 + w``, at the end and no violation) and ``lane_change_time``.
 
-What is NOT claimed: recursive feasibility. The terminal condition (``|psi| <= 0.8 psi_max``)
-is not proven invariant, so a step may find no certificate and fall back to the uncertified
+What is NOT claimed: recursive feasibility. The terminal condition (``|psi| <= 0.8 psi_max``
+and room to car 1 for matching its speed, :meth:`LaneChange._room`) is not proven invariant, so a step may find no certificate and fall back to the uncertified
 lane-keeping law (counted as ``fallback`` steps).
 """
 
@@ -222,8 +222,8 @@ class LaneChange:
     ay_max: float = 3.0  # [m/s^2] lateral acceleration bound (gives the steering bound)
     a1_min: float = -3.0  # [m/s^2] car 1's acceleration bounds
     a1_max: float = 2.0
-    v1_min: float = 20.0  # [m/s] car 1's speed stays in [v1_min, v1_max] (assumed)
-    v1_max: float = 26.5
+    v1_min: float = 24.0  # [m/s] car 1's speed stays in [v1_min, v1_max] (assumed)
+    v1_max: float = 26.0
     assume_margin: float = 1.0  # [m/s] the run is judged with the assumption slackened
     d_safe: float = 5.0  # [m] gap kept to a car whose lane the ego overlaps
     change_by: float = 8.0  # [s] the ego is asked to be in lane 1 by then
@@ -246,6 +246,11 @@ class LaneChange:
             raise ProblemError("the acceleration bounds must contain 0", key="a_min")
         if not self.v1_min <= self.v1_0 <= self.v1_max:
             raise ProblemError(f"v1_0 ({self.v1_0}) must be in [v1_min, v1_max]", key="v1_0")
+        if not self.ego_speed0 - self.dv < self.v1_min <= self.v1_max < self.ego_speed0 + self.dv:
+            raise ProblemError(f"car 1's speed range [v1_min, v1_max] = [{self.v1_min}, "
+                               f"{self.v1_max}] must lie inside the ego's band (ego_speed0 +- "
+                               f"dv, open): the ego could not keep its distance to a car "
+                               "faster or slower than it may drive", key="v1_max")
         if self.adversary not in LANE_CHANGE_ADVERSARIES:
             raise ProblemError(f"unknown adversary {self.adversary!r} for lane-change; known: "
                                f"{', '.join(LANE_CHANGE_ADVERSARIES)}", key="adversary")
@@ -339,7 +344,14 @@ class LaneChange:
             cap = 0.5 * self.psi_max
             psi_d = float(np.clip(-0.25 * (y - yc), -cap, cap))
             delta = (psi_d - psi) / (3 * T) * LENGTH / vh
-            a = float(np.clip(-0.5 * (v - vh), self.a_min, self.a_max))
+            a = -0.5 * (v - vh)
+            if y > LANE_WIDTH / 2 - float(self.half_width):  # overlapping lane 1: away from
+                s1 = float(x[5])  # car 1, to the speed band's edge (the terminal's room)
+                edge = vh + self.dv - 0.05 if s1 < 0 else vh - self.dv + 0.05
+                a = (edge - v) / T
+            lo = max(self.a_min, (vh - self.dv - v) / T)  # keep the speed band
+            hi = min(self.a_max, (vh + self.dv - v) / T)
+            a = float(np.clip(a, min(lo, hi), max(lo, hi)))
             return np.array([a, float(np.clip(delta, -D, D))])
         return act
 
@@ -361,7 +373,22 @@ class LaneChange:
                                         states=STATES, inputs=INPUTS, disturbances=DISTURBANCES)
         return Spec(guarantee=self.guarantee(), bounds=self.bounds(), safe_action=law,
                     assume=self.assumption(), judge=self.phi, preferred=preferred,
-                    terminal=conj(var("psi") <= pm, var("psi") >= -pm), objective=objective)
+                    terminal=conj(var("psi") <= pm, var("psi") >= -pm, self._room()),
+                    objective=objective)
+
+    def _room(self):
+        """The terminal's room to car 1 while overlapping lane 1: with car 1 behind,
+        ``s1 <= -(L + d) - (v_top - v) - 1/2`` with ``v_top = v_hat + dv`` (what car 1 may
+        gain while the ego speeds up to the band's top at ``a_max``, ``r^2/(2 a_max) + r T <=
+        r`` for ``r = v_top - v <= 3`` m/s at the bundled settings; car 1 is assumed no faster
+        than ``v1_max < v_top``), ahead, ``s1 >= L + d + (v - v_bottom) + 1/2``. The fallback
+        law drives to that edge of the band. Not proven invariant (module docstring)."""
+        w, lw, d = self.half_width, Fraction(LANE_WIDTH), to_fraction(self.d_safe)
+        ld = Fraction(LENGTH) + d + Fraction(1, 2)
+        vh, dv = to_fraction(self.v_hat), to_fraction(self.dv)
+        behind = pred({"s1": 1, "v": -1}, "<=", -ld - (vh + dv))
+        ahead = pred({"s1": 1, "v": -1}, ">=", ld - (vh - dv))
+        return disj(var("y") <= lw / 2 - w, ahead, behind)
 
     def rhc(self) -> RecedingHorizon:
         from mpc.config import RHCConfig

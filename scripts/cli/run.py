@@ -144,6 +144,9 @@ EXIT_FAILED_RUN = 1
 def cmd_run(args) -> int:
     from scenarios.controllers import check_user_timeout
 
+    if _is_lane_change(args.scenario):  # scenarios.lanechange: its own episode
+        from scripts.cli.lane_change import cmd_run_lane_change
+        return cmd_run_lane_change(args)
     timeout = check_user_timeout(args.user_timeout if args.user_timeout is not None
                                  else _default_timeout())
     scenario, adversary = _resolve(args, timeout)
@@ -167,6 +170,12 @@ def cmd_run(args) -> int:
               file=sys.stderr)
         return EXIT_FAILED_RUN
     return 0
+
+
+def _is_lane_change(text: str) -> bool:
+    from scenarios.lanechange import is_lane_change
+
+    return is_lane_change(str(text))
 
 
 def _resolve(args, timeout: float):

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from synth.errors import ProblemError
+from scripts.plots import lateral
 
 #: Verdicts marked on the plot, with their colours (dominant and idm steps are not marked).
 MARKED_VERDICTS = {"fallback": "#d62728", "shifted": "#ff7f0e", "reactive": "#9467bd"}
@@ -169,6 +170,8 @@ def plot_trajectory(source, summary: Mapping, out_png: str | Path, *, dpi: int =
     out_png : path
         The PNG written (parent directories are created).
     """
+    if lateral.has_lateral(source):  # a lane-change run: its top view (scripts.plots.lateral)
+        return lateral.plot_lane_change(source, summary, out_png, dpi=dpi)
     import matplotlib
 
     matplotlib.use("Agg", force=True)
