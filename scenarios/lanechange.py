@@ -33,8 +33,8 @@ back to lane 0 is always allowed. ``summary.json`` says ``lane_changed`` (the eg
 lane 1, ``y >= 2 + w``, at the end and no violation) and ``lane_change_time``.
 
 What is NOT claimed: recursive feasibility. The terminal condition (``|psi| <= 0.8 psi_max``
-and room to car 1 for matching its speed, :meth:`LaneChange._room`) is not proven invariant, so a step may find no certificate and fall back to the uncertified
-lane-keeping law (counted as ``fallback`` steps).
+and room to car 1, :meth:`LaneChange._room`) is not proven invariant, so a step may find no
+certificate and fall back to the uncertified lane-keeping law (counted as ``fallback`` steps).
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ from highway_env.envs.common.observation import ObservationType
 from highway_env.vehicle.graphics import VehicleGraphics
 
 from mpc.loop import RecedingHorizon, Spec
-from mpc.records import CERTIFIED, VERDICTS, Decision
+from mpc.records import VERDICTS, Decision
 from synth.errors import ProblemError
 from synth.objective import parse_objective
 from synth.stl import Implies, conj, disj, pred, to_fraction, var
@@ -312,7 +312,8 @@ class LaneChange:
         return conj(var("v") >= vh - dv, var("v") <= vh + dv, var("psi") <= pm,
                     var("psi") >= -pm, y >= -lw / 2 + w, y <= 3 * lw / 2 - w,
                     disj(y >= lw / 2 + w, var("gap") >= d),
-                    disj(y <= lw / 2 - w, s1 >= Fraction(LENGTH) + d, s1 <= -(Fraction(LENGTH) + d)))
+                    disj(y <= lw / 2 - w, s1 >= Fraction(LENGTH) + d,
+                         s1 <= -(Fraction(LENGTH) + d)))
 
     def assumption(self, margin: float = 0.0):
         return conj(pred({"v1": 1}, ">=", to_fraction(self.v1_min) - to_fraction(margin)),

@@ -31,8 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-from synth.errors import ProblemError
 from scripts.plots import lateral
+from synth.errors import ProblemError
 
 #: Verdicts marked on the plot, with their colours (dominant and idm steps are not marked).
 MARKED_VERDICTS = {"fallback": "#d62728", "shifted": "#ff7f0e", "reactive": "#9467bd"}
