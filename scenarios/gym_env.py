@@ -64,6 +64,9 @@ def register_envs() -> None:
         if env_id not in gym.registry:
             gym.register(id=env_id, entry_point="scenarios.gym_env:ScenarioEnv",
                          kwargs={"scenario": name})
+    if "rhsim/LaneChange-v0" not in gym.registry:  # scenarios.lanechange_gym: (a, steering)
+        gym.register(id="rhsim/LaneChange-v0",
+                     entry_point="scenarios.lanechange_gym:LaneChangeGymEnv")
 
 
 def _action(action) -> float:

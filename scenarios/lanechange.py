@@ -602,8 +602,8 @@ class LaneChangeResult:
         ok = bool(self.robustness >= 0 and not self.collided)
         in_lane1 = sc.in_target(self.states[-1, 3])
         return {
-            "scenario": sc.name, "seed": self.seed, "controller": self.controller,
-            "adversary": self.adversary, "collided": self.collided,
+            "kind": "lane-change", "scenario": sc.name, "seed": self.seed,
+            "controller": self.controller, "adversary": self.adversary, "collided": self.collided,
             "robustness": self.robustness, "satisfied": ok, "steps": self.steps,
             "lane_changed": bool(ok and in_lane1),
             "lane_change_time": None if k_lc is None else float(self.times[k_lc]),

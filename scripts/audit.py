@@ -340,6 +340,9 @@ def audit_run(run_dir: str | Path, *, strict: bool = False) -> AuditReport:
     summary = _json(_read_text(summary_path), str(summary_path), allow_inf=True)
     if not isinstance(summary, dict) or not isinstance(summary.get("config"), dict):
         raise _refuse("expected a JSON object with a 'config' table", summary_path)
+    if summary.get("kind") == "lane-change":  # its own model and files (scripts.audit_lateral)
+        from scripts.audit_lateral import audit_lane_change
+        return audit_lane_change(run_dir, summary, strict=strict)
     traj = _read_trajectory(run_dir / "trajectory.csv")
     kind = _controller_kind(traj.verdicts, run_dir / "trajectory.csv")
     cert_path = run_dir / "certificates.jsonl"

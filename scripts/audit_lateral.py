@@ -1,0 +1,191 @@
+"""``rhsim audit`` for a lane-change run (:mod:`scenarios.lanechange`): re-check it from its
+files alone, as :mod:`scripts.audit` does for the gap scenarios.
+
+The scenario is rebuilt from ``summary.json``'s ``config`` (its model, error box, sets and
+spec); then:
+
+1. **Every transition against the model and the error box.** For each recorded step, in
+   exact rationals from the floats' binary values, the residual ``r = x_{k+1} - A x_k -
+   B u_k - C_a1 a1_k`` must be the error columns' image of one ``(ex, ey, epsi)`` in the box
+   of :func:`scenarios.lateral.mismatch_bound` (``r_gap = r_s1 = -ex``, ``r_y = ey``,
+   ``r_psi = epsi``; every other row 0), each to :data:`TOL` ``(1 + |x_{k+1}|)`` -- the
+   simulator's step was one of the model's, the claim the certificates rest on; ``u_k`` in
+   U and ``a1_k`` in car 1's bounds. The last step of a run that collided is exempt (crash
+   dynamics).
+2. **The certificates**: one record per step with its verdict and applied ``(a, delta)``;
+   a certified step's window starts at the recorded state with the executed past, its first
+   planned input is exactly the applied one, and :func:`synth.exact.certify` (or
+   :func:`synth.exact.certify_affine` for a reactive step, its move recomputed) proves it on
+   the window rebuilt by :func:`mpc.spec.window_problem`, not vacuously. A fallback step's
+   input must be exactly the safe action at the recorded state.
+3. **The outcome, re-derived**: the robustness of ``phi`` per step and overall, ``satisfied``,
+   ``lane_changed``, ``lane_change_time``, ``final_lane``, the verdict counts and the
+   certified steps must equal ``summary.json``'s.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+
+from synth.errors import ProblemError
+
+TOL = Fraction(1, 10**9)
+
+
+def audit_lane_change(run_dir: Path, summary: dict, *, strict: bool = False):
+    from mpc.records import CERTIFIED
+    from scenarios.lanechange import LaneChange, LaneChangeResult, robustness_per_step
+    from scripts.audit import AuditReport
+
+    run_dir = Path(run_dir)
+    cfg = dict(summary["config"])
+    try:
+        sc = LaneChange(**cfg)
+    except TypeError as exc:
+        raise ProblemError(f"config is not a lane-change scenario's: {exc}",
+                           str(run_dir / "summary.json")) from None
+    report = AuditReport()
+    states, u, w, verdicts = _read(run_dir / "trajectory.csv")
+    _transitions(report, sc, states, u, w, bool(summary.get("collided")))
+    if verdicts and verdicts[0] != "idm":
+        certs = [json.loads(line) for line in
+                 (run_dir / "certificates.jsonl").read_text().splitlines() if line.strip()]
+        _certificates(report, sc, states, u, certs, verdicts, CERTIFIED)
+    else:
+        report.uncertified["idm"] += len(u)
+    rho = np.minimum.accumulate(robustness_per_step(sc, states, u, w))[1:] if len(u) else []
+    res = LaneChangeResult(sc, int(summary["seed"]), summary["controller"],
+                           summary["adversary"], states, u, w, verdicts, np.zeros(len(u)),
+                           np.zeros(len(u)), np.asarray(rho), bool(summary.get("collided")))
+    got = res.summary()
+    for key in ("robustness", "satisfied", "lane_changed", "lane_change_time", "final_lane",
+                "lane_changed_in_time", "steps"):
+        if got[key] != summary.get(key):
+            report.fail(f"summary.json's {key} is {summary.get(key)!r}, re-derived {got[key]!r}")
+    counts = {v: verdicts.count(v) for v in set(verdicts)}
+    if {k: n for k, n in summary.get("verdicts", {}).items() if n} != counts:
+        report.fail(f"summary.json's verdicts {summary.get('verdicts')} are not the trajectory's "
+                    f"{counts}")
+    report.checked += [f"{len(u)} transitions against the model and its error box",
+                       "every certified step's proof (synth.exact)",
+                       "the outcome re-derived (robustness, lane_changed, verdicts)"]
+    return report
+
+
+def _read(path: Path):
+    with path.open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    from scenarios.lateral import STATES
+
+    states = np.array([[float(r[c]) for c in STATES] for r in rows])
+    steps = rows[:-1]
+    u = np.array([[float(r["u"]), float(r["delta"])] for r in steps]).reshape(-1, 2)
+    w = np.array([float(r["w"]) for r in steps])
+    return states, u, w, [r["verdict"] for r in steps]
+
+
+def _transitions(report, sc, states, u, w, collided: bool) -> None:
+    from synth.exact import exact_value
+
+    sysm = sc.system()
+    A, B, C = sysm.A_exact, sysm.B_exact, sysm.C_exact
+    box = sc.bound()
+    D = Fraction(sc.delta_max)
+    for k in range(len(u)):
+        if collided and k == len(u) - 1:
+            continue
+        x = [exact_value(float(c)) for c in states[k]]
+        xn = [exact_value(float(c)) for c in states[k + 1]]
+        uk = [exact_value(float(c)) for c in u[k]]
+        a1 = exact_value(float(w[k]))
+        scale = TOL * (1 + max(abs(c) for c in xn))
+        r = [xn[i] - sum(A[i][j] * x[j] for j in range(7)) - B[i][0] * uk[0] - B[i][1] * uk[1]
+             - C[i][0] * a1 for i in range(7)]
+        ex, ey, ep = -r[0], r[3], r[4]
+        bad = []
+        if abs(r[5] + ex) > scale:
+            bad.append("gap and s1 residuals differ (one ex)")
+        if any(abs(r[i]) > scale for i in (1, 2, 6)):
+            bad.append("a speed row is off")
+        if not (box.ex_min - scale <= ex <= scale):
+            bad.append(f"ex = {float(ex):.3g} outside [{float(box.ex_min):.3g}, 0]")
+        if abs(ey) > box.ey + scale:
+            bad.append(f"ey = {float(ey):.3g} outside +-{float(box.ey):.3g}")
+        if abs(ep) > box.epsi + scale:
+            bad.append(f"epsi = {float(ep):.3g} outside +-{float(box.epsi):.3g}")
+        if not (Fraction(sc.a_min) <= uk[0] <= Fraction(sc.a_max) and abs(uk[1]) <= D):
+            bad.append("u outside U")
+        if not Fraction(sc.a1_min) <= a1 <= Fraction(sc.a1_max):
+            bad.append("a1 outside its bounds")
+        if bad:
+            report.fail(f"step {k}->{k + 1}: " + "; ".join(bad), "run")
+
+
+def _certificates(report, sc, states, u, certs, verdicts, certified) -> None:
+    from mpc.plans import Plans
+    from mpc.spec import window_problem
+    from scripts.audit import _proof, parse_rational
+    from synth.exact import certify, certify_affine, exact_value
+
+    spec, system = sc.spec(), sc.system()
+    plans = Plans(system, spec)
+    if len(certs) != len(u):
+        report.fail(f"certificates.jsonl has {len(certs)} steps, trajectory.csv {len(u)}", "run")
+    for k, (rec, verdict) in enumerate(zip(certs, verdicts, strict=False)):
+        applied = [float(c) for c in u[k]]
+        if rec.get("k") != k or rec.get("verdict") != verdict or rec.get("u") != applied:
+            report.fail(f"step {k}: the record ({rec.get('k')}, {rec.get('verdict')}, "
+                        f"{rec.get('u')}) is not trajectory.csv's ({k}, {verdict}, {applied})",
+                        verdict)
+            continue
+        cert = rec.get("certificate")
+        if verdict not in certified:
+            safe = [float(c) for c in plans.safe_action(states[k])]
+            if cert is not None or applied != safe:
+                report.fail(f"step {k} (fallback): not the safe action {safe} without a "
+                            "certificate", verdict)
+            else:
+                report.uncertified[verdict] += 1
+            continue
+        if not isinstance(cert, dict):
+            report.fail(f"step {k} ({verdict}): no certificate", verdict)
+            continue
+        x_start = np.array(cert["x_start"], float)
+        past_u = np.array(cert["past_u"], float).reshape(-1, 2)
+        past_w = np.array(cert["past_w"], float).reshape(-1, system.n_w)
+        hp = len(past_u)
+        if hp > k or not np.array_equal(x_start, states[k - hp]) or \
+                not np.array_equal(past_u, u[k - hp:k]):
+            report.fail(f"step {k} ({verdict}): the window is not the recorded run's", verdict)
+            continue
+        problem = window_problem(system, spec, sc.horizon, sc.eps, x_start, past_u, past_w)
+        assumption = spec.window_assumption(system, hp, sc.horizon)
+        first = [exact_value(c) for c in applied]
+        if cert.get("strategy") is not None:
+            data = cert["strategy"]
+            v = [[parse_rational(c, "strategy v") for c in row] for row in data["v"]]
+            K = [[[parse_rational(g, "strategy K") for g in r] for r in Kk] for Kk in data["K"]]
+            seen = [exact_value(float(c)) for row in past_w for c in row]
+            move = [v[hp][i] + sum((g * c for g, c in zip(K[hp][i], seen, strict=True)),
+                                   Fraction(0)) for i in range(2)]
+            why = "the strategy's move is not the applied input" if move != first else \
+                _proof(lambda p=problem, v=v, K=K, a=assumption: certify_affine(p, v, K, a),
+                       "synth.exact.certify_affine refutes the strategy",
+                       cert.get("assumption_satisfiable"))
+        else:
+            controls = [tuple(parse_rational(c, "controls") for c in row)
+                        for row in cert["controls"]]
+            why = "the plan's first input is not the applied one" if \
+                list(controls[hp]) != first else \
+                _proof(lambda p=problem, c=controls, a=assumption: certify(p, c, a),
+                       "synth.exact.certify refutes the plan",
+                       cert.get("assumption_satisfiable"))
+        if why is None:
+            report.passed[verdict] += 1
+        else:
+            report.fail(f"step {k} ({verdict}): {why}", verdict)
