@@ -10,7 +10,8 @@ spec); then:
    of :func:`scenarios.lateral.mismatch_bound` (``r_gap = r_s1 = -ex``, ``r_y = ey``,
    ``r_psi = epsi``; every other row 0), each to :data:`TOL` ``(1 + |x_{k+1}|)`` -- the
    simulator's step was one of the model's, the claim the certificates rest on; ``u_k`` in
-   U and ``a1_k`` in car 1's bounds. The last step of a run that collided is exempt (crash
+   U and ``a1_k`` in car 1's bounds. A step must start in the bound's set ``S``; a baseline's
+   (IDM+MOBIL) steps outside it are counted, not bounded. The last step of a run that collided is exempt (crash
    dynamics).
 2. **The certificates**: one record per step with its verdict and applied ``(a, delta)``;
    a certified step's window starts at the recorded state with the executed past, its first
@@ -51,8 +52,12 @@ def audit_lane_change(run_dir: Path, summary: dict, *, strict: bool = False):
                            str(run_dir / "summary.json")) from None
     report = AuditReport()
     states, u, w, verdicts = _read(run_dir / "trajectory.csv")
-    _transitions(report, sc, states, u, w, bool(summary.get("collided")))
-    if verdicts and verdicts[0] != "idm":
+    baseline = bool(verdicts) and verdicts[0] == "idm"
+    outside = _transitions(report, sc, states, u, w, bool(summary.get("collided")), baseline)
+    if outside:
+        report.checked.append(f"{outside} step(s) of the baseline started outside the model's "
+                              "set S: their transitions are not bounded by the model")
+    if not baseline:
         certs = [json.loads(line) for line in
                  (run_dir / "certificates.jsonl").read_text().splitlines() if line.strip()]
         _certificates(report, sc, states, u, certs, verdicts, CERTIFIED)
@@ -89,15 +94,29 @@ def _read(path: Path):
     return states, u, w, [r["verdict"] for r in steps]
 
 
-def _transitions(report, sc, states, u, w, collided: bool) -> None:
+def _in_set(sc, x, u) -> bool:
+    return (abs(x[1] - sc.v_hat) <= sc.dv and abs(x[4]) <= sc.psi_max
+            and sc.a_min <= u[0] <= sc.a_max and abs(u[1]) <= sc.delta_max)
+
+
+def _transitions(report, sc, states, u, w, collided: bool, baseline: bool) -> int:
+    """Check the transitions (module docstring, 1); returns how many started outside ``S``
+    (a baseline's steps there are not bounded by the model; a certified run's fail)."""
     from synth.exact import exact_value
 
     sysm = sc.system()
     A, B, C = sysm.A_exact, sysm.B_exact, sysm.C_exact
     box = sc.bound()
     D = Fraction(sc.delta_max)
+    outside = 0
     for k in range(len(u)):
         if collided and k == len(u) - 1:
+            continue
+        if not _in_set(sc, states[k], u[k]):  # the bound covers S only
+            outside += 1
+            if not baseline:
+                report.fail(f"step {k}: the state or input left the model's set S "
+                            "(|v - v_hat| <= dv, |psi| <= psi_max, u in U)", "run")
             continue
         x = [exact_value(float(c)) for c in states[k]]
         xn = [exact_value(float(c)) for c in states[k + 1]]
@@ -124,6 +143,7 @@ def _transitions(report, sc, states, u, w, collided: bool) -> None:
             bad.append("a1 outside its bounds")
         if bad:
             report.fail(f"step {k}->{k + 1}: " + "; ".join(bad), "run")
+    return outside
 
 
 def _certificates(report, sc, states, u, certs, verdicts, certified) -> None:

@@ -1,0 +1,111 @@
+"""The lane-change scenario end to end: the loop certifies a lane change on the default seed,
+the gap-closing adversary makes it abort or wait (certified, no collision), the run's files
+carry y / lane / lane_changed, and ``rhsim audit`` passes on every run written here (and fails
+on a tampered one). Short episodes."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import scenarios  # noqa: F401 -- registers the gym ids
+from scenarios.lanechange import LaneChange, load_lane_change, run_lane_change
+from scripts.audit import audit_run
+from synth.errors import ProblemError
+
+
+@pytest.fixture(scope="module")
+def default_run(tmp_path_factory):
+    sc = load_lane_change().with_settings({"steps": "14"})
+    res = run_lane_change(sc, 0)
+    out = tmp_path_factory.mktemp("lc") / "run"
+    res.write(out)
+    return sc, res, out
+
+
+def test_default_seed_changes_lane_certified(default_run):
+    sc, res, out = default_run
+    s = res.summary()
+    assert s["lane_changed"] and not s["collided"] and s["robustness"] >= 0
+    assert s["lane_change_time"] <= sc.change_by
+    assert s["verdicts"]["fallback"] == 0 and s["certified_steps"] == res.steps
+    # oracle: the ego's body is wholly in lane 1 at the end, by the simulator's own lane index
+    assert res.states[-1, 3] >= 2 + float(sc.half_width)
+
+
+def test_files_carry_lateral_fields_and_audit_passes(default_run):
+    sc, res, out = default_run
+    rows = list(csv.DictReader((out / "trajectory.csv").open()))
+    assert {"y", "lane", "psi", "delta"} <= set(rows[0])
+    assert rows[0]["lane"] == "0" and rows[-1]["lane"] == "1"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["lane_changed"] is True and summary["kind"] == "lane-change"
+    report = audit_run(out)
+    assert report.ok, report.lines()
+    assert report.passed["dominant"] + report.passed["reactive"] == res.steps
+
+
+def test_audit_fails_a_transition_outside_the_error_box(default_run, tmp_path):
+    sc, res, out = default_run
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    for f in ("summary.json", "certificates.jsonl"):
+        (bad / f).write_text((out / f).read_text())
+    rows = list(csv.reader((out / "trajectory.csv").open()))
+    col = rows[0].index("y")
+    rows[5][col] = repr(float(rows[5][col]) + 2 * float(sc.bound().ey))  # beyond the box
+    with (bad / "trajectory.csv").open("w", newline="") as fh:
+        csv.writer(fh).writerows(rows)
+    report = audit_run(bad)
+    assert not report.ok and any("ey" in f for f in report.failures), report.lines()
+
+
+def test_gap_closer_makes_the_loop_abort_or_wait(tmp_path):
+    """Car 1 starts 11 m behind and closes as soon as the ego moves: the loop must never
+    overlap lane 1 while car 1 is within L + d_safe, stays certified and does not collide."""
+    sc = load_lane_change().with_settings({"steps": "8", "s1_0": "-11.0"})
+    res = run_lane_change(sc, 0, adversary="gap-closer")
+    w = float(sc.half_width)
+    assert not res.collided and res.robustness >= 0
+    assert all(v in ("dominant", "reactive", "shifted") for v in res.verdicts)
+    overlap = res.states[:, 3] > 2 - w
+    close = np.abs(res.states[:, 5]) < 5 + sc.d_safe
+    assert not np.any(overlap & close)
+    assert np.any(res.w > 0)  # the adversary did close in: the ego had started to move
+    assert res.states[:, 3].max() > 0.5
+    assert not res.summary()["lane_changed"]
+    res.write(tmp_path / "run")
+    assert audit_run(tmp_path / "run").ok
+
+
+def test_idm_mobil_baseline_runs_and_audits(tmp_path):
+    sc = load_lane_change().with_settings({"steps": "6"})
+    res = run_lane_change(sc, 0, controller="idm", adversary="random")
+    assert res.verdicts == ["idm"] * 6
+    res.write(tmp_path / "idm")
+    assert audit_run(tmp_path / "idm").ok
+
+
+def test_bad_settings_are_typed_errors():
+    with pytest.raises(ProblemError, match="v1_max"):
+        LaneChange(v1_max=30.0)
+    with pytest.raises(ProblemError, match="unknown lane-change setting"):
+        load_lane_change().with_settings({"nope": "1"})
+    with pytest.raises(ProblemError, match="adversary"):
+        LaneChange(adversary="nobody")
+
+
+def test_gym_lane_change_passes_check_env():
+    from gymnasium.utils.env_checker import check_env
+
+    env = gym.make("rhsim/LaneChange-v0", steps=4)
+    check_env(env.unwrapped, skip_render_check=True)
+    obs, info = env.reset(seed=0)
+    assert obs.shape == (7,) and env.action_space.shape == (2,)
+    obs, r, term, trunc, info = env.step(np.array([0.0, 0.01], np.float32))
+    assert info["y"] > 0 and -11 <= r <= 1 and math.isfinite(info["robustness"])
