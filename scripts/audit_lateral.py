@@ -11,8 +11,8 @@ spec); then:
    ``r_psi = epsi``; every other row 0), each to :data:`TOL` ``(1 + |x_{k+1}|)`` -- the
    simulator's step was one of the model's, the claim the certificates rest on; ``u_k`` in
    U and ``a1_k`` in car 1's bounds. A step must start in the bound's set ``S``; a baseline's
-   (IDM+MOBIL) steps outside it are counted, not bounded. The last step of a run that collided is exempt (crash
-   dynamics).
+   (IDM+MOBIL) steps outside it are counted, not bounded. The last step of a run that
+   collided is exempt (crash dynamics).
 2. **The certificates**: one record per step with its verdict and applied ``(a, delta)``;
    a certified step's window starts at the recorded state with the executed past, its first
    planned input is exactly the applied one, and :func:`synth.exact.certify` (or
