@@ -129,6 +129,8 @@ class LaneChangeEnv(FollowEnv):
                            0.0, float(cfg["lead_speed0"]))
         car = LeadVehicle(self.road, lane1.position(_EGO_X0 + float(cfg["s1_0"]), 0.0), 0.0,
                           float(cfg["v1_0"]))
+        for v in (lead, car):  # what highway-env's IDM/MOBIL reads of the others (baseline)
+            v.target_speed = float(cfg["ego_speed0"])
         self.controlled_vehicles = [ego]
         self.road.vehicles = [ego, lead, car]
         self.lead, self.car1, self._original_lead = lead, car, lead
@@ -741,9 +743,13 @@ def run_lane_change(sc: LaneChange, seed: int = 0, *, controller: str = "rhc",
 
 
 class _Idm:
-    """highway-env's own lane-changing behaviour as the baseline: the ego's inputs are those
-    an :class:`~highway_env.vehicle.behavior.IDMVehicle` (IDM + MOBIL lane changes, its
-    steering controller) would command from the ego's state, asked to prefer lane 1."""
+    """highway-env's own lane-changing behaviour as the baseline: each step the ego's inputs
+    are those an :class:`~highway_env.vehicle.behavior.IDMVehicle` in the ego's state would
+    command -- IDM for the speed (target ``v_hat``), MOBIL to decide when to change lanes (its
+    safety criterion: the new follower brakes at most ``LANE_CHANGE_MAX_BRAKING_IMPOSED`` =
+    2 m/s^2; its incentive threshold set to -10 m/s^2 so it goes to lane 1 as soon as MOBIL
+    finds it safe, and lane changes off once there), its steering controller for the lane
+    change -- clipped to the ego's input set by the world."""
 
     def __init__(self, sc: LaneChange, world: LaneChangeWorld):
         self.sc, self.world = sc, world
@@ -753,13 +759,18 @@ class _Idm:
 
         env, ego = self.world.env, self.world.env.vehicle
         self.shadow = IDMVehicle(env.road, ego.position.copy(), ego.heading, ego.speed,
-                                 target_lane_index=("0", "1", 1), target_speed=self.sc.v_hat)
+                                 target_lane_index=ego.lane_index, target_speed=self.sc.v_hat)
+        self.shadow.LANE_CHANGE_MIN_ACC_GAIN = -10.0
+        self.shadow.timer = 0.0
 
     def act(self, x) -> np.ndarray:
         env, ego, sh = self.world.env, self.world.env.vehicle, self.shadow
         sh.position, sh.heading, sh.speed = ego.position.copy(), ego.heading, ego.speed
         sh.lane_index = ego.lane_index
         sh.lane = env.road.network.get_lane(sh.lane_index)
+        if sh.lane_index[2] == 1:
+            sh.enable_lane_change = False
+        sh.timer += self.sc.period
         road_vehicles = env.road.vehicles
         env.road.vehicles = [sh if v is ego else v for v in road_vehicles]
         try:
