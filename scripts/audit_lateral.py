@@ -38,10 +38,12 @@ from synth.errors import ProblemError
 TOL = Fraction(1, 10**9)
 
 
-def audit_lane_change(run_dir: Path, summary: dict, *, strict: bool = False):
+def audit_lane_change(run_dir: Path, summary: dict, report, proof, parse_rational):
+    """Audit the lane-change run in ``run_dir`` into ``report`` (a
+    :class:`scripts.audit.AuditReport`), with :mod:`scripts.audit`'s exact-proof check
+    ``proof`` and its rational reader (passed in: this module does not import it back)."""
     from mpc.records import CERTIFIED
     from scenarios.lanechange import LaneChange, LaneChangeResult, robustness_per_step
-    from scripts.audit import AuditReport
 
     run_dir = Path(run_dir)
     cfg = dict(summary["config"])
@@ -50,7 +52,6 @@ def audit_lane_change(run_dir: Path, summary: dict, *, strict: bool = False):
     except TypeError as exc:
         raise ProblemError(f"config is not a lane-change scenario's: {exc}",
                            str(run_dir / "summary.json")) from None
-    report = AuditReport()
     states, u, w, verdicts = _read(run_dir / "trajectory.csv")
     baseline = bool(verdicts) and verdicts[0] == "idm"
     outside = _transitions(report, sc, states, u, w, bool(summary.get("collided")), baseline)
@@ -60,7 +61,8 @@ def audit_lane_change(run_dir: Path, summary: dict, *, strict: bool = False):
     if not baseline:
         certs = [json.loads(line) for line in
                  (run_dir / "certificates.jsonl").read_text().splitlines() if line.strip()]
-        _certificates(report, sc, states, u, certs, verdicts, CERTIFIED)
+        _certificates(report, sc, states, u, certs, verdicts, CERTIFIED, proof,
+                      parse_rational)
     else:
         report.uncertified["idm"] += len(u)
     rho = np.minimum.accumulate(robustness_per_step(sc, states, u, w))[1:] if len(u) else []
@@ -146,10 +148,10 @@ def _transitions(report, sc, states, u, w, collided: bool, baseline: bool) -> in
     return outside
 
 
-def _certificates(report, sc, states, u, certs, verdicts, certified) -> None:
+def _certificates(report, sc, states, u, certs, verdicts, certified, _proof,
+                  parse_rational) -> None:
     from mpc.plans import Plans
     from mpc.spec import window_problem
-    from scripts.audit import _proof, parse_rational
     from synth.exact import certify, certify_affine, exact_value
 
     spec, system = sc.spec(), sc.system()

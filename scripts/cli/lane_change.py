@@ -8,9 +8,10 @@ from __future__ import annotations
 import json
 
 
-def cmd_run_lane_change(args) -> int:
+def cmd_run_lane_change(args, _out_dir, parse_settings, _finite) -> int:
+    """Run it; ``rhsim run``'s run-directory, ``--set`` parser and JSON helpers are passed
+    in (:mod:`scripts.cli.run` calls this: no import back)."""
     from scenarios.lanechange import BUNDLED_FILE, load_lane_change, run_lane_change
-    from scripts.cli.run import RunDir, _finite, _out_dir, parse_settings
     from scripts.plots.animation import write_animation
     from scripts.plots.trajectory import plot_trajectory
 
@@ -23,7 +24,6 @@ def cmd_run_lane_change(args) -> int:
     if settings:
         sc = sc.with_settings(settings)
     with _out_dir(args, sc) as rundir:
-        rundir: RunDir
         res = run_lane_change(sc, args.seed, controller=args.controller,
                               adversary=args.adversary, gif=args.gif)
         out = rundir.staging()

@@ -146,7 +146,7 @@ def cmd_run(args) -> int:
 
     if _is_lane_change(args.scenario):  # scenarios.lanechange: its own episode
         from scripts.cli.lane_change import cmd_run_lane_change
-        return cmd_run_lane_change(args)
+        return cmd_run_lane_change(args, _out_dir, parse_settings, _finite)
     timeout = check_user_timeout(args.user_timeout if args.user_timeout is not None
                                  else _default_timeout())
     scenario, adversary = _resolve(args, timeout)

@@ -73,7 +73,7 @@ def plot_lane_change(source, summary: Mapping, out_png: str | Path, *, dpi: int 
     ax.set_ylim(-LANE_WIDTH / 2 - 0.5, 3 * LANE_WIDTH / 2 + 0.5)
     ax.set_xlabel("x [m] (ego's from its speed)")
     ax.set_ylabel("y [m]")
-    ax.set_title(_title(summary))
+    ax.set_title(_title(summary), fontsize=9)
     ax.legend(loc="upper left", fontsize=8, ncol=3)
     fig.colorbar(sc, ax=ax, label="t [s]", pad=0.01)
 
