@@ -578,6 +578,7 @@ class LaneChangeResult:
     records: list = field(default_factory=list, repr=False)
     notes: list[str] = field(default_factory=list)
     frames: list = field(default_factory=list, repr=False)
+    cpu_ms: np.ndarray = field(default_factory=lambda: np.zeros(0))  # the controller's CPU time
 
     @property
     def steps(self) -> int:
@@ -692,14 +693,14 @@ def run_lane_change(sc: LaneChange, seed: int = 0, *, controller: str = "rhc",
     x = world.reset()
     states, us, ws, verdicts, lat, calls, records, notes, frames = [x], [], [], [], [], [], [], \
         [], []
-    collided = False
+    collided, cpu = False, []
     ctrl = sc.rhc() if controller == "rhc" else _Idm(sc, world)
     ctrl.reset(x)
     try:
         for k in range(sc.steps):
             if gif:
                 frames.append(world.frame())
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             if controller == "rhc":
                 u, rec = ctrl.act(x)
                 records.append(rec)
@@ -714,6 +715,7 @@ def run_lane_change(sc: LaneChange, seed: int = 0, *, controller: str = "rhc",
                 verdicts.append("idm")
                 lat.append((time.perf_counter() - t0) * 1000.0)
                 calls.append(0)
+            cpu.append((time.process_time() - c0) * 1000.0)
             a1 = float(adv(k, x, plan))
             x = world.step(u, a1)
             ua = np.array([min(max(float(u[0]), sc.a_min), sc.a_max),
@@ -739,7 +741,7 @@ def run_lane_change(sc: LaneChange, seed: int = 0, *, controller: str = "rhc",
     rho = np.minimum.accumulate(robustness_per_step(sc, S, U, W))[1:] if len(U) else np.zeros(0)
     return LaneChangeResult(sc, seed, controller, adv_name, S, U, W, verdicts,
                             np.array(lat), np.array(calls), rho, collided, records, notes,
-                            frames)
+                            frames, np.array(cpu))
 
 
 class _Idm:

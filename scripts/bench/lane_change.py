@@ -6,8 +6,10 @@ For every (controller, adversary, seed) it runs one episode and prints one markd
 (controller, adversary) aggregated over the seeds: episodes, collisions, episodes violating
 the spec (``robustness < 0``), fallback steps, lane changes completed (``lane_changed``) and
 in time (``change_by``), steps certified per tier (dominant / reactive / shifted), the
-controller's per-step latency (median and p95 over all steps, its own clock) and the CPU time
-of the whole sweep. Nothing is written; paste the table into BENCHMARKS.md.
+controller's per-step latency (median and p95 over all steps, its own wall clock) and its
+per-step CPU time (``time.process_time``: what the step costs on a machine shared with other
+work, where the wall clock measures the load), and the CPU time of the whole sweep. Nothing
+is written; paste the table into BENCHMARKS.md.
 """
 
 from __future__ import annotations
@@ -39,8 +41,8 @@ def main(argv=None) -> int:
         {"steps": str(args.steps), **dict(s.split("=", 1) for s in args.settings)})
     print("| controller | adversary | episodes | collisions | violated | fallback steps | "
           "lane changed (in time) | dominant / reactive / shifted | latency median / p95 "
-          "[ms] |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "[ms] | CPU median / p95 [ms] |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     cpu0 = time.process_time()
     for ctrl in args.controllers:
         for adv in args.adversaries:
@@ -51,6 +53,8 @@ def main(argv=None) -> int:
             v = {k: sum(r["verdicts"].get(k, 0) for r in rows)
                  for k in ("dominant", "reactive", "shifted", "fallback")}
             med, p95 = float(np.median(lat)), float(np.percentile(lat, 95))
+            cpu = np.concatenate([r.cpu_ms for r in results])
+            cmed, c95 = float(np.median(cpu)), float(np.percentile(cpu, 95))
             lc = sum(r["lane_changed"] for r in rows)
             lct = sum(r["lane_changed_in_time"] for r in rows)
             cert = "-" if ctrl != "rhc" else f"{v['dominant']} / {v['reactive']} / {v['shifted']}"
@@ -58,7 +62,7 @@ def main(argv=None) -> int:
             print(f"| {ctrl} | {adv} | {len(rows)} | {sum(r['collided'] for r in rows)} | "
                   f"{sum(r['robustness'] < 0 for r in rows)} | "
                   f"{v['fallback'] if ctrl == 'rhc' else '-'} | {lc} ({lct}) | {cert} | "
-                  f"{lat_txt} |", flush=True)
+                  f"{lat_txt} | {cmed:.0f} / {c95:.0f} |", flush=True)
     print(f"\nCPU time of the sweep: {time.process_time() - cpu0:.0f} s; load average "
           f"{os.getloadavg()[0]:.1f}")
     return 0
