@@ -109,3 +109,29 @@ def test_gym_lane_change_passes_check_env():
     assert obs.shape == (7,) and env.action_space.shape == (2,)
     obs, r, term, trunc, info = env.step(np.array([0.0, 0.01], np.float32))
     assert info["y"] > 0 and -11 <= r <= 1 and math.isfinite(info["robustness"])
+
+
+def test_plot_draws_the_top_view(default_run, tmp_path):
+    from scripts.plots.lateral import has_lateral
+    from scripts.plots.trajectory import plot_trajectory
+
+    sc, res, out = default_run
+    assert has_lateral(out / "trajectory.csv")
+    png = plot_trajectory(out / "trajectory.csv", res.summary(), tmp_path / "t.png", dpi=50)
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(png)
+    assert img.shape[0] > 300 and img.std() > 0.05  # a drawn figure, not a blank canvas
+
+
+def test_cli_runs_lane_change_and_refuses_bad_settings(tmp_path, capsys):
+    from scripts.cli.app import main
+
+    assert main(["run", "lane-change", "--steps", "2", "--out", str(tmp_path / "r"),
+                 "--json"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert got["kind"] == "lane-change" and "lane_changed" in got and got["steps"] == 2
+    assert {"trajectory.png", "certificates.jsonl"} <= {p.name for p in (tmp_path / "r").iterdir()}
+    assert main(["audit", str(tmp_path / "r")]) == 0
+    assert main(["run", "lane-change", "--set", "nope=1", "--out", str(tmp_path / "x")]) == 2
+    assert "unknown lane-change setting 'nope'" in capsys.readouterr().err
