@@ -66,9 +66,10 @@ def test_audit_fails_a_transition_outside_the_error_box(default_run, tmp_path):
 
 
 def test_gap_closer_makes_the_loop_abort_or_wait(tmp_path):
-    """Car 1 starts 11 m behind and closes as soon as the ego moves: the loop must never
-    overlap lane 1 while car 1 is within L + d_safe, stays certified and does not collide."""
-    sc = load_lane_change().with_settings({"steps": "8", "s1_0": "-11.0"})
+    """Car 1 starts 4 m behind (beside the ego) and closes as soon as the ego moves: the loop
+    must never overlap lane 1 while car 1 is within L + d_safe -- it waits at lane 0's edge --,
+    stays certified and does not collide."""
+    sc = load_lane_change().with_settings({"steps": "8", "s1_0": "-4.0"})
     res = run_lane_change(sc, 0, adversary="gap-closer")
     w = float(sc.half_width)
     assert not res.collided and res.robustness >= 0
