@@ -244,6 +244,12 @@ class LaneChange:
             v = getattr(self, f.name)
             if f.type == "float" and not (isinstance(v, int | float) and math.isfinite(v)):
                 raise ProblemError(f"{f.name} must be a finite number, got {v!r}", key=f.name)
+        for key in ("dv", "psi_max", "ay_max", "d_safe", "change_by", "gap0", "budget", "eps"):
+            if not getattr(self, key) > 0:
+                raise ProblemError(f"{key} must be > 0, got {getattr(self, key)!r}", key=key)
+        for key in ("lead_speed0", "assume_margin"):
+            if not getattr(self, key) >= 0:
+                raise ProblemError(f"{key} must be >= 0, got {getattr(self, key)!r}", key=key)
         if not (self.a_min < 0 < self.a_max and self.a1_min <= 0 <= self.a1_max):
             raise ProblemError("the acceleration bounds must contain 0", key="a_min")
         if not self.v1_min <= self.v1_0 <= self.v1_max:

@@ -99,6 +99,11 @@ def test_bad_settings_are_typed_errors():
         load_lane_change().with_settings({"nope": "1"})
     with pytest.raises(ProblemError, match="adversary"):
         LaneChange(adversary="nobody")
+    for key in ("psi_max", "gap0", "dv"):
+        with pytest.raises(ProblemError, match=key):
+            LaneChange(**{key: 0.0})
+    with pytest.raises(ProblemError, match="finite"):
+        LaneChange(d_safe=float("nan"))
 
 
 def test_gym_lane_change_passes_check_env():
