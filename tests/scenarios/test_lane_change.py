@@ -106,6 +106,7 @@ def test_bad_settings_are_typed_errors():
         LaneChange(d_safe=float("nan"))
 
 
+@pytest.mark.filterwarnings("ignore:.*symmetric and normalized space")  # units: m/s^2, rad
 def test_gym_lane_change_passes_check_env():
     from gymnasium.utils.env_checker import check_env
 
