@@ -51,6 +51,12 @@ def forget() -> None:
     before it in the process (the receding-horizon loop does, at each reset)."""
     _AffineLP._last.clear()
     _Window._recent.clear()
+    _GAINS.clear()
+    _Blocks.cache.clear()
+
+# the gains asked of each worst-case LP matrix (_LPData.key), kept across windows: the next
+# loop step asks the same ones of the same matrix with other constants (_Prover._batch)
+_GAINS: dict[tuple, dict[tuple, None]] = {}
 
 _DUAL_BITS = 24  # LP multipliers are rounded to multiples of 2**-24 (any y >= 0 is valid)
 _SNAP_DEN = 10**6  # or read as rationals of at most this denominator (Prover.tighten)
@@ -361,6 +367,9 @@ class _Prover:
         self.V0, self.lo0, self.hi0 = win.V, win.lo_i, win.hi_i
         self.last: tuple[int, list[tuple[int, int]]] | None = None  # multipliers (_dual_bound)
         self.h = None
+        self.w: np.ndarray | None = None  # the last LP's primal point (point())
+        self._lpdata: _LPData | None = None
+        self.batched = False  # the gains of earlier windows solved (_batch)
         self.bounds: dict[tuple, Fraction] = {}
         self.tightened: set[tuple] = set()
         self.lps: dict[tuple, tuple[float, list] | None] = {}
@@ -440,26 +449,78 @@ class _Prover:
 
     def _lp(self, g) -> tuple[float, list[tuple[int, float]]] | None:
         """The float LP ``min g . w`` over the box and the rows: its value (real units) and
-        its multipliers ``y_i`` for the integer rows ``a_i`` (cached per ``g``)."""
+        its multipliers ``y_i`` for the integer rows ``a_i`` (cached per ``g``). The
+        disturbances the window fixes (the executed past) enter the rows' constants; the LP
+        is over the free ones (:meth:`_data`). Every gain an earlier window with the same
+        matrix asked for is solved at once at the first ask (:class:`_Blocks`); a new gain
+        alone."""
+        d = self._data()
+        if d.infeasible:
+            return None
+        gi = [int(x) for x in g]
+        free = [gi[j] for j in d.free]
+        fixed = float(np.dot(np.array(gi, dtype=float)[d.fixed], d.lo_fixed)) \
+            if len(d.fixed) else 0.0
+        k = math.gcd(*free) or 1  # one LP for the multiples of a gain
+        key = tuple(x // k for x in free)
+        if key not in self.lps:
+            if not self.batched:
+                self.batched = True
+                self._batch(d)
+            if key not in self.lps:
+                self.lps[key] = self._single(d, key)
+        got = self.lps[key]
+        return None if got is None else (got[0] * k + fixed, [(i, y * k) for i, y in got[1]])
+
+    def _data(self) -> _LPData:
+        if self._lpdata is None:
+            self._lpdata = _LPData(self.rows, self.win, self.V0)
+        return self._lpdata
+
+    def _result(self, d: _LPData, key, val: float, y: np.ndarray):
+        """One gain's LP answer as :meth:`_lp` keeps it: the value over the free
+        disturbances, for ``key`` itself, and the multipliers of the integer rows (the LP
+        row ``i`` is ``A_i = a_i[free] / norm_i``, the cost ``key / norm_g``:
+        ``y_i (key / norm_g) ~ (y_i / norm_i) a_i``)."""
+        norm_g = max(abs(x) for x in key) or 1
+        ys = [(int(d.rowidx[i]), float(y[i]) * norm_g / d.norms[i])
+              for i in np.flatnonzero(y > 1e-12)]
+        return val * norm_g, ys
+
+    def _batch(self, d: _LPData) -> None:
+        """The gains seen for this matrix (:data:`_GAINS`), all solved in one LP."""
+        keys = list(_GAINS.get(d.key, ()))
+        if not keys:
+            return
+        got = _Blocks.solve(d, keys)
+        if got is None:
+            return
+        vals, Y, W = got
+        for key, val, y in zip(keys, vals, Y, strict=True):
+            self.lps[key] = self._result(d, key, float(val), y)
+        self.w = d.full(W[0])
+
+    def _single(self, d: _LPData, key):
+        """HiGHS's optimum for one gain, and the gain noted for the next window."""
         import highspy
 
-        k = math.gcd(*(int(x) for x in g)) or 1  # one LP for the multiples of a gain
-        key = tuple(int(x) // k for x in g)
-        if key not in self.lps:
-            h = self._model()
-            norm_g = max(abs(x) for x in key) or 1
-            cost = np.array([x / norm_g for x in key], dtype=float)
-            h.changeColsCost(len(cost), np.arange(len(cost), dtype=np.int32), cost)
-            h.run()
-            got = None
-            if h.getModelStatus() == highspy.HighsModelStatus.kOptimal:
-                # the LP row i is a_i / norm_i: y_i (g / norm_g) ~ (y_i / norm_i) a_i
-                ys = [(i, y * norm_g / self.norms[i])
-                      for i, y in enumerate(h.getSolution().row_dual) if y > 1e-12]
-                got = (h.getInfo().objective_function_value * norm_g, ys)
-            self.lps[key] = got
-        got = self.lps[key]
-        return None if got is None else (got[0] * k, [(i, y * k) for i, y in got[1]])
+        table = _GAINS.setdefault(d.key, {})
+        if len(_GAINS) > 64:
+            _GAINS.clear()
+            _GAINS[d.key] = table
+        table[key] = None
+        if not any(key):
+            return 0.0, []
+        h = self._model()
+        cost = d.cost(key)
+        h.changeColsCost(len(cost), np.arange(len(cost), dtype=np.int32), cost)
+        h.run()
+        if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
+            return None
+        sol = h.getSolution()
+        self.w = d.full(np.array(sol.col_value, dtype=float))
+        y = np.maximum(np.array(sol.row_dual, dtype=float), 0.0)
+        return self._result(d, key, float(cost @ np.array(sol.col_value)), y)
 
     def _duals(self, g, snap: bool = False) -> tuple[int, list[tuple[int, int]]] | None:
         """Multipliers from the float LP: ``round(y_i 2**bits * |g| / |a_i|)`` over
@@ -478,33 +539,117 @@ class _Prover:
         return scale, [(i, yi) for i, y in ys if (yi := round(y * scale)) > 0]
 
     def _model(self):
-        if self.h is not None:
-            return self.h
+        if self.h is None:
+            self.h = self._data().model(1)
+        return self.h
+
+    def point(self) -> list[Fraction] | None:
+        """The last LP's primal point (a candidate witness of non-vacuity, checked exactly)."""
+        if self.w is None:
+            return None
+        return [Fraction(float(x)) for x in self.w]
+
+
+class _LPData:
+    """A prover's float LP in real units over the disturbances the window leaves free
+    (``lo < hi``; the fixed ones, the executed past, move into the constants): rows
+    ``A_i . w >= beta_i`` with ``A_i = a_i[free] / norm_i``; rows with no free coefficient
+    are dropped (``infeasible`` when one fails). ``key`` names the matrix and the box: the
+    next loop step's window has the same, with other constants ``beta``."""
+
+    def __init__(self, rows, win: _Window, V: int):
+        n = len(win.lo)
+        self.free = [j for j in range(n) if win.lo[j] != win.hi[j]]
+        self.fixed = [j for j in range(n) if win.lo[j] == win.hi[j]]
+        self.lo_fixed = np.array([float(win.lo[j]) for j in self.fixed], dtype=float)
+        self.lo = np.array([float(win.lo[j]) for j in self.free], dtype=float)
+        self.hi = np.array([float(win.hi[j]) for j in self.free], dtype=float)
+        A, beta, norms, rowidx = [], [], [], []
+        self.infeasible = False
+        for i, (a, b, _) in enumerate(rows):
+            ai = [int(x) for x in a]
+            const = Fraction(-b, V) - sum((ai[j] * win.lo[j] for j in self.fixed), Fraction(0))
+            af = [ai[j] for j in self.free]
+            norm = max((abs(x) for x in af), default=0)
+            if norm == 0:  # no free disturbance: 0 >= const decides the row
+                self.infeasible |= const > 0
+                continue
+            A.append([x / norm for x in af])
+            beta.append(float(const / norm))
+            norms.append(norm)
+            rowidx.append(i)
+        self.A = np.array(A, dtype=float).reshape(len(A), len(self.free))
+        self.beta = np.array(beta, dtype=float)
+        self.norms, self.rowidx = norms, rowidx
+        self.key = (self.A.shape, self.A.tobytes(), self.lo.tobytes(), self.hi.tobytes())
+
+    def cost(self, key) -> np.ndarray:
+        norm_g = max(abs(x) for x in key) or 1
+        return np.array([x / norm_g for x in key], dtype=float)
+
+    def full(self, w_free: np.ndarray) -> np.ndarray:
+        """A point of the free disturbances with the fixed ones at their values."""
+        w = np.empty(len(self.free) + len(self.fixed))
+        w[self.free] = w_free
+        w[self.fixed] = self.lo_fixed
+        return w
+
+    def model(self, blocks: int):
+        """HiGHS's LP of ``blocks`` copies of these rows over disjoint copies of the free
+        disturbances (block-diagonal), the constants ``beta`` in every block."""
         import highspy
 
         h = highspy.Highs()
         h.setOptionValue("output_flag", False)
         for opt in ("primal_feasibility_tolerance", "dual_feasibility_tolerance"):
             h.setOptionValue(opt, 1e-10)  # near-exact duals: their rounding rarely loses
-        win = self.win
-        V = self.V0
-        for lo, hi in zip(win.lo, win.hi, strict=True):
-            h.addVar(float(lo), float(hi))
-        self.norms = []
-        for a, b, _ in self.rows:
-            norm = max(abs(int(x)) for x in a) or 1
-            self.norms.append(norm)
-            idx = np.array([j for j, x in enumerate(a) if x], dtype=np.int32)
-            # a . (V w) + b >= 0  <=>  (a / norm) . w >= -b / (norm V)   [w in real units]
-            val = np.array([int(a[j]) / norm for j in idx], dtype=float)
-            h.addRow(-b / (norm * V), highspy.kHighsInf, len(idx), idx, val)
-        self.h = h
+        n, (m, _) = len(self.free), self.A.shape
+        h.addVars(n * blocks, np.tile(self.lo, blocks), np.tile(self.hi, blocks))
+        if m:
+            r, c = np.nonzero(self.A)
+            vals = self.A[r, c]
+            per = np.bincount(r, minlength=m)
+            starts = np.concatenate([[0], np.cumsum(np.tile(per, blocks))[:-1]])
+            cols = np.concatenate([c + b * n for b in range(blocks)]).astype(np.int32)
+            h.addRows(m * blocks, np.tile(self.beta, blocks), np.full(m * blocks, np.inf),
+                      len(cols), starts.astype(np.int32), cols, np.tile(vals, blocks))
         return h
 
-    def point(self) -> list[Fraction] | None:
-        if self.h is None:
+
+class _Blocks:
+    """The worst-case LPs of many gains over one matrix as one block-diagonal HiGHS LP, kept
+    across windows (per matrix, :data:`cache`): a loop step changes only the constants, so
+    HiGHS restarts from the last step's optimal basis. Its blocks are independent: each
+    block's optimum and duals are those of that gain's own LP (a candidate's numbers; the
+    exact certificate re-proves every bound)."""
+
+    cache: dict[tuple, tuple[tuple, Any]] = {}
+
+    @classmethod
+    def solve(cls, d: _LPData, keys: list) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        import highspy
+
+        tkeys = tuple(keys)
+        got = cls.cache.get(d.key)
+        if got is None or got[0] != tkeys:
+            if len(cls.cache) > 16:
+                cls.cache.clear()
+            got = cls.cache[d.key] = (tkeys, d.model(len(keys)))
+        h = got[1]
+        n, (m, _) = len(d.free), d.A.shape
+        C = np.array([d.cost(k) for k in keys]).reshape(len(keys), n)
+        h.changeColsCost(C.size, np.arange(C.size, dtype=np.int32), C.ravel())
+        if m:
+            B = len(keys) * m
+            h.changeRowsBounds(B, np.arange(B, dtype=np.int32), np.tile(d.beta, len(keys)),
+                               np.full(B, np.inf))
+        h.run()
+        if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
             return None
-        return [Fraction(float(x)) for x in self.h.getSolution().col_value]
+        sol = h.getSolution()
+        W = np.array(sol.col_value, dtype=float).reshape(len(keys), n)
+        Y = np.maximum(np.array(sol.row_dual, dtype=float), 0.0).reshape(len(keys), m)
+        return (C * W).sum(axis=1), Y, W
 
 
 class _Linearize(FormulaVisitor):
