@@ -370,6 +370,7 @@ class _Prover:
         self.w: np.ndarray | None = None  # the last LP's primal point (point())
         self._lpdata: _LPData | None = None
         self.batched = False  # the gains of earlier windows solved (_batch)
+        self.gains: dict[int, tuple] = {}  # id(g) -> (g, k, key, fixed part) (_lp)
         self.bounds: dict[tuple, Fraction] = {}
         self.tightened: set[tuple] = set()
         self.lps: dict[tuple, tuple[float, list] | None] = {}
@@ -457,12 +458,15 @@ class _Prover:
         d = self._data()
         if d.infeasible:
             return None
-        gi = [int(x) for x in g]
-        free = [gi[j] for j in d.free]
-        fixed = float(np.dot(np.array(gi, dtype=float)[d.fixed], d.lo_fixed)) \
-            if len(d.fixed) else 0.0
-        k = math.gcd(*free) or 1  # one LP for the multiples of a gain
-        key = tuple(x // k for x in free)
+        memo = self.gains.get(id(g))
+        if memo is None or memo[0] is not g:  # the gain kept in the value: its id unique
+            gi = [int(x) for x in g]
+            free = [gi[j] for j in d.free]
+            fixed = float(np.dot(np.array(gi, dtype=float)[d.fixed], d.lo_fixed)) \
+                if len(d.fixed) else 0.0
+            k = math.gcd(*free) or 1  # one LP for the multiples of a gain
+            memo = self.gains[id(g)] = (g, k, tuple(x // k for x in free), fixed)
+        _, k, key, fixed = memo
         if key not in self.lps:
             if not self.batched:
                 self.batched = True
@@ -474,7 +478,7 @@ class _Prover:
 
     def _data(self) -> _LPData:
         if self._lpdata is None:
-            self._lpdata = _LPData(self.rows, self.win, self.V0)
+            self._lpdata = _LPData(self.rows, self.win, self.V0, self.lo0)
         return self._lpdata
 
     def _result(self, d: _LPData, key, val: float, y: np.ndarray):
@@ -557,7 +561,7 @@ class _LPData:
     are dropped (``infeasible`` when one fails). ``key`` names the matrix and the box: the
     next loop step's window has the same, with other constants ``beta``."""
 
-    def __init__(self, rows, win: _Window, V: int):
+    def __init__(self, rows, win: _Window, V: int, lo_V0):
         n = len(win.lo)
         self.free = [j for j in range(n) if win.lo[j] != win.hi[j]]
         self.fixed = [j for j in range(n) if win.lo[j] == win.hi[j]]
@@ -566,16 +570,17 @@ class _LPData:
         self.hi = np.array([float(win.hi[j]) for j in self.free], dtype=float)
         A, beta, norms, rowidx = [], [], [], []
         self.infeasible = False
+        lo_V = lo_V0  # the box in the rows' units V: integers
         for i, (a, b, _) in enumerate(rows):
             ai = [int(x) for x in a]
-            const = Fraction(-b, V) - sum((ai[j] * win.lo[j] for j in self.fixed), Fraction(0))
+            const = -int(b) - sum(ai[j] * int(lo_V[j]) for j in self.fixed)  # times V
             af = [ai[j] for j in self.free]
             norm = max((abs(x) for x in af), default=0)
             if norm == 0:  # no free disturbance: 0 >= const decides the row
                 self.infeasible |= const > 0
                 continue
             A.append([x / norm for x in af])
-            beta.append(float(const / norm))
+            beta.append(const / (norm * V))
             norms.append(norm)
             rowidx.append(i)
         self.A = np.array(A, dtype=float).reshape(len(A), len(self.free))
@@ -841,25 +846,29 @@ class _Region:
         h.setOptionValue("output_flag", False)
         inf = highspy.kHighsInf
         n = len(sets)
-        for s in sets:
-            h.addVar(float(s.lo), float(s.hi))
+        h.addVars(n, np.array([float(s.lo) for s in sets]), np.array([float(s.hi) for s in sets]))
         cost, abs_rows = objective
-        for gu, rhs, strict, slack in self.rows:
-            idx = np.flatnonzero(gu).astype(np.int32)
-            norm = float(np.max(np.abs(gu[idx])))
+        if self.rows:
+            G = np.array([gu for gu, *_ in self.rows], dtype=float).reshape(len(self.rows), n)
+            rhs = np.array([r for _, r, _, _ in self.rows], dtype=float)
+            strict = np.array([st for _, _, st, _ in self.rows], dtype=bool)
+            slack = np.array([sl for *_, sl in self.rows], dtype=float)
+            norm = np.abs(G).max(axis=1)  # rows that read no input are not kept (_Select)
             # a margin against float misses (a plan that still misses fails the exact
             # check), never more than the warm start's slack: the warm start stays feasible
-            margin = min(_PLAN_MARGIN * (1 + abs(rhs / norm)) * (2 if strict else 1),
-                         slack / norm)
-            h.addRow(rhs / norm + margin, inf, len(idx), idx, gu[idx] / norm)
-        for w, a, b in abs_rows:  # t >= |a . u + b|:  t - a.u >= b,  t + a.u >= -b
-            h.addVar(0.0, inf)
-            t = h.getNumCol() - 1
-            cost = np.append(cost, w)
-            nz = np.flatnonzero(a)
-            idx = np.append(nz, t).astype(np.int32)
-            h.addRow(b, inf, len(idx), idx, np.append(-a[nz], 1.0))
-            h.addRow(-b, inf, len(idx), idx, np.append(a[nz], 1.0))
+            margin = np.minimum(_PLAN_MARGIN * (1 + np.abs(rhs / norm)) * np.where(strict, 2, 1),
+                                slack / norm)
+            _add_rows(h, G / norm[:, None], rhs / norm + margin)
+        if abs_rows:  # t_r >= |a_r . u + b_r|:  t_r - a_r.u >= b_r,  t_r + a_r.u >= -b_r
+            m = len(abs_rows)
+            h.addVars(m, np.zeros(m), np.full(m, inf))
+            cost = np.concatenate([cost, [wt for wt, _, _ in abs_rows]])
+            Au = np.array([a for _, a, _ in abs_rows], dtype=float).reshape(m, n)
+            b = np.array([bb for _, _, bb in abs_rows], dtype=float)
+            M = np.zeros((2 * m, n + m))
+            M[0::2, :n], M[1::2, :n] = -Au, Au
+            M[np.arange(2 * m), n + np.repeat(np.arange(m), 2)] = 1.0
+            _add_rows(h, M, np.ravel(np.column_stack([b, -b])))
         h.changeColsCost(len(cost), np.arange(len(cost), dtype=np.int32), cost)
         h.run()
         if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
@@ -871,20 +880,79 @@ class _Region:
         return [s.lo if s.lo == s.hi else v for v, s in zip(plan, sets, strict=True)]
 
 
+def _add_rows(h, M: np.ndarray, lower: np.ndarray) -> None:
+    """The rows ``M z >= lower`` (dense float rows, their nonzeros passed) into HiGHS."""
+    r, c = np.nonzero(M)
+    starts = np.concatenate([[0], np.cumsum(np.bincount(r, minlength=len(M)))[:-1]])
+    h.addRows(len(M), lower, np.full(len(M), np.inf), len(c), starts.astype(np.int32),
+              c.astype(np.int32), M[r, c])
+
+
 def _objective_float(problem) -> tuple[np.ndarray, list[tuple[float, np.ndarray, float]]]:
     """``problem.objective`` over the flat inputs in floats: ``cost . u + sum w |a . u + b|``
-    (+ a constant), the floats of :meth:`synth.objective.Objective.lp_form` (the one exact
-    form). Only the optimizer reads it: the plan it picks is certified exactly, and its exact
-    cost is :meth:`synth.objective.Objective.evaluate`'s."""
+    (+ a constant), the float counterpart of :meth:`synth.objective.Objective.lp_form` (the
+    one exact form; ``tests/synth/test_robust_plan.py`` compares them): the nominal states
+    read off the system's float unrolling ``x_t = Phi_t x0 + Gu_t u + Gw_t w + d_t``, whose
+    parts that do not depend on ``x0`` and ``w`` are kept per (system, horizon, objective)
+    (:func:`_objective_parts`). Only the optimizer reads it: the plan it picks is certified
+    exactly, and its exact cost is :meth:`synth.objective.Objective.evaluate`'s."""
     obj = problem.objective
     if obj is None:
         return np.zeros(problem.horizon * problem.system.n_u), []
-    lp = obj.lp_form(problem)
+    cost, weights, Au, Bx, Bw, b0 = _objective_parts(problem.system, problem.horizon, obj)
+    x0 = np.array([float(v) for v in problem.x0])
+    w = np.array([float(v) for row in obj.nominal_disturbances(problem) for v in row])
+    b = b0 + (Bx @ x0 if Bx.size else 0.0) + (Bw @ w if Bw.size else 0.0)
+    return cost, [(wt, Au[r], float(b[r])) for r, wt in enumerate(weights)]
 
-    def floats(xs) -> np.ndarray:
-        return np.array([float(x) if x else 0.0 for x in xs], dtype=float)
 
-    return floats(lp.cost), [(float(w), floats(a), float(b)) for w, a, b in lp.rows]
+_OBJ_PARTS: dict[tuple, tuple] = {}
+
+
+def _objective_parts(system, H: int, obj):
+    """The parts of :func:`_objective_float` fixed by (system, horizon, objective): the cost
+    vector, and per absolute term at each summed step its weight, its row over the inputs
+    and its constant as ``Bx . x0 + Bw . w + b0``."""
+    key = (system, H, obj)
+    got = _OBJ_PARTS.get(key)
+    if got is not None:
+        return got
+    aff = system.affine(H)
+    n_u, n_w = system.n_u, system.n_w
+    state = {s: i for i, s in enumerate(system.states)}
+    inputs = {s: i for i, s in enumerate(system.inputs)}
+
+    def form(lin, k):  # (row over u, row over x0, row over w, constant) at cost step k
+        au, ax = np.zeros(H * n_u), np.zeros(system.n_x)
+        aw, c0 = np.zeros(H * n_w), float(lin.const)
+        for name, c in lin.terms:
+            c = float(c)
+            if name in state:
+                i = state[name]
+                au += c * aff.Gu[k + 1, i]
+                ax += c * aff.Phi[k + 1, i]
+                aw += c * aff.Gw[k + 1, i]
+                c0 += c * aff.d[k + 1, i]
+            else:
+                au[k * n_u + inputs[name]] += c
+        return au, ax, aw, c0
+
+    cost = np.zeros(H * n_u)
+    weights, rows = [], []
+    for k in obj._ks(H):
+        cost += form(obj.linear, k)[0]
+        for wt, lin in obj.abs_terms:
+            weights.append(float(wt))
+            rows.append(form(lin, k))
+    R = len(rows)
+    Au = np.array([r[0] for r in rows]).reshape(R, H * n_u)
+    Bx = np.array([r[1] for r in rows]).reshape(R, system.n_x)
+    Bw = np.array([r[2] for r in rows]).reshape(R, H * n_w)
+    b0 = np.array([r[3] for r in rows]).reshape(R)
+    if len(_OBJ_PARTS) > 16:
+        _OBJ_PARTS.clear()
+    got = _OBJ_PARTS[key] = (cost, weights, Au, Bx, Bw, b0)
+    return got
 
 
 def _assumption_free_of_u(win: _Window, lhs: Formula) -> bool:

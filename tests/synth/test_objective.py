@@ -667,3 +667,27 @@ def test_optimal_eps_cegis_against_the_bench_oracle(seed):
     elif z.status == "infeasible":
         assert row["verdict"] == "none" and row["z3_verdict"] == "none"
     assert row["agree"], row["problems"]
+
+
+@settings(max_examples=40)
+@given(raw_objective, st.integers(0, 2**31), st.integers(1, 4))
+def test_float_form_of_the_plan_search_matches_the_exact_lp_form(raw, seed, H):
+    """``synth.linear``'s float objective (cached parts, numpy) equals the exact LP form's
+    numbers to float rounding, at random start states and nominal disturbances."""
+    from synth.linear import _objective_float
+
+    rng = np.random.default_rng(seed)
+    sysm = LinearSystem([[1, Fr(1, 2)], [0, 1]], [[0], [1]], [[1], [0]], states=["x", "y"],
+                        inputs=["u"], disturbances=["w"])
+    x0 = (rng.integers(-40, 40, size=2) / 8).tolist()
+    lo = float(rng.integers(-8, 0) / 4)
+    p = Problem(system=sysm, x0=x0, bounds={"u": [-3, 3], "w": [lo, 2]},
+                formula=f"G[1,{H}](x >= -100)", horizon=H, objective=build(raw))
+    cost, rows = _objective_float(p)
+    lp = p.objective.lp_form(p)
+    assert cost == pytest.approx([float(c) for c in lp.cost], abs=1e-9)
+    assert len(rows) == len(lp.rows)
+    for (w, a, b), (we, ae, be) in zip(rows, lp.rows, strict=True):
+        assert w == float(we)
+        assert a == pytest.approx([float(v) for v in ae], abs=1e-9)
+        assert b == pytest.approx(float(be), rel=1e-9, abs=1e-9)
