@@ -568,24 +568,23 @@ class _LPData:
         self.lo_fixed = np.array([float(win.lo[j]) for j in self.fixed], dtype=float)
         self.lo = np.array([float(win.lo[j]) for j in self.free], dtype=float)
         self.hi = np.array([float(win.hi[j]) for j in self.free], dtype=float)
-        A, beta, norms, rowidx = [], [], [], []
-        self.infeasible = False
-        lo_V = lo_V0  # the box in the rows' units V: integers
-        for i, (a, b, _) in enumerate(rows):
-            ai = [int(x) for x in a]
-            const = -int(b) - sum(ai[j] * int(lo_V[j]) for j in self.fixed)  # times V
-            af = [ai[j] for j in self.free]
-            norm = max((abs(x) for x in af), default=0)
-            if norm == 0:  # no free disturbance: 0 >= const decides the row
-                self.infeasible |= const > 0
-                continue
-            A.append([x / norm for x in af])
-            beta.append(const / (norm * V))
-            norms.append(norm)
-            rowidx.append(i)
-        self.A = np.array(A, dtype=float).reshape(len(A), len(self.free))
-        self.beta = np.array(beta, dtype=float)
-        self.norms, self.rowidx = norms, rowidx
+        m = len(rows)
+        R = np.array([a for a, _, _ in rows], dtype=object).reshape(m, n)  # Python ints
+        Rf = R[:, self.free]
+        # the rows' constants times V with the fixed disturbances moved in (exact integers)
+        const = np.array([-int(b) for _, b, _ in rows], dtype=object)
+        if self.fixed and m:
+            const = const - R[:, self.fixed].dot(np.asarray(lo_V0, dtype=object)[self.fixed])
+        norm = np.abs(Rf).max(axis=1) if self.free and m else np.zeros(m, dtype=object)
+        keep = [i for i in range(m) if norm[i]]
+        # a row with no free disturbance: 0 >= const decides it
+        self.infeasible = any(const[i] > 0 for i in range(m) if not norm[i])
+        self.norms = [int(norm[i]) for i in keep]
+        self.rowidx = keep
+        self.A = (Rf[keep].astype(float) / np.array(self.norms, dtype=float)[:, None]
+                  ).reshape(len(keep), len(self.free))
+        self.beta = np.array([int(const[i]) / (nm * V) for i, nm in
+                              zip(keep, self.norms, strict=True)], dtype=float)
         self.key = (self.A.shape, self.A.tobytes(), self.lo.tobytes(), self.hi.tobytes())
 
     def cost(self, key) -> np.ndarray:
