@@ -315,21 +315,25 @@ class _Window:
     def certify(self, c: _Controls, assumption) -> tuple[bool, bool | None] | None:
         phi = self.problem.formula
         lhs, rhs = (phi.lhs, phi.rhs) if isinstance(phi, Implies) else (BoolConst(True), phi)
-        A, G = self.linearize(lhs, c), self.linearize(rhs, c)
+        # the plan search's prover when it has one: its rows are the assumption's, which
+        # read no input (_Region._prover), so they are the rows at any controls (in the
+        # prover's units): the assumption is not walked again
+        prover = self.prover
+        A = True if prover is not None else self.linearize(lhs, c)
+        G = self.linearize(rhs, c)
         if A is None or G is None or A is False or G is False:
             return None  # outside the fragment, vacuous, or lost: the full check says which
-        rows = [] if A is True else A
-        if any(strict for *_, strict in rows):
-            return None  # the LP's closed rows would relax a strict assumption row
-        # the plan search's prover when it has one: its rows are the assumption's with no
-        # input read (_Region.select), so they are these rows in other units
-        prover = self.prover or _Prover(rows, self)
+        if prover is None:
+            rows = [] if A is True else A
+            if any(strict for *_, strict in rows):
+                return None  # the LP's closed rows would relax a strict assumption row
+            prover = _Prover(rows, self)
         for g, f, strict in ([] if G is True else G):
             if not prover.proves(g, f, strict):
                 return None
         if assumption is None:
             return True, None
-        return (True, True) if self.witness(assumption, c, prover) else None
+        return (True, True) if self.witness(assumption, c, prover, lhs) else None
 
     def linearize(self, phi: Formula, c: _Controls, t: int = 0):
         """``phi`` at ``t`` with the controls fixed: a decided truth value, a conjunction of
@@ -337,11 +341,19 @@ class _Window:
         outside the fragment (two undecided disjuncts, ``U``, a read outside the run)."""
         return _Linearize(self, c).visit(phi, t)
 
-    def witness(self, assumption: Formula, c: _Controls, prover: _Prover) -> bool:
+    def witness(self, assumption: Formula, c: _Controls, prover: _Prover,
+                lhs: Formula | None = None) -> bool:
         """Some ``w`` in the sets meets ``assumption``, shown by an exact witness: 0 per
         coordinate where the set holds it (a lead holding its speed), else the low end; then
-        the LP's last feasible point."""
-        got = self.linearize(assumption, c)
+        the LP's last feasible point. When ``assumption`` is the window's premise ``lhs``
+        and ``prover`` the plan search's, its rows are the prover's (units ``V0``)."""
+        V = self.V
+        if prover is self.prover and assumption == lhs:
+            got, V = prover.rows, prover.V0
+            if not got:
+                return True
+        else:
+            got = self.linearize(assumption, c)
         if not isinstance(got, list):
             return got is True
         candidates = [[Fraction(0) if st.contains(0) else st.lo for st in self.sets]]
@@ -351,7 +363,7 @@ class _Window:
         for w in candidates:  # g . (V w) + f >= 0  <=>  V g . (L w) + L f >= 0
             L = _lcm_den(w)
             wL = _ints(w, L)
-            if all(_holds(self.V * int(np.dot(g, wL)) + L * f, s) for g, f, s in got):
+            if all(_holds(V * int(np.dot(g, wL)) + L * f, s) for g, f, s in got):
                 return True
         return False
 
