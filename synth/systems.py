@@ -720,10 +720,19 @@ def step_exact(system: LinearSystem, x: Sequence, u: Sequence,
                w: Sequence | None = None) -> list[Fraction]:
     """The next state ``A x + B u + C w + c`` exactly (``w = 0`` when ``None``); floats are
     taken at their binary value."""
-    w = [0] * system.n_w if w is None else w
-    nxt = step_affine_exact(system, [constant(v) for v in x], [constant(v) for v in u],
-                            [constant(v) for v in w])
-    return [c for c, _ in nxt]
+    w = [] if w is None else w  # w = 0: no term
+    vecs = ((system.A_exact, [_exact(v) for v in x]), (system.B_exact, [_exact(v) for v in u]),
+            (system.C_exact, [_exact(v) for v in w]))
+    out = []
+    for r in range(system.n_x):
+        acc = system.c_exact[r]
+        for M, vec in vecs:
+            row = M[r]
+            for q, v in enumerate(vec):
+                if v and row[q]:
+                    acc += row[q] * v
+        out.append(acc)
+    return out
 
 
 __all__ += ["AffineExpr", "constant", "step_affine_exact", "step_exact"]

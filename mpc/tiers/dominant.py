@@ -111,12 +111,13 @@ class DominantTier:
     def hints(self, step: Step) -> Iterator[Hint]:
         """The hints, most preferred first (module docstring)."""
         x, H, plans = step.x, step.config.horizon, step.plans
-        safe = plans.safe_plan(x, H)
         if step.spec.preferred is not None:
             goal0 = plans.clip(step.spec.preferred(x, H))[0]
-            for first, what in ((goal0, Candidate.GOAL),
-                                (0.5 * (goal0 + safe[0]), Candidate.BLEND)):
-                yield Hint(step.full(plans.then_safe(x, first, H)), what, 1)
+            yield Hint(step.full(plans.then_safe(x, goal0, H)), Candidate.GOAL, 1)
+        safe = plans.safe_plan(x, H)  # only once the first hint is not enough
+        if step.spec.preferred is not None:
+            blend = 0.5 * (goal0 + safe[0])
+            yield Hint(step.full(plans.then_safe(x, blend, H)), Candidate.BLEND, 1)
         shifted, shifted_safe_from = step.shifted
         if shifted is not None:
             yield Hint(step.full(shifted), Candidate.SHIFTED_HINT, shifted_safe_from)
