@@ -52,11 +52,15 @@ def forget() -> None:
     _AffineLP._last.clear()
     _Window._recent.clear()
     _GAINS.clear()
+    _GAIN_PARTS.clear()
     _Blocks.cache.clear()
 
 # the gains asked of each worst-case LP matrix (_LPData.key), kept across windows: the next
 # loop step asks the same ones of the same matrix with other constants (_Prover._batch)
 _GAINS: dict[tuple, dict[tuple, None]] = {}
+# a gain's split into free and fixed disturbances, by (id(gain), layout), kept across
+# windows (the instances' gains are cached objects of synth.linear._Lin)
+_GAIN_PARTS: dict[tuple, tuple] = {}
 
 _DUAL_BITS = 24  # LP multipliers are rounded to multiples of 2**-24 (any y >= 0 is valid)
 _SNAP_DEN = 10**6  # or read as rationals of at most this denominator (Prover.tighten)
@@ -382,7 +386,6 @@ class _Prover:
         self.w: np.ndarray | None = None  # the last LP's primal point (point())
         self._lpdata: _LPData | None = None
         self.batched = False  # the gains of earlier windows solved (_batch)
-        self.gains: dict[int, tuple] = {}  # id(g) -> (g, k, key, fixed part) (_lp)
         self.bounds: dict[tuple, Fraction] = {}
         self.tightened: set[tuple] = set()
         self.lps: dict[tuple, tuple[float, list] | None] = {}
@@ -470,15 +473,18 @@ class _Prover:
         d = self._data()
         if d.infeasible:
             return None
-        memo = self.gains.get(id(g))
+        mkey = (id(g), d.layout)
+        memo = _GAIN_PARTS.get(mkey)
         if memo is None or memo[0] is not g:  # the gain kept in the value: its id unique
             gi = [int(x) for x in g]
             free = [gi[j] for j in d.free]
-            fixed = float(np.dot(np.array(gi, dtype=float)[d.fixed], d.lo_fixed)) \
-                if len(d.fixed) else 0.0
             k = math.gcd(*free) or 1  # one LP for the multiples of a gain
-            memo = self.gains[id(g)] = (g, k, tuple(x // k for x in free), fixed)
-        _, k, key, fixed = memo
+            if len(_GAIN_PARTS) > 100_000:
+                _GAIN_PARTS.clear()
+            memo = _GAIN_PARTS[mkey] = (g, k, tuple(x // k for x in free),
+                                        np.array([float(gi[j]) for j in d.fixed]))
+        _, k, key, g_fixed = memo
+        fixed = float(g_fixed @ d.lo_fixed) if len(g_fixed) else 0.0
         if key not in self.lps:
             if not self.batched:
                 self.batched = True
@@ -577,6 +583,7 @@ class _LPData:
         n = len(win.lo)
         self.free = [j for j in range(n) if win.lo[j] != win.hi[j]]
         self.fixed = [j for j in range(n) if win.lo[j] == win.hi[j]]
+        self.layout = tuple(self.free)  # which disturbances are free: the gains' split
         self.lo_fixed = np.array([float(win.lo[j]) for j in self.fixed], dtype=float)
         self.lo = np.array([float(win.lo[j]) for j in self.free], dtype=float)
         self.hi = np.array([float(win.hi[j]) for j in self.free], dtype=float)
