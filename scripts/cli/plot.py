@@ -1,13 +1,19 @@
 """``rhsim plot DIR``: redraw ``DIR/trajectory.png`` from ``DIR/trajectory.csv`` and
 ``DIR/summary.json``, without re-running anything (:mod:`scripts.plots.trajectory`).
 
-Missing or malformed run files are a :class:`synth.errors.ProblemError`: exit status 2 with a
-one-line message.
+``rhsim plot DIR DIR ...`` (several run folders) or ``rhsim plot SWEEP`` (a sweep folder with
+kept episodes, ``rhsim sweep --keep-trajectories``) overlays the runs in one figure
+(:mod:`scripts.plots.overlay`), written to ``--out`` or ``overlay.png`` in the sweep folder /
+the folder holding the runs.
+
+Missing or malformed run files, and a folder that is neither a run nor a sweep with kept
+episodes, are a :class:`synth.errors.ProblemError`: exit status 2 with a one-line message.
 """
 
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 from scripts import checks
@@ -17,29 +23,100 @@ from synth.errors import ProblemError
 _SUMMARY_NUMBERS = ("robustness", "min_gap")
 _CONFIG_NUMBERS = ("d_safe", "v_max", "v_target", "a_min", "a_max", "al_min", "al_max",
                    "horizon", "eps")
+#: The most runs one overlay draws.
+MAX_OVERLAY = 200
 
 
 def register(sub) -> None:
     """Add the ``plot`` subcommand to the ``rhsim`` subparsers ``sub``."""
     q = sub.add_parser(
-        "plot", help="redraw a run's figures from its files",
-        description="Redraw DIR/trajectory.png from DIR/trajectory.csv and DIR/summary.json.")
-    q.add_argument("dir", metavar="DIR", help="a run directory written by `rhsim run`")
+        "plot", help="redraw a run's figures from its files, or overlay several runs",
+        description="Redraw DIR/trajectory.png from DIR/trajectory.csv and DIR/summary.json. "
+        "With several run directories, or a sweep directory whose episodes were kept "
+        "(rhsim sweep --keep-trajectories), overlay the runs in one figure (one colour per "
+        "run, labelled by controller, horizon and adversary).")
+    q.add_argument("dirs", nargs="+", metavar="DIR",
+                   help="a run directory written by `rhsim run` (several: overlay them), or a "
+                   "sweep directory with kept episodes")
     q.add_argument("--out", default=None, metavar="PNG",
-                   help="write the figure here instead of DIR/trajectory.png")
+                   help="write the figure here instead of DIR/trajectory.png (one run) or "
+                   "overlay.png next to the runs (an overlay)")
     q.set_defaults(func=cmd_plot)
 
 
 def cmd_plot(args) -> int:
-    from scripts.plots.trajectory import plot_trajectory
+    dirs = [Path(d) for d in args.dirs]
+    if len(dirs) == 1 and not _is_sweep(dirs[0]):
+        from scripts.plots.trajectory import plot_trajectory
 
-    d = Path(args.dir)
-    summary = read_summary(d)
-    png = checks.output_file(args.out, "--out", "trajectory.png") if args.out is not None \
-        else d / "trajectory.png"
-    png = plot_trajectory(d / "trajectory.csv", summary, png)
-    print(f"wrote {png}")
+        d = dirs[0]
+        summary = read_summary(d)
+        png = checks.output_file(args.out, "--out", "trajectory.png") if args.out is not None \
+            else d / "trajectory.png"
+        png = plot_trajectory(d / "trajectory.csv", summary, png)
+        print(f"wrote {png}")
+        return 0
+    return _overlay(dirs, args.out)
+
+
+def _overlay(dirs: list[Path], out: str | None) -> int:
+    from scripts.plots.overlay import plot_overlay
+
+    runs = run_dirs(dirs)
+    if out is not None:
+        png = checks.output_file(out, "--out", "overlay.png")
+    elif len(dirs) == 1:  # a sweep folder
+        png = dirs[0] / "overlay.png"
+    else:
+        png = Path(os.path.commonpath([str(d.resolve().parent) for d in runs])) / "overlay.png"
+    pairs = [(read_summary(d), d / "trajectory.csv") for d in runs]
+    names = [_name(d) for d in runs]
+    png = plot_overlay(pairs, png, names=names)
+    print(f"wrote {png}  ({len(runs)} runs)")
     return 0
+
+
+def _name(d: Path) -> str:
+    return d.resolve().name
+
+
+def _is_sweep(d: Path) -> bool:
+    """A sweep's output folder (results.csv or episodes/), not a run folder."""
+    return d.is_dir() and not (d / "summary.json").exists() and (
+        (d / "results.csv").is_file() or (d / "episodes").is_dir())
+
+
+def run_dirs(dirs: list[Path]) -> list[Path]:
+    """The run folders of ``dirs``: each a run folder (with summary.json), or a sweep folder
+    whose kept episodes (``episodes/*/summary.json``) are taken in name order."""
+    out: list[Path] = []
+    for d in dirs:
+        if not d.is_dir():
+            raise ProblemError(f"{d} is not a directory (expected a run directory written by "
+                               "`rhsim run`, or a sweep directory)")
+        if (d / "summary.json").is_file():
+            out.append(d)
+        elif _is_sweep(d):
+            eps = d / "episodes"
+            kept = sorted(p for p in eps.glob("*/") if (p / "summary.json").is_file()) \
+                if eps.is_dir() else []
+            if not kept:
+                raise ProblemError(f"{d} is a sweep directory without kept episodes (no "
+                                   f"{d / 'episodes'}/*/summary.json): re-run the sweep with "
+                                   "--keep-trajectories to overlay its runs")
+            out += kept
+        else:
+            raise ProblemError(f"{d} is not a run directory: no summary.json (expected a "
+                               "directory written by `rhsim run`, or a sweep directory with "
+                               "kept episodes, `rhsim sweep --keep-trajectories`)")
+    if len(out) > MAX_OVERLAY:
+        raise ProblemError(f"{len(out)} runs to overlay, over the limit of {MAX_OVERLAY} per "
+                           "figure: name fewer run directories")
+    resolved = [p.resolve() for p in out]
+    twice = sorted({str(p) for p, r in zip(out, resolved, strict=True) if resolved.count(r) > 1})
+    if twice:
+        raise ProblemError(f"the same run directory is named twice: {', '.join(twice)}")
+    return out
 
 
 def read_summary(d: Path) -> dict:
