@@ -351,7 +351,7 @@ def test_cut_in_run_marks_the_cut_in_and_the_plot_has_robustness(tmp_path, capsy
     s = json.loads(capsys.readouterr().out)
     assert s["cut_in_step"] is not None and 0 < s["cut_in_time"] <= 4.0
     w, h = Image.open(out / "trajectory.png").size
-    assert (w, h) == (1600, 1250)  # four panels: gap, speeds, accelerations, robustness
+    assert (w, h) == (1600, 1450)  # gap, speeds, accelerations, headway/TTC, robustness
 
 
 def test_run_renders_the_road_at_a_useful_size_with_an_overlay(tmp_path, monkeypatch, capsys):
@@ -368,8 +368,9 @@ def test_run_renders_the_road_at_a_useful_size_with_an_overlay(tmp_path, monkeyp
     n = reader.count_frames() if name.endswith(".mp4") else reader.get_length()
     first = reader.get_data(0)
     reader.close()
-    assert n == 4 and first.shape[:2] == (320, 1280)  # a frame per state
-    assert first[20:100, 20:250].mean() < first[200:300, 600:700].mean()  # the overlay box
+    assert n == 4 and first.shape[0] < 320 // 2 + 80  # a frame per state, cropped to the road
+    assert first.shape[0] % 16 == 0 and first.shape[1] % 16 == 0
+    assert first[10:60, 10:250].mean() < first[-30:, :].mean()  # the caption band, the road
 
 
 # ============================================================================ testing helper

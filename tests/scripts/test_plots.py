@@ -286,3 +286,74 @@ def test_rhsim_plot_refuses_a_folder_that_is_not_a_run(tmp_path, capsys):
     (run / "trajectory.csv").write_text("k,time\n")
     assert "missing column" in cli_error(capsys, ["plot", str(run), str(write_run(
         tmp_path / "r2"))])
+
+
+# ============================================================================ animation
+
+
+def road_frames(n=5):
+    """Frames like highway-env's 1280x320 render: grey, two lane markings, the ego (green)
+    fixed at x 360..409, the lead (blue) 60 m ahead closing to 20 m, and in the last frame a
+    released car (purple) far ahead. Returns the frames and the cars' boxes per frame."""
+    from scripts.plots.animation import CAR_COLOURS
+
+    frames, boxes = [], []
+    for k in range(n):
+        f = np.full((320, 1280, 3), 100, np.uint8)
+        f[140:142, :] = 255
+        f[180:182, :] = 255
+        ego = (151, 169, 360, 410)
+        lead_x = 410 + int(10 * (60 - 10 * k))  # gap 60 m .. 20 m at 10 px/m
+        lead = (151, 169, lead_x, lead_x + 50)
+        for (y0, y1, x0, x1), name in ((ego, "ego"), (lead, "lead")):
+            f[y0:y1, x0:x1] = CAR_COLOURS[name]
+        if k == n - 1:
+            f[151:169, 1200:1250] = CAR_COLOURS["cut-in car"]
+        frames.append(f)
+        boxes.append((ego, lead))
+    return frames, boxes
+
+
+def test_crop_holds_every_car_pixel_and_little_else():
+    from scripts.plots.animation import crop_box
+
+    frames, boxes = road_frames()
+    y0, y1, x0, x1 = crop_box(frames)
+    assert (y1 - y0) % 16 == 0 and (x1 - x0) % 16 == 0
+    for cars in boxes:
+        for cy0, cy1, cx0, cx1 in cars:
+            assert y0 <= cy0 and cy1 <= y1 and x0 <= cx0 and cx1 <= x1
+    assert y0 <= 140 and 182 <= y1  # the lane markings
+    assert (y1 - y0) <= 320 // 3 and (x1 - x0) < 1280 - 400  # the empty grey is cut
+    assert crop_box([np.full((320, 1280, 3), 90, np.uint8)]) == (0, 320, 0, 1280)
+
+
+def test_animation_frames_keep_the_cars_and_mark_d_safe_behind_the_lead(tmp_path):
+    from scripts.plots.animation import (
+        Caption,
+        animation_frames,
+        band_height,
+        car_mask,
+        crop_box,
+        write_gif,
+    )
+
+    frames, boxes = road_frames()
+    caps = [Caption([f"t = {k * 0.2:.1f} s", "gap"], [(5.0, "gap >= 5")], 10.0)
+            for k in range(len(frames))]
+    out = animation_frames(frames, caps)
+    y0, y1, x0, x1 = crop_box(frames)
+    band = band_height(2)
+    for f, o, (_ego, lead) in zip(frames, out, boxes, strict=True):
+        assert o.shape == (band + y1 - y0, x1 - x0, 3)
+        road = o[band:]
+        for name in ("ego", "lead"):  # every car pixel of the frame is in the output
+            assert car_mask(road, (name,)).sum() == car_mask(f, (name,)).sum() > 0
+        x = lead[2] - 50 - x0  # 5 m at 10 px/m behind the lead's rear, in crop coordinates
+        assert np.all(road[lead[0] - y0, x - 1:x + 2] == (230, 40, 40))
+        assert not np.any(np.all(road[:, : x - 2] == (230, 40, 40), axis=-1))
+    assert out[0][band // 2].mean() < 60  # the dark caption band
+    gif = write_gif(out, tmp_path / "a.gif")
+    import imageio.v2 as imageio
+
+    assert imageio.mimread(gif)[0].shape[:2] == out[0].shape[:2]
