@@ -9,7 +9,9 @@ panels carry the thresholds of the runs' guarantee predicates that read one sign
 (:mod:`scripts.plots.predicates`), drawn once per distinct predicate. Each run is one line per
 panel, labelled (:func:`run_labels`) from its ``summary.json``: controller, horizon (for the
 RHC) and adversary, then whatever else differs between the runs (seed, a setting), with its
-robustness and minimum gap in the legend. Each run's lines carry the matplotlib ``gid``
+robustness and minimum gap in the legend (and its fallback steps, uncertified steps, an
+infeasible start or a collision when there are any); a run drawn exactly over an earlier one
+says so. Each run's lines carry the matplotlib ``gid``
 ``"run:I"`` (I its index), so a test can count them.
 """
 
@@ -152,6 +154,15 @@ def _legend(label: str, s: Mapping, tr) -> str:
     rho = s.get("robustness")
     bits = [] if rho is None else [f"rho {float(rho) + 0.0:.3g}"]
     bits.append(f"min gap {float(np.min(tr['gap'])):.2f} m")
+    verdicts = s.get("verdicts") if isinstance(s.get("verdicts"), Mapping) else {}
+    fallback = verdicts.get("fallback")
+    if isinstance(fallback, int) and fallback > 0:
+        bits.append(f"fallback {fallback}")
+    certified, steps = s.get("certified_steps"), len(tr["u"])
+    if s.get("controller") == "rhc" and isinstance(certified, int) and certified < steps:
+        bits.append(f"certified {certified}/{steps}")
+    if s.get("feasible_start") is False:
+        bits.append("no safe start found")
     if s.get("collided"):
         bits.append("COLLISION")
     return f"{label}  ({', '.join(bits)})"

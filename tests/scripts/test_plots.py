@@ -357,3 +357,11 @@ def test_animation_frames_keep_the_cars_and_mark_d_safe_behind_the_lead(tmp_path
     import imageio.v2 as imageio
 
     assert imageio.mimread(gif)[0].shape[:2] == out[0].shape[:2]
+
+
+def test_overlay_legend_counts_fallback_and_uncertified_steps(tmp_path):
+    d = write_run(tmp_path / "r", verdicts={"dominant": 17, "fallback": 3},
+                  certified_steps=17, feasible_start=False)
+    fig = overlay_figure([(json.loads((d / "summary.json").read_text()), d / "trajectory.csv")])
+    text = fig.axes[0].get_legend().get_texts()[0].get_text()
+    assert "fallback 3" in text and "certified 17/20" in text and "no safe start" in text
