@@ -41,7 +41,23 @@ def register(sub) -> None:
     q.add_argument("--out", default=None, metavar="PNG",
                    help="write the figure here instead of DIR/trajectory.png (one run) or "
                    "overlay.png next to the runs (an overlay)")
+    q.add_argument("--dpi", type=_dpi, default=100, metavar="N",
+                   help="pixels per inch of the figure (default 100: ~1600x1450 px for one "
+                   "run, ~1500x1100 px for an overlay)")
     q.set_defaults(func=cmd_plot)
+
+
+def _dpi(text: str) -> int:
+    import argparse
+
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number of pixels per inch, "
+                                         f"got {text!r}") from None
+    if not 20 <= n <= 600:
+        raise argparse.ArgumentTypeError(f"expected 20..600 pixels per inch, got {n}")
+    return n
 
 
 def cmd_plot(args) -> int:
@@ -53,13 +69,13 @@ def cmd_plot(args) -> int:
         summary = read_summary(d)
         png = checks.output_file(args.out, "--out", "trajectory.png") if args.out is not None \
             else d / "trajectory.png"
-        png = plot_trajectory(d / "trajectory.csv", summary, png)
+        png = plot_trajectory(d / "trajectory.csv", summary, png, dpi=args.dpi)
         print(f"wrote {png}")
         return 0
-    return _overlay(dirs, args.out)
+    return _overlay(dirs, args.out, args.dpi)
 
 
-def _overlay(dirs: list[Path], out: str | None) -> int:
+def _overlay(dirs: list[Path], out: str | None, dpi: int = 100) -> int:
     from scripts.plots.overlay import plot_overlay
 
     runs = run_dirs(dirs)
@@ -71,7 +87,7 @@ def _overlay(dirs: list[Path], out: str | None) -> int:
         png = Path(os.path.commonpath([str(d.resolve().parent) for d in runs])) / "overlay.png"
     pairs = [(read_summary(d), d / "trajectory.csv") for d in runs]
     names = [_name(d) for d in runs]
-    png = plot_overlay(pairs, png, names=names)
+    png = plot_overlay(pairs, png, names=names, dpi=dpi)
     print(f"wrote {png}  ({len(runs)} runs)")
     return 0
 

@@ -25,6 +25,9 @@ import numpy as np
 from scripts.plots import predicates, pyplot
 from scripts.plots.trajectory import read_trajectory
 
+#: Runs whose times, states and inputs all agree within this (m, m/s, m/s^2) are said to
+#: drive the same trajectory (the later one is dashed over the earlier).
+SAME_ATOL = 1e-6
 #: At most this many runs are named in the legend (the rest are counted).
 LEGEND_MAX = 16
 #: Config entries never used to tell runs apart in a label (they follow from others).
@@ -84,18 +87,22 @@ def overlay_figure(runs: Sequence[tuple[Mapping, object]], *, names: Sequence[st
         ax_gap, ax_v, ax_a, ax_r = axes
         for i, (s, tr, lab, c) in enumerate(zip(summaries, trs, labels, colors, strict=True)):
             gid, t, k = f"run:{i}", tr["time"], len(tr["u"])
-            twin = next((j for j in range(i) if _same(trs[j], tr)), None)
+            twin = next((j for j in range(i) if _same(trs[j], tr, SAME_ATOL)), None)
             legend = f"{i + 1}. {_legend(lab, s, tr)}"
-            if twin is not None:  # drawn exactly over an earlier run's: say so
-                legend += f"  = the same trajectory as {twin + 1}."
-            ax_gap.plot(t, tr["gap"], color=c, lw=lw, gid=gid, label=legend)
-            ax_v.plot(t, tr["v"], color=c, lw=lw, gid=gid)
+            ls = "-"
+            if twin is not None:  # drawn over an earlier run's: say so, and dash it
+                exact = _same(trs[twin], tr, 0.0)
+                legend += (f"  = run {twin + 1}'s trajectory, exactly" if exact else
+                           f"  = run {twin + 1}'s trajectory (within {SAME_ATOL:g})")
+                ls = (0, (4, 3))
+            ax_gap.plot(t, tr["gap"], color=c, lw=lw, ls=ls, gid=gid, label=legend)
+            ax_v.plot(t, tr["v"], color=c, lw=lw, ls=ls, gid=gid)
             ax_v.plot(t, tr["vl"], color=c, lw=1.0, ls=(0, (4, 2)), alpha=0.8, gid=gid + ":lead")
             ax_a.step(t[:k + 1], np.append(tr["u"], tr["u"][-1:]), where="post", color=c,
-                      lw=lw * 0.8, gid=gid)
+                      lw=lw * 0.8, ls=ls, gid=gid)
             so_far = tr.get("robustness_so_far")
             if so_far is not None and np.any(np.isfinite(so_far)):
-                ax_r.plot(t[1:k + 1], so_far, color=c, lw=lw, gid=gid)
+                ax_r.plot(t[1:k + 1], so_far, color=c, lw=lw, ls=ls, gid=gid)
             if s.get("collided"):
                 ax_gap.plot(t[-1], tr["gap"][-1], "X", color=c, mec="black", ms=12, zorder=6)
         _thresholds(ax_gap, ax_v, summaries)
@@ -115,20 +122,26 @@ def overlay_figure(runs: Sequence[tuple[Mapping, object]], *, names: Sequence[st
                   if str(h.get_gid()).startswith("run:")]
         other = [(h, t) for h, t in zip(handles, texts, strict=True)
                  if not str(h.get_gid()).startswith("run:")]
-        shown = runs_h[:LEGEND_MAX] + other
+        shown = runs_h[:LEGEND_MAX]
         if len(runs_h) > LEGEND_MAX:
             from matplotlib.lines import Line2D
 
             shown.append((Line2D([], [], color="none"),
                           f"... and {len(runs_h) - LEGEND_MAX} more runs"))
-        ax_gap.legend(*zip(*shown, strict=True), loc="upper left", bbox_to_anchor=(1.01, 1.0),
-                      frameon=False, borderaxespad=0.0)
+        # the runs' legend under the title, across the figure; the thresholds' at the right
+        ncol = 1 if len(shown) <= 4 else 2
+        rows = -(-len(shown) // ncol)
+        fig.legend(*zip(*shown, strict=True), loc="upper left", bbox_to_anchor=(0.01, 0.955),
+                   ncol=ncol, frameon=False, borderaxespad=0.0, fontsize=12)
+        if other:
+            ax_gap.legend(*zip(*other, strict=True), loc="upper left",
+                          bbox_to_anchor=(1.01, 1.0), frameon=False, borderaxespad=0.0)
         for ax in (ax_v, ax_r):
             if ax.get_legend_handles_labels()[0]:
                 ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False,
                           borderaxespad=0.0)
         fig.suptitle(_title(summaries), fontsize=15, fontweight="bold", x=0.01, ha="left")
-        fig.tight_layout(rect=(0, 0, 1, 0.96))
+        fig.tight_layout(rect=(0, 0, 1, 0.935 - 0.024 * rows))
     return fig
 
 
@@ -152,7 +165,7 @@ _RC = {"font.size": 13, "axes.labelsize": 13, "legend.fontsize": 11, "xtick.labe
 
 def _legend(label: str, s: Mapping, tr) -> str:
     rho = s.get("robustness")
-    bits = [] if rho is None else [f"rho {float(rho) + 0.0:.3g}"]
+    bits = [] if rho is None else [f"rho {float(rho) + 0.0:.3f}"]
     bits.append(f"min gap {float(np.min(tr['gap'])):.2f} m")
     verdicts = s.get("verdicts") if isinstance(s.get("verdicts"), Mapping) else {}
     fallback = verdicts.get("fallback")
@@ -168,9 +181,10 @@ def _legend(label: str, s: Mapping, tr) -> str:
     return f"{label}  ({', '.join(bits)})"
 
 
-def _same(a, b) -> bool:
-    """True when two runs drove the same trajectory (equal times, states and inputs)."""
-    return all(a[c].shape == b[c].shape and np.array_equal(a[c], b[c])
+def _same(a, b, atol: float) -> bool:
+    """True when two runs drove the same trajectory: times, states and inputs equal within
+    ``atol`` (0: exactly)."""
+    return all(a[c].shape == b[c].shape and np.allclose(a[c], b[c], rtol=0.0, atol=atol)
                for c in ("time", "gap", "v", "vl", "u", "w"))
 
 

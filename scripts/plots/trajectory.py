@@ -517,6 +517,6 @@ def _subtitle(summary: Mapping, tr, phi, view: RunView) -> str:
             line += ";  the other guarantee terms' minima: " + ", ".join(others)
         text += "\n" + line
     if summary.get("feasible_start") is False:
-        text += ("\nno safe controller was found from the start state (see summary.json "
-                 "notes): the ego fell back")
+        text += ("\nno safe controller was proven from the start state (summary.json's notes "
+                 "say why each tier ended); the steps not certified are shaded")
     return text

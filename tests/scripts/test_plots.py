@@ -222,11 +222,12 @@ def test_overlay_draws_one_labelled_line_per_run(tmp_path):
     gap_lines = {ln.get_gid(): ln for ln in fig.axes[0].get_lines()}
     for i, d in enumerate(runs):
         np.testing.assert_allclose(gap_lines[f"run:{i}"].get_ydata(), columns(d)["gap"])
-    legend = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    legend = [t.get_text() for t in fig.legends[0].get_texts()]
     assert legend[0].startswith("1. rhc H=5 vs worst-case")
     assert legend[1].startswith("2. rhc H=10 vs worst-case")
     assert legend[2].startswith("3. idm vs hard-brake")
-    assert "gap >= 5" in legend  # the shared guarantee's threshold, drawn once
+    thresholds = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert thresholds == ["gap >= 5"]  # the shared guarantee's threshold, drawn once
 
 
 def test_labels_name_what_differs_and_identical_runs_are_said(tmp_path):
@@ -242,8 +243,8 @@ def test_labels_name_what_differs_and_identical_runs_are_said(tmp_path):
     r1, r2 = write_run(tmp_path / "one"), write_run(tmp_path / "two", seed=1)
     pairs = [(json.loads((d / "summary.json").read_text()), d / "trajectory.csv")
              for d in (r1, r2)]
-    legend = [t.get_text() for t in overlay_figure(pairs).axes[0].get_legend().get_texts()]
-    assert legend[1].endswith("= the same trajectory as 1.")
+    legend = [t.get_text() for t in overlay_figure(pairs).legends[0].get_texts()]
+    assert legend[1].endswith("= run 1's trajectory, exactly")
 
 
 def test_rhsim_plot_overlays_dirs_and_a_sweep_folder(tmp_path, capsys):
@@ -363,5 +364,17 @@ def test_overlay_legend_counts_fallback_and_uncertified_steps(tmp_path):
     d = write_run(tmp_path / "r", verdicts={"dominant": 17, "fallback": 3},
                   certified_steps=17, feasible_start=False)
     fig = overlay_figure([(json.loads((d / "summary.json").read_text()), d / "trajectory.csv")])
-    text = fig.axes[0].get_legend().get_texts()[0].get_text()
+    text = fig.legends[0].get_texts()[0].get_text()
     assert "fallback 3" in text and "certified 17/20" in text and "no safe start" in text
+
+
+def test_rhsim_plot_dpi_sets_the_size_and_is_checked(tmp_path, capsys):
+    from PIL import Image
+
+    run = write_run(tmp_path / "r")
+    out = tmp_path / "small.png"
+    assert main(["plot", str(run), "--dpi", "50", "--out", str(out)]) == 0
+    assert Image.open(out).size == (800, 725)  # 16 x 14.5 inches
+    with pytest.raises(SystemExit) as exc:
+        main(["plot", str(run), "--dpi", "5"])
+    assert exc.value.code == 2 and "20..600" in capsys.readouterr().err
