@@ -21,10 +21,8 @@ from synth.errors import ProblemError
 
 #: The render colours of the cars (:meth:`scenarios.highway.FollowEnv.render`, highway-env's
 #: ``VehicleGraphics``): name -> RGB.
-CAR_COLOURS = {"ego": (50, 200, 0), "lead": (100, 200, 255), "cut-in car": (200, 0, 150),
+CAR_COLOURS = {"ego": (50, 200, 0), "lead": (100, 200, 255), "other car": (200, 0, 150),
                "crashed": (255, 100, 100)}
-#: The cars whose pixels set the crop (a released lead that drives away does not widen it).
-CROP_CARS = ("ego", "lead", "crashed")
 #: Pixels within this distance (max over the channels) of a car colour are that car's.
 COLOUR_TOL = 12
 #: Road pixels kept around the cars and lane markings [px]; the crop is at least this wide.
@@ -52,19 +50,34 @@ class Caption(list):
         self.px_per_m = float(px_per_m)
 
 
+def car_pixels(frame: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """``{car name: (rows, cols)}``: the pixels of each car of :data:`CAR_COLOURS` in
+    ``frame``. The road, its markings and the cars' outlines are grey (``r == g == b``) and
+    every car colour is not, so only the coloured pixels are classified."""
+    rgb = np.asarray(frame)
+    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+    ys, xs = np.nonzero((r != g) | (g != b))
+    px = rgb[ys, xs, :3].astype(np.int16)
+    out = {}
+    for name, colour in CAR_COLOURS.items():
+        m = np.all(np.abs(px - np.array(colour, np.int16)) <= COLOUR_TOL, axis=1)
+        out[name] = (ys[m], xs[m])
+    return out
+
+
 def car_mask(frame: np.ndarray, cars: Sequence[str] = tuple(CAR_COLOURS)) -> np.ndarray:
     """Boolean (H, W): the pixels of ``cars`` (names of :data:`CAR_COLOURS`) in ``frame``."""
-    rgb = np.asarray(frame)[..., :3].astype(np.int16)
-    out = np.zeros(rgb.shape[:2], dtype=bool)
+    out = np.zeros(np.asarray(frame).shape[:2], dtype=bool)
+    pixels = car_pixels(frame)
     for name in cars:
-        out |= np.max(np.abs(rgb - np.array(CAR_COLOURS[name], np.int16)), axis=-1) <= COLOUR_TOL
+        out[pixels[name]] = True
     return out
 
 
 def _lane_rows(frame: np.ndarray) -> np.ndarray:
     """The rows of the lane markings: at least a third of the row near white."""
-    rgb = np.asarray(frame)[..., :3]
-    white = np.all(rgb >= 235, axis=-1)
+    rgb = np.asarray(frame)
+    white = (rgb[..., 0] >= 235) & (rgb[..., 1] >= 235) & (rgb[..., 2] >= 235)
     return np.flatnonzero(white.mean(axis=1) >= 1 / 3)
 
 
@@ -72,22 +85,31 @@ def crop_box(frames: Sequence[np.ndarray]) -> tuple[int, int, int, int]:
     """``(y0, y1, x0, x1)``: one crop for every frame, holding every pixel of the ego, the
     lead (and a crashed car) of every frame and the lane markings, with margins; both sides
     multiples of 16 where the frame allows. Frames without a car: the whole frame."""
+    return _scan(frames)[0]
+
+
+def _scan(frames: Sequence[np.ndarray]) -> tuple[tuple[int, int, int, int], list[str]]:
+    """:func:`crop_box` and the names of the cars seen in any frame, in one pass. The crop
+    follows the ego, the lead and a crashed car: an other car (the cut-in car before it is the
+    lead, the released lead driving away) shows where it is inside but does not widen it."""
     h, w = np.asarray(frames[0]).shape[:2]
-    ys, xs = [], []
+    ys, xs, seen = [], [], set()
     for f in frames:
-        m = car_mask(f, CROP_CARS)
-        if m.any():
-            r, c = np.nonzero(m)
-            ys += [int(r.min()), int(r.max())]
-            xs += [int(c.min()), int(c.max())]
+        pixels = car_pixels(f)
+        seen |= {n for n, (r, _) in pixels.items() if len(r)}
+        for name in ("ego", "lead", "crashed"):
+            r, c = pixels[name]
+            if len(r):
+                ys += [int(r.min()), int(r.max())]
+                xs += [int(c.min()), int(c.max())]
         rows = _lane_rows(f)
         if len(rows):
             ys += [int(rows.min()), int(rows.max())]
     if not xs:
-        return 0, h, 0, w
+        return (0, h, 0, w), sorted(seen)
     y0, y1 = _span(min(ys) - MARGIN_Y, max(ys) + 1 + MARGIN_Y, h, 0)
     x0, x1 = _span(min(xs) - MARGIN_X, max(xs) + 1 + MARGIN_X, w, MIN_WIDTH)
-    return y0, y1, x0, x1
+    return (y0, y1, x0, x1), sorted(seen)
 
 
 def _span(lo: int, hi: int, size: int, minimum: int) -> tuple[int, int]:
@@ -220,9 +242,8 @@ def animation_frames(frames: Sequence[np.ndarray],
     its caption band (:func:`compose`); the legend names the cars present in the frames."""
     if not len(frames):
         raise ProblemError("no frames to write (run with rendering on)")
-    box = crop_box(frames)
-    present = ["ego", "lead"] + [n for n in ("cut-in car", "crashed")
-                                 if any(car_mask(f, (n,)).any() for f in frames)]
+    box, seen = _scan(frames)
+    present = ["ego", "lead"] + [n for n in ("other car", "crashed") if n in seen]
     caps = captions if captions is not None else [() for _ in frames]
     return [compose(f, box, c, present) for f, c in zip(frames, caps, strict=True)]
 

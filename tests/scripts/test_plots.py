@@ -309,7 +309,7 @@ def road_frames(n=5):
         for (y0, y1, x0, x1), name in ((ego, "ego"), (lead, "lead")):
             f[y0:y1, x0:x1] = CAR_COLOURS[name]
         if k == n - 1:
-            f[151:169, 1200:1250] = CAR_COLOURS["cut-in car"]
+            f[151:169, 1200:1250] = CAR_COLOURS["other car"]
         frames.append(f)
         boxes.append((ego, lead))
     return frames, boxes
@@ -325,6 +325,7 @@ def test_crop_holds_every_car_pixel_and_little_else():
         for cy0, cy1, cx0, cx1 in cars:
             assert y0 <= cy0 and cy1 <= y1 and x0 <= cx0 and cx1 <= x1
     assert y0 <= 140 and 182 <= y1  # the lane markings
+    assert x1 <= 1200  # the other car driving away does not widen the crop
     assert (y1 - y0) <= 320 // 3 and (x1 - x0) < 1280 - 400  # the empty grey is cut
     assert crop_box([np.full((320, 1280, 3), 90, np.uint8)]) == (0, 320, 0, 1280)
 
