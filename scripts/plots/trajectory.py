@@ -158,7 +158,8 @@ class RunView:
     maps each guarantee predicate's text to ``rho(pred, t)`` for t = 0..N; ``rho_phi`` is
     ``rho(phi, t)`` where decided (None: no readable phi); ``headline`` is ``(t, value,
     texts)``: the state where ``rho(phi, t)`` is least and the predicates whose robustness
-    (negated for the assumption's) equals it there; ``violation`` is ``(t, texts)`` for the
+    (negated for the assumption's) equals it there (for a temporal phi, somewhere in the
+    window ``t .. t + horizon(phi)`` it reads); ``violation`` is ``(t, texts)`` for the
     first state with ``rho(phi, t) < 0`` and the guarantee predicates negative there."""
 
     trace: dict[str, np.ndarray]
@@ -194,7 +195,11 @@ def analyse(tr: Mapping, phi_text) -> RunView:
     if rho_phi is not None and len(rho_phi):
         t = int(np.argmin(rho_phi))
         val = float(rho_phi[t])
-        tight = [txt for txt, r in rho_all.items() if abs(r[t] - val) <= 1e-9 * (1 + abs(val))]
+        tol = 1e-9 * (1 + abs(val))
+        tight = [txt for txt, r in rho_all.items() if abs(r[t] - val) <= tol]
+        if not tight:  # a temporal phi: the term equal to it somewhere in its window
+            window = slice(t, t + synth.horizon(synth.parse(phi_text)) + 1)
+            tight = [txt for txt, r in rho_all.items() if np.any(np.abs(r[window] - val) <= tol)]
         headline = (t, val, tight)
         tv = predicates.first_violation(rho_phi)
         if tv is not None:

@@ -99,6 +99,18 @@ def test_per_predicate_robustness_is_each_term_on_the_csv(tmp_path):
     assert val == pytest.approx(terms[t])
 
 
+def test_a_temporal_guarantee_names_the_term_inside_its_window(tmp_path):
+    d = write_run(tmp_path / "r", dgap=-0.5, v0=30.0, dv=0.0)  # gap 30 - 0.5 k, v = 30
+    c = columns(d)
+    view = analyse(read_trajectory(d / "trajectory.csv"), "G[0,4](gap >= 5) & v >= 0")
+    windowed = np.array([np.min(c["gap"][t:t + 5] - 5) for t in range(len(c["gap"]) - 4)])
+    expected = np.minimum(windowed, c["v"][:len(windowed)])
+    np.testing.assert_allclose(view.rho_phi, expected, atol=1e-12)
+    t = int(np.argmin(expected))  # the last decided state, 16: its window's gap[20] - 5 = 15
+    assert (t, expected[t]) == (16, 15.0) and c["gap"][t] - 5 == 17.0
+    assert view.headline == (16, 15.0, ["gap >= 5"])  # found at t + 4, inside the window
+
+
 def test_first_violation_and_the_terms_negative_there(tmp_path):
     d = write_run(tmp_path / "r")  # gap 30 - 1.5 k: below 5 from k = 17 on; v = 25 - k >= 5
     c = columns(d)
