@@ -141,7 +141,7 @@ def overlay_figure(runs: Sequence[tuple[Mapping, object]], *, names: Sequence[st
                 ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False,
                           borderaxespad=0.0)
         fig.suptitle(_title(summaries), fontsize=15, fontweight="bold", x=0.01, ha="left")
-        fig.tight_layout(rect=(0, 0, 1, 0.935 - 0.024 * rows))
+        fig.tight_layout(rect=(0, 0, 1, 0.95 - 0.022 * rows))
     return fig
 
 
