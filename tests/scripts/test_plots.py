@@ -260,20 +260,20 @@ def test_labels_name_what_differs_and_identical_runs_are_said(tmp_path):
 
 
 def test_rhsim_plot_overlays_dirs_and_a_sweep_folder(tmp_path, capsys):
+    from PIL import Image
+
     runs = three_runs(tmp_path)
-    png = tmp_path / "cmp.png"
-    assert main(["plot", *map(str, runs), "--out", str(png)]) == 0
-    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main(["plot", *map(str, runs), "--dpi", "30"]) == 0  # default: next to the runs
+    png = tmp_path / "overlay.png"
     assert capsys.readouterr().out.strip() == f"wrote {png}  (3 runs)"
-    assert main(["plot", str(runs[0]), str(runs[1])]) == 0  # default: next to the runs
-    assert (tmp_path / "overlay.png").is_file()
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert Image.open(png).size == (450, 330)  # 15 x 11 inches at --dpi 30
     sweep = tmp_path / "sweep"
     (sweep / "episodes").mkdir(parents=True)
     (sweep / "results.csv").write_text("scenario\n")
     for d in runs[:2]:
         write_run(sweep / "episodes" / d.name)
-    capsys.readouterr()
-    assert main(["plot", str(sweep)]) == 0
+    assert main(["plot", str(sweep), "--dpi", "30"]) == 0
     assert capsys.readouterr().out.strip() == f"wrote {sweep / 'overlay.png'}  (2 runs)"
 
 
@@ -381,13 +381,9 @@ def test_overlay_legend_counts_fallback_and_uncertified_steps(tmp_path):
     assert "fallback 3" in text and "certified 17/20" in text and "no safe start" in text
 
 
-def test_rhsim_plot_dpi_sets_the_size_and_is_checked(tmp_path, capsys):
-    from PIL import Image
-
+def test_rhsim_plot_dpi_is_checked(tmp_path, capsys):
     run = write_run(tmp_path / "r")
-    out = tmp_path / "small.png"
-    assert main(["plot", str(run), "--dpi", "50", "--out", str(out)]) == 0
-    assert Image.open(out).size == (800, 725)  # 16 x 14.5 inches
-    with pytest.raises(SystemExit) as exc:
-        main(["plot", str(run), "--dpi", "5"])
-    assert exc.value.code == 2 and "20..600" in capsys.readouterr().err
+    for bad, phrase in (("5", "20..600"), ("many", "whole number")):
+        with pytest.raises(SystemExit) as exc:
+            main(["plot", str(run), "--dpi", bad])
+        assert exc.value.code == 2 and phrase in capsys.readouterr().err
