@@ -1,8 +1,8 @@
 """The bundled scenarios as gymnasium environments (registered by ``import scenarios``).
 
 >>> import gymnasium as gym
->>> import scenarios  # registers rhsim/Follow-v0, StopAndGo-v0, CutIn-v0, Platoon-v0
->>> env = gym.make("rhsim/Follow-v0")          # any Scenario setting as a keyword: steps=50
+>>> import scenarios  # registers rhsim/Follow-v0, ..., rhsim/FollowWorld-v0
+>>> env = gym.make("rhsim/Follow-v0", steps=50)          # or config={"steps": 50}
 >>> obs, info = env.reset(seed=0)
 >>> done = False
 >>> while not done:
@@ -13,12 +13,50 @@
 The environment is one episode of the scenario (:func:`scenarios.episode.run_episode` without
 the controller; the same world, adversary and robustness builders): the **action** is the
 ego's acceleration [m/s^2], a ``Box(a_min, a_max, (1,), float32)`` (values outside are
-clipped); the lead is driven by the scenario's adversary
-*inside* the environment. The worst-case adversary is given no plan (the environment has
+clipped), or with ``normalize_action=True`` a ``Box(-1, 1, (1,), float32)`` mapped onto
+``[a_min, a_max]`` by the affine map ``a_min + (action + 1) (a_max - a_min) / 2`` (as
+highway-env's ``ContinuousAction`` maps it; values outside ``[-1, 1]`` are clipped). The lead
+is driven by the scenario's adversary *inside* the environment.
+
+Settings: the scenario's, highway-env's and gymnasium's habits
+-------------------------------------------------------------
+Every scenario setting (``rhsim list settings``: ``gap0``, ``steps``, ``adversary``, ...; a
+part's dotted name ``world.gap0`` too) and the environment option ``normalize_action`` can be
+given
+
+- as keywords, ``gym.make("rhsim/Follow-v0", gap0=15)``, or as highway-env's config dict,
+  ``gym.make("rhsim/Follow-v0", config={"gap0": 15})`` (a key in both is refused);
+- with highway-env's ``env.unwrapped.configure({...})``: checked at once, in effect from the
+  next ``reset()`` on (as in highway-env); ``env.unwrapped.config`` is the dict of every
+  setting (edits to it are checked at the next ``reset()`` too);
+- with gymnasium's ``env.reset(options={"gap0": 15})``: for that episode only (the next
+  ``reset()`` without options is back to the config); ``options={"config": {...}}`` is
+  highway-env's form, kept as ``configure`` keeps it.
+
+Values are typed as in a scenario file (an int is a float where a float is wanted; numpy
+numbers are numbers; a string is not a number): each is checked as every scenario setting is
+(:mod:`scenarios.validate`), and an unknown key or a bad value is a
+:class:`~synth.errors.ProblemError` (a :class:`~synth.errors.ProblemTypeError` for a wrong
+type) naming the key, never ignored. The spaces are those of the episode's scenario (set at
+``reset``, as highway-env's ``define_spaces``): an option that changes ``a_min``, ``a_max``,
+``gap0`` or ``steps`` changes them for that episode (a vector env wants them equal in every
+sub-env: set those at ``make``).
+
+The adversary and the speed
+---------------------------
+The worst-case adversary (``follow`` and ``platoon``'s) is given no plan (the environment has
 none); it then assumes the ego repeats the last planned input it saw, as on the loop's
 fallback steps -- inside the environment it never sees one, so it attacks an ego that holds
-``a = 0`` over its horizon (the applied actions are not fed back to it).
+``a = 0`` over its horizon (the applied actions are not fed back to it). Each of its steps is
+an optimization query to Z3 (:func:`synth.oracles.worst_disturbance`): about **30 steps/s**,
+against about **1400 steps/s** for ``hard-brake``, ``stop-and-go`` and ``random`` (BENCHMARKS.md,
+"gymnasium environment steps per second"). To train an RL policy, pick a fast adversary
+(``gym.make("rhsim/Follow-v0", adversary="random")``) and keep ``worst-case`` to evaluate it,
+or run several environments at once with ``gym.make_vec(ID, num_envs=N,
+vectorization_mode="async")`` (one process each, so up to the machine's cores).
 
+Observation, end, info, reward
+------------------------------
 The **observation** is ``(gap [m], v [m/s], vl [m/s])`` (float64), clipped to a bounded box:
 speeds within ``[-V, V]`` with ``V = 40 + a_max T + 1`` (highway-env's soft speed limit
 40 m/s plus one step of acceleration) and the gap within
@@ -33,7 +71,9 @@ another shape than ``(1,)`` (or a scalar), a non-number or a non-finite number i
 ``rho(phi, t)`` over the executed steps, ``phi`` the scenario's
 ``assume -> guarantee``), ``step_robustness`` (``rho(phi)`` at the new state), ``phi_held``
 (``robustness >= 0`` and no collision), ``collided``, ``lead_switched`` (the cut-in car is
-now the lead), ``lead_accel`` [m/s^2] (the adversary's command) and ``k`` (steps done).
+now the lead), ``ego_accel`` [m/s^2] (the acceleration applied to the ego: the action after
+clipping and, with ``normalize_action``, the map), ``lead_accel`` [m/s^2] (the adversary's
+command; both 0 at ``reset``) and ``k`` (steps done).
 
 **Reward** (documented, simple, bounded in ``[-11, 1]``): while ``phi`` holds at the new
 state, the progress ``min(max(v, 0), v_target) / v_target`` in ``[0, 1]``; ``-1`` on a step
@@ -43,27 +83,41 @@ whose new state violates ``phi``; a further ``-10`` on a collision (which termin
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-__all__ = ["ENV_IDS", "ScenarioEnv", "register_envs"]
+__all__ = ["ENV_IDS", "ENV_OPTIONS", "WORLD_ENV_ID", "ScenarioEnv", "register_envs"]
 
 #: Bundled scenario -> gymnasium id.
 ENV_IDS = {"follow": "rhsim/Follow-v0", "stop-and-go": "rhsim/StopAndGo-v0",
            "cut-in": "rhsim/CutIn-v0", "platoon": "rhsim/Platoon-v0"}
+
+#: The raw world :class:`scenarios.highway.FollowEnv` (a highway-env env: a passive lead that
+#: ``set_lead_acceleration`` drives; highway-env's ``config`` keys). Registered with the others
+#: by ``import scenarios``, by entry point, so highway-env is imported only at ``gym.make``.
+WORLD_ENV_ID = "rhsim/FollowWorld-v0"
+
+#: The environment's own options (not scenario settings), with their defaults: keys of
+#: ``config`` like the settings.
+ENV_OPTIONS: dict[str, bool] = {"normalize_action": False}
 
 COLLISION_PENALTY = 10.0
 VIOLATION_REWARD = -1.0
 
 
 def register_envs() -> None:
-    """Register one id per bundled scenario (idempotent; ``import scenarios`` calls it)."""
+    """Register one id per bundled scenario and the raw world's (idempotent; ``import
+    scenarios`` calls it). Entry points are strings: nothing is imported until
+    ``gym.make``."""
     for name, env_id in ENV_IDS.items():
         if env_id not in gym.registry:
             gym.register(id=env_id, entry_point="scenarios.gym_env:ScenarioEnv",
                          kwargs={"scenario": name})
+    if WORLD_ENV_ID not in gym.registry:
+        gym.register(id=WORLD_ENV_ID, entry_point="scenarios.highway:FollowEnv")
 
 
 def _action(action) -> float:
@@ -89,6 +143,78 @@ def _action(action) -> float:
     return u
 
 
+def denormalize(action: float, a_min: float, a_max: float) -> float:
+    """The acceleration [m/s^2] of a normalised action: ``action`` clipped to ``[-1, 1]``,
+    then mapped affinely onto ``[a_min, a_max]`` (-1 -> a_min, 1 -> a_max; highway-env's
+    ``ContinuousAction``)."""
+    x = min(max(float(action), -1.0), 1.0)
+    return min(max(a_min + (x + 1.0) * (a_max - a_min) / 2.0, a_min), a_max)
+
+
+def _typed(value, like):
+    """``value`` as a setting whose default is ``like`` takes it, as a scenario file types
+    it: an int (or a numpy integer) widens to a float, a numpy number or string is the Python
+    one. Anything else is returned as it is, for :func:`scenarios.validate.check_settings`
+    to refuse by name (a bool is never a number, a string never a number)."""
+    if isinstance(value, bool | np.bool_):
+        return bool(value) if isinstance(like, bool) else value
+    if isinstance(like, bool):
+        return value
+    if isinstance(like, float) and isinstance(value, int | np.integer | np.floating):
+        return float(value)
+    if isinstance(like, int) and isinstance(value, np.integer):
+        return int(value)
+    if isinstance(like, str) and isinstance(value, np.str_):
+        return str(value)
+    return value
+
+
+def _changes(given, where: str) -> dict:
+    """The settings of a dict given ``where`` (``config=``, ``configure()``, ``options``),
+    keyed by their flat names (``world.gap0`` is ``gap0``). A key that is neither a scenario
+    setting nor an env option, a non-dict or a key given twice is a ProblemError."""
+    from synth.errors import ProblemError, ProblemTypeError
+
+    from .library import _flat_key
+    from .settings import FLAT
+
+    if given is None:
+        return {}
+    if not isinstance(given, Mapping):
+        raise ProblemTypeError(f"{where} must be a dict of settings (key -> value), got "
+                               f"{type(given).__name__} {given!r}", key=where)
+    out: dict = {}
+    known = ("name", *FLAT, *ENV_OPTIONS)
+    for key, value in given.items():
+        flat = _flat_key(key) if isinstance(key, str) else key
+        if flat not in known:
+            raise ProblemError(f"unknown setting {key!r} in {where}; known: the scenario "
+                               f"settings {', '.join(('name', *FLAT))} (rhsim list settings) "
+                               f"and the env option(s) {', '.join(ENV_OPTIONS)}", key=str(key))
+        if flat in out:
+            raise ProblemError(f"{flat} is set twice in {where}", key=flat)
+        out[flat] = value
+    return out
+
+
+def _build(config: Mapping):
+    """The scenario and the env options of a full config dict, every value checked
+    (:meth:`scenarios.library.Scenario.from_dict`, which runs :mod:`scenarios.validate`)."""
+    from synth.errors import ProblemTypeError
+
+    from .library import Scenario, _defaults
+
+    flat = _changes(config, "config")
+    defaults = {**_defaults(), **ENV_OPTIONS}
+    typed = {k: _typed(v, defaults[k]) for k, v in flat.items()}
+    opts = {**ENV_OPTIONS, **{k: typed.pop(k) for k in ENV_OPTIONS if k in typed}}
+    for key, value in opts.items():
+        if not isinstance(value, bool):
+            raise ProblemTypeError(f"{key} must be true or false, got "
+                                   f"{type(value).__name__} {value!r}", key=key)
+    return Scenario.from_dict(typed), opts
+
+
 class ScenarioEnv(gym.Env):
     """One scenario as a gymnasium environment (module docstring).
 
@@ -98,56 +224,94 @@ class ScenarioEnv(gym.Env):
         A bundled name, a scenario file (``FILE.toml``) or a
         :class:`scenarios.library.Scenario`.
     render_mode : None or "rgb_array"
-    adversary : str, optional
-        Another adversary than the scenario's (a bundled name or ``module:attr``).
+    config : dict, optional
+        highway-env's config dict: scenario settings and env options (``normalize_action``).
     **settings
-        Scenario settings (``steps=50``, ``gap0=20``, ...), as ``--set`` takes them.
+        The same as keywords (``steps=50``, ``gap0=20``, ``adversary="random"``,
+        ``normalize_action=True``, ...), typed values as in a scenario file.
+
+    Attributes
+    ----------
+    config : dict
+        Every setting and env option (flat names); :meth:`configure` changes it, in effect
+        from the next ``reset()``.
+    scenario : Scenario
+        The scenario of the current episode (before the first ``reset()``: the config's).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 5}
 
     def __init__(self, scenario="follow", render_mode: str | None = None,
-                 adversary: str | None = None, **settings):
+                 config: Mapping | None = None, **settings):
+        from synth.errors import ProblemError
+
         from .library import Scenario, resolve_scenario
 
-        sc = scenario if isinstance(scenario, Scenario) else resolve_scenario(scenario)
-        if settings:
-            sc = sc.with_settings({k: str(v) for k, v in settings.items()})
+        base = scenario if isinstance(scenario, Scenario) else resolve_scenario(scenario)
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        self.scenario, self.render_mode = sc, render_mode
-        self.adversary_name = adversary or sc.adversary
-        self.metadata = {**self.metadata, "render_fps": sc.policy_frequency}
-        self.phi = sc.spec().phi
-        T = sc.period
-        V = 40.0 + sc.a_max * T + 1.0
-        g_hi = sc.gap0 + 2 * V * T * sc.steps + 10.0
-        self._low = np.array([-2 * V * T - 10.0, -V, -V])
-        self._high = np.array([g_hi, V, V])
-        self.observation_space = spaces.Box(self._low, self._high, shape=(3,), dtype=np.float64)
-        self.action_space = spaces.Box(np.float32(sc.a_min), np.float32(sc.a_max), shape=(1,),
-                                       dtype=np.float32)
+        self.render_mode = render_mode
+        given = _changes(config, "config")
+        keywords = _changes(settings, "the keywords")
+        twice = sorted(set(given) & set(keywords))
+        if twice:
+            raise ProblemError(f"{twice[0]} is set twice: in config= and as a keyword",
+                               key=twice[0])
+        cfg = {**base.to_dict(), **ENV_OPTIONS, **given, **keywords}
+        self._configured = _build(cfg)
+        self.config: dict = cfg
+        self._built_from = dict(cfg)
+        self._use(*self._configured)
         self._world = None
         self._done = ""  # why the episode is over (step() then refuses), "" while running
 
+    # ------------------------------------------------------------------ highway-env API
+
+    def configure(self, config: Mapping) -> None:
+        """highway-env's ``configure``: update :attr:`config` with ``config`` (scenario
+        settings, env options). Checked now (a bad key or value raises and changes nothing);
+        in effect from the next ``reset()``."""
+        changes = _changes(config, "configure()")
+        _build({**self.config, **changes})
+        self.config.update(changes)
+
     # ------------------------------------------------------------------ gymnasium API
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
+    def reset(self, *, seed: int | None = None, options: Mapping | None = None):
+        """Start an episode. ``options``: scenario settings for this episode only, and/or
+        ``"config"`` (a dict, as :meth:`configure` takes it, kept). Everything is checked
+        before anything changes."""
+        from synth.errors import ProblemTypeError
+
+        if options is not None and not isinstance(options, Mapping):
+            raise ProblemTypeError(f"options must be a dict of scenario settings, got "
+                                   f"{type(options).__name__} {options!r}", key="options")
+        episode = dict(options or {})
+        kept = _changes(episode.pop("config", None), "options['config']")
+        config = {**self.config, **kept}
+        configured = self._configured if config == self._built_from else _build(config)
+        once = _changes(episode, "options")
+        sc, opts = _build({**config, **once}) if once else configured
+        # all checked: commit
+        self.config.update(kept)
+        self._configured, self._built_from = configured, dict(self.config)
+        self._use(sc, opts)
+
         super().reset(seed=seed)
         from .episode import episode_adversary
 
         ep_seed = int(seed) if seed is not None else int(self.np_random.integers(0, 2**31 - 1))
-        sc = self.scenario
         if self._world is not None:
             self._world.close()
+            self._world = None
         self._world = sc.make_world(ep_seed, render=self.render_mode == "rgb_array")
-        self._adv = episode_adversary(sc, self.adversary_name, ep_seed)
+        self._adv = episode_adversary(sc, sc.adversary, ep_seed)
         x = self._world.reset()
         self._states, self._us, self._ws = [x], [], []
         self._k = 0
         self._x = x
         self._done = ""
-        return self._obs(x), self._info(x, math.inf, math.inf, 0.0)
+        return self._obs(x), self._info(x, math.inf, math.inf, 0.0, 0.0)
 
     def step(self, action):
         if self._world is None:
@@ -156,10 +320,15 @@ class ScenarioEnv(gym.Env):
             raise RuntimeError(f"the episode is over ({self._done}): call reset() before "
                                "step()")
         sc = self.scenario
-        u = float(np.clip(_action(action), sc.a_min, sc.a_max))
+        a = _action(action)
+        if self._opts["normalize_action"]:
+            u = denormalize(a, sc.a_min, sc.a_max)
+        else:
+            u = float(np.clip(a, sc.a_min, sc.a_max))
         w = float(self._adv(self._k, self._x, None))
         x = self._world.step(u, w)
-        self._us.append(float(self._world.applied[0]) if self._world.applied else u)
+        u_applied = float(self._world.applied[0]) if self._world.applied else u
+        self._us.append(u_applied)
         self._ws.append(self._world.applied[1] if self._world.applied else w)
         self._states.append(x)
         self._k += 1
@@ -178,7 +347,7 @@ class ScenarioEnv(gym.Env):
             self._done = (f"terminated by a collision at step {self._k}" if collided else
                           f"truncated after {self._k} steps")
         return (self._obs(x), float(reward), collided, truncated,
-                self._info(x, rho_so_far, rho_step, w))
+                self._info(x, rho_so_far, rho_step, u_applied, w))
 
     def render(self):
         if self.render_mode != "rgb_array" or self._world is None:
@@ -192,6 +361,24 @@ class ScenarioEnv(gym.Env):
 
     # ------------------------------------------------------------------ helpers
 
+    def _use(self, sc, opts: dict) -> None:
+        """Run ``sc`` with ``opts``: its spec, its spaces (highway-env's define_spaces)."""
+        self.scenario, self._opts = sc, dict(opts)
+        self.metadata = {**type(self).metadata, "render_fps": sc.policy_frequency}
+        self.phi = sc.spec().phi
+        T = sc.period
+        V = 40.0 + sc.a_max * T + 1.0
+        g_hi = sc.gap0 + 2 * V * T * sc.steps + 10.0
+        self._low = np.array([-2 * V * T - 10.0, -V, -V])
+        self._high = np.array([g_hi, V, V])
+        self.observation_space = spaces.Box(self._low, self._high, shape=(3,), dtype=np.float64)
+        if opts["normalize_action"]:
+            self.action_space = spaces.Box(np.float32(-1.0), np.float32(1.0), shape=(1,),
+                                           dtype=np.float32)
+        else:
+            self.action_space = spaces.Box(np.float32(sc.a_min), np.float32(sc.a_max),
+                                           shape=(1,), dtype=np.float32)
+
     def _obs(self, x) -> np.ndarray:
         return np.clip(np.asarray(x, dtype=np.float64), self._low, self._high)
 
@@ -204,9 +391,9 @@ class ScenarioEnv(gym.Env):
             return math.inf, math.inf
         return float(np.min(rho)), float(rho[-1])
 
-    def _info(self, x, rho_so_far: float, rho_step: float, w: float) -> dict:
+    def _info(self, x, rho_so_far: float, rho_step: float, u: float, w: float) -> dict:
         collided = bool(self._world.collided)
         return {"gap": float(x[0]), "robustness": rho_so_far, "step_robustness": rho_step,
                 "phi_held": bool(rho_so_far >= 0 and not collided), "collided": collided,
-                "lead_switched": bool(self._world.lead_switched), "lead_accel": float(w),
-                "k": self._k}
+                "lead_switched": bool(self._world.lead_switched), "ego_accel": float(u),
+                "lead_accel": float(w), "k": self._k}

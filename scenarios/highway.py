@@ -56,7 +56,6 @@ import os
 from dataclasses import dataclass, field
 from fractions import Fraction
 
-import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from highway_env.envs import HighwayEnv
@@ -68,6 +67,8 @@ from highway_env.vehicle.graphics import VehicleGraphics
 from highway_env.vehicle.kinematics import Vehicle
 
 from synth.errors import BoundsError, ProblemError
+
+from .gym_env import WORLD_ENV_ID
 
 __all__ = [
     "ENV_ID",
@@ -83,9 +84,10 @@ __all__ = [
     "longitudinal_model",
 ]
 
-ENV_ID = "rhsim/FollowWorld-v0"
+ENV_ID = WORLD_ENV_ID
 """Gymnasium id of the raw world :class:`FollowEnv` (the lead stays passive unless driven by
-``set_lead_acceleration``; registered at import). The scenarios with their adversaries are
+``set_lead_acceleration``; registered by ``import scenarios``,
+:func:`scenarios.gym_env.register_envs`). The scenarios with their adversaries are
 ``rhsim/Follow-v0`` and the others of :mod:`scenarios.gym_env`."""
 
 STATE_NAMES = ("gap", "v", "vl")
@@ -408,10 +410,6 @@ class FollowEnv(HighwayEnv):
 
     def _is_truncated(self) -> bool:
         return False
-
-
-if ENV_ID not in gym.registry:
-    gym.register(id=ENV_ID, entry_point="scenarios.highway:FollowEnv")
 
 
 # --------------------------------------------------------------------------------------------
