@@ -258,19 +258,20 @@ def test_make_vec_steps_as_single_environments_do(mode):
 
 
 def test_record_video_writes_the_episode(tmp_path):
-    pytest.importorskip("moviepy", reason="RecordVideo needs moviepy: pip install -e '.[video]'")
+    pytest.importorskip("moviepy", minversion="2.0",
+                        reason="RecordVideo needs moviepy >= 2: pip install -e '.[video]'")
     from gymnasium.wrappers import RecordVideo
 
     steps = 3
     env = RecordVideo(gym.make("rhsim/Follow-v0", render_mode="rgb_array", steps=steps,
-                               adversary="random"), str(tmp_path), disable_logger=True)
+                               adversary="random"), str(tmp_path / "videos"), disable_logger=True)
     env.reset(seed=0)
     done = False
     while not done:
         *_, terminated, truncated, _ = env.step([0.0])
         done = terminated or truncated
     env.close()
-    (video,) = tmp_path.glob("*.mp4")
+    (video,) = (tmp_path / "videos").glob("*.mp4")
     frames = _read_moviepy(video)
     assert len(frames) == steps + 1  # the reset frame and one per step
     assert frames[0].shape[:2] == (320, 1280)  # scenarios.highway.RENDER_CONFIG
