@@ -308,6 +308,7 @@ class ScenarioEnv(gym.Env):
         self._adv = episode_adversary(sc, sc.adversary, ep_seed)
         x = self._world.reset()
         self._states, self._us, self._ws = [x], [], []
+        self._final_min = math.inf
         self._k = 0
         self._x = x
         self._done = ""
@@ -366,6 +367,9 @@ class ScenarioEnv(gym.Env):
         self.scenario, self._opts = sc, dict(opts)
         self.metadata = {**type(self).metadata, "render_fps": sc.policy_frequency}
         self.phi = sc.spec().phi
+        from synth.stl import horizon
+
+        self._phi_horizon = horizon(self.phi)
         T = sc.period
         V = 40.0 + sc.a_max * T + 1.0
         g_hi = sc.gap0 + 2 * V * T * sc.steps + 10.0
@@ -383,13 +387,25 @@ class ScenarioEnv(gym.Env):
         return np.clip(np.asarray(x, dtype=np.float64), self._low, self._high)
 
     def _robustness(self) -> tuple[float, float]:
+        """(the minimum of ``rho(phi, t)`` over the instances decided so far, the newest
+        one), as :func:`scenarios.episode.robustness_per_step` gives them over the whole run
+        -- computed on its last ``h + 2`` states only (``h = horizon(phi)``), so a step costs
+        the same at any length. With ``n`` states, instance ``t`` reads states ``t .. t + h``
+        and, at the last state, the last input padded; so the instances ``t <= n - 2 - h``
+        are final (the newest of them is first in the slice: its running minimum is kept)
+        and ``t = n - 1 - h`` is the provisional newest one."""
         from .episode import robustness_per_step
 
-        rho = robustness_per_step(self.phi, np.array(self._states), np.array(self._us),
-                                  np.array(self._ws))
-        if len(rho) == 0:  # a temporal phi: no instance's window fits in the run yet
+        n, h = len(self._states), self._phi_horizon
+        if n <= h:  # a temporal phi: no instance's window fits in the run yet
             return math.inf, math.inf
-        return float(np.min(rho)), float(rho[-1])
+        lo = max(0, n - 2 - h)
+        rho = robustness_per_step(self.phi, np.array(self._states[lo:]),
+                                  np.array(self._us[lo:]), np.array(self._ws[lo:]))
+        if n - 2 - h >= 0:  # instance n - 2 - h has become final
+            self._final_min = min(self._final_min, float(rho[0]))
+        newest = float(rho[-1])
+        return min(self._final_min, newest), newest
 
     def _info(self, x, rho_so_far: float, rho_step: float, u: float, w: float) -> dict:
         collided = bool(self._world.collided)

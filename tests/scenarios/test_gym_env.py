@@ -192,6 +192,38 @@ def test_bad_containers_and_a_key_given_twice():
     env.close()
 
 
+# ============================================================================ robustness
+
+
+@pytest.mark.parametrize("spec", [{}, {"guarantee": "G[0,3](a <= 2) & F[0,2](gap >= 3)"},
+                                  {"guarantee": "gap >= 5 | F[1,4](v <= 20 & al >= 0)",
+                                   "assume": "G[0,2](vl >= 0)"}])
+def test_the_step_wise_robustness_is_the_whole_runs(spec):
+    """info's robustness (kept incrementally, on the last h + 2 states) against
+    robustness_per_step over the whole run so far, at every step."""
+    from scenarios.episode import robustness_per_step
+
+    env = make(steps=30, gap0=25.0, **spec)
+    u = env.unwrapped
+    env.reset(seed=3)
+    rng = np.random.default_rng(0)
+    seen = 0
+    for _ in range(30):
+        _, _, terminated, truncated, info = env.step([rng.uniform(-6, 3)])
+        full = robustness_per_step(u.phi, np.array(u._states), np.array(u._us),
+                                   np.array(u._ws))
+        if len(full):
+            seen += 1
+            assert info["robustness"] == float(np.min(full))
+            assert info["step_robustness"] == float(full[-1])
+        else:
+            assert info["robustness"] == info["step_robustness"] == float("inf")
+        if terminated or truncated:
+            break
+    assert seen >= 5
+    env.close()
+
+
 # ============================================================================ normalised actions
 
 
