@@ -68,8 +68,6 @@ from highway_env.vehicle.kinematics import Vehicle
 
 from synth.errors import BoundsError, ProblemError
 
-from .gym_env import WORLD_ENV_ID
-
 __all__ = [
     "ENV_ID",
     "STATE_NAMES",
@@ -84,7 +82,7 @@ __all__ = [
     "longitudinal_model",
 ]
 
-ENV_ID = WORLD_ENV_ID
+ENV_ID = "rhsim/FollowWorld-v0"  # = scenarios.gym_env.WORLD_ENV_ID (that module registers it)
 """Gymnasium id of the raw world :class:`FollowEnv` (the lead stays passive unless driven by
 ``set_lead_acceleration``; registered by ``import scenarios``,
 :func:`scenarios.gym_env.register_envs`). The scenarios with their adversaries are

@@ -413,11 +413,7 @@ def _blocks(path: str, lang: str) -> list[str]:
     return re.findall(rf"```{lang}\n(.*?)```", text, flags=re.S)
 
 
-def test_the_guides_gymnasium_loop_runs(capsys):
-    (block,) = [b for b in _blocks("docs/guide.md", "python") if "gym.make" in b]
-    exec(block.replace('gym.make("rhsim/Follow-v0")', 'gym.make("rhsim/Follow-v0", steps=5)'),
-         {})
-    assert capsys.readouterr().out.split()[0] in ("True", "False")
+# The guide's gymnasium examples (section 4) run in tests/scenarios/test_gym_guide.py.
 
 
 def test_the_guides_controller_and_adversary_plug_in(tmp_path, capsys):
