@@ -295,7 +295,8 @@ class ScenarioEnv(gym.Env):
         # all checked: commit
         self.config.update(kept)
         self._configured, self._built_from = configured, dict(self.config)
-        self._use(sc, opts)
+        if sc is not self.scenario or opts != self._opts:
+            self._use(sc, opts)
 
         super().reset(seed=seed)
         from .episode import episode_adversary

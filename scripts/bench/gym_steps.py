@@ -51,21 +51,24 @@ def _kwargs(adversary, plant) -> dict:
     return kw
 
 
-def single(env_id: str, adversary, plant: str, steps: int) -> tuple[str, float]:
-    """(the adversary that ran, steps per second of env.step)."""
+def single(env_id: str, adversary, plant: str, steps: int) -> tuple[str, float, float]:
+    """(the adversary that ran, steps per wall-clock second of env.step, steps per CPU
+    second of this process: the environment, Z3 included, runs in it on one thread, so the
+    CPU figure is what an idle core would give)."""
     env = gym.make(env_id, **_kwargs(adversary, plant))
     obs, _ = env.reset(seed=0)
-    spent, seed = 0.0, 0
+    wall, cpu, seed = 0.0, 0.0, 0
     for _ in range(steps):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         obs, _, terminated, truncated, _ = env.step(policy(obs))
-        spent += time.perf_counter() - t0
+        wall += time.perf_counter() - t0
+        cpu += time.process_time() - c0
         if terminated or truncated:
             seed += 1
             obs, _ = env.reset(seed=seed)
     name = env.unwrapped.scenario.adversary
     env.close()
-    return name, steps / spent
+    return name, steps / wall, steps / cpu
 
 
 def vectorised(env_id: str, adversary, n: int, steps: int) -> tuple[str, float]:
@@ -95,29 +98,34 @@ def main(argv=None) -> None:
     load0 = load_average()
     rows = []
     for env_id, adversary, plant, steps in ROWS:
-        name, rate = single(env_id, adversary, plant, steps)
+        name, rate, cpu_rate = single(env_id, adversary, plant, steps)
         own = "" if adversary else " (its own)"
-        rows.append((f"`{env_id}`", f"{name}{own}", plant, "1", steps, f"{rate:,.0f}"))
+        rows.append((f"`{env_id}`", f"{name}{own}", plant, "1", steps, f"{rate:,.0f}",
+                     f"{cpu_rate:,.0f}"))
         print(*rows[-1], flush=True)
     for env_id, adversary, n, steps in VEC_ROWS:
         name, rate = vectorised(env_id, adversary, n, steps)
         own = "" if adversary else " (its own)"
         rows.append((f"`{env_id}`", f"{name}{own}", "highway", f"{n} (async)", n * steps,
-                     f"{rate:,.0f}"))
+                     f"{rate:,.0f}", "-"))
         print(*rows[-1], flush=True)
     text = "\n".join([
         SECTION, "",
         f"Command: `python -m scripts.bench.gym_steps`; {code_version()}. Machine: {machine()}; "
         f"load average (1 / 5 / 15 min) {load0} at the start, {load_average()} at the end "
         "(other work was running: the figures are what a shared machine gives).", "",
-        "Steps per second of `env.step` under the guide's headway law (resets not timed); "
-        "the vector rows count the steps of all sub-environments per second of `venv.step` "
+        "Steps per second of `env.step` under the guide's headway law (resets not timed), "
+        "per wall-clock second and per CPU second of the process (the environment, Z3 "
+        "included, runs in it on one thread: the CPU figure is what an idle core gives); "
+        "the vector rows count the steps of all sub-environments per wall-clock second of "
+        "`venv.step` "
         "(`gym.make_vec(ID, num_envs=N, vectorization_mode=\"async\")`, one process each). "
         "The worst-case adversary asks Z3 for the lead's worst move every step: for RL "
         "training pick a fast one (`adversary=\"random\"`, `\"hard-brake\"`, "
         "`\"stop-and-go\"`) and keep `worst-case` for evaluation (docs/guide.md, section 4).",
         "",
-        table(["id", "adversary", "plant", "envs", "steps", "steps/s"], rows, "lllrrr"),
+        table(["id", "adversary", "plant", "envs", "steps", "steps/s (wall)", "steps/s (CPU)"],
+              rows, "lllrrrr"),
     ])
     publish(SECTION, text, args)
 
