@@ -109,6 +109,12 @@ def main(argv=None) -> None:
         rows.append((f"`{env_id}`", f"{name}{own}", "highway", f"{n} (async)", n * steps,
                      f"{rate:,.0f}", "-"))
         print(*rows[-1], flush=True)
+    import os
+
+    loaded = os.getloadavg()[0] > (os.cpu_count() or 1) if hasattr(os, "getloadavg") else False
+    caveat = (" The load exceeded the cores during this run: the wall-clock figures, the "
+              "vector rows' above all (processes that wait for a core), are below what an idle "
+              "machine gives; the CPU figures are not." if loaded else "")
     text = "\n".join([
         SECTION, "",
         f"Command: `python -m scripts.bench.gym_steps`; {code_version()}. Machine: {machine()}; "
@@ -122,7 +128,8 @@ def main(argv=None) -> None:
         "(`gym.make_vec(ID, num_envs=N, vectorization_mode=\"async\")`, one process each). "
         "The worst-case adversary asks Z3 for the lead's worst move every step: for RL "
         "training pick a fast one (`adversary=\"random\"`, `\"hard-brake\"`, "
-        "`\"stop-and-go\"`) and keep `worst-case` for evaluation (docs/guide.md, section 4).",
+        "`\"stop-and-go\"`) and keep `worst-case` for evaluation (docs/guide.md, section 4)."
+        + caveat,
         "",
         table(["id", "adversary", "plant", "envs", "steps", "steps/s (wall)", "steps/s (CPU)"],
               rows, "lllrrrr"),
