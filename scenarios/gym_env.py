@@ -107,6 +107,16 @@ WORLD_ENV_ID = "rhsim/FollowWorld-v0"
 #: ``config`` like the settings.
 ENV_OPTIONS: dict[str, bool] = {"normalize_action": False}
 
+#: highway-env's config keys a user may bring, and what they are called here.
+_HIGHWAY_KEYS = {
+    "duration": " (highway-env's episode length [s]: here steps, in policy steps of "
+                "1/policy_frequency s)",
+    "action": " (the action is the ego's acceleration: normalize_action=True maps [-1, 1] "
+              "onto [a_min, a_max], as highway-env's ContinuousAction)",
+    "observation": " (the observation is (gap, v, vl), fixed)",
+    "vehicles_count": " (one lead, and a cut-in car with cut_in_time >= 0)",
+}
+
 COLLISION_PENALTY = 10.0
 VIOLATION_REWARD = -1.0
 
@@ -191,9 +201,11 @@ def _changes(given, where: str) -> dict:
     for key, value in given.items():
         flat = _flat_key(key) if isinstance(key, str) else key
         if flat not in known:
-            raise ProblemError(f"unknown setting {key!r} in {where}; known: the scenario "
-                               f"settings {', '.join(('name', *FLAT))} (rhsim list settings) "
-                               f"and the env option(s) {', '.join(ENV_OPTIONS)}", key=str(key))
+            hint = _HIGHWAY_KEYS.get(key, "") if isinstance(key, str) else ""
+            raise ProblemError(f"unknown setting {key!r} in {where}{hint}; known: the "
+                               f"scenario settings {', '.join(('name', *FLAT))} (rhsim list "
+                               f"settings) and the env option(s) {', '.join(ENV_OPTIONS)}",
+                               key=str(key))
         if flat in out:
             raise ProblemError(f"{flat} is set twice in {where}", key=flat)
         out[flat] = value

@@ -179,6 +179,12 @@ def test_bad_settings_are_refused_everywhere_with_the_scenarios_error(bad, exc, 
         assert str(got.value) == str(oracle)
 
 
+def test_highway_envs_own_keys_say_what_they_are_here():
+    with pytest.raises(ProblemError, match=r"unknown setting 'duration' in config \(highway-env's "
+                       r"episode length \[s\]: here steps"):
+        make(config={"duration": 40})
+
+
 def test_bad_containers_and_a_key_given_twice():
     with pytest.raises(ProblemError, match="gap0 is set twice: in config= and as a keyword"):
         make(config={"gap0": 10.0}, gap0=11.0)
