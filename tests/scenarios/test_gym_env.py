@@ -233,17 +233,23 @@ def test_the_step_wise_robustness_is_the_whole_runs(spec):
 # ============================================================================ normalised actions
 
 
-def test_normalize_action_passes_check_env_without_the_symmetry_warning():
+@pytest.mark.parametrize("env_id, plant", [(i, "highway") for i in ENV_IDS.values()]
+                         + [("rhsim/Follow-v0", "model")])
+def test_normalize_action_passes_check_env_without_the_symmetry_warning(env_id, plant):
     from gymnasium.utils.env_checker import check_env
 
-    for plant in ("highway", "model"):
-        env = make(plant=plant, normalize_action=True)
-        assert (env.action_space.low[0], env.action_space.high[0]) == (-1.0, 1.0)
-        with warnings.catch_warnings():
-            warnings.simplefilter("error")  # any warning of check_env fails the test
-            # (the model plant has no frames: its render mode is not checked)
-            check_env(env.unwrapped, skip_render_check=plant == "model")
-        env.close()
+    env = gym.make(env_id, plant=plant, normalize_action=True, steps=4, adversary="random")
+    assert (env.action_space.low[0], env.action_space.high[0]) == (-1.0, 1.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # any warning of check_env fails the test
+        # (the model plant has no frames: its render mode is not checked)
+        check_env(env.unwrapped, skip_render_check=plant == "model")
+    env.close()
+
+
+def test_without_normalize_action_check_env_warns():
+    from gymnasium.utils.env_checker import check_env
+
     raw = make()  # without the option the checker does warn (the test above can fail)
     with pytest.warns(UserWarning, match="symmetric and normalized"):
         check_env(raw.unwrapped, skip_render_check=True)
