@@ -48,15 +48,15 @@ The worst-case adversary (``follow`` and ``platoon``'s) is given no plan (the en
 none); it then assumes the ego repeats the last planned input it saw, as on the loop's
 fallback steps -- inside the environment it never sees one, so it attacks an ego that holds
 ``a = 0`` over its horizon (the applied actions are not fed back to it). Each of its steps is
-an optimization query to Z3 (:func:`synth.oracles.worst_disturbance`): about **20-30 steps
-per CPU second**, against about **1100-1300** for ``hard-brake``, ``stop-and-go`` and
-``random`` (650 for ``cut-in``'s two cars; 2600 with ``plant="model"``, the exact linear model
-instead of highway-env; BENCHMARKS.md, "gymnasium environment steps per second", ``python -m
-scripts.bench.gym_steps``). To train an RL policy, pick a fast adversary
+an optimization query to Z3 (:func:`synth.oracles.worst_disturbance`): about **20 steps
+per CPU second**, against about **1000-1350** for ``hard-brake``, ``stop-and-go`` and
+``random`` (650-750 for ``cut-in``'s two cars; 2300-2600 with ``plant="model"``, the exact
+linear model instead of highway-env; BENCHMARKS.md, "gymnasium environment steps per second",
+``python -m scripts.bench.gym_steps``). To train an RL policy, pick a fast adversary
 (``gym.make("rhsim/Follow-v0", adversary="random")``) and keep ``worst-case`` to evaluate it;
 ``gym.make_vec(ID, num_envs=N, vectorization_mode="async")`` runs environments in processes
-(one each: it pays off for the slow adversary on idle cores; for the fast ones the pipes cost
-more than a step).
+(one each: it can help the slow adversary when cores are idle; for the fast ones the pipes
+cost more than a step).
 
 Observation, end, info, reward
 ------------------------------
