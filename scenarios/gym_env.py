@@ -48,7 +48,8 @@ The worst-case adversary (``follow`` and ``platoon``'s) is given no plan (the en
 none); it then assumes the ego repeats the last planned input it saw, as on the loop's
 fallback steps -- inside the environment it never sees one, so it attacks an ego that holds
 ``a = 0`` over its horizon (the applied actions are not fed back to it). Each of its steps is
-an optimization query to Z3 (:func:`synth.oracles.worst_disturbance`): about **20 steps
+the optimization oracle of Raman et al. (Sec. 3, :func:`synth.oracles.worst_disturbance`), a
+bisection of some 18 Z3 queries over the horizon: about **20 steps
 per CPU second**, against about **1000-1350** for ``hard-brake``, ``stop-and-go`` and
 ``random`` (650-750 for ``cut-in``'s two cars; 2300-2600 with ``plant="model"``, the exact
 linear model instead of highway-env; BENCHMARKS.md, "gymnasium environment steps per second",
