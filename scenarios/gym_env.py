@@ -275,6 +275,9 @@ class ScenarioEnv(gym.Env):
                                key=twice[0])
         cfg = {**base.to_dict(), **ENV_OPTIONS, **given, **keywords}
         self._configured = _build(cfg)
+        if render_mode and self._configured[0].plant == "model":
+            raise ProblemError("plant 'model' cannot render frames: use plant 'highway' with "
+                               f"render_mode={render_mode!r}", key="plant")
         self.config: dict = cfg
         self._built_from = dict(cfg)
         self._use(*self._configured)

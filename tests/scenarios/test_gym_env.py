@@ -185,6 +185,11 @@ def test_highway_envs_own_keys_say_what_they_are_here():
         make(config={"duration": 40})
 
 
+def test_rendering_the_model_plant_is_refused_at_make():
+    with pytest.raises(ProblemError, match=r"\[plant\]: plant 'model' cannot render"):
+        gym.make("rhsim/Follow-v0", plant="model", render_mode="rgb_array")
+
+
 def test_bad_containers_and_a_key_given_twice():
     with pytest.raises(ProblemError, match="gap0 is set twice: in config= and as a keyword"):
         make(config={"gap0": 10.0}, gap0=11.0)
