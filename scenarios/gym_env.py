@@ -275,9 +275,7 @@ class ScenarioEnv(gym.Env):
                                key=twice[0])
         cfg = {**base.to_dict(), **ENV_OPTIONS, **given, **keywords}
         self._configured = _build(cfg)
-        if render_mode and self._configured[0].plant == "model":
-            raise ProblemError("plant 'model' cannot render frames: use plant 'highway' with "
-                               f"render_mode={render_mode!r}", key="plant")
+        self._check_render(self._configured[0])
         self.config: dict = cfg
         self._built_from = dict(cfg)
         self._use(*self._configured)
@@ -311,6 +309,7 @@ class ScenarioEnv(gym.Env):
         configured = self._configured if config == self._built_from else _build(config)
         once = _changes(episode, "options")
         sc, opts = _build({**config, **once}) if once else configured
+        self._check_render(sc)
         # all checked: commit
         self.config.update(kept)
         self._configured, self._built_from = configured, dict(self.config)
@@ -381,6 +380,13 @@ class ScenarioEnv(gym.Env):
             self._world = None
 
     # ------------------------------------------------------------------ helpers
+
+    def _check_render(self, sc) -> None:
+        from synth.errors import ProblemError
+
+        if self.render_mode and sc.plant == "model":
+            raise ProblemError("plant 'model' cannot render frames: use plant 'highway' with "
+                               f"render_mode={self.render_mode!r}", key="plant")
 
     def _use(self, sc, opts: dict) -> None:
         """Run ``sc`` with ``opts``: its spec, its spaces (highway-env's define_spaces)."""

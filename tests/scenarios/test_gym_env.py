@@ -188,6 +188,12 @@ def test_highway_envs_own_keys_say_what_they_are_here():
 def test_rendering_the_model_plant_is_refused_at_make():
     with pytest.raises(ProblemError, match=r"\[plant\]: plant 'model' cannot render"):
         gym.make("rhsim/Follow-v0", plant="model", render_mode="rgb_array")
+    env = gym.make("rhsim/Follow-v0", render_mode="rgb_array", steps=3, adversary="random")
+    env.reset(seed=0)
+    with pytest.raises(ProblemError, match="plant 'model' cannot render"):
+        env.reset(seed=0, options={"plant": "model"})
+    env.step([0.0])  # the episode that ran goes on
+    env.close()
 
 
 def test_bad_containers_and_a_key_given_twice():
