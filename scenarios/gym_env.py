@@ -37,7 +37,9 @@ Values are typed as in a scenario file (an int is a float where a float is wante
 numbers are numbers; a string is not a number): each is checked as every scenario setting is
 (:mod:`scenarios.validate`), and an unknown key or a bad value is a
 :class:`~synth.errors.ProblemError` (a :class:`~synth.errors.ProblemTypeError` for a wrong
-type) naming the key, never ignored. The spaces are those of the episode's scenario (set at
+type) naming the key, never ignored (``gym.make`` re-raises any ``TypeError`` of a
+constructor as the same type with "was raised from the environment creator ..." appended, and
+without ``key``). The spaces are those of the episode's scenario (set at
 ``reset``, as highway-env's ``define_spaces``): an option that changes ``a_min``, ``a_max``,
 ``gap0`` or ``steps`` changes them for that episode (a vector env wants them equal in every
 sub-env: set those at ``make``).
