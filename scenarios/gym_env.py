@@ -95,7 +95,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-__all__ = ["ENV_IDS", "ENV_OPTIONS", "WORLD_ENV_ID", "ScenarioEnv", "register_envs"]
+__all__ = ["ENV_IDS", "ENV_OPTIONS", "WORLD_ENV_ID", "ScenarioEnv", "denormalize", "register_envs"]
 
 #: Bundled scenario -> gymnasium id.
 ENV_IDS = {"follow": "rhsim/Follow-v0", "stop-and-go": "rhsim/StopAndGo-v0",
