@@ -152,6 +152,15 @@ class _Lin:
         self.kind.update({n: ("u", i) for i, n in enumerate(system.inputs)})
         self.kind.update({n: ("w", i) for i, n in enumerate(system.disturbances)})
         self._inst: dict = {}
+        self._neg: dict = {}
+
+    def negated(self, p: Pred) -> Pred:
+        """``p.negated()``, one object per ``p`` (instances are cached by identity: a fresh
+        negation per walk would rebuild them, and grow the cache, at every step)."""
+        got = self._neg.get(id(p))
+        if got is None or got[0] is not p:
+            got = self._neg[id(p)] = (p, p.negated())
+        return got[1]
 
     def instance(self, p: Pred, t: int):
         """``(gx, gu, gw, c, strict)``: the instance's value times a positive integer scale is
@@ -695,7 +704,7 @@ class _Linearize(FormulaVisitor):
 
     def visit_not(self, phi: Not, t: int):
         if isinstance(phi.arg, Pred):
-            return self.visit(phi.arg.negated(), t)
+            return self.visit(self.win.lin.negated(phi.arg), t)
         got = self.visit(phi.arg, t)
         return (not got) if isinstance(got, bool) else None
 
@@ -1017,7 +1026,8 @@ class _Select(FormulaVisitor):
         return [] if phi.value else None
 
     def visit_not(self, phi: Not, t: int):
-        return self.visit(phi.arg.negated(), t) if isinstance(phi.arg, Pred) else None
+        return self.visit(self.win.lin.negated(phi.arg), t) if isinstance(phi.arg, Pred) \
+            else None
 
     def visit_and(self, phi: And, t: int):
         return self._all(self.visit(f, t) for f in phi.args)
