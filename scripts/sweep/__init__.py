@@ -15,12 +15,17 @@ wherever the backend puts it, which returns one flat CSV row. The sweep writes i
     flattened summary (latency median/p95/max and verdict counts as columns). Rows are appended
     and flushed as episodes finish; a completed sweep rewrites the file sorted by episode key.
 ``report.md``
-    Safety rate, robustness, min gap and latency per adversary and grid point, and the
-    command that produced it.
-``outcome.png``, ``latency.png``
-    The outcome map (a heat map of the safety rate, annotated with the median robustness, over
-    one or two grid keys; a bar chart otherwise) and a histogram of the episodes' median step
-    latencies.
+    Safety rate, robustness, min gap and latency per adversary and grid point; what the steps
+    rest on (certified and fallback steps, infeasible starts, non-reproducible episodes; the
+    headline's safe count says when some did not rest on certificates); and the command that
+    produced it.
+``groups.csv``
+    The report's per-group figures, one row per (controller, adversary, grid point).
+``outcome.png``, ``steps.png``, ``latency.png``
+    The outcome map (a heat map of the safety rate, annotated with the median robustness, the
+    certified share of the steps and any fallback steps / infeasible starts / non-reproducible
+    episodes, over one or two grid keys; a bar chart otherwise), the steps by verdict per
+    group, and a histogram of the episodes' median step latencies.
 
 Resume semantics. An episode's key is (scenario name, seed, adversary, controller, every
 setting), so re-running with a changed ``--set`` or grid runs *new* episodes rather than silently

@@ -36,13 +36,15 @@ def run_one(task: Task) -> dict[str, str]:
         row["wall_s"] = cell(time.perf_counter() - t0)
         return row
     row.update(status="ok", error="")
-    row.update({k: cell(v) for k, v in summary_cells(s, time.perf_counter() - t0).items()})
+    row.update({k: cell(v) for k, v in summary_cells(s, time.perf_counter() - t0,
+                                                      len(result.clock_bound_steps)).items()})
     return row
 
 
-def summary_cells(s: dict, wall_s: float) -> dict:
+def summary_cells(s: dict, wall_s: float, clock_bound_steps: int) -> dict:
     """An episode's summary flattened to the summary columns (latency and verdict counts as
-    columns of their own)."""
+    columns of their own); ``clock_bound_steps`` counts the steps the wall-clock guard
+    decided (``EpisodeResult.clock_bound_steps``)."""
     lat, verdicts = s["step_latency_ms"], s["verdicts"]
     return {
         "collided": s["collided"], "min_gap": s["min_gap"], "robustness": s["robustness"],
@@ -50,6 +52,8 @@ def summary_cells(s: dict, wall_s: float) -> dict:
         "latency_median_ms": lat["median"], "latency_p95_ms": lat["p95"],
         "latency_max_ms": lat["max"],
         **{f"verdict_{v}": verdicts.get(v, 0) for v in VERDICT_COLUMNS},
+        "certified_steps": s["certified_steps"], "reproducible": s["reproducible"],
+        "clock_bound_steps": clock_bound_steps,
         "oracle_calls": s["oracle_calls"], "final_speed": s["final_speed"],
         "mean_speed": s["mean_speed"], "wall_s": wall_s,
     }

@@ -1,14 +1,35 @@
-"""``report.md`` (safety rate, robustness, min gap and latency per group, the failed
-episodes, the worst one, the command that produced it) and the plots ``outcome.png`` and
-``latency.png`` (:mod:`scripts.plots.sweep`)."""
+"""``report.md`` (safety rate, robustness, min gap and latency per group, what the steps rest
+on -- certified and fallback steps, infeasible starts, non-reproducible episodes --, the failed
+episodes, the worst one, the command that produced it), ``groups.csv`` (the same per-group
+figures, one row per group) and the plots ``outcome.png``, ``steps.png`` and ``latency.png``
+(:mod:`scripts.plots.sweep`)."""
 
 from __future__ import annotations
 
+import csv
 import math
 from pathlib import Path
 
 from scripts.sweep.plan import Plan
-from scripts.sweep.stats import group_stats, is_safe, latency_by_label, num
+from scripts.sweep.schema import VERDICT_COLUMNS, cell
+from scripts.sweep.stats import (
+    count,
+    group_stats,
+    is_infeasible_start,
+    is_reproducible,
+    is_safe,
+    latency_by_label,
+    num,
+)
+
+#: The columns of ``groups.csv`` after the group's controller, adversary and grid point.
+GROUP_COLUMNS = ("episodes", "failed", "completed", "safe", "safety_rate", "collisions",
+                 "steps", "certified_steps", "certified_rate", "fallback_steps",
+                 "fallback_episodes", "infeasible_starts", "not_reproducible",
+                 "clock_bound_steps", *(f"steps_{v}" for v in VERDICT_COLUMNS), "rho_min",
+                 "rho_median", "min_gap", "lat_median", "lat_p95_max")
+#: How many episodes report.md names per kind of problem (all are in results.csv).
+NAMED = 10
 
 
 def _fmt(x: float, fmt: str = ".3g") -> str:
@@ -17,25 +38,48 @@ def _fmt(x: float, fmt: str = ".3g") -> str:
 
 def write_report(plan: Plan, rows: list[dict], out: Path, *, command: str | None = None,
                  others: int = 0) -> list[Path]:
-    """``report.md``, ``outcome.png`` and ``latency.png`` for the plan's rows."""
-    from scripts.plots.sweep import plot_latency, plot_outcome
+    """``report.md``, ``groups.csv``, ``outcome.png``, ``steps.png`` and ``latency.png`` for
+    the plan's rows."""
+    from scripts.plots.sweep import plot_latency, plot_outcome, plot_steps
 
     stats = group_stats(plan, rows)
     ok = [r for r in rows if r["status"] == "ok"]
     lines = [f"# Sweep: {plan.scenario_name}", ""]
     if command:
         lines += ["```", command, "```", ""]
-    lines += _summary(plan, rows, ok) + _table(plan, stats) + _failures(plan, rows)
-    lines += _worst(ok)
+    lines += _summary(plan, rows, ok) + _table(plan, stats) + _steps_table(plan, stats)
+    lines += _uncertified(plan, ok) + _failures(plan, rows) + _worst(ok)
     if others:
         lines += ["", f"results.csv also holds {others} rows of other configurations "
                   "(another --set, seeds or grid), not in this report."]
-    lines += ["", "Plots: `outcome.png` (safety rate by adversary and grid point, median "
-              "robustness in each cell), `latency.png` (episodes' median step latency).", ""]
+    lines += ["", "Files: `groups.csv` (the tables above, one row per group), `outcome.png` "
+              "(safety rate by adversary and grid point; in each cell the median robustness, "
+              "the certified share of the steps and any fallback steps, infeasible starts and "
+              "non-reproducible episodes), `steps.png` (what every step rested on, per group), "
+              "`latency.png` (episodes' median step latency).", ""]
     report = out / "report.md"
     report.write_text("\n".join(lines))
-    return [report, *plot_outcome(plan, stats, out / "outcome.png"),
+    return [report, write_groups(plan, stats, out / "groups.csv"),
+            *plot_outcome(plan, stats, out / "outcome.png"),
+            *plot_steps(plan, stats, out / "steps.png"),
             *plot_latency(plan, latency_by_label(plan, ok), len(ok), out / "latency.png")]
+
+
+def write_groups(plan: Plan, stats: list[dict], path: Path) -> Path:
+    """``groups.csv``: one row per group (controller, adversary, grid point) with the figures
+    of :func:`scripts.sweep.stats.group_stats` (empty where there is no completed episode)."""
+    header = ["controller", "adversary", *plan.grid_keys, *GROUP_COLUMNS]
+    with path.open("w", newline="") as fh:
+        wr = csv.writer(fh, lineterminator="\n")
+        wr.writerow(header)
+        for s in stats:
+            wr.writerow([s["controller"], s["adversary_name"], *s["point"].values(),
+                         *(_cell(s[c]) for c in GROUP_COLUMNS)])
+    return path
+
+
+def _cell(x) -> str:
+    return "" if isinstance(x, float) and math.isnan(x) else cell(x)
 
 
 def _summary(plan: Plan, rows: list[dict], ok: list[dict]) -> list[str]:
@@ -46,11 +90,49 @@ def _summary(plan: Plan, rows: list[dict], ok: list[dict]) -> list[str]:
         f"{f' x {len(plan.controllers)} controllers' if several else ''}), "
         f"controller{'s' if several else ''} "
         f"`{plan.controller}`; {len(rows) - len(ok)} failed; "
-        f"safe {sum(is_safe(r) for r in ok)} of {len(ok)} completed.", "",
+        f"safe {sum(is_safe(r) for r in ok)} of {len(ok)} completed{_caveat(ok)}.", "",
+        *_rests_on(ok), "",
         "Safety rate: fraction of completed episodes that satisfied phi at every step without "
         "a collision. Robustness: min over the run of rho(phi, t) [m or m/s]. Latency: per-step "
-        "controller latency; median of the episodes' medians, and the largest episode p95.", "",
+        "controller latency; median of the episodes' medians, and the largest episode p95. "
+        "Certified: steps with an exact certificate (`rhsim audit` re-checks them); fallback: "
+        "steps that played the uncertified safe action because no tier was certified; an "
+        "infeasible start: nothing certified at step 0; not reproducible: the wall-clock "
+        "guard changed the outcome of a step (the episode may differ on another machine).", "",
     ]
+
+
+def _caveat(ok: list[dict]) -> str:
+    """What the headline's safe count does not say: the completed episodes that started
+    infeasible, fell back or are not reproducible (empty when none did)."""
+    bits = [f"{_n(sum(is_infeasible_start(r) for r in ok), 'infeasible start')}",
+            f"{sum(count(r, 'verdict_fallback') > 0 for r in ok)} with fallback steps",
+            f"{sum(not is_reproducible(r) for r in ok)} not reproducible"]
+    flagged = any(is_infeasible_start(r) or count(r, "verdict_fallback")
+                  or not is_reproducible(r) for r in ok)
+    return f" (but {', '.join(bits)})" if flagged else ""
+
+
+def _rests_on(ok: list[dict]) -> list[str]:
+    """One line: how many completed episodes were certified at every step, and what the
+    others rest on."""
+    if not ok:
+        return ["No completed episode."]
+    steps = sum(count(r, "steps") for r in ok)
+    cert = sum(count(r, "certified_steps") for r in ok)
+    every = sum(count(r, "certified_steps") == count(r, "steps") for r in ok)
+    fb = [r for r in ok if count(r, "verdict_fallback")]
+    inf = sum(is_infeasible_start(r) for r in ok)
+    nrep = sum(not is_reproducible(r) for r in ok)
+    n_fb = sum(count(r, "verdict_fallback") for r in fb)
+    return [f"Certified {cert} of {steps} steps; every step certified in {every} of {len(ok)} "
+            f"completed episodes. Fallback (uncertified) {_n(n_fb, 'step')} "
+            f"in {_n(len(fb), 'episode')}; {_n(inf, 'infeasible start')}; "
+            f"{_n(nrep, 'episode')} not reproducible (wall-clock guard)."]
+
+
+def _n(n: int, word: str) -> str:
+    return f"{n} {word}{'' if n == 1 else 's'}"
 
 
 def _table(plan: Plan, stats: list[dict]) -> list[str]:
@@ -67,6 +149,51 @@ def _table(plan: Plan, stats: list[dict]) -> list[str]:
                  _fmt(s["lat_p95_max"])]
         lines.append("| " + " | ".join(cells) + " |")
     return lines
+
+
+def _steps_table(plan: Plan, stats: list[dict]) -> list[str]:
+    """Per group: what the completed episodes' steps rest on."""
+    head = ["adversary" if len(plan.controllers) <= 1 else "controller vs adversary",
+            *plan.grid_keys, "completed", "steps", "certified steps", "fallback steps",
+            "episodes with fallback", "infeasible starts", "not reproducible",
+            "clock-bound steps"]
+    lines = ["", "### What the steps rest on", "",
+             "| " + " | ".join(head) + " |",
+             "|" + "|".join(["---"] * (1 + len(plan.grid_keys)) + ["---:"] * 8) + "|"]
+    for s in stats:
+        rate = "" if math.isnan(s["certified_rate"]) else f" ({s['certified_rate']:.0%})"
+        cells = [s["adversary"], *s["point"].values(), str(s["completed"]), str(s["steps"]),
+                 f"{s['certified_steps']}{rate}", str(s["fallback_steps"]),
+                 str(s["fallback_episodes"]), str(s["infeasible_starts"]),
+                 str(s["not_reproducible"]), str(s["clock_bound_steps"])]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def _uncertified(plan: Plan, ok: list[dict]) -> list[str]:
+    """The completed episodes that started infeasible, had fallback steps or are not
+    reproducible, each with what it rests on (the first :data:`NAMED`; all are in
+    results.csv)."""
+    rs = [r for r in ok if is_infeasible_start(r) or count(r, "verdict_fallback")
+          or not is_reproducible(r)]
+    if not rs:
+        return []
+    lines = ["", f"Episodes with an infeasible start, fallback steps or not reproducible: "
+             f"{len(rs)}" + (f" (the first {NAMED})" if len(rs) > NAMED else "") + ".", ""]
+    return lines + [f"- {_episode(plan, r)}" for r in rs[:NAMED]]
+
+
+def _episode(plan: Plan, r: dict) -> str:
+    """An episode named in report.md: seed, controller, adversary, grid point, what its
+    steps rest on."""
+    where = ", ".join(f"{k}={r[k]}" for k in plan.grid_keys)
+    flags = (["infeasible start"] if is_infeasible_start(r) else []) + [
+        f"{r['certified_steps']} of {r['steps']} steps certified",
+        f"{r['verdict_fallback']} fallback"]
+    if not is_reproducible(r):
+        flags.append(f"not reproducible ({r['clock_bound_steps']} clock-bound steps)")
+    return (f"seed {r['seed']}, `{r['controller']}` vs `{r['adversary']}`"
+            + (f", {where}" if where else "") + ": " + ", ".join(flags))
 
 
 def _failures(plan: Plan, rows: list[dict]) -> list[str]:

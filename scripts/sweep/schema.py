@@ -1,20 +1,32 @@
 """The columns of ``results.csv`` and the text of their cells: the key columns, one column per
-scenario setting, the status columns and the episode's flattened summary."""
+scenario setting, the status columns and the episode's flattened summary.
+
+What an episode's steps rest on is in its row, not only whether it was safe: ``verdict_*``
+(the steps each tier decided; ``verdict_fallback`` the uncertified safe-action steps),
+``certified_steps`` (steps with an exact certificate, what ``rhsim audit`` re-checks),
+``feasible_start`` (False: nothing was certified at step 0, the run started on the fallback),
+``reproducible`` and ``clock_bound_steps`` (False / the steps whose outcome the wall-clock
+guard changed: the row may differ on another machine)."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 
-VERDICT_COLUMNS = ("dominant", "reactive", "shifted", "fallback", "idm")
+VERDICT_COLUMNS = ("dominant", "reactive", "shifted", "fallback", "idm", "user")
+"""The step verdicts counted per episode (``verdict_NAME``): the loop's tiers
+(:class:`mpc.records.Decision`), then the uncertified steps of the IDM baseline and of user
+controllers."""
 KEY_COLUMNS = ("scenario", "seed", "adversary", "controller")
 SUMMARY_COLUMNS = (
     "collided", "min_gap", "robustness", "satisfied", "steps", "feasible_start",
     "latency_median_ms", "latency_p95_ms", "latency_max_ms",
     *(f"verdict_{v}" for v in VERDICT_COLUMNS),
+    "certified_steps", "reproducible", "clock_bound_steps",
     "oracle_calls", "final_speed", "mean_speed", "wall_s",
 )
-BOOL_COLUMNS = ("collided", "satisfied", "feasible_start")
-INT_COLUMNS = ("steps", "oracle_calls", *(f"verdict_{v}" for v in VERDICT_COLUMNS))
+BOOL_COLUMNS = ("collided", "satisfied", "feasible_start", "reproducible")
+INT_COLUMNS = ("steps", "oracle_calls", "certified_steps", "clock_bound_steps",
+               *(f"verdict_{v}" for v in VERDICT_COLUMNS))
 TIMING_COLUMNS = ("latency_median_ms", "latency_p95_ms", "latency_max_ms", "wall_s")
 """Columns that depend on the machine and its load, not on (config, seed)."""
 

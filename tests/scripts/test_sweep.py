@@ -227,11 +227,13 @@ def test_report_and_plots(tmp_path):
     assert "config" not in rows[0] and "notes" not in rows[0] and "error" in rows[0]
     report = (out / "report.md").read_text()
     assert "rhsim sweep follow --seeds 0:1" in report and "--grid gap0=20,30" in report
-    table = [ln for ln in report.splitlines() if ln.startswith("| hard-brake") or
-             ln.startswith("| random")]
-    assert len(table) == 4  # one line per adversary x grid point
+    outcome, rests_on = report.split("### What the steps rest on")
+    for part in (outcome, rests_on):
+        table = [ln for ln in part.splitlines() if ln.startswith("| hard-brake") or
+                 ln.startswith("| random")]
+        assert len(table) == 4  # one line per adversary x grid point
     assert "safety rate" in report and "robustness median" in report
-    for name in ("outcome.png", "latency.png"):
+    for name in ("outcome.png", "steps.png", "latency.png"):
         data = (out / name).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000
 
@@ -253,3 +255,96 @@ def test_one_sweep_per_directory(tmp_path):
         with pytest.raises(UsageError, match="another sweep is writing"):
             sweep.run_sweep(plan, out, progress=False)
     assert sweep.run_sweep(plan, out, progress=False).ran == 1  # released: runs
+
+
+# ---------------------------------------------------------------- what the steps rest on (#20)
+
+
+def test_report_counts_certified_fallback_infeasible_and_non_reproducible(tmp_path):
+    """A real sweep whose episodes differ in what they rest on: rhc with a budget its steps
+    fit in, rhc with a 0.1 ms budget (nothing fits: every step falls back on the clock, so the
+    start is infeasible and the episode not reproducible), and the uncertified IDM. The rows
+    match a direct run of the same episode, and report.md, groups.csv and steps.png count
+    what the rows say, counted here from the rows themselves."""
+    from scenarios.episode import run_episode
+    from scenarios.library import get_scenario
+
+    out = tmp_path / "rests"
+    assert main(["sweep", "follow", "--seeds", "0", "--set", "steps=3", "--set", "horizon=3",
+                 "--grid", "budget=0.3,0.0001", "--controller", "rhc,idm",
+                 "--adversary", "hard-brake", "--workers", "1", "--quiet",
+                 "--out", str(out)]) == 0
+    rows = read_rows(out)
+    assert len(rows) == 4 and all(r["status"] == "ok" for r in rows)
+
+    # the starved rhc row is what run_episode gives: its records say what the row counts
+    (starved,) = [r for r in rows if r["controller"] == "rhc" and r["budget"] == "0.0001"]
+    sc = get_scenario("follow").with_settings({"steps": "3", "horizon": "3",
+                                               "budget": "0.0001"})
+    res = run_episode(sc, 0, controller="rhc", adversary="hard-brake")
+    assert res.verdicts == ["fallback"] * 3 and all(r.clock_bound for r in res.records)
+    assert starved["verdict_fallback"] == "3" and starved["certified_steps"] == "0"
+    assert starved["feasible_start"] == "False" and starved["reproducible"] == "False"
+    assert starved["clock_bound_steps"] == "3"
+    for r in rows:  # the IDM baseline: no certificate, no fallback, no clock
+        if r["controller"] == "idm":
+            assert (r["verdict_idm"], r["certified_steps"], r["verdict_fallback"]) == \
+                ("3", "0", "0")
+            assert r["feasible_start"] == "True" and r["reproducible"] == "True"
+
+    # the counts, from the rows, per group and in all
+    def counts(rs):
+        return {"steps": sum(int(r["steps"]) for r in rs),
+                "certified": sum(int(r["certified_steps"]) for r in rs),
+                "fallback": sum(int(r["verdict_fallback"]) for r in rs),
+                "fallback_eps": sum(r["verdict_fallback"] != "0" for r in rs),
+                "infeasible": sum(r["feasible_start"] == "False" for r in rs),
+                "nonrep": sum(r["reproducible"] == "False" for r in rs),
+                "clock": sum(int(r["clock_bound_steps"]) for r in rs)}
+
+    groups = {(r["controller"], r["budget"]): counts([r]) for r in rows}
+    total = counts(rows)
+    assert total["infeasible"] == 1 and total["nonrep"] >= 1 and total["fallback"] >= 3
+
+    with (out / "groups.csv").open(newline="") as fh:
+        got = {(g["controller"], g["budget"]): g for g in csv.DictReader(fh)}
+    assert set(got) == set(groups)
+    for key, c in groups.items():
+        g = got[key]
+        assert g["adversary"] == "hard-brake" and g["completed"] == "1"
+        assert [int(g[k]) for k in ("steps", "certified_steps", "fallback_steps",
+                                    "fallback_episodes", "infeasible_starts",
+                                    "not_reproducible", "clock_bound_steps")] == \
+            [c["steps"], c["certified"], c["fallback"], c["fallback_eps"], c["infeasible"],
+             c["nonrep"], c["clock"]]
+        assert float(g["certified_rate"]) == c["certified"] / c["steps"]
+
+    report = (out / "report.md").read_text()
+    assert f"Certified {total['certified']} of {total['steps']} steps" in report
+    assert f"{total['infeasible']} infeasible start" in report
+    assert f"(but {total['infeasible']} infeasible start, {total['fallback_eps']} with " \
+           f"fallback steps, {total['nonrep']} not reproducible)" in report
+    table = report.split("### What the steps rest on")[1].split("\n\n")[1].splitlines()[2:]
+    assert len(table) == 4
+    for line in table:
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        ctrl = cells[0].split(" vs ")[0]
+        c = groups[(ctrl, cells[1])]
+        assert cells[3] == str(c["steps"]) and cells[4].split()[0] == str(c["certified"])
+        assert cells[5:10] == [str(c[k]) for k in ("fallback", "fallback_eps", "infeasible",
+                                                    "nonrep", "clock")]
+    assert "- seed 0, `rhc` vs `hard-brake`, budget=0.0001: infeasible start, 0 of 3 steps " \
+           "certified, 3 fallback, not reproducible (3 clock-bound steps)" in report
+    data = (out / "steps.png").read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000
+
+
+def test_cell_text_flags_what_is_not_certified():
+    from scripts.plots.sweep import cell_text
+
+    base = {"episodes": 4, "failed": 0, "safety_rate": 1.0, "rho_median": 0.5,
+            "certified_rate": 0.75, "fallback_steps": 0, "infeasible_starts": 0,
+            "not_reproducible": 0}
+    assert cell_text(base) == "100%\nrho 0.5\ncert 75%"
+    assert cell_text({**base, "fallback_steps": 3, "infeasible_starts": 1,
+                      "not_reproducible": 2}) == "100%\nrho 0.5\ncert 75%\nfb3 inf1 nr2"
