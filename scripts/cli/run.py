@@ -157,7 +157,7 @@ def cmd_run(args) -> int:
     elif args.quiet:
         print(out)
     elif result.failure is None:
-        print(format_summary(summary, out, files))
+        print(format_summary(summary, out, files, start=_start_lines(result, scenario)))
     if result.failure is not None:
         if args.debug and result.failure_traceback:
             print(result.failure_traceback, file=sys.stderr, end="")
@@ -461,8 +461,20 @@ def _run_with_progress(scenario, seed, controller, adversary, gif, quiet=False,
                                user_timeout=user_timeout or _default_timeout())
 
 
-def format_summary(s: dict, out: Path, files: list[str]) -> str:
-    """A short readable summary of a run."""
+def _start_lines(result, scenario) -> list[str] | None:
+    """Why step 0 fell back, from its record (:mod:`scripts.cli.explain`); None if it did
+    not."""
+    from scripts.cli.explain import explain_start
+
+    if not result.records or result.records[0].verdict != "fallback":
+        return None
+    return explain_start(result.records[0], scenario, scenario.to_dict())
+
+
+def format_summary(s: dict, out: Path, files: list[str],
+                   start: list[str] | None = None) -> str:
+    """A short readable summary of a run; ``start``: why step 0 fell back
+    (:func:`scripts.cli.explain.explain_start`), for a run that did."""
     cfg = s.get("config", {})
     head = f"{s['scenario']} (seed {s['seed']}, controller {s['controller']}, " \
            f"adversary {s['adversary']}, {s['steps']} of {cfg.get('steps', '?')} steps)"
@@ -474,8 +486,9 @@ def format_summary(s: dict, out: Path, files: list[str]) -> str:
         outcome = "safe: the specification held at every step"
     lines = [head, f"  outcome     {outcome}"]
     if not s.get("feasible_start", True):
-        lines.append("  start       no safe controller exists from the start state (none "
-                     "proven at step 0): the run fell back to full braking")
+        lines += [f"  {'start' if i == 0 else '':<11} {text}" for i, text in
+                  enumerate(start or ["nothing certified at step 0: the uncertified safe "
+                                      "action was played (why: summary.json notes)"])]
     lines.append(f"  min gap     {s['min_gap']:.2f} m  (d_safe {cfg.get('d_safe', '?')} m)")
     lines.append(f"  robustness  {s['robustness'] + 0.0:.3f}  of G({s.get('phi', 'phi')})")
     counts = ", ".join(f"{k} {v}" for k, v in s.get("verdicts", {}).items())

@@ -143,7 +143,10 @@ def test_infeasible_start_is_reported_and_files_written(capsys, tmp_path):
             "--set", "lead_speed0=0", "--out", str(out_dir)]
     code, out, _ = run(capsys, *argv)
     assert code == 0
-    assert "no safe controller exists from the start state" in out
+    # what was played, read from the record: full braking, not a claim that none exists
+    assert "nothing certified at step 0: the uncertified safe action was played " \
+           "(u = -6.00 m/s^2, full braking" in out
+    assert "no safe controller exists" not in out
     summary = json.loads((out_dir / "summary.json").read_text())
     assert summary["feasible_start"] is False and summary["verdicts"]["fallback"] >= 1
     for name in ("summary.json", "trajectory.csv", "trajectory.png"):
