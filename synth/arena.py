@@ -301,7 +301,7 @@ class Budget:
         """Raise the timeout (``stop="time"``) when the clock has run out while ``doing``
         work between oracle calls (an encoding), so the caller's guard holds there too."""
         if self.expired():
-            raise SolverTimeout(f"time budget of {self.seconds} s used up ({doing})")
+            raise SolverTimeout(f"time budget of {self.seconds:.3g} s used up ({doing})")
 
     def take(self) -> int | None:
         """Charge one oracle call to the budget's own count ``calls`` and return the
@@ -315,7 +315,7 @@ class Budget:
             return None
         left = self.deadline - time.perf_counter()
         if left <= 0:
-            raise SolverTimeout(f"time budget of {self.seconds} s used up")
+            raise SolverTimeout(f"time budget of {self.seconds:.3g} s used up")
         return max(1, math.ceil(left * 1000))
 
     def charge(self, res: SynthResult) -> None:

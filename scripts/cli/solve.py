@@ -162,7 +162,7 @@ def _solve_affine(args, problem: synth.Problem, method, timeout) -> int:
         return _print_json(res)
     src = problem.source or "problem"
     what = "affine causal strategy" if depth == 0 else f"tree of affine nodes, depth {depth}"
-    lines = [f"{src}: {res.verdict}  ({what}, eps {res.eps:g})"]
+    lines = [f"{src}: {res.verdict}  ({what}, {eps_text(res.eps)})"]
     if res.tree is not None:
         lines.append(f"  u_k = v + gain . (w_0 .. w_{{k-1}}) per node ({res.tree.size} nodes), "
                      "verified exactly (synth.exact.verify_affine_tree):")
@@ -172,7 +172,7 @@ def _solve_affine(args, problem: synth.Problem, method, timeout) -> int:
     if res.reason:
         lines.append(f"  {res.reason}")
     lines.append(f"  iterations {res.iterations}, oracle calls {res.oracle_calls} "
-                 f"(bound {_num(res.oracle_call_bound)}), {res.seconds:.3f} s")
+                 f"(bound {_num(res.oracle_call_bound)}), {seconds(res.seconds)}")
     print("\n".join(lines))
     return 0
 
@@ -181,7 +181,7 @@ def format_result(problem: synth.Problem, res: synth.SynthResult) -> str:
     """A readable summary of a synthesis result."""
     src = problem.source or "problem"
     who = "system" if res.game != "env-dominant" else "environment"
-    lines = [f"{src}: {res.verdict}  ({res.method}, game {res.game}, eps {res.eps})"]
+    lines = [f"{src}: {res.verdict}  ({res.method}, game {res.game}, {eps_text(res.eps)})"]
     if res.verdict == synth.Verdict.DOMINANT:
         names = problem.system.inputs if res.game != "env-dominant" else \
             problem.system.disturbances
@@ -205,9 +205,25 @@ def format_result(problem: synth.Problem, res: synth.SynthResult) -> str:
         lines.append(f"  {res.reason}")
     lines.append(f"  iterations {res.iterations}, oracle calls {res.oracle_calls} "
                  f"(bound {_num(res.oracle_call_bound)}), "
-                 f"counterexamples {len(res.counterexamples)}, "
-                 f"boxes {len(res.boxes)}, L = {res.lipschitz}, {res.seconds:.3f} s")
+                 f"counterexamples found {len(res.counterexamples)}, "
+                 f"boxes {len(res.boxes)}, L = {_g(res.lipschitz)}, {seconds(res.seconds)}")
     return "\n".join(lines)
+
+
+def eps_text(eps: float | None) -> str:
+    """The result's robustness margin: ``eps 0.1``, or what ``None`` means -- the method
+    decides the exact Boolean question, with no margin (naive, memoryless, plain z3-direct,
+    the reactive game on finite sets)."""
+    return "exact, no eps margin" if eps is None else f"eps {eps:g}"
+
+
+def seconds(t: float | None) -> str:
+    """A duration for people: ``0.0283 s``, ``1.24 s``, ``125 s`` (3 significant digits)."""
+    return "-" if t is None else f"{t:.3g} s"
+
+
+def _g(x) -> str:
+    return "-" if x is None else f"{x:.4g}" if isinstance(x, float) else str(x)
 
 
 def _exact(v) -> str:

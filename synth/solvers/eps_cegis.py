@@ -313,12 +313,16 @@ def _eps_cegis(arena: Arena, eps: Fraction, budget: Budget, res: SynthResult, *,
                                          "controller has worst-case robustness >= eps")
                     return
                 res.verdict = Verdict.NONE
-                which = {"all": f"all {len(active)} counterexamples",
+                # the query holds the initial counterexamples (a sample of W, or the warm
+                # ones) and those the oracle found (res.counterexamples): say both
+                found = len(res.counterexamples)
+                which = {"all": f"all {len(active)} counterexamples ({len(active) - found} "
+                                f"initial, {found} found)",
                          "latest": "the latest counterexample"}.get(
                              candidate, "the boxes' counterexamples")
                 res.reason = (f"no input outside the {len(res.boxes)} removed box(es) reaches "
-                              f"robustness >= eps = {float(eps)} against {which}, so none has "
-                              f"worst-case robustness >= eps (Lemma 2)")
+                              f"robustness >= eps = {float(eps):g} against {which}, so none "
+                              f"has worst-case robustness >= eps (Lemma 2)")
                 return
             u = _model_ctrl(arena, cand)
             if incumbent and incumbent[0][1] <= cost(u):

@@ -114,7 +114,8 @@ def solve_open_loop(problem: Problem, method: Method, game: GameKind, eps, *,
         solver.run(arena, eps_f if has_eps else None, budget, res, opts, seed)
     except SolverTimeout as exc:
         res.verdict, res.stop = Verdict.UNKNOWN, Stop(exc.stop)
-        res.reason = f"solver gave up: {exc} (budget {timeout_s} s)"
+        res.reason = f"solver gave up: {exc}" + ("" if timeout_s is None else
+                                                  f" (budget {timeout_s:.3g} s)")
         res.controls = res.controls_exact = res.float_certified = None
     if res.verdict == Verdict.DOMINANT:
         try:

@@ -254,7 +254,9 @@ def solve_reactive(problem: Problem, eps=None, *, timeout_s: float | None = None
         tree, why = _search(ctx, options.deepen)
     except SolverTimeout as exc:
         res.verdict, res.reason = (Verdict.UNKNOWN,
-                                   f"{exc} (budget {timeout_s} s); {_stats(ctx)}")
+                                   f"{exc}" + ("" if timeout_s is None else
+                                               f" (budget {timeout_s:.3g} s)")
+                                   + f"; {_stats(ctx)}")
         res.stop = Stop(exc.stop)
     else:
         if tree is None:

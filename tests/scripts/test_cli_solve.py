@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -207,3 +208,51 @@ def test_game_affine_prints_a_verified_causal_strategy(capsys):
     assert main(["solve", str(path), "--game", "dominant"]) == 0
     assert "none" in capsys.readouterr().out  # and open loop cannot win
     assert main(["solve", str(path), "--game", "affine", "--method", "naive"]) == 2
+
+
+# ------------------------------------------------ the text says what the result holds (#20)
+
+LONG_FLOAT = re.compile(r"\d\.\d{7,}")  # a float printed raw, e.g. 0.028263970999887533
+
+
+def test_counterexample_counts_agree_with_the_result(capsys):
+    """The reason counts the query's counterexamples as the initial sample plus those found,
+    and "counterexamples found" is the result's list (synth.solve directly)."""
+    res = synth.solve(synth.Problem.from_toml(RPS), game="dominant", method="eps-cegis")
+    assert main(["solve", RPS]) == 0
+    out = capsys.readouterr().out
+    m = re.search(r"against all (\d+) counterexamples \((\d+) initial, (\d+) found\)", out)
+    assert m, out
+    total, initial, found = map(int, m.groups())
+    assert found == len(res.counterexamples) and total == initial + found
+    assert initial == 1  # no warm start: one sample of W (eps_cegis._initial_counterexample)
+    assert f"counterexamples found {found}," in out
+    assert "eps = 0.25 against" in out and "(eps-cegis, game dominant, eps 0.25)" in out
+
+
+@pytest.mark.parametrize("argv", [["--method", "z3-direct"], ["--method", "memoryless",
+                                                                 "--timeout", "0.3"]])
+def test_no_margin_is_said_not_printed_as_none(capsys, argv):
+    assert main(["solve", CAR, *argv]) == 0
+    first = capsys.readouterr().out.splitlines()[0]
+    assert first.endswith("exact, no eps margin)") and "None" not in first
+
+
+@pytest.mark.parametrize("argv, budget", [
+    (["--timeout", "0.0123456789"], "(budget 0.0123 s)"),
+    (["--game", "affine", "--timeout", "0.0123456789"], "time budget of 0.0123 s used up"),
+])
+def test_budgets_and_times_are_rounded(capsys, argv, budget):
+    assert main(["solve", CAR, *argv]) == 0
+    out = capsys.readouterr().out
+    assert budget in out, out
+    assert not LONG_FLOAT.search(out), out
+    assert re.search(r", \d[\d.]* s$", out.splitlines()[-1])  # the run time, 3 digits
+
+
+def test_seconds_and_eps_texts():
+    from scripts.cli.solve import eps_text, seconds
+
+    assert [seconds(t) for t in (0.028263970999887533, 1.2449, 125.3, None)] == \
+        ["0.0283 s", "1.24 s", "125 s", "-"]
+    assert eps_text(0.1) == "eps 0.1" and eps_text(None) == "exact, no eps margin"
