@@ -52,7 +52,6 @@ in the lane (about 2 s).
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass, field
 from fractions import Fraction
 
@@ -525,15 +524,15 @@ class World:
     seed : int
     render : bool
         Create the env with ``render_mode="rgb_array"`` so :meth:`frame` works. Needs
-        ``SDL_VIDEODRIVER`` unset or ``offscreen`` (``dummy`` gives black frames).
+        ``SDL_VIDEODRIVER`` unset (then set to ``offscreen``) or a driver pygame has
+        (:func:`scenarios.render.check_render_driver`; ``dummy`` gives black frames).
     """
 
     def __init__(self, config: WorldConfig, seed: int, *, render: bool = False):
-        if render and os.environ.get("SDL_VIDEODRIVER") == "dummy":
-            raise RuntimeError(
-                "SDL_VIDEODRIVER=dummy makes highway-env render black frames; "
-                "unset it or set SDL_VIDEODRIVER=offscreen to render headless"
-            )
+        if render:  # an unset driver becomes offscreen; dummy or a bad one: ProblemError
+            from .render import check_render_driver
+
+            check_render_driver()
         self.config = config
         self.seed = int(seed)
         self.render = render

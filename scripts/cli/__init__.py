@@ -5,8 +5,9 @@ parser, ``cmd_*`` runs it); :mod:`scripts.cli.app` builds the parser and maps er
 statuses.
 
 Exit status: 0 on success (whatever the verdict), 2 on bad input (a one-line message on
-stderr, checked before any work starts), 1 on an internal error or, for ``sweep``, when
-episodes failed (their rows are kept).
+stderr, checked before any work starts) or no command at all (the usage on stderr), 1 on an
+internal error, a reader that closed the pipe (``rhsim run --json | head``: nothing on
+stderr) or, for ``sweep``, when episodes failed (their rows are kept).
 """
 
 from scripts.checks import UsageError

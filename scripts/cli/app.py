@@ -27,13 +27,24 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one ``rhsim`` command; its exit status (:mod:`scripts.cli`). No command is a usage
+    error (exit 2, the usage on stderr), as with argparse tools. A reader that stops reading
+    (``rhsim run --json | head``) ends the command quietly (exit 1; the Python docs' recipe
+    for SIGPIPE, "Note on SIGPIPE" in the signal module)."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
-        parser.print_help()
-        return 0
+        parser.print_usage(sys.stderr)
+        print(f"rhsim: error: a command is required: one of "
+              f"{', '.join(_names(parser))} (rhsim --help lists them)", file=sys.stderr)
+        return 2
     try:
-        return args.func(args)
+        code = args.func(args)
+        sys.stdout.flush()  # a closed pipe shows here, not at interpreter exit
+        return code
+    except BrokenPipeError:
+        _quiet_stdout()
+        return 1
     except synth.InternalError as exc:
         print(f"rhsim {args.command}: internal error (please report it): {exc}", file=sys.stderr)
         return 1
@@ -45,6 +56,26 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"rhsim {args.command}: interrupted", file=sys.stderr)
         return 130
+
+
+def _names(parser: argparse.ArgumentParser) -> list[str]:
+    """The subcommands' names, in --help's order."""
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return list(sub.choices)
+
+
+def _quiet_stdout() -> None:
+    """After a broken pipe: point stdout at /dev/null, so the interpreter's last flush of
+    what is still buffered does not print "Exception ignored ... BrokenPipeError"."""
+    import os
+
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):  # not a real file (a test's capture)
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, fd)
+    os.close(devnull)
 
 
 def one_line(exc: BaseException) -> str:

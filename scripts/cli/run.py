@@ -185,9 +185,13 @@ def _resolve(args, timeout: float):
                            f"{', '.join(adversary_names())}, or your own: module:attr or "
                            "path/to/file.py:attr")
     checks.check_user_code(scenario, args.controller, adversary, timeout)
-    if args.gif and os.environ.get("SDL_VIDEODRIVER") == "dummy":
-        raise ProblemError("--gif: SDL_VIDEODRIVER=dummy makes highway-env render black "
-                           "frames; unset it or set SDL_VIDEODRIVER=offscreen")
+    if args.gif:  # before any work: a driver that cannot render is bad input
+        from scenarios.render import check_render_driver
+
+        try:
+            check_render_driver()
+        except ProblemError as exc:
+            raise ProblemError(f"--gif: {exc}") from None
     checks.seed(args.seed)
     return scenario, adversary
 

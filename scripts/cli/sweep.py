@@ -11,6 +11,10 @@ from pathlib import Path
 from scripts.checks import UsageError
 from scripts.sweep.backends import BACKENDS
 
+#: The settings ``rhsim run`` and ``rhsim sweep`` take as flags of their own.
+SHORTHANDS = {"steps": ("N", "policy steps of each episode"),
+              "horizon": ("H", "horizon H [steps]"), "eps": ("E", "robustness margin")}
+
 
 def register(sub) -> None:
     p = sub.add_parser(
@@ -30,6 +34,9 @@ def register(sub) -> None:
                    help="a scenario setting to vary (repeatable; the product is swept)")
     p.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
                    help="a fixed scenario setting (repeatable)")
+    for key, (metavar, what) in SHORTHANDS.items():  # as `rhsim run` takes them
+        p.add_argument(f"--{key}", default=None, metavar=metavar,
+                       help=f"{what} (shorthand for --set {key}={metavar})")
     p.add_argument("--controller", default="rhc", metavar="NAME[,NAME...]",
                    help="ego controller(s), comma-separated to compare them in one sweep: rhc "
                    "(default), idm, or your own module:attr or path/to/file.py:attr")
@@ -52,13 +59,35 @@ def register(sub) -> None:
     p.set_defaults(func=cmd_sweep)
 
 
+def settings(args) -> list[str]:
+    """``--set KEY=VALUE`` items with the shorthands (``--steps N``, ...) folded in as
+    ``--set`` items; a shorthand and a ``--set`` of the same key must agree."""
+    from scripts.sweep.plan import parse_assignments
+
+    items = list(args.settings)
+    given = parse_assignments(items, "--set")
+    for key in SHORTHANDS:
+        value = getattr(args, key, None)
+        if value is None:
+            continue
+        if any(g.partition("=")[0].strip() == key for g in args.grid):
+            raise UsageError(f"--{key} {value} and --grid {key}=... both set {key}; give one "
+                             "of them")
+        if key in given and given[key] != str(value).strip():
+            raise UsageError(f"--{key} {value} and --set {key}={given[key]} disagree; give "
+                             "one of them")
+        if key not in given:
+            items.append(f"{key}={str(value).strip()}")
+    return items
+
+
 def canonical_command(args) -> str:
     parts = ["rhsim", "sweep", args.scenario, "--seeds", args.seeds]
     for a in args.adversary or []:
         parts += ["--adversary", a]
     for g in args.grid:
         parts += ["--grid", g]
-    for s in args.settings:
+    for s in settings(args):
         parts += ["--set", s]
     parts += ["--controller", args.controller, "--workers", str(args.workers),
               "--backend", args.backend]
@@ -86,7 +115,7 @@ def cmd_sweep(args) -> int:
     out_text = args.out if args.out is not None else default_out(args.scenario)
     keep = Path(out_text) / "episodes" if args.keep_trajectories else None
     plan = make_plan(args.scenario, seeds=parse_seeds(args.seeds), adversaries=advs, grid=grid,
-                     settings=parse_assignments(args.settings, "--set"),
+                     settings=parse_assignments(settings(args), "--set"),
                      controller=args.controller, keep=keep, user_timeout=args.user_timeout)
     out = checks.output_dir(out_text)
     res = run_sweep(plan, out, workers=args.workers, backend=args.backend,

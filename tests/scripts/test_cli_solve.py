@@ -145,9 +145,9 @@ def test_solve_help_lists_options(capsys):
         assert opt in out
 
 
-def test_no_command_prints_help(capsys):
-    assert main([]) == 0
-    assert "usage: rhsim" in capsys.readouterr().out
+def test_no_command_prints_usage_and_exits_2(capsys):
+    assert main([]) == 2  # as argparse tools do (tests/scripts/test_cli_habits.py)
+    assert "usage: rhsim" in capsys.readouterr().err
 
 
 def test_reactive_tree_json_and_drawing(tmp_path, capsys):
