@@ -36,9 +36,12 @@ NOT_TRIED = (Failure.OFF, Failure.NOTHING)
 
 def failure_text(f: Failed, config: dict) -> str:
     """One failed attempt in words, with the budget that ended it."""
+    if f.failure == Failure.REFUTED and (f.candidate is not None or f.tier not in KIND):
+        # one candidate (a hint, the feedback law, the shifted plan) ruled out, not the kind
+        return (f"{f.candidate}: " if f.candidate is not None else "") + \
+            "refuted (this candidate does not win the window)"
     what = {
-        Failure.REFUTED: "proven: none has worst-case robustness >= eps (Lemma 2)"
-        if f.tier != Decision.SHIFTED else "refuted (the solver already ruled it out)",
+        Failure.REFUTED: "proven: none has worst-case robustness >= eps (Lemma 2)",
         Failure.CALLS: "not proven within the budget: the oracle-call budget ran out "
         f"(max_calls = {config.get('max_calls', '?')})",
         Failure.TIME: "not proven within the budget: the wall-clock budget ran out "
@@ -64,21 +67,25 @@ def tier_lines(failures: Sequence[Failed], config: dict) -> list[str]:
 
 def conclusion(failures: Sequence[Failed], config: dict) -> str:
     """What the failed attempts prove about the step, and no more."""
-    last = {f.tier: f.failure for f in failures}  # each tier's last attempt ended it
+    ended = {f.tier: f for f in failures}  # each tier's last attempt ended it
+    last = {t: f.failure for t, f in ended.items()}
+    # a proof of none is the tier's own search refuted, not one candidate of it
+    refuted = [t for t, f in ended.items() if f.failure == Failure.REFUTED and t in KIND
+               and f.candidate is None]
     if any(f in UNDECIDED for f in last.values()):
-        return ("not proven within the budget: a safe controller may exist from this state "
-                "(raise --set max_calls=... or budget=...)")
-    refuted = [t for t, f in last.items() if f == Failure.REFUTED and t in KIND]
-    off = [t for t, f in last.items() if f == Failure.OFF]
+        proven = "".join(f" (no {KIND[t]} wins: proven)" for t in refuted)
+        return (f"not proven within the budget{proven}: a safe controller may exist from this "
+                "state (raise --set max_calls=... or budget=...)")
     if refuted:
         text = ("proven: no " + " and no ".join(KIND[t] for t in refuted)
                 + f" of horizon {config.get('horizon', 'H')} wins the window (Lemma 2)")
-        if off:
-            text += ("; " + " and ".join(KINDS.get(t, str(t)) for t in off)
-                     + " were not tried (off), and may exist")
-        return text
-    if any(f in (Failure.VACUOUS, Failure.NOT_CERTIFIED) for f in last.values()):
-        return "candidates were found, but none passed the exact certificate"
+        open_kinds = [f"{KINDS[t]} {'were off' if last[t] == Failure.OFF else 'were not ruled out'}"
+                      for t in KIND if t in last and t not in refuted]
+        return text + (f"; {' and '.join(open_kinds)}, and may exist" if open_kinds else "")
+    if any(f in (Failure.VACUOUS, Failure.NOT_CERTIFIED, Failure.REFUTED)
+           for f in last.values()):
+        return ("the candidates tried did not pass the exact certificate; nothing proves "
+                "that none exists")
     return "no tier was tried"
 
 

@@ -39,7 +39,9 @@ def test_budget_exhausted_is_not_proven_and_names_the_budget():
     # one refuted tier does not make a budget-ended step proven
     mixed = [Failed(Decision.DOMINANT, Failure.REFUTED, "none"),
              Failed(Decision.REACTIVE, Failure.CALLS, "unknown")]
-    assert conclusion(mixed, CONFIG).startswith("not proven within the budget")
+    assert conclusion(mixed, CONFIG).startswith("not proven within the budget (no open-loop "
+                                                "plan wins: proven): a safe controller may "
+                                                "exist")
 
 
 def test_proven_none_names_only_the_kinds_refuted():
@@ -54,18 +56,33 @@ def test_proven_none_names_only_the_kinds_refuted():
            Failed(Decision.REACTIVE, Failure.OFF, "off"), SHIFTED_NOTHING]
     c = conclusion(off, CONFIG)
     assert c.startswith("proven: no open-loop plan of horizon 3 wins")
-    assert "affine causal strategies were not tried (off), and may exist" in c
+    assert c.endswith("(Lemma 2); affine causal strategies were off, and may exist")
 
 
 def test_each_candidate_tried_is_listed_in_order():
-    rec = record(Failed(Decision.DOMINANT, Failure.TIME, "t"),
-                 Failed(Decision.REACTIVE, Failure.NOT_CERTIFIED, "x",
+    rec = record(Failed(Decision.REACTIVE, Failure.NOT_CERTIFIED, "x",
                         candidate=Candidate.FEEDBACK, label="feedback law"),
-                 Failed(Decision.REACTIVE, Failure.REFUTED, "none", candidate=Candidate.AFFINE,
-                        label="affine"))
-    (line,) = [ln for ln in text(rec).splitlines() if "reactive (" in ln]
-    assert line.index("feedback law: found one, but the executed floats fail the exact "
-                      "check") < line.index("affine search: proven: none")
+                 Failed(Decision.DOMINANT, Failure.TIME, "t"),
+                 Failed(Decision.REACTIVE, Failure.REFUTED, "none (the search)"))
+    lines = text(rec).splitlines()
+    assert [ln.split(" (")[0].strip() for ln in lines[1:3]] == ["reactive", "dominant"]
+    assert "feedback law: found one, but the executed floats fail the exact check; proven: " \
+           "none has worst-case robustness >= eps (Lemma 2)" in lines[1]
+
+
+def test_one_refuted_candidate_is_no_proof_of_none():
+    """A candidate (the feedback law, the shifted plan) that does not win says nothing of
+    the others: only a tier's own search refuted proves none of its kind."""
+    fb = Failed(Decision.REACTIVE, Failure.REFUTED, "rho < 0", candidate=Candidate.FEEDBACK,
+                label="feedback law")
+    shifted = Failed(Decision.SHIFTED, Failure.REFUTED, "refuted (tried as a hint)")
+    c = conclusion([fb, shifted], CONFIG)
+    assert "proven" not in c and "nothing proves that none exists" in c
+    assert "feedback law: refuted (this candidate does not win the window)" in \
+        text(record(fb, shifted))
+    assert conclusion([Failed(Decision.DOMINANT, Failure.REFUTED, "none"), fb], CONFIG) == \
+        "proven: no open-loop plan of horizon 3 wins the window (Lemma 2); affine causal " \
+        "strategies were not ruled out, and may exist"
 
 
 def test_what_was_played_is_the_records_input_and_the_families_law():
