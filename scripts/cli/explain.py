@@ -74,8 +74,9 @@ def conclusion(failures: Sequence[Failed], config: dict) -> str:
                and f.candidate is None]
     if any(f in UNDECIDED for f in last.values()):
         proven = "".join(f" (no {KIND[t]} wins: proven)" for t in refuted)
+        off = "".join(f"; {KINDS[t]} were off" for t, f in last.items() if f == Failure.OFF)
         return (f"not proven within the budget{proven}: a safe controller may exist from this "
-                "state (raise --set max_calls=... or budget=...)")
+                f"state (raise --set max_calls=... or budget=...){off}")
     if refuted:
         text = ("proven: no " + " and no ".join(KIND[t] for t in refuted)
                 + f" of horizon {config.get('horizon', 'H')} wins the window (Lemma 2)")
