@@ -125,8 +125,11 @@ def _rests_on(ok: list[dict]) -> list[str]:
     inf = sum(is_infeasible_start(r) for r in ok)
     nrep = sum(not is_reproducible(r) for r in ok)
     n_fb = sum(count(r, "verdict_fallback") for r in fb)
-    return [f"Certified {cert} of {steps} steps; every step certified in {every} of {len(ok)} "
-            f"completed episodes. Fallback (uncertified) {_n(n_fb, 'step')} "
+    baseline = sum(count(r, "verdict_idm") + count(r, "verdict_user") for r in ok)
+    by = f" (of the {steps}, {baseline} were the IDM baseline's or user code's, which are " \
+        "never certified)" if baseline else ""
+    return [f"Certified {cert} of {steps} steps{by}; every step certified in {every} of "
+            f"{len(ok)} completed episodes. Fallback (uncertified) {_n(n_fb, 'step')} "
             f"in {_n(len(fb), 'episode')}; {_n(inf, 'infeasible start')}; "
             f"{_n(nrep, 'episode')} not reproducible (wall-clock guard)."]
 
