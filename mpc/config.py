@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import synth
 from synth.results import GameKind
 from synth.solvers import registry
+from synth.solvers.affine import MAX_DEPTH
 from synth.solvers.base import UnknownSolverError
 
 
@@ -17,7 +18,11 @@ class RHCConfig:
     ``budget`` seconds (a guard against stalls, which makes a run depend on the machine when
     it binds; such steps are marked) --, the per-step synthesizer and whether to try the
     reactive tier (affine causal strategies) when no open-loop plan is certified. ``method``
-    is an open-loop method of :mod:`synth.solvers.registry` (``names("dominant")``)."""
+    is an open-loop method of :mod:`synth.solvers.registry` (``names("dominant")``).
+    ``reactive_depth``: the deepest tree of affine nodes (``T_d``, ``2**d`` paths) the
+    reactive search tries, in order ``0, 1, ..`` while the step's clock lasts, when the
+    shallower ones find nothing (0: affine chains only, the default; docs/design.md,
+    section "Branching strategies in the loop")."""
 
     horizon: int = 10
     eps: float = 0.1
@@ -26,6 +31,7 @@ class RHCConfig:
     method: str = "eps-cegis"
     reactive: bool = True
     history: int | None = None  # executed steps kept in each window (default: phi's reach)
+    reactive_depth: int = 0  # the deepest tree of affine nodes the reactive search tries
 
     def __post_init__(self) -> None:
         if not isinstance(self.horizon, int) or self.horizon < 1:
@@ -36,6 +42,11 @@ class RHCConfig:
             raise synth.InputError(f"budget must be > 0 seconds, got {self.budget}")
         if self.method not in registry.names(GameKind.DOMINANT):
             raise UnknownSolverError(self.method, registry.names(GameKind.DOMINANT))
+        if isinstance(self.reactive_depth, bool) or not isinstance(self.reactive_depth, int) \
+                or not 0 <= self.reactive_depth <= MAX_DEPTH:
+            raise synth.InputError(f"reactive_depth must be an integer in 0..{MAX_DEPTH} "
+                                   f"(bisection levels of the reactive tier's trees), got "
+                                   f"{self.reactive_depth!r}")
         if self.history is not None and (not isinstance(self.history, int) or self.history < 0):
             raise synth.InputError(f"history must be an integer >= 0, got {self.history!r}")
 

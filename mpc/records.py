@@ -114,7 +114,10 @@ class Certificate:
     step keeps its strategy in ``strategy`` instead (``controls`` is ``None``): ``{"v": rows,
     "K": matrices}`` over the whole window, exact rationals as strings, checked by
     :func:`synth.exact.certify_affine`; its move at the first planned step (the past
-    disturbances are known) is the applied float.
+    disturbances are known) is the applied float. A tree of affine nodes (the reactive tier's
+    branching strategies) is ``{"tree": node}`` (:func:`mpc.strategy.tree_json`), checked path
+    by path. ``depth`` is the strategy's bisection levels: 0 for an affine chain ``(v, K)``,
+    ``d`` for a tree of ``T_d`` (``2**d`` paths), ``None`` for a plan.
     """
 
     x_start: tuple[float, ...]
@@ -123,6 +126,7 @@ class Certificate:
     controls: tuple[tuple[Fraction, ...], ...] | None
     assumption_satisfiable: bool | None
     strategy: dict | None = None
+    depth: int | None = None
 
     @classmethod
     def of(cls, x_start, past_u: np.ndarray, past_w: np.ndarray, **proof) -> Certificate:
@@ -140,6 +144,7 @@ class Certificate:
             [[str(c) for c in row] for row in self.controls],
             "assumption_satisfiable": self.assumption_satisfiable,
             "strategy": self.strategy,
+            "depth": self.depth,
         }
 
 

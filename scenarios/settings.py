@@ -91,10 +91,12 @@ class ControllerSettings:
     max_calls: int = 30  # [-] per-step oracle-call budget (deterministic)
     method: str = "eps-cegis"  # per-step synthesizer
     reactive: bool = True  # try an affine causal strategy when no dominant plan exists
+    reactive_depth: int = 0  # [-] deepest tree of affine nodes tried (0: affine chains only)
 
     def rhc_config(self) -> RHCConfig:
         return RHCConfig(horizon=self.horizon, eps=self.eps, budget=self.budget,
-                         max_calls=self.max_calls, method=self.method, reactive=self.reactive)
+                         max_calls=self.max_calls, method=self.method, reactive=self.reactive,
+                         reactive_depth=self.reactive_depth)
 
 
 @dataclass(frozen=True)
@@ -144,7 +146,8 @@ _FLAT_ORDER = (
     "steps", "policy_frequency", "simulation_frequency", "gap0", "ego_speed0", "lead_speed0",
     "a_min", "a_max", "al_min", "al_max", "d_safe", "d_max", "vl_min", "vl_max",
     "assume_margin", "v_max", "v_target", "v_cap", "terminal_margin", "terminal_set", "horizon",
-    "eps", "budget", "max_calls", "method", "reactive", "adversary", "adversary_start",
+    "eps", "budget", "max_calls", "method", "reactive", "reactive_depth", "adversary",
+    "adversary_start",
     "cut_in_time", "cut_in_offset", "cut_in_window", "plant", "guarantee", "assume", "objective")
 _WHERE = {flat: (PART_ATTRS[table], f) for table, keys in TABLE_KEYS.items()
           if table in PART_ATTRS for f, flat in keys.items()}

@@ -14,6 +14,7 @@ import math
 from collections.abc import Mapping
 
 from synth.errors import ProblemError, ProblemTypeError
+from synth.solvers.affine import MAX_DEPTH
 from synth.validate import MAX_HORIZON, MIN_EPS
 
 #: Policy steps of one episode: each is a synthesis of up to ``budget`` seconds.
@@ -54,6 +55,7 @@ _RULES: dict[str, tuple] = {
     "max_calls": ("int", 1, 10**6, False, False, ""),
     "method": ("str", None, None, False, False, ""),
     "reactive": ("bool", None, None, False, False, ""),
+    "reactive_depth": ("int", 0, MAX_DEPTH, False, False, ""),
     "adversary": ("str", None, None, False, False, ""),
     "adversary_start": ("int", 0, MAX_STEPS, False, False, "steps"),
     "cut_in_time": ("float", -MAX_TIME, MAX_TIME, False, False, "s"),

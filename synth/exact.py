@@ -83,8 +83,8 @@ from .stl import (
 )
 from .systems import Box, Choices, single_value
 
-__all__ = ["certify", "certify_affine", "satisfiable", "verify", "verify_affine",
-           "verify_affine_tree"]
+__all__ = ["certify", "certify_affine", "satisfiable", "tree_shape_error", "verify",
+           "verify_affine", "verify_affine_tree"]
 
 # An affine form over the free disturbance variables: ({variable index: coefficient}, constant).
 Affine = tuple[dict[int, Fraction], Fraction]
@@ -271,6 +271,17 @@ def verify_affine_tree(problem, tree, *, timeout_s: float | None = None,
     if reason is not None:
         reason.append(why)
     return False
+
+
+def tree_shape_error(problem, tree) -> str | None:
+    """The first check of :func:`verify_affine_tree` alone: what is wrong with ``tree``'s
+    shape (depth ``H``, ``n_u`` inputs and ``k n_w`` gains per row at step ``k``) or with the
+    coverage of each node's ``W_k`` by its closed cells, or ``None`` (a caller that checks
+    the paths itself, such as the receding-horizon loop, path by path on restricted
+    windows)."""
+    W = [[problem.set_at(n, t) for n in problem.system.disturbances]
+         for t in range(problem.horizon)]
+    return _tree_shape_error(problem, tree, W)
 
 
 def _tree_shape_error(problem, tree, W) -> str | None:

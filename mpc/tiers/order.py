@@ -15,12 +15,13 @@ from .shifted import ShiftedTier
 def tier_order(spec: Spec, config: RHCConfig) -> list[Tier]:
     """The tiers a step tries, in order: the feedback law's cheap reactive candidates first
     when the spec has one (its reactive goal) and the reactive tier is on; the open-loop plan;
-    the affine strategy search (or "reactive: off"); the shifted plan; the fallback."""
+    the affine strategy search, then trees of affine nodes up to ``config.reactive_depth`` (or
+    "reactive: off"); the shifted plan; the fallback."""
     order: list[Tier] = []
     if config.reactive and spec.feedback is not None:
         order.append(FeedbackTier())
     order.append(DominantTier(config.method))
-    order.append(SearchTier() if config.reactive else Off(Decision.REACTIVE))
+    order.append(SearchTier(config.reactive_depth) if config.reactive else Off(Decision.REACTIVE))
     order += [ShiftedTier(), FallbackTier()]
     return order
 

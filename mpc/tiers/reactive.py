@@ -54,16 +54,21 @@ from synth.linear import robust_affine
 from synth.results import GameKind
 from synth.solvers import registry
 from synth.solvers.base import Offer
+from synth.systems import Box, single_value
 
 from ..records import Certificate, Decision
 from ..strategy import (
     Played,
     Rejected,
     certify_strategy,
+    certify_tree,
     chain_rows,
     continuation,
     fixed_rows,
     strategy_json,
+    tree_depth,
+    tree_json,
+    tree_plan,
     with_feedback,
 )
 from .base import Candidate, Failed, Failure, Outcome, Step, Won
@@ -109,19 +114,37 @@ def optimal_attempt(step: Step) -> Iterator[Attempt]:
 
 
 class SearchTier:
-    """The affine strategy solver within what is left of the step's budget."""
+    """The affine strategy solver within what is left of the step's budget: the affine
+    chains (``T_0``) first, then trees of affine nodes of depth ``1 .. reactive_depth`` while
+    the clock lasts and nothing shallower was certified (module docstring, "Branching")."""
 
     decision = Decision.REACTIVE
 
-    def __init__(self) -> None:
+    def __init__(self, max_depth: int = 0) -> None:
         self.solver = registry.for_game(GameKind.AFFINE, "affine")  # the affine strategies
+        self.max_depth = max_depth
 
     def run(self, step: Step) -> Outcome:
-        if step.left() <= 0:
-            return Outcome((Failed(self.decision, Failure.TIME, "no time left"),))
+        failures: list[Failed] = []
+        for depth in range(self.max_depth + 1):
+            if step.left() <= 0:
+                what = "no time left" if depth == 0 else f"no time left for depth {depth}"
+                failures.append(Failed(self.decision, Failure.TIME, what,
+                                       label=_label(depth) if depth else ""))
+                break
+            if depth > splittable(step.problem):
+                break  # no coordinate left to split: T_depth is T_(depth-1)
+            out = self._solve(step, depth)
+            failures += out.failures
+            if out.won is not None:
+                return Outcome(tuple(failures), out.won)
+        return Outcome(tuple(failures))
+
+    def _solve(self, step: Step, depth: int) -> Outcome:
         cfg = step.config
         # a winning strategy is all the step needs (the open-loop tier has its own solver)
         options = self.solver.options_from(Offer(max_calls=cfg.max_calls, winner_only=True))
+        options = dataclasses.replace(options, depth=depth)
         if step.problem.objective is not None and step.spec.feedback is not None:
             # the continuation and the feedback law warm-start the objective's search
             hints = tuple((v, K) for _, _, (v, K) in FeedbackTier().attempts(step))
@@ -129,12 +152,55 @@ class SearchTier:
         res = self.solver.solve(step.problem, GameKind.AFFINE, cfg.eps, timeout_s=step.left(),
                                 options=options)
         step.calls += res.oracle_calls
+        label = _label(depth)
         if res.tree is None:
             return Outcome((Failed(self.decision, Failure.of_result(res),
-                                   f"{res.verdict} ({res.reason})"),))
-        attempt = (Candidate.AFFINE, f"affine strategy, {res.verdict}",
-                   chain_rows(res.tree, step.system.n_w))
-        return certify_attempts(step, [attempt])
+                                   f"{res.verdict} ({res.reason})",
+                                   label=label if depth else ""),))
+        if res.tree.is_chain():
+            attempt = (Candidate.AFFINE, f"affine strategy, {res.verdict}",
+                       chain_rows(res.tree, step.system.n_w))
+            return certify_attempts(step, [attempt])
+        return certify_tree_attempt(step, res.tree, f"{label}, {res.verdict}")
+
+
+def _label(depth: int) -> str:
+    return "affine strategy" if depth == 0 else f"tree of affine nodes of depth {depth}"
+
+
+def splittable(problem) -> int:
+    """The coordinates a tree of :mod:`synth.solvers.affine_tree` can split in ``problem``:
+    free interval disturbance coordinates of steps ``0 .. H-2`` (the deepest useful depth)."""
+    n = 0
+    for t in range(problem.horizon - 1):
+        for name in problem.system.disturbances:
+            s = problem.set_at(name, t)
+            n += isinstance(s, Box) and single_value(s) is None
+    return n
+
+
+def certify_tree_attempt(step: Step, tree, label: str) -> Outcome:
+    """A tree of affine nodes from the search, its first move the applied float, certified
+    path by path (:func:`mpc.strategy.certify_tree`; one oracle call)."""
+    w = step.window
+    step.calls += 1
+    try:
+        got = certify_tree(step.problem, step.assumption, tree, w.past_w, step.system.n_u,
+                           step.plans.clip, step.verify_timeout)
+    except synth.SolverTimeout as exc:
+        return Outcome((Failed(Decision.REACTIVE, Failure.of_stop(exc.stop),
+                               f"exact check timed out ({exc})", candidate=Candidate.AFFINE,
+                               label=label),))
+    if isinstance(got, Rejected):
+        return Outcome((Failed(Decision.REACTIVE, got.failure, got.detail,
+                               candidate=Candidate.AFFINE, label=label),))
+    tree, sat = got
+    cert = Certificate.of(w.x_start, w.past_u, w.past_w, controls=None,
+                          assumption_satisfiable=sat, strategy={"tree": tree_json(tree)},
+                          depth=tree_depth(tree))
+    plan = tree_plan(tree, w.past_w, step.config.horizon)
+    return Outcome((), Won(Candidate.AFFINE, plan[0].copy(), plan, cert, note=label,
+                           played=Played(step.k - w.hp, None, None, tree=tree)))
 
 
 def certify_attempts(step: Step, attempts: Iterable[Attempt]) -> Outcome:
@@ -158,11 +224,12 @@ def certify_attempts(step: Step, attempts: Iterable[Attempt]) -> Outcome:
             continue
         (v, K), sat = got
         cert = Certificate.of(w.x_start, w.past_u, w.past_w, controls=None,
-                              assumption_satisfiable=sat, strategy=strategy_json(v, K))
+                              assumption_satisfiable=sat, strategy=strategy_json(v, K),
+                              depth=0)
         plan = np.array([[float(c) for c in row] for row in v[w.hp:w.hp + cfg.horizon]])
         return Outcome(tuple(failures), Won(candidate, plan[0].copy(), plan, cert, note=label,
                                             played=Played(step.k - w.hp, v, K)))
     return Outcome(tuple(failures))
 
 
-__all__ = ["FeedbackTier", "SearchTier", "certify_attempts"]
+__all__ = ["FeedbackTier", "SearchTier", "certify_attempts", "certify_tree_attempt", "splittable"]
