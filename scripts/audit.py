@@ -36,7 +36,11 @@ its sets and its spec), reads the executed states, inputs and disturbances from
    accepts the plan on the window rebuilt by :func:`mpc.loop.window_problem`, and shows the
    window's assumption can hold (not vacuous); a reactive step's affine strategy is
    re-checked by :func:`synth.exact.certify_affine` after checking that its move, given the
-   recorded past disturbances, is the applied input. A fallback step has no certificate and
+   recorded past disturbances, is the applied input; a tree of affine nodes (``{"tree":
+   ...}``) path by path by :func:`synth.exact.verify_affine_tree` (each path's affine nodes
+   against the disturbances of its cells, the cells covering each step's set), its
+   ``depth`` re-derived. Every certificate's ``depth`` must be the strategy's (0 for an
+   affine strategy, ``null`` for a plan). A fallback step has no certificate and
    its input must be exactly ``Spec.safe_action`` at the recorded state (so relabelling a
    certified step as fallback, or the reverse, fails).
 4. **The outcome, re-derived.** From the recorded states and inputs: the collision, the
@@ -598,9 +602,18 @@ def _check_step(k, verdict, cert, u, states, us, system, spec, H, sc, tail) -> s
     if (cert.get("strategy") is not None) != (verdict == "reactive"):
         return ("a reactive step's certificate is an affine strategy, a dominant or shifted "
                 "step's a plan: this one is not its verdict's")
-    if cert.get("strategy") is not None:
-        return _check_strategy(cert["strategy"], problem, assumption, u, past_w, where,
+    strategy, depth = cert.get("strategy"), cert.get("depth")
+    if isinstance(strategy, dict) and "tree" in strategy:
+        return _check_tree(strategy, depth, problem, assumption, u, past_w, where,
+                           cert.get("assumption_satisfiable"))
+    if strategy is not None:
+        if depth != 0:
+            return (f"the record says depth {_short(repr(depth))}, an affine strategy (v, K) "
+                    "has depth 0")
+        return _check_strategy(strategy, problem, assumption, u, past_w, where,
                                cert.get("assumption_satisfiable"))
+    if depth is not None:
+        return f"the record says depth {_short(repr(depth))}, a plan has none (null)"
     rows = cert.get("controls")
     if not isinstance(rows, list) or not all(isinstance(r, list) for r in rows):
         return "malformed plan: controls must be a list of rows"
@@ -666,6 +679,102 @@ def _check_strategy(data, problem, assumption, u, past_w, where, recorded) -> st
                       "synth.exact.certify_affine refutes the strategy", recorded)
     except ProblemError as exc:
         return f"malformed strategy: {exc}"
+
+
+def _tree_of(data, horizon: int, where: str):
+    """A tree of affine nodes from its certificate JSON (:func:`mpc.strategy.tree_json`:
+    every number an exact rational string), its shape bounded before anything is built: at
+    most ``horizon`` levels and ``2**MAX_DEPTH`` paths. ValueError says what is wrong."""
+    from synth.solvers.affine import MAX_DEPTH
+    from synth.trees import Branch, DecisionTree
+
+    def nums(xs, what):
+        if not isinstance(xs, list):
+            raise ValueError(f"{what} must be a list of exact rationals, got "
+                             f"{_short(repr(xs))}")
+        return tuple(parse_rational(x, f"{where} tree {what}") for x in xs)
+
+    leaves = [0]
+
+    def node(d, t):
+        if not isinstance(d, dict) or not {"u", "branches"} <= set(d) or \
+                set(d) - {"u", "gain", "branches"}:
+            raise ValueError(f"a tree node at step {t} must be an object with keys 'u', "
+                             "'branches' and optionally 'gain'")
+        if t >= horizon:
+            raise ValueError(f"the tree is deeper than the window's {horizon} steps")
+        gain = d.get("gain")
+        if gain is not None:
+            if not isinstance(gain, list):
+                raise ValueError(f"the gain of a node at step {t} must be a list of rows")
+            gain = tuple(nums(r, "gain") for r in gain)
+        if not isinstance(d["branches"], list):
+            raise ValueError(f"the branches of a node at step {t} must be a list")
+        if not d["branches"]:
+            leaves[0] += 1
+            if leaves[0] > 2 ** MAX_DEPTH:
+                raise ValueError(f"the tree has more than 2**{MAX_DEPTH} paths")
+        branches = []
+        for b in d["branches"]:
+            if not isinstance(b, dict) or set(b) != {"lo", "hi", "child"}:
+                raise ValueError("a branch must be an object with keys 'lo', 'hi', 'child'")
+            branches.append(Branch(nums(b["lo"], "lo"), nums(b["hi"], "hi"),
+                                   node(b["child"], t + 1)))
+        return DecisionTree(nums(d["u"], "u"), tuple(branches), gain)
+
+    return node(data, 0)
+
+
+def _check_tree(data, depth, problem, assumption, u, past_w, where, recorded) -> str | None:
+    """A reactive step that played a tree of affine nodes: the recorded ``depth`` is the
+    tree's (``2**depth`` paths), its move at the first planned step (following the recorded
+    past disturbances through the one-point cells of the executed steps) is the applied
+    float, and the tree wins path by path -- :func:`synth.exact.verify_affine_tree`: the
+    shape, each node's cells covering its step's set, and on every path the path's affine
+    nodes against the disturbances of its closed cells (``u`` in U and ``phi`` for every
+    such ``w``), exactly -- and some path's cells hold a disturbance sequence meeting the
+    window's assumption (:func:`synth.exact.certify_affine` on the window restricted to the
+    path), as the record says."""
+    from mpc.strategy import path_problem, path_rows, tree_depth, tree_move, tree_paths
+    from synth.errors import InputError, SynthError
+    from synth.exact import certify_affine, verify_affine_tree
+
+    if set(data) != {"tree"}:
+        return "malformed strategy: a tree strategy is {\"tree\": node} and nothing else"
+    try:
+        tree = _tree_of(data["tree"], problem.horizon, where)
+        move = tree_move(tree, past_w)
+        got_depth = tree_depth(tree)
+    except (ValueError, TypeError, InputError, SynthError) as exc:
+        return f"malformed strategy: {exc}"
+    if isinstance(depth, bool) or depth != got_depth:
+        return (f"the record says depth {_short(repr(depth))}, the tree has depth {got_depth} "
+                f"({tree.leaves} paths)")
+    if move[0] != exact_value(u):
+        return (f"the applied input {u!r} is not the tree's first move "
+                f"{', '.join(str(m) for m in move)} (exactly)")
+    reason: list[str] = []
+    try:
+        if not verify_affine_tree(problem, tree, reason=reason):
+            return f"synth.exact.verify_affine_tree refutes the tree: {reason[0]}"
+        sat = None
+        if assumption is not None:
+            sat = False
+            for nodes, cells in tree_paths(tree):
+                pp = path_problem(problem, cells)
+                if pp is not None and certify_affine(pp, *path_rows(nodes, problem.n_w),
+                                                     assumption)[1]:
+                    sat = True
+                    break
+    except SolverTimeout as exc:
+        return f"undecided: {exc}"
+    except (ProblemError, SynthError) as exc:
+        return f"malformed strategy: {exc}"
+    if sat is False:
+        return "vacuous: the window's assumption cannot hold"
+    if recorded is not sat:
+        return f"the record says assumption_satisfiable {recorded!r}, the exact check {sat!r}"
+    return None
 
 
 # ------------------------------------------------------------------- the outcome
