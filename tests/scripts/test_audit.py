@@ -409,6 +409,14 @@ def t_strategy_does_not_win(r: Run):
         strat["v"][t] = ["2"]  # the ego's input after the first: full throttle
 
 
+def t_strategy_depth(r: Run):
+    r.certs[1]["certificate"]["depth"] = 1  # an affine chain recorded as a tree's depth
+
+
+def t_plan_depth(r: Run):
+    r.certs[3]["certificate"]["depth"] = 0  # a plan recorded as a strategy's depth
+
+
 def t_idm_input_outside_u(r: Run):
     r.set(2, "u", 5.0)  # a_max = 3
     r.resimulate(2)
@@ -476,6 +484,8 @@ TAMPERINGS: list[tuple[str, Callable, str]] = [
     ("fallback", t_collision_hidden, "contradicts the model"),
     ("reactive", t_strategy_move_changed, "step 1 (reactive): the applied input"),
     ("reactive", t_strategy_does_not_win, "step 2 (reactive): synth.exact.certify_affine"),
+    ("reactive", t_strategy_depth, "step 1 (reactive): the record says depth 1, an affine"),
+    ("rhc", t_plan_depth, "step 3 (dominant): the record says depth 0, a plan has none"),
     ("idm", t_idm_input_outside_u, "step 2: the applied input u = 5.0 is outside U"),
     ("idm", t_idm_relabelled_certified, "summary.json: certified is True"),
     ("idm", t_idm_state_edited, "step 2->3: the recorded state contradicts the model"),
