@@ -22,7 +22,7 @@ class RHCConfig:
     ``reactive_depth``: the deepest tree of affine nodes (``T_d``, ``2**d`` paths) the
     reactive search tries, in order ``0, 1, ..`` while the step's clock lasts, when the
     shallower ones find nothing (0: affine chains only, the default; docs/design.md,
-    section "Branching strategies in the loop")."""
+    section 'Branching strategies in the loop')."""
 
     horizon: int = 10
     eps: float = 0.1

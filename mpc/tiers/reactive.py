@@ -36,6 +36,20 @@ return too. :class:`SearchTier` passes them as warm starts (incumbents) to the o
 affine search (:func:`synth.solvers.affine.solve_affine`: the same LP fast path, then optimal
 eps-CEGIS in theta). Without an objective nothing changes.
 
+Branching (``RHCConfig.reactive_depth = D >= 1``): when no affine chain is certified,
+:class:`SearchTier` asks the same solver for trees of affine nodes of depth ``1 .. D`` (the
+class ``T_d`` of :mod:`synth.solvers.affine_tree`, Sec. 4's causal strategies as trees,
+split at the midpoints of the window's first ``d`` free disturbance coordinates: the current
+step's first), each with ``max_calls`` oracle calls and what is left of the step's clock,
+and stops at the first certified one. The executed steps have one-point cells, so the node of
+the first planned step is unique and its move is applied (no disturbance of this step is
+observed yet). The tree is certified path by path (:func:`mpc.strategy.certify_tree`) and
+recorded with its ``depth``; the next step's continuation is the chain of the branch the
+observed disturbance took (:meth:`mpc.strategy.Played.rows`), none when the subtree still
+branches (the step then re-solves; every applied move has its own certificate, so that is
+sound, only recursive feasibility is not claimed: docs/design.md, section 'Recursive
+feasibility of branching strategies').
+
 Z3's nested-quantifier query (:func:`synth.solvers.nested.nested_query`) would also prove
 that a first move has a causal continuation, but it is several times slower on the platoon windows
 (BENCHMARKS.md) and returns no strategy to continue, so the loop does not use it.
