@@ -28,10 +28,12 @@ latency (median, p95).
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 import time
 from collections import Counter
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -82,10 +84,12 @@ def sign_run(horizon: int, depth: int, steps: int, seed: int, budget: float,
     rng = np.random.default_rng(seed)
     x = np.array([p0])
     rhc.reset(x)
-    out = {"tiers": Counter(), "violations": 0, "latency": []}
+    out = {"tiers": Counter(), "violations": 0, "latency": [], "rechecked": 0}
     for _ in range(steps):
         u, rec = rhc.act(x)
         out["tiers"][_key(rec)] += 1
+        out["rechecked"] += rec.certificate is not None and _recheck(system, spec, horizon,
+                                                                    rec, float(u[0]))
         out["violations"] += violated(float(x[0]), float(u[0]))
         out["latency"].append(rec.latency_ms)
         x_next = np.array([rng.uniform(-1.0, 1.0)])
@@ -94,11 +98,42 @@ def sign_run(horizon: int, depth: int, steps: int, seed: int, budget: float,
     return out
 
 
+def _recheck(system, spec, horizon: int, rec, u: float) -> bool:
+    """``rhsim audit``'s check of a step's certificate, from its JSON alone: a tree path by
+    path (:func:`scripts.audit._check_tree`), a chain by ``synth.exact.certify_affine``, a
+    plan by ``synth.exact.certify``."""
+    from mpc.loop import window_problem
+    from scripts.audit import _check_strategy, _check_tree, _proof
+    from synth.exact import certify
+
+    cert = json.loads(json.dumps(rec.certificate.to_json()))
+    past_u = np.asarray(cert["past_u"], float).reshape(-1, system.n_u)
+    past_w = np.asarray(cert["past_w"], float).reshape(-1, system.n_w)
+    problem = window_problem(system, spec, horizon, EPS, cert["x_start"], past_u, past_w)
+    assumption = spec.window_assumption(system, len(past_u), horizon)
+    sat, strategy = cert["assumption_satisfiable"], cert["strategy"]
+    if strategy is None:
+        controls = [[Fraction(c) for c in row] for row in cert["controls"]]
+        why = _proof(lambda: certify(problem, controls, assumption), "refuted", sat)
+    elif "tree" in strategy:
+        why = _check_tree(strategy, cert["depth"], problem, assumption, u, past_w, "bench", sat)
+    else:
+        why = _check_strategy(strategy, problem, assumption, u, past_w, "bench", sat)
+    return why is None
+
+
 def _key(rec) -> str:
     """The step's tier, with the depth for a reactive one."""
     if rec.verdict == "reactive":
         return f"reactive d={rec.certificate.depth}"
     return str(rec.verdict)
+
+
+def _searched_depth_1(rec) -> bool:
+    """Did the step run a depth-1 tree search (certified or not; not skipped for time)?"""
+    if rec.certificate is not None and rec.certificate.depth == 1:
+        return True
+    return any("depth 1)" in f and "no time left" not in f for f in rec.tiers)
 
 
 def scenario_run(name: str, settings: dict, depth: int, steps: int, seed: int) -> dict:
@@ -113,7 +148,8 @@ def scenario_run(name: str, settings: dict, depth: int, steps: int, seed: int) -
     phi, recs, system = sc.spec().phi, res.records, sc.system()
     trace = {n: res.states[:-1, i] for i, n in enumerate(system.states)}
     out = {"tiers": Counter(_key(r) for r in recs), "latency": [r.latency_ms for r in recs],
-           "violations": sum(robustness(phi, trace, t) < 0 for t in range(len(res.u)))}
+           "violations": sum(robustness(phi, trace, t) < 0 for t in range(len(res.u))),
+           "searched": sum(_searched_depth_1(r) for r in recs)}
     with tempfile.TemporaryDirectory() as d:
         res.write(Path(d))
         out["audit"] = audit_run(d).ok
@@ -128,7 +164,11 @@ def _row(label: str, runs: list[dict], depths: range) -> list:
            tiers.get("fallback", 0), sum(r["violations"] for r in runs),
            f"{np.median(lat):.0f}", f"{np.percentile(lat, 95):.0f}"]
     if "audit" in runs[0]:
+        row.insert(5, sum(r["searched"] for r in runs))
         row.append(f"{sum(r['audit'] for r in runs)}/{len(runs)} pass")
+    else:
+        certified = sum(tiers.values()) - tiers.get("fallback", 0)
+        row.append(f"{sum(r['rechecked'] for r in runs)}/{certified}")
     return row
 
 
@@ -144,7 +184,7 @@ def main(argv=None) -> None:
     t0, load0 = time.perf_counter(), load_average()
     depths = range(3)
     head = ["configuration", "steps", "dominant", *[f"reactive d={d}" for d in depths],
-            "shifted", "fallback", "violations", "median ms", "p95 ms"]
+            "shifted", "fallback", "violations", "median ms", "p95 ms", "re-checked"]
     rows = []
     for H in (2, 3):
         for D in range(H):
@@ -153,16 +193,19 @@ def main(argv=None) -> None:
             print(rows[-1], flush=True)
     rows2 = []
     if not args.no_scenarios:
-        starts = [("follow", {"gap0": "6", "ego_speed0": "30"}, "follow, gap0 6 m, v0 30 m/s"),
-                  ("platoon", {}, "platoon")]
+        starts = [("follow", {}, "follow"),
+                  ("follow", {"gap0": "6", "ego_speed0": "30"}, "follow, gap0 6 m, v0 30 m/s"),
+                  ("platoon", {"gap0": "9.5", "ego_speed0": "21"},
+                   "platoon, gap0 9.5 m, v0 21 m/s")]
         for name, settings, label in starts:
             for D in (0, 1):
                 runs = [scenario_run(name, settings, D, args.steps, s)
                         for s in range(args.seeds)]
                 rows2.append(_row(f"{label}, reactive_depth = {D}", runs, range(2)))
                 print(rows2[-1], flush=True)
-    head2 = ["configuration", "steps", "dominant", "reactive d=0", "reactive d=1", "shifted",
-             "fallback", "violations", "median ms", "p95 ms", "rhsim audit"]
+    head2 = ["configuration", "steps", "dominant", "reactive d=0", "reactive d=1",
+             "depth-1 searches", "shifted", "fallback", "violations", "median ms", "p95 ms",
+             "rhsim audit"]
     cmd = "python -m scripts.bench.branching" + (
         f" --seeds {args.seeds}" if args.seeds != 3 else "") + (
         f" --steps {args.steps}" if args.steps != 30 else "")
@@ -181,18 +224,21 @@ def main(argv=None) -> None:
         f"{args.budget:g} s. A window of H planned steps needs a tree of depth H - 1 (each "
         "planned move after the first answers the sign of a disturbance in the window, which "
         "no affine law can); 'violations' counts executed steps that break the guarantee "
-        "(by hand from the numbers).", "",
-        table(head, rows, "lrrrrrrrrrr"), "",
+        "(by hand from the numbers); 're-checked' the certified steps whose certificate "
+        "passes `rhsim audit`'s check from its JSON alone (a tree path by path, "
+        "`scripts.audit._check_tree`).", "",
+        table(head, rows, "lrrrrrrrrrrr"), "",
     ])
     if rows2:
         text += "\n" + "\n".join([
             "The bundled driving scenarios on the model plant, the same seeds and steps, "
-            "default settings but for the start and `reactive_depth` (their specs are "
-            "monotone in the lead's acceleration, docs/design.md \"Why the reactive benchmark "
-            "has no reactive-only instance\": where no affine chain wins, no tree of the "
-            "midpoint partition did either; the depth-1 search only adds latency where it "
-            "runs). 'violations' counts steps with rho(phi, t) < 0.", "",
-            table(head2, rows2, "lrrrrrrrrrl"), ""])
+            "their own adversaries, default settings but for the start and `reactive_depth` "
+            "(the starts are BENCHMARKS.md's: an infeasible one for `follow`, the platoon's "
+            "off-centre one where the feedback law alone breaks the first windows). "
+            "'depth-1 searches' counts the steps that ran a depth-1 tree search at all "
+            "(not skipped for lack of time); 'violations' the steps with rho(phi, t) < 0; "
+            "'rhsim audit' the recorded runs that pass it.", "",
+            table(head2, rows2, "lrrrrrrrrrrl"), ""])
     publish(SECTION, text, args)
 
 
