@@ -274,3 +274,76 @@ def test_tree_paths_are_the_trees_paths():
     paths = list(tree_paths(tree))
     assert [[n.u for n in nodes] for nodes, _ in paths] == [list(us) for us, _ in tree.paths()]
     assert [cells for _, cells in paths] == [list(c) for _, c in tree.paths()]
+
+
+# ------------------------------------------------------------------- rhsim audit, end to end
+
+
+def _as_tree(cert: dict, sc) -> dict:
+    """A recorded affine chain rewritten as the tree of depth 1 that splits the first
+    planned step's disturbance at its midpoint and plays the same chain on both halves (a
+    tree of T_1 that wins wherever the chain does)."""
+    from mpc.strategy import tree_json
+    from synth.trees import Branch
+
+    system = sc.system()
+    past_u = np.asarray(cert["past_u"], float).reshape(-1, system.n_u)
+    past_w = np.asarray(cert["past_w"], float).reshape(-1, system.n_w)
+    problem = window_problem(system, sc.spec(), sc.horizon, sc.eps, cert["x_start"], past_u,
+                             past_w)
+    v = [[Fraction(c) for c in row] for row in cert["strategy"]["v"]]
+    K = [[[Fraction(g) for g in r] for r in Kk] for Kk in cert["strategy"]["K"]]
+    hp, N = len(past_u), problem.horizon
+
+    def node(t: int) -> DecisionTree:
+        if t == N - 1:
+            return DecisionTree(tuple(v[t]), (), tuple(tuple(r) for r in K[t]))
+        W = [problem.set_at(n, t) for n in system.disturbances]
+        lo, hi = tuple(s.lo for s in W), tuple(s.hi for s in W)
+        cells = [(lo, hi)]
+        if t == hp:
+            mid = (lo[0] + hi[0]) / 2
+            cells = [(lo, (mid, *hi[1:])), ((mid, *lo[1:]), hi)]
+        child = node(t + 1)
+        return DecisionTree(tuple(v[t]), tuple(Branch(a, b, child) for a, b in cells),
+                            tuple(tuple(r) for r in K[t]))
+
+    return {"tree": tree_json(node(0))}
+
+
+def test_rhsim_audit_rechecks_a_tree_certificate_in_a_run(tmp_path):
+    from scenarios.episode import run_episode
+    from scenarios.library import get_scenario
+    from scripts.audit import audit_run
+
+    sc = get_scenario("platoon").with_settings({"objective": "", "steps": "2",
+                                                "plant": "model"})
+    run_episode(sc, 0).write(tmp_path)
+    path = tmp_path / "certificates.jsonl"
+    recs = [json.loads(line) for line in path.read_text().splitlines()]
+    assert recs[1]["verdict"] == "reactive" and recs[1]["certificate"]["depth"] == 0
+    recs[1]["certificate"]["strategy"] = _as_tree(recs[1]["certificate"], sc)
+    recs[1]["certificate"]["depth"] = 1
+
+    def audit(recs):
+        path.write_text("".join(json.dumps(r) + "\n" for r in recs))
+        return audit_run(tmp_path)
+
+    report = audit(recs)
+    assert report.ok and report.passed["reactive"] == 2, report.failures
+    bad = copy.deepcopy(recs)  # the upper half plays full throttle from the next step on
+    upper = bad[1]["certificate"]["strategy"]["tree"]
+    for _ in range(len(bad[1]["certificate"]["past_u"])):
+        upper = upper["branches"][0]["child"]
+    upper = upper["branches"][1]["child"]
+    upper["u"] = [str(Fraction(sc.a_max))]
+    upper["gain"] = [["0"] * len(r) for r in upper["gain"]]
+    report = audit(bad)
+    assert not report.ok
+    assert any(f.startswith("step 1 (reactive): synth.exact.verify_affine_tree refutes the "
+                            "tree") for f in report.failures), report.failures
+    bad = copy.deepcopy(recs)
+    bad[1]["certificate"]["depth"] = 0
+    report = audit(bad)
+    assert any("the record says depth 0, the tree has depth 1" in f
+               for f in report.failures), report.failures
