@@ -235,6 +235,7 @@ class LaneChange:
     max_calls: int = 30
     method: str = "eps-cegis"
     reactive: bool = True
+    reactive_depth: int = 0  # the deepest tree of affine nodes the reactive tier tries
     adversary: str = "gap-closer"
     adversary_start: int = 0
     objective: str = "abs(y - 4) + 0.5*abs(v - 25) + 0.1*abs(a)"
@@ -403,7 +404,8 @@ class LaneChange:
         from mpc.config import RHCConfig
 
         cfg = RHCConfig(horizon=self.horizon, eps=self.eps, budget=self.budget,
-                        max_calls=self.max_calls, method=self.method, reactive=self.reactive)
+                        max_calls=self.max_calls, method=self.method, reactive=self.reactive,
+                        reactive_depth=self.reactive_depth)
         return RecedingHorizon(self.system(), self.spec(), cfg)
 
     def with_settings(self, settings: dict[str, str]) -> LaneChange:

@@ -346,7 +346,8 @@ def audit_run(run_dir: str | Path, *, strict: bool = False) -> AuditReport:
         raise _refuse("expected a JSON object with a 'config' table", summary_path)
     if summary.get("kind") == "lane-change":  # its own model and files (scripts.audit_lateral)
         from scripts.audit_lateral import audit_lane_change
-        return audit_lane_change(run_dir, summary, AuditReport(), _proof, parse_rational)
+        return audit_lane_change(run_dir, summary, AuditReport(), _proof, parse_rational,
+                                 (_check_tree, _tree_of))
     traj = _read_trajectory(run_dir / "trajectory.csv")
     kind = _controller_kind(traj.verdicts, run_dir / "trajectory.csv")
     cert_path = run_dir / "certificates.jsonl"

@@ -38,10 +38,12 @@ from synth.errors import ProblemError
 TOL = Fraction(1, 10**9)
 
 
-def audit_lane_change(run_dir: Path, summary: dict, report, proof, parse_rational):
+def audit_lane_change(run_dir: Path, summary: dict, report, proof, parse_rational,
+                      check_tree):
     """Audit the lane-change run in ``run_dir`` into ``report`` (a
     :class:`scripts.audit.AuditReport`), with :mod:`scripts.audit`'s exact-proof check
-    ``proof`` and its rational reader (passed in: this module does not import it back)."""
+    ``proof``, its rational reader and its path-by-path tree check and tree reader
+    ``check_tree = (check, read)`` (passed in: this module does not import it back)."""
     from mpc.records import CERTIFIED
     from scenarios.lanechange import LaneChange, LaneChangeResult, robustness_per_step
 
@@ -62,7 +64,7 @@ def audit_lane_change(run_dir: Path, summary: dict, report, proof, parse_rationa
         certs = [json.loads(line) for line in
                  (run_dir / "certificates.jsonl").read_text().splitlines() if line.strip()]
         _certificates(report, sc, states, u, certs, verdicts, CERTIFIED, proof,
-                      parse_rational)
+                      parse_rational, check_tree)
     else:
         report.uncertified["idm"] += len(u)
     rho = np.minimum.accumulate(robustness_per_step(sc, states, u, w))[1:] if len(u) else []
@@ -149,7 +151,7 @@ def _transitions(report, sc, states, u, w, collided: bool, baseline: bool) -> in
 
 
 def _certificates(report, sc, states, u, certs, verdicts, certified, _proof,
-                  parse_rational) -> None:
+                  parse_rational, check_tree) -> None:
     from mpc.plans import Plans
     from mpc.spec import window_problem
     from synth.exact import certify, certify_affine, exact_value
@@ -188,7 +190,24 @@ def _certificates(report, sc, states, u, certs, verdicts, certified, _proof,
         problem = window_problem(system, spec, sc.horizon, sc.eps, x_start, past_u, past_w)
         assumption = spec.window_assumption(system, hp, sc.horizon)
         first = [exact_value(c) for c in applied]
-        if cert.get("strategy") is not None:
+        strategy, depth = cert.get("strategy"), cert.get("depth")
+        if (strategy is not None) != (verdict == "reactive"):
+            why = "a reactive step's certificate is a strategy, a dominant or shifted step's a plan"
+        elif isinstance(strategy, dict) and "tree" in strategy:  # a tree of affine nodes
+            from mpc.strategy import tree_move
+
+            check, read = check_tree
+            why = check(strategy, depth, problem, assumption, applied[0], past_w,
+                        f"certificates.jsonl line {k + 1}", cert.get("assumption_satisfiable"))
+            if why is None:  # the check compared the first input; the steering too
+                move = tree_move(read(strategy["tree"], problem.horizon, ""), past_w)
+                if list(move) != first:
+                    why = "the tree's first move is not the applied input"
+        elif strategy is not None and depth != 0:
+            why = f"the record says depth {depth!r}, an affine strategy has depth 0"
+        elif strategy is None and depth is not None:
+            why = f"the record says depth {depth!r}, a plan has none (null)"
+        elif cert.get("strategy") is not None:
             data = cert["strategy"]
             v = [[parse_rational(c, "strategy v") for c in row] for row in data["v"]]
             K = [[[parse_rational(g, "strategy K") for g in r] for r in Kk] for Kk in data["K"]]

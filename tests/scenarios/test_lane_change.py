@@ -142,3 +142,27 @@ def test_cli_runs_lane_change_and_refuses_bad_settings(tmp_path, capsys):
     assert main(["audit", str(tmp_path / "r")]) == 0
     assert main(["run", "lane-change", "--set", "nope=1", "--out", str(tmp_path / "x")]) == 2
     assert "unknown lane-change setting 'nope'" in capsys.readouterr().err
+
+
+def test_audit_fails_relabelled_and_forged_strategies(default_run, tmp_path):
+    """A dominant step relabelled reactive with a forged tree, and a plan claiming depth 0:
+    both fail (the tree by the audit's path-by-path reader, the depth by the record)."""
+    sc, res, out = default_run
+    bad = tmp_path / "forged"
+    bad.mkdir()
+    recs = [json.loads(line) for line in (out / "certificates.jsonl").read_text().splitlines()]
+    recs[2]["verdict"] = "reactive"
+    recs[2]["certificate"].update(strategy={"tree": {"bogus": 1}}, depth=1)
+    recs[3]["certificate"]["depth"] = 0
+    (bad / "certificates.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    rows = list(csv.reader((out / "trajectory.csv").open()))
+    rows[3][rows[0].index("verdict")] = "reactive"
+    with (bad / "trajectory.csv").open("w", newline="") as fh:
+        csv.writer(fh).writerows(rows)
+    summary = json.loads((out / "summary.json").read_text())
+    summary["verdicts"].update(dominant=summary["verdicts"]["dominant"] - 1, reactive=1)
+    (bad / "summary.json").write_text(json.dumps(summary))
+    report = audit_run(bad)
+    assert report.failed["reactive"] == 1 and report.failed["dominant"] == 1, report.lines()
+    assert any("malformed strategy" in f for f in report.failures)
+    assert any("a plan has none" in f for f in report.failures)
