@@ -29,8 +29,8 @@ the lateral acceleration ``v^2 sin(beta)/(L/2) <= ay_max`` are the input set its
 (``D`` is the largest steering angle whose lateral acceleration at ``v_hat + dv`` is
 ``ay_max``), as :class:`scenarios.specs.GapSpec` bounds the acceleration. Reaching lane 1 is
 the objective's (``abs(y - 4)``, minimized over each window along the nominal run); aborting
-back to lane 0 is always allowed. ``summary.json`` says ``lane_changed`` (the ego's centre in
-lane 1, ``y >= 2 + w``, at the end and no violation) and ``lane_change_time``.
+back to lane 0 is always allowed. ``summary.json`` says ``lane_changed`` (the ego's body wholly
+in lane 1, ``y >= 2 + w``, at the end, and no violation) and ``lane_change_time``.
 
 What is NOT claimed: recursive feasibility. The terminal condition (``|psi| <= 0.8 psi_max``
 and room to car 1, :meth:`LaneChange._room`) is not proven invariant, so a step may find no

@@ -67,8 +67,9 @@ def test_simulator_mismatch_within_bound(s: LateralSet):
         assert abs(r[3]) <= ey, (r[3], ey)
         assert abs(r[4]) <= ep, (r[4], ep)
         worst = np.maximum(worst, [abs(ex) / -ex_min, abs(r[3]) / ey, abs(r[4]) / ep])
-    # the bound is not vacuous: the corners come within a factor 3 of it
-    assert np.all(worst > 0.3), worst
+    # the bound is tight: the worst sample comes within 30% of it on every coordinate
+    # (measured: 0.78-0.94 of the bound)
+    assert np.all(worst > 0.7), worst
 
 
 def test_bound_refuses_sets_outside_the_proof():
