@@ -80,7 +80,7 @@ def audit_lane_change(run_dir: Path, summary: dict, report, proof, parse_rationa
     if {k: n for k, n in summary.get("verdicts", {}).items() if n} != counts:
         report.fail(f"summary.json's verdicts {summary.get('verdicts')} are not the trajectory's "
                     f"{counts}")
-    report.checked += [f"{len(u)} transitions against the model and its error box",
+    report.checked += [f"{len(u) - outside} transitions against the model and its error box",
                        "every certified step's proof (synth.exact)",
                        "the outcome re-derived (robustness, lane_changed, verdicts)"]
     return report
