@@ -271,30 +271,53 @@ def check_problem(problem) -> None:
 
 def _check_growth(problem) -> None:
     sysm, H = problem.system, problem.horizon
+    absP, acc = _growth_parts(sysm, H, tuple(
+        max(abs(float(problem.bounds[n].lo)), abs(float(problem.bounds[n].hi)))
+        for n in (*sysm.inputs, *sysm.disturbances)))
+    x = np.abs(np.array([float(v) for v in problem.x0]))
+    with np.errstate(over="ignore", invalid="ignore"):
+        # x_t = A^t x0 + sum_{j<t} A^j (B u + C w + c): bounded elementwise by
+        # |A^t| |x0| + sum_{j<t} |A^j| drive
+        bounds = np.max(absP @ x + acc, axis=1) if H else np.zeros(0)
+    for t, bound in enumerate(bounds, start=1):
+        if not math.isfinite(bound) or bound > MAX_STATE:
+            raise ProblemError(
+                f"the states can grow past {MAX_STATE:g} by step {t} (from x0 and the largest "
+                f"inputs and disturbances): too large for float arithmetic; scale the system "
+                f"or shorten the horizon", problem.source, "system.A")
+
+
+_GROWTH: dict = {}
+
+
+def _growth_parts(sysm, H: int, maxima: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """``|A^t|`` for ``t = 1..H`` and ``sum_{j<t} |A^j| drive`` (the part of the growth bound
+    that does not depend on ``x0``), kept per (system, horizon, the sets' magnitudes): a
+    loop's windows share them."""
+    key = (sysm, H, maxima)
+    got = _GROWTH.get(key)
+    if got is not None:
+        return got
+    n_u = len(sysm.inputs)
     with np.errstate(over="ignore", invalid="ignore"):
         B = np.abs(np.asarray(sysm.B, float)).reshape(len(sysm.states), -1)
         C = np.abs(np.asarray(sysm.C, float)).reshape(len(sysm.states), -1)
         c = np.abs(np.asarray(sysm.c, float))
-        umax = np.array([max(abs(float(problem.bounds[n].lo)), abs(float(problem.bounds[n].hi)))
-                         for n in sysm.inputs])
-        wmax = np.array([max(abs(float(problem.bounds[n].lo)), abs(float(problem.bounds[n].hi)))
-                         for n in sysm.disturbances])
+        umax, wmax = np.array(maxima[:n_u]), np.array(maxima[n_u:])
         drive = c + (B @ umax if umax.size else 0) + (C @ wmax if wmax.size else 0)
-        x = np.abs(np.array([float(v) for v in problem.x0]))
-        # x_t = A^t x0 + sum_{j<t} A^j (B u + C w + c): bounded elementwise by
-        # |A^t| |x0| + sum_{j<t} |A^j| drive
         Af = np.asarray(sysm.A, float)
-        P = np.eye(len(x))
-        acc = np.zeros_like(x)
-        for t in range(1, H + 1):
+        n = len(sysm.states)
+        P = np.eye(n)
+        acc = np.zeros(n)
+        absP, accs = np.zeros((H, n, n)), np.zeros((H, n))
+        for t in range(H):
             acc = acc + np.abs(P) @ drive
             P = Af @ P
-            bound = float(np.max(np.abs(P) @ x + acc))
-            if not math.isfinite(bound) or bound > MAX_STATE:
-                raise ProblemError(
-                    f"the states can grow past {MAX_STATE:g} by step {t} (from x0 and the largest "
-                    f"inputs and disturbances): too large for float arithmetic; scale the system "
-                    f"or shorten the horizon", problem.source, "system.A")
+            absP[t], accs[t] = np.abs(P), acc
+    if len(_GROWTH) > 64:
+        _GROWTH.clear()
+    got = _GROWTH[key] = (absP, accs)
+    return got
 
 # --------------------------------------------------------------------------- solve
 
