@@ -70,6 +70,9 @@ def lines(section: str = "all") -> list[str]:
             text = (BUNDLED_DIR / f"{name}.toml").read_text().splitlines()
             about = text[0].lstrip("# ").split(":", 1)[-1].strip() if text else ""
             out.append(f"  {name:<14} {about}")
+        out.append("  lane-change    the ego steers into lane 1 past a car the adversary drives "
+                   "(its own episode, scenarios.lanechange: rhsim run and audit; not swept; "
+                   "adversary gap-closer by default)")
     if section in ("all", "adversaries"):
         out.append("adversaries (--adversary NAME, or your own module:attr / file.py:attr):")
         for name in sorted(ADVERSARIES):
@@ -95,6 +98,8 @@ def lines(section: str = "all") -> list[str]:
         out.append("gymnasium ids (import scenarios; gym.make(ID)):")
         for name, env_id in ENV_IDS.items():
             out.append(f"  {env_id:<22} the {name} scenario, its adversary inside")
+        out.append(f"  {'rhsim/LaneChange-v0':<22} the lane-change scenario, action "
+                   "(acceleration, steering)")
     return out
 
 

@@ -107,10 +107,15 @@ def default_out(scenario: str) -> str:
 
 
 def cmd_sweep(args) -> int:
+    from scenarios.lanechange import is_lane_change
     from scripts import checks
     from scripts.sweep.plan import make_plan, parse_assignments, parse_seeds
     from scripts.sweep.runner import run_sweep
 
+    if is_lane_change(str(args.scenario)):
+        raise UsageError("lane-change runs one episode at a time (rhsim run lane-change "
+                         "--seed N --adversary NAME); its seeds x adversaries figures come from "
+                         "python -m scripts.bench.lane_change, rhsim sweep does not take it yet")
     advs, grid = _adversaries(args.adversary), _grid(args.grid)
     out_text = args.out if args.out is not None else default_out(args.scenario)
     keep = Path(out_text) / "episodes" if args.keep_trajectories else None

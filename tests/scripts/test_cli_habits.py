@@ -142,3 +142,17 @@ def test_a_render_prints_no_xdg_runtime_dir_message(monkeypatch, capfd):
     assert "XDG_RUNTIME_DIR" not in capfd.readouterr().err
     assert frame.ndim == 3 and frame.reshape(-1, 3).std(axis=0).max() > 1.0
     assert os.environ.get("SDL_VIDEODRIVER") == "offscreen"
+
+
+def test_lane_change_is_listed_and_a_sweep_of_it_is_refused_plainly(capsys):
+    """``rhsim list`` names the lane-change scenario and its gym id; ``rhsim sweep
+    lane-change`` is a one-line usage error (exit 2) saying where its figures come from."""
+    from scripts.cli import main
+
+    assert main(["list", "scenarios"]) == 0
+    assert "lane-change" in capsys.readouterr().out
+    assert main(["list", "envs"]) == 0
+    assert "rhsim/LaneChange-v0" in capsys.readouterr().out
+    assert main(["sweep", "lane-change", "--seeds", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "scripts.bench.lane_change" in err and "Traceback" not in err
