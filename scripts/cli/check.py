@@ -43,6 +43,9 @@ def register(sub) -> None:
                    help="the column holding each row's time, if present (default: time)")
     p.add_argument("--subformulas", action="store_true",
                    help="also print each subformula's robustness at the same step")
+    p.add_argument("--signal", action="append", default=[], metavar="NAME=COLUMN",
+                   help="read the formula's signal NAME from the column COLUMN (repeatable), "
+                   "e.g. --signal a=u --signal al=w on a run's trajectory.csv")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_check)
 
@@ -119,6 +122,19 @@ def _step(at: str | None, n: int, times: list[float] | None,
     return hits[0], times[hits[0]]
 
 
+def _aliases(items: list[str]) -> dict[str, str]:
+    """``--signal NAME=COLUMN`` items as ``{NAME: COLUMN}``, each name once."""
+    out: dict[str, str] = {}
+    for item in items:
+        name, sep, col = (part.strip() for part in item.partition("="))
+        if not sep or not name or not col:
+            raise UsageError(f"--signal {item!r}: expected NAME=COLUMN, e.g. --signal a=u")
+        if name in out:
+            raise UsageError(f"--signal {name}=...: given twice")
+        out[name] = col
+    return out
+
+
 def _subformulas(phi):
     """``phi`` and every subformula below it, each once, outermost first."""
     seen, out, todo = set(), [], [phi]
@@ -138,16 +154,24 @@ def cmd_check(args) -> int:
     from synth.stl import signals
 
     phi = parse(args.spec)
+    alias = _aliases(args.signal)
     header, rows = read_csv(args.trace)
     read = set(signals(phi))
-    unknown = sorted(read - set(header))
+    unused = sorted(set(alias) - read)
+    if unused:
+        raise UsageError(f"--signal {unused[0]}=...: the formula reads no signal "
+                         f"{unused[0]!r}; it reads {', '.join(sorted(read)) or 'none'}")
+    col_of = {name: alias.get(name, name) for name in read}
+    unknown = sorted(c for c in set(col_of.values()) if c not in header)
     if unknown:
         raise UsageError(f"{args.trace}: the formula reads {', '.join(map(repr, unknown))}, "
-                         f"not a column of the trace; its columns: {', '.join(header)}")
-    cols = columns(args.trace, header, rows, read | {args.time_column})
+                         f"not a column of the trace; its columns: {', '.join(header)}"
+                         + ("" if alias else " (--signal NAME=COLUMN reads a signal from a "
+                            "column of another name)"))
+    cols = columns(args.trace, header, rows, set(col_of.values()) | {args.time_column})
     n = len(rows)
     k, time = _step(args.at, n, cols.get(args.time_column), args.time_column)
-    trace = {name: v for name, v in cols.items() if name in read}
+    trace = {name: cols[col] for name, col in col_of.items()}
     rho = robustness(phi, trace, k) if trace else robustness(phi, {"_": [0.0] * n}, k)
     subs = []
     if args.subformulas:

@@ -60,6 +60,9 @@ def test_subformulas_and_a_recorded_run(tmp_path, capsys):
     (TRACE, ["G[0,9](gap >= 5)"], "too short|cannot evaluate"),
     (TRACE, ["gap >="], "gap >="),
     ("", ["gap >= 5"], "empty"),
+    (TRACE, ["a >= 0", "--signal", "a=u"], "reads 'u', not a column"),
+    (TRACE, ["gap >= 5", "--signal", "a=v"], "reads no signal 'a'"),
+    (TRACE, ["gap >= 5", "--signal", "gap"], "expected NAME=COLUMN"),
 ])
 def test_bad_input_is_one_line_exit_2(tmp_path, capsys, text, args, match):
     p = tmp_path / "bad.csv"
@@ -70,3 +73,13 @@ def test_bad_input_is_one_line_exit_2(tmp_path, capsys, text, args, match):
     import re
 
     assert re.search(match, err), err
+
+
+def test_a_signal_read_from_a_column_of_another_name(trace, capsys):
+    """``--signal speed=v`` reads the formula's ``speed`` from the column ``v``: the same
+    value as the formula written over ``v`` (G[0,2](v >= 8.5) at step 0: min(10, 9, 8) - 8.5)."""
+    assert main(["check", "G[0,2](speed >= 8.5)", str(trace), "--signal", "speed=v",
+                 "--json"]) == 1
+    got = json.loads(capsys.readouterr().out)["robustness"]
+    assert main(["check", "G[0,2](v >= 8.5)", str(trace), "--json"]) == 1
+    assert got == json.loads(capsys.readouterr().out)["robustness"] == pytest.approx(-0.5)
