@@ -24,8 +24,8 @@ def has_lateral(source) -> bool:
     try:
         with Path(source).open(newline="") as fh:
             return "y" in next(csv.reader(fh), [])
-    except (OSError, TypeError):
-        return False
+    except (OSError, TypeError, UnicodeDecodeError, csv.Error):
+        return False  # not readable here: the trajectory reader says what is wrong
 
 
 def _read(path: Path) -> dict[str, np.ndarray]:
