@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import synth
 from synth.results import GameKind
 from synth.solvers import registry
 from synth.solvers.base import UnknownSolverError
+
+ASSUME_WIDTH = 1e-6  # [the disturbances' units] radius of the ball a window must admit
 
 
 @dataclass(frozen=True)
@@ -17,7 +20,10 @@ class RHCConfig:
     ``budget`` seconds (a guard against stalls, which makes a run depend on the machine when
     it binds; such steps are marked) --, the per-step synthesizer and whether to try the
     reactive tier (affine causal strategies) when no open-loop plan is certified. ``method``
-    is an open-loop method of :mod:`synth.solvers.registry` (``names("dominant")``)."""
+    is an open-loop method of :mod:`synth.solvers.registry` (``names("dominant")``).
+    ``assume_width`` is the radius of the disturbance ball a window's assumption must admit for
+    a step to count as certified (``0``: only satisfiability; docs/design.md, section
+    "Meaningful certificates")."""
 
     horizon: int = 10
     eps: float = 0.1
@@ -26,6 +32,7 @@ class RHCConfig:
     method: str = "eps-cegis"
     reactive: bool = True
     history: int | None = None  # executed steps kept in each window (default: phi's reach)
+    assume_width: float = ASSUME_WIDTH
 
     def __post_init__(self) -> None:
         if not isinstance(self.horizon, int) or self.horizon < 1:
@@ -36,8 +43,13 @@ class RHCConfig:
             raise synth.InputError(f"budget must be > 0 seconds, got {self.budget}")
         if self.method not in registry.names(GameKind.DOMINANT):
             raise UnknownSolverError(self.method, registry.names(GameKind.DOMINANT))
+        if not (isinstance(self.assume_width, (int, float)) and not isinstance(
+                self.assume_width, bool) and math.isfinite(self.assume_width)
+                and 0 <= self.assume_width <= 1):
+            raise synth.InputError(f"assume_width must be a number in [0, 1] (the "
+                                   f"disturbances' units), got {self.assume_width!r}")
         if self.history is not None and (not isinstance(self.history, int) or self.history < 0):
             raise synth.InputError(f"history must be an integer >= 0, got {self.history!r}")
 
 
-__all__ = ["RHCConfig"]
+__all__ = ["ASSUME_WIDTH", "RHCConfig"]

@@ -35,18 +35,21 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from fractions import Fraction
 
 import numpy as np
 
 import synth
+from synth.admitted import admits_ball, admits_prefix
 from synth.errors import InternalError
+from synth.exact import exact_value
 from synth.linear import forget as forget_warm_lps
 from synth.systems import LinearSystem
 
 from .config import RHCConfig
 from .estimator import MODEL_TOL, Estimator, Window
 from .plans import Plans
-from .records import CERTIFIED, VERDICTS, Certificate, Decision, StepRecord
+from .records import CERTIFIED, VERDICTS, Certificate, Decision, Failed, Failure, StepRecord
 from .spec import Spec, window_problem
 from .tiers.base import Memory, Step, Won
 from .tiers.order import tier_order
@@ -74,6 +77,7 @@ class RecedingHorizon:
         self.estimator.reset(x0)
         self.memory = Memory()
         self.records: list[StepRecord] = []
+        self._certified: tuple | None = None  # the last certified step's (record, step)
 
     def window(self) -> Window:
         """The executed part of the current step's window: the last executed steps that
@@ -100,7 +104,14 @@ class RecedingHorizon:
         """Choose the input for the observed state ``x`` (which must be the state predicted
         by the last :meth:`observe`, or the reset state): the first tier that wins."""
         step = self._step(x)
-        for tier in self.tiers:
+        tiers = self.tiers
+        narrow = self._narrow(step)
+        if narrow is not None:  # no tier may certify: the fallback applies (with the reason)
+            tiers = [t for t in self.tiers if t.decision == Decision.FALLBACK]
+            seen = list(dict.fromkeys(t.decision for t in self.tiers
+                                      if t.decision != Decision.FALLBACK))
+            step.failures.extend(Failed(d, Failure.NARROW, narrow) for d in seen)
+        for tier in tiers:
             outcome = tier.run(step)
             step.failures.extend(outcome.failures)
             if outcome.won is not None:
@@ -112,9 +123,43 @@ class RecedingHorizon:
         inferred from the model (:meth:`mpc.estimator.Estimator.observe`). A history cut
         also forgets the plans and the strategy that rested on the old history."""
         w, cut = self.estimator.observe(u, x_next, tol)
+        if self._certified is not None:
+            record, step = self._certified
+            record.assumption_held = None if cut else self._admitted(step, w)
+        self._certified = None
         if cut:
             self.memory.forget()
         return w
+
+    def _narrow(self, step: Step) -> str | None:
+        """Why the step's window is nearly vacuous -- its assumption admits no ball of
+        disturbances of radius ``RHCConfig.assume_width`` (:func:`synth.admitted.
+        admits_ball`; docs/design.md, section "Meaningful certificates") -- or ``None``."""
+        r = self.config.assume_width
+        if step.assumption is None or r == 0:
+            return None
+        try:
+            ok = admits_ball(step.problem, step.assumption, Fraction(repr(float(r))),
+                             free_from=step.window.hp, quick=True,
+                             timeout_s=step.verify_timeout)
+        except synth.SolverTimeout as exc:
+            return f"nearly vacuous? the assumption's width check timed out ({exc})"
+        if ok:
+            return None
+        return (f"nearly vacuous: the assumption admits no ball of disturbances of radius "
+                f"{r:g} given the past (RHCConfig.assume_width)")
+
+    def _admitted(self, step: Step, w) -> bool | None:
+        """Whether the executed disturbance ``w`` (the model's reading of the step) is a
+        prefix of a sequence the certified ``step``'s window assumption admits."""
+        hp = step.window.hp
+        fixed = {(n, hp): exact_value(float(w[i]))
+                 for i, n in enumerate(self.system.disturbances)}
+        try:
+            return admits_prefix(step.problem, step.assumption, fixed, quick=True,
+                                 timeout_s=step.verify_timeout)
+        except synth.SolverTimeout:
+            return None
 
     def _step(self, x) -> Step:
         t0 = time.perf_counter()
@@ -143,6 +188,7 @@ class RecedingHorizon:
             [tuple(r) for r in cert.controls[hp:hp + H]]
         record.latency_ms = (time.perf_counter() - step.t0) * 1000.0
         self.records.append(record)
+        self._certified = (record, step) if cert is not None else None
         return record.u, record
 
 

@@ -35,6 +35,7 @@ class Failure(StrEnum):
     TIME = "time"                  # the wall-clock budget ran out, or there was none left
     GAVE_UP = "gave-up"            # Z3 answered "unknown" for another reason
     VACUOUS = "vacuous"            # it wins only because the assumption cannot hold
+    NARROW = "nearly-vacuous"      # the assumption admits no disturbance ball of the width
     NOT_CERTIFIED = "not-certified"  # the executed float fails the exact check
     NOTHING = "nothing-to-try"     # no candidate (no previous plan)
     OFF = "off"                    # the tier is switched off (RHCConfig.reactive)
@@ -155,7 +156,12 @@ class StepRecord:
     (:class:`Candidate`); ``note`` is human text only (the winning reactive
     candidate, or why a fallback step fell back). ``clock_bound`` is True when the
     wall-clock guard changed the outcome (a tier ran out of time or was skipped for lack of
-    it)."""
+    it). ``assumption_held`` is filled in when the next state is observed, for a certified
+    step: whether the executed disturbance was admitted by the assumption the step was
+    certified under (some continuation of it meets the window's assumption:
+    :func:`synth.admitted.admits_prefix`). ``False`` means the certificate does not cover what
+    happened; ``None``: not certified, not yet observed (the last step), the model did not
+    explain the step (a history cut) or the check was undecided."""
 
     k: int
     u: np.ndarray
@@ -168,6 +174,7 @@ class StepRecord:
     certificate: Certificate | None = None
     clock_bound: bool = False
     candidate: Candidate | None = None
+    assumption_held: bool | None = None
 
 
 __all__ = ["CERTIFIED", "VERDICTS", "Candidate", "Certificate", "Decision", "Failed", "Failure",

@@ -142,6 +142,13 @@ class EpisodeResult:
         return [r.k for r in self.records if r.clock_bound]
 
     @property
+    def assumption_broken_steps(self) -> list[int]:
+        """Certified steps whose executed disturbance the assumption they were certified under
+        did not admit (``StepRecord.assumption_held`` False): their certificates do not cover
+        what happened."""
+        return [r.k for r in self.records if r.assumption_held is False]
+
+    @property
     def steps(self) -> int:
         return len(self.u)
 
@@ -189,6 +196,7 @@ class EpisodeResult:
             "config": self.scenario.to_dict(),
             "notes": self.notes[:20],
             "certified_steps": sum(1 for r in self.records if r.certificate is not None),
+            "assumption_broken_steps": self.assumption_broken_steps,
             "reproducible": not self.clock_bound_steps,
             "reproducibility": (
                 "deterministic: every step was decided within its oracle-call budget"
@@ -345,6 +353,7 @@ def step_json(r) -> dict:
     """One :class:`mpc.loop.StepRecord` as a JSON line of ``certificates.jsonl``."""
     return {"k": r.k, "verdict": r.verdict, "u": [float(v) for v in r.u],
             "tiers": r.tiers, "clock_bound": r.clock_bound,
+            "assumption_held": r.assumption_held,
             "certificate": None if r.certificate is None else r.certificate.to_json()}
 
 

@@ -1,0 +1,296 @@
+"""What an assumption leaves the environment: whether a window's assumption admits a
+disturbance *ball* of a given radius (a meaningful certificate, not a sliver), and whether an
+executed disturbance is a prefix of a sequence the assumption admits.
+
+A receding-horizon certificate (paper Sec. 4) proves ``G assume -> G guarantee`` over a window.
+It says something about the run only for disturbances the assumption admits. Satisfiability
+of the assumption ("not vacuous", :func:`synth.exact.certify`) is not enough: a lead already
+0.4 m/s above ``vl_max`` admits only the accelerations ``al <= -1.99999999999982`` within
+``W = [-2, 2]``, a sliver 1.8e-13 wide that float rounding alone opened (docs/design.md,
+section "Meaningful certificates"). Two checks, both exact (Z3 through
+:func:`synth.exact.satisfiable`; no float decides them):
+
+* :func:`admits_ball` -- the assumption admits an infinity-norm ball of radius ``r`` of the
+  *free* disturbances (those the problem's ``step_bounds`` do not fix) inside ``W``. Shown by
+  a centre ``w*`` in ``W`` shrunk by ``r`` at which the assumption's robustness is at least
+  ``r L`` (``L`` the largest 1-norm of its predicates' gradients in the free disturbances,
+  as in :mod:`synth.lipschitz`; the threshold moved into the predicates by :func:`tighten`).
+  Sound (a True is a ball), not complete for disjunctions (a ball split between two
+  disjuncts is not found).
+* :func:`admits_prefix` -- some continuation of fixed disturbance values meets the assumption
+  (the executed ``w_k`` was admitted by the assumption it was planned under).
+
+Both need the assumption to constrain only what the environment chooses: its robustness must
+not depend on a free input. :func:`env_lipschitz` refuses one that does, naming the signal.
+"""
+
+from __future__ import annotations
+
+from fractions import Fraction
+from functools import lru_cache
+
+from .errors import ProblemError
+from .lipschitz import predicate_gradient
+from .stl import (
+    Always,
+    And,
+    BoolConst,
+    Eventually,
+    Formula,
+    Implies,
+    Not,
+    Or,
+    Pred,
+    Until,
+    read_times,
+)
+from .systems import Box
+from .visitor import FormulaVisitor
+
+__all__ = ["admits_ball", "admits_prefix", "env_lipschitz", "tighten"]
+
+
+class _Tighten(FormulaVisitor):
+    """``visit(phi, delta, strict)``: a formula that holds exactly when ``rho(phi) >= delta``
+    (``> delta`` when ``strict``). Robustness is built from predicates by min and max
+    (and negation), which are monotone, so the threshold moves into the predicates."""
+
+    __slots__ = ()
+
+    def visit_pred(self, p: Pred, delta: Fraction, strict: bool) -> Formula:
+        # rho(p) = sign * (lhs - const): rho >= d  <=>  lhs >= const + d  (sign +1)
+        #                                             <=>  lhs <= const - d  (sign -1)
+        if p.sign > 0:
+            return Pred(p.terms, ">" if strict else ">=", p.const + delta)
+        return Pred(p.terms, "<" if strict else "<=", p.const - delta)
+
+    def visit_bool_const(self, phi: BoolConst, delta, strict) -> Formula:
+        return phi  # robustness +-inf: above or below every finite threshold
+
+    def visit_not(self, phi: Not, delta, strict) -> Formula:
+        # -rho(a) >= d  <=>  rho(a) <= -d  <=>  !(rho(a) > -d)
+        return Not(self.visit(phi.arg, -delta, not strict))
+
+    def visit_and(self, phi: And, delta, strict) -> Formula:
+        return And(tuple(self.visit(a, delta, strict) for a in phi.args))
+
+    def visit_or(self, phi: Or, delta, strict) -> Formula:
+        return Or(tuple(self.visit(a, delta, strict) for a in phi.args))
+
+    def visit_implies(self, phi: Implies, delta, strict) -> Formula:
+        return Or((self.visit(Not(phi.lhs), delta, strict), self.visit(phi.rhs, delta, strict)))
+
+    def visit_always(self, phi: Always, delta, strict) -> Formula:
+        return Always(phi.a, phi.b, self.visit(phi.arg, delta, strict))
+
+    def visit_eventually(self, phi: Eventually, delta, strict) -> Formula:
+        return Eventually(phi.a, phi.b, self.visit(phi.arg, delta, strict))
+
+    def visit_until(self, phi: Until, delta, strict) -> Formula:
+        return Until(phi.a, phi.b, self.visit(phi.lhs, delta, strict),
+                     self.visit(phi.rhs, delta, strict))
+
+
+_TIGHTEN = _Tighten()
+
+
+def tighten(phi: Formula, delta, strict: bool = False) -> Formula:
+    """A formula that holds at a trace exactly when ``rho(phi) >= delta`` there (``>`` when
+    ``strict``); ``delta`` exact (a Fraction or int)."""
+    return _TIGHTEN.visit(phi, Fraction(delta), strict)
+
+
+@lru_cache(maxsize=256)
+def env_lipschitz(assumption: Formula, system, N: int, free_from: int) -> Fraction:
+    """The exact infinity-norm Lipschitz constant of ``rho(assumption, 0)`` in the
+    disturbances of steps ``>= free_from`` of an ``N``-step run (the largest 1-norm of a
+    predicate instance's gradient in them).
+
+    Raises :class:`~synth.errors.ProblemError` when the robustness depends on an input of a
+    step ``>= free_from`` (the assumption reads a signal the controller moves, such as the
+    ego's ``a``, ``v`` or ``gap``): an assumption constrains only what the environment
+    chooses, and the sets these checks measure would depend on the plan."""
+    n_u, n_w = system.n_u, system.n_w
+    best = Fraction(0)
+    for p, steps in read_times(assumption).items():
+        for k in sorted(set(steps)):
+            g = predicate_gradient(p, system, N, k)
+            moved = [j for j in range(free_from * n_u, len(g.g_u)) if g.g_u[j] != 0]
+            if moved:
+                signal = next(n for n in p.signals if system.kind(n) != "disturbance"
+                              and _moved_by_input(system, n))
+                raise ProblemError(
+                    f"the assumption {p} reads {signal!r}, which the controller's input "
+                    f"moves; an assumption may read only what the environment chooses (the "
+                    f"disturbances {', '.join(system.disturbances) or '(none)'} and the states "
+                    f"no input moves: {', '.join(env_states(system)) or '(none)'})",
+                    key="assume")
+            best = max(best, sum((abs(x) for x in g.g_w[free_from * n_w:]), Fraction(0)))
+    return best
+
+
+def _moved_by_input(system, name: str) -> bool:
+    return system.kind(name) == "input" or name not in env_states(system)
+
+
+def env_states(system) -> tuple[str, ...]:
+    """The states no input moves at any step (zero rows of the controllability matrix
+    ``[B, AB, ..., A^{n-1} B]``, exactly)."""
+    A, B = system.A_exact, system.B_exact
+    n = len(system.states)
+    reach = [any(B[i][j] != 0 for j in range(len(system.inputs))) for i in range(n)]
+    for _ in range(n):  # a state is moved when it reads (through A) a moved state
+        reach = [reach[i] or any(A[i][j] != 0 and reach[j] for j in range(n))
+                 for i in range(n)]
+    return tuple(s for s, moved in zip(system.states, reach, strict=True) if not moved)
+
+
+def _free_disturbances(problem) -> list[tuple[str, int]]:
+    return [(n, t) for t in range(problem.horizon) for n in problem.system.disturbances
+            if (n, t) not in problem.step_bounds]
+
+
+def _any_controls(problem) -> list[list[Fraction]]:
+    """Controls in U (the fixed ones as fixed): the assumption does not read them."""
+    rows = []
+    for t in range(problem.horizon):
+        row = []
+        for n in problem.system.inputs:
+            s = problem.set_at(n, t)
+            row.append(s.lo if isinstance(s, Box) else s.values[0])
+        rows.append(row)
+    return rows
+
+
+FLOAT_SLACK = 1e-9  # relative slack of a float witness: |error| of the float run << it
+
+
+def _exact_trace(problem, u_rows, w_rows) -> dict:
+    """The run from ``problem.x0`` under exact inputs and disturbances, as exact signals."""
+    sysm = problem.system
+    A, B, C, c = sysm.A_exact, sysm.B_exact, sysm.C_exact, sysm.c_exact
+    x = [Fraction(v) for v in problem.x0]
+    xs = [x]
+    for u, w in zip(u_rows, w_rows, strict=True):
+        x = [sum((a * v for a, v in zip(A[i], x, strict=True)), c[i])
+             + sum((b * v for b, v in zip(B[i], u, strict=True)), Fraction(0))
+             + sum((g * v for g, v in zip(C[i], w, strict=True)), Fraction(0))
+             for i in range(len(x))]
+        xs.append(x)
+    trace = {n: [row[i] for row in xs] for i, n in enumerate(sysm.states)}
+    for names, rows in ((sysm.inputs, u_rows), (sysm.disturbances, w_rows)):
+        for i, n in enumerate(names):  # padded at step N like LinearSystem.trace (never read)
+            trace[n] = [row[i] for row in rows] + ([rows[-1][i]] if rows else [Fraction(0)])
+    return trace
+
+
+def _witnesses(problem, sets: dict, fixed: dict):
+    """Candidate disturbance sequences tried before asking Z3: every free coordinate at 0
+    where its set allows (an environment holding still), at the set's low end, at its high
+    end; ``fixed`` and the problem's fixed steps as given (exact rows)."""
+    sysm = problem.system
+    for pick in ("zero", "lo", "hi"):
+        rows = []
+        for t in range(problem.horizon):
+            row = []
+            for n in sysm.disturbances:
+                if (n, t) in fixed:
+                    row.append(Fraction(fixed[(n, t)]))
+                    continue
+                s = sets.get((n, t)) or problem.set_at(n, t)
+                if not isinstance(s, Box):
+                    return
+                row.append(min(max(Fraction(0), s.lo), s.hi) if pick == "zero" else
+                           s.lo if pick == "lo" else s.hi)
+            rows.append(row)
+        yield rows
+
+
+def _witness(problem, assumption, threshold: Fraction, strict: bool, sets: dict,
+             fixed: dict, quick: bool) -> bool:
+    """Whether one of :func:`_witnesses` has ``rho(assumption) >= threshold`` (``>`` when
+    ``strict``): exactly, or -- ``quick`` -- in floats with the slack ``FLOAT_SLACK (1 +
+    |x|_inf)`` above the threshold (the float run of a few dozen steps errs by ~1e-13 of
+    that scale, four orders below the slack)."""
+    import numpy as np
+
+    from .reference import robustness_exact
+    from .robustness import robustness
+
+    u = _any_controls(problem)
+    for w in _witnesses(problem, sets, fixed):
+        if quick:
+            tr = problem.system.trace([float(v) for v in problem.x0],
+                                      np.array(u, float).reshape(problem.horizon, -1),
+                                      np.array(w, float).reshape(problem.horizon, -1))
+            scale = 1 + max((float(np.max(np.abs(v))) for v in tr.values()), default=0.0)
+            if robustness(assumption, tr, 0) >= float(threshold) + FLOAT_SLACK * scale:
+                return True
+            continue
+        rho = robustness_exact(assumption, _exact_trace(problem, u, w), 0)
+        if rho > threshold or (rho == threshold and not strict):
+            return True
+    return False
+
+
+def admits_ball(problem, assumption: Formula | None, radius, *, free_from: int = 0,
+                quick: bool = False, timeout_s: float | None = None) -> bool:
+    """True when some infinity-norm ball of radius ``radius`` (exact, > 0) of the free
+    disturbances (steps ``>= free_from`` not fixed by ``problem.step_bounds``) lies in their
+    sets and meets ``assumption`` on the run from ``problem.x0`` (module docstring); ``True``
+    without an assumption. Each free disturbance set must be an interval (a finite set holds
+    no ball: ``False``). Exact (witness centres evaluated in Fractions, then Z3); with
+    ``quick`` a witness centre may be accepted in floats with a slack (:func:`_witness`),
+    which can only make the answer False where the exact one is True by a hair, never the
+    reverse.
+
+    Proof of soundness: let ``L`` be :func:`env_lipschitz` and ``w*`` a centre with every free
+    coordinate in ``[lo + r, hi - r]`` and ``rho(assumption, w*) >= r L`` (``> r L`` when a
+    predicate is strict). For ``|w - w*|_inf <= r`` every coordinate is in ``[lo, hi]``, and
+    each predicate instance moves by at most its gradient's 1-norm in the free disturbances
+    times ``r``, at most ``L r``; min and max inherit the bound, so ``rho(assumption, w) >= 0``
+    (``> 0``): the assumption holds on the whole ball."""
+    from .exact import satisfiable
+
+    if assumption is None:
+        return True
+    r = Fraction(radius)
+    L = env_lipschitz(assumption, problem.system, problem.horizon, free_from)
+    steps = dict(problem.step_bounds)
+    for n, t in _free_disturbances(problem):
+        if t < free_from:
+            continue
+        s = problem.set_at(n, t)
+        if not isinstance(s, Box) or s.hi - s.lo < 2 * r:
+            return False
+        steps[(n, t)] = Box(s.lo + r, s.hi - r)
+    strict = any(p.strict for p in read_times(assumption))
+    if _witness(problem, assumption, r * L, strict, steps, {}, quick):
+        return True  # a witness centre (the common case: no solver)
+    centre = tighten(assumption, r * L, strict=strict)
+    return satisfiable(problem.replace(step_bounds=steps), _any_controls(problem), centre,
+                       timeout_s=timeout_s)
+
+
+def admits_prefix(problem, assumption: Formula | None, fixed: dict, *, quick: bool = False,
+                  timeout_s: float | None = None) -> bool:
+    """True when some disturbance sequence in the sets, with ``fixed[(name, t)]`` (exact
+    values) at the steps given, meets ``assumption`` on the run from ``problem.x0``: the
+    executed disturbances were admitted by the assumption. ``True`` without an assumption.
+    A fixed value outside its set is not admitted (``False``). ``quick`` as in
+    :func:`admits_ball` (a float witness needs robustness above the slack)."""
+    from .exact import satisfiable
+
+    if assumption is None:
+        return True
+    steps = dict(problem.step_bounds)
+    for (n, t), v in fixed.items():
+        v = Fraction(v)
+        if not problem.set_at(n, t).contains(v):
+            return False
+        steps[(n, t)] = Box(v, v)
+    strict = any(p.strict for p in read_times(assumption))
+    if _witness(problem, assumption, Fraction(0), strict, {}, fixed, quick):
+        return True
+    return satisfiable(problem.replace(step_bounds=steps), _any_controls(problem), assumption,
+                       timeout_s=timeout_s)
