@@ -40,7 +40,7 @@ from fractions import Fraction
 import numpy as np
 
 import synth
-from synth.admitted import admits_ball, admits_prefix
+from synth.admitted import admits_ball, admits_prefix, check_env_only
 from synth.errors import InternalError
 from synth.exact import exact_value
 from synth.linear import forget as forget_warm_lps
@@ -65,6 +65,7 @@ class RecedingHorizon:
     config: RHCConfig = field(default_factory=RHCConfig)
 
     def __post_init__(self) -> None:
+        check_env_only(self.spec.assume, self.system)  # the environment's choices only
         self.plans = Plans(self.system, self.spec)
         self.estimator = Estimator(self.system, self.spec.bounds)
         self.tiers = tier_order(self.spec, self.config)

@@ -139,7 +139,12 @@ def check_cross(sc) -> None:
                            key="simulation_frequency")
     for key in ("guarantee", "assume"):
         if getattr(sc, key):
-            _check_fits_the_run(check_formula(getattr(sc, key), key, sc.horizon), key, sc.steps)
+            phi = check_formula(getattr(sc, key), key, sc.horizon)
+            _check_fits_the_run(phi, key, sc.steps)
+            if key == "assume":  # what the environment chooses only (synth.admitted)
+                from synth.admitted import check_env_only
+
+                check_env_only(phi, sc.system(), key)
     _check_window(sc)
     sc.world_config(0)  # the world's own checks (speeds within highway-env's, ...) up front
     if sc.v_target > sc.v_max:

@@ -73,6 +73,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mpc.config import ASSUME_WIDTH
 from mpc.loop import CERTIFIED, VERDICTS, window_problem
 from synth.errors import ProblemError, ProblemTypeError, SolverTimeout
 from synth.exact import certify, exact_value
@@ -117,6 +118,7 @@ class AuditReport:
     failures: list[str] = field(default_factory=list)
     checked: list[str] = field(default_factory=list)
     differences: list[str] = field(default_factory=list)
+    coverage: list[str] = field(default_factory=list)  # what the certificates do not cover
 
     @property
     def ok(self) -> bool:
@@ -134,6 +136,7 @@ class AuditReport:
         for v, n in sorted(self.uncertified.items()):
             out.append(f"  {v}: {n} uncertified (its input checked, no proof to re-check)")
         out += [f"  settings: {d}" for d in self.differences]
+        out += [f"  NOT COVERED {c}" for c in self.coverage]
         out += [f"  FAILED {f}" for f in self.failures[:20]]
         if len(self.failures) > 20:
             out.append(f"  ... and {len(self.failures) - 20} more failures")
@@ -502,7 +505,9 @@ def _crashes(sc, x, u, w) -> bool:
 
 def _assumption(report: AuditReport, spec, traj: _Trajectory) -> None:
     """The spec's assumption (what every certificate assumed of the environment) on the
-    recorded trace, at every state its reads fit in."""
+    recorded trace, at every state its reads fit in. An environment that breaks it is not a
+    fault of the run: it is said (``NOT COVERED``), and the certified steps it concerns must
+    say so in their records (``assumption_held``, checked by :func:`_certificates`)."""
     from scenarios.episode import robustness_per_step
 
     if spec.assume is None or traj.n == 0:
@@ -511,9 +516,10 @@ def _assumption(report: AuditReport, spec, traj: _Trajectory) -> None:
     scale = 1 + float(np.max(np.abs(traj.states)))
     bad = [t for t, r in enumerate(rho) if not r >= -float(TRANSITION_TOL) * scale]
     if bad:
-        t = bad[0]
-        report.fail(f"step {t}: the recorded trace breaks the assumption {spec.assume} "
-                    f"(robustness {rho[t]:.6g}; {len(bad)} step(s)): no certificate covers it")
+        report.coverage.append(
+            f"the recorded trace breaks the assumption {spec.assume} at {len(bad)} state(s) "
+            f"from step {bad[0]} (robustness {rho[bad[0]]:.6g}): the environment left what "
+            "the certificates assume")
     else:
         report.checked.append(f"the assumption {spec.assume} holds on the recorded trace "
                               f"({len(rho)} states)")
@@ -534,6 +540,8 @@ def _certificates(report: AuditReport, sc, traj: _Trajectory, certs: list[dict])
         report.fail(f"certificates.jsonl has {len(certs)} steps, trajectory.csv {traj.n}",
                     "run")
     tail = [tuple(exact_value(v) for v in spec.tail)] * M if M else []
+    seen = _inferred(system, spec, traj)
+    broken = []
     for k, (rec, verdict) in enumerate(zip(certs, traj.verdicts, strict=False)):
         u = float(traj.u[k])
         if rec.get("k") != k or rec.get("verdict") != verdict:
@@ -557,14 +565,78 @@ def _certificates(report: AuditReport, sc, traj: _Trajectory, certs: list[dict])
             elif u != safe:
                 report.fail(f"step {k} (fallback): the applied input {u!r} is not the safe "
                             f"action {safe!r} at the recorded state", verdict)
+            elif rec.get("assumption_held") is not None:
+                report.fail(f"step {k} (fallback): the record says assumption_held "
+                            f"{_short(repr(rec.get('assumption_held')))}, but an uncertified "
+                            "step assumed nothing", verdict)
             else:
                 report.uncertified[verdict] += 1
             continue
         why = _check_step(k, verdict, cert, u, traj.states, traj.u, system, spec, H, sc, tail)
         if why is None:
+            why, held = _covered(k, rec, cert, system, spec, H, sc, seen)
+            broken += [k] if held is False else []
+        if why is None:
             report.passed[verdict] += 1
         else:
             report.fail(f"step {k} ({verdict}): {why}", verdict)
+    if broken:
+        report.coverage.append(
+            f"the executed disturbance broke the assumption of certified step(s) "
+            f"{_steps_text(broken)} (the records say assumption_held false): their "
+            "certificates do not cover what happened")
+    report.checked.append(
+        f"each certified window's assumption admits a disturbance ball of radius "
+        f"{ASSUME_WIDTH:g} (not nearly vacuous), and each record's assumption_held is the "
+        "exact answer for the executed disturbance")
+
+
+def _steps_text(ks: list[int]) -> str:
+    shown = ", ".join(str(k) for k in ks[:10])
+    return shown + (f" and {len(ks) - 10} more" if len(ks) > 10 else "")
+
+
+def _inferred(system, spec, traj: _Trajectory) -> list[tuple[np.ndarray, bool]]:
+    """The disturbance the loop's estimator read from each recorded step and whether it cut
+    the history there (:class:`mpc.estimator.Estimator` replayed on the recorded floats:
+    the same computation, so the same numbers)."""
+    from mpc.estimator import Estimator
+
+    est = Estimator(system, spec.bounds)
+    est.reset(traj.states[0])
+    return [est.observe([traj.u[k]], traj.states[k + 1]) for k in range(traj.n)]
+
+
+def _covered(k, rec, cert, system, spec, H, sc, seen) -> tuple[str | None, bool | None]:
+    """A certified step whose proof holds: its window's assumption admits a ball of radius
+    ``ASSUME_WIDTH`` (:func:`synth.admitted.admits_ball`, exactly), and the record's
+    ``assumption_held`` is whether the executed disturbance (as the estimator read it) was
+    admitted (:func:`synth.admitted.admits_prefix`, exactly; ``None`` after a history cut).
+    Returns why not (or ``None``) and the exact ``assumption_held``."""
+    from synth.admitted import admits_ball, admits_prefix
+
+    past_u = np.array(cert["past_u"], float).reshape(-1, system.n_u)
+    past_w = np.array(cert["past_w"], float).reshape(-1, system.n_w)
+    hp = len(past_u)
+    problem = window_problem(system, spec, H, sc.eps, cert["x_start"], past_u, past_w)
+    assumption = spec.window_assumption(system, hp, H)
+    try:
+        if not admits_ball(problem, assumption, Fraction(repr(ASSUME_WIDTH)), free_from=hp):
+            return (f"nearly vacuous: the window's assumption admits no disturbance ball of "
+                    f"radius {ASSUME_WIDTH:g}, so the step does not count as certified"), None
+        w, cut = seen[k]
+        held = None if cut or assumption is None else admits_prefix(
+            problem, assumption,
+            {(n, hp): exact_value(float(w[i])) for i, n in enumerate(system.disturbances)})
+    except SolverTimeout as exc:
+        return f"undecided: {exc}", None
+    if assumption is None:
+        held = None
+    recorded = rec.get("assumption_held", "(missing)")
+    if recorded is not held:
+        return (f"the record says assumption_held {_short(repr(recorded))}, the executed "
+                f"disturbance gives {held!r}"), held
+    return None, held
 
 
 def _check_step(k, verdict, cert, u, states, us, system, spec, H, sc, tail) -> str | None:
@@ -733,6 +805,8 @@ def _outcome(report: AuditReport, sc, traj: _Trajectory, summary: dict, kind: st
         "mean_speed": float(np.mean(states[:, 1])),
         "certified": kind == "rhc",
         "certified_steps": sum(1 for r in certs or () if r.get("certificate") is not None),
+        "assumption_broken_steps": [k for k, r in enumerate(certs or ())
+                                    if r.get("assumption_held") is False],
         "reproducible": not any(clock),
         "phi": sc.phi_text,
     }

@@ -47,7 +47,8 @@ from .stl import (
 from .systems import Box
 from .visitor import FormulaVisitor
 
-__all__ = ["admits_ball", "admits_prefix", "env_lipschitz", "tighten"]
+__all__ = ["admits_ball", "admits_prefix", "check_env_only", "env_lipschitz", "env_states",
+           "tighten"]
 
 
 class _Tighten(FormulaVisitor):
@@ -127,6 +128,31 @@ def env_lipschitz(assumption: Formula, system, N: int, free_from: int) -> Fracti
                     key="assume")
             best = max(best, sum((abs(x) for x in g.g_w[free_from * n_w:]), Fraction(0)))
     return best
+
+
+def check_env_only(assumption: Formula | None, system, key: str = "assume") -> None:
+    """Refuse an assumption that reads a signal the controller's input moves: an input, or a
+    state some input reaches (:func:`env_states`). Raises
+    :class:`~synth.errors.ProblemError` with ``key``, naming the signal and what may be read.
+
+    Why refuse rather than allow: the loop's certificate proves ``assume -> guarantee``; an
+    assumption over the ego's own signals (``a``, ``v``, ``gap``) lets a plan "win" by
+    breaking it -- the implication then holds for every disturbance -- so the certificate
+    would constrain the ego, not the environment, and the sets of admitted disturbances that
+    :func:`admits_ball` and :func:`admits_prefix` measure would depend on the plan."""
+    if assumption is None:
+        return
+    allowed = set(system.disturbances) | set(env_states(system))
+    for p in read_times(assumption):
+        for n in p.signals:
+            if n not in allowed and n in system.names:
+                kind = system.kind(n)
+                raise ProblemError(
+                    f"the assumption reads {n!r} (in {p}), which the controller moves (" +
+                    ("an input it chooses" if kind == "input" else "a state its input reaches")
+                    + "); an "
+                    f"assumption constrains only what the environment chooses: it may read "
+                    f"{', '.join(sorted(allowed)) or 'nothing of this system'}", key=key)
 
 
 def _moved_by_input(system, name: str) -> bool:

@@ -109,14 +109,17 @@ def test_assumption_is_hoisted_over_future_instances_only():
 
 
 def test_a_vacuous_window_is_never_certified():
-    # the assumption x >= 100 cannot hold at step 1 from x = 0 with |u|, |w| <= 1: every plan
-    # "wins" the implication, and the loop must refuse to count that as a certificate
-    sysm = LinearSystem([[1]], [[1]], [[1]], states=["x"], inputs=["u"], disturbances=["w"])
-    spec = Spec(guarantee=parse("x <= 1 & x >= -1"), assume=parse("x >= 100"),
+    # the assumption z >= 100 (z moved by the environment alone) cannot hold at step 1 from
+    # z = 0 with |w| <= 1: every plan "wins" the implication, and the loop must refuse to
+    # count that as a certificate
+    sysm = LinearSystem([[1, 0], [0, 1]], [[1], [0]], [[1], [1]], states=["x", "z"],
+                        inputs=["u"], disturbances=["w"])
+    spec = Spec(guarantee=parse("x <= 1 & x >= -1"), assume=parse("z >= 100"),
                 bounds={"u": [-1, 1], "w": [-1, 1]}, safe_action=lambda x: np.array([0.0]))
-    rhc = RecedingHorizon(sysm, spec, RHCConfig(horizon=2, eps=0.05, budget=2.0))
-    rhc.reset(np.array([0.0]))
-    u, rec = rhc.act(np.array([0.0]))
+    rhc = RecedingHorizon(sysm, spec, RHCConfig(horizon=2, eps=0.05, budget=2.0,
+                                                assume_width=0))
+    rhc.reset(np.array([0.0, 0.0]))
+    u, rec = rhc.act(np.array([0.0, 0.0]))
     assert rec.verdict == "fallback" and rec.certificate is None
     assert rec.candidate == Candidate.SAFE_ACTION
     assert any(t.failure == Failure.VACUOUS for t in rec.tiers), rec.tiers
