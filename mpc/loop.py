@@ -17,9 +17,15 @@ typed outcome (:class:`mpc.tiers.base.Outcome`); the first that wins gives the s
 5. ``"fallback"`` -- ``Spec.safe_action``, uncertified (:mod:`mpc.tiers.fallback`).
 
 What is certified is what is executed: the applied float's exact binary value, checked by
-:mod:`synth.exact` (with the non-vacuity check). Under an invariant terminal set a certified
-step makes the next one certifiable (proofs: docs/design.md, sections 'Recursive feasibility'
-and 'Recursive feasibility of the reactive tier'). The estimator (:mod:`mpc.estimator`) turns
+:mod:`synth.exact` (with the non-vacuity check). A window whose assumption admits no ball of
+disturbances of radius ``RHCConfig.assume_width`` is nearly vacuous: no tier may certify it
+and the fallback applies; each certified step records, once the next state is observed,
+whether the executed disturbance was admitted by its assumption (``StepRecord.
+assumption_held``; docs/design.md, section 'Meaningful certificates'). The spec's assumption
+may read only what the environment chooses (refused otherwise when the loop is built).
+Under an invariant terminal set a certified step makes the next one certifiable (proofs:
+docs/design.md, sections 'Recursive feasibility' and 'Recursive feasibility of the reactive
+tier'). The estimator (:mod:`mpc.estimator`) turns
 each observation into the executed history. A per-step wall-clock budget turns a slow solve
 into the next option, never a stall; a step where it binds is marked
 (``StepRecord.clock_bound``), because its outcome depends on the machine. This layer knows

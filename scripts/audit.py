@@ -36,12 +36,18 @@ its sets and its spec), reads the executed states, inputs and disturbances from
    accepts the plan on the window rebuilt by :func:`mpc.loop.window_problem`, and shows the
    window's assumption can hold (not vacuous); a reactive step's affine strategy is
    re-checked by :func:`synth.exact.certify_affine` after checking that its move, given the
-   recorded past disturbances, is the applied input. A fallback step has no certificate and
+   recorded past disturbances, is the applied input. The window's assumption must admit a
+   disturbance ball of radius ``ASSUME_WIDTH`` (:func:`synth.admitted.admits_ball`), and the
+   record's ``assumption_held`` must be the exact answer for the executed disturbance
+   (:func:`synth.admitted.admits_prefix`); the steps it is false for, and recorded states
+   that break the assumption, are stated (``NOT COVERED``), not failed: the environment left
+   the contract, the run did not lie. A fallback step has no certificate and
    its input must be exactly ``Spec.safe_action`` at the recorded state (so relabelling a
    certified step as fallback, or the reverse, fails).
 4. **The outcome, re-derived.** From the recorded states and inputs: the collision, the
    minimum gap, the robustness of ``phi`` per step (the ``robustness_so_far`` column) and
-   overall, ``satisfied``, the verdict counts, the certified steps, the oracle calls, the
+   overall, ``satisfied``, the verdict counts, the certified steps (and those whose
+   assumption the executed disturbance broke), the oracle calls, the
    latencies, the speeds, the feasible start, the reproducibility, the controller kind (the
    verdict column and ``certificates.jsonl`` decide it: ``"certified": false`` or
    ``"controller": "idm"`` on a receding-horizon run is a disagreement), ``phi`` and the

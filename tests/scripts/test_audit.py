@@ -281,6 +281,25 @@ def t_vacuity_claim_flipped(r: Run):
     r.certs[3]["certificate"]["assumption_satisfiable"] = False
 
 
+def t_assumption_held_flipped(r: Run):
+    # the lead's executed acceleration was admitted; the record claims it was not (and the
+    # summary agrees, as a careful forger would make it)
+    r.certs[3]["assumption_held"] = False
+    r.summary["assumption_broken_steps"] = [3]
+
+
+def t_assumption_held_dropped(r: Run):
+    del r.certs[2]["assumption_held"]
+
+
+def t_summary_assumption_broken(r: Run):
+    r.summary["assumption_broken_steps"] = [1]
+
+
+def t_fallback_assumption_held(r: Run):
+    r.certs[0]["assumption_held"] = True
+
+
 def t_clock_bound_flipped(r: Run):
     r.certs[2]["clock_bound"] = True
 
@@ -450,6 +469,13 @@ TAMPERINGS: list[tuple[str, Callable, str]] = [
     ("rhc", t_lookahead_not_the_tail, "step 1 (dominant): the plan's look-ahead"),
     ("rhc", t_vacuity_claim_flipped, "step 3 (dominant): the record says assumption_satisfiable"),
     ("rhc", t_clock_bound_flipped, "summary.json: reproducible"),
+    ("rhc", t_assumption_held_flipped,
+     "step 3 (dominant): the record says assumption_held False, the executed disturbance"),
+    ("reactive", t_assumption_held_dropped, "step 2 (reactive): the record says "
+     "assumption_held '(missing)'"),
+    ("rhc", t_summary_assumption_broken, "summary.json: assumption_broken_steps"),
+    ("fallback", t_fallback_assumption_held, "step 0 (fallback): the record says "
+     "assumption_held True"),
     ("rhc", t_summary_certified_false, "summary.json: certified is False"),
     ("rhc", t_summary_controller_idm, "summary.json: controller is 'idm'"),
     ("rhc", t_summary_collided, "summary.json: collided is True"),
