@@ -675,6 +675,9 @@ def parse_objective(text: str, nominal: Mapping[str, Any] | None = None, *,
     if not isinstance(text, str):
         raise ObjectiveError(f"the objective must be text such as {_EXAMPLE}, got "
                              f"{type(text).__name__}")
+    from .parser import check_text_length
+
+    check_text_length(text, "objective", ObjectiveError)
     names = None
     if states is not None or inputs is not None:
         names = {**dict.fromkeys(disturbances, "disturbance"),

@@ -56,6 +56,8 @@ Names are ``[A-Za-z_][A-Za-z0-9_]*``. Keywords are contextual, so any name can b
 
 Limits
 ------
+* At most ``MAX_FORMULA_CHARS`` (10000) characters (:mod:`synth.validate`: parsing runs before
+  any budget exists); longer text is a ``SpecSyntaxError`` naming its length, at once.
 * Nesting is bounded by Python's recursion limit (about 100 nested parentheses, a few hundred
   prefix operators); deeper input raises ``SpecSyntaxError("formula nested too deeply")``.
 * Positions are character offsets into ``text``; the caret rendering assumes one line.
@@ -83,7 +85,7 @@ from .stl import (
     neg,
     pred,
 )
-from .validate import MAX_WINDOW
+from .validate import MAX_FORMULA_CHARS, MAX_WINDOW
 
 __all__ = ["parse"]
 
@@ -95,6 +97,8 @@ _SYMBOLS = ("->", "<=", ">=", "==", "!=", "&&", "||", "<", ">", "=", "!", "&", "
 _NUMBER = re.compile(r"(?:\d+(?:\.\d*)?|\.\d+)(?:[eE]([+-]?\d+))?", re.ASCII)
 _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 _INT = re.compile(r"\d+\Z", re.ASCII)
+_SPACE = re.compile(r"\s+")
+_SYM = re.compile("|".join(re.escape(sym) for sym in _SYMBOLS))  # in _SYMBOLS' order
 _MAX_EXPONENT = 1000
 _MAX_LITERAL = 1e300
 _CHAR_HINTS = {
@@ -128,9 +132,9 @@ def _tokenize(text: str) -> list[_Token]:
     while i < n:
         ch = text[i]
         if ch.isspace():
-            i += 1
+            i = _SPACE.match(text, i).end()
             continue
-        m = _NUMBER.match(text, i)
+        m = _NUMBER.match(text, i) if ch.isdigit() or ch == "." else None
         if m:
             j = m.end()
             if j < n and (text[j].isalnum() or text[j] in "_."):
@@ -154,7 +158,8 @@ def _tokenize(text: str) -> list[_Token]:
                 raise SpecSyntaxError(
                     f"exponent of {m.group()!r} is too large (at most {_MAX_EXPONENT} in size)",
                     text, i)
-            value = Fraction(m.group())
+            g = m.group()
+            value = Fraction(int(g)) if g.isdigit() else Fraction(g)
             if abs(value) > _MAX_LITERAL:
                 raise SpecSyntaxError(
                     f"the number {m.group()!r} is too large: at most {_MAX_LITERAL:g} in size "
@@ -167,11 +172,10 @@ def _tokenize(text: str) -> list[_Token]:
             toks.append(_Token("name", m.group(), i))
             i = m.end()
             continue
-        for sym in _SYMBOLS:
-            if text.startswith(sym, i):
-                toks.append(_Token("sym", sym, i))
-                i += len(sym)
-                break
+        m = _SYM.match(text, i)
+        if m:
+            toks.append(_Token("sym", m.group(), i))
+            i = m.end()
         else:
             hint = _CHAR_HINTS.get(ch, "")
             raise SpecSyntaxError(f"unexpected character {ch!r}{hint}", text, i)
@@ -466,6 +470,15 @@ class _Parser:
                          f"found {t.describe()}")
 
 
+def check_text_length(text: str, what: str, err=SpecSyntaxError) -> None:
+    """Refuse ``text`` longer than ``MAX_FORMULA_CHARS`` before reading it (the message
+    shows its start only)."""
+    if len(text) > MAX_FORMULA_CHARS:
+        raise err(f"the {what} has {len(text)} characters, more than the limit of "
+                  f"{MAX_FORMULA_CHARS} (text is parsed before any budget applies; build "
+                  f"large formulas as ASTs with synth.stl)", text[:40] + "...", 0)
+
+
 def parse(text: str) -> Formula:
     """Parse an STL formula from text (see the module docstring for the grammar).
 
@@ -489,6 +502,7 @@ def parse(text: str) -> Formula:
     """
     if not isinstance(text, str):
         raise InputTypeError(f"parse() expects a str, got {type(text).__name__}")
+    check_text_length(text, "formula")
     try:
         return _Parser(text).parse()
     except RecursionError:

@@ -24,6 +24,12 @@ The limits, and why:
 * ``MAX_STATE`` = 1e100: a float bound on every state over the horizon (from x0 and the
   largest inputs and disturbances); an unstable system that leaves it would overflow the
   float robustness and the Lipschitz bounds.
+* ``MAX_FORMULA_CHARS`` = 10000 characters of formula (or objective) text: parsing runs
+  before any budget exists (a problem is built, then solved), at about 10-25 us a character
+  in the worst shapes (``G[..](..) &`` chains that backtrack at each parenthesis), so 10000
+  characters parse within ~0.3 s (0.8 s on a loaded 2-core box); a 400 kB formula took
+  12 s. Formulas written by hand are far shorter; generated ones should be built as ASTs
+  (``synth.stl``), which skip parsing.
 * ``MAX_TIMEOUT`` about 49 days: Z3 takes its timeout as an unsigned 32-bit count of ms.
 """
 
@@ -47,10 +53,12 @@ MIN_EPS = 1e-6
 MAX_STATE = 1e100
 MAX_TIMEOUT = (2**32 - 1) / 1000.0
 MAX_FILE_BYTES = 1 << 20
+MAX_FORMULA_CHARS = 10_000
 MAX_AFFINE_BYTES = 1 << 30  # the float affine form (H+1) x n_x x (n_x + H (n_u + n_w))
 
 __all__ = [
-    "MAX_AFFINE_BYTES", "MAX_EXACT_WORK", "MAX_FILE_BYTES", "MAX_HORIZON", "MAX_MAGNITUDE",
+    "MAX_AFFINE_BYTES", "MAX_EXACT_WORK", "MAX_FILE_BYTES", "MAX_FORMULA_CHARS", "MAX_HORIZON",
+    "MAX_MAGNITUDE",
     "MAX_STATE", "MAX_TIMEOUT", "MAX_WINDOW", "MIN_EPS", "check_eps", "check_file_number",
     "check_horizon", "check_problem", "check_solve_args", "check_timeout", "is_int", "is_number",
     "check_objective", "check_objective_table", "last_reads", "read_text_file",

@@ -802,3 +802,49 @@ def test_a_fifo_is_refused_without_waiting_for_a_writer(tmp_path, capsys):
 def test_a_figure_into_a_missing_folder_is_refused_first(tmp_path, capsys, argv):
     line = cli_error(capsys, [a.format(tmp=tmp_path) for a in argv])
     assert "does not exist" in line and "missing" in line
+
+
+# ======================================================================= formula length (issue 19)
+
+
+def _long_formula(chars: int) -> str:
+    parts, n, i = [], 0, 0
+    while n < chars:
+        p = f"G[1,10](gap + {i}*v >= {i % 7})"
+        parts.append(p)
+        n, i = n + len(p) + 3, i + 1
+    return " & ".join(parts)
+
+
+def test_a_400_kb_formula_is_refused_at_once(tmp_path, capsys):
+    # the issue's 400 kB formula was parsed outside any budget (12 s); now its length is
+    # refused before it is read, naming the file and key, in well under a second
+    import time
+
+    text = _long_formula(400_000)
+    path = variant(tmp_path, "big", "", formula=f'"{text}"')
+    t0 = time.perf_counter()
+    line = cli_error(capsys, ["solve", path, "--timeout", "5"])
+    assert time.perf_counter() - t0 < 2.0
+    assert path in line and "[spec.formula]" in line
+    assert f"{len(text)} characters" in line and "limit of 10000" in line
+    assert len(line) < 400  # the text is not echoed
+
+
+def test_formula_length_limit_and_worst_case_parse_time():
+    import time
+
+    from synth.validate import MAX_FORMULA_CHARS
+
+    ok = _long_formula(MAX_FORMULA_CHARS - 40)
+    assert len(ok) <= MAX_FORMULA_CHARS
+    t0 = time.perf_counter()
+    phi = synth.parse(ok)
+    assert time.perf_counter() - t0 < 3.0  # ~0.3 s unloaded; the bound a step can wait
+    assert len(phi.args) == ok.count("G[")
+    with pytest.raises(synth.SpecSyntaxError, match="more than the limit of 10000"):
+        synth.parse(ok + " & " + ok)
+    from synth.objective import parse_objective
+
+    with pytest.raises(ProblemError, match="objective has 10801 characters"):
+        parse_objective("abs(v) + " * 1200 + "v")
