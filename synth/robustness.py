@@ -314,7 +314,8 @@ class _Robustness(FormulaVisitor):
 
     def visit_until(self, phi: Until, n: int) -> np.ndarray:
         a, b = phi.a, phi.b
-        lhs = self.visit(phi.lhs, n + b)
+        # lhs is read at offsets 0 .. b-1 only (stl.horizon): n + b - 1 leading values
+        lhs = self.visit(phi.lhs, n + b - 1) if b > 0 else None
         rhs = self.visit(phi.rhs, n + b)
         # run[t] = min(lhs[t .. t+k-1]) for the current offset k (+inf while empty).
         if a == 0:

@@ -425,7 +425,9 @@ class _Horizon(FormulaVisitor):
     visit_eventually = visit_always
 
     def visit_until(self, phi: Until) -> int:
-        return phi.b + max(self.visit(phi.lhs), self.visit(phi.rhs))
+        # the left side is read at t .. t+b-1 only (not at all when b = 0), as _Reads says
+        rhs = phi.b + self.visit(phi.rhs)
+        return max(rhs, phi.b - 1 + self.visit(phi.lhs)) if phi.b > 0 else rhs
 
     def visit_formula(self, phi: Formula) -> int:
         return max((self.visit(c) for c in phi.children()), default=0)
@@ -436,7 +438,10 @@ _HORIZON = _Horizon()
 
 def horizon(phi: Formula) -> int:
     """Steps past ``t`` that ``rho(phi, t)`` reads: 0 for predicates, ``b + h(arg)`` for
-    ``G[a,b]``/``F[a,b]``, ``b + max(h(lhs), h(rhs))`` for ``U[a,b]``."""
+    ``G[a,b]``/``F[a,b]``, ``max(b + h(rhs), b - 1 + h(lhs))`` for ``U[a,b]`` (the left side
+    is read before the right one holds: at ``t .. t+b-1``; only ``b + h(rhs)`` when ``b =
+    0``). The largest of :func:`last_reads`, so a formula fits a run exactly when its reads
+    do (``tests/synth/test_reads.py`` checks this against the semantics' own reads)."""
     return _HORIZON.visit(phi)
 
 

@@ -238,7 +238,7 @@ def check_problem(problem) -> None:
     """The limits of a :class:`~synth.problem.Problem` that its own checks do not cover:
     magnitudes, windows within the horizon (checked before any step is walked), and a state
     bound and memory estimate that the float arithmetic and the encodings can carry."""
-    from .stl import horizon, predicates
+    from .stl import predicates
 
     src, H, sysm = problem.source, problem.horizon, problem.system
     for name, M in (("A", sysm.A_exact), ("B", sysm.B_exact), ("C", sysm.C_exact)):
@@ -256,7 +256,11 @@ def check_problem(problem) -> None:
         for _name, c in p.terms:
             _magnitude(c, src, "spec.formula")
         _magnitude(p.const, src, "spec.formula")
-    h = horizon(problem.formula)
+    # the steps the semantics reads (stl.last_reads, without walking them), not the coarser
+    # stl.horizon: U[a,b] reads its left side only up to b - 1 (and not at all when b = 0)
+    players = set(sysm.inputs) | set(sysm.disturbances)
+    h = max((t + (1 if players & set(p.signals) else 0)
+             for p, t in last_reads(problem.formula).items()), default=0)
     if h > H:
         raise ProblemError(f"the formula's windows reach step {h}, past the horizon {H} "
                            f"(increase spec.horizon, at most {MAX_HORIZON}, or shorten the "

@@ -118,14 +118,16 @@ def test_until_empty_inner_min_is_plus_inf():
     assert robustness_trace(U(1, 2, pred({"p": 1}, ">=", 0), TRUE), tr).tolist() == [-10]
 
 
-def test_until_horizon_alignment_uses_max_of_children():
-    # horizon = b + max(h(lhs), h(rhs)) = 2 + 3: the output has T - 5 entries.
+def test_until_horizon_alignment_reads_the_lhs_before_b_only():
+    # horizon = max(b + h(rhs), b - 1 + h(lhs)) = max(2 + 0, 1 + 3) = 4 (the lhs is read at
+    # offsets 0 .. b-1 only): the output has T - 4 entries, each the naive semantics' value.
     x = np.arange(10.0) - 4
     tr = {"x": x}
     phi = U(1, 2, G(0, 3, pred({"x": 1}, ">=", -3)), pred({"x": 1}, ">=", 0))
-    assert horizon(phi) == 5
+    assert horizon(phi) == 4
+    assert horizon(U(0, 0, G(0, 3, pred({"x": 1}, ">=", -3)), pred({"x": 1}, ">=", 0))) == 0
     got = robustness_trace(phi, tr)
-    assert got.shape == (5,)
+    assert got.shape == (6,)
     assert np.array_equal(got, naive_trace(phi, tr))
 
 
