@@ -122,8 +122,8 @@ def test_until_shaped_problems_solve_without_crashing(phi, game):
 
 def test_the_issues_until():
     # (G[2,3](u >= -3/4)) U[2,2] (x >= -1) reads x at 2 (rhs) and u at 2..4 (the lhs at
-    # steps 0, 1 only: U[2,2] never reads its lhs at step 2), so H = 5 holds it; the exact
-    # robustness used to read the lhs at step 2 too (u_5: an IndexError)
+    # steps 0, 1 only: U[2,2] never reads its lhs at step 2), so H = 5 holds it (issue 19
+    # reported an IndexError from the exact robustness here; stl.horizon said 5)
     phi = synth.parse("(G[2,3](u >= -3/4)) U[2,2] (x >= -1)")
     reads = brute_reads(phi)
     assert reads == {"u": {2, 3, 4}, "x": {2}}
