@@ -220,3 +220,90 @@ def test_reads_past_horizon():
     with pytest.raises(ProblemError, match="state 'gap' at step 4"):
         lipschitz_bounds(G(1, 4, var("gap") >= 0), sysm, 3)
     lipschitz_bounds(G(0, 3, var("gap") >= 0), sysm, 3)  # states at step H are fine
+
+
+# --------------------------------------------------------------------------- exact slopes
+
+
+def _exact_rho(phi, sysm, x0, u, w):
+    from synth.arena import exact_trace
+    from synth.reference import robustness_exact
+
+    return robustness_exact(phi, exact_trace(sysm, x0, u, w), 0)
+
+
+def _q(rng, shape, lo=-2, hi=2):
+    """Random exact rationals (denominator 8) of ``shape``."""
+    return [[Fraction(int(rng.integers(lo * 8, hi * 8 + 1)), 8) for _ in range(shape[1])]
+            for _ in range(shape[0])]
+
+
+def _plus(x, d):
+    return [[a + b for a, b in zip(ra, rb, strict=True)] for ra, rb in zip(x, d, strict=True)]
+
+
+@settings(max_examples=60, deadline=None)
+@given(data=st.data())
+def test_finite_difference_slopes_never_exceed_the_bound_exactly(data):
+    # sampled slopes |rho(u') - rho(u)| / |u' - u|_inf in exact arithmetic (no float
+    # tolerance): every one is at most L_u_exact (resp. L_w_exact)
+    sysm = data.draw(systems())
+    phi = data.draw(formulas(sysm))
+    H = horizon(phi) + 1
+    b = lipschitz_bounds(phi, sysm, H)
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
+    x0 = [Fraction(int(v), 4) for v in rng.integers(-8, 9, sysm.n_x)]
+    for _ in range(6):
+        u, w = _q(rng, (H, sysm.n_u)), _q(rng, (H, sysm.n_w))
+        du, dw = _q(rng, (H, sysm.n_u), -1, 1), _q(rng, (H, sysm.n_w), -1, 1)
+        r = _exact_rho(phi, sysm, x0, u, w)
+        nu = max((abs(v) for row in du for v in row), default=0)
+        if nu:
+            u2 = _plus(u, du)
+            assert abs(_exact_rho(phi, sysm, x0, u2, w) - r) <= b.L_u_exact * nu
+        nw = max((abs(v) for row in dw for v in row), default=0)
+        if nw:
+            w2 = _plus(w, dw)
+            assert abs(_exact_rho(phi, sysm, x0, u, w2) - r) <= b.L_w_exact * nw
+
+
+@settings(max_examples=40, deadline=None)
+@given(data=st.data())
+def test_the_bound_is_attained_by_a_single_read_so_half_of_it_fails(data):
+    # one predicate read at one step: rho is affine there, and the step delta * sign(grad)
+    # moves it by exactly L delta -- the sampled slope equals the bound, so a bound half as
+    # large (a broken variant) is exceeded: the soundness tests above can fail
+    sysm = data.draw(systems())
+    k = data.draw(st.integers(1, 3))
+    name = data.draw(st.sampled_from(sysm.states))
+    p = pred({name: 1}, ">=", 0)
+    phi = Eventually(k, k, p)
+    H = k
+    b = lipschitz_bounds(phi, sysm, H)
+    g = predicate_gradient(p, sysm, H, k)
+    x0 = [Fraction(1)] * sysm.n_x
+    u = [[Fraction(0)] * sysm.n_u for _ in range(H)]
+    w = [[Fraction(0)] * sysm.n_w for _ in range(H)]
+    delta = Fraction(1, 4)
+    u2 = [[delta * (1 if g.g_u[t * sysm.n_u + i] > 0 else -1 if g.g_u[t * sysm.n_u + i] < 0
+                    else 0) for i in range(sysm.n_u)] for t in range(H)]
+    slope = (_exact_rho(phi, sysm, x0, u2, w) - _exact_rho(phi, sysm, x0, u, w)) / delta
+    assert slope == b.L_u_exact
+    if b.L_u_exact:
+        assert slope > b.L_u_exact / 2
+
+
+def test_car_lead_speed_bound_by_hand():
+    # vl_t = vl_0 + T (al_0 + ... + al_{t-1}), T = 0.2: G[1,3](vl >= 0) reads vl at 3 last,
+    # gradient (0.2, 0.2, 0.2) in al: L_w = 0.6, L_u = 0 (the ego cannot move the lead);
+    # attained by al' = al - delta on every step
+    sysm = car()
+    phi = G(1, 3, var("vl") >= 0)
+    b = lipschitz_bounds(phi, sysm, 3)
+    assert b.L_w_exact == Fraction(3, 5) and b.L_u_exact == 0
+    x0 = [Fraction(30), Fraction(20), Fraction(20)]
+    u = [[Fraction(0)]] * 3
+    w = [[Fraction(0)]] * 3
+    w2 = [[Fraction(-1, 2)]] * 3
+    assert _exact_rho(phi, sysm, x0, u, w) - _exact_rho(phi, sysm, x0, u, w2) == \
+        b.L_w_exact * Fraction(1, 2)
