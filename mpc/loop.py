@@ -147,8 +147,7 @@ class RecedingHorizon:
             return None
         try:
             ok = admits_ball(step.problem, step.assumption, Fraction(repr(float(r))),
-                             free_from=step.window.hp, quick=True,
-                             timeout_s=step.verify_timeout)
+                             free_from=step.window.hp, timeout_s=step.verify_timeout)
         except synth.SolverTimeout as exc:
             return f"nearly vacuous? the assumption's width check timed out ({exc})"
         if ok:
@@ -163,7 +162,7 @@ class RecedingHorizon:
         fixed = {(n, hp): exact_value(float(w[i]))
                  for i, n in enumerate(self.system.disturbances)}
         try:
-            return admits_prefix(step.problem, step.assumption, fixed, quick=True,
+            return admits_prefix(step.problem, step.assumption, fixed,
                                  timeout_s=step.verify_timeout)
         except synth.SolverTimeout:
             return None

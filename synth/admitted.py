@@ -188,26 +188,12 @@ def _any_controls(problem) -> list[list[Fraction]]:
     return rows
 
 
-FLOAT_SLACK = 1e-9  # relative slack of a float witness: |error| of the float run << it
-
-
 def _exact_trace(problem, u_rows, w_rows) -> dict:
-    """The run from ``problem.x0`` under exact inputs and disturbances, as exact signals."""
-    sysm = problem.system
-    A, B, C, c = sysm.A_exact, sysm.B_exact, sysm.C_exact, sysm.c_exact
-    x = [Fraction(v) for v in problem.x0]
-    xs = [x]
-    for u, w in zip(u_rows, w_rows, strict=True):
-        x = [sum((a * v for a, v in zip(A[i], x, strict=True)), c[i])
-             + sum((b * v for b, v in zip(B[i], u, strict=True)), Fraction(0))
-             + sum((g * v for g, v in zip(C[i], w, strict=True)), Fraction(0))
-             for i in range(len(x))]
-        xs.append(x)
-    trace = {n: [row[i] for row in xs] for i, n in enumerate(sysm.states)}
-    for names, rows in ((sysm.inputs, u_rows), (sysm.disturbances, w_rows)):
-        for i, n in enumerate(names):  # padded at step N like LinearSystem.trace (never read)
-            trace[n] = [row[i] for row in rows] + ([rows[-1][i]] if rows else [Fraction(0)])
-    return trace
+    """The run from ``problem.x0`` under exact inputs and disturbances, as exact signals
+    (:func:`synth.arena.exact_trace`: integer arithmetic)."""
+    from .arena import exact_trace
+
+    return exact_trace(problem.system, [Fraction(v) for v in problem.x0], u_rows, w_rows)
 
 
 def _witnesses(problem, sets: dict, fixed: dict):
@@ -233,26 +219,13 @@ def _witnesses(problem, sets: dict, fixed: dict):
 
 
 def _witness(problem, assumption, threshold: Fraction, strict: bool, sets: dict,
-             fixed: dict, quick: bool) -> bool:
+             fixed: dict) -> bool:
     """Whether one of :func:`_witnesses` has ``rho(assumption) >= threshold`` (``>`` when
-    ``strict``): exactly, or -- ``quick`` -- in floats with the slack ``FLOAT_SLACK (1 +
-    |x|_inf)`` above the threshold (the float run of a few dozen steps errs by ~1e-13 of
-    that scale, four orders below the slack)."""
-    import numpy as np
-
+    ``strict``), exactly (the run in integers, the robustness in Fractions)."""
     from .reference import robustness_exact
-    from .robustness import robustness
 
     u = _any_controls(problem)
     for w in _witnesses(problem, sets, fixed):
-        if quick:
-            tr = problem.system.trace([float(v) for v in problem.x0],
-                                      np.array(u, float).reshape(problem.horizon, -1),
-                                      np.array(w, float).reshape(problem.horizon, -1))
-            scale = 1 + max((float(np.max(np.abs(v))) for v in tr.values()), default=0.0)
-            if robustness(assumption, tr, 0) >= float(threshold) + FLOAT_SLACK * scale:
-                return True
-            continue
         rho = robustness_exact(assumption, _exact_trace(problem, u, w), 0)
         if rho > threshold or (rho == threshold and not strict):
             return True
@@ -260,15 +233,13 @@ def _witness(problem, assumption, threshold: Fraction, strict: bool, sets: dict,
 
 
 def admits_ball(problem, assumption: Formula | None, radius, *, free_from: int = 0,
-                quick: bool = False, timeout_s: float | None = None) -> bool:
+                timeout_s: float | None = None) -> bool:
     """True when some infinity-norm ball of radius ``radius`` (exact, > 0) of the free
     disturbances (steps ``>= free_from`` not fixed by ``problem.step_bounds``) lies in their
     sets and meets ``assumption`` on the run from ``problem.x0`` (module docstring); ``True``
     without an assumption. Each free disturbance set must be an interval (a finite set holds
-    no ball: ``False``). Exact (witness centres evaluated in Fractions, then Z3); with
-    ``quick`` a witness centre may be accepted in floats with a slack (:func:`_witness`),
-    which can only make the answer False where the exact one is True by a hair, never the
-    reverse.
+    no ball: ``False``). Exact: witness centres evaluated exactly (:func:`_witnesses`, about
+    1 ms), then Z3 (:func:`synth.exact.satisfiable` on the tightened formula) when none is.
 
     Proof of soundness: let ``L`` be :func:`env_lipschitz` and ``w*`` a centre with every free
     coordinate in ``[lo + r, hi - r]`` and ``rho(assumption, w*) >= r L`` (``> r L`` when a
@@ -291,20 +262,20 @@ def admits_ball(problem, assumption: Formula | None, radius, *, free_from: int =
             return False
         steps[(n, t)] = Box(s.lo + r, s.hi - r)
     strict = any(p.strict for p in read_times(assumption))
-    if _witness(problem, assumption, r * L, strict, steps, {}, quick):
+    if _witness(problem, assumption, r * L, strict, steps, {}):
         return True  # a witness centre (the common case: no solver)
     centre = tighten(assumption, r * L, strict=strict)
     return satisfiable(problem.replace(step_bounds=steps), _any_controls(problem), centre,
                        timeout_s=timeout_s)
 
 
-def admits_prefix(problem, assumption: Formula | None, fixed: dict, *, quick: bool = False,
+def admits_prefix(problem, assumption: Formula | None, fixed: dict, *,
                   timeout_s: float | None = None) -> bool:
     """True when some disturbance sequence in the sets, with ``fixed[(name, t)]`` (exact
     values) at the steps given, meets ``assumption`` on the run from ``problem.x0``: the
     executed disturbances were admitted by the assumption. ``True`` without an assumption.
-    A fixed value outside its set is not admitted (``False``). ``quick`` as in
-    :func:`admits_ball` (a float witness needs robustness above the slack)."""
+    A fixed value outside its set is not admitted (``False``). Exact, as
+    :func:`admits_ball`."""
     from .exact import satisfiable
 
     if assumption is None:
@@ -316,7 +287,7 @@ def admits_prefix(problem, assumption: Formula | None, fixed: dict, *, quick: bo
             return False
         steps[(n, t)] = Box(v, v)
     strict = any(p.strict for p in read_times(assumption))
-    if _witness(problem, assumption, Fraction(0), strict, {}, fixed, quick):
+    if _witness(problem, assumption, Fraction(0), strict, {}, fixed):
         return True
     return satisfiable(problem.replace(step_bounds=steps), _any_controls(problem), assumption,
                        timeout_s=timeout_s)

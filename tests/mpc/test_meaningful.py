@@ -51,7 +51,6 @@ def test_one_step_ball_is_the_intervals_width(vl0, r):
     width = hi + 2
     got = admits_ball(_window(vl0, 1), phi, r)
     assert got == (width >= 2 * r), (vl0, r, width)
-    assert admits_ball(_window(vl0, 1), phi, r, quick=True) == got
 
 
 def test_the_issues_sliver_is_not_a_ball_but_is_satisfiable():
@@ -63,7 +62,7 @@ def test_the_issues_sliver_is_not_a_ball_but_is_satisfiable():
     assert 0 < width < Fraction(2, 10**12)
     assert admits_prefix(p, phi, {})  # not vacuous ...
     assert not admits_ball(p, phi, Fraction(1, 10**12))  # ... but a sliver
-    assert not admits_ball(p, phi, Fraction(repr(ASSUME_WIDTH)), quick=True)
+    assert not admits_ball(p, phi, Fraction(repr(ASSUME_WIDTH)))
 
 
 # ------------------------------------------------------------------- two steps, by LP
