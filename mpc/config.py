@@ -11,6 +11,8 @@ from synth.solvers import registry
 from synth.solvers.base import UnknownSolverError
 
 ASSUME_WIDTH = 1e-6  # [the disturbances' units] radius of the ball a window must admit
+ADMIT_TOL = 1e-9  # [the disturbances' units] an executed w this close to an admitted one is
+#                   admitted (the estimator reads w from float states: noise ~1e-13)
 
 
 @dataclass(frozen=True)
@@ -52,4 +54,4 @@ class RHCConfig:
             raise synth.InputError(f"history must be an integer >= 0, got {self.history!r}")
 
 
-__all__ = ["ASSUME_WIDTH", "RHCConfig"]
+__all__ = ["ADMIT_TOL", "ASSUME_WIDTH", "RHCConfig"]

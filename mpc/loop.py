@@ -52,7 +52,7 @@ from synth.exact import exact_value
 from synth.linear import forget as forget_warm_lps
 from synth.systems import LinearSystem
 
-from .config import RHCConfig
+from .config import ADMIT_TOL, RHCConfig
 from .estimator import MODEL_TOL, Estimator, Window
 from .plans import Plans
 from .records import CERTIFIED, VERDICTS, Certificate, Decision, Failed, Failure, StepRecord
@@ -156,14 +156,15 @@ class RecedingHorizon:
                 f"{r:g} given the past (RHCConfig.assume_width)")
 
     def _admitted(self, step: Step, w) -> bool | None:
-        """Whether the executed disturbance ``w`` (the model's reading of the step) is a
-        prefix of a sequence the certified ``step``'s window assumption admits."""
+        """Whether the executed disturbance ``w`` (the model's reading of the step, up to
+        ``ADMIT_TOL``) is a prefix of a sequence the certified ``step``'s window assumption
+        admits."""
         hp = step.window.hp
         fixed = {(n, hp): exact_value(float(w[i]))
                  for i, n in enumerate(self.system.disturbances)}
         try:
             return admits_prefix(step.problem, step.assumption, fixed,
-                                 timeout_s=step.verify_timeout)
+                                 tol=Fraction(repr(ADMIT_TOL)), timeout_s=step.verify_timeout)
         except synth.SolverTimeout:
             return None
 

@@ -79,7 +79,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mpc.config import ASSUME_WIDTH
+from mpc.config import ADMIT_TOL, ASSUME_WIDTH
 from mpc.loop import CERTIFIED, VERDICTS, window_problem
 from synth.errors import ProblemError, ProblemTypeError, SolverTimeout
 from synth.exact import certify, exact_value
@@ -633,7 +633,8 @@ def _covered(k, rec, cert, system, spec, H, sc, seen) -> tuple[str | None, bool 
         w, cut = seen[k]
         held = None if cut or assumption is None else admits_prefix(
             problem, assumption,
-            {(n, hp): exact_value(float(w[i])) for i, n in enumerate(system.disturbances)})
+            {(n, hp): exact_value(float(w[i])) for i, n in enumerate(system.disturbances)},
+            tol=Fraction(repr(ADMIT_TOL)))
     except SolverTimeout as exc:
         return f"undecided: {exc}", None
     if assumption is None:

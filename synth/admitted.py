@@ -269,23 +269,34 @@ def admits_ball(problem, assumption: Formula | None, radius, *, free_from: int =
                        timeout_s=timeout_s)
 
 
-def admits_prefix(problem, assumption: Formula | None, fixed: dict, *,
+def admits_prefix(problem, assumption: Formula | None, fixed: dict, *, tol=0,
                   timeout_s: float | None = None) -> bool:
-    """True when some disturbance sequence in the sets, with ``fixed[(name, t)]`` (exact
-    values) at the steps given, meets ``assumption`` on the run from ``problem.x0``: the
-    executed disturbances were admitted by the assumption. ``True`` without an assumption.
-    A fixed value outside its set is not admitted (``False``). Exact, as
-    :func:`admits_ball`."""
+    """True when some disturbance sequence in the sets, with the value at each step of
+    ``fixed[(name, t)]`` (exact) -- or within ``tol`` of it (exact, ``>= 0``) -- meets
+    ``assumption`` on the run from ``problem.x0``: the executed disturbances were admitted by
+    the assumption (``tol`` absorbs the noise of a disturbance read from float states).
+    ``True`` without an assumption; ``False`` when a value is farther than ``tol`` from its
+    set. Exact: the values themselves tried first (with the :func:`_witnesses`
+    continuations), then Z3."""
     from .exact import satisfiable
 
     if assumption is None:
         return True
+    tol = Fraction(tol)
     steps = dict(problem.step_bounds)
     for (n, t), v in fixed.items():
         v = Fraction(v)
-        if not problem.set_at(n, t).contains(v):
+        s = problem.set_at(n, t)
+        if not isinstance(s, Box):
+            if not s.contains(v):
+                return False
+            steps[(n, t)] = Box(v, v)
+            continue
+        lo, hi = max(s.lo, v - tol), min(s.hi, v + tol)
+        if lo > hi:
             return False
-        steps[(n, t)] = Box(v, v)
+        steps[(n, t)] = Box(lo, hi)
+        fixed = {**fixed, (n, t): min(max(v, lo), hi)}
     strict = any(p.strict for p in read_times(assumption))
     if _witness(problem, assumption, Fraction(0), strict, {}, fixed):
         return True

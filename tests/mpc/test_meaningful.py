@@ -225,3 +225,21 @@ def test_assume_width_is_checked():
         with pytest.raises(ValueError, match="assume_width"):
             RHCConfig(assume_width=bad)
     assert RHCConfig().assume_width == ASSUME_WIDTH == 1e-6
+
+
+def test_admission_tolerates_the_estimators_noise_only():
+    # a stopped lead (vl = 0) under G[1,2](vl >= 0): al_0 = -1e-13 (what float noise in the
+    # inferred disturbance looks like) breaks vl_1 >= 0 by 2e-14 exactly, but lies within
+    # ADMIT_TOL of the admitted al_0 = 0; al_0 = -1e-6 is a real reversal
+    from mpc.config import ADMIT_TOL
+
+    p = Problem(system=LEAD, x0=[0], bounds={"a": [-1, 1], "al": [-2, 2]},
+                formula="G[1,2](vl >= 0)", horizon=2, eps=0.1)
+    phi = parse("G[1,2](vl >= 0)")
+    tol = Fraction(repr(ADMIT_TOL))
+    noise, reversal = Fraction(-1e-13), Fraction(-1, 10**6)
+    assert not admits_prefix(p, phi, {("al", 0): noise})
+    assert admits_prefix(p, phi, {("al", 0): noise}, tol=tol)
+    assert not admits_prefix(p, phi, {("al", 0): reversal}, tol=tol)
+    assert admits_prefix(p, phi, {("al", 0): Fraction(1)}, tol=tol)
+    assert not admits_prefix(p, phi, {("al", 0): Fraction(3)}, tol=tol)  # outside W
