@@ -30,6 +30,11 @@ The limits, and why:
   characters parse within ~0.3 s (0.8 s on a loaded 2-core box); a 400 kB formula took
   12 s. Formulas written by hand are far shorter; generated ones should be built as ASTs
   (``synth.stl``), which skip parsing.
+* ``MAX_READS`` = 10000 predicate instances (a predicate at one step) in a problem's
+  formula: the Z3 encodings are built before the solver's clock can stop them, at about
+  1 ms an instance (a 10000-character conjunction over 10 steps, 8910 instances, took 7 s
+  with a 2 s budget); the bundled scenarios' windows read at most 936 (cut-in, H = 100,
+  15 Hz).
 * ``MAX_TIMEOUT`` about 49 days: Z3 takes its timeout as an unsigned 32-bit count of ms.
 """
 
@@ -54,10 +59,12 @@ MAX_STATE = 1e100
 MAX_TIMEOUT = (2**32 - 1) / 1000.0
 MAX_FILE_BYTES = 1 << 20
 MAX_FORMULA_CHARS = 10_000
+MAX_READS = 10_000
 MAX_AFFINE_BYTES = 1 << 30  # the float affine form (H+1) x n_x x (n_x + H (n_u + n_w))
 
 __all__ = [
     "MAX_AFFINE_BYTES", "MAX_EXACT_WORK", "MAX_FILE_BYTES", "MAX_FORMULA_CHARS", "MAX_HORIZON",
+    "MAX_READS",
     "MAX_MAGNITUDE",
     "MAX_STATE", "MAX_TIMEOUT", "MAX_WINDOW", "MIN_EPS", "check_eps", "check_file_number",
     "check_horizon", "check_problem", "check_solve_args", "check_timeout", "is_int", "is_number",
@@ -238,7 +245,7 @@ def check_problem(problem) -> None:
     """The limits of a :class:`~synth.problem.Problem` that its own checks do not cover:
     magnitudes, windows within the horizon (checked before any step is walked), and a state
     bound and memory estimate that the float arithmetic and the encodings can carry."""
-    from .stl import predicates
+    from .stl import horizon, predicates
 
     src, H, sysm = problem.source, problem.horizon, problem.system
     for name, M in (("A", sysm.A_exact), ("B", sysm.B_exact), ("C", sysm.C_exact)):
@@ -256,11 +263,9 @@ def check_problem(problem) -> None:
         for _name, c in p.terms:
             _magnitude(c, src, "spec.formula")
         _magnitude(p.const, src, "spec.formula")
-    # the steps the semantics reads (stl.last_reads, without walking them), not the coarser
-    # stl.horizon: U[a,b] reads its left side only up to b - 1 (and not at all when b = 0)
-    players = set(sysm.inputs) | set(sysm.disturbances)
-    h = max((t + (1 if players & set(p.signals) else 0)
-             for p, t in last_reads(problem.formula).items()), default=0)
+    # stl.horizon: the last step the semantics reads (U[a,b] reads its left side only up to
+    # b - 1), and a window's whole length even over a constant (no step is walked past H)
+    h = horizon(problem.formula)
     if h > H:
         raise ProblemError(f"the formula's windows reach step {h}, past the horizon {H} "
                            f"(increase spec.horizon, at most {MAX_HORIZON}, or shorten the "
@@ -278,6 +283,14 @@ def check_problem(problem) -> None:
                            f"over {H} steps of {n_x} states would take about {work:.2g} exact "
                            f"operations (limit {MAX_EXACT_WORK:.0g}), before any timeout could "
                            "stop them; shorten the horizon or the formula", src, "spec.horizon")
+    from .stl import read_times
+
+    instances = sum(len(ts) for ts in read_times(problem.formula).values())
+    if instances > MAX_READS:
+        raise ProblemError(f"too large: the formula reads {instances} predicate instances (a "
+                           f"predicate at one step) over {H} steps, more than {MAX_READS}; "
+                           "the encodings would take about 1 ms each before any timeout could "
+                           "stop them; shorten the horizon or the formula", src, "spec.formula")
     _check_growth(problem)
 
 

@@ -848,3 +848,18 @@ def test_formula_length_limit_and_worst_case_parse_time():
 
     with pytest.raises(ProblemError, match="objective has 10801 characters"):
         parse_objective("abs(v) + " * 1200 + "v")
+
+
+def test_too_many_predicate_instances_are_refused_before_any_encoding():
+    # 480 predicates read at each of 21 steps: 10080 instances, ~10 s of encodings that no
+    # timeout could stop; refused when the problem is built, naming the key
+    import time
+
+    def formula(n):
+        return "G[0,20](" + " & ".join(f"gap >= {-i}" for i in range(n)) + ")"
+
+    t0 = time.perf_counter()
+    with pytest.raises(ProblemError, match=r"\[spec.formula\].*10080 predicate instances"):
+        car_problem(formula=formula(480), horizon=20)
+    assert time.perf_counter() - t0 < 5.0
+    car_problem(formula=formula(470), horizon=20)  # 9870 instances: accepted
