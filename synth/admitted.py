@@ -159,6 +159,7 @@ def _moved_by_input(system, name: str) -> bool:
     return system.kind(name) == "input" or name not in env_states(system)
 
 
+@lru_cache(maxsize=64)
 def env_states(system) -> tuple[str, ...]:
     """The states no input moves at any step (zero rows of the controllability matrix
     ``[B, AB, ..., A^{n-1} B]``, exactly)."""
@@ -188,12 +189,29 @@ def _any_controls(problem) -> list[list[Fraction]]:
     return rows
 
 
-def _exact_trace(problem, u_rows, w_rows) -> dict:
+def _exact_trace(problem, u_rows, w_rows, only: frozenset | None = None) -> dict:
     """The run from ``problem.x0`` under exact inputs and disturbances, as exact signals
-    (:func:`synth.arena.exact_trace`: integer arithmetic)."""
+    (:func:`synth.arena.exact_trace`: integer arithmetic). With ``only`` (the signals a
+    formula reads) inside the states no input moves and the disturbances, only those states
+    are simulated: their rows of ``A`` read no other state (a state they read would be moved
+    by the input too), so the sub-system is exact on its own."""
+    from types import SimpleNamespace
+
     from .arena import exact_trace
 
-    return exact_trace(problem.system, [Fraction(v) for v in problem.x0], u_rows, w_rows)
+    sysm = problem.system
+    x0 = [Fraction(v) for v in problem.x0]
+    env = env_states(sysm)
+    if only is None or not only <= set(env) | set(sysm.disturbances) or \
+            len(env) == len(sysm.states):
+        return exact_trace(sysm, x0, u_rows, w_rows)
+    idx = [sysm.states.index(n) for n in env]
+    sub = SimpleNamespace(
+        A_exact=[[sysm.A_exact[i][j] for j in idx] for i in idx],
+        B_exact=[sysm.B_exact[i] for i in idx], C_exact=[sysm.C_exact[i] for i in idx],
+        c_exact=[sysm.c_exact[i] for i in idx], states=env, inputs=sysm.inputs,
+        disturbances=sysm.disturbances)
+    return exact_trace(sub, [x0[i] for i in idx], u_rows, w_rows)
 
 
 def _witnesses(problem, sets: dict, fixed: dict):
@@ -225,8 +243,9 @@ def _witness(problem, assumption, threshold: Fraction, strict: bool, sets: dict,
     from .reference import robustness_exact
 
     u = _any_controls(problem)
+    only = frozenset(n for p in read_times(assumption) for n in p.signals)
     for w in _witnesses(problem, sets, fixed):
-        rho = robustness_exact(assumption, _exact_trace(problem, u, w), 0)
+        rho = robustness_exact(assumption, _exact_trace(problem, u, w, only), 0)
         if rho > threshold or (rho == threshold and not strict):
             return True
     return False

@@ -243,3 +243,33 @@ def test_admission_tolerates_the_estimators_noise_only():
     assert not admits_prefix(p, phi, {("al", 0): reversal}, tol=tol)
     assert admits_prefix(p, phi, {("al", 0): Fraction(1)}, tol=tol)
     assert not admits_prefix(p, phi, {("al", 0): Fraction(3)}, tol=tol)  # outside W
+
+
+@settings(max_examples=30, deadline=None)
+@given(data=st.data())
+def test_the_environments_sub_run_is_the_runs(data):
+    # the witnesses simulate only the states no input moves (synth.admitted._exact_trace):
+    # on random systems with such states, their values equal the whole run's exactly
+    from synth.admitted import _exact_trace
+    from synth.arena import exact_trace
+
+    num = st.integers(-3, 3).map(lambda k: Fraction(k, 2))
+    n_e, n_o = data.draw(st.integers(1, 2)), data.draw(st.integers(1, 2))
+    # env states read only env states; the others read anything and get the input
+    A = [[data.draw(num) for _ in range(n_e)] + [Fraction(0)] * n_o for _ in range(n_e)] + \
+        [[data.draw(num) for _ in range(n_e + n_o)] for _ in range(n_o)]
+    B = [[Fraction(0)]] * n_e + [[data.draw(num.filter(bool))] for _ in range(n_o)]
+    C = [[data.draw(num)] for _ in range(n_e + n_o)]
+    names = [f"e{i}" for i in range(n_e)] + [f"o{i}" for i in range(n_o)]
+    sysm = LinearSystem(A, B, C, states=names, inputs=["u"], disturbances=["w"])
+    assert set(env_states(sysm)) <= set(names[:n_e])
+    H = 4
+    p = Problem(system=sysm, x0=[data.draw(num) for _ in names], bounds={"u": [-1, 1],
+                "w": [-1, 1]}, formula="x >= 0".replace("x", names[0]), horizon=H, eps=0.1)
+    u = [[data.draw(num)] for _ in range(H)]
+    w = [[data.draw(num)] for _ in range(H)]
+    only = frozenset([*env_states(sysm), "w"])
+    sub = _exact_trace(p, u, w, only)
+    full = exact_trace(sysm, list(p.x0), u, w)
+    for n in only:
+        assert sub[n] == full[n], n
