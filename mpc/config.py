@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import synth
 from synth.results import GameKind
 from synth.solvers import registry
+from synth.solvers.affine import MAX_DEPTH
 from synth.solvers.base import UnknownSolverError
 
 ASSUME_WIDTH = 1e-6  # [the disturbances' units] radius of the ball a window must admit
@@ -25,7 +26,11 @@ class RHCConfig:
     is an open-loop method of :mod:`synth.solvers.registry` (``names("dominant")``).
     ``assume_width`` is the radius of the disturbance ball a window's assumption must admit for
     a step to count as certified (``0``: only satisfiability; docs/design.md, section
-    "Meaningful certificates")."""
+    "Meaningful certificates").
+    ``reactive_depth``: the deepest tree of affine nodes (``T_d``, ``2**d`` paths) the
+    reactive search tries, in order ``0, 1, ..`` while the step's clock lasts, when the
+    shallower ones find nothing (0: affine chains only, the default; docs/design.md,
+    section 'Branching strategies in the loop')."""
 
     horizon: int = 10
     eps: float = 0.1
@@ -35,6 +40,7 @@ class RHCConfig:
     reactive: bool = True
     history: int | None = None  # executed steps kept in each window (default: phi's reach)
     assume_width: float = ASSUME_WIDTH
+    reactive_depth: int = 0  # the deepest tree of affine nodes the reactive search tries
 
     def __post_init__(self) -> None:
         if not isinstance(self.horizon, int) or self.horizon < 1:
@@ -50,6 +56,11 @@ class RHCConfig:
                 and 0 <= self.assume_width <= 1):
             raise synth.InputError(f"assume_width must be a number in [0, 1] (the "
                                    f"disturbances' units), got {self.assume_width!r}")
+        if isinstance(self.reactive_depth, bool) or not isinstance(self.reactive_depth, int) \
+                or not 0 <= self.reactive_depth <= MAX_DEPTH:
+            raise synth.InputError(f"reactive_depth must be an integer in 0..{MAX_DEPTH} "
+                                   f"(bisection levels of the reactive tier's trees), got "
+                                   f"{self.reactive_depth!r}")
         if self.history is not None and (not isinstance(self.history, int) or self.history < 0):
             raise synth.InputError(f"history must be an integer >= 0, got {self.history!r}")
 

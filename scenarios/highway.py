@@ -52,11 +52,9 @@ in the lane (about 2 s).
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass, field
 from fractions import Fraction
 
-import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from highway_env.envs import HighwayEnv
@@ -83,9 +81,10 @@ __all__ = [
     "longitudinal_model",
 ]
 
-ENV_ID = "rhsim/FollowWorld-v0"
+ENV_ID = "rhsim/FollowWorld-v0"  # = scenarios.gym_env.WORLD_ENV_ID (that module registers it)
 """Gymnasium id of the raw world :class:`FollowEnv` (the lead stays passive unless driven by
-``set_lead_acceleration``; registered at import). The scenarios with their adversaries are
+``set_lead_acceleration``; registered by ``import scenarios``,
+:func:`scenarios.gym_env.register_envs`). The scenarios with their adversaries are
 ``rhsim/Follow-v0`` and the others of :mod:`scenarios.gym_env`."""
 
 STATE_NAMES = ("gap", "v", "vl")
@@ -410,10 +409,6 @@ class FollowEnv(HighwayEnv):
         return False
 
 
-if ENV_ID not in gym.registry:
-    gym.register(id=ENV_ID, entry_point="scenarios.highway:FollowEnv")
-
-
 # --------------------------------------------------------------------------------------------
 # World
 # --------------------------------------------------------------------------------------------
@@ -525,15 +520,15 @@ class World:
     seed : int
     render : bool
         Create the env with ``render_mode="rgb_array"`` so :meth:`frame` works. Needs
-        ``SDL_VIDEODRIVER`` unset or ``offscreen`` (``dummy`` gives black frames).
+        ``SDL_VIDEODRIVER`` unset (then set to ``offscreen``) or a driver pygame has
+        (:func:`scenarios.render.check_render_driver`; ``dummy`` gives black frames).
     """
 
     def __init__(self, config: WorldConfig, seed: int, *, render: bool = False):
-        if render and os.environ.get("SDL_VIDEODRIVER") == "dummy":
-            raise RuntimeError(
-                "SDL_VIDEODRIVER=dummy makes highway-env render black frames; "
-                "unset it or set SDL_VIDEODRIVER=offscreen to render headless"
-            )
+        if render:  # an unset driver becomes offscreen; dummy or a bad one: ProblemError
+            from .render import check_render_driver
+
+            check_render_driver()
         self.config = config
         self.seed = int(seed)
         self.render = render

@@ -51,6 +51,16 @@ def forget() -> None:
     before it in the process (the receding-horizon loop does, at each reset)."""
     _AffineLP._last.clear()
     _Window._recent.clear()
+    _GAINS.clear()
+    _GAIN_PARTS.clear()
+    _Blocks.cache.clear()
+
+# the gains asked of each worst-case LP matrix (_LPData.key), kept across windows: the next
+# loop step asks the same ones of the same matrix with other constants (_Prover._batch)
+_GAINS: dict[tuple, dict[tuple, None]] = {}
+# a gain's split into free and fixed disturbances, by (id(gain), layout), kept across
+# windows (the instances' gains are cached objects of synth.linear._Lin)
+_GAIN_PARTS: dict[tuple, tuple] = {}
 
 _DUAL_BITS = 24  # LP multipliers are rounded to multiples of 2**-24 (any y >= 0 is valid)
 _SNAP_DEN = 10**6  # or read as rationals of at most this denominator (Prover.tighten)
@@ -142,6 +152,15 @@ class _Lin:
         self.kind.update({n: ("u", i) for i, n in enumerate(system.inputs)})
         self.kind.update({n: ("w", i) for i, n in enumerate(system.disturbances)})
         self._inst: dict = {}
+        self._neg: dict = {}
+
+    def negated(self, p: Pred) -> Pred:
+        """``p.negated()``, one object per ``p`` (instances are cached by identity: a fresh
+        negation per walk would rebuild them, and grow the cache, at every step)."""
+        got = self._neg.get(id(p))
+        if got is None or got[0] is not p:
+            got = self._neg[id(p)] = (p, p.negated())
+        return got[1]
 
     def instance(self, p: Pred, t: int):
         """``(gx, gu, gw, c, strict)``: the instance's value times a positive integer scale is
@@ -309,21 +328,25 @@ class _Window:
     def certify(self, c: _Controls, assumption) -> tuple[bool, bool | None] | None:
         phi = self.problem.formula
         lhs, rhs = (phi.lhs, phi.rhs) if isinstance(phi, Implies) else (BoolConst(True), phi)
-        A, G = self.linearize(lhs, c), self.linearize(rhs, c)
+        # the plan search's prover when it has one: its rows are the assumption's, which
+        # read no input (_Region._prover), so they are the rows at any controls (in the
+        # prover's units): the assumption is not walked again
+        prover = self.prover
+        A = True if prover is not None else self.linearize(lhs, c)
+        G = self.linearize(rhs, c)
         if A is None or G is None or A is False or G is False:
             return None  # outside the fragment, vacuous, or lost: the full check says which
-        rows = [] if A is True else A
-        if any(strict for *_, strict in rows):
-            return None  # the LP's closed rows would relax a strict assumption row
-        # the plan search's prover when it has one: its rows are the assumption's with no
-        # input read (_Region.select), so they are these rows in other units
-        prover = self.prover or _Prover(rows, self)
+        if prover is None:
+            rows = [] if A is True else A
+            if any(strict for *_, strict in rows):
+                return None  # the LP's closed rows would relax a strict assumption row
+            prover = _Prover(rows, self)
         for g, f, strict in ([] if G is True else G):
             if not prover.proves(g, f, strict):
                 return None
         if assumption is None:
             return True, None
-        return (True, True) if self.witness(assumption, c, prover) else None
+        return (True, True) if self.witness(assumption, c, prover, lhs) else None
 
     def linearize(self, phi: Formula, c: _Controls, t: int = 0):
         """``phi`` at ``t`` with the controls fixed: a decided truth value, a conjunction of
@@ -331,11 +354,19 @@ class _Window:
         outside the fragment (two undecided disjuncts, ``U``, a read outside the run)."""
         return _Linearize(self, c).visit(phi, t)
 
-    def witness(self, assumption: Formula, c: _Controls, prover: _Prover) -> bool:
+    def witness(self, assumption: Formula, c: _Controls, prover: _Prover,
+                lhs: Formula | None = None) -> bool:
         """Some ``w`` in the sets meets ``assumption``, shown by an exact witness: 0 per
         coordinate where the set holds it (a lead holding its speed), else the low end; then
-        the LP's last feasible point."""
-        got = self.linearize(assumption, c)
+        the LP's last feasible point. When ``assumption`` is the window's premise ``lhs``
+        and ``prover`` the plan search's, its rows are the prover's (units ``V0``)."""
+        V = self.V
+        if prover is self.prover and assumption == lhs:
+            got, V = prover.rows, prover.V0
+            if not got:
+                return True
+        else:
+            got = self.linearize(assumption, c)
         if not isinstance(got, list):
             return got is True
         candidates = [[Fraction(0) if st.contains(0) else st.lo for st in self.sets]]
@@ -345,7 +376,7 @@ class _Window:
         for w in candidates:  # g . (V w) + f >= 0  <=>  V g . (L w) + L f >= 0
             L = _lcm_den(w)
             wL = _ints(w, L)
-            if all(_holds(self.V * int(np.dot(g, wL)) + L * f, s) for g, f, s in got):
+            if all(_holds(V * int(np.dot(g, wL)) + L * f, s) for g, f, s in got):
                 return True
         return False
 
@@ -361,6 +392,9 @@ class _Prover:
         self.V0, self.lo0, self.hi0 = win.V, win.lo_i, win.hi_i
         self.last: tuple[int, list[tuple[int, int]]] | None = None  # multipliers (_dual_bound)
         self.h = None
+        self.w: np.ndarray | None = None  # the last LP's primal point (point())
+        self._lpdata: _LPData | None = None
+        self.batched = False  # the gains of earlier windows solved (_batch)
         self.bounds: dict[tuple, Fraction] = {}
         self.tightened: set[tuple] = set()
         self.lps: dict[tuple, tuple[float, list] | None] = {}
@@ -440,26 +474,84 @@ class _Prover:
 
     def _lp(self, g) -> tuple[float, list[tuple[int, float]]] | None:
         """The float LP ``min g . w`` over the box and the rows: its value (real units) and
-        its multipliers ``y_i`` for the integer rows ``a_i`` (cached per ``g``)."""
+        its multipliers ``y_i`` for the integer rows ``a_i`` (cached per ``g``). The
+        disturbances the window fixes (the executed past) enter the rows' constants; the LP
+        is over the free ones (:meth:`_data`). Every gain an earlier window with the same
+        matrix asked for is solved at once at the first ask (:class:`_Blocks`); a new gain
+        alone."""
+        d = self._data()
+        if d.infeasible:
+            return None
+        mkey = (id(g), d.layout)
+        memo = _GAIN_PARTS.get(mkey)
+        if memo is None or memo[0] is not g:  # the gain kept in the value: its id unique
+            gi = [int(x) for x in g]
+            free = [gi[j] for j in d.free]
+            k = math.gcd(*free) or 1  # one LP for the multiples of a gain
+            if len(_GAIN_PARTS) > 100_000:
+                _GAIN_PARTS.clear()
+            memo = _GAIN_PARTS[mkey] = (g, k, tuple(x // k for x in free),
+                                        np.array([float(gi[j]) for j in d.fixed]))
+        _, k, key, g_fixed = memo
+        fixed = float(g_fixed @ d.lo_fixed) if len(g_fixed) else 0.0
+        if key not in self.lps:
+            if not self.batched:
+                self.batched = True
+                self._batch(d)
+            if key not in self.lps:
+                self.lps[key] = self._single(d, key)
+        got = self.lps[key]
+        return None if got is None else (got[0] * k + fixed, [(i, y * k) for i, y in got[1]])
+
+    def _data(self) -> _LPData:
+        if self._lpdata is None:
+            self._lpdata = _LPData(self.rows, self.win, self.V0, self.lo0)
+        return self._lpdata
+
+    def _result(self, d: _LPData, key, val: float, y: np.ndarray):
+        """One gain's LP answer as :meth:`_lp` keeps it: the value over the free
+        disturbances, for ``key`` itself, and the multipliers of the integer rows (the LP
+        row ``i`` is ``A_i = a_i[free] / norm_i``, the cost ``key / norm_g``:
+        ``y_i (key / norm_g) ~ (y_i / norm_i) a_i``)."""
+        norm_g = max(abs(x) for x in key) or 1
+        ys = [(int(d.rowidx[i]), float(y[i]) * norm_g / d.norms[i])
+              for i in np.flatnonzero(y > 1e-12)]
+        return val * norm_g, ys
+
+    def _batch(self, d: _LPData) -> None:
+        """The gains seen for this matrix (:data:`_GAINS`), all solved in one LP."""
+        keys = list(_GAINS.get(d.key, ()))
+        if not keys:
+            return
+        got = _Blocks.solve(d, keys)
+        if got is None:
+            return
+        vals, Y, W = got
+        for key, val, y in zip(keys, vals, Y, strict=True):
+            self.lps[key] = self._result(d, key, float(val), y)
+        self.w = d.full(W[0])
+
+    def _single(self, d: _LPData, key):
+        """HiGHS's optimum for one gain, and the gain noted for the next window."""
         import highspy
 
-        k = math.gcd(*(int(x) for x in g)) or 1  # one LP for the multiples of a gain
-        key = tuple(int(x) // k for x in g)
-        if key not in self.lps:
-            h = self._model()
-            norm_g = max(abs(x) for x in key) or 1
-            cost = np.array([x / norm_g for x in key], dtype=float)
-            h.changeColsCost(len(cost), np.arange(len(cost), dtype=np.int32), cost)
-            h.run()
-            got = None
-            if h.getModelStatus() == highspy.HighsModelStatus.kOptimal:
-                # the LP row i is a_i / norm_i: y_i (g / norm_g) ~ (y_i / norm_i) a_i
-                ys = [(i, y * norm_g / self.norms[i])
-                      for i, y in enumerate(h.getSolution().row_dual) if y > 1e-12]
-                got = (h.getInfo().objective_function_value * norm_g, ys)
-            self.lps[key] = got
-        got = self.lps[key]
-        return None if got is None else (got[0] * k, [(i, y * k) for i, y in got[1]])
+        table = _GAINS.setdefault(d.key, {})
+        if len(_GAINS) > 64:
+            _GAINS.clear()
+            _GAINS[d.key] = table
+        table[key] = None
+        if not any(key):
+            return 0.0, []
+        h = self._model()
+        cost = d.cost(key)
+        h.changeColsCost(len(cost), np.arange(len(cost), dtype=np.int32), cost)
+        h.run()
+        if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
+            return None
+        sol = h.getSolution()
+        self.w = d.full(np.array(sol.col_value, dtype=float))
+        y = np.maximum(np.array(sol.row_dual, dtype=float), 0.0)
+        return self._result(d, key, float(cost @ np.array(sol.col_value)), y)
 
     def _duals(self, g, snap: bool = False) -> tuple[int, list[tuple[int, int]]] | None:
         """Multipliers from the float LP: ``round(y_i 2**bits * |g| / |a_i|)`` over
@@ -478,33 +570,118 @@ class _Prover:
         return scale, [(i, yi) for i, y in ys if (yi := round(y * scale)) > 0]
 
     def _model(self):
-        if self.h is not None:
-            return self.h
+        if self.h is None:
+            self.h = self._data().model(1)
+        return self.h
+
+    def point(self) -> list[Fraction] | None:
+        """The last LP's primal point (a candidate witness of non-vacuity, checked exactly)."""
+        if self.w is None:
+            return None
+        return [Fraction(float(x)) for x in self.w]
+
+
+class _LPData:
+    """A prover's float LP in real units over the disturbances the window leaves free
+    (``lo < hi``; the fixed ones, the executed past, move into the constants): rows
+    ``A_i . w >= beta_i`` with ``A_i = a_i[free] / norm_i``; rows with no free coefficient
+    are dropped (``infeasible`` when one fails). ``key`` names the matrix and the box: the
+    next loop step's window has the same, with other constants ``beta``."""
+
+    def __init__(self, rows, win: _Window, V: int, lo_V0):
+        n = len(win.lo)
+        self.free = [j for j in range(n) if win.lo[j] != win.hi[j]]
+        self.fixed = [j for j in range(n) if win.lo[j] == win.hi[j]]
+        self.layout = tuple(self.free)  # which disturbances are free: the gains' split
+        self.lo_fixed = np.array([float(win.lo[j]) for j in self.fixed], dtype=float)
+        self.lo = np.array([float(win.lo[j]) for j in self.free], dtype=float)
+        self.hi = np.array([float(win.hi[j]) for j in self.free], dtype=float)
+        m = len(rows)
+        R = np.array([a for a, _, _ in rows], dtype=object).reshape(m, n)  # Python ints
+        Rf = R[:, self.free]
+        # the rows' constants times V with the fixed disturbances moved in (exact integers)
+        const = np.array([-int(b) for _, b, _ in rows], dtype=object)
+        if self.fixed and m:
+            const = const - R[:, self.fixed].dot(np.asarray(lo_V0, dtype=object)[self.fixed])
+        norm = np.abs(Rf).max(axis=1) if self.free and m else np.zeros(m, dtype=object)
+        keep = [i for i in range(m) if norm[i]]
+        # a row with no free disturbance: 0 >= const decides it
+        self.infeasible = any(const[i] > 0 for i in range(m) if not norm[i])
+        self.norms = [int(norm[i]) for i in keep]
+        self.rowidx = keep
+        self.A = (Rf[keep].astype(float) / np.array(self.norms, dtype=float)[:, None]
+                  ).reshape(len(keep), len(self.free))
+        self.beta = np.array([int(const[i]) / (nm * V) for i, nm in
+                              zip(keep, self.norms, strict=True)], dtype=float)
+        self.key = (self.A.shape, self.A.tobytes(), self.lo.tobytes(), self.hi.tobytes())
+
+    def cost(self, key) -> np.ndarray:
+        norm_g = max(abs(x) for x in key) or 1
+        return np.array([x / norm_g for x in key], dtype=float)
+
+    def full(self, w_free: np.ndarray) -> np.ndarray:
+        """A point of the free disturbances with the fixed ones at their values."""
+        w = np.empty(len(self.free) + len(self.fixed))
+        w[self.free] = w_free
+        w[self.fixed] = self.lo_fixed
+        return w
+
+    def model(self, blocks: int):
+        """HiGHS's LP of ``blocks`` copies of these rows over disjoint copies of the free
+        disturbances (block-diagonal), the constants ``beta`` in every block."""
         import highspy
 
         h = highspy.Highs()
         h.setOptionValue("output_flag", False)
         for opt in ("primal_feasibility_tolerance", "dual_feasibility_tolerance"):
             h.setOptionValue(opt, 1e-10)  # near-exact duals: their rounding rarely loses
-        win = self.win
-        V = self.V0
-        for lo, hi in zip(win.lo, win.hi, strict=True):
-            h.addVar(float(lo), float(hi))
-        self.norms = []
-        for a, b, _ in self.rows:
-            norm = max(abs(int(x)) for x in a) or 1
-            self.norms.append(norm)
-            idx = np.array([j for j, x in enumerate(a) if x], dtype=np.int32)
-            # a . (V w) + b >= 0  <=>  (a / norm) . w >= -b / (norm V)   [w in real units]
-            val = np.array([int(a[j]) / norm for j in idx], dtype=float)
-            h.addRow(-b / (norm * V), highspy.kHighsInf, len(idx), idx, val)
-        self.h = h
+        n, (m, _) = len(self.free), self.A.shape
+        h.addVars(n * blocks, np.tile(self.lo, blocks), np.tile(self.hi, blocks))
+        if m:
+            r, c = np.nonzero(self.A)
+            vals = self.A[r, c]
+            per = np.bincount(r, minlength=m)
+            starts = np.concatenate([[0], np.cumsum(np.tile(per, blocks))[:-1]])
+            cols = np.concatenate([c + b * n for b in range(blocks)]).astype(np.int32)
+            h.addRows(m * blocks, np.tile(self.beta, blocks), np.full(m * blocks, np.inf),
+                      len(cols), starts.astype(np.int32), cols, np.tile(vals, blocks))
         return h
 
-    def point(self) -> list[Fraction] | None:
-        if self.h is None:
+
+class _Blocks:
+    """The worst-case LPs of many gains over one matrix as one block-diagonal HiGHS LP, kept
+    across windows (per matrix, :data:`cache`): a loop step changes only the constants, so
+    HiGHS restarts from the last step's optimal basis. Its blocks are independent: each
+    block's optimum and duals are those of that gain's own LP (a candidate's numbers; the
+    exact certificate re-proves every bound)."""
+
+    cache: dict[tuple, tuple[tuple, Any]] = {}
+
+    @classmethod
+    def solve(cls, d: _LPData, keys: list) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        import highspy
+
+        tkeys = tuple(keys)
+        got = cls.cache.get(d.key)
+        if got is None or got[0] != tkeys:
+            if len(cls.cache) > 16:
+                cls.cache.clear()
+            got = cls.cache[d.key] = (tkeys, d.model(len(keys)))
+        h = got[1]
+        n, (m, _) = len(d.free), d.A.shape
+        C = np.array([d.cost(k) for k in keys]).reshape(len(keys), n)
+        h.changeColsCost(C.size, np.arange(C.size, dtype=np.int32), C.ravel())
+        if m:
+            B = len(keys) * m
+            h.changeRowsBounds(B, np.arange(B, dtype=np.int32), np.tile(d.beta, len(keys)),
+                               np.full(B, np.inf))
+        h.run()
+        if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
             return None
-        return [Fraction(float(x)) for x in self.h.getSolution().col_value]
+        sol = h.getSolution()
+        W = np.array(sol.col_value, dtype=float).reshape(len(keys), n)
+        Y = np.maximum(np.array(sol.row_dual, dtype=float), 0.0).reshape(len(keys), m)
+        return (C * W).sum(axis=1), Y, W
 
 
 class _Linearize(FormulaVisitor):
@@ -527,7 +704,7 @@ class _Linearize(FormulaVisitor):
 
     def visit_not(self, phi: Not, t: int):
         if isinstance(phi.arg, Pred):
-            return self.visit(phi.arg.negated(), t)
+            return self.visit(self.win.lin.negated(phi.arg), t)
         got = self.visit(phi.arg, t)
         return (not got) if isinstance(got, bool) else None
 
@@ -696,25 +873,29 @@ class _Region:
         h.setOptionValue("output_flag", False)
         inf = highspy.kHighsInf
         n = len(sets)
-        for s in sets:
-            h.addVar(float(s.lo), float(s.hi))
+        h.addVars(n, np.array([float(s.lo) for s in sets]), np.array([float(s.hi) for s in sets]))
         cost, abs_rows = objective
-        for gu, rhs, strict, slack in self.rows:
-            idx = np.flatnonzero(gu).astype(np.int32)
-            norm = float(np.max(np.abs(gu[idx])))
+        if self.rows:
+            G = np.array([gu for gu, *_ in self.rows], dtype=float).reshape(len(self.rows), n)
+            rhs = np.array([r for _, r, _, _ in self.rows], dtype=float)
+            strict = np.array([st for _, _, st, _ in self.rows], dtype=bool)
+            slack = np.array([sl for *_, sl in self.rows], dtype=float)
+            norm = np.abs(G).max(axis=1)  # rows that read no input are not kept (_Select)
             # a margin against float misses (a plan that still misses fails the exact
             # check), never more than the warm start's slack: the warm start stays feasible
-            margin = min(_PLAN_MARGIN * (1 + abs(rhs / norm)) * (2 if strict else 1),
-                         slack / norm)
-            h.addRow(rhs / norm + margin, inf, len(idx), idx, gu[idx] / norm)
-        for w, a, b in abs_rows:  # t >= |a . u + b|:  t - a.u >= b,  t + a.u >= -b
-            h.addVar(0.0, inf)
-            t = h.getNumCol() - 1
-            cost = np.append(cost, w)
-            nz = np.flatnonzero(a)
-            idx = np.append(nz, t).astype(np.int32)
-            h.addRow(b, inf, len(idx), idx, np.append(-a[nz], 1.0))
-            h.addRow(-b, inf, len(idx), idx, np.append(a[nz], 1.0))
+            margin = np.minimum(_PLAN_MARGIN * (1 + np.abs(rhs / norm)) * np.where(strict, 2, 1),
+                                slack / norm)
+            _add_rows(h, G / norm[:, None], rhs / norm + margin)
+        if abs_rows:  # t_r >= |a_r . u + b_r|:  t_r - a_r.u >= b_r,  t_r + a_r.u >= -b_r
+            m = len(abs_rows)
+            h.addVars(m, np.zeros(m), np.full(m, inf))
+            cost = np.concatenate([cost, [wt for wt, _, _ in abs_rows]])
+            Au = np.array([a for _, a, _ in abs_rows], dtype=float).reshape(m, n)
+            b = np.array([bb for _, _, bb in abs_rows], dtype=float)
+            M = np.zeros((2 * m, n + m))
+            M[0::2, :n], M[1::2, :n] = -Au, Au
+            M[np.arange(2 * m), n + np.repeat(np.arange(m), 2)] = 1.0
+            _add_rows(h, M, np.ravel(np.column_stack([b, -b])))
         h.changeColsCost(len(cost), np.arange(len(cost), dtype=np.int32), cost)
         h.run()
         if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
@@ -726,20 +907,79 @@ class _Region:
         return [s.lo if s.lo == s.hi else v for v, s in zip(plan, sets, strict=True)]
 
 
+def _add_rows(h, M: np.ndarray, lower: np.ndarray) -> None:
+    """The rows ``M z >= lower`` (dense float rows, their nonzeros passed) into HiGHS."""
+    r, c = np.nonzero(M)
+    starts = np.concatenate([[0], np.cumsum(np.bincount(r, minlength=len(M)))[:-1]])
+    h.addRows(len(M), lower, np.full(len(M), np.inf), len(c), starts.astype(np.int32),
+              c.astype(np.int32), M[r, c])
+
+
 def _objective_float(problem) -> tuple[np.ndarray, list[tuple[float, np.ndarray, float]]]:
     """``problem.objective`` over the flat inputs in floats: ``cost . u + sum w |a . u + b|``
-    (+ a constant), the floats of :meth:`synth.objective.Objective.lp_form` (the one exact
-    form). Only the optimizer reads it: the plan it picks is certified exactly, and its exact
-    cost is :meth:`synth.objective.Objective.evaluate`'s."""
+    (+ a constant), the float counterpart of :meth:`synth.objective.Objective.lp_form` (the
+    one exact form; ``tests/synth/test_robust_plan.py`` compares them): the nominal states
+    read off the system's float unrolling ``x_t = Phi_t x0 + Gu_t u + Gw_t w + d_t``, whose
+    parts that do not depend on ``x0`` and ``w`` are kept per (system, horizon, objective)
+    (:func:`_objective_parts`). Only the optimizer reads it: the plan it picks is certified
+    exactly, and its exact cost is :meth:`synth.objective.Objective.evaluate`'s."""
     obj = problem.objective
     if obj is None:
         return np.zeros(problem.horizon * problem.system.n_u), []
-    lp = obj.lp_form(problem)
+    cost, weights, Au, Bx, Bw, b0 = _objective_parts(problem.system, problem.horizon, obj)
+    x0 = np.array([float(v) for v in problem.x0])
+    w = np.array([float(v) for row in obj.nominal_disturbances(problem) for v in row])
+    b = b0 + (Bx @ x0 if Bx.size else 0.0) + (Bw @ w if Bw.size else 0.0)
+    return cost, [(wt, Au[r], float(b[r])) for r, wt in enumerate(weights)]
 
-    def floats(xs) -> np.ndarray:
-        return np.array([float(x) if x else 0.0 for x in xs], dtype=float)
 
-    return floats(lp.cost), [(float(w), floats(a), float(b)) for w, a, b in lp.rows]
+_OBJ_PARTS: dict[tuple, tuple] = {}
+
+
+def _objective_parts(system, H: int, obj):
+    """The parts of :func:`_objective_float` fixed by (system, horizon, objective): the cost
+    vector, and per absolute term at each summed step its weight, its row over the inputs
+    and its constant as ``Bx . x0 + Bw . w + b0``."""
+    key = (system, H, obj)
+    got = _OBJ_PARTS.get(key)
+    if got is not None:
+        return got
+    aff = system.affine(H)
+    n_u, n_w = system.n_u, system.n_w
+    state = {s: i for i, s in enumerate(system.states)}
+    inputs = {s: i for i, s in enumerate(system.inputs)}
+
+    def form(lin, k):  # (row over u, row over x0, row over w, constant) at cost step k
+        au, ax = np.zeros(H * n_u), np.zeros(system.n_x)
+        aw, c0 = np.zeros(H * n_w), float(lin.const)
+        for name, c in lin.terms:
+            c = float(c)
+            if name in state:
+                i = state[name]
+                au += c * aff.Gu[k + 1, i]
+                ax += c * aff.Phi[k + 1, i]
+                aw += c * aff.Gw[k + 1, i]
+                c0 += c * aff.d[k + 1, i]
+            else:
+                au[k * n_u + inputs[name]] += c
+        return au, ax, aw, c0
+
+    cost = np.zeros(H * n_u)
+    weights, rows = [], []
+    for k in obj._ks(H):
+        cost += form(obj.linear, k)[0]
+        for wt, lin in obj.abs_terms:
+            weights.append(float(wt))
+            rows.append(form(lin, k))
+    R = len(rows)
+    Au = np.array([r[0] for r in rows]).reshape(R, H * n_u)
+    Bx = np.array([r[1] for r in rows]).reshape(R, system.n_x)
+    Bw = np.array([r[2] for r in rows]).reshape(R, H * n_w)
+    b0 = np.array([r[3] for r in rows]).reshape(R)
+    if len(_OBJ_PARTS) > 16:
+        _OBJ_PARTS.clear()
+    got = _OBJ_PARTS[key] = (cost, weights, Au, Bx, Bw, b0)
+    return got
 
 
 def _assumption_free_of_u(win: _Window, lhs: Formula) -> bool:
@@ -786,7 +1026,8 @@ class _Select(FormulaVisitor):
         return [] if phi.value else None
 
     def visit_not(self, phi: Not, t: int):
-        return self.visit(phi.arg.negated(), t) if isinstance(phi.arg, Pred) else None
+        return self.visit(self.win.lin.negated(phi.arg), t) if isinstance(phi.arg, Pred) \
+            else None
 
     def visit_and(self, phi: And, t: int):
         return self._all(self.visit(f, t) for f in phi.args)
