@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import synth
@@ -9,6 +10,10 @@ from synth.results import GameKind
 from synth.solvers import registry
 from synth.solvers.affine import MAX_DEPTH
 from synth.solvers.base import UnknownSolverError
+
+ASSUME_WIDTH = 1e-6  # [the disturbances' units] radius of the ball a window must admit
+ADMIT_TOL = 1e-9  # [the disturbances' units] an executed w this close to an admitted one is
+#                   admitted (the estimator reads w from float states: noise ~1e-13)
 
 
 @dataclass(frozen=True)
@@ -19,6 +24,9 @@ class RHCConfig:
     it binds; such steps are marked) --, the per-step synthesizer and whether to try the
     reactive tier (affine causal strategies) when no open-loop plan is certified. ``method``
     is an open-loop method of :mod:`synth.solvers.registry` (``names("dominant")``).
+    ``assume_width`` is the radius of the disturbance ball a window's assumption must admit for
+    a step to count as certified (``0``: only satisfiability; docs/design.md, section
+    "Meaningful certificates").
     ``reactive_depth``: the deepest tree of affine nodes (``T_d``, ``2**d`` paths) the
     reactive search tries, in order ``0, 1, ..`` while the step's clock lasts, when the
     shallower ones find nothing (0: affine chains only, the default; docs/design.md,
@@ -31,6 +39,7 @@ class RHCConfig:
     method: str = "eps-cegis"
     reactive: bool = True
     history: int | None = None  # executed steps kept in each window (default: phi's reach)
+    assume_width: float = ASSUME_WIDTH
     reactive_depth: int = 0  # the deepest tree of affine nodes the reactive search tries
 
     def __post_init__(self) -> None:
@@ -42,6 +51,11 @@ class RHCConfig:
             raise synth.InputError(f"budget must be > 0 seconds, got {self.budget}")
         if self.method not in registry.names(GameKind.DOMINANT):
             raise UnknownSolverError(self.method, registry.names(GameKind.DOMINANT))
+        if not (isinstance(self.assume_width, (int, float)) and not isinstance(
+                self.assume_width, bool) and math.isfinite(self.assume_width)
+                and 0 <= self.assume_width <= 1):
+            raise synth.InputError(f"assume_width must be a number in [0, 1] (the "
+                                   f"disturbances' units), got {self.assume_width!r}")
         if isinstance(self.reactive_depth, bool) or not isinstance(self.reactive_depth, int) \
                 or not 0 <= self.reactive_depth <= MAX_DEPTH:
             raise synth.InputError(f"reactive_depth must be an integer in 0..{MAX_DEPTH} "
@@ -51,4 +65,4 @@ class RHCConfig:
             raise synth.InputError(f"history must be an integer >= 0, got {self.history!r}")
 
 
-__all__ = ["RHCConfig"]
+__all__ = ["ADMIT_TOL", "ASSUME_WIDTH", "RHCConfig"]

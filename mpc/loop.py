@@ -17,9 +17,15 @@ typed outcome (:class:`mpc.tiers.base.Outcome`); the first that wins gives the s
 5. ``"fallback"`` -- ``Spec.safe_action``, uncertified (:mod:`mpc.tiers.fallback`).
 
 What is certified is what is executed: the applied float's exact binary value, checked by
-:mod:`synth.exact` (with the non-vacuity check). Under an invariant terminal set a certified
-step makes the next one certifiable (proofs: docs/design.md, sections 'Recursive feasibility'
-and 'Recursive feasibility of the reactive tier'). The estimator (:mod:`mpc.estimator`) turns
+:mod:`synth.exact` (with the non-vacuity check). A window whose assumption admits no ball of
+disturbances of radius ``RHCConfig.assume_width`` is nearly vacuous: no tier may certify it
+and the fallback applies; each certified step records, once the next state is observed,
+whether the executed disturbance was admitted by its assumption (``StepRecord.
+assumption_held``; docs/design.md, section 'Meaningful certificates'). The spec's assumption
+may read only what the environment chooses (refused otherwise when the loop is built).
+Under an invariant terminal set a certified step makes the next one certifiable (proofs:
+docs/design.md, sections 'Recursive feasibility' and 'Recursive feasibility of the reactive
+tier'). The estimator (:mod:`mpc.estimator`) turns
 each observation into the executed history. A per-step wall-clock budget turns a slow solve
 into the next option, never a stall; a step where it binds is marked
 (``StepRecord.clock_bound``), because its outcome depends on the machine. This layer knows
@@ -35,18 +41,21 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from fractions import Fraction
 
 import numpy as np
 
 import synth
+from synth.admitted import admits_ball, admits_prefix, check_env_only
 from synth.errors import InternalError
+from synth.exact import exact_value
 from synth.linear import forget as forget_warm_lps
 from synth.systems import LinearSystem
 
-from .config import RHCConfig
+from .config import ADMIT_TOL, RHCConfig
 from .estimator import MODEL_TOL, Estimator, Window
 from .plans import Plans
-from .records import CERTIFIED, VERDICTS, Certificate, Decision, StepRecord
+from .records import CERTIFIED, VERDICTS, Certificate, Decision, Failed, Failure, StepRecord
 from .spec import Spec, window_problem
 from .tiers.base import Memory, Step, Won
 from .tiers.order import tier_order
@@ -62,6 +71,7 @@ class RecedingHorizon:
     config: RHCConfig = field(default_factory=RHCConfig)
 
     def __post_init__(self) -> None:
+        check_env_only(self.spec.assume, self.system)  # the environment's choices only
         self.plans = Plans(self.system, self.spec)
         self.estimator = Estimator(self.system, self.spec.bounds)
         self.tiers = tier_order(self.spec, self.config)
@@ -74,6 +84,7 @@ class RecedingHorizon:
         self.estimator.reset(x0)
         self.memory = Memory()
         self.records: list[StepRecord] = []
+        self._certified: tuple | None = None  # the last certified step's (record, step)
 
     def window(self) -> Window:
         """The executed part of the current step's window: the last executed steps that
@@ -100,7 +111,14 @@ class RecedingHorizon:
         """Choose the input for the observed state ``x`` (which must be the state predicted
         by the last :meth:`observe`, or the reset state): the first tier that wins."""
         step = self._step(x)
-        for tier in self.tiers:
+        tiers = self.tiers
+        narrow = self._narrow(step)
+        if narrow is not None:  # no tier may certify: the fallback applies (with the reason)
+            tiers = [t for t in self.tiers if t.decision == Decision.FALLBACK]
+            seen = list(dict.fromkeys(t.decision for t in self.tiers
+                                      if t.decision != Decision.FALLBACK))
+            step.failures.extend(Failed(d, Failure.NARROW, narrow) for d in seen)
+        for tier in tiers:
             outcome = tier.run(step)
             step.failures.extend(outcome.failures)
             if outcome.won is not None:
@@ -112,9 +130,43 @@ class RecedingHorizon:
         inferred from the model (:meth:`mpc.estimator.Estimator.observe`). A history cut
         also forgets the plans and the strategy that rested on the old history."""
         w, cut = self.estimator.observe(u, x_next, tol)
+        if self._certified is not None:
+            record, step = self._certified
+            record.assumption_held = None if cut else self._admitted(step, w)
+        self._certified = None
         if cut:
             self.memory.forget()
         return w
+
+    def _narrow(self, step: Step) -> str | None:
+        """Why the step's window is nearly vacuous -- its assumption admits no ball of
+        disturbances of radius ``RHCConfig.assume_width`` (:func:`synth.admitted.
+        admits_ball`; docs/design.md, section "Meaningful certificates") -- or ``None``."""
+        r = self.config.assume_width
+        if step.assumption is None or r == 0:
+            return None
+        try:
+            ok = admits_ball(step.problem, step.assumption, Fraction(repr(float(r))),
+                             free_from=step.window.hp, timeout_s=step.verify_timeout)
+        except synth.SolverTimeout as exc:
+            return f"nearly vacuous? the assumption's width check timed out ({exc})"
+        if ok:
+            return None
+        return (f"nearly vacuous: the assumption admits no ball of disturbances of radius "
+                f"{r:g} given the past (RHCConfig.assume_width)")
+
+    def _admitted(self, step: Step, w) -> bool | None:
+        """Whether the executed disturbance ``w`` (the model's reading of the step, up to
+        ``ADMIT_TOL``) is a prefix of a sequence the certified ``step``'s window assumption
+        admits."""
+        hp = step.window.hp
+        fixed = {(n, hp): exact_value(float(w[i]))
+                 for i, n in enumerate(self.system.disturbances)}
+        try:
+            return admits_prefix(step.problem, step.assumption, fixed,
+                                 tol=Fraction(repr(ADMIT_TOL)), timeout_s=step.verify_timeout)
+        except synth.SolverTimeout:
+            return None
 
     def _step(self, x) -> Step:
         t0 = time.perf_counter()
@@ -143,6 +195,7 @@ class RecedingHorizon:
             [tuple(r) for r in cert.controls[hp:hp + H]]
         record.latency_ms = (time.perf_counter() - step.t0) * 1000.0
         self.records.append(record)
+        self._certified = (record, step) if cert is not None else None
         return record.u, record
 
 
