@@ -14,6 +14,7 @@ from fractions import Fraction
 import numpy as np
 import z3
 
+from . import clock
 from .errors import InputError, SolverTimeout, SynthError
 from .problem import Problem
 from .reference import robustness_exact
@@ -296,6 +297,12 @@ class Budget:
 
     def expired(self) -> bool:
         return self.deadline is not None and time.perf_counter() >= self.deadline
+
+    def guard(self):
+        """A context in which the encodings stop at this budget's deadline
+        (:func:`synth.clock.guard`: they raise :class:`~synth.errors.SolverTimeout` with
+        ``stop="time"``, as :meth:`check_clock` does between them)."""
+        return clock.guard(self.deadline, self.seconds)
 
     def check_clock(self, doing: str) -> None:
         """Raise the timeout (``stop="time"``) when the clock has run out while ``doing``

@@ -28,6 +28,7 @@ import math
 from dataclasses import dataclass
 from fractions import Fraction
 
+from .clock import ticker
 from .errors import ProblemError
 from .stl import Formula, Pred
 from .systems import LinearSystem, check_formula
@@ -149,6 +150,8 @@ def lipschitz_bounds(phi: Formula, system: LinearSystem, H: int, t: int = 0) -> 
 
     Raises
     ------
+    SolverTimeout
+        inside a solve whose time budget runs out (:mod:`synth.clock`).
     ProblemError
         when ``phi`` names a signal the system does not have (the message lists both), or
         reads an input/disturbance at a step ``>= H`` or a state at a step ``> H``.
@@ -161,9 +164,12 @@ def lipschitz_bounds(phi: Formula, system: LinearSystem, H: int, t: int = 0) -> 
         per_lhs.setdefault(p.terms, []).extend(steps)
         rep.setdefault(p.terms, p)
     out: list[ReadBound] = []
+    clock = ticker()  # inside a solve: a read at a time, within its budget (synth.clock)
     for terms, steps in per_lhs.items():
         p = rep[terms]
         for k in sorted(set(steps)):
+            if clock is not None:
+                clock.tick()
             g = predicate_gradient(p, system, H, k)
             out.append(ReadBound(p, k, g.L_u, g.L_w))
     out.sort(key=lambda r: r.step)

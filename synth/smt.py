@@ -27,6 +27,7 @@ from typing import Any
 
 import z3
 
+from .clock import ticker
 from .errors import ShapeError, SynthError, TraceError
 from .stl import (
     Always,
@@ -510,14 +511,18 @@ def holds(phi: Formula, trace: SymTrace, t: int = 0) -> z3.BoolRef:
 
 
 class _Encoding:
-    """What the encodings (walkers below) share: the symbolic trace and the memo of temporal
-    nodes, one per top-level call (:func:`~synth.visitor.memoized`)."""
+    """What the encodings (walkers below) share: the symbolic trace, the memo of temporal
+    nodes, one per top-level call (:func:`~synth.visitor.memoized`), and the solve's clock
+    (:func:`synth.clock.ticker`, ``None`` outside a solve's guard): each predicate instance
+    ticks it, so an encoding stops with :class:`~synth.errors.SolverTimeout` within a few
+    instances of the deadline instead of running on past the budget."""
 
-    __slots__ = ("trace", "memo")
+    __slots__ = ("trace", "memo", "clock")
 
     def __init__(self, trace: SymTrace):
         self.trace = trace
         self.memo: dict = {}
+        self.clock = ticker()
 
 
 class _Holds(_Encoding, FormulaVisitor):
@@ -529,6 +534,8 @@ class _Holds(_Encoding, FormulaVisitor):
         return z3.BoolVal(phi.value)
 
     def visit_pred(self, phi: Pred, t: int):
+        if self.clock is not None:
+            self.clock.tick()
         v = linear_value(Pred(phi.terms, ">=", Fraction(0)), self.trace, t)
         return _cmp(v, phi.op, phi.const)
 
@@ -619,6 +626,8 @@ class _AtLeast(_Encoding, FormulaVisitor):
         return z3.BoolVal(phi.value != up)
 
     def visit_pred(self, phi: Pred, t: int, c, strict: bool, up: bool):
+        if self.clock is not None:
+            self.clock.tick()
         if self.terms is not None:
             return self._compare(phi, t, c, strict, up)
         v = linear_value(phi, self.trace, t)
@@ -767,6 +776,8 @@ class _RobustnessTerm(_Encoding, FormulaVisitor):
         return POS_INF if phi.value else NEG_INF
 
     def visit_pred(self, phi: Pred, t: int):
+        if self.clock is not None:
+            self.clock.tick()
         v = linear_value(phi, self.trace, t)
         v = q(v) if isinstance(v, Fraction) else v
         return v if phi.sign > 0 else -v

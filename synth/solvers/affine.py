@@ -296,40 +296,53 @@ def _solve(problem: Problem, eps, depth: int, timeout_s, max_calls, seed: int,
     thetas = [_hint_theta(enc, h, n) for n, h in enumerate(hints)]
     fast = objective is not None and lp and depth == 0
     budget = Budget(timeout_s, max_calls)
-    res = _new_result(enc, eps, candidate, batch, len(thetas) + int(fast))
-    if fast:
+    res = None
+    with budget.guard():  # the encodings too stop at the deadline (synth.clock)
         try:
-            won = _lp_path(enc, eps, budget)
-        except SolverTimeout as exc:
-            won = None
-            res.verdict, res.reason, res.stop = Verdict.UNKNOWN, f"budget: {exc}", Stop(exc.stop)
+            res = _new_result(enc, eps, candidate, batch, len(thetas) + int(fast))
+            if fast:
+                try:
+                    won = _lp_path(enc, eps, budget)
+                except SolverTimeout as exc:
+                    won = None
+                    res.verdict, res.reason, res.stop = (Verdict.UNKNOWN, f"budget: {exc}",
+                                                         Stop(exc.stop))
+                    res.oracle_calls, res.seconds = budget.calls, budget.elapsed()
+                    return res
+                if won is not None:
+                    res.oracle_calls, res.seconds = budget.calls, budget.elapsed()
+                    _conclude(enc, res, won, 0, False)
+                    res.objective = _cost(enc, *won)
+                    res.reason = (f"objective {res.objective}: the LP optimum over the affine "
+                                  f"strategies of margin eps (synth.linear.robust_affine, within "
+                                  f"HiGHS's tolerance), certified exactly ({res.verdict})")
+                    return res
+            counter = _first_counterexamples(enc, seed)
+            n_first = len(counter)
+            search = _Search(enc, eps, seed, candidate, objective is not None)
+            decided, found = _stages(search, counter, budget, res, batch, open_loop_stage,
+                                     [t for t in thetas if t is not None])
+            res.oracle_calls = budget.calls
+            res.add_counterexamples([w for w, _ in counter[n_first:]])
+            res.seconds = budget.elapsed()
+            if decided:
+                _conclude(enc, res, found, len(counter), open_loop_stage)
+                if objective is not None and found is not None:
+                    res.objective = _cost(enc, *found)
+                    res.reason += (f"; objective {res.objective}, no more than that of any "
+                                   f"{'affine strategy' if depth == 0 else 'tree of T_d'} of "
+                                   f"worst-case robustness >= eps (optimal eps-CEGIS)")
+            return res
+        except SolverTimeout as exc:  # out of time outside the stages' own guards
+            if res is None:
+                res = _new_result(enc, eps, candidate, batch, len(thetas) + int(fast),
+                                  lipschitz=False)
+            res.verdict, res.reason, res.stop = (Verdict.UNKNOWN, f"budget: {exc}",
+                                                 Stop(exc.stop))
+            res.tree = res.v = res.K = res.controls = res.controls_exact = None
+            res.verified = False
             res.oracle_calls, res.seconds = budget.calls, budget.elapsed()
             return res
-        if won is not None:
-            res.oracle_calls, res.seconds = budget.calls, budget.elapsed()
-            _conclude(enc, res, won, 0, False)
-            res.objective = _cost(enc, *won)
-            res.reason = (f"objective {res.objective}: the LP optimum over the affine "
-                          f"strategies of margin eps (synth.linear.robust_affine, within "
-                          f"HiGHS's tolerance), certified exactly ({res.verdict})")
-            return res
-    counter = _first_counterexamples(enc, seed)
-    n_first = len(counter)
-    search = _Search(enc, eps, seed, candidate, objective is not None)
-    decided, found = _stages(search, counter, budget, res, batch, open_loop_stage,
-                             [t for t in thetas if t is not None])
-    res.oracle_calls = budget.calls
-    res.add_counterexamples([w for w, _ in counter[n_first:]])
-    res.seconds = budget.elapsed()
-    if decided:
-        _conclude(enc, res, found, len(counter), open_loop_stage)
-        if objective is not None and found is not None:
-            res.objective = _cost(enc, *found)
-            res.reason += (f"; objective {res.objective}, no more than that of any "
-                           f"{'affine strategy' if depth == 0 else 'tree of T_d'} of "
-                           f"worst-case robustness >= eps (optimal eps-CEGIS)")
-    return res
-
 
 def _nominal_w(enc: AffineEncoder) -> list[Fraction]:
     """The objective's nominal disturbances, flat in time order."""
@@ -409,17 +422,20 @@ def _first_counterexamples(enc: AffineEncoder, seed: int) -> list[Counterexample
 
 
 def _new_result(enc: AffineEncoder, eps: Fraction, candidate: str,
-                batch: int, n_hints: int = 0) -> AffineStrategy:
+                batch: int, n_hints: int = 0, lipschitz: bool = True) -> AffineStrategy:
     """The result before the search: the sets' bounds and the constants of Thm. 1's bound
     (``L_theta``, the packing number ``N`` per stage, ``c N + 1`` calls per stage with ``c =
     2 + P + max(batch + n_p, 2 n_p)`` per round for ``n_p`` paths and ``P`` probes, plus
-    ``1 + max(batch + n_p, 2 n_p)`` per hint, the LP's candidate counted as one)."""
+    ``1 + max(batch + n_p, 2 n_p)`` per hint, the LP's candidate counted as one). Without
+    ``lipschitz`` (its computation ran out of time) only the sets' bounds."""
     H, n_w = enc.H, enc.n_w
     res = AffineStrategy(eps_exact=eps, horizon=H, n_u=enc.n_u, n_w=n_w, depth=enc.depth,
                          w_lo=tuple(tuple(s.lo for s in enc.W[t * n_w:(t + 1) * n_w])
                                     for t in range(H)),
                          w_hi=tuple(tuple(s.hi for s in enc.W[t * n_w:(t + 1) * n_w])
                                     for t in range(H)))
+    if not lipschitz:
+        return res
     L_u = res.lipschitz_u = enc.problem.lipschitz.L_u_exact
     stages = [True, False] if _reacts(enc) else [False]
     P = _PROBES if candidate == "probe" else 0

@@ -103,27 +103,30 @@ def solve_open_loop(problem: Problem, method: Method, game: GameKind, eps, *,
     max_calls = getattr(opts, "max_calls", None)
     session = getattr(opts, "session", None)
     budget = Budget(timeout_s, max_calls)  # started before the encoding: it bounds the call
-    arena = Arena(problem, "u" if game == GameKind.DOMINANT else "w", session)
     # eps is the margin a "none" is complete for: eps-cegis and the eps-strengthened z3-direct
     # have one; naive, memoryless and plain z3-direct decide the exact Boolean question.
     has_eps = solver.margin == Margin.ALWAYS or (solver.margin == Margin.EXPLICIT
                                                  and explicit_eps)
     res = SynthResult(verdict=Verdict.UNKNOWN, method=method, game=game,
-                      eps=float(eps_f) if has_eps else None, lipschitz=arena.L)
-    try:
-        solver.run(arena, eps_f if has_eps else None, budget, res, opts, seed)
-    except SolverTimeout as exc:
-        res.verdict, res.stop = Verdict.UNKNOWN, Stop(exc.stop)
-        res.reason = f"solver gave up: {exc}" + ("" if timeout_s is None else
-                                                  f" (budget {timeout_s:.3g} s)")
-        res.controls = res.controls_exact = res.float_certified = None
-    if res.verdict == Verdict.DOMINANT:
+                      eps=float(eps_f) if has_eps else None)
+    with budget.guard():  # the encodings too stop at the deadline (synth.clock)
         try:
-            _finish_dominant(arena, res, budget, opts.worst_case_robustness, opts.reverify)
+            arena = Arena(problem, "u" if game == GameKind.DOMINANT else "w", session)
+            res.lipschitz = arena.L
+            solver.run(arena, eps_f if has_eps else None, budget, res, opts, seed)
         except SolverTimeout as exc:
             res.verdict, res.stop = Verdict.UNKNOWN, Stop(exc.stop)
-            res.reason = f"found a controller but its re-verification ran out of time: {exc}"
+            res.reason = f"solver gave up: {exc}" + ("" if timeout_s is None else
+                                                      f" (budget {timeout_s:.3g} s)")
             res.controls = res.controls_exact = res.float_certified = None
+        if res.verdict == Verdict.DOMINANT:
+            try:
+                _finish_dominant(arena, res, budget, opts.worst_case_robustness, opts.reverify)
+            except SolverTimeout as exc:
+                res.verdict, res.stop = Verdict.UNKNOWN, Stop(exc.stop)
+                res.reason = (f"found a controller but its re-verification ran out of time: "
+                              f"{exc}")
+                res.controls = res.controls_exact = res.float_certified = None
     res.seconds = budget.elapsed()
     return res
 
@@ -154,9 +157,12 @@ def _finish_dominant(arena: Arena, res: SynthResult, budget: Budget, want_wc: bo
     res.controls = np.array([float(c) for c in flat], float).reshape(H, arena.n_ctrl)
     if reverify:  # a caller that skips the re-check certifies what it executes itself
         res.float_certified = _certify_floats(arena, res, budget)
-    if want_wc:
-        res.robustness = worst_case(arena, flat,
-                                    timeout_ms=budget.ms_left() or WORST_CASE_TIMEOUT_MS)
+    if want_wc:  # a statistic: out of time (in Z3 or in its encoding) it stays None
+        try:
+            res.robustness = worst_case(arena, flat,
+                                        timeout_ms=budget.ms_left() or WORST_CASE_TIMEOUT_MS)
+        except SolverTimeout:
+            res.robustness = None
 
 
 def _certify_floats(arena: Arena, res: SynthResult, budget: Budget) -> bool | None:

@@ -243,26 +243,34 @@ def solve_reactive(problem: Problem, eps=None, *, timeout_s: float | None = None
     if method is None:
         method = "naive" if exact else "eps-cegis"
     budget = Budget(timeout_s)
-    res = SynthResult(verdict=Verdict.UNKNOWN, method=f"reactive/{method}", game="reactive",
-                      lipschitz=float(problem.lipschitz.L_w))
-    lu, lw = _block_lipschitz(problem)
-    m, r_u, R_w, complete_for = _cell_sizes(problem, eps, options.cells, lu, lw, exact)
-    res.eps = None if exact else float(complete_for)
-    ctx = _Ctx(problem, eps, m, exact, budget, method, lu, lw, r_u, R_w,
-               _sub_options(method), res, reactivity=reactivity)
-    try:
-        tree, why = _search(ctx, options.deepen)
-    except SolverTimeout as exc:
-        res.verdict, res.reason = (Verdict.UNKNOWN,
-                                   f"{exc}" + ("" if timeout_s is None else
-                                               f" (budget {timeout_s:.3g} s)")
-                                   + f"; {_stats(ctx)}")
-        res.stop = Stop(exc.stop)
-    else:
-        if tree is None:
-            _none(ctx, why, complete_for)
-        else:
-            _verified(ctx, tree)
+    res = SynthResult(verdict=Verdict.UNKNOWN, method=f"reactive/{method}", game="reactive")
+    with budget.guard():  # the encodings (and the Lipschitz reads) stop at the deadline
+        try:
+            res.lipschitz = float(problem.lipschitz.L_w)
+            lu, lw = _block_lipschitz(problem)
+        except SolverTimeout as exc:
+            res.verdict, res.stop = Verdict.UNKNOWN, Stop(exc.stop)
+            res.reason = f"{exc} while computing the Lipschitz constants" + (
+                "" if timeout_s is None else f" (budget {timeout_s:.3g} s)")
+            res.seconds = budget.elapsed()
+            return res
+        m, r_u, R_w, complete_for = _cell_sizes(problem, eps, options.cells, lu, lw, exact)
+        res.eps = None if exact else float(complete_for)
+        ctx = _Ctx(problem, eps, m, exact, budget, method, lu, lw, r_u, R_w,
+                   _sub_options(method), res, reactivity=reactivity)
+        try:
+            tree, why = _search(ctx, options.deepen)
+            if tree is None:
+                _none(ctx, why, complete_for)
+            else:
+                _verified(ctx, tree)
+        except SolverTimeout as exc:
+            res.verdict, res.reason = (Verdict.UNKNOWN,
+                                       f"{exc}" + ("" if timeout_s is None else
+                                                   f" (budget {timeout_s:.3g} s)")
+                                       + f"; {_stats(ctx)}")
+            res.stop = Stop(exc.stop)
+            res.tree = res.controls = res.controls_exact = None
     res.seconds = budget.elapsed()
     return res
 
