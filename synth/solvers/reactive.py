@@ -15,6 +15,7 @@ import numpy as np
 import z3
 
 from ..arena import Budget
+from ..clock import ticker
 from ..errors import InputError, InputTypeError, InternalError, SolverTimeout
 from ..games import Game, dominant, exists_u, forall_w, k_reactive
 from ..lipschitz import predicate_gradient
@@ -135,8 +136,11 @@ def _block_lipschitz(problem: Problem) -> tuple[list[Fraction], list[list[Fracti
     nu, nw = sysm.n_u, sysm.n_w
     lu = [Fraction(0)] * H
     lw = [[Fraction(0)] * nw for _ in range(H)]
+    clock = ticker()  # a read at a time, within the solve's budget (synth.clock)
     for p, steps in read_times(problem.formula).items():
         for s in steps:
+            if clock is not None:
+                clock.tick()
             g = predicate_gradient(p, sysm, H, s)
             for k in range(H):
                 lu[k] = max(lu[k], sum((abs(x) for x in g.g_u[k * nu:(k + 1) * nu]), Fraction(0)))
