@@ -277,13 +277,18 @@ class Budget:
 
     A wall-clock limit makes results depend on the machine's load; ``max_calls`` does not, so a
     receding-horizon loop that must be reproducible bounds its steps by calls and keeps the
-    seconds only as a guard against stalls.
+    seconds only as a guard against stalls. The deadline also binds the encodings made inside
+    :meth:`guard` (:mod:`synth.clock`), and a budget made inside an enclosing guard (a nested
+    solve, or ``rhsim solve``'s clock started before the file was read) ends no later than it.
     """
 
     def __init__(self, seconds: float | None, max_calls: int | None = None):
         self.t0 = time.perf_counter()
         self.seconds = seconds
         self.deadline = None if seconds is None else self.t0 + seconds
+        outer = clock.deadline()  # inside a caller's guard: end no later than it
+        if outer is not None and (self.deadline is None or outer < self.deadline):
+            self.deadline = outer
         self.max_calls = max_calls
         self.calls = 0  # the oracle calls charged by :meth:`take`
 

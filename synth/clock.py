@@ -6,7 +6,10 @@ the Python-side encodings (:mod:`synth.smt`: STL to Z3 terms, the Lipschitz read
 characters, 10 steps: thousands of predicate instances) spent seconds there past its budget.
 
 :func:`guard` makes a deadline current for the code it wraps (a :mod:`contextvars` variable,
-so each thread and each nested solve sees its own; nested guards keep the nearest deadline).
+so each thread and each nested solve sees its own; nested guards keep the nearest deadline,
+and a :class:`~synth.arena.Budget` made inside a guard ends no later than the guard: a caller
+that started its clock earlier, as ``rhsim solve`` does before reading the problem file, bounds
+the whole call).
 The encoders take the current :class:`Ticker` once per encoding (:func:`ticker`, ``None``
 outside every guard: stand-alone calls are not timed) and call :meth:`Ticker.tick` once per
 predicate instance; it reads the clock every :data:`EVERY` ticks and raises
@@ -60,6 +63,13 @@ class Ticker:
 _current: ContextVar[Ticker | None] = ContextVar("synth_clock", default=None)
 
 
+def deadline() -> float | None:
+    """The deadline of the guard in force (``None`` outside every guard): a
+    :class:`~synth.arena.Budget` made inside a guard ends no later than it."""
+    t = _current.get()
+    return None if t is None else t.deadline
+
+
 def ticker() -> Ticker | None:
     """The guard in force (a fresh counter on its deadline), or ``None`` outside every guard."""
     t = _current.get()
@@ -83,4 +93,4 @@ def guard(deadline: float | None, seconds: float | None = None,
         _current.reset(token)
 
 
-__all__ = ["EVERY", "Ticker", "guard", "ticker"]
+__all__ = ["EVERY", "Ticker", "deadline", "guard", "ticker"]

@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import json
 import sys
+import time
 from fractions import Fraction
 
 import synth
 from scripts.checks import UsageError
+from synth.clock import guard as clock_guard
 
 
 def register(sub) -> None:
@@ -42,12 +44,18 @@ def register(sub) -> None:
 
 
 def cmd_solve(args) -> int:
+    t0 = time.perf_counter()  # --timeout counts from here: reading the file is in the budget
     _check_flags(args)  # the flags first (cheap, and a mistake there needs no file)
     problem = synth.Problem.from_toml(args.problem)
     opts = problem.options  # [synth] method, game, timeout: checked by from_toml
+    timeout = args.timeout if args.timeout is not None else opts.get("timeout")
+    with clock_guard(None if timeout is None else t0 + timeout, timeout):
+        return _solve(args, problem, opts, timeout)
+
+
+def _solve(args, problem: synth.Problem, opts: dict, timeout) -> int:
     game = args.game or opts.get("game", "dominant")
     method = args.method or opts.get("method")
-    timeout = args.timeout if args.timeout is not None else opts.get("timeout")
     if game == "affine":
         return _solve_affine(args, problem, method, timeout)
     kw = _game_options(args, problem, game, method)
