@@ -14,8 +14,8 @@ import synth
 from synth import clock, smt
 from synth.errors import SolverTimeout
 from synth.lipschitz import lipschitz_bounds
+from synth.stl import Always, And, Pred
 from synth.systems import LinearSystem
-from synth.stl import And, Always, Pred
 
 N_PREDS, STEPS = 40, 6  # 240 predicate instances
 
@@ -157,7 +157,7 @@ def test_a_spent_budget_stops_the_encoding_with_verdict_unknown(monkeypatch, met
                      method=method, game=game, timeout_s=60)
     assert ok.verdict != "unknown"  # the oracle: with time left the same solve decides
     p = _car(_big_formula())
-    p.lipschitz  # computed first (cached), so the encodings are the first work to be timed
+    assert p.lipschitz.L_u > 0  # computed first (cached): the encodings are timed first
     preds = _count(monkeypatch, "synth.smt.linear_value")
     builder = _count(monkeypatch, "synth.smt._AtLeast._compare")  # builder form (affine)
     with clock.guard(time.perf_counter() - 1):  # the caller's clock ran out already

@@ -1,0 +1,103 @@
+"""Does a solve's budget bound large formulas? Wall time of ``synth.solve(timeout_s=T)`` and of
+``rhsim solve --timeout T`` against T (:mod:`synth.clock`: the encodings check the deadline).
+
+Run ``python -m scripts.bench.clock`` (``--timeout T``, default 2 s; ``--sizes 1000,5000,10000``
+characters; ``--no-write`` to leave BENCHMARKS.md alone). Formulas: conjunctions
+``G[1,10](gap + i*v >= i mod 7) & ...`` of the given length over the car-following game at
+H = 10 (each conjunct a new predicate: 10 instances each, nothing shared). ``synth.solve`` is
+timed in-process after the problem is built (parsing is outside its budget);
+``rhsim solve`` in-process from the command's start (reading and parsing the file are in its
+budget), without the interpreter's start-up (~0.7 s) and exit.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from scripts.bench.harness import load_average, machine, parser, publish, table
+from scripts.bench.problems import car_following
+from synth import solve
+from synth.problem import Problem
+
+SECTION = "## Budgets on large formulas (synth.clock)"
+GAMES = [("eps-cegis", "dominant"), ("z3-direct", "dominant"), ("eps-cegis", "reactive"),
+         ("eps-cegis", "affine")]
+TOML = Path(__file__).resolve().parents[2] / "scenarios" / "games" / "car_following.toml"
+
+
+def long_formula(chars: int) -> str:
+    """A conjunction of distinct ``G[1,10]`` predicates of at most ``chars`` characters."""
+    parts, n, i = [], 0, 0
+    while True:
+        p = f"G[1,10](gap + {i}*v >= {i % 7})"
+        if n + len(p) + 3 > chars:
+            return " & ".join(parts)
+        parts.append(p)
+        n, i = n + len(p) + 3, i + 1
+
+
+def _problem(formula: str) -> Problem:
+    base = car_following(10, 30)
+    return Problem(system=base.system, x0=base.x0, bounds=base.bounds, formula=formula,
+                   horizon=10, eps=0.1)
+
+
+def _cli(formula: str, timeout: float, folder: Path) -> tuple[str, float]:
+    from scripts.cli import main
+
+    text = TOML.read_text().replace(
+        'formula = "G[1,10](vl >= 0) -> G[1,10](gap >= 5 & v >= 0 & v <= 40)"',
+        f'formula = "{formula}"', 1)
+    path = folder / "big.toml"
+    path.write_text(text)
+    buf = io.StringIO()
+    t0 = time.perf_counter()
+    with contextlib.redirect_stdout(buf):
+        main(["solve", str(path), "--timeout", f"{timeout:g}", "--json"])
+    return json.loads(buf.getvalue())["verdict"], time.perf_counter() - t0
+
+
+def main(argv=None) -> int:
+    ap = parser("clock", __doc__)
+    ap.add_argument("--timeout", type=float, default=2.0, help="the budget T [s]")
+    ap.add_argument("--sizes", default="1000,5000,10000", help="formula lengths [characters]")
+    args = ap.parse_args(argv)
+    T = args.timeout
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for chars in (int(s) for s in args.sizes.split(",")):
+            f = long_formula(chars)
+            for method, game in GAMES:
+                p = _problem(f)  # a fresh problem: nothing cached from the last solve
+                t0 = time.perf_counter()
+                r = solve(p, method=method, game=game, timeout_s=T)
+                wall = time.perf_counter() - t0
+                rows.append((len(f), f.count("G[") * 10, f"synth.solve {game} ({method})",
+                             r.verdict, f"{wall:.2f}", f"{wall / T:.2f}"))
+                print(*rows[-1], sep="  ", flush=True)
+            verdict, wall = _cli(f, T, Path(tmp))
+            rows.append((len(f), f.count("G[") * 10, "rhsim solve (eps-cegis)", verdict,
+                         f"{wall:.2f}", f"{wall / T:.2f}"))
+            print(*rows[-1], sep="  ", flush=True)
+    text = "\n".join([
+        SECTION, "",
+        f"`python -m scripts.bench.clock --timeout {T:g} --sizes {args.sizes}` ({machine()}; "
+        f"load average at the end {load_average()}). One run per row, on shared cores. "
+        "Before the encodings checked the clock (session 4), a 10,000-character formula of "
+        "this shape took 2.3-7 s against a 2 s budget. Wall = the call's own time (see the "
+        "module docstring); ratio = wall / budget; verdict \"unknown\" is the timeout "
+        "(stop \"time\").", "",
+        table(("chars", "instances", "call", "verdict", "wall [s]", "ratio"), rows,
+              "rrllrr"), ""])
+    publish(SECTION, text, args)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
