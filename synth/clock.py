@@ -37,12 +37,14 @@ _clock = time.perf_counter  # the clock of Budget; tests may pass their own to T
 class Ticker:
     """A deadline on :func:`time.perf_counter` (``clock``) checked every :data:`EVERY` ticks."""
 
-    __slots__ = ("deadline", "seconds", "left", "clock")
+    __slots__ = ("deadline", "seconds", "left", "clock", "doing")
 
-    def __init__(self, deadline: float, seconds: float | None = None, clock=None):
+    def __init__(self, deadline: float, seconds: float | None = None, clock=None,
+                 doing: str = "encoding"):
         self.deadline = deadline
         self.seconds = seconds
         self.clock = _clock if clock is None else clock
+        self.doing = doing  # named in the timeout's message
         self.left = 1  # the first tick reads the clock: a spent budget stops at once
 
     def tick(self) -> None:
@@ -51,7 +53,7 @@ class Ticker:
         self.left -= 1
         if self.left <= 0:
             self.left = EVERY
-            self.check("encoding")
+            self.check(self.doing)
 
     def check(self, doing: str) -> None:
         """Raise the timeout now if the deadline has passed."""
@@ -70,10 +72,11 @@ def deadline() -> float | None:
     return None if t is None else t.deadline
 
 
-def ticker() -> Ticker | None:
-    """The guard in force (a fresh counter on its deadline), or ``None`` outside every guard."""
+def ticker(doing: str = "encoding") -> Ticker | None:
+    """The guard in force (a fresh counter on its deadline, naming ``doing`` when it stops),
+    or ``None`` outside every guard."""
     t = _current.get()
-    return None if t is None else Ticker(t.deadline, t.seconds, t.clock)
+    return None if t is None else Ticker(t.deadline, t.seconds, t.clock, doing)
 
 
 @contextlib.contextmanager

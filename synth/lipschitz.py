@@ -164,7 +164,8 @@ def lipschitz_bounds(phi: Formula, system: LinearSystem, H: int, t: int = 0) -> 
         per_lhs.setdefault(p.terms, []).extend(steps)
         rep.setdefault(p.terms, p)
     out: list[ReadBound] = []
-    clock = ticker()  # inside a solve: a read at a time, within its budget (synth.clock)
+    # inside a solve: a read at a time, within its budget (synth.clock)
+    clock = ticker("computing the Lipschitz constants")
     for terms, steps in per_lhs.items():
         p = rep[terms]
         for k in sorted(set(steps)):

@@ -136,7 +136,8 @@ def _block_lipschitz(problem: Problem) -> tuple[list[Fraction], list[list[Fracti
     nu, nw = sysm.n_u, sysm.n_w
     lu = [Fraction(0)] * H
     lw = [[Fraction(0)] * nw for _ in range(H)]
-    clock = ticker()  # a read at a time, within the solve's budget (synth.clock)
+    # a read at a time, within the solve's budget (synth.clock)
+    clock = ticker("computing the Lipschitz constants")
     for p, steps in read_times(problem.formula).items():
         for s in steps:
             if clock is not None:
@@ -254,7 +255,7 @@ def solve_reactive(problem: Problem, eps=None, *, timeout_s: float | None = None
             lu, lw = _block_lipschitz(problem)
         except SolverTimeout as exc:
             res.verdict, res.stop = Verdict.UNKNOWN, Stop(exc.stop)
-            res.reason = f"{exc} while computing the Lipschitz constants" + (
+            res.reason = f"{exc}" + (
                 "" if timeout_s is None else f" (budget {timeout_s:.3g} s)")
             res.seconds = budget.elapsed()
             return res

@@ -93,9 +93,10 @@ def test_a_spent_guard_stops_the_lipschitz_reads(monkeypatch):
     expect = lipschitz_bounds(p.formula, p.system, p.horizon)  # no guard: computed
     assert expect.L_u > 0
     calls = _count(monkeypatch, "synth.lipschitz.predicate_gradient")
-    with clock.guard(time.perf_counter() - 1), pytest.raises(SolverTimeout):
+    with clock.guard(time.perf_counter() - 1), pytest.raises(SolverTimeout) as exc:
         lipschitz_bounds(p.formula, p.system, p.horizon)
     assert calls[0] == 0
+    assert exc.value.stop == "time" and "Lipschitz" in str(exc.value)
 
 
 def test_nested_guards_and_budgets_keep_the_nearest_deadline():
