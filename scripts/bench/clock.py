@@ -6,15 +6,15 @@ characters; ``--no-write`` to leave BENCHMARKS.md alone). Formulas: conjunctions
 ``G[1,10](gap + i*v >= i mod 7) & ...`` of the given length over the car-following game at
 H = 10 (each conjunct a new predicate: 10 instances each, nothing shared). ``synth.solve`` is
 timed in-process after the problem is built (parsing is outside its budget);
-``rhsim solve`` in-process from the command's start (reading and parsing the file are in its
-budget), without the interpreter's start-up (~0.7 s) and exit.
+``rhsim solve`` as a command in a fresh interpreter (reading and parsing the file are in its
+budget; the interpreter's start-up, imports and exit are not, and are reported as the wall
+time of ``rhsim --version``).
 """
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
+import subprocess
 import sys
 import tempfile
 import time
@@ -28,7 +28,8 @@ from synth.problem import Problem
 SECTION = "## Budgets on large formulas (synth.clock)"
 GAMES = [("eps-cegis", "dominant"), ("z3-direct", "dominant"), ("eps-cegis", "reactive"),
          ("eps-cegis", "affine")]
-TOML = Path(__file__).resolve().parents[2] / "scenarios" / "games" / "car_following.toml"
+ROOT = Path(__file__).resolve().parents[2]
+TOML = ROOT / "scenarios" / "games" / "car_following.toml"
 
 
 def long_formula(chars: int) -> str:
@@ -49,18 +50,25 @@ def _problem(formula: str) -> Problem:
 
 
 def _cli(formula: str, timeout: float, folder: Path) -> tuple[str, float]:
-    from scripts.cli import main
-
+    """``rhsim solve FILE --timeout T --json`` in a fresh interpreter: (verdict, wall [s])."""
     text = TOML.read_text().replace(
         'formula = "G[1,10](vl >= 0) -> G[1,10](gap >= 5 & v >= 0 & v <= 40)"',
         f'formula = "{formula}"', 1)
     path = folder / "big.toml"
     path.write_text(text)
-    buf = io.StringIO()
     t0 = time.perf_counter()
-    with contextlib.redirect_stdout(buf):
-        main(["solve", str(path), "--timeout", f"{timeout:g}", "--json"])
-    return json.loads(buf.getvalue())["verdict"], time.perf_counter() - t0
+    out = subprocess.run([sys.executable, "-m", "scripts.cli", "solve", str(path), "--timeout",
+                          f"{timeout:g}", "--json"], capture_output=True, text=True, check=True,
+                         cwd=ROOT)
+    return json.loads(out.stdout)["verdict"], time.perf_counter() - t0
+
+
+def _startup() -> float:
+    """The wall time of ``rhsim --version``: the interpreter's start-up, imports and exit."""
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "scripts.cli", "--version"], capture_output=True,
+                   check=True, cwd=ROOT)
+    return time.perf_counter() - t0
 
 
 def main(argv=None) -> int:
@@ -82,9 +90,10 @@ def main(argv=None) -> int:
                              r.verdict, f"{wall:.2f}", f"{wall / T:.2f}"))
                 print(*rows[-1], sep="  ", flush=True)
             verdict, wall = _cli(f, T, Path(tmp))
-            rows.append((len(f), f.count("G[") * 10, "rhsim solve (eps-cegis)", verdict,
+            rows.append((len(f), f.count("G[") * 10, "rhsim solve (eps-cegis), command", verdict,
                          f"{wall:.2f}", f"{wall / T:.2f}"))
             print(*rows[-1], sep="  ", flush=True)
+    start = _startup()
     text = "\n".join([
         SECTION, "",
         f"`python -m scripts.bench.clock --timeout {T:g} --sizes {args.sizes}` ({machine()}; "
@@ -92,7 +101,8 @@ def main(argv=None) -> int:
         "Before the encodings checked the clock (session 4), a 10,000-character formula of "
         "this shape took 2.3-7 s against a 2 s budget. Wall = the call's own time (see the "
         "module docstring); ratio = wall / budget; verdict \"unknown\" is the timeout "
-        "(stop \"time\").", "",
+        f"(stop \"time\"). `rhsim --version` took {start:.2f} s (start-up and exit, "
+        "outside the budget).", "",
         table(("chars", "instances", "call", "verdict", "wall [s]", "ratio"), rows,
               "rrllrr"), ""])
     publish(SECTION, text, args)
