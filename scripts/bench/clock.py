@@ -26,7 +26,8 @@ from synth import solve
 from synth.problem import Problem
 
 SECTION = "## Budgets on large formulas (synth.clock)"
-GAMES = [("eps-cegis", "dominant"), ("z3-direct", "dominant"), ("eps-cegis", "reactive"),
+GAMES = [("eps-cegis", "dominant"), ("z3-direct", "dominant"), ("memoryless", "dominant"),
+         ("eps-cegis", "reactive"),
          ("eps-cegis", "affine")]
 ROOT = Path(__file__).resolve().parents[2]
 TOML = ROOT / "scenarios" / "games" / "car_following.toml"
@@ -78,6 +79,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     T = args.timeout
     rows = []
+    start = _startup()
     with tempfile.TemporaryDirectory() as tmp:
         for chars in (int(s) for s in args.sizes.split(",")):
             f = long_formula(chars)
@@ -90,10 +92,10 @@ def main(argv=None) -> int:
                              r.verdict, f"{wall:.2f}", f"{wall / T:.2f}"))
                 print(*rows[-1], sep="  ", flush=True)
             verdict, wall = _cli(f, T, Path(tmp))
+            net = wall - start  # without the interpreter's start-up and exit
             rows.append((len(f), f.count("G[") * 10, "rhsim solve (eps-cegis), command", verdict,
-                         f"{wall:.2f}", f"{wall / T:.2f}"))
+                         f"{wall:.2f} ({net:.2f} net)", f"{net / T:.2f} net"))
             print(*rows[-1], sep="  ", flush=True)
-    start = _startup()
     text = "\n".join([
         SECTION, "",
         f"`python -m scripts.bench.clock --timeout {T:g} --sizes {args.sizes}` ({machine()}; "
@@ -102,7 +104,7 @@ def main(argv=None) -> int:
         "this shape took 2.3-7 s against a 2 s budget. Wall = the call's own time (see the "
         "module docstring); ratio = wall / budget; verdict \"unknown\" is the timeout "
         f"(stop \"time\"). `rhsim --version` took {start:.2f} s (start-up and exit, "
-        "outside the budget).", "",
+        "outside the budget): a command's \"net\" time is its wall time less that.", "",
         table(("chars", "instances", "call", "verdict", "wall [s]", "ratio"), rows,
               "rrllrr"), ""])
     publish(SECTION, text, args)
