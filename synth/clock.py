@@ -69,7 +69,9 @@ def deadline() -> float | None:
     """The deadline of the guard in force (``None`` outside every guard): a
     :class:`~synth.arena.Budget` made inside a guard ends no later than it."""
     t = _current.get()
-    return None if t is None else t.deadline
+    if t is None or t.clock is not _clock:  # an injected clock (tests) binds the encoders only
+        return None
+    return t.deadline
 
 
 def ticker(doing: str = "encoding") -> Ticker | None:

@@ -168,3 +168,41 @@ def test_a_spent_budget_stops_the_encoding_with_verdict_unknown(monkeypatch, met
     assert preds[0] == 0 and builder[0] == 0  # no predicate instance was encoded
     assert res.controls is None and res.controls_exact is None
     assert res.game == ("affine" if game == "affine" else game)
+
+
+@pytest.mark.parametrize("seed, game", [(9, "dominant"), (0, "reactive")])
+def test_a_clock_that_runs_out_mid_search_keeps_what_was_found(seed, game):
+    # a clock that runs out after k reads of the encoders' clock, for every k short of the
+    # whole search: verdict "unknown" (stop "time") with the calls and counterexamples made
+    # until then -- a prefix of the uninterrupted search's
+    from scripts.bench.problems import random_game
+
+    class Reads:
+        def __init__(self, limit):
+            self.n, self.limit = 0, limit
+
+        def __call__(self):
+            self.n += 1
+            return 0.0 if self.n <= self.limit else 9.0
+
+    full_clock = Reads(10**9)
+    with clock.guard(5.0, 5.0, clock=full_clock):
+        full = synth.solve(random_game(seed), game=game, timeout_s=60)
+    assert full.verdict != "unknown" and full.oracle_calls >= 4
+    kept = []
+    for k in range(full_clock.n):
+        cut = Reads(k)
+        with clock.guard(5.0, 5.0, clock=cut):
+            res = synth.solve(random_game(seed), game=game, timeout_s=60)
+        assert res.oracle_calls <= full.oracle_calls
+        assert len(res.counterexamples) <= len(full.counterexamples)
+        for a, b in zip(res.counterexamples, full.counterexamples, strict=False):
+            assert (a == b).all()
+        if res.verdict != "unknown":  # the cut fell in a statistic after the answer
+            assert res.verdict == full.verdict and res.stop == "decided", (k, res.reason)
+            if game == "dominant" and cut.n > k:  # the worst-case robustness was cut
+                assert res.robustness is None and full.robustness is not None
+            continue
+        assert res.stop == "time" and cut.n > k, (k, res.reason)  # stopped by the cut
+        kept.append(res.oracle_calls)
+    assert kept and kept == sorted(kept) and kept[-1] >= 1  # later cuts keep more
