@@ -25,8 +25,9 @@ def register(sub) -> None:
                    "affine causal strategy u_k = v_k + K_k w_<k (synth.solvers.affine)")
     p.add_argument("--eps", type=float, default=None, help="robustness margin (> 0)")
     p.add_argument("--timeout", type=float, default=None,
-                   help="wall-clock budget [s] for the whole call (default: the file's "
-                   "[synth] timeout, else none)")
+                   help="wall-clock budget [s] for the whole command, reading the file "
+                   "included (default: the file's [synth] timeout, else none); out of time: "
+                   "verdict unknown")
     p.add_argument("--reactivity", type=int, default=None, metavar="K",
                    help="with --game reactive: at most K revealed stages, 0 (open loop, the "
                    "dominant game) .. H-1 (fully causal, the default)")
