@@ -467,12 +467,12 @@ class _Prover:
     def float_bound(self, g) -> float:
         """``min g . w`` (real units) over the box and the assumption rows, as HiGHS's LP
         finds it in floats (a candidate's number, never a proof)."""
-        got = self._lp(g)
+        got = self._lp(g, duals=False)
         if got is None:
             return float(_box_min(g, self.lo0, self.hi0)) / float(self.V0)
         return got[0]
 
-    def _lp(self, g) -> tuple[float, list[tuple[int, float]]] | None:
+    def _lp(self, g, duals: bool = True) -> tuple[float, list[tuple[int, float]]] | None:
         """The float LP ``min g . w`` over the box and the rows: its value (real units) and
         its multipliers ``y_i`` for the integer rows ``a_i`` (cached per ``g``). The
         disturbances the window fixes (the executed past) enter the rows' constants; the LP
@@ -501,7 +501,9 @@ class _Prover:
             if key not in self.lps:
                 self.lps[key] = self._single(d, key)
         got = self.lps[key]
-        return None if got is None else (got[0] * k + fixed, [(i, y * k) for i, y in got[1]])
+        if got is None:
+            return None
+        return got[0] * k + fixed, ([(i, y * k) for i, y in got[1]] if duals else [])
 
     def _data(self) -> _LPData:
         if self._lpdata is None:
