@@ -600,6 +600,13 @@ class LaneChangeResult:
     def robustness(self) -> float:
         return float(self.robustness_so_far[-1]) if len(self.robustness_so_far) else math.inf
 
+    @property
+    def assumption_broken_steps(self) -> list[int]:
+        """Certified steps whose executed disturbance the assumption they were certified under
+        did not admit (``StepRecord.assumption_held`` False): their certificates do not cover
+        what happened (as :attr:`scenarios.episode.EpisodeResult.assumption_broken_steps`)."""
+        return [r.k for r in self.records if r.assumption_held is False]
+
     def lane_change_step(self) -> int | None:
         """The first state whose ego body is wholly in lane 1."""
         for k, x in enumerate(self.states):
@@ -629,6 +636,7 @@ class LaneChangeResult:
             "verdicts": {str(v): self.verdicts.count(v) for v in (*VERDICTS, "idm")
                          if v in self.verdicts or v in VERDICTS},
             "certified_steps": sum(1 for r in self.records if r.certificate is not None),
+            "assumption_broken_steps": self.assumption_broken_steps,
             "oracle_calls": int(np.sum(self.oracle_calls)),
             "model_error_box": {k: [float(a), float(b)] for k, (a, b) in
                                 sc.bound().bounds().items()},
@@ -669,7 +677,9 @@ def _min_s1(res: LaneChangeResult) -> float | None:
     return float(min(over)) if over else None
 
 
-def robustness_per_step(sc: LaneChange, states, u, w) -> np.ndarray:
+def robustness_per_step(sc: LaneChange, states, u, w, formula=None) -> np.ndarray:
+    """The robustness of ``formula`` (default ``phi``) at every recorded state (the model-error
+    signals read as 0)."""
     from synth.robustness import robustness_trace
 
     trace = {n: states[:, i] for i, n in enumerate(STATES)}
@@ -677,7 +687,7 @@ def robustness_per_step(sc: LaneChange, states, u, w) -> np.ndarray:
     trace.update(a=pad[:, 0], delta=pad[:, 1], a1=np.append(w, w[-1] if len(w) else 0.0))
     for n in ("ex", "ey", "epsi"):
         trace[n] = np.zeros(len(states))
-    return robustness_trace(sc.phi, trace)
+    return robustness_trace(sc.phi if formula is None else formula, trace)
 
 
 def run_lane_change(sc: LaneChange, seed: int = 0, *, controller: str = "rhc",

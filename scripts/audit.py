@@ -527,15 +527,22 @@ def _assumption(report: AuditReport, spec, traj: _Trajectory) -> None:
     if spec.assume is None or traj.n == 0:
         return
     rho = robustness_per_step(spec.assume, traj.states, traj.u, traj.w)
-    scale = 1 + float(np.max(np.abs(traj.states)))
+    assumption_on_trace(report, spec.assume, rho, traj.states)
+
+
+def assumption_on_trace(report: AuditReport, assume, rho, states) -> None:
+    """Say (``NOT COVERED``) or check that the assumption ``assume`` holds on a recorded trace
+    whose per-state robustness is ``rho`` (:func:`_assumption`; also
+    :mod:`scripts.audit_lateral`'s)."""
+    scale = 1 + float(np.max(np.abs(states)))
     bad = [t for t, r in enumerate(rho) if not r >= -float(TRANSITION_TOL) * scale]
     if bad:
         report.coverage.append(
-            f"the recorded trace breaks the assumption {spec.assume} at {len(bad)} state(s) "
+            f"the recorded trace breaks the assumption {assume} at {len(bad)} state(s) "
             f"from step {bad[0]} (robustness {rho[bad[0]]:.6g}): the environment left what "
             "the certificates assume")
     else:
-        report.checked.append(f"the assumption {spec.assume} holds on the recorded trace "
+        report.checked.append(f"the assumption {assume} holds on the recorded trace "
                               f"({len(rho)} states)")
 
 
@@ -554,7 +561,7 @@ def _certificates(report: AuditReport, sc, traj: _Trajectory, certs: list[dict])
         report.fail(f"certificates.jsonl has {len(certs)} steps, trajectory.csv {traj.n}",
                     "run")
     tail = [tuple(exact_value(v) for v in spec.tail)] * M if M else []
-    seen = _inferred(system, spec, traj)
+    seen = _inferred(system, spec, traj.states, traj.u)
     broken = []
     for k, (rec, verdict) in enumerate(zip(certs, traj.verdicts, strict=False)):
         u = float(traj.u[k])
@@ -594,6 +601,13 @@ def _certificates(report: AuditReport, sc, traj: _Trajectory, certs: list[dict])
             report.passed[verdict] += 1
         else:
             report.fail(f"step {k} ({verdict}): {why}", verdict)
+    say_broken(report, broken)
+
+
+def say_broken(report: AuditReport, broken: list[int]) -> None:
+    """What the certified steps whose executed disturbance broke their assumption (``broken``)
+    do not cover (``NOT COVERED``), and what :func:`_covered` checked (also
+    :mod:`scripts.audit_lateral`'s)."""
     if broken:
         report.coverage.append(
             f"the executed disturbance broke the assumption of certified step(s) "
@@ -610,15 +624,16 @@ def _steps_text(ks: list[int]) -> str:
     return shown + (f" and {len(ks) - 10} more" if len(ks) > 10 else "")
 
 
-def _inferred(system, spec, traj: _Trajectory) -> list[tuple[np.ndarray, bool]]:
+def _inferred(system, spec, states, us) -> list[tuple[np.ndarray, bool]]:
     """The disturbance the loop's estimator read from each recorded step and whether it cut
-    the history there (:class:`mpc.estimator.Estimator` replayed on the recorded floats:
-    the same computation, so the same numbers)."""
+    the history there (:class:`mpc.estimator.Estimator` replayed on the recorded floats
+    ``states`` and inputs ``us``, one row or scalar per step: the same computation, so the
+    same numbers). Also :mod:`scripts.audit_lateral`'s."""
     from mpc.estimator import Estimator
 
     est = Estimator(system, spec.bounds)
-    est.reset(traj.states[0])
-    return [est.observe([traj.u[k]], traj.states[k + 1]) for k in range(traj.n)]
+    est.reset(states[0])
+    return [est.observe(np.atleast_1d(us[k]), states[k + 1]) for k in range(len(us))]
 
 
 def _covered(k, rec, cert, system, spec, H, sc, seen) -> tuple[str | None, bool | None]:

@@ -17,11 +17,19 @@ spec); then:
    a certified step's window starts at the recorded state with the executed past, its first
    planned input is exactly the applied one, and :func:`synth.exact.certify` (or
    :func:`synth.exact.certify_affine` for a reactive step, its move recomputed) proves it on
-   the window rebuilt by :func:`mpc.spec.window_problem`, not vacuously. A fallback step's
-   input must be exactly the safe action at the recorded state.
+   the window rebuilt by :func:`mpc.spec.window_problem`, not vacuously. As in
+   :mod:`scripts.audit` (its :func:`~scripts.audit._covered`, reused): the window's
+   assumption must admit a disturbance ball of radius ``ASSUME_WIDTH``
+   (:func:`synth.admitted.admits_ball`, not nearly vacuous), and the record's
+   ``assumption_held`` must be the exact answer for the executed disturbance (the loop's
+   estimator replayed on the recorded floats, :func:`synth.admitted.admits_prefix`); the
+   steps it is false for, and recorded states that break car 1's speed assumption, are
+   stated (``NOT COVERED``), not failed. A fallback step's input must be exactly the safe
+   action at the recorded state, and its record says no ``assumption_held`` (null).
 3. **The outcome, re-derived**: the robustness of ``phi`` per step and overall, ``satisfied``,
-   ``lane_changed``, ``lane_change_time``, ``final_lane``, the verdict counts and the
-   certified steps must equal ``summary.json``'s.
+   ``lane_changed``, ``lane_change_time``, ``final_lane``, the verdict counts, the
+   certified steps and ``assumption_broken_steps`` (the certified steps whose records say
+   ``assumption_held`` false) must equal ``summary.json``'s.
 """
 
 from __future__ import annotations
@@ -43,9 +51,11 @@ def audit_lane_change(run_dir: Path, summary: dict, report, proof, parse_rationa
     """Audit the lane-change run in ``run_dir`` into ``report`` (a
     :class:`scripts.audit.AuditReport`), with :mod:`scripts.audit`'s exact-proof check
     ``proof``, its rational reader and its path-by-path tree check and tree reader
-    ``check_tree = (check, read)`` (passed in: this module does not import it back)."""
+    ``check_tree = (check, read)`` (passed in; the width and ``assumption_held`` checks,
+    :func:`scripts.audit._covered`, are imported where used)."""
     from mpc.records import CERTIFIED
     from scenarios.lanechange import LaneChange, LaneChangeResult, robustness_per_step
+    from scripts.audit import assumption_on_trace
 
     run_dir = Path(run_dir)
     cfg = dict(summary["config"])
@@ -60,11 +70,16 @@ def audit_lane_change(run_dir: Path, summary: dict, report, proof, parse_rationa
     if outside:
         report.checked.append(f"{outside} step(s) of the baseline started outside the model's "
                               "set S: their transitions are not bounded by the model")
+    certs = []
     if not baseline:
         certs = [json.loads(line) for line in
                  (run_dir / "certificates.jsonl").read_text().splitlines() if line.strip()]
         _certificates(report, sc, states, u, certs, verdicts, CERTIFIED, proof,
                       parse_rational, check_tree)
+        if len(u):
+            assume = sc.spec().assume
+            assumption_on_trace(report, assume, robustness_per_step(sc, states, u, w, assume),
+                                states)
     else:
         report.uncertified["idm"] += len(u)
     rho = np.minimum.accumulate(robustness_per_step(sc, states, u, w))[1:] if len(u) else []
@@ -76,6 +91,11 @@ def audit_lane_change(run_dir: Path, summary: dict, report, proof, parse_rationa
                 "lane_changed_in_time", "steps"):
         if got[key] != summary.get(key):
             report.fail(f"summary.json's {key} is {summary.get(key)!r}, re-derived {got[key]!r}")
+    broken = [k for k, r in enumerate(certs) if r.get("assumption_held") is False]
+    if summary.get("assumption_broken_steps", "(missing)") != broken:
+        report.fail(f"summary.json's assumption_broken_steps is "
+                    f"{summary.get('assumption_broken_steps', '(missing)')!r}, the records "
+                    f"give {broken!r}")
     counts = {v: verdicts.count(v) for v in set(verdicts)}
     if {k: n for k, n in summary.get("verdicts", {}).items() if n} != counts:
         report.fail(f"summary.json's verdicts {summary.get('verdicts')} are not the trajectory's "
@@ -154,10 +174,13 @@ def _certificates(report, sc, states, u, certs, verdicts, certified, _proof,
                   parse_rational, check_tree) -> None:
     from mpc.plans import Plans
     from mpc.spec import window_problem
+    from scripts.audit import _covered, _inferred, say_broken
     from synth.exact import certify, certify_affine, exact_value
 
     spec, system = sc.spec(), sc.system()
     plans = Plans(system, spec)
+    seen = _inferred(system, spec, states, u)  # what the loop's estimator read, step by step
+    broken = []
     if len(certs) != len(u):
         report.fail(f"certificates.jsonl has {len(certs)} steps, trajectory.csv {len(u)}", "run")
     for k, (rec, verdict) in enumerate(zip(certs, verdicts, strict=False)):
@@ -173,6 +196,10 @@ def _certificates(report, sc, states, u, certs, verdicts, certified, _proof,
             if cert is not None or applied != safe:
                 report.fail(f"step {k} (fallback): not the safe action {safe} without a "
                             "certificate", verdict)
+            elif rec.get("assumption_held") is not None:
+                report.fail(f"step {k} (fallback): the record says assumption_held "
+                            f"{rec.get('assumption_held')!r}, but an uncertified step assumed "
+                            "nothing", verdict)
             else:
                 report.uncertified[verdict] += 1
             continue
@@ -226,7 +253,11 @@ def _certificates(report, sc, states, u, certs, verdicts, certified, _proof,
                 _proof(lambda p=problem, c=controls, a=assumption: certify(p, c, a),
                        "synth.exact.certify refutes the plan",
                        cert.get("assumption_satisfiable"))
+        if why is None:  # the proof holds: not nearly vacuous, and assumption_held exact
+            why, held = _covered(k, rec, cert, system, spec, sc.horizon, sc, seen)
+            broken += [k] if held is False else []
         if why is None:
             report.passed[verdict] += 1
         else:
             report.fail(f"step {k} ({verdict}): {why}", verdict)
+    say_broken(report, broken)

@@ -166,3 +166,68 @@ def test_audit_fails_relabelled_and_forged_strategies(default_run, tmp_path):
     assert report.failed["reactive"] == 1 and report.failed["dominant"] == 1, report.lines()
     assert any("malformed strategy" in f for f in report.failures)
     assert any("a plan has none" in f for f in report.failures)
+
+
+def _copy_run(out, dest, *, summary=None, records=None):
+    dest.mkdir()
+    (dest / "trajectory.csv").write_text((out / "trajectory.csv").read_text())
+    s = json.loads((out / "summary.json").read_text()) if summary is None else summary
+    (dest / "summary.json").write_text(json.dumps(s))
+    recs = records if records is not None else \
+        [json.loads(line) for line in (out / "certificates.jsonl").read_text().splitlines()]
+    (dest / "certificates.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    return dest
+
+
+def test_assumption_held_and_broken_steps_are_audited(default_run, tmp_path):
+    """Issue 19 for the lane change: every certified step of the honest run says
+    assumption_held true (car 1 stays in its speed range) and summary.json lists no broken
+    step; flipping a record's flag, or listing a step in summary.json, fails the audit."""
+    sc, res, out = default_run
+    recs = [json.loads(line) for line in (out / "certificates.jsonl").read_text().splitlines()]
+    assert all(r["assumption_held"] is True for r in recs)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["assumption_broken_steps"] == []
+    report = audit_run(out)
+    assert report.ok and not report.coverage, report.lines()
+    assert any("ball of radius" in c for c in report.checked)
+
+    recs[4]["assumption_held"] = False
+    flipped = _copy_run(out, tmp_path / "flipped", records=recs,
+                        summary={**summary, "assumption_broken_steps": [4]})
+    report = audit_run(flipped)
+    assert not report.ok and report.failed["dominant"] + report.failed["reactive"] == 1
+    assert any("step 4" in f and "assumption_held False" in f for f in report.failures), \
+        report.lines()
+    listed = _copy_run(out, tmp_path / "listed", summary={**summary,
+                                                          "assumption_broken_steps": [2]})
+    report = audit_run(listed)
+    assert any("assumption_broken_steps" in f for f in report.failures), report.lines()
+
+
+def test_a_car_leaving_its_speed_range_is_not_covered(monkeypatch, tmp_path):
+    """Car 1 brakes fully from v1_min (24 m/s): after step 0 it is below its assumed range,
+    so step 0's certificate does not cover what happened. The run says so (the record's
+    assumption_held false, summary.json's assumption_broken_steps), the audit passes with
+    NOT COVERED lines, and the record's flag set back to true is caught."""
+    import scenarios.lanechange as lc
+
+    sc = load_lane_change().with_settings({"steps": "2", "v1_0": "24"})
+    monkeypatch.setattr(lc, "make_car1_adversary", lambda sc, name, seed: lambda k, x, p: -3.0)
+    res = run_lane_change(sc, 0)
+    assert res.states[1, 6] < sc.v1_min  # the simulator's car 1 left [v1_min, v1_max]
+    assert res.records[0].certificate is not None
+    s = res.summary()
+    assert 0 in s["assumption_broken_steps"]
+    out = tmp_path / "run"
+    res.write(out)
+    report = audit_run(out)
+    assert report.ok, report.lines()
+    assert any("broke the assumption" in c and "0" in c for c in report.coverage)
+    assert any("breaks the assumption" in c for c in report.coverage), report.lines()
+    recs = [json.loads(line) for line in (out / "certificates.jsonl").read_text().splitlines()]
+    recs[0]["assumption_held"] = True
+    s2 = {**s, "assumption_broken_steps": [k for k in s["assumption_broken_steps"] if k]}
+    report = audit_run(_copy_run(out, tmp_path / "relabelled", records=recs, summary=s2))
+    assert any("step 0" in f and "assumption_held True" in f for f in report.failures), \
+        report.lines()
