@@ -44,4 +44,8 @@ def cmd_run_lane_change(args, _out_dir, parse_settings, _finite) -> int:
               f"collided {summary['collided']}, robustness {summary['robustness']:.4g}; "
               + ", ".join(f"{k} {n}" for k, n in v.items())
               + f"; latency median {summary['step_latency_ms']['median']:.0f} ms -> {final}")
+        if summary.get("assumption_broken_steps"):
+            from scripts.cli.run import not_covered_line  # loaded: it called this
+
+            print(f"  {not_covered_line(summary['assumption_broken_steps'])}")
     return 0

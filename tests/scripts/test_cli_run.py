@@ -347,3 +347,60 @@ def test_a_folder_whose_parent_is_read_only_keeps_its_lock_inside(tmp_path, caps
     assert sorted(p.name for p in out.iterdir()) == ["certificates.jsonl", "summary.json",
                                                       "trajectory.csv", "trajectory.png"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["vol"]  # nothing beside it
+
+
+class _Accelerating:
+    """A lead that keeps accelerating at +2 m/s^2 (past the platoon's vl_max = 30)."""
+
+    def reset(self, seed):
+        pass
+
+    def __call__(self, k, obs, plan):
+        return 2.0
+
+
+def test_run_names_the_steps_whose_assumption_the_disturbance_broke(capsys, tmp_path,
+                                                                    monkeypatch):
+    """The platoon's lead at 30 m/s keeps accelerating: step 0 is certified under vl <= 30,
+    which the executed +2 m/s^2 breaks (the record's assumption_held false); `rhsim run`
+    says so from the record, and the honest follow run says nothing of it."""
+    import types
+
+    mod = types.ModuleType("accel_lead_cli")
+    mod.Accelerating = _Accelerating
+    monkeypatch.setitem(sys.modules, "accel_lead_cli", mod)
+    out = tmp_path / "run"
+    code, text, _ = run(capsys, "run", "platoon", "--steps", "3", "--adversary",
+                        "accel_lead_cli:Accelerating", "--set", "lead_speed0=29.999999999999964",
+                        "--set", "ego_speed0=29.999976238723114", "--set",
+                        "gap0=11.239987327319", "--set", "budget=10", "--out", str(out))
+    assert code == 0
+    recs = [json.loads(x) for x in (out / "certificates.jsonl").read_text().splitlines()]
+    broken = [r["k"] for r in recs if r["assumption_held"] is False]
+    assert broken == [0]
+    assert "NOT COVERED 1 certified step (0): the executed disturbance broke" in text, text
+    code, text, _ = run(capsys, "run", "follow", "--steps", "3", "--horizon", "5", "--out",
+                        str(tmp_path / "honest"))
+    assert code == 0 and "NOT COVERED" not in text
+
+
+def test_lane_change_run_names_the_steps_whose_assumption_the_car_broke(capsys, tmp_path,
+                                                                        monkeypatch):
+    """Car 1 brakes fully from v1_min: the certified steps after which it is below its assumed
+    speed range are named on the summary line (from the records); an honest run names none."""
+    import scenarios.lanechange as lc
+
+    code, text, _ = run(capsys, "run", "lane-change", "--steps", "2", "--out",
+                        str(tmp_path / "honest"))
+    assert code == 0 and "NOT COVERED" not in text
+    monkeypatch.setattr(lc, "make_car1_adversary", lambda sc, name, seed: lambda k, x, p: -3.0)
+    out = tmp_path / "braking"
+    code, text, _ = run(capsys, "run", "lane-change", "--steps", "2", "--set", "v1_0=24",
+                        "--out", str(out))
+    assert code == 0
+    recs = [json.loads(x) for x in (out / "certificates.jsonl").read_text().splitlines()]
+    broken = [r["k"] for r in recs if r["assumption_held"] is False]
+    assert broken and broken[0] == 0
+    shown = ", ".join(map(str, broken))
+    assert f"({shown}): the executed disturbance broke the assumption" in text, text
+    assert "NOT COVERED" in text
