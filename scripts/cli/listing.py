@@ -71,8 +71,9 @@ def lines(section: str = "all") -> list[str]:
             about = text[0].lstrip("# ").split(":", 1)[-1].strip() if text else ""
             out.append(f"  {name:<14} {about}")
         out.append("  lane-change    the ego steers into lane 1 past a car the adversary drives "
-                   "(its own episode, scenarios.lanechange: rhsim run and audit; not swept; "
-                   "adversary gap-closer by default)")
+                   "(its own episode, scenarios.lanechange: rhsim run, sweep and audit; "
+                   "adversaries gap-closer (default), hard-brake, random, stop-and-go, "
+                   "worst-case; controllers rhc, idm)")
     if section in ("all", "adversaries"):
         out.append("adversaries (--adversary NAME, or your own module:attr / file.py:attr):")
         for name in sorted(ADVERSARIES):

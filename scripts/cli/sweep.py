@@ -23,8 +23,8 @@ def register(sub) -> None:
         "(a pure function of scenario config and seed); write results.csv, report.md and "
         "plots into --out. Re-running the same command skips finished episodes and retries "
         "failed ones.")
-    p.add_argument("scenario", help="a bundled scenario (follow, stop-and-go, cut-in, platoon; see "
-                   "rhsim list) or a scenario file FILE.toml")
+    p.add_argument("scenario", help="a bundled scenario (follow, stop-and-go, cut-in, platoon, "
+                   "lane-change; see rhsim list) or a scenario file FILE.toml")
     p.add_argument("--seeds", default="0:100",
                    help="A:B (half-open), A:B:step or a comma list (default 0:100)")
     p.add_argument("--adversary", action="append", default=None, metavar="NAME|all",
@@ -112,10 +112,9 @@ def cmd_sweep(args) -> int:
     from scripts.sweep.plan import make_plan, parse_assignments, parse_seeds
     from scripts.sweep.runner import run_sweep
 
-    if is_lane_change(str(args.scenario)):
-        raise UsageError("lane-change runs one episode at a time (rhsim run lane-change "
-                         "--seed N --adversary NAME); its seeds x adversaries figures come from "
-                         "python -m scripts.bench.lane_change, rhsim sweep does not take it yet")
+    if is_lane_change(str(args.scenario)) and args.user_timeout is not None:
+        raise UsageError("--user-timeout: lane-change takes no user code (controllers rhc, "
+                         "idm; its own adversaries)")
     advs, grid = _adversaries(args.adversary), _grid(args.grid)
     out_text = args.out if args.out is not None else default_out(args.scenario)
     keep = Path(out_text) / "episodes" if args.keep_trajectories else None

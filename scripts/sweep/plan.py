@@ -104,6 +104,7 @@ class Plan:
     controller: str  # the controllers, comma-separated
     tasks: list[Task]
     controllers: list[str] = field(default_factory=list)
+    kind: str = "gap"  # "lane-change": scenarios.lanechange's episodes and columns
 
     def label(self, controller: str, adversary: str) -> str:
         """The row label of a group: the adversary, with the controller when several."""
@@ -125,6 +126,7 @@ def make_plan(scenario_name: str, *, seeds: Sequence[int], adversaries: Sequence
     list the episodes: seeds x adversaries x grid points (grid keys in the order given).
     ``user_timeout`` [s] is the time guard of each call into user code (default
     ``scenarios.controllers.USER_TIMEOUT_S``)."""
+    from scenarios.lanechange import is_lane_change
     from scenarios.library import resolve_scenario
 
     grid, settings = dict(grid or {}), dict(settings or {})
@@ -132,6 +134,9 @@ def make_plan(scenario_name: str, *, seeds: Sequence[int], adversaries: Sequence
 
     if user_timeout is not None:
         user_timeout = check_user_timeout(user_timeout)
+    if is_lane_change(str(scenario_name)):
+        return _lane_change_plan(scenario_name, seeds, adversaries, grid, settings,
+                                 controller, keep)
     ctrls = _controllers(controller)
     base = resolve_scenario(scenario_name).with_settings(settings)
     advs = _adversaries(adversaries, base.adversary)
@@ -144,6 +149,42 @@ def make_plan(scenario_name: str, *, seeds: Sequence[int], adversaries: Sequence
     tasks = _tasks(base, seeds, ctrls, advs, canon, keep, user_timeout)
     return Plan(base.name, list(canon), canon, advs, list(seeds), ",".join(ctrls), tasks,
                 ctrls)
+
+
+def _lane_change_plan(scenario_name, seeds, adversaries, grid, settings, controller,
+                      keep) -> Plan:
+    """The plan of a lane-change sweep (:mod:`scenarios.lanechange`): its controllers (the
+    loop ``rhc`` and the IDM+MOBIL baseline ``idm``), its car-1 adversaries, its settings."""
+    from scenarios.lanechange import BUNDLED_FILE, LANE_CHANGE_ADVERSARIES, load_lane_change
+    from scripts.sweep.schema import LANE_CHANGE
+
+    ctrls = [c.strip() for c in controller.split(",")] if isinstance(controller, str) \
+        else [str(c).strip() for c in controller]
+    if not ctrls or any(not c for c in ctrls) or len(set(ctrls)) != len(ctrls):
+        raise UsageError(f"--controller {controller!r}: expected NAME[,NAME...] without "
+                         "empty or repeated names")
+    for c in ctrls:
+        if c not in ("rhc", "idm"):
+            raise UsageError(f"unknown controller {c!r} for lane-change; known: rhc, idm "
+                             "(user code drives the car-following scenarios only)")
+    path = BUNDLED_FILE if scenario_name == "lane-change" else scenario_name
+    base = load_lane_change(path)
+    if settings:
+        base = base.with_settings(settings)
+    advs = list(adversaries) if adversaries else [base.adversary]
+    if advs == ["all"]:
+        advs = list(LANE_CHANGE_ADVERSARIES)
+    for a in advs:
+        if a not in LANE_CHANGE_ADVERSARIES:
+            raise UsageError(f"unknown adversary {a!r} for lane-change; known adversaries: "
+                             f"{', '.join(LANE_CHANGE_ADVERSARIES)} (or all)")
+    if len(set(advs)) != len(advs):
+        raise UsageError(f"--adversary: {', '.join(advs)} names one twice")
+    canon = _grid(base, grid, settings)
+    _check_size(len(seeds), len(advs), canon, len(ctrls))
+    tasks = _tasks(base, seeds, ctrls, advs, canon, keep, None)
+    return Plan(base.name, list(canon), canon, advs, list(seeds), ",".join(ctrls), tasks,
+                ctrls, LANE_CHANGE)
 
 
 def _controllers(controller: str | Sequence[str]) -> list[str]:

@@ -11,7 +11,7 @@ import math
 from pathlib import Path
 
 from scripts.sweep.plan import Plan
-from scripts.sweep.schema import VERDICT_COLUMNS, cell
+from scripts.sweep.schema import LANE_CHANGE, VERDICT_COLUMNS, cell
 from scripts.sweep.stats import (
     count,
     group_stats,
@@ -20,6 +20,7 @@ from scripts.sweep.stats import (
     is_safe,
     latency_by_label,
     num,
+    steps_of,
 )
 
 #: The columns of ``groups.csv`` after the group's controller, adversary and grid point.
@@ -28,6 +29,10 @@ GROUP_COLUMNS = ("episodes", "failed", "completed", "safe", "safety_rate", "coll
                  "fallback_episodes", "infeasible_starts", "not_reproducible",
                  "clock_bound_steps", *(f"steps_{v}" for v in VERDICT_COLUMNS), "rho_min",
                  "rho_median", "min_gap", "lat_median", "lat_p95_max")
+#: A lane-change sweep's further columns of ``groups.csv`` (:mod:`scripts.sweep.stats`).
+LANE_CHANGE_GROUP_COLUMNS = ("lane_changed", "lane_changed_in_time", "lane_change_time_median",
+                             "violations", "violation_steps", "assumption_broken_steps",
+                             "min_abs_s1")
 #: How many episodes report.md names per kind of problem (all are in results.csv).
 NAMED = 10
 
@@ -48,6 +53,8 @@ def write_report(plan: Plan, rows: list[dict], out: Path, *, command: str | None
     if command:
         lines += ["```", command, "```", ""]
     lines += _summary(plan, rows, ok) + _table(plan, stats) + _steps_table(plan, stats)
+    if plan.kind == LANE_CHANGE:
+        lines += _lane_change_table(plan, stats)
     lines += _uncertified(plan, ok) + _failures(plan, rows) + _worst(ok)
     if others:
         lines += ["", f"results.csv also holds {others} rows of other configurations "
@@ -68,13 +75,15 @@ def write_report(plan: Plan, rows: list[dict], out: Path, *, command: str | None
 def write_groups(plan: Plan, stats: list[dict], path: Path) -> Path:
     """``groups.csv``: one row per group (controller, adversary, grid point) with the figures
     of :func:`scripts.sweep.stats.group_stats` (empty where there is no completed episode)."""
-    header = ["controller", "adversary", *plan.grid_keys, *GROUP_COLUMNS]
+    cols = (*GROUP_COLUMNS, *LANE_CHANGE_GROUP_COLUMNS) if plan.kind == LANE_CHANGE \
+        else GROUP_COLUMNS
+    header = ["controller", "adversary", *plan.grid_keys, *cols]
     with path.open("w", newline="") as fh:
         wr = csv.writer(fh, lineterminator="\n")
         wr.writerow(header)
         for s in stats:
             wr.writerow([s["controller"], s["adversary_name"], *s["point"].values(),
-                         *(_cell(s[c]) for c in GROUP_COLUMNS)])
+                         *(_cell(s[c]) for c in cols)])
     return path
 
 
@@ -118,9 +127,9 @@ def _rests_on(ok: list[dict]) -> list[str]:
     others rest on."""
     if not ok:
         return ["No completed episode."]
-    steps = sum(count(r, "steps") for r in ok)
+    steps = sum(steps_of(r) for r in ok)
     cert = sum(count(r, "certified_steps") for r in ok)
-    every = sum(count(r, "certified_steps") == count(r, "steps") for r in ok)
+    every = sum(count(r, "certified_steps") == steps_of(r) for r in ok)
     fb = [r for r in ok if count(r, "verdict_fallback")]
     inf = sum(is_infeasible_start(r) for r in ok)
     nrep = sum(not is_reproducible(r) for r in ok)
@@ -173,6 +182,31 @@ def _steps_table(plan: Plan, stats: list[dict]) -> list[str]:
     return lines
 
 
+def _lane_change_table(plan: Plan, stats: list[dict]) -> list[str]:
+    """Per group: the lane change's outcome (:func:`scripts.sweep.stats._lane_change_stats`)."""
+    head = ["adversary" if len(plan.controllers) <= 1 else "controller vs adversary",
+            *plan.grid_keys, "completed", "lane changed", "in time", "time median [s]",
+            "collisions", "violations (states)", "assumption broken steps",
+            "min abs s1 in lane 1 [m]"]
+    lines = ["", "### The lane change", "",
+             "Lane changed: the ego's body wholly in lane 1 at the end, phi held and no "
+             "collision; in time: by change_by; time: when the body was first wholly in lane 1, "
+             "median over the episodes that changed lane. Violations: episodes whose phi "
+             "robustness was negative at some state (and how many states). Assumption broken: "
+             "certified steps whose executed disturbance broke the assumption they were "
+             "certified under (their certificates do not cover what happened).", "",
+             "| " + " | ".join(head) + " |",
+             "|" + "|".join(["---"] * (1 + len(plan.grid_keys)) + ["---:"] * 8) + "|"]
+    for s in stats:
+        cells = [s["adversary"], *s["point"].values(), str(s["completed"]),
+                 str(s["lane_changed"]), str(s["lane_changed_in_time"]),
+                 _fmt(s["lane_change_time_median"]), str(s["collisions"]),
+                 f"{s['violations']} ({s['violation_steps']})",
+                 str(s["assumption_broken_steps"]), _fmt(s["min_abs_s1"])]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
 def _uncertified(plan: Plan, ok: list[dict]) -> list[str]:
     """The completed episodes that started infeasible, had fallback steps or are not
     reproducible, each with what it rests on (the first :data:`NAMED`; all are in
@@ -191,7 +225,7 @@ def _episode(plan: Plan, r: dict) -> str:
     steps rest on."""
     where = ", ".join(f"{k}={r[k]}" for k in plan.grid_keys)
     flags = (["infeasible start"] if is_infeasible_start(r) else []) + [
-        f"{r['certified_steps']} of {r['steps']} steps certified",
+        f"{r['certified_steps']} of {steps_of(r)} steps certified",
         f"{r['verdict_fallback']} fallback"]
     if not is_reproducible(r):
         flags.append(f"not reproducible ({r['clock_bound_steps']} clock-bound steps)")

@@ -83,7 +83,7 @@ def _resume(res: ResultsFile, plan: Plan) -> tuple[list[dict], list]:
 
 
 def _sweep(plan, out, workers, backend, address, progress, command) -> SweepOutcome:
-    res = ResultsFile(out / "results.csv", columns())
+    res = ResultsFile(out / "results.csv", columns(kind=plan.kind))
     keep, todo = _resume(res, plan)
     skipped = len(plan.tasks) - len(todo)
     if skipped and progress:

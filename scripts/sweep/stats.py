@@ -10,7 +10,7 @@ import math
 import statistics
 
 from scripts.sweep.plan import Plan
-from scripts.sweep.schema import VERDICT_COLUMNS
+from scripts.sweep.schema import LANE_CHANGE, VERDICT_COLUMNS
 
 
 def num(row: dict, col: str) -> float:
@@ -23,6 +23,12 @@ def count(row: dict, col: str) -> int:
     """An integer cell of a row (0 when empty)."""
     v = row.get(col, "")
     return int(v) if v not in ("", None) else 0
+
+
+def steps_of(row: dict) -> int:
+    """The steps an episode ran (a lane-change row's ``steps_run``: its ``steps`` is the
+    setting)."""
+    return count(row, "steps_run" if "steps_run" in row else "steps")
 
 
 def is_safe(row: dict) -> bool:
@@ -59,9 +65,10 @@ def group_stats(plan: Plan, rows: list[dict]) -> list[dict]:
 def _stats(plan: Plan, ctrl: str, adv: str, point: list[str], rs: list[dict]) -> dict:
     ok = [r for r in rs if r["status"] == "ok"]
     rho = [num(r, "robustness") for r in ok]
-    steps = sum(count(r, "steps") for r in ok)
+    steps = sum(steps_of(r) for r in ok)
     certified = sum(count(r, "certified_steps") for r in ok)
-    return {
+    extra = _lane_change_stats(ok) if plan.kind == LANE_CHANGE else {}
+    return {**extra,
         "adversary": plan.label(ctrl, adv), "controller": ctrl, "adversary_name": adv,
         "point": dict(zip(plan.grid_keys, point, strict=True)),
         "episodes": len(rs), "failed": len(rs) - len(ok), "completed": len(ok),
@@ -83,6 +90,26 @@ def _stats(plan: Plan, ctrl: str, adv: str, point: list[str], rs: list[dict]) ->
         "lat_median": statistics.median(num(r, "latency_median_ms") for r in ok)
         if ok else math.nan,
         "lat_p95_max": max(num(r, "latency_p95_ms") for r in ok) if ok else math.nan,
+    }
+
+
+def _lane_change_stats(ok: list[dict]) -> dict:
+    """A lane-change group's outcome figures: the episodes that changed lane (and by
+    ``change_by``), the median time of the change [s] over those that did, the episodes whose
+    ``phi`` was violated at some state and how many states, the certified steps whose
+    executed disturbance broke their assumption, the least ``|s1|`` while overlapping
+    lane 1."""
+    times = [num(r, "lane_change_time") for r in ok if r["lane_change_time"] != ""
+             and r["lane_changed"] == "True"]
+    s1 = [num(r, "min_abs_s1") for r in ok if r["min_abs_s1"] != ""]
+    return {
+        "lane_changed": sum(r["lane_changed"] == "True" for r in ok),
+        "lane_changed_in_time": sum(r["lane_changed_in_time"] == "True" for r in ok),
+        "lane_change_time_median": statistics.median(times) if times else math.nan,
+        "violations": sum(count(r, "violation_steps") > 0 for r in ok),
+        "violation_steps": sum(count(r, "violation_steps") for r in ok),
+        "assumption_broken_steps": sum(count(r, "assumption_broken_steps") for r in ok),
+        "min_abs_s1": min(s1) if s1 else math.nan,
     }
 
 

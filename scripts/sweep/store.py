@@ -12,7 +12,13 @@ from pathlib import Path
 
 from scripts.checks import MAX_SEED, UsageError
 from scripts.sweep.plan import Plan
-from scripts.sweep.schema import BOOL_COLUMNS, INT_COLUMNS, SUMMARY_COLUMNS, episode_key
+from scripts.sweep.schema import (
+    NULLABLE_COLUMNS,
+    episode_key,
+    kind_of,
+    summary_columns,
+    typed_columns,
+)
 
 
 class ResultsFile:
@@ -77,15 +83,19 @@ class ResultsFile:
 def valid_ok_row(row: dict[str, str]) -> bool:
     """Every cell of an "ok" row parses as its column's type (a seed, booleans, counts,
     numbers), so a report over it cannot crash on a corrupted cell."""
+    kind = kind_of(row)
+    bools, ints = typed_columns(kind)
     try:
         if not 0 <= int(row["seed"]) <= MAX_SEED:
             return False
-        for c in SUMMARY_COLUMNS:
+        for c in summary_columns(kind):
             v = row[c]
-            if c in BOOL_COLUMNS:
+            if v == "" and c in NULLABLE_COLUMNS:
+                continue
+            if c in bools:
                 if v not in ("True", "False"):
                     return False
-            elif c in INT_COLUMNS:
+            elif c in ints:
                 if int(v) < 0:
                     return False
             else:

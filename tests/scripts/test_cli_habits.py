@@ -144,15 +144,19 @@ def test_a_render_prints_no_xdg_runtime_dir_message(monkeypatch, capfd):
     assert os.environ.get("SDL_VIDEODRIVER") == "offscreen"
 
 
-def test_lane_change_is_listed_and_a_sweep_of_it_is_refused_plainly(capsys):
-    """``rhsim list`` names the lane-change scenario and its gym id; ``rhsim sweep
-    lane-change`` is a one-line usage error (exit 2) saying where its figures come from."""
+def test_lane_change_is_listed_as_swept_and_a_bad_sweep_of_it_is_refused_plainly(capsys,
+                                                                                 tmp_path):
+    """``rhsim list`` names the lane-change scenario (run, swept, audited) and its gym id;
+    ``rhsim sweep lane-change`` with a controller it cannot take is a one-line usage error
+    (exit 2) naming the ones it can (its sweeps: tests/scripts/test_sweep_lane_change.py)."""
     from scripts.cli import main
 
     assert main(["list", "scenarios"]) == 0
-    assert "lane-change" in capsys.readouterr().out
+    line = next(x for x in capsys.readouterr().out.splitlines() if "lane-change" in x)
+    assert "sweep" in line and "not swept" not in line and "gap-closer" in line
     assert main(["list", "envs"]) == 0
     assert "rhsim/LaneChange-v0" in capsys.readouterr().out
-    assert main(["sweep", "lane-change", "--seeds", "1"]) == 2
+    assert main(["sweep", "lane-change", "--seeds", "1", "--controller", "user.py:C",
+                 "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
-    assert "scripts.bench.lane_change" in err and "Traceback" not in err
+    assert "known: rhc, idm" in err and "Traceback" not in err and len(err.splitlines()) == 1
