@@ -35,6 +35,14 @@ may be transient: a killed worker, a timeout); a deterministic failure simply fa
 its row is replaced. A truncated last line (a sweep killed mid-write) is dropped. A
 ``results.csv`` whose columns differ (another version of rhsim) is refused with a message.
 
+The lane change (``rhsim sweep lane-change``, :mod:`scenarios.lanechange`: its own episode)
+is a sweep of its own kind (``Plan.kind``): its settings (the fields of
+:class:`~scenarios.lanechange.LaneChange`) and its summary columns
+(:data:`scripts.sweep.schema.LANE_CHANGE_SUMMARY_COLUMNS`: ``steps_run``, ``lane_changed``,
+``lane_change_time``, ``violation_steps``, ``assumption_broken_steps``, ...), its car-1
+adversaries, the controllers ``rhc`` and ``idm`` (IDM+MOBIL); report.md adds a table "The
+lane change" and groups.csv its columns. A car-following sweep's columns are unchanged.
+
 Controllers. ``--controller rhc,idm`` (or a user's ``module:attr``) runs every episode once
 per controller; the report and plots then group by controller and adversary.
 

@@ -69,7 +69,7 @@ class Task:
     """One episode to run: everything :func:`scripts.sweep.episode.run_one` needs
     (picklable)."""
 
-    scenario: object  # scenarios.library.Scenario, with the adversary, grid point and --set
+    scenario: object  # a Scenario (or a LaneChange), with the adversary, grid point and --set
     seed: int
     controller: str
     params: dict  # the key columns and every setting (canonical text)
