@@ -356,7 +356,8 @@ def audit_run(run_dir: str | Path, *, strict: bool = False) -> AuditReport:
     if summary.get("kind") == "lane-change":  # its own model and files (scripts.audit_lateral)
         from scripts.audit_lateral import audit_lane_change
         return audit_lane_change(run_dir, summary, AuditReport(), _proof, parse_rational,
-                                 (_check_tree, _tree_of))
+                                 (_check_tree, _tree_of),
+                                 (_inferred, _covered, say_broken, assumption_on_trace))
     traj = _read_trajectory(run_dir / "trajectory.csv")
     kind = _controller_kind(traj.verdicts, run_dir / "trajectory.csv")
     cert_path = run_dir / "certificates.jsonl"

@@ -18,7 +18,7 @@ spec); then:
    planned input is exactly the applied one, and :func:`synth.exact.certify` (or
    :func:`synth.exact.certify_affine` for a reactive step, its move recomputed) proves it on
    the window rebuilt by :func:`mpc.spec.window_problem`, not vacuously. As in
-   :mod:`scripts.audit` (its :func:`~scripts.audit._covered`, reused): the window's
+   :mod:`scripts.audit` (its :func:`~scripts.audit._covered`, reused: passed in): the window's
    assumption must admit a disturbance ball of radius ``ASSUME_WIDTH``
    (:func:`synth.admitted.admits_ball`, not nearly vacuous), and the record's
    ``assumption_held`` must be the exact answer for the executed disturbance (the loop's
@@ -47,15 +47,19 @@ TOL = Fraction(1, 10**9)
 
 
 def audit_lane_change(run_dir: Path, summary: dict, report, proof, parse_rational,
-                      check_tree):
+                      check_tree, coverage):
     """Audit the lane-change run in ``run_dir`` into ``report`` (a
     :class:`scripts.audit.AuditReport`), with :mod:`scripts.audit`'s exact-proof check
     ``proof``, its rational reader and its path-by-path tree check and tree reader
-    ``check_tree = (check, read)`` (passed in; the width and ``assumption_held`` checks,
-    :func:`scripts.audit._covered`, are imported where used)."""
+    ``check_tree = (check, read)``, and its coverage checks ``coverage = (inferred, covered,
+    say_broken, assumption_on_trace)`` (:func:`scripts.audit._inferred`, ``_covered``,
+    ``say_broken``, ``assumption_on_trace``: the estimator replay, the width and
+    ``assumption_held`` of a certified step, the NOT COVERED lines) -- passed in: this module
+    does not import it back."""
     from mpc.records import CERTIFIED
     from scenarios.lanechange import LaneChange, LaneChangeResult, robustness_per_step
-    from scripts.audit import assumption_on_trace
+
+    assumption_on_trace = coverage[3]
 
     run_dir = Path(run_dir)
     cfg = dict(summary["config"])
@@ -75,7 +79,7 @@ def audit_lane_change(run_dir: Path, summary: dict, report, proof, parse_rationa
         certs = [json.loads(line) for line in
                  (run_dir / "certificates.jsonl").read_text().splitlines() if line.strip()]
         _certificates(report, sc, states, u, certs, verdicts, CERTIFIED, proof,
-                      parse_rational, check_tree)
+                      parse_rational, check_tree, coverage[:3])
         if len(u):
             assume = sc.spec().assume
             assumption_on_trace(report, assume, robustness_per_step(sc, states, u, w, assume),
@@ -171,14 +175,14 @@ def _transitions(report, sc, states, u, w, collided: bool, baseline: bool) -> in
 
 
 def _certificates(report, sc, states, u, certs, verdicts, certified, _proof,
-                  parse_rational, check_tree) -> None:
+                  parse_rational, check_tree, coverage) -> None:
     from mpc.plans import Plans
     from mpc.spec import window_problem
-    from scripts.audit import _covered, _inferred, say_broken
     from synth.exact import certify, certify_affine, exact_value
 
     spec, system = sc.spec(), sc.system()
     plans = Plans(system, spec)
+    _inferred, _covered, say_broken = coverage
     seen = _inferred(system, spec, states, u)  # what the loop's estimator read, step by step
     broken = []
     if len(certs) != len(u):

@@ -117,5 +117,20 @@ def _g(x) -> str:
     return "?" if x is None else f"{float(x):g}"
 
 
-__all__ = ["KIND", "KINDS", "conclusion", "explain_start", "failure_text", "safe_action_text",
-           "tier_lines"]
+__all__ = ["KIND", "KINDS", "conclusion", "explain_start", "failure_text", "not_covered_line",
+           "safe_action_text", "tier_lines"]
+
+
+def not_covered_line(steps: list[int]) -> str:
+    """The summary's line for the certified steps whose executed disturbance broke the
+    assumption they were certified under (``summary.json``'s ``assumption_broken_steps``,
+    from the records' ``assumption_held``): their certificates do not cover what happened
+    (docs/design.md, 'Meaningful certificates'). The car-following summary's
+    (:func:`scripts.cli.run.format_summary`) and the lane change's
+    (:mod:`scripts.cli.lane_change`)."""
+    shown = ", ".join(str(k) for k in steps[:10])
+    more = f" and {len(steps) - 10} more" if len(steps) > 10 else ""
+    return (f"NOT COVERED {len(steps)} certified step{'s' if len(steps) != 1 else ''} "
+            f"({shown}{more}): the executed disturbance broke the assumption "
+            f"{'they were' if len(steps) != 1 else 'it was'} certified under "
+            "(assumption_held false in certificates.jsonl)")

@@ -45,7 +45,7 @@ def cmd_run_lane_change(args, _out_dir, parse_settings, _finite) -> int:
               + ", ".join(f"{k} {n}" for k, n in v.items())
               + f"; latency median {summary['step_latency_ms']['median']:.0f} ms -> {final}")
         if summary.get("assumption_broken_steps"):
-            from scripts.cli.run import not_covered_line  # loaded: it called this
+            from scripts.cli.explain import not_covered_line
 
             print(f"  {not_covered_line(summary['assumption_broken_steps'])}")
     return 0

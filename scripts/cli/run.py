@@ -515,6 +515,8 @@ def format_summary(s: dict, out: Path, files: list[str],
         if not s.get("reproducible", True):
             lines.append(f"  WARNING     {s.get('reproducibility')}")
         if s.get("assumption_broken_steps"):
+            from scripts.cli.explain import not_covered_line
+
             lines.append(f"  {not_covered_line(s['assumption_broken_steps'])}")
     lat = s["step_latency_ms"]
     lines.append(f"  latency     median {lat['median']:.1f} ms, p95 {lat['p95']:.1f} ms, "
@@ -522,16 +524,3 @@ def format_summary(s: dict, out: Path, files: list[str],
     lines.append(f"  files       {out}/  ({', '.join(files)})")
     return "\n".join(lines)
 
-
-def not_covered_line(steps: list[int]) -> str:
-    """The summary's line for the certified steps whose executed disturbance broke the
-    assumption they were certified under (``summary.json``'s ``assumption_broken_steps``,
-    from the records' ``assumption_held``): their certificates do not cover what happened
-    (docs/design.md, 'Meaningful certificates'). Also the lane change's
-    (:mod:`scripts.cli.lane_change`)."""
-    shown = ", ".join(str(k) for k in steps[:10])
-    more = f" and {len(steps) - 10} more" if len(steps) > 10 else ""
-    return (f"NOT COVERED {len(steps)} certified step{'s' if len(steps) != 1 else ''} "
-            f"({shown}{more}): the executed disturbance broke the assumption "
-            f"{'they were' if len(steps) != 1 else 'it was'} certified under "
-            "(assumption_held false in certificates.jsonl)")
