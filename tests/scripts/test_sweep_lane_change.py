@@ -6,6 +6,7 @@ sweep's columns unchanged (its results.csv still resumes). Episodes are 2 steps 
 from __future__ import annotations
 
 import csv
+from pathlib import Path
 
 import pytest
 
@@ -37,7 +38,7 @@ def lc_sweep(tmp_path_factory):
     out = tmp_path_factory.mktemp("lcsweep") / "out"
     argv = ["sweep", "lane-change", "--seeds", "0:2", "--adversary", "gap-closer,hard-brake",
             "--controller", "rhc,idm", "--steps", "2", "--workers", "1", "--out", str(out),
-            "--quiet"]
+            "--quiet", "--keep-trajectories"]
     assert main(argv) == 0
     return out, argv
 
@@ -127,3 +128,33 @@ def test_car_following_columns_unchanged_and_kinds_not_mixed(lc_sweep, capsys):
             "--workers", "1", "--out", str(out), "--quiet"]
     assert main(argv) == 2  # a lane-change results.csv is not a follow sweep's
     assert "holds another sweep" in capsys.readouterr().err
+
+
+def test_kept_episodes_audit_and_a_corrupted_row_is_rerun(lc_sweep, tmp_path, capsys):
+    """A kept rhc episode passes `rhsim audit` and its summary is the row's; a copy of the
+    sweep with one row's cell corrupted re-runs that episode only."""
+    import json
+    import shutil
+
+    from scripts.audit import audit_run
+
+    out, argv = lc_sweep
+    rows = read(out / "results.csv")
+    r = next(r for r in rows if r["controller"] == "rhc" and r["adversary"] == "hard-brake")
+    report = audit_run(r["trajectory"])
+    assert report.ok, report.lines()
+    s = json.loads((Path(r["trajectory"]) / "summary.json").read_text())
+    assert r["robustness"] == repr(s["robustness"]) and r["certified_steps"] == \
+        str(s["certified_steps"])
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy, ignore=shutil.ignore_patterns("episodes", ".sweep.lock"))
+    text = (copy / "results.csv").read_text().splitlines()
+    header = text[0].split(",")
+    cells = text[1].split(",")
+    cells[header.index("violation_steps")] = "x"
+    (copy / "results.csv").write_text("\n".join([text[0], ",".join(cells), *text[2:]]) + "\n")
+    again = [a for a in argv if a != "--keep-trajectories"]
+    again[again.index("--out") + 1] = str(copy)
+    assert main(again) == 0
+    assert "8 episodes: 1 run, 7 already done" in capsys.readouterr().out
+    assert read(copy / "results.csv")[0]["violation_steps"] == rows[0]["violation_steps"]
