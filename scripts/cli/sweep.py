@@ -107,14 +107,10 @@ def default_out(scenario: str) -> str:
 
 
 def cmd_sweep(args) -> int:
-    from scenarios.lanechange import is_lane_change
     from scripts import checks
     from scripts.sweep.plan import make_plan, parse_assignments, parse_seeds
     from scripts.sweep.runner import run_sweep
 
-    if is_lane_change(str(args.scenario)) and args.user_timeout is not None:
-        raise UsageError("--user-timeout: lane-change takes no user code (controllers rhc, "
-                         "idm; its own adversaries)")
     advs, grid = _adversaries(args.adversary), _grid(args.grid)
     out_text = args.out if args.out is not None else default_out(args.scenario)
     keep = Path(out_text) / "episodes" if args.keep_trajectories else None

@@ -135,6 +135,9 @@ def make_plan(scenario_name: str, *, seeds: Sequence[int], adversaries: Sequence
     if user_timeout is not None:
         user_timeout = check_user_timeout(user_timeout)
     if is_lane_change(str(scenario_name)):
+        if user_timeout is not None:
+            raise UsageError("--user-timeout: lane-change takes no user code (controllers "
+                             "rhc, idm; its own adversaries)")
         return _lane_change_plan(scenario_name, seeds, adversaries, grid, settings,
                                  controller, keep)
     ctrls = _controllers(controller)
