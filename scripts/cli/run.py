@@ -514,8 +514,13 @@ def format_summary(s: dict, out: Path, files: list[str],
                      f"(re-check with `rhsim audit {out}`)")
         if not s.get("reproducible", True):
             lines.append(f"  WARNING     {s.get('reproducibility')}")
+        if s.get("assumption_broken_steps"):
+            from scripts.cli.explain import not_covered_line
+
+            lines.append(f"  {not_covered_line(s['assumption_broken_steps'])}")
     lat = s["step_latency_ms"]
     lines.append(f"  latency     median {lat['median']:.1f} ms, p95 {lat['p95']:.1f} ms, "
                  f"max {lat['max']:.1f} ms per step  ({s.get('oracle_calls', 0)} oracle calls)")
     lines.append(f"  files       {out}/  ({', '.join(files)})")
     return "\n".join(lines)
+
