@@ -50,7 +50,7 @@ def summary_cells(s: dict, wall_s: float, clock_bound_steps: int) -> dict:
     lat, verdicts = s["step_latency_ms"], s["verdicts"]
     return {
         "collided": s["collided"], "min_gap": s["min_gap"], "robustness": s["robustness"],
-        "satisfied": s["satisfied"], "steps": s["steps"], "feasible_start": s["feasible_start"],
+        "satisfied": s["satisfied"], "steps_run": s["steps"], "feasible_start": s["feasible_start"],
         "latency_median_ms": lat["median"], "latency_p95_ms": lat["p95"],
         "latency_max_ms": lat["max"],
         **{f"verdict_{v}": verdicts.get(v, 0) for v in VERDICT_COLUMNS},

@@ -18,14 +18,14 @@ VERDICT_COLUMNS = ("dominant", "reactive", "shifted", "fallback", "idm", "user")
 controllers."""
 KEY_COLUMNS = ("scenario", "seed", "adversary", "controller")
 SUMMARY_COLUMNS = (
-    "collided", "min_gap", "robustness", "satisfied", "steps", "feasible_start",
+    "collided", "min_gap", "robustness", "satisfied", "steps_run", "feasible_start",
     "latency_median_ms", "latency_p95_ms", "latency_max_ms",
     *(f"verdict_{v}" for v in VERDICT_COLUMNS),
     "certified_steps", "reproducible", "clock_bound_steps",
     "oracle_calls", "final_speed", "mean_speed", "wall_s",
 )
 BOOL_COLUMNS = ("collided", "satisfied", "feasible_start", "reproducible")
-INT_COLUMNS = ("steps", "oracle_calls", "certified_steps", "clock_bound_steps",
+INT_COLUMNS = ("steps_run", "oracle_calls", "certified_steps", "clock_bound_steps",
                *(f"verdict_{v}" for v in VERDICT_COLUMNS))
 TIMING_COLUMNS = ("latency_median_ms", "latency_p95_ms", "latency_max_ms", "wall_s")
 """Columns that depend on the machine and its load, not on (config, seed)."""
@@ -51,7 +51,7 @@ assumption (``assumption_held`` false)."""
 NULLABLE_COLUMNS = ("lane_change_time", "min_abs_s1")
 """Summary cells that are empty in an ``ok`` row when there is nothing to measure."""
 LANE_CHANGE_BOOL_COLUMNS = (*BOOL_COLUMNS, "lane_changed", "lane_changed_in_time")
-LANE_CHANGE_INT_COLUMNS = (*(c for c in INT_COLUMNS if c != "steps"), "steps_run",
+LANE_CHANGE_INT_COLUMNS = (*INT_COLUMNS,
                            "final_lane", "violation_steps", "assumption_broken_steps")
 
 

@@ -145,6 +145,22 @@ def test_resume_runs_only_the_missing_episodes(tmp_path, monkeypatch):
     assert (res.ran, res.skipped, ran) == (0, 6, [])
 
 
+def test_another_steps_setting_is_another_episode(tmp_path):
+    """``steps`` is a setting (in the resume key); the steps an episode ran are its own
+    column ``steps_run``: a sweep with --steps 3 into a --steps 2 folder runs the 3-step
+    episodes instead of reusing the 2-step rows."""
+    def plan(steps):
+        return sweep.make_plan("follow", seeds=[0], adversaries=["hard-brake"],
+                               controller="idm", settings={"steps": str(steps)})
+
+    out = tmp_path / "st"
+    assert sweep.run_sweep(plan(2), out, progress=False).ran == 1
+    res = sweep.run_sweep(plan(3), out, progress=False)
+    assert (res.ran, res.skipped) == (1, 0)
+    rows = read_rows(out)
+    assert sorted((r["steps"], r["steps_run"]) for r in rows) == [("2", "2"), ("3", "3")]
+
+
 def test_a_changed_set_is_not_silently_skipped(tmp_path, capsys):
     out = run(tmp_path, "cfg")
     assert len(read_rows(out)) == 4
@@ -294,7 +310,7 @@ def test_report_counts_certified_fallback_infeasible_and_non_reproducible(tmp_pa
 
     # the counts, from the rows, per group and in all
     def counts(rs):
-        return {"steps": sum(int(r["steps"]) for r in rs),
+        return {"steps": sum(int(r["steps_run"]) for r in rs),
                 "certified": sum(int(r["certified_steps"]) for r in rs),
                 "fallback": sum(int(r["verdict_fallback"]) for r in rs),
                 "fallback_eps": sum(r["verdict_fallback"] != "0" for r in rs),

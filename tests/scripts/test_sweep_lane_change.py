@@ -22,7 +22,7 @@ GAP_COLUMNS = (
     "assume_margin,v_max,v_target,v_cap,terminal_margin,terminal_set,horizon,eps,budget,"
     "max_calls,method,reactive,reactive_depth,adversary_start,cut_in_time,cut_in_offset,"
     "cut_in_window,plant,guarantee,assume,objective,status,error,trajectory,collided,min_gap,"
-    "robustness,satisfied,steps,feasible_start,latency_median_ms,latency_p95_ms,"
+    "robustness,satisfied,steps_run,feasible_start,latency_median_ms,latency_p95_ms,"
     "latency_max_ms,verdict_dominant,verdict_reactive,verdict_shifted,verdict_fallback,"
     "verdict_idm,verdict_user,certified_steps,reproducible,clock_bound_steps,oracle_calls,"
     "final_speed,mean_speed,wall_s").split(",")
