@@ -55,10 +55,21 @@ from synth.systems import LinearSystem
 from .config import ADMIT_TOL, RHCConfig
 from .estimator import MODEL_TOL, Estimator, Window
 from .plans import Plans
-from .records import CERTIFIED, VERDICTS, Certificate, Decision, Failed, Failure, StepRecord
+from .records import (
+    CERTIFIED,
+    VERDICTS,
+    Certificate,
+    Compared,
+    Decision,
+    Failed,
+    Failure,
+    StepRecord,
+)
 from .spec import Spec, window_problem
+from .strategy import nominal_cost
 from .tiers.base import Memory, Step, Won
 from .tiers.order import tier_order
+from .tiers.reactive import SearchTier
 
 
 @dataclass
@@ -122,6 +133,8 @@ class RecedingHorizon:
             outcome = tier.run(step)
             step.failures.extend(outcome.failures)
             if outcome.won is not None:
+                if tier.decision == Decision.DOMINANT and self._compares(step):
+                    return self._choose(step, outcome.won)
                 return self._finish(step, tier.decision, outcome.won)
         raise InternalError("the tier order ends without a tier that always wins (fallback)")
 
@@ -137,6 +150,45 @@ class RecedingHorizon:
         if cut:
             self.memory.forget()
         return w
+
+    def _compares(self, step: Step) -> bool:
+        """Whether a certified open-loop plan is weighed against the reactive search's
+        strategies: with an objective and trees allowed (``reactive_depth >= 1``; docs/
+        design.md, section 'Choosing between a plan and a strategy')."""
+        return (step.problem.objective is not None and self.config.reactive
+                and self.config.reactive_depth >= 1)
+
+    def _choose(self, step: Step, plan: Won) -> tuple[np.ndarray, StepRecord]:
+        """The open-loop tier's certified ``plan`` against the reactive search's certified
+        strategies (each depth ``0 .. reactive_depth`` the step's clock still allows), by
+        the objective's exact value along the nominal run; the cheapest is applied, the plan
+        on a tie (it comes first). Every candidate is certified before it is weighed, so the
+        applied one is as certified as the first tier's winner would be."""
+        search = next(t for t in self.tiers if isinstance(t, SearchTier))
+        rival = search.rival(step, self._warm(step, plan))
+        step.failures.extend(rival.failures)
+        problem = step.problem
+        pool = [(Decision.DOMINANT, plan, None,
+                 problem.objective.evaluate(problem, plan.certificate.controls))]
+        if rival.won is not None:
+            pool.append((Decision.REACTIVE, rival.won, rival.won.certificate.depth,
+                         nominal_cost(problem, rival.won.played)))
+        best = min(range(len(pool)), key=lambda i: pool[i][3])  # the first of the cheapest
+        decision, won, _, _ = pool[best]
+        u, record = self._finish(step, decision, won)
+        record.compared = tuple(Compared(d, w.candidate, depth, cost, i == best)
+                                for i, (d, w, depth, cost) in enumerate(pool))
+        return u, record
+
+    def _warm(self, step: Step, plan: Won) -> list:
+        """Full-window rows that warm-start the branch plans' nominal half: the goal
+        (``Spec.preferred``) over the whole window, its first input then the safe maneuver,
+        and the certified plan (which wins every half)."""
+        out, H, plans = [], self.config.horizon, self.plans
+        if self.spec.preferred is not None:
+            goal = plans.clip(self.spec.preferred(step.x, H))
+            out += [step.full(goal), step.full(plans.then_safe(step.x, goal[0], H))]
+        return [*out, [tuple(r) for r in plan.certificate.controls]]
 
     def _narrow(self, step: Step) -> str | None:
         """Why the step's window is nearly vacuous -- its assumption admits no ball of

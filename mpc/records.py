@@ -69,6 +69,7 @@ class Candidate(StrEnum):
     FEEDBACK = "feedback law"     # reactive: Spec.feedback on every planned row
     AFFINE = "affine search"      # reactive: solve_affine's strategy
     OPTIMAL_STRATEGY = "objective-best strategy"  # reactive: Spec.objective minimized
+    BRANCH_PLANS = "branch plans"  # reactive: a depth-1 tree of two plans (robust_plan each)
     SHIFTED = "shifted plan"      # shifted: the previous plan shifted, re-verified
     SAFE_ACTION = "safe action"   # fallback: Spec.safe_action, uncertified
 
@@ -149,6 +150,25 @@ class Certificate:
         }
 
 
+@dataclass(frozen=True)
+class Compared:
+    """One certified candidate a step compared by the objective (docs/design.md, section
+    'Choosing between a plan and a strategy'): its ``tier`` and ``candidate``, the
+    strategy's ``depth`` (``None`` for a plan), its exact ``cost`` along the nominal run
+    (:meth:`synth.objective.Objective.evaluate`; for a strategy the path the nominal
+    disturbances take, :func:`mpc.strategy.nominal_cost`) and whether it was ``applied``."""
+
+    tier: Decision
+    candidate: Candidate
+    depth: int | None
+    cost: Fraction
+    applied: bool
+
+    def to_json(self) -> dict:
+        return {"tier": str(self.tier), "candidate": str(self.candidate), "depth": self.depth,
+                "cost": str(self.cost), "cost_float": float(self.cost), "applied": self.applied}
+
+
 @dataclass
 class StepRecord:
     """One control step: which option was used, at what cost, with what plan and proof.
@@ -166,7 +186,12 @@ class StepRecord:
     certified under (some continuation of it meets the window's assumption:
     :func:`synth.admitted.admits_prefix`). ``False`` means the certificate does not cover what
     happened; ``None``: not certified, not yet observed (the last step), the model did not
-    explain the step (a history cut) or the check was undecided."""
+    explain the step (a history cut) or the check was undecided.
+
+    ``compared`` (empty unless the step compared: an objective, ``reactive_depth >= 1`` and
+    a certified open-loop plan) lists the certified candidates weighed by the objective,
+    the open-loop plan first, each with its exact nominal cost (:class:`Compared`); the
+    reactive search's failed attempts of such a step are in ``tiers`` too."""
 
     k: int
     u: np.ndarray
@@ -180,7 +205,8 @@ class StepRecord:
     clock_bound: bool = False
     candidate: Candidate | None = None
     assumption_held: bool | None = None
+    compared: tuple[Compared, ...] = ()
 
 
-__all__ = ["CERTIFIED", "VERDICTS", "Candidate", "Certificate", "Decision", "Failed", "Failure",
-           "StepRecord"]
+__all__ = ["CERTIFIED", "VERDICTS", "Candidate", "Certificate", "Compared", "Decision", "Failed",
+           "Failure", "StepRecord"]

@@ -360,6 +360,32 @@ def tree_plan(tree: DecisionTree, past_w, horizon: int) -> np.ndarray:
     return np.array(rows, float)
 
 
+def nominal_controls(problem, played: Played) -> list[list[Fraction]]:
+    """The inputs a certified strategy plays over the window ``problem`` along the nominal
+    run of its objective (:meth:`synth.objective.Objective.nominal_disturbances`: each free
+    disturbance at its set's midpoint unless ``nominal`` says otherwise; the executed steps
+    at their recorded values), exactly: ``u_t = v_t + K_t . w_<t`` for a chain, and for a
+    tree the nodes the nominal disturbances select (:meth:`synth.trees.DecisionTree.policy`:
+    closed cells, the first listed on a shared boundary -- the branch the tree itself takes
+    when that disturbance is observed)."""
+    w = problem.objective.nominal_disturbances(problem)
+    if played.tree is not None:
+        return [list(played.tree.policy(w[:t])) for t in range(problem.horizon)]
+    flat = [x for row in w for x in row]
+    n_w = problem.n_w
+    return [[vi + sum((g * x for g, x in zip(Ki, flat[:t * n_w], strict=True)), Fraction(0))
+             for vi, Ki in zip(played.v[t], played.K[t], strict=True)]
+            for t in range(problem.horizon)]
+
+
+def nominal_cost(problem, played: Played) -> Fraction:
+    """The exact objective of a certified strategy along its nominal run
+    (:func:`nominal_controls`, :meth:`synth.objective.Objective.evaluate`): the value the
+    loop compares with an open-loop plan's (docs/design.md, section 'Choosing between a
+    plan and a strategy')."""
+    return problem.objective.evaluate(problem, nominal_controls(problem, played))
+
+
 @dataclass(frozen=True)
 class Rejected:
     """Why a strategy was not certified: :class:`~mpc.tiers.base.Failure` and the text."""
@@ -421,5 +447,5 @@ def fmt(row: Sequence[Fraction]) -> str:
 
 
 __all__ = ["Played", "Rejected", "branch_rows", "certify_strategy", "certify_tree", "chain_rows",
-           "check_tree", "continuation", "fixed_rows", "path_problem", "tree_depth", "tree_json",
-           "tree_move", "tree_plan", "with_feedback"]
+           "check_tree", "continuation", "fixed_rows", "nominal_controls", "nominal_cost",
+           "path_problem", "tree_depth", "tree_json", "tree_move", "tree_plan", "with_feedback"]

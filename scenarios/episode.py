@@ -350,11 +350,15 @@ def _result(scenario, seed, controller, adv_name, phi, log: _Log) -> EpisodeResu
 
 
 def step_json(r) -> dict:
-    """One :class:`mpc.loop.StepRecord` as a JSON line of ``certificates.jsonl``."""
-    return {"k": r.k, "verdict": r.verdict, "u": [float(v) for v in r.u],
-            "tiers": r.tiers, "clock_bound": r.clock_bound,
-            "assumption_held": r.assumption_held,
-            "certificate": None if r.certificate is None else r.certificate.to_json()}
+    """One :class:`mpc.loop.StepRecord` as a JSON line of ``certificates.jsonl`` (with
+    ``compared`` only for a step that weighed candidates by the objective)."""
+    out = {"k": r.k, "verdict": r.verdict, "u": [float(v) for v in r.u],
+           "tiers": r.tiers, "clock_bound": r.clock_bound,
+           "assumption_held": r.assumption_held,
+           "certificate": None if r.certificate is None else r.certificate.to_json()}
+    if getattr(r, "compared", ()):
+        out["compared"] = [c.to_json() for c in r.compared]
+    return out
 
 
 def _cell(x):

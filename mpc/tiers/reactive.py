@@ -64,9 +64,11 @@ from collections.abc import Iterable, Iterator
 import numpy as np
 
 import synth
-from synth.linear import robust_affine
+from synth.exact import exact_value
+from synth.linear import robust_affine, robust_plan
 from synth.results import GameKind
 from synth.solvers import registry
+from synth.solvers.affine_tree import AffineEncoder
 from synth.solvers.base import Offer
 from synth.systems import Box, single_value
 
@@ -140,19 +142,36 @@ class SearchTier:
 
     def run(self, step: Step) -> Outcome:
         failures: list[Failed] = []
-        for depth in range(self.max_depth + 1):
-            if step.left() <= 0:
-                what = "no time left" if depth == 0 else f"no time left for depth {depth}"
-                failures.append(Failed(self.decision, Failure.TIME, what,
-                                       label=_label(depth) if depth else ""))
-                break
-            if depth > splittable(step.problem):
-                break  # no coordinate left to split: T_depth is T_(depth-1)
-            out = self._solve(step, depth)
+        for out in self._depths(step):
             failures += out.failures
             if out.won is not None:
                 return Outcome(tuple(failures), out.won)
         return Outcome(tuple(failures))
+
+    def rival(self, step: Step, warm: list) -> Outcome:
+        """The reactive candidate the loop weighs against a certified open-loop plan by the
+        objective (:meth:`mpc.loop.RecedingHorizon.act`; docs/design.md, section 'Choosing
+        between a plan and a strategy'): the branch plans (:func:`branch_plans`, two LPs
+        and one exact check, warm-started from the full-window rows ``warm``), else
+        :meth:`run`'s first certified strategy within what is left of the step's clock."""
+        first = branch_plans(step, warm)
+        if first.won is not None:
+            return first
+        rest = self.run(step)
+        return Outcome(first.failures + rest.failures, rest.won)
+
+    def _depths(self, step: Step) -> Iterator[Outcome]:
+        """The outcome of each depth in turn, while the clock lasts and the window has a
+        coordinate left to split."""
+        for depth in range(self.max_depth + 1):
+            if step.left() <= 0:
+                what = "no time left" if depth == 0 else f"no time left for depth {depth}"
+                yield Outcome((Failed(self.decision, Failure.TIME, what,
+                                      label=_label(depth) if depth else ""),))
+                return
+            if depth > splittable(step.problem):
+                return  # no coordinate left to split: T_depth is T_(depth-1)
+            yield self._solve(step, depth)
 
     def _solve(self, step: Step, depth: int) -> Outcome:
         cfg = step.config
@@ -193,7 +212,87 @@ def splittable(problem) -> int:
     return n
 
 
-def certify_tree_attempt(step: Step, tree, label: str) -> Outcome:
+def branch_plans(step: Step, warm: list) -> Outcome:
+    """A tree of ``T_1`` made of two open-loop plans: one first move, then, on each closed
+    half of the current step's first free interval disturbance coordinate (the split of
+    :class:`synth.solvers.affine_tree.AffineEncoder` at depth 1, at its midpoint), a plan
+    for the rest of the window -- "go if the target-lane car did not close the gap, else
+    abort" when that coordinate is its acceleration. The nominal half (the first listed
+    closed cell holding the objective's nominal value, the branch the tree takes when that
+    value is observed) gets :func:`synth.linear.robust_plan`'s objective-best plan over the
+    window restricted to it, from each of the rows ``warm`` (full-window rows, cheapest
+    first) while the clock lasts, as exact rows; its first move, rounded to the applied
+    float, is fixed in the other half, which gets ``robust_plan``'s plan from "that move,
+    then the safe maneuver" (or that maneuver itself). Candidates only: the tree is
+    certified path by path (:func:`certify_tree_attempt`), and its cost is recomputed
+    exactly along the nominal run by the caller (:func:`mpc.strategy.nominal_cost`)."""
+    label = "branch plans"
+    problem, hp, H = step.problem, step.window.hp, step.config.horizon
+    sysm = step.system
+
+    def fail(detail: str) -> Outcome:
+        return Outcome((Failed(Decision.REACTIVE, Failure.NOTHING, detail,
+                               candidate=Candidate.BRANCH_PLANS, label=label),))
+
+    if problem.objective is None or splittable(problem) < 1:
+        return fail("no disturbance coordinate to branch on")
+    enc = AffineEncoder(problem, 1)
+    j = enc.split[0]
+    if j // sysm.n_w != hp:
+        return fail("the current step has no free interval disturbance to branch on")
+    name, mid = sysm.disturbances[j % sysm.n_w], enc.mid[j]
+    cell = problem.set_at(name, hp)
+    nominal = problem.objective.nominal_disturbances(problem)
+    first = 0 if nominal[hp][j % sysm.n_w] <= mid else 1  # lower half listed first
+    halves = (Box(cell.lo, mid), Box(mid, cell.hi))
+    objective = problem.objective  # priced at the whole problem's nominal values
+    if name not in dict(objective.nominal):
+        objective = dataclasses.replace(
+            objective, nominal=(*objective.nominal, (name, nominal[hp][j % sysm.n_w])))
+
+    def half(b: int, fixed=None):
+        bounds = {**problem.step_bounds, (name, hp): halves[b]}
+        bounds.update(fixed or {})
+        out = problem.replace(step_bounds=bounds, objective=objective)
+        if objective.nominal_disturbances(out) != nominal:
+            out = out.replace(objective=problem.objective)  # (a proposal only)
+        return out
+
+    nominal_half, best = half(first), None
+    for rows in warm:
+        if step.left() <= 0:
+            break
+        step.calls += 1
+        plan = robust_plan(nominal_half, rows)
+        if plan is not None:
+            cost = problem.objective.evaluate(problem, plan)
+            if best is None or cost < best[0]:
+                best = (cost, plan)
+    if best is None:
+        return fail("no warm start gives a plan for the nominal half (synth.linear."
+                    "robust_plan)")
+    go = [list(r) for r in best[1]]
+    u0 = step.plans.clip(np.array([[float(c) for c in go[hp]]]))[0]
+    go[hp] = [exact_value(float(c)) for c in u0]
+    fixed = {(n, hp): Box(c, c) for n, c in zip(sysm.inputs, go[hp], strict=True)}
+    abort = [list(r) for r in step.full(step.plans.then_safe(step.x, u0, H))]
+    other = robust_plan(half(1 - first, fixed), abort) if step.left() > 0 else None
+    failures: list[Failed] = []
+    for rest in ([other] if other is not None else []) + [abort]:
+        rows = {first: go, 1 - first: [list(r) for r in rest]}
+        v = [{node: list(rows[node[0] if node else first][t]) for node in enc.nodes[t]}
+             for t in range(enc.H)]
+        K = [{node: [{} for _ in sysm.inputs] for node in enc.nodes[t]} for t in range(enc.H)]
+        out = certify_tree_attempt(step, enc.tree(v, K), label,
+                                   candidate=Candidate.BRANCH_PLANS)
+        failures += out.failures
+        if out.won is not None:
+            return Outcome(tuple(failures), out.won)
+    return Outcome(tuple(failures))
+
+
+def certify_tree_attempt(step: Step, tree, label: str,
+                         candidate: Candidate = Candidate.AFFINE) -> Outcome:
     """A tree of affine nodes from the search, its first move the applied float, certified
     path by path (:func:`mpc.strategy.certify_tree`; one oracle call)."""
     w = step.window
@@ -203,17 +302,17 @@ def certify_tree_attempt(step: Step, tree, label: str) -> Outcome:
                            step.plans.clip, step.verify_timeout)
     except synth.SolverTimeout as exc:
         return Outcome((Failed(Decision.REACTIVE, Failure.of_stop(exc.stop),
-                               f"exact check timed out ({exc})", candidate=Candidate.AFFINE,
+                               f"exact check timed out ({exc})", candidate=candidate,
                                label=label),))
     if isinstance(got, Rejected):
         return Outcome((Failed(Decision.REACTIVE, got.failure, got.detail,
-                               candidate=Candidate.AFFINE, label=label),))
+                               candidate=candidate, label=label),))
     tree, sat = got
     cert = Certificate.of(w.x_start, w.past_u, w.past_w, controls=None,
                           assumption_satisfiable=sat, strategy={"tree": tree_json(tree)},
                           depth=tree_depth(tree))
     plan = tree_plan(tree, w.past_w, step.config.horizon)
-    return Outcome((), Won(Candidate.AFFINE, plan[0].copy(), plan, cert, note=label,
+    return Outcome((), Won(candidate, plan[0].copy(), plan, cert, note=label,
                            played=Played(step.k - w.hp, None, None, tree=tree)))
 
 
@@ -246,4 +345,5 @@ def certify_attempts(step: Step, attempts: Iterable[Attempt]) -> Outcome:
     return Outcome(tuple(failures))
 
 
-__all__ = ["FeedbackTier", "SearchTier", "certify_attempts", "certify_tree_attempt", "splittable"]
+__all__ = ["FeedbackTier", "SearchTier", "branch_plans", "certify_attempts", "certify_tree_attempt",
+           "splittable"]
