@@ -16,6 +16,13 @@ typed outcome (:class:`mpc.tiers.base.Outcome`); the first that wins gives the s
    (:mod:`mpc.tiers.shifted`);
 5. ``"fallback"`` -- ``Spec.safe_action``, uncertified (:mod:`mpc.tiers.fallback`).
 
+With an objective and ``RHCConfig.reactive_depth >= 1`` a certified open-loop plan does not
+win alone: the reactive search's certified rival (:meth:`mpc.tiers.reactive.SearchTier.
+rival`: the branch plans, a depth-1 tree of two plans, else its first certified strategy)
+is weighed against it by the objective's exact value along the nominal run, and the cheaper
+is applied, the plan on a tie (``StepRecord.compared``; docs/design.md, section "Choosing
+between a plan and a strategy").
+
 What is certified is what is executed: the applied float's exact binary value, checked by
 :mod:`synth.exact` (with the non-vacuity check). A window whose assumption admits no ball of
 disturbances of radius ``RHCConfig.assume_width`` is nearly vacuous: no tier may certify it

@@ -50,6 +50,13 @@ branches (the step then re-solves; every applied move has its own certificate, s
 sound, only recursive feasibility is not claimed: docs/design.md, section 'Recursive
 feasibility of branching strategies').
 
+Choosing (objective and ``reactive_depth >= 1``): when the open-loop tier certified a plan,
+the loop asks :meth:`SearchTier.rival` for one certified strategy -- :func:`branch_plans` (a
+tree of ``T_1`` whose two paths are :func:`synth.linear.robust_plan` plans, one per half of
+the current step's split coordinate), else :meth:`SearchTier.run` -- and applies the cheaper
+of the two along the nominal run (docs/design.md, section "Choosing between a plan and a
+strategy").
+
 Z3's nested-quantifier query (:func:`synth.solvers.nested.nested_query`) would also prove
 that a first move has a causal continuation, but it is several times slower on the platoon windows
 (BENCHMARKS.md) and returns no strategy to continue, so the loop does not use it.
