@@ -268,6 +268,9 @@ def branch_plans(step: Step, warm: list) -> Outcome:
     nominal_half, best = half(first), None
     for rows in warm:
         if step.left() <= 0:
+            if best is None:
+                return Outcome((Failed(Decision.REACTIVE, Failure.TIME, "no time left",
+                                       candidate=Candidate.BRANCH_PLANS, label=label),))
             break
         step.calls += 1
         plan = robust_plan(nominal_half, rows)
@@ -286,6 +289,10 @@ def branch_plans(step: Step, warm: list) -> Outcome:
     other = robust_plan(half(1 - first, fixed), abort) if step.left() > 0 else None
     failures: list[Failed] = []
     for rest in ([other] if other is not None else []) + [abort]:
+        if step.left() <= 0:  # the step's clock: no exact check started after it ran out
+            failures.append(Failed(Decision.REACTIVE, Failure.TIME, "no time left",
+                                   candidate=Candidate.BRANCH_PLANS, label=label))
+            break
         rows = {first: go, 1 - first: [list(r) for r in rest]}
         v = [{node: list(rows[node[0] if node else first][t]) for node in enc.nodes[t]}
              for t in range(enc.H)]

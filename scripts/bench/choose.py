@@ -28,6 +28,7 @@ COMMAND = "python -m scripts.bench.choose --steps 30 --seeds 0"
 CONFIGS = (  # (s1_0, adversary): the bundled start, and car 1 a little closer behind
     (-20.0, "gap-closer"),
     (-14.0, "hard-brake"),
+    (-8.0, "hard-brake"),
 )
 
 
