@@ -25,6 +25,16 @@ from scripts.bench.harness import code_version, load_average, machine, parser, p
 
 SECTION = "## Closed loop: plan or strategy, chosen by the objective (lane change)"
 COMMAND = "python -m scripts.bench.choose --steps 30 --seeds 0"
+READING = """\
+Reading (seed 0, at the commit above): with `reactive_depth = 1` a depth-1 tree (the branch
+plans) was certified at nearly every step, but it was strictly cheaper along the nominal run,
+and applied, at only 2-7 of 30 steps (at steps 0-6 in the 12-step runs inspected); the
+lane change completed at the same time as without it in every configuration, and the median
+step latency rose 3-8x (the branch plans' LPs on the restricted windows and the exact check
+of both paths). So the bundled `lane-change.toml` keeps `reactive_depth = 0`. A tree applied
+at a step gives up the next step's shifted plan (docs/design.md, "Choosing between a plan and
+a strategy"); no step here fell back.
+"""
 CONFIGS = (  # (s1_0, adversary): the bundled start, and car 1 a little closer behind
     (-20.0, "gap-closer"),
     (-14.0, "hard-brake"),
@@ -78,7 +88,7 @@ def main(argv=None) -> None:
         "*tree certified*: of those, steps with a certified depth-1 tree; *tree applied, cheaper*:",
         "steps whose applied move is the tree's because its exact nominal cost is strictly lower",
         "than the plan's.", "",
-        table(head, rows, "rrrrlrrrlrrr"), ""])
+        table(head, rows, "rrrrlrrrlrrr"), "", READING])
     publish(SECTION, text, args)
 
 
