@@ -230,7 +230,8 @@ def branch_plans(step: Step, warm: list) -> Outcome:
     window restricted to it, from each of the rows ``warm`` (full-window rows, cheapest
     first) while the clock lasts, as exact rows; its first move, rounded to the applied
     float, is fixed in the other half, which gets ``robust_plan``'s plan from "that move,
-    then the safe maneuver" (or that maneuver itself). Candidates only: the tree is
+    then the safe maneuver", else from the nominal half's plan (going on there too), else
+    that maneuver itself. Candidates only: the tree is
     certified path by path (:func:`certify_tree_attempt`), and its cost is recomputed
     exactly along the nominal run by the caller (:func:`mpc.strategy.nominal_cost`)."""
     label = "branch plans"
@@ -286,9 +287,17 @@ def branch_plans(step: Step, warm: list) -> Outcome:
     go[hp] = [exact_value(float(c)) for c in u0]
     fixed = {(n, hp): Box(c, c) for n, c in zip(sysm.inputs, go[hp], strict=True)}
     abort = [list(r) for r in step.full(step.plans.then_safe(step.x, u0, H))]
-    other = robust_plan(half(1 - first, fixed), abort) if step.left() > 0 else None
+    other_half, rests = half(1 - first, fixed), []
+    for rows in (abort, go):  # abort, or go on in the other half too
+        if step.left() <= 0:
+            break
+        step.calls += 1
+        plan = robust_plan(other_half, rows)
+        if plan is not None:
+            rests.append(plan)
+            break
     failures: list[Failed] = []
-    for rest in ([other] if other is not None else []) + [abort]:
+    for rest in rests + [abort]:
         if step.left() <= 0:  # the step's clock: no exact check started after it ran out
             failures.append(Failed(Decision.REACTIVE, Failure.TIME, "no time left",
                                    candidate=Candidate.BRANCH_PLANS, label=label))
