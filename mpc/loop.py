@@ -183,7 +183,8 @@ class RecedingHorizon:
         best = min(range(len(pool)), key=lambda i: pool[i][3])  # the first of the cheapest
         decision, won, _, _ = pool[best]
         u, record = self._finish(step, decision, won)
-        record.compared = tuple(Compared(d, w.candidate, depth, cost, i == best)
+        record.compared = tuple(Compared(d, w.candidate, depth, cost, i == best,
+                                         tuple(float(c) for c in w.u))
                                 for i, (d, w, depth, cost) in enumerate(pool))
         return u, record
 

@@ -156,17 +156,20 @@ class Compared:
     'Choosing between a plan and a strategy'): its ``tier`` and ``candidate``, the
     strategy's ``depth`` (``None`` for a plan), its exact ``cost`` along the nominal run
     (:meth:`synth.objective.Objective.evaluate`; for a strategy the path the nominal
-    disturbances take, :func:`mpc.strategy.nominal_cost`) and whether it was ``applied``."""
+    disturbances take, :func:`mpc.strategy.nominal_cost`), whether it was ``applied``, and
+    its first move ``u`` (the float it would apply)."""
 
     tier: Decision
     candidate: Candidate
     depth: int | None
     cost: Fraction
     applied: bool
+    u: tuple[float, ...] = ()
 
     def to_json(self) -> dict:
         return {"tier": str(self.tier), "candidate": str(self.candidate), "depth": self.depth,
-                "cost": str(self.cost), "cost_float": float(self.cost), "applied": self.applied}
+                "cost": str(self.cost), "cost_float": float(self.cost), "applied": self.applied,
+                "u": list(self.u)}
 
 
 @dataclass

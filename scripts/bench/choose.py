@@ -37,6 +37,7 @@ a strategy"); no step here fell back.
 """
 CONFIGS = (  # (s1_0, adversary): the bundled start, and car 1 a little closer behind
     (-20.0, "gap-closer"),
+    (-4.0, "gap-closer"),
     (-14.0, "hard-brake"),
     (-8.0, "hard-brake"),
 )
@@ -46,7 +47,7 @@ def one(s1_0: float, adversary: str, depth: int, seed: int, steps: int) -> list:
     sc = replace(load_lane_change(), s1_0=s1_0, reactive_depth=depth, steps=steps)
     res = run_lane_change(sc, seed, adversary=adversary)
     applied: Counter = Counter()
-    compared = tree_certified = tree_cheaper = 0
+    compared = tree_certified = tree_cheaper = moved = 0
     for r in res.records:
         d = None if r.certificate is None else r.certificate.depth
         applied[str(r.verdict) if d is None else f"{r.verdict} d{d}"] += 1
@@ -56,10 +57,11 @@ def one(s1_0: float, adversary: str, depth: int, seed: int, steps: int) -> list:
             tree_certified += bool(trees)
             plan = r.compared[0].cost
             tree_cheaper += any(c.applied and c.cost < plan for c in trees)
+            moved += any(c.applied and c.u != r.compared[0].u for c in trees)
     s = res.summary()
     lat = np.asarray(res.latency_ms, float)
     return [s1_0, adversary, depth, seed, ", ".join(f"{k} {v}" for k, v in sorted(applied.items())),
-            compared, tree_certified, tree_cheaper,
+            compared, tree_certified, tree_cheaper, moved,
             "yes" if s["lane_changed"] else "no",
             "-" if s["lane_change_time"] is None else f"{s['lane_change_time']:.1f}",
             f"{np.median(lat):.0f}", f"{np.percentile(lat, 95):.0f}"]
@@ -77,7 +79,7 @@ def main(argv=None) -> None:
                 rows.append(one(s1_0, adv, depth, seed, args.steps))
                 print(rows[-1], flush=True)
     head = ["s1_0", "adversary", "reactive_depth", "seed", "applied (steps)", "compared",
-            "tree certified", "tree applied, cheaper", "lane changed", "at [s]",
+            "tree certified", "tree applied, cheaper", "another move", "lane changed", "at [s]",
             "latency median [ms]", "p95 [ms]"]
     text = "\n".join([
         SECTION, "",
@@ -87,8 +89,10 @@ def main(argv=None) -> None:
         "steps where a certified open-loop plan was weighed against the reactive candidate;",
         "*tree certified*: of those, steps with a certified depth-1 tree; *tree applied, cheaper*:",
         "steps whose applied move is the tree's because its exact nominal cost is strictly lower",
-        "than the plan's.", "",
-        table(head, rows, "rrrrlrrrlrrr"), "", READING])
+        "than the plan's; *another move*: of those, steps where the tree's first move differs",
+        "from the plan's (elsewhere the tree is cheaper only in its later, nominal-branch rows,",
+        "and the executed step is the same).", "",
+        table(head, rows, "rrrrlrrrrlrrr"), "", READING])
     publish(SECTION, text, args)
 
 

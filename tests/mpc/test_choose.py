@@ -115,6 +115,7 @@ def test_the_loop_applies_the_tree_when_it_is_cheaper_along_the_nominal_path():
     # the tree's move is applied; the plan's would have been another (it waits at the edge)
     tree_dt = rec.certificate.strategy["tree"]
     assert float(u[0]) == float(F(tree_dt["u"][0]))
+    assert tree.u == (float(u[0]),) and plan.u != tree.u and plan.u[0] <= 0.5
     # the recorded cost of the tree is the objective by hand along its nominal path: w_0 = 0
     # (the midpoint) lies in both closed halves; the first listed (the lower) is taken
     lower = tree_dt["branches"][0]
