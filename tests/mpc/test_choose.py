@@ -4,9 +4,10 @@ objective (docs/design.md, section "Choosing between a plan and a strategy").
 The game ("go or wait"): the ego's lateral position ``y`` (``y' = y + u``, ``u in [-1, 1]``,
 from ``y0 = -1/2``) and ``g`` (``g' = w``, ``w in [-1, 1]``: what the target-lane car just
 did, ``w > 0`` closing the gap); the goal (``Spec.preferred``, a hint) is ``u = 1``, the
-safe action steers back (``u = -1`` once ``y > 0``). The guarantee, at each step, is
-``y <= 0`` (not committed) or ``g <= 1/4`` (the gap is open) or ``y + u <= 0`` (abort back).
-The objective is
+safe action steers back (``u = -1`` once ``y > 0``). The guarantee, at each step: not
+committed (``y <= 0``), or the gap is not closing (``g <= 1/4``) or abort back (``y + u <=
+0``); and not committed, or the gap is not opening (``g >= -1/4``) or go on (``y + u >=
+1/2``): once committed, the move must answer ``w``, so no plan commits. The objective is
 ``abs(y - 2)`` (reach the target) along the nominal run, ``w`` at its midpoint 0.
 
 Oracles: brute force over a grid of the moves and of the disturbance (exact rationals, by
@@ -34,7 +35,8 @@ from synth.objective import parse_objective
 from synth.parser import parse
 from synth.systems import LinearSystem
 
-GUARANTEE = "(y <= 0) | (g <= 0.25) | (y + u <= 0)"
+GUARANTEE = ("((y <= 0) | (g <= 0.25) | (y + u <= 0)) & "
+             "((y <= 0) | (g >= -0.25) | (y + u >= 0.5))")
 Y0 = F(-1, 2)
 GRID = [F(k, 8) for k in range(-8, 9)]  # u and w in [-1, 1], steps of 1/8
 
@@ -51,7 +53,7 @@ def game(objective: str | None = "abs(y - 2)"):
 
 
 def ok(y, g, u) -> bool:
-    return y <= 0 or g <= F(1, 4) or y + u <= 0
+    return (y <= 0 or g <= F(1, 4) or y + u <= 0) and (y <= 0 or g >= -F(1, 4) or y + u >= F(1, 2))
 
 
 def cost(u0, u1) -> F:
@@ -87,7 +89,8 @@ def test_the_premise_by_brute_force_and_z3():
     y1 = z3.RealVal(Y0) + u0
 
     def holds(y, g, u):
-        return z3.Or(y <= 0, g <= z3.RealVal(F(1, 4)), y + u <= 0)
+        return z3.And(z3.Or(y <= 0, g <= z3.RealVal(F(1, 4)), y + u <= 0),
+                      z3.Or(y <= 0, g >= -z3.RealVal(F(1, 4)), y + u >= z3.RealVal(F(1, 2))))
 
     s = z3.Solver()
     s.add(u0 >= -1, u0 <= 1, u1 >= -1, u1 <= 1, holds(z3.RealVal(Y0), z3.RealVal(0), u0),
@@ -136,3 +139,12 @@ def test_without_an_objective_or_trees_nothing_is_compared():
         u, rec = _first(objective, depth)
         assert rec.verdict == Decision.DOMINANT and rec.compared == ()
         assert "compared" not in step_json(rec)
+
+
+def test_a_tie_goes_to_the_plan():
+    # abs(g) reads only the disturbance: every candidate costs 0 along the nominal run
+    u, rec = _first("abs(g)")
+    assert rec.verdict == Decision.DOMINANT
+    assert len(rec.compared) == 2 and rec.compared[0].applied and not rec.compared[1].applied
+    assert rec.compared[0].cost == rec.compared[1].cost == 0
+    assert tuple(float(v) for v in u) == rec.compared[0].u
