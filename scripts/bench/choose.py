@@ -27,13 +27,16 @@ SECTION = "## Closed loop: plan or strategy, chosen by the objective (lane chang
 COMMAND = "python -m scripts.bench.choose --steps 30 --seeds 0"
 READING = """\
 Reading (seed 0, at the commit above): with `reactive_depth = 1` a depth-1 tree (the branch
-plans) was certified at nearly every step, but it was strictly cheaper along the nominal run,
-and applied, at only 2-7 of 30 steps (at steps 0-6 in the 12-step runs inspected); the
-lane change completed at the same time as without it in every configuration, and the median
-step latency rose 3-8x (the branch plans' LPs on the restricted windows and the exact check
-of both paths). So the bundled `lane-change.toml` keeps `reactive_depth = 0`. A tree applied
-at a step gives up the next step's shifted plan (docs/design.md, "Choosing between a plan and
-a strategy"); no step here fell back.
+plans) was certified at every step of these runs and applied, strictly cheaper along the
+nominal run, at 3-16 of 30 steps; but its first move differed from the plan's at one step
+per run at most. Elsewhere the tree is cheaper only in its later rows (its nominal branch
+goes on where the plan waits), while its first move, which must be safe whatever car 1 does
+at this step, is the plan's. The lane change completed at the same time as without it in
+every configuration (with car 1 beside the ego, `s1_0 = -4`, neither run completes it: both
+wait at lane 0's edge), and the median step latency rose 2-6x (the branch plans' LPs on the
+restricted windows and the exact check of both paths). So the bundled `lane-change.toml`
+keeps `reactive_depth = 0`. A tree applied at a step gives up the next step's shifted plan
+(docs/design.md, "Choosing between a plan and a strategy"); no step here fell back.
 """
 CONFIGS = (  # (s1_0, adversary): the bundled start, and car 1 a little closer behind
     (-20.0, "gap-closer"),
