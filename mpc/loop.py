@@ -20,7 +20,8 @@ With an objective and ``RHCConfig.reactive_depth >= 1`` a certified open-loop pl
 win alone: the reactive search's certified rival (:meth:`mpc.tiers.reactive.SearchTier.
 rival`: the branch plans, a depth-1 tree of two plans, else its first certified strategy)
 is weighed against it by the objective's exact value along the nominal run, and the cheaper
-is applied, the plan on a tie (``StepRecord.compared``; docs/design.md, section "Choosing
+is applied, the plan on a tie (within ``CHOICE_TOL``; ``StepRecord.compared``; docs/design.md,
+section "Choosing
 between a plan and a strategy").
 
 What is certified is what is executed: the applied float's exact binary value, checked by
@@ -77,6 +78,12 @@ from .strategy import nominal_cost
 from .tiers.base import Memory, Step, Won
 from .tiers.order import tier_order
 from .tiers.reactive import SearchTier
+
+#: A strategy replaces the certified plan only when its exact nominal cost is lower by more
+#: than this fraction of the plan's (at least of 1): the candidates come from float LPs, whose
+#: last bits make equal optima differ by ~1e-15 (docs/design.md, "Choosing between a plan and
+#: a strategy").
+CHOICE_TOL = Fraction(1, 10**9)
 
 
 @dataclass
@@ -167,10 +174,10 @@ class RecedingHorizon:
 
     def _choose(self, step: Step, plan: Won) -> tuple[np.ndarray, StepRecord]:
         """The open-loop tier's certified ``plan`` against the reactive search's certified
-        strategies (each depth ``0 .. reactive_depth`` the step's clock still allows), by
-        the objective's exact value along the nominal run; the cheapest is applied, the plan
-        on a tie (it comes first). Every candidate is certified before it is weighed, so the
-        applied one is as certified as the first tier's winner would be."""
+        rival (:meth:`SearchTier.rival`, within what is left of the step's clock), by the
+        objective's exact value along the nominal run: the rival is applied only when it is
+        cheaper by more than ``CHOICE_TOL``, else the plan. Both are certified before they
+        are weighed, so the applied one is as certified as the first tier's winner."""
         search = next(t for t in self.tiers if isinstance(t, SearchTier))
         rival = search.rival(step, self._warm(step, plan))
         step.failures.extend(rival.failures)
@@ -180,7 +187,11 @@ class RecedingHorizon:
         if rival.won is not None:
             pool.append((Decision.REACTIVE, rival.won, rival.won.certificate.depth,
                          nominal_cost(problem, rival.won.played)))
-        best = min(range(len(pool)), key=lambda i: pool[i][3])  # the first of the cheapest
+        # the plan unless a strategy is cheaper by more than the LPs' float noise (a tie
+        # keeps the plan, and with it the next step's shifted plan)
+        bar = pool[0][3] - CHOICE_TOL * max(1, abs(pool[0][3]))
+        best = min(range(len(pool)), key=lambda i: (pool[i][3] if i == 0 or pool[i][3] < bar
+                                                    else pool[0][3], i))
         decision, won, _, _ = pool[best]
         u, record = self._finish(step, decision, won)
         record.compared = tuple(Compared(d, w.candidate, depth, cost, i == best,
