@@ -27,16 +27,17 @@ SECTION = "## Closed loop: plan or strategy, chosen by the objective (lane chang
 COMMAND = "python -m scripts.bench.plan_or_strategy --steps 30 --seeds 0"
 READING = """\
 Reading (seed 0, at the commit above): with `reactive_depth = 1` a depth-1 tree (the branch
-plans) was certified at every step of these runs and applied, strictly cheaper along the
-nominal run, at 3-16 of 30 steps; but its first move differed from the plan's at one step
-per run at most. Elsewhere the tree is cheaper only in its later rows (its nominal branch
-goes on where the plan waits), while its first move, which must be safe whatever car 1 does
-at this step, is the plan's. The lane change completed at the same time as without it in
-every configuration (with car 1 beside the ego, `s1_0 = -4`, neither run completes it: both
-wait at lane 0's edge), and the median step latency rose 2-6x (the branch plans' LPs on the
-restricted windows and the exact check of both paths). So the bundled `lane-change.toml`
-keeps `reactive_depth = 0`. A tree applied at a step gives up the next step's shifted plan
-(docs/design.md, "Choosing between a plan and a strategy"); no step here fell back.
+plans) was certified at every step of these runs, but cheaper than the plan by more than
+`CHOICE_TOL`, and applied, at only 0-3 of 30 steps, and its first move differed from the
+plan's at one step per run at most. Elsewhere the tree's nominal branch is the plan itself
+(re-optimized, equal up to float noise) or cheaper only in its later rows, while its first
+move, which must be safe whatever car 1 does at this step, is the plan's. The lane change
+completed at the same time as without it in every configuration (with car 1 beside the ego,
+`s1_0 = -4`, neither run completes it: both wait at lane 0's edge), and the median step
+latency rose 3-4x (the branch plans' LPs on the restricted windows and the exact check of
+both paths). So the bundled `lane-change.toml` keeps `reactive_depth = 0`. A tree applied at
+a step gives up the next step's shifted plan (docs/design.md, "Choosing between a plan and a
+strategy"); no step here fell back.
 """
 CONFIGS = (  # (s1_0, adversary): the bundled start, and car 1 a little closer behind
     (-20.0, "gap-closer"),
@@ -91,10 +92,10 @@ def main(argv=None) -> None:
         "`s1_0` and adversary; `reactive_depth` 0 is the loop without the comparison. *compared*:",
         "steps where a certified open-loop plan was weighed against the reactive candidate;",
         "*tree certified*: of those, steps with a certified depth-1 tree; *tree applied, cheaper*:",
-        "steps whose applied move is the tree's because its exact nominal cost is strictly lower",
-        "than the plan's; *another move*: of those, steps where the tree's first move differs",
-        "from the plan's (elsewhere the tree is cheaper only in its later, nominal-branch rows,",
-        "and the executed step is the same).", "",
+        "steps whose applied move is the tree's because its exact nominal cost is lower by more",
+        "than `CHOICE_TOL` than the plan's; *another move*: of those, steps where the tree's",
+        "first move differs from the plan's (elsewhere the tree is cheaper only in its later,",
+        "nominal-branch rows, and the executed step is the same).", "",
         table(head, rows, "rrrrlrrrrlrrr"), "", READING])
     publish(SECTION, text, args)
 
