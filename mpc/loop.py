@@ -16,6 +16,14 @@ typed outcome (:class:`mpc.tiers.base.Outcome`); the first that wins gives the s
    (:mod:`mpc.tiers.shifted`);
 5. ``"fallback"`` -- ``Spec.safe_action``, uncertified (:mod:`mpc.tiers.fallback`).
 
+With an objective and ``RHCConfig.reactive_depth >= 1`` a certified open-loop plan does not
+win alone: the reactive search's certified rival (:meth:`mpc.tiers.reactive.SearchTier.
+rival`: the branch plans, a depth-1 tree of two plans, else its first certified strategy)
+is weighed against it by the objective's exact value along the nominal run, and the cheaper
+is applied, the plan on a tie (within ``CHOICE_TOL``; ``StepRecord.compared``; docs/design.md,
+section "Choosing
+between a plan and a strategy").
+
 What is certified is what is executed: the applied float's exact binary value, checked by
 :mod:`synth.exact` (with the non-vacuity check). A window whose assumption admits no ball of
 disturbances of radius ``RHCConfig.assume_width`` is nearly vacuous: no tier may certify it
@@ -55,10 +63,27 @@ from synth.systems import LinearSystem
 from .config import ADMIT_TOL, RHCConfig
 from .estimator import MODEL_TOL, Estimator, Window
 from .plans import Plans
-from .records import CERTIFIED, VERDICTS, Certificate, Decision, Failed, Failure, StepRecord
+from .records import (
+    CERTIFIED,
+    VERDICTS,
+    Certificate,
+    Compared,
+    Decision,
+    Failed,
+    Failure,
+    StepRecord,
+)
 from .spec import Spec, window_problem
+from .strategy import nominal_cost
 from .tiers.base import Memory, Step, Won
 from .tiers.order import tier_order
+from .tiers.reactive import SearchTier
+
+#: A strategy replaces the certified plan only when its exact nominal cost is lower by more
+#: than this fraction of the plan's (at least of 1): the candidates come from float LPs, whose
+#: last bits make equal optima differ by ~1e-15 (docs/design.md, "Choosing between a plan and
+#: a strategy").
+CHOICE_TOL = Fraction(1, 10**9)
 
 
 @dataclass
@@ -122,6 +147,8 @@ class RecedingHorizon:
             outcome = tier.run(step)
             step.failures.extend(outcome.failures)
             if outcome.won is not None:
+                if tier.decision == Decision.DOMINANT and self._compares(step):
+                    return self._choose(step, outcome.won)
                 return self._finish(step, tier.decision, outcome.won)
         raise InternalError("the tier order ends without a tier that always wins (fallback)")
 
@@ -137,6 +164,50 @@ class RecedingHorizon:
         if cut:
             self.memory.forget()
         return w
+
+    def _compares(self, step: Step) -> bool:
+        """Whether a certified open-loop plan is weighed against the reactive search's
+        strategies: with an objective and trees allowed (``reactive_depth >= 1``; docs/
+        design.md, section 'Choosing between a plan and a strategy')."""
+        return (step.problem.objective is not None and self.config.reactive
+                and self.config.reactive_depth >= 1)
+
+    def _choose(self, step: Step, plan: Won) -> tuple[np.ndarray, StepRecord]:
+        """The open-loop tier's certified ``plan`` against the reactive search's certified
+        rival (:meth:`SearchTier.rival`, within what is left of the step's clock), by the
+        objective's exact value along the nominal run: the rival is applied only when it is
+        cheaper by more than ``CHOICE_TOL``, else the plan. Both are certified before they
+        are weighed, so the applied one is as certified as the first tier's winner."""
+        search = next(t for t in self.tiers if isinstance(t, SearchTier))
+        rival = search.rival(step, self._warm(step, plan))
+        step.failures.extend(rival.failures)
+        problem = step.problem
+        pool = [(Decision.DOMINANT, plan, None,
+                 problem.objective.evaluate(problem, plan.certificate.controls))]
+        if rival.won is not None:
+            pool.append((Decision.REACTIVE, rival.won, rival.won.certificate.depth,
+                         nominal_cost(problem, rival.won.played)))
+        # the plan unless a strategy is cheaper by more than the LPs' float noise (a tie
+        # keeps the plan, and with it the next step's shifted plan)
+        bar = pool[0][3] - CHOICE_TOL * max(1, abs(pool[0][3]))
+        best = min(range(len(pool)), key=lambda i: (pool[i][3] if i == 0 or pool[i][3] < bar
+                                                    else pool[0][3], i))
+        decision, won, _, _ = pool[best]
+        u, record = self._finish(step, decision, won)
+        record.compared = tuple(Compared(d, w.candidate, depth, cost, i == best,
+                                         tuple(float(c) for c in w.u))
+                                for i, (d, w, depth, cost) in enumerate(pool))
+        return u, record
+
+    def _warm(self, step: Step, plan: Won) -> list:
+        """Full-window rows that warm-start the branch plans' nominal half: the goal
+        (``Spec.preferred``) over the whole window, its first input then the safe maneuver,
+        and the certified plan (which wins every half)."""
+        out, H, plans = [], self.config.horizon, self.plans
+        if self.spec.preferred is not None:
+            goal = plans.clip(self.spec.preferred(step.x, H))
+            out += [step.full(goal), step.full(plans.then_safe(step.x, goal[0], H))]
+        return [*out, [tuple(r) for r in plan.certificate.controls]]
 
     def _narrow(self, step: Step) -> str | None:
         """Why the step's window is nearly vacuous -- its assumption admits no ball of
