@@ -13,3 +13,17 @@ def pyplot():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def save(fig, out_png, dpi: int):
+    """Write ``fig`` to ``out_png`` (its parent directories created) and close it, also when
+    writing fails; returns the path."""
+    from pathlib import Path
+
+    try:
+        out = Path(out_png)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(out, dpi=dpi)
+    finally:
+        pyplot().close(fig)
+    return out

@@ -43,11 +43,9 @@ def _read(path: Path) -> dict[str, np.ndarray]:
 
 def plot_lane_change(source, summary: Mapping, out_png: str | Path, *, dpi: int = 100) -> Path:
     """Write the lane-change figure of ``source`` (trajectory.csv) to ``out_png``."""
-    import matplotlib
+    from scripts.plots import pyplot, save
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     tr = _read(Path(source))
     t, y, s1, v = tr["time"], tr["y"], tr["s1"], tr["v"]
     x_ego = 50.0 + np.concatenate([[0.0], np.cumsum(v[:-1] * np.diff(t))])  # approx. x
@@ -108,10 +106,7 @@ def plot_lane_change(source, summary: Mapping, out_png: str | Path, *, dpi: int 
     h2, l2 = ax3.get_legend_handles_labels()
     ax.legend(h1 + h2, l1 + l2, loc="upper right", fontsize=8)
     fig.tight_layout()
-    out_png = Path(out_png)
-    fig.savefig(out_png, dpi=dpi)
-    plt.close(fig)
-    return out_png
+    return save(fig, out_png, dpi)
 
 
 def _title(summary: Mapping) -> str:

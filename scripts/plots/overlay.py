@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from scripts.plots import predicates, pyplot
+from scripts.plots import predicates, pyplot, save
 from scripts.plots.trajectory import read_trajectory
 
 #: Runs whose times, states and inputs all agree within this (m, m/s, m/s^2) are said to
@@ -148,15 +148,7 @@ def overlay_figure(runs: Sequence[tuple[Mapping, object]], *, names: Sequence[st
 def plot_overlay(runs: Sequence[tuple[Mapping, object]], out_png: str | Path, *,
                  names: Sequence[str] | None = None, dpi: int = 100) -> Path:
     """Draw :func:`overlay_figure` into ``out_png`` (~1500x1100 px); returns the path."""
-    plt = pyplot()
-    fig = overlay_figure(runs, names=names, dpi=dpi)
-    try:
-        out = Path(out_png)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(out, dpi=dpi)
-    finally:
-        plt.close(fig)
-    return out
+    return save(overlay_figure(runs, names=names, dpi=dpi), out_png, dpi)
 
 
 _RC = {"font.size": 13, "axes.labelsize": 13, "legend.fontsize": 11, "xtick.labelsize": 11,

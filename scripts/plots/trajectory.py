@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from scripts.plots import lateral, predicates, pyplot
+from scripts.plots import lateral, predicates, pyplot, save
 from synth.errors import ProblemError
 
 #: Verdicts marked on the plot, with their colours (dominant and idm steps are not marked).
@@ -217,16 +217,7 @@ def plot_trajectory(source, summary: Mapping, out_png: str | Path, *, dpi: int =
     (~1600x1450 px; parent directories are created)."""
     if lateral.has_lateral(source):  # a lane-change run: its top view (scripts.plots.lateral)
         return lateral.plot_lane_change(source, summary, out_png, dpi=dpi)
-    fig = trajectory_figure(source, summary, dpi=dpi)
-    try:
-        out = Path(out_png)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(out, dpi=dpi)
-    finally:
-        import matplotlib.pyplot as plt
-
-        plt.close(fig)
-    return out
+    return save(trajectory_figure(source, summary, dpi=dpi), out_png, dpi)
 
 
 def trajectory_figure(source, summary: Mapping, *, dpi: int = 100):
