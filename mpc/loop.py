@@ -81,8 +81,8 @@ from .tiers.reactive import SearchTier
 
 #: A strategy replaces the certified plan only when its exact nominal cost is lower by more
 #: than this fraction of the plan's (at least of 1): the candidates come from float LPs, whose
-#: last bits make equal optima differ by ~1e-15 (docs/design.md, "Choosing between a plan and
-#: a strategy").
+#: last bits make equal optima differ by ~1e-15 (docs/design.md, section
+#: "Choosing between a plan and a strategy").
 CHOICE_TOL = Fraction(1, 10**9)
 
 
