@@ -87,14 +87,17 @@ def test_rhc_rows_match_across_workers_and_a_direct_run(tmp_path):
     from scenarios.episode import run_episode
     from scenarios.library import get_scenario
 
-    one = read_rows(run(tmp_path, "r1", "--adversary", "worst-case", seeds="3",
+    # a budget the wall clock never reaches on a loaded machine: the rows then depend on
+    # (config, seed) only, which is what this test compares
+    roomy = ("--set", "budget=30")
+    one = read_rows(run(tmp_path, "r1", "--adversary", "worst-case", *roomy, seeds="3",
                         controller="rhc", workers=1))
-    two = read_rows(run(tmp_path, "r2", "--adversary", "worst-case", seeds="3",
+    two = read_rows(run(tmp_path, "r2", "--adversary", "worst-case", *roomy, seeds="3",
                         controller="rhc", workers=2))
     assert stable(one) == stable(two)
     # the worst-case row is the episode run_episode gives for the same (config, seed)
     sc = get_scenario("follow").with_settings({"steps": "6", "horizon": "3",
-                                               "adversary_start": "1"})
+                                               "adversary_start": "1", "budget": "30"})
     s = run_episode(sc, 3, controller="rhc", adversary="worst-case").summary()
     (row,) = [r for r in one if r["adversary"] == "worst-case"]
     assert float(row["robustness"]) == s["robustness"]
