@@ -95,7 +95,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-__all__ = ["ENV_IDS", "ENV_OPTIONS", "WORLD_ENV_ID", "ScenarioEnv", "denormalize", "register_envs"]
+__all__ = ["ENV_IDS", "ENV_OPTIONS", "WORLD_ENV_ID", "ScenarioEnv", "WorldEnv", "denormalize",
+           "register_envs"]
 
 #: Bundled scenario -> gymnasium id.
 ENV_IDS = {"follow": "rhsim/Follow-v0", "stop-and-go": "rhsim/StopAndGo-v0",
@@ -236,7 +237,26 @@ def _build(config: Mapping):
     return Scenario.from_dict(typed), opts
 
 
-class ScenarioEnv(gym.Env):
+class WorldEnv(gym.Env):
+    """What every rhsim environment does with its highway-env world ``self._world`` (``None``
+    until the first reset): the frame as ``render()``'s ``rgb_array``, closed on
+    ``close()``."""
+
+    render_mode: str | None = None
+    _world = None
+
+    def render(self):
+        if self.render_mode != "rgb_array" or self._world is None:
+            return None
+        return self._world.frame()
+
+    def close(self) -> None:
+        if self._world is not None:
+            self._world.close()
+            self._world = None
+
+
+class ScenarioEnv(WorldEnv):
     """One scenario as a gymnasium environment (module docstring).
 
     Parameters
@@ -373,16 +393,6 @@ class ScenarioEnv(gym.Env):
                           f"truncated after {self._k} steps")
         return (self._obs(x), float(reward), collided, truncated,
                 self._info(x, rho_so_far, rho_step, u_applied, w))
-
-    def render(self):
-        if self.render_mode != "rgb_array" or self._world is None:
-            return None
-        return self._world.frame()
-
-    def close(self) -> None:
-        if self._world is not None:
-            self._world.close()
-            self._world = None
 
     # ------------------------------------------------------------------ helpers
 

@@ -17,16 +17,17 @@ from __future__ import annotations
 
 import math
 
-import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+
+from scenarios.gym_env import WorldEnv
 
 __all__ = ["ENV_ID", "LaneChangeGymEnv"]
 
 ENV_ID = "rhsim/LaneChange-v0"
 
 
-class LaneChangeGymEnv(gym.Env):
+class LaneChangeGymEnv(WorldEnv):
     """The lane-change scenario as a gymnasium environment (module docstring); keywords are
     :class:`scenarios.lanechange.LaneChange` settings (``steps=30``, ...)."""
 
@@ -98,16 +99,6 @@ class LaneChangeGymEnv(gym.Env):
         if collided or truncated:
             self._done = "a collision" if collided else f"truncated after {self._k} steps"
         return self._obs(x), reward, collided, truncated, self._info(x, rho_so_far, rho_step, w)
-
-    def render(self):
-        if self.render_mode != "rgb_array" or self._world is None:
-            return None
-        return self._world.frame()
-
-    def close(self) -> None:
-        if self._world is not None:
-            self._world.close()
-            self._world = None
 
     def _obs(self, x) -> np.ndarray:
         return np.clip(np.asarray(x, dtype=np.float64), self._low, self._high)
