@@ -657,22 +657,23 @@ class _Blocks:
     block's optimum and duals are those of that gain's own LP (a candidate's numbers; the
     exact certificate re-proves every bound)."""
 
-    cache: dict[tuple, tuple[tuple, Any]] = {}
+    cache: dict[tuple, tuple[tuple, Any, np.ndarray]] = {}
 
     @classmethod
     def solve(cls, d: _LPData, keys: list) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         import highspy
 
         tkeys = tuple(keys)
+        n, (m, _) = len(d.free), d.A.shape
         got = cls.cache.get(d.key)
-        if got is None or got[0] != tkeys:
+        if got is None or got[0] != tkeys:  # a new model: its costs set once
             if len(cls.cache) > 16:
                 cls.cache.clear()
-            got = cls.cache[d.key] = (tkeys, d.model(len(keys)))
-        h = got[1]
-        n, (m, _) = len(d.free), d.A.shape
-        C = np.array([d.cost(k) for k in keys]).reshape(len(keys), n)
-        h.changeColsCost(C.size, np.arange(C.size, dtype=np.int32), C.ravel())
+            C = np.array([d.cost(k) for k in keys]).reshape(len(keys), n)
+            h = d.model(len(keys))
+            h.changeColsCost(C.size, np.arange(C.size, dtype=np.int32), C.ravel())
+            got = cls.cache[d.key] = (tkeys, h, C)
+        _, h, C = got
         if m:
             B = len(keys) * m
             h.changeRowsBounds(B, np.arange(B, dtype=np.int32), np.tile(d.beta, len(keys)),
