@@ -147,64 +147,59 @@ def _n(n: int, word: str) -> str:
     return f"{n} {word}{'' if n == 1 else 's'}"
 
 
-def _table(plan: Plan, stats: list[dict]) -> list[str]:
+def _group_table(plan: Plan, stats: list[dict], cols: list[str], cells) -> list[str]:
+    """A markdown table with a row per group: its name and grid point (left-aligned), then
+    ``cols`` (right-aligned), the cells of a group ``cells(s)``."""
     head = ["adversary" if len(plan.controllers) <= 1 else "controller vs adversary",
-            *plan.grid_keys, "episodes", "failed", "safety rate", "collisions",
-            "robustness min", "robustness median", "min gap [m]", "latency median [ms]",
-            "latency max p95 [ms]"]
+            *plan.grid_keys, *cols]
     lines = ["| " + " | ".join(head) + " |",
-             "|" + "|".join(["---"] * (1 + len(plan.grid_keys)) + ["---:"] * 9) + "|"]
-    for s in stats:
-        cells = [s["adversary"], *s["point"].values(), str(s["episodes"]), str(s["failed"]),
-                 _fmt(s["safety_rate"], ".0%"), str(s["collisions"]), _fmt(s["rho_min"]),
-                 _fmt(s["rho_median"]), _fmt(s["min_gap"]), _fmt(s["lat_median"]),
-                 _fmt(s["lat_p95_max"])]
-        lines.append("| " + " | ".join(cells) + " |")
-    return lines
+             "|" + "|".join(["---"] * (1 + len(plan.grid_keys)) + ["---:"] * len(cols)) + "|"]
+    return lines + ["| " + " | ".join([s["adversary"], *s["point"].values(), *cells(s)]) + " |"
+                    for s in stats]
+
+
+def _table(plan: Plan, stats: list[dict]) -> list[str]:
+    return _group_table(
+        plan, stats, ["episodes", "failed", "safety rate", "collisions", "robustness min",
+                      "robustness median", "min gap [m]", "latency median [ms]",
+                      "latency max p95 [ms]"],
+        lambda s: [str(s["episodes"]), str(s["failed"]), _fmt(s["safety_rate"], ".0%"),
+                   str(s["collisions"]), _fmt(s["rho_min"]), _fmt(s["rho_median"]),
+                   _fmt(s["min_gap"]), _fmt(s["lat_median"]), _fmt(s["lat_p95_max"])])
 
 
 def _steps_table(plan: Plan, stats: list[dict]) -> list[str]:
     """Per group: what the completed episodes' steps rest on."""
-    head = ["adversary" if len(plan.controllers) <= 1 else "controller vs adversary",
-            *plan.grid_keys, "completed", "steps", "certified steps", "fallback steps",
-            "episodes with fallback", "infeasible starts", "not reproducible",
-            "clock-bound steps"]
-    lines = ["", "### What the steps rest on", "",
-             "| " + " | ".join(head) + " |",
-             "|" + "|".join(["---"] * (1 + len(plan.grid_keys)) + ["---:"] * 8) + "|"]
-    for s in stats:
+    def cells(s):
         rate = "" if math.isnan(s["certified_rate"]) else f" ({s['certified_rate']:.0%})"
-        cells = [s["adversary"], *s["point"].values(), str(s["completed"]), str(s["steps"]),
-                 f"{s['certified_steps']}{rate}", str(s["fallback_steps"]),
-                 str(s["fallback_episodes"]), str(s["infeasible_starts"]),
-                 str(s["not_reproducible"]), str(s["clock_bound_steps"])]
-        lines.append("| " + " | ".join(cells) + " |")
-    return lines
+        return [str(s["completed"]), str(s["steps"]), f"{s['certified_steps']}{rate}",
+                str(s["fallback_steps"]), str(s["fallback_episodes"]),
+                str(s["infeasible_starts"]), str(s["not_reproducible"]),
+                str(s["clock_bound_steps"])]
+
+    return ["", "### What the steps rest on", "", *_group_table(
+        plan, stats, ["completed", "steps", "certified steps", "fallback steps",
+                      "episodes with fallback", "infeasible starts", "not reproducible",
+                      "clock-bound steps"], cells)]
 
 
 def _lane_change_table(plan: Plan, stats: list[dict]) -> list[str]:
     """Per group: the lane change's outcome (:func:`scripts.sweep.stats._lane_change_stats`)."""
-    head = ["adversary" if len(plan.controllers) <= 1 else "controller vs adversary",
-            *plan.grid_keys, "completed", "lane changed", "in time", "time median [s]",
-            "collisions", "violations (states)", "assumption broken steps",
-            "min abs s1 in lane 1 [m]"]
-    lines = ["", "### The lane change", "",
-             "Lane changed: the ego's body wholly in lane 1 at the end, phi held and no "
-             "collision; in time: by change_by; time: when the body was first wholly in lane 1, "
-             "median over the episodes that changed lane. Violations: episodes whose phi "
-             "robustness was negative at some state (and how many states). Assumption broken: "
-             "certified steps whose executed disturbance broke the assumption they were "
-             "certified under (their certificates do not cover what happened).", "",
-             "| " + " | ".join(head) + " |",
-             "|" + "|".join(["---"] * (1 + len(plan.grid_keys)) + ["---:"] * 8) + "|"]
-    for s in stats:
-        cells = [s["adversary"], *s["point"].values(), str(s["completed"]),
-                 str(s["lane_changed"]), str(s["lane_changed_in_time"]),
-                 _fmt(s["lane_change_time_median"]), str(s["collisions"]),
-                 f"{s['violations']} ({s['violation_steps']})",
-                 str(s["assumption_broken_steps"]), _fmt(s["min_abs_s1"])]
-        lines.append("| " + " | ".join(cells) + " |")
-    return lines
+    return ["", "### The lane change", "",
+            "Lane changed: the ego's body wholly in lane 1 at the end, phi held and no "
+            "collision; in time: by change_by; time: when the body was first wholly in lane 1, "
+            "median over the episodes that changed lane. Violations: episodes whose phi "
+            "robustness was negative at some state (and how many states). Assumption broken: "
+            "certified steps whose executed disturbance broke the assumption they were "
+            "certified under (their certificates do not cover what happened).", "",
+            *_group_table(
+                plan, stats, ["completed", "lane changed", "in time", "time median [s]",
+                              "collisions", "violations (states)", "assumption broken steps",
+                              "min abs s1 in lane 1 [m]"],
+                lambda s: [str(s["completed"]), str(s["lane_changed"]),
+                           str(s["lane_changed_in_time"]), _fmt(s["lane_change_time_median"]),
+                           str(s["collisions"]), f"{s['violations']} ({s['violation_steps']})",
+                           str(s["assumption_broken_steps"]), _fmt(s["min_abs_s1"])])]
 
 
 def _uncertified(plan: Plan, ok: list[dict]) -> list[str]:
