@@ -44,7 +44,7 @@ from .stl import (
     Until,
     read_times,
 )
-from .systems import Box
+from .systems import Box, Choices
 from .visitor import FormulaVisitor
 
 __all__ = ["admits_ball", "admits_prefix", "check_env_only", "env_lipschitz", "env_states",
@@ -251,14 +251,114 @@ def _witness(problem, assumption, threshold: Fraction, strict: bool, sets: dict,
     return False
 
 
+@lru_cache(maxsize=256)
+def _strict(assumption: Formula) -> bool:
+    """Whether a predicate of the assumption is strict (then ``rho > threshold`` is asked)."""
+    return any(p.strict for p in read_times(assumption))
+
+
+def _fast_witness(problem, assumption, threshold: Fraction, strict: bool, boxes: dict,
+                  fixed: dict) -> bool | None:
+    """:func:`_witness` for an assumption that is a conjunction of linear predicate instances
+    (:func:`synth.conjunctive.rows`; ``None`` for any other, then :func:`_witness` is asked):
+    the same candidates (:func:`_witnesses`) and, when none meets it, the centre of a float
+    LP's largest margin (``max s: rho_i(w) - threshold >= s``, ``w`` in the sets), each
+    checked exactly in integers (:meth:`synth.conjunctive.Rows.holds`). ``boxes`` maps a
+    disturbance ``(name, t)`` to the interval ``(lo, hi)`` it ranges over in the question
+    (else ``problem.set_at``); ``fixed`` its candidate value. True is a proof (an exact
+    witness in the sets); False only says that no candidate is one."""
+    from .conjunctive import rows
+
+    R = rows(assumption, problem.system, problem.horizon)
+    if R is None:
+        return None
+    sysm, N = problem.system, problem.horizon
+    zero = Fraction(0)
+    u = [v for row in _any_controls(problem) for v in row] if R.reads_u else \
+        [zero] * (N * sysm.n_u)
+    head = [*problem.x0, *u]
+    los, his, picks = [], [], []
+    cand = ([], [], [])  # the candidates of _witnesses: at 0 (clipped), at lo, at hi
+    memo = {}  # per interval object: (lo, hi, the clipped 0); most steps share one set
+    for t in range(N):
+        for n in sysm.disturbances:
+            key = (n, t)
+            got = boxes.get(key)
+            if got is None:
+                got = problem.set_at(n, t)
+                if not isinstance(got, Box) and key not in fixed:
+                    return False  # as _witnesses: no candidate over a finite set
+            m = memo.get(id(got))
+            if m is None:
+                lo, hi = (got.lo, got.hi) if isinstance(got, (Box, Choices)) else got
+                m = memo[id(got)] = (lo, hi, min(max(zero, lo), hi), got)
+            lo, hi, z0, _ = m
+            los.append(lo)
+            his.append(hi)
+            if key in fixed:
+                v = Fraction(fixed[key])
+                picks.append(v)
+                for c in cand:
+                    c.append(v)
+            else:
+                picks.append(None)
+                cand[0].append(z0)
+                cand[1].append(lo)
+                cand[2].append(hi)
+    for w in cand:
+        if R.holds(head + w, threshold, strict):
+            return True
+    w = _lp_centre(R, head, los, his, picks, threshold)
+    return w is not None and R.holds(head + w, threshold, strict)
+
+
+def _lp_centre(R, head: list, los: list, his: list, picks: list, threshold: Fraction):
+    """A candidate for :func:`_fast_witness`: the disturbances of the largest float margin
+    over the rows (HiGHS through scipy), moved exactly into ``[lo, hi]``; ``None`` when the
+    LP finds no positive margin (it decides nothing: the caller asks Z3)."""
+    import numpy as np
+    from scipy.optimize import linprog
+
+    free = [i for i, (v, lo, hi) in enumerate(zip(picks, los, his, strict=True))
+            if v is None and lo < hi]
+    if not free or not len(R):
+        return None
+    A, b = R.dense()
+    h = len(head)
+    z = np.array([float(v) for v in head] + [float(v if v is not None else lo)
+                                             for v, lo in zip(picks, los, strict=True)])
+    cols = np.array([h + i for i in free])
+    rest = np.ones(len(z), bool)
+    rest[cols] = False
+    c0 = A[:, rest] @ z[rest] + b - float(threshold)
+    k = len(free)
+    A_ub = np.hstack([-A[:, cols], np.ones((A.shape[0], 1))])
+    cost = np.zeros(k + 1)
+    cost[-1] = -1.0
+    bounds = [(float(los[i]), float(his[i])) for i in free] + [(None, 1.0)]
+    try:
+        res = linprog(cost, A_ub=A_ub, b_ub=c0, bounds=bounds, method="highs")
+    except ValueError:
+        return None
+    if res.status != 0 or res.x is None or not res.x[-1] > 0:
+        return None
+    w = [v if v is not None else lo for v, lo in zip(picks, los, strict=True)]
+    for i, x in zip(free, res.x[:k], strict=True):
+        w[i] = min(max(Fraction(float(x)), los[i]), his[i])
+    return w
+
+
 def admits_ball(problem, assumption: Formula | None, radius, *, free_from: int = 0,
                 timeout_s: float | None = None) -> bool:
     """True when some infinity-norm ball of radius ``radius`` (exact, > 0) of the free
     disturbances (steps ``>= free_from`` not fixed by ``problem.step_bounds``) lies in their
     sets and meets ``assumption`` on the run from ``problem.x0`` (module docstring); ``True``
     without an assumption. Each free disturbance set must be an interval (a finite set holds
-    no ball: ``False``). Exact: witness centres evaluated exactly (:func:`_witnesses`, about
-    1 ms), then Z3 (:func:`synth.exact.satisfiable` on the tightened formula) when none is.
+    no ball: ``False``). Exact: witness centres evaluated exactly (:func:`_witnesses`; for a
+    conjunctive assumption in integer rows, with an LP's centre as one more candidate,
+    :func:`_fast_witness`, ~0.1 ms), then Z3 (:func:`synth.exact.satisfiable` on the
+    tightened formula) when none is. The answer is the same on either path: a witness is a
+    proof, and Z3 decides the same question exactly.
 
     Proof of soundness: let ``L`` be :func:`env_lipschitz` and ``w*`` a centre with every free
     coordinate in ``[lo + r, hi - r]`` and ``rho(assumption, w*) >= r L`` (``> r L`` when a
@@ -272,17 +372,25 @@ def admits_ball(problem, assumption: Formula | None, radius, *, free_from: int =
         return True
     r = Fraction(radius)
     L = env_lipschitz(assumption, problem.system, problem.horizon, free_from)
-    steps = dict(problem.step_bounds)
+    shrunk, memo = {}, {}  # memo: one shrinking per set object (most steps share one)
     for n, t in _free_disturbances(problem):
         if t < free_from:
             continue
         s = problem.set_at(n, t)
-        if not isinstance(s, Box) or s.hi - s.lo < 2 * r:
-            return False
-        steps[(n, t)] = Box(s.lo + r, s.hi - r)
-    strict = any(p.strict for p in read_times(assumption))
-    if _witness(problem, assumption, r * L, strict, steps, {}):
-        return True  # a witness centre (the common case: no solver)
+        got = memo.get(id(s))
+        if got is None:
+            if not isinstance(s, Box) or s.hi - s.lo < 2 * r:
+                return False
+            got = memo[id(s)] = (s.lo + r, s.hi - r)
+        shrunk[(n, t)] = got
+    strict = _strict(assumption)
+    fast = _fast_witness(problem, assumption, r * L, strict, shrunk, {})
+    if fast:
+        return True  # an exact witness centre (the common case: no solver)
+    steps = dict(problem.step_bounds)
+    steps.update((k, Box(lo, hi)) for k, (lo, hi) in shrunk.items())
+    if fast is None and _witness(problem, assumption, r * L, strict, steps, {}):
+        return True
     centre = tighten(assumption, r * L, strict=strict)
     return satisfiable(problem.replace(step_bounds=steps), _any_controls(problem), centre,
                        timeout_s=timeout_s)
@@ -296,7 +404,8 @@ def admits_prefix(problem, assumption: Formula | None, fixed: dict, *, tol=0,
     the assumption (``tol`` absorbs the noise of a disturbance read from float states).
     ``True`` without an assumption; ``False`` when a value is farther than ``tol`` from its
     set. Exact: the values themselves tried first (with the :func:`_witnesses`
-    continuations), then Z3."""
+    continuations, and for a conjunctive assumption an LP's centre, all checked exactly:
+    :func:`_fast_witness`), then Z3."""
     from .exact import satisfiable
 
     if assumption is None:
@@ -316,8 +425,10 @@ def admits_prefix(problem, assumption: Formula | None, fixed: dict, *, tol=0,
             return False
         steps[(n, t)] = Box(lo, hi)
         fixed = {**fixed, (n, t): min(max(v, lo), hi)}
-    strict = any(p.strict for p in read_times(assumption))
-    if _witness(problem, assumption, Fraction(0), strict, {}, fixed):
+    strict = _strict(assumption)
+    fast = _fast_witness(problem, assumption, Fraction(0), strict,
+                         {k: (steps[k].lo, steps[k].hi) for k in fixed}, fixed)
+    if fast or fast is None and _witness(problem, assumption, Fraction(0), strict, {}, fixed):
         return True
     return satisfiable(problem.replace(step_bounds=steps), _any_controls(problem), assumption,
                        timeout_s=timeout_s)

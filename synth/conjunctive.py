@@ -1,0 +1,176 @@
+"""An assumption that is a conjunction of linear predicate instances, as exact integer rows:
+the fast, exact witness check behind :mod:`synth.admitted`.
+
+Most assumptions the loop meets are conjunctions of linear predicates over the environment's
+signals (the driving scenarios' lead-speed bounds ``vl >= 0``, ``vl >= 10 & vl <= 30`` over
+a window, ``G[a,b]``): their robustness is ``min_i rho_i`` with every ``rho_i`` affine in the
+run's initial state, inputs and disturbances (paper Sec. 3, "Lipschitz Bounds for Linear
+Dynamics and STL Predicates": ``x_t = Phi_t x0 + G^u_t u + G^w_t w + d_t``). Such a formula
+holds at a disturbance sequence ``w`` with ``rho >= theta`` exactly when every row does,
+
+.. math:: D \\rho_i(x_0, u, w) = a_i \\cdot (x_0, u, w) + b_i \\ge D \\theta,
+
+with integer ``a_i``, ``b_i`` and one common denominator ``D`` (:func:`rows`, computed once
+per formula, system and horizon: a receding-horizon window repeats its layout every step
+once the history is full, and only ``x0`` and the executed past change). A candidate
+``w`` is then checked in integers (:meth:`Rows.holds`: no float decides), about 20x faster
+than simulating the run in Fractions and walking the formula.
+
+Which formulas qualify (:func:`rows` returns ``None`` for the others): predicates, ``And``
+and ``G[a,b]`` in positive position; ``Or``, ``Implies`` and ``F[a,b]`` under a negation
+(De Morgan: ``!(p | q) = !p & !q``); ``G``/``F`` over one step either way; ``true``. The
+robustness of the flattening is that of the formula exactly (``min`` of the instances' signed
+robustness, negation being -1 times and min/max dual, as in :func:`synth.stl.nnf`).
+"""
+
+from __future__ import annotations
+
+import math
+from fractions import Fraction
+from operator import mul
+
+from .stl import Always, And, BoolConst, Eventually, Formula, Implies, Not, Or, Pred
+
+__all__ = ["Rows", "rows"]
+
+
+class _NotConjunctive(Exception):
+    """The formula's robustness is not a min of predicate instances."""
+
+
+def _flatten(phi: Formula, t: int, positive: bool, out: dict) -> None:
+    """Add the instances ``(pred, step, sign)`` whose min is ``rho(phi, t)`` (``positive``)
+    or ``-rho(phi, t)`` (not ``positive``) to ``out``; raise :class:`_NotConjunctive`."""
+    if isinstance(phi, Pred):
+        out[(phi, t, phi.sign if positive else -phi.sign)] = None
+    elif isinstance(phi, BoolConst):
+        if phi.value != positive:  # robustness -inf: no sequence meets it
+            raise _NotConjunctive
+    elif isinstance(phi, Not):
+        _flatten(phi.arg, t, not positive, out)
+    elif isinstance(phi, And) and positive or isinstance(phi, Or) and not positive:
+        for a in phi.args:
+            _flatten(a, t, positive, out)
+    elif isinstance(phi, Implies) and not positive:  # !(l -> r) = l & !r
+        _flatten(phi.lhs, t, True, out)
+        _flatten(phi.rhs, t, False, out)
+    elif isinstance(phi, (Always, Eventually)) and (
+            (isinstance(phi, Always) == positive) or phi.a == phi.b):
+        for s in range(t + phi.a, t + phi.b + 1):
+            _flatten(phi.arg, s, positive, out)
+    else:
+        raise _NotConjunctive
+
+
+class Rows:
+    """``rho(phi, 0) = min_i (a_i . z + b_i) / D`` over ``z = (x0, u_flat, w_flat)`` of an
+    ``N``-step run (time-major flattening, as :class:`synth.systems.AffineForm`); ``a_i``
+    stored sparse (``idx[i]``, ``coef[i]``), all integers."""
+
+    __slots__ = ("N", "n_x", "n_u", "n_w", "D", "idx", "coef", "const", "reads_u", "_dense")
+
+    def __init__(self, N, n_x, n_u, n_w, D, idx, coef, const):
+        self.N, self.n_x, self.n_u, self.n_w, self.D = N, n_x, n_u, n_w, D
+        self.idx, self.coef, self.const = idx, coef, const
+        lo_u, hi_u = n_x, n_x + N * n_u
+        self.reads_u = any(lo_u <= j < hi_u for ix in idx for j in ix)
+        self._dense = None
+
+    def __len__(self) -> int:
+        return len(self.const)
+
+    def holds(self, z: list[Fraction], threshold: Fraction, strict: bool) -> bool:
+        """Whether ``rho(phi, 0) >= threshold`` (``>`` when ``strict``) at ``z``, exactly:
+        ``a_i . (Dz z) + b_i Dz >= theta D Dz`` in integers, ``Dz`` the common denominator
+        of ``z``."""
+        Dz = math.lcm(*(v.denominator for v in z)) if z else 1
+        Z = [v.numerator * (Dz // v.denominator) for v in z]
+        tn, td = threshold.numerator, threshold.denominator
+        bar = tn * self.D * Dz
+        get = Z.__getitem__
+        for ix, cf, b in zip(self.idx, self.coef, self.const):
+            lhs = (sum(map(mul, cf, map(get, ix))) + b * Dz) * td
+            if lhs < bar or (strict and lhs == bar):
+                return False
+        return True
+
+    def dense(self):
+        """The rows as a float matrix ``(m, len(z))`` and vector (``a / D``, ``b / D``): only
+        to *search* for a candidate, which :meth:`holds` then checks exactly."""
+        if self._dense is None:
+            import numpy as np
+
+            nz = self.n_x + self.N * (self.n_u + self.n_w)
+            A = np.zeros((len(self.const), nz))
+            for i, (ix, cf) in enumerate(zip(self.idx, self.coef)):
+                for j, c in zip(ix, cf):
+                    A[i, j] = float(Fraction(c, self.D))
+            b = np.array([float(Fraction(c, self.D)) for c in self.const])
+            self._dense = (A, b)
+        return self._dense
+
+
+_CACHE: dict = {}
+_CACHE_MAX = 256
+
+
+def rows(phi: Formula, system, N: int) -> Rows | None:
+    """The exact rows of ``phi`` evaluated at ``t = 0`` of an ``N``-step run of ``system``
+    (module docstring), or ``None`` when its robustness is not a min of predicate instances
+    or it reads outside the run (the callers then take their general path). Cached per
+    ``(phi, system, N)``."""
+    key = (phi, system, N)
+    try:
+        return _CACHE[key]
+    except KeyError:
+        pass
+    got = _compile(phi, system, N)
+    if len(_CACHE) >= _CACHE_MAX:
+        _CACHE.pop(next(iter(_CACHE)))
+    _CACHE[key] = got
+    return got
+
+
+def _compile(phi: Formula, system, N: int) -> Rows | None:
+    inst: dict = {}
+    try:
+        _flatten(phi, 0, True, inst)
+    except _NotConjunctive:
+        return None
+    n_x, n_u, n_w = len(system.states), len(system.inputs), len(system.disturbances)
+    ou, ow = n_x, n_x + N * n_u
+    aff = None
+    out = []
+    for p, t, sign in inst:
+        acc: dict[int, Fraction] = {}
+        const = -p.const
+        for name, c in p.terms:
+            if name in system.states:
+                if not 0 <= t <= N:
+                    return None
+                if aff is None:
+                    aff = system.affine(N, exact=True)
+                r = system.states.index(name)
+                for m in range(n_x):
+                    acc[m] = acc.get(m, 0) + c * aff.Phi[t, r, m]
+                for j in range(t * n_u):
+                    acc[ou + j] = acc.get(ou + j, 0) + c * aff.Gu[t, r, j]
+                for j in range(t * n_w):
+                    acc[ow + j] = acc.get(ow + j, 0) + c * aff.Gw[t, r, j]
+                const += c * aff.d[t, r]
+            elif name in system.inputs or name in system.disturbances:
+                if not 0 <= t < N:
+                    return None
+                j = (ou + t * n_u + system.inputs.index(name) if name in system.inputs
+                     else ow + t * n_w + system.disturbances.index(name))
+                acc[j] = acc.get(j, 0) + c
+            else:
+                return None
+        out.append((sorted((j, sign * Fraction(v)) for j, v in acc.items() if v != 0),
+                    sign * Fraction(const)))
+    D = math.lcm(1, *(v.denominator for row, b in out for _, v in row),
+                 *(b.denominator for _, b in out))
+    idx = tuple(tuple(j for j, _ in row) for row, _ in out)
+    coef = tuple(tuple(int(v * D) for _, v in row) for row, _ in out)
+    const = tuple(int(b * D) for _, b in out)
+    return Rows(N, n_x, n_u, n_w, D, idx, coef, const)
