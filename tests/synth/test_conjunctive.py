@@ -1,0 +1,209 @@
+"""The fast path of the admitted checks (:mod:`synth.conjunctive`, ``synth.admitted.
+_fast_witness``) against independent oracles.
+
+Oracles: the exact robustness by the definitions (:func:`synth.reference.robustness_exact`
+over the exact run, :func:`synth.arena.exact_trace`) for the compiled rows; Z3 asked the
+same question directly (:func:`synth.exact.satisfiable` on the tightened formula over the
+shrunk sets) for :func:`admits_ball` and :func:`admits_prefix` on seeded random windows and
+conjunctive assumptions, with balls that fit and balls that do not.
+"""
+
+from __future__ import annotations
+
+import random
+from fractions import Fraction
+
+import pytest
+
+from synth import parse
+from synth.admitted import (
+    _any_controls,
+    _fast_witness,
+    _witness,
+    admits_ball,
+    admits_prefix,
+    env_lipschitz,
+    tighten,
+)
+from synth.arena import exact_trace
+from synth.conjunctive import rows
+from synth.exact import satisfiable
+from synth.problem import Problem
+from synth.reference import robustness_exact
+from synth.stl import read_times
+from synth.systems import Box, LinearSystem
+
+# vl' = vl + al/5, s' = s + vl/5 + d/10 (environment states), v' = v + a/5 (the ego)
+ENV = LinearSystem([[1, 0, 0], [Fraction(1, 5), 1, 0], [0, 0, 1]],
+                   [[0], [0], [Fraction(1, 5)]],
+                   [[Fraction(1, 5), 0], [0, Fraction(1, 10)], [0, 0]],
+                   states=("vl", "s", "v"), inputs=("a",), disturbances=("al", "d"))
+LEAD = LinearSystem([[1]], [[0]], [["1/5"]], states=["vl"], inputs=["a"], disturbances=["al"])
+
+
+def _atom(rng: random.Random, hi_t: int) -> str:
+    """A random linear predicate over the environment's signals, under a random window."""
+    c1, c2 = rng.choice([1, 2, -1, Fraction(1, 2)]), rng.choice([0, 1, -1])
+    op = rng.choice([">=", "<=", ">", "<"])
+    k = Fraction(rng.randint(-40, 40), rng.choice([1, 2, 4]))
+    lhs = rng.choice([f"{c1}*vl + {c2}*s", f"{c1}*vl", f"{c1}*al + {c2}*d", f"{c1}*s"])
+    a = rng.randint(0, hi_t)
+    b = rng.randint(a, hi_t)
+    kind = rng.choice(["G", "G", "F1", "not-or", "plain"])
+    atom = f"({lhs} {op} {k})"
+    if kind == "G":
+        return f"G[{a},{b}]{atom}"
+    if kind == "F1":
+        return f"F[{a},{a}]{atom}"
+    if kind == "not-or":
+        return f"!(F[{a},{b}]!{atom} | !{atom})"
+    return atom
+
+
+def _window(rng: random.Random, N: int, hp: int) -> Problem:
+    step_bounds = {}
+    for t in range(hp):
+        step_bounds[("a", t)] = Box(*(2 * [Fraction(rng.randint(-4, 4), 4)]))
+        for n in ("al", "d"):
+            step_bounds[(n, t)] = Box(*(2 * [Fraction(rng.randint(-8, 8), 8)]))
+    x0 = [Fraction(rng.randint(-20, 20), rng.choice([1, 3])),
+          Fraction(rng.randint(-20, 20)), Fraction(rng.randint(0, 10))]
+    return Problem(system=ENV, x0=x0, bounds={"a": [-1, 1], "al": [-2, 2], "d": [-1, 3]},
+                   formula="v <= 100", horizon=N, eps=0.1, step_bounds=step_bounds)
+
+
+def _cases(seed: int, n: int):
+    rng = random.Random(seed)
+    for _ in range(n):
+        N = rng.randint(2, 6)
+        hp = rng.randint(0, N - 1)
+        phi = parse(" & ".join(_atom(rng, N - 1) for _ in range(rng.randint(1, 3))))
+        yield rng, _window(rng, N, hp), hp, phi
+
+
+def _trace_values(rng, problem):
+    u = [[Fraction(rng.randint(-4, 4), 4)] for _ in range(problem.horizon)]
+    w = [[Fraction(rng.randint(-16, 16), 8), Fraction(rng.randint(-8, 24), 8)]
+         for _ in range(problem.horizon)]
+    return u, w
+
+
+def test_rows_are_the_robustness():
+    # min over the compiled rows == the robustness by the definitions, on random runs
+    seen = 0
+    for rng, problem, _, phi in _cases(1, 60):
+        R = rows(phi, ENV, problem.horizon)
+        assert R is not None, phi
+        for _ in range(3):
+            u, w = _trace_values(rng, problem)
+            rho = robustness_exact(phi, exact_trace(ENV, list(problem.x0), u, w), 0)
+            z = [*problem.x0, *(r[0] for r in u), *(v for r in w for v in r)]
+            for d in (rho, rho - Fraction(1, 10**9), rho + Fraction(1, 10**9)):
+                assert R.holds(z, d, strict=False) == (rho >= d), (phi, d, rho)
+                assert R.holds(z, d, strict=True) == (rho > d), (phi, d, rho)
+            seen += 1
+    assert seen == 180
+
+
+def test_non_conjunctions_take_the_general_path():
+    for text in ("vl >= 0 | s >= 0", "F[0,2](vl >= 0)", "(vl >= 0) U[0,2] (s >= 1)",
+                 "vl >= 0 -> s >= 0", "!(vl >= 0 & s >= 0)", "false", "G[0,1](!true)"):
+        assert rows(parse(text), ENV, 4) is None, text
+    for text in ("!(vl >= 0 | s >= 0)", "!F[0,2](vl >= 0)", "G[0,3]true & vl >= 1",
+                 "!(vl >= 0 -> s >= 0)", "F[2,2](vl >= 0)", "!G[1,1](s <= 3)"):
+        assert rows(parse(text), ENV, 4) is not None, text
+    assert rows(parse("G[0,5](vl >= 0)"), ENV, 4) is None  # reads past the run
+
+
+def _ball_by_z3(problem, phi, r, free_from):
+    L = env_lipschitz(phi, problem.system, problem.horizon, free_from)
+    steps = dict(problem.step_bounds)
+    for t in range(free_from, problem.horizon):
+        for n in problem.system.disturbances:
+            if (n, t) in problem.step_bounds:
+                continue
+            s = problem.set_at(n, t)
+            if s.hi - s.lo < 2 * r:
+                return False
+            steps[(n, t)] = Box(s.lo + r, s.hi - r)
+    strict = any(p.strict for p in read_times(phi))
+    return satisfiable(problem.replace(step_bounds=steps), _any_controls(problem),
+                       tighten(phi, r * L, strict=strict))
+
+
+def test_admits_ball_is_z3s_answer():
+    # the fast path's answer equals Z3's on the same question, over random conjunctive
+    # assumptions, windows, pasts and radii; both answers occur (the test can fail)
+    got, fast = {True: 0, False: 0}, 0
+    for rng, problem, hp, phi in _cases(2, 50):
+        r = rng.choice([Fraction(1, 1000), Fraction(1, 20), Fraction(1, 4), Fraction(3, 4)])
+        want = _ball_by_z3(problem, phi, r, hp)
+        assert admits_ball(problem, phi, r, free_from=hp) == want, (phi, problem.x0, r, hp)
+        got[want] += 1
+        # the fast path alone: a True is Z3's True too (and it decides most of them)
+        L = env_lipschitz(phi, ENV, problem.horizon, hp)
+        boxes = {(n, t): (problem.set_at(n, t).lo + r, problem.set_at(n, t).hi - r)
+                 for t in range(hp, problem.horizon) for n in ENV.disturbances}
+        strict = any(p.strict for p in read_times(phi))
+        if all(lo <= hi for lo, hi in boxes.values()) and _fast_witness(
+                problem, phi, r * L, strict, boxes, {}):
+            assert want, (phi, problem.x0, r, hp)
+            fast += 1
+    assert got[True] >= 10 and got[False] >= 10, got
+    assert fast >= got[True] // 2, (fast, got)
+
+
+def test_admits_prefix_is_z3s_answer():
+    got = {True: 0, False: 0}
+    for rng, problem, hp, phi in _cases(3, 70):
+        if hp >= problem.horizon:
+            continue
+        fixed = {("al", hp): Fraction(rng.randint(-24, 24), 8),
+                 ("d", hp): Fraction(rng.randint(-8, 24), 8)}
+        tol = rng.choice([Fraction(0), Fraction(1, 10**9), Fraction(1, 2)])
+        steps = dict(problem.step_bounds)
+        out = False
+        for (n, t), v in fixed.items():
+            s = problem.set_at(n, t)
+            lo, hi = max(s.lo, v - tol), min(s.hi, v + tol)
+            out = out or lo > hi
+            if not out:
+                steps[(n, t)] = Box(lo, hi)
+        want = not out and satisfiable(problem.replace(step_bounds=steps),
+                                       _any_controls(problem), phi)
+        assert admits_prefix(problem, phi, fixed, tol=tol) == want, (phi, fixed, tol)
+        got[want] += 1
+    assert got[True] >= 10 and got[False] >= 10, got
+
+
+def test_the_lp_centre_finds_what_the_corner_witnesses_miss():
+    # a lead 0.1 above the band [10, 30] for 60 steps: holding (al = 0) and the top speed
+    # stay above 30, full braking (-2: -0.4 m/s a step) falls below 10; a ball of radius
+    # 0.001 exists (brake a little, then hold; every instance tightened by L r = 60/5 r),
+    # which only the LP's centre shows
+    phi = parse("G[1,60](vl >= 10 & vl <= 30)")
+    p = Problem(system=LEAD, x0=[Fraction(301, 10)], bounds={"a": [-1, 1], "al": [-2, 2]},
+                formula="G[1,60](vl <= 30)", horizon=60, eps=0.1)
+    r = Fraction(1, 1000)
+    L = env_lipschitz(phi, LEAD, 60, 0)
+    assert L == 12
+    shrunk = {("al", t): Box(r - 2, 2 - r) for t in range(60)}
+    assert not _witness(p, phi, r * L, False, shrunk, {})  # no corner is a witness
+    boxes = {k: (b.lo, b.hi) for k, b in shrunk.items()}
+    assert _fast_witness(p, phi, r * L, False, boxes, {}) is True
+    assert admits_ball(p, phi, r)
+    assert _ball_by_z3(p, phi, r, 0)
+    # and a band too narrow for the ball is refused (by Z3, after the LP finds no margin)
+    narrow = parse("G[1,60](vl >= 29.9 & vl <= 30)")
+    assert not admits_ball(p, narrow, Fraction(1, 2))
+    assert not _ball_by_z3(p, narrow, Fraction(1, 2), 0)
+
+
+@pytest.mark.parametrize("text", ["vl >= 0 | s >= 100", "F[0,3](vl >= 5)"])
+def test_general_assumptions_still_z3s_answer(text):
+    rng = random.Random(4)
+    phi = parse(text)
+    for _ in range(6):
+        problem = _window(rng, 4, 1)
+        r = Fraction(1, 20)
+        assert admits_ball(problem, phi, r, free_from=1) == _ball_by_z3(problem, phi, r, 1)
