@@ -17,6 +17,7 @@ window vacuous (proof: docs/design.md, section 'The executed past is data').
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
@@ -98,7 +99,8 @@ class Spec:
         """M: the steps after the planned part that the terminal reads (0 without a tail)."""
         if self.tail is None or self.terminal is None:
             return 0
-        return _reads_players(self.terminal, system)
+        return _memo(self, system, ("lookahead",),
+                     lambda: _reads_players(self.terminal, system))
 
     def lookback(self, system: LinearSystem) -> int:
         """How many executed steps an instance of ``phi`` (or of the assumption) that also
@@ -111,6 +113,10 @@ class Spec:
         ``H`` planned steps (and the look-ahead), or ``None`` when none touches the future."""
         if self.assume is None:
             return None
+        return _memo(self, system, ("assume", hp, H),
+                     lambda: self._window_assumption(system, hp, H))
+
+    def _window_assumption(self, system: LinearSystem, hp: int, H: int) -> Formula | None:
         N = hp + H + self.lookahead(system)
         first = _first_future_instance(self.assume, system, hp)
         last = N - _reads_players(self.assume, system)
@@ -120,6 +126,10 @@ class Spec:
         """The formula of a window of ``hp`` executed and ``H`` planned steps (states
         ``0 .. hp+H``, plus the terminal's look-ahead): ``G_future assume -> (G guarantee &
         terminal at the end of the plan)``."""
+        return _memo(self, system, ("formula", hp, H),
+                     lambda: self._window_formula(system, hp, H))
+
+    def _window_formula(self, system: LinearSystem, hp: int, H: int) -> Formula:
         end = hp + H
         parts = [Always(0, end - _reads_players(self.guarantee, system), self.guarantee)]
         if self.terminal is not None:
@@ -138,29 +148,89 @@ def window_problem(system: LinearSystem, spec: Spec, horizon: int, eps, x_start,
     fixed, then ``horizon`` free steps, then the terminal's look-ahead with the input fixed to
     ``spec.tail``. Floats enter as the binary numbers they are. A pure function of its
     arguments: the loop, the worst-case adversary and ``rhsim audit`` build their windows
-    with it."""
+    with it.
+
+    What depends only on ``(system, spec, horizon, eps, hp)`` -- the window's formula, its
+    objective, the checks of the formula, bounds and objective -- is made and checked once
+    (a prototype problem, kept per layout); each call fills in the numbers
+    (:meth:`synth.Problem.with_data`: ``x0`` and the step bounds, checked as the constructor
+    checks them)."""
     past_u = np.asarray(past_u, float).reshape(-1, system.n_u)
     past_w = np.asarray(past_w, float).reshape(-1, system.n_w)
     hp = len(past_u)
     M = spec.lookahead(system)
     fixed = {}
-
-    def point(v) -> Box:  # a float as the binary number it is (not its decimal repr)
-        return Box(exact_value(v), exact_value(v))
-
     for t in range(hp):
         for i, n in enumerate(system.inputs):
-            fixed[(n, t)] = point(past_u[t, i])
+            fixed[(n, t)] = _point(past_u[t, i])
         for i, n in enumerate(system.disturbances):
-            fixed[(n, t)] = point(past_w[t, i])
+            fixed[(n, t)] = _point(past_w[t, i])
     for t in range(hp + horizon, hp + horizon + M):
         for i, n in enumerate(system.inputs):
-            fixed[(n, t)] = point(spec.tail[i])
+            fixed[(n, t)] = _point(spec.tail[i])
+    x0 = [exact_value(v) for v in x_start]
+    key = ("problem", horizon, type(eps), eps, hp)
+    try:
+        hash(key)
+    except TypeError:  # not a number: the constructor says what is wrong
+        key = None
+    hit = None if key is None else _memo(spec, system, key, lambda: None)
+    if hit is not None and hit[1] == spec.bounds:  # (a bounds mapping changed in place: anew)
+        return hit[0].with_data(x0, fixed)
     objective = None if spec.objective is None else spec.objective.over(hp, hp + horizon)
-    return synth.Problem(system=system, x0=[exact_value(v) for v in x_start], bounds=spec.bounds,
-                         formula=spec.window_formula(system, hp, horizon),
-                         horizon=hp + horizon + M, eps=eps, step_bounds=fixed,
-                         objective=objective)
+    problem = synth.Problem(system=system, x0=x0, bounds=spec.bounds,
+                            formula=spec.window_formula(system, hp, horizon),
+                            horizon=hp + horizon + M, eps=eps, step_bounds=fixed,
+                            objective=objective)
+    if key is not None:
+        _memo_set(spec, system, key, (problem, copy.deepcopy(dict(spec.bounds))))
+    return problem
+
+
+def _point(v) -> Box:
+    """A float as the binary number it is (not its decimal repr), as a degenerate Box; the
+    values a loop's past repeats step after step are made once (kept by value: numbers that
+    compare equal are the same rational, -0.0 == 0.0 being 0)."""
+    key = (type(v), v)  # (typed: True == 1, but a bool is refused)
+    try:
+        got = _POINTS.get(key)
+    except TypeError:  # unhashable: not a number (exact_value says so)
+        got = None
+    if got is None:
+        x = exact_value(v)
+        got = Box(x, x)
+        if len(_POINTS) >= _POINTS_MAX:
+            _POINTS.clear()
+        _POINTS[key] = got
+    return got
+
+
+_POINTS: dict = {}
+_POINTS_MAX = 4096
+
+#: Per (spec, system) and a key: what a window's layout determines (the look-ahead, the
+#: window's formula and assumption, the prototype problem). Keyed by identity (a Spec holds
+#: callables and mappings), each entry holding its spec and system so that neither id is
+#: reused while it is kept.
+_MEMO: dict = {}
+_MEMO_MAX = 512
+
+
+def _memo(spec, system, key: tuple, make):
+    k = (id(spec), id(system), key)
+    hit = _MEMO.get(k)
+    if hit is not None and hit[0] is spec and hit[1] is system:
+        return hit[2]
+    value = make()
+    if value is not None:
+        _memo_set(spec, system, key, value)
+    return value
+
+
+def _memo_set(spec, system, key: tuple, value) -> None:
+    if len(_MEMO) >= _MEMO_MAX:
+        _MEMO.pop(next(iter(_MEMO)))
+    _MEMO[(id(spec), id(system), key)] = (spec, system, value)
 
 
 def _reads_players(phi: Formula, system: LinearSystem) -> int:

@@ -102,15 +102,7 @@ class Problem:
         if not isinstance(sysm, LinearSystem):
             raise ProblemTypeError(f"system must be a synth.systems.LinearSystem, got "
                                    f"{type(sysm).__name__}", src, "system")
-        if isinstance(self.x0, (str, bytes, Mapping)) or not isinstance(
-                self.x0, (Sequence, np.ndarray)):
-            raise ProblemTypeError(f"x0 must be a list of numbers, got "
-                                   f"{type(self.x0).__name__}", src, "system.x0")
-        try:
-            x0 = tuple(to_fraction(v) for v in np.asarray(self.x0, dtype=object).ravel()) \
-                if isinstance(self.x0, np.ndarray) else tuple(to_fraction(v) for v in self.x0)
-        except (SynthError, TypeError) as exc:
-            raise ProblemError(f"x0 must be a list of numbers: {exc}", src, "system.x0") from exc
+        x0 = self._checked_x0(src)
         if not isinstance(self.bounds, Mapping):
             raise ProblemTypeError(f"bounds must be a mapping name -> [lo, hi] or "
                                    f"{{'choices': [...]}}, got {type(self.bounds).__name__}",
@@ -118,10 +110,7 @@ class Problem:
         if not isinstance(self.step_bounds, Mapping):
             raise ProblemTypeError(f"step_bounds must be a mapping (name, step) -> set, got "
                                    f"{type(self.step_bounds).__name__}", src, "step_bounds")
-        if len(x0) != len(sysm.states):
-            raise ProblemError(
-                f"x0 has {len(x0)} entries but the system has {len(sysm.states)} states "
-                f"({', '.join(sysm.states)})", src, "system.x0")
+        self._check_x0_length(x0, src)
         set_(self, "x0", x0)
         players = list(sysm.inputs) + list(sysm.disturbances)
         unknown = sorted(set(self.bounds) - set(players))
@@ -142,6 +131,34 @@ class Problem:
             except BoundsError as exc:
                 raise ProblemError(str(exc), src, f"bounds.{n}") from exc
         set_(self, "bounds", sets)
+        set_(self, "step_bounds", self._checked_steps(src, H, sets))
+        if self.eps is not None:
+            set_(self, "eps", validate.check_eps(self.eps, src))
+        if not isinstance(self.options, Mapping):
+            raise ProblemTypeError("options must be a mapping", src, "synth")
+        self._check_formula_names(src)
+        set_(self, "objective", self._bound_objective(src))
+        validate.check_problem(self)
+
+    def _checked_x0(self, src) -> tuple:
+        if isinstance(self.x0, (str, bytes, Mapping)) or not isinstance(
+                self.x0, (Sequence, np.ndarray)):
+            raise ProblemTypeError(f"x0 must be a list of numbers, got "
+                                   f"{type(self.x0).__name__}", src, "system.x0")
+        try:
+            return tuple(to_fraction(v) for v in np.asarray(self.x0, dtype=object).ravel()) \
+                if isinstance(self.x0, np.ndarray) else tuple(to_fraction(v) for v in self.x0)
+        except (SynthError, TypeError) as exc:
+            raise ProblemError(f"x0 must be a list of numbers: {exc}", src, "system.x0") from exc
+
+    def _check_x0_length(self, x0: tuple, src) -> None:
+        sysm = self.system
+        if len(x0) != len(sysm.states):
+            raise ProblemError(
+                f"x0 has {len(x0)} entries but the system has {len(sysm.states)} states "
+                f"({', '.join(sysm.states)})", src, "system.x0")
+
+    def _checked_steps(self, src, H: int, sets: Mapping) -> dict:
         steps = {}
         for k, s in dict(self.step_bounds).items():
             n, t = k if isinstance(k, tuple) and len(k) == 2 else (k, None)
@@ -152,14 +169,32 @@ class Problem:
                 steps[(n, int(t))] = make_set(s.tolist() if isinstance(s, np.ndarray) else s)
             except BoundsError as exc:
                 raise ProblemError(str(exc), src, "step_bounds") from exc
-        set_(self, "step_bounds", steps)
-        if self.eps is not None:
-            set_(self, "eps", validate.check_eps(self.eps, src))
-        if not isinstance(self.options, Mapping):
-            raise ProblemTypeError("options must be a mapping", src, "synth")
-        self._check_formula_names(src)
-        set_(self, "objective", self._bound_objective(src))
-        validate.check_problem(self)
+        return steps
+
+    def with_data(self, x0, step_bounds: Mapping) -> Problem:
+        """This problem with another initial state and other step bounds, each checked as
+        the constructor checks it (x0's entries, length and magnitudes; each step bound's
+        name, step and set; the states' growth bound, which reads x0). What they do not
+        change -- the system, the bounds, the formula, the objective, eps -- was checked
+        when this problem was made and is not checked again. A receding-horizon loop's
+        windows share all of it step after step (:func:`mpc.spec.window_problem`); the
+        result equals ``replace(x0=x0, step_bounds=step_bounds)``."""
+        new = object.__new__(Problem)
+        set_ = object.__setattr__
+        for f in dataclasses.fields(self):
+            set_(new, f.name, getattr(self, f.name))
+        set_(new, "x0", x0)
+        set_(new, "step_bounds", step_bounds)
+        src = self.source
+        x0 = new._checked_x0(src)
+        new._check_x0_length(x0, src)
+        set_(new, "x0", x0)
+        if not isinstance(step_bounds, Mapping):
+            raise ProblemTypeError(f"step_bounds must be a mapping (name, step) -> set, got "
+                                   f"{type(step_bounds).__name__}", src, "step_bounds")
+        set_(new, "step_bounds", new._checked_steps(src, self.horizon, self.bounds))
+        validate.check_data(new)
+        return new
 
     def _bound_objective(self, src) -> Objective | None:
         """The objective parsed and checked against the system's names and the

@@ -294,6 +294,14 @@ def check_problem(problem) -> None:
     _check_growth(problem)
 
 
+def check_data(problem) -> None:
+    """The part of :func:`check_problem` that reads ``x0``: its magnitudes and the states'
+    growth bound (:meth:`synth.problem.Problem.with_data` checks only these again)."""
+    for i, v in enumerate(problem.x0):
+        _magnitude(v, problem.source, "system.x0", f"x0[{i}] = ")
+    _check_growth(problem)
+
+
 def _check_growth(problem) -> None:
     sysm, H = problem.system, problem.horizon
     absP, acc = _growth_parts(sysm, H, tuple(
