@@ -88,7 +88,7 @@ class Rows:
         tn, td = threshold.numerator, threshold.denominator
         bar = tn * self.D * Dz
         get = Z.__getitem__
-        for ix, cf, b in zip(self.idx, self.coef, self.const):
+        for ix, cf, b in zip(self.idx, self.coef, self.const, strict=True):
             lhs = (sum(map(mul, cf, map(get, ix))) + b * Dz) * td
             if lhs < bar or (strict and lhs == bar):
                 return False
@@ -102,8 +102,8 @@ class Rows:
 
             nz = self.n_x + self.N * (self.n_u + self.n_w)
             A = np.zeros((len(self.const), nz))
-            for i, (ix, cf) in enumerate(zip(self.idx, self.coef)):
-                for j, c in zip(ix, cf):
+            for i, (ix, cf) in enumerate(zip(self.idx, self.coef, strict=True)):
+                for j, c in zip(ix, cf, strict=True):
                     A[i, j] = float(Fraction(c, self.D))
             b = np.array([float(Fraction(c, self.D)) for c in self.const])
             self._dense = (A, b)
