@@ -26,6 +26,7 @@ not depend on a free input. :func:`env_lipschitz` refuses one that does, naming 
 
 from __future__ import annotations
 
+import math
 from fractions import Fraction
 from functools import lru_cache
 
@@ -251,6 +252,30 @@ def _witness(problem, assumption, threshold: Fraction, strict: bool, sets: dict,
     return False
 
 
+_BY_ID: dict = {}
+_BY_ID_MAX = 512
+
+
+def _known(fn, assumption: Formula, system, *args):
+    """``fn(assumption, system, *args)`` (a pure function), kept per the objects' identity:
+    a loop asks for the same window assumption step after step, and hashing a formula and a
+    system each time costs more than the answer (each entry keeps its objects, so no id is
+    reused while it is kept)."""
+    k = (fn, id(assumption), id(system), args)
+    hit = _BY_ID.get(k)
+    if hit is not None and hit[0] is assumption and hit[1] is system:
+        return hit[2]
+    value = fn(assumption, system, *args)
+    if len(_BY_ID) >= _BY_ID_MAX:
+        _BY_ID.pop(next(iter(_BY_ID)))
+    _BY_ID[k] = (assumption, system, value)
+    return value
+
+
+def _strict_of(assumption: Formula, system) -> bool:
+    return _strict(assumption)
+
+
 @lru_cache(maxsize=256)
 def _strict(assumption: Formula) -> bool:
     """Whether a predicate of the assumption is strict (then ``rho > threshold`` is asked)."""
@@ -269,7 +294,7 @@ def _fast_witness(problem, assumption, threshold: Fraction, strict: bool, boxes:
     witness in the sets); False only says that no candidate is one."""
     from .conjunctive import rows
 
-    R = rows(assumption, problem.system, problem.horizon)
+    R = _known(rows, assumption, problem.system, problem.horizon)
     if R is None:
         return None
     sysm, N = problem.system, problem.horizon
@@ -277,9 +302,8 @@ def _fast_witness(problem, assumption, threshold: Fraction, strict: bool, boxes:
     u = [v for row in _any_controls(problem) for v in row] if R.reads_u else \
         [zero] * (N * sysm.n_u)
     head = [*problem.x0, *u]
-    los, his, picks = [], [], []
-    cand = ([], [], [])  # the candidates of _witnesses: at 0 (clipped), at lo, at hi
-    memo = {}  # per interval object: (lo, hi, the clipped 0); most steps share one set
+    coords = []  # per disturbance (time-major): its interval's entry, its fixed value
+    memo = {}  # per interval object: [lo, hi, the clipped 0, the object]; most share one
     for t in range(N):
         for n in sysm.disturbances:
             key = (n, t)
@@ -291,23 +315,35 @@ def _fast_witness(problem, assumption, threshold: Fraction, strict: bool, boxes:
             m = memo.get(id(got))
             if m is None:
                 lo, hi = (got.lo, got.hi) if isinstance(got, (Box, Choices)) else got
-                m = memo[id(got)] = (lo, hi, min(max(zero, lo), hi), got)
-            lo, hi, z0, _ = m
-            los.append(lo)
-            his.append(hi)
-            if key in fixed:
-                v = Fraction(fixed[key])
-                picks.append(v)
-                for c in cand:
-                    c.append(v)
-            else:
-                picks.append(None)
-                cand[0].append(z0)
-                cand[1].append(lo)
-                cand[2].append(hi)
-    for w in cand:
-        if R.holds(head + w, threshold, strict):
+                m = memo[id(got)] = [lo, hi, min(max(zero, lo), hi), got]
+            coords.append((m, Fraction(fixed[key]) if key in fixed else None))
+    # one common denominator for every value the candidates take, then integers throughout
+    Dz = math.lcm(1, *{v.denominator for v in head},
+                  *{v.denominator for m in memo.values() for v in m[:3]},
+                  *{v.denominator for _, v in coords if v is not None})
+
+    def scaled(v: Fraction) -> int:
+        return v.numerator * (Dz // v.denominator)
+
+    for m in memo.values():
+        m[3] = (scaled(m[2]), scaled(m[0]), scaled(m[1]))  # at 0, at lo, at hi
+    Zh = [scaled(v) for v in head]
+    cand = (list(Zh), list(Zh), list(Zh))  # the candidates of _witnesses: 0, lo, hi
+    for m, v in coords:
+        if v is not None:
+            iv = scaled(v)
+            for c in cand:
+                c.append(iv)
+        else:
+            ints = m[3]
+            for c, iv in zip(cand, ints, strict=True):
+                c.append(iv)
+    for Z in cand:
+        if R.holds_scaled(Z, Dz, threshold, strict):
             return True
+    los = [m[0] for m, _ in coords]
+    his = [m[1] for m, _ in coords]
+    picks = [v for _, v in coords]
     w = _lp_centre(R, head, los, his, picks, threshold)
     return w is not None and R.holds(head + w, threshold, strict)
 
@@ -371,7 +407,7 @@ def admits_ball(problem, assumption: Formula | None, radius, *, free_from: int =
     if assumption is None:
         return True
     r = Fraction(radius)
-    L = env_lipschitz(assumption, problem.system, problem.horizon, free_from)
+    L = _known(env_lipschitz, assumption, problem.system, problem.horizon, free_from)
     shrunk, memo = {}, {}  # memo: one shrinking per set object (most steps share one)
     for n, t in _free_disturbances(problem):
         if t < free_from:
@@ -383,7 +419,7 @@ def admits_ball(problem, assumption: Formula | None, radius, *, free_from: int =
                 return False
             got = memo[id(s)] = (s.lo + r, s.hi - r)
         shrunk[(n, t)] = got
-    strict = _strict(assumption)
+    strict = _known(_strict_of, assumption, problem.system)
     fast = _fast_witness(problem, assumption, r * L, strict, shrunk, {})
     if fast:
         return True  # an exact witness centre (the common case: no solver)
@@ -425,7 +461,7 @@ def admits_prefix(problem, assumption: Formula | None, fixed: dict, *, tol=0,
             return False
         steps[(n, t)] = Box(lo, hi)
         fixed = {**fixed, (n, t): min(max(v, lo), hi)}
-    strict = _strict(assumption)
+    strict = _known(_strict_of, assumption, problem.system)
     fast = _fast_witness(problem, assumption, Fraction(0), strict,
                          {k: (steps[k].lo, steps[k].hi) for k in fixed}, fixed)
     if fast or fast is None and _witness(problem, assumption, Fraction(0), strict, {}, fixed):

@@ -83,8 +83,12 @@ class Rows:
         """Whether ``rho(phi, 0) >= threshold`` (``>`` when ``strict``) at ``z``, exactly:
         ``a_i . (Dz z) + b_i Dz >= theta D Dz`` in integers, ``Dz`` the common denominator
         of ``z``."""
-        Dz = math.lcm(*(v.denominator for v in z)) if z else 1
-        Z = [v.numerator * (Dz // v.denominator) for v in z]
+        Dz = math.lcm(1, *(v.denominator for v in z))
+        return self.holds_scaled([v.numerator * (Dz // v.denominator) for v in z], Dz,
+                                 threshold, strict)
+
+    def holds_scaled(self, Z: list[int], Dz: int, threshold: Fraction, strict: bool) -> bool:
+        """:meth:`holds` at ``z = Z / Dz`` (integers ``Z``, ``Dz > 0``)."""
         tn, td = threshold.numerator, threshold.denominator
         bar = tn * self.D * Dz
         get = Z.__getitem__
