@@ -286,9 +286,10 @@ def _fast_witness(problem, assumption, threshold: Fraction, strict: bool, boxes:
                   fixed: dict) -> bool | None:
     """:func:`_witness` for an assumption that is a conjunction of linear predicate instances
     (:func:`synth.conjunctive.rows`; ``None`` for any other, then :func:`_witness` is asked):
-    the same candidates (:func:`_witnesses`) and, when none meets it, the centre of a float
-    LP's largest margin (``max s: rho_i(w) - threshold >= s``, ``w`` in the sets), each
-    checked exactly in integers (:meth:`synth.conjunctive.Rows.holds`). ``boxes`` maps a
+    the same candidates (:func:`_witnesses`), with ``fixed`` values also every interval's
+    corners ``lo`` and ``hi`` (a value read within ``tol`` may be any point of its interval),
+    and when none meets it the point of a float LP's largest margin (:func:`_lp_centre`),
+    each checked exactly in integers (:meth:`synth.conjunctive.Rows.holds_scaled`). ``boxes`` maps a
     disturbance ``(name, t)`` to the interval ``(lo, hi)`` it ranges over in the question
     (else ``problem.set_at``); ``fixed`` its candidate value. True is a proof (an exact
     witness in the sets); False only says that no candidate is one."""
@@ -328,16 +329,23 @@ def _fast_witness(problem, assumption, threshold: Fraction, strict: bool, boxes:
     for m in memo.values():
         m[3] = (scaled(m[2]), scaled(m[0]), scaled(m[1]))  # at 0, at lo, at hi
     Zh = [scaled(v) for v in head]
-    cand = (list(Zh), list(Zh), list(Zh))  # the candidates of _witnesses: 0, lo, hi
+    # the candidates of _witnesses (0, lo, hi; fixed values as given), and with fixed values
+    # the corners lo and hi of every interval (a value read within tol may be any of them)
+    cand = tuple(list(Zh) for _ in range(5 if fixed else 3))
     for m, v in coords:
+        ints = m[3]
         if v is not None:
             iv = scaled(v)
-            for c in cand:
-                c.append(iv)
+            cand[0].append(iv)
+            cand[1].append(iv)
+            cand[2].append(iv)
         else:
-            ints = m[3]
-            for c, iv in zip(cand, ints, strict=True):
-                c.append(iv)
+            cand[0].append(ints[0])
+            cand[1].append(ints[1])
+            cand[2].append(ints[2])
+        if fixed:
+            cand[3].append(ints[1])
+            cand[4].append(ints[2])
     for Z in cand:
         if R.holds_scaled(Z, Dz, threshold, strict):
             return True
@@ -350,37 +358,42 @@ def _fast_witness(problem, assumption, threshold: Fraction, strict: bool, boxes:
 
 def _lp_centre(R, head: list, los: list, his: list, picks: list, threshold: Fraction):
     """A candidate for :func:`_fast_witness`: the disturbances of the largest float margin
-    over the rows (HiGHS through scipy), moved exactly into ``[lo, hi]``; ``None`` when the
-    LP finds no positive margin (it decides nothing: the caller asks Z3)."""
+    ``s`` over the rows (``max s: rho_i(w) - threshold >= s``, ``s <= 1``; HiGHS), moved
+    exactly into ``[lo, hi]``; ``None`` when the LP has no optimum. It decides nothing: the
+    caller checks the candidate exactly, and asks Z3 when it fails."""
+    import highspy
     import numpy as np
-    from scipy.optimize import linprog
 
-    free = [i for i, (v, lo, hi) in enumerate(zip(picks, los, his, strict=True))
-            if v is None and lo < hi]
+    free = [i for i, (lo, hi) in enumerate(zip(los, his, strict=True)) if lo < hi]
     if not free or not len(R):
         return None
     A, b = R.dense()
-    h = len(head)
+    h0 = len(head)
     z = np.array([float(v) for v in head] + [float(v if v is not None else lo)
                                              for v, lo in zip(picks, los, strict=True)])
-    cols = np.array([h + i for i in free])
+    cols = np.array([h0 + i for i in free])
     rest = np.ones(len(z), bool)
     rest[cols] = False
-    c0 = A[:, rest] @ z[rest] + b - float(threshold)
-    k = len(free)
-    A_ub = np.hstack([-A[:, cols], np.ones((A.shape[0], 1))])
-    cost = np.zeros(k + 1)
-    cost[-1] = -1.0
-    bounds = [(float(los[i]), float(his[i])) for i in free] + [(None, 1.0)]
-    try:
-        res = linprog(cost, A_ub=A_ub, b_ub=c0, bounds=bounds, method="highs")
-    except ValueError:
+    c0 = A[:, rest] @ z[rest] + b - float(threshold)  # rho_i = A_free w + c0_i (+ threshold)
+    k, m = len(free), A.shape[0]
+    h = highspy.Highs()
+    h.setOptionValue("output_flag", False)
+    inf = highspy.kHighsInf
+    h.addVars(k + 1, np.array([float(los[i]) for i in free] + [-inf]),
+              np.array([float(his[i]) for i in free] + [1.0]))
+    M = np.hstack([-A[:, cols], np.ones((m, 1))])  # s - A_free w <= c0
+    nz = M != 0
+    starts = np.concatenate([[0], np.cumsum(nz.sum(axis=1))[:-1]]).astype(np.int32)
+    idx = np.nonzero(nz)[1].astype(np.int32)
+    h.addRows(m, np.full(m, -inf), c0, int(nz.sum()), starts, idx, M[nz])
+    h.changeColCost(k, -1.0)
+    h.run()
+    if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
         return None
-    if res.status != 0 or res.x is None or not res.x[-1] > 0:
-        return None
+    x = h.getSolution().col_value
     w = [v if v is not None else lo for v, lo in zip(picks, los, strict=True)]
-    for i, x in zip(free, res.x[:k], strict=True):
-        w[i] = min(max(Fraction(float(x)), los[i]), his[i])
+    for i, v in zip(free, x[:k], strict=True):
+        w[i] = min(max(Fraction(float(v)), los[i]), his[i])
     return w
 
 

@@ -207,3 +207,21 @@ def test_general_assumptions_still_z3s_answer(text):
         problem = _window(rng, 4, 1)
         r = Fraction(1, 20)
         assert admits_ball(problem, phi, r, free_from=1) == _ball_by_z3(problem, phi, r, 1)
+
+
+def test_a_stopped_lead_read_within_tol_is_admitted_without_z3():
+    # follow under the worst-case adversary: the lead stopped (vl = 1.1e-16) and the read
+    # acceleration -3.5e-15 (float noise) makes vl_1 < 0 at the value itself; within the
+    # tolerance 1e-9 an acceleration >= 0 is admitted, which a corner of the interval shows
+    phi = parse("G[1,8](vl >= 0)")
+    p = Problem(system=LEAD, x0=[Fraction(1.1102230246251565e-16)],
+                bounds={"a": [-1, 1], "al": [-6, 3]}, formula="vl <= 40", horizon=8, eps=0.1)
+    v, tol = Fraction(-3.4771227195464234e-15), Fraction(1, 10**9)
+    box = {("al", 0): (v - tol, v + tol)}
+    assert not _witness(p, phi, Fraction(0), False, {}, {("al", 0): v})
+    assert _fast_witness(p, phi, Fraction(0), False, box, {("al", 0): v}) is True
+    assert admits_prefix(p, phi, {("al", 0): v}, tol=tol)
+    assert satisfiable(p.replace(step_bounds={("al", 0): Box(*box[("al", 0)])}),
+                       _any_controls(p), phi)
+    # and without the tolerance it is not (Z3 says so)
+    assert not admits_prefix(p, phi, {("al", 0): v})
