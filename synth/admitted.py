@@ -289,10 +289,14 @@ def _fast_witness(problem, assumption, threshold: Fraction, strict: bool, boxes:
     the same candidates (:func:`_witnesses`), with ``fixed`` values also every interval's
     corners ``lo`` and ``hi`` (a value read within ``tol`` may be any point of its interval),
     and when none meets it the point of a float LP's largest margin (:func:`_lp_centre`),
-    each checked exactly in integers (:meth:`synth.conjunctive.Rows.holds_scaled`). ``boxes`` maps a
-    disturbance ``(name, t)`` to the interval ``(lo, hi)`` it ranges over in the question
-    (else ``problem.set_at``); ``fixed`` its candidate value. True is a proof (an exact
-    witness in the sets); False only says that no candidate is one."""
+    each checked exactly in integers (:meth:`synth.conjunctive.Rows.holds_scaled`). ``boxes``
+    maps a disturbance ``(name, t)`` to the interval ``(lo, hi)`` it ranges over in the
+    question (else ``problem.set_at``); ``fixed`` its candidate value.
+
+    True is a proof (an exact witness in the sets). False is a proof too: the sets hold only
+    the failed candidate, or the LP's duals, checked exactly, are a Farkas certificate
+    (:meth:`synth.conjunctive.Rows.refutes`). ``None``: neither (or the formula is not
+    conjunctive); the caller asks Z3, which answers the same question."""
     from .conjunctive import rows
 
     R = _known(rows, assumption, problem.system, problem.horizon)
@@ -312,7 +316,7 @@ def _fast_witness(problem, assumption, threshold: Fraction, strict: bool, boxes:
             if got is None:
                 got = problem.set_at(n, t)
                 if not isinstance(got, Box) and key not in fixed:
-                    return False  # as _witnesses: no candidate over a finite set
+                    return None  # as _witnesses: no candidate over a finite set
             m = memo.get(id(got))
             if m is None:
                 lo, hi = (got.lo, got.hi) if isinstance(got, (Box, Choices)) else got
@@ -351,22 +355,31 @@ def _fast_witness(problem, assumption, threshold: Fraction, strict: bool, boxes:
             return True
     los = [m[0] for m, _ in coords]
     his = [m[1] for m, _ in coords]
+    if all(lo == hi for lo, hi in zip(los, his, strict=True)):
+        return False  # the sets hold one sequence, the first candidate, which fails
     picks = [v for _, v in coords]
-    w = _lp_centre(R, head, los, his, picks, threshold)
-    return w is not None and R.holds(head + w, threshold, strict)
+    w, y = _lp_centre(R, head, los, his, picks, threshold)
+    if w is not None and R.holds(head + w, threshold, strict):
+        return True
+    if y is not None and R.refutes(y, Zh + [m[3][1] for m, _ in coords],
+                                   Zh + [m[3][2] for m, _ in coords], Dz, threshold, strict):
+        return False  # an exact Farkas certificate: no sequence in the sets meets it
+    return None
 
 
 def _lp_centre(R, head: list, los: list, his: list, picks: list, threshold: Fraction):
     """A candidate for :func:`_fast_witness`: the disturbances of the largest float margin
     ``s`` over the rows (``max s: rho_i(w) - threshold >= s``, ``s <= 1``; HiGHS), moved
-    exactly into ``[lo, hi]``; ``None`` when the LP has no optimum. It decides nothing: the
-    caller checks the candidate exactly, and asks Z3 when it fails."""
+    exactly into ``[lo, hi]``, and when the margin is negative the rows' duals (multipliers
+    for :meth:`synth.conjunctive.Rows.refutes`); ``(None, None)`` when the LP has no
+    optimum. It decides nothing: the caller checks both exactly, and asks Z3 when neither
+    proves anything."""
     import highspy
     import numpy as np
 
     free = [i for i, (lo, hi) in enumerate(zip(los, his, strict=True)) if lo < hi]
     if not free or not len(R):
-        return None
+        return None, None
     A, b = R.dense()
     h0 = len(head)
     z = np.array([float(v) for v in head] + [float(v if v is not None else lo)
@@ -389,12 +402,16 @@ def _lp_centre(R, head: list, los: list, his: list, picks: list, threshold: Frac
     h.changeColCost(k, -1.0)
     h.run()
     if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
-        return None
-    x = h.getSolution().col_value
+        return None, None
+    sol = h.getSolution()
+    x = sol.col_value
     w = [v if v is not None else lo for v, lo in zip(picks, los, strict=True)]
     for i, v in zip(free, x[:k], strict=True):
         w[i] = min(max(Fraction(float(v)), los[i]), his[i])
-    return w
+    # the rows' duals (>= 0 up to HiGHS's sign convention for a row at its upper bound):
+    # the multipliers of a Farkas certificate when the margin is negative
+    y = np.abs(np.asarray(sol.row_dual, float)) if x[k] < 0 else None
+    return w, y
 
 
 def admits_ball(problem, assumption: Formula | None, radius, *, free_from: int = 0,
@@ -404,10 +421,11 @@ def admits_ball(problem, assumption: Formula | None, radius, *, free_from: int =
     sets and meets ``assumption`` on the run from ``problem.x0`` (module docstring); ``True``
     without an assumption. Each free disturbance set must be an interval (a finite set holds
     no ball: ``False``). Exact: witness centres evaluated exactly (:func:`_witnesses`; for a
-    conjunctive assumption in integer rows, with an LP's centre as one more candidate,
-    :func:`_fast_witness`, ~0.1 ms), then Z3 (:func:`synth.exact.satisfiable` on the
-    tightened formula) when none is. The answer is the same on either path: a witness is a
-    proof, and Z3 decides the same question exactly.
+    conjunctive assumption in integer rows, with an LP's centre as one more candidate and
+    its duals as an exact Farkas refutation, :func:`_fast_witness`, ~0.1 ms), then Z3
+    (:func:`synth.exact.satisfiable` on the tightened formula) when neither decides. The
+    answer is the same on either path: a witness and a refutation are proofs, and Z3 decides
+    the same question exactly.
 
     Proof of soundness: let ``L`` be :func:`env_lipschitz` and ``w*`` a centre with every free
     coordinate in ``[lo + r, hi - r]`` and ``rho(assumption, w*) >= r L`` (``> r L`` when a
@@ -434,11 +452,11 @@ def admits_ball(problem, assumption: Formula | None, radius, *, free_from: int =
         shrunk[(n, t)] = got
     strict = _known(_strict_of, assumption, problem.system)
     fast = _fast_witness(problem, assumption, r * L, strict, shrunk, {})
-    if fast:
-        return True  # an exact witness centre (the common case: no solver)
+    if fast is not None:
+        return fast  # an exact witness centre (the common case), or an exact refutation
     steps = dict(problem.step_bounds)
     steps.update((k, Box(lo, hi)) for k, (lo, hi) in shrunk.items())
-    if fast is None and _witness(problem, assumption, r * L, strict, steps, {}):
+    if _witness(problem, assumption, r * L, strict, steps, {}):
         return True
     centre = tighten(assumption, r * L, strict=strict)
     return satisfiable(problem.replace(step_bounds=steps), _any_controls(problem), centre,
@@ -453,8 +471,8 @@ def admits_prefix(problem, assumption: Formula | None, fixed: dict, *, tol=0,
     the assumption (``tol`` absorbs the noise of a disturbance read from float states).
     ``True`` without an assumption; ``False`` when a value is farther than ``tol`` from its
     set. Exact: the values themselves tried first (with the :func:`_witnesses`
-    continuations, and for a conjunctive assumption an LP's centre, all checked exactly:
-    :func:`_fast_witness`), then Z3."""
+    continuations, and for a conjunctive assumption an LP's centre and an exact Farkas
+    refutation: :func:`_fast_witness`), then Z3."""
     from .exact import satisfiable
 
     if assumption is None:
@@ -477,7 +495,9 @@ def admits_prefix(problem, assumption: Formula | None, fixed: dict, *, tol=0,
     strict = _known(_strict_of, assumption, problem.system)
     fast = _fast_witness(problem, assumption, Fraction(0), strict,
                          {k: (steps[k].lo, steps[k].hi) for k in fixed}, fixed)
-    if fast or fast is None and _witness(problem, assumption, Fraction(0), strict, {}, fixed):
+    if fast is not None:
+        return fast
+    if _witness(problem, assumption, Fraction(0), strict, {}, fixed):
         return True
     return satisfiable(problem.replace(step_bounds=steps), _any_controls(problem), assumption,
                        timeout_s=timeout_s)

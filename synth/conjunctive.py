@@ -98,6 +98,33 @@ class Rows:
                 return False
         return True
 
+    def refutes(self, y, Z_lo: list[int], Z_hi: list[int], Dz: int, threshold: Fraction,
+                strict: bool) -> bool:
+        """Whether the multipliers ``y`` (floats, taken as the exact binary numbers they are;
+        negative ones as 0) prove that no ``z`` in the box ``[Z_lo, Z_hi] / Dz`` has every
+        row ``>= threshold`` (``>`` when ``strict``): with ``f_i(z) = rho_i(z) - threshold``
+        and ``y >= 0``, a ``z`` meeting every row has ``sum_i y_i f_i(z) >= 0`` (``> 0`` when
+        strict and ``y != 0``), so a maximum of that linear function over the box below 0
+        (at most 0) excludes every ``z`` (Farkas). The maximum is exact: each coordinate at
+        the end of its interval that its coefficient's sign picks, in integers."""
+        Y = [Fraction(float(v)) if v > 0 else Fraction(0) for v in y]
+        Dy = math.lcm(1, *(v.denominator for v in Y))
+        Y = [v.numerator * (Dy // v.denominator) for v in Y]
+        if not any(Y):
+            return False
+        G: dict[int, int] = {}
+        B = S = 0
+        for yi, ix, cf, b in zip(Y, self.idx, self.coef, self.const, strict=True):
+            if yi:
+                for j, c in zip(ix, cf, strict=True):
+                    G[j] = G.get(j, 0) + yi * c
+                B += yi * b
+                S += yi
+        top = sum(g * (Z_hi[j] if g > 0 else Z_lo[j]) for j, g in G.items())
+        # Dz * max_z sum_i Y_i * D * f_i(z) * td
+        val = (top + B * Dz) * threshold.denominator - threshold.numerator * self.D * S * Dz
+        return val < 0 or (strict and val == 0)
+
     def dense(self):
         """The rows as a float matrix ``(m, len(z))`` and vector (``a / D``, ``b / D``): only
         to *search* for a candidate, which :meth:`holds` then checks exactly."""

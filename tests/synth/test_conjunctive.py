@@ -10,6 +10,8 @@ conjunctive assumptions, with balls that fit and balls that do not.
 
 from __future__ import annotations
 
+import itertools
+import math
 import random
 from fractions import Fraction
 
@@ -134,7 +136,7 @@ def _ball_by_z3(problem, phi, r, free_from):
 def test_admits_ball_is_z3s_answer():
     # the fast path's answer equals Z3's on the same question, over random conjunctive
     # assumptions, windows, pasts and radii; both answers occur (the test can fail)
-    got, fast = {True: 0, False: 0}, 0
+    got, fast = {True: 0, False: 0}, {True: 0, False: 0}
     for rng, problem, hp, phi in _cases(2, 50):
         r = rng.choice([Fraction(1, 1000), Fraction(1, 20), Fraction(1, 4), Fraction(3, 4)])
         want = _ball_by_z3(problem, phi, r, hp)
@@ -145,12 +147,13 @@ def test_admits_ball_is_z3s_answer():
         boxes = {(n, t): (problem.set_at(n, t).lo + r, problem.set_at(n, t).hi - r)
                  for t in range(hp, problem.horizon) for n in ENV.disturbances}
         strict = any(p.strict for p in read_times(phi))
-        if all(lo <= hi for lo, hi in boxes.values()) and _fast_witness(
-                problem, phi, r * L, strict, boxes, {}):
-            assert want, (phi, problem.x0, r, hp)
-            fast += 1
+        if all(lo <= hi for lo, hi in boxes.values()):
+            decided = _fast_witness(problem, phi, r * L, strict, boxes, {})
+            if decided is not None:  # a witness or a refutation, each a proof
+                assert decided == want, (phi, problem.x0, r, hp)
+                fast[decided] += 1
     assert got[True] >= 10 and got[False] >= 10, got
-    assert fast >= got[True] // 2, (fast, got)
+    assert fast[True] >= got[True] // 2 and fast[False] >= 3, (fast, got)
 
 
 def test_admits_prefix_is_z3s_answer():
@@ -193,10 +196,15 @@ def test_the_lp_centre_finds_what_the_corner_witnesses_miss():
     assert _fast_witness(p, phi, r * L, False, boxes, {}) is True
     assert admits_ball(p, phi, r)
     assert _ball_by_z3(p, phi, r, 0)
-    # and a band too narrow for the ball is refused (by Z3, after the LP finds no margin)
+    # and a band too narrow for the ball is refused, by the LP's duals checked exactly
+    # (a Farkas certificate), as Z3 refuses it
     narrow = parse("G[1,60](vl >= 29.9 & vl <= 30)")
-    assert not admits_ball(p, narrow, Fraction(1, 2))
-    assert not _ball_by_z3(p, narrow, Fraction(1, 2), 0)
+    r = Fraction(1, 100)
+    L = env_lipschitz(narrow, LEAD, 60, 0)
+    boxes = {("al", t): (r - 2, 2 - r) for t in range(60)}
+    assert _fast_witness(p, narrow, r * L, False, boxes, {}) is False
+    assert not admits_ball(p, narrow, r)
+    assert not _ball_by_z3(p, narrow, r, 0)
 
 
 @pytest.mark.parametrize("text", ["vl >= 0 | s >= 100", "F[0,3](vl >= 5)"])
@@ -225,3 +233,44 @@ def test_a_stopped_lead_read_within_tol_is_admitted_without_z3():
                        _any_controls(p), phi)
     # and without the tolerance it is not (Z3 says so)
     assert not admits_prefix(p, phi, {("al", 0): v})
+
+
+def test_refutes_is_the_farkas_bound_over_the_corners():
+    # Rows.refutes against the brute-force maximum of sum_i y_i (rho_i(z) - theta) over the
+    # box's corners (a linear function's maximum over a box is at a corner), exactly
+    rng = random.Random(5)
+    seen = {True: 0, False: 0}
+    for _, problem, _hp, phi in _cases(6, 60):
+        R = rows(phi, ENV, problem.horizon)
+        N = problem.horizon
+        head = [*problem.x0, *([Fraction(0)] * N)]
+        los, his = [], []
+        for t in range(N):
+            for n in ENV.disturbances:
+                s = problem.set_at(n, t)
+                los.append(s.lo)
+                his.append(s.hi)
+        theta = Fraction(rng.randint(-10, 10), 4)
+        y = [rng.choice([0.0, 0.5, 1.0, 0.25, 3.0]) for _ in range(len(R))]
+        Dz = math.lcm(*(v.denominator for v in (*head, *los, *his)))
+        Zh = [int(v * Dz) for v in head]
+        Zlo, Zhi = Zh + [int(v * Dz) for v in los], Zh + [int(v * Dz) for v in his]
+        free = [i for i in range(len(los)) if los[i] < his[i]]
+        if len(free) > 6:
+            continue  # (few corners: a fast test)
+        best = None
+        for corner in itertools.product((0, 1), repeat=len(free)):
+            w = list(los)
+            for i, c in zip(free, corner, strict=True):
+                w[i] = his[i] if c else los[i]
+            z = head + w
+            total = sum(Fraction(yi) * (
+                (sum(c * z[j] for j, c in zip(ix, cf, strict=True)) + b) / R.D - theta)
+                for yi, ix, cf, b in zip(y, R.idx, R.coef, R.const, strict=True))
+            best = total if best is None else max(best, total)
+        nonzero = any(y)
+        for strict in (False, True):
+            want = nonzero and (best < 0 or (strict and best == 0))
+            assert R.refutes(y, Zlo, Zhi, Dz, theta, strict) == want, (phi, y, best)
+            seen[want] += 1
+    assert seen[True] >= 5 and seen[False] >= 5, seen
