@@ -165,9 +165,6 @@ def window_problem(system: LinearSystem, spec: Spec, horizon: int, eps, x_start,
             fixed[(n, t)] = _point(past_u[t, i])
         for i, n in enumerate(system.disturbances):
             fixed[(n, t)] = _point(past_w[t, i])
-    for t in range(hp + horizon, hp + horizon + M):
-        for i, n in enumerate(system.inputs):
-            fixed[(n, t)] = _point(spec.tail[i])
     x0 = [exact_value(v) for v in x_start]
     key = ("problem", horizon, type(eps), eps, hp)
     try:
@@ -176,14 +173,21 @@ def window_problem(system: LinearSystem, spec: Spec, horizon: int, eps, x_start,
         key = None
     hit = None if key is None else _memo(spec, system, key, lambda: None)
     if hit is not None and hit[1] == spec.bounds:  # (a bounds mapping changed in place: anew)
-        return hit[0].with_data(x0, fixed)
+        proto = hit[0]
+        fixed.update(hit[2])  # the look-ahead's inputs: the prototype's own (checked) sets
+        return proto.with_data(x0, fixed)
+    for t in range(hp + horizon, hp + horizon + M):
+        for i, n in enumerate(system.inputs):
+            fixed[(n, t)] = _point(spec.tail[i])
     objective = None if spec.objective is None else spec.objective.over(hp, hp + horizon)
     problem = synth.Problem(system=system, x0=x0, bounds=spec.bounds,
                             formula=spec.window_formula(system, hp, horizon),
                             horizon=hp + horizon + M, eps=eps, step_bounds=fixed,
                             objective=objective)
     if key is not None:
-        _memo_set(spec, system, key, (problem, copy.deepcopy(dict(spec.bounds))))
+        tail = {k: problem.step_bounds[k] for t in range(hp + horizon, hp + horizon + M)
+                for k in ((n, t) for n in system.inputs)}
+        _memo_set(spec, system, key, (problem, copy.deepcopy(dict(spec.bounds)), tail))
     return problem
 
 

@@ -158,9 +158,14 @@ class Problem:
                 f"x0 has {len(x0)} entries but the system has {len(sysm.states)} states "
                 f"({', '.join(sysm.states)})", src, "system.x0")
 
-    def _checked_steps(self, src, H: int, sets: Mapping) -> dict:
+    def _checked_steps(self, src, H: int, sets: Mapping, known: Mapping | None = None) -> dict:
+        """The step bounds checked and made sets; an entry that is (the same key and the same
+        set object as) one of ``known``, already checked, is kept as it is."""
         steps = {}
         for k, s in dict(self.step_bounds).items():
+            if known is not None and known.get(k, steps) is s:
+                steps[k] = s
+                continue
             n, t = k if isinstance(k, tuple) and len(k) == 2 else (k, None)
             if n not in sets or not validate.is_int(t) or not 0 <= t < H:
                 raise ProblemError(f"step bound for {n!r} at step {t}: expected an input or "
@@ -192,7 +197,8 @@ class Problem:
         if not isinstance(step_bounds, Mapping):
             raise ProblemTypeError(f"step_bounds must be a mapping (name, step) -> set, got "
                                    f"{type(step_bounds).__name__}", src, "step_bounds")
-        set_(new, "step_bounds", new._checked_steps(src, self.horizon, self.bounds))
+        set_(new, "step_bounds", new._checked_steps(src, self.horizon, self.bounds,
+                                                    known=self.step_bounds))
         validate.check_data(new)
         return new
 
