@@ -272,6 +272,17 @@ def _known(fn, assumption: Formula, system, *args):
     return value
 
 
+def _lipschitz(assumption: Formula, system, N: int, free_from: int) -> Fraction:
+    """:func:`env_lipschitz`, from the rows of a conjunctive assumption when it has them
+    (:meth:`synth.conjunctive.Rows.lipschitz_w`: the same instances and gradients, without
+    walking the unrolled dynamics per instance), else (and for the refusal) by it."""
+    from .conjunctive import rows
+
+    R = _known(rows, assumption, system, N)
+    L = None if R is None else R.lipschitz_w(free_from)
+    return env_lipschitz(assumption, system, N, free_from) if L is None else L
+
+
 def _strict_of(assumption: Formula, system) -> bool:
     return _strict(assumption)
 
@@ -438,7 +449,7 @@ def admits_ball(problem, assumption: Formula | None, radius, *, free_from: int =
     if assumption is None:
         return True
     r = Fraction(radius)
-    L = _known(env_lipschitz, assumption, problem.system, problem.horizon, free_from)
+    L = _known(_lipschitz, assumption, problem.system, problem.horizon, free_from)
     shrunk, memo = {}, {}  # memo: one shrinking per set object (most steps share one)
     for n, t in _free_disturbances(problem):
         if t < free_from:

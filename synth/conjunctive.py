@@ -125,6 +125,25 @@ class Rows:
         val = (top + B * Dz) * threshold.denominator - threshold.numerator * self.D * S * Dz
         return val < 0 or (strict and val == 0)
 
+    def lipschitz_w(self, free_from: int) -> Fraction | None:
+        """The largest 1-norm of a row's coefficients on the disturbances of steps
+        ``>= free_from``, over ``D`` (:func:`synth.admitted.env_lipschitz` for this
+        formula: the rows are its predicate instances, signed); ``None`` when a row reads an
+        input of a step ``>= free_from`` (the caller then asks ``env_lipschitz``, which
+        refuses it)."""
+        lo_u, lo_w = self.n_x + free_from * self.n_u, self.n_x + self.N * self.n_u
+        lo_w_free = lo_w + free_from * self.n_w
+        best = 0
+        for ix, cf in zip(self.idx, self.coef, strict=True):
+            total = 0
+            for j, v in zip(ix, cf, strict=True):
+                if j >= lo_w_free:
+                    total += abs(v)
+                elif lo_u <= j < lo_w:
+                    return None
+            best = max(best, total)
+        return Fraction(best, self.D)
+
     def dense(self):
         """The rows as a float matrix ``(m, len(z))`` and vector (``a / D``, ``b / D``): only
         to *search* for a candidate, which :meth:`holds` then checks exactly."""
@@ -170,38 +189,80 @@ def _compile(phi: Formula, system, N: int) -> Rows | None:
         return None
     n_x, n_u, n_w = len(system.states), len(system.inputs), len(system.disturbances)
     ou, ow = n_x, n_x + N * n_u
-    aff = None
-    out = []
+    A, B, C, c = system.A_exact, system.B_exact, system.C_exact, system.c_exact
+    zero = Fraction(0)
+
+    def dot(v, M, k):
+        return sum((v[i] * M[i][k] for i in range(n_x) if v[i]), zero)
+
+    # each instance: its signed state row g (the robustness reads g . x_t), its signed
+    # direct terms (an input or disturbance at t), its signed constant
+    parts = []
     for p, t, sign in inst:
-        acc: dict[int, Fraction] = {}
-        const = -p.const
-        for name, c in p.terms:
+        g = [zero] * n_x
+        direct: dict[int, Fraction] = {}
+        for name, coef in p.terms:
             if name in system.states:
                 if not 0 <= t <= N:
                     return None
-                if aff is None:
-                    aff = system.affine(N, exact=True)
-                r = system.states.index(name)
-                for m in range(n_x):
-                    acc[m] = acc.get(m, 0) + c * aff.Phi[t, r, m]
-                for j in range(t * n_u):
-                    acc[ou + j] = acc.get(ou + j, 0) + c * aff.Gu[t, r, j]
-                for j in range(t * n_w):
-                    acc[ow + j] = acc.get(ow + j, 0) + c * aff.Gw[t, r, j]
-                const += c * aff.d[t, r]
+                g[system.states.index(name)] += sign * coef
             elif name in system.inputs or name in system.disturbances:
                 if not 0 <= t < N:
                     return None
                 j = (ou + t * n_u + system.inputs.index(name) if name in system.inputs
                      else ow + t * n_w + system.disturbances.index(name))
-                acc[j] = acc.get(j, 0) + c
+                direct[j] = direct.get(j, zero) + sign * coef
             else:
                 return None
-        out.append((sorted((j, sign * Fraction(v)) for j, v in acc.items() if v != 0),
-                    sign * Fraction(const)))
-    D = math.lcm(1, *(v.denominator for row, b in out for _, v in row),
-                 *(b.denominator for _, b in out))
-    idx = tuple(tuple(j for j, _ in row) for row, _ in out)
-    coef = tuple(tuple(int(v * D) for _, v in row) for row, _ in out)
-    const = tuple(int(b * D) for _, b in out)
-    return Rows(N, n_x, n_u, n_w, D, idx, coef, const)
+        parts.append((t, tuple(g) if any(g) else None, direct, -sign * p.const))
+    # x_t = A^t x0 + sum_{j<t} A^(t-1-j) (B u_j + C w_j + c): the row g . x_t reads x0 by
+    # g A^t, u_j by g A^(t-1-j) B, w_j by g A^(t-1-j) C, plus sum_{m<t} g A^m c. The tables
+    # are made once per row g (not per instance), for m = 0..N.
+    tables = {}
+    for _, g, _, _ in parts:
+        if g is None or g in tables:
+            continue
+        P, Q, R, S = [], [], [], [zero]
+        v = list(g)
+        for _m in range(N + 1):
+            P.append(v)
+            Q.append([dot(v, B, k) for k in range(n_u)])
+            R.append([dot(v, C, k) for k in range(n_w)])
+            S.append(S[-1] + sum((v[i] * c[i] for i in range(n_x) if v[i]), zero))
+            v = [dot(v, A, k) for k in range(n_x)]
+        tables[g] = (P, Q, R, S)
+    dens = {b.denominator for *_, b in parts}
+    dens.update(v.denominator for _, _, d, _ in parts for v in d.values())
+    for P, Q, R, S in tables.values():
+        for T in (P, Q, R):
+            dens.update(v.denominator for row in T for v in row)
+        dens.update(v.denominator for v in S)
+    D = math.lcm(1, *dens)
+
+    def ints(row):
+        return [v.numerator * (D // v.denominator) for v in row]
+
+    itables = {g: ([ints(r) for r in P], [ints(r) for r in Q], [ints(r) for r in R], ints(S))
+               for g, (P, Q, R, S) in tables.items()}
+    idx, coef, const = [], [], []
+    for t, g, direct, b in parts:
+        acc = {j: v.numerator * (D // v.denominator) for j, v in direct.items()}
+        b = b.numerator * (D // b.denominator)
+        if g is not None:
+            P, Q, R, S = itables[g]
+            for m, v in enumerate(P[t]):
+                if v:
+                    acc[m] = acc.get(m, 0) + v
+            for j in range(t):  # step j is read through A^(t-1-j)
+                for k, v in enumerate(Q[t - 1 - j]):
+                    if v:
+                        acc[ou + j * n_u + k] = acc.get(ou + j * n_u + k, 0) + v
+                for k, v in enumerate(R[t - 1 - j]):
+                    if v:
+                        acc[ow + j * n_w + k] = acc.get(ow + j * n_w + k, 0) + v
+            b += S[t]
+        row = sorted((j, v) for j, v in acc.items() if v)
+        idx.append(tuple(j for j, _ in row))
+        coef.append(tuple(v for _, v in row))
+        const.append(b)
+    return Rows(N, n_x, n_u, n_w, D, tuple(idx), tuple(coef), tuple(const))

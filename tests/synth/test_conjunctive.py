@@ -107,6 +107,18 @@ def test_rows_are_the_robustness():
     assert seen == 180
 
 
+def test_the_rows_lipschitz_constant_is_env_lipschitz():
+    for _, problem, hp, phi in _cases(7, 40):
+        R = rows(phi, ENV, problem.horizon)
+        for free_from in {0, hp}:
+            assert R.lipschitz_w(free_from) == env_lipschitz(phi, ENV, problem.horizon,
+                                                             free_from), (phi, free_from)
+    # an assumption reading the ego's input: no constant from the rows (env_lipschitz
+    # refuses it, naming the signal)
+    assert rows(parse("G[0,2](a <= 1)"), ENV, 4).lipschitz_w(0) is None
+    assert rows(parse("G[0,2](a <= 1)"), ENV, 4).lipschitz_w(3) is not None
+
+
 def test_non_conjunctions_take_the_general_path():
     for text in ("vl >= 0 | s >= 0", "F[0,2](vl >= 0)", "(vl >= 0) U[0,2] (s >= 1)",
                  "vl >= 0 -> s >= 0", "!(vl >= 0 & s >= 0)", "false", "G[0,1](!true)"):
