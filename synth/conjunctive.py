@@ -13,8 +13,10 @@ holds at a disturbance sequence ``w`` with ``rho >= theta`` exactly when every r
 with integer ``a_i``, ``b_i`` and one common denominator ``D`` (:func:`rows`, computed once
 per formula, system and horizon: a receding-horizon window repeats its layout every step
 once the history is full, and only ``x0`` and the executed past change). A candidate
-``w`` is then checked in integers (:meth:`Rows.holds`: no float decides), about 20x faster
-than simulating the run in Fractions and walking the formula.
+``w`` is then checked in integers (:meth:`Rows.holds`: no float decides), about 10x faster
+than simulating the run in Fractions and walking the formula (BENCHMARKS.md, section "The
+admitted checks and the window problem (issue 18, latency)"); :meth:`Rows.refutes` checks a
+Farkas certificate that no ``w`` in a box meets every row, in integers too.
 
 Which formulas qualify (:func:`rows` returns ``None`` for the others): predicates, ``And``
 and ``G[a,b]`` in positive position; ``Or``, ``Implies`` and ``F[a,b]`` under a negation

@@ -76,7 +76,8 @@ def measure(tag: str, steps: int, runs: int, names) -> None:
             lat += list(run_one(sc, "rhc", "hard-brake", 0).latency_ms)
         row = {"tag": tag, "scenario": name,
                **{k: 1000 * v / (steps * runs) for k, v in spent.items()},
-               "latency": float(np.median(lat)), "z3": z3_calls[0]}
+               "latency": float(np.median(lat)), "p95": float(np.percentile(lat, 95)),
+               "z3": z3_calls[0]}
         print(json.dumps(row), flush=True)
 
 
@@ -120,8 +121,8 @@ def main(argv=None) -> None:
 
     body = []
     for sc in SCENARIOS:
-        for key, _ in (*PARTS, ("latency", ""), ("z3", "")):
-            cells = [sc, {"latency": "step latency (median)",
+        for key, _ in (*PARTS, ("latency", ""), ("p95", ""), ("z3", "")):
+            cells = [sc, {"latency": "step latency (median)", "p95": "step latency (p95)",
                           "z3": "Z3 calls of the admitted checks (per round)"}.get(key, key)]
             vals = [med(sc, t, key) for t in tags]
             cells += [f"{v:.0f}" if key == "z3" else f"{v:.2f}" for v in vals]
