@@ -17,7 +17,6 @@ window vacuous (proof: docs/design.md, section 'The executed past is data').
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
@@ -172,7 +171,7 @@ def window_problem(system: LinearSystem, spec: Spec, horizon: int, eps, x_start,
     except TypeError:  # not a number: the constructor says what is wrong
         key = None
     hit = None if key is None else _memo(spec, system, key, lambda: None)
-    if hit is not None and hit[1] == spec.bounds:  # (a bounds mapping changed in place: anew)
+    if hit is not None and hit[1] == _snapshot(spec.bounds):  # (changed in place: anew)
         proto = hit[0]
         fixed.update(hit[2])  # the look-ahead's inputs: the prototype's own (checked) sets
         return proto.with_data(x0, fixed)
@@ -187,8 +186,23 @@ def window_problem(system: LinearSystem, spec: Spec, horizon: int, eps, x_start,
     if key is not None:
         tail = {k: problem.step_bounds[k] for t in range(hp + horizon, hp + horizon + M)
                 for k in ((n, t) for n in system.inputs)}
-        _memo_set(spec, system, key, (problem, copy.deepcopy(dict(spec.bounds)), tail))
+        _memo_set(spec, system, key, (problem, _snapshot(spec.bounds), tail))
     return problem
+
+
+def _snapshot(bounds) -> tuple:
+    """The bounds mapping's contents as comparable values (a list or array as a tuple of
+    its numbers, a choices table as its items): a prototype serves only the bounds it was
+    checked with."""
+    def norm(v):
+        if isinstance(v, np.ndarray):
+            return ("array", tuple(v.tolist()))
+        if isinstance(v, (list, tuple)):
+            return ("seq", tuple(norm(x) for x in v))
+        if isinstance(v, Mapping):
+            return ("map", tuple((k, norm(x)) for k, x in v.items()))
+        return (type(v), v)
+    return tuple((k, norm(v)) for k, v in bounds.items())
 
 
 def _point(v) -> Box:

@@ -136,7 +136,8 @@ def main(argv=None) -> None:
     text = "\n".join([
         SECTION, "",
         f"Command: `{cmd} --rounds {args.rounds} --steps {args.steps} --runs {args.runs}` "
-        f"({args.rounds} rounds of alternating processes; medians over the rounds of the ms "
+        f"(before: the tree given by --base; after: this one; "
+        f"{args.rounds} rounds of alternating processes; medians over the rounds of the ms "
         f"per step over {args.runs} runs of {args.steps} steps, hard-brake, H = 10). "
         f"Machine: {machine()}; code: {code_version()}; load average per round: "
         f"{'; '.join(loads)}.", "",

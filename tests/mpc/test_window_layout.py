@@ -99,3 +99,17 @@ def test_a_bounds_mapping_changed_in_place_is_not_served_stale():
         spec.bounds.clear()
         spec.bounds.update(old)
         ms._MEMO.clear()
+
+
+def test_bounds_given_as_arrays_are_compared_not_truth_tested():
+    sc = get_scenario("follow")
+    system, spec0 = sc.system(), sc.spec()
+    from dataclasses import replace
+
+    spec = replace(spec0, bounds={"a": np.array([-6.0, 3.0]), "al": np.array([-6.0, 3.0])})
+    p1 = window_problem(system, spec, 3, sc.eps, [10.0, 20.0, 20.0])
+    p2 = window_problem(system, spec, 3, sc.eps, [11.0, 20.0, 20.0])  # the kept prototype
+    assert p2.bounds == p1.bounds and p2.x0[0] == 11
+    spec.bounds["al"][0] = -5.0  # an array changed in place: not served stale
+    p3 = window_problem(system, spec, 3, sc.eps, [11.0, 20.0, 20.0])
+    assert p3.bounds["al"] == Box(-5, 3)
