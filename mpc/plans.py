@@ -11,6 +11,7 @@ reversing the car by 1e-17 m/s.
 
 from __future__ import annotations
 
+import math
 from fractions import Fraction
 
 import numpy as np
@@ -49,16 +50,47 @@ class Plans:
 
     def then_safe(self, x, first, H: int) -> np.ndarray:
         """``first`` (or the safe action when ``None``), then ``spec.safe_action`` along the
-        nominal prediction (exact, module docstring): an (H, n_u) plan."""
-        plan = np.zeros((H, self.system.n_u))
-        xk = [exact_value(v) for v in x]
+        nominal prediction (exact, module docstring): an (H, n_u) plan.
+
+        The prediction is :func:`synth.systems.step_exact` in integers: the state is
+        ``X / den`` with integer ``X`` (no gcd at each operation), and the safe action reads
+        the floats nearest to it (``X_i / den`` is correctly rounded, as ``float`` of the
+        reduced Fraction is)."""
+        DA, Ai, Bi, ci = self._ints()
+        n, m = self.system.n_x, self.system.n_u
+        plan = np.zeros((H, m))
+        xs = [exact_value(v) for v in x]
+        den = math.lcm(1, *(v.denominator for v in xs))
+        X = [v.numerator * (den // v.denominator) for v in xs]
         for t in range(H):
             if t == 0 and first is not None:
                 plan[t] = self.clip(np.asarray(first, float).reshape(1, -1))[0]
             else:
-                plan[t] = self.safe_action(np.array([float(v) for v in xk]))
-            xk = step_exact(self.system, xk, plan[t])
+                plan[t] = self.safe_action(np.array([v / den for v in X]))
+            us = [Fraction(float(v)) for v in plan[t]]
+            du = math.lcm(1, *(v.denominator for v in us))
+            U = [v.numerator * (du // v.denominator) for v in us]
+            # x' = A x + B u + c with x = X / den, u = U / du, A = Ai / DA (B, c likewise):
+            # x' = (Ai X du + den Bi U + den du ci) / (DA den du)
+            X = [sum(a * v for a, v in zip(Ai[r], X, strict=True) if a) * du
+                 + den * sum(b * v for b, v in zip(Bi[r], U, strict=True) if b)
+                 + den * du * ci[r] for r in range(n)]
+            den *= DA * du
         return plan
+
+    def _ints(self) -> tuple:
+        """``A``, ``B``, ``c`` over one common denominator ``DA``, as integers (made once)."""
+        got = getattr(self, "_scaled", None)
+        if got is None:
+            sysm = self.system
+            A, B, c = sysm.A_exact, sysm.B_exact, sysm.c_exact
+            DA = math.lcm(1, *(v.denominator for M in (A, B) for r in M for v in r),
+                          *(v.denominator for v in c))
+
+            def ints(row):
+                return [v.numerator * (DA // v.denominator) for v in row]
+            got = self._scaled = (DA, [ints(r) for r in A], [ints(r) for r in B], ints(c))
+        return got
 
     def shifted(self, plan: list[tuple] | None, safe_from: int, x,
                 H: int) -> tuple[list[tuple] | None, int]:
