@@ -6,7 +6,9 @@ do them, in ms per step, on short closed-loop runs (hard-brake adversary, H = 10
 * ``width`` -- ``_narrow``: the width check :func:`synth.admitted.admits_ball` (issue 19);
 * ``admitted`` -- ``observe`` -> ``_admitted``: :func:`synth.admitted.admits_prefix` (not
   in the step's latency, but per-step work);
-* ``window`` -- ``_step``: :func:`mpc.spec.window_problem` and the window's assumption.
+* ``window`` -- ``_step``: :func:`mpc.spec.window_problem` and the window's assumption;
+* ``then_safe`` -- :meth:`mpc.plans.Plans.then_safe`: the open-loop tier's hints along the
+  exact nominal prediction (inside the tiers' time).
 
 With ``--base DIR`` (a tree of the code before, e.g. ``git archive <commit> | tar -x -C
 DIR``) the same measurement runs in alternating processes, before and after, for
@@ -27,7 +29,8 @@ from pathlib import Path
 
 SECTION = "## The admitted checks and the window problem (issue 18, latency)"
 SCENARIOS = ("follow", "stop-and-go", "platoon")
-PARTS = (("width", "_narrow"), ("admitted", "_admitted"), ("window", "_step"))
+PARTS = (("width", "_narrow"), ("admitted", "_admitted"), ("window", "_step"),
+         ("then_safe", "Plans.then_safe"))
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -39,13 +42,17 @@ def measure(tag: str, steps: int, runs: int, names) -> None:
     import numpy as np
 
     import mpc.loop as ml
+    import mpc.plans as mp
     from scenarios.library import get_scenario
     from scripts.comparators.bench_compare import run_one
 
     spent = collections.defaultdict(float)
 
     def timer(name: str, label: str) -> None:
-        f = getattr(ml.RecedingHorizon, name)
+        owner = ml.RecedingHorizon
+        if "." in name:
+            owner, name = getattr(mp, name.split(".")[0]), name.split(".")[1]
+        f = getattr(owner, name)
 
         def g(*a, **k):
             t = time.perf_counter()
@@ -53,7 +60,7 @@ def measure(tag: str, steps: int, runs: int, names) -> None:
                 return f(*a, **k)
             finally:
                 spent[label] += time.perf_counter() - t
-        setattr(ml.RecedingHorizon, name, g)
+        setattr(owner, name, g)
 
     for label, name in PARTS:
         timer(name, label)
@@ -75,7 +82,7 @@ def measure(tag: str, steps: int, runs: int, names) -> None:
         for _ in range(runs):
             lat += list(run_one(sc, "rhc", "hard-brake", 0).latency_ms)
         row = {"tag": tag, "scenario": name,
-               **{k: 1000 * v / (steps * runs) for k, v in spent.items()},
+               **{k: 1000 * spent.get(k, 0.0) / (steps * runs) for k, _ in PARTS},
                "latency": float(np.median(lat)), "p95": float(np.percentile(lat, 95)),
                "z3": z3_calls[0]}
         print(json.dumps(row), flush=True)
@@ -127,7 +134,7 @@ def main(argv=None) -> None:
             vals = [med(sc, t, key) for t in tags]
             cells += [f"{v:.0f}" if key == "z3" else f"{v:.2f}" for v in vals]
             if len(vals) == 2:
-                cells.append(f"{vals[0] / vals[1]:.1f}x" if key != "z3" else "")
+                cells.append(f"{vals[0] / vals[1]:.1f}x" if key != "z3" and vals[1] else "")
             body.append(cells)
     head = ["scenario", "part", *(f"{t} [ms/step]" for t in tags)]
     if len(tags) == 2:
@@ -143,7 +150,9 @@ def main(argv=None) -> None:
         f"{'; '.join(loads)}.", "",
         "`width`: `RecedingHorizon._narrow` (`synth.admitted.admits_ball`); `admitted`: "
         "`RecedingHorizon._admitted` (`admits_prefix`, after the step); `window`: "
-        "`RecedingHorizon._step` (`mpc.spec.window_problem` and the window's assumption). "
+        "`RecedingHorizon._step` (`mpc.spec.window_problem` and the window's assumption); "
+        "`then_safe`: `mpc.plans.Plans.then_safe` (the hints' exact nominal prediction, "
+        "part of the dominant tier's time). "
         "Both admitted checks stay exact (docs/design.md, section \"The admitted checks, fast "
         "and exact\"): a witness or a refutation checked in integers, else Z3 (counted).", "",
         table(head, body, "ll" + "r" * (len(head) - 2)), ""])
