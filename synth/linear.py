@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from .compiled import Compiled
 from .stl import Always, And, BoolConst, Eventually, Formula, Implies, Not, Or, Pred, read_times
 from .systems import Box, Choices
 from .visitor import FormulaVisitor
@@ -352,6 +353,8 @@ class _Window:
         """``phi`` at ``t`` with the controls fixed: a decided truth value, a conjunction of
         rows ``(g, f, strict)`` (``g . w_V + f >= 0``, ``> 0`` when strict), or ``None``
         outside the fragment (two undecided disjuncts, ``U``, a read outside the run)."""
+        if t == 0:  # the formula's instances and structure compiled once (synth.compiled)
+            return Compiled.of(self.lin, phi).linearize(self, c)
         return _Linearize(self, c).visit(phi, t)
 
     def witness(self, assumption: Formula, c: _Controls, prover: _Prover,
@@ -503,22 +506,34 @@ class _Prover:
         got = self.lps[key]
         if got is None:
             return None
-        return got[0] * k + fixed, ([(i, y * k) for i, y in got[1]] if duals else [])
+        if not duals:
+            return got[0] * k + fixed, []
+        if not isinstance(got[1], list):  # a block's duals, read into multipliers once asked
+            got = self.lps[key] = (got[0], self._multipliers(d, key, got[1]))
+        return got[0] * k + fixed, [(i, y * k) for i, y in got[1]]
 
     def _data(self) -> _LPData:
         if self._lpdata is None:
             self._lpdata = _LPData(self.rows, self.win, self.V0, self.lo0)
         return self._lpdata
 
+    @staticmethod
+    def _norm(key) -> int:
+        return max(abs(x) for x in key) or 1
+
     def _result(self, d: _LPData, key, val: float, y: np.ndarray):
         """One gain's LP answer as :meth:`_lp` keeps it: the value over the free
-        disturbances, for ``key`` itself, and the multipliers of the integer rows (the LP
-        row ``i`` is ``A_i = a_i[free] / norm_i``, the cost ``key / norm_g``:
-        ``y_i (key / norm_g) ~ (y_i / norm_i) a_i``)."""
-        norm_g = max(abs(x) for x in key) or 1
-        ys = [(int(d.rowidx[i]), float(y[i]) * norm_g / d.norms[i])
-              for i in np.flatnonzero(y > 1e-12)]
-        return val * norm_g, ys
+        disturbances, for ``key`` itself, and the LP's duals ``y`` (read into the integer
+        rows' multipliers by :meth:`_multipliers` when a proof asks for them)."""
+        return val * self._norm(key), y
+
+    def _multipliers(self, d: _LPData, key, y: np.ndarray) -> list[tuple[int, float]]:
+        """The multipliers of the integer rows from the LP's duals ``y`` (the LP row ``i`` is
+        ``A_i = a_i[free] / norm_i``, the cost ``key / norm_g``: ``y_i (key / norm_g) ~ (y_i
+        / norm_i) a_i``)."""
+        norm_g = self._norm(key)
+        return [(int(d.rowidx[i]), float(y[i]) * norm_g / d.norms[i])
+                for i in np.flatnonzero(y > 1e-12)]
 
     def _batch(self, d: _LPData) -> None:
         """The gains seen for this matrix (:data:`_GAINS`), all solved in one LP."""
@@ -837,9 +852,10 @@ class _Region:
         prover = cls._prover(win)
         if prover is None:
             return None
-        walker = _Select(win, u0, prover)
-        rows = walker.visit(rhs, 0)
-        return None if rows is None else cls(rows, walker.chose)
+        x0 = np.array([float(v) for v in win.x0])
+        u = np.array([float(v) for v in u0])
+        rows, chose = Compiled.of(win.lin, rhs).select(x0, u, prover.float_bound, _SELECT_TOL)
+        return None if rows is None else cls(rows, chose)
 
     @staticmethod
     def _prover(win: _Window) -> _Prover | None:

@@ -1,0 +1,137 @@
+"""synth.compiled (a window formula compiled once into leaf arrays and a tree) against the
+walkers it replaces in the loop's hot path: ``synth.linear._Linearize`` (the exact
+certificate's linearization) and ``synth.linear._Select`` (the plan search's region).
+
+Oracle: the walkers themselves, visiting the formula node by node on the same window. On
+random formulas over every node type (nested conjunctions, disjunctions, implications with
+non-predicate premises, negations, ``F``, ``G``, ``U``, constants, instances that read
+outside the run) and random plans, strategies and warm starts, the compiled walk must give
+the identical answer: the same truth value or the same rows in the same order, the same
+region and ``chose`` flag, and the same worst-case bounds asked in the same order (which
+LPs a step solves, and in which order, is part of what it does).
+"""
+
+from __future__ import annotations
+
+import random
+from fractions import Fraction
+
+import numpy as np
+
+import synth
+from synth.compiled import Compiled
+from synth.linear import _SELECT_TOL, _box_min, _Linearize, _Select, _Window
+from synth.problem import Problem
+from synth.stl import Always, And, BoolConst, Eventually, Implies, Not, Or, Until
+from synth.systems import Box, LinearSystem
+
+Q = Fraction
+
+
+def _system(rng: random.Random) -> LinearSystem:
+    A = [[Q(1), Q(rng.choice([0, 1, 2]), 2)], [Q(0), Q(1)]]
+    B = [[Q(rng.choice([0, 1]), 2)], [Q(1)]]
+    C = [[Q(rng.choice([-1, 0, 1]), 2)], [Q(rng.choice([-1, 1]), 2)]]
+    return LinearSystem(A, B, C, states=["p", "s"], inputs=["a"], disturbances=["d"])
+
+
+def _formula(rng: random.Random, H: int, depth: int = 0):
+    def pred():
+        name = rng.choice(["p", "s", "p", "a", "d"])
+        return synth.pred({name: Q(rng.choice([-1, 1, 2]))}, rng.choice([">=", "<=", ">", "<"]),
+                          Q(rng.randint(-4, 4), 2))
+
+    if depth >= 3 or rng.random() < 0.3:
+        return pred() if rng.random() < 0.93 else BoolConst(rng.random() < 0.5)
+    kind = rng.choice(["and", "and", "or", "implies", "not", "always", "eventually", "until"])
+    sub = lambda: _formula(rng, H, depth + 1)  # noqa: E731
+    a, b = sorted(rng.sample(range(0, H + 2), 2))  # sometimes past the run's end
+    if kind == "and":
+        return And(tuple(sub() for _ in range(rng.randint(2, 3))))
+    if kind == "or":
+        return Or(tuple(sub() for _ in range(rng.randint(2, 3))))
+    if kind == "implies":
+        return Implies(sub(), sub())
+    if kind == "not":
+        return Not(sub())
+    if kind == "always":
+        return Always(a, b, sub())
+    if kind == "eventually":
+        return Eventually(a, b, sub())
+    return Until(a, b, sub(), sub())
+
+
+def _window(rng: random.Random):
+    H = rng.choice([2, 3, 4])
+    bounds = {"a": Box(Q(-1), Q(1)), "d": Box(Q(-1), Q(rng.choice([0, 1])))}
+    # the window's numbers from a problem; the walked formula may read past its run (the
+    # problem would refuse it: the walkers then answer None)
+    problem = Problem(system=_system(rng), x0=[Q(rng.randint(-4, 4), 2), Q(rng.randint(-2, 2))],
+                      bounds=bounds, formula=synth.pred({"p": Q(1)}, ">=", Q(-100)), horizon=H)
+    return problem, _Window.of(problem), _formula(rng, H)
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(
+            list(ga) == list(gb) and fa == fb and sa == sb
+            for (ga, fa, sa), (gb, fb, sb) in zip(a, b, strict=True))
+    return type(a) is type(b) and a == b
+
+
+def test_the_compiled_linearization_is_the_walkers_on_random_formulas():
+    rng = random.Random(3)
+    kinds = set()
+    for _ in range(400):
+        problem, win, phi = _window(rng)
+        H = problem.horizon
+        if rng.random() < 0.5:
+            c = win.plan([Q(rng.randint(-4, 4), 4) for _ in range(H)])
+        else:
+            v = [[Q(rng.randint(-2, 2), 4)] for _ in range(H)]
+            K = [[[Q(rng.randint(-1, 1), 4) for _ in range(t)]] for t in range(H)]
+            c = win.strategy(v, K)
+        want = _Linearize(win, c).visit(phi, 0)
+        got = Compiled.of(win.lin, phi).linearize(win, c)
+        assert _same(got, want), (phi, got, want)
+        kinds.add("rows" if isinstance(want, list) else repr(want))
+    assert kinds == {"rows", "True", "False", "None"}, kinds  # every kind of answer met
+
+
+class _LoggedBounds:
+    """What _Select reads of a prover: a deterministic stand-in for the LP's worst case
+    (the box's), each gain asked logged."""
+
+    def __init__(self, win, log: list):
+        self.win, self.log = win, log
+
+    def float_bound(self, g) -> float:
+        self.log.append(id(g))
+        return float(_box_min(g, self.win.lo_i, self.win.hi_i)) / float(self.win.V)
+
+
+def test_the_compiled_selection_is_the_walkers_and_asks_the_same_bounds():
+    rng = random.Random(5)
+    answers = set()
+    for _ in range(400):
+        problem, win, phi = _window(rng)
+        H = problem.horizon
+        win._scale([])
+        u0 = [Q(rng.randint(-4, 4), 4) for _ in range(H)]
+        walker_log, compiled_log = [], []
+        walker = _Select(win, u0, _LoggedBounds(win, walker_log))
+        want = walker.visit(phi, 0)
+        rows, chose = Compiled.of(win.lin, phi).select(
+            np.array([float(v) for v in win.x0]), np.array([float(v) for v in u0]),
+            _LoggedBounds(win, compiled_log).float_bound, _SELECT_TOL)
+        assert (rows is None) == (want is None), phi
+        assert chose == walker.chose, phi
+        assert walker_log == compiled_log, phi
+        if want is not None:
+            assert len(rows) == len(want)
+            for (gu, rhs, st, sl), (gu2, rhs2, st2, sl2) in zip(rows, want, strict=True):
+                assert gu is gu2 and st == st2
+                assert abs(rhs - rhs2) <= 1e-12 * (1 + abs(rhs2)), (rhs, rhs2)
+                assert abs(sl - sl2) <= 1e-12 * (1 + abs(sl2)), (sl, sl2)
+        answers.add("none" if want is None else ("rows" if want else "empty"))
+    assert answers == {"none", "rows", "empty"}, answers
