@@ -128,16 +128,17 @@ class Compiled:
     def select(self, x0: np.ndarray, u0: np.ndarray, bound, tol: float):
         """The region rows of :class:`synth.linear._Select` at the warm start ``u0`` from the
         start state ``x0`` (floats), ``bound(g)`` the float worst case of gain ``g``
-        (asked lazily, in the walker's order): ``(rows, chose)`` or ``(None, chose)``."""
+        (asked lazily, in the walker's order): ``(rows, chose, leaves)`` (the leaves whose
+        rows they are, the region's name across steps) or ``(None, chose, ())``."""
         fixed = (self.GXf @ x0 if self.GXf.shape[1] else np.zeros(self.size)) + self.Cf
         at_u0 = self.GUf @ u0 if self.GUf.shape[1] else np.zeros(self.size)
         sel = _Selection(self, fixed.tolist(), at_u0.tolist(), bound, tol)
         idx = sel.visit(self.tree)
         if idx is None:
-            return None, sel.chose
+            return None, sel.chose, ()
         rows = [(self.gu_rows[r], sel.rhs[r], self.strict[r], max(sel.slack[r], 0.0))
                 for r in idx]
-        return rows, sel.chose
+        return rows, sel.chose, tuple(idx)
 
     # ------------------------------------------------------------------ the linearization
 

@@ -46,15 +46,17 @@ __all__ = ["certify_linear", "certify_linear_affine", "forget", "robust_affine",
 
 
 def forget() -> None:
-    """Drop the warm LPs and windows kept across calls (:class:`_AffineLP`, whose HiGHS basis
-    decides which of several optimal vertices a degenerate LP returns, and
-    :class:`_Window`): a run that calls this first chooses the same plans whatever ran
-    before it in the process (the receding-horizon loop does, at each reset)."""
+    """Drop the warm LPs and windows kept across calls (:class:`_AffineLP` and
+    :class:`_PlanLP`, whose HiGHS basis decides which of several optimal vertices a
+    degenerate LP returns, :class:`_Blocks` and :class:`_Window`): a run that calls this
+    first chooses the same plans whatever ran before it in the process (the
+    receding-horizon loop does, at each reset)."""
     _AffineLP._last.clear()
     _Window._recent.clear()
     _GAINS.clear()
     _GAIN_PARTS.clear()
     _Blocks.cache.clear()
+    _PlanLP.cache.clear()
 
 # the gains asked of each worst-case LP matrix (_LPData.key), kept across windows: the next
 # loop step asks the same ones of the same matrix with other constants (_Prover._batch)
@@ -841,9 +843,10 @@ class _Region:
     window by the worst-case bound as HiGHS's LP computes it: the rows of the disjuncts
     true at a warm start. A candidate's region: the plan chosen in it is certified exactly."""
 
-    def __init__(self, rows, chose: bool):
+    def __init__(self, rows, chose: bool, name: tuple | None = None):
         self.rows = rows  # (gu: float array, rhs: float, strict, the warm start's slack)
         self.chose = chose  # a disjunct after the first was chosen: re-selecting may differ
+        self.name = name  # (the compiled formula, its leaves): the same rows' matrix
 
     @classmethod
     def select(cls, win: _Window, u0: list[Fraction]) -> _Region | None:
@@ -854,8 +857,9 @@ class _Region:
             return None
         x0 = np.array([float(v) for v in win.x0])
         u = np.array([float(v) for v in u0])
-        rows, chose = Compiled.of(win.lin, rhs).select(x0, u, prover.float_bound, _SELECT_TOL)
-        return None if rows is None else cls(rows, chose)
+        compiled = Compiled.of(win.lin, rhs)
+        rows, chose, leaves = compiled.select(x0, u, prover.float_bound, _SELECT_TOL)
+        return None if rows is None else cls(rows, chose, (compiled, leaves))
 
     @staticmethod
     def _prover(win: _Window) -> _Prover | None:
@@ -881,41 +885,45 @@ class _Region:
 
     def minimize(self, problem, objective) -> list[Fraction] | None:
         """The flat plan (time-major) minimizing the objective over the region (HiGHS);
-        ``objective`` is :func:`_objective_float` of ``problem``."""
+        ``objective`` is :func:`_objective_float` of ``problem``. The LP of a region with the
+        same rows' matrix (the same leaves of the same compiled formula, the same objective
+        parts) is kept across calls with its numbers changed (:class:`_PlanLP`) and restarted
+        from its last optimal basis (1 simplex iteration where a cold start takes ~20). Where
+        several plans are optimal, which one it returns may depend on that basis, so on the
+        run's earlier steps: :func:`forget` (each reset) drops the models, so a run chooses
+        the same plans in any process."""
         import highspy
 
         H, n_u = problem.horizon, problem.system.n_u
         sets = [problem.set_at(problem.system.inputs[i], t) for t in range(H) for i in range(n_u)]
         if not all(isinstance(s, Box) for s in sets):
             return None
-        h = highspy.Highs()
-        h.setOptionValue("output_flag", False)
-        inf = highspy.kHighsInf
         n = len(sets)
-        h.addVars(n, np.array([float(s.lo) for s in sets]), np.array([float(s.hi) for s in sets]))
+        lo = np.array([float(s.lo) for s in sets])
+        hi = np.array([float(s.hi) for s in sets])
         cost, abs_rows = objective
+        lower = []
         if self.rows:
-            G = np.array([gu for gu, *_ in self.rows], dtype=float).reshape(len(self.rows), n)
             rhs = np.array([r for _, r, _, _ in self.rows], dtype=float)
             strict = np.array([st for _, _, st, _ in self.rows], dtype=bool)
             slack = np.array([sl for *_, sl in self.rows], dtype=float)
+            G = np.array([gu for gu, *_ in self.rows], dtype=float).reshape(len(self.rows), n)
             norm = np.abs(G).max(axis=1)  # rows that read no input are not kept (_Select)
             # a margin against float misses (a plan that still misses fails the exact
             # check), never more than the warm start's slack: the warm start stays feasible
             margin = np.minimum(_PLAN_MARGIN * (1 + np.abs(rhs / norm)) * np.where(strict, 2, 1),
                                 slack / norm)
-            _add_rows(h, G / norm[:, None], rhs / norm + margin)
+            lower.append(rhs / norm + margin)
         if abs_rows:  # t_r >= |a_r . u + b_r|:  t_r - a_r.u >= b_r,  t_r + a_r.u >= -b_r
-            m = len(abs_rows)
-            h.addVars(m, np.zeros(m), np.full(m, inf))
-            cost = np.concatenate([cost, [wt for wt, _, _ in abs_rows]])
-            Au = np.array([a for _, a, _ in abs_rows], dtype=float).reshape(m, n)
             b = np.array([bb for _, _, bb in abs_rows], dtype=float)
-            M = np.zeros((2 * m, n + m))
-            M[0::2, :n], M[1::2, :n] = -Au, Au
-            M[np.arange(2 * m), n + np.repeat(np.arange(m), 2)] = 1.0
-            _add_rows(h, M, np.ravel(np.column_stack([b, -b])))
-        h.changeColsCost(len(cost), np.arange(len(cost), dtype=np.int32), cost)
+            lower.append(np.ravel(np.column_stack([b, -b])))
+        lp = _PlanLP.of(self, n, cost, abs_rows)
+        h = lp.h
+        h.changeColsBounds(n, np.arange(n, dtype=np.int32), lo, hi)
+        if lower:
+            low = np.concatenate(lower)
+            h.changeRowsBounds(len(low), np.arange(len(low), dtype=np.int32), low,
+                               np.full(len(low), np.inf))
         h.run()
         if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
             return None
@@ -924,6 +932,63 @@ class _Region:
                 zip(x, sets, strict=True)]
         # fixed steps (degenerate boxes) keep their exact values
         return [s.lo if s.lo == s.hi else v for v, s in zip(plan, sets, strict=True)]
+
+
+class _PlanLP:
+    """The HiGHS model of :meth:`_Region.minimize`, kept per rows' matrix (the region's
+    name, the objective's absolute rows) across calls: only its bounds change from one
+    loop step to the next, and HiGHS restarts from the last optimal basis."""
+
+    cache: dict[tuple, _PlanLP] = {}
+
+    def __init__(self, key, region: _Region, n: int, cost, abs_rows):
+        import highspy
+
+        self.key, self.refs = key, (region.name, cost, _rows_base(abs_rows))
+        h = self.h = highspy.Highs()
+        h.setOptionValue("output_flag", False)
+        h.addVars(n, np.zeros(n), np.zeros(n))  # the bounds are set by each call
+        if region.rows:
+            G = np.array([gu for gu, *_ in region.rows], dtype=float).reshape(len(region.rows), n)
+            norm = np.abs(G).max(axis=1)
+            _add_rows(h, G / norm[:, None], np.zeros(len(G)))
+        if abs_rows:
+            m = len(abs_rows)
+            h.addVars(m, np.zeros(m), np.full(m, highspy.kHighsInf))
+            cost = np.concatenate([cost, [wt for wt, _, _ in abs_rows]])
+            Au = np.array([a for _, a, _ in abs_rows], dtype=float).reshape(m, n)
+            M = np.zeros((2 * m, n + m))
+            M[0::2, :n], M[1::2, :n] = -Au, Au
+            M[np.arange(2 * m), n + np.repeat(np.arange(m), 2)] = 1.0
+            _add_rows(h, M, np.zeros(2 * m))
+        h.changeColsCost(len(cost), np.arange(len(cost), dtype=np.int32), cost)
+
+    @classmethod
+    def of(cls, region: _Region, n: int, cost, abs_rows) -> _PlanLP:
+        a0 = _rows_base(abs_rows)
+        if region.name is None:
+            return cls(None, region, n, cost, abs_rows)
+        compiled, leaves = region.name
+        # by identity: the compiled formula, the cost vector and the absolute rows' matrix
+        # are cached objects (kept in refs, so their ids stay unique while cached)
+        key = (id(compiled), leaves, n, id(cost), id(a0), len(abs_rows))
+        got = cls.cache.get(key)
+        if got is not None and got.refs[0][0] is compiled and got.refs[1] is cost and \
+                got.refs[2] is a0:
+            return got
+        if len(cls.cache) > 32:
+            cls.cache.clear()
+        got = cls.cache[key] = cls(key, region, n, cost, abs_rows)
+        return got
+
+
+def _rows_base(abs_rows):
+    """The array the objective's absolute rows are views of (:func:`_objective_parts`'s
+    cached ``Au``), or ``None``."""
+    if not abs_rows:
+        return None
+    a = abs_rows[0][1]
+    return a.base if a.base is not None else a
 
 
 def _add_rows(h, M: np.ndarray, lower: np.ndarray) -> None:

@@ -121,7 +121,7 @@ def test_the_compiled_selection_is_the_walkers_and_asks_the_same_bounds():
         walker_log, compiled_log = [], []
         walker = _Select(win, u0, _LoggedBounds(win, walker_log))
         want = walker.visit(phi, 0)
-        rows, chose = Compiled.of(win.lin, phi).select(
+        rows, chose, _ = Compiled.of(win.lin, phi).select(
             np.array([float(v) for v in win.x0]), np.array([float(v) for v in u0]),
             _LoggedBounds(win, compiled_log).float_bound, _SELECT_TOL)
         assert (rows is None) == (want is None), phi
