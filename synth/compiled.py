@@ -56,6 +56,7 @@ class Compiled:
         self._index: dict[tuple[int, int], int] = {}
         self._insts: list = []
         self._preds: list = []  # the Pred objects kept alive (the instances are keyed by id)
+        self.outside = False  # an instance reads outside the run, or a node is not compiled
         self.tree = self._compile(phi, 0)
         L, n_x, n_u = len(self._insts), lin.n_x, lin.H * lin.n_u
         self.size = L
@@ -72,12 +73,16 @@ class Compiled:
         self.GXi = np.array([inst[0] for inst in self._insts], dtype=object).reshape(L, n_x)
         self.GUi = np.array([inst[1] for inst in self._insts], dtype=object).reshape(L, n_u)
         self.Ci = np.array([inst[3] for inst in self._insts], dtype=object)
+        #: no instance reads an input and every one was compiled (the worst-case bound of an
+        #: assumption row must not depend on the plan)
+        self.free_of_u = not self.outside and not any(any(inst[1]) for inst in self._insts)
 
     # ------------------------------------------------------------------ compile
 
     def _leaf(self, p: Pred, t: int):
         inst = self.lin.instance(p, t)
         if inst is None:
+            self.outside = True
             return (NONE, None)
         key = (id(p), t)
         r = self._index.get(key)
@@ -104,6 +109,7 @@ class Compiled:
             return (OR, tuple(self._compile(phi.arg, t + s) for s in range(phi.a, phi.b + 1)))
         if isinstance(phi, Implies):
             return (IMPLIES, (self._not(phi.lhs, t), self._compile(phi.rhs, t)))
+        self.outside = True
         return (NONE, None)  # Until, and anything else: outside the fragment
 
     def _not(self, arg: Formula, t: int):

@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from .compiled import Compiled
-from .stl import Always, And, BoolConst, Eventually, Formula, Implies, Not, Or, Pred, read_times
+from .stl import Always, And, BoolConst, Eventually, Formula, Implies, Not, Or, Pred
 from .systems import Box, Choices
 from .visitor import FormulaVisitor
 
@@ -57,6 +57,7 @@ def forget() -> None:
     _GAIN_PARTS.clear()
     _Blocks.cache.clear()
     _PlanLP.cache.clear()
+    _LPData._parts.clear()
 
 # the gains asked of each worst-case LP matrix (_LPData.key), kept across windows: the next
 # loop step asks the same ones of the same matrix with other constants (_Prover._batch)
@@ -607,6 +608,10 @@ class _LPData:
     are dropped (``infeasible`` when one fails). ``key`` names the matrix and the box: the
     next loop step's window has the same, with other constants ``beta``."""
 
+    # the parts fixed by the rows' gains and the layout, kept across windows: a loop step's
+    # assumption rows are the same instances (the same gain objects) with other constants
+    _parts: dict[tuple, tuple] = {}
+
     def __init__(self, rows, win: _Window, V: int, lo_V0):
         n = len(win.lo)
         self.free = [j for j in range(n) if win.lo[j] != win.hi[j]]
@@ -616,23 +621,39 @@ class _LPData:
         self.lo = np.array([float(win.lo[j]) for j in self.free], dtype=float)
         self.hi = np.array([float(win.hi[j]) for j in self.free], dtype=float)
         m = len(rows)
-        R = np.array([a for a, _, _ in rows], dtype=object).reshape(m, n)  # Python ints
-        Rf = R[:, self.free]
+        gains = [a for a, _, _ in rows]
+        R_fixed, norm, self.A = self._matrix(gains, n)
         # the rows' constants times V with the fixed disturbances moved in (exact integers)
         const = np.array([-int(b) for _, b, _ in rows], dtype=object)
         if self.fixed and m:
-            const = const - R[:, self.fixed].dot(np.asarray(lo_V0, dtype=object)[self.fixed])
-        norm = np.abs(Rf).max(axis=1) if self.free and m else np.zeros(m, dtype=object)
+            const = const - R_fixed.dot(np.asarray(lo_V0, dtype=object)[self.fixed])
         keep = [i for i in range(m) if norm[i]]
         # a row with no free disturbance: 0 >= const decides it
         self.infeasible = any(const[i] > 0 for i in range(m) if not norm[i])
         self.norms = [int(norm[i]) for i in keep]
         self.rowidx = keep
-        self.A = (Rf[keep].astype(float) / np.array(self.norms, dtype=float)[:, None]
-                  ).reshape(len(keep), len(self.free))
         self.beta = np.array([int(const[i]) / (nm * V) for i, nm in
                               zip(keep, self.norms, strict=True)], dtype=float)
         self.key = (self.A.shape, self.A.tobytes(), self.lo.tobytes(), self.hi.tobytes())
+
+    def _matrix(self, gains, n: int):
+        """The rows' fixed-disturbance columns (exact), their norms over the free ones and
+        the normalized float matrix ``A``, cached per gains (by identity) and layout."""
+        key = (tuple(id(a) for a in gains), self.layout, n)
+        got = self._parts.get(key)
+        if got is not None and all(a is b for a, b in zip(got[0], gains, strict=True)):
+            return got[1:]
+        m = len(gains)
+        R = np.array(gains, dtype=object).reshape(m, n)  # Python ints
+        Rf = R[:, self.free]
+        norm = np.abs(Rf).max(axis=1) if self.free and m else np.zeros(m, dtype=object)
+        keep = [i for i in range(m) if norm[i]]
+        A = (Rf[keep].astype(float) / np.array([float(norm[i]) for i in keep])[:, None]
+             ).reshape(len(keep), len(self.free))
+        if len(self._parts) > 64:
+            self._parts.clear()
+        self._parts[key] = (list(gains), R[:, self.fixed], norm, A)
+        return R[:, self.fixed], norm, A
 
     def cost(self, key) -> np.ndarray:
         norm_g = max(abs(x) for x in key) or 1
@@ -874,7 +895,7 @@ class _Region:
         win._scale([])  # units of x0 and the sets only: the bounds do not depend on u
         zero = _Controls(_ints([Fraction(0)] * (win.lin.H * win.lin.n_u), win.V), None, 1)
         A = win.linearize(lhs, zero)  # assumption rows must not read the plan
-        if A is None or A is False or not _assumption_free_of_u(win, lhs):
+        if A is None or A is False or not Compiled.of(win.lin, lhs).free_of_u:
             return None
         assume = [] if A is True else A
         if any(s for *_, s in assume):
@@ -1064,16 +1085,6 @@ def _objective_parts(system, H: int, obj):
         _OBJ_PARTS.clear()
     got = _OBJ_PARTS[key] = (cost, weights, Au, Bx, Bw, b0)
     return got
-
-
-def _assumption_free_of_u(win: _Window, lhs: Formula) -> bool:
-    """The assumption's instances read no input (their bound must not depend on the plan)."""
-    for p, ts in read_times(lhs).items():
-        for t in ts:
-            inst = win.lin.instance(p, t)
-            if inst is None or any(inst[1]):
-                return False
-    return True
 
 
 class _Select(FormulaVisitor):

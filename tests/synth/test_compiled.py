@@ -135,3 +135,22 @@ def test_the_compiled_selection_is_the_walkers_and_asks_the_same_bounds():
                 assert abs(sl - sl2) <= 1e-12 * (1 + abs(sl2)), (sl, sl2)
         answers.add("none" if want is None else ("rows" if want else "empty"))
     assert answers == {"none", "rows", "empty"}, answers
+
+
+def test_free_of_u_is_whether_some_instance_reads_an_input_or_outside_the_run():
+    from synth.stl import read_times
+
+    rng = random.Random(11)
+    seen = set()
+    for _ in range(300):
+        problem, win, phi = _window(rng)
+        got = Compiled.of(win.lin, phi).free_of_u
+        insts = [win.lin.instance(p, t) for p, ts in read_times(phi).items() for t in ts]
+        want = all(i is not None and not any(i[1]) for i in insts)
+        has_until = "U[" in str(phi)
+        if has_until:
+            assert not got or want, phi  # an uncompiled node: conservatively False
+        else:
+            assert got == want, phi
+        seen.add(got)
+    assert seen == {True, False}
