@@ -55,6 +55,7 @@ def forget() -> None:
     _Window._recent.clear()
     _GAINS.clear()
     _GAIN_PARTS.clear()
+    _REDUCED.clear()
     _Blocks.cache.clear()
     _PlanLP.cache.clear()
     _LPData._parts.clear()
@@ -62,6 +63,8 @@ def forget() -> None:
 # the gains asked of each worst-case LP matrix (_LPData.key), kept across windows: the next
 # loop step asks the same ones of the same matrix with other constants (_Prover._batch)
 _GAINS: dict[tuple, dict[tuple, None]] = {}
+# a gain reduced by multipliers of the assumption rows (_Prover._reduced), kept across windows
+_REDUCED: dict[tuple, tuple] = {}
 # a gain's split into free and fixed disturbances, by (id(gain), layout), kept across
 # windows (the instances' gains are cached objects of synth.linear._Lin)
 _GAIN_PARTS: dict[tuple, tuple] = {}
@@ -463,12 +466,28 @@ class _Prover:
         the box's minimum of ``g - sum y_i a_i`` plus ``-sum y_i b_i``, in the units ``V0``
         of the rows."""
         scale, pairs = ys
-        red, const = g * scale, 0
+        const = 0
         for i, y in pairs:
-            a, b, _ = self.rows[i]
-            red = red - y * a
-            const -= y * b
-        return Fraction(_box_min(red, self.lo0, self.hi0) + const, scale * self.V0)
+            const -= y * self.rows[i][1]
+        return Fraction(_box_min(self._reduced(g, scale, pairs), self.lo0, self.hi0) + const,
+                        scale * self.V0)
+
+    def _reduced(self, g, scale: int, pairs) -> np.ndarray:
+        """``g scale - sum y_i a_i`` (exact integers), kept across windows: it reads the
+        gains only (the same objects from step to step), not the window's numbers."""
+        rows = self.rows
+        key = (id(g), scale, tuple(pairs), tuple(id(rows[i][0]) for i, _ in pairs))
+        got = _REDUCED.get(key)
+        if got is not None and got[0] is g and all(
+                a is rows[i][0] for a, (i, _) in zip(got[1], pairs, strict=True)):
+            return got[2]
+        red = g * scale
+        for i, y in pairs:
+            red = red - y * rows[i][0]
+        if len(_REDUCED) > 20_000:
+            _REDUCED.clear()
+        _REDUCED[key] = (g, [rows[i][0] for i, _ in pairs], red)
+        return red
 
     def float_bound(self, g) -> float:
         """``min g . w`` (real units) over the box and the assumption rows, as HiGHS's LP
