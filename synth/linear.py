@@ -709,12 +709,20 @@ class _LPData:
 
 class _Blocks:
     """The worst-case LPs of many gains over one matrix as one block-diagonal HiGHS LP, kept
-    across windows (per matrix, :data:`cache`): a loop step changes only the constants, so
-    HiGHS restarts from the last step's optimal basis. Its blocks are independent: each
-    block's optimum and duals are those of that gain's own LP (a candidate's numbers; the
-    exact certificate re-proves every bound)."""
+    across windows (per matrix, :data:`cache`): a loop step changes only the constants
+    ``beta``. Its blocks are independent: each block's optimum and duals are those of that
+    gain's own LP (a candidate's numbers; the exact certificate re-proves every bound).
 
-    cache: dict[tuple, tuple[tuple, Any, np.ndarray]] = {}
+    *The last basis first.* A change of ``beta`` leaves the last optimal basis dual feasible
+    (reduced costs and duals read the costs, the matrix and the basis, not ``beta``), so it
+    stays optimal exactly when its primal point for the new ``beta`` -- the nonbasic
+    columns at their bounds, the nonbasic rows active -- is feasible. That point is the last
+    one moved by one solve with HiGHS's factor of the basis (``getBasisSolve`` of the change
+    in the active rows' constants); when it is feasible (to the LPs' tolerance) it is the
+    optimum and the duals are the last ones, with no simplex run; otherwise HiGHS runs from
+    that basis."""
+
+    cache: dict[tuple, list] = {}
 
     @classmethod
     def solve(cls, d: _LPData, keys: list) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
@@ -729,19 +737,61 @@ class _Blocks:
             C = np.array([d.cost(k) for k in keys]).reshape(len(keys), n)
             h = d.model(len(keys))
             h.changeColsCost(C.size, np.arange(C.size, dtype=np.int32), C.ravel())
-            got = cls.cache[d.key] = (tkeys, h, C)
-        _, h, C = got
+            got = cls.cache[d.key] = [tkeys, h, C, None]
+        _, h, C, last = got
+        beta = np.tile(d.beta, len(keys))
+        if last is not None:
+            W = last.moved(h, d, beta)
+            if W is not None:
+                return (C * W).sum(axis=1), last.Y, W
         if m:
             B = len(keys) * m
-            h.changeRowsBounds(B, np.arange(B, dtype=np.int32), np.tile(d.beta, len(keys)),
-                               np.full(B, np.inf))
+            h.changeRowsBounds(B, np.arange(B, dtype=np.int32), beta, np.full(B, np.inf))
         h.run()
+        got[3] = None
         if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
             return None
         sol = h.getSolution()
         W = np.array(sol.col_value, dtype=float).reshape(len(keys), n)
         Y = np.maximum(np.array(sol.row_dual, dtype=float), 0.0).reshape(len(keys), m)
+        if m:
+            got[3] = _LastBasis(h, W, Y, beta)
         return (C * W).sum(axis=1), Y, W
+
+
+_BASIS_TOL = 1e-10  # the LPs' primal feasibility tolerance (_LPData.model)
+
+
+class _LastBasis:
+    """A :class:`_Blocks` LP's last optimal basis: its point, duals and constants, and
+    which variables are basic (columns ``j >= 0``, rows ``-1 - i``)."""
+
+    def __init__(self, h, W: np.ndarray, Y: np.ndarray, beta: np.ndarray):
+        self.W, self.Y, self.beta = W, Y, beta
+        _, basic = h.getBasicVariables()
+        self.basic = np.asarray(basic)
+        rows = -1 - self.basic[self.basic < 0]
+        self.active = np.ones(len(beta), dtype=bool)  # the nonbasic rows: at their bound
+        self.active[rows] = False
+        self.cols = self.basic >= 0
+
+    def moved(self, h, d: _LPData, beta: np.ndarray) -> np.ndarray | None:
+        """The basis's point at the constants ``beta``, or ``None`` when it is not feasible
+        there (then the basis is not optimal)."""
+        delta = np.where(self.active, beta - self.beta, 0.0)
+        W = self.W
+        if delta.any():
+            _, dx = h.getBasisSolve(delta)
+            flat = W.ravel().copy()
+            flat[self.basic[self.cols]] += np.asarray(dx)[self.cols]
+            W = flat.reshape(W.shape)
+        tol = _BASIS_TOL * (1.0 + np.maximum(np.abs(d.lo), np.abs(d.hi)))
+        if np.any(W < d.lo - tol) or np.any(W > d.hi + tol):
+            return None
+        if np.any((W @ d.A.T).ravel() < beta - _BASIS_TOL * (1.0 + np.abs(beta))):
+            return None
+        self.W, self.beta = W, beta
+        return W
 
 
 class _Linearize(FormulaVisitor):
