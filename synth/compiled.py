@@ -40,15 +40,22 @@ class Compiled:
     formula (structural equality)."""
 
     _cache: dict[tuple, Compiled] = {}
+    _by_id: dict[tuple, tuple] = {}  # (id(lin), id(phi)) -> (phi, compiled): no hashing
 
     @classmethod
     def of(cls, lin, phi: Formula) -> Compiled:
-        key = (id(lin), phi)
+        fast = cls._by_id.get((id(lin), id(phi)))
+        if fast is not None and fast[0] is phi and fast[1].lin is lin:
+            return fast[1]
+        key = (id(lin), phi)  # an equal formula (a window's, rebuilt each step): its hash
         got = cls._cache.get(key)
         if got is None or got.lin is not lin:
             if len(cls._cache) > 64:
                 cls._cache.clear()
             got = cls._cache[key] = cls(lin, phi)
+        if len(cls._by_id) > 256:
+            cls._by_id.clear()
+        cls._by_id[(id(lin), id(phi))] = (phi, got)
         return got
 
     def __init__(self, lin, phi: Formula):
