@@ -259,13 +259,20 @@ class Objective:
         """H rows of n_w exact values: the ``nominal`` value clipped into the step's set
         (the hull of a finite set), else that set's midpoint."""
         given = dict(self.nominal)
-        rows = []
+        rows, seen = [], {}  # a set object met again (the free steps share W's): its value
         for t in range(problem.horizon):
             row = []
             for n in problem.system.disturbances:
                 s = problem.set_at(n, t)
-                v = given.get(n, (s.lo + s.hi) / 2)
-                row.append(min(max(v, s.lo), s.hi))
+                if s.lo == s.hi:  # a fixed step (the executed past): its one value
+                    row.append(s.lo)
+                    continue
+                key = (id(s), n)
+                got = seen.get(key)
+                if got is None:
+                    v = given.get(n, (s.lo + s.hi) / 2)
+                    got = seen[key] = min(max(v, s.lo), s.hi)
+                row.append(got)
             rows.append(row)
         return rows
 
