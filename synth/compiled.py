@@ -27,7 +27,21 @@ import numpy as np
 
 from .stl import Always, And, BoolConst, Eventually, Formula, Implies, Not, Or, Pred
 
-__all__ = ["Compiled"]
+__all__ = ["Alternatives", "Compiled", "plain"]
+
+
+class Alternatives(tuple):
+    """A disjunction of two or more undecided parts in a linearization: its options, each a
+    conjunction (a list of rows ``(g, f, strict)`` and further alternatives). It holds for
+    every disturbance when one option's rows all do -- sufficient, not necessary (the
+    disturbances may split between the options; then the exact check decides)."""
+
+    __slots__ = ()
+
+
+def plain(items) -> bool:
+    """Whether a linearized conjunction is rows only (no :class:`Alternatives`)."""
+    return not any(isinstance(x, Alternatives) for x in items)
 
 # node kinds: (LEAF, r) | (CONST, bool) | (NONE, None) | (AND, children) | (OR, children)
 # | (IMPLIES, (not_lhs, rhs)) | (NOT, child) -- NOT only around a non-predicate
@@ -158,7 +172,7 @@ class Compiled:
     def linearize(self, win, c):
         """:meth:`synth.linear._Window.linearize` of the formula at ``t = 0`` with the
         controls ``c`` (a :class:`synth.linear._Controls`): a truth value, a list of rows
-        ``(g, f, strict)`` or ``None``, the walker's answer."""
+        ``(g, f, strict)`` and :class:`Alternatives`, or ``None``: the walker's answer."""
         if c.K is None:  # a plan: f = gx . x0 + gu . u + c V, g = gw (exact integers)
             f = (self.GXi.dot(win.x0_i) if self.GXi.shape[1] else 0) + self.Ci * win.V
             if self.GUi.shape[1]:
@@ -260,7 +274,8 @@ def _linearize(node, leaf) -> Any:
 
 
 def _any(parts):
-    """A disjunction of linearized parts: decided, or one undecided part, else ``None``."""
+    """A disjunction of linearized parts: decided, one undecided part, or several as one
+    :class:`Alternatives`."""
     undecided: list = []
     for got in parts:
         if got is True or got is None:
@@ -269,7 +284,7 @@ def _any(parts):
             undecided.append(got)
     if not undecided:
         return False
-    return undecided[0] if len(undecided) == 1 else None
+    return undecided[0] if len(undecided) == 1 else [Alternatives(undecided)]
 
 
 def _holds(value, strict: bool) -> bool:

@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from .compiled import Compiled
+from .compiled import Alternatives, Compiled, plain
 from .stl import Always, And, BoolConst, Eventually, Formula, Implies, Not, Or, Pred
 from .systems import Box, Choices
 from .visitor import FormulaVisitor
@@ -345,20 +345,20 @@ class _Window:
             return None  # outside the fragment, vacuous, or lost: the full check says which
         if prover is None:
             rows = [] if A is True else A
-            if any(strict for *_, strict in rows):
-                return None  # the LP's closed rows would relax a strict assumption row
+            if not plain(rows) or any(strict for *_, strict in rows):
+                return None  # a disjunctive assumption, or a strict row the LP would relax
             prover = _Prover(rows, self)
-        for g, f, strict in ([] if G is True else G):
-            if not prover.proves(g, f, strict):
-                return None
+        if G is not True and not _proves_all(prover, G):
+            return None
         if assumption is None:
             return True, None
         return (True, True) if self.witness(assumption, c, prover, lhs) else None
 
     def linearize(self, phi: Formula, c: _Controls, t: int = 0):
         """``phi`` at ``t`` with the controls fixed: a decided truth value, a conjunction of
-        rows ``(g, f, strict)`` (``g . w_V + f >= 0``, ``> 0`` when strict), or ``None``
-        outside the fragment (two undecided disjuncts, ``U``, a read outside the run)."""
+        rows ``(g, f, strict)`` (``g . w_V + f >= 0``, ``> 0`` when strict) and of
+        :class:`~synth.compiled.Alternatives` (two or more undecided disjuncts), or
+        ``None`` outside the fragment (``U``, a read outside the run)."""
         if t == 0:  # the formula's instances and structure compiled once (synth.compiled)
             return Compiled.of(self.lin, phi).linearize(self, c)
         return _Linearize(self, c).visit(phi, t)
@@ -378,6 +378,8 @@ class _Window:
             got = self.linearize(assumption, c)
         if not isinstance(got, list):
             return got is True
+        if not plain(got):
+            return False  # a disjunctive assumption: the exact check finds its witness
         candidates = [[Fraction(0) if st.contains(0) else st.lo for st in self.sets]]
         pt = prover.point()
         if pt is not None and all(st.contains(x) for st, x in zip(self.sets, pt, strict=True)):
@@ -858,7 +860,8 @@ def _all(parts):
 
 
 def _any(parts):
-    """A disjunction of linearized parts: decided, or one undecided part, else ``None``."""
+    """A disjunction of linearized parts: decided, one undecided part, or several as one
+    :class:`~synth.compiled.Alternatives`."""
     undecided: list = []
     for got in parts:
         if got is True or got is None:
@@ -867,7 +870,19 @@ def _any(parts):
             undecided.append(got)
     if not undecided:
         return False
-    return undecided[0] if len(undecided) == 1 else None
+    return undecided[0] if len(undecided) == 1 else [Alternatives(undecided)]
+
+
+def _proves_all(prover: _Prover, items) -> bool:
+    """Every row of a linearized conjunction proved, and for each of its alternatives every
+    row of one option (which makes the disjunction hold for every disturbance)."""
+    for item in items:
+        if isinstance(item, Alternatives):
+            if not any(_proves_all(prover, option) for option in item):
+                return False
+        elif not prover.proves(*item):
+            return False
+    return True
 
 
 def _inputs_in_sets(problem, u: list[Fraction]) -> bool:
@@ -966,6 +981,8 @@ class _Region:
         A = win.linearize(lhs, zero)  # assumption rows must not read the plan
         if A is None or A is False or not Compiled.of(win.lin, lhs).free_of_u:
             return None
+        if A is not True and not plain(A):
+            return None  # a disjunctive assumption: not an LP's rows
         assume = [] if A is True else A
         if any(s for *_, s in assume):
             return None

@@ -19,7 +19,7 @@ from fractions import Fraction
 import numpy as np
 
 import synth
-from synth.compiled import Compiled
+from synth.compiled import Alternatives, Compiled
 from synth.linear import _SELECT_TOL, _box_min, _Linearize, _Select, _Window
 from synth.problem import Problem
 from synth.stl import Always, And, BoolConst, Eventually, Implies, Not, Or, Until
@@ -73,10 +73,16 @@ def _window(rng: random.Random):
 
 def _same(a, b) -> bool:
     if isinstance(a, list) and isinstance(b, list):
-        return len(a) == len(b) and all(
-            list(ga) == list(gb) and fa == fb and sa == sb
-            for (ga, fa, sa), (gb, fb, sb) in zip(a, b, strict=True))
+        return len(a) == len(b) and all(_same_item(x, y) for x, y in zip(a, b, strict=True))
     return type(a) is type(b) and a == b
+
+
+def _same_item(x, y) -> bool:
+    if isinstance(x, Alternatives) or isinstance(y, Alternatives):
+        return (isinstance(x, Alternatives) and isinstance(y, Alternatives)
+                and len(x) == len(y) and all(_same(p, q) for p, q in zip(x, y, strict=True)))
+    (ga, fa, sa), (gb, fb, sb) = x, y
+    return list(ga) == list(gb) and fa == fb and sa == sb
 
 
 def test_the_compiled_linearization_is_the_walkers_on_random_formulas():
@@ -94,8 +100,12 @@ def test_the_compiled_linearization_is_the_walkers_on_random_formulas():
         want = _Linearize(win, c).visit(phi, 0)
         got = Compiled.of(win.lin, phi).linearize(win, c)
         assert _same(got, want), (phi, got, want)
-        kinds.add("rows" if isinstance(want, list) else repr(want))
-    assert kinds == {"rows", "True", "False", "None"}, kinds  # every kind of answer met
+        if isinstance(want, list):
+            kinds.add("rows" if all(not isinstance(x, Alternatives) for x in want)
+                      else "alternatives")
+        else:
+            kinds.add(repr(want))
+    assert kinds == {"rows", "alternatives", "True", "False", "None"}, kinds  # every kind met
 
 
 class _LoggedBounds:

@@ -160,3 +160,25 @@ def test_every_certified_step_of_a_driving_run_is_decided_and_agrees(name, adver
         assert got == want == (True, True), (rec.k, got, want)
         checked += 1
     assert checked == 12
+
+
+def test_a_disjunction_of_undecided_parts_is_proved_through_one_option_only():
+    """``(p >= 1 | s >= -1)`` with both sides moved by the disturbance: proved when one side
+    holds for every ``w`` (Z3 agrees), undecided -- never wrong -- when the disturbances
+    split between the sides (Z3 still proves it)."""
+    sysm = LinearSystem([[Q(1), Q(0)], [Q(0), Q(1)]], [[Q(0)], [Q(0)]], [[Q(1)], [Q(1)]],
+                        states=["p", "s"], inputs=["a"], disturbances=["d"])
+    disj = Or((synth.pred({"p": Q(1)}, ">=", Q(1)), synth.pred({"s": Q(1)}, ">=", Q(-1))))
+    bounds = {"a": Box(Q(-1), Q(1)), "d": Box(Q(-1), Q(1))}
+    # from (0, 5): s' = 5 + d >= 4 for every d, while p' = d is undecided
+    one = Problem(system=sysm, x0=[Q(0), Q(5)], bounds=bounds, formula=Always(1, 1, disj),
+                  horizon=1)
+    assert certify_linear(one, [[Q(0)]]) == (True, None)
+    assert certify(one, [[Q(0)]])[0]
+    # from (1, -1): p' = 1 + d >= 1 iff d >= 0, and -s' = 1 - d >= 1 iff d <= 0: each side
+    # wins half of W, neither all of it
+    split = Or((synth.pred({"p": Q(1)}, ">=", Q(1)), synth.pred({"s": Q(-1)}, ">=", Q(1))))
+    two = Problem(system=sysm, x0=[Q(1), Q(-1)], bounds=bounds, formula=Always(1, 1, split),
+                  horizon=1)
+    assert certify_linear(two, [[Q(0)]]) is None
+    assert certify(two, [[Q(0)]])[0]
