@@ -39,11 +39,17 @@ class Estimator:
     run; ``anchor`` is the first step whose history the model reproduces."""
 
     def __init__(self, system: LinearSystem, bounds) -> None:
+        self.use(system, bounds)
+        self.reset(np.zeros(system.n_x))
+
+    def use(self, system: LinearSystem, bounds) -> None:
+        """Read the next observations with ``system`` and the disturbance set of ``bounds``
+        (a per-window model, :mod:`mpc.models`: the step just planned with it). The history
+        kept is unchanged; windows without history never re-read it."""
         self.system = system
         sets = [synth.systems.make_set(bounds[n]) for n in system.disturbances]
         self._w_lim = (np.array([float(s.lo) for s in sets]),
                        np.array([float(s.hi) for s in sets]))
-        self.reset(np.zeros(system.n_x))
 
     def reset(self, x0) -> None:
         """Start a run at the observed state ``x0`` (forgets all history)."""

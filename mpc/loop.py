@@ -48,6 +48,7 @@ The loop's public names (:class:`Spec`, :func:`window_problem`, :class:`RHCConfi
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from fractions import Fraction
 
@@ -62,6 +63,7 @@ from synth.systems import LinearSystem
 
 from .config import ADMIT_TOL, RHCConfig
 from .estimator import MODEL_TOL, Estimator, Window
+from .models import WindowModel, check_models
 from .plans import Plans
 from .records import (
     CERTIFIED,
@@ -89,15 +91,25 @@ CHOICE_TOL = Fraction(1, 10**9)
 @dataclass
 class RecedingHorizon:
     """The receding-horizon controller. Call :meth:`reset` with the first observed state,
-    then alternately :meth:`act` and :meth:`observe` the next state."""
+    then alternately :meth:`act` and :meth:`observe` the next state.
+
+    ``models`` (optional): the model of each window, from the observed state
+    (:mod:`mpc.models`: a :class:`~mpc.models.WindowModel` per step, used for the window
+    problem, the plans, the tiers and the estimator's reading of that step; recorded as
+    ``StepRecord.model``); ``system`` and ``spec`` then give the shapes and the tier order.
+    Only for windows without executed history (a typed error otherwise)."""
 
     system: LinearSystem
     spec: Spec
     config: RHCConfig = field(default_factory=RHCConfig)
+    models: Callable[[np.ndarray], WindowModel] | None = None
 
     def __post_init__(self) -> None:
         check_env_only(self.spec.assume, self.system)  # the environment's choices only
+        if self.models is not None:
+            check_models(self.system, self.spec, self.config.history, self.config.horizon)
         self.plans = Plans(self.system, self.spec)
+        self._known: dict[int, tuple[WindowModel, Plans]] = {}  # per-window models seen
         self.estimator = Estimator(self.system, self.spec.bounds)
         self.tiers = tier_order(self.spec, self.config)
         self.reset(np.zeros(self.system.n_x))
@@ -123,8 +135,23 @@ class RecedingHorizon:
     def window_problem(self) -> synth.Problem:
         """The finite problem for G[-H,H] phi at the current step (:func:`window_problem`)."""
         w = self.window()
-        return window_problem(self.system, self.spec, self.config.horizon, self.config.eps,
+        system, spec, _, _ = self._model(self.estimator.xs[-1])
+        return window_problem(system, spec, self.config.horizon, self.config.eps,
                               w.x_start, w.past_u, w.past_w)
+
+    def _model(self, x) -> tuple[LinearSystem, Spec, Plans, dict | None]:
+        """The system, spec, plans and label of the window at the observed ``x``: the run's,
+        or ``models(x)``'s (checked once per model: its assumption reads only the
+        environment's choices, its windows keep no history)."""
+        if self.models is None:
+            return self.system, self.spec, self.plans, None
+        m = self.models(np.asarray(x, float))
+        known = self._known.get(id(m))
+        if known is None or known[0] is not m:
+            check_env_only(m.spec.assume, m.system)
+            check_models(m.system, m.spec, self.config.history, self.config.horizon)
+            known = self._known[id(m)] = (m, Plans(m.system, m.spec))
+        return m.system, m.spec, known[1], dict(m.label)
 
     def shifted_plan(self, x) -> tuple[list[tuple] | None, int]:
         """The last certified plan shifted to the observed ``x`` with the safe action
@@ -232,7 +259,7 @@ class RecedingHorizon:
         admits."""
         hp = step.window.hp
         fixed = {(n, hp): exact_value(float(w[i]))
-                 for i, n in enumerate(self.system.disturbances)}
+                 for i, n in enumerate(step.system.disturbances)}
         try:
             return admits_prefix(step.problem, step.assumption, fixed,
                                  tol=Fraction(repr(ADMIT_TOL)), timeout_s=step.verify_timeout)
@@ -241,22 +268,25 @@ class RecedingHorizon:
 
     def _step(self, x) -> Step:
         t0 = time.perf_counter()
+        system, spec, plans, label = self._model(x)
+        if self.models is not None and self.estimator.system is not system:
+            self.estimator.use(system, spec.bounds)  # this step's observation: its model
         w = self.window()
         H = self.config.horizon
-        problem = window_problem(self.system, self.spec, H, self.config.eps, w.x_start,
+        problem = window_problem(system, spec, H, self.config.eps, w.x_start,
                                  w.past_u, w.past_w)
         return Step(k=len(self.estimator.us), x=np.asarray(x, float), window=w,
                     problem=problem,
-                    assumption=self.spec.window_assumption(self.system, w.hp, H),
-                    spec=self.spec, config=self.config, plans=self.plans, memory=self.memory,
-                    history=self.estimator, t0=t0)
+                    assumption=spec.window_assumption(system, w.hp, H),
+                    spec=spec, config=self.config, plans=plans, memory=self.memory,
+                    history=self.estimator, t0=t0, model=label)
 
     def _finish(self, step: Step, decision: Decision, won: Won) -> tuple[np.ndarray, StepRecord]:
         """The step's record, and what the next steps inherit from it."""
         record = StepRecord(step.k, won.u, decision, 0.0, step.calls, won.plan, note=won.note,
                             tiers=step.failures, certificate=won.certificate,
                             clock_bound=any(f.failure.clock_bound for f in step.failures),
-                            candidate=won.candidate)
+                            candidate=won.candidate, model=step.model)
         m, hp, H = self.memory, step.window.hp, self.config.horizon
         m.played = won.played  # a continuation follows only the strategy just played
         if won.safe_from is not None:

@@ -194,7 +194,11 @@ class StepRecord:
     ``compared`` (empty unless the step compared: an objective, ``reactive_depth >= 1`` and
     a certified open-loop plan) lists the certified candidates weighed by the objective,
     the open-loop plan first, each with its exact nominal cost (:class:`Compared`); the
-    reactive search's failed attempts of such a step are in ``tiers`` too."""
+    reactive search's failed attempts of such a step are in ``tiers`` too.
+
+    ``model`` is the label of the window's model (:class:`mpc.models.WindowModel`) when the
+    loop has one per window (``None``: the run's one model): the model the step's window, its
+    certificate and the reading of its observation used."""
 
     k: int
     u: np.ndarray
@@ -209,6 +213,7 @@ class StepRecord:
     candidate: Candidate | None = None
     assumption_held: bool | None = None
     compared: tuple[Compared, ...] = ()
+    model: dict | None = None
 
 
 __all__ = ["CERTIFIED", "VERDICTS", "Candidate", "Certificate", "Compared", "Decision", "Failed",

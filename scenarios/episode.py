@@ -358,6 +358,8 @@ def step_json(r) -> dict:
            "certificate": None if r.certificate is None else r.certificate.to_json()}
     if getattr(r, "compared", ()):
         out["compared"] = [c.to_json() for c in r.compared]
+    if getattr(r, "model", None) is not None:  # the window's own model (mpc.models)
+        out["model"] = dict(r.model)
     return out
 
 

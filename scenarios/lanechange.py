@@ -40,6 +40,7 @@ certificate and fall back to the uncertified lane-keeping law (counted as ``fall
 from __future__ import annotations
 
 import csv
+import functools
 import json
 import math
 import time
@@ -55,8 +56,10 @@ from highway_env.envs.common.observation import ObservationType
 from highway_env.vehicle.graphics import VehicleGraphics
 
 from mpc.loop import RecedingHorizon, Spec
+from mpc.models import WindowModel
 from mpc.records import VERDICTS, Decision
 from synth.errors import ProblemError
+from synth.exact import exact_value
 from synth.objective import parse_objective
 from synth.stl import Implies, conj, disj, pred, to_fraction, var
 
@@ -79,6 +82,7 @@ __all__ = ["LANE_CHANGE_ADVERSARIES", "GapCloser", "LaneChange", "LaneChangeEnv"
 
 BUNDLED_FILE = Path(__file__).with_name("bundled") / "lane-change.toml"
 LANE_CHANGE_ADVERSARIES = ("gap-closer", "hard-brake", "random", "stop-and-go", "worst-case")
+LINEARIZE = ("once", "window")  # one model for the run, or one per window (its speed)
 _EGO_X0 = 50.0
 
 
@@ -220,6 +224,10 @@ class LaneChange:
     a_min: float = -3.0  # [m/s^2]
     a_max: float = 2.0  # [m/s^2]
     dv: float = 1.5  # [m/s] |v - v_hat| <= dv (the model's validity set, guaranteed)
+    linearize: str = "once"  # "once": the model at ego_speed0 for the run; "window": per window
+    v_min: float | None = None  # [m/s] the run's speed band (default ego_speed0 -+ dv)
+    v_max: float | None = None
+    v_grid: float = 0.5  # [m/s] "window": v_hat = the window's start speed rounded to this grid
     psi_max: float = 0.06  # [rad] |psi| <= psi_max (guaranteed)
     ay_max: float = 3.0  # [m/s^2] lateral acceleration bound (gives the steering bound)
     a1_min: float = -3.0  # [m/s^2] car 1's acceleration bounds
@@ -251,22 +259,51 @@ class LaneChange:
         for key in ("lead_speed0", "assume_margin"):
             if not getattr(self, key) >= 0:
                 raise ProblemError(f"{key} must be >= 0, got {getattr(self, key)!r}", key=key)
+        self._check_band()
         if not (self.a_min < 0 < self.a_max and self.a1_min <= 0 <= self.a1_max):
             raise ProblemError("the acceleration bounds must contain 0", key="a_min")
         if not self.v1_min <= self.v1_0 <= self.v1_max:
             raise ProblemError(f"v1_0 ({self.v1_0}) must be in [v1_min, v1_max]", key="v1_0")
-        if not self.ego_speed0 - self.dv < self.v1_min <= self.v1_max < self.ego_speed0 + self.dv:
+        lo, hi = self.speed_band
+        if not lo < to_fraction(self.v1_min) <= to_fraction(self.v1_max) < hi:
             raise ProblemError(f"car 1's speed range [v1_min, v1_max] = [{self.v1_min}, "
-                               f"{self.v1_max}] must lie inside the ego's band (ego_speed0 +- "
-                               f"dv, open): the ego could not keep its distance to a car "
-                               "faster or slower than it may drive", key="v1_max")
+                               f"{self.v1_max}] must lie inside the ego's band ([v_min, v_max] "
+                               f"= [{float(lo):g}, {float(hi):g}], default ego_speed0 +- dv, "
+                               "open): the ego could not keep its distance to a car faster or "
+                               "slower than it may drive", key="v1_max")
         if self.adversary not in LANE_CHANGE_ADVERSARIES:
             raise ProblemError(f"unknown adversary {self.adversary!r} for lane-change; known: "
                                f"{', '.join(LANE_CHANGE_ADVERSARIES)}", key="adversary")
         if not (isinstance(self.steps, int) and self.steps >= 1):
             raise ProblemError(f"steps must be an int >= 1, got {self.steps!r}", key="steps")
-        self.bound()  # the error bound's regime (raises ProblemError naming the key)
+        for vh in self.model_speeds():  # the error bound's regime (ProblemError naming the key)
+            self.bound(vh)
 
+    def _check_band(self) -> None:
+        """The run's speed band and the linearization settings (typed errors naming the key)."""
+        if self.linearize not in LINEARIZE:
+            raise ProblemError(f"linearize must be one of {', '.join(LINEARIZE)}, got "
+                               f"{self.linearize!r}", key="linearize")
+        for key in ("v_min", "v_max", "v_grid"):
+            v = getattr(self, key)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int | float)
+                                  or not math.isfinite(v)):
+                raise ProblemError(f"{key} must be a finite number, got {v!r}", key=key)
+        lo, hi = self.speed_band
+        if not 0 < lo < hi:
+            raise ProblemError(f"the speed band [v_min, v_max] = [{float(lo):g}, {float(hi):g}]"
+                               " must satisfy 0 < v_min < v_max", key="v_min")
+        if not lo <= to_fraction(self.ego_speed0) <= hi:
+            raise ProblemError(f"ego_speed0 ({self.ego_speed0:g}) must lie in the speed band "
+                               f"[v_min, v_max] = [{float(lo):g}, {float(hi):g}]",
+                               key="ego_speed0")
+        if self.linearize == "window":
+            if not self.v_grid > 0:
+                raise ProblemError(f"v_grid must be > 0, got {self.v_grid!r}", key="v_grid")
+            if not to_fraction(self.v_grid) / 2 <= to_fraction(self.dv):
+                raise ProblemError(f"v_grid/2 ({self.v_grid / 2:g}) must be <= dv ({self.dv:g}):"
+                                   " a window's start speed must lie in its model's set "
+                                   "|v - v_hat| <= dv", key="v_grid")
     # ------------------------------------------------------------------ derived
 
     @property
@@ -275,28 +312,91 @@ class LaneChange:
 
     @property
     def v_hat(self) -> float:
+        """The linearization speed of ``linearize = "once"`` (and the cruise speed)."""
         return self.ego_speed0
+
+    @property
+    def speed_band(self) -> tuple[Fraction, Fraction]:
+        """The run's speed band ``[v_min, v_max]`` (exact; default ``ego_speed0 -+ dv``),
+        kept by the guarantee."""
+        vh, dv = to_fraction(self.v_hat), to_fraction(self.dv)
+        lo = vh - dv if self.v_min is None else to_fraction(self.v_min)
+        hi = vh + dv if self.v_max is None else to_fraction(self.v_max)
+        return lo, hi
 
     @property
     def delta_max(self) -> float:
         """The largest steering angle whose lateral acceleration ``v^2 sin(beta) / (L/2)`` at
-        ``v_hat + dv`` is ``ay_max`` [rad]."""
-        v = self.v_hat + self.dv
+        the band's top speed (``v_max``, default ``v_hat + dv``) is ``ay_max`` [rad]."""
+        v = self.v_hat + self.dv if self.v_max is None else float(self.v_max)
         sb = self.ay_max * LENGTH / (2 * v * v)
         if not 0 < sb < 1:
             raise ProblemError(f"ay_max ({self.ay_max}) too large for this speed", key="ay_max")
         return math.atan(2 * math.tan(math.asin(sb)))
 
-    def lateral_set(self) -> LateralSet:
-        return LateralSet(self.v_hat, self.dv, self.psi_max, self.delta_max, self.a_min,
+    # ------------------------------------------------------------------ the window's model
+
+    def window_speed(self, v) -> Fraction | None:
+        """The linearization speed of a window starting at speed ``v``: ``None`` (the run's
+        one model, at ``v_hat``) for ``linearize = "once"``; else ``v`` (its binary value)
+        rounded to the nearest multiple of ``v_grid``, so ``|v - v_hat_k| <= v_grid/2 <= dv``
+        (docs/design.md, section 'Per-window linearization')."""
+        if self.linearize == "once":
+            return None
+        g = to_fraction(self.v_grid)
+        return g * round(exact_value(float(v)) / g)
+
+    def model_speeds(self) -> list[Fraction | None]:
+        """Every linearization speed a window in the band can use (``[None]`` once)."""
+        if self.linearize == "once":
+            return [None]
+        lo, hi = self.speed_band
+        g = to_fraction(self.v_grid)
+        return [g * n for n in range(round(lo / g), round(hi / g) + 1)]
+
+    def window_band(self, vh: Fraction | None = None) -> tuple[Fraction, Fraction]:
+        """The speeds the window of model ``vh`` keeps: the run's band (once), or the run's
+        band within ``vh -+ dv`` (per window: the set its error box holds on)."""
+        lo, hi = self.speed_band
+        if vh is None:
+            return lo, hi
+        dv = to_fraction(self.dv)
+        return max(lo, vh - dv), min(hi, vh + dv)
+
+    def lateral_set(self, vh: Fraction | None = None) -> LateralSet:
+        """The set ``S`` of the model ``vh`` (:class:`scenarios.lateral.LateralSet`): centred
+        at ``v_hat`` with ``dv`` (once, the band ``v_hat -+ dv``), at ``v_hat`` with the
+        band's farther end (once, a set band), or at ``vh`` with ``dv`` (per window)."""
+        if vh is None:
+            v_hat, dv = self.v_hat, self.dv
+            if self.v_min is not None or self.v_max is not None:
+                lo, hi = self.speed_band
+                exact = max(to_fraction(v_hat) - lo, hi - to_fraction(v_hat))
+                dv = float(exact)
+                if Fraction(dv) < exact:
+                    dv = math.nextafter(dv, math.inf)
+        else:
+            v_hat, dv = float(vh), self.dv
+        return LateralSet(v_hat, dv, self.psi_max, self.delta_max, self.a_min,
                           self.a_max, self.policy_frequency, self.simulation_frequency)
 
-    def bound(self):
-        return mismatch_bound(self.lateral_set())
+    def bound(self, vh: Fraction | None = None):
+        """The error box of the model ``vh`` (:func:`scenarios.lateral.mismatch_bound`)."""
+        return _bound(self.lateral_set(vh))
 
-    def system(self):
-        return lane_change_model(Fraction(self.v_hat), self.policy_frequency,
-                                 self.simulation_frequency)
+    def system(self, vh: Fraction | None = None):
+        """The linearized model at ``vh`` (default the run's, at ``v_hat``)."""
+        v = Fraction(self.v_hat) if vh is None else Fraction(vh)
+        return _system(v, self.policy_frequency, self.simulation_frequency)
+
+    def model_at(self, x) -> WindowModel:
+        """The model of the window starting at the observed ``x`` (:mod:`mpc.models`; the
+        same object for the same linearization speed, so the LP caches are reused)."""
+        return _window_model(self, self.window_speed(x[1]))
+
+    def model_label(self, vh: Fraction | None) -> dict:
+        """What a step's record says of its model: ``{"v_hat": "49/2"}`` (exact)."""
+        return {"v_hat": str(Fraction(self.v_hat) if vh is None else Fraction(vh))}
 
     @property
     def half_width(self) -> Fraction:
@@ -314,11 +414,14 @@ class LaneChange:
 
     # ------------------------------------------------------------------ the spec
 
-    def guarantee(self):
+    def guarantee(self, vh: Fraction | None = None):
+        """The step-wise guarantee (module docstring) with the speed band of the model ``vh``
+        (:meth:`window_band`; default the run's band: what the run is judged by)."""
         w, lw, d = self.half_width, Fraction(LANE_WIDTH), to_fraction(self.d_safe)
-        vh, dv, pm = to_fraction(self.v_hat), to_fraction(self.dv), to_fraction(self.psi_max)
+        lo, hi = self.window_band(vh)
+        pm = to_fraction(self.psi_max)
         y, s1 = var("y"), var("s1")
-        return conj(var("v") >= vh - dv, var("v") <= vh + dv, var("psi") <= pm,
+        return conj(var("v") >= lo, var("v") <= hi, var("psi") <= pm,
                     var("psi") >= -pm, y >= -lw / 2 + w, y <= 3 * lw / 2 - w,
                     disj(y >= lw / 2 + w, var("gap") >= d),
                     disj(y <= lw / 2 - w, s1 >= Fraction(LENGTH) + d,
@@ -336,16 +439,25 @@ class LaneChange:
     def phi_text(self) -> str:
         return str(self.phi)
 
-    def bounds(self) -> dict:
+    def bounds(self, vh: Fraction | None = None) -> dict:
         D = Fraction(self.delta_max)
         return {"a": [self.a_min, self.a_max], "delta": [-D, D],
-                "a1": [self.a1_min, self.a1_max], **self.bound().bounds()}
+                "a1": [self.a1_min, self.a1_max], **self.bound(vh).bounds()}
 
-    def safe_law(self, target: float | None = None):
+    def safe_law(self, target: float | None = None, vh: Fraction | None = None):
         """Lane keeping toward ``target`` (default: the nearest lane centre) at ``v_hat``: a
-        PD law on ``y`` and ``psi``, clipped to the input set. The uncertified fallback and,
-        toward lane 1, the warm start."""
-        D, vh, T = self.delta_max, self.v_hat, self.period
+        PD law on ``y`` and ``psi``, clipped to the input set, keeping the speed band of the
+        model ``vh`` (:meth:`window_band`; per window its steering gain at ``vh``, its speed
+        drawn toward ``v_hat`` within the band). The uncertified fallback and, toward lane 1,
+        the warm start."""
+        D, T = self.delta_max, self.period
+        lo_f, hi_f = (float(b) for b in self.window_band(vh))
+        if vh is None and self.v_min is None and self.v_max is None:
+            vh, vc = self.v_hat, self.v_hat  # the band is v_hat -+ dv: as it always was
+            lo_f, hi_f = vh - self.dv, vh + self.dv
+        else:
+            vh = self.v_hat if vh is None else float(vh)
+            vc = min(max(self.v_hat, lo_f), hi_f)
 
         def act(x) -> np.ndarray:
             y, psi, v = float(x[3]), float(x[4]), float(x[1])
@@ -354,20 +466,22 @@ class LaneChange:
             cap = 0.5 * self.psi_max
             psi_d = float(np.clip(-0.25 * (y - yc), -cap, cap))
             delta = (psi_d - psi) / (3 * T) * LENGTH / vh
-            a = -0.5 * (v - vh)
+            a = -0.5 * (v - vc)
             if y > LANE_WIDTH / 2 - float(self.half_width):  # overlapping lane 1: away from
                 s1 = float(x[5])  # car 1, to the speed band's edge (the terminal's room)
-                edge = vh + self.dv - 0.05 if s1 < 0 else vh - self.dv + 0.05
+                edge = hi_f - 0.05 if s1 < 0 else lo_f + 0.05
                 a = (edge - v) / T
-            lo = max(self.a_min, (vh - self.dv - v) / T)  # keep the speed band
-            hi = min(self.a_max, (vh + self.dv - v) / T)
+            lo = max(self.a_min, (lo_f - v) / T)  # keep the speed band
+            hi = min(self.a_max, (hi_f - v) / T)
             a = float(np.clip(a, min(lo, hi), max(lo, hi)))
             return np.array([a, float(np.clip(delta, -D, D))])
         return act
 
-    def spec(self) -> Spec:
-        system = self.system()
-        law, go = self.safe_law(), self.safe_law(target=LANE_WIDTH)
+    def spec(self, vh: Fraction | None = None) -> Spec:
+        """The loop's spec for the model ``vh`` (default the run's; :meth:`model_at` per
+        window): its guarantee, error box, safe law and terminal use that model's band."""
+        system = self.system(vh)
+        law, go = self.safe_law(vh=vh), self.safe_law(target=LANE_WIDTH, vh=vh)
 
         def preferred(x, H: int) -> np.ndarray:
             plan, xk = np.zeros((H, 2)), np.asarray(x, float).copy()
@@ -381,23 +495,24 @@ class LaneChange:
         if self.objective:
             objective = parse_objective(self.objective, dict.fromkeys(DISTURBANCES, 0),
                                         states=STATES, inputs=INPUTS, disturbances=DISTURBANCES)
-        return Spec(guarantee=self.guarantee(), bounds=self.bounds(), safe_action=law,
+        return Spec(guarantee=self.guarantee(vh), bounds=self.bounds(vh), safe_action=law,
                     assume=self.assumption(), judge=self.phi, preferred=preferred,
-                    terminal=conj(var("psi") <= pm, var("psi") >= -pm, self._room()),
+                    terminal=conj(var("psi") <= pm, var("psi") >= -pm, self._room(vh)),
                     objective=objective)
 
-    def _room(self):
+    def _room(self, vh: Fraction | None = None):
         """The terminal's room to car 1 while overlapping lane 1: with car 1 behind,
         ``s1 <= -(L + d) - (v_top - v) - 1/2`` with ``v_top = v_hat + dv`` (what car 1 may
         gain while the ego speeds up to the band's top at ``a_max``, ``r^2/(2 a_max) + r T <=
         r`` for ``r = v_top - v <= 3`` m/s at the bundled settings; car 1 is assumed no faster
         than ``v1_max < v_top``), ahead, ``s1 >= L + d + (v - v_bottom) + 1/2``. The fallback
-        law drives to that edge of the band. Not proven invariant (module docstring)."""
+        law drives to that edge of the band. Not proven invariant (module docstring). Per
+        window, ``v_top`` and ``v_bottom`` are the window's band's (:meth:`window_band`)."""
         w, lw, d = self.half_width, Fraction(LANE_WIDTH), to_fraction(self.d_safe)
         ld = Fraction(LENGTH) + d + Fraction(1, 2)
-        vh, dv = to_fraction(self.v_hat), to_fraction(self.dv)
-        behind = pred({"s1": 1, "v": -1}, "<=", -ld - (vh + dv))
-        ahead = pred({"s1": 1, "v": -1}, ">=", ld - (vh - dv))
+        v_bottom, v_top = self.window_band(vh)
+        behind = pred({"s1": 1, "v": -1}, "<=", -ld - v_top)
+        ahead = pred({"s1": 1, "v": -1}, ">=", ld - v_bottom)
         return disj(var("y") <= lw / 2 - w, ahead, behind)
 
     def rhc(self) -> RecedingHorizon:
@@ -406,11 +521,13 @@ class LaneChange:
         cfg = RHCConfig(horizon=self.horizon, eps=self.eps, budget=self.budget,
                         max_calls=self.max_calls, method=self.method, reactive=self.reactive,
                         reactive_depth=self.reactive_depth)
-        return RecedingHorizon(self.system(), self.spec(), cfg)
+        base = _window_model(self, self.window_speed(self.ego_speed0))
+        return RecedingHorizon(base.system, base.spec, cfg, models=self.model_at)
 
     def with_settings(self, settings: dict[str, str]) -> LaneChange:
-        """``--set KEY=VALUE`` overrides, parsed by each field's type."""
-        types = {f.name: type(getattr(self, f.name)) for f in fields(self)}
+        """``--set KEY=VALUE`` overrides, parsed by each field's type (``v_min``/``v_max``:
+        a number, or ``none`` for the default band)."""
+        types = _field_types()
         changes = {}
         for key, text in settings.items():
             if key not in types:
@@ -419,6 +536,7 @@ class LaneChange:
             typ = types[key]
             try:
                 changes[key] = (text.lower() in ("1", "true", "yes", "on")) if typ is bool \
+                    else None if key in _OPTIONAL and text.lower() in ("none", "") \
                     else typ(text)
             except ValueError:
                 raise ProblemError(f"setting {key}={text!r}: expected a {typ.__name__}",
@@ -441,7 +559,7 @@ def load_lane_change(path: str | Path = BUNDLED_FILE) -> LaneChange:
     table.pop("kind", None)
     if "objective" in data:
         table["objective"] = data["objective"].get("minimize", "")
-    known = {f.name: type(getattr(LaneChange(), f.name)) for f in fields(LaneChange)}
+    known = _field_types()
     for key, value in table.items():
         if key not in known:
             raise ProblemError(f"unknown lane-change setting {key!r}; known: "
@@ -452,6 +570,32 @@ def load_lane_change(path: str | Path = BUNDLED_FILE) -> LaneChange:
             raise ProblemError(f"expected a {known[key].__name__}, got {value!r}", str(path),
                                key=f"scenario.{key}")
     return LaneChange(**table)
+
+
+_OPTIONAL = ("v_min", "v_max")  # float or None (the default band)
+
+
+def _field_types() -> dict[str, type]:
+    """Each setting's type (``v_min``/``v_max``: float, or None for the default)."""
+    return {f.name: float if f.name in _OPTIONAL else type(getattr(LaneChange(), f.name))
+            for f in fields(LaneChange)}
+
+
+@functools.lru_cache(maxsize=256)
+def _system(vh: Fraction, policy_frequency: int, simulation_frequency: int):
+    return lane_change_model(vh, policy_frequency, simulation_frequency)
+
+
+@functools.lru_cache(maxsize=256)
+def _bound(s: LateralSet):
+    return mismatch_bound(s)
+
+
+@functools.lru_cache(maxsize=256)
+def _window_model(sc: LaneChange, vh: Fraction | None) -> WindowModel:
+    """The model of linearization speed ``vh`` (``None``: the run's), built once per scenario
+    and speed: the same system and spec objects for every window that uses it."""
+    return WindowModel(sc.system(vh), sc.spec(vh), sc.model_label(vh))
 
 
 def is_lane_change(text: str) -> bool:
@@ -515,11 +659,19 @@ class _WorstCase:
     not applied (the simulator decides them)."""
 
     def __init__(self, sc: LaneChange):
+        self.sc, self._specs = sc, {}
+        self._last = np.zeros(2)
+
+    def _model(self, x):
+        """The window's model at ``x`` (the loop's, :meth:`LaneChange.model_at`), its spec
+        without the terminal."""
         import dataclasses
 
-        self.sc, self.system = sc, sc.system()
-        self.spec = dataclasses.replace(sc.spec(), terminal=None, tail=None, objective=None)
-        self._last = np.zeros(2)
+        m = self.sc.model_at(x)
+        if id(m) not in self._specs:
+            self._specs[id(m)] = (m, dataclasses.replace(m.spec, terminal=None, tail=None,
+                                                         objective=None))
+        return m.system, self._specs[id(m)][1]
 
     def reset(self, seed: int) -> None:
         self._last = np.zeros(2)
@@ -536,7 +688,8 @@ class _WorstCase:
         if len(plan) < H:
             plan = np.vstack([plan, np.repeat(plan[-1:], H - len(plan), axis=0)])
         self._last = plan[0].copy()
-        problem = window_problem(self.system, self.spec, H, None, x)
+        system, spec = self._model(x)
+        problem = window_problem(system, spec, H, None, x)
         w, _ = worst_disturbance(problem, plan, timeout_ms=2000)
         w0 = sc.a1_min if w is None else float(w[0, 0])
         return feasible_accel(w0, x[6], (sc.a1_min, sc.a1_max), sc.period, sc.v1_max,

@@ -108,6 +108,7 @@ class Step:
     calls: int = 0
     failures: list[Failed] = field(default_factory=list)
     hints_refuted: bool = False  # the open-loop solver refuted every hint (shifted included)
+    model: dict | None = None  # the label of the window's model (mpc.models), when per window
 
     @property
     def system(self):
