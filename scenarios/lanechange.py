@@ -389,9 +389,15 @@ class LaneChange:
         v = Fraction(self.v_hat) if vh is None else Fraction(vh)
         return _system(v, self.policy_frequency, self.simulation_frequency)
 
+    def model(self, vh: Fraction | None = None) -> WindowModel:
+        """The model of linearization speed ``vh`` (``None``: the run's, at ``v_hat``) as a
+        :class:`mpc.models.WindowModel`: the same object for the same speed, so the LP caches
+        of :mod:`synth.linear` are reused across the windows that share it."""
+        return _window_model(self, vh)
+
     def model_at(self, x) -> WindowModel:
-        """The model of the window starting at the observed ``x`` (:mod:`mpc.models`; the
-        same object for the same linearization speed, so the LP caches are reused)."""
+        """The model of the window starting at the observed ``x`` (:mod:`mpc.models`):
+        :meth:`model` of :meth:`window_speed` of its speed."""
         return _window_model(self, self.window_speed(x[1]))
 
     def model_label(self, vh: Fraction | None) -> dict:
@@ -521,7 +527,7 @@ class LaneChange:
         cfg = RHCConfig(horizon=self.horizon, eps=self.eps, budget=self.budget,
                         max_calls=self.max_calls, method=self.method, reactive=self.reactive,
                         reactive_depth=self.reactive_depth)
-        base = _window_model(self, self.window_speed(self.ego_speed0))
+        base = self.model(self.window_speed(self.ego_speed0))
         return RecedingHorizon(base.system, base.spec, cfg, models=self.model_at)
 
     def with_settings(self, settings: dict[str, str]) -> LaneChange:

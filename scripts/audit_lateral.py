@@ -4,6 +4,13 @@ files alone, as :mod:`scripts.audit` does for the gap scenarios.
 The scenario is rebuilt from ``summary.json``'s ``config`` (its model, error box, sets and
 spec); then:
 
+0. **Each step's model.** A run with ``linearize = "window"`` uses one linearization per
+   window (docs/design.md, section 'Per-window linearization'); every record says which
+   (``"model": {"v_hat": ...}``). The recorded ``v_hat`` must be the rule's -- the step's
+   recorded start speed rounded to ``v_grid`` (``ego_speed0`` for ``"once"``) -- and
+   everything below re-checks the step against the model the record names: its matrices,
+   error box, set ``S``, window spec and safe law. (A record without ``model``, written
+   before per-window models existed, is read as the run's one model when ``"once"``.)
 1. **Every transition against the model and the error box.** For each recorded step, in
    exact rationals from the floats' binary values, the residual ``r = x_{k+1} - A x_k -
    B u_k - C_a1 a1_k`` must be the error columns' image of one ``(ex, ey, epsi)`` in the box
@@ -70,16 +77,18 @@ def audit_lane_change(run_dir: Path, summary: dict, report, proof, parse_rationa
                            str(run_dir / "summary.json")) from None
     states, u, w, verdicts = _read(run_dir / "trajectory.csv")
     baseline = bool(verdicts) and verdicts[0] == "idm"
-    outside = _transitions(report, sc, states, u, w, bool(summary.get("collided")), baseline)
+    certs = [] if baseline else [
+        json.loads(line) for line in (run_dir / "certificates.jsonl").read_text().splitlines()
+        if line.strip()]
+    vhs = _models(report, sc, states, len(u), certs, baseline, parse_rational)
+    outside = _transitions(report, sc, states, u, w, bool(summary.get("collided")), baseline,
+                           vhs)
     if outside:
         report.checked.append(f"{outside} step(s) of the baseline started outside the model's "
                               "set S: their transitions are not bounded by the model")
-    certs = []
     if not baseline:
-        certs = [json.loads(line) for line in
-                 (run_dir / "certificates.jsonl").read_text().splitlines() if line.strip()]
         _certificates(report, sc, states, u, certs, verdicts, CERTIFIED, proof,
-                      parse_rational, check_tree, coverage[:3])
+                      parse_rational, check_tree, coverage[:3], vhs)
         if len(u):
             assume = sc.spec().assume
             assumption_on_trace(report, assume, robustness_per_step(sc, states, u, w, assume),
@@ -104,7 +113,11 @@ def audit_lane_change(run_dir: Path, summary: dict, report, proof, parse_rationa
     if {k: n for k, n in summary.get("verdicts", {}).items() if n} != counts:
         report.fail(f"summary.json's verdicts {summary.get('verdicts')} are not the trajectory's "
                     f"{counts}")
-    report.checked += [f"{len(u) - outside} transitions against the model and its error box",
+    speeds = sorted({float(Fraction(sc.model_label(v)["v_hat"])) for v in vhs})
+    report.checked += [f"each step's model (v_hat; {len(speeds)} linearization speed(s): "
+                       f"{', '.join(f'{v:g}' for v in speeds[:8])}"
+                       f"{' ...' if len(speeds) > 8 else ''})",
+                       f"{len(u) - outside} transitions against the model and its error box",
                        "every certified step's proof (synth.exact)",
                        "the outcome re-derived (robustness, lane_changed, verdicts)"]
     return report
@@ -122,25 +135,56 @@ def _read(path: Path):
     return states, u, w, [r["verdict"] for r in steps]
 
 
-def _in_set(sc, x, u) -> bool:
-    return (abs(x[1] - sc.v_hat) <= sc.dv and abs(x[4]) <= sc.psi_max
+def _models(report, sc, states, n: int, certs, baseline: bool, parse_rational) -> list:
+    """Each step's model (module docstring, 0): the linearization speed the record names
+    (``None``: the run's one model), failing a record whose ``v_hat`` is not the rule's."""
+    out = []
+    for k in range(n):
+        rule = sc.window_speed(states[k][1])  # None: the run's one model (once)
+        rec = certs[k] if k < len(certs) and isinstance(certs[k], dict) else {}
+        label = rec.get("model")
+        if baseline or (label is None and sc.linearize == "once"):
+            out.append(rule)
+            continue
+        want = sc.model_label(rule)
+        try:
+            got = parse_rational(label["v_hat"], f"certificates.jsonl line {k + 1}: v_hat")
+        except (KeyError, TypeError, ProblemError):
+            report.fail(f"step {k}: the record names no model ({label!r}); its window's is "
+                        f"v_hat = {want['v_hat']}", "run")
+            out.append(rule)
+            continue
+        if label != want:
+            rule_text = ("ego_speed0, linearize = once" if rule is None else
+                         f"its start speed {states[k][1]!r} rounded to v_grid")
+            report.fail(f"step {k}: the record's model is v_hat = {label.get('v_hat')}, but "
+                        f"the window's is {want['v_hat']} ({rule_text})", "run")
+        # re-checked against the model the record names
+        out.append(None if sc.linearize == "once" and got == Fraction(sc.v_hat) else got)
+    return out
+
+
+def _in_set(sc, x, u, vh=None) -> bool:
+    s = sc.lateral_set(vh)
+    return (abs(x[1] - s.v_hat) <= s.dv and abs(x[4]) <= sc.psi_max
             and sc.a_min <= u[0] <= sc.a_max and abs(u[1]) <= sc.delta_max)
 
 
-def _transitions(report, sc, states, u, w, collided: bool, baseline: bool) -> int:
-    """Check the transitions (module docstring, 1); returns how many started outside ``S``
-    (a baseline's steps there are not bounded by the model; a certified run's fail)."""
+def _transitions(report, sc, states, u, w, collided: bool, baseline: bool, vhs) -> int:
+    """Check the transitions (module docstring, 1), each against its step's model ``vhs[k]``;
+    returns how many started outside ``S`` (a baseline's steps there are not bounded by the
+    model; a certified run's fail)."""
     from synth.exact import exact_value
 
-    sysm = sc.system()
-    A, B, C = sysm.A_exact, sysm.B_exact, sysm.C_exact
-    box = sc.bound()
     D = Fraction(sc.delta_max)
     outside = 0
     for k in range(len(u)):
         if collided and k == len(u) - 1:
             continue
-        if not _in_set(sc, states[k], u[k]):  # the bound covers S only
+        sysm = sc.system(vhs[k])
+        A, B, C = sysm.A_exact, sysm.B_exact, sysm.C_exact
+        box = sc.bound(vhs[k])
+        if not _in_set(sc, states[k], u[k], vhs[k]):  # the bound covers S only
             outside += 1
             if not baseline:
                 report.fail(f"step {k}: the state or input left the model's set S "
@@ -174,16 +218,32 @@ def _transitions(report, sc, states, u, w, collided: bool, baseline: bool) -> in
     return outside
 
 
+def _inferred(sc, vhs, states, us) -> list:
+    """The disturbance the loop's estimator read from each recorded step, with that step's
+    model (:meth:`mpc.estimator.Estimator.use`, as the loop does before each step), and
+    whether it cut the history there: the loop's computation on the recorded floats."""
+    from mpc.estimator import Estimator
+
+    m = sc.model(vhs[0] if vhs else None)
+    est = Estimator(m.system, m.spec.bounds)
+    est.reset(states[0])
+    out = []
+    for k in range(len(us)):
+        m = sc.model(vhs[k])
+        est.use(m.system, m.spec.bounds)
+        out.append(est.observe(np.atleast_1d(us[k]), states[k + 1]))
+    return out
+
+
 def _certificates(report, sc, states, u, certs, verdicts, certified, _proof,
-                  parse_rational, check_tree, coverage) -> None:
+                  parse_rational, check_tree, coverage, vhs) -> None:
     from mpc.plans import Plans
     from mpc.spec import window_problem
     from synth.exact import certify, certify_affine, exact_value
 
-    spec, system = sc.spec(), sc.system()
-    plans = Plans(system, spec)
-    _inferred, _covered, say_broken = coverage
-    seen = _inferred(system, spec, states, u)  # what the loop's estimator read, step by step
+    _, _covered, say_broken = coverage
+    seen = _inferred(sc, vhs, states, u)  # what the loop's estimator read, step by step
+    plans_of: dict = {}
     broken = []
     if len(certs) != len(u):
         report.fail(f"certificates.jsonl has {len(certs)} steps, trajectory.csv {len(u)}", "run")
@@ -195,6 +255,9 @@ def _certificates(report, sc, states, u, certs, verdicts, certified, _proof,
                         verdict)
             continue
         cert = rec.get("certificate")
+        model = sc.model(vhs[k])  # the step's own model (module docstring, 0)
+        spec, system = model.spec, model.system
+        plans = plans_of.setdefault(vhs[k], Plans(system, spec))
         if verdict not in certified:
             safe = [float(c) for c in plans.safe_action(states[k])]
             if cert is not None or applied != safe:
@@ -242,8 +305,8 @@ def _certificates(report, sc, states, u, certs, verdicts, certified, _proof,
             data = cert["strategy"]
             v = [[parse_rational(c, "strategy v") for c in row] for row in data["v"]]
             K = [[[parse_rational(g, "strategy K") for g in r] for r in Kk] for Kk in data["K"]]
-            seen = [exact_value(float(c)) for row in past_w for c in row]
-            move = [v[hp][i] + sum((g * c for g, c in zip(K[hp][i], seen, strict=True)),
+            past = [exact_value(float(c)) for row in past_w for c in row]
+            move = [v[hp][i] + sum((g * c for g, c in zip(K[hp][i], past, strict=True)),
                                    Fraction(0)) for i in range(2)]
             why = "the strategy's move is not the applied input" if move != first else \
                 _proof(lambda p=problem, v=v, K=K, a=assumption: certify_affine(p, v, K, a),
