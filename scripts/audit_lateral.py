@@ -156,7 +156,7 @@ def _models(report, sc, states, n: int, certs, baseline: bool, parse_rational) -
             continue
         if label != want:
             rule_text = ("ego_speed0, linearize = once" if rule is None else
-                         f"its start speed {states[k][1]!r} rounded to v_grid")
+                         f"its start speed {float(states[k][1])!r} rounded to v_grid")
             report.fail(f"step {k}: the record's model is v_hat = {label.get('v_hat')}, but "
                         f"the window's is {want['v_hat']} ({rule_text})", "run")
         # re-checked against the model the record names
