@@ -9,9 +9,14 @@ acceleration and steering) in lane 0 behind a lead holding its speed, and a car 
 acceleration toward the ego's position as soon as the ego moves toward lane 1). The ego is
 asked to be in lane 1 by ``change_by`` seconds.
 
-The controller is the receding-horizon loop of :mod:`mpc.loop`, unchanged, over the linearized
-lateral model of :mod:`scenarios.lateral` (linearized at the cruise speed ``v_hat`` =
-``ego_speed0``) with the model's error box as three extra disturbances. The step-wise guarantee
+The controller is the receding-horizon loop of :mod:`mpc.loop` over the linearized lateral model
+of :mod:`scenarios.lateral` with the model's error box as three extra disturbances: linearized
+once at the cruise speed ``v_hat`` = ``ego_speed0`` (``linearize = "once"``, the default; the
+box covers the run's whole speed band), or per window (``linearize = "window"``: window ``k``
+at its start speed rounded to ``v_grid``, its box and its speed band ``v_hat_k -+ dv`` within
+the run's ``[v_min, v_max]``; :meth:`LaneChange.model_at` as the loop's per-window models,
+:mod:`mpc.models`; proof: docs/design.md, section 'Per-window linearization'). Below, ``v_hat``
+and ``dv`` are the window's model's. The step-wise guarantee
 (:meth:`LaneChange.spec`), with the ego's body half-width ``w = W/2 + (L/2) psi_max`` (its
 lateral extent at any heading ``|psi| <= psi_max``) and lane 0 spanning ``y in [-2, 2]``:
 
