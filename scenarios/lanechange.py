@@ -802,8 +802,8 @@ class LaneChangeResult:
             "certified_steps": sum(1 for r in self.records if r.certificate is not None),
             "assumption_broken_steps": self.assumption_broken_steps,
             "oracle_calls": int(np.sum(self.oracle_calls)),
-            "model_error_box": _box_of(sc, self.records),
-            "linearization_speeds": _speeds_of(sc, self.records),
+            "model_error_box": _box_of(sc, self),
+            "linearization_speeds": _speeds_of(sc, self),
             "delta_max": sc.delta_max,
             "phi": sc.phi_text, "config": sc.to_dict(), "notes": self.notes[:20],
         }
@@ -835,25 +835,27 @@ class LaneChangeResult:
                     fh.write(json.dumps(step_json(r), allow_nan=False) + "\n")
 
 
-def _used(sc: LaneChange, records) -> list:
-    """The linearization speeds the run's windows used (``[None]``: the run's one model;
-    a run without records, the baseline: the start's)."""
-    vhs = {Fraction(r.model["v_hat"]) for r in records if getattr(r, "model", None)}
-    if sc.linearize == "once" or not vhs:
-        return [sc.window_speed(sc.ego_speed0)]
+def _used(sc: LaneChange, res: LaneChangeResult) -> list:
+    """The linearization speeds of the run's windows (``[None]``: the run's one model): what
+    the records say, or for a run without them (the baseline) the rule at each step's
+    start."""
+    if sc.linearize == "once":
+        return [None]
+    vhs = {Fraction(r.model["v_hat"]) for r in res.records if getattr(r, "model", None)}
+    vhs = vhs or {sc.window_speed(x[1]) for x in res.states[:max(len(res.states) - 1, 1)]}
     return sorted(vhs)
 
 
-def _box_of(sc: LaneChange, records) -> dict:
+def _box_of(sc: LaneChange, res: LaneChangeResult) -> dict:
     """The error box per policy step: the run's model's, or per window the hull of the
     boxes the windows used."""
-    boxes = [sc.bound(vh).bounds() for vh in _used(sc, records)]
+    boxes = [sc.bound(vh).bounds() for vh in _used(sc, res)]
     return {k: [float(min(b[k][0] for b in boxes)), float(max(b[k][1] for b in boxes))]
             for k in boxes[0]}
 
 
-def _speeds_of(sc: LaneChange, records) -> list[float]:
-    return [float(sc.v_hat) if vh is None else float(vh) for vh in _used(sc, records)]
+def _speeds_of(sc: LaneChange, res: LaneChangeResult) -> list[float]:
+    return [float(sc.v_hat) if vh is None else float(vh) for vh in _used(sc, res)]
 
 
 def _min_s1(res: LaneChangeResult) -> float | None:

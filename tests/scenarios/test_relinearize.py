@@ -118,6 +118,9 @@ def test_loop_uses_each_windows_model(merge_run):
                         m.spec.window_assumption(m.system, 0, sc.horizon))
         assert ok
     assert len(speeds) >= 2  # the ego slowed down: more than one model was used
+    summary = res.summary()
+    assert summary["linearization_speeds"] == sorted(float(v) for v in speeds)
+    assert summary["model_error_box"]["ey"][1] == max(float(sc.bound(v).ey) for v in speeds)
     lines = [json.loads(t) for t in (out / "certificates.jsonl").read_text().splitlines()]
     assert [r["model"] for r in lines] == [r.model for r in res.records]
 
