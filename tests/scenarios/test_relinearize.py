@@ -207,3 +207,26 @@ def test_estimator_reads_each_step_with_its_model():
                 differs |= not np.array_equal(w, rhc.estimator.ws[k])
         x = xn
     assert sc.model_at(x) is not first and differs  # the model changed, and it mattered
+
+
+def test_one_model_over_the_wide_band_is_refuted_where_the_window_model_certifies():
+    """What it buys, on the first window of the merge (car 1 beside the ego): with one model
+    over [18, 30] the open-loop tier refutes the window (no plan has robustness >= eps,
+    Lemma 2: a proof, not a timeout), with the window's own model it certifies it."""
+    from mpc.records import Failure
+    from scenarios.lanechange import LaneChangeWorld
+
+    fixed = {**MERGE, "reactive": "false", "budget": "10", "horizon": "6"}
+    verdicts = {}
+    for mode in ("once", "window"):
+        sc = load_lane_change().with_settings({**fixed, "linearize": mode})
+        world, rhc = LaneChangeWorld(sc, 0), sc.rhc()
+        x = world.reset()
+        rhc.reset(x)
+        _, rec = rhc.act(x)
+        verdicts[mode] = rec
+        world.close()
+    once, window = verdicts["once"], verdicts["window"]
+    assert once.certificate is None and window.certificate is not None
+    dominant = [f for f in once.tiers if f.tier == "dominant"]
+    assert [f.failure for f in dominant] == [Failure.REFUTED] and not once.clock_bound
