@@ -345,11 +345,16 @@ class LaneChange:
         """The linearization speed of a window starting at speed ``v``: ``None`` (the run's
         one model, at ``v_hat``) for ``linearize = "once"``; else ``v`` (its binary value)
         rounded to the nearest multiple of ``v_grid``, so ``|v - v_hat_k| <= v_grid/2 <= dv``
-        (docs/design.md, section 'Per-window linearization')."""
+        (docs/design.md, section 'Per-window linearization'), kept among
+        :meth:`model_speeds` (a speed outside the band, after an uncertified step, gets the
+        nearest end's model: its window cannot be certified, the guarantee failing at its
+        start)."""
         if self.linearize == "once":
             return None
         g = to_fraction(self.v_grid)
-        return g * round(exact_value(float(v)) / g)
+        lo, hi = self.speed_band
+        n = min(max(round(exact_value(float(v)) / g), round(lo / g)), round(hi / g))
+        return g * n
 
     def model_speeds(self) -> list[Fraction | None]:
         """Every linearization speed a window in the band can use (``[None]`` once)."""

@@ -230,3 +230,9 @@ def test_one_model_over_the_wide_band_is_refuted_where_the_window_model_certifie
     assert once.certificate is None and window.certificate is not None
     dominant = [f for f in once.tiers if f.tier == "dominant"]
     assert [f.failure for f in dominant] == [Failure.REFUTED] and not once.clock_bound
+
+
+def test_a_speed_outside_the_band_gets_the_nearest_model():
+    sc = load_lane_change().with_settings(WIDE)
+    assert sc.window_speed(17.2) == 18 and sc.window_speed(31.0) == 30
+    assert sc.model_speeds()[0] == 18 and sc.model_speeds()[-1] == 30
