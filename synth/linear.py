@@ -380,9 +380,10 @@ class _Window:
             return got is True
         if not plain(got):
             return False  # a disjunctive assumption: the exact check finds its witness
-        candidates = [[Fraction(0) if st.contains(0) else st.lo for st in self.sets]]
+        zero = Fraction(0)  # (the sets' exact membership, skipping contains()'s conversion)
+        candidates = [[zero if st._contains(zero) else st.lo for st in self.sets]]
         pt = prover.point()
-        if pt is not None and all(st.contains(x) for st, x in zip(self.sets, pt, strict=True)):
+        if pt is not None and all(st._contains(x) for st, x in zip(self.sets, pt, strict=True)):
             candidates.append(pt)
         for w in candidates:  # g . (V w) + f >= 0  <=>  V g . (L w) + L f >= 0
             L = _lcm_den(w)
