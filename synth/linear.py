@@ -37,7 +37,8 @@ from typing import Any
 
 import numpy as np
 
-from .stl import Always, And, BoolConst, Eventually, Formula, Implies, Not, Or, Pred, read_times
+from .compiled import Alternatives, Compiled, plain
+from .stl import Always, And, BoolConst, Eventually, Formula, Implies, Not, Or, Pred
 from .systems import Box, Choices
 from .visitor import FormulaVisitor
 
@@ -45,19 +46,25 @@ __all__ = ["certify_linear", "certify_linear_affine", "forget", "robust_affine",
 
 
 def forget() -> None:
-    """Drop the warm LPs and windows kept across calls (:class:`_AffineLP`, whose HiGHS basis
-    decides which of several optimal vertices a degenerate LP returns, and
-    :class:`_Window`): a run that calls this first chooses the same plans whatever ran
-    before it in the process (the receding-horizon loop does, at each reset)."""
+    """Drop the warm LPs and windows kept across calls (:class:`_AffineLP` and
+    :class:`_PlanLP`, whose HiGHS basis decides which of several optimal vertices a
+    degenerate LP returns, :class:`_Blocks` and :class:`_Window`): a run that calls this
+    first chooses the same plans whatever ran before it in the process (the
+    receding-horizon loop does, at each reset)."""
     _AffineLP._last.clear()
     _Window._recent.clear()
     _GAINS.clear()
     _GAIN_PARTS.clear()
+    _REDUCED.clear()
     _Blocks.cache.clear()
+    _PlanLP.cache.clear()
+    _LPData._parts.clear()
 
 # the gains asked of each worst-case LP matrix (_LPData.key), kept across windows: the next
 # loop step asks the same ones of the same matrix with other constants (_Prover._batch)
 _GAINS: dict[tuple, dict[tuple, None]] = {}
+# a gain reduced by multipliers of the assumption rows (_Prover._reduced), kept across windows
+_REDUCED: dict[tuple, tuple] = {}
 # a gain's split into free and fixed disturbances, by (id(gain), layout), kept across
 # windows (the instances' gains are cached objects of synth.linear._Lin)
 _GAIN_PARTS: dict[tuple, tuple] = {}
@@ -338,20 +345,22 @@ class _Window:
             return None  # outside the fragment, vacuous, or lost: the full check says which
         if prover is None:
             rows = [] if A is True else A
-            if any(strict for *_, strict in rows):
-                return None  # the LP's closed rows would relax a strict assumption row
+            if not plain(rows) or any(strict for *_, strict in rows):
+                return None  # a disjunctive assumption, or a strict row the LP would relax
             prover = _Prover(rows, self)
-        for g, f, strict in ([] if G is True else G):
-            if not prover.proves(g, f, strict):
-                return None
+        if G is not True and not _proves_all(prover, G):
+            return None
         if assumption is None:
             return True, None
         return (True, True) if self.witness(assumption, c, prover, lhs) else None
 
     def linearize(self, phi: Formula, c: _Controls, t: int = 0):
         """``phi`` at ``t`` with the controls fixed: a decided truth value, a conjunction of
-        rows ``(g, f, strict)`` (``g . w_V + f >= 0``, ``> 0`` when strict), or ``None``
-        outside the fragment (two undecided disjuncts, ``U``, a read outside the run)."""
+        rows ``(g, f, strict)`` (``g . w_V + f >= 0``, ``> 0`` when strict) and of
+        :class:`~synth.compiled.Alternatives` (two or more undecided disjuncts), or
+        ``None`` outside the fragment (``U``, a read outside the run)."""
+        if t == 0:  # the formula's instances and structure compiled once (synth.compiled)
+            return Compiled.of(self.lin, phi).linearize(self, c)
         return _Linearize(self, c).visit(phi, t)
 
     def witness(self, assumption: Formula, c: _Controls, prover: _Prover,
@@ -369,9 +378,12 @@ class _Window:
             got = self.linearize(assumption, c)
         if not isinstance(got, list):
             return got is True
-        candidates = [[Fraction(0) if st.contains(0) else st.lo for st in self.sets]]
+        if not plain(got):
+            return False  # a disjunctive assumption: the exact check finds its witness
+        zero = Fraction(0)  # (the sets' exact membership, skipping contains()'s conversion)
+        candidates = [[zero if st._contains(zero) else st.lo for st in self.sets]]
         pt = prover.point()
-        if pt is not None and all(st.contains(x) for st, x in zip(self.sets, pt, strict=True)):
+        if pt is not None and all(st._contains(x) for st, x in zip(self.sets, pt, strict=True)):
             candidates.append(pt)
         for w in candidates:  # g . (V w) + f >= 0  <=>  V g . (L w) + L f >= 0
             L = _lcm_den(w)
@@ -457,12 +469,28 @@ class _Prover:
         the box's minimum of ``g - sum y_i a_i`` plus ``-sum y_i b_i``, in the units ``V0``
         of the rows."""
         scale, pairs = ys
-        red, const = g * scale, 0
+        const = 0
         for i, y in pairs:
-            a, b, _ = self.rows[i]
-            red = red - y * a
-            const -= y * b
-        return Fraction(_box_min(red, self.lo0, self.hi0) + const, scale * self.V0)
+            const -= y * self.rows[i][1]
+        return Fraction(_box_min(self._reduced(g, scale, pairs), self.lo0, self.hi0) + const,
+                        scale * self.V0)
+
+    def _reduced(self, g, scale: int, pairs) -> np.ndarray:
+        """``g scale - sum y_i a_i`` (exact integers), kept across windows: it reads the
+        gains only (the same objects from step to step), not the window's numbers."""
+        rows = self.rows
+        key = (id(g), scale, tuple(pairs), tuple(id(rows[i][0]) for i, _ in pairs))
+        got = _REDUCED.get(key)
+        if got is not None and got[0] is g and all(
+                a is rows[i][0] for a, (i, _) in zip(got[1], pairs, strict=True)):
+            return got[2]
+        red = g * scale
+        for i, y in pairs:
+            red = red - y * rows[i][0]
+        if len(_REDUCED) > 20_000:
+            _REDUCED.clear()
+        _REDUCED[key] = (g, [rows[i][0] for i, _ in pairs], red)
+        return red
 
     def float_bound(self, g) -> float:
         """``min g . w`` (real units) over the box and the assumption rows, as HiGHS's LP
@@ -503,22 +531,34 @@ class _Prover:
         got = self.lps[key]
         if got is None:
             return None
-        return got[0] * k + fixed, ([(i, y * k) for i, y in got[1]] if duals else [])
+        if not duals:
+            return got[0] * k + fixed, []
+        if not isinstance(got[1], list):  # a block's duals, read into multipliers once asked
+            got = self.lps[key] = (got[0], self._multipliers(d, key, got[1]))
+        return got[0] * k + fixed, [(i, y * k) for i, y in got[1]]
 
     def _data(self) -> _LPData:
         if self._lpdata is None:
             self._lpdata = _LPData(self.rows, self.win, self.V0, self.lo0)
         return self._lpdata
 
+    @staticmethod
+    def _norm(key) -> int:
+        return max(abs(x) for x in key) or 1
+
     def _result(self, d: _LPData, key, val: float, y: np.ndarray):
         """One gain's LP answer as :meth:`_lp` keeps it: the value over the free
-        disturbances, for ``key`` itself, and the multipliers of the integer rows (the LP
-        row ``i`` is ``A_i = a_i[free] / norm_i``, the cost ``key / norm_g``:
-        ``y_i (key / norm_g) ~ (y_i / norm_i) a_i``)."""
-        norm_g = max(abs(x) for x in key) or 1
-        ys = [(int(d.rowidx[i]), float(y[i]) * norm_g / d.norms[i])
-              for i in np.flatnonzero(y > 1e-12)]
-        return val * norm_g, ys
+        disturbances, for ``key`` itself, and the LP's duals ``y`` (read into the integer
+        rows' multipliers by :meth:`_multipliers` when a proof asks for them)."""
+        return val * self._norm(key), y
+
+    def _multipliers(self, d: _LPData, key, y: np.ndarray) -> list[tuple[int, float]]:
+        """The multipliers of the integer rows from the LP's duals ``y`` (the LP row ``i`` is
+        ``A_i = a_i[free] / norm_i``, the cost ``key / norm_g``: ``y_i (key / norm_g) ~ (y_i
+        / norm_i) a_i``)."""
+        norm_g = self._norm(key)
+        return [(int(d.rowidx[i]), float(y[i]) * norm_g / d.norms[i])
+                for i in np.flatnonzero(y > 1e-12)]
 
     def _batch(self, d: _LPData) -> None:
         """The gains seen for this matrix (:data:`_GAINS`), all solved in one LP."""
@@ -590,6 +630,10 @@ class _LPData:
     are dropped (``infeasible`` when one fails). ``key`` names the matrix and the box: the
     next loop step's window has the same, with other constants ``beta``."""
 
+    # the parts fixed by the rows' gains and the layout, kept across windows: a loop step's
+    # assumption rows are the same instances (the same gain objects) with other constants
+    _parts: dict[tuple, tuple] = {}
+
     def __init__(self, rows, win: _Window, V: int, lo_V0):
         n = len(win.lo)
         self.free = [j for j in range(n) if win.lo[j] != win.hi[j]]
@@ -599,23 +643,39 @@ class _LPData:
         self.lo = np.array([float(win.lo[j]) for j in self.free], dtype=float)
         self.hi = np.array([float(win.hi[j]) for j in self.free], dtype=float)
         m = len(rows)
-        R = np.array([a for a, _, _ in rows], dtype=object).reshape(m, n)  # Python ints
-        Rf = R[:, self.free]
+        gains = [a for a, _, _ in rows]
+        R_fixed, norm, self.A = self._matrix(gains, n)
         # the rows' constants times V with the fixed disturbances moved in (exact integers)
         const = np.array([-int(b) for _, b, _ in rows], dtype=object)
         if self.fixed and m:
-            const = const - R[:, self.fixed].dot(np.asarray(lo_V0, dtype=object)[self.fixed])
-        norm = np.abs(Rf).max(axis=1) if self.free and m else np.zeros(m, dtype=object)
+            const = const - R_fixed.dot(np.asarray(lo_V0, dtype=object)[self.fixed])
         keep = [i for i in range(m) if norm[i]]
         # a row with no free disturbance: 0 >= const decides it
         self.infeasible = any(const[i] > 0 for i in range(m) if not norm[i])
         self.norms = [int(norm[i]) for i in keep]
         self.rowidx = keep
-        self.A = (Rf[keep].astype(float) / np.array(self.norms, dtype=float)[:, None]
-                  ).reshape(len(keep), len(self.free))
         self.beta = np.array([int(const[i]) / (nm * V) for i, nm in
                               zip(keep, self.norms, strict=True)], dtype=float)
         self.key = (self.A.shape, self.A.tobytes(), self.lo.tobytes(), self.hi.tobytes())
+
+    def _matrix(self, gains, n: int):
+        """The rows' fixed-disturbance columns (exact), their norms over the free ones and
+        the normalized float matrix ``A``, cached per gains (by identity) and layout."""
+        key = (tuple(id(a) for a in gains), self.layout, n)
+        got = self._parts.get(key)
+        if got is not None and all(a is b for a, b in zip(got[0], gains, strict=True)):
+            return got[1:]
+        m = len(gains)
+        R = np.array(gains, dtype=object).reshape(m, n)  # Python ints
+        Rf = R[:, self.free]
+        norm = np.abs(Rf).max(axis=1) if self.free and m else np.zeros(m, dtype=object)
+        keep = [i for i in range(m) if norm[i]]
+        A = (Rf[keep].astype(float) / np.array([float(norm[i]) for i in keep])[:, None]
+             ).reshape(len(keep), len(self.free))
+        if len(self._parts) > 64:
+            self._parts.clear()
+        self._parts[key] = (list(gains), R[:, self.fixed], norm, A)
+        return R[:, self.fixed], norm, A
 
     def cost(self, key) -> np.ndarray:
         norm_g = max(abs(x) for x in key) or 1
@@ -652,12 +712,20 @@ class _LPData:
 
 class _Blocks:
     """The worst-case LPs of many gains over one matrix as one block-diagonal HiGHS LP, kept
-    across windows (per matrix, :data:`cache`): a loop step changes only the constants, so
-    HiGHS restarts from the last step's optimal basis. Its blocks are independent: each
-    block's optimum and duals are those of that gain's own LP (a candidate's numbers; the
-    exact certificate re-proves every bound)."""
+    across windows (per matrix, :data:`cache`): a loop step changes only the constants
+    ``beta``. Its blocks are independent: each block's optimum and duals are those of that
+    gain's own LP (a candidate's numbers; the exact certificate re-proves every bound).
 
-    cache: dict[tuple, tuple[tuple, Any, np.ndarray]] = {}
+    *The last basis first.* A change of ``beta`` leaves the last optimal basis dual feasible
+    (reduced costs and duals read the costs, the matrix and the basis, not ``beta``), so it
+    stays optimal exactly when its primal point for the new ``beta`` -- the nonbasic
+    columns at their bounds, the nonbasic rows active -- is feasible. That point is the last
+    one moved by one solve with HiGHS's factor of the basis (``getBasisSolve`` of the change
+    in the active rows' constants); when it is feasible (to the LPs' tolerance) it is the
+    optimum and the duals are the last ones, with no simplex run; otherwise HiGHS runs from
+    that basis."""
+
+    cache: dict[tuple, list] = {}
 
     @classmethod
     def solve(cls, d: _LPData, keys: list) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
@@ -672,19 +740,61 @@ class _Blocks:
             C = np.array([d.cost(k) for k in keys]).reshape(len(keys), n)
             h = d.model(len(keys))
             h.changeColsCost(C.size, np.arange(C.size, dtype=np.int32), C.ravel())
-            got = cls.cache[d.key] = (tkeys, h, C)
-        _, h, C = got
+            got = cls.cache[d.key] = [tkeys, h, C, None]
+        _, h, C, last = got
+        beta = np.tile(d.beta, len(keys))
+        if last is not None:
+            W = last.moved(h, d, beta)
+            if W is not None:
+                return (C * W).sum(axis=1), last.Y, W
         if m:
             B = len(keys) * m
-            h.changeRowsBounds(B, np.arange(B, dtype=np.int32), np.tile(d.beta, len(keys)),
-                               np.full(B, np.inf))
+            h.changeRowsBounds(B, np.arange(B, dtype=np.int32), beta, np.full(B, np.inf))
         h.run()
+        got[3] = None
         if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
             return None
         sol = h.getSolution()
         W = np.array(sol.col_value, dtype=float).reshape(len(keys), n)
         Y = np.maximum(np.array(sol.row_dual, dtype=float), 0.0).reshape(len(keys), m)
+        if m:
+            got[3] = _LastBasis(h, W, Y, beta)
         return (C * W).sum(axis=1), Y, W
+
+
+_BASIS_TOL = 1e-10  # the LPs' primal feasibility tolerance (_LPData.model)
+
+
+class _LastBasis:
+    """A :class:`_Blocks` LP's last optimal basis: its point, duals and constants, and
+    which variables are basic (columns ``j >= 0``, rows ``-1 - i``)."""
+
+    def __init__(self, h, W: np.ndarray, Y: np.ndarray, beta: np.ndarray):
+        self.W, self.Y, self.beta = W, Y, beta
+        _, basic = h.getBasicVariables()
+        self.basic = np.asarray(basic)
+        rows = -1 - self.basic[self.basic < 0]
+        self.active = np.ones(len(beta), dtype=bool)  # the nonbasic rows: at their bound
+        self.active[rows] = False
+        self.cols = self.basic >= 0
+
+    def moved(self, h, d: _LPData, beta: np.ndarray) -> np.ndarray | None:
+        """The basis's point at the constants ``beta``, or ``None`` when it is not feasible
+        there (then the basis is not optimal)."""
+        delta = np.where(self.active, beta - self.beta, 0.0)
+        W = self.W
+        if delta.any():
+            _, dx = h.getBasisSolve(delta)
+            flat = W.ravel().copy()
+            flat[self.basic[self.cols]] += np.asarray(dx)[self.cols]
+            W = flat.reshape(W.shape)
+        tol = _BASIS_TOL * (1.0 + np.maximum(np.abs(d.lo), np.abs(d.hi)))
+        if np.any(W < d.lo - tol) or np.any(W > d.hi + tol):
+            return None
+        if np.any((W @ d.A.T).ravel() < beta - _BASIS_TOL * (1.0 + np.abs(beta))):
+            return None
+        self.W, self.beta = W, beta
+        return W
 
 
 class _Linearize(FormulaVisitor):
@@ -751,7 +861,8 @@ def _all(parts):
 
 
 def _any(parts):
-    """A disjunction of linearized parts: decided, or one undecided part, else ``None``."""
+    """A disjunction of linearized parts: decided, one undecided part, or several as one
+    :class:`~synth.compiled.Alternatives`."""
     undecided: list = []
     for got in parts:
         if got is True or got is None:
@@ -760,7 +871,19 @@ def _any(parts):
             undecided.append(got)
     if not undecided:
         return False
-    return undecided[0] if len(undecided) == 1 else None
+    return undecided[0] if len(undecided) == 1 else [Alternatives(undecided)]
+
+
+def _proves_all(prover: _Prover, items) -> bool:
+    """Every row of a linearized conjunction proved, and for each of its alternatives every
+    row of one option (which makes the disjunction hold for every disturbance)."""
+    for item in items:
+        if isinstance(item, Alternatives):
+            if not any(_proves_all(prover, option) for option in item):
+                return False
+        elif not prover.proves(*item):
+            return False
+    return True
 
 
 def _inputs_in_sets(problem, u: list[Fraction]) -> bool:
@@ -826,9 +949,10 @@ class _Region:
     window by the worst-case bound as HiGHS's LP computes it: the rows of the disjuncts
     true at a warm start. A candidate's region: the plan chosen in it is certified exactly."""
 
-    def __init__(self, rows, chose: bool):
+    def __init__(self, rows, chose: bool, name: tuple | None = None):
         self.rows = rows  # (gu: float array, rhs: float, strict, the warm start's slack)
         self.chose = chose  # a disjunct after the first was chosen: re-selecting may differ
+        self.name = name  # (the compiled formula, its leaves): the same rows' matrix
 
     @classmethod
     def select(cls, win: _Window, u0: list[Fraction]) -> _Region | None:
@@ -837,9 +961,11 @@ class _Region:
         prover = cls._prover(win)
         if prover is None:
             return None
-        walker = _Select(win, u0, prover)
-        rows = walker.visit(rhs, 0)
-        return None if rows is None else cls(rows, walker.chose)
+        x0 = np.array([float(v) for v in win.x0])
+        u = np.array([float(v) for v in u0])
+        compiled = Compiled.of(win.lin, rhs)
+        rows, chose, leaves = compiled.select(x0, u, prover.float_bound, _SELECT_TOL)
+        return None if rows is None else cls(rows, chose, (compiled, leaves))
 
     @staticmethod
     def _prover(win: _Window) -> _Prover | None:
@@ -854,8 +980,10 @@ class _Region:
         win._scale([])  # units of x0 and the sets only: the bounds do not depend on u
         zero = _Controls(_ints([Fraction(0)] * (win.lin.H * win.lin.n_u), win.V), None, 1)
         A = win.linearize(lhs, zero)  # assumption rows must not read the plan
-        if A is None or A is False or not _assumption_free_of_u(win, lhs):
+        if A is None or A is False or not Compiled.of(win.lin, lhs).free_of_u:
             return None
+        if A is not True and not plain(A):
+            return None  # a disjunctive assumption: not an LP's rows
         assume = [] if A is True else A
         if any(s for *_, s in assume):
             return None
@@ -865,41 +993,45 @@ class _Region:
 
     def minimize(self, problem, objective) -> list[Fraction] | None:
         """The flat plan (time-major) minimizing the objective over the region (HiGHS);
-        ``objective`` is :func:`_objective_float` of ``problem``."""
+        ``objective`` is :func:`_objective_float` of ``problem``. The LP of a region with the
+        same rows' matrix (the same leaves of the same compiled formula, the same objective
+        parts) is kept across calls with its numbers changed (:class:`_PlanLP`) and restarted
+        from its last optimal basis (1 simplex iteration where a cold start takes ~20). Where
+        several plans are optimal, which one it returns may depend on that basis, so on the
+        run's earlier steps: :func:`forget` (each reset) drops the models, so a run chooses
+        the same plans in any process."""
         import highspy
 
         H, n_u = problem.horizon, problem.system.n_u
         sets = [problem.set_at(problem.system.inputs[i], t) for t in range(H) for i in range(n_u)]
         if not all(isinstance(s, Box) for s in sets):
             return None
-        h = highspy.Highs()
-        h.setOptionValue("output_flag", False)
-        inf = highspy.kHighsInf
         n = len(sets)
-        h.addVars(n, np.array([float(s.lo) for s in sets]), np.array([float(s.hi) for s in sets]))
+        lo = np.array([float(s.lo) for s in sets])
+        hi = np.array([float(s.hi) for s in sets])
         cost, abs_rows = objective
+        lower = []
         if self.rows:
-            G = np.array([gu for gu, *_ in self.rows], dtype=float).reshape(len(self.rows), n)
             rhs = np.array([r for _, r, _, _ in self.rows], dtype=float)
             strict = np.array([st for _, _, st, _ in self.rows], dtype=bool)
             slack = np.array([sl for *_, sl in self.rows], dtype=float)
+            G = np.array([gu for gu, *_ in self.rows], dtype=float).reshape(len(self.rows), n)
             norm = np.abs(G).max(axis=1)  # rows that read no input are not kept (_Select)
             # a margin against float misses (a plan that still misses fails the exact
             # check), never more than the warm start's slack: the warm start stays feasible
             margin = np.minimum(_PLAN_MARGIN * (1 + np.abs(rhs / norm)) * np.where(strict, 2, 1),
                                 slack / norm)
-            _add_rows(h, G / norm[:, None], rhs / norm + margin)
+            lower.append(rhs / norm + margin)
         if abs_rows:  # t_r >= |a_r . u + b_r|:  t_r - a_r.u >= b_r,  t_r + a_r.u >= -b_r
-            m = len(abs_rows)
-            h.addVars(m, np.zeros(m), np.full(m, inf))
-            cost = np.concatenate([cost, [wt for wt, _, _ in abs_rows]])
-            Au = np.array([a for _, a, _ in abs_rows], dtype=float).reshape(m, n)
             b = np.array([bb for _, _, bb in abs_rows], dtype=float)
-            M = np.zeros((2 * m, n + m))
-            M[0::2, :n], M[1::2, :n] = -Au, Au
-            M[np.arange(2 * m), n + np.repeat(np.arange(m), 2)] = 1.0
-            _add_rows(h, M, np.ravel(np.column_stack([b, -b])))
-        h.changeColsCost(len(cost), np.arange(len(cost), dtype=np.int32), cost)
+            lower.append(np.ravel(np.column_stack([b, -b])))
+        lp = _PlanLP.of(self, n, cost, abs_rows)
+        h = lp.h
+        h.changeColsBounds(n, np.arange(n, dtype=np.int32), lo, hi)
+        if lower:
+            low = np.concatenate(lower)
+            h.changeRowsBounds(len(low), np.arange(len(low), dtype=np.int32), low,
+                               np.full(len(low), np.inf))
         h.run()
         if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
             return None
@@ -908,6 +1040,63 @@ class _Region:
                 zip(x, sets, strict=True)]
         # fixed steps (degenerate boxes) keep their exact values
         return [s.lo if s.lo == s.hi else v for v, s in zip(plan, sets, strict=True)]
+
+
+class _PlanLP:
+    """The HiGHS model of :meth:`_Region.minimize`, kept per rows' matrix (the region's
+    name, the objective's absolute rows) across calls: only its bounds change from one
+    loop step to the next, and HiGHS restarts from the last optimal basis."""
+
+    cache: dict[tuple, _PlanLP] = {}
+
+    def __init__(self, key, region: _Region, n: int, cost, abs_rows):
+        import highspy
+
+        self.key, self.refs = key, (region.name, cost, _rows_base(abs_rows))
+        h = self.h = highspy.Highs()
+        h.setOptionValue("output_flag", False)
+        h.addVars(n, np.zeros(n), np.zeros(n))  # the bounds are set by each call
+        if region.rows:
+            G = np.array([gu for gu, *_ in region.rows], dtype=float).reshape(len(region.rows), n)
+            norm = np.abs(G).max(axis=1)
+            _add_rows(h, G / norm[:, None], np.zeros(len(G)))
+        if abs_rows:
+            m = len(abs_rows)
+            h.addVars(m, np.zeros(m), np.full(m, highspy.kHighsInf))
+            cost = np.concatenate([cost, [wt for wt, _, _ in abs_rows]])
+            Au = np.array([a for _, a, _ in abs_rows], dtype=float).reshape(m, n)
+            M = np.zeros((2 * m, n + m))
+            M[0::2, :n], M[1::2, :n] = -Au, Au
+            M[np.arange(2 * m), n + np.repeat(np.arange(m), 2)] = 1.0
+            _add_rows(h, M, np.zeros(2 * m))
+        h.changeColsCost(len(cost), np.arange(len(cost), dtype=np.int32), cost)
+
+    @classmethod
+    def of(cls, region: _Region, n: int, cost, abs_rows) -> _PlanLP:
+        a0 = _rows_base(abs_rows)
+        if region.name is None:
+            return cls(None, region, n, cost, abs_rows)
+        compiled, leaves = region.name
+        # by identity: the compiled formula, the cost vector and the absolute rows' matrix
+        # are cached objects (kept in refs, so their ids stay unique while cached)
+        key = (id(compiled), leaves, n, id(cost), id(a0), len(abs_rows))
+        got = cls.cache.get(key)
+        if got is not None and got.refs[0][0] is compiled and got.refs[1] is cost and \
+                got.refs[2] is a0:
+            return got
+        if len(cls.cache) > 32:
+            cls.cache.clear()
+        got = cls.cache[key] = cls(key, region, n, cost, abs_rows)
+        return got
+
+
+def _rows_base(abs_rows):
+    """The array the objective's absolute rows are views of (:func:`_objective_parts`'s
+    cached ``Au``), or ``None``."""
+    if not abs_rows:
+        return None
+    a = abs_rows[0][1]
+    return a.base if a.base is not None else a
 
 
 def _add_rows(h, M: np.ndarray, lower: np.ndarray) -> None:
@@ -983,16 +1172,6 @@ def _objective_parts(system, H: int, obj):
         _OBJ_PARTS.clear()
     got = _OBJ_PARTS[key] = (cost, weights, Au, Bx, Bw, b0)
     return got
-
-
-def _assumption_free_of_u(win: _Window, lhs: Formula) -> bool:
-    """The assumption's instances read no input (their bound must not depend on the plan)."""
-    for p, ts in read_times(lhs).items():
-        for t in ts:
-            inst = win.lin.instance(p, t)
-            if inst is None or any(inst[1]):
-                return False
-    return True
 
 
 class _Select(FormulaVisitor):
