@@ -293,7 +293,7 @@ def _strict(assumption: Formula) -> bool:
     return any(p.strict for p in read_times(assumption))
 
 
-def _fast_witness(problem, assumption, threshold: Fraction, strict: bool, boxes: dict,
+def _fast_witness(problem, assumption, threshold: Fraction, strict: bool | None, boxes: dict,
                   fixed: dict) -> bool | None:
     """:func:`_witness` for an assumption that is a conjunction of linear predicate instances
     (:func:`synth.conjunctive.rows`; ``None`` for any other, then :func:`_witness` is asked):
@@ -302,7 +302,10 @@ def _fast_witness(problem, assumption, threshold: Fraction, strict: bool, boxes:
     and when none meets it the point of a float LP's largest margin (:func:`_lp_centre`),
     each checked exactly in integers (:meth:`synth.conjunctive.Rows.holds_scaled`). ``boxes``
     maps a disturbance ``(name, t)`` to the interval ``(lo, hi)`` it ranges over in the
-    question (else ``problem.set_at``); ``fixed`` its candidate value.
+    question (else ``problem.set_at``); ``fixed`` its candidate value. The question is
+    ``rho >= threshold`` (``>`` when ``strict``), or with ``strict=None`` (and threshold 0)
+    whether the assumption holds, each predicate as written -- what Z3 is asked by
+    :func:`admits_prefix`, where ``x <= c`` may hold with margin 0 beside a strict ``y > d``.
 
     True is a proof (an exact witness in the sets). False is a proof too: the sets hold only
     the failed candidate, or the LP's duals, checked exactly, are a Farkas certificate
@@ -504,7 +507,8 @@ def admits_prefix(problem, assumption: Formula | None, fixed: dict, *, tol=0,
         steps[(n, t)] = Box(lo, hi)
         fixed = {**fixed, (n, t): min(max(v, lo), hi)}
     strict = _known(_strict_of, assumption, problem.system)
-    fast = _fast_witness(problem, assumption, Fraction(0), strict,
+    # Z3 is asked whether the assumption holds: each predicate as written (strict=None)
+    fast = _fast_witness(problem, assumption, Fraction(0), None,
                          {k: (steps[k].lo, steps[k].hi) for k in fixed}, fixed)
     if fast is not None:
         return fast

@@ -69,11 +69,13 @@ class Rows:
     ``N``-step run (time-major flattening, as :class:`synth.systems.AffineForm`); ``a_i``
     stored sparse (``idx[i]``, ``coef[i]``), all integers."""
 
-    __slots__ = ("N", "n_x", "n_u", "n_w", "D", "idx", "coef", "const", "reads_u", "_dense")
+    __slots__ = ("N", "n_x", "n_u", "n_w", "D", "idx", "coef", "const", "strict", "reads_u",
+                 "_dense")
 
-    def __init__(self, N, n_x, n_u, n_w, D, idx, coef, const):
+    def __init__(self, N, n_x, n_u, n_w, D, idx, coef, const, strict):
         self.N, self.n_x, self.n_u, self.n_w, self.D = N, n_x, n_u, n_w, D
         self.idx, self.coef, self.const = idx, coef, const
+        self.strict = strict  # per row: the instance as written holds iff rho_i > 0 (else >=)
         lo_u, hi_u = n_x, n_x + N * n_u
         self.reads_u = any(lo_u <= j < hi_u for ix in idx for j in ix)
         self._dense = None
@@ -81,34 +83,39 @@ class Rows:
     def __len__(self) -> int:
         return len(self.const)
 
-    def holds(self, z: list[Fraction], threshold: Fraction, strict: bool) -> bool:
+    def holds(self, z: list[Fraction], threshold: Fraction, strict: bool | None) -> bool:
         """Whether ``rho(phi, 0) >= threshold`` (``>`` when ``strict``) at ``z``, exactly:
         ``a_i . (Dz z) + b_i Dz >= theta D Dz`` in integers, ``Dz`` the common denominator
-        of ``z``."""
+        of ``z``. ``strict=None``: each row as its predicate is written (``phi`` holds, for
+        ``threshold`` 0: ``x > c`` strict, ``x >= c`` not, ``!(x >= c)`` strict)."""
         Dz = math.lcm(1, *(v.denominator for v in z))
         return self.holds_scaled([v.numerator * (Dz // v.denominator) for v in z], Dz,
                                  threshold, strict)
 
-    def holds_scaled(self, Z: list[int], Dz: int, threshold: Fraction, strict: bool) -> bool:
+    def holds_scaled(self, Z: list[int], Dz: int, threshold: Fraction,
+                     strict: bool | None) -> bool:
         """:meth:`holds` at ``z = Z / Dz`` (integers ``Z``, ``Dz > 0``)."""
         tn, td = threshold.numerator, threshold.denominator
         bar = tn * self.D * Dz
         get = Z.__getitem__
-        for ix, cf, b in zip(self.idx, self.coef, self.const, strict=True):
+        rows = zip(self.idx, self.coef, self.const, self.strict, strict=True)
+        for ix, cf, b, written in rows:
             lhs = (sum(map(mul, cf, map(get, ix))) + b * Dz) * td
-            if lhs < bar or (strict and lhs == bar):
+            if lhs < bar or lhs == bar and (written if strict is None else strict):
                 return False
         return True
 
     def refutes(self, y, Z_lo: list[int], Z_hi: list[int], Dz: int, threshold: Fraction,
-                strict: bool) -> bool:
+                strict: bool | None) -> bool:
         """Whether the multipliers ``y`` (floats, taken as the exact binary numbers they are;
         negative ones as 0) prove that no ``z`` in the box ``[Z_lo, Z_hi] / Dz`` has every
-        row ``>= threshold`` (``>`` when ``strict``): with ``f_i(z) = rho_i(z) - threshold``
-        and ``y >= 0``, a ``z`` meeting every row has ``sum_i y_i f_i(z) >= 0`` (``> 0`` when
-        strict and ``y != 0``), so a maximum of that linear function over the box below 0
-        (at most 0) excludes every ``z`` (Farkas). The maximum is exact: each coordinate at
-        the end of its interval that its coefficient's sign picks, in integers."""
+        row ``>= threshold`` (``>`` when ``strict``; ``None``: each row as written, as in
+        :meth:`holds`): with ``f_i(z) = rho_i(z) - threshold`` and ``y >= 0``, a ``z``
+        meeting every row has ``sum_i y_i f_i(z) >= 0``, ``> 0`` when some ``y_i > 0`` is on
+        a strict row, so a maximum of that linear function over the box below 0 (at most 0
+        in the second case) excludes every ``z`` (Farkas). The maximum is exact: each
+        coordinate at the end of its interval that its coefficient's sign picks, in
+        integers."""
         Y = [Fraction(float(v)) if v > 0 else Fraction(0) for v in y]
         Dy = math.lcm(1, *(v.denominator for v in Y))
         Y = [v.numerator * (Dy // v.denominator) for v in Y]
@@ -125,7 +132,11 @@ class Rows:
         top = sum(g * (Z_hi[j] if g > 0 else Z_lo[j]) for j, g in G.items())
         # Dz * max_z sum_i Y_i * D * f_i(z) * td
         val = (top + B * Dz) * threshold.denominator - threshold.numerator * self.D * S * Dz
-        return val < 0 or (strict and val == 0)
+        if val < 0:
+            return True
+        on_strict = any(yi and (w if strict is None else strict)
+                        for yi, w in zip(Y, self.strict, strict=True))
+        return val == 0 and on_strict
 
     def lipschitz_w(self, free_from: int) -> Fraction | None:
         """The largest 1-norm of a row's coefficients on the disturbances of steps
@@ -216,12 +227,13 @@ def _compile(phi: Formula, system, N: int) -> Rows | None:
                 direct[j] = direct.get(j, zero) + sign * coef
             else:
                 return None
-        parts.append((t, tuple(g) if any(g) else None, direct, -sign * p.const))
+        parts.append((t, tuple(g) if any(g) else None, direct, -sign * p.const,
+                      p.strict if sign == p.sign else not p.strict))
     # x_t = A^t x0 + sum_{j<t} A^(t-1-j) (B u_j + C w_j + c): the row g . x_t reads x0 by
     # g A^t, u_j by g A^(t-1-j) B, w_j by g A^(t-1-j) C, plus sum_{m<t} g A^m c. The tables
     # are made once per row g (not per instance), for m = 0..N.
     tables = {}
-    for _, g, _, _ in parts:
+    for _, g, _, _, _ in parts:
         if g is None or g in tables:
             continue
         P, Q, R, S = [], [], [], [zero]
@@ -233,8 +245,8 @@ def _compile(phi: Formula, system, N: int) -> Rows | None:
             S.append(S[-1] + sum((v[i] * c[i] for i in range(n_x) if v[i]), zero))
             v = [dot(v, A, k) for k in range(n_x)]
         tables[g] = (P, Q, R, S)
-    dens = {b.denominator for *_, b in parts}
-    dens.update(v.denominator for _, _, d, _ in parts for v in d.values())
+    dens = {b.denominator for _, _, _, b, _ in parts}
+    dens.update(v.denominator for _, _, d, _, _ in parts for v in d.values())
     for P, Q, R, S in tables.values():
         for T in (P, Q, R):
             dens.update(v.denominator for row in T for v in row)
@@ -247,7 +259,7 @@ def _compile(phi: Formula, system, N: int) -> Rows | None:
     itables = {g: ([ints(r) for r in P], [ints(r) for r in Q], [ints(r) for r in R], ints(S))
                for g, (P, Q, R, S) in tables.items()}
     idx, coef, const = [], [], []
-    for t, g, direct, b in parts:
+    for t, g, direct, b, _ in parts:
         acc = {j: v.numerator * (D // v.denominator) for j, v in direct.items()}
         b = b.numerator * (D // b.denominator)
         if g is not None:
@@ -267,4 +279,5 @@ def _compile(phi: Formula, system, N: int) -> Rows | None:
         idx.append(tuple(j for j, _ in row))
         coef.append(tuple(v for _, v in row))
         const.append(b)
-    return Rows(N, n_x, n_u, n_w, D, tuple(idx), tuple(coef), tuple(const))
+    return Rows(N, n_x, n_u, n_w, D, tuple(idx), tuple(coef), tuple(const),
+                tuple(st for *_, st in parts))

@@ -31,7 +31,7 @@ from synth.arena import exact_trace
 from synth.conjunctive import rows
 from synth.exact import satisfiable
 from synth.problem import Problem
-from synth.reference import robustness_exact
+from synth.reference import robustness_exact, satisfied_naive
 from synth.stl import read_times
 from synth.systems import Box, LinearSystem
 
@@ -103,8 +103,28 @@ def test_rows_are_the_robustness():
             for d in (rho, rho - Fraction(1, 10**9), rho + Fraction(1, 10**9)):
                 assert R.holds(z, d, strict=False) == (rho >= d), (phi, d, rho)
                 assert R.holds(z, d, strict=True) == (rho > d), (phi, d, rho)
+            # each predicate as written: the Boolean semantics by the definitions
+            trace = exact_trace(ENV, list(problem.x0), u, w)
+            sat = satisfied_naive(phi, trace, 0)
+            assert R.holds(z, Fraction(0), None) == sat, (phi, rho)
             seen += 1
     assert seen == 180
+    # at ties (margin exactly 0) the predicates as written decide: vl stays 2 (al = 0)
+    x0, u, w = [Fraction(2), Fraction(0), Fraction(0)], [[0]] * 3, [[0, 0]] * 3
+    trace = exact_trace(ENV, x0, u, w)
+    z = [*x0, 0, 0, 0, *(v for r in w for v in r)]
+    z = [Fraction(v) for v in z]
+    texts = ["G[0,3](vl >= 2)", "G[0,3](vl > 2)", "G[1,2](vl <= 2) & vl > 1",
+             "G[1,2]!(vl > 2)", "!(F[0,3](vl >= 2))", "!(vl < 2 | F[1,1](vl > 2))",
+             "!(vl >= 2 -> vl > 2)", "!(vl > 2 -> vl >= 2)"]
+    got = set()
+    for text in texts:
+        phi = parse(text)
+        assert robustness_exact(phi, trace, 0) == 0, text
+        sat = satisfied_naive(phi, trace, 0)
+        assert rows(phi, ENV, 3).holds(z, Fraction(0), None) == sat, text
+        got.add(sat)
+    assert got == {True, False}
 
 
 def test_the_rows_lipschitz_constant_is_env_lipschitz():
@@ -281,8 +301,31 @@ def test_refutes_is_the_farkas_bound_over_the_corners():
                 for yi, ix, cf, b in zip(y, R.idx, R.coef, R.const, strict=True))
             best = total if best is None else max(best, total)
         nonzero = any(y)
-        for strict in (False, True):
-            want = nonzero and (best < 0 or (strict and best == 0))
+        for strict in (False, True, None):
+            on_strict = any(yi > 0 and (st if strict is None else strict)
+                            for yi, st in zip(y, R.strict, strict=True))
+            want = nonzero and (best < 0 or (on_strict and best == 0))
             assert R.refutes(y, Zlo, Zhi, Dz, theta, strict) == want, (phi, y, best)
             seen[want] += 1
     assert seen[True] >= 5 and seen[False] >= 5, seen
+
+
+def test_admission_reads_each_predicate_as_written():
+    # admits_prefix asks Z3 whether the assumption itself holds (x <= c non-strict, x > c
+    # strict, each as written), not the robustness > 0 of the whole: a lead at 0 that holds
+    # its speed meets vl <= 0 with margin 0 while vl > -1 is strict
+    phi = parse("G[1,1](vl <= 0) & G[1,1](vl > -1)")
+    p = Problem(system=LEAD, x0=[0], bounds={"a": [-1, 1], "al": [0, 3]}, formula="vl <= 40",
+                horizon=1, eps=0.1)
+    assert satisfiable(p.replace(step_bounds={("al", 0): Box(0, 0)}), _any_controls(p), phi)
+    assert admits_prefix(p, phi, {("al", 0): Fraction(0)})
+    # and the same with a free continuation (the LP's margin is 0 there)
+    p2 = Problem(system=LEAD, x0=[0], bounds={"a": [-1, 1], "al": [0, 3]},
+                 formula="vl <= 40", horizon=3, eps=0.1)
+    phi2 = parse("G[1,3](vl <= 0) & G[1,3](vl > -1)")
+    assert admits_prefix(p2, phi2, {("al", 0): Fraction(0)})
+    # negated predicates flip: !(vl > 0) is vl <= 0 (non-strict), !(vl >= 0) is vl < 0
+    assert admits_prefix(p, parse("G[1,1]!(vl > 0) & G[1,1]!(vl <= -1)"),
+                         {("al", 0): Fraction(0)})
+    assert not admits_prefix(p, parse("G[1,1]!(vl >= 0) & G[1,1](vl > -1)"),
+                             {("al", 0): Fraction(0)})
