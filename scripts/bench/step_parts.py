@@ -110,6 +110,8 @@ def main(argv=None) -> None:
 
     ap = parser("step_parts", __doc__)
     ap.add_argument("--base", type=Path, help="a tree of the code before (alternated)")
+    ap.add_argument("--base-label", default="the tree given by --base",
+                    help="what the base tree is, for the section's text")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--steps", type=int, default=40)
     ap.add_argument("--runs", type=int, default=2, help="runs per scenario and round")
@@ -143,7 +145,7 @@ def main(argv=None) -> None:
     text = "\n".join([
         SECTION, "",
         f"Command: `{cmd} --rounds {args.rounds} --steps {args.steps} --runs {args.runs}` "
-        f"(before: the tree given by --base; after: this one; "
+        f"(before: {args.base_label}; after: this tree; "
         f"{args.rounds} rounds of alternating processes; medians over the rounds of the ms "
         f"per step over {args.runs} runs of {args.steps} steps, hard-brake, H = 10). "
         f"Machine: {machine()}; code: {code_version()}; load average per round: "
@@ -155,7 +157,11 @@ def main(argv=None) -> None:
         "part of the dominant tier's time). "
         "Both admitted checks stay exact (docs/design.md, section \"The admitted checks, fast "
         "and exact\"): a witness or a refutation checked in integers, else Z3 (counted).", "",
-        table(head, body, "ll" + "r" * (len(head) - 2)), ""])
+        table(head, body, "ll" + "r" * (len(head) - 2)), "",
+        "On a shared machine the step latencies vary by +-30% between rounds; the parts timed "
+        "here are what this change touches. The first steps of a run pay for the new layouts "
+        "once (the rows of each window length, ~5-10 ms, where `env_lipschitz` paid ~20 ms "
+        "before).", ""])
     publish(SECTION, text, args)
 
 
