@@ -68,6 +68,9 @@ def _window(rng: random.Random, N: int, hp: int) -> Problem:
         step_bounds[("a", t)] = Box(*(2 * [Fraction(rng.randint(-4, 4), 4)]))
         for n in ("al", "d"):
             step_bounds[(n, t)] = Box(*(2 * [Fraction(rng.randint(-8, 8), 8)]))
+    if hp < N and rng.random() < 0.3:  # a narrower set at one free step (not shrunk)
+        lo = Fraction(rng.randint(-8, 16), 8)
+        step_bounds[("d", rng.randint(hp, N - 1))] = Box(lo, lo + Fraction(rng.randint(1, 8), 8))
     x0 = [Fraction(rng.randint(-20, 20), rng.choice([1, 3])),
           Fraction(rng.randint(-20, 20)), Fraction(rng.randint(0, 10))]
     return Problem(system=ENV, x0=x0, bounds={"a": [-1, 1], "al": [-2, 2], "d": [-1, 3]},
@@ -177,7 +180,8 @@ def test_admits_ball_is_z3s_answer():
         # the fast path alone: a True is Z3's True too (and it decides most of them)
         L = env_lipschitz(phi, ENV, problem.horizon, hp)
         boxes = {(n, t): (problem.set_at(n, t).lo + r, problem.set_at(n, t).hi - r)
-                 for t in range(hp, problem.horizon) for n in ENV.disturbances}
+                 for t in range(hp, problem.horizon) for n in ENV.disturbances
+                 if (n, t) not in problem.step_bounds}  # as admits_ball shrinks them
         strict = any(p.strict for p in read_times(phi))
         if all(lo <= hi for lo, hi in boxes.values()):
             decided = _fast_witness(problem, phi, r * L, strict, boxes, {})
