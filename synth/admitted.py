@@ -299,10 +299,12 @@ def _fast_witness(problem, assumption, threshold: Fraction, strict: bool | None,
     (:func:`synth.conjunctive.rows`; ``None`` for any other, then :func:`_witness` is asked):
     the same candidates (:func:`_witnesses`), with ``fixed`` values also every interval's
     corners ``lo`` and ``hi`` (a value read within ``tol`` may be any point of its interval),
-    and when none meets it the point of a float LP's largest margin (:func:`_lp_centre`),
-    each checked exactly in integers (:meth:`synth.conjunctive.Rows.holds_scaled`). ``boxes``
-    maps a disturbance ``(name, t)`` to the interval ``(lo, hi)`` it ranges over in the
-    question (else ``problem.set_at``); ``fixed`` its candidate value. The question is
+    the first free step at ``lo`` (at ``hi``) then 0 (an environment at the edge of its
+    assumption moving inside), and when none meets it the point of a float LP's largest
+    margin (:func:`_lp_centre`), each checked exactly in integers
+    (:meth:`synth.conjunctive.Rows.holds_scaled`). ``boxes`` maps a disturbance
+    ``(name, t)`` to the interval ``(lo, hi)`` it ranges over in the question (else
+    ``problem.set_at``); ``fixed`` its candidate value. The question is
     ``rho >= threshold`` (``>`` when ``strict``), or with ``strict=None`` (and threshold 0)
     whether the assumption holds, each predicate as written -- what Z3 is asked by
     :func:`admits_prefix`, where ``x <= c`` may hold with margin 0 beside a strict ``y > d``.
@@ -364,7 +366,21 @@ def _fast_witness(problem, assumption, threshold: Fraction, strict: bool | None,
         if fixed:
             cand[3].append(ints[1])
             cand[4].append(ints[2])
-    for Z in cand:
+    # and a push: the first free step at lo (at hi), then 0 -- an environment at the edge
+    # of its assumption moving inside and holding there (a lead at its speed limit)
+    n_w, h = sysm.n_w, len(Zh)
+    first = next((k // n_w for k, (m, v) in enumerate(coords) if v is None and m[0] < m[1]),
+                 None)
+    pushes = []
+    if first is not None:
+        for end in (1, 2):
+            Z = list(cand[0])
+            for k in range(first * n_w, first * n_w + n_w):
+                m, v = coords[k]
+                if v is None:
+                    Z[h + k] = m[3][end]
+            pushes.append(Z)
+    for Z in (*cand, *pushes):
         if R.holds_scaled(Z, Dz, threshold, strict):
             return True
     los = [m[0] for m, _ in coords]

@@ -215,13 +215,19 @@ def test_admits_prefix_is_z3s_answer():
     assert got[True] >= 10 and got[False] >= 10, got
 
 
-def test_the_lp_centre_finds_what_the_corner_witnesses_miss():
-    # a lead 0.1 above the band [10, 30] for 60 steps: holding (al = 0) and the top speed
-    # stay above 30, full braking (-2: -0.4 m/s a step) falls below 10; a ball of radius
-    # 0.001 exists (brake a little, then hold; every instance tightened by L r = 60/5 r),
-    # which only the LP's centre shows
-    phi = parse("G[1,60](vl >= 10 & vl <= 30)")
-    p = Problem(system=LEAD, x0=[Fraction(301, 10)], bounds={"a": [-1, 1], "al": [-2, 2]},
+def test_the_lp_centre_finds_what_the_corner_witnesses_miss(monkeypatch):
+    # a lead 0.5 above the band [10, 30] for steps 3..60: holding (al = 0) and the top speed
+    # stay above 30, full braking (-2: -0.4 m/s a step) falls below 10, and one step of
+    # braking then holding stays above 30; a ball of radius 0.001 exists (brake three
+    # steps, then hold; every instance tightened by L r = 60/5 r), which only the LP's
+    # centre shows
+    import synth.admitted as admitted
+
+    calls = []
+    lp = admitted._lp_centre
+    monkeypatch.setattr(admitted, "_lp_centre", lambda *a: calls.append(1) or lp(*a))
+    phi = parse("G[3,60](vl >= 10 & vl <= 30)")
+    p = Problem(system=LEAD, x0=[Fraction(305, 10)], bounds={"a": [-1, 1], "al": [-2, 2]},
                 formula="G[1,60](vl <= 30)", horizon=60, eps=0.1)
     r = Fraction(1, 1000)
     L = env_lipschitz(phi, LEAD, 60, 0)
@@ -230,8 +236,14 @@ def test_the_lp_centre_finds_what_the_corner_witnesses_miss():
     assert not _witness(p, phi, r * L, False, shrunk, {})  # no corner is a witness
     boxes = {k: (b.lo, b.hi) for k, b in shrunk.items()}
     assert _fast_witness(p, phi, r * L, False, boxes, {}) is True
+    assert calls == [1]  # decided by the LP's point
     assert admits_ball(p, phi, r)
     assert _ball_by_z3(p, phi, r, 0)
+    # a lead 0.1 above it: one step of braking then holding does (no LP)
+    p1 = p.replace(x0=[Fraction(301, 10)])
+    assert not _witness(p1, phi, r * L, False, shrunk, {})
+    n = len(calls)
+    assert _fast_witness(p1, phi, r * L, False, boxes, {}) is True and len(calls) == n
     # and a band too narrow for the ball is refused, by the LP's duals checked exactly
     # (a Farkas certificate), as Z3 refuses it
     narrow = parse("G[1,60](vl >= 29.9 & vl <= 30)")
