@@ -10,6 +10,9 @@ do them, in ms per step, on short closed-loop runs (hard-brake adversary, H = 10
 * ``then_safe`` -- :meth:`mpc.plans.Plans.then_safe`: the open-loop tier's hints along the
   exact nominal prediction (inside the tiers' time).
 
+``lane-change`` is the bundled lane change (:func:`scenarios.lanechange.run_lane_change`, its
+own adversary and horizon, ``--steps`` steps).
+
 With ``--base DIR`` (a tree of the code before, e.g. ``git archive <commit> | tar -x -C
 DIR``) the same measurement runs in alternating processes, before and after, for
 ``--rounds`` rounds, so both see the same load; the medians over the rounds are reported.
@@ -28,7 +31,7 @@ import sys
 from pathlib import Path
 
 SECTION = "## The admitted checks and the window problem (issue 18, latency)"
-SCENARIOS = ("follow", "stop-and-go", "platoon")
+SCENARIOS = ("follow", "stop-and-go", "platoon", "lane-change")
 PARTS = (("width", "_narrow"), ("admitted", "_admitted"), ("window", "_step"),
          ("then_safe", "Plans.then_safe"))
 ROOT = Path(__file__).resolve().parents[2]
@@ -74,13 +77,24 @@ def measure(tag: str, steps: int, runs: int, names) -> None:
         return sat(*a, **k)
     ex.satisfiable = counted
     for name in names:
-        sc = get_scenario(name).with_settings({"steps": steps, "horizon": 10})
-        run_one(sc, "rhc", "hard-brake", 0)  # warm: imports, first layouts
+        if name == "lane-change":  # the bundled lane change (its own adversary, H and steps)
+            from scenarios.lanechange import load_lane_change, run_lane_change
+
+            lc = load_lane_change().with_settings({"steps": str(steps)})
+
+            def episode(lc=lc):
+                return run_lane_change(lc, 0)
+        else:
+            sc = get_scenario(name).with_settings({"steps": steps, "horizon": 10})
+
+            def episode(sc=sc):
+                return run_one(sc, "rhc", "hard-brake", 0)
+        episode()  # warm: imports, first layouts
         spent.clear()
         z3_calls[0] = 0
         lat = []
         for _ in range(runs):
-            lat += list(run_one(sc, "rhc", "hard-brake", 0).latency_ms)
+            lat += list(episode().latency_ms)
         row = {"tag": tag, "scenario": name,
                **{k: 1000 * spent.get(k, 0.0) / (steps * runs) for k, _ in PARTS},
                "latency": float(np.median(lat)), "p95": float(np.percentile(lat, 95)),
@@ -147,7 +161,8 @@ def main(argv=None) -> None:
         f"Command: `{cmd} --rounds {args.rounds} --steps {args.steps} --runs {args.runs}` "
         f"(before: {args.base_label}; after: this tree; "
         f"{args.rounds} rounds of alternating processes; medians over the rounds of the ms "
-        f"per step over {args.runs} runs of {args.steps} steps, hard-brake, H = 10). "
+        f"per step over {args.runs} runs of {args.steps} steps, hard-brake, H = 10; the lane "
+        f"change: the bundled one, its adversary and H). "
         f"Machine: {machine()}; code: {code_version()}; load average per round: "
         f"{'; '.join(loads)}.", "",
         "`width`: `RecedingHorizon._narrow` (`synth.admitted.admits_ball`); `admitted`: "
