@@ -56,6 +56,7 @@ def forget() -> None:
     _GAINS.clear()
     _GAIN_PARTS.clear()
     _REDUCED.clear()
+    _BASES.clear()
     _Blocks.cache.clear()
     _PlanLP.cache.clear()
     _LPData._parts.clear()
@@ -63,6 +64,8 @@ def forget() -> None:
 # the gains asked of each worst-case LP matrix (_LPData.key), kept across windows: the next
 # loop step asks the same ones of the same matrix with other constants (_Prover._batch)
 _GAINS: dict[tuple, dict[tuple, None]] = {}
+# a gain's single LP's optimal basis, by (matrix key, gain): the block LP's first basis
+_BASES: dict[tuple, tuple[list, list]] = {}
 # a gain reduced by multipliers of the assumption rows (_Prover._reduced), kept across windows
 _REDUCED: dict[tuple, tuple] = {}
 # a gain's split into free and fixed disturbances, by (id(gain), layout), kept across
@@ -152,7 +155,11 @@ class _Lin:
         self.H, self.n_x, self.n_u, self.n_w = H, system.n_x, system.n_u, system.n_w
         D = _lcm_den([*aff.Phi.ravel(), *aff.Gu.ravel(), *aff.Gw.ravel(), *aff.d.ravel()])
         self.D = D
-        conv = np.vectorize(lambda x: (Fraction(x) * D).numerator, otypes=[object])
+        def conv1(x):  # x D, an integer: D is a multiple of x's denominator
+            x = x if isinstance(x, Fraction) else Fraction(x)
+            return x.numerator * (D // x.denominator)
+
+        conv = np.vectorize(conv1, otypes=[object])
         self.Phi, self.Gu, self.Gw, self.d = (conv(a) if a.size else a.astype(object)
                                               for a in (aff.Phi, aff.Gu, aff.Gw, aff.d))
         self.kind = {n: ("x", i) for i, n in enumerate(system.states)}
@@ -593,6 +600,11 @@ class _Prover:
         sol = h.getSolution()
         self.w = d.full(np.array(sol.col_value, dtype=float))
         y = np.maximum(np.array(sol.row_dual, dtype=float), 0.0)
+        basis = h.getBasis()  # the block LP's first solve starts from it (_Blocks)
+        if basis.valid:
+            if len(_BASES) > 4096:
+                _BASES.clear()
+            _BASES[(d.key, key)] = (list(basis.col_status), list(basis.row_status))
         return self._result(d, key, float(cost @ np.array(sol.col_value)), y)
 
     def _duals(self, g, snap: bool = False) -> tuple[int, list[tuple[int, int]]] | None:
@@ -740,6 +752,7 @@ class _Blocks:
             C = np.array([d.cost(k) for k in keys]).reshape(len(keys), n)
             h = d.model(len(keys))
             h.changeColsCost(C.size, np.arange(C.size, dtype=np.int32), C.ravel())
+            cls._warm(h, d, keys)
             got = cls.cache[d.key] = [tkeys, h, C, None]
         _, h, C, last = got
         beta = np.tile(d.beta, len(keys))
@@ -760,6 +773,21 @@ class _Blocks:
         if m:
             got[3] = _LastBasis(h, W, Y, beta)
         return (C * W).sum(axis=1), Y, W
+
+    @staticmethod
+    def _warm(h, d: _LPData, keys) -> None:
+        """A new block LP starts from its gains' own optimal bases (their single LPs'), when
+        every gain has one: each block is that gain's LP, so the blocks' bases together are
+        the block LP's, optimal up to the change of the constants since."""
+        import highspy
+
+        parts = [_BASES.get((d.key, k)) for k in keys]
+        if not parts or any(p is None for p in parts):
+            return
+        basis = highspy.HighsBasis()
+        basis.col_status = [s for p in parts for s in p[0]]
+        basis.row_status = [s for p in parts for s in p[1]]
+        h.setBasis(basis)
 
 
 _BASIS_TOL = 1e-10  # the LPs' primal feasibility tolerance (_LPData.model)
