@@ -32,9 +32,17 @@ the objective's (``abs(y - 4)``, minimized over each window along the nominal ru
 back to lane 0 is always allowed. ``summary.json`` says ``lane_changed`` (the ego's body wholly
 in lane 1, ``y >= 2 + w``, at the end, and no violation) and ``lane_change_time``.
 
-What is NOT claimed: recursive feasibility. The terminal condition (``|psi| <= 0.8 psi_max``
-and room to car 1, :meth:`LaneChange._room`) is not proven invariant, so a step may find no
-certificate and fall back to the uncertified lane-keeping law (counted as ``fallback`` steps).
+Recursive feasibility: with ``terminal_set = "proven"`` the terminal set
+(:meth:`LaneChange.terminal`, :mod:`scenarios.lanechange_terminal`) is the union of three
+disjoint modes, each proven robustly invariant by Z3 under its own affine law; after a certified step the loop's
+:class:`~scenarios.lanechange_terminal.ContinuationTier` continues the certified plan or
+strategy with that law, which is then certifiable (docs/design.md, section "The lane
+change's terminal set"). Before the first certified step the uncertified lane-keeping law
+may apply (``fallback``). The default ``terminal_set = "room"`` (``|psi| <= 0.8 psi_max``
+and room to car 1, :meth:`LaneChange._room`) is NOT proven invariant: a step may then find no
+certificate and fall back to the uncertified lane-keeping law. It is the default because
+with the proven set the bundled run does not complete its lane change (BENCHMARKS.md,
+"Closed loop: lane change with the proven terminal set").
 """
 
 from __future__ import annotations
@@ -239,6 +247,9 @@ class LaneChange:
     adversary: str = "gap-closer"
     adversary_start: int = 0
     objective: str = "abs(y - 4) + 0.5*abs(v - 25) + 0.1*abs(a)"
+    # "room": |psi| <= 0.8 psi_max and room to car 1 (not proven invariant); "proven": the
+    # three-mode set of scenarios.lanechange_terminal (Z3-proven robustly invariant)
+    terminal_set: str = "room"
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -263,6 +274,9 @@ class LaneChange:
         if self.adversary not in LANE_CHANGE_ADVERSARIES:
             raise ProblemError(f"unknown adversary {self.adversary!r} for lane-change; known: "
                                f"{', '.join(LANE_CHANGE_ADVERSARIES)}", key="adversary")
+        if self.terminal_set not in ("room", "proven"):
+            raise ProblemError(f"unknown terminal_set {self.terminal_set!r}; known: room, "
+                               "proven", key="terminal_set")
         if not (isinstance(self.steps, int) and self.steps >= 1):
             raise ProblemError(f"steps must be an int >= 1, got {self.steps!r}", key="steps")
         self.bound()  # the error bound's regime (raises ProblemError naming the key)
@@ -376,15 +390,26 @@ class LaneChange:
                 xk = system.A @ xk + system.B @ plan[t] + system.c
             return plan
 
-        pm = to_fraction(self.psi_max) * Fraction(4, 5)
+        if self.terminal_set == "proven":
+            terminal = self.terminal().formula
+        else:
+            pm = to_fraction(self.psi_max) * Fraction(4, 5)
+            terminal = conj(var("psi") <= pm, var("psi") >= -pm, self._room())
         objective = None
         if self.objective:
             objective = parse_objective(self.objective, dict.fromkeys(DISTURBANCES, 0),
                                         states=STATES, inputs=INPUTS, disturbances=DISTURBANCES)
         return Spec(guarantee=self.guarantee(), bounds=self.bounds(), safe_action=law,
                     assume=self.assumption(), judge=self.phi, preferred=preferred,
-                    terminal=conj(var("psi") <= pm, var("psi") >= -pm, self._room()),
+                    terminal=terminal,
                     objective=objective)
+
+    def terminal(self):
+        """The terminal set, proven robustly invariant by Z3 (:mod:`scenarios.
+        lanechange_terminal`; docs/design.md, section "The lane change's terminal set")."""
+        from .lanechange_terminal import lane_change_terminal
+
+        return lane_change_terminal(self)
 
     def _room(self):
         """The terminal's room to car 1 while overlapping lane 1: with car 1 behind,
@@ -392,7 +417,8 @@ class LaneChange:
         gain while the ego speeds up to the band's top at ``a_max``, ``r^2/(2 a_max) + r T <=
         r`` for ``r = v_top - v <= 3`` m/s at the bundled settings; car 1 is assumed no faster
         than ``v1_max < v_top``), ahead, ``s1 >= L + d + (v - v_bottom) + 1/2``. The fallback
-        law drives to that edge of the band. Not proven invariant (module docstring)."""
+        law drives to that edge of the band. Not proven invariant (module docstring); the
+        proven set is :meth:`terminal`."""
         w, lw, d = self.half_width, Fraction(LANE_WIDTH), to_fraction(self.d_safe)
         ld = Fraction(LENGTH) + d + Fraction(1, 2)
         vh, dv = to_fraction(self.v_hat), to_fraction(self.dv)
@@ -400,13 +426,26 @@ class LaneChange:
         ahead = pred({"s1": 1, "v": -1}, ">=", ld - (vh - dv))
         return disj(var("y") <= lw / 2 - w, ahead, behind)
 
-    def rhc(self) -> RecedingHorizon:
+    def rhc(self, probe: list | None = None) -> RecedingHorizon:
         from mpc.config import RHCConfig
 
         cfg = RHCConfig(horizon=self.horizon, eps=self.eps, budget=self.budget,
                         max_calls=self.max_calls, method=self.method, reactive=self.reactive,
                         reactive_depth=self.reactive_depth)
-        return RecedingHorizon(self.system(), self.spec(), cfg)
+        from mpc.tiers.shifted import ShiftedTier
+
+        from .lanechange_terminal import ContinuationTier
+
+        rhc = RecedingHorizon(self.system(), self.spec(), cfg)
+        if self.terminal_set != "proven":
+            return rhc
+        # the continuation under the terminal modes' laws, where the shifted plan would be
+        # (docs/design.md, section "The lane change's terminal set")
+        i = next(i for i, t in enumerate(rhc.tiers) if isinstance(t, ShiftedTier))
+        rhc.tiers.insert(i, ContinuationTier(self.terminal()))
+        if probe is not None:  # measure the continuation at every step (it never wins there)
+            rhc.tiers.insert(0, ContinuationTier(self.terminal(), probe))
+        return rhc
 
     def with_settings(self, settings: dict[str, str]) -> LaneChange:
         """``--set KEY=VALUE`` overrides, parsed by each field's type."""
@@ -692,10 +731,12 @@ def robustness_per_step(sc: LaneChange, states, u, w, formula=None) -> np.ndarra
 
 def run_lane_change(sc: LaneChange, seed: int = 0, *, controller: str = "rhc",
                     adversary: str | None = None, gif: bool = False,
-                    progress=None) -> LaneChangeResult:
+                    progress=None, probe: list | None = None) -> LaneChangeResult:
     """One closed-loop lane-change episode: the loop of :mod:`mpc.loop` (``rhc``) or
     highway-env's IDM+MOBIL ``MDPVehicle`` baseline (``idm``, :mod:`scripts.comparators.
-    lane_change`) against car 1's adversary."""
+    lane_change`) against car 1's adversary. ``probe`` (a list, ``terminal_set = "proven"``)
+    collects the continuation's check at every step (:class:`~scenarios.lanechange_terminal.
+    ContinuationTier`)."""
     from synth.smt import fresh_context
 
     adv_name = adversary or sc.adversary
@@ -712,7 +753,7 @@ def run_lane_change(sc: LaneChange, seed: int = 0, *, controller: str = "rhc",
     states, us, ws, verdicts, lat, calls, records, notes, frames = [x], [], [], [], [], [], [], \
         [], []
     collided, cpu = False, []
-    ctrl = sc.rhc() if controller == "rhc" else _Idm(sc, world)
+    ctrl = sc.rhc(probe) if controller == "rhc" else _Idm(sc, world)
     ctrl.reset(x)
     try:
         for k in range(sc.steps):

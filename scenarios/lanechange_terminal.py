@@ -392,6 +392,8 @@ class ContinuationTier:
             K = [[[Fraction(0)] * (t * n_w) for _ in range(n_u)] for t in range(len(v))]
             played = Played(k - 1, v, K)
         if played is None:  # the previous step was not certified (or this is the first)
+            if self.probe is not None:
+                return Outcome(())
             return Outcome((Failed(self.decision, Failure.NOTHING, "nothing to continue",
                                    candidate=Candidate.CONTINUED),))
         h, tail = step.history, step.plans.tail
@@ -403,11 +405,14 @@ class ContinuationTier:
             if cont is not None:
                 attempts.append((Candidate.CONTINUED, f"continued, then the {m.name} law",
                                  cont))
+        t0, calls = time.perf_counter(), step.calls
         out = certify_attempts(step, attempts)
-        if self.probe is not None:
+        if self.probe is not None:  # a measurement: the step's clock and calls given back
+            step.t0 += time.perf_counter() - t0
+            step.calls = calls
             self.probe.append((k, out.won is not None, out.won.note if out.won else
                                "; ".join(out.failures)))
-            return Outcome(out.failures)
+            return Outcome(())
         return out
 
     def _modes(self, step, played) -> list[Mode]:
