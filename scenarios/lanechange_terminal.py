@@ -71,7 +71,8 @@ class Mode:
 
     def law(self, x) -> np.ndarray:
         """The law at a float state (the input the proof speaks of, as floats)."""
-        return np.array([float(sum(c * Fraction(float(xi)) for c, xi in zip(row, x)) + fi)
+        xs = [Fraction(float(xi)) for xi in x]
+        return np.array([float(sum(c * xi for c, xi in zip(row, xs, strict=True)) + fi)
                          for row, fi in zip(self.F, self.f, strict=True)])
 
 
@@ -160,9 +161,11 @@ def _rows_exact(H, b, shift, digits: int = 10**6):
 # ----------------------------------------------------------------------------- the set
 
 
-def lane_change_terminal(sc) -> LaneChangeTerminal:
-    """The terminal set of the lane-change scenario ``sc`` (module docstring)."""
-    return _terminal(_key(sc))
+def lane_change_terminal(sc, *, margin: Fraction = Fraction(1)) -> LaneChangeTerminal:
+    """The terminal set of the lane-change scenario ``sc`` (module docstring). ``margin``
+    scales the speed terms ``alpha`` of the gap and room rows (1: the proven set; 0 removes
+    them, a deliberately broken set for the tests)."""
+    return _terminal(_key(sc), Fraction(margin))
 
 
 def _key(sc) -> tuple:
@@ -172,7 +175,7 @@ def _key(sc) -> tuple:
 
 
 @lru_cache(maxsize=8)
-def _terminal(key) -> LaneChangeTerminal:
+def _terminal(key, margin: Fraction) -> LaneChangeTerminal:
     (vh, pf, sf, dv, psi_max, D, a_min, a_max, v1_min, v1_max, d_safe, box) = key
     from .lateral import lane_change_matrices
 
@@ -218,7 +221,7 @@ def _terminal(key) -> LaneChangeTerminal:
     vh, dv, d = Fraction(vh), Fraction(dv), Fraction(d_safe)
     v1_min, v1_max = Fraction(v1_min), Fraction(v1_max)
     k = K_SPEED
-    alpha = (1 - c * k * T) / k
+    alpha = margin * (1 - c * k * T) / k
     ld = Fraction(LENGTH) + d
     ex_lo = Fraction(box["ex"][0])
     v_b = min(v1_max - ex_lo / T + Fraction(3, 20), vh + dv)  # car 1 can never gain
@@ -280,7 +283,7 @@ class TerminalProof:
     def summary(self) -> str:
         head = f"lane-change terminal set: {self.status}"
         if self.status == "counterexample":
-            xs = ", ".join(f"{n}={float(v):.6g}" for n, v in zip(STATES, self.state))
+            xs = ", ".join(f"{n}={float(v):.6g}" for n, v in zip(STATES, self.state, strict=True))
             head += f" in mode {self.mode} at ({xs}): {self.reason}"
         elif self.reason:
             head += f": {self.reason}"
@@ -288,10 +291,13 @@ class TerminalProof:
 
 
 def prove_lane_change_terminal(sc, terminal: LaneChangeTerminal | None = None, *,
+                               only: tuple[str, ...] | None = None, disjoint: bool = True,
                                timeout_s: float = 60.0) -> TerminalProof:
     """Decide by Z3 that every mode of ``terminal`` (default: ``sc``'s) is robustly invariant
     under its law with the guarantee kept, against every ``w`` in ``W`` the assumption
-    admits, and that the modes are pairwise disjoint and non-empty (module docstring)."""
+    admits, and that the modes are pairwise disjoint and non-empty (module docstring).
+    ``only`` restricts the invariance queries to the modes named, ``disjoint=False`` skips
+    the disjointness queries (the tests split the proof; the claim is all of it)."""
     t0 = time.perf_counter()
     term = lane_change_terminal(sc) if terminal is None else terminal
     sysm = sc.system()
@@ -313,7 +319,7 @@ def prove_lane_change_terminal(sc, terminal: LaneChangeTerminal | None = None, *
             s.add(holds(m.formula, one))
             if s.check() != z3.sat:
                 return _done("unknown", t0, reason=f"mode {m.name} is empty", mode=m.name)
-        for m1, m2 in itertools.combinations(term.modes, 2):
+        for m1, m2 in itertools.combinations(term.modes, 2) if disjoint else ():
             s = z3.Solver()
             s.set("timeout", int(timeout_s * 1000))
             s.add(holds(m1.formula, one), holds(m2.formula, one))
@@ -321,6 +327,8 @@ def prove_lane_change_terminal(sc, terminal: LaneChangeTerminal | None = None, *
                 return _done("counterexample", t0, mode=f"{m1.name} & {m2.name}",
                              reason="the modes overlap", state=_model(s, x))
         for m in term.modes:
+            if only is not None and m.name not in only:
+                continue
             t1 = time.perf_counter()
             u = [z3.Sum([q(cf) * xi for cf, xi in zip(row, x, strict=True)]) + q(fi)
                  for row, fi in zip(m.F, m.f, strict=True)]
@@ -379,10 +387,10 @@ class ContinuationTier:
         self.decision = Decision.REACTIVE
 
     def run(self, step):
+        from mpc.records import Candidate
         from mpc.strategy import Played, continuation
         from mpc.tiers.base import Failed, Failure, Outcome
         from mpc.tiers.reactive import certify_attempts
-        from mpc.records import Candidate
 
         mem, w, k = step.memory, step.window, step.k
         played = mem.played
