@@ -35,13 +35,13 @@ in lane 1, ``y >= 2 + w``, at the end, and no violation) and ``lane_change_time`
 Recursive feasibility: with ``terminal_set = "proven"`` the terminal set
 (:meth:`LaneChange.terminal`, :mod:`scenarios.lanechange_terminal`) is the union of three
 disjoint modes, each proven robustly invariant by Z3 under its own affine law; after a
-certified step the loop's :class:`~scenarios.lanechange_terminal.ContinuationTier`
-continues the certified plan or strategy with that law, which is then certifiable
-(docs/design.md, section "The lane change's terminal set"). Before the first certified step the uncertified lane-keeping law
-may apply (``fallback``). The default ``terminal_set = "room"`` (``|psi| <= 0.8 psi_max``
-and room to car 1, :meth:`LaneChange._room`) is NOT proven invariant: a step may then find no
-certificate and fall back to the uncertified lane-keeping law. It is the default because
-with the proven set the bundled run does not complete its lane change (BENCHMARKS.md,
+certified step the loop's :class:`~scenarios.lanechange_terminal.ContinuationTier` continues
+the certified plan or strategy with that law, which is then certifiable (docs/design.md,
+section "The lane change's terminal set"). Before the first certified step the uncertified
+lane-keeping law may apply (``fallback``). The default ``terminal_set = "room"`` (``|psi| <=
+0.8 psi_max`` and room to car 1, :meth:`LaneChange._room`) is NOT proven invariant: a step may
+then find no certificate and fall back to the uncertified lane-keeping law. It is the default
+because with the proven set the bundled run does not complete its lane change (BENCHMARKS.md,
 "Closed loop: lane change with the proven terminal set").
 """
 
