@@ -392,6 +392,7 @@ class LaneChange:
 
         if self.terminal_set == "proven":
             terminal = self.terminal().formula
+            law = self._mode_law(law)
         else:
             pm = to_fraction(self.psi_max) * Fraction(4, 5)
             terminal = conj(var("psi") <= pm, var("psi") >= -pm, self._room())
@@ -403,6 +404,21 @@ class LaneChange:
                     assume=self.assumption(), judge=self.phi, preferred=preferred,
                     terminal=terminal,
                     objective=objective)
+
+    def _mode_law(self, outside):
+        """The safe action with the proven set: in a lane-1 mode, or past ``y = 1/2`` with
+        that mode's speed and room rows met, the lane-1 mode's law (which keeps a lane-1 mode
+        a lane-1 mode, so the hints "one input, then the safe action" end there); else
+        ``outside`` (lane keeping)."""
+        term = self.terminal()
+        _, behind, ahead = term.modes
+
+        def act(x) -> np.ndarray:
+            m = behind if x[5] < 0 else ahead
+            if x[3] >= 0.5 and term.mode_of(x) is not term.modes[0]:
+                return m.law(x)
+            return outside(x)
+        return act
 
     def terminal(self):
         """The terminal set, proven robustly invariant by Z3 (:mod:`scenarios.
