@@ -242,8 +242,8 @@ def _certificates(report, sc, states, u, certs, verdicts, certified, _proof,
             data = cert["strategy"]
             v = [[parse_rational(c, "strategy v") for c in row] for row in data["v"]]
             K = [[[parse_rational(g, "strategy K") for g in r] for r in Kk] for Kk in data["K"]]
-            seen = [exact_value(float(c)) for row in past_w for c in row]
-            move = [v[hp][i] + sum((g * c for g, c in zip(K[hp][i], seen, strict=True)),
+            past = [exact_value(float(c)) for row in past_w for c in row]
+            move = [v[hp][i] + sum((g * c for g, c in zip(K[hp][i], past, strict=True)),
                                    Fraction(0)) for i in range(2)]
             why = "the strategy's move is not the applied input" if move != first else \
                 _proof(lambda p=problem, v=v, K=K, a=assumption: certify_affine(p, v, K, a),

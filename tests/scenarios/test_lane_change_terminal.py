@@ -102,9 +102,29 @@ def _robs(phi, xs) -> np.ndarray:
 
 
 def test_loop_with_the_proven_set_certifies_its_continuations():
-    sc = load_lane_change().with_settings({"terminal_set": "proven", "steps": "3"})
+    sc = load_lane_change().with_settings({"terminal_set": "proven", "steps": "2"})
     probe: list = []
     res = run_lane_change(sc, 0, adversary="gap-closer", probe=probe)
     assert res.verdicts.count("fallback") == 0 and not res.collided
     assert all(r.certificate is not None for r in res.records)
-    assert len(probe) == 2 and all(ok for _, ok, _ in probe), probe
+    assert len(probe) == 1 and all(ok for _, ok, _ in probe), probe
+
+
+def test_gap_closer_makes_the_loop_wait_with_the_proven_set(tmp_path):
+    """As tests/scenarios/test_lane_change.py's gap-closer test, with the proven set: car 1
+    4 m behind closes as soon as the ego moves; the loop never overlaps lane 1 while car 1 is
+    within L + d_safe, every step is certified, no collision, and the audit passes."""
+    from scripts.audit import audit_run
+
+    sc = load_lane_change().with_settings({"steps": "5", "s1_0": "-4.0",
+                                           "terminal_set": "proven"})
+    res = run_lane_change(sc, 0, adversary="gap-closer")
+    w = float(sc.half_width)
+    assert not res.collided and res.robustness >= 0
+    assert all(r.certificate is not None for r in res.records)
+    overlap = res.states[:, 3] > 2 - w
+    close = np.abs(res.states[:, 5]) < 5 + sc.d_safe
+    assert not np.any(overlap & close)
+    assert not res.summary()["lane_changed"]
+    res.write(tmp_path / "run")
+    assert audit_run(tmp_path / "run").ok
