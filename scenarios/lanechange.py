@@ -410,12 +410,14 @@ class LaneChange:
         that mode's speed and room rows met, the lane-1 mode's law (which keeps a lane-1 mode
         a lane-1 mode, so the hints "one input, then the safe action" end there); else
         ``outside`` (lane keeping)."""
+        from .lanechange_terminal import _holds
+
         term = self.terminal()
         _, behind, ahead = term.modes
 
         def act(x) -> np.ndarray:
             m = behind if x[5] < 0 else ahead
-            if x[3] >= 0.5 and term.mode_of(x) is not term.modes[0]:
+            if x[3] >= 0.5 and _holds(m.entry, x) and term.mode_of(x) is not term.modes[0]:
                 return m.law(x)
             return outside(x)
         return act

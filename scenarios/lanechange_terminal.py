@@ -68,6 +68,7 @@ class Mode:
     formula: object
     F: tuple
     f: tuple
+    entry: object = None  # a lane-1 mode's speed and room rows (its lateral clock left out)
 
     def law(self, x) -> np.ndarray:
         """The law at a float state (the input the proof speaks of, as floats)."""
@@ -88,14 +89,19 @@ class LaneChangeTerminal:
         return disj(*(m.formula for m in self.modes))
 
     def mode_of(self, x) -> Mode | None:
-        """The mode holding the float state ``x`` (exactly), or ``None``."""
-        from synth.robustness import robustness_trace
-
-        trace = {n: np.array([float(x[i])]) for i, n in enumerate(STATES)}
+        """The mode holding the float state ``x`` (by the formulas' robustness, in floats),
+        or ``None``."""
         for m in self.modes:
-            if robustness_trace(m.formula, trace)[0] >= 0:
+            if _holds(m.formula, x):
                 return m
         return None
+
+
+def _holds(phi, x) -> bool:
+    from synth.robustness import robustness_trace
+
+    trace = {n: np.array([float(x[i])]) for i, n in enumerate(STATES)}
+    return bool(robustness_trace(phi, trace)[0] >= 0)
 
 
 # ----------------------------------------------------------------------------- polygons
@@ -243,16 +249,16 @@ def _terminal(key, margin: Fraction) -> LaneChangeTerminal:
               (row(v=-k, vl=k), steer), (Fraction(0), Fraction(0)))
     gap_b = [clock[0]] + [conj(clock[j], pred({"gap": 1, "vl": j * T}, ">=", d + j * T * v_b),
                                pred({"gap": 1}, ">=", d)) for j in range(1, J + 1)]
-    m_b = Mode("lane1-behind",
-               conj(pred({"v": 1}, ">=", vh - dv), pred({"v": 1}, "<=", v_b),
-                    pred({"s1": 1, "v": -alpha}, "<=", -ld - alpha * v_b), disj(*gap_b)),
-               (row(v=-k), steer), (k * v_b, K_Y * yc1))
+    entry_b = conj(pred({"v": 1}, ">=", vh - dv), pred({"v": 1}, "<=", v_b),
+                   pred({"s1": 1, "v": -alpha}, "<=", -ld - alpha * v_b))
+    m_b = Mode("lane1-behind", conj(entry_b, disj(*gap_b)), (row(v=-k), steer),
+               (k * v_b, K_Y * yc1), entry_b)
     gap_a = [clock[0]] + [conj(clock[j], pred({"gap": 1, "v": -j * T, "vl": j * T}, ">=", d),
                                pred({"gap": 1}, ">=", d)) for j in range(1, J + 1)]
-    m_a = Mode("lane1-ahead",
-               conj(pred({"v": 1}, "<=", vh + dv), pred({"v": 1}, ">=", v_a),
-                    pred({"s1": 1, "v": -alpha}, ">=", ld - alpha * v_a), disj(*gap_a)),
-               (row(v=-k), steer), (k * v_a, K_Y * yc1))
+    entry_a = conj(pred({"v": 1}, "<=", vh + dv), pred({"v": 1}, ">=", v_a),
+                   pred({"s1": 1, "v": -alpha}, ">=", ld - alpha * v_a))
+    m_a = Mode("lane1-ahead", conj(entry_a, disj(*gap_a)), (row(v=-k), steer),
+               (k * v_a, K_Y * yc1), entry_a)
     del iv, il, is1, a_min, a_max
     return LaneChangeTerminal((m0, m_b, m_a), J)
 
