@@ -182,11 +182,11 @@ def _key(sc) -> tuple:
 
 @lru_cache(maxsize=8)
 def _terminal(key, margin: Fraction) -> LaneChangeTerminal:
-    (vh, pf, sf, dv, psi_max, D, a_min, a_max, v1_min, v1_max, d_safe, box) = key
+    (vh, pf, sf, dv, psi_max, D, _, _, v1_min, v1_max, d_safe, box) = key
     from .lateral import lane_change_matrices
 
     A, B, _ = lane_change_matrices(Fraction(vh), pf, sf)
-    iy, ip, iv, ig, il, is1 = (STATES.index(n) for n in ("y", "psi", "v", "gap", "vl", "s1"))
+    iy, ip, ig = (STATES.index(n) for n in ("y", "psi", "gap"))
     box = {k: (lo, hi) for k, lo, hi in box}
     T = Fraction(1, pf)
     c = -B[ig][0] / T**2  # the ego's travel T v + c T^2 a
@@ -195,8 +195,8 @@ def _terminal(key, margin: Fraction) -> LaneChangeTerminal:
     Bl = np.array([float(B[iy][1]), float(B[ip][1])])
     K = np.array([-float(K_Y), -float(K_PSI)])
     Acl = Al + np.outer(Bl, K)
-    E = POLY_INFLATE * np.array([max(abs(v) for v in box["ey"]),
-                                 max(abs(v) for v in box["epsi"])])
+    E = POLY_INFLATE * np.array([float(max(abs(v) for v in box["ey"])),
+                                 float(max(abs(v) for v in box["epsi"]))])
     # the ego body's half-extent at |psi| <= psi_max (LaneChange.half_width)
     lw, w = LANE_WIDTH, float(Fraction(WIDTH) / 2 + Fraction(LENGTH) / 2 * Fraction(psi_max))
     Dt = D * (1 - 1e-6)
@@ -259,7 +259,6 @@ def _terminal(key, margin: Fraction) -> LaneChangeTerminal:
                    pred({"s1": 1, "v": -alpha}, ">=", ld - alpha * v_a))
     m_a = Mode("lane1-ahead", conj(entry_a, disj(*gap_a)), (row(v=-k), steer),
                (k * v_a, K_Y * yc1), entry_a)
-    del iv, il, is1, a_min, a_max
     return LaneChangeTerminal((m0, m_b, m_a), J)
 
 
