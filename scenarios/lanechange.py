@@ -40,9 +40,10 @@ the certified plan or strategy with that law, which is then certifiable (docs/de
 section "The lane change's terminal set"). Before the first certified step the uncertified
 lane-keeping law may apply (``fallback``). The default ``terminal_set = "room"`` (``|psi| <=
 0.8 psi_max`` and room to car 1, :meth:`LaneChange._room`) is NOT proven invariant: a step may
-then find no certificate and fall back to the uncertified lane-keeping law. It is the default
-because with the proven set the bundled run does not complete its lane change (BENCHMARKS.md,
-"Closed loop: lane change with the proven terminal set").
+then find no certificate and fall back to the uncertified lane-keeping law. It stays the
+default because the proven set's large formula makes a step about six times slower (the
+bundled run changes lane at 2.6 s with either; BENCHMARKS.md, "Closed loop: lane change with
+the proven terminal set").
 """
 
 from __future__ import annotations
