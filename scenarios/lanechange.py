@@ -38,7 +38,7 @@ disjoint modes, each proven robustly invariant by Z3 under its own affine law; a
 certified step the loop's :class:`~scenarios.lanechange_terminal.ContinuationTier` continues
 the certified plan or strategy with that law, which is then certifiable (docs/design.md,
 section "The lane change's terminal set"). Before the first certified step the uncertified
-lane-keeping law may apply (``fallback``). The default ``terminal_set = "room"`` (``|psi| <=
+safe action may apply (``fallback``). The default ``terminal_set = "room"`` (``|psi| <=
 0.8 psi_max`` and room to car 1, :meth:`LaneChange._room`) is NOT proven invariant: a step may
 then find no certificate and fall back to the uncertified lane-keeping law. It stays the
 default because the proven set's large formula makes a step about six times slower (the
