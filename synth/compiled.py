@@ -94,6 +94,7 @@ class Compiled:
         self.GXi = np.array([inst[0] for inst in self._insts], dtype=object).reshape(L, n_x)
         self.GUi = np.array([inst[1] for inst in self._insts], dtype=object).reshape(L, n_u)
         self.Ci = np.array([inst[3] for inst in self._insts], dtype=object)
+        self.u_rows = np.flatnonzero([any(inst[1]) for inst in self._insts])  # read an input
         #: no instance reads an input and every one was compiled (the worst-case bound of an
         #: assumption row must not depend on the plan)
         self.free_of_u = not self.outside and not any(any(inst[1]) for inst in self._insts)
@@ -175,8 +176,11 @@ class Compiled:
         ``(g, f, strict)`` and :class:`Alternatives`, or ``None``: the walker's answer."""
         if c.K is None:  # a plan: f = gx . x0 + gu . u + c V, g = gw (exact integers)
             f = (self.GXi.dot(win.x0_i) if self.GXi.shape[1] else 0) + self.Ci * win.V
-            if self.GUi.shape[1]:
+            if len(self.u_rows) == self.size:
                 f = f + self.GUi.dot(c.u)
+            elif len(self.u_rows):  # only the leaves that read an input (none: an assumption)
+                f = np.array(np.broadcast_to(f, (self.size,)), dtype=object)
+                f[self.u_rows] += self.GUi[self.u_rows].dot(c.u)
             values = [int(v) for v in np.broadcast_to(f, (self.size,))]
             leaf = self._plan_leaf(values)
         else:

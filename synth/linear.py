@@ -57,6 +57,7 @@ def forget() -> None:
     _GAIN_PARTS.clear()
     _REDUCED.clear()
     _BASES.clear()
+    _BOX_PARTS.clear()
     _Blocks.cache.clear()
     _PlanLP.cache.clear()
     _LPData._parts.clear()
@@ -64,6 +65,8 @@ def forget() -> None:
 # the gains asked of each worst-case LP matrix (_LPData.key), kept across windows: the next
 # loop step asks the same ones of the same matrix with other constants (_Prover._batch)
 _GAINS: dict[tuple, dict[tuple, None]] = {}
+# a gain's box minimum over the free disturbances (real units), by (id(gain), layout)
+_BOX_PARTS: dict[tuple, tuple] = {}
 # a gain's single LP's optimal basis, by (matrix key, gain): the block LP's first basis
 _BASES: dict[tuple, tuple[list, list]] = {}
 # a gain reduced by multipliers of the assumption rows (_Prover._reduced), kept across windows
@@ -252,6 +255,7 @@ class _Window:
         self.prover: _Prover | None = None  # robust_plan's, kept across its rounds
         self.no_prover = False  # the assumption has no rows a prover takes
         self.objective = None  # robust_plan's float objective (_objective_float), once
+        self._lay = None  # (key, free, fixed): box_min's layout
 
     _recent: dict[int, tuple[Any, _Window | None]] = {}
 
@@ -324,6 +328,37 @@ class _Window:
             if low < st.lo * scale or high > st.hi * scale:
                 return False
         return True
+
+    def box_min(self, g) -> int:
+        """``_box_min(g, lo_i, hi_i)`` (``min g . w_V`` over the box, exact): the free
+        disturbances' part kept per gain (by identity) and layout across windows, in real
+        units -- the free steps' box is the same from one window to the next -- times ``V``,
+        plus the fixed ones' values."""
+        layout = self._layout()
+        key = (id(g), layout[0])
+        got = _BOX_PARTS.get(key)
+        if got is None or got[0] is not g:
+            free, fixed = layout[1], layout[2]
+            part = sum((Fraction(int(g[j])) * (self.lo[j] if g[j] > 0 else self.hi[j])
+                        for j in free if g[j]), Fraction(0))
+            if len(_BOX_PARTS) > 100_000:
+                _BOX_PARTS.clear()
+            got = _BOX_PARTS[key] = (g, part, [j for j in fixed if g[j]])
+        _, part, fixed = got
+        out = part.numerator * (self.V // part.denominator)
+        for j in fixed:
+            out += int(g[j]) * int(self.lo_i[j])
+        return out
+
+    def _layout(self):
+        """Which disturbances the window leaves free: (a key, the free, the fixed)."""
+        if self._lay is None:
+            free = tuple(j for j in range(len(self.lo)) if self.lo[j] != self.hi[j])
+            fixed = [j for j in range(len(self.lo)) if self.lo[j] == self.hi[j]]
+            # the key names the free steps' box too (its values enter the kept part)
+            self._lay = ((free, tuple(self.lo[j] for j in free), tuple(self.hi[j] for j in free)),
+                         free, fixed)
+        return self._lay
 
     def row(self, c: _Controls, inst) -> tuple[np.ndarray, int]:
         """An instance as ``(g, f)``: its value times a positive scale is ``g . w_V + f``,
@@ -422,7 +457,7 @@ class _Prover:
         """``g . w_V + f >= 0`` (``> 0``) for every ``w`` in the box and the assumption rows,
         in the window's *current* units."""
         V = self.win.V
-        if _holds(_box_min(g, self.win.lo_i, self.win.hi_i) + f, strict):
+        if _holds(self.win.box_min(g) + f, strict):
             return True
         if not self.rows:
             return False
@@ -1043,8 +1078,7 @@ class _Region:
             rhs = np.array([r for _, r, _, _ in self.rows], dtype=float)
             strict = np.array([st for _, _, st, _ in self.rows], dtype=bool)
             slack = np.array([sl for *_, sl in self.rows], dtype=float)
-            G = np.array([gu for gu, *_ in self.rows], dtype=float).reshape(len(self.rows), n)
-            norm = np.abs(G).max(axis=1)  # rows that read no input are not kept (_Select)
+            norm = _PlanLP.norms(self, n)  # rows that read no input are not kept (_Select)
             # a margin against float misses (a plan that still misses fails the exact
             # check), never more than the warm start's slack: the warm start stays feasible
             margin = np.minimum(_PLAN_MARGIN * (1 + np.abs(rhs / norm)) * np.where(strict, 2, 1),
@@ -1098,6 +1132,23 @@ class _PlanLP:
             M[np.arange(2 * m), n + np.repeat(np.arange(m), 2)] = 1.0
             _add_rows(h, M, np.zeros(2 * m))
         h.changeColsCost(len(cost), np.arange(len(cost), dtype=np.int32), cost)
+
+    _norms: dict[tuple, tuple] = {}  # the region rows' largest coefficients, per name
+
+    @classmethod
+    def norms(cls, region: _Region, n: int) -> np.ndarray:
+        """Each region row's largest coefficient (the rows' scale), kept per region name."""
+        key = None if region.name is None else (id(region.name[0]), region.name[1], n)
+        got = cls._norms.get(key) if key is not None else None
+        if got is not None and got[0] is region.name[0]:
+            return got[1]
+        G = np.array([gu for gu, *_ in region.rows], dtype=float).reshape(len(region.rows), n)
+        norm = np.abs(G).max(axis=1)
+        if key is not None:
+            if len(cls._norms) > 64:
+                cls._norms.clear()
+            cls._norms[key] = (region.name[0], norm)
+        return norm
 
     @classmethod
     def of(cls, region: _Region, n: int, cost, abs_rows) -> _PlanLP:

@@ -182,3 +182,24 @@ def test_a_disjunction_of_undecided_parts_is_proved_through_one_option_only():
                   horizon=1)
     assert certify_linear(two, [[Q(0)]]) is None
     assert certify(two, [[Q(0)]])[0]
+
+
+def test_the_kept_box_minimum_is_the_box_minimum():
+    """``_Window.box_min`` (the free disturbances' part kept across windows) against
+    ``_box_min`` over the window's box in its current units, on windows with fixed steps."""
+    import numpy as np
+
+    from synth.linear import _box_min, _Window
+
+    rng = random.Random(13)
+    for _ in range(60):
+        problem, controls, _ = _random_problem(rng)
+        H = problem.horizon
+        points = [Q(rng.randint(-4, 0), 4) for t in range(H)]  # inside d's set [-1, 0..1]
+        fixed = {("d", t): Box(points[t], points[t]) for t in range(H) if rng.random() < 0.4}
+        problem = problem.replace(step_bounds=fixed)
+        win = _Window.of(problem)
+        for _ in range(3):
+            win.plan([Q(rng.randint(-4, 4), 2 ** rng.randint(0, 6)) for _ in range(H)])
+            g = np.array([rng.randint(-5, 5) for _ in range(H)], dtype=object)
+            assert win.box_min(g) == _box_min(g, win.lo_i, win.hi_i)
