@@ -499,7 +499,7 @@ def _cut_in_range(sc, summary: dict) -> bool:
     if sc.cut_in_time < 0 or not isinstance(seed, int) or isinstance(cut, bool) or \
             not isinstance(cut, int):
         return False
-    start = sc.world(seed).cut_in.time  # the lane change starts at the first k T >= start
+    start = sc.world_config(seed).cut_in.time  # the lane change starts at the first k T >= start
     return cut > math.ceil(start * sc.policy_frequency - 1e-9)
 
 

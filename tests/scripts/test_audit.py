@@ -845,3 +845,19 @@ def test_any_recorded_state_moved_beyond_the_tolerance_contradicts_the_model(rec
     untouched = AuditReport()
     _transitions(untouched, sc, traj, summary)
     assert untouched.ok
+
+
+def test_the_cut_in_step_is_checked_against_the_seeds_lane_change():
+    """``_cut_in_range`` reads the seed's world (it called the settings object before):
+    a recorded cut-in after the drawn lane-change start passes, one before it does not."""
+    import math
+
+    from scenarios.library import get_scenario
+    from scripts.audit import _cut_in_range
+
+    sc = get_scenario("cut-in")
+    start = sc.world_config(0).cut_in.time
+    first = math.ceil(start * sc.policy_frequency - 1e-9)
+    assert _cut_in_range(sc, {"cut_in_step": first + 1, "seed": 0})
+    assert not _cut_in_range(sc, {"cut_in_step": first, "seed": 0})
+    assert not _cut_in_range(get_scenario("follow"), {"cut_in_step": first + 1, "seed": 0})
