@@ -249,6 +249,7 @@ class RecedingHorizon:
         except synth.SolverTimeout as exc:
             return f"nearly vacuous? the assumption's width check timed out ({exc})"
         if ok:
+            step.admits = True  # a ball is admitted: the assumption is satisfiable
             return None
         return (f"nearly vacuous: the assumption admits no ball of disturbances of radius "
                 f"{r:g} given the past (RHCConfig.assume_width)")

@@ -81,21 +81,23 @@ _SELECT_TOL = 1e-7  # relative slack of a warm start's rows in floats (robust_pl
 _PLAN_MARGIN = 1e-8  # relative margin of the optimal plan's rows (robust_plan)
 
 
-def certify_linear(problem, controls: Any, assumption: Formula | None = None
-                   ) -> tuple[bool, bool | None] | None:
+def certify_linear(problem, controls: Any, assumption: Formula | None = None, *,
+                   satisfiable: bool = False) -> tuple[bool, bool | None] | None:
     """An exact certificate of a plan, like :func:`synth.exact.certify`, without Z3:
     ``(True, satisfiable)`` when ``controls`` (H rows of n_u exact numbers, in U) provably
     win ``problem.formula`` at ``t = 0`` against every disturbance sequence in ``W`` and --
     with an ``assumption`` -- some sequence provably meets it (``satisfiable`` True; ``None``
     without an assumption). ``None`` when the formula is outside the linear fragment or no
-    proof was found (ask :func:`synth.exact.certify`). Never ``False``."""
+    proof was found (ask :func:`synth.exact.certify`). Never ``False``. ``satisfiable``:
+    the caller has already shown exactly that ``assumption`` (which reads no input) is
+    satisfiable in ``W`` -- the loop's width check does -- so no witness is sought."""
     win = _Window.of(problem)
     if win is None:
         return None
     u = [Fraction(v) for row in controls for v in row]
     if len(u) != win.lin.H * win.lin.n_u or not _inputs_in_sets(problem, u):
         return None
-    return win.certify(win.plan(u), assumption)
+    return win.certify(win.plan(u), assumption, satisfiable)
 
 
 def certify_linear_affine(problem, v: Any, K: Any, assumption: Formula | None = None
@@ -374,7 +376,8 @@ class _Window:
 
     # the check -----------------------------------------------------------------------
 
-    def certify(self, c: _Controls, assumption) -> tuple[bool, bool | None] | None:
+    def certify(self, c: _Controls, assumption, satisfiable: bool = False
+                ) -> tuple[bool, bool | None] | None:
         phi = self.problem.formula
         lhs, rhs = (phi.lhs, phi.rhs) if isinstance(phi, Implies) else (BoolConst(True), phi)
         # the plan search's prover when it has one: its rows are the assumption's, which
@@ -394,6 +397,8 @@ class _Window:
             return None
         if assumption is None:
             return True, None
+        if satisfiable:
+            return True, True
         return (True, True) if self.witness(assumption, c, prover, lhs) else None
 
     def linearize(self, phi: Formula, c: _Controls, t: int = 0):

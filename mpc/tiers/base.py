@@ -109,6 +109,9 @@ class Step:
     failures: list[Failed] = field(default_factory=list)
     hints_refuted: bool = False  # the open-loop solver refuted every hint (shifted included)
     model: dict | None = None  # the label of the window's model (mpc.models), when per window
+    #: the assumption was shown to admit a ball of disturbances inside W (``RecedingHorizon.
+    #: _narrow``, exact): it is satisfiable, whatever the controls (it reads none)
+    admits: bool = False
 
     @property
     def system(self):
@@ -145,7 +148,8 @@ class Step:
         rows = [u0, *rows[1:]]
         controls = self.full(rows)
         try:  # the linear fragment's exact proof first (ms), Z3 where it has none
-            ok, sat = certify_linear(self.problem, controls, self.assumption) or \
+            ok, sat = certify_linear(self.problem, controls, self.assumption,
+                                     satisfiable=self.admits) or \
                 exact_certify(self.problem, controls, self.assumption,
                               timeout_s=self.verify_timeout)
         except synth.SolverTimeout as exc:
