@@ -866,7 +866,9 @@ class _LastBasis:
 
 
 class _Linearize(FormulaVisitor):
-    """The walker of :meth:`_Window.linearize`: each node at a step, with the controls fixed."""
+    """The walker of :meth:`_Window.linearize` at ``t != 0`` (at ``t = 0`` the compiled
+    formula's walk, :meth:`synth.compiled.Compiled.linearize`, which it is tested against):
+    each node at a step, with the controls fixed."""
 
     __slots__ = ("win", "c")
 
@@ -1260,7 +1262,9 @@ def _objective_parts(system, H: int, obj):
 
 class _Select(FormulaVisitor):
     """The rows of :class:`_Region` for one formula at a step, or ``None`` when it is not
-    provably true at the warm start."""
+    provably true at the warm start: the node-by-node walk that
+    :meth:`synth.compiled.Compiled.select` replaces in the plan search, kept as its
+    reference (``tests/synth/test_compiled.py``)."""
 
     __slots__ = ("win", "u0", "x0", "prover", "chose")
 
