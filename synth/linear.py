@@ -60,6 +60,7 @@ def forget() -> None:
     _BOX_PARTS.clear()
     _Blocks.cache.clear()
     _PlanLP.cache.clear()
+    _PlanLP._norms.clear()
     _LPData._parts.clear()
 
 # the gains asked of each worst-case LP matrix (_LPData.key), kept across windows: the next
@@ -1127,8 +1128,7 @@ class _PlanLP:
         h.addVars(n, np.zeros(n), np.zeros(n))  # the bounds are set by each call
         if region.rows:
             G = np.array([gu for gu, *_ in region.rows], dtype=float).reshape(len(region.rows), n)
-            norm = np.abs(G).max(axis=1)
-            _add_rows(h, G / norm[:, None], np.zeros(len(G)))
+            _add_rows(h, G / self.norms(region, n)[:, None], np.zeros(len(G)))
         if abs_rows:
             m = len(abs_rows)
             h.addVars(m, np.zeros(m), np.full(m, highspy.kHighsInf))
