@@ -31,6 +31,7 @@ exact unrolling, :meth:`synth.systems.LinearSystem.affine`).
 
 from __future__ import annotations
 
+import itertools
 import math
 from fractions import Fraction
 from typing import Any
@@ -58,6 +59,7 @@ def forget() -> None:
     _REDUCED.clear()
     _BASES.clear()
     _BOX_PARTS.clear()
+    _LAYOUTS.clear()
     _Blocks.cache.clear()
     _PlanLP.cache.clear()
     _PlanLP._norms.clear()
@@ -66,8 +68,10 @@ def forget() -> None:
 # the gains asked of each worst-case LP matrix (_LPData.key), kept across windows: the next
 # loop step asks the same ones of the same matrix with other constants (_Prover._batch)
 _GAINS: dict[tuple, dict[tuple, None]] = {}
-# a gain's box minimum over the free disturbances (real units), by (id(gain), layout)
+# a gain's box minimum over the free disturbances (real units), by (id(gain), layout number)
 _BOX_PARTS: dict[tuple, tuple] = {}
+_LAYOUTS: dict[tuple, int] = {}  # a window's free steps and their box -> its number
+_LAYOUT_NUMBERS = itertools.count()
 # a gain's single LP's optimal basis, by (matrix key, gain): the block LP's first basis
 _BASES: dict[tuple, tuple[list, list]] = {}
 # a gain reduced by multipliers of the assumption rows (_Prover._reduced), kept across windows
@@ -358,9 +362,15 @@ class _Window:
         if self._lay is None:
             free = tuple(j for j in range(len(self.lo)) if self.lo[j] != self.hi[j])
             fixed = [j for j in range(len(self.lo)) if self.lo[j] == self.hi[j]]
-            # the key names the free steps' box too (its values enter the kept part)
-            self._lay = ((free, tuple(self.lo[j] for j in free), tuple(self.hi[j] for j in free)),
-                         free, fixed)
+            # the key names the free steps' box too (its values enter the kept part), as a
+            # small number: hashed once per window, not at every lookup
+            box = (free, tuple(self.lo[j] for j in free), tuple(self.hi[j] for j in free))
+            if len(_LAYOUTS) > 1024:
+                _LAYOUTS.clear()
+            number = _LAYOUTS.get(box)
+            if number is None:  # never reused: a window keeps its number past a clear
+                number = _LAYOUTS[box] = next(_LAYOUT_NUMBERS)
+            self._lay = (number, free, fixed)
         return self._lay
 
     def row(self, c: _Controls, inst) -> tuple[np.ndarray, int]:
