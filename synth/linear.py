@@ -31,6 +31,7 @@ exact unrolling, :meth:`synth.systems.LinearSystem.affine`).
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from fractions import Fraction
@@ -601,7 +602,9 @@ class _Prover:
         return self._lpdata
 
     @staticmethod
+    @functools.lru_cache(maxsize=8192)
     def _norm(key) -> int:
+        """A gain's largest coefficient (its LP's cost scale)."""
         return max(abs(x) for x in key) or 1
 
     def _result(self, d: _LPData, key, val: float, y: np.ndarray):
@@ -741,7 +744,7 @@ class _LPData:
         return R[:, self.fixed], norm, A
 
     def cost(self, key) -> np.ndarray:
-        norm_g = max(abs(x) for x in key) or 1
+        norm_g = _Prover._norm(key)
         return np.array([x / norm_g for x in key], dtype=float)
 
     def full(self, w_free: np.ndarray) -> np.ndarray:
