@@ -971,10 +971,11 @@ def _proves_all(prover: _Prover, items) -> bool:
 
 
 def _inputs_in_sets(problem, u: list[Fraction]) -> bool:
-    n_u = problem.system.n_u
+    """Each exact input in its step's set (the sets' own exact membership)."""
+    n_u, names = problem.system.n_u, problem.system.inputs
     for idx, val in enumerate(u):
         t, i = divmod(idx, n_u)
-        if not problem.set_at(problem.system.inputs[i], t).contains(val):
+        if not problem.set_at(names[i], t)._contains(val):
             return False
     return True
 
