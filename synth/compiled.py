@@ -95,6 +95,12 @@ class Compiled:
         self.GUi = np.array([inst[1] for inst in self._insts], dtype=object).reshape(L, n_u)
         self.Ci = np.array([inst[3] for inst in self._insts], dtype=object)
         self.u_rows = np.flatnonzero([any(inst[1]) for inst in self._insts])  # read an input
+        # those leaves grouped by how many leading inputs they read (a state at time t reads
+        # the inputs before t): one product per group over its leading inputs only
+        span = {int(r): 1 + int(np.flatnonzero(self.GUi[r])[-1]) for r in self.u_rows}
+        self.u_groups = [(rows, k, self.GUi[np.ix_(rows, np.arange(k))])
+                         for k in sorted(set(span.values()))
+                         for rows in [np.array([r for r in self.u_rows if span[int(r)] == k])]]
         #: no instance reads an input and every one was compiled (the worst-case bound of an
         #: assumption row must not depend on the plan)
         self.free_of_u = not self.outside and not any(any(inst[1]) for inst in self._insts)
@@ -176,11 +182,10 @@ class Compiled:
         ``(g, f, strict)`` and :class:`Alternatives`, or ``None``: the walker's answer."""
         if c.K is None:  # a plan: f = gx . x0 + gu . u + c V, g = gw (exact integers)
             f = (self.GXi.dot(win.x0_i) if self.GXi.shape[1] else 0) + self.Ci * win.V
-            if len(self.u_rows) == self.size:
-                f = f + self.GUi.dot(c.u)
-            elif len(self.u_rows):  # only the leaves that read an input (none: an assumption)
+            if len(self.u_rows):  # only the leaves that read an input (none: an assumption)
                 f = np.array(np.broadcast_to(f, (self.size,)), dtype=object)
-                f[self.u_rows] += self.GUi[self.u_rows].dot(c.u)
+                for rows, k, G in self.u_groups:  # each leaf over the inputs before its time
+                    f[rows] += G.dot(c.u[:k])
             values = [int(v) for v in np.broadcast_to(f, (self.size,))]
             leaf = self._plan_leaf(values)
         else:
