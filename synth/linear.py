@@ -469,6 +469,7 @@ class _Prover:
         self.bounds: dict[tuple, Fraction] = {}
         self.tightened: set[tuple] = set()
         self.lps: dict[tuple, tuple[float, list] | None] = {}
+        self.floats: dict[int, tuple] = {}  # id(gain) -> (gain, float_bound)
 
     def proves(self, g, f, strict: bool) -> bool:
         """``g . w_V + f >= 0`` (``> 0``) for every ``w`` in the box and the assumption rows,
@@ -553,11 +554,15 @@ class _Prover:
 
     def float_bound(self, g) -> float:
         """``min g . w`` (real units) over the box and the assumption rows, as HiGHS's LP
-        finds it in floats (a candidate's number, never a proof)."""
+        finds it in floats (a candidate's number, never a proof). Kept per gain object for
+        the window (its hints and rounds ask the same gains)."""
+        memo = self.floats.get(id(g))
+        if memo is not None and memo[0] is g:
+            return memo[1]
         got = self._lp(g, duals=False)
-        if got is None:
-            return float(_box_min(g, self.lo0, self.hi0)) / float(self.V0)
-        return got[0]
+        val = float(_box_min(g, self.lo0, self.hi0)) / float(self.V0) if got is None else got[0]
+        self.floats[id(g)] = (g, val)
+        return val
 
     def _lp(self, g, duals: bool = True) -> tuple[float, list[tuple[int, float]]] | None:
         """The float LP ``min g . w`` over the box and the rows: its value (real units) and
