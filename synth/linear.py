@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from .compiled import Alternatives, Compiled, plain
+from .compiled import Alternatives, Compiled, _any, plain
 from .stl import Always, And, BoolConst, Eventually, Formula, Implies, Not, Or, Pred
 from .systems import Box, Choices
 from .visitor import FormulaVisitor
@@ -947,20 +947,6 @@ def _all(parts):
         if got is not True:
             rows.extend(got)
     return rows if rows else True
-
-
-def _any(parts):
-    """A disjunction of linearized parts: decided, one undecided part, or several as one
-    :class:`~synth.compiled.Alternatives`."""
-    undecided: list = []
-    for got in parts:
-        if got is True or got is None:
-            return got
-        if got is not False:
-            undecided.append(got)
-    if not undecided:
-        return False
-    return undecided[0] if len(undecided) == 1 else [Alternatives(undecided)]
 
 
 def _proves_all(prover: _Prover, items) -> bool:
