@@ -103,7 +103,7 @@ class Compiled:
                          for rows in [np.array([r for r in self.u_rows if span[int(r)] == k])]]
         #: no instance reads an input and every one was compiled (the worst-case bound of an
         #: assumption row must not depend on the plan)
-        self.free_of_u = not self.outside and not any(any(inst[1]) for inst in self._insts)
+        self.free_of_u = not self.outside and not len(self.u_rows)
 
     # ------------------------------------------------------------------ compile
 
