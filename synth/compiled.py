@@ -160,10 +160,11 @@ class Compiled:
     # ------------------------------------------------------------------ the selection
 
     def select(self, x0: np.ndarray, u0: np.ndarray, bound, tol: float):
-        """The region rows of :class:`synth.linear._Select` at the warm start ``u0`` from the
-        start state ``x0`` (floats), ``bound(g)`` the float worst case of gain ``g``
-        (asked lazily, in the walker's order): ``(rows, chose, leaves)`` (the leaves whose
-        rows they are, the region's name across steps) or ``(None, chose, ())``."""
+        """The plan search's region rows (:class:`synth.linear._Region`) at the warm start
+        ``u0`` from the start state ``x0`` (floats), ``bound(g)`` the float worst case of gain
+        ``g`` (asked lazily, in the node-by-node walker's order): ``(rows, chose, leaves)``
+        (the leaves whose rows they are, the region's name across steps) or ``(None, chose,
+        ())``."""
         fixed = (self.GXf @ x0 if self.GXf.shape[1] else np.zeros(self.size)) + self.Cf
         at_u0 = self.GUf @ u0 if self.GUf.shape[1] else np.zeros(self.size)
         sel = _Selection(self, fixed.tolist(), at_u0.tolist(), bound, tol)
@@ -257,7 +258,8 @@ class _Selection:
 
 
 def _linearize(node, leaf) -> Any:
-    """The linearization walk over the tree (``_Linearize``'s cases)."""
+    """The linearization walk over the tree (the node-by-node walker's cases,
+    ``tests/synth/test_compiled.py``)."""
     kind, arg = node
     if kind == LEAF:
         return leaf(arg)

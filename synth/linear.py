@@ -39,10 +39,9 @@ from typing import Any
 
 import numpy as np
 
-from .compiled import Alternatives, Compiled, _any, plain
-from .stl import Always, And, BoolConst, Eventually, Formula, Implies, Not, Or, Pred
+from .compiled import Alternatives, Compiled, plain
+from .stl import Always, And, BoolConst, Formula, Implies, Not, Pred
 from .systems import Box, Choices
-from .visitor import FormulaVisitor
 
 __all__ = ["certify_linear", "certify_linear_affine", "forget", "robust_affine", "robust_plan"]
 
@@ -63,7 +62,6 @@ def forget() -> None:
     _LAYOUTS.clear()
     _Blocks.cache.clear()
     _PlanLP.cache.clear()
-    _PlanLP._norms.clear()
     _LPData._parts.clear()
 
 # the gains asked of each worst-case LP matrix (_LPData.key), kept across windows: the next
@@ -413,14 +411,13 @@ class _Window:
             return True, True
         return (True, True) if self.witness(assumption, c, prover, lhs) else None
 
-    def linearize(self, phi: Formula, c: _Controls, t: int = 0):
-        """``phi`` at ``t`` with the controls fixed: a decided truth value, a conjunction of
+    def linearize(self, phi: Formula, c: _Controls):
+        """``phi`` at ``t = 0`` with the controls fixed (the formula's instances and
+        structure compiled once, :mod:`synth.compiled`): a decided truth value, a conjunction of
         rows ``(g, f, strict)`` (``g . w_V + f >= 0``, ``> 0`` when strict) and of
         :class:`~synth.compiled.Alternatives` (two or more undecided disjuncts), or
         ``None`` outside the fragment (``U``, a read outside the run)."""
-        if t == 0:  # the formula's instances and structure compiled once (synth.compiled)
-            return Compiled.of(self.lin, phi).linearize(self, c)
-        return _Linearize(self, c).visit(phi, t)
+        return Compiled.of(self.lin, phi).linearize(self, c)
 
     def witness(self, assumption: Formula, c: _Controls, prover: _Prover,
                 lhs: Formula | None = None) -> bool:
@@ -884,51 +881,6 @@ class _LastBasis:
         return W
 
 
-class _Linearize(FormulaVisitor):
-    """The walker of :meth:`_Window.linearize` at ``t != 0`` (at ``t = 0`` the compiled
-    formula's walk, :meth:`synth.compiled.Compiled.linearize`, which it is tested against):
-    each node at a step, with the controls fixed."""
-
-    __slots__ = ("win", "c")
-
-    def __init__(self, win: _Window, c: _Controls):
-        self.win, self.c = win, c
-
-    def visit_pred(self, phi: Pred, t: int):
-        inst = self.win.lin.instance(phi, t)
-        if inst is None:
-            return None
-        g, f = self.win.row(self.c, inst)
-        return _holds(f, inst[4]) if not any(g) else [(g, f, inst[4])]
-
-    def visit_bool_const(self, phi: BoolConst, t: int):
-        return phi.value
-
-    def visit_not(self, phi: Not, t: int):
-        if isinstance(phi.arg, Pred):
-            return self.visit(self.win.lin.negated(phi.arg), t)
-        got = self.visit(phi.arg, t)
-        return (not got) if isinstance(got, bool) else None
-
-    def visit_and(self, phi: And, t: int):
-        return _all(self.visit(f, t) for f in phi.args)
-
-    def visit_or(self, phi: Or, t: int):
-        return _any(self.visit(f, t) for f in phi.args)
-
-    def visit_implies(self, phi: Implies, t: int):
-        return _any(self.visit(f, t) for f in (Not(phi.lhs), phi.rhs))
-
-    def visit_always(self, phi: Always, t: int):
-        return _all(self.visit(phi.arg, t + s) for s in range(phi.a, phi.b + 1))
-
-    def visit_eventually(self, phi: Eventually, t: int):
-        return _any(self.visit(phi.arg, t + s) for s in range(phi.a, phi.b + 1))
-
-    def visit_formula(self, phi: Formula, t: int):
-        return None  # Until, and anything else: outside the fragment
-
-
 def _box_min(g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> int:
     """``min over lo <= w <= hi`` of ``g . w``, exactly (integers)."""
     return int(np.sum(np.where(g > 0, g * lo, g * hi))) if len(g) else 0
@@ -936,17 +888,6 @@ def _box_min(g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> int:
 
 def _holds(value, strict: bool) -> bool:
     return value > 0 if strict else value >= 0
-
-
-def _all(parts):
-    """A conjunction of linearized parts."""
-    rows: list = []
-    for got in parts:
-        if got is None or got is False:
-            return got
-        if got is not True:
-            rows.extend(got)
-    return rows if rows else True
 
 
 def _proves_all(prover: _Prover, items) -> bool:
@@ -1086,12 +1027,13 @@ class _Region:
         lo = np.array([float(s.lo) for s in sets])
         hi = np.array([float(s.hi) for s in sets])
         cost, abs_rows = objective
+        lp = _PlanLP.of(self, n, cost, abs_rows)
         lower = []
         if self.rows:
             rhs = np.array([r for _, r, _, _ in self.rows], dtype=float)
             strict = np.array([st for _, _, st, _ in self.rows], dtype=bool)
             slack = np.array([sl for *_, sl in self.rows], dtype=float)
-            norm = _PlanLP.norms(self, n)  # rows that read no input are not kept (_Select)
+            norm = lp.norm  # each row's largest coefficient (rows reading no input are not kept)
             # a margin against float misses (a plan that still misses fails the exact
             # check), never more than the warm start's slack: the warm start stays feasible
             margin = np.minimum(_PLAN_MARGIN * (1 + np.abs(rhs / norm)) * np.where(strict, 2, 1),
@@ -1100,7 +1042,6 @@ class _Region:
         if abs_rows:  # t_r >= |a_r . u + b_r|:  t_r - a_r.u >= b_r,  t_r + a_r.u >= -b_r
             b = np.array([bb for _, _, bb in abs_rows], dtype=float)
             lower.append(np.ravel(np.column_stack([b, -b])))
-        lp = _PlanLP.of(self, n, cost, abs_rows)
         h = lp.h
         h.changeColsBounds(n, np.arange(n, dtype=np.int32), lo, hi)
         if lower:
@@ -1131,9 +1072,11 @@ class _PlanLP:
         h = self.h = highspy.Highs()
         h.setOptionValue("output_flag", False)
         h.addVars(n, np.zeros(n), np.zeros(n))  # the bounds are set by each call
+        self.norm = np.zeros(0)  # each region row's largest coefficient (the rows' scale)
         if region.rows:
             G = np.array([gu for gu, *_ in region.rows], dtype=float).reshape(len(region.rows), n)
-            _add_rows(h, G / self.norms(region, n)[:, None], np.zeros(len(G)))
+            self.norm = np.abs(G).max(axis=1)
+            _add_rows(h, G / self.norm[:, None], np.zeros(len(G)))
         if abs_rows:
             m = len(abs_rows)
             h.addVars(m, np.zeros(m), np.full(m, highspy.kHighsInf))
@@ -1144,23 +1087,6 @@ class _PlanLP:
             M[np.arange(2 * m), n + np.repeat(np.arange(m), 2)] = 1.0
             _add_rows(h, M, np.zeros(2 * m))
         h.changeColsCost(len(cost), np.arange(len(cost), dtype=np.int32), cost)
-
-    _norms: dict[tuple, tuple] = {}  # the region rows' largest coefficients, per name
-
-    @classmethod
-    def norms(cls, region: _Region, n: int) -> np.ndarray:
-        """Each region row's largest coefficient (the rows' scale), kept per region name."""
-        key = None if region.name is None else (id(region.name[0]), region.name[1], n)
-        got = cls._norms.get(key) if key is not None else None
-        if got is not None and got[0] is region.name[0]:
-            return got[1]
-        G = np.array([gu for gu, *_ in region.rows], dtype=float).reshape(len(region.rows), n)
-        norm = np.abs(G).max(axis=1)
-        if key is not None:
-            if len(cls._norms) > 64:
-                cls._norms.clear()
-            cls._norms[key] = (region.name[0], norm)
-        return norm
 
     @classmethod
     def of(cls, region: _Region, n: int, cost, abs_rows) -> _PlanLP:
@@ -1263,80 +1189,6 @@ def _objective_parts(system, H: int, obj):
         _OBJ_PARTS.clear()
     got = _OBJ_PARTS[key] = (cost, weights, Au, Bx, Bw, b0)
     return got
-
-
-class _Select(FormulaVisitor):
-    """The rows of :class:`_Region` for one formula at a step, or ``None`` when it is not
-    provably true at the warm start: the node-by-node walk that
-    :meth:`synth.compiled.Compiled.select` replaces in the plan search, kept as its
-    reference (``tests/synth/test_compiled.py``)."""
-
-    __slots__ = ("win", "u0", "x0", "prover", "chose")
-
-    def __init__(self, win: _Window, u0, prover: _Prover):
-        self.win, self.prover = win, prover
-        self.chose = False  # a disjunct after the first was chosen somewhere
-        self.u0 = np.array([float(v) for v in u0])
-        self.x0 = np.array([float(v) for v in win.x0])
-
-    def visit_pred(self, phi: Pred, t: int):
-        lin = self.win.lin
-        inst = lin.instance(phi, t)
-        if inst is None:
-            return None
-        gw, strict = inst[2], inst[4]
-        gx, gu, c, n = lin.instance_float(phi, t)
-        fixed = (gx @ self.x0 if len(gx) else 0.0) + c
-        m = self.prover.float_bound(gw) / n if any(gw) else 0.0
-        # gu . u + fixed + m >= 0 (> 0) wins the instance against every w (in floats: a
-        # warm start within _SELECT_TOL of a row still selects it; the plan is certified)
-        rhs = -(fixed + m)
-        at_u0 = gu @ self.u0 if len(gu) else 0.0
-        slack = at_u0 - rhs
-        if slack < -_SELECT_TOL * (1.0 + abs(rhs)):
-            return None
-        return [(gu, rhs, strict, max(slack, 0.0))] if gu.any() else []
-
-    def visit_bool_const(self, phi: BoolConst, t: int):
-        return [] if phi.value else None
-
-    def visit_not(self, phi: Not, t: int):
-        return self.visit(self.win.lin.negated(phi.arg), t) if isinstance(phi.arg, Pred) \
-            else None
-
-    def visit_and(self, phi: And, t: int):
-        return self._all(self.visit(f, t) for f in phi.args)
-
-    def visit_always(self, phi: Always, t: int):
-        return self._all(self.visit(phi.arg, t + s) for s in range(phi.a, phi.b + 1))
-
-    def visit_or(self, phi: Or, t: int):
-        return self._first(self.visit(f, t) for f in phi.args)
-
-    def visit_implies(self, phi: Implies, t: int):
-        return self._first(self.visit(f, t) for f in (phi.rhs, Not(phi.lhs)))
-
-    def visit_eventually(self, phi: Eventually, t: int):
-        return self._first(self.visit(phi.arg, t + s) for s in range(phi.a, phi.b + 1))
-
-    def visit_formula(self, phi: Formula, t: int):
-        return None
-
-    @staticmethod
-    def _all(parts):
-        rows: list = []
-        for got in parts:
-            if got is None:
-                return None
-            rows.extend(got)
-        return rows
-
-    def _first(self, parts):
-        for i, got in enumerate(parts):
-            if got is not None:
-                self.chose |= i > 0  # at the optimum an earlier disjunct may hold instead
-                return got
-        return None
 
 
 # --------------------------------------------------------------------------- optimal strategies

@@ -1,6 +1,6 @@
 """synth.compiled (a window formula compiled once into leaf arrays and a tree) against the
-walkers it replaces in the loop's hot path: ``synth.linear._Linearize`` (the exact
-certificate's linearization) and ``synth.linear._Select`` (the plan search's region).
+walkers it replaced in the loop's hot path, kept here as the oracles: ``_Linearize`` (the
+exact certificate's linearization) and ``_Select`` (the plan search's region).
 
 Oracle: the walkers themselves, visiting the formula node by node on the same window. On
 random formulas over every node type (nested conjunctions, disjunctions, implications with
@@ -19,13 +19,149 @@ from fractions import Fraction
 import numpy as np
 
 import synth
-from synth.compiled import Alternatives, Compiled
-from synth.linear import _SELECT_TOL, _box_min, _Linearize, _Select, _Window
+from synth.compiled import Alternatives, Compiled, _any, _holds
+from synth.linear import _SELECT_TOL, _box_min, _Window
 from synth.problem import Problem
-from synth.stl import Always, And, BoolConst, Eventually, Implies, Not, Or, Until
+from synth.stl import Always, And, BoolConst, Eventually, Formula, Implies, Not, Or, Pred, Until
 from synth.systems import Box, LinearSystem
+from synth.visitor import FormulaVisitor
 
 Q = Fraction
+
+
+# --------------------------------------------------------------------------- the oracles
+
+class _Linearize(FormulaVisitor):
+    """The node-by-node walk ``synth.linear`` used before the compiled formula (the
+    reference of ``Compiled.linearize``): each node at a step, with the controls fixed."""
+
+    __slots__ = ("win", "c")
+
+    def __init__(self, win: _Window, c):
+        self.win, self.c = win, c
+
+    def visit_pred(self, phi: Pred, t: int):
+        inst = self.win.lin.instance(phi, t)
+        if inst is None:
+            return None
+        g, f = self.win.row(self.c, inst)
+        return _holds(f, inst[4]) if not any(g) else [(g, f, inst[4])]
+
+    def visit_bool_const(self, phi: BoolConst, t: int):
+        return phi.value
+
+    def visit_not(self, phi: Not, t: int):
+        if isinstance(phi.arg, Pred):
+            return self.visit(self.win.lin.negated(phi.arg), t)
+        got = self.visit(phi.arg, t)
+        return (not got) if isinstance(got, bool) else None
+
+    def visit_and(self, phi: And, t: int):
+        return _all(self.visit(f, t) for f in phi.args)
+
+    def visit_or(self, phi: Or, t: int):
+        return _any(self.visit(f, t) for f in phi.args)
+
+    def visit_implies(self, phi: Implies, t: int):
+        return _any(self.visit(f, t) for f in (Not(phi.lhs), phi.rhs))
+
+    def visit_always(self, phi: Always, t: int):
+        return _all(self.visit(phi.arg, t + s) for s in range(phi.a, phi.b + 1))
+
+    def visit_eventually(self, phi: Eventually, t: int):
+        return _any(self.visit(phi.arg, t + s) for s in range(phi.a, phi.b + 1))
+
+    def visit_formula(self, phi: Formula, t: int):
+        return None  # Until, and anything else: outside the fragment
+
+
+
+def _all(parts):
+    """A conjunction of linearized parts (the walker's)."""
+    rows: list = []
+    for got in parts:
+        if got is None or got is False:
+            return got
+        if got is not True:
+            rows.extend(got)
+    return rows if rows else True
+
+
+
+class _Select(FormulaVisitor):
+    """The rows of :class:`_Region` for one formula at a step, or ``None`` when it is not
+    provably true at the warm start: the node-by-node walk the plan search used before the
+    compiled formula (the reference of ``Compiled.select``)."""
+
+    __slots__ = ("win", "u0", "x0", "prover", "chose")
+
+    def __init__(self, win: _Window, u0, prover):
+        self.win, self.prover = win, prover
+        self.chose = False  # a disjunct after the first was chosen somewhere
+        self.u0 = np.array([float(v) for v in u0])
+        self.x0 = np.array([float(v) for v in win.x0])
+
+    def visit_pred(self, phi: Pred, t: int):
+        lin = self.win.lin
+        inst = lin.instance(phi, t)
+        if inst is None:
+            return None
+        gw, strict = inst[2], inst[4]
+        gx, gu, c, n = lin.instance_float(phi, t)
+        fixed = (gx @ self.x0 if len(gx) else 0.0) + c
+        m = self.prover.float_bound(gw) / n if any(gw) else 0.0
+        # gu . u + fixed + m >= 0 (> 0) wins the instance against every w (in floats: a
+        # warm start within _SELECT_TOL of a row still selects it; the plan is certified)
+        rhs = -(fixed + m)
+        at_u0 = gu @ self.u0 if len(gu) else 0.0
+        slack = at_u0 - rhs
+        if slack < -_SELECT_TOL * (1.0 + abs(rhs)):
+            return None
+        return [(gu, rhs, strict, max(slack, 0.0))] if gu.any() else []
+
+    def visit_bool_const(self, phi: BoolConst, t: int):
+        return [] if phi.value else None
+
+    def visit_not(self, phi: Not, t: int):
+        return self.visit(self.win.lin.negated(phi.arg), t) if isinstance(phi.arg, Pred) \
+            else None
+
+    def visit_and(self, phi: And, t: int):
+        return self._all(self.visit(f, t) for f in phi.args)
+
+    def visit_always(self, phi: Always, t: int):
+        return self._all(self.visit(phi.arg, t + s) for s in range(phi.a, phi.b + 1))
+
+    def visit_or(self, phi: Or, t: int):
+        return self._first(self.visit(f, t) for f in phi.args)
+
+    def visit_implies(self, phi: Implies, t: int):
+        return self._first(self.visit(f, t) for f in (phi.rhs, Not(phi.lhs)))
+
+    def visit_eventually(self, phi: Eventually, t: int):
+        return self._first(self.visit(phi.arg, t + s) for s in range(phi.a, phi.b + 1))
+
+    def visit_formula(self, phi: Formula, t: int):
+        return None
+
+    @staticmethod
+    def _all(parts):
+        rows: list = []
+        for got in parts:
+            if got is None:
+                return None
+            rows.extend(got)
+        return rows
+
+    def _first(self, parts):
+        for i, got in enumerate(parts):
+            if got is not None:
+                self.chose |= i > 0  # at the optimum an earlier disjunct may hold instead
+                return got
+        return None
+
+
+# --------------------------------------------------------------------------- the tests
 
 
 def _system(rng: random.Random) -> LinearSystem:
