@@ -1263,23 +1263,26 @@ class _AffineLP:
     disturbance -- shared by the rows whose ``g_j`` is the same up to sign when no
     assumption row needs multipliers -- the multipliers ``y``, the objective's ``t``)."""
 
-    _last: dict = {}  # (id(system), H) -> the last LP: its matrix and its solver, reused
+    #: (id(system), H) -> the last LPs built, at most one without assumption multipliers and
+    #: one with: their matrices and solvers, reused
+    _last: dict = {}
 
     @classmethod
     def of(cls, problem, eps: float, slack: float) -> _AffineLP | None:
-        """The LP of ``problem``: the last one built for the same system and horizon when
-        only the data differ (``x0``, the fixed inputs and disturbances: a receding-horizon
-        window once its past has its full length), with its row bounds updated and HiGHS
-        warm-started from its last basis; else a new one."""
+        """The LP of ``problem``: one built for the same system and horizon when only the
+        data differ (``x0``, the fixed inputs and disturbances: a receding-horizon window
+        once its past has its full length), with its row bounds and multiplier coefficients
+        updated and HiGHS warm-started from its last basis; else a new one."""
         key = (id(problem.system), problem.horizon)
-        old = cls._last.get(key)
-        if old is not None and old.same_structure(problem, eps, slack) and old.update(problem):
-            return old
+        kept = cls._last.get(key, [])
+        for old in kept:
+            if old.same_structure(problem, eps, slack) and old.update(problem):
+                return old
         lp = cls.build(problem, eps, slack)
         if len(cls._last) > 8:
             cls._last.clear()
-        if lp is not None and lp.cacheable:
-            cls._last[key] = lp
+        if lp is not None:
+            cls._last[key] = [o for o in kept if o.multiplied != lp.multiplied][:1] + [lp]
         return lp
 
     def same_structure(self, problem, eps: float, slack: float) -> bool:
@@ -1338,7 +1341,8 @@ class _AffineLP:
         self.row_hi: list[np.ndarray] = []
         self.n_rows = 0
         self.h = None  # the HiGHS model, kept for a warm start
-        self.cacheable = True
+        self.new_lows = self.new_coeffs = None  # the data update() leaves for solve()
+        self.y_coeffs = None  # (first main row, the multipliers' columns per main row)
 
     # ------------------------------------------------------------ building blocks
 
@@ -1436,9 +1440,14 @@ class _AffineLP:
         return True
 
     def assumption(self, a_inst):
-        """The assumption rows ``a . w_free + b >= 0`` that the box does not already imply
-        (those need no multiplier: ``y_i = 0`` loses nothing); ``None`` outside the fragment
-        or when a row nothing moves fails (vacuous)."""
+        """The assumption rows ``a . w_free + b >= 0`` given multipliers; ``None`` outside the
+        fragment or when a row nothing moves fails (vacuous). When the box implies every row,
+        none (``y_i = 0`` loses nothing). When it does not, every row that reads a free
+        disturbance, the implied ones too: that LP's feasible set is the same (by strong
+        duality its bound is the worst case over the same cut box, whichever implied rows it
+        also carries), and its matrix stays the same while the window moves through steps
+        whose cut rows differ (:meth:`update`)."""
+        self.keep = np.zeros(0, bool)
         if not a_inst:
             return (np.zeros((0, len(self.free))), np.zeros(0))
         got = self.pred_rows(a_inst)
@@ -1448,19 +1457,27 @@ class _AffineLP:
         if alpha.any():
             return None  # the assumption reads an input
         self.a_data = (beta, gamma - self.gx_last @ self.x0, self.gx_last)
-        return self.assumption_rows(beta, gamma)
+        got = self.assumption_rows(beta, gamma)
+        if got is None:
+            return None
+        a, b, cut = got
+        self.keep = a.any(axis=1) if cut.any() else cut
+        return a[self.keep], b[self.keep]
 
     def assumption_rows(self, beta, gamma):
-        """The assumption rows the box does not imply (:meth:`assumption`)."""
+        """The assumption rows' free parts ``a`` and constants ``b``, and which rows the box
+        does not imply (``cut``); ``None`` when a row no free disturbance moves fails."""
         b = gamma + beta[:, self.fixed] @ self.c[self.fixed]
         a = beta[:, self.free]
         box_min = b + np.where(a > 0, a * self.lo[self.free], a * self.hi[self.free]).sum(axis=1)
         if np.any(~a.any(axis=1) & (b < -1e-9)):
             return None
-        keep = box_min < 0
-        if keep.any():
-            self.cacheable = False  # the multipliers' coefficients hold the data
-        return a[keep], b[keep]
+        return a, b, box_min < 0
+
+    @property
+    def multiplied(self) -> bool:
+        """Does this LP carry assumption multipliers?"""
+        return bool(self.keep.any())
 
     def u_rows(self, theta) -> None:
         """``u in U`` for every ``w`` in the box: ``v + K . c +- |K| . r`` within U."""
@@ -1555,6 +1572,8 @@ class _AffineLP:
             ay = A @ self.c[self.free] + b
             for q in range(len(R)):
                 S[q, ycol[q]] = -ay
+        # the multipliers' coefficients hold the data (b): update() changes them in place
+        self.y_coeffs = (self.n_rows, ycol) if n_a else None
         used = np.flatnonzero(S.any(axis=0))
         self.rows(S[:, used], used, rhs)
         # s >= +-(g_j - sum_i y_i a_ij)
@@ -1616,14 +1635,16 @@ class _AffineLP:
         hi = np.array([float(s.hi) for s in self.W])
         self.lo, self.hi, self.c = lo, hi, (lo + hi) / 2
         self.u0 = np.array([float(s.lo) if s.lo == s.hi else 0.0 for s in self.U])
-        if not self.cacheable:
-            return False
         if hasattr(self, "a_data"):
             beta, g0, gx = self.a_data
-            A, _ = self.assumption_rows(beta, g0 + gx @ self.x0)
-            self.cacheable = True  # this LP stays reusable for data that need no multiplier
-            if len(A):
+            got = self.assumption_rows(beta, g0 + gx @ self.x0)
+            if got is None:
                 return False
+            a, b, cut = got
+            if np.any(cut & ~self.keep):
+                return False  # a row this LP has no multiplier for: another matrix
+            if self.y_coeffs is not None:
+                self.new_coeffs = a[self.keep] @ self.c[self.free] + b[self.keep]
         alpha, beta_f, g0, gx, fixed_rows = self.g_data
         const = g0 + gx @ self.x0 + alpha @ self.u0 + beta_f @ self.c[self.fixed]
         if np.any(fixed_rows & (const < -1e-9)):
@@ -1650,11 +1671,16 @@ class _AffineLP:
     def solve(self):
         import highspy
 
-        if self.h is not None and getattr(self, "new_lows", None) is not None:
-            h = self.h  # warm: the same matrix, new row bounds, the last basis
+        if self.h is not None and self.new_lows is not None:
+            h = self.h  # warm: the same matrix up to the multipliers' data, the last basis
             idx, lows = self.new_lows
-            self.new_lows = None
             h.changeRowsBounds(len(idx), idx, lows, np.full(len(idx), highspy.kHighsInf))
+            if self.new_coeffs is not None:
+                start, ycol = self.y_coeffs
+                for q, cols in enumerate(ycol):
+                    for col, val in zip(cols, self.new_coeffs, strict=True):
+                        h.changeCoeff(start + q, int(col), -float(val))
+            self.new_lows = self.new_coeffs = None
             h.run()
             return self.result(h)
         h = highspy.Highs()
@@ -1673,8 +1699,7 @@ class _AffineLP:
         cost[:len(self.cost)] = self.cost
         h.changeColsCost(n, np.arange(n, dtype=np.int32), cost)
         h.run()
-        if self.cacheable:
-            self.h = h
+        self.h = h
         return self.result(h)
 
     def result(self, h):

@@ -221,6 +221,44 @@ def test_lp_with_an_assumption_that_cuts_the_box():
     assert got is None or box_only.objective.evaluate(box_only, got[0]) > best + LP_TOL
 
 
+def test_lp_kept_across_windows_matches_a_fresh_build(monkeypatch):
+    """The LP kept from window to window (``_AffineLP.of``: row bounds and multiplier
+    coefficients updated in place, HiGHS warm-started) has a fresh build's optimum while the
+    data move the assumption's cut: ``A = G[1,2](y >= -1/4)`` from ``x0 = (y0, y0)`` cuts
+    both rows at ``y0 = 0``, only the second at ``y0 = 1/2``, neither at ``y0 = 2``. The LP
+    with multipliers carries both rows wherever one is cut, so one such LP serves all the
+    cut windows, and the uncut ones too (the same feasible set): one build in all."""
+    import synth.linear as lin
+
+    r, c = Fr(1, 2), Fr(3, 4)
+    sysm = LinearSystem([[1, 0], [0, 1]], [[1], [0]], [[0], [1]], states=["x", "y"],
+                        inputs=["u"], disturbances=["w"])
+
+    def at(y0):
+        return Problem(sysm, (y0, y0), {"u": Box(-1, 1), "w": Box(-r, r)},
+                       f"G[1,2](y >= -1/4) -> G[2,2](x - y <= {c} & y - x <= {c})", 2,
+                       eps=EPS, objective="abs(x - 1) + abs(u)")
+
+    builds = []
+    build = lin._AffineLP.build.__func__
+    monkeypatch.setattr(lin._AffineLP, "build", classmethod(
+        lambda cls, *a: builds.append(1) or build(cls, *a)))
+    lin.forget()
+    seq = [Fr(1, 2), Fr(0), Fr(2), Fr(1, 5), Fr(-1, 10), Fr(3, 5)]
+    kept = []
+    for y0 in seq:
+        p = at(y0)
+        v, K = robust_affine(p, EPS)
+        assert certify_linear_affine(p, v, K) == (True, None) and verify_affine(p, v, K)
+        kept.append(p.objective.evaluate(p, v))
+    assert len(builds) == 1
+    for y0, cost in zip(seq, kept, strict=True):
+        lin.forget()
+        p = at(y0)
+        v, _ = robust_affine(p, EPS)
+        assert abs(p.objective.evaluate(p, v) - cost) <= LP_TOL, y0
+
+
 def alternating(H, r, c, objective) -> Problem:
     """x' = x + u, y' = -y + w: keep |x + y| <= c at 2..H. The worst disturbances alternate
     in sign, so the first counterexamples (corners, impulses) do not settle the search."""
