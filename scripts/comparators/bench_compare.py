@@ -17,11 +17,16 @@ and prints one markdown table per scenario: episodes, collisions, spec violation
 steps where full braking was its only feasible plan (the MPCs), mean speed, the median and
 the minimum over episodes of the minimum gap, the band error (mean ``|gap - band centre|``,
 band scenarios), the per-step latency median and p95 over all steps (run_episode measures
-a user controller's ``act`` the same way it records the loop's steps), the latency median as
-a multiple of the robust MPC's in the same run, and the steps whose latency overran the
+a user controller's ``act`` the same way it records the loop's steps), the latency median and
+p95 as multiples of the QP MPC's in the same run (the robust MPC's; the tube MPC's in band
+scenarios, where it is the comparator that keeps the band), and the steps whose latency overran the
 step's wall-clock budget (``budget``) by more than 20% (the loop's guard). A second table per
 scenario gives the mean speed and minimum gap for each horizon (rhc and the robust MPC,
 ``horizon`` set with ``Scenario.with_settings``).
+
+The episodes run interleaved: for each adversary and seed, every controller in turn. On a
+shared machine the speed of the same code drifts by up to 1.5-2x over seconds; interleaving
+gives every controller the same mix of fast and slow periods.
 
 Every ``--verify-every``-th plan of the robust MPC on a scenario without a band is checked
 afterwards against rhsim's own window problem (:func:`mpc.loop.window_problem`, the plan
@@ -167,18 +172,19 @@ def sweep(names, adversaries, seeds, steps: int, horizons, horizon_adversaries,
     outcomes = []
     for name in names:
         base = get_scenario(name).with_settings({"steps": str(steps)})
-        jobs = [(base, lab, adv) for lab in labels_for(base) for adv in adversaries]
+        jobs = [(base, lab, adv, seed) for adv in adversaries for seed in seeds
+                for lab in labels_for(base)]
         for H in horizons:
             if H != base.horizon:
                 sc = base.with_settings({"horizon": str(H)})
-                jobs += [(sc, lab, adv) for lab in HORIZON_LABELS for adv in horizon_adversaries]
-        for sc, lab, adv in jobs:
-            for seed in seeds:
-                o = run_one(sc, lab, adv, seed, verify_every if sc is base else 0)
-                log(f"{name:12s} H={sc.horizon:<3d} {lab:11s} {adv:12s} seed {seed}: "
-                    f"{o.seconds:6.1f} s, min gap {o.min_gap:6.2f} m, "
-                    f"{'VIOLATED' if o.violated else 'ok'}")
-                outcomes.append(o)
+                jobs += [(sc, lab, adv, seed) for adv in horizon_adversaries for seed in seeds
+                         for lab in HORIZON_LABELS]
+        for sc, lab, adv, seed in jobs:
+            o = run_one(sc, lab, adv, seed, verify_every if sc is base else 0)
+            log(f"{name:12s} H={sc.horizon:<3d} {lab:11s} {adv:12s} seed {seed}: "
+                f"{o.seconds:6.1f} s, min gap {o.min_gap:6.2f} m, "
+                f"{'VIOLATED' if o.violated else 'ok'}")
+            outcomes.append(o)
     return outcomes
 
 
@@ -191,11 +197,14 @@ def table(outcomes: list[Outcome], name: str, horizon: int) -> str:
     rows = [o for o in outcomes if o.scenario == name and o.horizon == horizon]
     head = ("| controller | episodes | collisions | violations | certified steps | QP infeasible"
             " / braking-only steps | mean speed [m/s] | min gap median [m] | min gap min [m] "
-            "| band error [m] | latency median [ms] | latency p95 [ms] | median / robust "
-            "MPC's | steps over budget +20% | QP plans passing exact check |")
+            "| band error [m] | latency median [ms] | latency p95 [ms] | median / p95 over "
+            "the QP MPC's | steps over budget +20% | QP plans passing exact check |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
-    mpc = [o.latency_ms for o in rows if o.label == "robust-mpc"]
-    mpc_median = float(np.median(np.concatenate(mpc))) if mpc else math.nan
+    ref = "tube-mpc" if any(o.label == "tube-mpc" for o in rows) else "robust-mpc"
+    mpc = [o.latency_ms for o in rows if o.label == ref]
+    mpc_lat = np.concatenate(mpc) if mpc else None
+    mpc_median = float(np.median(mpc_lat)) if mpc else math.nan
+    mpc_p95 = float(np.percentile(mpc_lat, 95)) if mpc else math.nan
     budget_ms = 1000.0 * get_scenario(name).budget
     for lab in dict.fromkeys(o.label for o in rows):
         g = [o for o in rows if o.label == lab]
@@ -214,7 +223,8 @@ def table(outcomes: list[Outcome], name: str, horizon: int) -> str:
             f"| {cert} | {infe} | {np.mean([o.mean_speed for o in g]):.2f} "
             f"| {np.median([o.min_gap for o in g]):.2f} | {min(o.min_gap for o in g):.2f} "
             f"| {band} | {np.median(lat):.1f} | {np.percentile(lat, 95):.1f} "
-            f"| {_f(float(np.median(lat)) / mpc_median, 1)}x | {over} | {ver} |")
+            f"| {_f(float(np.median(lat)) / mpc_median, 1)}x / "
+            f"{_f(float(np.percentile(lat, 95)) / mpc_p95, 1)}x | {over} | {ver} |")
     return "\n".join(lines)
 
 
