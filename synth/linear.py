@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from .blocklp import BlockLPs
 from .compiled import Alternatives, Compiled, plain
 from .stl import Always, And, BoolConst, Formula, Implies, Not, Pred
 from .systems import Box, Choices
@@ -779,19 +780,17 @@ class _LPData:
 
 
 class _Blocks:
-    """The worst-case LPs of many gains over one matrix as one block-diagonal HiGHS LP, kept
-    across windows (per matrix, :data:`cache`): a loop step changes only the constants
-    ``beta``. Its blocks are independent: each block's optimum and duals are those of that
-    gain's own LP (a candidate's numbers; the exact certificate re-proves every bound).
+    """The worst-case LPs of many gains over one matrix, kept across windows (per matrix,
+    :data:`cache`): a loop step changes only the constants ``beta``. The blocks are
+    independent: each block's optimum and duals are those of that gain's own LP (a
+    candidate's numbers; the exact certificate re-proves every bound).
 
-    *The last basis first.* A change of ``beta`` leaves the last optimal basis dual feasible
-    (reduced costs and duals read the costs, the matrix and the basis, not ``beta``), so it
-    stays optimal exactly when its primal point for the new ``beta`` -- the nonbasic
-    columns at their bounds, the nonbasic rows active -- is feasible. That point is the last
-    one moved by one solve with HiGHS's factor of the basis (``getBasisSolve`` of the change
-    in the active rows' constants); when it is feasible (to the LPs' tolerance) it is the
-    optimum and the duals are the last ones, with no simplex run; otherwise HiGHS runs from
-    that basis."""
+    *From the last bases.* A change of ``beta`` leaves every last optimal basis dual
+    feasible, so :class:`synth.blocklp.BlockLPs` restarts the dual simplex method from them
+    for all blocks at once (none or a few pivots each; its answers are checked against the
+    optimality conditions). Its first bases are the gains' own single-LP bases
+    (:data:`_BASES`). When it gives up, HiGHS solves the block-diagonal LP (warm from the
+    bases it reached) and its optimal bases seed the next step."""
 
     cache: dict[tuple, list] = {}
 
@@ -802,83 +801,68 @@ class _Blocks:
         tkeys = tuple(keys)
         n, (m, _) = len(d.free), d.A.shape
         got = cls.cache.get(d.key)
-        if got is None or got[0] != tkeys:  # a new model: its costs set once
+        if got is None or got[0] != tkeys:  # new blocks: their costs, bases from the singles
             if len(cls.cache) > 16:
                 cls.cache.clear()
             C = np.array([d.cost(k) for k in keys]).reshape(len(keys), n)
-            h = d.model(len(keys))
+            got = cls.cache[d.key] = [tkeys, None, C, cls._seeded(d, keys, C) if m else None]
+        _, h, C, fast = got
+        if fast is not None:
+            res = fast.solve(d.beta)
+            if res is not None:
+                W, Y = res
+                return (C * W).sum(axis=1), Y, W
+            got[3] = None
+        if h is None:  # HiGHS's block-diagonal model, built when first needed
+            h = got[1] = d.model(len(keys))
             h.changeColsCost(C.size, np.arange(C.size, dtype=np.int32), C.ravel())
-            cls._warm(h, d, keys)
-            got = cls.cache[d.key] = [tkeys, h, C, None]
-        _, h, C, last = got
-        beta = np.tile(d.beta, len(keys))
-        if last is not None:
-            W = last.moved(h, d, beta)
-            if W is not None:
-                return (C * W).sum(axis=1), last.Y, W
+            if fast is None:
+                cls._warm(h, d, keys)  # else from where the dual simplex stopped
+        if fast is not None:
+            basis = highspy.HighsBasis()
+            basis.col_status, basis.row_status = (
+                [highspy.HighsBasisStatus(v) for v in part] for part in fast.statuses())
+            h.setBasis(basis)
         if m:
             B = len(keys) * m
-            h.changeRowsBounds(B, np.arange(B, dtype=np.int32), beta, np.full(B, np.inf))
+            h.changeRowsBounds(B, np.arange(B, dtype=np.int32), np.tile(d.beta, len(keys)),
+                               np.full(B, np.inf))
         h.run()
-        got[3] = None
         if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
             return None
         sol = h.getSolution()
         W = np.array(sol.col_value, dtype=float).reshape(len(keys), n)
         Y = np.maximum(np.array(sol.row_dual, dtype=float), 0.0).reshape(len(keys), m)
         if m:
-            got[3] = _LastBasis(h, W, Y, beta)
+            basis = h.getBasis()
+            got[3] = BlockLPs.from_highs(d.A, d.lo, d.hi, C, basis.col_status,
+                                         basis.row_status)
         return (C * W).sum(axis=1), Y, W
 
     @staticmethod
-    def _warm(h, d: _LPData, keys) -> None:
-        """A new block LP starts from its gains' own optimal bases (their single LPs'), when
-        every gain has one: each block is that gain's LP, so the blocks' bases together are
-        the block LP's, optimal up to the change of the constants since."""
-        import highspy
-
+    def _singles(d: _LPData, keys) -> tuple[list, list] | None:
+        """The gains' own optimal single-LP bases as one basis of the blocks, when every
+        gain has one: each block is that gain's LP, so the blocks' bases together are
+        optimal up to the change of the constants since."""
         parts = [_BASES.get((d.key, k)) for k in keys]
         if not parts or any(p is None for p in parts):
-            return
-        basis = highspy.HighsBasis()
-        basis.col_status = [s for p in parts for s in p[0]]
-        basis.row_status = [s for p in parts for s in p[1]]
-        h.setBasis(basis)
-
-
-_BASIS_TOL = 1e-10  # the LPs' primal feasibility tolerance (_LPData.model)
-
-
-class _LastBasis:
-    """A :class:`_Blocks` LP's last optimal basis: its point, duals and constants, and
-    which variables are basic (columns ``j >= 0``, rows ``-1 - i``)."""
-
-    def __init__(self, h, W: np.ndarray, Y: np.ndarray, beta: np.ndarray):
-        self.W, self.Y, self.beta = W, Y, beta
-        _, basic = h.getBasicVariables()
-        self.basic = np.asarray(basic)
-        rows = -1 - self.basic[self.basic < 0]
-        self.active = np.ones(len(beta), dtype=bool)  # the nonbasic rows: at their bound
-        self.active[rows] = False
-        self.cols = self.basic >= 0
-
-    def moved(self, h, d: _LPData, beta: np.ndarray) -> np.ndarray | None:
-        """The basis's point at the constants ``beta``, or ``None`` when it is not feasible
-        there (then the basis is not optimal)."""
-        delta = np.where(self.active, beta - self.beta, 0.0)
-        W = self.W
-        if delta.any():
-            _, dx = h.getBasisSolve(delta)
-            flat = W.ravel().copy()
-            flat[self.basic[self.cols]] += np.asarray(dx)[self.cols]
-            W = flat.reshape(W.shape)
-        tol = _BASIS_TOL * (1.0 + np.maximum(np.abs(d.lo), np.abs(d.hi)))
-        if np.any(W < d.lo - tol) or np.any(W > d.hi + tol):
             return None
-        if np.any((W @ d.A.T).ravel() < beta - _BASIS_TOL * (1.0 + np.abs(beta))):
-            return None
-        self.W, self.beta = W, beta
-        return W
+        return [s for p in parts for s in p[0]], [s for p in parts for s in p[1]]
+
+    @classmethod
+    def _seeded(cls, d: _LPData, keys, C) -> BlockLPs | None:
+        got = cls._singles(d, keys)
+        return None if got is None else BlockLPs.from_highs(d.A, d.lo, d.hi, C, *got)
+
+    @classmethod
+    def _warm(cls, h, d: _LPData, keys) -> None:
+        import highspy
+
+        got = cls._singles(d, keys)
+        if got is not None:
+            basis = highspy.HighsBasis()
+            basis.col_status, basis.row_status = got
+            h.setBasis(basis)
 
 
 def _box_min(g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> int:
