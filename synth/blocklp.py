@@ -68,6 +68,8 @@ class BlockLPs:
             raise ValueError("not a basis of these LPs")
         self.at_up = status == UPPER
         self.basic = np.array([np.flatnonzero(row) for row in self.is_basic], dtype=int)
+        self._rows = np.arange(B)[:, None]  # a block index per basic variable
+        self._tol_w = _TOL * (1.0 + np.maximum(np.abs(lo), np.abs(hi)))
         self.refactor()
 
     @classmethod
@@ -96,8 +98,10 @@ class BlockLPs:
     # ------------------------------------------------------------------ solving
 
     def _bounds(self, beta):
-        inf = np.full(self.m, np.inf)
-        return np.concatenate([self.lo, beta]), np.concatenate([self.hi, inf])
+        """The variables' lower and upper bounds and feasibility tolerances at ``beta``."""
+        return (np.concatenate([self.lo, beta]),
+                np.concatenate([self.hi, np.full(self.m, np.inf)]),
+                np.concatenate([self._tol_w, _TOL * (1.0 + np.abs(beta))]))
 
     def _point(self, lb, ub, blocks, Binv) -> np.ndarray:
         """``x`` of ``blocks`` (their inverses ``Binv``): the nonbasic variables at their
@@ -105,12 +109,12 @@ class BlockLPs:
         x = np.where(self.at_up[blocks], ub, lb)
         x[self.is_basic[blocks]] = 0.0
         xb = np.einsum("bij,bj->bi", Binv, -(x @ self.M.T))
-        np.put_along_axis(x, self.basic[blocks], xb, axis=1)
+        x[self._rows[blocks], self.basic[blocks]] = xb
         return x
 
     def _duals(self, blocks, Binv) -> tuple[np.ndarray, np.ndarray]:
         """The duals ``y`` (``B^T y = c_B``) and the reduced costs ``c - M^T y``."""
-        cb = np.take_along_axis(self.C[blocks], self.basic[blocks], axis=1)
+        cb = self.C[self._rows[blocks], self.basic[blocks]]
         y = np.einsum("bj,bji->bi", cb, Binv)
         return y, self.C[blocks] - y @ self.M
 
@@ -120,13 +124,11 @@ class BlockLPs:
         ``beta``, from the last bases, checked (module docstring); ``None`` when not found
         within ``max_pivots`` pivot rounds or not confirmed (then the bases are unusable
         and the caller replaces this object)."""
-        lb, ub = self._bounds(beta)
-        tol = _TOL * (1.0 + np.where(np.isfinite(ub), np.maximum(np.abs(lb), np.abs(ub)),
-                                     np.abs(lb)))
+        lb, ub, tol = self._bounds(beta)
         everyone = slice(None)
         x = self._point(lb, ub, everyone, self.Binv)
         for _ in range(max_pivots + 1):
-            xb = np.take_along_axis(x, self.basic, axis=1)
+            xb = x[self._rows, self.basic]
             below = lb[self.basic] - xb
             above = xb - ub[self.basic]
             worst = np.maximum(below, above) - tol[self.basic]
@@ -187,12 +189,11 @@ class BlockLPs:
 
     def _confirmed(self, x, beta, tol) -> tuple[np.ndarray, np.ndarray] | None:
         """``(W, Y)`` when ``x`` and the bases' duals satisfy the optimality conditions,
-        computed from ``A`` and the bounds (module docstring); else ``None``. The duals'
-        conditions read the bases only: they are checked once per bases."""
+        computed from ``A`` and the bounds (module docstring); else ``None``. ``x`` is in
+        the box: its nonbasic coordinates sit on their bounds and :meth:`solve` checked the
+        basic ones. The duals' conditions read the bases only: checked once per bases."""
         n = self.n
         W = x[:, :n]
-        if np.any(W < self.lo - tol[:n]) or np.any(W > self.hi + tol[:n]):
-            return None
         slack = W @ self.A.T - beta
         if np.any(slack < -tol[n:]):
             return None
