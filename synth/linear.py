@@ -57,6 +57,8 @@ def forget() -> None:
     _Window._recent.clear()
     _GAINS.clear()
     _GAIN_PARTS.clear()
+    _LAYOUT_GAINS.clear()
+    _LAYOUT_FIXED.clear()
     _REDUCED.clear()
     _BASES.clear()
     _BOX_PARTS.clear()
@@ -76,7 +78,12 @@ _LAYOUT_NUMBERS = itertools.count()
 _BASES: dict[tuple, tuple[list, list]] = {}
 # a gain reduced by multipliers of the assumption rows (_Prover._reduced), kept across windows
 _REDUCED: dict[tuple, tuple] = {}
-# a gain's split into free and fixed disturbances, by (id(gain), layout), kept across
+_UNSOLVED = object()  # a gain whose LP this window has not asked yet (_Prover._lp)
+# the gains met under each layout number, in the order first met, as _GAIN_PARTS keeps them,
+# and their fixed parts stacked: a window's float bounds all at once (_Prover._prefill)
+_LAYOUT_GAINS: dict[int, list] = {}
+_LAYOUT_FIXED: dict[int, tuple[int, np.ndarray]] = {}
+# a gain's split into free and fixed disturbances, by (id(gain), layout number), kept across
 # windows (the instances' gains are cached objects of synth.linear._Lin)
 _GAIN_PARTS: dict[tuple, tuple] = {}
 
@@ -557,6 +564,11 @@ class _Prover:
         memo = self.floats.get(id(g))
         if memo is not None and memo[0] is g:
             return memo[1]
+        if not self.batched:
+            self._prefill()
+            memo = self.floats.get(id(g))
+            if memo is not None and memo[0] is g:
+                return memo[1]
         got = self._lp(g, duals=False)
         val = float(_box_min(g, self.lo0, self.hi0)) / float(self.V0) if got is None else got[0]
         self.floats[id(g)] = (g, val)
@@ -569,10 +581,10 @@ class _Prover:
         is over the free ones (:meth:`_data`). Every gain an earlier window with the same
         matrix asked for is solved at once at the first ask (:class:`_Blocks`); a new gain
         alone."""
-        d = self._data()
+        d = self._lpdata or self._data()
         if d.infeasible:
             return None
-        mkey = (id(g), d.layout)
+        mkey = (id(g), d.layout_no)
         memo = _GAIN_PARTS.get(mkey)
         if memo is None or memo[0] is not g:  # the gain kept in the value: its id unique
             gi = [int(x) for x in g]
@@ -580,17 +592,21 @@ class _Prover:
             k = math.gcd(*free) or 1  # one LP for the multiples of a gain
             if len(_GAIN_PARTS) > 100_000:
                 _GAIN_PARTS.clear()
+                _LAYOUT_GAINS.clear()
+                _LAYOUT_FIXED.clear()
             memo = _GAIN_PARTS[mkey] = (g, k, tuple(x // k for x in free),
                                         np.array([float(gi[j]) for j in d.fixed]))
+            _LAYOUT_GAINS.setdefault(d.layout_no, []).append(memo)
         _, k, key, g_fixed = memo
         fixed = float(g_fixed @ d.lo_fixed) if len(g_fixed) else 0.0
-        if key not in self.lps:
+        got = self.lps.get(key, _UNSOLVED)
+        if got is _UNSOLVED:
             if not self.batched:
                 self.batched = True
                 self._batch(d)
-            if key not in self.lps:
-                self.lps[key] = self._single(d, key)
-        got = self.lps[key]
+            got = self.lps.get(key, _UNSOLVED)
+            if got is _UNSOLVED:
+                got = self.lps[key] = self._single(d, key)
         if got is None:
             return None
         if not duals:
@@ -598,6 +614,31 @@ class _Prover:
         if not isinstance(got[1], list):  # a block's duals, read into multipliers once asked
             got = self.lps[key] = (got[0], self._multipliers(d, key, got[1]))
         return got[0] * k + fixed, [(i, y * k) for i, y in got[1]]
+
+    def _prefill(self) -> None:
+        """The window's first ask: the gains of earlier windows solved at once
+        (:meth:`_batch`), and the float bound of every gain met under this layout whose LP
+        that solved kept for :meth:`float_bound`, with their fixed parts in one product
+        (what :meth:`_lp` computes gain by gain, up to the last bit of the sum)."""
+        d = self._lpdata or self._data()
+        if d.infeasible:
+            return
+        self.batched = True
+        self._batch(d)
+        entries = _LAYOUT_GAINS.get(d.layout_no)
+        if not entries:
+            return
+        got = _LAYOUT_FIXED.get(d.layout_no)
+        if got is None or got[0] != len(entries):
+            F = np.array([e[3] for e in entries]).reshape(len(entries), len(d.fixed))
+            got = _LAYOUT_FIXED[d.layout_no] = (len(entries), F)
+        F = got[1]
+        fixed = (F @ d.lo_fixed).tolist() if F.shape[1] else [0.0] * len(entries)
+        lps, floats = self.lps, self.floats
+        for (g, k, key, _), fx in zip(entries, fixed, strict=True):
+            lp = lps.get(key)
+            if lp is not None:
+                floats[id(g)] = (g, lp[0] * k + fx)
 
     def _data(self) -> _LPData:
         if self._lpdata is None:
@@ -708,6 +749,7 @@ class _LPData:
         self.free = [j for j in range(n) if win.lo[j] != win.hi[j]]
         self.fixed = [j for j in range(n) if win.lo[j] == win.hi[j]]
         self.layout = tuple(self.free)  # which disturbances are free: the gains' split
+        self.layout_no = win._layout()[0]  # that (and the free box) as a small number
         self.lo_fixed = np.array([float(win.lo[j]) for j in self.fixed], dtype=float)
         self.lo = np.array([float(win.lo[j]) for j in self.free], dtype=float)
         self.hi = np.array([float(win.hi[j]) for j in self.free], dtype=float)
