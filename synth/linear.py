@@ -59,6 +59,7 @@ def forget() -> None:
     _GAIN_PARTS.clear()
     _LAYOUT_GAINS.clear()
     _LAYOUT_FIXED.clear()
+    _LAYOUT_BOX.clear()
     _REDUCED.clear()
     _BASES.clear()
     _BOX_PARTS.clear()
@@ -83,6 +84,7 @@ _UNSOLVED = object()  # a gain whose LP this window has not asked yet (_Prover._
 # and their fixed parts stacked: a window's float bounds all at once (_Prover._prefill)
 _LAYOUT_GAINS: dict[int, list] = {}
 _LAYOUT_FIXED: dict[int, tuple[int, np.ndarray]] = {}
+_LAYOUT_BOX: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # a layout's free box in floats
 # a gain's split into free and fixed disturbances, by (id(gain), layout number), kept across
 # windows (the instances' gains are cached objects of synth.linear._Lin)
 _GAIN_PARTS: dict[tuple, tuple] = {}
@@ -106,7 +108,7 @@ def certify_linear(problem, controls: Any, assumption: Formula | None = None, *,
     win = _Window.of(problem)
     if win is None:
         return None
-    u = [Fraction(v) for row in controls for v in row]
+    u = _fractions(controls)
     if len(u) != win.lin.H * win.lin.n_u or not _inputs_in_sets(problem, u):
         return None
     return win.certify(win.plan(u), assumption, satisfiable)
@@ -128,6 +130,11 @@ def certify_linear_affine(problem, v: Any, K: Any, assumption: Formula | None = 
 
 
 # --------------------------------------------------------------------------- exact forms
+
+
+def _fractions(rows) -> list[Fraction]:
+    """The entries of ``rows`` as exact Fractions, flat (those already Fractions as they are)."""
+    return [v if type(v) is Fraction else Fraction(v) for row in rows for v in row]
 
 
 def _lcm_den(values) -> int:
@@ -746,13 +753,20 @@ class _LPData:
 
     def __init__(self, rows, win: _Window, V: int, lo_V0):
         n = len(win.lo)
-        self.free = [j for j in range(n) if win.lo[j] != win.hi[j]]
-        self.fixed = [j for j in range(n) if win.lo[j] == win.hi[j]]
-        self.layout = tuple(self.free)  # which disturbances are free: the gains' split
-        self.layout_no = win._layout()[0]  # that (and the free box) as a small number
+        # which disturbances are free (the gains' split) and their box, as a small number
+        self.layout_no, free, self.fixed = win._layout()
+        self.free, self.layout = list(free), free
         self.lo_fixed = np.array([float(win.lo[j]) for j in self.fixed], dtype=float)
-        self.lo = np.array([float(win.lo[j]) for j in self.free], dtype=float)
-        self.hi = np.array([float(win.hi[j]) for j in self.free], dtype=float)
+        box = _LAYOUT_BOX.get(self.layout_no)
+        if box is None:
+            if len(_LAYOUT_BOX) > 1024:
+                _LAYOUT_BOX.clear()
+            box = (np.array([float(win.lo[j]) for j in free], dtype=float),
+                   np.array([float(win.hi[j]) for j in free], dtype=float))
+            for a in box:
+                a.flags.writeable = False  # shared by every window of the layout
+            _LAYOUT_BOX[self.layout_no] = box
+        self.lo, self.hi = box
         m = len(rows)
         gains = [a for a, _, _ in rows]
         R_fixed, norm, self.A = self._matrix(gains, n)
@@ -965,7 +979,7 @@ def robust_plan(problem, warm, *, rounds: int = 3) -> list[list[Fraction]] | Non
     win = _Window.of(problem)
     if win is None:
         return None
-    u = [Fraction(v) for row in warm for v in row]
+    u = _fractions(warm)
     if len(u) != win.lin.H * win.lin.n_u or not _inputs_in_sets(problem, u):
         return None
     best = None
@@ -1077,11 +1091,10 @@ class _Region:
         h.run()
         if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
             return None
-        x = h.getSolution().col_value[:n]
-        plan = [Fraction(float(min(max(v, float(s.lo)), float(s.hi)))) for v, s in
-                zip(x, sets, strict=True)]
+        x = np.minimum(np.maximum(np.asarray(h.getSolution().col_value[:n]), lo), hi)
         # fixed steps (degenerate boxes) keep their exact values
-        return [s.lo if s.lo == s.hi else v for v, s in zip(plan, sets, strict=True)]
+        return [s.lo if s.lo == s.hi else Fraction(v) for v, s in
+                zip(x.tolist(), sets, strict=True)]
 
 
 class _PlanLP:

@@ -129,11 +129,18 @@ class Step:
     def full(self, plan) -> list[tuple[Fraction, ...]]:
         """The executed past, a plan for the next H steps and the look-ahead, exact."""
         H, n_u = self.config.horizon, self.system.n_u
-        past = [tuple(Fraction(float(v)) for v in row) for row in self.window.past_u]
-        tail = [tuple(Fraction(float(v)) for v in row) for row in self.plans.tail]
+        past, tail = self._past_and_tail
         rows = [tuple(exact_value(v) for v in row)
                 for row in np.asarray(plan, object).reshape(H, n_u)]
         return past + rows + tail
+
+    @cached_property
+    def _past_and_tail(self) -> tuple[list[tuple], list[tuple]]:
+        """The executed past and the look-ahead as exact rows: the same for every plan of
+        the step (:meth:`full`)."""
+        def exact(rows):
+            return [tuple(Fraction(float(v)) for v in row) for row in rows]
+        return exact(self.window.past_u), exact(self.plans.tail)
 
     @cached_property
     def shifted(self) -> tuple[list[tuple] | None, int]:
