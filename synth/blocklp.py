@@ -8,7 +8,7 @@ with one matrix ``A`` (``m x n``), one box and one ``beta``, and a cost per bloc
 loop step to the next only ``beta`` moves. A basis optimal for the last ``beta`` stays *dual*
 feasible (its reduced costs read the costs, ``A`` and the basis, not ``beta``), so the dual
 simplex method restarts from it: usually none or one pivot per block. HiGHS pays a fixed cost
-of 1-2.5 ms per run on the 1600-row block model and ~0.15 ms per run on a one-block model
+of 1-2.5 ms per run on the 1600-row block model and ~0.18 ms per run on a one-block model
 (measured, BENCHMARKS.md); :class:`BlockLPs` does those few pivots for all blocks at once in
 numpy, with the basis inverses kept from step to step and updated by one rank-one product
 per pivot (the product form of the inverse).
@@ -16,11 +16,10 @@ per pivot (the product form of the inverse).
 *What is returned is checked, not trusted.* :meth:`BlockLPs.solve` returns a point and duals
 only when they pass the optimality conditions computed afresh from ``A``, the box and
 ``beta`` -- every point within the box and every row (to ``_TOL`` relative to the bounds),
-every active row at its bound, every reduced cost of the right sign and the basic ones
-zero (to ``_DTOL``) -- or ``None``
-(an iteration cap, a pivot too small, a check failed), and the caller asks HiGHS. Either way
-the numbers are a candidate's: the exact certificate re-proves every bound it uses
-(:mod:`synth.linear`, module docstring).
+every active row at its bound, every reduced cost of the right sign and the basic ones zero
+(to ``_DTOL``) -- or ``None`` (an iteration cap, a pivot too small, a check failed), and the
+caller asks HiGHS. Either way the numbers are a candidate's: the exact certificate re-proves
+every bound it uses (:mod:`synth.linear`, module docstring).
 
 Standard form: the variables are ``x = (w, r)`` with ``[A, -I] x = 0``, ``w`` in the box and
 ``r >= beta`` (a row is *active* when its ``r`` is nonbasic, at ``beta``). A basis names
@@ -39,7 +38,7 @@ import numpy as np
 _TOL = 1e-10  # primal feasibility, relative to 1 + |bound| (HiGHS's, synth.linear._LPData)
 _DTOL = 1e-9  # dual feasibility of the reduced costs (costs and rows are scaled to <= 1)
 _PIVOT = 1e-9  # the smallest pivot taken
-MAX_PIVOTS = 12  # per solve; beyond, HiGHS (a window whose worst cases all moved)
+MAX_PIVOTS = 12  # pivot rounds per solve; beyond, HiGHS (a window whose worst cases moved far)
 
 #: HiGHS's basis statuses (``highspy.HighsBasisStatus``) as integers
 LOWER, BASIC, UPPER = 0, 1, 2
@@ -52,8 +51,9 @@ class BlockLPs:
                  col_status: np.ndarray, row_status: np.ndarray):
         """``col_status`` (``B x n``) and ``row_status`` (``B x m``): HiGHS's statuses of an
         optimal basis per block (:data:`LOWER`, :data:`BASIC`, :data:`UPPER`). Raises
-        ``ValueError`` when they do not name ``m`` basic variables per block, a nonbasic
-        row is not at its lower bound, or the basis matrix is singular."""
+        ``ValueError`` when they do not name ``m`` basic variables per block or a nonbasic
+        row is not at its lower bound, ``numpy.linalg.LinAlgError`` when a basis matrix is
+        singular."""
         m, n = A.shape
         self.m, self.n = m, n
         self.A, self.lo, self.hi = A, lo, hi
@@ -128,11 +128,7 @@ class BlockLPs:
         everyone = slice(None)
         x = self._point(lb, ub, everyone, self.Binv)
         for _ in range(max_pivots + 1):
-            xb = x[self._rows, self.basic]
-            below = lb[self.basic] - xb
-            above = xb - ub[self.basic]
-            worst = np.maximum(below, above) - tol[self.basic]
-            act = (worst > 0).any(axis=1)
+            act, worst, below, above = self._outside(x, lb, ub, tol)
             if not act.any():
                 break
             if not self._pivot(act, worst.argmax(axis=1), below, above):
@@ -143,8 +139,19 @@ class BlockLPs:
         got = self._confirmed(x, beta, tol)
         if got is None:  # rounding in the updated inverses: once more from a fresh one
             self.refactor()
-            got = self._confirmed(self._point(lb, ub, everyone, self.Binv), beta, tol)
+            x = self._point(lb, ub, everyone, self.Binv)
+            got = None if self._outside(x, lb, ub, tol)[0].any() else \
+                self._confirmed(x, beta, tol)
         return got
+
+    def _outside(self, x, lb, ub, tol):
+        """Which blocks have a basic variable outside its bounds (beyond ``tol``), how far
+        (``worst``, per basic variable), and by how much below / above."""
+        xb = x[self._rows, self.basic]
+        below = lb[self.basic] - xb
+        above = xb - ub[self.basic]
+        worst = np.maximum(below, above) - tol[self.basic]
+        return (worst > 0).any(axis=1), worst, below, above
 
     def _pivot(self, act, p, below, above) -> bool:
         """One dual simplex pivot in each block where ``act``: the basic variable in its row

@@ -162,3 +162,25 @@ def test_the_dual_simplex_gives_up_rather_than_answer_wrong():
     assert BL.BlockLPs.from_highs(A, lo, hi, C, cols, rows).solve(beta, max_pivots=0) is None
     bad = [highspy.HighsBasisStatus.kBasic] * len(cols)
     assert BL.BlockLPs.from_highs(A, lo, hi, C, bad, rows) is None
+
+
+def test_a_corrupted_inverse_is_caught_by_the_check():
+    """The answer is checked, not trusted: with the kept inverses perturbed (as rounding in
+    many rank-one updates would), the optimality check rejects the point and the inverses
+    are made afresh; the answer is then the fresh LPs' again."""
+    A, lo, hi, C, cols, rows, beta = next(
+        c for c in map(_seeded_case, range(60)) if c is not None)
+    lps = BL.BlockLPs.from_highs(A, lo, hi, C, cols, rows)
+    refactored = []
+    orig = lps.refactor
+
+    def counting():
+        refactored.append(1)
+        orig()
+
+    lps.refactor = counting
+    lps.Binv *= 1 + 1e-4 * np.random.default_rng(0).normal(size=lps.Binv.shape)
+    got = lps.solve(beta)
+    assert refactored and got is not None
+    W, Y = got
+    _check(A, beta, lo, hi, C, (C * W).sum(axis=1), Y, W)
