@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from fractions import Fraction
+from functools import cached_property
 
 import numpy as np
 
@@ -56,7 +57,7 @@ class Plans:
         ``X / den`` with integer ``X`` (no gcd at each operation), and the safe action reads
         the floats nearest to it (``X_i / den`` is correctly rounded, as ``float`` of the
         reduced Fraction is)."""
-        DA, Ai, Bi, ci = self._ints()
+        DA, Ai, Bi, ci = self._ints
         n, m = self.system.n_x, self.system.n_u
         plan = np.zeros((H, m))
         xs = [exact_value(v) for v in x]
@@ -78,19 +79,17 @@ class Plans:
             den *= DA * du
         return plan
 
+    @cached_property
     def _ints(self) -> tuple:
         """``A``, ``B``, ``c`` over one common denominator ``DA``, as integers (made once)."""
-        got = getattr(self, "_scaled", None)
-        if got is None:
-            sysm = self.system
-            A, B, c = sysm.A_exact, sysm.B_exact, sysm.c_exact
-            DA = math.lcm(1, *(v.denominator for M in (A, B) for r in M for v in r),
-                          *(v.denominator for v in c))
+        sysm = self.system
+        A, B, c = sysm.A_exact, sysm.B_exact, sysm.c_exact
+        DA = math.lcm(1, *(v.denominator for M in (A, B) for r in M for v in r),
+                      *(v.denominator for v in c))
 
-            def ints(row):
-                return [v.numerator * (DA // v.denominator) for v in row]
-            got = self._scaled = (DA, [ints(r) for r in A], [ints(r) for r in B], ints(c))
-        return got
+        def ints(row):
+            return [v.numerator * (DA // v.denominator) for v in row]
+        return DA, [ints(r) for r in A], [ints(r) for r in B], ints(c)
 
     def shifted(self, plan: list[tuple] | None, safe_from: int, x,
                 H: int) -> tuple[list[tuple] | None, int]:

@@ -609,8 +609,7 @@ class _Prover:
         got = self.lps.get(key, _UNSOLVED)
         if got is _UNSOLVED:
             if not self.batched:
-                self.batched = True
-                self._batch(d)
+                self._prefill()
             got = self.lps.get(key, _UNSOLVED)
             if got is _UNSOLVED:
                 got = self.lps[key] = self._single(d, key)
@@ -1513,6 +1512,11 @@ class _AffineLP:
             return None
         return a, b, box_min < 0
 
+    def _multiplier_coeffs(self, a, b) -> np.ndarray:
+        """``a_i . c + b_i`` of the kept assumption rows: minus each multiplier's coefficient
+        in the main rows; it reads the executed past through ``b``."""
+        return a @ self.c[self.free] + b
+
     @property
     def multiplied(self) -> bool:
         """Does this LP carry assumption multipliers?"""
@@ -1608,7 +1612,7 @@ class _AffineLP:
             has = s_of[:, q] >= 0
             np.add.at(S, (np.flatnonzero(has), s_of[has, q]), -self.r[j])
         if n_a:
-            ay = A @ self.c[self.free] + b
+            ay = self._multiplier_coeffs(A, b)
             for q in range(len(R)):
                 S[q, ycol[q]] = -ay
         # the multipliers' coefficients hold the data (b): update() changes them in place
@@ -1683,7 +1687,7 @@ class _AffineLP:
             if np.any(cut & ~self.keep):
                 return False  # a row this LP has no multiplier for: another matrix
             if self.y_coeffs is not None:
-                self.new_coeffs = a[self.keep] @ self.c[self.free] + b[self.keep]
+                self.new_coeffs = self._multiplier_coeffs(a[self.keep], b[self.keep])
         alpha, beta_f, g0, gx, fixed_rows = self.g_data
         const = g0 + gx @ self.x0 + alpha @ self.u0 + beta_f @ self.c[self.fixed]
         if np.any(fixed_rows & (const < -1e-9)):
